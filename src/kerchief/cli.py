@@ -1,0 +1,95 @@
+"""The ``kerchief`` command: parse, validate, call one pipeline function, print.
+
+Subcommands live in :mod:`kerchief.commands`, one module per group; each module has a
+``register(subparsers)`` function and handlers that return a JSON-able dict (or a
+:class:`~kerchief.commands.Result`). Errors become one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+from kerchief import __version__
+from kerchief.commands import Result
+from kerchief.errors import KerchiefError
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="kerchief",
+        description=(
+            "Experiment data pipeline for handkerchief spinning with a tendon-driven wrist: "
+            "record and read sessions, segment and measure the cloth, compare with the "
+            "particle-spring simulator, watch it live in Rerun, export for learning."
+        ),
+        epilog="Run 'kerchief COMMAND --help' for the options of one command.",
+    )
+    parser.add_argument("--version", action="version", version=f"kerchief {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    import kerchief.commands as commands_pkg
+
+    for info in sorted(pkgutil.iter_modules(commands_pkg.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"kerchief.commands.{info.name}")
+        module.register(sub)
+    return parser
+
+
+def _jsonable(value):
+    """Replace NaN/inf by null so every --json output is strict JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "item") and callable(value.item):  # numpy scalars
+        return _jsonable(value.item())
+    if hasattr(value, "tolist"):
+        return _jsonable(value.tolist())
+    return value
+
+
+def emit(result: object, as_json: bool) -> None:
+    if result is None:
+        return
+    if isinstance(result, Result):
+        data, text = result.data, result.text
+    else:
+        data, text = result, None
+    if as_json or text is None:
+        print(json.dumps(_jsonable(data), indent=None if as_json else 2))
+    else:
+        print(text)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        result = args.func(args)
+    except KerchiefError as exc:
+        print(f"kerchief: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError) as exc:
+        print(f"kerchief: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("kerchief: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    emit(result, getattr(args, "json", False))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""kerchief.metrics"""
