@@ -1,0 +1,114 @@
+import shutil
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from kerchief.capture.can_io import (
+    CanCapture,
+    CanLogWriter,
+    CanReadResult,
+    import_can_log,
+    iter_log,
+    open_bus,
+    parse_interface,
+    read_blf,
+)
+from kerchief.errors import ConfigError, DataError
+
+DATA = Path(__file__).parent / "data" / "can"
+# counts established independently of python-can's readers (see tests/data/can/README.md)
+EXPECTED = {
+    "logfile.asc": 20,
+    "test_CanMessage.blf": 2,
+    "test_CanFdMessage.blf": 2,
+    "test_CanMessage_V1_1.trc": 11,
+    "test_CanMessage_V2_1.trc": 11,
+}
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_logs_from_other_tools_import_with_counts(tmp_path, name):
+    result = import_can_log(DATA / name, tmp_path / "can.blf")
+    assert result.count == EXPECTED[name]
+    assert not result.problems
+    back = list(read_blf(tmp_path / "can.blf"))
+    assert len(back) == EXPECTED[name]
+    original = list(iter_log(DATA / name, CanReadResult()))
+    assert [m.arbitration_id for m in back] == [m.arbitration_id for m in original]
+    assert [bytes(m.data) for m in back] == [bytes(m.data) for m in original]
+
+
+def test_asc_timestamps_stay_absolute():
+    msgs = list(iter_log(DATA / "logfile.asc", CanReadResult()))
+    # the file's header says "timestamps absolute" with a 2017 start date
+    assert msgs[0].timestamp > 1.5e9
+
+
+def test_truncated_text_log_is_counted_and_flagged(tmp_path):
+    text = (DATA / "test_CanMessage_V2_1.trc").read_text()
+    cut = text[: text.index("00 00 00 00", text.index("     11 ")) + 5]  # mid data bytes
+    (tmp_path / "cut.trc").write_text(cut)
+    result = import_can_log(tmp_path / "cut.trc", tmp_path / "can.blf")
+    # lines 1-10 are whole; line 2 is a status line, line 11 is cut: 9 messages
+    assert result.count == 9
+    assert result.problems.counts["can_log_truncated"] == 1
+    assert len(list(read_blf(tmp_path / "can.blf"))) == 9
+
+
+def test_truncated_blf_reads_a_clean_prefix(tmp_path):
+    w = CanLogWriter(tmp_path / "full.blf", flush_interval_s=0.0)
+    for i in range(300):
+        w.write(can.Message(timestamp=i * 0.01, arbitration_id=i % 64, data=[i % 256] * 8))
+    w.close()
+    data = (tmp_path / "full.blf").read_bytes()
+    (tmp_path / "cut.blf").write_bytes(data[: len(data) * 2 // 3])
+    result = CanReadResult()
+    msgs = list(read_blf(tmp_path / "cut.blf", result))
+    assert 0 < len(msgs) < 300
+    assert [m.data[0] for m in msgs] == [i % 256 for i in range(len(msgs))]
+
+
+def test_writer_flushes_so_an_unclosed_file_is_readable(tmp_path):
+    # flush interval 0: every message is on disk at once, as after a crash with no close()
+    w = CanLogWriter(tmp_path / "live.blf", flush_interval_s=0.0)
+    for i in range(50):
+        w.write(can.Message(timestamp=float(i), arbitration_id=0x21, data=[i]))
+    shutil.copy(tmp_path / "live.blf", tmp_path / "snapshot.blf")
+    assert len(list(read_blf(tmp_path / "snapshot.blf"))) == 50
+    w.close()
+
+
+def test_capture_from_a_virtual_bus(tmp_path):
+    rx = open_bus("virtual:kerchief_test_capture")
+    tx = can.Bus(interface="virtual", channel="kerchief_test_capture")
+    cap = CanCapture(rx, CanLogWriter(tmp_path / "cap.blf")).start()
+    for i in range(20):
+        tx.send(can.Message(arbitration_id=0x100 + i, data=[i]))
+    deadline = time.monotonic() + 2.0
+    while cap.count < 20 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    cap.stop()
+    cap.writer.close()
+    tx.shutdown()
+    rx.shutdown()
+    assert [m.arbitration_id for m in read_blf(tmp_path / "cap.blf")] == [
+        0x100 + i for i in range(20)
+    ]
+
+
+def test_bad_interface_strings():
+    assert parse_interface("udp_multicast:ff15:7079::1") == ("udp_multicast", "ff15:7079::1")
+    with pytest.raises(ConfigError, match="INTERFACE:CHANNEL"):
+        parse_interface("can0")
+    with pytest.raises(ConfigError, match="unknown python-can interface"):
+        parse_interface("nosuchbus:0")
+
+
+def test_missing_and_unknown_logs(tmp_path):
+    with pytest.raises(DataError, match="not found"):
+        import_can_log(tmp_path / "nope.asc", tmp_path / "can.blf")
+    (tmp_path / "x.xyz").write_text("hello")
+    with pytest.raises(DataError, match="unsupported"):
+        import_can_log(tmp_path / "x.xyz", tmp_path / "can.blf")
