@@ -22,7 +22,7 @@ def _write(path, n=6, color_format="png"):
     m = SessionManifest(camera=default_camera(W, H, color_format=color_format))
     frames = list(_frames(n))
     with SessionWriter(path, m, with_can=False) as w:
-        for i, c, d, host, dev in frames:
+        for _i, c, d, host, dev in frames:
             w.write_frame(c, d, host, dev)
     return frames
 
