@@ -1,1 +1,29 @@
-"""kerchief.metrics"""
+"""kerchief.metrics: pure array functions (no I/O) for areas, unfolding and series measures."""
+
+from kerchief.metrics.area import (
+    AreaResult,
+    depth_to_m,
+    pinhole_area,
+    shoelace_area,
+    unfolding_ratio,
+)
+from kerchief.metrics.frame import measure_frame
+from kerchief.metrics.series import (
+    SteadyState,
+    detect_steady_state,
+    mean_and_cv,
+    time_to_stay_above,
+)
+
+__all__ = [
+    "AreaResult",
+    "SteadyState",
+    "depth_to_m",
+    "detect_steady_state",
+    "mean_and_cv",
+    "measure_frame",
+    "pinhole_area",
+    "shoelace_area",
+    "time_to_stay_above",
+    "unfolding_ratio",
+]
