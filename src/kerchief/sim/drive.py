@@ -1,0 +1,167 @@
+"""Drives: whatever moves the contact point, sampled into arrays before integration.
+
+A drive is duck-typed: either an object with ``radius_m(t)`` and ``phase_rad(t)`` (the
+strategies in :mod:`kerchief.control.strategies` qualify; the sim never imports them), or
+an object with ``contact_plane_m(t)`` returning rotation-plane coordinates (u, v, w) of the
+contact, such as :class:`SampledDrive` built from a recorded fingertip path. The fast
+kernels only ever see the arrays :func:`sample_drive` returns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from kerchief.errors import ConfigError, DataError
+from kerchief.sim.params import SimParams
+
+
+@dataclass(frozen=True)
+class SampledDrive:
+    """A contact trajectory given as samples, linearly interpolated (held beyond its ends).
+
+    ``plane_m`` are rotation-plane coordinates (u along plane x, v along plane y, w along the
+    spin axis). The rest-length radius e(t) is the radial distance sqrt(u^2 + v^2).
+    """
+
+    t_s: np.ndarray
+    plane_m: np.ndarray  # (n, 3)
+    period_s: float | None = None
+    settle_time_s: float = 0.0
+
+    @classmethod
+    def from_arrays(
+        cls,
+        t: np.ndarray,
+        xy_m: np.ndarray,
+        *,
+        time_unit: str = "s",
+        period_s: float | None = None,
+        settle_time_s: float = 0.0,
+    ) -> SampledDrive:
+        """Build from times (``time_unit`` "s" or "ns") and (n, 2) or (n, 3) positions in metres.
+
+        Times in ns are shifted so the first sample is t = 0 s.
+        """
+        if time_unit not in ("s", "ns"):
+            raise ConfigError(f"time_unit must be 's' or 'ns', got {time_unit!r}")
+        t_arr = np.asarray(t)
+        pos = np.asarray(xy_m, dtype=float)
+        if t_arr.ndim != 1 or t_arr.size < 2:
+            raise DataError("a sampled drive needs at least 2 time stamps in a 1-D array")
+        if pos.ndim != 2 or pos.shape[0] != t_arr.size or pos.shape[1] not in (2, 3):
+            raise DataError(f"drive positions must have shape ({t_arr.size}, 2|3), got {pos.shape}")
+        if time_unit == "ns":
+            t_s = (t_arr.astype(np.int64) - int(t_arr[0])).astype(float) * 1e-9
+        else:
+            t_s = t_arr.astype(float)
+        if not np.all(np.isfinite(t_s)) or not np.all(np.isfinite(pos)):
+            raise DataError("drive times and positions must be finite")
+        if np.any(np.diff(t_s) <= 0):
+            raise DataError("drive time stamps must be strictly increasing")
+        if pos.shape[1] == 2:
+            pos = np.concatenate([pos, np.zeros((pos.shape[0], 1))], axis=1)
+        return cls(t_s=t_s, plane_m=pos, period_s=period_s, settle_time_s=settle_time_s)
+
+    def contact_plane_m(self, t_s: np.ndarray) -> np.ndarray:
+        t = np.asarray(t_s, dtype=float)
+        return np.stack([np.interp(t, self.t_s, self.plane_m[:, k]) for k in range(3)], axis=-1)
+
+    def radius_m(self, t_s: np.ndarray) -> np.ndarray:
+        p = self.contact_plane_m(t_s)
+        return np.hypot(p[..., 0], p[..., 1])
+
+    def phase_rad(self, t_s: np.ndarray) -> np.ndarray:
+        p = self.contact_plane_m(np.atleast_1d(t_s))
+        return np.unwrap(np.arctan2(p[..., 1], p[..., 0]))
+
+
+@dataclass(frozen=True)
+class DriveArrays:
+    """The drive sampled at every sub-step time t_k = t0 + k h, k = 0..n (world frame)."""
+
+    t0_s: float
+    substep_s: float
+    contact_m: np.ndarray  # (n + 1, 3) world positions of the contact (jitter included)
+    rest_radius_m: np.ndarray  # (n + 1,) e(t) for the tether rest lengths
+    xi_rand: np.ndarray  # (n,) stochastic damping factor per sub-step (ones without noise)
+
+    @property
+    def n_substeps(self) -> int:
+        return self.xi_rand.shape[0]
+
+
+def plane_positions(drive: object, t_s: np.ndarray) -> np.ndarray:
+    """Rotation-plane coordinates (n, 3) of the contact for a duck-typed drive."""
+    if hasattr(drive, "contact_plane_m"):
+        return np.asarray(drive.contact_plane_m(t_s), dtype=float)
+    if hasattr(drive, "radius_m") and hasattr(drive, "phase_rad"):
+        r = np.asarray(drive.radius_m(t_s), dtype=float) * np.ones_like(t_s)
+        phi = np.asarray(drive.phase_rad(t_s), dtype=float) * np.ones_like(t_s)
+        return np.stack([r * np.cos(phi), r * np.sin(phi), np.zeros_like(r)], axis=-1)
+    raise ConfigError(
+        "a drive needs radius_m(t) and phase_rad(t), or contact_plane_m(t); "
+        f"got {type(drive).__name__}"
+    )
+
+
+def ou_jitter(n: int, substep_s: float, sigma_m: float, tau_s: float, seed: int) -> np.ndarray:
+    """Stationary Ornstein-Uhlenbeck jitter (n, 3) with std ``sigma_m`` and time scale ``tau_s``."""
+    rng = np.random.default_rng(seed)
+    a = math.exp(-substep_s / tau_s)
+    kick = sigma_m * math.sqrt(1.0 - a * a)
+    out = np.empty((n, 3))
+    state = sigma_m * rng.standard_normal(3)
+    noise = rng.standard_normal((n, 3))
+    for k in range(n):  # a linear recursion; n ~ 1e4 so a plain loop is fine
+        out[k] = state
+        state = a * state + kick * noise[k]
+    return out
+
+
+def sample_drive(
+    params: SimParams,
+    drive: object,
+    t0_s: float,
+    n_substeps: int,
+    *,
+    seed: int = 0,
+    noise: bool | None = None,
+    substep_s: float | None = None,
+) -> DriveArrays:
+    """Sample ``drive`` at t0 + k h (k = 0..n) into world-frame arrays for the kernels."""
+    if n_substeps < 1:
+        raise ConfigError(f"need at least one sub-step, got {n_substeps}")
+    h = params.substep_s if substep_s is None else substep_s
+    noisy = params.noise if noise is None else noise
+    t = t0_s + h * np.arange(n_substeps + 1)
+    plane = plane_positions(drive, t)
+    if plane.shape != (t.size, 3):
+        raise ConfigError(
+            f"drive returned positions of shape {plane.shape}, expected ({t.size}, 3)"
+        )
+    if params.rest_follow == "radius":
+        rest = np.hypot(plane[:, 0], plane[:, 1])
+    elif params.rest_follow == "initial":
+        p0 = plane_positions(drive, np.array([0.0]))
+        rest = np.full(t.size, float(np.hypot(p0[0, 0], p0[0, 1])))
+    else:  # "center": the contact is the fabric centre
+        rest = np.zeros(t.size)
+    xi_rand = np.ones(n_substeps)
+    if noisy:
+        rng = np.random.default_rng([seed, 1])
+        jit = ou_jitter(
+            t.size, h, params.contact_jitter_m, params.contact_jitter_tau_s, seed=seed + 7919
+        )
+        plane = plane + jit
+        sig = params.damping_noise_per_sqrt_s * math.sqrt(h)
+        xi_rand = np.exp(sig * rng.standard_normal(n_substeps))
+        xi_rand = np.minimum(xi_rand, 1.0 / params.velocity_factor(h))  # never amplify
+    world = plane @ params.basis  # rows e1, e2, n
+    if not np.all(np.isfinite(world)):
+        raise DataError("the drive produced non-finite contact positions")
+    return DriveArrays(
+        t0_s=float(t0_s), substep_s=h, contact_m=world, rest_radius_m=rest, xi_rand=xi_rand
+    )
