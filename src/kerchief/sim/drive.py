@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kerchief.errors import ConfigError, DataError
+from kerchief.sim.kernel_numba import ou_recursion
 from kerchief.sim.params import SimParams
 
 
@@ -112,13 +113,8 @@ def ou_jitter(n: int, substep_s: float, sigma_m: float, tau_s: float, seed: int)
     rng = np.random.default_rng(seed)
     a = math.exp(-substep_s / tau_s)
     kick = sigma_m * math.sqrt(1.0 - a * a)
-    out = np.empty((n, 3))
     state = sigma_m * rng.standard_normal(3)
-    noise = rng.standard_normal((n, 3))
-    for k in range(n):  # a linear recursion; n ~ 1e4 so a plain loop is fine
-        out[k] = state
-        state = a * state + kick * noise[k]
-    return out
+    return ou_recursion(state, rng.standard_normal((n, 3)), a, kick)
 
 
 def sample_drive(

@@ -213,3 +213,14 @@ def collision_pairs(params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                 pa.append(a)
                 pb.append(b)
     return (np.array(pp, np.int64), np.array(pa, np.int64), np.array(pb, np.int64))
+
+
+@nb.njit(cache=True)
+def ou_recursion(state0, noise, a, kick):
+    """out[k] = state_k with state_{k+1} = a state_k + kick noise[k] (an OU process sampled)."""
+    out = np.empty_like(noise)
+    s = state0.copy()
+    for k in range(noise.shape[0]):
+        out[k] = s
+        s = a * s + kick * noise[k]
+    return out

@@ -1,0 +1,158 @@
+"""``kerchief sim run|strategies|sweep|bench``: the particle-spring handkerchief simulator."""
+
+from __future__ import annotations
+
+import argparse
+
+from kerchief.commands import Result, add_json_flag
+from kerchief.control.strategies import STRATEGIES
+from kerchief.errors import ConfigError
+
+
+def _fmt(value: object) -> str:
+    if value is None:
+        return "not reached"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--param",
+        action="append",
+        metavar="NAME=VALUE",
+        help="override a sim parameter (repeatable), e.g. --param k_tension_n_m=2000",
+    )
+    add_json_flag(p)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    sim = sub.add_parser("sim", help="particle-spring handkerchief simulator", description=__doc__)
+    ssub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
+
+    p = ssub.add_parser("run", help="simulate one strategy", description="Simulate one strategy.")
+    p.add_argument("--strategy", choices=sorted(STRATEGIES), default="accel")
+    p.add_argument("--strategy-param", action="append", metavar="NAME=VALUE")
+    p.add_argument("--duration-s", type=float, default=10.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--record-hz", type=float, default=120.0)
+    p.add_argument("--out", help="write the trajectory table (.parquet or .csv)")
+    _add_common(p)
+    p.set_defaults(func=cmd_run)
+
+    p = ssub.add_parser(
+        "strategies",
+        help="compare the three initiation strategies",
+        description="Re-measure the paper's strategy comparison: unfolding, t90, steady time, "
+        "Floquet multipliers of the converged orbit and the finite-time Jacobian radius.",
+    )
+    p.add_argument("--seeds", type=int, default=0, help="noisy rollouts per strategy")
+    p.add_argument("--duration-s", type=float, default=20.0)
+    _add_common(p)
+    p.set_defaults(func=cmd_strategies)
+
+    p = ssub.add_parser(
+        "sweep",
+        help="sweep a grid of parameters",
+        description="Run every combination of --grid values (sim parameters, or strategy."
+        "<field> for the strategy) and write a table.",
+    )
+    p.add_argument("--strategy", choices=sorted(STRATEGIES), default="accel")
+    p.add_argument("--strategy-param", action="append", metavar="NAME=VALUE")
+    p.add_argument("--grid", action="append", metavar="NAME=V1,V2,...", required=True)
+    p.add_argument("--duration-s", type=float, default=20.0)
+    p.add_argument("--seeds", type=int, default=0, help="noisy rollouts per grid point")
+    p.add_argument("--no-floquet", action="store_true", help="skip the Newton/Floquet analysis")
+    p.add_argument("--out", help="table file (.csv or .parquet)")
+    p.add_argument("--no-progress", action="store_true")
+    _add_common(p)
+    p.set_defaults(func=cmd_sweep)
+
+    p = ssub.add_parser("bench", help="time the simulator paths side by side")
+    add_json_flag(p)
+    p.set_defaults(func=cmd_bench)
+
+
+def _check_duration(value: float) -> None:
+    if not value > 0:
+        raise ConfigError(f"--duration-s must be > 0, got {value}")
+
+
+def cmd_run(args: argparse.Namespace) -> Result:
+    from kerchief.pipelines.simulate import build_params, parse_assignments, run_strategy
+
+    _check_duration(args.duration_s)
+    params = build_params(parse_assignments(args.param))
+    out = run_strategy(
+        args.strategy,
+        strategy_params=parse_assignments(args.strategy_param, "--strategy-param"),
+        params=params,
+        duration_s=args.duration_s,
+        seed=args.seed,
+        record_hz=args.record_hz,
+        out=args.out,
+    )
+    text = (
+        f"{args.strategy}: final unfolding {_fmt(out['final_unfolding'])}, "
+        f"t90 {_fmt(out['t90_s'])} s, steady {_fmt(out['t_steady_s'])} s"
+    )
+    return Result(out, text)
+
+
+def cmd_strategies(args: argparse.Namespace) -> Result:
+    from kerchief.pipelines.simulate import build_params, compare_strategies, parse_assignments
+
+    _check_duration(args.duration_s)
+    if args.seeds < 0:
+        raise ConfigError(f"--seeds must be >= 0, got {args.seeds}")
+    out = compare_strategies(
+        build_params(parse_assignments(args.param)), seeds=args.seeds, duration_s=args.duration_s
+    )
+    lines = [
+        "strategy  unfolding  t90_s  steady_s  periodic  floquet_max|.|  residual  ftj_radius  noisy_ok"
+    ]
+    for r in out["strategies"]:
+        lines.append(
+            f"{r['name']:<9} {_fmt(r['final_unfolding']):>9}  {_fmt(r['t90_s']):>5}  "
+            f"{_fmt(r['t_steady_s']):>8}  {r['periodic']!s:>8}  {_fmt(r['floquet_max_abs']):>14}  "
+            f"{_fmt(r['newton_residual']):>8}  {_fmt(r['finite_time_jacobian_radius']):>10}  "
+            f"{_fmt(r['noisy_success_rate']):>8}"
+        )
+    return Result(out, "\n".join(lines))
+
+
+def cmd_sweep(args: argparse.Namespace) -> Result:
+    from kerchief.pipelines.simulate import build_params, parse_assignments, sweep
+
+    _check_duration(args.duration_s)
+    grid = {
+        k: [s for s in v.split(",") if s] for k, v in parse_assignments(args.grid, "--grid").items()
+    }
+    out = sweep(
+        grid,
+        strategy=args.strategy,
+        strategy_params=parse_assignments(args.strategy_param, "--strategy-param"),
+        params=build_params(parse_assignments(args.param)),
+        duration_s=args.duration_s,
+        seeds=args.seeds,
+        floquet=not args.no_floquet,
+        out=args.out,
+        progress=not args.no_progress and not args.json,
+    )
+    keys = list(grid)
+    lines = [
+        " ".join(f"{k}={r[k]}" for k in keys)
+        + f"  unfolding {_fmt(r['final_unfolding'])}  t90 {_fmt(r['t90_s'])}"
+        + (f"  floquet {_fmt(r.get('floquet_max_abs'))}" if "floquet_max_abs" in r else "")
+        for r in out["rows"]
+    ]
+    return Result(out, "\n".join(lines))
+
+
+def cmd_bench(args: argparse.Namespace) -> Result:
+    from kerchief.pipelines.simulate import bench
+
+    out = bench()
+    text = "\n".join(f"{k}: {_fmt(v)}" for k, v in out.items() if k != "notes")
+    return Result(out, text)
