@@ -116,9 +116,18 @@ class RealSenseSource(FrameSource):
         return self._camera
 
     def _wait(self, timeout_s: float | None):
-        ms = 5000 if timeout_s is None else max(1, int(timeout_s * 1000))
-        ok, frames = self._pipe.try_wait_for_frames(ms)
-        return frames if ok else None
+        if self.file is None:
+            ms = 5000 if timeout_s is None else max(1, int(timeout_s * 1000))
+            ok, frames = self._pipe.try_wait_for_frames(ms)
+            return frames if ok else None
+        # playback: poll in short steps and stop as soon as the file has been played out
+        playback = self._device.as_playback()
+        while True:
+            ok, frames = self._pipe.try_wait_for_frames(100)
+            if ok:
+                return frames
+            if playback.current_status() == self.rs.playback_status.stopped:
+                return None
 
     def _pair(self, frames) -> Frame | None:
         d, c = frames.get_depth_frame(), frames.get_color_frame()
