@@ -1,1 +1,17 @@
-"""kerchief.segmentation"""
+"""kerchief.segmentation: frame stream -> mask stream (classical default, SAM-2 optional).
+
+SAM-2 lives in :mod:`kerchief.segmentation.sam2_segmenter` and is imported only when asked
+for, so ``import kerchief.segmentation`` never needs torch.
+"""
+
+from kerchief.segmentation.base import Prompt, Segmenter, parse_box
+from kerchief.segmentation.classical import ClassicalConfig, ClassicalSegmenter, ClassicalTracker
+
+__all__ = [
+    "ClassicalConfig",
+    "ClassicalSegmenter",
+    "ClassicalTracker",
+    "Prompt",
+    "Segmenter",
+    "parse_box",
+]

@@ -1,0 +1,109 @@
+"""The segmenter interface: a frame stream in, one boolean mask per frame out, lazily.
+
+A segmenter never holds more than a few frames: it consumes an iterator of
+:class:`kerchief.types.Frame` and yields masks as it goes, so a session of any length
+streams through in bounded memory. An optional :class:`Prompt` (points and/or a box in
+the first frame's pixel coordinates) says which object is the cloth; without one the
+segmenter finds it by itself.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from kerchief.errors import ConfigError
+from kerchief.types import Frame
+
+
+@dataclass(frozen=True)
+class Prompt:
+    """First-frame prompt in pixels: ``points_xy`` (N, 2) with ``point_labels`` (1 = cloth,
+    0 = not cloth) and/or ``box_xyxy`` (x0, y0, x1, y1), x to the right, y down."""
+
+    points_xy: tuple[tuple[float, float], ...] = ()
+    point_labels: tuple[int, ...] = ()
+    box_xyxy: tuple[float, float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.points_xy) != len(self.point_labels):
+            raise ConfigError(
+                f"prompt has {len(self.points_xy)} points but {len(self.point_labels)} labels"
+            )
+        if any(label not in (0, 1) for label in self.point_labels):
+            raise ConfigError(f"prompt point labels must be 0 or 1, got {self.point_labels}")
+        if self.box_xyxy is not None:
+            x0, y0, x1, y1 = self.box_xyxy
+            if not all(math.isfinite(v) for v in self.box_xyxy) or x1 <= x0 or y1 <= y0:
+                raise ConfigError(
+                    f"prompt box must satisfy x0 < x1 and y0 < y1, got {self.box_xyxy}"
+                )
+        if not self.points_xy and self.box_xyxy is None:
+            raise ConfigError("a prompt needs at least one point or a box")
+
+    def check_inside(self, width: int, height: int) -> None:
+        """Raise if the prompt lies outside a ``width`` x ``height`` frame."""
+        for x, y in self.points_xy:
+            if not (0 <= x < width and 0 <= y < height):
+                raise ConfigError(f"prompt point ({x}, {y}) is outside the {width}x{height} frame")
+        if self.box_xyxy is not None:
+            x0, y0, x1, y1 = self.box_xyxy
+            if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height:
+                raise ConfigError(
+                    f"prompt box {self.box_xyxy} is outside the {width}x{height} frame"
+                )
+
+    @property
+    def positive_points(self) -> list[tuple[int, int]]:
+        return [
+            (int(x), int(y))
+            for (x, y), label in zip(self.points_xy, self.point_labels, strict=True)
+            if label
+        ]
+
+
+def parse_box(text: str) -> Prompt:
+    """``"x0,y0,x1,y1"`` (pixels) -> a box prompt; a clear error for anything else."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise ConfigError(f"--prompt-box must be four numbers x0,y0,x1,y1 in pixels, got {text!r}")
+    return Prompt(box_xyxy=values)  # type: ignore[arg-type]
+
+
+def check_frame(frame: Frame) -> tuple[int, int]:
+    """Validate a frame's arrays; returns (height, width)."""
+    color = frame.color
+    if not isinstance(color, np.ndarray) or color.ndim != 3 or color.shape[2] != 3:
+        shape = getattr(color, "shape", None)
+        raise ConfigError(f"frame {frame.index}: color must be (H, W, 3), got {shape}")
+    if color.dtype != np.uint8:
+        raise ConfigError(f"frame {frame.index}: color must be uint8, got {color.dtype}")
+    if frame.depth is not None and frame.depth.shape != color.shape[:2]:
+        raise ConfigError(
+            f"frame {frame.index}: depth {frame.depth.shape} and color {color.shape[:2]} differ"
+        )
+    return color.shape[0], color.shape[1]
+
+
+class Segmenter(abc.ABC):
+    """Turns a frame stream into a mask stream (bool (H, W), one per frame, same order)."""
+
+    name: str = "segmenter"
+
+    @abc.abstractmethod
+    def segment(
+        self, frames: Iterable[Frame], prompt: Prompt | None = None
+    ) -> Iterator[np.ndarray]:
+        """Yield one mask per frame as frames arrive; ``prompt`` applies to the first frame."""
+
+    def describe(self) -> dict[str, object]:
+        """Parameters worth recording beside the masks (JSON-able)."""
+        return {"segmenter": self.name}

@@ -1,0 +1,301 @@
+"""Classical cloth segmenter (default, no weights): colour model + depth band + morphology.
+
+Per frame: a colour look-up table (a quadratic discriminant between a Gaussian model of
+the cloth's colour and one of the background, learnt from the prompt or from the first
+frames) marks cloth-coloured pixels; a depth band around the cloth's last median depth
+removes things in front of or behind it (pixels without depth are kept, so holes in the
+depth never cut the mask); an opening and a closing clean speckle; and the connected
+region that continues the previous frame's mask (or holds the prompt) is kept.
+
+Without a prompt the first frame is bootstrapped from its border: the border is taken as
+background, and the largest region whose colour the border model does not explain is
+the cloth (the camera looks at the cloth, which fills the middle of the picture).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from kerchief.errors import ConfigError
+from kerchief.segmentation.base import Prompt, Segmenter, check_frame
+from kerchief.types import Frame
+
+_BINS = 32  # per channel: 32^3 colour cells, each 8 levels wide
+_MAX_SAMPLES = 20_000  # pixels per class and frame used to fit a colour model
+
+
+@dataclass(frozen=True)
+class ClassicalConfig:
+    """Tuning of :class:`ClassicalSegmenter` (defaults suit a coloured cloth on a plain
+    background seen from 0.3-3 m)."""
+
+    learn_frames: int = 5  # colour statistics accumulate over this many first frames
+    depth_band_m: float = 0.3  # half width of the depth band around the cloth's median depth
+    depth_scale: float = 0.001  # metres per unit of integer depth
+    morph_px: int = 5  # opening/closing kernel diameter
+    border_frac: float = 0.06  # auto prompt: border width as a fraction of the frame size
+    bootstrap_chi2: float = 30.0  # auto prompt: Mahalanobis^2 beyond which a pixel is "not border"
+    min_region_px: int = 64  # smaller regions are never the cloth
+
+    def __post_init__(self) -> None:
+        if self.learn_frames < 1:
+            raise ConfigError(f"learn_frames must be >= 1, got {self.learn_frames}")
+        if not self.depth_band_m > 0 or not self.depth_scale > 0:
+            raise ConfigError("depth_band_m and depth_scale must be positive")
+        if self.morph_px < 1:
+            raise ConfigError(f"morph_px must be >= 1, got {self.morph_px}")
+
+
+def colour_features(rgb: np.ndarray) -> np.ndarray:
+    """(N, 3) RGB -> chromaticity r, g and log brightness: shading and folds change the
+    brightness of a cloth far more than its chromaticity."""
+    x = rgb.reshape(-1, 3).astype(np.float64)
+    total = x.sum(axis=1) + 3.0
+    return np.stack([x[:, 0] / total, x[:, 1] / total, np.log(total / 3.0)], axis=1)
+
+
+# Variance floors per feature (chromaticity r, g; log brightness). The cloth's brightness
+# floor is wide so that shades darker or brighter than the frames it was learnt on
+# (folds, lighting) still count as cloth; its chromaticity floor absorbs colour noise.
+_CLOTH_FLOOR = np.diag([0.03**2, 0.03**2, 0.45**2])
+_BACKGROUND_FLOOR = np.diag([0.02**2, 0.02**2, 0.15**2])
+
+
+class _Gaussian:
+    """Running mean/covariance of colour features (sufficient statistics)."""
+
+    def __init__(self, floor: np.ndarray) -> None:
+        self.n = 0
+        self.s = np.zeros(3)
+        self.ss = np.zeros((3, 3))
+        self.floor = floor
+
+    def add(self, rgb: np.ndarray) -> None:
+        x = colour_features(rgb)
+        self.n += x.shape[0]
+        self.s += x.sum(axis=0)
+        self.ss += x.T @ x
+
+    def mean_cov(self) -> tuple[np.ndarray, np.ndarray]:
+        mean = self.s / self.n
+        cov = self.ss / self.n - np.outer(mean, mean)
+        return mean, cov + self.floor
+
+
+def _log_density(features: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    inv = np.linalg.inv(cov)
+    d = features - mean
+    maha = np.einsum("ij,jk,ik->i", d, inv, d)
+    return -0.5 * (maha + np.log(np.linalg.det(cov)))
+
+
+_GRID_RGB = (
+    np.stack(np.meshgrid(*[np.arange(_BINS)] * 3, indexing="ij"), axis=-1).reshape(-1, 3) + 0.5
+) * (256 / _BINS)
+_GRID = colour_features(_GRID_RGB)
+
+
+def _subsample(pixels: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    if pixels.shape[0] > _MAX_SAMPLES:
+        pixels = pixels[rng.choice(pixels.shape[0], _MAX_SAMPLES, replace=False)]
+    return pixels
+
+
+class ColourModel:
+    """Cloth-vs-background colour classifier as a 32^3 LUT applied with calcBackProject."""
+
+    def __init__(self) -> None:
+        self.cloth = _Gaussian(_CLOTH_FLOOR)
+        self.background = _Gaussian(_BACKGROUND_FLOOR)
+        self.lut: np.ndarray | None = None
+
+    def learn(
+        self, color: np.ndarray, cloth: np.ndarray, background: np.ndarray, seed: int
+    ) -> None:
+        rng = np.random.default_rng(seed)
+        fg, bg = color[cloth], color[background]
+        if fg.shape[0] < 16 or bg.shape[0] < 16:
+            return
+        self.cloth.add(_subsample(fg, rng))
+        self.background.add(_subsample(bg, rng))
+        llr = _log_density(_GRID, *self.cloth.mean_cov()) - _log_density(
+            _GRID, *self.background.mean_cov()
+        )
+        self.lut = np.where(llr > 0, 255.0, 0.0).astype(np.float32).reshape(_BINS, _BINS, _BINS)
+
+    def classify(self, color: np.ndarray) -> np.ndarray:
+        assert self.lut is not None
+        scores = cv2.calcBackProject([color], [0, 1, 2], self.lut, [0, 256, 0, 256, 0, 256], 1)
+        return scores > 0
+
+
+def _border_mask(h: int, w: int, frac: float) -> np.ndarray:
+    b = max(1, int(round(min(h, w) * frac)))
+    m = np.zeros((h, w), bool)
+    m[:b], m[-b:], m[:, :b], m[:, -b:] = True, True, True, True
+    return m
+
+
+def _outliers_of(color: np.ndarray, sample: np.ndarray, chi2: float) -> np.ndarray:
+    """Pixels whose RGB is far (Mahalanobis) from the Gaussian of ``sample`` pixels.
+
+    Plain RGB here, not chromaticity: on a dark background chromaticity is mostly noise,
+    while the cloth stands out in every channel."""
+    x = sample.reshape(-1, 3).astype(np.float64)
+    mean = x.mean(axis=0)
+    cov = np.cov(x, rowvar=False) + np.eye(3) * 16.0
+    d = color.reshape(-1, 3).astype(np.float32) - mean.astype(np.float32)
+    maha = np.einsum("ij,jk,ik->i", d, np.linalg.inv(cov).astype(np.float32), d)
+    return (maha > chi2).reshape(color.shape[:2])
+
+
+class ClassicalTracker:
+    """Frame-by-frame state of the classical segmenter (also used by SAM-2 for prompts)."""
+
+    def __init__(self, config: ClassicalConfig | None = None, seed: int = 0) -> None:
+        self.config = config or ClassicalConfig()
+        self.seed = seed
+        self.colour = ColourModel()
+        self.prev: np.ndarray | None = None
+        self.depth_ref: float | None = None  # in the frame's depth units
+        self.frames_learnt = 0
+        k = self.config.morph_px
+        self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        self._seed_points: list[tuple[int, int]] = []
+
+    # -- bootstrap ----------------------------------------------------------------------
+    def _initial_mask(self, frame: Frame, prompt: Prompt | None) -> np.ndarray:
+        color = frame.color
+        h, w = color.shape[:2]
+        cfg = self.config
+        if prompt is not None and prompt.box_xyxy is not None:
+            x0, y0, x1, y1 = (int(round(v)) for v in prompt.box_xyxy)
+            inside = np.zeros((h, w), bool)
+            inside[max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)] = True
+            candidates = inside & _outliers_of(color, color[~inside], cfg.bootstrap_chi2)
+        elif prompt is not None and prompt.positive_points:
+            # colour of small patches around the cloth points versus the frame border
+            cloth = np.zeros((h, w), bool)
+            for x, y in prompt.positive_points:
+                cloth[max(0, y - 3) : y + 4, max(0, x - 3) : x + 4] = True
+            border = _border_mask(h, w, cfg.border_frac) & ~cloth
+            for (x, y), label in zip(prompt.points_xy, prompt.point_labels, strict=True):
+                if not label:
+                    border[max(0, int(y) - 3) : int(y) + 4, max(0, int(x) - 3) : int(x) + 4] = True
+            model = ColourModel()
+            model.learn(color, cloth, border, self.seed)
+            candidates = model.classify(color) if model.lut is not None else cloth
+        else:
+            border = _border_mask(h, w, cfg.border_frac)
+            candidates = _outliers_of(color, color[border], cfg.bootstrap_chi2) & ~border
+        candidates = self._clean(candidates)
+        self._seed_points = prompt.positive_points if prompt is not None else []
+        return self._pick_region(candidates, None)
+
+    # -- per frame ----------------------------------------------------------------------
+    def _clean(self, mask: np.ndarray) -> np.ndarray:
+        m = mask.astype(np.uint8)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, self._kernel)
+        return m
+
+    def _pick_region(self, mask_u8: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
+        """Keep the region that continues ``prev`` (or holds a seed point, or is largest),
+        plus any other region lying mostly inside ``prev`` (a cloth split by an occluder)."""
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask_u8, connectivity=8)
+        if n <= 1:
+            return np.zeros(mask_u8.shape, bool)
+        areas = stats[1:, cv2.CC_STAT_AREA].astype(np.int64)
+        keep = np.zeros(n, bool)
+        if prev is not None and prev.any():
+            overlap = np.bincount(labels[prev], minlength=n)[1:]
+            if overlap.max() > 0:
+                keep[1 + int(np.argmax(overlap))] = True
+                keep[1:] |= (overlap > 0.5 * areas) & (areas >= self.config.min_region_px)
+        if not keep.any() and self._seed_points:
+            for x, y in self._seed_points:
+                if 0 <= y < labels.shape[0] and 0 <= x < labels.shape[1] and labels[y, x] > 0:
+                    keep[labels[y, x]] = True
+        if not keep.any():
+            best = int(np.argmax(areas))
+            if areas[best] >= self.config.min_region_px:
+                keep[1 + best] = True
+        return keep[labels]
+
+    def _depth_ok(self, depth: np.ndarray | None) -> np.ndarray | None:
+        """Pixels inside the depth band or without depth; None when there is no reference."""
+        if depth is None or self.depth_ref is None:
+            return None
+        if np.issubdtype(depth.dtype, np.integer):
+            band = self.config.depth_band_m / self.config.depth_scale
+            lo, hi = self.depth_ref - band, self.depth_ref + band
+            inside = cv2.inRange(depth, max(1.0, lo), hi) > 0
+            return inside | (depth == 0)
+        d = depth.astype(np.float32, copy=False)
+        band = self.config.depth_band_m
+        inside = cv2.inRange(d, self.depth_ref - band, self.depth_ref + band) > 0
+        return inside | ~(d > 0)  # NaN and non-positive depth mean "no depth"
+
+    def _update_depth_ref(self, mask: np.ndarray, depth: np.ndarray | None) -> None:
+        if depth is None or not mask.any():
+            return
+        z = depth[mask]
+        z = z[z > 0] if np.issubdtype(z.dtype, np.integer) else z[np.isfinite(z) & (z > 0)]
+        if z.size:
+            self.depth_ref = float(np.median(z))
+
+    def _learn(self, frame: Frame, mask: np.ndarray) -> None:
+        if self.frames_learnt >= self.config.learn_frames or not mask.any():
+            return
+        m8 = mask.astype(np.uint8)
+        wide = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))
+        cloth = cv2.erode(m8, wide).astype(bool)  # boundary pixels mix both colours
+        background = ~cv2.dilate(m8, wide).astype(bool)
+        self.colour.learn(frame.color, cloth, background, self.seed + self.frames_learnt)
+        self.frames_learnt += 1
+
+    def step(self, frame: Frame, prompt: Prompt | None = None) -> np.ndarray:
+        """Mask of one frame; the first call (or any call before a model exists) bootstraps."""
+        check_frame(frame)
+        if self.colour.lut is None:
+            mask = self._initial_mask(frame, prompt)
+        else:
+            candidates = self.colour.classify(frame.color)
+            ok = self._depth_ok(frame.depth)
+            if ok is not None:
+                candidates &= ok
+            mask = self._pick_region(self._clean(candidates), self.prev)
+        self._learn(frame, mask)
+        self._update_depth_ref(mask, frame.depth)
+        if mask.any():
+            self.prev = mask
+        return mask
+
+
+class ClassicalSegmenter(Segmenter):
+    """The embedded default segmenter: no weights, ~ms per frame (see module docstring)."""
+
+    name = "classical"
+
+    def __init__(self, config: ClassicalConfig | None = None, seed: int = 0) -> None:
+        self.config = config or ClassicalConfig()
+        self.seed = seed
+
+    def segment(
+        self, frames: Iterable[Frame], prompt: Prompt | None = None
+    ) -> Iterator[np.ndarray]:
+        tracker = ClassicalTracker(self.config, self.seed)
+        for i, frame in enumerate(frames):
+            if i == 0 and prompt is not None:
+                h, w = check_frame(frame)
+                prompt.check_inside(w, h)
+            yield tracker.step(frame, prompt if i == 0 else None)
+
+    def describe(self) -> dict[str, object]:
+        from dataclasses import asdict
+
+        return {"segmenter": self.name, "seed": self.seed, **asdict(self.config)}
