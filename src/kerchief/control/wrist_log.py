@@ -1,0 +1,141 @@
+"""Decode CAN traffic (python-can Messages or any python-can log file) into the wrist log.
+
+The log is columnar (DESIGN.md, core types): :data:`kerchief.types.WRIST_LOG_COLUMNS`
+plus :data:`EXTRA_COLUMNS`. By default there is one row per joint-encoder frame (the
+measurement clock); every other column holds the latest value seen on the bus before that
+frame (NaN until the first one). ``rows="all"`` gives one row per decoded frame instead.
+
+cmd_alpha / cmd_beta are the high level's joint-space reference, from the controller's
+``Wrist_Reference`` frame. A bus without that frame (another controller) gets them from
+the motor commands instead: motor_cmd_alpha / motor_cmd_beta, the joint angles the two
+motor position commands imply through the tendon kinematics (clipping and feedback
+corrections included), are always there. meas_alpha / meas_beta come from the encoders.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import numpy as np
+
+from kerchief.control.kinematics import (
+    fingertip_position_m,
+    joint_angles_from_tendons,
+    joints_from_encoder_angles,
+    tendon_from_motor_revolutions,
+)
+from kerchief.control.protocol import DecodeStats, WristProtocol
+from kerchief.errors import DataError
+from kerchief.metrics.tracking import r2, rmse_euclidean
+from kerchief.types import WRIST_LOG_COLUMNS, WristGeometry
+
+EXTRA_COLUMNS: tuple[str, ...] = (
+    "motor_pos_1",
+    "motor_pos_2",
+    "motor_vel_1",
+    "motor_vel_2",
+    "meas_alpha",
+    "meas_beta",
+    "motor_cmd_alpha",
+    "motor_cmd_beta",
+)
+LOG_COLUMNS = WRIST_LOG_COLUMNS + EXTRA_COLUMNS
+# Columns read straight off the bus (the rest are derived after decoding).
+_BUS_COLUMNS = (
+    "cmd_alpha",
+    "cmd_beta",
+    "motor_cmd_1",
+    "motor_cmd_2",
+    "joint_1",
+    "joint_2",
+) + EXTRA_COLUMNS[:4]
+
+
+@dataclass
+class WristLog:
+    columns: dict[str, np.ndarray]
+    stats: DecodeStats
+
+    def __len__(self) -> int:
+        return len(self.columns["t_ns"])
+
+    def to_pandas(self):
+        import pandas as pd
+
+        return pd.DataFrame(self.columns)
+
+
+def decode_wrist_log(
+    messages: Iterable[can.Message],
+    protocol: WristProtocol | None = None,
+    geometry: WristGeometry | None = None,
+    motor_zero_rev: tuple[float, float] = (0.0, 0.0),
+    rows: str = "encoder",
+) -> WristLog:
+    """Columns of the wrist log from a message sequence; unknown ids and bad lengths counted."""
+    if rows not in ("encoder", "all"):
+        raise DataError(f"rows must be 'encoder' or 'all', got {rows!r}")
+    proto = protocol or WristProtocol()
+    g = geometry or WristGeometry()
+    stats = DecodeStats()
+    current = dict.fromkeys(_BUS_COLUMNS, np.nan)
+    t_rows: list[int] = []
+    value_rows: list[tuple[float, ...]] = []
+    for msg in messages:
+        values = proto.decode(msg, stats)
+        if values is None:
+            continue
+        for role, value in values.items():
+            if role in current:
+                current[role] = value
+        if rows == "all" or "joint_1" in values:
+            t_rows.append(round(msg.timestamp * 1e9))
+            value_rows.append(tuple(current[c] for c in _BUS_COLUMNS))
+    table = np.array(value_rows, dtype=float).reshape(len(value_rows), len(_BUS_COLUMNS))
+    cols: dict[str, np.ndarray] = {"t_ns": np.array(t_rows, dtype=np.int64)}
+    for i, name in enumerate(_BUS_COLUMNS):
+        cols[name] = table[:, i]
+    l_r = tendon_from_motor_revolutions(cols["motor_cmd_1"] - motor_zero_rev[0], g)
+    l_p = tendon_from_motor_revolutions(cols["motor_cmd_2"] - motor_zero_rev[1], g)
+    cols["motor_cmd_alpha"], cols["motor_cmd_beta"] = joint_angles_from_tendons(
+        l_r, l_p, g, strict=False
+    )
+    if not np.any(np.isfinite(cols["cmd_alpha"])):  # no reference frames on this bus
+        cols["cmd_alpha"] = cols["motor_cmd_alpha"]
+        cols["cmd_beta"] = cols["motor_cmd_beta"]
+    cols["meas_alpha"], cols["meas_beta"] = joints_from_encoder_angles(
+        cols["joint_1"], cols["joint_2"]
+    )
+    return WristLog({name: cols[name] for name in LOG_COLUMNS}, stats)
+
+
+def decode_wrist_log_file(path: str | Path, **kwargs) -> WristLog:
+    """Any python-can log format (.blf, .asc, .csv, .log, .trc, ...) read by ``can.LogReader``."""
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"CAN log {p} does not exist")
+    with can.LogReader(str(p)) as reader:
+        return decode_wrist_log(reader, **kwargs)
+
+
+def fingertip_tracking(log: WristLog, geometry: WristGeometry | None = None) -> dict[str, float]:
+    """RMSE [mm] and R^2 of the measured fingertip (encoders) against the commanded one.
+
+    Rows before the first command or with a missing value are left out; positions are in
+    the base frame (x, y, z), RMSE is of the Euclidean error, R^2 pooled over the axes.
+    """
+    c = log.columns
+    ok = np.isfinite(c["cmd_alpha"]) & np.isfinite(c["cmd_beta"])
+    ok &= np.isfinite(c["meas_alpha"]) & np.isfinite(c["meas_beta"])
+    if not np.any(ok):
+        return {"samples": 0, "tracking_rmse_mm": float("nan"), "tracking_r2": float("nan")}
+    ref = fingertip_position_m(c["cmd_alpha"][ok], c["cmd_beta"][ok], geometry)
+    meas = fingertip_position_m(c["meas_alpha"][ok], c["meas_beta"][ok], geometry)
+    return {
+        "samples": int(ok.sum()),
+        "tracking_rmse_mm": 1e3 * rmse_euclidean(ref, meas),
+        "tracking_r2": r2(ref, meas),
+    }
