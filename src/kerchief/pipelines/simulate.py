@@ -272,9 +272,12 @@ def bench(repeats: int = 5) -> dict:
     integrate("numba")  # compile / load the cache outside the timing
     numba_ms = _best_ms(lambda: integrate("numba"), repeats)
     numpy_ms = _best_ms(lambda: integrate("numpy"), 1)
+    noisy = params.with_(noise=True)
+    # The same work per rollout as one batch member: noisy drive sampling, settling, recording.
+    full_ms = _best_ms(lambda: rollout(noisy, drive, 10.0, seed=10**6, record_hz=30.0), 1)
     rollout_batch(params, drive, 1.0, range(2))  # compile the batched kernel
     t0 = time.perf_counter()
-    rollout_batch(params.with_(noise=True), drive, 10.0, range(256))
+    rollout_batch(noisy, drive, 10.0, range(256))
     batch_s = time.perf_counter() - t0
     res = rollout(params, drive, 20.0, record_hz=10.0)
     t_p, x_p = float(res.poincare_t_s[-1]), res.poincare_states[-1]
@@ -284,12 +287,14 @@ def bench(repeats: int = 5) -> dict:
         "rollout_10s_ms": numba_ms,
         "numpy_reference_10s_ms": numpy_ms,
         "speedup": numpy_ms / numba_ms,
+        "rollout_10s_full_ms": full_ms,
         "batch256_s": batch_s,
         "batch256_per_rollout_ms": batch_s / 256 * 1e3,
         "floquet_ms": floquet_ms,
         "notes": (
-            "rollout: 12000 sub-steps from the settled drape (settling excluded); batch256: 256 "
-            "noisy 10 s rollouts including drive sampling and settling; floquet: Newton on "
+            "rollout: 12000 sub-steps from the settled drape (settling excluded); "
+            "rollout_10s_full: one noisy 10 s rollout with drive sampling and settling, the "
+            "per-rollout work of batch256 (256 noisy 10 s rollouts); floquet: Newton on "
             "P(X)=X from the state at the last Poincare sample of a 20 s ramp."
         ),
     }
