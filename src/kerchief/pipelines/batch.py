@@ -1,0 +1,184 @@
+"""Process many sessions: parallel, resumable, one broken session never stops the rest.
+
+Resumability: each processed session's ``derived/summary.json`` records the hash of its
+inputs (manifest, frame index, CAN log, the frame files' names and sizes) and of the
+processing options. A session whose stored hash matches is skipped. Every output is
+written atomically, and temp files a killed run left behind are removed before a session
+is processed again, so a batch killed with SIGKILL and resumed leaves nothing partial.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from kerchief import __version__
+from kerchief.capture.atomic import atomic_path
+from kerchief.errors import ConfigError, KerchiefError
+
+HASHED_FILES = ("session.json", "frames.csv", "can.blf")
+SUMMARY_NAME = "summary.json"
+TABLE_COLUMNS = (
+    "frames",
+    "frames_used",
+    "unfolding_steady_mean",
+    "unfolding_cv",
+    "t90_s",
+    "tracking_rmse_mm",
+    "tracking_r2",
+)
+
+
+def inputs_hash(session_dir: Path, options: dict[str, Any]) -> str:
+    """Hash of what a session's outputs depend on: its input files and the options."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"kerchief": __version__, **options}, sort_keys=True).encode())
+    session_dir = Path(session_dir)
+    for name in HASHED_FILES:
+        path = session_dir / name
+        h.update(name.encode())
+        if path.exists():
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+    frames = session_dir / "frames"
+    if frames.is_dir():
+        for path in sorted(frames.rglob("*")):
+            if path.is_file():
+                h.update(f"{path.relative_to(session_dir)}:{path.stat().st_size}".encode())
+    return h.hexdigest()
+
+
+def remove_stale_temp_files(session_dir: Path) -> int:
+    """Delete temp files (``.name.*.tmp*``) a killed run left in ``derived/``; returns the count."""
+    derived = Path(session_dir) / "derived"
+    if not derived.is_dir():
+        return 0
+    removed = 0
+    for path in derived.rglob(".*.tmp*"):
+        if path.is_file():
+            path.unlink()
+            removed += 1
+    return removed
+
+
+def is_up_to_date(session_dir: Path, digest: str) -> bool:
+    summary = Path(session_dir) / "derived" / SUMMARY_NAME
+    try:
+        return json.loads(summary.read_text()).get("inputs_hash") == digest
+    except (OSError, ValueError):
+        return False
+
+
+@dataclass
+class SessionOutcome:
+    session: str
+    status: str  # "done", "skipped" or "failed"
+    summary: dict[str, Any] = field(default_factory=dict)
+    error: str | None = None
+
+
+@dataclass
+class BatchResult:
+    outcomes: list[SessionOutcome]
+
+    @property
+    def failed(self) -> list[SessionOutcome]:
+        return [o for o in self.outcomes if o.status == "failed"]
+
+    def table(self) -> pd.DataFrame:
+        rows = []
+        for o in self.outcomes:
+            row: dict[str, Any] = {"session": o.session, "status": o.status}
+            for key in TABLE_COLUMNS:
+                row[key] = o.summary.get(key)
+            sim = o.summary.get("sim") or {}
+            comparison = o.summary.get("comparison") or {}
+            row["sim_unfolding_steady_mean"] = sim.get("unfolding_steady_mean")
+            row["sim_unfolding_rmse"] = comparison.get("unfolding_rmse")
+            row["error"] = o.error
+            rows.append(row)
+        return pd.DataFrame(rows)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "sessions": len(self.outcomes),
+            "done": sum(o.status == "done" for o in self.outcomes),
+            "skipped": sum(o.status == "skipped" for o in self.outcomes),
+            "failed": [{"session": o.session, "error": o.error} for o in self.failed],
+            "results": [
+                {"session": o.session, "status": o.status, "summary": o.summary}
+                for o in self.outcomes
+            ],
+        }
+
+
+def _run_one(
+    process: Callable[..., dict[str, Any]], session_dir: str, options: dict[str, Any], resume: bool
+) -> SessionOutcome:
+    """Worker body: never raises, so one broken session cannot take the pool down."""
+    path = Path(session_dir)
+    try:
+        digest = inputs_hash(path, options)
+        if resume and is_up_to_date(path, digest):
+            summary = json.loads((path / "derived" / SUMMARY_NAME).read_text())
+            return SessionOutcome(str(path), "skipped", summary)
+        remove_stale_temp_files(path)
+        summary = process(path, inputs_hash=digest, **options)
+        return SessionOutcome(str(path), "done", summary)
+    except KerchiefError as exc:
+        return SessionOutcome(str(path), "failed", error=str(exc))
+    except Exception as exc:  # noqa: BLE001 - reported per session, the batch goes on
+        last = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        return SessionOutcome(str(path), "failed", error=last)
+
+
+def run_batch(
+    session_dirs: Sequence[str | os.PathLike],
+    process: Callable[..., dict[str, Any]],
+    options: dict[str, Any],
+    jobs: int = 1,
+    resume: bool = False,
+    progress: Callable[[Iterable], Iterable] | None = None,
+) -> BatchResult:
+    """Run ``process(session_dir, inputs_hash=..., **options)`` over sessions.
+
+    ``jobs > 1`` uses a process pool. ``progress`` wraps the stream of finished sessions
+    (a tqdm factory, say). Outcomes come back in the order of ``session_dirs``.
+    """
+    if jobs < 1:
+        raise ConfigError(f"--jobs must be at least 1, got {jobs}")
+    dirs = [str(Path(d)) for d in session_dirs]
+    if len(set(dirs)) != len(dirs):
+        raise ConfigError("the same session folder is listed twice")
+    outcomes: dict[str, SessionOutcome] = {}
+    wrap = progress or (lambda it: it)
+    if jobs == 1 or len(dirs) == 1:
+        for d in wrap(dirs):
+            outcomes[d] = _run_one(process, d, options, resume)
+    else:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(dirs))) as pool:
+            futures = {pool.submit(_run_one, process, d, options, resume): d for d in dirs}
+            for future in wrap(as_completed(futures)):
+                outcomes[futures[future]] = future.result()
+    return BatchResult([outcomes[d] for d in dirs])
+
+
+def write_batch_table(result: BatchResult, out_stem: Path) -> tuple[Path, Path]:
+    """Write the cross-session table as ``<stem>.parquet`` and ``<stem>.csv`` atomically."""
+    table = result.table()
+    parquet, csv = out_stem.with_suffix(".parquet"), out_stem.with_suffix(".csv")
+    with atomic_path(parquet) as tmp:
+        table.to_parquet(tmp, index=False)
+    with atomic_path(csv) as tmp:
+        table.to_csv(tmp, index=False)
+    return parquet, csv
