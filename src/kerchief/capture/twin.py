@@ -1,0 +1,378 @@
+"""The synthetic twin: controller + simulated wrist + cloth simulator + camera, in lockstep.
+
+Every control cycle (500 Hz) the simulated wrist integrates and answers on a python-can
+virtual bus and the controller (issue 2's :mod:`kerchief.control`) sends its commands; a
+tap on the bus records the traffic, with capture latency, jitter and drops. Every camera
+frame the cloth (:mod:`kerchief.sim`) is advanced over the frame interval, driven by the
+fingertip path the wrist actually followed, then rendered by a pinhole camera on the spin
+axis (:mod:`kerchief.capture.render`). The result is an ordinary session folder plus
+``truth/`` (see docs/sessions.md for every column). All randomness is seeded.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections import deque
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import cv2
+import numpy as np
+
+from kerchief.capture.manifest import (
+    ClockModel,
+    HandkerchiefModel,
+    SessionManifest,
+    StrategyModel,
+    WristGeometryModel,
+    default_camera,
+)
+from kerchief.capture.render import NoiseBank, noisy_depth, rasterize, shade, triangle_shading
+from kerchief.capture.twin_config import TwinConfig
+from kerchief.capture.twin_truth import TruthWriter
+from kerchief.control.closed_loop import virtual_buses
+from kerchief.control.controller import HierarchicalController
+from kerchief.control.kinematics import fingertip_position_m
+from kerchief.control.protocol import WristProtocol
+from kerchief.control.simulated_wrist import SimulatedWrist
+from kerchief.control.strategies import Strategy, make_strategy
+from kerchief.errors import ConfigError, SafetyStop
+from kerchief.sim.drive import SampledDrive, sample_drive
+from kerchief.sim.kernel_numba import pack_params
+from kerchief.sim.params import SimParams
+from kerchief.sim.rollout import initial_state, run_kernel
+from kerchief.sim.unfolding import shoelace_area
+from kerchief.types import Frame, WristGeometry
+
+MAX_TWIN_DURATION_S = 3600.0
+
+
+@dataclass
+class TwinStep:
+    """One camera frame of the twin: the frame (None if the camera dropped it) and truth."""
+
+    frame: Frame | None
+    truth: dict
+    mask: np.ndarray
+    can_messages: list[can.Message]
+    positions_m: np.ndarray
+
+
+@dataclass
+class TwinResult:
+    out_dir: str
+    frames_written: int
+    frames_dropped: int
+    can_messages_written: int
+    can_messages_dropped: int
+    duration_s: float
+    wall_s: float
+    safety_stop: str | None = None
+    interrupted: bool = False
+    truth: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def _strategy(strategy: str | Strategy, params: dict | None) -> Strategy:
+    if isinstance(strategy, Strategy):
+        return strategy
+    return make_strategy(str(strategy), **(params or {}))
+
+
+class TwinRun:
+    """The twin as a stream of :class:`TwinStep` (host times on ``start_host_ns``'s clock)."""
+
+    def __init__(
+        self,
+        strategy: str | Strategy = "accel",
+        duration_s: float = 3.0,
+        seed: int = 0,
+        config: TwinConfig | None = None,
+        geometry: WristGeometry | None = None,
+        sim_params: SimParams | None = None,
+        strategy_params: dict | None = None,
+    ) -> None:
+        if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_TWIN_DURATION_S):
+            raise ConfigError(
+                f"duration_s must be in (0, {MAX_TWIN_DURATION_S}], got {duration_s!r}"
+            )
+        self.strategy = _strategy(strategy, strategy_params)
+        self.duration_s = float(duration_s)
+        self.seed = int(seed)
+        self.config = config or TwinConfig()
+        self.geometry = geometry or WristGeometry()
+        self.params = sim_params or SimParams()
+        cam = self.config.camera
+        self.camera = default_camera(
+            cam.width, cam.height, cam.fps, cam.hfov_deg, model="kerchief synthetic twin",
+            serial=f"twin-seed-{self.seed}", depth_scale_m=cam.depth_scale_m,
+            color_format=cam.color_format,
+        )  # fmt: skip
+        self.start_host_ns = (
+            time.time_ns() if self.config.start_host_ns is None else int(self.config.start_host_ns)
+        )
+        self.frame_period_ns = round(1e9 / cam.fps)
+        self.n_frames = max(1, int(self.duration_s * cam.fps + 1e-9))
+        self.safety_stop: str | None = None
+        self.can_dropped = 0
+
+    def manifest(self) -> SessionManifest:
+        g = self.geometry
+        clk = self.config.clock
+        return SessionManifest(
+            source="synthetic twin",
+            camera=self.camera,
+            wrist=WristGeometryModel(
+                d_m=g.d_m,
+                w_m=g.w_m,
+                theta_rad=g.theta_rad,
+                spool_radius_m=g.spool_radius_m,
+                fingertip_offset_m=g.fingertip_offset_m,
+            ),  # fmt: skip
+            handkerchief=HandkerchiefModel(
+                shape="octagonal_star (rendered as the particle model's 8-triangle fan)",
+                tip_radius_m=self.params.tip_radius_m,
+                unfolded_area_m2=self.params.unfolded_area_m2,
+            ),
+            strategy=StrategyModel(
+                name=self.strategy.name,
+                params={k: float(v) for k, v in self.strategy.to_dict().items() if k != "name"},
+            ),
+            clock=ClockModel(
+                host_clock="twin host clock (ns), starts at start_host_ns",
+                camera_clock=f"twin camera clock, {clk.drift_ppm} ppm slow, starts at {clk.device_start_ns}",
+                can_clock="twin host clock at simulated CAN reception",
+                notes="true clock mapping in truth/clock.json",
+            ),
+            extra={"twin": self.config.to_dict(), "seed": self.seed},
+        )
+
+    # -- clocks ------------------------------------------------------------------------------
+    def clock_truth(self) -> dict:
+        clk = self.config.clock
+        lat = round(clk.latency_min_ms * 1e6)
+        return {
+            "ref_device_ns": clk.device_start_ns,
+            "ref_host_ns": self.start_host_ns + lat,
+            "offset_ns": self.start_host_ns + lat - clk.device_start_ns,
+            "drift_ppm": clk.drift_ppm,
+            "latency_min_ns": lat,
+            "jitter_mean_ns": round(clk.jitter_mean_ms * 1e6),
+            "late_fraction": clk.late_fraction,
+            "late_ns": round(clk.late_ms * 1e6),
+            "frame_period_ns": self.frame_period_ns,
+            "mapping": "arrival >= ref_host_ns + (device - ref_device_ns) * (1 + drift_ppm 1e-6); "
+            "exposure = that - latency_min_ns",
+            "can": {
+                "latency_ns": round(self.config.can.latency_ms * 1e6),
+                "jitter_ns": round(self.config.can.jitter_ms * 1e6),
+                "drop_probability": self.config.can.drop_probability,
+            },
+        }
+
+    def _device_ns(self, t_rel_ns: int) -> int:
+        drift = self.config.clock.drift_ppm * 1e-6
+        return self.config.clock.device_start_ns + round(t_rel_ns / (1.0 + drift))
+
+    # -- the lockstep loop -------------------------------------------------------------------
+    def steps(self) -> Iterator[TwinStep]:
+        cfg, p, g = self.config, self.params, self.geometry
+        rng_clock = np.random.default_rng([self.seed, 11])
+        rng_can = np.random.default_rng([self.seed, 12])
+        ctrl_bus, wrist_bus, tap = virtual_buses(3)
+        protocol = WristProtocol()
+        start = self.start_host_ns
+        wrist = SimulatedWrist(wrist_bus, protocol, g, seed=self.seed, start_t_ns=start)
+        ctrl = HierarchicalController(self.strategy, ctrl_bus, protocol, g, start_t_ns=start)
+        dt_ns = round(1e9 / ctrl.config.rate_hz)
+        z0 = g.d_m + g.fingertip_offset_m
+        samples: deque[tuple[float, float, float, float, float, float]] = deque(maxlen=64)
+        x, v = initial_state(
+            p, SampledDrive.from_arrays([0.0, 1.0], np.zeros((2, 3))), self.seed, cfg.sim_backend
+        )
+        x, v = np.array(x), np.array(v)
+        n_sub = max(1, round(self.frame_period_ns / 1e9 / p.substep_s))
+        h = self.frame_period_ns / 1e9 / n_sub
+        prm = pack_params(p, h)
+        k_cam = self.camera.color
+        self._noise = NoiseBank(k_cam.height, k_cam.width, self.seed)
+        cam_offset = np.array([0.0, 0.0, cfg.camera.distance_m])
+        tick = 0
+        last_arrival = -1
+        last_can_ns = -1
+        try:
+            for k in range(self.n_frames):
+                t_k = k * self.frame_period_ns
+                msgs: list[can.Message] = []
+                while tick <= t_k + dt_ns:
+                    wrist.advance_to(tick)
+                    if self.safety_stop is None:
+                        try:
+                            ctrl.step(tick)
+                        except SafetyStop as exc:
+                            self.safety_stop = str(exc)
+                    while (msg := tap.recv(timeout=0)) is not None:
+                        if rng_can.random() < cfg.can.drop_probability:
+                            self.can_dropped += 1
+                            continue
+                        rec = round(msg.timestamp * 1e9) + round(cfg.can.latency_ms * 1e6)
+                        rec += round(abs(rng_can.normal(0.0, cfg.can.jitter_ms * 1e6)))
+                        last_can_ns = max(rec, last_can_ns + 1000)  # capture is in order
+                        msg.timestamp = last_can_ns / 1e9
+                        msgs.append(msg)
+                    a, b = wrist.joint_angles_rad()
+                    tip = fingertip_position_m(a, b, g)
+                    samples.append(
+                        (tick / 1e9, a, b, float(tip[0]), float(tip[1]), float(tip[2]) - z0)
+                    )
+                    tick += dt_ns
+                arr = np.array(samples)
+                if k > 0:
+                    drive = SampledDrive.from_arrays(arr[:, 0], arr[:, 3:6])
+                    t_prev = (t_k - self.frame_period_ns) / 1e9
+                    arrays = sample_drive(p, drive, t_prev, n_sub, noise=False, substep_s=h)
+                    run_kernel(p, x, v, arrays, np.array([n_sub]), backend=cfg.sim_backend, prm=prm)
+                s_k = t_k / 1e9
+                alpha = float(np.interp(s_k, arr[:, 0], np.unwrap(arr[:, 1])))
+                beta = float(np.interp(s_k, arr[:, 0], arr[:, 2]))
+                tip_plane = np.array([np.interp(s_k, arr[:, 0], arr[:, j]) for j in (3, 4, 5)])
+                contact = tip_plane @ p.basis
+                yield self._camera_step(k, t_k, x, contact, alpha, beta, tip_plane, msgs,
+                                        rng_clock, k_cam, cam_offset, last_arrival)  # fmt: skip
+                if self._last_delivered is not None:
+                    last_arrival = self._last_delivered
+        finally:
+            for bus in (ctrl_bus, wrist_bus, tap):
+                bus.shutdown()
+
+    def _camera_step(self, k, t_k, x, contact, alpha, beta, tip_plane, msgs, rng, k_cam,
+                     cam_offset, last_arrival) -> TwinStep:  # fmt: skip
+        cfg, p = self.config, self.params
+        world = np.vstack([contact[None, :], x])  # row 0: contact, rows 1..8: particles
+        cam = world + cam_offset
+        idx = np.arange(8)
+        tris = np.stack(
+            [np.repeat(cam[:1], 8, axis=0), cam[1 + idx], cam[1 + (idx + 1) % 8]], axis=1
+        )
+        depth_m, tri_id = rasterize(tris, k_cam)
+        mask = tri_id >= 0
+        zs = depth_m[mask].astype(np.float64)
+        plane_xy = x @ p.basis[:2].T
+        area = abs(float(shoelace_area(plane_xy)))
+        clk = cfg.clock
+        delay = rng.exponential(clk.jitter_mean_ms * 1e6) if clk.jitter_mean_ms > 0 else 0.0
+        if rng.random() < clk.late_fraction:
+            delay += clk.late_ms * 1e6 * rng.uniform(0.5, 1.5)
+        dropped = rng.random() < clk.frame_drop_probability
+        arrival = self.start_host_ns + t_k + round(clk.latency_min_ms * 1e6) + round(delay)
+        arrival = max(arrival, last_arrival + 1000)  # frames arrive in order
+        device = self._device_ns(t_k)
+        frame = None
+        self._last_delivered = None
+        if not dropped:
+            color = shade(tri_id, triangle_shading(tris), self._noise,
+                          noise_sigma=cfg.camera.color_noise_sigma)  # fmt: skip
+            depth = noisy_depth(
+                depth_m, self._noise, cfg.camera.depth_scale_m, cfg.camera.depth_sigma_per_m2,
+                cfg.camera.hole_fraction, cfg.camera.edge_hole_probability,
+            )  # fmt: skip
+            frame = Frame(k, arrival, color, depth, device_t_ns=device)
+            self._last_delivered = arrival
+        truth = {
+            "index": k,
+            "delivered": int(not dropped),
+            "exposure_t_ns": self.start_host_ns + t_k,
+            "device_t_ns": device,
+            "host_t_ns": arrival if not dropped else -1,
+            "area_m2": area,
+            "unfolding": area / p.unfolded_area_m2,
+            "silhouette_px": int(mask.sum()),
+            "silhouette_area_m2": float(np.sum(zs * zs) / (k_cam.fx * k_cam.fy)),
+            "median_depth_m": float(np.median(zs)) if zs.size else float("nan"),
+            "alpha_rad": alpha,
+            "beta_rad": beta,
+            "fingertip_x_m": float(tip_plane[0]),
+            "fingertip_y_m": float(tip_plane[1]),
+            "fingertip_w_m": float(tip_plane[2]),
+        }
+        return TwinStep(frame, truth, mask, msgs, x.copy())
+
+
+def record_twin_session(
+    out_dir: str | os.PathLike,
+    strategy: str | Strategy = "accel",
+    duration_s: float = 3.0,
+    seed: int = 0,
+    config: TwinConfig | None = None,
+    *,
+    strategy_params: dict | None = None,
+    geometry: WristGeometry | None = None,
+    sim_params: SimParams | None = None,
+    progress=None,
+    overwrite: bool = False,
+) -> TwinResult:
+    """Run the twin and write a session (plus ``truth/``) to ``out_dir``.
+
+    ``progress(frames, can_messages, dropped_frames)`` is called after each frame.
+    Ctrl-C (KeyboardInterrupt) ends the recording cleanly: everything up to that frame is
+    written, ``interrupted`` is set in the result.
+    """
+    from kerchief.capture.session_writer import SessionWriter
+
+    run = TwinRun(strategy, duration_s, seed, config, geometry, sim_params, strategy_params)
+    cfg = run.config
+    wall0 = time.monotonic()
+    result = TwinResult(str(out_dir), 0, 0, 0, 0, 0.0, 0.0)
+    # One worker encodes and writes frames (OpenCV releases the GIL) while the next frame
+    # is simulated; a single worker keeps frames.csv in order. At most 4 frames in flight.
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="twin-writer")
+    pending: deque = deque()
+    with (
+        SessionWriter(out_dir, run.manifest(), overwrite=overwrite) as writer,
+        TruthWriter(Path(out_dir), write_masks=cfg.write_masks) as truth,
+    ):
+        truth.write_clock(run.clock_truth())
+        try:
+            for step in run.steps():
+                while len(pending) >= 4 or (pending and pending[0].done()):
+                    pending.popleft().result()
+                if cfg.realtime:
+                    due = wall0 + (step.truth["exposure_t_ns"] - run.start_host_ns) / 1e9
+                    time.sleep(max(0.0, due - time.monotonic()))
+                for msg in step.can_messages:
+                    writer.write_can(msg)
+                if step.frame is not None:
+                    pending.append(pool.submit(writer.add_frame, step.frame))
+                    result.frames_written += 1
+                else:
+                    result.frames_dropped += 1
+                truth.write_frame(step.truth, step.mask, step.positions_m)
+                if progress is not None:
+                    progress(
+                        result.frames_written, writer.can_messages_written, result.frames_dropped
+                    )
+        except KeyboardInterrupt:
+            result.interrupted = True
+        finally:
+            pool.shutdown(wait=True)
+            while pending:
+                pending.popleft().result()
+        result.can_messages_written = writer.can_messages_written
+        result.can_messages_dropped = run.can_dropped
+        result.safety_stop = run.safety_stop
+        result.duration_s = (result.frames_written + result.frames_dropped) / cfg.camera.fps
+        result.wall_s = time.monotonic() - wall0
+        result.truth = truth.finish(result.to_dict())
+    return result
+
+
+def mask_png(mask: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    return buf.tobytes()
