@@ -137,6 +137,22 @@ class SessionReader:
             device_t_ns=row.device_t_ns,
         )
 
+    def check_files(self, row: IndexRow) -> str | None:
+        """Cheap check without decoding: both files exist, are non-empty and not cut short."""
+        for name in (row.color_file, row.depth_file):
+            path = self.root / name
+            try:
+                size = path.stat().st_size
+                with open(path, "rb") as f:
+                    head = f.read(8)
+                    f.seek(max(0, size - 12))
+                    tail = f.read(12)
+            except OSError:
+                return f"{name} missing"
+            if size < 20 or not _complete_parts(head, tail):
+                return f"{name} empty or cut short"
+        return None
+
     def can_messages(self) -> Iterator[can.Message]:
         """CAN messages of ``can.blf`` in file order (none if the session has no CAN log)."""
         self.can_result.count = 0
@@ -173,7 +189,10 @@ def _imread(path: Path, flags: int) -> np.ndarray | None:
 
 def _complete(buf: np.ndarray) -> bool:
     """A cut JPEG still decodes (grey bottom rows), so check the end-of-image markers."""
-    head, tail = buf[:8].tobytes(), buf[-12:].tobytes()
+    return _complete_parts(buf[:8].tobytes(), buf[-12:].tobytes())
+
+
+def _complete_parts(head: bytes, tail: bytes) -> bool:
     if head.startswith(b"\xff\xd8"):
         return tail.endswith(b"\xff\xd9")
     if head.startswith(b"\x89PNG"):

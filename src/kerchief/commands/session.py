@@ -1,0 +1,125 @@
+"""Session commands: ``kerchief record``, ``kerchief import folder|realsense|can``, ``kerchief info``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from kerchief.commands import Result, add_json_flag
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "record",
+        help="record a session (synthetic twin, RealSense camera or recording) with CAN",
+        description=(
+            "Record RGB-D frames and CAN traffic into a session folder. --camera sim --can sim "
+            "runs the synthetic twin in real time. Ctrl-C stops cleanly; what was recorded stays."
+        ),
+    )
+    p.add_argument("--camera", default="sim", help="sim | realsense | bag:PATH (default sim)")
+    p.add_argument(
+        "--can", default="sim", help="sim | INTERFACE:CHANNEL, e.g. socketcan:can0 (default sim)"
+    )
+    p.add_argument("--strategy", default="accel", help="accel | throw | inject (default accel)")
+    p.add_argument("--duration-s", type=float, default=10.0, help="seconds to record (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic twin (default 0)")
+    p.add_argument("--out", required=True, help="new session folder")
+    p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
+    add_json_flag(p)
+    p.set_defaults(func=run_record)
+
+    imp = sub.add_parser("import", help="turn other recordings into a session, attach CAN logs")
+    isub = imp.add_subparsers(dest="import_kind", metavar="KIND", required=True)
+    f = isub.add_parser("folder", help="TUM-style image folder (rgb/, depth/, rgb.txt, depth.txt)")
+    f.add_argument("src", help="image folder")
+    f.add_argument("--out", required=True, help="new session folder")
+    add_json_flag(f)
+    f.set_defaults(func=run_import_folder)
+    r = isub.add_parser("realsense", help="RealSense recording (.bag or .db3)")
+    r.add_argument("file", help="recording file")
+    r.add_argument("--out", required=True, help="new session folder")
+    add_json_flag(r)
+    r.set_defaults(func=run_import_realsense)
+    c = isub.add_parser(
+        "can", help="attach a CAN log of any python-can format (asc, blf, trc, ...)"
+    )
+    c.add_argument("session", help="session folder")
+    c.add_argument("logfile", help="CAN log file")
+    add_json_flag(c)
+    c.set_defaults(func=run_import_can)
+
+    i = sub.add_parser("info", help="what a session holds: frames, CAN, clock fit, problems")
+    i.add_argument("session", help="session folder")
+    add_json_flag(i)
+    i.set_defaults(func=run_info)
+
+
+def _progress(quiet: bool):
+    if quiet:
+        return None
+
+    def show(frames: int, can_messages: int, dropped: int) -> None:
+        sys.stderr.write(f"\rframes {frames}  CAN messages {can_messages}  drops {dropped}   ")
+        sys.stderr.flush()
+
+    return show
+
+
+def run_record(args: argparse.Namespace) -> Result:
+    from kerchief.pipelines.record import record
+
+    out = record(
+        args.out, args.camera, args.can, args.strategy, args.duration_s, args.seed,
+        progress=_progress(args.quiet),
+    )  # fmt: skip
+    if not args.quiet:
+        sys.stderr.write("\n")
+    state = " (interrupted)" if out.get("interrupted") else ""
+    return Result(
+        out,
+        f"recorded {out['frames']} frames and {out['can_messages']} CAN messages to {out['out']}{state}",
+    )
+
+
+def run_import_folder(args: argparse.Namespace) -> Result:
+    from kerchief.pipelines.record import import_folder
+
+    out = import_folder(args.src, args.out)
+    return Result(out, f"imported {out['frames']} frames into {out['out']}")
+
+
+def run_import_realsense(args: argparse.Namespace) -> Result:
+    from kerchief.pipelines.record import import_realsense
+
+    out = import_realsense(args.file, args.out)
+    return Result(out, f"imported {out['frames']} frames into {out['out']}")
+
+
+def run_import_can(args: argparse.Namespace) -> Result:
+    from kerchief.pipelines.record import import_can
+
+    out = import_can(args.session, args.logfile)
+    extra = "".join(f"\n  {p}" for p in out["problems"])
+    return Result(out, f"attached {out['can_messages']} CAN messages to {out['session']}{extra}")
+
+
+def run_info(args: argparse.Namespace) -> Result:
+    from kerchief.pipelines.record import session_info
+
+    info = session_info(args.session)
+    clock = info["clock"]
+    lines = [
+        f"session      {info['session']}",
+        f"frames       {info['frames']} ({info['dropped_frames']} dropped, "
+        f"{info['duplicated_frames']} duplicated)",
+        f"duration     {info['duration_s']:.3f} s at {info['fps'] or 0:.3f} fps",
+        f"CAN          {info['can_messages']} messages ({info['can_unknown']} unknown ids)",
+    ]
+    if clock["drift_ppm"] is not None:
+        lines.append(
+            f"clock        offset {clock['offset_ms']:.3f} ms, drift {clock['drift_ppm']:.2f} ppm, "
+            f"residual {clock['residual_ms']:.3f} ms"
+        )
+    lines += [f"problem      {p}" for p in info["problems"]]
+    return Result(info, "\n".join(lines))
