@@ -258,18 +258,26 @@ class ClassicalTracker:
         self.colour.learn(frame.color, cloth, background, self.seed + self.frames_learnt)
         self.frames_learnt += 1
 
+    def _classify(self, frame: Frame, prev: np.ndarray | None) -> np.ndarray:
+        candidates = self.colour.classify(frame.color)
+        ok = self._depth_ok(frame.depth)
+        if ok is not None:
+            candidates &= ok
+        return self._pick_region(self._clean(candidates), prev)
+
     def step(self, frame: Frame, prompt: Prompt | None = None) -> np.ndarray:
         """Mask of one frame; the first call (or any call before a model exists) bootstraps."""
         check_frame(frame)
         if self.colour.lut is None:
-            mask = self._initial_mask(frame, prompt)
+            rough = self._initial_mask(frame, prompt)
+            self._learn(frame, rough)
+            self._update_depth_ref(rough, frame.depth)
+            # the bootstrap is coarse (a threshold against the border or box); classify
+            # the same frame again with the colour model just learnt from it
+            mask = self._classify(frame, rough) if self.colour.lut is not None else rough
         else:
-            candidates = self.colour.classify(frame.color)
-            ok = self._depth_ok(frame.depth)
-            if ok is not None:
-                candidates &= ok
-            mask = self._pick_region(self._clean(candidates), self.prev)
-        self._learn(frame, mask)
+            mask = self._classify(frame, self.prev)
+            self._learn(frame, mask)
         self._update_depth_ref(mask, frame.depth)
         if mask.any():
             self.prev = mask

@@ -1,0 +1,100 @@
+"""Segmentation speed, printed side by side in one run (not a timed test).
+
+* classical segmenter, frames/s at 640x480 on one thread (OpenCV threads set to 1);
+* SAM-2.1 tiny (random weights: speed does not depend on them) seconds per tracked frame
+  at image sizes 256 and 1024 on CPU, a few frames each after one warm-up frame;
+* the same on CUDA, as frames/s, when a GPU is visible.
+
+Run: ``.venv/bin/python bench/bench_segmentation.py [--frames N] [--sam2-frames N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+from kerchief.segmentation import ClassicalSegmenter
+from kerchief.segmentation.synthetic import StarScene, iou
+
+
+def bench_classical(n: int) -> None:
+    cv2.setNumThreads(1)
+    scene = StarScene()
+    pairs = list(scene.frames(n))
+    frames = [f for f, _ in pairs]
+    start = time.perf_counter()
+    masks = list(ClassicalSegmenter().segment(frames))
+    dt = time.perf_counter() - start
+    worst = min(iou(m, t) for m, (_, t) in zip(masks, pairs, strict=True))
+    print(
+        f"classical  640x480  1 thread : {n / dt:7.1f} frames/s  "
+        f"({1000 * dt / n:.2f} ms/frame, worst IoU {worst:.3f}, {n} frames)"
+    )
+
+
+def bench_sam2(n: int, sizes: list[int]) -> None:
+    try:
+        import torch
+        from sam2.build_sam import build_sam2_video_predictor
+
+        from kerchief.segmentation.sam2_segmenter import (
+            DEFAULT_CONFIG,
+            RepromptPolicy,
+            Sam2Config,
+            Sam2Segmenter,
+        )
+    except ImportError as exc:
+        print(f"sam2       skipped: {exc}")
+        return
+    torch.manual_seed(0)
+    with tempfile.TemporaryDirectory() as tmp:
+        ckpt = Path(tmp) / "random_tiny.pt"
+        model = build_sam2_video_predictor(DEFAULT_CONFIG, None, device="cpu")
+        torch.save({"model": model.state_dict()}, ckpt)
+        del model
+        devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+        scene = StarScene()
+        frames = [f for f, _ in scene.frames(n + 1)]
+        for device in devices:
+            for size in sizes:
+                cfg = Sam2Config(
+                    ckpt, image_size=size, device=device, reprompt=RepromptPolicy(enabled=False)
+                )
+                seg = Sam2Segmenter(cfg)
+                times = []
+                last = time.perf_counter()
+                for _ in seg.segment(frames):
+                    if device == "cuda":
+                        torch.cuda.synchronize()
+                    now = time.perf_counter()
+                    times.append(now - last)
+                    last = now
+                tracked = times[1:]  # frame 0 is the prompt (and warm-up)
+                per = sum(tracked) / len(tracked)
+                line = f"sam2.1-t   {device:4s} {size:4d}^2    : {per:7.3f} s/frame"
+                if device == "cuda":
+                    line += f"  ({1 / per:.1f} frames/s)"
+                print(
+                    line + f"  (prompt frame {times[0]:.2f} s, {len(tracked)} tracked, 640x480 in)"
+                )
+                del seg
+                if device == "cuda":
+                    torch.cuda.empty_cache()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=200, help="classical frames")
+    parser.add_argument("--sam2-frames", type=int, default=4, help="tracked SAM-2 frames per size")
+    parser.add_argument("--sizes", default="256,1024", help="SAM-2 image sizes")
+    args, _ = parser.parse_known_args()
+    bench_classical(args.frames)
+    bench_sam2(args.sam2_frames, [int(s) for s in args.sizes.split(",")])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,186 @@
+"""Masks on disk: bit-packed, compressed ``.npz`` chunks written atomically, read back lazily.
+
+Layout of a mask folder (``derived/masks/`` of a session)::
+
+    masks.json              {"format": "kerchief-masks", "version": 1, "chunk_frames": N,
+                             "height": H, "width": W, "frames": total, "chunks": [...],
+                             "segmenter": {...}, "complete": true}
+    chunk-000000.npz        index (int64), t_ns (int64), bits (uint8, packbits of
+                            the (n, H, W) masks), shape (3,)
+
+Every file is written to a temp name and renamed, and ``masks.json`` is rewritten after
+each chunk, so an interrupted run leaves a readable prefix (``complete: false``).
+This module does file I/O on a folder it is given; it knows nothing about sessions.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from kerchief.errors import DataError
+from kerchief.segmentation.base import Prompt, Segmenter
+from kerchief.types import Frame
+
+MANIFEST = "masks.json"
+FORMAT = "kerchief-masks"
+VERSION = 1
+
+
+def _atomic_write(target: Path, write: Callable[[Path], None]) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        write(tmp_path)
+        os.replace(tmp_path, target)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+class MaskWriter:
+    """Accumulates up to ``chunk_frames`` masks in memory, then writes one chunk."""
+
+    def __init__(
+        self, folder: str | os.PathLike, chunk_frames: int = 100, meta: dict | None = None
+    ):
+        if chunk_frames < 1:
+            raise DataError(f"chunk_frames must be >= 1, got {chunk_frames}")
+        self.folder = Path(folder)
+        self.chunk_frames = chunk_frames
+        self.meta = dict(meta or {})
+        self.chunks: list[str] = []
+        self.frames = 0
+        self.shape: tuple[int, int] | None = None
+        self._index: list[int] = []
+        self._t_ns: list[int] = []
+        self._masks: list[np.ndarray] = []
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for old in self.folder.glob("chunk-*.npz"):  # a re-run replaces the old masks
+            old.unlink()
+        self._write_manifest(complete=False)
+
+    def add(self, index: int, t_ns: int, mask: np.ndarray) -> None:
+        mask = np.asarray(mask, bool)
+        if self.shape is None:
+            self.shape = (int(mask.shape[0]), int(mask.shape[1]))
+        elif mask.shape != self.shape:
+            raise DataError(f"mask of frame {index} is {mask.shape}, earlier ones {self.shape}")
+        self._index.append(int(index))
+        self._t_ns.append(int(t_ns))
+        self._masks.append(mask)
+        if len(self._masks) >= self.chunk_frames:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._masks:
+            return
+        stack = np.stack(self._masks)
+        name = f"chunk-{len(self.chunks):06d}.npz"
+
+        def write(path: Path) -> None:
+            with open(path, "wb") as f:
+                np.savez_compressed(
+                    f,
+                    index=np.asarray(self._index, np.int64),
+                    t_ns=np.asarray(self._t_ns, np.int64),
+                    bits=np.packbits(stack, axis=None),
+                    shape=np.asarray(stack.shape, np.int64),
+                )
+
+        _atomic_write(self.folder / name, write)
+        self.chunks.append(name)
+        self.frames += len(self._masks)
+        self._index, self._t_ns, self._masks = [], [], []
+        self._write_manifest(complete=False)
+
+    def _write_manifest(self, complete: bool) -> None:
+        doc = {
+            "format": FORMAT,
+            "version": VERSION,
+            "chunk_frames": self.chunk_frames,
+            "height": self.shape[0] if self.shape else None,
+            "width": self.shape[1] if self.shape else None,
+            "frames": self.frames,
+            "chunks": self.chunks,
+            "complete": complete,
+            **self.meta,
+        }
+        data = json.dumps(doc, indent=1).encode()
+        _atomic_write(self.folder / MANIFEST, lambda p: p.write_bytes(data))
+
+    def close(self) -> None:
+        self._flush()
+        self._write_manifest(complete=True)
+
+
+def read_manifest(folder: str | os.PathLike) -> dict:
+    path = Path(folder) / MANIFEST
+    if not path.is_file():
+        raise DataError(f"{folder}: no {MANIFEST}; run 'kerchief segment' first")
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{path}: not valid JSON ({exc})") from exc
+    if doc.get("format") != FORMAT or doc.get("version") != VERSION:
+        raise DataError(f"{path}: not a kerchief mask folder of version {VERSION}")
+    return doc
+
+
+def iter_masks(folder: str | os.PathLike) -> Iterator[tuple[int, int, np.ndarray]]:
+    """Yield (frame index, t_ns, bool mask) in order, one chunk in memory at a time."""
+    doc = read_manifest(folder)
+    for name in doc["chunks"]:
+        try:
+            with np.load(Path(folder) / name) as z:
+                shape = tuple(int(v) for v in z["shape"])
+                masks = np.unpackbits(z["bits"], count=int(np.prod(shape))).reshape(shape)
+                index, t_ns = z["index"], z["t_ns"]
+        except (OSError, KeyError, ValueError) as exc:
+            raise DataError(f"{Path(folder) / name}: unreadable mask chunk ({exc})") from exc
+        for i, t, m in zip(index, t_ns, masks, strict=True):
+            yield int(i), int(t), m.astype(bool)
+
+
+def segment_to_folder(
+    frames: Iterable[Frame],
+    segmenter: Segmenter,
+    folder: str | os.PathLike,
+    prompt: Prompt | None = None,
+    chunk_frames: int = 100,
+    on_frame: Callable[[int], None] | None = None,
+) -> dict:
+    """Run ``segmenter`` over ``frames`` and store every mask in ``folder``; returns a
+    summary. ``on_frame(n)`` is called after each mask (a progress bar hooks in here)."""
+    writer = MaskWriter(folder, chunk_frames, meta={"segmenter": segmenter.describe()})
+    # keep each frame's index/time beside its mask without holding the frames
+    held: list[Frame] = []
+
+    def tap() -> Iterator[Frame]:
+        for frame in frames:
+            held.append(frame)
+            yield frame
+
+    empty = 0
+    for n, mask in enumerate(segmenter.segment(tap(), prompt), start=1):
+        frame = held.pop(0)
+        if not mask.any():
+            empty += 1
+        writer.add(frame.index, frame.t_ns, mask)
+        if on_frame is not None:
+            on_frame(n)
+    writer.close()
+    return {
+        "masks_dir": str(Path(folder)),
+        "frames": writer.frames,
+        "empty_masks": empty,
+        "chunks": len(writer.chunks),
+        "segmenter": segmenter.describe(),
+    }

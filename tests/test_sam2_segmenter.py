@@ -1,0 +1,198 @@
+"""SAM-2 through the real sam2 builder/loader, with a checkpoint of random weights.
+
+The checkpoint is written by a session fixture (never committed); tests check loading,
+shapes, prompts, the streaming path against sam2's own JPEG-folder path, re-prompting
+and bounded memory, not accuracy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("sam2")
+
+from kerchief.errors import ConfigError, MissingDependencyError  # noqa: E402
+from kerchief.segmentation import ClassicalTracker, Prompt  # noqa: E402
+from kerchief.segmentation.sam2_segmenter import (  # noqa: E402
+    DEFAULT_CONFIG,
+    RepromptPolicy,
+    Sam2Config,
+    Sam2Segmenter,
+    state_tensor_bytes,
+)
+from kerchief.segmentation.synthetic import StarScene, iou  # noqa: E402
+
+NO_REPROMPT = RepromptPolicy(enabled=False)
+SMALL = StarScene(width=160, height=120, tip_px=40, depth_m=0.8)
+
+
+@pytest.fixture(scope="session")
+def random_checkpoint(tmp_path_factory):
+    """{"model": state_dict} of a randomly initialised tiny SAM-2.1 (seeded)."""
+    from sam2.build_sam import build_sam2_video_predictor
+
+    torch.manual_seed(0)
+    model = build_sam2_video_predictor(DEFAULT_CONFIG, None, device="cpu")
+    path = tmp_path_factory.mktemp("sam2") / "random_sam2.1_hiera_t.pt"
+    torch.save({"model": model.state_dict()}, path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def seg256(random_checkpoint):
+    return Sam2Segmenter(Sam2Config(random_checkpoint, image_size=256, reprompt=NO_REPROMPT))
+
+
+@pytest.fixture(scope="session")
+def seg128(random_checkpoint):
+    return Sam2Segmenter(Sam2Config(random_checkpoint, image_size=128, reprompt=NO_REPROMPT))
+
+
+def test_real_loader_reads_the_checkpoint(random_checkpoint, seg256):
+    saved = torch.load(random_checkpoint, weights_only=True)["model"]
+    loaded = seg256.predictor.state_dict()
+    assert set(saved) == set(loaded)
+    name = "image_encoder.trunk.blocks.0.attn.qkv.weight"
+    assert torch.equal(saved[name], loaded[name])
+    assert seg256.predictor.image_size == 256 and seg256.device == "cpu"
+    assert seg256.predictor.fill_hole_area == 0  # no CUDA extension here
+
+
+def test_masks_have_the_frame_shape_and_box_prompt_works(seg128):
+    frames = [f for f, _ in SMALL.frames(3)]
+    masks = list(seg128.segment(frames, Prompt(box_xyxy=(40.0, 20.0, 120.0, 100.0))))
+    assert len(masks) == 3
+    assert all(m.shape == (120, 160) and m.dtype == bool for m in masks)
+
+
+def _jpeg_folder_logits(predictor, folder, classical_mask, n):
+    state = predictor.init_state(str(folder))
+    predictor.add_new_mask(state, 0, 1, classical_mask)
+    return {i: m[0, 0].float().numpy() for i, _, m in predictor.propagate_in_video(state)}
+
+
+def test_lazy_stream_equals_jpeg_folder_path(seg256, tmp_path):
+    """Same frames (decoded from the same JPEGs), same classical first-frame mask: the
+    streaming path and sam2's init_state/propagate_in_video give identical logits."""
+    import cv2
+    from PIL import Image
+
+    n = 10
+    for i, (frame, _) in enumerate(SMALL.frames(n)):
+        cv2.imwrite(str(tmp_path / f"{i:05d}.jpg"), cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR))
+    frames = []
+    for i, (frame, _) in enumerate(SMALL.frames(n)):
+        rgb = np.array(Image.open(tmp_path / f"{i:05d}.jpg").convert("RGB"))
+        frames.append(dataclasses.replace(frame, color=rgb))
+    first_mask = ClassicalTracker(seg256.config.classical, seg256.seed).step(frames[0])
+    assert first_mask.any()
+    expected = _jpeg_folder_logits(seg256.predictor, tmp_path, first_mask, n)
+    seg = dataclasses.replace(seg256.config, num_frames=n)  # the model reads the length
+    streaming = Sam2Segmenter.__new__(Sam2Segmenter)
+    streaming.__dict__.update(seg256.__dict__, config=seg)
+    got = dict(streaming.segment_logits(iter(frames)))
+    assert sorted(got) == sorted(expected) == list(range(n))
+    for i in range(n):
+        np.testing.assert_array_equal(got[i], expected[i])
+    assert any(np.any(expected[i] > 0) for i in range(n))
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_memory_stays_flat_over_a_long_stream(seg128):
+    scene = StarScene(width=96, height=72, tip_px=24, colour_noise=4.0)
+    n = 160
+    bytes_per_frame, rss = [], []
+    for _ in seg128.segment_logits(f for f, _ in scene.frames(n)):
+        bytes_per_frame.append(state_tensor_bytes(seg128.state))
+        rss.append(_rss_bytes())
+        assert len(seg128.state["images"]._images) <= 2
+        assert len(seg128.state["output_dict_per_obj"][0]["non_cond_frame_outputs"]) <= 17
+    half = n // 2
+    assert max(bytes_per_frame[half:]) == min(bytes_per_frame[half:]) == bytes_per_frame[half]
+    assert rss[-1] - rss[half] < 32 * 2**20
+
+
+def test_state_growth_is_detected_without_pruning(seg128):
+    """Control for the test above: with pruning off the same measure grows."""
+    unpruned = Sam2Segmenter.__new__(Sam2Segmenter)
+    unpruned.__dict__.update(
+        seg128.__dict__, config=dataclasses.replace(seg128.config, keep_frames=10**9)
+    )
+    sizes = [
+        state_tensor_bytes(unpruned.state)
+        for _ in unpruned.segment_logits(f for f, _ in SMALL.frames(30))
+    ]
+    assert sizes[-1] > sizes[19] > sizes[10]
+
+
+def test_reprompt_when_track_disagrees_with_classical(random_checkpoint, seg128):
+    policy = RepromptPolicy(
+        min_iou_with_classical=0.9, min_gap_frames=3, area_collapse_fraction=None
+    )
+    seg = Sam2Segmenter.__new__(Sam2Segmenter)
+    seg.__dict__.update(
+        seg128.__dict__,
+        config=dataclasses.replace(seg128.config, reprompt=policy, max_cond_frames=2),
+    )
+    frames = [f for f, _ in SMALL.frames(14)]
+    masks = list(seg.segment(frames))
+    classical = list(ClassicalTracker(seg.config.classical, seg.seed).step(f) for f in frames)
+    # random weights never agree with the cloth: it re-prompts every min_gap frames ...
+    assert seg.reprompted_frames == [3, 6, 9, 12]
+    # ... and a mask prompt is passed through as the frame's output (through the model's
+    # 32x32 low-resolution mask, hence not exact), unlike the random tracker's own output
+    for i in seg.reprompted_frames:
+        assert iou(masks[i], classical[i]) > 0.7
+        assert iou(masks[i], classical[i]) > iou(masks[i - 1], classical[i - 1]) + 0.3
+    assert len(seg.state["output_dict_per_obj"][0]["cond_frame_outputs"]) == 2
+
+
+def test_missing_checkpoint_says_where_weights_come_from(tmp_path):
+    with pytest.raises(ConfigError, match=r"--sam2-checkpoint") as info:
+        Sam2Segmenter(Sam2Config(tmp_path / "nope.pt"))
+    assert "sam2.1_hiera_tiny.pt" in str(info.value) and "facebookresearch/sam2" in str(info.value)
+    with pytest.raises(ConfigError, match="needs a checkpoint"):
+        Sam2Segmenter(Sam2Config(None))
+
+
+def test_checkpoint_that_does_not_match_is_refused(random_checkpoint, tmp_path):
+    sd = torch.load(random_checkpoint, weights_only=True)["model"]
+    sd.pop(next(iter(sd)))
+    bad = tmp_path / "partial.pt"
+    torch.save({"model": sd}, bad)
+    with pytest.raises(ConfigError, match="could not be loaded"):
+        Sam2Segmenter(Sam2Config(bad, image_size=128))
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="could not be loaded"):
+        Sam2Segmenter(Sam2Config(junk, image_size=128))
+
+
+def test_unknown_config_name_is_refused(random_checkpoint):
+    with pytest.raises(ConfigError, match="not found in the sam2 package"):
+        Sam2Segmenter(Sam2Config(random_checkpoint, config_name="configs/nope.yaml"))
+
+
+@pytest.mark.parametrize(
+    "kwargs,needle", [({"image_size": 100}, "multiple of 32"), ({"keep_frames": 8}, ">= 16")]
+)
+def test_bad_sam2_options(kwargs, needle):
+    with pytest.raises(ConfigError, match=needle):
+        Sam2Config("x.pt", **kwargs)
+
+
+def test_missing_sam2_package_gives_pip_hint(monkeypatch):
+    monkeypatch.setitem(sys.modules, "sam2.build_sam", None)
+    with pytest.raises(MissingDependencyError, match=r"pip install 'kerchief\[sam2\]'"):
+        Sam2Segmenter(Sam2Config("x.pt"))
