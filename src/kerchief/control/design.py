@@ -123,9 +123,9 @@ def optimise_design(
     hc_lo, hc_hi = 1e-3 * target_radius_mm, 2 * (target_radius_mm - min_ho_mm)
     ra_lo, ra_hi = min_length_to_width, max_length_to_width
     best = None
-    for _ in range(3):
-        hc = np.linspace(hc_lo, hc_hi, 61)
-        ratio = np.linspace(ra_lo, ra_hi, 41)
+    for _ in range(4):
+        hc = np.linspace(hc_lo, hc_hi, 161)
+        ratio = np.linspace(ra_lo, ra_hi, 81)
         dev = _deviation_grid(target_radius_mm, hc, ratio, psi)
         i, j = np.unravel_index(np.argmin(dev), dev.shape)
         best = (float(hc[i]), float(ratio[j]), float(dev[i, j]))
