@@ -88,7 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("kerchief: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     emit(result, getattr(args, "json", False))
-    return 0
+    return result.exit_code if isinstance(result, Result) else 0
 
 
 if __name__ == "__main__":  # pragma: no cover

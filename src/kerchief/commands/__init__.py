@@ -18,6 +18,7 @@ class Result:
 
     data: dict[str, Any]
     text: str | None = None
+    exit_code: int = 0  # non-zero when the command finished but something failed (batch)
 
 
 def add_json_flag(parser: argparse.ArgumentParser) -> None:

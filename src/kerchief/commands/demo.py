@@ -1,40 +1,79 @@
-"""``kerchief demo``: the most complete main job on the built-in synthetic twin."""
+"""``kerchief demo``: the main job end to end on the built-in synthetic twin."""
 
 from __future__ import annotations
 
 import argparse
-
-import numpy as np
+import sys
 
 from kerchief.commands import Result, add_json_flag
-from kerchief.control.strategies import STRATEGIES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
-        help="run the main job on the built-in synthetic twin",
-        description="Run kerchief's main job end to end on the built-in synthetic twin.",
+        help="record a synthetic-twin session, process it, print the summary",
+        description=(
+            "Record a session with the built-in synthetic twin (controller, simulated wrist on "
+            "a virtual CAN bus, cloth simulator, RGB-D renderer), process it like a real one, "
+            "and print the summary and where the report is."
+        ),
     )
-    p.add_argument("--out", default="out/demo", help="folder for the demo's outputs")
+    p.add_argument("--out", default="out/demo", help="folder for the demo (default out/demo)")
+    p.add_argument("--duration-s", type=float, default=10.0, help="seconds to record (default 10)")
+    p.add_argument(
+        "--strategy",
+        default="accel",
+        choices=("accel", "throw", "inject"),
+        help="initiation strategy",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the twin and the simulator")
     add_json_flag(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> Result:
-    t = np.linspace(0.0, 10.0, 1001)
-    rows = []
-    for name, cls in STRATEGIES.items():
-        s = cls()
-        rows.append(
-            {
-                "strategy": name,
-                "final_radius_m": float(s.radius_m(t)[-1]),
-                "final_speed_rev_s": float(s.speed_rad_s(t)[-1] / (2 * np.pi)),
-            }
+    from tqdm import tqdm
+
+    from kerchief.commands.process import _describe
+    from kerchief.pipelines.demo import run_demo
+
+    bars: dict[str, tqdm] = {}
+    frames_total = int(round(args.duration_s * 30))
+
+    def on_record(frames: int, can_messages: int, dropped: int) -> None:
+        bar = bars.setdefault(
+            "rec",
+            tqdm(
+                total=frames_total,
+                desc="recording twin",
+                unit="frame",
+                file=sys.stderr,
+                leave=False,
+            ),
         )
-    text = "\n".join(
-        f"{r['strategy']:>7}: R={r['final_radius_m'] * 100:.2f} cm, V={r['final_speed_rev_s']:.2f} rev/s"
-        for r in rows
-    )
-    return Result({"strategies": rows}, "drive profiles at t = 10 s\n" + text)
+        bar.n = frames + dropped
+        bar.set_postfix(can=can_messages, dropped=dropped, refresh=False)
+        bar.refresh()
+
+    def on_frame(done: int, total: int) -> None:
+        if "proc" not in bars:
+            bars["rec"].close() if "rec" in bars else None
+            bars["proc"] = tqdm(total=total, desc="processing", unit="frame", file=sys.stderr)
+        bars["proc"].update(1)
+
+    quiet = args.json
+    try:
+        out = run_demo(
+            args.out,
+            duration_s=args.duration_s,
+            strategy=args.strategy,
+            seed=args.seed,
+            on_record=None if quiet else on_record,
+            on_frame=None if quiet else on_frame,
+        )
+    finally:
+        for bar in bars.values():
+            bar.close()
+    from pathlib import Path
+
+    return Result(out, _describe(out["summary"], Path(out["session"])))

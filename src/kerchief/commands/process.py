@@ -1,0 +1,186 @@
+"""``kerchief process`` (one session) and ``kerchief batch`` (many, in parallel, resumable)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from kerchief.commands import Result, add_json_flag
+from kerchief.errors import ConfigError
+
+
+def add_processing_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--segmenter",
+        choices=("classical", "sam2"),
+        default="classical",
+        help="classical (colour + depth, no weights; default) or sam2 (needs kerchief[sam2] and a checkpoint)",
+    )
+    p.add_argument(
+        "--sam2-checkpoint", help="path of a SAM-2 checkpoint (.pt), e.g. sam2.1_hiera_tiny.pt"
+    )
+    p.add_argument(
+        "--sam2-config", help="SAM-2 config name (default configs/sam2.1/sam2.1_hiera_t.yaml)"
+    )
+    p.add_argument(
+        "--sam2-image-size", type=int, help="SAM-2 input size (multiple of 32; 1024 as released)"
+    )
+    p.add_argument("--prompt-box", help="first-frame box around the cloth: x0,y0,x1,y1 in pixels")
+    p.add_argument(
+        "--area-form",
+        choices=("median", "per_pixel"),
+        default="median",
+        help="area behind the unfolding ratio: the paper's median-depth form or the per-pixel form",
+    )
+    p.add_argument("--no-sim", action="store_true", help="skip the simulator comparison")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulator and segmenter")
+
+
+def options_from_args(args: argparse.Namespace) -> dict:
+    from kerchief.pipelines.stages import ProcessOptions
+
+    options = ProcessOptions(
+        segmenter=args.segmenter,
+        sam2_checkpoint=args.sam2_checkpoint,
+        sam2_config=args.sam2_config,
+        sam2_image_size=args.sam2_image_size,
+        prompt_box=args.prompt_box,
+        area_form=args.area_form,
+        simulate=not args.no_sim,
+        seed=args.seed,
+    )
+    return options.to_dict()
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "process",
+        help="process one recorded session into metrics, summary and report",
+        description=(
+            "Segment and measure every frame of a session, align the wrist log, run the "
+            "simulator on the decoded commands, and write derived/metrics.parquet, "
+            "derived/masks/, derived/summary.json and derived/report/report.html."
+        ),
+    )
+    p.add_argument("session", help="session folder (as written by 'kerchief record')")
+    add_processing_options(p)
+    p.add_argument("--rrd", action="store_true", help="also write derived/session.rrd for Rerun")
+    p.add_argument("--no-report", action="store_true", help="skip the HTML/PNG report")
+    add_json_flag(p)
+    p.set_defaults(func=run_process)
+
+    b = sub.add_parser(
+        "batch",
+        help="process many sessions in parallel (resumable)",
+        description=(
+            "Process many sessions with a process pool. A broken session is reported and "
+            "the rest go on; with --resume a session whose outputs match its inputs is skipped. "
+            "Writes a summary table across sessions (parquet and CSV)."
+        ),
+    )
+    b.add_argument("sessions", nargs="+", help="session folders")
+    add_processing_options(b)
+    b.add_argument("--jobs", type=int, default=1, help="parallel worker processes (default 1)")
+    b.add_argument(
+        "--resume", action="store_true", help="skip sessions already processed with the same inputs"
+    )
+    b.add_argument(
+        "--table",
+        default="batch_summary",
+        help="stem of the summary table files (default batch_summary)",
+    )
+    b.add_argument("--executor", choices=("local",), default="local", help="where sessions run")
+    add_json_flag(b)
+    b.set_defaults(func=run_batch)
+
+
+def _progress_bar(total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, leave=False)
+
+
+def run_process(args: argparse.Namespace) -> Result:
+    from kerchief.pipelines.batch import inputs_hash, remove_stale_temp_files
+    from kerchief.pipelines.process import process_session
+
+    session = Path(args.session)
+    if not session.is_dir():
+        raise ConfigError(f"{session}: no such session folder")
+    options = options_from_args(args)
+    bar = None
+
+    def on_frame(done: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = _progress_bar(total, session.name)
+        bar.update(1)
+
+    remove_stale_temp_files(session)
+    try:
+        summary = process_session(
+            session,
+            inputs_hash=inputs_hash(session, options),
+            write_report=not args.no_report,
+            rrd=args.rrd,
+            on_frame=None if args.json else on_frame,
+            **options,
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    return Result(summary, _describe(summary, session))
+
+
+def _fmt(value, spec: str = ".3f") -> str:
+    return "—" if value is None else format(value, spec)
+
+
+def _describe(s: dict, session: Path) -> str:
+    sim, cmp = s.get("sim", {}), s.get("comparison", {})
+    lines = [
+        f"session {session}: {s['frames_used']}/{s['frames']} frames used",
+        f"  unfolding steady mean {_fmt(s['unfolding_steady_mean'])}, CV {_fmt(s['unfolding_cv'], '.2%') if s['unfolding_cv'] is not None else '—'}, t90 {_fmt(s['t90_s'], '.2f')} s",
+        f"  fingertip tracking RMSE {_fmt(s['tracking_rmse_mm'], '.2f')} mm, R² {_fmt(s['tracking_r2'], '.4f')}",
+        f"  simulator: steady mean {_fmt(sim.get('unfolding_steady_mean'))}, t90 {_fmt(sim.get('t90_s'), '.2f')} s; "
+        f"RMSE vs measured {_fmt(cmp.get('unfolding_rmse'))}, correlation {_fmt(cmp.get('correlation'))}",
+    ]
+    if s.get("problems"):
+        lines.append(f"  problems: {len(s['problems'])} (see summary.json)")
+    if s.get("report"):
+        lines.append(f"  report: {s['report']}")
+    return "\n".join(lines)
+
+
+def run_batch(args: argparse.Namespace) -> Result:
+    from tqdm import tqdm
+
+    from kerchief.pipelines.batch import run_batch as batch
+    from kerchief.pipelines.batch import write_batch_table
+    from kerchief.pipelines.process import process_session
+
+    for d in args.sessions:
+        if not Path(d).is_dir():
+            raise ConfigError(f"{d}: no such session folder")
+    options = options_from_args(args)
+
+    def progress(it):
+        return tqdm(it, total=len(args.sessions), desc="sessions", unit="session", file=sys.stderr)
+
+    result = batch(
+        args.sessions,
+        process_session,
+        options,
+        jobs=args.jobs,
+        resume=args.resume,
+        progress=None if args.json else progress,
+    )
+    parquet, csv = write_batch_table(result, Path(args.table))
+    data = result.to_dict()
+    data["table"] = {"parquet": str(parquet), "csv": str(csv)}
+    text = result.table().drop(columns=["error"]).to_string(index=False)
+    for failure in result.failed:
+        text += f"\nFAILED {failure.session}: {failure.error}"
+    text += f"\ntable: {parquet} and {csv}"
+    return Result(data, text, exit_code=1 if result.failed else 0)
