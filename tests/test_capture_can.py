@@ -112,3 +112,13 @@ def test_missing_and_unknown_logs(tmp_path):
     (tmp_path / "x.xyz").write_text("hello")
     with pytest.raises(DataError, match="unsupported"):
         import_can_log(tmp_path / "x.xyz", tmp_path / "can.blf")
+
+
+def test_channel_names_blf_cannot_store_are_replaced(tmp_path):
+    w = CanLogWriter(tmp_path / "ch.blf")
+    w.write(can.Message(timestamp=1.0, arbitration_id=1, channel="kerchief-9f3a7712345678"))
+    w.write(can.Message(timestamp=2.0, arbitration_id=2, channel="can3"))
+    w.close()
+    back = list(read_blf(tmp_path / "ch.blf"))
+    assert [m.arbitration_id for m in back] == [1, 2]
+    assert back[1].channel == 3

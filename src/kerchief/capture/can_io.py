@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
+from can.util import channel2int
 
 from kerchief.capture.problems import Problems
 from kerchief.errors import ConfigError, DataError
@@ -47,6 +48,13 @@ class CanLogWriter:
         self.count = 0
 
     def write(self, msg: can.Message) -> None:
+        """Append one message. A channel BLF cannot store (e.g. a virtual bus's name) is
+        replaced, in ``msg`` itself, by None (the writer's default channel)."""
+        ch = msg.channel
+        if ch is not None and not (isinstance(ch, int) and 0 <= ch < 65535):
+            n = channel2int(ch)
+            if n is None or not 0 <= n < 65535:
+                msg.channel = None
         with self._lock:
             self._writer.on_message_received(msg)
             self.count += 1
