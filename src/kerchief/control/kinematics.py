@@ -113,6 +113,15 @@ def beta_for_fingertip_radius(
             f"fingertip radius {bad!r} m is outside the reachable [0, {r_max:.4f}] m "
             f"(beta_max {math.degrees(beta_max_rad):.1f} deg)"
         )
+    if r.ndim == 0:  # the controller's per-cycle call: plain floats are ~10x faster
+        target, bs = float(r), 0.0
+        for _ in range(30):
+            f = g.d_m * math.sin(bs / 2) + g.fingertip_offset_m * math.sin(bs) - target
+            step = f / (0.5 * g.d_m * math.cos(bs / 2) + g.fingertip_offset_m * math.cos(bs))
+            bs = min(bs - step, beta_max_rad)
+            if abs(step) < 1e-13:
+                break
+        return np.asarray(bs)
     b = np.zeros_like(r)
     for _ in range(30):
         f = g.d_m * np.sin(b / 2) + g.fingertip_offset_m * np.sin(b) - r
