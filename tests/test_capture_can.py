@@ -67,16 +67,30 @@ def test_truncated_blf_reads_a_clean_prefix(tmp_path):
     result = CanReadResult()
     msgs = list(read_blf(tmp_path / "cut.blf", result))
     assert 0 < len(msgs) < 300
+    assert result.problems.counts["can_log_truncated"] >= 1
     assert [m.data[0] for m in msgs] == [i % 256 for i in range(len(msgs))]
+
+
+@pytest.mark.parametrize("cut", [10, 40, 200, 300])
+def test_truncated_foreign_blf_is_flagged(tmp_path, cut):
+    data = (DATA / "test_CanFdMessage.blf").read_bytes()
+    (tmp_path / "cut.blf").write_bytes(data[: len(data) - cut])
+    result = import_can_log(tmp_path / "cut.blf", tmp_path / "can.blf")
+    assert result.count < 2 or cut <= 80  # small cuts only lose padding
+    assert result.problems.counts["can_log_truncated"] >= 1
+    assert len(list(read_blf(tmp_path / "can.blf"))) == result.count
 
 
 def test_writer_flushes_so_an_unclosed_file_is_readable(tmp_path):
     # flush interval 0: every message is on disk at once, as after a crash with no close()
     w = CanLogWriter(tmp_path / "live.blf", flush_interval_s=0.0)
     for i in range(50):
-        w.write(can.Message(timestamp=float(i), arbitration_id=0x21, data=[i]))
+        w.write(can.Message(timestamp=1.7e9 + i, arbitration_id=0x21, data=[i]))
     shutil.copy(tmp_path / "live.blf", tmp_path / "snapshot.blf")
-    assert len(list(read_blf(tmp_path / "snapshot.blf"))) == 50
+    back = list(read_blf(tmp_path / "snapshot.blf"))
+    assert len(back) == 50
+    # absolute timestamps survive although stop() never rewrote the header
+    assert [m.timestamp for m in back] == pytest.approx([1.7e9 + i for i in range(50)], abs=1e-3)
     w.close()
 
 

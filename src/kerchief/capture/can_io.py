@@ -68,9 +68,18 @@ class CanLogWriter:
             self._flush_locked()
 
     def _flush_locked(self) -> None:
-        # BLFWriter has no public flush; _flush writes the buffered container.
-        self._writer._flush()
-        self._writer.file.flush()
+        # BLFWriter has no public flush; _flush writes the buffered container. Its file
+        # header (start time, counts) is normally written only by stop(): without it a
+        # file cut by a crash reads back with timestamps relative to 0. So the header is
+        # rewritten in place at every flush as well.
+        w = self._writer
+        w._flush()
+        if w.start_timestamp is not None and w.file.seekable():
+            end = w.file.tell()
+            w.file.seek(0)
+            w._write_header(end)
+            w.file.seek(end)
+        w.file.flush()
 
     def close(self) -> None:
         with self._lock:
@@ -169,6 +178,7 @@ def iter_log(path: str | os.PathLike, result: CanReadResult):
     """Yield messages of a log; a truncated or corrupt tail ends it with a counted problem."""
     path = Path(path)
     reader = open_log_reader(path)
+    _check_blf_size(path, result)
     text_log = any(s.lower() in TEXT_LOG_SUFFIXES for s in path.suffixes)
     last: can.Message | None = None
     it = iter(reader)
@@ -205,6 +215,26 @@ def iter_log(path: str | os.PathLike, result: CanReadResult):
             )
         else:
             yield last
+
+
+def _check_blf_size(path: Path, result: CanReadResult) -> None:
+    """A BLF header records the file size; a shorter file was cut (the reader itself
+    often just stops early without an error)."""
+    if path.suffix.lower() != ".blf":
+        return
+    from can.io.blf import FILE_HEADER_STRUCT
+
+    with open(path, "rb") as f:
+        head = f.read(FILE_HEADER_STRUCT.size)
+    if len(head) < FILE_HEADER_STRUCT.size or not head.startswith(b"LOGG"):
+        return  # the reader reports what is wrong with it
+    declared = FILE_HEADER_STRUCT.unpack_from(head)[10]
+    actual = path.stat().st_size
+    if actual < declared:
+        result.problems.add(
+            "can_log_truncated",
+            f"{path.name}: {actual} bytes but its header says {declared}; the end is missing",
+        )
 
 
 def import_can_log(log_path: str | os.PathLike, blf_path: str | os.PathLike) -> CanReadResult:
