@@ -1,0 +1,116 @@
+"""A session as export input: its manifest, its per-frame metrics table, its frames.
+
+Export never re-runs segmentation on its own terms: it reads ``derived/metrics.parquet``.
+A session that has none is processed first with :func:`kerchief.pipelines.process.
+process_session` when ``process_missing`` is set, otherwise the user is told to run
+``kerchief process DIR``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from kerchief.capture.manifest import SessionManifest
+from kerchief.capture.session_reader import SessionReader
+from kerchief.errors import ConfigError, DataError
+from kerchief.types import Frame
+
+METRICS_NAME = "metrics.parquet"
+
+
+@dataclass
+class SessionInput:
+    path: Path
+    reader: SessionReader
+    metrics: pd.DataFrame  # indexed by nothing; has a frame_index column
+    processed_now: bool = False
+
+    @property
+    def manifest(self) -> SessionManifest:
+        return self.reader.manifest
+
+    @property
+    def name(self) -> str:
+        return self.path.resolve().name
+
+    @property
+    def fps(self) -> int:
+        return integer_fps(self.manifest.camera.fps, self.path)
+
+    @property
+    def size_hw(self) -> tuple[int, int]:
+        c = self.manifest.camera.color
+        return c.height, c.width
+
+    @property
+    def depth_scale_m(self) -> float:
+        return float(self.manifest.camera.depth_scale_m)
+
+    def paired_frames(self) -> Iterator[tuple[Frame, int]]:
+        """(frame, metrics row position) for frames that decode and have a metrics row."""
+        rows = {int(fi): i for i, fi in enumerate(self.metrics["frame_index"].to_numpy())}
+        for frame in self.reader.frames():
+            i = rows.get(int(frame.index))
+            if i is not None:
+                yield frame, i
+
+
+def integer_fps(fps: float, where: os.PathLike | str) -> int:
+    """LeRobot stores fps as an integer and derives every timestamp from it."""
+    r = round(float(fps))
+    if r <= 0 or not math.isclose(float(fps), r, abs_tol=1e-6):
+        raise ConfigError(
+            f"{where}: camera fps {fps} is not a whole number; LeRobot datasets need an integer fps"
+        )
+    return int(r)
+
+
+def read_metrics(path: Path) -> pd.DataFrame:
+    table = pd.read_parquet(path)
+    if "frame_index" not in table.columns:
+        raise DataError(f"{path}: no frame_index column (not a kerchief metrics table)")
+    return table.sort_values("frame_index", kind="stable").reset_index(drop=True)
+
+
+def open_session(path: str | os.PathLike, process_missing: bool = True) -> SessionInput:
+    """Open a session for export; process it first (or say how) if metrics are missing."""
+    root = Path(path)
+    reader = SessionReader(root)
+    metrics_path = reader.derived_dir / METRICS_NAME
+    processed = False
+    if not metrics_path.exists():
+        if not process_missing:
+            raise ConfigError(
+                f"{root}: no derived/{METRICS_NAME}; run `kerchief process {root}` first "
+                "(or leave out --no-process to process it now)"
+            )
+        _process(root)
+        processed = True
+        if not metrics_path.exists():
+            raise DataError(f"{root}: processing wrote no derived/{METRICS_NAME}")
+    return SessionInput(root, reader, read_metrics(metrics_path), processed_now=processed)
+
+
+def _process(root: Path) -> None:
+    try:  # the processing pipeline is optional at this layer; import it only when needed
+        from kerchief.pipelines.process import process_session
+    except ImportError:
+        raise ConfigError(
+            f"{root}: no derived/{METRICS_NAME} and this kerchief cannot process sessions; "
+            f"run `kerchief process {root}` first"
+        ) from None
+    process_session(root)
+
+
+def column(metrics: pd.DataFrame, name: str) -> np.ndarray:
+    """A metrics column as float64; all-NaN when the table lacks it (signal not recorded)."""
+    if name in metrics.columns:
+        return pd.to_numeric(metrics[name], errors="coerce").to_numpy(dtype=np.float64)
+    return np.full(len(metrics), np.nan)
