@@ -184,6 +184,11 @@ class RerunSink:
             record.extras["latency_ms"] = latency_ms
             rec.log(L.LATENCY, rr.Scalars(latency_ms))
 
+    def flush(self) -> None:
+        """Block until everything logged so far has reached the targets."""
+        if self._rec is not None:
+            self._rec.flush()
+
     def close(self) -> None:
         if self._rec is None:
             return
@@ -226,19 +231,15 @@ class RerunSink:
             )
             if ok:
                 rec.log(L.RGB, rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg"))
-        depth_png = None
-        if "depth_file" in extras:
-            depth_png = Path(extras["depth_file"]).read_bytes()
-        elif frame.depth is not None and frame.depth.size and frame.depth.dtype == np.uint16:
-            ok, buf = cv2.imencode(".png", frame.depth, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-            depth_png = buf.tobytes() if ok else None
-        if depth_png is not None:
+        if "depth_file" in extras:  # the session's 16-bit PNG as it is
+            png = Path(extras["depth_file"]).read_bytes()
             rec.log(
-                L.DEPTH,
-                rr.EncodedDepthImage(depth_png, media_type="image/png", meter=self._depth_meter),
+                L.DEPTH, rr.EncodedDepthImage(png, media_type="image/png", meter=self._depth_meter)
             )
-        elif frame.depth is not None and frame.depth.size:  # float32 metres
-            rec.log(L.DEPTH, rr.DepthImage(frame.depth, meter=1.0))
+        elif frame.depth is not None and frame.depth.size:
+            # raw: the recording's LZ4 chunks shrink it ~20x, PNG encoding would cost ~25 ms
+            meter = self._depth_meter if frame.depth.dtype == np.uint16 else 1.0
+            rec.log(L.DEPTH, rr.DepthImage(frame.depth, meter=meter))
         if record.mask is not None:
             rec.log(L.MASK, rr.SegmentationImage(np.asarray(record.mask, dtype=np.uint8)))
 

@@ -1,0 +1,105 @@
+"""``kerchief live``: the unfolding dashboard in Rerun, on a replayed session."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from kerchief.commands import Result, add_json_flag
+from kerchief.errors import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "live",
+        help="watch a session in the Rerun dashboard (replayed at real speed or faster)",
+        description=(
+            "Run the pipeline on a recorded session at its recorded pace and show it in "
+            "Rerun: images and mask, the wrist and fingertip path, the simulated cloth, "
+            "measured vs simulated unfolding, tracking error, running CV, dropped frames "
+            "and frame-to-log latency. A local viewer is spawned unless --save, --serve "
+            "or --screenshot is given. Servers listen on 127.0.0.1 unless --bind says "
+            "otherwise."
+        ),
+    )
+    p.add_argument("--replay", metavar="DIR", required=True, help="session folder to replay")
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="replay speed (1 = real time, 0 = as fast as possible)",
+    )
+    p.add_argument("--segmenter", choices=("classical", "sam2"), default="classical")
+    p.add_argument("--save", metavar="OUT.rrd", help="also write the recording to this file")
+    p.add_argument("--serve", action="store_true", help="serve the web viewer and the data stream")
+    p.add_argument(
+        "--bind",
+        default=None,
+        metavar="ADDR",
+        help="address to serve on (default 127.0.0.1; needs --serve)",
+    )
+    p.add_argument(
+        "--grpc-port", type=int, default=None, help="data stream port (default: a free one)"
+    )
+    p.add_argument(
+        "--web-port", type=int, default=None, help="web viewer port (default: a free one)"
+    )
+    p.add_argument(
+        "--hold", type=float, default=math.inf, metavar="SECONDS",
+        help="with --serve: keep serving after the replay ends (default: until Ctrl-C)",
+    )  # fmt: skip
+    p.add_argument(
+        "--screenshot",
+        metavar="OUT.png",
+        help="save a screenshot from a headless viewer at the end",
+    )
+    p.add_argument(
+        "--queue-size",
+        type=int,
+        default=1,
+        help="frames held between stages before dropping the oldest",
+    )
+    p.add_argument("--no-viewer", action="store_true", help="do not spawn a local viewer")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> Result:
+    from kerchief.pipelines.live_dashboard import ViewerTargets, replay_session
+
+    if args.bind is not None and not args.serve:
+        raise ConfigError("--bind only applies with --serve")
+    if not (args.hold >= 0):
+        raise ConfigError(f"--hold must be >= 0 seconds, got {args.hold}")
+    targets = ViewerTargets(
+        save=args.save,
+        serve=args.serve,
+        bind=args.bind or "127.0.0.1",
+        grpc_port=args.grpc_port,
+        web_port=args.web_port,
+        screenshot=args.screenshot,
+        spawn=False if args.no_viewer else None,
+        hold_s=args.hold if args.serve else 0.0,
+    )
+
+    def announce(info, _viewers) -> None:
+        if "web_url" in info:
+            print(f"web viewer: {info['web_url']}  (data: {info['grpc_url']})", flush=True)
+
+    result = replay_session(
+        args.replay,
+        targets,
+        speed=args.speed,
+        segmenter=args.segmenter,
+        queue_size=args.queue_size,
+        on_ready=None if args.json else announce,
+    )
+    text = (
+        f"{result['frames_logged']} of {result['frames_in']} frames logged, "
+        f"{result['dropped_frames']} dropped to keep up; frame-to-log latency "
+        f"p50 {result['latency_ms_p50']:.1f} ms, p95 {result['latency_ms_p95']:.1f} ms"
+    )
+    for key in ("saved", "screenshot"):
+        if key in result:
+            text += f"\n{key}: {result[key]}"
+    return Result(result, text)

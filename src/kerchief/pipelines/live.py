@@ -1,0 +1,217 @@
+"""The real-time runner: source -> process -> log, with bounded queues between the stages.
+
+Each stage runs in its own thread and hands over through a queue of ``queue_size`` items.
+A full queue drops its *oldest* item (counted), so when processing or logging falls behind
+the dashboard skips frames instead of showing an ever older past: latency stays bounded,
+memory stays flat. Every logged record carries ``received_ns`` (monotonic clock, when the
+source delivered the frame) and the running drop count, which the Rerun sink turns into
+``metrics/latency_ms`` and ``metrics/dropped_frames/live``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from kerchief.errors import ConfigError
+from kerchief.pipelines.records import FrameRecord, Sink
+from kerchief.types import Frame
+
+_CLOSED = object()
+
+# A stream transformer: frames in, records out (the lead's iter_frame_records is one).
+ProcessStage = Callable[[Iterator[Frame]], Iterable[FrameRecord]]
+
+
+class DropOldestQueue:
+    """A bounded hand-over: ``put`` never blocks, it evicts the oldest item when full."""
+
+    def __init__(self, size: int) -> None:
+        if size < 1:
+            raise ConfigError(f"queue size must be >= 1, got {size}")
+        self._items: deque = deque()
+        self._size = size
+        self._cond = threading.Condition()
+        self.dropped = 0
+        self.max_depth = 0
+
+    def put(self, item: Any) -> None:
+        with self._cond:
+            if item is not _CLOSED and len(self._items) >= self._size:
+                self._items.popleft()
+                self.dropped += 1
+            self._items.append(item)
+            self.max_depth = max(self.max_depth, len(self._items))
+            self._cond.notify()
+
+    def close(self) -> None:
+        self.put(_CLOSED)
+
+    def get(self) -> Any:
+        with self._cond:
+            while not self._items:
+                self._cond.wait()
+            return self._items.popleft()
+
+    def __iter__(self) -> Iterator[Any]:
+        while (item := self.get()) is not _CLOSED:
+            yield item
+
+
+@dataclass
+class LiveStats:
+    frames_in: int = 0
+    frames_logged: int = 0
+    dropped_before_process: int = 0
+    dropped_before_log: int = 0
+    max_queue_depth: int = 0
+    wall_s: float = 0.0
+    latencies_ms: list[float] = field(default_factory=list)
+
+    @property
+    def dropped(self) -> int:
+        return self.dropped_before_process + self.dropped_before_log
+
+    def to_dict(self) -> dict[str, Any]:
+        lat = np.asarray(self.latencies_ms, dtype=float)
+        half = len(lat) // 2
+
+        def pct(a: np.ndarray, q: float) -> float:
+            return float(np.percentile(a, q)) if a.size else float("nan")
+
+        return {
+            "frames_in": self.frames_in,
+            "frames_logged": self.frames_logged,
+            "dropped_frames": self.dropped,
+            "dropped_before_process": self.dropped_before_process,
+            "dropped_before_log": self.dropped_before_log,
+            "max_queue_depth": self.max_queue_depth,
+            "wall_s": self.wall_s,
+            "latency_ms_p50": pct(lat, 50),
+            "latency_ms_p95": pct(lat, 95),
+            "latency_ms_max": float(lat.max()) if lat.size else float("nan"),
+            # a growing backlog shows as later frames waiting longer than earlier ones
+            "latency_ms_p95_first_half": pct(lat[:half], 95),
+            "latency_ms_p95_second_half": pct(lat[half:], 95),
+        }
+
+
+def paced(frames: Iterable[Frame], speed: float = 1.0) -> Iterator[Frame]:
+    """Yield frames at their recorded pace (``t_ns``), ``speed`` times faster; 0 = no pacing."""
+    if not (speed >= 0):
+        raise ConfigError(f"--speed must be >= 0 (0: as fast as possible), got {speed}")
+    start: tuple[int, float] | None = None
+    for frame in frames:
+        if speed > 0:
+            if start is None:
+                start = (frame.t_ns, time.monotonic())
+            due = start[1] + (frame.t_ns - start[0]) / 1e9 / speed
+            delay = due - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        yield frame
+
+
+def run_live(
+    frames: Iterable[Frame],
+    process: ProcessStage,
+    sink: Sink | None,
+    *,
+    queue_size: int = 2,
+    on_record: Callable[[FrameRecord], None] | None = None,
+    stop: threading.Event | None = None,
+) -> LiveStats:
+    """Run the three stages until the source ends (or ``stop`` is set); returns the stats.
+
+    ``sink`` must already be open; it is written from the calling thread only.
+    """
+    stats = LiveStats()
+    stop = stop or threading.Event()
+    q_frames = DropOldestQueue(queue_size)
+    q_records = DropOldestQueue(queue_size)
+    received: dict[int, int] = {}
+    lock = threading.Lock()
+    errors: list[BaseException] = []
+
+    def source() -> None:
+        try:
+            for frame in frames:
+                if stop.is_set():
+                    break
+                with lock:
+                    received[frame.index] = time.monotonic_ns()
+                stats.frames_in += 1
+                q_frames.put(frame)
+        except BaseException as exc:  # re-raised in the caller's thread
+            errors.append(exc)
+        finally:
+            q_frames.close()
+
+    def worker() -> None:
+        try:
+            for record in process(iter(q_frames)):
+                q_records.put(record)
+                if stop.is_set():
+                    break
+        except BaseException as exc:
+            errors.append(exc)
+            stop.set()
+        finally:
+            q_records.close()
+
+    threads = [
+        threading.Thread(target=source, name="kerchief-live-source", daemon=True),
+        threading.Thread(target=worker, name="kerchief-live-process", daemon=True),
+    ]
+    t0 = time.monotonic()
+    for t in threads:
+        t.start()
+    try:
+        for record in q_records:
+            with lock:
+                arrived = received.pop(record.frame.index, None)
+                for old in [k for k in received if k < record.frame.index]:
+                    del received[old]  # frames dropped on the way
+            record.extras["dropped_frames"] = q_frames.dropped + q_records.dropped
+            if arrived is not None:
+                record.extras["received_ns"] = arrived
+            if sink is not None:
+                sink.write(record)
+            done = time.monotonic_ns()
+            if arrived is not None:
+                stats.latencies_ms.append((done - arrived) / 1e6)
+            stats.frames_logged += 1
+            if on_record is not None:
+                on_record(record)
+    except BaseException:
+        stop.set()
+        raise
+    finally:
+        stop.set()
+        q_frames.close()  # unblock the worker if the log stage ended first
+        for t in threads:
+            t.join(timeout=5.0)
+        stats.dropped_before_process = q_frames.dropped
+        stats.dropped_before_log = q_records.dropped
+        stats.max_queue_depth = max(q_frames.max_depth, q_records.max_depth)
+        stats.wall_s = time.monotonic() - t0
+    if errors:
+        raise errors[0]
+    return stats
+
+
+def slowed(process: ProcessStage, delay_s: float) -> ProcessStage:
+    """The same stage with ``delay_s`` of extra work per record (to test falling behind)."""
+
+    def stage(frames: Iterator[Frame]) -> Iterator[FrameRecord]:
+        for record in process(frames):
+            time.sleep(delay_s)
+            yield record
+
+    return stage
