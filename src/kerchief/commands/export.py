@@ -1,0 +1,90 @@
+"""``kerchief export lerobot|table``: sessions -> a LeRobot v3.0 dataset or one metrics table."""
+
+from __future__ import annotations
+
+import argparse
+
+from kerchief.commands import Result, add_json_flag
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    exp = sub.add_parser(
+        "export", help="export sessions for learning and analysis", description=__doc__
+    )
+    esub = exp.add_subparsers(dest="export_command", metavar="EXPORT_COMMAND", required=True)
+
+    p = esub.add_parser(
+        "lerobot",
+        help="write sessions as episodes of a LeRobot v3.0 dataset",
+        description="Write each session as one episode of a LeRobot v3.0 dataset (color video, "
+        "depth, joint/motor state, motor commands as action, unfolding and area, capture "
+        "time). Sessions without derived/metrics.parquet are processed first.",
+    )
+    p.add_argument("sessions", nargs="+", metavar="DIR", help="session folders, one episode each")
+    p.add_argument("--out", required=True, metavar="DATASET", help="dataset folder")
+    p.add_argument("--task", default=None, help="task text of these episodes")
+    p.add_argument(
+        "--depth",
+        choices=("video", "image", "none"),
+        default=None,
+        help="depth as lossless 16-bit PNG images in mm (default for a new dataset), "
+        "LeRobot's 12-bit log-quantized depth video, or not at all",
+    )
+    p.add_argument("--codec", choices=("av1", "h264"), default=None, help="color video codec (av1)")
+    p.add_argument("--crf", type=int, default=None, help="color video quality, lower is better")
+    p.add_argument("--append", action="store_true", help="add the sessions to an existing dataset")
+    p.add_argument(
+        "--no-process",
+        action="store_true",
+        help="refuse sessions without derived/metrics.parquet instead of processing them",
+    )
+    add_json_flag(p)
+    p.set_defaults(func=cmd_lerobot)
+
+    p = esub.add_parser(
+        "table",
+        help="every session's per-frame metrics in one parquet table",
+        description="Concatenate the sessions' derived/metrics.parquet with session columns.",
+    )
+    p.add_argument("sessions", nargs="+", metavar="DIR", help="session folders")
+    p.add_argument("--out", required=True, metavar="FILE.parquet")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    p.add_argument("--no-process", action="store_true", help="refuse unprocessed sessions")
+    add_json_flag(p)
+    p.set_defaults(func=cmd_table)
+
+
+def cmd_lerobot(args: argparse.Namespace) -> Result:
+    from kerchief.datasets.lerobot_export import DEFAULT_TASK, export_lerobot
+
+    summary = export_lerobot(
+        args.sessions,
+        args.out,
+        task=args.task if args.task is not None else DEFAULT_TASK,
+        depth=args.depth,
+        codec=args.codec,
+        crf=args.crf,
+        append=args.append,
+        process_missing=not args.no_process,
+    )
+    lines = [
+        f"{summary['out']}: {summary['total_episodes']} episodes, {summary['total_frames']} frames "
+        f"at {summary['fps']} fps (added {summary['episodes_added']}; depth {summary['depth']}, "
+        f"video {summary['codec']})"
+    ]
+    for s in summary["sessions"]:
+        note = f", frames with NaN: {s['nan_frames']}" if s["nan_frames"] else ""
+        lines.append(f"  episode {s['episode_index']}: {s['session']} ({s['frames']} frames{note})")
+    return Result(summary, "\n".join(lines))
+
+
+def cmd_table(args: argparse.Namespace) -> Result:
+    from kerchief.datasets.table_export import export_table
+
+    summary = export_table(
+        args.sessions, args.out, process_missing=not args.no_process, overwrite=args.overwrite
+    )
+    return Result(
+        summary,
+        f"{summary['out']}: {summary['rows']} rows from {len(summary['sessions'])} sessions",
+    )
