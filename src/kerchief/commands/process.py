@@ -81,7 +81,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     b.add_argument("sessions", nargs="+", help="session folders")
     add_processing_options(b)
-    b.add_argument("--jobs", type=int, default=1, help="parallel worker processes (default 1)")
+    b.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="parallel worker processes (default 1); with --executor ray, the CPUs of the local Ray cluster (default: all)",
+    )
     b.add_argument(
         "--resume", action="store_true", help="skip sessions already processed with the same inputs"
     )
@@ -90,7 +95,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="batch_summary",
         help="stem of the summary table files (default batch_summary)",
     )
-    b.add_argument("--executor", choices=("local",), default="local", help="where sessions run")
+    b.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="local process pool (default) or ray (needs kerchief[ray]; see docs/ray.md)",
+    )
+    b.add_argument(
+        "--address",
+        help="Ray cluster address (auto: the running cluster; none: start a local one)",
+    )
     add_json_flag(b)
     b.set_defaults(func=run_batch)
 
@@ -168,14 +182,31 @@ def run_batch(args: argparse.Namespace) -> Result:
     def progress(it):
         return tqdm(it, total=len(args.sessions), desc="sessions", unit="session", file=sys.stderr)
 
-    result = batch(
-        args.sessions,
-        process_session,
-        options,
-        jobs=args.jobs,
-        resume=args.resume,
-        progress=None if args.json else progress,
-    )
+    if args.address is not None and args.executor != "ray":
+        raise ConfigError("--address needs --executor ray")
+    if args.executor == "ray":
+        from kerchief.pipelines.ray_executor import run_batch_ray
+
+        if args.jobs < 1:
+            raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
+        result = run_batch_ray(
+            args.sessions,
+            process_session,
+            options,
+            resume=args.resume,
+            progress=None if args.json else progress,
+            address=args.address,
+            num_cpus=args.jobs if args.jobs > 1 else None,
+        )
+    else:
+        result = batch(
+            args.sessions,
+            process_session,
+            options,
+            jobs=args.jobs,
+            resume=args.resume,
+            progress=None if args.json else progress,
+        )
     parquet, csv = write_batch_table(result, Path(args.table))
     data = result.to_dict()
     data["table"] = {"parquet": str(parquet), "csv": str(csv)}

@@ -27,6 +27,7 @@ from kerchief.pipelines.stages import (
     iter_frame_records,
     prepare_session,
 )
+from kerchief.segmentation import Segmenter
 from kerchief.segmentation.mask_store import MaskWriter
 
 STEADY_WINDOW_S = 1.0
@@ -151,12 +152,15 @@ def process_session(
     write_report: bool = True,
     rrd: bool = False,
     on_frame: Callable[[int, int], None] | None = None,
+    prebuilt_segmenter: Segmenter | None = None,
     **options: Any,
 ) -> dict[str, Any]:
     """Process one session folder and return its summary (also in ``derived/summary.json``).
 
     ``options`` are :class:`ProcessOptions` fields. ``on_frame(done, total)`` reports
     progress. With ``rrd`` a Rerun recording ``derived/session.rrd`` is written too.
+    ``prebuilt_segmenter``: one to reuse, e.g. a Ray actor's loaded model (default: one
+    built from ``options``).
     """
     opts = ProcessOptions(**options)
     prepared = prepare_session(session_dir, opts)
@@ -166,7 +170,8 @@ def process_session(
     masks = MaskWriter(derived / "masks", meta={"segmenter": opts.segmenter})
     rerun_sink = _open_rerun_sink(prepared, derived) if rrd else None
     try:
-        for n, record in enumerate(iter_frame_records(prepared, opts), start=1):
+        records = iter_frame_records(prepared, opts, segmenter=prebuilt_segmenter)
+        for n, record in enumerate(records, start=1):
             table_sink.write(record)
             masks.add(record.frame.index, record.values["t_ns"], record.mask)
             if rerun_sink is not None:

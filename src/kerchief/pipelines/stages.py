@@ -268,8 +268,13 @@ def iter_frame_records(
     options: ProcessOptions,
     frames: Iterable[Frame] | None = None,
     on_frame: Callable[[int], None] | None = None,
+    segmenter: Segmenter | None = None,
 ) -> Iterator[FrameRecord]:
-    """Segment and measure the session's frames, yielding one record per frame."""
+    """Segment and measure the session's frames, yielding one record per frame.
+
+    ``segmenter``: a pre-built one (a Ray actor keeps one loaded model across sessions);
+    default: a fresh one from ``options``.
+    """
     position = prepared.frame_position()
     source = prepared.reader.frames() if frames is None else frames
     held: deque[Frame] = deque()
@@ -282,7 +287,8 @@ def iter_frame_records(
             yield frame
 
     prompt = parse_box(options.prompt_box) if options.prompt_box else None
-    segmenter = make_segmenter(options, num_frames=len(prepared.frame_index))
+    if segmenter is None:
+        segmenter = make_segmenter(options, num_frames=len(prepared.frame_index))
     for n, mask in enumerate(segmenter.segment(tap(), prompt), start=1):
         frame = held.popleft()
         k = position[frame.index]
