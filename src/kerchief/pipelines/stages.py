@@ -263,6 +263,47 @@ def _values_for(
     return values
 
 
+def prefetch(items: Iterable[Frame], depth: int = 8) -> Iterator[Frame]:
+    """Decode ahead in a thread (OpenCV releases the GIL), at most ``depth`` frames ahead.
+
+    The bounded queue keeps memory flat; an error in the reader is re-raised here.
+    """
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    done = object()
+    stop = threading.Event()
+
+    def work() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(done)
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            q.put(exc)
+
+    thread = threading.Thread(target=work, name="kerchief-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = q.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+
+
 def iter_frame_records(
     prepared: PreparedSession,
     options: ProcessOptions,
@@ -276,7 +317,7 @@ def iter_frame_records(
     default: a fresh one from ``options``.
     """
     position = prepared.frame_position()
-    source = prepared.reader.frames() if frames is None else frames
+    source = prefetch(prepared.reader.frames()) if frames is None else frames
     held: deque[Frame] = deque()
 
     def tap() -> Iterator[Frame]:

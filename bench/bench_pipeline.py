@@ -1,0 +1,92 @@
+"""Pipeline benchmark: processing frames/s beside decode-only frames/s of the same session, in
+one run, and peak memory of a 3000-frame session over a 300-frame one.
+
+Targets (issue 6): ratio >= 0.7 and >= 100 frames/s at 640x480; memory ratio <= 1.2.
+Usage: python bench/bench_pipeline.py [--long-s 100] [--short-s 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+MEMORY_PROBE = """
+import json, resource, sys
+from kerchief.pipelines.process import process_session
+process_session(sys.argv[1], write_report=False)
+print(json.dumps({"max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def decode_only_fps(session: Path) -> float:
+    from kerchief.capture.session_reader import SessionReader
+
+    reader = SessionReader(session)
+    t0 = time.perf_counter()
+    n = sum(1 for _ in reader.frames())
+    return n / (time.perf_counter() - t0)
+
+
+def pipeline_fps(session: Path) -> tuple[float, float]:
+    """Frames/s of the frame stage alone and of the whole process_session (prep included)."""
+    from kerchief.pipelines.process import process_session
+    from kerchief.pipelines.stages import ProcessOptions, iter_frame_records, prepare_session
+
+    options = ProcessOptions()
+    prepared = prepare_session(session, options)
+    t0 = time.perf_counter()
+    n = sum(1 for _ in iter_frame_records(prepared, options))
+    stage_fps = n / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    summary = process_session(session, write_report=False)
+    whole_fps = summary["frames"] / (time.perf_counter() - t0)
+    return stage_fps, whole_fps
+
+
+def peak_rss_mb(session: Path) -> float:
+    out = subprocess.run(
+        [sys.executable, "-c", MEMORY_PROBE, str(session)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])["max_rss_mb"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--short-s", type=float, default=10.0, help="short session length (300 frames)")
+    ap.add_argument("--long-s", type=float, default=100.0, help="long session length (3000 frames)")
+    args = ap.parse_args()
+    from kerchief.capture.twin import record_twin_session
+
+    with tempfile.TemporaryDirectory() as tmp:
+        short, long = Path(tmp) / "short", Path(tmp) / "long"
+        t0 = time.perf_counter()
+        record_twin_session(short, "accel", duration_s=args.short_s, seed=0)
+        print(f"recorded {args.short_s:.0f} s twin session in {time.perf_counter() - t0:.1f} s")
+        decode = decode_only_fps(short)
+        stage, whole = pipeline_fps(short)
+        print(f"decode only           : {decode:7.1f} frames/s (640x480 JPEG + 16-bit PNG)")
+        print(
+            f"segment + measure     : {stage:7.1f} frames/s  ratio {stage / decode:.2f} (target >= 0.7)"
+        )
+        print(f"whole process_session : {whole:7.1f} frames/s  ratio {whole / decode:.2f}")
+        t0 = time.perf_counter()
+        record_twin_session(long, "accel", duration_s=args.long_s, seed=0)
+        print(f"recorded {args.long_s:.0f} s twin session in {time.perf_counter() - t0:.1f} s")
+        rss_short, rss_long = peak_rss_mb(short), peak_rss_mb(long)
+        print(
+            f"peak RSS: {rss_short:.0f} MB ({args.short_s * 30:.0f} frames), "
+            f"{rss_long:.0f} MB ({args.long_s * 30:.0f} frames), ratio {rss_long / rss_short:.2f} "
+            "(target <= 1.2)"
+        )
+
+
+if __name__ == "__main__":
+    main()
