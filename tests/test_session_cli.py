@@ -119,6 +119,19 @@ def test_import_folder_and_errors(tmp_path, capsys):
     assert rc == 2 and "go together" in err
 
 
+def _orphans(marker: str) -> list[int]:
+    """Processes whose command line names ``marker`` (the killed recorder's forked child)."""
+    found = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                if marker in (p / "cmdline").read_bytes().decode(errors="ignore"):
+                    found.append(int(p.name))
+            except OSError:
+                pass
+    return found
+
+
 def test_record_killed_with_sigkill_leaves_a_readable_session(tmp_path, capsys):
     out = tmp_path / "killed"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -138,6 +151,11 @@ def test_record_killed_with_sigkill_leaves_a_readable_session(tmp_path, capsys):
     finally:
         if proc.poll() is None:
             proc.kill()
+    # the twin's control child process notices its parent is gone and exits
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and _orphans(str(out)):
+        time.sleep(0.2)
+    assert not _orphans(str(out))
     rc, info = _cli_json(capsys, "info", str(out))
     assert rc == 0
     truth = read_truth(out)  # written per frame, so it shows how far the run got

@@ -116,3 +116,23 @@ def test_twin_settings_are_validated():
         TwinRun("accel", duration_s=-1)
     with pytest.raises(ConfigError):
         TwinRun("nosuchstrategy", duration_s=1)
+
+
+def test_control_in_a_child_process_gives_the_same_session():
+    cam = TwinCamera(width=64, height=48)
+    runs = []
+    for in_process in (False, True):
+        cfg = TwinConfig(camera=cam, control_process=in_process)
+        steps = list(TwinRun("accel", 0.3, 4, cfg).steps())
+        runs.append(
+            (
+                [s.truth for s in steps],
+                [
+                    (m.timestamp, m.arbitration_id, bytes(m.data))
+                    for s in steps
+                    for m in s.can_messages
+                ],
+            )
+        )
+    assert runs[0] == runs[1]
+    assert len(runs[0][1]) > 100

@@ -9,7 +9,6 @@ afterwards by :func:`noisy_depth` and :func:`shade`, so truth stays noise-free.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from kerchief.capture.manifest import IntrinsicsModel
@@ -89,6 +88,27 @@ class NoiseBank:
         dy, dx = self.rng.integers(0, self.MARGIN, 2)
         return arr[dy : dy + self.h, dx : dx + self.w]
 
+    def background(self, rgb: tuple[int, int, int], sigma: float) -> np.ndarray:
+        """A noisy uniform background bank (uint8), built once per colour and sigma."""
+        key = (tuple(rgb), float(sigma))
+        if getattr(self, "_bg_key", None) != key:
+            bg = np.asarray(rgb, np.float32)[None, None, :] + self.color * (sigma / 1000.0)
+            self._bg = np.clip(np.rint(bg), 0, 255).astype(np.uint8)
+            self._bg_key = key
+        return self._bg
+
+
+def bounding_box(mask: np.ndarray, grow: int = 0) -> tuple[slice, slice] | None:
+    """Slices of the smallest box holding every True pixel (grown by ``grow``), or None."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return None
+    h, w = mask.shape
+    return (
+        slice(max(rows[0] - grow, 0), min(rows[-1] + 1 + grow, h)),
+        slice(max(cols[0] - grow, 0), min(cols[-1] + 1 + grow, w)),
+    )
+
 
 def shade(
     tri_id: np.ndarray,
@@ -101,15 +121,27 @@ def shade(
     """RGB uint8 image: shaded red fabric on a dark background, plus Gaussian colour noise.
 
     ``noise`` supplies unit Gaussian noise (scaled by ``noise_sigma``); None: no noise.
+    Only the cloth's bounding box is computed per frame; the background is a window of a
+    pre-drawn noisy background.
     """
-    palette = np.empty((len(lambert) + 1, 3), dtype=np.uint8)
-    palette[0] = background_rgb
+    h, w = tri_id.shape
+    noisy = noise is not None and noise_sigma > 0
+    if noisy:
+        img = noise.window(noise.background(background_rgb, noise_sigma)).copy()
+    else:
+        img = np.empty((h, w, 3), np.uint8)
+        img[:] = background_rgb
+    box = bounding_box(tri_id >= 0)
+    if box is None:
+        return img
     factor = 0.35 + 0.65 * np.asarray(lambert, np.float32)
-    palette[1:] = np.rint(np.asarray(fabric_rgb, np.float32)[None, :] * factor[:, None])
-    img = palette[tri_id.astype(np.intp) + 1]
-    if noise is not None and noise_sigma > 0:
-        n = noise.window(noise.color)  # unit noise stored x1000
-        img = cv2.addWeighted(img, 1.0, n, noise_sigma / 1000.0, 0.0, dtype=cv2.CV_8U)
+    palette = np.asarray(fabric_rgb, np.float32)[None, :] * factor[:, None]
+    sub = tri_id[box]
+    m = sub >= 0
+    fabric = palette[sub[m]]
+    if noisy:
+        fabric = fabric + noise.window(noise.color)[box][m] * (noise_sigma / 1000.0)
+    img[box][m] = np.clip(np.rint(fabric), 0, 255).astype(np.uint8)
     return img
 
 
@@ -121,21 +153,22 @@ def noisy_depth(
     hole_fraction: float = 0.01,
     edge_hole_probability: float = 0.5,
 ) -> np.ndarray:
-    """uint16 depth: noise with std ``sigma_per_m2 * Z^2`` (stereo), random and edge holes."""
-    valid = np.isfinite(depth_m)
-    z = np.where(valid, depth_m, 0.0).astype(np.float32)
-    if noise is None:
-        return np.clip(np.rint(z / depth_scale_m), 0, 65535).astype(np.uint16)
-    rows, cols = np.flatnonzero(valid.any(axis=1)), np.flatnonzero(valid.any(axis=0))
-    if sigma_per_m2 > 0 and rows.size:
-        # noise only where there is a surface: the bounding box of the valid pixels
-        box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
-        zb = z[box]
-        g = noise.window(noise.gauss)[box]
-        zb += g * (sigma_per_m2 * zb * zb)
+    """uint16 depth: noise with std ``sigma_per_m2 * Z^2`` (stereo), random and edge holes.
+
+    Pixels with no surface (inf) read 0, as a depth camera reports no return.
+    """
+    out = np.zeros(depth_m.shape, np.uint16)
+    valid_full = np.isfinite(depth_m)
+    box = bounding_box(valid_full, grow=1)
+    if box is None:
+        return out
+    valid = valid_full[box]
+    z = np.where(valid, depth_m[box], 0.0).astype(np.float32)
     holes = ~valid
-    if hole_fraction > 0 or edge_hole_probability > 0:
-        u = noise.window(noise.uniform)
+    if noise is not None:
+        if sigma_per_m2 > 0:
+            z += noise.window(noise.gauss)[box] * (sigma_per_m2 * z * z)
+        u = noise.window(noise.uniform)[box]
         if hole_fraction > 0:
             holes |= u < hole_fraction
         if edge_hole_probability > 0:
@@ -144,6 +177,7 @@ def noisy_depth(
             edge[1:, :] |= valid[1:, :] != valid[:-1, :]
             edge[:, 1:] |= valid[:, 1:] != valid[:, :-1]
             holes |= edge & (u > 1.0 - edge_hole_probability)
-    units = np.rint(z / depth_scale_m)
+    units = np.clip(np.rint(z / depth_scale_m), 0, 65535).astype(np.uint16)
     units[holes] = 0
-    return np.clip(units, 0, 65535).astype(np.uint16)
+    out[box] = units
+    return out

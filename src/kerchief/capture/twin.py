@@ -34,14 +34,11 @@ from kerchief.capture.manifest import (
 )
 from kerchief.capture.render import NoiseBank, noisy_depth, rasterize, shade, triangle_shading
 from kerchief.capture.twin_config import TwinConfig
+from kerchief.capture.twin_control import control_packets, control_packets_in_process
 from kerchief.capture.twin_truth import TruthWriter
-from kerchief.control.closed_loop import virtual_buses
-from kerchief.control.controller import HierarchicalController
 from kerchief.control.kinematics import fingertip_position_m
-from kerchief.control.protocol import WristProtocol
-from kerchief.control.simulated_wrist import SimulatedWrist
 from kerchief.control.strategies import Strategy, make_strategy
-from kerchief.errors import ConfigError, SafetyStop
+from kerchief.errors import ConfigError
 from kerchief.sim.drive import SampledDrive, sample_drive
 from kerchief.sim.kernel_numba import pack_params
 from kerchief.sim.params import SimParams
@@ -185,15 +182,13 @@ class TwinRun:
     def steps(self) -> Iterator[TwinStep]:
         cfg, p, g = self.config, self.params, self.geometry
         rng_clock = np.random.default_rng([self.seed, 11])
-        rng_can = np.random.default_rng([self.seed, 12])
-        ctrl_bus, wrist_bus, tap = virtual_buses(3)
-        protocol = WristProtocol()
-        start = self.start_host_ns
-        wrist = SimulatedWrist(wrist_bus, protocol, g, seed=self.seed, start_t_ns=start)
-        ctrl = HierarchicalController(self.strategy, ctrl_bus, protocol, g, start_t_ns=start)
-        dt_ns = round(1e9 / ctrl.config.rate_hz)
+        args = (self.strategy, g, self.seed, self.start_host_ns, self.frame_period_ns,
+                self.n_frames, cfg.can)  # fmt: skip
+        packets = (
+            control_packets_in_process(*args) if cfg.control_process else control_packets(*args)
+        )
         z0 = g.d_m + g.fingertip_offset_m
-        samples: deque[tuple[float, float, float, float, float, float]] = deque(maxlen=64)
+        history = np.zeros((0, 3))
         x, v = initial_state(
             p, SampledDrive.from_arrays([0.0, 1.0], np.zeros((2, 3))), self.seed, cfg.sim_backend
         )
@@ -204,53 +199,29 @@ class TwinRun:
         k_cam = self.camera.color
         self._noise = NoiseBank(k_cam.height, k_cam.width, self.seed)
         cam_offset = np.array([0.0, 0.0, cfg.camera.distance_m])
-        tick = 0
         last_arrival = -1
-        last_can_ns = -1
-        try:
-            for k in range(self.n_frames):
-                t_k = k * self.frame_period_ns
-                msgs: list[can.Message] = []
-                while tick <= t_k + dt_ns:
-                    wrist.advance_to(tick)
-                    if self.safety_stop is None:
-                        try:
-                            ctrl.step(tick)
-                        except SafetyStop as exc:
-                            self.safety_stop = str(exc)
-                    while (msg := tap.recv(timeout=0)) is not None:
-                        if rng_can.random() < cfg.can.drop_probability:
-                            self.can_dropped += 1
-                            continue
-                        rec = round(msg.timestamp * 1e9) + round(cfg.can.latency_ms * 1e6)
-                        rec += round(abs(rng_can.normal(0.0, cfg.can.jitter_ms * 1e6)))
-                        last_can_ns = max(rec, last_can_ns + 1000)  # capture is in order
-                        msg.timestamp = last_can_ns / 1e9
-                        msgs.append(msg)
-                    a, b = wrist.joint_angles_rad()
-                    tip = fingertip_position_m(a, b, g)
-                    samples.append(
-                        (tick / 1e9, a, b, float(tip[0]), float(tip[1]), float(tip[2]) - z0)
-                    )
-                    tick += dt_ns
-                arr = np.array(samples)
-                if k > 0:
-                    drive = SampledDrive.from_arrays(arr[:, 0], arr[:, 3:6])
-                    t_prev = (t_k - self.frame_period_ns) / 1e9
-                    arrays = sample_drive(p, drive, t_prev, n_sub, noise=False, substep_s=h)
-                    run_kernel(p, x, v, arrays, np.array([n_sub]), backend=cfg.sim_backend, prm=prm)
-                s_k = t_k / 1e9
-                alpha = float(np.interp(s_k, arr[:, 0], np.unwrap(arr[:, 1])))
-                beta = float(np.interp(s_k, arr[:, 0], arr[:, 2]))
-                tip_plane = np.array([np.interp(s_k, arr[:, 0], arr[:, j]) for j in (3, 4, 5)])
-                contact = tip_plane @ p.basis
-                yield self._camera_step(k, t_k, x, contact, alpha, beta, tip_plane, msgs,
-                                        rng_clock, k_cam, cam_offset, last_arrival)  # fmt: skip
-                if self._last_delivered is not None:
-                    last_arrival = self._last_delivered
-        finally:
-            for bus in (ctrl_bus, wrist_bus, tap):
-                bus.shutdown()
+        for k, packet in enumerate(packets):
+            t_k = k * self.frame_period_ns
+            self.can_dropped += packet.can_dropped
+            self.safety_stop = packet.safety_stop
+            history = np.vstack([history[-48:], packet.ticks])  # > one frame of ticks
+            tips = fingertip_position_m(history[:, 1], history[:, 2], g)
+            tips[:, 2] -= z0
+            ts = history[:, 0]
+            if k > 0:
+                drive = SampledDrive.from_arrays(ts, tips)
+                t_prev = (t_k - self.frame_period_ns) / 1e9
+                arrays = sample_drive(p, drive, t_prev, n_sub, noise=False, substep_s=h)
+                run_kernel(p, x, v, arrays, np.array([n_sub]), backend=cfg.sim_backend, prm=prm)
+            s_k = t_k / 1e9
+            alpha = float(np.interp(s_k, ts, np.unwrap(history[:, 1])))
+            beta = float(np.interp(s_k, ts, history[:, 2]))
+            tip_plane = np.array([np.interp(s_k, ts, tips[:, j]) for j in range(3)])
+            contact = tip_plane @ p.basis
+            yield self._camera_step(k, t_k, x, contact, alpha, beta, tip_plane, packet.messages,
+                                    rng_clock, k_cam, cam_offset, last_arrival)  # fmt: skip
+            if self._last_delivered is not None:
+                last_arrival = self._last_delivered
 
     def _camera_step(self, k, t_k, x, contact, alpha, beta, tip_plane, msgs, rng, k_cam,
                      cam_offset, last_arrival) -> TwinStep:  # fmt: skip
