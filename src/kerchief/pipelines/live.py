@@ -47,7 +47,8 @@ class DropOldestQueue:
                 self._items.popleft()
                 self.dropped += 1
             self._items.append(item)
-            self.max_depth = max(self.max_depth, len(self._items))
+            if item is not _CLOSED:
+                self.max_depth = max(self.max_depth, len(self._items))
             self._cond.notify()
 
     def close(self) -> None:

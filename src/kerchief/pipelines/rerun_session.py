@@ -9,6 +9,7 @@ and the session's own image files (logged as they are, without re-encoding).
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -111,11 +112,13 @@ def read_rrd(path: str | os.PathLike) -> dict[str, list[Any]]:
     if not path.is_file():
         raise SessionError(f"{path}: no such recording")
     try:
-        stream = RrdReader(path).stream()
+        with warnings.catch_warnings():  # "no footer" is reported below as unreadable
+            warnings.simplefilter("ignore")
+            stream = RrdReader(path).stream()
         by_entity: dict[str, list[Any]] = {}
         for chunk in stream:
             by_entity.setdefault(chunk.entity_path.lstrip("/"), []).append(chunk)
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, RuntimeError) as exc:
         raise DataError(f"{path}: not a readable Rerun recording ({exc})") from exc
     return by_entity
 

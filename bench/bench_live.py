@@ -1,0 +1,52 @@
+"""Live dashboard: replay a 10 s twin session at 30 fps through the pipeline into Rerun.
+
+Prints, side by side: frame-to-log latency (p50/p95, first vs second half: a growing
+backlog would show as a larger second half), dropped frames, and the same when the
+processing stage is artificially slowed by --slow-ms per frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+from kerchief.capture.twin import record_twin_session
+from kerchief.pipelines.live_dashboard import ViewerTargets, replay_session
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration-s", type=float, default=10.0)
+    ap.add_argument("--slow-ms", type=float, default=50.0)
+    args, _ = ap.parse_known_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        session = Path(tmp) / "twin"
+        record_twin_session(session, "accel", duration_s=args.duration_s, seed=0)
+        rows = []
+        for label, delay in (
+            ("real time", 0.0),
+            (f"+{args.slow_ms:.0f} ms/frame", args.slow_ms / 1e3),
+        ):
+            targets = ViewerTargets(save=str(Path(tmp) / "live.rrd"))
+            r = replay_session(session, targets, speed=1.0, extra_delay_s=delay)
+            rows.append((label, r))
+        print(
+            f"replay of a {args.duration_s:.0f} s twin session (640x480, 30 fps), classical segmenter, --save"
+        )
+        print(f"{'run':>16} {'frames':>7} {'logged':>7} {'dropped':>8} {'p50 ms':>7} {'p95 ms':>7} "
+              f"{'p95 1st half':>13} {'p95 2nd half':>13} {'max queue':>10}")  # fmt: skip
+        for label, r in rows:
+            print(
+                f"{label:>16} {r['frames_in']:>7} {r['frames_logged']:>7} {r['dropped_frames']:>8} "
+                f"{r['latency_ms_p50']:>7.1f} {r['latency_ms_p95']:>7.1f} "
+                f"{r['latency_ms_p95_first_half']:>13.1f} {r['latency_ms_p95_second_half']:>13.1f} "
+                f"{r['max_queue_depth']:>10}"
+            )
+        print(
+            "target: p95 frame-to-log latency <= 33 ms at real time, second half not above the first"
+        )
+
+
+if __name__ == "__main__":
+    main()

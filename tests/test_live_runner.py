@@ -1,0 +1,86 @@
+"""The live runner: bounded drop-oldest queues, accounting of dropped frames, errors."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from kerchief.errors import ConfigError
+from kerchief.pipelines.live import DropOldestQueue, paced, run_live, slowed
+from kerchief.pipelines.records import FrameRecord
+from kerchief.types import Frame
+
+
+def _frames(n: int, period_ns: int = 1_000_000):
+    img, depth = np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.uint16)
+    return [Frame(i, 10**9 + i * period_ns, img, depth) for i in range(n)]
+
+
+def _measure(frames):
+    for f in frames:
+        yield FrameRecord(f, {"frame_index": f.index, "t_ns": f.t_ns, "unfolding": 0.5})
+
+
+class ListSink:
+    def __init__(self) -> None:
+        self.records: list[FrameRecord] = []
+
+    def write(self, record: FrameRecord) -> None:
+        self.records.append(record)
+
+
+def test_queue_drops_the_oldest_and_never_grows():
+    q = DropOldestQueue(2)
+    for i in range(5):
+        q.put(i)
+    q.close()
+    assert list(q) == [3, 4] and q.dropped == 3 and q.max_depth == 2
+
+
+def test_slow_processing_drops_frames_and_counts_them():
+    frames = _frames(40)
+    sink = ListSink()
+    stats = run_live(paced(frames, speed=1.0), slowed(_measure, 0.01), sink, queue_size=1)
+    logged = [r.frame.index for r in sink.records]
+    assert stats.frames_in == 40 and stats.frames_logged == len(logged)
+    assert stats.dropped > 0 and stats.frames_logged + stats.dropped == 40
+    assert logged == sorted(logged) and set(logged) <= set(range(40))
+    assert logged[-1] == 39  # the newest frame always gets through
+    assert stats.max_queue_depth <= 1
+    # the count the sink sees is running and ends at the total
+    drops = [r.extras["dropped_frames"] for r in sink.records]
+    assert drops == sorted(drops) and drops[-1] == stats.dropped
+    assert all("received_ns" in r.extras for r in sink.records)
+    assert len(stats.latencies_ms) == stats.frames_logged
+
+
+def test_no_drops_when_the_consumer_keeps_up():
+    frames = _frames(20, period_ns=20_000_000)  # 50 fps, processing is instant
+    sink = ListSink()
+    stats = run_live(paced(frames, speed=1.0), _measure, sink, queue_size=4)
+    assert stats.frames_logged == 20 and stats.dropped == 0
+
+
+def test_errors_in_processing_reach_the_caller():
+    def broken(frames):
+        for f in frames:
+            raise RuntimeError(f"segmenter failed on frame {f.index}")
+            yield
+
+    with pytest.raises(RuntimeError, match=r"segmenter failed on frame \d"):
+        run_live(_frames(3), broken, ListSink())
+
+
+def test_pacing_follows_the_recorded_clock_and_rejects_bad_speed():
+    frames = _frames(6, period_ns=10_000_000)  # 50 ms of recording
+    t0 = time.monotonic()
+    list(paced(frames, speed=2.0))
+    assert time.monotonic() - t0 >= 0.025 - 1e-3  # half the recorded span at 2x
+    with pytest.raises(ConfigError, match="--speed must be >= 0"):
+        list(paced(frames, speed=-1.0))
+    with pytest.raises(ConfigError, match="queue size"):
+        DropOldestQueue(0)
+    assert math.isnan(run_live([], _measure, ListSink()).to_dict()["latency_ms_p95"])

@@ -1,0 +1,82 @@
+"""Serving the dashboard: 127.0.0.1 unless --bind says otherwise; headless screenshot."""
+
+from __future__ import annotations
+
+import pytest
+
+from kerchief.capture.twin import record_twin_session
+from kerchief.capture.twin_config import TwinCamera, TwinConfig
+from kerchief.cli import main
+from kerchief.errors import ConfigError
+from kerchief.pipelines import rerun_viewer as viewers
+from kerchief.pipelines.live_dashboard import ViewerTargets, replay_session
+from kerchief.pipelines.rerun_session import read_rrd, rrd_scalars
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    root = tmp_path_factory.mktemp("live") / "twin"
+    cfg = TwinConfig(camera=TwinCamera(width=160, height=120))
+    record_twin_session(root, "accel", duration_s=0.5, seed=5, config=cfg)
+    return root
+
+
+def test_serve_listens_on_localhost_only_by_default(session, tmp_path):
+    seen = {}
+
+    def inspect(info, started):
+        seen["info"] = info
+        seen["own"] = viewers.listening_addresses()
+        seen["web"] = [viewers.listening_addresses(v.pid) for v in started]
+
+    result = replay_session(
+        session, ViewerTargets(serve=True, save=str(tmp_path / "s.rrd")), speed=0, on_ready=inspect
+    )
+    grpc_port = int(seen["info"]["grpc_url"].rsplit(":", 1)[1].split("/")[0])
+    assert ("127.0.0.1", grpc_port) in seen["own"]  # the data stream, in this process
+    web = [a for addrs in seen["web"] for a in addrs]
+    assert web and all(ip == "127.0.0.1" for ip, _ in web)  # the web viewer process
+    assert all(ip not in ("0.0.0.0", "::") for ip, port in seen["own"] if port == grpc_port)
+    assert seen["info"]["web_url"].startswith("http://127.0.0.1:")
+    # and the saved recording has every logged frame, with the live-only series
+    chunks = read_rrd(tmp_path / "s.rrd")
+    assert len(rrd_scalars(chunks["metrics/unfolding/measured"])) == result["frames_logged"]
+    assert len(rrd_scalars(chunks["metrics/latency_ms"])) == result["frames_logged"]
+    assert rrd_scalars(chunks["metrics/dropped_frames/live"]).iloc[-1] == result["dropped_frames"]
+
+
+def test_explicit_bind_is_honoured(session, tmp_path):
+    seen = {}
+    targets = ViewerTargets(serve=True, bind="0.0.0.0", save=str(tmp_path / "b.rrd"))  # noqa: S104
+    replay_session(session, targets, speed=0, max_frames=3,
+                   on_ready=lambda info, started: seen.update(own=viewers.listening_addresses(),
+                                                              grpc=info["grpc_url"]))  # fmt: skip
+    port = int(seen["grpc"].rsplit(":", 1)[1].split("/")[0])
+    assert ("0.0.0.0", port) in seen["own"]  # noqa: S104
+
+
+def test_bad_command_lines_are_refused(session, capsys):
+    assert main(["live", "--replay", str(session), "--bind", "0.0.0.0"]) == 2  # noqa: S104
+    assert "--bind only applies with --serve" in capsys.readouterr().err
+    assert main(["live", "--replay", str(session), "--serve", "--bind", "localhost:9"]) == 2
+    assert "is not an IP address" in capsys.readouterr().err
+    assert main(["live", "--replay", str(session), "--save", "out.txt"]) == 2
+    assert "must end in .rrd" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="nothing to show"):
+        ViewerTargets(spawn=False)
+
+
+def test_headless_screenshot_is_not_blank(session, tmp_path):
+    try:
+        with viewers.headless_viewer() as empty:
+            blank = viewers.take_screenshot(
+                empty.url, tmp_path / "empty.png", settle_s=0.5, timeout_s=2
+            )
+    except viewers.ViewerError as exc:
+        pytest.skip(f"headless Rerun viewer cannot start here (needs Vulkan: {exc})")
+    out = tmp_path / "dash.png"
+    code = main(["live", "--replay", str(session), "--speed", "0", "--screenshot", str(out)])
+    assert code == 0 and out.stat().st_size > 10_000
+    empty_score = viewers.colourful_fraction(blank)
+    score = viewers.colourful_fraction(out)
+    assert score > 0.01 and score > 5 * empty_score, (score, empty_score)

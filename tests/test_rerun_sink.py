@@ -1,0 +1,126 @@
+"""The Rerun recording of a session, read back with Rerun's own reader (rerun.chunk.RrdReader)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from kerchief.capture.twin import record_twin_session
+from kerchief.capture.twin_config import TwinCamera, TwinConfig
+from kerchief.errors import DataError, SessionError
+from kerchief.metrics.series import mean_and_cv
+from kerchief.pipelines import rerun_layout as L
+from kerchief.pipelines.process import process_session
+from kerchief.pipelines.rerun_session import read_rrd, rrd_column, rrd_scalars, write_session_rrd
+from kerchief.pipelines.rerun_sink import RerunSink, RunningCV
+
+DOCUMENTED = {
+    L.CAMERA, L.RGB, L.DEPTH, L.MASK, L.WRIST, L.WRIST_END, L.TIP_MEASURED, L.TIP_COMMANDED,
+    L.CLOTH_SIM, L.CLOTH_SPRINGS, L.CLOTH_TETHERS, L.CLOTH_CONTACT, L.UNFOLDING_MEASURED,
+    L.UNFOLDING_SIMULATED, L.TRACKING_ERROR, L.STEADY_CV, L.DROPPED_CAMERA,
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def processed(tmp_path_factory):
+    """A 1 s twin session (small camera) processed with --rrd."""
+    root = tmp_path_factory.mktemp("rerun") / "twin"
+    cfg = TwinConfig(camera=TwinCamera(width=160, height=120))
+    record_twin_session(root, "accel", duration_s=1.0, seed=3, config=cfg)
+    process_session(root, rrd=True, write_report=False)
+    return root
+
+
+def _check_recording(path, table: pd.DataFrame) -> dict:
+    chunks = read_rrd(path)
+    assert DOCUMENTED <= set(chunks), DOCUMENTED - set(chunks)
+    frames = table["frame_index"].to_numpy()
+    measured = rrd_scalars(chunks[L.UNFOLDING_MEASURED])
+    assert list(measured.index) == list(frames)  # every frame, once, in order
+    np.testing.assert_array_equal(measured.to_numpy(), table["unfolding"].to_numpy())
+    simulated = rrd_scalars(chunks[L.UNFOLDING_SIMULATED])
+    np.testing.assert_array_equal(simulated.to_numpy(), table["sim_unfolding"].to_numpy())
+    error = rrd_scalars(chunks[L.TRACKING_ERROR])
+    np.testing.assert_array_equal(error.to_numpy(), table["tracking_error_mm"].to_numpy())
+    for path_ in (L.RGB, L.DEPTH, L.MASK):
+        rows = sum(c.num_rows for c in chunks[path_] if not c.is_static)
+        assert rows == len(frames), path_
+    capture = rrd_column(chunks[L.UNFOLDING_MEASURED], "Scalars:scalars", timeline="capture_time")
+    t = pd.to_datetime(capture["capture_time"]).astype("int64").to_numpy()
+    np.testing.assert_array_equal(np.sort(t), table["t_ns"].to_numpy())
+    assert all(c.is_static for c in chunks[L.CAMERA])  # calibration logged once, static
+    return chunks
+
+
+def test_process_rrd_matches_metrics_table(processed):
+    table = pd.read_parquet(processed / "derived" / "metrics.parquet")
+    assert table["sim_unfolding"].notna().any() and table["unfolding"].notna().all()
+    chunks = _check_recording(processed / "derived" / "session.rrd", table)
+    sim = rrd_column(chunks[L.CLOTH_SIM], "Points3D:positions")
+    assert len(sim) == table["sim_unfolding"].notna().sum() and len(sim["value"].iloc[0]) == 8
+
+
+def test_pinhole_is_the_manifests_colour_intrinsics(processed):
+    from kerchief.capture.manifest import read_manifest
+
+    k = read_manifest(processed).camera.color
+    chunks = read_rrd(processed / "derived" / "session.rrd")
+    image_from_camera = rrd_column(
+        chunks[L.CAMERA], "Pinhole:image_from_camera", "rerun.controls.RowId"
+    )
+    m = np.asarray(image_from_camera["value"].iloc[0], float).reshape(3, 3).T  # column-major
+    np.testing.assert_allclose(m, [[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1]], rtol=1e-6)
+
+
+def test_write_session_rrd_from_files_sends_columns(processed, tmp_path):
+    table = pd.read_parquet(processed / "derived" / "metrics.parquet")
+    out = write_session_rrd(processed, out=tmp_path / "files.rrd")
+    chunks = _check_recording(out, table)
+    # columns: the whole series arrives in one chunk, not one chunk per frame
+    assert len([c for c in chunks[L.UNFOLDING_MEASURED] if not c.is_static]) == 1
+    assert not list(tmp_path.glob(".*.tmp*"))
+
+
+def test_running_cv_is_the_cv_of_the_trailing_window():
+    cv = RunningCV(window_s=0.1)
+    values = [1.0, 2.0, 3.0, math.nan, 5.0, 6.0]
+    out = [cv.push(i * 40_000_000, v) for i, v in enumerate(values)]  # 40 ms apart
+    assert math.isnan(out[0])  # one value: no CV
+    assert out[2] == pytest.approx(mean_and_cv(np.array([1.0, 2.0, 3.0]))[1])
+    assert out[4] == pytest.approx(mean_and_cv(np.array([3.0, 5.0]))[1])  # t=160ms keeps >60ms
+    assert out[5] == pytest.approx(mean_and_cv(np.array([5.0, 6.0]))[1])
+
+
+def test_file_appears_only_when_complete(processed, tmp_path):
+    from kerchief.capture.manifest import read_manifest
+    from kerchief.pipelines.records import SessionContext
+
+    target = tmp_path / "x.rrd"
+    sink = RerunSink(target)
+    sink.open(SessionContext(str(processed), read_manifest(processed), 30.0))
+    assert not target.exists() and len(list(tmp_path.glob(".x.rrd.*.tmp.rrd"))) == 1
+    sink.abort()
+    assert not list(tmp_path.iterdir())
+
+
+def test_bad_inputs_have_clear_messages(tmp_path, processed):
+    with pytest.raises(DataError, match="needs a target"):
+        RerunSink()
+    with pytest.raises(DataError, match="positive number of seconds"):
+        RunningCV(0.0)
+    cut = tmp_path / "cut.rrd"
+    data = (processed / "derived" / "session.rrd").read_bytes()
+    cut.write_bytes(data[: len(data) // 3])
+    with pytest.raises(DataError, match="not a readable Rerun recording"):
+        read_rrd(cut)
+    with pytest.raises(SessionError, match="no such recording"):
+        read_rrd(tmp_path / "missing.rrd")
+    empty = tmp_path / "s"
+    import shutil
+
+    shutil.copytree(processed, empty, ignore=shutil.ignore_patterns("derived"))
+    with pytest.raises(SessionError, match="run 'kerchief process' first"):
+        write_session_rrd(empty)
