@@ -167,3 +167,22 @@ def test_record_killed_with_sigkill_leaves_a_readable_session(tmp_path, capsys):
     can_stamps = [m.timestamp for m in read_blf(out / "can.blf")]
     assert info["can_messages"] == len(can_stamps) > 1000
     assert can_stamps[-1] >= last_frame_s - 1.0  # at most ~1 s of CAN traffic lost
+
+
+def test_record_stops_cleanly_on_ctrl_c(tmp_path):
+    out = tmp_path / "interrupted"
+    cmd = [sys.executable, "-m", "kerchief.cli", "record", "--duration-s", "60", "--out",
+           str(out), "--json"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and proc.poll() is None:
+        if (out / "frames.csv").exists() and (out / "frames.csv").read_text().count("\n") > 15:
+            break
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 0, stderr.decode()
+    result = json.loads(stdout)
+    assert result["interrupted"] is True and result["frames"] >= 15
+    assert b"frames " in stderr  # the progress line
+    assert json.loads((out / "truth" / "summary.json").read_text())["interrupted"] is True

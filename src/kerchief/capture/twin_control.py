@@ -12,6 +12,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue
+import signal
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -122,6 +123,8 @@ def _put(q, item, parent_pid: int) -> bool:
 
 
 def _worker(q, args, parent_pid: int) -> None:
+    # Ctrl-C reaches the whole process group; only the parent decides how to stop.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         for packet in control_packets(*args):
             if not _put(q, packet, parent_pid):
