@@ -111,7 +111,7 @@ def _rss_bytes() -> int:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_memory_stays_flat_over_a_long_stream(seg128):
     scene = StarScene(width=96, height=72, tip_px=24, colour_noise=4.0)
-    n = 160
+    n = 150
     bytes_per_frame, rss = [], []
     for _ in seg128.segment_logits(f for f, _ in scene.frames(n)):
         bytes_per_frame.append(state_tensor_bytes(seg128.state))

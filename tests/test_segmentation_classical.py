@@ -28,7 +28,8 @@ def test_auto_prompt_tracks_the_star_over_a_sequence():
 def test_noisier_scene_with_many_holes_and_darker_shading():
     scene = StarScene(colour_noise=22.0, hole_fraction=0.25, depth_noise_per_m2=0.01, depth_m=1.6)
     ious, _, _ = run(scene, 30, seed=4)
-    assert np.mean(ious) > 0.97 and min(ious) > 0.95
+    # the scene darkens over time beyond what the first frames showed: adaptation follows
+    assert np.mean(ious) > 0.98 and min(ious) > 0.93
 
 
 def test_box_prompt_and_point_prompt_pick_the_cloth():

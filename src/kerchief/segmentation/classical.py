@@ -34,6 +34,8 @@ class ClassicalConfig:
     background seen from 0.3-3 m)."""
 
     learn_frames: int = 5  # colour statistics accumulate over this many first frames
+    adapt_every: int = 10  # then follow slow lighting changes every N frames (0: never)
+    adapt_keep: float = 0.7  # weight left to the old statistics at each adaptation
     depth_band_m: float = 0.3  # half width of the depth band around the cloth's median depth
     depth_scale: float = 0.001  # metres per unit of integer depth
     morph_px: int = 5  # opening/closing kernel diameter
@@ -46,57 +48,51 @@ class ClassicalConfig:
             raise ConfigError(f"learn_frames must be >= 1, got {self.learn_frames}")
         if not self.depth_band_m > 0 or not self.depth_scale > 0:
             raise ConfigError("depth_band_m and depth_scale must be positive")
+        if self.adapt_every < 0 or not 0 < self.adapt_keep <= 1:
+            raise ConfigError("adapt_every must be >= 0 and adapt_keep in (0, 1]")
         if self.morph_px < 1:
             raise ConfigError(f"morph_px must be >= 1, got {self.morph_px}")
 
 
-def colour_features(rgb: np.ndarray) -> np.ndarray:
-    """(N, 3) RGB -> chromaticity r, g and log brightness: shading and folds change the
-    brightness of a cloth far more than its chromaticity."""
-    x = rgb.reshape(-1, 3).astype(np.float64)
-    total = x.sum(axis=1) + 3.0
-    return np.stack([x[:, 0] / total, x[:, 1] / total, np.log(total / 3.0)], axis=1)
-
-
-# Variance floors per feature (chromaticity r, g; log brightness). The cloth's brightness
-# floor is wide so that shades darker or brighter than the frames it was learnt on
-# (folds, lighting) still count as cloth; its chromaticity floor absorbs colour noise.
-_CLOTH_FLOOR = np.diag([0.03**2, 0.03**2, 0.45**2])
-_BACKGROUND_FLOOR = np.diag([0.02**2, 0.02**2, 0.15**2])
-
-
 class _Gaussian:
-    """Running mean/covariance of colour features (sufficient statistics)."""
+    """Running mean/covariance of RGB samples (sufficient statistics)."""
 
-    def __init__(self, floor: np.ndarray) -> None:
+    def __init__(self) -> None:
         self.n = 0
         self.s = np.zeros(3)
         self.ss = np.zeros((3, 3))
-        self.floor = floor
+
+    def decay(self, keep: float) -> None:
+        self.n *= keep
+        self.s *= keep
+        self.ss *= keep
 
     def add(self, rgb: np.ndarray) -> None:
-        x = colour_features(rgb)
+        x = rgb.reshape(-1, 3).astype(np.float64)
         self.n += x.shape[0]
         self.s += x.sum(axis=0)
         self.ss += x.T @ x
 
-    def mean_cov(self) -> tuple[np.ndarray, np.ndarray]:
+    def mean_cov(self, shading_spread: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and covariance; ``shading_spread`` widens the covariance along the mean
+        colour's direction by that fraction of its length (1 sigma): folds and lighting
+        scale a cloth's colour, they do not change its hue. The 16 (4 levels squared)
+        floor covers LUT quantisation and a perfectly flat colour."""
         mean = self.s / self.n
-        cov = self.ss / self.n - np.outer(mean, mean)
-        return mean, cov + self.floor
+        cov = self.ss / self.n - np.outer(mean, mean) + np.eye(3) * 16.0
+        return mean, cov + shading_spread**2 * np.outer(mean, mean)
 
 
-def _log_density(features: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+def _log_density(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
     inv = np.linalg.inv(cov)
-    d = features - mean
+    d = x - mean
     maha = np.einsum("ij,jk,ik->i", d, inv, d)
     return -0.5 * (maha + np.log(np.linalg.det(cov)))
 
 
-_GRID_RGB = (
+_GRID = (
     np.stack(np.meshgrid(*[np.arange(_BINS)] * 3, indexing="ij"), axis=-1).reshape(-1, 3) + 0.5
 ) * (256 / _BINS)
-_GRID = colour_features(_GRID_RGB)
 
 
 def _subsample(pixels: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -108,23 +104,38 @@ def _subsample(pixels: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 class ColourModel:
     """Cloth-vs-background colour classifier as a 32^3 LUT applied with calcBackProject."""
 
-    def __init__(self) -> None:
-        self.cloth = _Gaussian(_CLOTH_FLOOR)
-        self.background = _Gaussian(_BACKGROUND_FLOOR)
+    def __init__(self, shading_spread: float = 0.15) -> None:
+        self.shading_spread = shading_spread
+        self.cloth = _Gaussian()
+        self.background = _Gaussian()
         self.lut: np.ndarray | None = None
 
     def learn(
-        self, color: np.ndarray, cloth: np.ndarray, background: np.ndarray, seed: int
+        self,
+        color: np.ndarray,
+        cloth: np.ndarray,
+        background: np.ndarray,
+        seed: int,
+        keep: float = 1.0,
     ) -> None:
+        """Add the pixels of ``cloth``/``background`` to the statistics (after scaling the
+        old ones by ``keep``: < 1 forgets slowly) and rebuild the LUT."""
         rng = np.random.default_rng(seed)
         fg, bg = color[cloth], color[background]
         if fg.shape[0] < 16 or bg.shape[0] < 16:
             return
+        self.cloth.decay(keep)
+        self.background.decay(keep)
         self.cloth.add(_subsample(fg, rng))
         self.background.add(_subsample(bg, rng))
-        llr = _log_density(_GRID, *self.cloth.mean_cov()) - _log_density(
-            _GRID, *self.background.mean_cov()
-        )
+        mean_f, cov_f = self.cloth.mean_cov(self.shading_spread)
+        mean_b, cov_b = self.background.mean_cov()
+        # One covariance for both classes (the average, not count-weighted): the boundary
+        # then lies halfway between them. With its own, much tighter covariance the plain
+        # dark background would lose every odd pixel near the cloth's edge (JPEG ringing,
+        # chroma bleeding) to the broader cloth model.
+        pooled = 0.5 * (cov_f + cov_b)
+        llr = _log_density(_GRID, mean_f, pooled) - _log_density(_GRID, mean_b, pooled)
         self.lut = np.where(llr > 0, 255.0, 0.0).astype(np.float32).reshape(_BINS, _BINS, _BINS)
 
     def classify(self, color: np.ndarray) -> np.ndarray:
@@ -163,6 +174,7 @@ class ClassicalTracker:
         self.prev: np.ndarray | None = None
         self.depth_ref: float | None = None  # in the frame's depth units
         self.frames_learnt = 0
+        self.frames_seen = 0
         k = self.config.morph_px
         self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
         self._seed_points: list[tuple[int, int]] = []
@@ -204,25 +216,32 @@ class ClassicalTracker:
         return m
 
     def _pick_region(self, mask_u8: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
-        """Keep the region that continues ``prev`` (or holds a seed point, or is largest),
-        plus any other region lying mostly inside ``prev`` (a cloth split by an occluder)."""
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask_u8, connectivity=8)
+        """Keep the regions of the cloth: those overlapping ``prev`` or lying within its
+        reach (a spinning cloth turns tens of degrees per frame, so a thin fold may not
+        overlap its last position, but it stays around the spin axis); without ``prev``
+        the region holding a seed point, else the largest one."""
+        n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask_u8, connectivity=8)
         if n <= 1:
             return np.zeros(mask_u8.shape, bool)
         areas = stats[1:, cv2.CC_STAT_AREA].astype(np.int64)
+        big = areas >= self.config.min_region_px
         keep = np.zeros(n, bool)
         if prev is not None and prev.any():
             overlap = np.bincount(labels[prev], minlength=n)[1:]
+            ys, xs = np.nonzero(prev)
+            cy, cx = ys.mean(), xs.mean()
+            reach = np.sqrt(((ys - cy) ** 2 + (xs - cx) ** 2).max())
+            dist = np.hypot(centroids[1:, 0] - cx, centroids[1:, 1] - cy)
+            keep[1:] = big & ((overlap > 0) | (dist <= 1.25 * reach + 10.0))
             if overlap.max() > 0:
                 keep[1 + int(np.argmax(overlap))] = True
-                keep[1:] |= (overlap > 0.5 * areas) & (areas >= self.config.min_region_px)
         if not keep.any() and self._seed_points:
             for x, y in self._seed_points:
                 if 0 <= y < labels.shape[0] and 0 <= x < labels.shape[1] and labels[y, x] > 0:
                     keep[labels[y, x]] = True
         if not keep.any():
             best = int(np.argmax(areas))
-            if areas[best] >= self.config.min_region_px:
+            if big[best]:
                 keep[1 + best] = True
         return keep[labels]
 
@@ -249,13 +268,21 @@ class ClassicalTracker:
             self.depth_ref = float(np.median(z))
 
     def _learn(self, frame: Frame, mask: np.ndarray) -> None:
-        if self.frames_learnt >= self.config.learn_frames or not mask.any():
+        cfg = self.config
+        self.frames_seen += 1
+        if self.frames_learnt < cfg.learn_frames:
+            keep = 1.0
+        elif cfg.adapt_every and self.frames_seen % cfg.adapt_every == 0:
+            keep = cfg.adapt_keep
+        else:
             return
+        if np.count_nonzero(mask) < 4 * cfg.min_region_px:
+            return  # too little cloth to learn from
         m8 = mask.astype(np.uint8)
         wide = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))
         cloth = cv2.erode(m8, wide).astype(bool)  # boundary pixels mix both colours
         background = ~cv2.dilate(m8, wide).astype(bool)
-        self.colour.learn(frame.color, cloth, background, self.seed + self.frames_learnt)
+        self.colour.learn(frame.color, cloth, background, self.seed + self.frames_seen, keep)
         self.frames_learnt += 1
 
     def _classify(self, frame: Frame, prev: np.ndarray | None) -> np.ndarray:

@@ -1,0 +1,57 @@
+"""Classical segmenter + pinhole area on a synthetic-twin session against its truth.
+
+The twin renders the simulated cloth (a fan of triangles through the 8 particles) with
+a pinhole camera on the spin axis: JPEG colour, depth noise ~ Z^2, holes. Its truth
+gives ``silhouette_area_m2`` (the per-pixel form on the noise-free silhouette and depth)
+and ``unfolding`` (shoelace of the particles projected on the rotation plane). A camera
+can only see the first: when the cloth folds over itself or leaves the plane the two
+differ by up to ~0.2, so the segmentation is held to the camera truth.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from kerchief.capture.session_reader import SessionReader
+from kerchief.capture.twin import record_twin_session
+from kerchief.capture.twin_config import TwinCamera, TwinConfig
+from kerchief.capture.twin_truth import read_truth
+from kerchief.metrics import measure_frame
+from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter
+from kerchief.segmentation.synthetic import iou
+
+
+@pytest.fixture(scope="module")
+def twin_session(tmp_path_factory):
+    out = tmp_path_factory.mktemp("twin") / "session"
+    config = TwinConfig(camera=TwinCamera(width=320, height=240), write_masks=True)
+    record_twin_session(out, "accel", duration_s=4.0, seed=1, config=config)
+    return out
+
+
+def test_classical_unfolding_within_003_of_twin_truth(twin_session):
+    reader = SessionReader(twin_session)
+    manifest = reader.manifest
+    intr = manifest.camera.color_intrinsics()
+    ref = manifest.handkerchief.unfolded_area_m2
+    truth = read_truth(twin_session).set_index("index")
+    seg = ClassicalSegmenter(ClassicalConfig(depth_scale=manifest.camera.depth_scale_m))
+    frames = list(reader.frames())
+    assert len(frames) > 100
+    err_pp, err_med, ious = [], [], []
+    for frame, mask in zip(frames, seg.segment(frames), strict=True):
+        row = truth.loc[frame.index]
+        camera_truth = row.silhouette_area_m2 / ref
+        pp = measure_frame(frame.t_ns, mask, frame.depth, intr, ref, form="per_pixel")
+        med = measure_frame(frame.t_ns, mask, frame.depth, intr, ref, form="median")
+        err_pp.append(abs(pp.unfolding - camera_truth))
+        err_med.append(abs(med.unfolding - camera_truth))
+        silhouette = cv2.imread(str(twin_session / "truth" / "masks" / f"{frame.index:06d}.png"), 0)
+        ious.append(iou(mask, silhouette > 0))
+    err_pp, err_med = np.asarray(err_pp), np.asarray(err_med)
+    assert np.mean(err_pp < 0.03) >= 0.95
+    assert np.mean(ious) > 0.95
+    # the paper's median form drifts on the non-planar cloth; the per-pixel form does not
+    assert np.mean(err_pp) < np.mean(err_med)
