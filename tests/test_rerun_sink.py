@@ -36,7 +36,7 @@ def processed(tmp_path_factory):
 
 def _check_recording(path, table: pd.DataFrame) -> dict:
     chunks = read_rrd(path)
-    assert DOCUMENTED <= set(chunks), DOCUMENTED - set(chunks)
+    assert set(chunks) >= DOCUMENTED, DOCUMENTED - set(chunks)
     frames = table["frame_index"].to_numpy()
     measured = rrd_scalars(chunks[L.UNFOLDING_MEASURED])
     assert list(measured.index) == list(frames)  # every frame, once, in order
