@@ -27,6 +27,7 @@ from kerchief.errors import ConfigError, KerchiefError
 
 LOCALHOST = "127.0.0.1"
 STARTUP_TIMEOUT_S = 20.0
+MIN_COLOURFUL = 0.01  # share of coloured pixels of a dashboard that shows data
 
 
 class ViewerError(KerchiefError):
@@ -189,16 +190,22 @@ def take_screenshot(
     client = ViewerClient.connect(url)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        state = client.get_state()
+        state = client.get_state()  # wait for the data to arrive
         if not state.loading and any(r.timelines for r in state.recordings):
             break
         time.sleep(0.2)
-    time.sleep(settle_s)  # let the software rasteriser draw a frame with everything in it
+    # A software rasteriser on a busy machine may need a few frames to draw everything:
+    # retake until the picture shows data (colour) or the time is up.
+    time.sleep(settle_s)
+    png = client.take_screenshot()
+    while colourful_fraction(png) < MIN_COLOURFUL and time.monotonic() < deadline:
+        time.sleep(settle_s)
+        png = client.take_screenshot()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     from kerchief.capture.atomic import atomic_write_bytes
 
-    atomic_write_bytes(out, client.take_screenshot())
+    atomic_write_bytes(out, png)
     return out
 
 
