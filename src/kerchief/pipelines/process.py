@@ -178,10 +178,14 @@ def process_session(
                 rerun_sink.write(record)
             if on_frame is not None:
                 on_frame(n, total)
+    except BaseException:
+        if rerun_sink is not None:
+            rerun_sink.abort()  # no half recording left behind
+        raise
     finally:
         masks.close()
-        if rerun_sink is not None:
-            rerun_sink.close()
+    if rerun_sink is not None:
+        rerun_sink.close()
     if not table_sink.rows:
         raise DataError(f"{session_dir}: no frame could be read (see the session's problems)")
     table = table_sink.table()
