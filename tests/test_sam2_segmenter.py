@@ -196,3 +196,26 @@ def test_missing_sam2_package_gives_pip_hint(monkeypatch):
     monkeypatch.setitem(sys.modules, "sam2.build_sam", None)
     with pytest.raises(MissingDependencyError, match=r"pip install 'kerchief\[sam2\]'"):
         Sam2Segmenter(Sam2Config("x.pt"))
+
+
+def test_segment_command_with_sam2_writes_masks(random_checkpoint, tmp_path, capsys):
+    import json
+
+    from kerchief.capture.manifest import SessionManifest, default_camera
+    from kerchief.capture.session_writer import SessionWriter
+    from kerchief.cli import main
+    from kerchief.segmentation.mask_store import iter_masks
+
+    with SessionWriter(
+        tmp_path / "s", SessionManifest(camera=default_camera(160, 120)), with_can=False
+    ) as w:
+        for frame, _ in SMALL.frames(4):
+            w.write_frame(frame.color, frame.depth, host_t_ns=10 + frame.t_ns)
+    argv = ["segment", str(tmp_path / "s"), "--segmenter", "sam2", "--sam2-checkpoint"]
+    argv += [str(random_checkpoint), "--sam2-image-size", "128", "--device", "cpu", "--json"]
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["frames"] == 4 and summary["segmenter"]["segmenter"] == "sam2"
+    assert summary["segmenter"]["num_frames"] == 4
+    masks = list(iter_masks(tmp_path / "s" / "derived" / "masks"))
+    assert [m[0] for m in masks] == [0, 1, 2, 3] and masks[0][2].shape == (120, 160)
