@@ -66,6 +66,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-floquet", action="store_true", help="skip the Newton/Floquet analysis")
     p.add_argument("--out", help="table file (.csv or .parquet)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="run points here (default) or as Ray tasks (needs kerchief[ray]; see docs/ray.md)",
+    )
+    p.add_argument(
+        "--address", help="Ray cluster address (auto: the running cluster; none: a local one)"
+    )
     _add_common(p)
     p.set_defaults(func=cmd_sweep)
 
@@ -126,6 +135,8 @@ def cmd_sweep(args: argparse.Namespace) -> Result:
     from kerchief.pipelines.simulate import build_params, parse_assignments, sweep
 
     _check_duration(args.duration_s)
+    if args.address is not None and args.executor != "ray":
+        raise ConfigError("--address needs --executor ray")
     grid = {
         k: [s for s in v.split(",") if s] for k, v in parse_assignments(args.grid, "--grid").items()
     }
@@ -139,6 +150,8 @@ def cmd_sweep(args: argparse.Namespace) -> Result:
         floquet=not args.no_floquet,
         out=args.out,
         progress=not args.no_progress and not args.json,
+        executor=args.executor,
+        address=args.address,
     )
     keys = list(grid)
     lines = [

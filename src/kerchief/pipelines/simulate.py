@@ -166,6 +166,32 @@ def _grid(grid: Mapping[str, Sequence[str]]) -> list[dict[str, str]]:
     return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*grid.values())]
 
 
+def sweep_point(
+    point: Mapping[str, str],
+    *,
+    strategy: str,
+    strategy_params: Mapping[str, str] | None,
+    base: SimParams,
+    duration_s: float,
+    seeds: int,
+    floquet: bool,
+) -> dict:
+    """One grid point of :func:`sweep` -> its table row (also what a Ray task runs)."""
+    sim_over = {k: v for k, v in point.items() if not k.startswith(STRATEGY_PREFIX)}
+    strat_over = dict(strategy_params or {})
+    strat_over.update(
+        {k[len(STRATEGY_PREFIX) :]: v for k, v in point.items() if k.startswith(STRATEGY_PREFIX)}
+    )
+    p = build_params(sim_over, base)
+    if floquet:
+        row = analyse_strategy(
+            strategy, p, strategy_params=strat_over, duration_s=duration_s, seeds=seeds
+        )
+    else:
+        row = run_strategy(strategy, strategy_params=strat_over, params=p, duration_s=duration_s)
+    return {**point, **{k: v for k, v in row.items() if k not in ("name", "strategy")}}
+
+
 def sweep(
     grid: Mapping[str, Sequence[str]],
     *,
@@ -177,43 +203,48 @@ def sweep(
     floquet: bool = True,
     out: str | Path | None = None,
     progress: bool = True,
+    executor: str = "local",
+    address: str | None = None,
 ) -> dict:
-    """Every combination of ``grid`` (sim fields, or ``strategy.<field>``) -> a table row."""
+    """Every combination of ``grid`` (sim fields, or ``strategy.<field>``) -> a table row.
+
+    ``executor="ray"`` runs each point as a Ray task (``address`` as Ray understands it;
+    None starts a local cluster); the rows are the same, in the same order.
+    """
+    if executor not in ("local", "ray"):
+        raise ConfigError(f"executor must be 'local' or 'ray', got {executor!r}")
     base = params or SimParams()
     points = _grid(grid)
     for point in points:  # validate everything before the first long rollout
         sim_over = {k: v for k, v in point.items() if not k.startswith(STRATEGY_PREFIX)}
         build_params(sim_over, base)
-    rows = []
+    settings = dict(
+        strategy=strategy,
+        strategy_params=strategy_params,
+        base=base,
+        duration_s=duration_s,
+        seeds=seeds,
+        floquet=floquet,
+    )
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(points), desc="sim sweep", unit="point")
-    for point in points:
-        sim_over = {k: v for k, v in point.items() if not k.startswith(STRATEGY_PREFIX)}
-        strat_over = dict(strategy_params or {})
-        strat_over.update(
-            {
-                k[len(STRATEGY_PREFIX) :]: v
-                for k, v in point.items()
-                if k.startswith(STRATEGY_PREFIX)
-            }
-        )
-        p = build_params(sim_over, base)
-        if floquet:
-            row = analyse_strategy(
-                strategy, p, strategy_params=strat_over, duration_s=duration_s, seeds=seeds
-            )
+    tick = bar.update if bar is not None else (lambda n: None)
+    try:
+        if executor == "ray":
+            from kerchief.pipelines.ray_sweep import map_points_ray
+
+            rows = map_points_ray(sweep_point, points, settings, address=address, on_done=tick)
         else:
-            row = run_strategy(
-                strategy, strategy_params=strat_over, params=p, duration_s=duration_s
-            )
-        rows.append({**point, **{k: v for k, v in row.items() if k not in ("name", "strategy")}})
+            rows = []
+            for point in points:
+                rows.append(sweep_point(point, **settings))
+                tick(1)
+    finally:
         if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+            bar.close()
     df = pd.DataFrame(rows)
     result = {"strategy": strategy, "rows": rows}
     if out is not None:
