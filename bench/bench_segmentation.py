@@ -2,7 +2,7 @@
 
 * classical segmenter, frames/s at 640x480 on one thread (OpenCV threads set to 1);
 * SAM-2.1 tiny (random weights: speed does not depend on them) seconds per tracked frame
-  at image sizes 256 and 1024 on CPU, a few frames each after one warm-up frame;
+  at image sizes 256 and 1024 on CPU, once its 7-frame memory bank is full;
 * the same on CUDA, as frames/s, when a GPU is visible.
 
 Run: ``.venv/bin/python bench/bench_segmentation.py [--frames N] [--sam2-frames N]``.
@@ -73,13 +73,17 @@ def bench_sam2(n: int, sizes: list[int]) -> None:
                     now = time.perf_counter()
                     times.append(now - last)
                     last = now
-                tracked = times[1:]  # frame 0 is the prompt (and warm-up)
-                per = sum(tracked) / len(tracked)
+                # frame 0 is the prompt; frames 1-6 fill the memory bank (7 memories), each
+                # with new tensor shapes (slow the first time); from frame 7 on it is steady
+                steady = times[7:] or times[1:]
+                per = sum(steady) / len(steady)
+                filling = sum(times[1:7]) / max(1, len(times[1:7]))
                 line = f"sam2.1-t   {device:4s} {size:4d}^2    : {per:7.3f} s/frame"
                 if device == "cuda":
                     line += f"  ({1 / per:.1f} frames/s)"
                 print(
-                    line + f"  (prompt frame {times[0]:.2f} s, {len(tracked)} tracked, 640x480 in)"
+                    line + f"  (steady, {len(steady)} frames; prompt {times[0]:.2f} s, "
+                    f"frames 1-6 {filling:.2f} s each; 640x480 in)"
                 )
                 del seg
                 if device == "cuda":
@@ -89,7 +93,7 @@ def bench_sam2(n: int, sizes: list[int]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200, help="classical frames")
-    parser.add_argument("--sam2-frames", type=int, default=4, help="tracked SAM-2 frames per size")
+    parser.add_argument("--sam2-frames", type=int, default=10, help="tracked SAM-2 frames per size")
     parser.add_argument("--sizes", default="256,1024", help="SAM-2 image sizes")
     args, _ = parser.parse_known_args()
     bench_classical(args.frames)

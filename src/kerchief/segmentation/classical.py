@@ -178,6 +178,9 @@ class ClassicalTracker:
         k = self.config.morph_px
         self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
         self._seed_points: list[tuple[int, int]] = []
+        self._prev_centroid: tuple[float, float] = (0.0, 0.0)
+        self._prev_reach: float | None = None
+        self._next_shape: tuple[float, float, float] | None = None
 
     # -- bootstrap ----------------------------------------------------------------------
     def _initial_mask(self, frame: Frame, prompt: Prompt | None) -> np.ndarray:
@@ -226,13 +229,13 @@ class ClassicalTracker:
         areas = stats[1:, cv2.CC_STAT_AREA].astype(np.int64)
         big = areas >= self.config.min_region_px
         keep = np.zeros(n, bool)
-        if prev is not None and prev.any():
-            overlap = np.bincount(labels[prev], minlength=n)[1:]
-            ys, xs = np.nonzero(prev)
-            cy, cx = ys.mean(), xs.mean()
-            reach = np.sqrt(((ys - cy) ** 2 + (xs - cx) ** 2).max())
+        if prev is not None and self._prev_reach is not None:
+            # overlap counted on every other row and column: 4x cheaper, and the reach
+            # test below catches regions a sparse count might miss
+            overlap = np.bincount(labels[::2, ::2][prev[::2, ::2]], minlength=n)[1:]
+            cx, cy = self._prev_centroid
             dist = np.hypot(centroids[1:, 0] - cx, centroids[1:, 1] - cy)
-            keep[1:] = big & ((overlap > 0) | (dist <= 1.25 * reach + 10.0))
+            keep[1:] = big & ((overlap > 0) | (dist <= 1.25 * self._prev_reach + 10.0))
             if overlap.max() > 0:
                 keep[1 + int(np.argmax(overlap))] = True
         if not keep.any() and self._seed_points:
@@ -243,6 +246,19 @@ class ClassicalTracker:
             best = int(np.argmax(areas))
             if big[best]:
                 keep[1 + best] = True
+        if keep.any():
+            # centroid and reach (farthest bounding-box corner) of what is kept, for the
+            # next frame, from the component statistics instead of the pixels
+            k = np.flatnonzero(keep[1:])
+            w = areas[k].astype(np.float64)
+            c = (centroids[1 + k] * w[:, None]).sum(axis=0) / w.sum()
+            x0, y0 = stats[1 + k, cv2.CC_STAT_LEFT], stats[1 + k, cv2.CC_STAT_TOP]
+            x1 = x0 + stats[1 + k, cv2.CC_STAT_WIDTH]
+            y1 = y0 + stats[1 + k, cv2.CC_STAT_HEIGHT]
+            corners_x = np.concatenate([x0, x1]) - c[0]
+            corners_y = np.concatenate([y0, y1]) - c[1]
+            reach = np.sqrt(np.max(corners_x**2) + np.max(corners_y**2))
+            self._next_shape = (float(c[0]), float(c[1]), float(reach))
         return keep[labels]
 
     def _depth_ok(self, depth: np.ndarray | None) -> np.ndarray | None:
@@ -297,6 +313,7 @@ class ClassicalTracker:
         check_frame(frame)
         if self.colour.lut is None:
             rough = self._initial_mask(frame, prompt)
+            self._accept_shape()
             self._learn(frame, rough)
             self._update_depth_ref(rough, frame.depth)
             # the bootstrap is coarse (a threshold against the border or box); classify
@@ -308,7 +325,14 @@ class ClassicalTracker:
         self._update_depth_ref(mask, frame.depth)
         if mask.any():
             self.prev = mask
+            self._accept_shape()
         return mask
+
+    def _accept_shape(self) -> None:
+        if self._next_shape is not None:
+            cx, cy, self._prev_reach = self._next_shape
+            self._prev_centroid = (cx, cy)
+            self._next_shape = None
 
 
 class ClassicalSegmenter(Segmenter):
