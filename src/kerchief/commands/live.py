@@ -1,4 +1,4 @@
-"""``kerchief live``: the unfolding dashboard in Rerun, on a replayed session."""
+"""``kerchief live``: the unfolding dashboard in Rerun, on a replayed session or live sources."""
 
 from __future__ import annotations
 
@@ -12,17 +12,35 @@ from kerchief.errors import ConfigError
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "live",
-        help="watch a session in the Rerun dashboard (replayed at real speed or faster)",
+        help="the Rerun dashboard: live (camera + CAN, or the twin) or a replayed session",
         description=(
-            "Run the pipeline on a recorded session at its recorded pace and show it in "
-            "Rerun: images and mask, the wrist and fingertip path, the simulated cloth, "
+            "Run the pipeline on live sources (--camera, --can) or on a recorded session at "
+            "its recorded pace (--replay) and show it in Rerun: images and mask, the wrist and fingertip path, the simulated cloth, "
             "measured vs simulated unfolding, tracking error, running CV, dropped frames "
             "and frame-to-log latency. A local viewer is spawned unless --save, --serve "
             "or --screenshot is given. Servers listen on 127.0.0.1 unless --bind says "
             "otherwise."
         ),
     )
-    p.add_argument("--replay", metavar="DIR", required=True, help="session folder to replay")
+    p.add_argument("--replay", metavar="DIR", help="session folder to replay")
+    p.add_argument(
+        "--camera",
+        metavar="SRC",
+        help="live source instead of --replay: sim (the synthetic twin, with --can sim), "
+        "realsense (first camera attached) or bag:PATH (a RealSense recording)",
+    )
+    p.add_argument(
+        "--can",
+        metavar="BUS",
+        help="with --camera: sim, INTERFACE:CHANNEL (e.g. socketcan:can0) or none "
+        "(default: sim with --camera sim)",
+    )
+    p.add_argument("--strategy", default="accel", help="accel | throw | inject (default accel)")
+    p.add_argument(
+        "--duration-s", type=float, default=None,
+        help="with --camera: stop after this many seconds (default: until Ctrl-C)",
+    )  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the twin and the simulator")
     p.add_argument(
         "--speed",
         type=float,
@@ -86,19 +104,44 @@ def run(args: argparse.Namespace) -> Result:
         if "web_url" in info:
             print(f"web viewer: {info['web_url']}  (data: {info['grpc_url']})", flush=True)
 
-    result = replay_session(
-        args.replay,
-        targets,
-        speed=args.speed,
-        segmenter=args.segmenter,
-        queue_size=args.queue_size,
-        on_ready=None if args.json else announce,
-    )
+    if (args.replay is None) == (args.camera is None):
+        raise ConfigError("give either --replay DIR or --camera sim|realsense|bag:PATH")
+    if args.camera is not None:
+        from kerchief.pipelines.live_sources import run_live_sources
+
+        if args.segmenter != "classical":
+            raise ConfigError("live sources segment with the classical segmenter only")
+        can = args.can if args.can is not None else ("sim" if args.camera == "sim" else None)
+        if can is None:
+            raise ConfigError("--camera realsense needs --can INTERFACE:CHANNEL (or --can none)")
+        result = run_live_sources(
+            args.camera,
+            can,
+            targets,
+            strategy=args.strategy,
+            duration_s=args.duration_s,
+            seed=args.seed,
+            queue_size=args.queue_size,
+            on_ready=None if args.json else announce,
+        )
+    else:
+        if args.can is not None or args.duration_s is not None:
+            raise ConfigError("--can and --duration-s go with --camera, not --replay")
+        result = replay_session(
+            args.replay,
+            targets,
+            speed=args.speed,
+            segmenter=args.segmenter,
+            queue_size=args.queue_size,
+            on_ready=None if args.json else announce,
+        )
     text = (
         f"{result['frames_logged']} of {result['frames_in']} frames logged, "
         f"{result['dropped_frames']} dropped to keep up; frame-to-log latency "
         f"p50 {result['latency_ms_p50']:.1f} ms, p95 {result['latency_ms_p95']:.1f} ms"
     )
+    if result.get("interrupted"):
+        text += " (stopped by Ctrl-C)"
     for key in ("saved", "screenshot"):
         if key in result:
             text += f"\n{key}: {result[key]}"

@@ -133,6 +133,10 @@ def _run(
             scratch.cleanup()
 
 
+# the wiring for any source: live_sources (camera + CAN, the twin) calls it too
+run_dashboard = _run
+
+
 def _hold(seconds: float, stop: threading.Event | None) -> None:
     """Keep the server up for viewers still watching; Ctrl-C ends the wait early."""
     with contextlib.suppress(KeyboardInterrupt):

@@ -1,0 +1,331 @@
+"""Live sources for ``kerchief live --camera sim|realsense|bag:PATH --can sim|IFACE:CHANNEL``.
+
+A live source is a frame iterator plus a :class:`~kerchief.pipelines.live_wrist.LiveWristState`
+that the CAN traffic is pushed into as it arrives:
+
+- ``--camera sim --can sim``: the synthetic twin (:class:`kerchief.capture.twin.TwinRun`)
+  run at real speed, paced by each frame's exposure time like ``kerchief record``; each
+  frame's CAN messages are pushed just before the frame is handed on.
+- ``--camera realsense`` (first camera attached) or ``bag:PATH`` (a recording, paced at its
+  recorded speed) through :class:`~kerchief.capture.sources.realsense.RealSenseSource`;
+  ``--can IFACE:CHANNEL`` a python-can bus read in a background thread.
+
+The processing stage segments each frame on its own (the classical tracker), measures it
+(pinhole area over the manifest's unfolded area), reads the wrist state at the frame's
+time, advances the simulator on the commands received so far, and yields the same
+:class:`~kerchief.pipelines.records.FrameRecord` as replay; the live runner and the Rerun
+sink do the rest.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+from kerchief.errors import ConfigError
+from kerchief.metrics.area import pinhole_area, unfolding_ratio
+from kerchief.pipelines.live_wrist import LiveSimulator, LiveWristState
+from kerchief.pipelines.records import METRICS_COLUMNS, FrameRecord, SessionContext
+from kerchief.types import Frame
+
+_PACE_SLICE_S = 0.05  # how often a paced wait looks at the stop flag
+
+
+@dataclass
+class LiveSource:
+    """A started source: context for the sink, frames, the wrist state fed from CAN."""
+
+    context: SessionContext
+    frames: Iterator[Frame]
+    wrist: LiveWristState | None
+    closers: list[Callable[[], None]] = field(default_factory=list)
+    info: dict[str, Any] = field(default_factory=dict)
+    ended: threading.Event = field(default_factory=threading.Event)  # frames ran out
+
+    def close(self) -> None:
+        while self.closers:
+            with contextlib.suppress(Exception):  # closing must not hide the run's own error
+                self.closers.pop()()
+
+
+def parse_can(spec: str | None) -> str | None:
+    """``sim`` | ``none`` | ``INTERFACE:CHANNEL`` (checked against python-can's interfaces)."""
+    from kerchief.capture.can_io import parse_interface
+
+    if spec is None or spec == "none":
+        return None
+    if spec == "sim":
+        return spec
+    parse_interface(spec)
+    return spec
+
+
+def _sleep_until(due_monotonic_s: float, stop: threading.Event) -> None:
+    while (left := due_monotonic_s - time.monotonic()) > 0 and not stop.is_set():
+        stop.wait(min(left, _PACE_SLICE_S))
+
+
+def open_twin_source(
+    strategy: str, duration_s: float, seed: int, stop: threading.Event
+) -> LiveSource:
+    """The twin at real speed: frames and CAN as they would arrive from the hardware."""
+    from kerchief.capture.twin import TwinRun
+    from kerchief.capture.twin_config import TwinConfig
+
+    run = TwinRun(strategy, duration_s, seed, TwinConfig(start_host_ns=None, realtime=True))
+    manifest = run.manifest()
+    wrist = LiveWristState(manifest.wrist.to_geometry())
+    steps = run.steps()
+
+    def frames() -> Iterator[Frame]:
+        wall0 = time.monotonic()
+        try:
+            for step in steps:
+                if stop.is_set():
+                    return
+                due = wall0 + (step.truth["exposure_t_ns"] - run.start_host_ns) / 1e9
+                _sleep_until(due, stop)
+                wrist.push_many(step.can_messages)
+                if step.frame is not None:
+                    yield step.frame
+        finally:
+            source.ended.set()
+
+    context = SessionContext("live-twin", manifest, float(manifest.camera.fps))
+    source = LiveSource(context, frames(), wrist, info={"camera": "sim", "can": "sim"})
+    source.closers += [steps.close, source.frames.close]  # steps.close ends the control child
+    return source
+
+
+def _bus_reader(bus, wrist: LiveWristState, stop: threading.Event, errors: list) -> None:
+    import can
+
+    while not stop.is_set():
+        try:
+            msg = bus.recv(timeout=0.05)
+        except can.CanError as err:  # the bus failing ends the wrist feed, not the dashboard
+            errors.append(str(err))
+            return
+        if msg is not None:
+            wrist.push(msg)
+
+
+def open_device_source(
+    camera: str, can_spec: str | None, strategy: str, duration_s: float | None,
+    stop: threading.Event,
+) -> LiveSource:  # fmt: skip
+    """A RealSense camera (or recording) and, if given, a CAN bus read in a thread."""
+    from kerchief.capture.can_io import open_bus
+    from kerchief.capture.manifest import SessionManifest, StrategyModel
+    from kerchief.capture.sources.realsense import RealSenseSource
+    from kerchief.control.strategies import make_strategy
+    from kerchief.pipelines.live import paced
+    from kerchief.pipelines.record import parse_camera
+
+    kind, path = parse_camera(camera)
+    make_strategy(strategy)  # an unknown name fails here, before any device is opened
+    camera_source = RealSenseSource(file=path) if kind == "bag" else RealSenseSource()
+    camera_source.open()  # no camera attached / unreadable file: DataError, one line
+    source = LiveSource(None, iter(()), None, info={"camera": camera, "can": can_spec})  # type: ignore[arg-type]
+    source.closers.append(camera_source.close)
+    try:
+        manifest = SessionManifest(
+            source=f"kerchief live ({camera})",
+            camera=camera_source.camera(),
+            strategy=StrategyModel(name=strategy),
+        )
+        source.context = SessionContext(f"live-{kind}", manifest, float(manifest.camera.fps))
+        errors: list[str] = []
+        source.info["can_errors"] = errors
+        if can_spec is not None:
+            bus = open_bus(can_spec)
+            source.closers.append(bus.shutdown)
+            source.wrist = LiveWristState(manifest.wrist.to_geometry())
+            thread = threading.Thread(
+                target=_bus_reader, args=(bus, source.wrist, stop, errors),
+                name="kerchief-live-can", daemon=True,
+            )  # fmt: skip
+            thread.start()
+            source.closers.append(lambda: thread.join(timeout=2.0))
+    except BaseException:
+        source.close()
+        raise
+
+    def frames() -> Iterator[Frame]:
+        t_end = None if duration_s is None else time.monotonic() + duration_s
+        try:
+            while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+                # live: the newest frame (older ones dropped by the camera); a file: in order
+                frame = camera_source.read_latest(timeout_s=1.0)
+                if frame is None:
+                    return
+                yield frame
+        finally:
+            source.ended.set()
+
+    # a recording carries device time only: replay it at its recorded pace
+    raw = frames()
+    source.frames = paced(raw, 1.0) if kind == "bag" else raw
+    source.closers.append(raw.close)
+    return source
+
+
+class OnlineClock:
+    """Frame times on the host clock from device timestamps, fitted as frames arrive.
+
+    Arrival = exposure + latency that is never negative, so the smallest host - device
+    difference seen so far is the best offset (the running lower envelope; drift, tens of
+    ppm, is below a millisecond over a minute). Frames without a device time keep ``t_ns``.
+    """
+
+    def __init__(self) -> None:
+        self.offset_ns: int | None = None
+
+    def host_ns(self, frame: Frame) -> int:
+        device = frame.device_t_ns
+        if device is None or device < 0:
+            return int(frame.t_ns)
+        diff = int(frame.t_ns) - int(device)
+        if self.offset_ns is None or diff < self.offset_ns:
+            self.offset_ns = diff
+        return int(device) + self.offset_ns
+
+
+def live_stage(
+    context: SessionContext,
+    wrist: LiveWristState | None,
+    *,
+    seed: int = 0,
+    simulate: bool = True,
+):
+    """The processing stage (frames in, records out) for a live source."""
+    from kerchief.segmentation import ClassicalTracker
+    from kerchief.sim import SimParams
+
+    manifest = context.manifest
+    k = manifest.camera.color_intrinsics()
+    reference_m2 = float(manifest.handkerchief.unfolded_area_m2)
+    sim = None
+    if simulate and wrist is not None:
+        params = SimParams(tip_radius_m=float(manifest.handkerchief.tip_radius_m))
+        sim = LiveSimulator(wrist, params, seed=seed)
+
+    def stage(frames: Iterator[Frame]) -> Iterator[FrameRecord]:
+        tracker = ClassicalTracker(seed=seed)
+        clock = OnlineClock()
+        t_first: int | None = None
+        for frame in frames:
+            mask = tracker.step(frame)
+            t_ns = clock.host_ns(frame)
+            t_first = t_ns if t_first is None else t_first
+            area = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale)
+            values: dict[str, Any] = dict.fromkeys(METRICS_COLUMNS, math.nan)
+            values.update(
+                frame_index=int(frame.index),
+                t_ns=t_ns,
+                t_s=(t_ns - t_first) * 1e-9,
+                device_t_ns=int(frame.device_t_ns if frame.device_t_ns is not None else -1),
+                mask_px=int(area.mask_px),
+                median_depth_m=float(area.median_depth_m),
+                area_m2=float(area.area_m2_median),
+                area_m2_per_pixel=float(area.area_m2_per_pixel),
+                unfolding=float(unfolding_ratio(area.area_m2_median, reference_m2)),
+                valid_depth_fraction=float(area.valid_depth_fraction),
+                flags=";".join(area.flags),
+            )
+            record = FrameRecord(frame, values, mask=mask)
+            if wrist is not None:
+                values.update(wrist.values_at(t_ns))
+            if sim is not None and sim.advance_to(t_ns):
+                values["sim_unfolding"] = sim.unfolding()
+                record.sim_positions_m = sim.positions_m
+                record.contact_m = sim.contact_m
+            yield record
+
+    return stage
+
+
+@contextlib.contextmanager
+def _ctrl_c_sets(stop: threading.Event, interrupted: list[bool], ended: threading.Event):
+    """First Ctrl-C: stop the source; what is queued is logged, the recording finished.
+
+    A second one, or one after the source has ended (``--serve --hold``), raises
+    KeyboardInterrupt as usual."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGINT)
+
+    def handler(signum, frame) -> None:
+        if interrupted or ended.is_set():
+            raise KeyboardInterrupt
+        interrupted.append(True)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def run_live_sources(
+    camera: str,
+    can: str | None,
+    targets: Any,
+    *,
+    strategy: str = "accel",
+    duration_s: float | None = None,
+    seed: int = 0,
+    queue_size: int = 1,
+    on_ready: Any = None,
+    stop: threading.Event | None = None,
+) -> dict[str, Any]:
+    """``kerchief live --camera ... --can ...``: a live source into the dashboard ``targets``
+    (a :class:`~kerchief.pipelines.live_dashboard.ViewerTargets`)."""
+    from kerchief.pipelines.live_dashboard import run_dashboard
+    from kerchief.pipelines.record import parse_camera
+
+    kind, _ = parse_camera(camera)
+    can = parse_can(can)
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError(f"--duration-s must be a positive number of seconds, got {duration_s}")
+    if (kind == "sim") != (can == "sim"):
+        raise ConfigError(
+            "--camera sim and --can sim go together (the twin simulates both); a real camera "
+            "takes a real CAN interface such as socketcan:can0, or --can none"
+        )
+    stop = stop or threading.Event()
+    interrupted: list[bool] = []
+    if kind == "sim":
+        from kerchief.capture.twin import MAX_TWIN_DURATION_S
+
+        twin_s = MAX_TWIN_DURATION_S if duration_s is None else duration_s
+        source = open_twin_source(strategy, twin_s, seed, stop)
+    else:
+        source = open_device_source(camera, can, strategy, duration_s, stop)
+    try:
+        stage = live_stage(source.context, source.wrist, seed=seed)
+        # the runner keeps its own stop event: ``stop`` ends the source, and what is
+        # already queued still reaches the sink
+        with _ctrl_c_sets(stop, interrupted, source.ended):
+            result = run_dashboard(
+                source.context, source.frames, stage, targets, queue_size, on_ready, None
+            )
+    finally:
+        stop.set()  # the CAN reader thread, if any
+        source.close()
+    result.update(camera=camera, can=can or "none", strategy=strategy)
+    result["interrupted"] = bool(interrupted)
+    if source.wrist is not None:
+        result["can_frames"] = source.wrist.stats.frames
+        result["encoder_rows"] = source.wrist.encoder_rows
+    if source.info.get("can_errors"):
+        result["can_error"] = source.info["can_errors"][0]
+    return result
