@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import math
 import pkgutil
 import sys
 from collections.abc import Sequence
@@ -18,6 +17,7 @@ from collections.abc import Sequence
 from kerchief import __version__
 from kerchief.commands import Result
 from kerchief.errors import KerchiefError
+from kerchief.jsonable import to_jsonable
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -45,21 +45,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _jsonable(value):
-    """Replace NaN/inf by null so every --json output is strict JSON."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if hasattr(value, "item") and callable(value.item):  # numpy scalars
-        return _jsonable(value.item())
-    if hasattr(value, "tolist"):
-        return _jsonable(value.tolist())
-    return value
-
-
 def emit(result: object, as_json: bool) -> None:
     if result is None:
         return
@@ -68,7 +53,7 @@ def emit(result: object, as_json: bool) -> None:
     else:
         data, text = result, None
     if as_json or text is None:
-        print(json.dumps(_jsonable(data), indent=None if as_json else 2))
+        print(json.dumps(to_jsonable(data), indent=None if as_json else 2))
     else:
         print(text)
 

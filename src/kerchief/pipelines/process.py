@@ -19,6 +19,7 @@ from kerchief import __version__
 from kerchief.capture.atomic import atomic_path, atomic_write_json
 from kerchief.control.wrist_log import fingertip_tracking
 from kerchief.errors import DataError
+from kerchief.jsonable import to_jsonable
 from kerchief.metrics.series import detect_steady_state, time_to_stay_above
 from kerchief.pipelines.records import METRICS_COLUMNS, FrameRecord
 from kerchief.pipelines.stages import (
@@ -200,6 +201,7 @@ def process_session(
 
         summary["report"] = str(write_html(table, summary, derived))
     # summary.json last: its presence (with the hash) marks the session as complete
+    summary = to_jsonable(summary)  # what is returned equals what summary.json reads back as
     atomic_write_json(derived / "summary.json", summary)
     return summary
 
