@@ -106,7 +106,7 @@ def test_realsense_recording_plays_back(tmp_path):
     for name in ("fx", "fy", "cx", "cy"):
         assert getattr(cam.color, name) == pytest.approx(getattr(k, name), rel=1e-6)
         assert getattr(cam.depth, name) == pytest.approx(getattr(k, name), rel=1e-6)
-    assert len(got) >= len(frames) - 3  # playback usually drops the first frame(s)
+    assert len(got) == len(frames)  # non-real-time playback drops nothing
     for f in got:
         i = int(f.depth[0, 0]) - 1000
         assert f.device_t_ns == round((5000.0 + 33.25 * i) * 1e6)

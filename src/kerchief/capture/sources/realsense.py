@@ -1,10 +1,11 @@
 """Intel RealSense cameras, live or from recordings (.bag / .db3), through pyrealsense2.
 
 pyrealsense2 is the optional extra ``realsense``; it is imported when a source is built,
-never when kerchief is imported. Playback of a recording runs as fast as it can be read
-(``set_real_time(False)``), so no frame is dropped for being late. pyrealsense2's
-pipeline hands out framesets whose color may lag its depth by one frame; frames are
-emitted only when depth and color timestamps agree within half a frame period.
+never when kerchief is imported. A recording is played by loading it as a device with
+real time switched off before its sensors start, so no frame is dropped however busy the
+machine; depth and color arrive separately and are paired when their timestamps agree
+within half a frame period. A live camera goes through ``rs.pipeline`` (framesets whose
+color may lag by one frame are skipped the same way).
 
 Timestamps: ``device_t_ns`` is the frame's hardware timestamp; ``t_ns`` is the host
 arrival time for a live camera and, for a recording (which keeps no host clock), the
@@ -24,6 +25,8 @@ from kerchief.capture.manifest import CameraModel, ExtrinsicsModel, IntrinsicsMo
 from kerchief.capture.sources.base import FrameSource
 from kerchief.errors import ConfigError, DataError, MissingDependencyError
 from kerchief.types import Frame
+
+PLAYBACK_QUEUE_FRAMES = 64
 
 
 def import_pyrealsense2():
@@ -61,48 +64,79 @@ class RealSenseSource(FrameSource):
         self._camera: CameraModel | None = None
         self._index = 0
         self._last_depth_number = None
-        self._pending_depth = None
         self._pending_color = None
 
     def _open(self) -> None:
+        if self.file is not None:
+            self._open_file()
+        else:
+            self._open_live()
+
+    def _open_live(self) -> None:
         rs = self.rs
         self._pipe = rs.pipeline()
         cfg = rs.config()
-        if self.file is not None:
-            cfg.enable_device_from_file(str(self.file), repeat_playback=False)
-        else:
-            if self.serial:
-                cfg.enable_device(self.serial)
-            cfg.enable_stream(rs.stream.depth, self.width, self.height, rs.format.z16, self.fps)
-            cfg.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
+        if self.serial:
+            cfg.enable_device(self.serial)
+        cfg.enable_stream(rs.stream.depth, self.width, self.height, rs.format.z16, self.fps)
+        cfg.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
         try:
             profile = self._pipe.start(cfg)
         except RuntimeError as err:
-            where = self.file or "a live RealSense camera"
-            raise DataError(f"cannot start {where}: {err}") from None
-        device = profile.get_device()
-        # keep both alive: when the playback device object is collected, playback stops
-        self._profile, self._device = profile, device
-        if self.file is not None:
-            device.as_playback().set_real_time(False)
-        depth_p = profile.get_stream(rs.stream.depth)
-        color_p = profile.get_stream(rs.stream.color)
+            raise DataError(f"cannot start a live RealSense camera: {err}") from None
+        self._device = profile.get_device()
+        self._describe(profile.get_stream(rs.stream.depth), profile.get_stream(rs.stream.color))
+
+    def _open_file(self) -> None:
+        # Not through rs.pipeline: it starts playback in real time and set_real_time(False)
+        # comes too late, so a busy machine loses frames. Loading the device directly lets
+        # real time be switched off before any sensor starts.
+        rs = self.rs
+        try:
+            self._ctx = rs.context()
+            self._device = self._ctx.load_device(str(self.file))
+        except RuntimeError as err:
+            raise DataError(f"cannot open RealSense recording {self.file}: {err}") from None
+        self._playback = self._device.as_playback()
+        self._playback.set_real_time(False)
+        self._sensors = list(self._device.query_sensors())
+        profiles = {}
+        for sensor in self._sensors:
+            for prof in sensor.get_stream_profiles():
+                profiles.setdefault(prof.stream_type(), prof)
+        if rs.stream.depth not in profiles or rs.stream.color not in profiles:
+            raise DataError(f"{self.file}: a recording with both depth and color is needed")
+        # one queue per stream: playback may run one sensor well ahead of the other
+        self._queues = {}
+        for sensor in self._sensors:
+            sensor.open(sensor.get_stream_profiles())
+        for sensor in self._sensors:
+            kind = sensor.get_stream_profiles()[0].stream_type()
+            self._queues[kind] = rs.frame_queue(PLAYBACK_QUEUE_FRAMES, keep_frames=True)
+            sensor.start(self._queues[kind])
+        self._describe(profiles[rs.stream.depth], profiles[rs.stream.color])
+
+    def _describe(self, depth_p, color_p) -> None:
+        rs, device = self.rs, self._device
         try:
             ext = depth_p.get_extrinsics_to(color_p)
-            rot = (
-                np.array(ext.rotation, dtype=float).reshape(3, 3).T
-            )  # column-major in librealsense
+            rot = np.array(ext.rotation, dtype=float).reshape(3, 3).T  # column-major
             extrinsics = ExtrinsicsModel(
                 rotation=rot.tolist(), translation_m=[float(v) for v in ext.translation]
             )
         except RuntimeError:  # recordings made without a calibration carry none
             extrinsics = ExtrinsicsModel()
         info = rs.camera_info
+
+        def get(field, default):
+            try:
+                return device.get_info(field) if device.supports(field) else default
+            except RuntimeError:
+                return default
+
         self._camera = CameraModel(
-            model=device.get_info(info.name) if device.supports(info.name) else "RealSense",
-            serial=device.get_info(info.serial_number)
-            if device.supports(info.serial_number)
-            else "",
+            model=get(info.name, "RealSense"),
+            serial=get(info.serial_number, ""),
             fps=float(color_p.fps()),
             color=_intrinsics(color_p),
             depth=_intrinsics(depth_p),
@@ -115,22 +149,8 @@ class RealSenseSource(FrameSource):
         self._require_open()
         return self._camera
 
-    def _wait(self, timeout_s: float | None):
-        if self.file is None:
-            ms = 5000 if timeout_s is None else max(1, int(timeout_s * 1000))
-            ok, frames = self._pipe.try_wait_for_frames(ms)
-            return frames if ok else None
-        # playback: poll in short steps and stop as soon as the file has been played out
-        playback = self._device.as_playback()
-        while True:
-            ok, frames = self._pipe.try_wait_for_frames(100)
-            if ok:
-                return frames
-            if playback.current_status() == self.rs.playback_status.stopped:
-                return None
-
-    def _pair(self, frames) -> Frame | None:
-        d, c = frames.get_depth_frame(), frames.get_color_frame()
+    def _emit(self, d, c) -> Frame | None:
+        """A Frame if depth ``d`` and color ``c`` belong together and ``d`` is new."""
         if not d or not c:
             return None
         number = d.get_frame_number()
@@ -151,13 +171,51 @@ class RealSenseSource(FrameSource):
         self._index += 1
         return frame
 
+    def _pair(self, frames) -> Frame | None:
+        return self._emit(frames.get_depth_frame(), frames.get_color_frame())
+
+    def _next_of(self, stream):
+        """Next frame of one stream of the recording, None once it has been played out."""
+        q = self._queues[stream]
+        while True:
+            ok, f = q.try_wait_for_frame(100)
+            if ok:
+                return f
+            if self._playback.current_status() == self.rs.playback_status.stopped:
+                ok, f = q.try_wait_for_frame(1)  # anything left behind
+                return f if ok else None
+
+    def _read_file(self) -> Frame | None:
+        rs = self.rs
+        half = self._half_period_ms
+        while True:
+            d = self._next_of(rs.stream.depth)
+            if d is None:
+                return None
+            while True:
+                c = self._pending_color or self._next_of(rs.stream.color)
+                self._pending_color = None
+                if c is None:
+                    return None
+                if c.get_timestamp() < d.get_timestamp() - half:
+                    continue  # a color frame without depth: skip it
+                if c.get_timestamp() > d.get_timestamp() + half:
+                    self._pending_color = c  # a depth frame without color: next depth
+                    break
+                frame = self._emit(d, c)
+                if frame is not None:
+                    return frame
+                break
+
     def _read_next(self, timeout_s: float | None) -> Frame | None:
+        if self.file is not None:
+            return self._read_file()
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
-            left = None if deadline is None else max(0.001, deadline - time.monotonic())
-            frames = self._wait(left)
-            if frames is None:
-                return None  # end of a recording, or no frame in time
+            ms = 5000 if deadline is None else max(1, int((deadline - time.monotonic()) * 1000))
+            ok, frames = self._pipe.try_wait_for_frames(ms)
+            if not ok:
+                return None  # no frame in time
             frame = self._pair(frames)
             if frame is not None:
                 return frame
@@ -172,5 +230,13 @@ class RealSenseSource(FrameSource):
         return newest if newest is not None else self.read(timeout_s)
 
     def _close(self) -> None:
-        with contextlib.suppress(RuntimeError):  # already stopped at end of playback
-            self._pipe.stop()
+        if self.file is None:
+            with contextlib.suppress(RuntimeError):
+                self._pipe.stop()
+            return
+        for sensor in self._sensors:
+            with contextlib.suppress(RuntimeError):
+                sensor.stop()
+            with contextlib.suppress(RuntimeError):
+                sensor.close()
+        self._pending_color = None
