@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import os
 import traceback
 from collections.abc import Callable, Iterable, Sequence
@@ -166,7 +167,11 @@ def run_batch(
         for d in wrap(dirs):
             outcomes[d] = _run_one(process, d, options, resume)
     else:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(dirs))) as pool:
+        # spawn, not fork: the parent may already run OpenMP threads (Numba, torch), and a
+        # forked child of such a process aborts ("fork() called from a process already
+        # using GNU OpenMP").
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(jobs, len(dirs)), mp_context=context) as pool:
             futures = {pool.submit(_run_one, process, d, options, resume): d for d in dirs}
             for future in wrap(as_completed(futures)):
                 outcomes[futures[future]] = future.result()
