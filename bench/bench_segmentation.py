@@ -26,13 +26,14 @@ def bench_classical(n: int) -> None:
     scene = StarScene()
     pairs = list(scene.frames(n))
     frames = [f for f, _ in pairs]
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     masks = list(ClassicalSegmenter().segment(frames))
-    dt = time.perf_counter() - start
+    dt, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     worst = min(iou(m, t) for m, (_, t) in zip(masks, pairs, strict=True))
     print(
         f"classical  640x480  1 thread : {n / dt:7.1f} frames/s  "
-        f"({1000 * dt / n:.2f} ms/frame, worst IoU {worst:.3f}, {n} frames)"
+        f"({1000 * dt / n:.2f} ms/frame wall, {n / cpu:.1f} frames/s of CPU time; "
+        f"worst IoU {worst:.3f}, {n} frames)"
     )
 
 
@@ -97,7 +98,8 @@ def main() -> None:
     parser.add_argument("--sizes", default="256,1024", help="SAM-2 image sizes")
     args, _ = parser.parse_known_args()
     bench_classical(args.frames)
-    bench_sam2(args.sam2_frames, [int(s) for s in args.sizes.split(",")])
+    if args.sam2_frames > 0:
+        bench_sam2(args.sam2_frames, [int(s) for s in args.sizes.split(",")])
 
 
 if __name__ == "__main__":
