@@ -111,12 +111,9 @@ def run(args: argparse.Namespace) -> Result:
 
         if args.segmenter != "classical":
             raise ConfigError("live sources segment with the classical segmenter only")
-        can = args.can if args.can is not None else ("sim" if args.camera == "sim" else None)
-        if can is None:
-            raise ConfigError("--camera realsense needs --can INTERFACE:CHANNEL (or --can none)")
         result = run_live_sources(
             args.camera,
-            can,
+            args.can,
             targets,
             strategy=args.strategy,
             duration_s=args.duration_s,

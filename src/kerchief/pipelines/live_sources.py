@@ -28,7 +28,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-from kerchief.errors import ConfigError
+from kerchief.errors import ConfigError, DataError
 from kerchief.metrics.area import pinhole_area, unfolding_ratio
 from kerchief.pipelines.live_wrist import LiveSimulator, LiveWristState
 from kerchief.pipelines.records import METRICS_COLUMNS, FrameRecord, SessionContext
@@ -131,6 +131,9 @@ def open_device_source(
     kind, path = parse_camera(camera)
     make_strategy(strategy)  # an unknown name fails here, before any device is opened
     camera_source = RealSenseSource(file=path) if kind == "bag" else RealSenseSource()
+    if kind == "realsense" and len(camera_source.rs.context().query_devices()) == 0:
+        # asked first: librealsense's pipeline waits ~15 s before it says the same
+        raise DataError("no RealSense camera is attached (connect one, or use --camera sim)")
     camera_source.open()  # no camera attached / unreadable file: DataError, one line
     source = LiveSource(None, iter(()), None, info={"camera": camera, "can": can_spec})  # type: ignore[arg-type]
     source.closers.append(camera_source.close)
@@ -288,12 +291,15 @@ def run_live_sources(
     stop: threading.Event | None = None,
 ) -> dict[str, Any]:
     """``kerchief live --camera ... --can ...``: a live source into the dashboard ``targets``
-    (a :class:`~kerchief.pipelines.live_dashboard.ViewerTargets`)."""
+    (a :class:`~kerchief.pipelines.live_dashboard.ViewerTargets`). ``can``: None means sim with
+    the twin and is refused otherwise ("none": a camera without CAN)."""
     from kerchief.pipelines.live_dashboard import run_dashboard
     from kerchief.pipelines.record import parse_camera
 
     kind, _ = parse_camera(camera)
-    can = parse_can(can)
+    if can is None and kind != "sim":
+        raise ConfigError(f"--camera {camera} needs --can INTERFACE:CHANNEL (or --can none)")
+    can = parse_can("sim" if can is None else can)
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
         raise ConfigError(f"--duration-s must be a positive number of seconds, got {duration_s}")
     if (kind == "sim") != (can == "sim"):

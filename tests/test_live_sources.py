@@ -1,0 +1,266 @@
+"""``kerchief live --camera ... --can ...``: live sources, incremental wrist decoding and sim.
+
+Truth is independent of the code under test: the twin's own ground truth (a second,
+unpaced run with the same seed), the batch CAN decoder, and one batch rollout of the
+simulator on the same commanded path.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from kerchief.capture.twin import TwinRun
+from kerchief.capture.twin_config import TwinConfig
+from kerchief.cli import main
+from kerchief.control.kinematics import encoder_angles_rad, fingertip_position_m
+from kerchief.control.protocol import WristProtocol
+from kerchief.control.wrist_log import decode_wrist_log
+from kerchief.pipelines import rerun_layout as L
+from kerchief.pipelines.live_sources import OnlineClock, _bus_reader
+from kerchief.pipelines.live_wrist import LiveSimulator, LiveWristState
+from kerchief.pipelines.rerun_session import read_rrd, rrd_column, rrd_scalars
+from kerchief.sim import SampledDrive, SimParams, rollout
+from kerchief.types import Frame, WristGeometry
+
+DOCUMENTED = {
+    L.CAMERA, L.RGB, L.DEPTH, L.MASK, L.WRIST_END, L.TIP_MEASURED, L.TIP_COMMANDED,
+    L.CLOTH_SIM, L.UNFOLDING_MEASURED, L.UNFOLDING_SIMULATED, L.TRACKING_ERROR, L.STEADY_CV,
+    L.DROPPED_LIVE, L.LATENCY,
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def twin_truth():
+    """The twin's ground truth for seed 0, 2 s, run unpaced (same output as paced)."""
+    steps = list(TwinRun("accel", 2.0, 0, TwinConfig()).steps())
+    return steps
+
+
+def test_live_twin_recording_reads_back_with_documented_entities(tmp_path, capsys, twin_truth):
+    out = tmp_path / "live.rrd"
+    argv = ["live", "--camera", "sim", "--can", "sim", "--strategy", "accel",
+            "--duration-s", "2", "--save", str(out), "--no-viewer", "--json"]  # fmt: skip
+    assert main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["saved"] == str(out) and not result["interrupted"]
+    assert result["encoder_rows"] > 500  # ~500 Hz encoder frames for 2 s
+    chunks = read_rrd(out)
+    assert set(chunks) >= DOCUMENTED, DOCUMENTED - set(chunks)
+    measured = rrd_scalars(chunks[L.UNFOLDING_MEASURED])
+    frames = list(measured.index)
+    # every logged frame once, in order; frames in = logged + dropped to keep up
+    assert frames == sorted(set(frames)) and len(frames) == result["frames_logged"]
+    assert result["frames_in"] == result["frames_logged"] + result["dropped_frames"]
+    assert result["frames_logged"] >= 10
+    for path in (L.RGB, L.DEPTH, L.MASK):
+        assert sum(c.num_rows for c in chunks[path] if not c.is_static) == len(frames), path
+    truth = {s.truth["index"]: s.truth for s in twin_truth}
+    assert set(frames) <= {i for i, t in truth.items() if t["delivered"]}
+    true_unfolding = np.array([truth[i]["unfolding"] for i in frames])
+    # the camera measures the twin's cloth: within a loose band of its true unfolding
+    np.testing.assert_allclose(measured.to_numpy(), true_unfolding, atol=0.15)
+    # the simulator on the commanded path predicts the twin's cloth (driven by the actual
+    # path, which tracks the command to a few mm) closely over 2 s
+    simulated = rrd_scalars(chunks[L.UNFOLDING_SIMULATED])
+    assert list(simulated.index) == frames and np.isfinite(simulated.to_numpy()).all()
+    np.testing.assert_allclose(simulated.to_numpy(), true_unfolding, atol=0.15)
+    sim = rrd_column(chunks[L.CLOTH_SIM], "Points3D:positions")
+    assert len(sim) == len(frames) and len(sim["value"].iloc[0]) == 8
+    error = rrd_scalars(chunks[L.TRACKING_ERROR]).to_numpy()
+    assert np.isfinite(error).all() and 0 < np.median(error) < 10.0  # mm
+    # the measured fingertip from the encoders is the twin's true one; its phase is compared
+    # loosely: frame times are arrival-based (the exposure plus the minimum latency, as in
+    # the batch clock fit), a few ms after the truth's exposure time at ~4 rev/s
+    tip = rrd_column(chunks[L.TIP_MEASURED], "Points3D:positions")
+    g = WristGeometry()
+    for frame_index, value in zip(tip["frame"].iloc[::5], tip["value"].iloc[::5], strict=True):
+        t = truth[int(frame_index)]
+        true_tip = fingertip_position_m(t["alpha_rad"], t["beta_rad"], g)
+        got = np.asarray(value[0])
+        assert np.hypot(*got[:2]) == pytest.approx(np.hypot(*true_tip[:2]), abs=1e-3)
+        assert got[2] == pytest.approx(true_tip[2], abs=1e-3)
+        np.testing.assert_allclose(got, true_tip, atol=1e-2)
+    latency = rrd_scalars(chunks[L.LATENCY]).to_numpy()
+    assert len(latency) == len(frames) and (latency > 0).all()
+
+
+def test_wrist_state_matches_the_batch_decoder(twin_truth):
+    """Pushed message by message, the state at each encoder row is the batch decoder's."""
+    messages = [m for s in twin_truth[:30] for m in s.can_messages]
+    batch = decode_wrist_log(messages)
+    live = LiveWristState(history_rows=4096)
+    columns = ("cmd_alpha", "cmd_beta", "meas_alpha", "meas_beta", "motor_pos_1", "joint_2")
+    checked = 0
+    for msg in messages:
+        live.push(msg)
+        if live.encoder_rows and live.encoder_rows % 40 == 0 and msg.arbitration_id == 0x310:
+            row = live.encoder_rows - 1
+            t = int(batch.columns["t_ns"][row])
+            values = live.values_at(t)
+            for col in columns:
+                np.testing.assert_allclose(values[f"{col}_rad"] if "motor" not in col
+                                           else values[f"{col}_rev"],
+                                           batch.columns[col][row], atol=1e-12, err_msg=col)  # fmt: skip
+            checked += 1
+    assert checked >= 5 and live.encoder_rows == len(batch)
+    assert live.stats.decoded == batch.stats.decoded
+    # between rows: linear interpolation; long after the last row: nothing is known
+    t_last = int(batch.columns["t_ns"][-1])
+    assert math.isfinite(live.values_at(t_last + 50_000_000)["meas_beta_rad"])
+    assert math.isnan(live.values_at(t_last + 200_000_000)["meas_beta_rad"])
+    assert math.isnan(live.values_at(int(batch.columns["t_ns"][0]) - 1)["meas_beta_rad"])
+
+
+def _wrist_messages(t_s: np.ndarray, t0_ns: int) -> list[can.Message]:
+    """Commands and encoders of a ramped spin, as the controller and wrist send them."""
+    proto = WristProtocol()
+    out = []
+    for t in t_s:
+        alpha = 2 * math.pi * (1.0 * t + 1.5 * t * t)
+        beta = math.radians(3.0 + 9.0 * min(t, 1.0))
+        stamp = (t0_ns + round(t * 1e9)) / 1e9
+        out.append(proto.encode({"cmd_alpha": math.remainder(alpha, 2 * math.pi),
+                                 "cmd_beta": beta}, stamp))  # fmt: skip
+        q1, q2 = encoder_angles_rad(alpha, beta)
+        out.append(proto.encode({"joint_1": float(q1), "joint_2": float(q2)}, stamp))
+    return out
+
+
+def test_incremental_simulator_equals_one_batch_rollout():
+    """Advanced frame by frame as commands arrive, the cloth follows the same trajectory
+    as one rollout of the whole commanded path."""
+    t0_ns = 1_700_000_000_000_000_000
+    rows_s = np.arange(0, 1.2, 0.002)
+    messages = _wrist_messages(rows_s, t0_ns)
+    live = LiveWristState(history_rows=64)  # bounded: the simulator only needs recent rows
+    params = SimParams()
+    sim = LiveSimulator(live, params, seed=3)
+    frame_s = 0.025  # 30 sub-steps of 1/1200 s
+    got, sent = {}, 0
+    for k in range(int(1.0 / frame_s) + 1):
+        t_frame = k * frame_s
+        while sent < len(messages) and messages[sent].timestamp <= (t0_ns / 1e9 + t_frame + 0.01):
+            live.push(messages[sent])  # CAN arrives a little ahead of the camera frame
+            sent += 1
+        assert sim.advance_to(t0_ns + round(t_frame * 1e9))
+        got[k] = (sim.positions_m, sim.unfolding())
+    batch = decode_wrist_log(messages)
+    tip = fingertip_position_m(batch.columns["cmd_alpha"], batch.columns["cmd_beta"])
+    tip[:, 2] -= WristGeometry().d_m + WristGeometry().fingertip_offset_m
+    drive = SampledDrive.from_arrays(batch.columns["t_ns"], tip, time_unit="ns")
+    ref = rollout(params, drive, 1.0, seed=3, record_hz=1 / frame_s, noise=False)
+    assert len(ref.t_s) == len(got)
+    for k, (pos, unfolding) in got.items():
+        np.testing.assert_allclose(pos, ref.positions_m[k], atol=1e-9)
+        assert unfolding == pytest.approx(ref.unfolding[k], abs=1e-9)
+    assert ref.unfolding[-1] != pytest.approx(ref.unfolding[0], abs=0.01)  # it did move
+
+
+def test_no_prediction_before_the_first_command():
+    sim = LiveSimulator(LiveWristState())
+    assert not sim.advance_to(10**18) and math.isnan(sim.unfolding())
+    assert sim.positions_m is None
+
+
+def test_bus_reader_feeds_the_wrist_state_from_a_python_can_bus():
+    channel = f"kerchief-live-test-{os.getpid()}"
+    messages = _wrist_messages(np.arange(0, 0.2, 0.002), time.time_ns())
+    wrist, stop, errors = LiveWristState(), threading.Event(), []
+    with can.Bus(interface="virtual", channel=channel) as rx, \
+            can.Bus(interface="virtual", channel=channel) as tx:  # fmt: skip
+        reader = threading.Thread(target=_bus_reader, args=(rx, wrist, stop, errors))
+        reader.start()
+        for msg in messages:
+            tx.send(msg)
+        deadline = time.monotonic() + 5.0
+        while wrist.encoder_rows < len(messages) // 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        stop.set()
+        reader.join(timeout=2.0)
+    assert not errors and wrist.encoder_rows == len(messages) // 2
+    assert wrist.stats.decoded == len(messages)
+
+
+def test_online_clock_is_the_lower_envelope_of_arrival_delays():
+    clock = OnlineClock()
+    img, depth = np.zeros((2, 2, 3), np.uint8), np.zeros((2, 2), np.uint16)
+    delays = [9, 3, 12, 2, 7]  # ms after exposure
+    times = [
+        clock.host_ns(
+            Frame(i, 10**12 + i * 10**7 + d * 10**6, img, depth, device_t_ns=5 + i * 10**7)
+        )  # fmt: skip
+        for i, d in enumerate(delays)
+    ]
+    # each frame's time uses the smallest delay seen so far
+    best = np.minimum.accumulate(delays)
+    expected = [10**12 + i * 10**7 + b * 10**6 for i, b in enumerate(best)]
+    assert times == expected
+    assert clock.host_ns(Frame(9, 123, img, depth, device_t_ns=None)) == 123
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--camera", "sim", "--can", "nonsense"], "INTERFACE:CHANNEL"),
+        (["--camera", "sim", "--can", "nosuchiface:x"], "unknown python-can interface"),
+        (["--camera", "bag:/nonexistent/x.bag", "--can", "none"], "not found"),
+        (["--camera", "webcam"], "use sim, realsense or bag:PATH"),
+        (["--camera", "sim", "--can", "virtual:x"], "go together"),
+        (["--camera", "realsense"], "needs --can"),
+        (["--camera", "sim", "--duration-s", "-1"], "--duration-s"),
+        (["--camera", "sim", "--strategy", "nope", "--duration-s", "1"], "nope"),
+        (["--camera", "sim", "--replay", "x"], "either --replay"),
+        ([], "either --replay"),
+    ],
+)
+def test_bad_specs_give_one_line_and_exit_2(argv, message, tmp_path, capsys):
+    code = main(["live", *argv, "--save", str(tmp_path / "x.rrd"), "--no-viewer"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and message in err and "\n" not in err, err
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_realsense_without_a_camera_is_a_one_line_error(tmp_path, capsys):
+    rs = pytest.importorskip("pyrealsense2", reason="pyrealsense2 (kerchief[realsense]) absent")
+    if len(rs.context().query_devices()) > 0:
+        pytest.skip("a RealSense camera is attached: the no-camera path cannot be tested")
+    argv = ["live", "--camera", "realsense", "--can", "virtual:kerchief-none",
+            "--save", str(tmp_path / "x.rrd"), "--no-viewer"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "RealSense" in err and "\n" not in err, err
+
+
+def test_ctrl_c_stops_cleanly_and_finishes_the_recording(tmp_path):
+    out = tmp_path / "live.rrd"
+    cmd = [sys.executable, "-m", "kerchief.cli", "live", "--camera", "sim", "--can", "sim",
+           "--save", str(out), "--no-viewer", "--json"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30.0
+        while not list(tmp_path.glob(".live.rrd.*.tmp.rrd")) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(2.0)  # some frames logged
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    result = json.loads(stdout)
+    assert result["interrupted"] and result["frames_logged"] > 0
+    measured = rrd_scalars(read_rrd(out)[L.UNFOLDING_MEASURED])
+    assert len(measured) == result["frames_logged"]
+    assert not list(Path(tmp_path).glob("*.tmp.rrd"))
