@@ -22,6 +22,7 @@ from kerchief.capture.manifest import default_camera
 from kerchief.capture.render import NoiseBank, noisy_depth, rasterize, shade, triangle_shading
 from kerchief.capture.session_reader import SessionReader
 from kerchief.capture.twin import TwinRun, record_twin_session
+from kerchief.capture.twin_config import TwinConfig
 from kerchief.pipelines.record import session_info
 
 DURATION_S = 5.0
@@ -33,7 +34,8 @@ def main() -> None:
         self0 = resource.getrusage(resource.RUSAGE_SELF)
         child0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
-        res = record_twin_session(Path(tmp) / "s", "accel", DURATION_S, seed=0)
+        cfg = TwinConfig(control_process=True)  # as `kerchief record` runs it
+        res = record_twin_session(Path(tmp) / "s", "accel", DURATION_S, seed=0, config=cfg)
         wall = time.perf_counter() - t0
         self1 = resource.getrusage(resource.RUSAGE_SELF)
         child1 = resource.getrusage(resource.RUSAGE_CHILDREN)

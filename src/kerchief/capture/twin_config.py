@@ -92,7 +92,7 @@ class TwinConfig:
     realtime: bool = False  # pace frames and CAN to the wall clock (live `record`)
     write_masks: bool = False  # truth/masks/NNNNNN.png, the noise-free cloth silhouette
     sim_backend: str = "numba"
-    control_process: bool = True  # controller + wrist in a child process (same output)
+    control_process: bool = False  # controller + wrist in a child process (same output)
 
     def to_dict(self) -> dict:
         return asdict(self)

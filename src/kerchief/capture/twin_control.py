@@ -144,7 +144,14 @@ def control_packets_in_process(*args) -> Iterator[ControlPacket]:
     proc.start()
     try:
         while True:
-            item = q.get()
+            try:
+                item = q.get(timeout=1.0)
+            except queue.Empty:
+                if not proc.is_alive():
+                    raise RuntimeError(
+                        f"twin control process ended unexpectedly (exit code {proc.exitcode})"
+                    ) from None
+                continue
             if item is None:
                 return
             if isinstance(item, Exception):

@@ -56,7 +56,8 @@ def record(
         from kerchief.capture.twin import record_twin_session
         from kerchief.capture.twin_config import TwinConfig
 
-        cfg = TwinConfig(start_host_ns=None, realtime=True)
+        # control in a child process: with two cores the twin keeps real time
+        cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
         res = record_twin_session(out_dir, strategy, duration_s, seed, cfg, progress=progress)
         return {
             "out": str(out_dir),
