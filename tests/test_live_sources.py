@@ -19,6 +19,7 @@ from pathlib import Path
 
 import can
 import numpy as np
+import pandas as pd
 import pytest
 
 from kerchief.capture.twin import TwinRun
@@ -264,3 +265,32 @@ def test_ctrl_c_stops_cleanly_and_finishes_the_recording(tmp_path):
     measured = rrd_scalars(read_rrd(out)[L.UNFOLDING_MEASURED])
     assert len(measured) == result["frames_logged"]
     assert not list(Path(tmp_path).glob("*.tmp.rrd"))
+
+
+def test_realsense_recording_as_a_live_camera(tmp_path, capsys, twin_truth):
+    """``--camera bag:FILE``: the RealSense path (pyrealsense2 playback) end to end."""
+    pytest.importorskip("pyrealsense2", reason="pyrealsense2 (kerchief[realsense]) absent")
+    from kerchief.capture.sources.realsense_recording import write_software_recording
+
+    run = TwinRun("accel", 2.0, 0, TwinConfig())
+    steps = [s for s in twin_truth[30:50] if s.frame is not None]
+    triples = [(s.frame.color, s.frame.depth, s.frame.device_t_ns / 1e6) for s in steps]
+    rec = write_software_recording(
+        tmp_path / "rec.db3", triples, run.camera.color, run.camera.depth_scale_m
+    )
+    out = tmp_path / "bag.rrd"
+    argv = ["live", "--camera", f"bag:{rec}", "--can", "none", "--save", str(out),
+            "--no-viewer", "--json", "--queue-size", "64"]  # fmt: skip
+    assert main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["can"] == "none" and result["dropped_frames"] == 0
+    chunks = read_rrd(out)
+    measured = rrd_scalars(chunks[L.UNFOLDING_MEASURED])
+    assert len(measured) == result["frames_logged"] >= len(steps) - 2  # playback may skip one
+    truth = {round(s.frame.device_t_ns / 1e6, 3): s.truth["unfolding"] for s in steps}
+    capture = rrd_column(chunks[L.UNFOLDING_MEASURED], "Scalars:scalars", "capture_time")
+    t_ms = pd.to_datetime(capture["capture_time"]).astype("int64").to_numpy() / 1e6
+    expected = [truth[round(t, 3)] for t in t_ms]
+    np.testing.assert_allclose(measured.to_numpy(), expected, atol=0.15)
+    # no CAN: no wrist, no prediction
+    assert np.isnan(rrd_scalars(chunks[L.UNFOLDING_SIMULATED]).to_numpy()).all()
