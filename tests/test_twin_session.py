@@ -136,3 +136,17 @@ def test_control_in_a_child_process_gives_the_same_session():
         )
     assert runs[0] == runs[1]
     assert len(runs[0][1]) > 100
+
+
+def test_twin_as_a_frame_source():
+    from kerchief.capture.sources.twin_source import TwinSource
+
+    cfg = TwinConfig(
+        camera=TwinCamera(width=64, height=48), clock=TwinClock(frame_drop_probability=0.3)
+    )
+    with TwinSource("accel", 0.5, seed=8, config=cfg) as src:
+        frames = list(src)
+        assert src.camera().color.width == 64
+    truth = [s.truth for s in TwinRun("accel", 0.5, 8, cfg).steps()]
+    assert [f.index for f in frames] == [t["index"] for t in truth if t["delivered"]]
+    assert len(frames) < len(truth)
