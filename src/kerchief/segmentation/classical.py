@@ -26,6 +26,7 @@ from kerchief.types import Frame
 
 _BINS = 32  # per channel: 32^3 colour cells, each 8 levels wide
 _MAX_SAMPLES = 20_000  # pixels per class and frame used to fit a colour model
+_LLR_THRESHOLD = 0.0  # log-likelihood ratio above which a colour is cloth (equal priors)
 
 
 @dataclass(frozen=True)
@@ -136,7 +137,11 @@ class ColourModel:
         # chroma bleeding) to the broader cloth model.
         pooled = 0.5 * (cov_f + cov_b)
         llr = _log_density(_GRID, mean_f, pooled) - _log_density(_GRID, mean_b, pooled)
-        self.lut = np.where(llr > 0, 255.0, 0.0).astype(np.float32).reshape(_BINS, _BINS, _BINS)
+        self.lut = (
+            np.where(llr > _LLR_THRESHOLD, 255.0, 0.0)
+            .astype(np.float32)
+            .reshape(_BINS, _BINS, _BINS)
+        )
 
     def classify(self, color: np.ndarray) -> np.ndarray:
         assert self.lut is not None
