@@ -80,6 +80,9 @@ class CameraModel(_Strict):
     depth_scale_m: float = Field(default=0.001, gt=0, allow_inf_nan=False)
     depth_to_color: ExtrinsicsModel = Field(default_factory=ExtrinsicsModel)
     color_format: Literal["jpg", "png"] = "jpg"
+    # Minimum delay from exposure to host arrival, if calibrated (0: unknown). Timestamps
+    # alone cannot reveal it; the pipeline subtracts it from the fitted frame times.
+    latency_ms: float = Field(default=0.0, ge=0, le=1000, allow_inf_nan=False)
 
     def color_intrinsics(self) -> Intrinsics:
         return self.color.to_intrinsics(self.depth_scale_m)

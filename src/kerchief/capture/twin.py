@@ -110,7 +110,7 @@ class TwinRun:
         self.camera = default_camera(
             cam.width, cam.height, cam.fps, cam.hfov_deg, model="kerchief synthetic twin",
             serial=f"twin-seed-{self.seed}", depth_scale_m=cam.depth_scale_m,
-            color_format=cam.color_format,
+            color_format=cam.color_format, latency_ms=self.config.clock.latency_min_ms,
         )  # fmt: skip
         self.start_host_ns = (
             time.time_ns() if self.config.start_host_ns is None else int(self.config.start_host_ns)

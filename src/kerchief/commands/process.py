@@ -30,8 +30,11 @@ def add_processing_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--area-form",
         choices=("median", "per_pixel"),
-        default="median",
-        help="area behind the unfolding ratio: the paper's median-depth form or the per-pixel form",
+        default="per_pixel",
+        help=(
+            "area behind the unfolding ratio: per_pixel (sum Z_i^2/(fx fy), default) or the "
+            "paper's median form N_px (Z/fx)(Z/fy); both areas are always in metrics.parquet"
+        ),
     )
     p.add_argument("--no-sim", action="store_true", help="skip the simulator comparison")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator and segmenter")

@@ -58,6 +58,10 @@ _BUS_COLUMNS = (
 class WristLog:
     columns: dict[str, np.ndarray]
     stats: DecodeStats
+    # The high level's reference at its own frames' times (t_ns, cmd_alpha, cmd_beta), so
+    # it can be interpolated at encoder times instead of held (a held reference lags by up
+    # to one control period, ~2.5 mm at the paper's spin speed). None without such frames.
+    reference: dict[str, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.columns["t_ns"])
@@ -84,6 +88,7 @@ def decode_wrist_log(
     current = dict.fromkeys(_BUS_COLUMNS, np.nan)
     t_rows: list[int] = []
     value_rows: list[tuple[float, ...]] = []
+    ref_rows: list[tuple[int, float, float]] = []
     for msg in messages:
         values = proto.decode(msg, stats)
         if values is None:
@@ -91,6 +96,8 @@ def decode_wrist_log(
         for role, value in values.items():
             if role in current:
                 current[role] = value
+        if "cmd_alpha" in values and "cmd_beta" in values:
+            ref_rows.append((round(msg.timestamp * 1e9), values["cmd_alpha"], values["cmd_beta"]))
         if rows == "all" or "joint_1" in values:
             t_rows.append(round(msg.timestamp * 1e9))
             value_rows.append(tuple(current[c] for c in _BUS_COLUMNS))
@@ -109,7 +116,45 @@ def decode_wrist_log(
     cols["meas_alpha"], cols["meas_beta"] = joints_from_encoder_angles(
         cols["joint_1"], cols["joint_2"]
     )
-    return WristLog({name: cols[name] for name in LOG_COLUMNS}, stats)
+    reference = None
+    if len(ref_rows) >= 2:
+        ref = np.array(ref_rows, dtype=float)
+        order = np.argsort(ref[:, 0], kind="stable")
+        reference = {
+            "t_ns": ref[order, 0].astype(np.int64),
+            "cmd_alpha": ref[order, 1],
+            "cmd_beta": ref[order, 2],
+        }
+    return WristLog({name: cols[name] for name in LOG_COLUMNS}, stats, reference)
+
+
+def unwrap_finite(angle_rad: np.ndarray) -> np.ndarray:
+    """np.unwrap over the finite samples only (NaN stays NaN), so angles interpolate."""
+    a = np.asarray(angle_rad, dtype=float).copy()
+    ok = np.isfinite(a)
+    if ok.sum() > 1:
+        a[ok] = np.unwrap(a[ok])
+    return a
+
+
+def reference_at(log: WristLog, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The commanded (alpha, beta) at ``t_ns``: interpolated between reference frames when the
+    bus has them (NaN outside their span), else the held values of the encoder rows."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    if log.reference is None:
+        c = log.columns
+        if not np.array_equal(t, c["t_ns"]):
+            raise DataError("without reference frames the reference is known at encoder rows only")
+        return c["cmd_alpha"], c["cmd_beta"]
+    r = log.reference
+    base = int(r["t_ns"][0])
+    rx, tx = (r["t_ns"] - base).astype(float), (t - base).astype(float)
+    alpha = np.interp(tx, rx, unwrap_finite(r["cmd_alpha"]))
+    beta = np.interp(tx, rx, r["cmd_beta"])
+    outside = (t < r["t_ns"][0]) | (t > r["t_ns"][-1])
+    alpha[outside] = np.nan
+    beta[outside] = np.nan
+    return alpha, beta
 
 
 def decode_wrist_log_file(path: str | Path, **kwargs) -> WristLog:
@@ -124,15 +169,17 @@ def decode_wrist_log_file(path: str | Path, **kwargs) -> WristLog:
 def fingertip_tracking(log: WristLog, geometry: WristGeometry | None = None) -> dict[str, float]:
     """RMSE [mm] and R^2 of the measured fingertip (encoders) against the commanded one.
 
+    The reference is interpolated at the encoder frames' times (see :func:`reference_at`).
     Rows before the first command or with a missing value are left out; positions are in
     the base frame (x, y, z), RMSE is of the Euclidean error, R^2 pooled over the axes.
     """
     c = log.columns
-    ok = np.isfinite(c["cmd_alpha"]) & np.isfinite(c["cmd_beta"])
+    cmd_alpha, cmd_beta = reference_at(log, c["t_ns"])
+    ok = np.isfinite(cmd_alpha) & np.isfinite(cmd_beta)
     ok &= np.isfinite(c["meas_alpha"]) & np.isfinite(c["meas_beta"])
     if not np.any(ok):
         return {"samples": 0, "tracking_rmse_mm": float("nan"), "tracking_r2": float("nan")}
-    ref = fingertip_position_m(c["cmd_alpha"][ok], c["cmd_beta"][ok], geometry)
+    ref = fingertip_position_m(cmd_alpha[ok], cmd_beta[ok], geometry)
     meas = fingertip_position_m(c["meas_alpha"][ok], c["meas_beta"][ok], geometry)
     return {
         "samples": int(ok.sum()),

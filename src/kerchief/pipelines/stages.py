@@ -20,12 +20,12 @@ import numpy as np
 
 from kerchief.capture.session_reader import SessionReader
 from kerchief.control.kinematics import fingertip_position_m
-from kerchief.control.wrist_log import WristLog, decode_wrist_log
+from kerchief.control.wrist_log import WristLog, decode_wrist_log, reference_at, unwrap_finite
 from kerchief.errors import ConfigError, DataError
 from kerchief.metrics.area import pinhole_area, unfolding_ratio
 from kerchief.pipelines.records import METRICS_COLUMNS, FrameRecord, SessionContext
 from kerchief.pipelines.sync import ClockFit, align_continuous, fit_clock, frame_timing
-from kerchief.segmentation import ClassicalSegmenter, Segmenter, parse_box
+from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter, Segmenter, parse_box
 from kerchief.types import Frame, Intrinsics, WristGeometry
 
 # A gap in the wrist log longer than this is not bridged by interpolation.
@@ -57,7 +57,9 @@ class ProcessOptions:
     sam2_config: str | None = None
     sam2_image_size: int | None = None
     prompt_box: str | None = None
-    area_form: str = "median"  # which area feeds the unfolding ratio: "median" | "per_pixel"
+    # which area feeds the unfolding ratio. per_pixel by default: the paper's median form is
+    # biased on a cloth that is not flat and square to the camera (docs/pipeline.md)
+    area_form: str = "per_pixel"
     simulate: bool = True
     seed: int = 0
 
@@ -75,12 +77,18 @@ class ProcessOptions:
         return dict(self.__dict__)
 
 
-def make_segmenter(options: ProcessOptions, num_frames: int | None = None) -> Segmenter:
+def make_segmenter(
+    options: ProcessOptions, num_frames: int | None = None, depth_scale_m: float = 0.001
+) -> Segmenter:
     if options.segmenter == "classical":
-        return ClassicalSegmenter(seed=options.seed)
+        return ClassicalSegmenter(ClassicalConfig(depth_scale=depth_scale_m), seed=options.seed)
     from kerchief.segmentation.sam2_segmenter import Sam2Config, Sam2Segmenter
 
-    kwargs: dict[str, Any] = {"checkpoint": options.sam2_checkpoint, "num_frames": num_frames}
+    kwargs: dict[str, Any] = {
+        "checkpoint": options.sam2_checkpoint,
+        "num_frames": num_frames,
+        "classical": ClassicalConfig(depth_scale=depth_scale_m),  # its first-frame prompt
+    }
     if options.sam2_config:
         kwargs["config_name"] = options.sam2_config
     if options.sam2_image_size:
@@ -133,7 +141,7 @@ def _decode_wrist(reader: SessionReader, geometry: WristGeometry) -> tuple[Wrist
     keep = np.concatenate([[True], np.diff(cols["t_ns"]) > 0])
     if not keep.all():
         problems.append(f"{int((~keep).sum())} encoder frames with repeated timestamps dropped")
-    return WristLog({k: v[keep] for k, v in cols.items()}, log.stats), problems
+    return WristLog({k: v[keep] for k, v in cols.items()}, log.stats, log.reference), problems
 
 
 def prepare_session(session_dir: str | Path, options: ProcessOptions) -> PreparedSession:
@@ -151,6 +159,8 @@ def prepare_session(session_dir: str | Path, options: ProcessOptions) -> Prepare
         frame_t = clock.to_host_ns(device)
         if np.any(np.diff(frame_t) <= 0):  # device clock unusable: fall back to arrival times
             clock, frame_t = None, host
+    # fitted times are the earliest arrival; exposure happened a known latency earlier
+    frame_t = np.asarray(frame_t, dtype=np.int64) - int(round(manifest.camera.latency_ms * 1e6))
     timing = frame_timing(device, manifest.camera.fps).to_dict() if len(device) > 1 else {}
     context = SessionContext(str(session_dir), manifest, float(manifest.camera.fps))
     prepared = PreparedSession(
@@ -174,11 +184,20 @@ def prepare_session(session_dir: str | Path, options: ProcessOptions) -> Prepare
     return prepared
 
 
+_WRAPPING = ("cmd_alpha", "meas_alpha")  # phase-like angles: unwrap before interpolating
+
+
 def _align_wrist(p: PreparedSession) -> None:
     c = p.wrist.columns
     t = c["t_ns"]
     for src, dst in _ALIGNED.items():
-        p.aligned[dst] = align_continuous(t, c[src], p.frame_t_ns, MAX_SIGNAL_GAP_NS)
+        values = unwrap_finite(c[src]) if src in _WRAPPING else c[src]
+        p.aligned[dst] = align_continuous(t, values, p.frame_t_ns, MAX_SIGNAL_GAP_NS)
+    if p.wrist.reference is not None:  # the reference at frame times, not held between frames
+        cmd_alpha, cmd_beta = reference_at(p.wrist, p.frame_t_ns)
+        p.aligned["cmd_alpha_rad"], p.aligned["cmd_beta_rad"] = cmd_alpha, cmd_beta
+    for name in ("cmd_alpha_rad", "meas_alpha_rad"):
+        p.aligned[name] = np.angle(np.exp(1j * p.aligned[name]))  # back to (-pi, pi]
     cmd = fingertip_position_m(p.aligned["cmd_alpha_rad"], p.aligned["cmd_beta_rad"], p.geometry)
     meas = fingertip_position_m(p.aligned["meas_alpha_rad"], p.aligned["meas_beta_rad"], p.geometry)
     for k, axis in enumerate("xyz"):
@@ -203,7 +222,7 @@ def _simulate(p: PreparedSession, seed: int) -> None:
     from kerchief.sim import SampledDrive, SimParams, rollout
     from kerchief.sim.batch import rollout_batch
 
-    c = p.wrist.columns
+    c = p.wrist.reference if p.wrist.reference is not None else p.wrist.columns
     ok = np.isfinite(c["cmd_alpha"]) & np.isfinite(c["cmd_beta"])
     if ok.sum() < 2:
         return
@@ -329,7 +348,9 @@ def iter_frame_records(
 
     prompt = parse_box(options.prompt_box) if options.prompt_box else None
     if segmenter is None:
-        segmenter = make_segmenter(options, num_frames=len(prepared.frame_index))
+        segmenter = make_segmenter(
+            options, len(prepared.frame_index), depth_scale_m=prepared.intrinsics.depth_scale
+        )
     for n, mask in enumerate(segmenter.segment(tap(), prompt), start=1):
         frame = held.popleft()
         k = position[frame.index]
