@@ -56,7 +56,8 @@ class RunResult:
 
 def virtual_buses(n: int, channel: str | None = None) -> list[can.BusABC]:
     """``n`` python-can virtual buses on one fresh channel; each sees the others' frames."""
-    name = channel or f"kerchief-{uuid.uuid4().hex}"
+    # no trailing digits: BLF writers read them as a channel number (and overflow on a uuid)
+    name = channel or f"kerchief-{uuid.uuid4().hex}-wrist"
     return [can.Bus(interface="virtual", channel=name, preserve_timestamps=True) for _ in range(n)]
 
 
