@@ -10,13 +10,12 @@ three *initiation* strategies, which the simulator compares; this one is a wrist
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
-from kerchief.control.strategies import STRATEGIES, Strategy, _check
-from kerchief.errors import ConfigError
+from kerchief.control.strategies import STRATEGIES, Strategy, _check, make_strategy
 from kerchief.types import WristGeometry
 
 _DEFAULT = WristGeometry()
@@ -62,18 +61,6 @@ def make_wrist_strategy(
     name: str, geometry: WristGeometry | None = None, **params: float
 ) -> Strategy:
     """Like :func:`make_strategy`, plus ``axis-sweep`` (which takes the wrist's D and L)."""
-    try:
-        cls = WRIST_STRATEGIES[name]
-    except KeyError:
-        raise ConfigError(
-            f"unknown strategy {name!r}; choose one of {', '.join(sorted(WRIST_STRATEGIES))}"
-        ) from None
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(params) - known)
-    if unknown:
-        raise ConfigError(
-            f"strategy {name!r} has no parameter {unknown[0]!r}; it takes {', '.join(sorted(known))}"
-        )
-    if cls is AxisSweep and geometry is not None:
+    if WRIST_STRATEGIES.get(name) is AxisSweep and geometry is not None:
         params = {"d_m": geometry.d_m, "fingertip_offset_m": geometry.fingertip_offset_m, **params}
-    return cls(**params)
+    return make_strategy(name, WRIST_STRATEGIES, **params)

@@ -190,13 +190,17 @@ STRATEGIES: dict[str, type[Strategy]] = {
 }
 
 
-def make_strategy(name: str, **params: float) -> Strategy:
-    """Build a strategy by name; unknown names or parameters raise :class:`ConfigError`."""
+def make_strategy(
+    name: str, registry: dict[str, type[Strategy]] | None = None, **params: float
+) -> Strategy:
+    """Build a strategy by name from ``registry`` (default :data:`STRATEGIES`); unknown names
+    or parameters raise :class:`ConfigError`."""
+    registry = STRATEGIES if registry is None else registry
     try:
-        cls = STRATEGIES[name]
+        cls = registry[name]
     except KeyError:
         raise ConfigError(
-            f"unknown strategy {name!r}; choose one of {', '.join(sorted(STRATEGIES))}"
+            f"unknown strategy {name!r}; choose one of {', '.join(sorted(registry))}"
         ) from None
     known = {f.name for f in fields(cls)}
     unknown = sorted(set(params) - known)

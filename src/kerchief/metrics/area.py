@@ -101,13 +101,16 @@ def pinhole_area(
     for name, f in (("fx", fx), ("fy", fy)):
         if not (math.isfinite(f) and f > 0):
             raise DataError(f"{name} must be a positive finite number of pixels, got {f}")
-    depth_m = depth_to_m(depth, depth_scale)
-    mask = _check_mask(mask, depth_m.shape)
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise DataError(f"depth must be a 2-D image, got shape {depth.shape}")
+    mask = _check_mask(mask, depth.shape)
     mask_px = int(np.count_nonzero(mask))
     nan = float("nan")
     if mask_px == 0:
         return AreaResult(0, 0, nan, nan, nan, nan, (FLAG_EMPTY_MASK,))
-    z = depth_m[mask]
+    # convert only the pixels under the mask (the same rules as depth_to_m, a third the work)
+    z = depth_to_m(depth[mask][None, :], depth_scale)[0]
     z = z[np.isfinite(z)]
     valid_px = int(z.size)
     fraction = valid_px / mask_px
