@@ -25,6 +25,8 @@ $(STAMP): pyproject.toml Makefile | $(PY)
 	@# torch here: install its real dependencies, then sam2 itself without them.
 	$(PIP) install -q "hydra-core>=1.3.2" "iopath>=0.1.10"
 	SAM2_BUILD_CUDA=0 $(PIP) install -q --no-build-isolation --no-deps "sam2==1.1.0"
+	@# pyrealsense2 (extra "realsense") has wheels for few platforms: its tests skip without it.
+	$(PIP) install -q "pyrealsense2>=2.55" || echo "note: pyrealsense2 not installed; RealSense tests will skip"
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -54,12 +54,13 @@ class RealSenseSource(FrameSource):
         fps: int = 30,
     ) -> None:
         super().__init__()
-        self.rs = import_pyrealsense2()
+        # the user's path is checked before the optional package: a typo is the first thing to say
         self.file = None if file is None else Path(file)
         if self.file is not None and not self.file.exists():
             raise DataError(f"{self.file}: RealSense recording not found")
         if self.file is not None and self.file.suffix.lower() not in (".bag", ".db3"):
             raise ConfigError(f"{self.file}: RealSense recordings are .bag or .db3 files")
+        self.rs = import_pyrealsense2()
         self.serial, self.width, self.height, self.fps = serial, width, height, fps
         self._camera: CameraModel | None = None
         self._index = 0
