@@ -55,3 +55,14 @@ def test_classical_unfolding_within_003_of_twin_truth(twin_session):
     assert np.mean(ious) > 0.95
     # the paper's median form drifts on the non-planar cloth; the per-pixel form does not
     assert np.mean(err_pp) < np.mean(err_med)
+
+
+def test_window_around_the_last_mask_gives_the_whole_frame_masks(twin_session):
+    """The speed-up of classifying only around the last mask changes no pixel."""
+    reader = SessionReader(twin_session)
+    scale = reader.manifest.camera.depth_scale_m
+    frames = list(reader.frames())
+    full = ClassicalSegmenter(ClassicalConfig(depth_scale=scale, roi=False)).segment(frames)
+    windowed = ClassicalSegmenter(ClassicalConfig(depth_scale=scale, roi=True)).segment(frames)
+    for a, b in zip(full, windowed, strict=True):
+        assert np.array_equal(a, b)

@@ -14,6 +14,7 @@ the cloth (the camera looks at the cloth, which fills the middle of the picture)
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
@@ -43,6 +44,9 @@ class ClassicalConfig:
     border_frac: float = 0.06  # auto prompt: border width as a fraction of the frame size
     bootstrap_chi2: float = 30.0  # auto prompt: Mahalanobis^2 beyond which a pixel is "not border"
     min_region_px: int = 64  # smaller regions are never the cloth
+    # classify only a window around the last mask (its reach, as region keeping uses);
+    # a mask touching the window's edge is redone on the whole frame
+    roi: bool = True
 
     def __post_init__(self) -> None:
         if self.learn_frames < 1:
@@ -223,7 +227,9 @@ class ClassicalTracker:
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, self._kernel)
         return m
 
-    def _pick_region(self, mask_u8: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
+    def _pick_region(
+        self, mask_u8: np.ndarray, prev: np.ndarray | None, offset: tuple[int, int] = (0, 0)
+    ) -> np.ndarray:
         """Keep the regions of the cloth: those overlapping ``prev`` or lying within its
         reach (a spinning cloth turns tens of degrees per frame, so a thin fold may not
         overlap its last position, but it stays around the spin axis); without ``prev``
@@ -231,6 +237,11 @@ class ClassicalTracker:
         n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask_u8, connectivity=8)
         if n <= 1:
             return np.zeros(mask_u8.shape, bool)
+        if offset != (0, 0):  # a window of the frame: statistics in frame coordinates
+            centroids = centroids + np.array(offset, dtype=np.float64)
+            stats = stats.copy()
+            stats[:, cv2.CC_STAT_LEFT] += offset[0]
+            stats[:, cv2.CC_STAT_TOP] += offset[1]
         areas = stats[1:, cv2.CC_STAT_AREA].astype(np.int64)
         big = areas >= self.config.min_region_px
         keep = np.zeros(n, bool)
@@ -306,7 +317,44 @@ class ClassicalTracker:
         self.colour.learn(frame.color, cloth, background, self.seed + self.frames_seen, keep)
         self.frames_learnt += 1
 
+    def _window(self, h: int, w: int) -> tuple[int, int, int, int] | None:
+        """(y0, y1, x0, x1) around the last mask, or None for the whole frame."""
+        if not self.config.roi or self.prev is None or self._prev_reach is None:
+            return None
+        cx, cy = self._prev_centroid
+        # regions kept lie within 1.25 reach + 10 px (see _pick_region), plus the
+        # morphology's reach so the cleaned mask inside is what the whole frame gives
+        half = 1.25 * self._prev_reach + 10.0 + 2 * self.config.morph_px + 4
+        y0, y1 = max(0, int(cy - half)), min(h, int(math.ceil(cy + half)) + 1)
+        x0, x1 = max(0, int(cx - half)), min(w, int(math.ceil(cx + half)) + 1)
+        if y1 <= y0 or x1 <= x0 or (y1 - y0) * (x1 - x0) > 0.6 * h * w:
+            return None  # not worth it
+        return y0, y1, x0, x1
+
     def _classify(self, frame: Frame, prev: np.ndarray | None) -> np.ndarray:
+        h, w = frame.color.shape[:2]
+        win = self._window(h, w) if prev is not None else None
+        if win is not None:
+            y0, y1, x0, x1 = win
+            color = np.ascontiguousarray(frame.color[y0:y1, x0:x1])
+            depth = None if frame.depth is None else frame.depth[y0:y1, x0:x1]
+            prev_win = prev[y0:y1, x0:x1]
+            candidates = self.colour.classify(color)
+            ok = self._depth_ok(depth)
+            if ok is not None:
+                candidates &= ok
+            part = self._pick_region(self._clean(candidates), prev_win, (x0, y0))
+            inner_edges = (
+                (y0 > 0 and part[0].any())
+                or (y1 < h and part[-1].any())
+                or (x0 > 0 and part[:, 0].any())
+                or (x1 < w and part[:, -1].any())
+            )
+            if not inner_edges:
+                mask = np.zeros((h, w), bool)
+                mask[y0:y1, x0:x1] = part
+                return mask
+            self._next_shape = None  # the window cut the cloth: the whole frame decides
         candidates = self.colour.classify(frame.color)
         ok = self._depth_ok(frame.depth)
         if ok is not None:
