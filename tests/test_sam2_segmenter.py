@@ -204,7 +204,7 @@ def test_segment_command_with_sam2_writes_masks(random_checkpoint, tmp_path, cap
     from kerchief.capture.manifest import SessionManifest, default_camera
     from kerchief.capture.session_writer import SessionWriter
     from kerchief.cli import main
-    from kerchief.segmentation.mask_store import iter_masks
+    from kerchief.pipelines.mask_store import iter_masks
 
     with SessionWriter(
         tmp_path / "s", SessionManifest(camera=default_camera(160, 120)), with_can=False

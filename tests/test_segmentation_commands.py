@@ -11,13 +11,13 @@ import pytest
 
 from kerchief.cli import main
 from kerchief.errors import DataError
-from kerchief.segmentation import ClassicalSegmenter
-from kerchief.segmentation.mask_store import (
+from kerchief.pipelines.mask_store import (
     MaskWriter,
     iter_masks,
     read_manifest,
     segment_to_folder,
 )
+from kerchief.segmentation import ClassicalSegmenter
 from kerchief.segmentation.synthetic import StarScene, iou
 
 FX = FY = 600.0

@@ -123,8 +123,8 @@ def run_area(args: argparse.Namespace) -> Result:
 def run_segment(args: argparse.Namespace) -> Result:
     from kerchief.capture.problems import Problems
     from kerchief.capture.session_reader import SessionReader
+    from kerchief.pipelines.mask_store import segment_to_folder
     from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter, parse_box
-    from kerchief.segmentation.mask_store import segment_to_folder
 
     reader = SessionReader(args.dir)
     prompt = parse_box(args.prompt_box) if args.prompt_box else None

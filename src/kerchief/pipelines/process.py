@@ -21,6 +21,7 @@ from kerchief.control.wrist_log import fingertip_tracking
 from kerchief.errors import DataError
 from kerchief.jsonable import to_jsonable
 from kerchief.metrics.series import detect_steady_state, time_to_stay_above
+from kerchief.pipelines.mask_store import MaskWriter
 from kerchief.pipelines.records import METRICS_COLUMNS, FrameRecord
 from kerchief.pipelines.stages import (
     PreparedSession,
@@ -29,7 +30,6 @@ from kerchief.pipelines.stages import (
     prepare_session,
 )
 from kerchief.segmentation import Segmenter
-from kerchief.segmentation.mask_store import MaskWriter
 
 STEADY_WINDOW_S = 1.0
 STEADY_TOLERANCE = 0.02

@@ -92,7 +92,7 @@ def _records_from_files(
 
 def _masks_by_index(reader: SessionReader) -> dict[int, np.ndarray]:
     """The stored masks (bit-packed on disk; kept here as bool, which is small enough)."""
-    from kerchief.segmentation.mask_store import MANIFEST, iter_masks
+    from kerchief.pipelines.mask_store import MANIFEST, iter_masks
 
     folder = reader.derived_dir / "masks"
     if not (folder / MANIFEST).exists():
