@@ -44,7 +44,7 @@ EXTRA_COLUMNS: tuple[str, ...] = (
 )
 LOG_COLUMNS = WRIST_LOG_COLUMNS + EXTRA_COLUMNS
 # Columns read straight off the bus (the rest are derived after decoding).
-_BUS_COLUMNS = (
+BUS_COLUMNS = (
     "cmd_alpha",
     "cmd_beta",
     "motor_cmd_1",
@@ -85,7 +85,7 @@ def decode_wrist_log(
     proto = protocol or WristProtocol()
     g = geometry or WristGeometry()
     stats = DecodeStats()
-    current = dict.fromkeys(_BUS_COLUMNS, np.nan)
+    current = dict.fromkeys(BUS_COLUMNS, np.nan)
     t_rows: list[int] = []
     value_rows: list[tuple[float, ...]] = []
     ref_rows: list[tuple[int, float, float]] = []
@@ -100,10 +100,10 @@ def decode_wrist_log(
             ref_rows.append((round(msg.timestamp * 1e9), values["cmd_alpha"], values["cmd_beta"]))
         if rows == "all" or "joint_1" in values:
             t_rows.append(round(msg.timestamp * 1e9))
-            value_rows.append(tuple(current[c] for c in _BUS_COLUMNS))
-    table = np.array(value_rows, dtype=float).reshape(len(value_rows), len(_BUS_COLUMNS))
+            value_rows.append(tuple(current[c] for c in BUS_COLUMNS))
+    table = np.array(value_rows, dtype=float).reshape(len(value_rows), len(BUS_COLUMNS))
     cols: dict[str, np.ndarray] = {"t_ns": np.array(t_rows, dtype=np.int64)}
-    for i, name in enumerate(_BUS_COLUMNS):
+    for i, name in enumerate(BUS_COLUMNS):
         cols[name] = table[:, i]
     l_r = tendon_from_motor_revolutions(cols["motor_cmd_1"] - motor_zero_rev[0], g)
     l_p = tendon_from_motor_revolutions(cols["motor_cmd_2"] - motor_zero_rev[1], g)

@@ -31,7 +31,7 @@ from kerchief.control.kinematics import (
     tendon_from_motor_revolutions,
 )
 from kerchief.control.protocol import DecodeStats, WristProtocol
-from kerchief.control.wrist_log import _BUS_COLUMNS  # the batch decoder's row layout
+from kerchief.control.wrist_log import BUS_COLUMNS  # the batch decoder's row layout
 from kerchief.errors import ConfigError
 from kerchief.types import WristGeometry
 
@@ -73,7 +73,7 @@ class LiveWristState:
         self.max_gap_ns = int(max_gap_ns)
         self.motor_zero_rev = motor_zero_rev
         self.stats = DecodeStats()
-        self._current = dict.fromkeys(_BUS_COLUMNS, math.nan)
+        self._current = dict.fromkeys(BUS_COLUMNS, math.nan)
         self._rows: deque[tuple[int, tuple[float, ...]]] = deque(maxlen=history_rows)
         self._seen_reference = False  # a Wrist_Reference frame was on the bus
         self._lock = threading.Lock()
@@ -93,7 +93,7 @@ class LiveWristState:
                 t_ns = round(msg.timestamp * 1e9)
                 if self._rows and t_ns <= self._rows[-1][0]:
                     return  # out of order or repeated: the history stays strictly increasing
-                self._rows.append((t_ns, tuple(self._current[c] for c in _BUS_COLUMNS)))
+                self._rows.append((t_ns, tuple(self._current[c] for c in BUS_COLUMNS)))
                 self.encoder_rows += 1
 
     def push_many(self, messages: Iterable[can.Message]) -> None:
@@ -106,8 +106,8 @@ class LiveWristState:
             rows = list(self._rows)
             reference = self._seen_reference
         t = np.array([r[0] for r in rows], dtype=np.int64)
-        table = np.array([r[1] for r in rows], dtype=float).reshape(len(rows), len(_BUS_COLUMNS))
-        cols = {name: table[:, i] for i, name in enumerate(_BUS_COLUMNS)}
+        table = np.array([r[1] for r in rows], dtype=float).reshape(len(rows), len(BUS_COLUMNS))
+        cols = {name: table[:, i] for i, name in enumerate(BUS_COLUMNS)}
         cols["t_ns"] = t
         g, zero = self.geometry, self.motor_zero_rev
         l_r = tendon_from_motor_revolutions(cols["motor_cmd_1"] - zero[0], g)
