@@ -109,15 +109,15 @@ def _rss_bytes() -> int:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_memory_stays_flat_over_a_long_stream(seg128):
+def test_memory_stays_flat_over_a_long_stream(seg256):
     scene = StarScene(width=96, height=72, tip_px=24, colour_noise=4.0)
-    n = 150
+    n = 300
     bytes_per_frame, rss = [], []
-    for _ in seg128.segment_logits(f for f, _ in scene.frames(n)):
-        bytes_per_frame.append(state_tensor_bytes(seg128.state))
+    for _ in seg256.segment_logits(f for f, _ in scene.frames(n)):
+        bytes_per_frame.append(state_tensor_bytes(seg256.state))
         rss.append(_rss_bytes())
-        assert len(seg128.state["images"]._images) <= 2
-        assert len(seg128.state["output_dict_per_obj"][0]["non_cond_frame_outputs"]) <= 17
+        assert len(seg256.state["images"]._images) <= 2
+        assert len(seg256.state["output_dict_per_obj"][0]["non_cond_frame_outputs"]) <= 17
     half = n // 2
     assert max(bytes_per_frame[half:]) == min(bytes_per_frame[half:]) == bytes_per_frame[half]
     assert rss[-1] - rss[half] < 32 * 2**20
