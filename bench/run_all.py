@@ -1,4 +1,7 @@
-"""Run every benchmark script in bench/ (files named bench_*.py) and print their output."""
+"""Run every benchmark script in bench/ (files named bench_*.py) and print their output.
+
+Usage: python bench/run_all.py [WORD ...]  (only scripts whose name contains a WORD)
+"""
 
 from __future__ import annotations
 
@@ -10,8 +13,10 @@ here = Path(__file__).resolve().parent
 scripts = sorted(here.glob("bench_*.py"))
 if not scripts:
     print("no benchmarks yet")
+words = sys.argv[1:]  # optional filters: `make bench` runs all, `run_all.py sim live` two
 for script in scripts:
-    if len(sys.argv) > 1 and not any(word in script.stem for word in sys.argv[1:]):
+    if words and not any(word in script.stem for word in words):
         continue
-    print(f"== {script.stem}")
+    print(f"== {script.stem}", flush=True)
+    sys.argv = [str(script)]  # each benchmark parses its own (default) arguments
     runpy.run_path(str(script), run_name="__main__")
