@@ -103,3 +103,33 @@ def test_process_cli_json_and_bad_input(processed, tmp_path, capsys):
     assert "no such session folder" in capsys.readouterr().err
     assert main(["process", str(session), "--prompt-box", "1,2,3"]) == 2
     assert "--prompt-box" in capsys.readouterr().err
+
+
+def test_damaged_session_is_processed_with_counted_skips(processed, tmp_path):
+    """A corrupt frame file, a truncated last index row and a CAN frame of unknown id:
+    each is skipped and named in the summary, and every other frame is still measured."""
+    import shutil
+
+    import can
+
+    session = tmp_path / "damaged"
+    shutil.copytree(processed[0], session, ignore=shutil.ignore_patterns("derived"))
+    lines = (session / "frames.csv").read_text().splitlines(keepends=True)
+    victim = lines[10].split(",")[3]  # colour file of the 10th frame
+    (session / victim).write_bytes(b"\xff\xd8 not a jpeg")
+    (session / "frames.csv").write_text("".join(lines[:-1]) + lines[-1].rstrip("\n")[:-5])
+    with can.LogReader(str(session / "can.blf")) as r:
+        msgs = list(r)
+    with can.Logger(str(session / "can.blf")) as log:  # a stranger on the bus first
+        log(can.Message(timestamp=msgs[0].timestamp, arbitration_id=0x7FF, data=b"\x01\x02"))
+        for m in msgs:
+            log(m)
+    summary = process_session(session, write_report=False, simulate=False)
+    problems = " ".join(summary["problems"])
+    assert "corrupt_frame: 1 total" in problems and "truncated_index: 1 total" in problems
+    assert "unknown ids" in problems
+    metrics = pd.read_parquet(session / "derived" / "metrics.parquet")
+    n_rows = len(lines) - 1  # header
+    assert summary["frames"] == n_rows - 1  # the truncated row is not a frame
+    assert len(metrics) == n_rows - 2  # ... and the corrupt one is skipped
+    assert summary["unfolding_steady_mean"] is not None
