@@ -28,6 +28,7 @@ from kerchief.cli import main
 from kerchief.control.kinematics import encoder_angles_rad, fingertip_position_m
 from kerchief.control.protocol import WristProtocol
 from kerchief.control.wrist_log import decode_wrist_log
+from kerchief.errors import ConfigError
 from kerchief.pipelines import rerun_layout as L
 from kerchief.pipelines.live_sources import OnlineClock, _bus_reader
 from kerchief.pipelines.live_wrist import LiveSimulator, LiveWristState
@@ -299,3 +300,22 @@ def test_realsense_recording_as_a_live_camera(tmp_path, capsys, twin_truth):
     np.testing.assert_allclose(measured.to_numpy(), expected, atol=0.15)
     # no CAN: no wrist, no prediction
     assert np.isnan(rrd_scalars(chunks[L.UNFOLDING_SIMULATED]).to_numpy()).all()
+
+
+def test_live_ensemble_predicts_the_median_of_its_members():
+    """ensemble=N runs the seeds the batch pipeline uses and predicts their median."""
+    t0_ns = 1_700_000_000_000_000_000
+    live = LiveWristState()
+    live.push_many(_wrist_messages(np.arange(0, 1.0, 0.002), t0_ns))
+    ens = LiveSimulator(live, seed=1, ensemble=4)
+    members = [LiveSimulator(live, seed=s) for s in (4, 5, 6, 7)]
+    assert ens.seeds == [4, 5, 6, 7]
+    for t_s in (0.2, 0.5, 0.9):
+        t_ns = t0_ns + round(t_s * 1e9)
+        assert ens.advance_to(t_ns) and all(m.advance_to(t_ns) for m in members)
+        values = [m.unfolding() for m in members]
+        assert ens.unfolding() == pytest.approx(float(np.median(values)), abs=1e-12)
+        drawn = ens.positions_m
+        assert any(np.array_equal(drawn, m.positions_m) for m in members)
+    with pytest.raises(ConfigError, match="ensemble"):
+        LiveSimulator(live, ensemble=0)

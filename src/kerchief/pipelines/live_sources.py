@@ -32,6 +32,7 @@ from kerchief.errors import ConfigError, DataError
 from kerchief.metrics.area import pinhole_area, unfolding_ratio
 from kerchief.pipelines.live_wrist import LiveSimulator, LiveWristState
 from kerchief.pipelines.records import METRICS_COLUMNS, FrameRecord, SessionContext
+from kerchief.pipelines.stages import SIM_ENSEMBLE
 from kerchief.types import Frame
 
 _PACE_SLICE_S = 0.05  # how often a paced wait looks at the stop flag
@@ -208,7 +209,7 @@ def live_stage(
     simulate: bool = True,
 ):
     """The processing stage (frames in, records out) for a live source."""
-    from kerchief.segmentation import ClassicalTracker
+    from kerchief.segmentation import ClassicalConfig, ClassicalTracker
     from kerchief.sim import SimParams
 
     manifest = context.manifest
@@ -217,10 +218,12 @@ def live_stage(
     sim = None
     if simulate and wrist is not None:
         params = SimParams(tip_radius_m=float(manifest.handkerchief.tip_radius_m))
-        sim = LiveSimulator(wrist, params, seed=seed)
+        sim = LiveSimulator(wrist, params, seed=seed, ensemble=SIM_ENSEMBLE)
 
     def stage(frames: Iterator[Frame]) -> Iterator[FrameRecord]:
-        tracker = ClassicalTracker(seed=seed)
+        tracker = ClassicalTracker(
+            ClassicalConfig(depth_scale=manifest.camera.depth_scale_m), seed=seed
+        )
         clock = OnlineClock()
         t_first: int | None = None
         for frame in frames:

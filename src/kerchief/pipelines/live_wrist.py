@@ -172,8 +172,10 @@ class LiveSimulator:
 
     World frame as the twin's and the dashboard's: rotation plane xy, origin at the
     fingertip's rest position (base z minus D + L). Time zero is the first command seen.
-    One rollout (seed ``seed``), not the batch pipeline's ensemble: live, the prediction
-    must keep up with the camera.
+    With ``ensemble`` > 1 it runs that many rollouts (seeds ``seed * ensemble + k``, as
+    the batch pipeline does) and predicts their median unfolding, because the model is
+    multistable; the member closest to the median is the one drawn. ``ensemble=1`` is
+    the single rollout of seed ``seed``.
     """
 
     def __init__(
@@ -183,32 +185,46 @@ class LiveSimulator:
         *,
         seed: int = 0,
         backend: str = "numba",
+        ensemble: int = 1,
     ) -> None:
         from kerchief.sim import SimParams
 
+        if ensemble < 1:
+            raise ConfigError(f"ensemble must be >= 1, got {ensemble}")
         self.wrist = wrist
         self.params = params or SimParams()
         self.seed = int(seed)
+        self.seeds = (
+            [self.seed] if ensemble == 1 else [self.seed * ensemble + k for k in range(ensemble)]
+        )
         self.backend = backend
         g = wrist.geometry
         self._z0_m = g.d_m + g.fingertip_offset_m
-        self._x: np.ndarray | None = None
-        self._v: np.ndarray | None = None
+        self._xs: list[np.ndarray] = []
+        self._vs: list[np.ndarray] = []
         self.t_ns: int | None = None  # time of the current state
         self.t0_ns: int | None = None
         self.contact_m: np.ndarray | None = None
 
-    @property
-    def positions_m(self) -> np.ndarray | None:
-        return None if self._x is None else self._x.copy()
-
-    def unfolding(self) -> float:
+    def _member_unfolding(self) -> np.ndarray:
         from kerchief.sim.unfolding import unfolding_ratio
 
-        if self._x is None:
-            return math.nan
         p = self.params
-        return float(unfolding_ratio(self._x, p.basis, p.unfolded_area_m2))
+        return np.array([float(unfolding_ratio(x, p.basis, p.unfolded_area_m2)) for x in self._xs])
+
+    @property
+    def positions_m(self) -> np.ndarray | None:
+        if not self._xs:
+            return None
+        if len(self._xs) == 1:
+            return self._xs[0].copy()
+        u = self._member_unfolding()
+        return self._xs[int(np.argmin(np.abs(u - np.median(u))))].copy()
+
+    def unfolding(self) -> float:
+        if not self._xs:
+            return math.nan
+        return float(np.median(self._member_unfolding()))
 
     def advance_to(self, t_ns: int) -> bool:
         """Integrate up to ``t_ns``; False while no command has arrived yet."""
@@ -226,11 +242,13 @@ class LiveSimulator:
             t = np.array([t[0], t[0] + 1], dtype=np.int64)
             plane = np.repeat(plane, 2, axis=0)
         p = self.params
-        if self._x is None:
+        if not self._xs:
             self.t0_ns = self.t_ns = int(t[0])
             start = SampledDrive.from_arrays([0.0, 1.0], np.repeat(plane[:1], 2, axis=0))
-            x, v = initial_state(p, start, self.seed, self.backend)
-            self._x, self._v = np.array(x), np.array(v)
+            for seed in self.seeds:
+                x, v = initial_state(p, start, seed, self.backend)
+                self._xs.append(np.array(x))
+                self._vs.append(np.array(v))
             self.contact_m = plane[0] @ p.basis
         dt_s = (int(t_ns) - self.t_ns) * 1e-9
         if dt_s <= 0:
@@ -240,8 +258,9 @@ class LiveSimulator:
         drive = SampledDrive.from_arrays((t - self.t0_ns) * 1e-9, plane)
         t_prev_s = (self.t_ns - self.t0_ns) * 1e-9
         arrays = sample_drive(p, drive, t_prev_s, n_sub, noise=False, substep_s=h)
-        run_kernel(p, self._x, self._v, arrays, np.array([n_sub]), backend=self.backend,
-                   prm=pack_params(p, h))  # fmt: skip
+        prm = pack_params(p, h)
+        for x, v in zip(self._xs, self._vs, strict=True):
+            run_kernel(p, x, v, arrays, np.array([n_sub]), backend=self.backend, prm=prm)
         self.t_ns = int(t_ns)
         self.contact_m = np.asarray(arrays.contact_m[-1], float).copy()
         return True
