@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
 
+from kerchief.capture.atomic import atomic_path, atomic_write_text
 from kerchief.errors import DataError
 from kerchief.segmentation.base import Prompt, Segmenter
 from kerchief.types import Frame
@@ -30,19 +30,6 @@ from kerchief.types import Frame
 MANIFEST = "masks.json"
 FORMAT = "kerchief-masks"
 VERSION = 1
-
-
-def _atomic_write(target: Path, write: Callable[[Path], None]) -> None:
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
-    try:
-        write(tmp_path)
-        os.replace(tmp_path, target)
-    finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
 
 
 class MaskWriter:
@@ -85,17 +72,14 @@ class MaskWriter:
         stack = np.stack(self._masks)
         name = f"chunk-{len(self.chunks):06d}.npz"
 
-        def write(path: Path) -> None:
-            with open(path, "wb") as f:
-                np.savez_compressed(
-                    f,
-                    index=np.asarray(self._index, np.int64),
-                    t_ns=np.asarray(self._t_ns, np.int64),
-                    bits=np.packbits(stack, axis=None),
-                    shape=np.asarray(stack.shape, np.int64),
-                )
-
-        _atomic_write(self.folder / name, write)
+        with atomic_path(self.folder / name) as path, open(path, "wb") as f:
+            np.savez_compressed(
+                f,
+                index=np.asarray(self._index, np.int64),
+                t_ns=np.asarray(self._t_ns, np.int64),
+                bits=np.packbits(stack, axis=None),
+                shape=np.asarray(stack.shape, np.int64),
+            )
         self.chunks.append(name)
         self.frames += len(self._masks)
         self._index, self._t_ns, self._masks = [], [], []
@@ -113,8 +97,7 @@ class MaskWriter:
             "complete": complete,
             **self.meta,
         }
-        data = json.dumps(doc, indent=1).encode()
-        _atomic_write(self.folder / MANIFEST, lambda p: p.write_bytes(data))
+        atomic_write_text(self.folder / MANIFEST, json.dumps(doc, indent=1))
 
     def close(self) -> None:
         self._flush()
