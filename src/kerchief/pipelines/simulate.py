@@ -252,6 +252,9 @@ def sweep(
     return result
 
 
+SIM_ENSEMBLE = 8  # seeds per prediction of a recorded session: the model is multistable
+
+
 def simulate_recorded(
     t_ns: np.ndarray,
     contact_xy_m: np.ndarray,
@@ -260,19 +263,43 @@ def simulate_recorded(
     params: SimParams | None = None,
     seed: int = 0,
     record_hz: float = 120.0,
+    ensemble: int = 1,
 ) -> dict:
     """Run the sim on a recorded fingertip path (rotation-plane metres at host ns) and give the
-    predicted unfolding, at ``frame_t_ns`` if given (same clock as ``t_ns``)."""
+    predicted unfolding, at ``frame_t_ns`` if given (same clock as ``t_ns``).
+
+    With ``ensemble`` > 1 the prediction is the per-time median of that many rollouts
+    (seeds ``seed * ensemble + k``): which attractor one rollout ends on depends on its
+    start jitter. ``result`` is then the member whose final unfolding is closest to the
+    ensemble's median, for drawing; ``final_unfolding`` lists every member's.
+    """
+    if ensemble < 1:
+        raise ConfigError(f"ensemble must be >= 1, got {ensemble}")
     params = params or SimParams()
     drive = SampledDrive.from_arrays(t_ns, contact_xy_m, time_unit="ns")
     duration = float(drive.t_s[-1])
-    result = rollout(params, drive, duration, seed=seed, record_hz=record_hz)
-    out = {"t_s": result.t_s, "unfolding": result.unfolding, "result": result}
+    if ensemble == 1:
+        seeds, drawn = [seed], seed
+        result = rollout(params, drive, duration, seed=seed, record_hz=record_hz)
+        t_s, unfolding, finals = result.t_s, result.unfolding, [result.final_unfolding]
+    else:
+        seeds = [seed * ensemble + k for k in range(ensemble)]
+        batch = rollout_batch(params, drive, duration, seeds, record_hz=record_hz)
+        t_s, unfolding = batch.t_s, np.median(batch.unfolding, axis=0)
+        finals = [float(v) for v in batch.final_unfolding()]
+        drawn = seeds[int(np.argmin(np.abs(np.asarray(finals) - np.median(finals))))]
+        result = rollout(params, drive, duration, seed=drawn, record_hz=record_hz)
+    out = {
+        "t_s": t_s,
+        "unfolding": unfolding,
+        "result": result,
+        "seeds": seeds,
+        "final_unfolding": finals,
+        "drawn_seed": drawn,
+    }
     if frame_t_ns is not None:
         ft = (np.asarray(frame_t_ns, dtype=np.int64) - int(np.asarray(t_ns)[0])) * 1e-9
-        out["frame_unfolding"] = np.interp(
-            ft, result.t_s, result.unfolding, left=np.nan, right=np.nan
-        )
+        out["frame_unfolding"] = np.interp(ft, t_s, unfolding, left=np.nan, right=np.nan)
     return out
 
 

@@ -24,6 +24,7 @@ from kerchief.control.wrist_log import WristLog, decode_wrist_log, reference_at,
 from kerchief.errors import ConfigError, DataError
 from kerchief.metrics.area import pinhole_area, unfolding_ratio
 from kerchief.pipelines.records import METRICS_COLUMNS, FrameRecord, SessionContext
+from kerchief.pipelines.simulate import SIM_ENSEMBLE, simulate_recorded
 from kerchief.pipelines.sync import ClockFit, align_continuous, fit_clock, frame_timing
 from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter, Segmenter, parse_box
 from kerchief.types import Frame, Intrinsics, WristGeometry
@@ -190,10 +191,13 @@ _WRAPPING = ("cmd_alpha", "meas_alpha")  # phase-like angles: unwrap before inte
 def _align_wrist(p: PreparedSession) -> None:
     c = p.wrist.columns
     t = c["t_ns"]
+    has_reference = p.wrist.reference is not None
     for src, dst in _ALIGNED.items():
+        if has_reference and src in ("cmd_alpha", "cmd_beta"):
+            continue  # taken from the reference frames below, not held between them
         values = unwrap_finite(c[src]) if src in _WRAPPING else c[src]
         p.aligned[dst] = align_continuous(t, values, p.frame_t_ns, MAX_SIGNAL_GAP_NS)
-    if p.wrist.reference is not None:  # the reference at frame times, not held between frames
+    if has_reference:
         cmd_alpha, cmd_beta = reference_at(p.wrist, p.frame_t_ns)
         p.aligned["cmd_alpha_rad"], p.aligned["cmd_beta_rad"] = cmd_alpha, cmd_beta
     for name in ("cmd_alpha_rad", "meas_alpha_rad"):
@@ -209,18 +213,10 @@ def _align_wrist(p: PreparedSession) -> None:
         p.drive_t0_ns = int(t[np.flatnonzero(commanded)[0]])
 
 
-SIM_ENSEMBLE = 8  # seeds per prediction: the model is multistable (see docs/pipeline.md)
-
-
 def _simulate(p: PreparedSession, seed: int) -> None:
-    """The simulator on the decoded commands (the fingertip path in the rotation plane).
-
-    Which attractor a rollout ends on (unfolded spin or folded whirl) depends on the 1 mm
-    start jitter, so the prediction is the per-time median of an ensemble of seeds; the
-    member closest to that median is kept for drawing the simulated cloth.
-    """
-    from kerchief.sim import SampledDrive, SimParams, rollout
-    from kerchief.sim.batch import rollout_batch
+    """The simulator on the decoded commands (the fingertip path in the rotation plane),
+    as an ensemble: see :func:`kerchief.pipelines.simulate.simulate_recorded`."""
+    from kerchief.sim import SimParams
 
     c = p.wrist.reference if p.wrist.reference is not None else p.wrist.columns
     ok = np.isfinite(c["cmd_alpha"]) & np.isfinite(c["cmd_beta"])
@@ -229,27 +225,22 @@ def _simulate(p: PreparedSession, seed: int) -> None:
     t = c["t_ns"][ok]
     tip = fingertip_position_m(c["cmd_alpha"][ok], c["cmd_beta"][ok], p.geometry)
     params = SimParams(tip_radius_m=float(p.context.manifest.handkerchief.tip_radius_m))
-    drive = SampledDrive.from_arrays(t, tip[:, :2], time_unit="ns")
-    duration_s = float(drive.t_s[-1])
-    seeds = [seed * SIM_ENSEMBLE + k for k in range(SIM_ENSEMBLE)]
-    batch = rollout_batch(params, drive, duration_s, seeds, record_hz=60.0)
-    median = np.median(batch.unfolding, axis=0)
-    final = batch.final_unfolding()
-    chosen = int(seeds[int(np.argmin(np.abs(final - np.median(final))))])
-    result = rollout(params, drive, duration_s, seed=chosen, record_hz=120.0)
+    out = simulate_recorded(
+        t, tip[:, :2], p.frame_t_ns, params=params, seed=seed, ensemble=SIM_ENSEMBLE
+    )
+    result = out["result"]
     ft = (p.frame_t_ns - int(t[0])) * 1e-9
-    inside = (ft >= batch.t_s[0]) & (ft <= batch.t_s[-1])
-    frame_unfolding = np.where(inside, np.interp(ft, batch.t_s, median), np.nan)
+    inside = np.isfinite(out["frame_unfolding"])
     nearest = np.clip(np.searchsorted(result.t_s, ft), 0, len(result.t_s) - 1)
     p.sim = {
         "t0_ns": int(t[0]),
-        "frame_unfolding": frame_unfolding,
+        "frame_unfolding": out["frame_unfolding"],
         "positions_m": result.positions_m,
         "contact_m": result.contact_m,
         "nearest": np.where(inside, nearest, -1),
-        "ensemble_seeds": seeds,
-        "ensemble_final_unfolding": [float(v) for v in final],
-        "drawn_seed": chosen,
+        "ensemble_seeds": out["seeds"],
+        "ensemble_final_unfolding": out["final_unfolding"],
+        "drawn_seed": out["drawn_seed"],
     }
 
 
