@@ -115,24 +115,15 @@ class SessionReader:
 
     def load_frame(self, row: IndexRow) -> Frame | None:
         """Decode one frame's images; None (and a counted problem) if either is unusable."""
-        color = _imread(self.root / row.color_file, cv2.IMREAD_COLOR)
-        depth = _imread(self.root / row.depth_file, cv2.IMREAD_UNCHANGED)
-        bad = None
-        if color is None:
-            bad = f"color file {row.color_file} missing or corrupt"
-        elif depth is None:
-            bad = f"depth file {row.depth_file} missing or corrupt"
-        elif depth.dtype != np.uint16 or depth.ndim != 2:
-            bad = f"depth file {row.depth_file} is {depth.dtype} {depth.shape}, not 16-bit single channel"
-        elif depth.shape != color.shape[:2]:
-            bad = f"depth {depth.shape} and color {color.shape[:2]} sizes differ"
-        if bad is not None:
-            self.problems.add("corrupt_frame", f"frame {row.index}: {bad}; skipped")
+        images = read_rgbd(self.root, row.color_file, row.depth_file)
+        if isinstance(images, str):
+            self.problems.add("corrupt_frame", f"frame {row.index}: {images}; skipped")
             return None
+        color, depth = images
         return Frame(
             index=row.index,
             t_ns=row.host_t_ns,
-            color=cv2.cvtColor(color, cv2.COLOR_BGR2RGB),
+            color=color,
             depth=depth,
             device_t_ns=row.device_t_ns,
         )
@@ -164,6 +155,21 @@ class SessionReader:
         rows = [(r.index, r.device_t_ns, r.host_t_ns) for r in self.index_rows(scratch)]
         arr = np.array(rows, dtype=np.int64).reshape(-1, 3)
         return arr[:, 0], arr[:, 1], arr[:, 2]
+
+
+def read_rgbd(root: Path, color_file: str, depth_file: str) -> tuple[np.ndarray, np.ndarray] | str:
+    """(RGB uint8, 16-bit depth) of one frame's two files, or why they are unusable."""
+    color = _imread(root / color_file, cv2.IMREAD_COLOR)
+    depth = _imread(root / depth_file, cv2.IMREAD_UNCHANGED)
+    if color is None:
+        return f"color file {color_file} missing or corrupt"
+    if depth is None:
+        return f"depth file {depth_file} missing or corrupt"
+    if depth.dtype != np.uint16 or depth.ndim != 2:
+        return f"depth file {depth_file} is {depth.dtype} {depth.shape}, not 16-bit single channel"
+    if depth.shape != color.shape[:2]:
+        return f"depth {depth.shape} and color {color.shape[:2]} sizes differ"
+    return cv2.cvtColor(color, cv2.COLOR_BGR2RGB), depth
 
 
 def _parse_row(line: str) -> IndexRow | None:

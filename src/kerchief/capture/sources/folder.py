@@ -16,6 +16,7 @@ import numpy as np
 
 from kerchief.capture.manifest import CameraModel, IntrinsicsModel
 from kerchief.capture.problems import Problems
+from kerchief.capture.session_reader import read_rgbd
 from kerchief.capture.sources.base import FrameSource
 from kerchief.errors import DataError
 from kerchief.types import Frame
@@ -142,13 +143,9 @@ class ImageFolderSource(FrameSource):
             i = self._pos
             self._pos += 1
             t, c_name, d_name = self._pairs[i]
-            color = cv2.imread(str(self.root / c_name), cv2.IMREAD_COLOR)
-            depth = cv2.imread(str(self.root / d_name), cv2.IMREAD_UNCHANGED)
-            if color is None or depth is None or depth.dtype != np.uint16 or depth.ndim != 2:
-                self.problems.add("corrupt_frame", f"{c_name} / {d_name}: unreadable; skipped")
+            images = read_rgbd(self.root, c_name, d_name)
+            if isinstance(images, str):
+                self.problems.add("corrupt_frame", f"{c_name} / {d_name}: {images}; skipped")
                 continue
-            if depth.shape != color.shape[:2]:
-                self.problems.add("corrupt_frame", f"{d_name}: size differs from {c_name}")
-                continue
-            return Frame(i, t, cv2.cvtColor(color, cv2.COLOR_BGR2RGB), depth, device_t_ns=t)
+            return Frame(i, t, images[0], images[1], device_t_ns=t)
         return None
