@@ -124,31 +124,25 @@ def run_segment(args: argparse.Namespace) -> Result:
     from kerchief.capture.problems import Problems
     from kerchief.capture.session_reader import SessionReader
     from kerchief.pipelines.mask_store import segment_to_folder
-    from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter, parse_box
+    from kerchief.pipelines.stages import ProcessOptions, make_segmenter
+    from kerchief.segmentation import parse_box
 
     reader = SessionReader(args.dir)
     prompt = parse_box(args.prompt_box) if args.prompt_box else None
     if args.chunk_frames < 1:
         raise ConfigError(f"--chunk-frames must be >= 1, got {args.chunk_frames}")
     total = sum(1 for _ in reader.index_rows(problems=Problems()))  # counting pass
-    classical = ClassicalConfig(depth_scale=reader.manifest.camera.depth_scale_m)
-    if args.segmenter == "sam2":
-        from kerchief.segmentation.sam2_segmenter import Sam2Config, Sam2Segmenter
-
-        segmenter = Sam2Segmenter(
-            Sam2Config(
-                checkpoint=args.sam2_checkpoint,
-                config_name=args.sam2_config,
-                device=args.device,
-                image_size=args.sam2_image_size,
-                num_frames=total or None,
-                classical=classical,
-            )
-        )
-    else:
-        if args.sam2_checkpoint:
-            raise ConfigError("--sam2-checkpoint is only used with --segmenter sam2")
-        segmenter = ClassicalSegmenter(classical)
+    if args.segmenter != "sam2" and args.sam2_checkpoint:
+        raise ConfigError("--sam2-checkpoint is only used with --segmenter sam2")
+    options = ProcessOptions(
+        segmenter=args.segmenter,
+        sam2_checkpoint=args.sam2_checkpoint,
+        sam2_config=args.sam2_config,
+        sam2_image_size=args.sam2_image_size,
+        prompt_box=args.prompt_box,
+    )
+    depth_scale_m = reader.manifest.camera.depth_scale_m
+    segmenter = make_segmenter(options, total or None, depth_scale_m, device=args.device)
     bar = None
     if not args.no_progress:
         from tqdm import tqdm

@@ -79,8 +79,12 @@ class ProcessOptions:
 
 
 def make_segmenter(
-    options: ProcessOptions, num_frames: int | None = None, depth_scale_m: float = 0.001
+    options: ProcessOptions,
+    num_frames: int | None = None,
+    depth_scale_m: float = 0.001,
+    device: str = "auto",
 ) -> Segmenter:
+    """The segmenter ``options`` name; ``device`` (SAM-2 only) does not change its output."""
     if options.segmenter == "classical":
         return ClassicalSegmenter(ClassicalConfig(depth_scale=depth_scale_m), seed=options.seed)
     from kerchief.segmentation.sam2_segmenter import Sam2Config, Sam2Segmenter
@@ -89,6 +93,7 @@ def make_segmenter(
         "checkpoint": options.sam2_checkpoint,
         "num_frames": num_frames,
         "classical": ClassicalConfig(depth_scale=depth_scale_m),  # its first-frame prompt
+        "device": device,
     }
     if options.sam2_config:
         kwargs["config_name"] = options.sam2_config
