@@ -33,6 +33,7 @@ from kerchief.control.kinematics import (
 from kerchief.control.protocol import DecodeStats, WristProtocol
 from kerchief.control.wrist_log import BUS_COLUMNS  # the batch decoder's row layout
 from kerchief.errors import ConfigError
+from kerchief.pipelines.simulate import ensemble_seeds
 from kerchief.types import WristGeometry
 
 DEFAULT_HISTORY_ROWS = 512  # ~1 s of encoder frames at 500 Hz
@@ -189,14 +190,10 @@ class LiveSimulator:
     ) -> None:
         from kerchief.sim import SimParams
 
-        if ensemble < 1:
-            raise ConfigError(f"ensemble must be >= 1, got {ensemble}")
         self.wrist = wrist
         self.params = params or SimParams()
         self.seed = int(seed)
-        self.seeds = (
-            [self.seed] if ensemble == 1 else [self.seed * ensemble + k for k in range(ensemble)]
-        )
+        self.seeds = ensemble_seeds(seed, ensemble)
         self.backend = backend
         g = wrist.geometry
         self._z0_m = g.d_m + g.fingertip_offset_m

@@ -255,6 +255,13 @@ def sweep(
 SIM_ENSEMBLE = 8  # seeds per prediction of a recorded session: the model is multistable
 
 
+def ensemble_seeds(seed: int, ensemble: int) -> list[int]:
+    """The rollout seeds of an ensemble prediction (batch and live use the same ones)."""
+    if ensemble < 1:
+        raise ConfigError(f"ensemble must be >= 1, got {ensemble}")
+    return [int(seed)] if ensemble == 1 else [int(seed) * ensemble + k for k in range(ensemble)]
+
+
 def simulate_recorded(
     t_ns: np.ndarray,
     contact_xy_m: np.ndarray,
@@ -273,17 +280,15 @@ def simulate_recorded(
     start jitter. ``result`` is then the member whose final unfolding is closest to the
     ensemble's median, for drawing; ``final_unfolding`` lists every member's.
     """
-    if ensemble < 1:
-        raise ConfigError(f"ensemble must be >= 1, got {ensemble}")
+    seeds = ensemble_seeds(seed, ensemble)
     params = params or SimParams()
     drive = SampledDrive.from_arrays(t_ns, contact_xy_m, time_unit="ns")
     duration = float(drive.t_s[-1])
     if ensemble == 1:
-        seeds, drawn = [seed], seed
-        result = rollout(params, drive, duration, seed=seed, record_hz=record_hz)
+        drawn = seeds[0]
+        result = rollout(params, drive, duration, seed=drawn, record_hz=record_hz)
         t_s, unfolding, finals = result.t_s, result.unfolding, [result.final_unfolding]
     else:
-        seeds = [seed * ensemble + k for k in range(ensemble)]
         batch = rollout_batch(params, drive, duration, seeds, record_hz=record_hz)
         t_s, unfolding = batch.t_s, np.median(batch.unfolding, axis=0)
         finals = [float(v) for v in batch.final_unfolding()]
