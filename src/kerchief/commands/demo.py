@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from kerchief.commands import Result, add_json_flag
 
@@ -40,26 +41,19 @@ def run(args: argparse.Namespace) -> Result:
     bars: dict[str, tqdm] = {}
     frames_total = int(round(args.duration_s * 30))
 
+    def bar(name: str, total: int, desc: str) -> tqdm:
+        if name not in bars:  # one bar per stage, made on its first update
+            bars[name] = tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, leave=False)
+        return bars[name]
+
     def on_record(frames: int, can_messages: int, dropped: int) -> None:
-        bar = bars.setdefault(
-            "rec",
-            tqdm(
-                total=frames_total,
-                desc="recording twin",
-                unit="frame",
-                file=sys.stderr,
-                leave=False,
-            ),
-        )
-        bar.n = frames + dropped
-        bar.set_postfix(can=can_messages, dropped=dropped, refresh=False)
-        bar.refresh()
+        rec = bar("rec", frames_total, "recording twin")
+        rec.n = frames + dropped
+        rec.set_postfix(can=can_messages, dropped=dropped, refresh=False)
+        rec.refresh()
 
     def on_frame(done: int, total: int) -> None:
-        if "proc" not in bars:
-            bars["rec"].close() if "rec" in bars else None
-            bars["proc"] = tqdm(total=total, desc="processing", unit="frame", file=sys.stderr)
-        bars["proc"].update(1)
+        bar("proc", total, "processing").update(1)
 
     quiet = args.json
     try:
@@ -72,8 +66,6 @@ def run(args: argparse.Namespace) -> Result:
             on_frame=None if quiet else on_frame,
         )
     finally:
-        for bar in bars.values():
-            bar.close()
-    from pathlib import Path
-
+        for b in bars.values():
+            b.close()
     return Result(out, _describe(out["summary"], Path(out["session"])))
