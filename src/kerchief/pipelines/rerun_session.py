@@ -73,7 +73,7 @@ def _records_from_files(
     missing = [c for c in ("frame_index", "t_ns", "unfolding") if c not in table.columns]
     if missing:
         raise DataError(f"metrics table lacks columns {missing}")
-    masks = _masks_by_index(reader) if images else {}
+    masks = _MaskCursor(reader) if images else None
     rows = {int(r.index): r for r in reader.index_rows()}
     empty = np.zeros((0, 0), np.uint8)
     for values in table.to_dict("records"):
@@ -87,20 +87,35 @@ def _records_from_files(
                 "depth_file": reader.root / row.depth_file,
             }
         frame = Frame(index, int(values["t_ns"]), empty, empty)
-        yield FrameRecord(frame, values, mask=masks.get(index), extras=extras)
+        mask = masks.at(index) if masks is not None else None
+        yield FrameRecord(frame, values, mask=mask, extras=extras)
 
 
-def _masks_by_index(reader: SessionReader) -> dict[int, np.ndarray]:
-    """The stored masks (bit-packed on disk; kept here as bool, which is small enough)."""
-    from kerchief.pipelines.mask_store import MANIFEST, iter_masks
+class _MaskCursor:
+    """The stored masks, read chunk by chunk as the (frame-ordered) table asks for them, so a
+    long session never holds more than one chunk; an unreadable chunk ends the masks."""
 
-    folder = reader.derived_dir / "masks"
-    if not (folder / MANIFEST).exists():
-        return {}
-    try:
-        return {index: mask for index, _, mask in iter_masks(folder)}
-    except DataError:
-        return {}
+    def __init__(self, reader: SessionReader) -> None:
+        from kerchief.pipelines.mask_store import MANIFEST, iter_masks
+
+        folder = reader.derived_dir / "masks"
+        self._masks = iter_masks(folder) if (folder / MANIFEST).exists() else iter(())
+        self._next: tuple[int, np.ndarray] | None = None
+        self._advance()
+
+    def _advance(self) -> None:
+        try:
+            index, _, mask = next(self._masks)
+            self._next = (index, mask)
+        except (StopIteration, DataError):
+            self._next = None
+
+    def at(self, index: int) -> np.ndarray | None:
+        while self._next is not None and self._next[0] < index:
+            self._advance()
+        if self._next is not None and self._next[0] == index:
+            return self._next[1]
+        return None
 
 
 # -- reading back ------------------------------------------------------------------------
