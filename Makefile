@@ -3,13 +3,17 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 PIP     = $(PY) -m pip
-# The CPU build of torch that lies on these machines' disk; override with TORCH_SPEC=... elsewhere.
-TORCH_SPEC ?= torch==2.13.0
+# Any torch 2.x from 2.5 works. pip takes it from its configured indexes; for the CPU build on a
+# machine with PyPI only, pass TORCH_INDEX=https://download.pytorch.org/whl/cpu (README, Set-up).
+TORCH_SPEC  ?= torch>=2.5,<3
+TORCH_INDEX ?=
 STAMP   = $(VENV)/.kerchief-installed
 # lerobot (for the export compatibility test) needs Python >= 3.12 and its own torch.
 LEROBOT_VENV   ?= .venv-lerobot
-# (a pyenv shim named python3.12 may exist yet not run, so the candidate must run)
-LEROBOT_PYTHON ?= $(shell python3.12 -c 'import sys; print(sys.executable)' 2>/dev/null || echo /root/.pyenv/versions/3.12.1/bin/python)
+# .ci/find-python312 looks on PATH and in pyenv; empty when none is found: that test then skips.
+ifeq ($(origin LEROBOT_PYTHON),undefined)
+LEROBOT_PYTHON := $(shell sh .ci/find-python312)
+endif
 LEROBOT_STAMP   = $(LEROBOT_VENV)/.lerobot-installed
 
 .PHONY: demo test bench lint venv clean-venv lerobot-venv
@@ -19,7 +23,7 @@ $(PY):
 
 $(STAMP): pyproject.toml Makefile | $(PY)
 	$(PIP) install -q --upgrade pip setuptools wheel
-	$(PIP) install -q "$(TORCH_SPEC)"
+	$(PIP) install -q $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) "$(TORCH_SPEC)"
 	$(PIP) install -q -e '.[dev,ray]'
 	@# sam2 declares torchvision, which kerchief does not need and which cannot sit beside the CPU
 	@# torch here: install its real dependencies, then sam2 itself without them.
@@ -34,15 +38,25 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/kerchief demo
 
+# Best effort: without a Python >= 3.12, or when lerobot cannot be installed, `make test` goes on
+# and the compatibility test skips, saying why (KERCHIEF_LEROBOT_SKIP).
 $(LEROBOT_STAMP):
-	$(LEROBOT_PYTHON) -m venv $(LEROBOT_VENV)
-	$(LEROBOT_VENV)/bin/python -m pip install -q "lerobot[dataset]==0.6.1"
-	touch $(LEROBOT_STAMP)
+	@if [ -z "$(LEROBOT_PYTHON)" ]; then \
+	  echo "note: no Python >= 3.12 found (PATH or pyenv); the lerobot compatibility test will skip"; \
+	elif $(LEROBOT_PYTHON) -m venv $(LEROBOT_VENV) && \
+	     $(LEROBOT_VENV)/bin/python -m pip install -q "lerobot[dataset]==0.6.1"; then \
+	  touch $(LEROBOT_STAMP); \
+	else echo "note: could not install lerobot into $(LEROBOT_VENV); its compatibility test will skip"; fi
 
 lerobot-venv: $(LEROBOT_STAMP)
 
 test: $(STAMP) $(LEROBOT_STAMP)
-	KERCHIEF_LEROBOT_PYTHON=$(abspath $(LEROBOT_VENV))/bin/python $(PY) -m pytest -q
+	@if [ -f $(LEROBOT_STAMP) ]; then \
+	  export KERCHIEF_LEROBOT_PYTHON=$(abspath $(LEROBOT_VENV))/bin/python; \
+	elif [ -z "$(LEROBOT_PYTHON)" ]; then \
+	  export KERCHIEF_LEROBOT_SKIP="no Python >= 3.12 on PATH or in pyenv (make LEROBOT_PYTHON=...)"; \
+	else export KERCHIEF_LEROBOT_SKIP="lerobot could not be installed with $(LEROBOT_PYTHON)"; fi; \
+	$(PY) -m pytest -q
 
 bench: $(STAMP)
 	$(PY) bench/run_all.py

@@ -84,8 +84,7 @@ def test_session_replay_source(tmp_path):
         assert src.read_latest() is None
 
 
-def test_realsense_recording_plays_back(tmp_path):
-    pytest.importorskip("pyrealsense2", reason="pyrealsense2 (extra 'realsense') not installed")
+def test_realsense_recording_plays_back(tmp_path, requires_pyrealsense2):
     from kerchief.capture.sources.realsense import RealSenseSource
     from kerchief.capture.sources.realsense_recording import write_software_recording
 

@@ -20,9 +20,11 @@ from kerchief.datasets.lerobot_export import export_lerobot
 CHECK = Path(__file__).parent / "lerobot_compat" / "check_dataset.py"
 PYTHON = os.environ.get("KERCHIEF_LEROBOT_PYTHON", "")
 
+# make test says why it could not build that venv (no Python >= 3.12, install failed)
 pytestmark = pytest.mark.skipif(
     not PYTHON or not Path(PYTHON).exists(),
-    reason="KERCHIEF_LEROBOT_PYTHON is unset or missing: run `make lerobot-venv` "
+    reason=os.environ.get("KERCHIEF_LEROBOT_SKIP")
+    or "KERCHIEF_LEROBOT_PYTHON is unset or missing: run `make lerobot-venv` "
     "(make test sets it to .venv-lerobot/bin/python)",
 )
 

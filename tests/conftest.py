@@ -1,0 +1,65 @@
+"""Shared test helpers: skip (with the reason) where a system library a test needs is missing.
+
+``pytest.importorskip`` only skips a ``ModuleNotFoundError``; a wheel that is installed but
+whose shared library is absent (pyrealsense2 without libusb) raises ``ImportError`` or
+``OSError`` at import, which must skip as well, not fail, on a fresh machine.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import os
+from pathlib import Path
+
+import pytest
+
+VULKAN_LOADER = "libvulkan.so.1"
+# where Vulkan loaders look for installable client drivers (Mesa's lavapipe among them)
+ICD_DIRS = ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d")
+
+
+@functools.cache
+def pyrealsense2_problem() -> str | None:
+    """Why ``import pyrealsense2`` cannot work here, or None when it does."""
+    try:
+        import pyrealsense2  # noqa: F401
+    except (ImportError, OSError) as exc:
+        return f"pyrealsense2 unusable here ({type(exc).__name__}: {exc}); needs kerchief[realsense] and libusb-1.0"
+    return None
+
+
+@functools.cache
+def vulkan_problem() -> str | None:
+    """Why a Vulkan device (e.g. Mesa's software rasteriser) cannot be opened, or None."""
+    try:
+        ctypes.CDLL(VULKAN_LOADER)
+    except OSError as exc:
+        return f"no usable Vulkan loader ({exc}); install libvulkan1 and mesa-vulkan-drivers"
+    listed = os.environ.get("VK_ICD_FILENAMES") or os.environ.get("VK_DRIVER_FILES")
+    if listed:
+        icds = [Path(p) for p in listed.split(os.pathsep) if p]
+    else:
+        icds = [p for d in ICD_DIRS if Path(d).is_dir() for p in Path(d).glob("*.json")]
+    if not any(p.is_file() and p.stat().st_size > 0 for p in icds):
+        return "no Vulkan driver (ICD) installed; install mesa-vulkan-drivers"
+    return None
+
+
+@pytest.fixture
+def requires_pyrealsense2():
+    """The ``pyrealsense2`` module; the test skips with the reason where it cannot load."""
+    reason = pyrealsense2_problem()
+    if reason:
+        pytest.skip(reason)
+    import pyrealsense2
+
+    return pyrealsense2
+
+
+@pytest.fixture
+def requires_vulkan() -> None:
+    """Skip with the reason where no Vulkan loader and driver are installed."""
+    reason = vulkan_problem()
+    if reason:
+        pytest.skip(reason)
