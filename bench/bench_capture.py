@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from kerchief.capture.manifest import default_camera
-from kerchief.capture.render import NoiseBank, noisy_depth, rasterize, shade, triangle_shading
 from kerchief.capture.session_reader import SessionReader
-from kerchief.capture.twin import TwinRun, record_twin_session
-from kerchief.capture.twin_config import TwinConfig
-from kerchief.pipelines.record import session_info
+from kerchief.pipeline.record import session_info
+from kerchief.twin.config import TwinConfig
+from kerchief.twin.render import NoiseBank, noisy_depth, rasterize, shade, triangle_shading
+from kerchief.twin.rig import TwinRun, record_twin_session
 
 DURATION_S = 5.0
 

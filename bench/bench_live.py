@@ -11,8 +11,8 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from kerchief.capture.twin import record_twin_session
-from kerchief.pipelines.live_dashboard import ViewerTargets, replay_session
+from kerchief.live.dashboard import ViewerTargets, replay_session
+from kerchief.twin.rig import record_twin_session
 
 
 def main() -> None:

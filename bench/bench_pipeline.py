@@ -17,7 +17,7 @@ from pathlib import Path
 
 MEMORY_PROBE = """
 import json, resource, sys
-from kerchief.pipelines.process import process_session
+from kerchief.pipeline.process import process_session
 process_session(sys.argv[1], write_report=False)
 print(json.dumps({"max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
@@ -34,8 +34,9 @@ def decode_only_fps(session: Path) -> float:
 
 def pipeline_fps(session: Path) -> tuple[float, float]:
     """Frames/s of the frame stage alone and of the whole process_session (prep included)."""
-    from kerchief.pipelines.process import process_session
-    from kerchief.pipelines.stages import ProcessOptions, iter_frame_records, prepare_session
+    from kerchief.pipeline.options import ProcessOptions
+    from kerchief.pipeline.prepare import iter_frame_records, prepare_session
+    from kerchief.pipeline.process import process_session
 
     options = ProcessOptions()
     prepared = prepare_session(session, options)
@@ -63,7 +64,7 @@ def main() -> None:
     ap.add_argument("--short-s", type=float, default=10.0, help="short session length (300 frames)")
     ap.add_argument("--long-s", type=float, default=100.0, help="long session length (3000 frames)")
     args = ap.parse_args()
-    from kerchief.capture.twin import record_twin_session
+    from kerchief.twin.rig import record_twin_session
 
     with tempfile.TemporaryDirectory() as tmp:
         short, long = Path(tmp) / "short", Path(tmp) / "long"

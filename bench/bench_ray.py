@@ -17,9 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from kerchief.capture.twin import record_twin_session
-from kerchief.pipelines.batch import run_batch
-from kerchief.pipelines.process import process_session
+from kerchief.pipeline.batch import run_batch
+from kerchief.pipeline.process import process_session
+from kerchief.twin.rig import record_twin_session
 
 OPTIONS = {"simulate": False, "seed": 0}
 
@@ -46,7 +46,7 @@ def main(n_sessions: int = 8, jobs: int = 2) -> dict:
     except ImportError:
         print("ray is not installed: pip install 'kerchief[ray]'")
         return {}
-    from kerchief.pipelines.ray_executor import run_batch_ray
+    from kerchief.pipeline.batch_ray import run_batch_ray
 
     with tempfile.TemporaryDirectory() as tmp:
         dirs = _sessions(Path(tmp), n_sessions)

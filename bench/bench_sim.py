@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from kerchief.pipelines.simulate import bench
+from kerchief.pipeline.simulate import bench
 
 if __name__ == "__main__":
     result = bench()

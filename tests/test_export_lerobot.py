@@ -191,16 +191,18 @@ def test_bad_outputs_and_options(sessions, tmp_path):
         export_lerobot([odd], tmp_path / "x")
 
 
-def test_unprocessed_session_is_processed_or_refused(tmp_path):
+def test_unprocessed_session_is_processed_or_refused(tmp_path, capsys):
+    from kerchief.cli import main
+
     raw = write_demo_session(tmp_path / "raw", n_frames=6, with_metrics=False)
     with pytest.raises(ConfigError, match=r"run `kerchief process .*raw` first"):
-        export_lerobot([raw], tmp_path / "ds", process_missing=False)
-    summary = export_lerobot([raw], tmp_path / "ds")  # the real pipeline processes it
-    assert summary["sessions"][0]["processed_now"] is True
+        export_lerobot([raw], tmp_path / "ds")
+    code = main(["export", "lerobot", str(raw), "--out", str(tmp_path / "ds2"), "--no-process"])
+    assert code == 2 and "kerchief process" in capsys.readouterr().err
+    code = main(["export", "lerobot", str(raw), "--out", str(tmp_path / "ds"), "--json"])
+    summary = json.loads(capsys.readouterr().out)  # the command processed it first
+    assert code == 0 and summary["processed_now"] == [str(raw)]
     assert (raw / "derived/metrics.parquet").exists()
-    assert summary["total_frames"] == 6
-
-
 def test_failure_mid_export_leaves_no_dataset_and_old_one_intact(sessions, tmp_path):
     a, b, _ = sessions
     bad = tmp_path / "bad"

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from kerchief.errors import ConfigError
-from kerchief.pipelines.live import DropOldestQueue, paced, run_live, slowed
-from kerchief.pipelines.records import FrameRecord
-from kerchief.types import Frame
+from kerchief.live.runner import DropOldestQueue, paced, run_live, slowed
+from kerchief.types import Frame, FrameRecord
 
 
 def _frames(n: int, period_ns: int = 1_000_000):

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import pytest
 
-from kerchief.capture.twin import record_twin_session
-from kerchief.capture.twin_config import TwinCamera, TwinConfig
 from kerchief.cli import main
 from kerchief.errors import ConfigError
-from kerchief.pipelines import rerun_viewer as viewers
-from kerchief.pipelines.live_dashboard import ViewerTargets, replay_session
-from kerchief.pipelines.rerun_session import read_rrd, rrd_scalars
+from kerchief.live.dashboard import ViewerTargets, replay_session
+from kerchief.sinks import rerun_viewer as viewers
+from kerchief.sinks.rerun_session import read_rrd, rrd_scalars
+from kerchief.twin.config import TwinCamera, TwinConfig
+from kerchief.twin.rig import record_twin_session
 
 
 @pytest.fixture(scope="module")

@@ -22,18 +22,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kerchief.capture.twin import TwinRun
-from kerchief.capture.twin_config import TwinConfig
 from kerchief.cli import main
 from kerchief.control.kinematics import encoder_angles_rad, fingertip_position_m
 from kerchief.control.protocol import WristProtocol
 from kerchief.control.wrist_log import decode_wrist_log
 from kerchief.errors import ConfigError
-from kerchief.pipelines import rerun_layout as L
-from kerchief.pipelines.live_sources import OnlineClock, _bus_reader
-from kerchief.pipelines.live_wrist import LiveSimulator, LiveWristState
-from kerchief.pipelines.rerun_session import read_rrd, rrd_column, rrd_scalars
+from kerchief.live.sources import OnlineClock, _bus_reader
+from kerchief.live.wrist import LiveSimulator, LiveWristState
 from kerchief.sim import SampledDrive, SimParams, rollout
+from kerchief.sinks import rerun_layout as L
+from kerchief.sinks.rerun_session import read_rrd, rrd_column, rrd_scalars
+from kerchief.twin.config import TwinConfig
+from kerchief.twin.rig import TwinRun
 from kerchief.types import Frame, WristGeometry
 
 DOCUMENTED = {
@@ -86,7 +86,10 @@ def test_live_twin_recording_reads_back_with_documented_entities(tmp_path, capsy
     sim = rrd_column(chunks[L.CLOTH_SIM], "Points3D:positions")
     assert len(sim) == len(frames) and len(sim["value"].iloc[0]) == 8
     error = rrd_scalars(chunks[L.TRACKING_ERROR]).to_numpy()
-    assert np.isfinite(error).all() and 0 < np.median(error) < 10.0  # mm
+    # frame times are exposure times (arrival minus the calibrated latency): a frame
+    # exposed before the first encoder frame has no wrist state yet, as in process
+    known = np.isfinite(error)
+    assert known[1:].all() and 0 < np.median(error[known]) < 10.0  # mm
     # the measured fingertip from the encoders is the twin's true one; its phase is compared
     # loosely: frame times are arrival-based (the exposure plus the minimum latency, as in
     # the batch clock fit), a few ms after the truth's exposure time at ~4 rev/s

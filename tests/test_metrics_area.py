@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from kerchief.errors import DataError
-from kerchief.metrics import measure_frame, pinhole_area, shoelace_area, unfolding_ratio
-from kerchief.types import Intrinsics
+from kerchief.metrics import pinhole_area, shoelace_area, unfolding_ratio
 
 FX, FY, W, H = 610.0, 590.0, 640, 480  # deliberately fx != fy
 
@@ -106,10 +105,7 @@ def test_empty_mask_is_flagged_not_divided():
     r = pinhole_area(mask, np.ones((H, W), np.float32), FX, FY)
     assert r.flags == ("empty_mask",)
     assert r.mask_px == 0 and math.isnan(r.area_m2_median) and math.isnan(r.median_depth_m)
-    m = measure_frame(
-        5, mask, np.ones((H, W), np.float32), Intrinsics(W, H, FX, FY, 320, 240), 0.07
-    )
-    assert m.flags == ("empty_mask",) and math.isnan(m.unfolding) and m.t_ns == 5
+    assert math.isnan(unfolding_ratio(r.area_m2_per_pixel, 0.07))  # NaN, never 0
 
 
 def test_mask_without_any_depth_is_flagged():
@@ -119,15 +115,13 @@ def test_mask_without_any_depth_is_flagged():
     assert math.isnan(r.area_m2_per_pixel)
 
 
-def test_measure_frame_unfolding_and_forms():
+def test_unfolding_of_a_disc_in_both_forms():
     mask, depth = render_tilted_disc(0.1, 1.0, 0.0)
-    intr = Intrinsics(W, H, FX, FY, W / 2, H / 2)
     ref = math.pi * 0.01 * 2
-    m = measure_frame(7, mask, depth, intr, ref)
-    assert m.unfolding == pytest.approx(0.5, rel=0.01)
-    assert m.area_m2 == pytest.approx(math.pi * 0.01, rel=0.01)
-    mp = measure_frame(7, mask, depth, intr, ref, form="per_pixel")
-    assert mp.unfolding == pytest.approx(0.5, rel=0.01)
+    r = pinhole_area(mask, depth, FX, FY)
+    assert r.area_m2_median == pytest.approx(math.pi * 0.01, rel=0.01)
+    assert unfolding_ratio(r.area_m2_median, ref) == pytest.approx(0.5, rel=0.01)
+    assert unfolding_ratio(r.area_m2_per_pixel, ref) == pytest.approx(0.5, rel=0.01)
 
 
 @pytest.mark.parametrize(

@@ -14,8 +14,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from kerchief.capture.twin import record_twin_session
 from kerchief.cli import main
+from kerchief.twin.rig import record_twin_session
 
 
 @pytest.fixture(scope="module")

@@ -8,20 +8,20 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kerchief.capture.twin import record_twin_session
-from kerchief.capture.twin_truth import read_truth
 from kerchief.cli import main
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.wrist_log import decode_wrist_log_file
 from kerchief.metrics.series import detect_steady_state
 from kerchief.metrics.tracking import rmse_euclidean
-from kerchief.pipelines.process import (
+from kerchief.pipeline.process import (
     STEADY_MIN_DURATION_S,
     STEADY_TOLERANCE,
     STEADY_WINDOW_S,
     process_session,
 )
-from kerchief.pipelines.records import METRICS_COLUMNS
+from kerchief.twin.rig import record_twin_session
+from kerchief.twin.truth import read_truth
+from kerchief.types import METRICS_COLUMNS
 
 
 @pytest.fixture(scope="module")

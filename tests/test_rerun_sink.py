@@ -8,14 +8,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kerchief.capture.twin import record_twin_session
-from kerchief.capture.twin_config import TwinCamera, TwinConfig
 from kerchief.errors import DataError, SessionError
 from kerchief.metrics.series import mean_and_cv
-from kerchief.pipelines import rerun_layout as L
-from kerchief.pipelines.process import process_session
-from kerchief.pipelines.rerun_session import read_rrd, rrd_column, rrd_scalars, write_session_rrd
-from kerchief.pipelines.rerun_sink import RerunSink, RunningCV
+from kerchief.pipeline.process import process_session
+from kerchief.sinks import rerun_layout as L
+from kerchief.sinks.rerun_session import read_rrd, rrd_column, rrd_scalars, write_session_rrd
+from kerchief.sinks.rerun_sink import RerunSink, RunningCV
+from kerchief.twin.config import TwinCamera, TwinConfig
+from kerchief.twin.rig import record_twin_session
 
 DOCUMENTED = {
     L.CAMERA, L.RGB, L.DEPTH, L.MASK, L.WRIST, L.WRIST_END, L.TIP_MEASURED, L.TIP_COMMANDED,
@@ -96,7 +96,7 @@ def test_running_cv_is_the_cv_of_the_trailing_window():
 
 def test_file_appears_only_when_complete(processed, tmp_path):
     from kerchief.capture.manifest import read_manifest
-    from kerchief.pipelines.records import SessionContext
+    from kerchief.types import SessionContext
 
     target = tmp_path / "x.rrd"
     sink = RerunSink(target)

@@ -204,7 +204,7 @@ def test_segment_command_with_sam2_writes_masks(random_checkpoint, tmp_path, cap
     from kerchief.capture.manifest import SessionManifest, default_camera
     from kerchief.capture.session_writer import SessionWriter
     from kerchief.cli import main
-    from kerchief.pipelines.mask_store import iter_masks
+    from kerchief.sinks.mask_store import iter_masks
 
     with SessionWriter(
         tmp_path / "s", SessionManifest(camera=default_camera(160, 120)), with_can=False
@@ -212,7 +212,7 @@ def test_segment_command_with_sam2_writes_masks(random_checkpoint, tmp_path, cap
         for frame, _ in SMALL.frames(4):
             w.write_frame(frame.color, frame.depth, host_t_ns=10 + frame.t_ns)
     argv = ["segment", str(tmp_path / "s"), "--segmenter", "sam2", "--sam2-checkpoint"]
-    argv += [str(random_checkpoint), "--sam2-image-size", "128", "--device", "cpu", "--json"]
+    argv += [str(random_checkpoint), "--sam2-image-size", "128", "--sam2-device", "cpu", "--json"]
     assert main(argv) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["frames"] == 4 and summary["segmenter"]["segmenter"] == "sam2"

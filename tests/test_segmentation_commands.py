@@ -11,14 +11,12 @@ import pytest
 
 from kerchief.cli import main
 from kerchief.errors import DataError
-from kerchief.pipelines.mask_store import (
+from kerchief.segmentation.synthetic import StarScene, iou
+from kerchief.sinks.mask_store import (
     MaskWriter,
     iter_masks,
-    read_manifest,
-    segment_to_folder,
+    read_mask_manifest,
 )
-from kerchief.segmentation import ClassicalSegmenter
-from kerchief.segmentation.synthetic import StarScene, iou
 
 FX = FY = 600.0
 
@@ -171,9 +169,9 @@ def test_mask_store_round_trip_in_chunks(tmp_path):
     w = MaskWriter(tmp_path / "masks", chunk_frames=10, meta={"segmenter": {"segmenter": "x"}})
     for i, m in enumerate(masks):
         w.add(100 + i, 1000 * i, m)
-    assert read_manifest(tmp_path / "masks")["complete"] is False
+    assert read_mask_manifest(tmp_path / "masks")["complete"] is False
     w.close()
-    doc = read_manifest(tmp_path / "masks")
+    doc = read_mask_manifest(tmp_path / "masks")
     assert doc["complete"] and doc["frames"] == 23 and len(doc["chunks"]) == 3
     back = list(iter_masks(tmp_path / "masks"))
     assert [b[0] for b in back] == list(range(100, 123))
@@ -220,7 +218,7 @@ def test_segment_command_writes_masks_of_a_session(tmp_path, capsys):
 def test_segment_command_with_box_and_bad_flags(tmp_path, capsys):
     _write_session(tmp_path / "s", n=3)
     code, _, _ = cli(
-        capsys, "segment", str(tmp_path / "s"), "--prompt-box", "60,20,260,220", "--no-progress"
+        capsys, "segment", str(tmp_path / "s"), "--prompt-box", "60,20,260,220", "--quiet"
     )
     assert code == 0
     code, _, err = cli(capsys, "segment", str(tmp_path / "s"), "--prompt-box", "1,2,3")
@@ -237,24 +235,3 @@ def test_segment_command_with_box_and_bad_flags(tmp_path, capsys):
     assert code == 2 and "--sam2-checkpoint" in err and "sam2.1_hiera_tiny.pt" in err
     code, _, err = cli(capsys, "segment", str(tmp_path / "nope"))
     assert code == 2 and "not a session folder" in err
-
-
-def test_segment_to_folder_is_streaming(tmp_path):
-    scene = StarScene(width=160, height=120, tip_px=30)
-    pulled = []
-
-    def frames():
-        for i in range(7):
-            pulled.append(i)
-            yield scene.render(i)[0]
-
-    seen = []
-    summary = segment_to_folder(
-        frames(),
-        ClassicalSegmenter(),
-        tmp_path / "m",
-        chunk_frames=3,
-        on_frame=lambda n: seen.append((n, len(pulled))),
-    )
-    assert summary["frames"] == 7 and summary["chunks"] == 3
-    assert seen == [(n, n) for n in range(1, 8)]  # each mask written before the next frame is read

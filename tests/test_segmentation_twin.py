@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from kerchief.capture.session_reader import SessionReader
-from kerchief.capture.twin import record_twin_session
-from kerchief.capture.twin_config import TwinCamera, TwinConfig
-from kerchief.capture.twin_truth import read_truth
-from kerchief.metrics import measure_frame
+from kerchief.metrics import pinhole_area, unfolding_ratio
 from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter
 from kerchief.segmentation.synthetic import iou
+from kerchief.twin.config import TwinCamera, TwinConfig
+from kerchief.twin.rig import record_twin_session
+from kerchief.twin.truth import read_truth
 
 
 @pytest.fixture(scope="module")
@@ -44,10 +44,9 @@ def test_classical_unfolding_within_003_of_twin_truth(twin_session):
     for frame, mask in zip(frames, seg.segment(frames), strict=True):
         row = truth.loc[frame.index]
         camera_truth = row.silhouette_area_m2 / ref
-        pp = measure_frame(frame.t_ns, mask, frame.depth, intr, ref, form="per_pixel")
-        med = measure_frame(frame.t_ns, mask, frame.depth, intr, ref, form="median")
-        err_pp.append(abs(pp.unfolding - camera_truth))
-        err_med.append(abs(med.unfolding - camera_truth))
+        area = pinhole_area(mask, frame.depth, intr.fx, intr.fy, intr.depth_scale)
+        err_pp.append(abs(unfolding_ratio(area.area_m2_per_pixel, ref) - camera_truth))
+        err_med.append(abs(unfolding_ratio(area.area_m2_median, ref) - camera_truth))
         silhouette = cv2.imread(str(twin_session / "truth" / "masks" / f"{frame.index:06d}.png"), 0)
         ious.append(iou(mask, silhouette > 0))
     err_pp, err_med = np.asarray(err_pp), np.asarray(err_med)

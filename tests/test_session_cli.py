@@ -12,10 +12,10 @@ import pytest
 from kerchief.capture.can_io import read_blf
 from kerchief.capture.manifest import SessionManifest, default_camera
 from kerchief.capture.session_writer import SessionWriter
-from kerchief.capture.twin import record_twin_session
-from kerchief.capture.twin_config import TwinCamera, TwinConfig
-from kerchief.capture.twin_truth import read_truth
 from kerchief.cli import main
+from kerchief.twin.config import TwinCamera, TwinConfig
+from kerchief.twin.rig import record_twin_session
+from kerchief.twin.truth import read_truth
 
 DATA = Path(__file__).parent / "data" / "can"
 

@@ -14,11 +14,10 @@ from kerchief.sim import (
     SampledDrive,
     SimParams,
     newton_fixed_point,
+    particle_unfolding,
     rollout,
     rollout_batch,
-    shoelace_area,
-    time_to_fraction_s,
-    unfolding_ratio,
+    signed_polygon_area,
 )
 from kerchief.sim.drive import DriveArrays
 from kerchief.sim.kernel_numba import pack_params
@@ -34,36 +33,30 @@ def test_reference_scene_geometry_matches_design():
     # the unfolded octagon through the centroids has unfolding exactly 1
     flat = np.zeros((8, 3))
     flat[:, :2] = p.material_xy_m
-    assert unfolding_ratio(flat, p.basis, p.unfolded_area_m2) == pytest.approx(1.0)
+    assert particle_unfolding(flat, p.basis, p.unfolded_area_m2) == pytest.approx(1.0)
     assert p.edges.shape == (16, 2)
     assert SimParams(bending_springs=False).edges.shape == (8, 2)
 
 
 def test_shoelace_on_known_polygons():
     square = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], float)
-    assert shoelace_area(square) == pytest.approx(4.0)
-    assert shoelace_area(square[::-1]) == pytest.approx(-4.0)
+    assert signed_polygon_area(square) == pytest.approx(4.0)
+    assert signed_polygon_area(square[::-1]) == pytest.approx(-4.0)
     tri = np.array([[0, 0], [4, 0], [0, 3]], float)
-    assert shoelace_area(tri) == pytest.approx(6.0)
+    assert signed_polygon_area(tri) == pytest.approx(6.0)
     k = np.arange(12) * 2 * math.pi / 12
     dodeca = np.stack([np.cos(k), np.sin(k)], 1)
-    assert shoelace_area(dodeca) == pytest.approx(0.5 * 12 * math.sin(2 * math.pi / 12))
+    assert signed_polygon_area(dodeca) == pytest.approx(0.5 * 12 * math.sin(2 * math.pi / 12))
     bowtie = np.array([[0, 0], [1, 1], [1, 0], [0, 1]], float)  # two opposite lobes cancel
-    assert shoelace_area(bowtie) == pytest.approx(0.0)
+    assert signed_polygon_area(bowtie) == pytest.approx(0.0)
 
 
 def test_projection_uses_the_rotation_plane():
     p = SimParams(spin_axis=(1.0, 0.0, 0.0), plane_x=(0.0, 1.0, 0.0))
     pts = np.zeros((8, 3))
     pts[:, 1:] = p.material_xy_m  # cloth in the y-z plane, orthogonal to the x spin axis
-    assert unfolding_ratio(pts, p.basis, p.unfolded_area_m2) == pytest.approx(1.0)
-    assert unfolding_ratio(pts, SimParams().basis, p.unfolded_area_m2) == pytest.approx(0.0)
-
-
-def test_t90_definition():
-    t = np.arange(6.0)
-    assert time_to_fraction_s(t, np.array([0.1, 0.95, 0.5, 0.91, 0.92, 0.99])) == 3.0
-    assert time_to_fraction_s(t, np.array([0.95] * 5 + [0.2])) is None
+    assert particle_unfolding(pts, p.basis, p.unfolded_area_m2) == pytest.approx(1.0)
+    assert particle_unfolding(pts, SimParams().basis, p.unfolded_area_m2) == pytest.approx(0.0)
 
 
 @pytest.mark.parametrize(

@@ -10,7 +10,7 @@ import pytest
 
 from kerchief.cli import main
 from kerchief.control.strategies import make_strategy
-from kerchief.pipelines.simulate import analyse_strategy, simulate_recorded, sweep
+from kerchief.pipeline.simulate import analyse_strategy, simulate_recorded, sweep
 from kerchief.sim import SimParams, rollout
 
 

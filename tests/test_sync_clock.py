@@ -1,13 +1,9 @@
 import numpy as np
 import pytest
 
+from kerchief.capture.clock import fit_clock, frame_timing
 from kerchief.errors import DataError
-from kerchief.pipelines.sync import (
-    align_continuous,
-    align_events,
-    fit_clock,
-    frame_timing,
-)
+from kerchief.metrics.align import align_continuous, align_events
 
 
 def _clock_data(seed, n=300, offset_ns=1_765_000_000_123_456_789, drift_ppm=40.0, fps=30.0):

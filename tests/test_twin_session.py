@@ -3,12 +3,12 @@ import json
 import numpy as np
 import pytest
 
+from kerchief.capture.clock import fit_clock, frame_timing
 from kerchief.capture.session_reader import SessionReader
-from kerchief.capture.twin import TwinRun, record_twin_session
-from kerchief.capture.twin_config import TwinCamera, TwinClock, TwinConfig
-from kerchief.capture.twin_truth import read_truth
 from kerchief.errors import ConfigError
-from kerchief.pipelines.sync import fit_clock, frame_timing
+from kerchief.twin.config import TwinCamera, TwinClock, TwinConfig
+from kerchief.twin.rig import TwinRun, record_twin_session
+from kerchief.twin.truth import read_truth
 
 
 @pytest.fixture(scope="module")
@@ -139,7 +139,7 @@ def test_control_in_a_child_process_gives_the_same_session():
 
 
 def test_twin_as_a_frame_source():
-    from kerchief.capture.sources.twin_source import TwinSource
+    from kerchief.twin.source import TwinSource
 
     cfg = TwinConfig(
         camera=TwinCamera(width=64, height=48), clock=TwinClock(frame_drop_probability=0.3)

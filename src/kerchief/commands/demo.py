@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._options import add_quiet_flag, show_progress
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="initiation strategy",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the twin and the simulator")
+    add_quiet_flag(p)
     add_json_flag(p)
     p.set_defaults(func=run)
 
@@ -36,7 +38,7 @@ def run(args: argparse.Namespace) -> Result:
     from tqdm import tqdm
 
     from kerchief.commands.process import _describe
-    from kerchief.pipelines.demo import run_demo
+    from kerchief.pipeline.demo import run_demo
 
     bars: dict[str, tqdm] = {}
     frames_total = int(round(args.duration_s * 30))
@@ -55,7 +57,7 @@ def run(args: argparse.Namespace) -> Result:
     def on_frame(done: int, total: int) -> None:
         bar("proc", total, "processing").update(1)
 
-    quiet = args.json
+    quiet = not show_progress(args)
     try:
         out = run_demo(
             args.out,

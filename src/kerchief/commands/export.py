@@ -54,9 +54,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_table)
 
 
+def _processed(args: argparse.Namespace) -> list[str]:
+    """Process the sessions that have no metrics yet, unless --no-process; returns those."""
+    from kerchief.pipeline.process import process_unprocessed
+
+    return [] if args.no_process else process_unprocessed(args.sessions)
+
+
 def cmd_lerobot(args: argparse.Namespace) -> Result:
     from kerchief.datasets.lerobot_export import DEFAULT_TASK, export_lerobot
 
+    processed = _processed(args)
     summary = export_lerobot(
         args.sessions,
         args.out,
@@ -65,8 +73,8 @@ def cmd_lerobot(args: argparse.Namespace) -> Result:
         codec=args.codec,
         crf=args.crf,
         append=args.append,
-        process_missing=not args.no_process,
     )
+    summary["processed_now"] = processed
     lines = [
         f"{summary['out']}: {summary['total_episodes']} episodes, {summary['total_frames']} frames "
         f"at {summary['fps']} fps (added {summary['episodes_added']}; depth {summary['depth']}, "
@@ -81,9 +89,9 @@ def cmd_lerobot(args: argparse.Namespace) -> Result:
 def cmd_table(args: argparse.Namespace) -> Result:
     from kerchief.datasets.table_export import export_table
 
-    summary = export_table(
-        args.sessions, args.out, process_missing=not args.no_process, overwrite=args.overwrite
-    )
+    processed = _processed(args)
+    summary = export_table(args.sessions, args.out, overwrite=args.overwrite)
+    summary["processed_now"] = processed
     return Result(
         summary,
         f"{summary['out']}: {summary['rows']} rows from {len(summary['sessions'])} sessions",

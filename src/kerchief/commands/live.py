@@ -6,6 +6,7 @@ import argparse
 import math
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._options import add_processing_options, options_from_args
 from kerchief.errors import ConfigError
 
 
@@ -40,14 +41,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--duration-s", type=float, default=None,
         help="with --camera: stop after this many seconds (default: until Ctrl-C)",
     )  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="seed of the twin and the simulator")
     p.add_argument(
         "--speed",
         type=float,
         default=1.0,
-        help="replay speed (1 = real time, 0 = as fast as possible)",
+        help="replay speed (1 = real time, dropping frames a stage cannot keep up with, as "
+        "live; 0 = as fast as possible, every frame processed)",
     )
-    p.add_argument("--segmenter", choices=("classical", "sam2"), default="classical")
+    p.add_argument(
+        "--record", metavar="DIR",
+        help="with --camera: also record the session (every frame the source delivered, colour "
+        "as PNG, and the CAN traffic) into the new folder DIR, for 'kerchief process' later",
+    )  # fmt: skip
     p.add_argument("--save", metavar="OUT.rrd", help="also write the recording to this file")
     p.add_argument("--serve", action="store_true", help="serve the web viewer and the data stream")
     p.add_argument(
@@ -78,12 +83,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="frames held between stages before dropping the oldest",
     )
     p.add_argument("--no-viewer", action="store_true", help="do not spawn a local viewer")
+    add_processing_options(p)
     add_json_flag(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> Result:
-    from kerchief.pipelines.live_dashboard import ViewerTargets, replay_session
+    from kerchief.live.dashboard import ViewerTargets, replay_session
 
     if args.bind is not None and not args.serve:
         raise ConfigError("--bind only applies with --serve")
@@ -106,11 +112,10 @@ def run(args: argparse.Namespace) -> Result:
 
     if (args.replay is None) == (args.camera is None):
         raise ConfigError("give either --replay DIR or --camera sim|realsense|bag:PATH")
+    options = options_from_args(args)
     if args.camera is not None:
-        from kerchief.pipelines.live_sources import run_live_sources
+        from kerchief.live.sources import run_live_sources
 
-        if args.segmenter != "classical":
-            raise ConfigError("live sources segment with the classical segmenter only")
         result = run_live_sources(
             args.camera,
             args.can,
@@ -120,15 +125,17 @@ def run(args: argparse.Namespace) -> Result:
             seed=args.seed,
             queue_size=args.queue_size,
             on_ready=None if args.json else announce,
+            options=options,
+            record_dir=args.record,
         )
     else:
-        if args.can is not None or args.duration_s is not None:
-            raise ConfigError("--can and --duration-s go with --camera, not --replay")
+        if args.can is not None or args.duration_s is not None or args.record is not None:
+            raise ConfigError("--can, --duration-s and --record go with --camera, not --replay")
         result = replay_session(
             args.replay,
             targets,
             speed=args.speed,
-            segmenter=args.segmenter,
+            options=options,
             queue_size=args.queue_size,
             on_ready=None if args.json else announce,
         )
@@ -139,7 +146,7 @@ def run(args: argparse.Namespace) -> Result:
     )
     if result.get("interrupted"):
         text += " (stopped by Ctrl-C)"
-    for key in ("saved", "screenshot"):
+    for key in ("saved", "screenshot", "recorded"):
         if key in result:
             text += f"\n{key}: {result[key]}"
     return Result(result, text)

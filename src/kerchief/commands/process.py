@@ -7,53 +7,13 @@ import sys
 from pathlib import Path
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._options import (
+    add_processing_options,
+    add_quiet_flag,
+    options_from_args,
+    show_progress,
+)
 from kerchief.errors import ConfigError
-
-
-def add_processing_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--segmenter",
-        choices=("classical", "sam2"),
-        default="classical",
-        help="classical (colour + depth, no weights; default) or sam2 (needs kerchief[sam2] and a checkpoint)",
-    )
-    p.add_argument(
-        "--sam2-checkpoint", help="path of a SAM-2 checkpoint (.pt), e.g. sam2.1_hiera_tiny.pt"
-    )
-    p.add_argument(
-        "--sam2-config", help="SAM-2 config name (default configs/sam2.1/sam2.1_hiera_t.yaml)"
-    )
-    p.add_argument(
-        "--sam2-image-size", type=int, help="SAM-2 input size (multiple of 32; 1024 as released)"
-    )
-    p.add_argument("--prompt-box", help="first-frame box around the cloth: x0,y0,x1,y1 in pixels")
-    p.add_argument(
-        "--area-form",
-        choices=("median", "per_pixel"),
-        default="per_pixel",
-        help=(
-            "area behind the unfolding ratio: per_pixel (sum Z_i^2/(fx fy), default) or the "
-            "paper's median form N_px (Z/fx)(Z/fy); both areas are always in metrics.parquet"
-        ),
-    )
-    p.add_argument("--no-sim", action="store_true", help="skip the simulator comparison")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulator and segmenter")
-
-
-def options_from_args(args: argparse.Namespace) -> dict:
-    from kerchief.pipelines.stages import ProcessOptions
-
-    options = ProcessOptions(
-        segmenter=args.segmenter,
-        sam2_checkpoint=args.sam2_checkpoint,
-        sam2_config=args.sam2_config,
-        sam2_image_size=args.sam2_image_size,
-        prompt_box=args.prompt_box,
-        area_form=args.area_form,
-        simulate=not args.no_sim,
-        seed=args.seed,
-    )
-    return options.to_dict()
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -70,6 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_processing_options(p)
     p.add_argument("--rrd", action="store_true", help="also write derived/session.rrd for Rerun")
     p.add_argument("--no-report", action="store_true", help="skip the HTML/PNG report")
+    add_quiet_flag(p)
     add_json_flag(p)
     p.set_defaults(func=run_process)
 
@@ -108,6 +69,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--address",
         help="Ray cluster address (auto: the running cluster; none: start a local one)",
     )
+    add_quiet_flag(b)
     add_json_flag(b)
     b.set_defaults(func=run_batch)
 
@@ -119,13 +81,13 @@ def _progress_bar(total: int, desc: str):
 
 
 def run_process(args: argparse.Namespace) -> Result:
-    from kerchief.pipelines.batch import inputs_hash, remove_stale_temp_files
-    from kerchief.pipelines.process import process_session
+    from kerchief.pipeline.batch import inputs_hash, remove_stale_temp_files
+    from kerchief.pipeline.process import process_session
 
     session = Path(args.session)
     if not session.is_dir():
         raise ConfigError(f"{session}: no such session folder")
-    options = options_from_args(args)
+    options = options_from_args(args).to_dict()
     bar = None
 
     def on_frame(done: int, total: int) -> None:
@@ -141,7 +103,7 @@ def run_process(args: argparse.Namespace) -> Result:
             inputs_hash=inputs_hash(session, options),
             write_report=not args.no_report,
             rrd=args.rrd,
-            on_frame=None if args.json else on_frame,
+            on_frame=on_frame if show_progress(args) else None,
             **options,
         )
     finally:
@@ -173,14 +135,14 @@ def _describe(s: dict, session: Path) -> str:
 def run_batch(args: argparse.Namespace) -> Result:
     from tqdm import tqdm
 
-    from kerchief.pipelines.batch import run_batch as batch
-    from kerchief.pipelines.batch import write_batch_table
-    from kerchief.pipelines.process import process_session
+    from kerchief.pipeline.batch import run_batch as batch
+    from kerchief.pipeline.batch import write_batch_table
+    from kerchief.pipeline.process import process_session
 
     for d in args.sessions:
         if not Path(d).is_dir():
             raise ConfigError(f"{d}: no such session folder")
-    options = options_from_args(args)
+    options = options_from_args(args).to_dict()
 
     def progress(it):
         return tqdm(it, total=len(args.sessions), desc="sessions", unit="session", file=sys.stderr)
@@ -188,7 +150,7 @@ def run_batch(args: argparse.Namespace) -> Result:
     if args.address is not None and args.executor != "ray":
         raise ConfigError("--address needs --executor ray")
     if args.executor == "ray":
-        from kerchief.pipelines.ray_executor import run_batch_ray
+        from kerchief.pipeline.batch_ray import run_batch_ray
 
         if args.jobs < 1:
             raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
@@ -197,7 +159,7 @@ def run_batch(args: argparse.Namespace) -> Result:
             process_session,
             options,
             resume=args.resume,
-            progress=None if args.json else progress,
+            progress=progress if show_progress(args) else None,
             address=args.address,
             num_cpus=args.jobs if args.jobs > 1 else None,
         )
@@ -208,7 +170,7 @@ def run_batch(args: argparse.Namespace) -> Result:
             options,
             jobs=args.jobs,
             resume=args.resume,
-            progress=None if args.json else progress,
+            progress=progress if show_progress(args) else None,
         )
     parquet, csv = write_batch_table(result, Path(args.table))
     data = result.to_dict()

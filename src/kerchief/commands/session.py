@@ -67,7 +67,7 @@ def _progress(quiet: bool):
 
 
 def run_record(args: argparse.Namespace) -> Result:
-    from kerchief.pipelines.record import record
+    from kerchief.pipeline.record import record
 
     out = record(
         args.out, args.camera, args.can, args.strategy, args.duration_s, args.seed,
@@ -83,21 +83,21 @@ def run_record(args: argparse.Namespace) -> Result:
 
 
 def run_import_folder(args: argparse.Namespace) -> Result:
-    from kerchief.pipelines.record import import_folder
+    from kerchief.pipeline.record import import_folder
 
     out = import_folder(args.src, args.out)
     return Result(out, f"imported {out['frames']} frames into {out['out']}")
 
 
 def run_import_realsense(args: argparse.Namespace) -> Result:
-    from kerchief.pipelines.record import import_realsense
+    from kerchief.pipeline.record import import_realsense
 
     out = import_realsense(args.file, args.out)
     return Result(out, f"imported {out['frames']} frames into {out['out']}")
 
 
 def run_import_can(args: argparse.Namespace) -> Result:
-    from kerchief.pipelines.record import import_can
+    from kerchief.pipeline.record import import_can
 
     out = import_can(args.session, args.logfile)
     extra = "".join(f"\n  {p}" for p in out["problems"])
@@ -105,7 +105,7 @@ def run_import_can(args: argparse.Namespace) -> Result:
 
 
 def run_info(args: argparse.Namespace) -> Result:
-    from kerchief.pipelines.record import session_info
+    from kerchief.pipeline.record import session_info
 
     info = session_info(args.session)
     clock = info["clock"]

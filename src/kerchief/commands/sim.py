@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._options import add_quiet_flag, show_progress
 from kerchief.control.strategies import STRATEGIES
 from kerchief.errors import ConfigError
 
@@ -65,7 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", type=int, default=0, help="noisy rollouts per grid point")
     p.add_argument("--no-floquet", action="store_true", help="skip the Newton/Floquet analysis")
     p.add_argument("--out", help="table file (.csv or .parquet)")
-    p.add_argument("--no-progress", action="store_true")
+    add_quiet_flag(p)
     p.add_argument(
         "--executor",
         choices=("local", "ray"),
@@ -89,7 +90,7 @@ def _check_duration(value: float) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> Result:
-    from kerchief.pipelines.simulate import build_params, parse_assignments, run_strategy
+    from kerchief.pipeline.simulate import build_params, parse_assignments, run_strategy
 
     _check_duration(args.duration_s)
     params = build_params(parse_assignments(args.param))
@@ -110,7 +111,7 @@ def cmd_run(args: argparse.Namespace) -> Result:
 
 
 def cmd_strategies(args: argparse.Namespace) -> Result:
-    from kerchief.pipelines.simulate import build_params, compare_strategies, parse_assignments
+    from kerchief.pipeline.simulate import build_params, compare_strategies, parse_assignments
 
     _check_duration(args.duration_s)
     if args.seeds < 0:
@@ -132,7 +133,7 @@ def cmd_strategies(args: argparse.Namespace) -> Result:
 
 
 def cmd_sweep(args: argparse.Namespace) -> Result:
-    from kerchief.pipelines.simulate import build_params, parse_assignments, sweep
+    from kerchief.pipeline.simulate import build_params, parse_assignments, sweep
 
     _check_duration(args.duration_s)
     if args.address is not None and args.executor != "ray":
@@ -149,7 +150,7 @@ def cmd_sweep(args: argparse.Namespace) -> Result:
         seeds=args.seeds,
         floquet=not args.no_floquet,
         out=args.out,
-        progress=not args.no_progress and not args.json,
+        progress=show_progress(args),
         executor=args.executor,
         address=args.address,
     )
@@ -164,7 +165,7 @@ def cmd_sweep(args: argparse.Namespace) -> Result:
 
 
 def cmd_bench(args: argparse.Namespace) -> Result:
-    from kerchief.pipelines.simulate import bench
+    from kerchief.pipeline.simulate import bench
 
     out = bench()
     text = "\n".join(f"{k}: {_fmt(v)}" for k, v in out.items() if k != "notes")

@@ -9,6 +9,12 @@ from pathlib import Path
 import numpy as np
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._options import (
+    add_processing_options,
+    add_quiet_flag,
+    options_from_args,
+    show_progress,
+)
 from kerchief.errors import ConfigError, DataError
 
 
@@ -46,20 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     s.add_argument("dir", metavar="DIR", help="session folder")
-    s.add_argument("--segmenter", choices=("classical", "sam2"), default="classical")
-    s.add_argument("--sam2-checkpoint", default=None, help="SAM-2 checkpoint (.pt) file")
-    s.add_argument(
-        "--sam2-config",
-        default="configs/sam2.1/sam2.1_hiera_t.yaml",
-        help="SAM-2 config name inside the sam2 package",
-    )
-    s.add_argument(
-        "--sam2-image-size", type=int, default=None, help="SAM-2 input size (e.g. 256 on CPU)"
-    )
-    s.add_argument("--device", default="auto", help="SAM-2 device: auto, cpu, cuda[:N]")
-    s.add_argument("--prompt-box", default=None, help="first-frame box x0,y0,x1,y1 in pixels")
+    add_processing_options(s, simulate=False)
     s.add_argument("--chunk-frames", type=int, default=100, help="masks per chunk file")
-    s.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    add_quiet_flag(s)
     add_json_flag(s)
     s.set_defaults(func=run_segment)
 
@@ -121,46 +116,31 @@ def run_area(args: argparse.Namespace) -> Result:
 
 
 def run_segment(args: argparse.Namespace) -> Result:
-    from kerchief.capture.problems import Problems
-    from kerchief.capture.session_reader import SessionReader
-    from kerchief.pipelines.mask_store import segment_to_folder
-    from kerchief.pipelines.stages import ProcessOptions, make_segmenter
-    from kerchief.segmentation import parse_box
+    from kerchief.pipeline.segment import segment_session
 
-    reader = SessionReader(args.dir)
-    prompt = parse_box(args.prompt_box) if args.prompt_box else None
     if args.chunk_frames < 1:
         raise ConfigError(f"--chunk-frames must be >= 1, got {args.chunk_frames}")
-    total = sum(1 for _ in reader.index_rows(problems=Problems()))  # counting pass
-    if args.segmenter != "sam2" and args.sam2_checkpoint:
-        raise ConfigError("--sam2-checkpoint is only used with --segmenter sam2")
-    options = ProcessOptions(
-        segmenter=args.segmenter,
-        sam2_checkpoint=args.sam2_checkpoint,
-        sam2_config=args.sam2_config,
-        sam2_image_size=args.sam2_image_size,
-        prompt_box=args.prompt_box,
-    )
-    depth_scale_m = reader.manifest.camera.depth_scale_m
-    segmenter = make_segmenter(options, total or None, depth_scale_m, device=args.device)
+    options = options_from_args(args)
     bar = None
-    if not args.no_progress:
-        from tqdm import tqdm
 
-        bar = tqdm(total=total, unit="frame", desc="segment", file=sys.stderr, leave=False)
+    def on_frame(done: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, unit="frame", desc="segment", file=sys.stderr, leave=False)
+        bar.update(1)
+
     try:
-        summary = segment_to_folder(
-            reader.frames(),
-            segmenter,
-            reader.derived_dir / "masks",
-            prompt=prompt,
+        summary = segment_session(
+            args.dir,
+            options,
             chunk_frames=args.chunk_frames,
-            on_frame=(lambda _n: bar.update(1)) if bar is not None else None,
+            on_frame=on_frame if show_progress(args) else None,
         )
     finally:
         if bar is not None:
             bar.close()
-    summary["problems"] = dict(reader.problems.counts)
     text = (
         f"{summary['frames']} masks ({summary['empty_masks']} empty) by {args.segmenter} "
         f"in {summary['masks_dir']}"

@@ -14,7 +14,6 @@ import numpy as np
 from kerchief.control.kinematics import (
     beta_for_fingertip_radius,
     fingertip_radius_m,
-    tendon_displacements_m,
     wrap_angle_rad,
 )
 from kerchief.control.strategies import Strategy
@@ -35,14 +34,3 @@ def joint_commands(
     beta = beta_for_fingertip_radius(np.minimum(r, r_max), g, beta_max_rad)
     alpha = wrap_angle_rad(strategy.phase_rad(t_s))
     return alpha, beta, clipped
-
-
-def tendon_commands_m(
-    strategy: Strategy,
-    t_s,
-    geometry: WristGeometry | None = None,
-    beta_max_rad: float = math.pi / 2,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(l_r, l_p) the strategy asks for, before the controller's limits and feedback."""
-    alpha, beta, _ = joint_commands(strategy, t_s, geometry, beta_max_rad)
-    return tendon_displacements_m(alpha, beta, geometry)

@@ -2,7 +2,7 @@
 
 Written with the real :class:`~kerchief.capture.session_writer.SessionWriter`, so they are
 ordinary session folders; ``derived/metrics.parquet`` holds analytic per-frame values in
-the pipeline's schema (:data:`kerchief.pipelines.records.METRICS_COLUMNS`), so an export
+the pipeline's schema (:data:`kerchief.types.METRICS_COLUMNS`), so an export
 can be compared against it value by value. Images are smooth (a shaded disc moving over
 a gradient) so that video coding quality is measured on content like a camera's.
 """
@@ -19,7 +19,7 @@ import pandas as pd
 from kerchief.capture.atomic import atomic_path
 from kerchief.capture.manifest import SessionManifest, StrategyModel, default_camera
 from kerchief.capture.session_writer import SessionWriter
-from kerchief.pipelines.records import METRICS_COLUMNS
+from kerchief.types import METRICS_COLUMNS
 
 
 def demo_frame(

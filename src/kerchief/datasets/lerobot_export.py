@@ -125,7 +125,6 @@ def export_lerobot(
     codec: str | None = None,
     crf: int | None = None,
     append: bool = False,
-    process_missing: bool = True,
     on_frame: Callable[[str, int], None] | None = None,
 ) -> dict[str, Any]:
     """Export sessions as episodes of a LeRobot v3.0 dataset at ``out``; returns a summary.
@@ -154,7 +153,7 @@ def export_lerobot(
         raise ConfigError(f"{out}: a dataset is already there; pass --append to add sessions")
     existing = _read_existing(out) if has_dataset else None
 
-    inputs = [open_session(s, process_missing=process_missing) for s in sessions]
+    inputs = [open_session(s) for s in sessions]
     if existing is not None:
         features = existing["info"]["features"]
         fps = int(existing["info"]["fps"])
@@ -246,7 +245,6 @@ def _write_all(root, inputs, features, fps, color_codec, task, existing, on_fram
                 "frames": res.length,
                 "frames_skipped": res.skipped_frames,
                 "nan_frames": res.nan_counts,
-                "processed_now": s.processed_now,
             }
         )
         from_index += res.length

@@ -176,10 +176,6 @@ def video_keys(features: dict[str, dict]) -> list[str]:
     return [k for k, f in features.items() if f["dtype"] == "video"]
 
 
-def image_keys(features: dict[str, dict]) -> list[str]:
-    return [k for k, f in features.items() if f["dtype"] == "image"]
-
-
 def data_keys(features: dict[str, dict]) -> list[str]:
     """Columns of the data parquet files (everything except videos)."""
     return [k for k, f in features.items() if f["dtype"] != "video"]

@@ -1,9 +1,8 @@
 """A session as export input: its manifest, its per-frame metrics table, its frames.
 
-Export never re-runs segmentation on its own terms: it reads ``derived/metrics.parquet``.
-A session that has none is processed first with :func:`kerchief.pipelines.process.
-process_session` when ``process_missing`` is set, otherwise the user is told to run
-``kerchief process DIR``.
+Export never runs processing or segmentation: it reads ``derived/metrics.parquet`` and
+the stored frames. A session without metrics is refused with the command that makes them
+(the export commands process such sessions first unless ``--no-process``).
 """
 
 from __future__ import annotations
@@ -30,7 +29,6 @@ class SessionInput:
     path: Path
     reader: SessionReader
     metrics: pd.DataFrame  # indexed by nothing; has a frame_index column
-    processed_now: bool = False
 
     @property
     def manifest(self) -> SessionManifest:
@@ -79,34 +77,17 @@ def read_metrics(path: Path) -> pd.DataFrame:
     return table.sort_values("frame_index", kind="stable").reset_index(drop=True)
 
 
-def open_session(path: str | os.PathLike, process_missing: bool = True) -> SessionInput:
-    """Open a session for export; process it first (or say how) if metrics are missing."""
+def open_session(path: str | os.PathLike) -> SessionInput:
+    """Open a processed session for export (``derived/metrics.parquet`` must exist)."""
     root = Path(path)
     reader = SessionReader(root)
     metrics_path = reader.derived_dir / METRICS_NAME
-    processed = False
     if not metrics_path.exists():
-        if not process_missing:
-            raise ConfigError(
-                f"{root}: no derived/{METRICS_NAME}; run `kerchief process {root}` first "
-                "(or leave out --no-process to process it now)"
-            )
-        _process(root)
-        processed = True
-        if not metrics_path.exists():
-            raise DataError(f"{root}: processing wrote no derived/{METRICS_NAME}")
-    return SessionInput(root, reader, read_metrics(metrics_path), processed_now=processed)
-
-
-def _process(root: Path) -> None:
-    try:  # the processing pipeline is optional at this layer; import it only when needed
-        from kerchief.pipelines.process import process_session
-    except ImportError:
         raise ConfigError(
-            f"{root}: no derived/{METRICS_NAME} and this kerchief cannot process sessions; "
-            f"run `kerchief process {root}` first"
-        ) from None
-    process_session(root)
+            f"{root}: no derived/{METRICS_NAME}; run `kerchief process {root}` first "
+            "(the export commands do so unless --no-process is given)"
+        )
+    return SessionInput(root, reader, read_metrics(metrics_path))
 
 
 def column(metrics: pd.DataFrame, name: str) -> np.ndarray:

@@ -25,7 +25,6 @@ def export_table(
     sessions: Sequence[str | os.PathLike],
     out: str | os.PathLike,
     *,
-    process_missing: bool = True,
     overwrite: bool = False,
 ) -> dict[str, Any]:
     """Write one table of all sessions' frames to ``out`` (.parquet); returns a summary."""
@@ -39,7 +38,7 @@ def export_table(
     names: dict[str, Path] = {}
     parts = []
     for path in sessions:
-        s = open_session(path, process_missing=process_missing)
+        s = open_session(path)
         if s.name in names:
             raise ConfigError(
                 f"{s.path} and {names[s.name]} share the folder name {s.name!r}; "

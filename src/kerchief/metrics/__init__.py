@@ -7,7 +7,7 @@ from kerchief.metrics.area import (
     shoelace_area,
     unfolding_ratio,
 )
-from kerchief.metrics.frame import measure_frame
+from kerchief.metrics.registration import needs_registration, register_depth_to_color
 from kerchief.metrics.series import (
     SteadyState,
     detect_steady_state,
@@ -21,8 +21,9 @@ __all__ = [
     "depth_to_m",
     "detect_steady_state",
     "mean_and_cv",
-    "measure_frame",
+    "needs_registration",
     "pinhole_area",
+    "register_depth_to_color",
     "shoelace_area",
     "time_to_stay_above",
     "unfolding_ratio",

@@ -2,7 +2,7 @@
 
 Public API (see docs/sim.md): :class:`SimParams`, :class:`SampledDrive`, :func:`rollout`
 -> :class:`RolloutResult`, :func:`rollout_batch`, :func:`floquet_analysis`,
-:func:`finite_time_jacobian_radius`, :func:`unfolding_ratio`, :func:`shoelace_area`.
+:func:`finite_time_jacobian_radius`, :func:`particle_unfolding`, :func:`signed_polygon_area`.
 A drive is any object with ``radius_m(t)`` and ``phase_rad(t)`` (or ``contact_plane_m(t)``).
 """
 
@@ -12,16 +12,15 @@ from kerchief.sim.analysis import (
     floquet_analysis,
     newton_fixed_point,
     steady_time_s,
-    time_to_fraction_s,
 )
-from kerchief.sim.batch import BatchResult, rollout_batch
+from kerchief.sim.batch import RolloutBatch, rollout_batch
 from kerchief.sim.drive import SampledDrive, sample_drive
 from kerchief.sim.params import SimParams
 from kerchief.sim.rollout import RolloutResult, initial_state, rollout
-from kerchief.sim.unfolding import shoelace_area, unfolding_ratio
+from kerchief.sim.unfolding import particle_unfolding, signed_polygon_area
 
 __all__ = [
-    "BatchResult",
+    "RolloutBatch",
     "FixedPointResult",
     "RolloutResult",
     "SampledDrive",
@@ -33,8 +32,7 @@ __all__ = [
     "rollout",
     "rollout_batch",
     "sample_drive",
-    "shoelace_area",
+    "signed_polygon_area",
     "steady_time_s",
-    "time_to_fraction_s",
-    "unfolding_ratio",
+    "particle_unfolding",
 ]

@@ -26,15 +26,6 @@ from kerchief.sim.params import N_PARTICLES, SimParams
 MapMany = Callable[[np.ndarray], np.ndarray]  # (B, n) states -> (B, n) states one period on
 
 
-def time_to_fraction_s(t_s: np.ndarray, unfolding: np.ndarray, level: float = 0.9) -> float | None:
-    """First time after which ``unfolding`` stays >= ``level`` (None if the end is below)."""
-    below = np.nonzero(np.asarray(unfolding) < level)[0]
-    if below.size == 0:
-        return float(t_s[0])
-    last = below[-1]
-    return None if last == len(t_s) - 1 else float(t_s[last + 1])
-
-
 def steady_time_s(
     poincare_t_s: np.ndarray, states: np.ndarray, rel_tol: float = 0.01
 ) -> float | None:

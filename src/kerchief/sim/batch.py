@@ -16,13 +16,13 @@ from kerchief.sim.rollout import (
     poincare_indices,
     record_indices,
 )
-from kerchief.sim.unfolding import unfolding_ratio
+from kerchief.sim.unfolding import particle_unfolding
 
 CHUNK = 32  # rollouts per kernel call: bounds the memory of the sampled drives
 
 
 @dataclass
-class BatchResult:
+class RolloutBatch:
     """Unfolding series and Poincaré states of B rollouts sharing one parameter set."""
 
     seeds: np.ndarray
@@ -47,7 +47,7 @@ def rollout_batch(
     *,
     record_hz: float = 30.0,
     noise: bool | None = None,
-) -> BatchResult:
+) -> RolloutBatch:
     """``len(seeds)`` rollouts of one drive; each seed fixes its start jitter and its noise."""
     seeds = np.asarray(list(seeds), dtype=np.int64)
     n = n_substeps_for(params, duration_s)
@@ -91,10 +91,10 @@ def rollout_batch(
         axis=2,
     )
     h = params.substep_s
-    return BatchResult(
+    return RolloutBatch(
         seeds=seeds,
         t_s=rec * h,
-        unfolding=unfolding_ratio(pos, params.basis, params.unfolded_area_m2),
+        unfolding=particle_unfolding(pos, params.basis, params.unfolded_area_m2),
         poincare_t_s=pidx * h,
         poincare_states=states,
         period_s=period,

@@ -13,7 +13,7 @@ from kerchief.sim.drive import DriveArrays, plane_positions, sample_drive
 from kerchief.sim.kernel_numba import collision_pairs, integrate_one, pack_params
 from kerchief.sim.kernel_numpy import integrate_one_numpy
 from kerchief.sim.params import N_PARTICLES, SimParams
-from kerchief.sim.unfolding import unfolding_ratio
+from kerchief.sim.unfolding import particle_unfolding
 
 BACKENDS = ("numba", "numpy")
 SETTLE_MIN_DAMPING = 0.5  # N s/m, axial damping while hanging still
@@ -142,11 +142,14 @@ class RolloutResult:
         return float(np.mean(self.unfolding[sel]))
 
     def summary(self) -> dict:
-        from kerchief.sim.analysis import steady_time_s, time_to_fraction_s
+        from kerchief.metrics.series import time_to_stay_above
+        from kerchief.sim.analysis import steady_time_s
 
+        t_ns = np.rint(np.asarray(self.t_s) * 1e9).astype(np.int64)
+        t90_s = time_to_stay_above(t_ns, self.unfolding, 0.9, t0_ns=0)
         return {
             "final_unfolding": self.final_unfolding,
-            "t90_s": time_to_fraction_s(self.t_s, self.unfolding, 0.9),
+            "t90_s": t90_s if math.isfinite(t90_s) else None,
             "t_steady_s": steady_time_s(self.poincare_t_s, self.poincare_states),
         }
 
@@ -192,7 +195,7 @@ def rollout(
         positions_m=pos,
         velocities_m_s=out_v[where_rec],
         contact_m=arrays.contact_m[rec],
-        unfolding=unfolding_ratio(pos, params.basis, params.unfolded_area_m2),
+        unfolding=particle_unfolding(pos, params.basis, params.unfolded_area_m2),
         poincare_t_s=pidx * h,
         poincare_states=np.concatenate(
             [

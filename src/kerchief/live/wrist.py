@@ -31,9 +31,10 @@ from kerchief.control.kinematics import (
     tendon_from_motor_revolutions,
 )
 from kerchief.control.protocol import DecodeStats, WristProtocol
-from kerchief.control.wrist_log import BUS_COLUMNS  # the batch decoder's row layout
+from kerchief.control.wrist_log import BUS_COLUMNS, unwrap_finite  # batch decoder's rows
 from kerchief.errors import ConfigError
-from kerchief.pipelines.simulate import ensemble_seeds
+from kerchief.metrics.align import align_continuous
+from kerchief.pipeline.simulate import ensemble_seeds
 from kerchief.types import WristGeometry
 
 DEFAULT_HISTORY_ROWS = 512  # ~1 s of encoder frames at 500 Hz
@@ -122,28 +123,18 @@ class LiveWristState:
         return cols
 
     def values_at(self, t_ns: int) -> dict[str, float]:
-        """Metrics-table wrist columns at ``t_ns`` (NaN where nothing is known)."""
+        """Metrics-table wrist columns at ``t_ns`` (NaN where nothing is known): interpolated
+        between rows as the batch pipeline aligns them, and held for at most ``max_gap_ns``
+        after the newest row."""
         cols = self.columns()
-        out = dict.fromkeys(_WRIST_COLUMNS, math.nan)
-        t = cols["t_ns"]
-        k = int(np.searchsorted(t, t_ns, side="right"))  # rows [0, k) are at or before t_ns
-        if k == 0:
-            return self._with_tips(out)
-        if k == len(t):  # after the newest row: the latest state, if it is recent enough
-            if t_ns - t[-1] > self.max_gap_ns:
-                return self._with_tips(out)
-            for name, src in _WRIST_COLUMNS.items():
-                out[name] = float(cols[src][-1])
-            return self._with_tips(out)
-        t0, t1 = int(t[k - 1]), int(t[k])
-        if t1 - t0 > self.max_gap_ns and t_ns != t0:
-            return self._with_tips(out)
-        w = (t_ns - t0) / (t1 - t0)
+        at = np.array([int(t_ns)], dtype=np.int64)
+        out = {}
         for name, src in _WRIST_COLUMNS.items():
-            a, b = float(cols[src][k - 1]), float(cols[src][k])
-            if src.endswith("alpha"):  # angles about the spin axis wrap
-                b = a + math.remainder(b - a, 2 * math.pi)
-            out[name] = a + w * (b - a)
+            values = unwrap_finite(cols[src]) if src.endswith("alpha") else cols[src]
+            v = float(
+                align_continuous(cols["t_ns"], values, at, self.max_gap_ns, self.max_gap_ns)[0]
+            )
+            out[name] = math.remainder(v, 2 * math.pi) if src.endswith("alpha") else v
         return self._with_tips(out)
 
     def _with_tips(self, out: dict[str, float]) -> dict[str, float]:
@@ -204,10 +195,10 @@ class LiveSimulator:
         self.contact_m: np.ndarray | None = None
 
     def _member_unfolding(self) -> np.ndarray:
-        from kerchief.sim.unfolding import unfolding_ratio
+        from kerchief.sim.unfolding import particle_unfolding
 
         p = self.params
-        return np.array([float(unfolding_ratio(x, p.basis, p.unfolded_area_m2)) for x in self._xs])
+        return np.array([float(particle_unfolding(x, p.basis, p.unfolded_area_m2)) for x in self._xs])
 
     @property
     def positions_m(self) -> np.ndarray | None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from kerchief.capture.atomic import atomic_path, atomic_write_json
@@ -50,8 +51,6 @@ class TruthWriter:
         atomic_write_json(self.dir / "clock.json", clock)
 
     def write_frame(self, row: dict, mask: np.ndarray, positions_m: np.ndarray) -> None:
-        from kerchief.capture.twin import mask_png
-
         if self.write_masks:
             (self.dir / "masks" / f"{row['index']:06d}.png").write_bytes(mask_png(mask))
         self._csv.write(",".join(_fmt(row[c]) for c in TRUTH_COLUMNS) + "\n")
@@ -89,3 +88,8 @@ def read_truth(session_dir: str | Path):
     import pandas as pd
 
     return pd.read_csv(Path(session_dir) / "truth" / "frames.csv")
+
+
+def mask_png(mask: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    return buf.tobytes()

@@ -1,9 +1,9 @@
 """Live sources for ``kerchief live --camera sim|realsense|bag:PATH --can sim|IFACE:CHANNEL``.
 
-A live source is a frame iterator plus a :class:`~kerchief.pipelines.live_wrist.LiveWristState`
+A live source is a frame iterator plus a :class:`~kerchief.live.wrist.LiveWristState`
 that the CAN traffic is pushed into as it arrives:
 
-- ``--camera sim --can sim``: the synthetic twin (:class:`kerchief.capture.twin.TwinRun`)
+- ``--camera sim --can sim``: the synthetic twin (:class:`kerchief.twin.rig.TwinRun`)
   run at real speed, paced by each frame's exposure time like ``kerchief record``; each
   frame's CAN messages are pushed just before the frame is handed on.
 - ``--camera realsense`` (first camera attached) or ``bag:PATH`` (a recording, paced at its
@@ -13,7 +13,7 @@ that the CAN traffic is pushed into as it arrives:
 The processing stage segments each frame on its own (the classical tracker), measures it
 (pinhole area over the manifest's unfolded area), reads the wrist state at the frame's
 time, advances the simulator on the commands received so far, and yields the same
-:class:`~kerchief.pipelines.records.FrameRecord` as replay; the live runner and the Rerun
+:class:`~kerchief.types.FrameRecord` as replay; the live runner and the Rerun
 sink do the rest.
 """
 
@@ -29,11 +29,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from kerchief.errors import ConfigError, DataError
-from kerchief.metrics.area import pinhole_area, unfolding_ratio
-from kerchief.pipelines.live_wrist import LiveSimulator, LiveWristState
-from kerchief.pipelines.records import METRICS_COLUMNS, FrameRecord, SessionContext
-from kerchief.pipelines.stages import SIM_ENSEMBLE
-from kerchief.types import Frame
+from kerchief.live.wrist import LiveSimulator, LiveWristState
+from kerchief.pipeline.options import ProcessOptions
+from kerchief.pipeline.simulate import SIM_ENSEMBLE
+from kerchief.pipeline.stage import Calibration, measure_frames
+from kerchief.types import Frame, FrameRecord, SessionContext
 
 _PACE_SLICE_S = 0.05  # how often a paced wait looks at the stop flag
 
@@ -72,15 +72,32 @@ def _sleep_until(due_monotonic_s: float, stop: threading.Event) -> None:
         stop.wait(min(left, _PACE_SLICE_S))
 
 
+def _open_recorder(record_dir: str | None, manifest: Any, with_can: bool):
+    """A session writer for ``--record``: colour stored losslessly (PNG), so the recorded
+    session holds exactly the pixels the live stage measured."""
+    if record_dir is None:
+        return None, manifest
+    from kerchief.capture.session_writer import SessionWriter
+
+    camera = manifest.camera.model_copy(update={"color_format": "png"})
+    manifest = manifest.model_copy(update={"camera": camera})
+    writer = SessionWriter(record_dir, manifest, with_can=with_can)
+    return writer, writer.manifest
+
+
 def open_twin_source(
-    strategy: str, duration_s: float, seed: int, stop: threading.Event
+    strategy: str,
+    duration_s: float,
+    seed: int,
+    stop: threading.Event,
+    record_dir: str | None = None,
 ) -> LiveSource:
     """The twin at real speed: frames and CAN as they would arrive from the hardware."""
-    from kerchief.capture.twin import TwinRun
-    from kerchief.capture.twin_config import TwinConfig
+    from kerchief.twin.config import TwinConfig
+    from kerchief.twin.rig import TwinRun
 
     run = TwinRun(strategy, duration_s, seed, TwinConfig(start_host_ns=None, realtime=True))
-    manifest = run.manifest()
+    writer, manifest = _open_recorder(record_dir, run.manifest(), with_can=True)
     wrist = LiveWristState(manifest.wrist.to_geometry())
     steps = run.steps()
 
@@ -93,18 +110,28 @@ def open_twin_source(
                 due = wall0 + (step.truth["exposure_t_ns"] - run.start_host_ns) / 1e9
                 _sleep_until(due, stop)
                 wrist.push_many(step.can_messages)
+                if writer is not None:
+                    for msg in step.can_messages:
+                        writer.write_can(msg)
                 if step.frame is not None:
+                    if writer is not None:
+                        writer.add_frame(step.frame)
                     yield step.frame
         finally:
             source.ended.set()
 
-    context = SessionContext("live-twin", manifest, float(manifest.camera.fps))
+    context = SessionContext(record_dir or "live-twin", manifest, float(manifest.camera.fps))
     source = LiveSource(context, frames(), wrist, info={"camera": "sim", "can": "sim"})
     source.closers += [steps.close, source.frames.close]  # steps.close ends the control child
+    if writer is not None:
+        source.closers.insert(0, writer.close)  # closed last, after the frames stop
+        source.info["recorded"] = str(record_dir)
     return source
 
 
-def _bus_reader(bus, wrist: LiveWristState, stop: threading.Event, errors: list) -> None:
+def _bus_reader(
+    bus, wrist: LiveWristState, stop: threading.Event, errors: list, writer=None
+) -> None:
     import can
 
     while not stop.is_set():
@@ -115,19 +142,21 @@ def _bus_reader(bus, wrist: LiveWristState, stop: threading.Event, errors: list)
             return
         if msg is not None:
             wrist.push(msg)
+            if writer is not None:
+                writer.write_can(msg)
 
 
 def open_device_source(
     camera: str, can_spec: str | None, strategy: str, duration_s: float | None,
-    stop: threading.Event,
+    stop: threading.Event, record_dir: str | None = None,
 ) -> LiveSource:  # fmt: skip
     """A RealSense camera (or recording) and, if given, a CAN bus read in a thread."""
     from kerchief.capture.can_io import open_bus
     from kerchief.capture.manifest import SessionManifest, StrategyModel
     from kerchief.capture.sources.realsense import RealSenseSource
     from kerchief.control.strategies import make_strategy
-    from kerchief.pipelines.live import paced
-    from kerchief.pipelines.record import parse_camera
+    from kerchief.live.runner import paced
+    from kerchief.pipeline.record import parse_camera
 
     kind, path = parse_camera(camera)
     make_strategy(strategy)  # an unknown name fails here, before any device is opened
@@ -144,7 +173,12 @@ def open_device_source(
             camera=camera_source.camera(),
             strategy=StrategyModel(name=strategy),
         )
-        source.context = SessionContext(f"live-{kind}", manifest, float(manifest.camera.fps))
+        writer, manifest = _open_recorder(record_dir, manifest, with_can=can_spec is not None)
+        if writer is not None:
+            source.closers.insert(0, writer.close)
+            source.info["recorded"] = str(record_dir)
+        name = record_dir or f"live-{kind}"
+        source.context = SessionContext(name, manifest, float(manifest.camera.fps))
         errors: list[str] = []
         source.info["can_errors"] = errors
         if can_spec is not None:
@@ -152,7 +186,7 @@ def open_device_source(
             source.closers.append(bus.shutdown)
             source.wrist = LiveWristState(manifest.wrist.to_geometry())
             thread = threading.Thread(
-                target=_bus_reader, args=(bus, source.wrist, stop, errors),
+                target=_bus_reader, args=(bus, source.wrist, stop, errors, writer),
                 name="kerchief-live-can", daemon=True,
             )  # fmt: skip
             thread.start()
@@ -169,6 +203,8 @@ def open_device_source(
                 frame = camera_source.read_latest(timeout_s=1.0)
                 if frame is None:
                     return
+                if writer is not None:
+                    writer.add_frame(frame)
                 yield frame
         finally:
             source.ended.set()
@@ -201,58 +237,48 @@ class OnlineClock:
         return int(device) + self.offset_ns
 
 
+class LiveContext:
+    """A live source's per-frame time (online clock fit minus the calibrated latency), the
+    wrist state fed from CAN at that time, and the simulator advanced to it."""
+
+    def __init__(
+        self, calibration: Calibration, wrist: LiveWristState | None, sim: LiveSimulator | None
+    ) -> None:
+        self.origin_ns: int | None = None
+        self.clock = OnlineClock()
+        self.latency_ns = calibration.latency_ns
+        self.wrist = wrist
+        self.sim = sim
+
+    def time_ns(self, frame: Frame) -> int | None:
+        return self.clock.host_ns(frame) - self.latency_ns
+
+    def signals(self, frame: Frame, t_ns: int) -> dict[str, float]:
+        return self.wrist.values_at(t_ns) if self.wrist is not None else {}
+
+    def simulated(self, frame: Frame, t_ns: int) -> tuple[float, Any, Any] | None:
+        if self.sim is None or not self.sim.advance_to(t_ns):
+            return None
+        return self.sim.unfolding(), self.sim.positions_m, self.sim.contact_m
+
+
 def live_stage(
-    context: SessionContext,
-    wrist: LiveWristState | None,
-    *,
-    seed: int = 0,
-    simulate: bool = True,
-):
-    """The processing stage (frames in, records out) for a live source."""
-    from kerchief.segmentation import ClassicalConfig, ClassicalTracker
+    context: SessionContext, wrist: LiveWristState | None, options: ProcessOptions
+) -> Callable[[Iterator[Frame]], Iterator[FrameRecord]]:
+    """The measuring stage (frames in, records out) for a live source: the same
+    :func:`~kerchief.pipeline.stage.measure_frames` as process, with a live context."""
     from kerchief.sim import SimParams
 
     manifest = context.manifest
-    k = manifest.camera.color_intrinsics()
-    reference_m2 = float(manifest.handkerchief.unfolded_area_m2)
+    calibration = Calibration.from_manifest(manifest)
     sim = None
-    if simulate and wrist is not None:
+    if options.simulate and wrist is not None:
         params = SimParams(tip_radius_m=float(manifest.handkerchief.tip_radius_m))
-        sim = LiveSimulator(wrist, params, seed=seed, ensemble=SIM_ENSEMBLE)
+        sim = LiveSimulator(wrist, params, seed=options.seed, ensemble=SIM_ENSEMBLE)
 
     def stage(frames: Iterator[Frame]) -> Iterator[FrameRecord]:
-        tracker = ClassicalTracker(
-            ClassicalConfig(depth_scale=manifest.camera.depth_scale_m), seed=seed
-        )
-        clock = OnlineClock()
-        t_first: int | None = None
-        for frame in frames:
-            mask = tracker.step(frame)
-            t_ns = clock.host_ns(frame)
-            t_first = t_ns if t_first is None else t_first
-            area = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale)
-            values: dict[str, Any] = dict.fromkeys(METRICS_COLUMNS, math.nan)
-            values.update(
-                frame_index=int(frame.index),
-                t_ns=t_ns,
-                t_s=(t_ns - t_first) * 1e-9,
-                device_t_ns=int(frame.device_t_ns if frame.device_t_ns is not None else -1),
-                mask_px=int(area.mask_px),
-                median_depth_m=float(area.median_depth_m),
-                area_m2=float(area.area_m2_median),
-                area_m2_per_pixel=float(area.area_m2_per_pixel),
-                unfolding=float(unfolding_ratio(area.area_m2_median, reference_m2)),
-                valid_depth_fraction=float(area.valid_depth_fraction),
-                flags=";".join(area.flags),
-            )
-            record = FrameRecord(frame, values, mask=mask)
-            if wrist is not None:
-                values.update(wrist.values_at(t_ns))
-            if sim is not None and sim.advance_to(t_ns):
-                values["sim_unfolding"] = sim.unfolding()
-                record.sim_positions_m = sim.positions_m
-                record.contact_m = sim.contact_m
-            yield record
+        live = LiveContext(calibration, wrist, sim)
+        return measure_frames(frames, live, calibration, options)
 
     return stage
 
@@ -292,12 +318,16 @@ def run_live_sources(
     queue_size: int = 1,
     on_ready: Any = None,
     stop: threading.Event | None = None,
+    options: ProcessOptions | None = None,
+    record_dir: str | None = None,
 ) -> dict[str, Any]:
     """``kerchief live --camera ... --can ...``: a live source into the dashboard ``targets``
-    (a :class:`~kerchief.pipelines.live_dashboard.ViewerTargets`). ``can``: None means sim with
-    the twin and is refused otherwise ("none": a camera without CAN)."""
-    from kerchief.pipelines.live_dashboard import run_dashboard
-    from kerchief.pipelines.record import parse_camera
+    (a :class:`~kerchief.live.dashboard.ViewerTargets`). ``can``: None means sim with
+    the twin and is refused otherwise ("none": a camera without CAN). ``options``: how
+    frames are measured (default: process's defaults with ``seed``); ``record_dir``: also
+    write the session (every frame the source delivered, and the CAN traffic) there."""
+    from kerchief.live.dashboard import run_dashboard
+    from kerchief.pipeline.record import parse_camera
 
     kind, _ = parse_camera(camera)
     if can is None and kind != "sim":
@@ -313,14 +343,14 @@ def run_live_sources(
     stop = stop or threading.Event()
     interrupted: list[bool] = []
     if kind == "sim":
-        from kerchief.capture.twin import MAX_TWIN_DURATION_S
+        from kerchief.twin.rig import MAX_TWIN_DURATION_S
 
         twin_s = MAX_TWIN_DURATION_S if duration_s is None else duration_s
-        source = open_twin_source(strategy, twin_s, seed, stop)
+        source = open_twin_source(strategy, twin_s, seed, stop, record_dir)
     else:
-        source = open_device_source(camera, can, strategy, duration_s, stop)
+        source = open_device_source(camera, can, strategy, duration_s, stop, record_dir)
     try:
-        stage = live_stage(source.context, source.wrist, seed=seed)
+        stage = live_stage(source.context, source.wrist, options or ProcessOptions(seed=seed))
         # the runner keeps its own stop event: ``stop`` ends the source, and what is
         # already queued still reaches the sink
         with _ctrl_c_sets(stop, interrupted, source.ended):
@@ -332,6 +362,8 @@ def run_live_sources(
         source.close()
     result.update(camera=camera, can=can or "none", strategy=strategy)
     result["interrupted"] = bool(interrupted)
+    if "recorded" in source.info:
+        result["recorded"] = source.info["recorded"]
     if source.wrist is not None:
         result["can_frames"] = source.wrist.stats.frames
         result["encoder_rows"] = source.wrist.encoder_rows

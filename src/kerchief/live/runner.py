@@ -20,8 +20,7 @@ from typing import Any
 import numpy as np
 
 from kerchief.errors import ConfigError
-from kerchief.pipelines.records import FrameRecord, Sink
-from kerchief.types import Frame
+from kerchief.types import Frame, FrameRecord, Sink
 
 _CLOSED = object()
 
@@ -30,35 +29,53 @@ ProcessStage = Callable[[Iterator[Frame]], Iterable[FrameRecord]]
 
 
 class DropOldestQueue:
-    """A bounded hand-over: ``put`` never blocks, it evicts the oldest item when full."""
+    """A bounded hand-over. With ``drop_oldest`` (real-time sources) ``put`` never blocks: it
+    evicts the oldest item when full, and counts it. Without (a replay at full speed) ``put``
+    waits for room: back-pressure, every item is handed on."""
 
-    def __init__(self, size: int) -> None:
+    def __init__(self, size: int, drop_oldest: bool = True) -> None:
         if size < 1:
             raise ConfigError(f"queue size must be >= 1, got {size}")
         self._items: deque = deque()
         self._size = size
+        self._drop_oldest = drop_oldest
         self._cond = threading.Condition()
+        self._abandoned = False  # the consumer is gone: blocked producers return
         self.dropped = 0
         self.max_depth = 0
 
     def put(self, item: Any) -> None:
         with self._cond:
             if item is not _CLOSED and len(self._items) >= self._size:
-                self._items.popleft()
-                self.dropped += 1
+                if self._drop_oldest:
+                    self._items.popleft()
+                    self.dropped += 1
+                else:
+                    while len(self._items) >= self._size and not self._abandoned:
+                        self._cond.wait(0.1)
+                    if self._abandoned:
+                        return
             self._items.append(item)
             if item is not _CLOSED:
                 self.max_depth = max(self.max_depth, len(self._items))
-            self._cond.notify()
+            self._cond.notify_all()
 
     def close(self) -> None:
         self.put(_CLOSED)
+
+    def abandon(self) -> None:
+        """The consumer stops reading: release producers waiting for room."""
+        with self._cond:
+            self._abandoned = True
+            self._cond.notify_all()
 
     def get(self) -> Any:
         with self._cond:
             while not self._items:
                 self._cond.wait()
-            return self._items.popleft()
+            item = self._items.popleft()
+            self._cond.notify_all()
+            return item
 
     def __iter__(self) -> Iterator[Any]:
         while (item := self.get()) is not _CLOSED:
@@ -127,15 +144,18 @@ def run_live(
     queue_size: int = 2,
     on_record: Callable[[FrameRecord], None] | None = None,
     stop: threading.Event | None = None,
+    drop_oldest: bool = True,
 ) -> LiveStats:
     """Run the three stages until the source ends (or ``stop`` is set); returns the stats.
 
     ``sink`` must already be open; it is written from the calling thread only.
+    ``drop_oldest``: a real-time source drops the oldest frame when a stage falls behind
+    (counted); False applies back-pressure instead, so every frame is processed.
     """
     stats = LiveStats()
     stop = stop or threading.Event()
-    q_frames = DropOldestQueue(queue_size)
-    q_records = DropOldestQueue(queue_size)
+    q_frames = DropOldestQueue(queue_size, drop_oldest)
+    q_records = DropOldestQueue(queue_size, drop_oldest)
     received: dict[int, int] = {}
     lock = threading.Lock()
     errors: list[BaseException] = []
@@ -195,6 +215,8 @@ def run_live(
         raise
     finally:
         stop.set()
+        q_frames.abandon()  # release a source waiting for room
+        q_records.abandon()
         q_frames.close()  # unblock the worker if the log stage ended first
         for t in threads:
             t.join(timeout=5.0)

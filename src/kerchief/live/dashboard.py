@@ -21,9 +21,9 @@ from pathlib import Path
 from typing import Any
 
 from kerchief.errors import ConfigError
-from kerchief.pipelines import rerun_viewer as viewers
-from kerchief.pipelines.live import paced, run_live, slowed
-from kerchief.pipelines.rerun_sink import RerunSink
+from kerchief.live.runner import paced, run_live, slowed
+from kerchief.sinks import rerun_viewer as viewers
+from kerchief.sinks.rerun_sink import RerunSink
 
 
 @dataclass(frozen=True)
@@ -61,17 +61,29 @@ def replay_session(
     targets: ViewerTargets,
     *,
     speed: float = 1.0,
-    segmenter: str = "classical",
+    options: Any = None,
     queue_size: int = 1,
     extra_delay_s: float = 0.0,
     max_frames: int | None = None,
     on_ready: Any = None,
     stop: threading.Event | None = None,
 ) -> dict[str, Any]:
-    """Replay a recorded session through the pipeline into the dashboard, at ``speed``."""
-    from kerchief.pipelines.stages import ProcessOptions, iter_frame_records, prepare_session
+    """Replay a recorded session through the measuring stage into the dashboard, at
+    ``speed`` times its recorded pace. ``options``: a :class:`~kerchief.pipeline.options.
+    ProcessOptions` (default: process's defaults), so a replay shows what process computes.
 
-    options = ProcessOptions(segmenter=segmenter)
+    At ``speed`` 0 (as fast as possible) the stages apply back-pressure and every frame is
+    processed; at a real-time pace a stage that falls behind drops the oldest frame, as it
+    would live, and the drops are counted.
+    """
+    from kerchief.pipeline.options import ProcessOptions
+    from kerchief.pipeline.prepare import iter_frame_records, prepare_session
+
+    if not (speed >= 0 and speed != float("inf")):
+        raise ConfigError(
+            f"--speed must be a finite number >= 0 (0: as fast as possible), got {speed}"
+        )
+    options = options or ProcessOptions()
     prepared = prepare_session(session_dir, options)
 
     def process(frames):
@@ -81,12 +93,16 @@ def replay_session(
     frames = prepared.reader.frames(stop=None)
     if max_frames is not None:
         frames = (f for n, f in enumerate(frames) if n < max_frames)
-    return _run(prepared.context, paced(frames, speed), stage, targets, queue_size, on_ready, stop)
+    return _run(
+        prepared.context, paced(frames, speed), stage, targets, queue_size, on_ready, stop,
+        drop_oldest=speed > 0,
+    )  # fmt: skip
 
 
 def _run(
-    context, frames, stage, targets: ViewerTargets, queue_size, on_ready, stop
-) -> dict[str, Any]:
+    context, frames, stage, targets: ViewerTargets, queue_size, on_ready, stop,
+    drop_oldest: bool = True,
+) -> dict[str, Any]:  # fmt: skip
     started: list[viewers.ViewerProcess] = []
     scratch = None
     save = targets.save
@@ -115,7 +131,9 @@ def _run(
                 result.update(grpc_url=grpc, web_url=web.web_url, bind=targets.bind)
             if on_ready is not None:
                 on_ready(result, started)
-            stats = run_live(frames, stage, sink, queue_size=queue_size, stop=stop)
+            stats = run_live(
+                frames, stage, sink, queue_size=queue_size, stop=stop, drop_oldest=drop_oldest
+            )
             if serve is not None and targets.hold_s > 0:
                 _hold(targets.hold_s, stop)
         finally:

@@ -9,13 +9,12 @@ is processed again, so a batch killed with SIGKILL and resumed leaves nothing pa
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
-import multiprocessing
 import os
 import traceback
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ import pandas as pd
 from kerchief import __version__
 from kerchief.capture.atomic import atomic_path
 from kerchief.errors import ConfigError, KerchiefError
+from kerchief.executors.local import WorkerDied, map_processes
 
 HASHED_FILES = ("session.json", "frames.csv", "can.blf")
 SUMMARY_NAME = "summary.json"
@@ -42,7 +42,8 @@ TABLE_COLUMNS = (
 def inputs_hash(session_dir: Path, options: dict[str, Any]) -> str:
     """Hash of what a session's outputs depend on: its input files and the options."""
     h = hashlib.sha256()
-    h.update(json.dumps({"kerchief": __version__, **options}, sort_keys=True).encode())
+    hashed = {k: v for k, v in options.items() if k != "sam2_device"}  # where, not what
+    h.update(json.dumps({"kerchief": __version__, **hashed}, sort_keys=True).encode())
     session_dir = Path(session_dir)
     for name in HASHED_FILES:
         path = session_dir / name
@@ -124,10 +125,14 @@ class BatchResult:
 
 
 def _run_one(
-    process: Callable[..., dict[str, Any]], session_dir: str, options: dict[str, Any], resume: bool
+    process: Callable[..., dict[str, Any]],
+    session_dir: str,
+    options: dict[str, Any] | None = None,
+    resume: bool = False,
 ) -> SessionOutcome:
     """Worker body: never raises, so one broken session cannot take the pool down."""
     path = Path(session_dir)
+    options = options or {}
     try:
         digest = inputs_hash(path, options)
         if resume and is_up_to_date(path, digest):
@@ -143,6 +148,12 @@ def _run_one(
         return SessionOutcome(str(path), "failed", error=last)
 
 
+def _outcome(session_dir: str, result: Any) -> SessionOutcome:
+    if isinstance(result, WorkerDied):
+        return SessionOutcome(session_dir, "failed", error=f"{result.describe()}; run it alone")
+    return result
+
+
 def run_batch(
     session_dirs: Sequence[str | os.PathLike],
     process: Callable[..., dict[str, Any]],
@@ -153,29 +164,23 @@ def run_batch(
 ) -> BatchResult:
     """Run ``process(session_dir, inputs_hash=..., **options)`` over sessions.
 
-    ``jobs > 1`` uses a process pool. ``progress`` wraps the stream of finished sessions
-    (a tqdm factory, say). Outcomes come back in the order of ``session_dirs``.
+    ``jobs > 1`` uses local worker processes (:mod:`kerchief.executors.local`): a worker
+    that dies (the OOM killer) costs its session one isolated retry, then that session is
+    reported and the rest go on. ``progress`` wraps the stream of finished sessions (a
+    tqdm factory, say). Outcomes come back in the order of ``session_dirs``.
     """
-    if jobs < 1:
-        raise ConfigError(f"--jobs must be at least 1, got {jobs}")
+    dirs = _checked_dirs(session_dirs)
+    work = functools.partial(_run_one, process, options=options, resume=resume)
+    wrap = progress or (lambda it: it)
+    outcomes = {d: _outcome(d, r) for d, r in wrap(map_processes(work, dirs, jobs))}
+    return BatchResult([outcomes[d] for d in dirs])
+
+
+def _checked_dirs(session_dirs: Sequence[str | os.PathLike]) -> list[str]:
     dirs = [str(Path(d)) for d in session_dirs]
     if len(set(dirs)) != len(dirs):
         raise ConfigError("the same session folder is listed twice")
-    outcomes: dict[str, SessionOutcome] = {}
-    wrap = progress or (lambda it: it)
-    if jobs == 1 or len(dirs) == 1:
-        for d in wrap(dirs):
-            outcomes[d] = _run_one(process, d, options, resume)
-    else:
-        # spawn, not fork: the parent may already run OpenMP threads (Numba, torch), and a
-        # forked child of such a process aborts ("fork() called from a process already
-        # using GNU OpenMP").
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(jobs, len(dirs)), mp_context=context) as pool:
-            futures = {pool.submit(_run_one, process, d, options, resume): d for d in dirs}
-            for future in wrap(as_completed(futures)):
-                outcomes[futures[future]] = future.result()
-    return BatchResult([outcomes[d] for d in dirs])
+    return dirs
 
 
 def write_batch_table(result: BatchResult, out_stem: Path) -> tuple[Path, Path]:

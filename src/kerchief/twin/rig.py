@@ -5,7 +5,7 @@ virtual bus and the controller (issue 2's :mod:`kerchief.control`) sends its com
 tap on the bus records the traffic, with capture latency, jitter and drops. Every camera
 frame the cloth (:mod:`kerchief.sim`) is advanced over the frame interval, driven by the
 fingertip path the wrist actually followed, then rendered by a pinhole camera on the spin
-axis (:mod:`kerchief.capture.render`). The result is an ordinary session folder plus
+axis (:mod:`kerchief.twin.render`). The result is an ordinary session folder plus
 ``truth/`` (see docs/sessions.md for every column). All randomness is seeded.
 """
 
@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
-import cv2
 import numpy as np
 
 from kerchief.capture.manifest import (
@@ -32,10 +31,6 @@ from kerchief.capture.manifest import (
     WristGeometryModel,
     default_camera,
 )
-from kerchief.capture.render import NoiseBank, noisy_depth, rasterize, shade, triangle_shading
-from kerchief.capture.twin_config import TwinConfig
-from kerchief.capture.twin_control import control_packets, control_packets_in_process
-from kerchief.capture.twin_truth import TruthWriter
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.strategies import Strategy, make_strategy
 from kerchief.errors import ConfigError
@@ -43,7 +38,11 @@ from kerchief.sim.drive import SampledDrive, sample_drive
 from kerchief.sim.kernel_numba import pack_params
 from kerchief.sim.params import SimParams
 from kerchief.sim.rollout import initial_state, run_kernel
-from kerchief.sim.unfolding import shoelace_area
+from kerchief.sim.unfolding import signed_polygon_area
+from kerchief.twin.config import TwinConfig
+from kerchief.twin.control import control_packets, control_packets_in_process
+from kerchief.twin.render import NoiseBank, noisy_depth, rasterize, shade, triangle_shading
+from kerchief.twin.truth import TruthWriter
 from kerchief.types import Frame, WristGeometry
 
 MAX_TWIN_DURATION_S = 3600.0
@@ -236,7 +235,7 @@ class TwinRun:
         mask = tri_id >= 0
         zs = depth_m[mask].astype(np.float64)
         plane_xy = x @ p.basis[:2].T
-        area = abs(float(shoelace_area(plane_xy)))
+        area = abs(float(signed_polygon_area(plane_xy)))
         clk = cfg.clock
         delay = rng.exponential(clk.jitter_mean_ms * 1e6) if clk.jitter_mean_ms > 0 else 0.0
         if rng.random() < clk.late_fraction:
@@ -342,8 +341,3 @@ def record_twin_session(
         result.wall_s = time.monotonic() - wall0
         result.truth = truth.finish(result.to_dict())
     return result
-
-
-def mask_png(mask: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    return buf.tobytes()

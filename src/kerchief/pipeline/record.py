@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from kerchief.capture.can_io import CanCapture, import_can_log, open_bus
+from kerchief.capture.clock import fit_clock, frame_timing
 from kerchief.capture.manifest import SessionManifest, StrategyModel, write_manifest
 from kerchief.capture.session_reader import SessionReader
 from kerchief.capture.session_writer import SessionWriter
 from kerchief.capture.sources.base import FrameSource
 from kerchief.errors import ConfigError, DataError, SessionError
-from kerchief.pipelines.sync import fit_clock, frame_timing
 
 Progress = Callable[[int, int, int], None]
 
@@ -53,8 +53,8 @@ def record(
             "a real camera needs a real CAN interface such as socketcan:can0"
         )
     if kind == "sim":
-        from kerchief.capture.twin import record_twin_session
-        from kerchief.capture.twin_config import TwinConfig
+        from kerchief.twin.config import TwinConfig
+        from kerchief.twin.rig import record_twin_session
 
         # control in a child process: with two cores the twin keeps real time
         cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)

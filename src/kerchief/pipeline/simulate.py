@@ -3,11 +3,13 @@ the strategy comparison, parameter sweeps, recorded-command replays and the benc
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -234,9 +236,16 @@ def sweep(
     tick = bar.update if bar is not None else (lambda n: None)
     try:
         if executor == "ray":
-            from kerchief.pipelines.ray_sweep import map_points_ray
+            from kerchief.executors.local import WorkerDied
+            from kerchief.executors.ray_executor import map_tasks
 
-            rows = map_points_ray(sweep_point, points, settings, address=address, on_done=tick)
+            work = functools.partial(_indexed_point, settings)
+            rows = [None] * len(points)
+            for (k, _), row in map_tasks(work, list(enumerate(points)), address=address):
+                if isinstance(row, WorkerDied):
+                    raise ConfigError(f"sweep point {points[k]}: {row.describe()}")
+                rows[k] = row
+                tick(1)
         else:
             rows = []
             for point in points:
@@ -253,6 +262,10 @@ def sweep(
 
 
 SIM_ENSEMBLE = 8  # seeds per prediction of a recorded session: the model is multistable
+
+
+def _indexed_point(settings: Mapping[str, Any], item: tuple[int, Mapping[str, str]]) -> dict:
+    return sweep_point(item[1], **settings)
 
 
 def ensemble_seeds(seed: int, ensemble: int) -> list[int]:

@@ -19,9 +19,8 @@ import pandas as pd
 
 from kerchief.capture.session_reader import SessionReader
 from kerchief.errors import DataError, SessionError
-from kerchief.pipelines.records import METRICS_COLUMNS, FrameRecord, SessionContext
-from kerchief.pipelines.rerun_sink import RerunSink
-from kerchief.types import Frame
+from kerchief.sinks.rerun_sink import RerunSink
+from kerchief.types import METRICS_COLUMNS, Frame, FrameRecord, SessionContext
 
 RRD_NAME = "session.rrd"
 
@@ -96,7 +95,7 @@ class _MaskCursor:
     long session never holds more than one chunk; an unreadable chunk ends the masks."""
 
     def __init__(self, reader: SessionReader) -> None:
-        from kerchief.pipelines.mask_store import MANIFEST, iter_masks
+        from kerchief.sinks.mask_store import MANIFEST, iter_masks
 
         folder = reader.derived_dir / "masks"
         self._masks = iter_masks(folder) if (folder / MANIFEST).exists() else iter(())

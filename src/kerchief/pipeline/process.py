@@ -1,6 +1,6 @@
 """Process one recorded session: the paper's numbers next to the simulator's prediction.
 
-``process_session`` streams the session through :mod:`kerchief.pipelines.stages` into the
+``process_session`` streams the session through :func:`kerchief.pipeline.stage.measure_frames` into the
 sinks (metrics table, masks, optional Rerun recording) and writes, each atomically, into
 ``derived/``: ``metrics.parquet``, ``masks/``, ``summary.json`` and ``report/``.
 """
@@ -21,15 +21,11 @@ from kerchief.control.wrist_log import fingertip_tracking
 from kerchief.errors import DataError
 from kerchief.jsonable import to_jsonable
 from kerchief.metrics.series import detect_steady_state, time_to_stay_above
-from kerchief.pipelines.mask_store import MaskWriter
-from kerchief.pipelines.records import METRICS_COLUMNS, FrameRecord
-from kerchief.pipelines.stages import (
-    PreparedSession,
-    ProcessOptions,
-    iter_frame_records,
-    prepare_session,
-)
+from kerchief.pipeline.options import ProcessOptions
+from kerchief.pipeline.prepare import PreparedSession, iter_frame_records, prepare_session
 from kerchief.segmentation import Segmenter
+from kerchief.sinks.mask_store import MaskWriter
+from kerchief.types import METRICS_COLUMNS, FrameRecord
 
 STEADY_WINDOW_S = 1.0
 STEADY_TOLERANCE = 0.02
@@ -197,7 +193,7 @@ def process_session(
     with atomic_path(derived / "metrics.parquet") as tmp:
         table.to_parquet(tmp, index=False)
     if write_report:
-        from kerchief.pipelines.report import write_report as write_html
+        from kerchief.pipeline.report import write_report as write_html
 
         summary["report"] = str(write_html(table, summary, derived))
     # summary.json last: its presence (with the hash) marks the session as complete
@@ -207,8 +203,19 @@ def process_session(
 
 
 def _open_rerun_sink(prepared: PreparedSession, derived: Path):
-    from kerchief.pipelines.rerun_sink import RerunSink
+    from kerchief.sinks.rerun_sink import RerunSink
 
     sink = RerunSink(save_path=derived / "session.rrd")
     sink.open(prepared.context)
     return sink
+
+
+def process_unprocessed(session_dirs: list[str | Path]) -> list[str]:
+    """Process, with the default options, each session that has no ``derived/metrics.parquet``
+    yet (an export reads processed sessions only); returns the ones processed now."""
+    done = []
+    for d in session_dirs:
+        if Path(d).is_dir() and not (Path(d) / "derived" / "metrics.parquet").exists():
+            process_session(d)
+            done.append(str(d))
+    return done

@@ -17,15 +17,13 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from kerchief.capture.atomic import atomic_path, atomic_write_text
 from kerchief.errors import DataError
-from kerchief.segmentation.base import Prompt, Segmenter
-from kerchief.types import Frame
 
 MANIFEST = "masks.json"
 FORMAT = "kerchief-masks"
@@ -104,7 +102,7 @@ class MaskWriter:
         self._write_manifest(complete=True)
 
 
-def read_manifest(folder: str | os.PathLike) -> dict:
+def read_mask_manifest(folder: str | os.PathLike) -> dict:
     path = Path(folder) / MANIFEST
     if not path.is_file():
         raise DataError(f"{folder}: no {MANIFEST}; run 'kerchief segment' first")
@@ -119,7 +117,7 @@ def read_manifest(folder: str | os.PathLike) -> dict:
 
 def iter_masks(folder: str | os.PathLike) -> Iterator[tuple[int, int, np.ndarray]]:
     """Yield (frame index, t_ns, bool mask) in order, one chunk in memory at a time."""
-    doc = read_manifest(folder)
+    doc = read_mask_manifest(folder)
     for name in doc["chunks"]:
         try:
             with np.load(Path(folder) / name) as z:
@@ -130,40 +128,3 @@ def iter_masks(folder: str | os.PathLike) -> Iterator[tuple[int, int, np.ndarray
             raise DataError(f"{Path(folder) / name}: unreadable mask chunk ({exc})") from exc
         for i, t, m in zip(index, t_ns, masks, strict=True):
             yield int(i), int(t), m.astype(bool)
-
-
-def segment_to_folder(
-    frames: Iterable[Frame],
-    segmenter: Segmenter,
-    folder: str | os.PathLike,
-    prompt: Prompt | None = None,
-    chunk_frames: int = 100,
-    on_frame: Callable[[int], None] | None = None,
-) -> dict:
-    """Run ``segmenter`` over ``frames`` and store every mask in ``folder``; returns a
-    summary. ``on_frame(n)`` is called after each mask (a progress bar hooks in here)."""
-    writer = MaskWriter(folder, chunk_frames, meta={"segmenter": segmenter.describe()})
-    # keep each frame's index/time beside its mask without holding the frames
-    held: list[Frame] = []
-
-    def tap() -> Iterator[Frame]:
-        for frame in frames:
-            held.append(frame)
-            yield frame
-
-    empty = 0
-    for n, mask in enumerate(segmenter.segment(tap(), prompt), start=1):
-        frame = held.pop(0)
-        if not mask.any():
-            empty += 1
-        writer.add(frame.index, frame.t_ns, mask)
-        if on_frame is not None:
-            on_frame(n)
-    writer.close()
-    return {
-        "masks_dir": str(Path(folder)),
-        "frames": writer.frames,
-        "empty_masks": empty,
-        "chunks": len(writer.chunks),
-        "segmenter": segmenter.describe(),
-    }

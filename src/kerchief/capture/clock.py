@@ -1,4 +1,4 @@
-"""Clock sync and signal alignment: put camera frames, encoders and commands on one clock.
+"""Clock sync: put camera frames on the host clock.
 
 The camera stamps frames with its own clock (``device_t_ns``); the host stamps their
 arrival (``host_t_ns``). Arrival = exposure + a minimum transfer latency + a delay that
@@ -170,55 +170,3 @@ def frame_timing(device_ns: np.ndarray, fps: float | None = None) -> FrameTiming
     steps = np.rint(diffs / period).astype(np.int64)
     gaps = [(int(i), int(s - 1)) for i, s in enumerate(steps) if s >= 2]
     return FrameTiming(period, sum(g[1] for g in gaps), duplicated, gaps)
-
-
-def align_continuous(
-    t_ns: np.ndarray,
-    values: np.ndarray,
-    frame_t_ns: np.ndarray,
-    max_gap_ns: int | None = None,
-) -> np.ndarray:
-    """Linearly interpolate a sampled signal at frame times.
-
-    NaN where a frame lies outside the signal's time span or between two samples more
-    than ``max_gap_ns`` apart (a dropped stretch must not be bridged silently).
-    ``values`` is (n,) or (n, k); the result is (m,) or (m, k).
-    """
-    t = np.asarray(t_ns, dtype=np.int64)
-    v = np.asarray(values, dtype=np.float64)
-    ft = np.asarray(frame_t_ns, dtype=np.int64)
-    if len(t) != len(v):
-        raise DataError(f"signal has {len(t)} timestamps but {len(v)} values")
-    if len(t) == 0:
-        return np.full((len(ft),) + v.shape[1:], np.nan)
-    if np.any(np.diff(t) < 0):
-        order = np.argsort(t, kind="stable")
-        t, v = t[order], v[order]
-    base = t[0]
-    tx, fx = (t - base).astype(np.float64), (ft - base).astype(np.float64)
-    cols = v.reshape(len(v), -1)
-    out = np.column_stack([np.interp(fx, tx, cols[:, j]) for j in range(cols.shape[1])])
-    bad = (ft < t[0]) | (ft > t[-1])
-    if max_gap_ns is not None and len(t) > 1:
-        k = np.clip(np.searchsorted(t, ft, side="right"), 1, len(t) - 1)
-        bad |= (t[k] - t[k - 1] > max_gap_ns) & ~np.isin(ft, t)
-    out[bad] = np.nan
-    return out.reshape((len(ft),) + v.shape[1:])
-
-
-def align_events(event_t_ns: np.ndarray, frame_t_ns: np.ndarray, tolerance_ns: int) -> np.ndarray:
-    """For each frame, the index of the nearest event within ``tolerance_ns``, else -1."""
-    e = np.asarray(event_t_ns, dtype=np.int64)
-    ft = np.asarray(frame_t_ns, dtype=np.int64)
-    out = np.full(len(ft), -1, dtype=np.int64)
-    if len(e) == 0:
-        return out
-    order = np.argsort(e, kind="stable")
-    es = e[order]
-    k = np.clip(np.searchsorted(es, ft), 1, max(len(es) - 1, 1))
-    lo = np.clip(k - 1, 0, len(es) - 1)
-    hi = np.clip(k, 0, len(es) - 1)
-    pick = np.where(np.abs(es[hi] - ft) < np.abs(es[lo] - ft), hi, lo)
-    ok = np.abs(es[pick] - ft) <= tolerance_ns
-    out[ok] = order[pick[ok]]
-    return out

@@ -1,16 +1,14 @@
-"""The pipeline's stages for one session, shared by batch, replay and live.
+"""Prepare a recorded session for the measuring stage: everything that needs whole signals.
 
-``prepare_session`` does the per-session work that needs whole signals but no frames:
-the camera clock fit, decoding the CAN log into the wrist log, the simulator's prediction
-on the decoded commands. ``iter_frame_records`` then streams frames through segmentation
-and measurement, one :class:`~kerchief.pipelines.records.FrameRecord` at a time, so
-memory stays flat however long the session is.
+``prepare_session`` fits the camera clock, decodes the CAN log into the wrist log, aligns
+the wrist signals at the frame times (continuous signals interpolated, simulator states the
+nearest within half their period) and runs the simulator on the decoded commands.
+:class:`RecordedContext` hands those per-frame values to :func:`kerchief.pipeline.stage.
+measure_frames`; :func:`iter_frame_records` streams a prepared session through it.
 """
 
 from __future__ import annotations
 
-import math
-from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,16 +16,17 @@ from typing import Any
 
 import numpy as np
 
+from kerchief.capture.clock import ClockFit, fit_clock, frame_timing
 from kerchief.capture.session_reader import SessionReader
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.wrist_log import WristLog, decode_wrist_log, reference_at, unwrap_finite
-from kerchief.errors import ConfigError, DataError
-from kerchief.metrics.area import pinhole_area, unfolding_ratio
-from kerchief.pipelines.records import METRICS_COLUMNS, FrameRecord, SessionContext
-from kerchief.pipelines.simulate import SIM_ENSEMBLE, simulate_recorded
-from kerchief.pipelines.sync import ClockFit, align_continuous, fit_clock, frame_timing
-from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter, Segmenter, parse_box
-from kerchief.types import Frame, Intrinsics, WristGeometry
+from kerchief.errors import DataError
+from kerchief.metrics.align import align_continuous, align_events
+from kerchief.pipeline.options import ProcessOptions
+from kerchief.pipeline.simulate import SIM_ENSEMBLE, simulate_recorded
+from kerchief.pipeline.stage import Calibration, measure_frames, prefetch
+from kerchief.segmentation import Segmenter
+from kerchief.types import Frame, FrameRecord, Intrinsics, SessionContext, WristGeometry
 
 # A gap in the wrist log longer than this is not bridged by interpolation.
 MAX_SIGNAL_GAP_NS = 100_000_000
@@ -46,60 +45,6 @@ _ALIGNED = {
     "motor_vel_1": "motor_vel_1_rev_s",
     "motor_vel_2": "motor_vel_2_rev_s",
 }
-SEGMENTERS = ("classical", "sam2")
-
-
-@dataclass(frozen=True)
-class ProcessOptions:
-    """How a session is processed; part of the resumability hash (see batch.py)."""
-
-    segmenter: str = "classical"
-    sam2_checkpoint: str | None = None
-    sam2_config: str | None = None
-    sam2_image_size: int | None = None
-    prompt_box: str | None = None
-    # which area feeds the unfolding ratio. per_pixel by default: the paper's median form is
-    # biased on a cloth that is not flat and square to the camera (docs/pipeline.md)
-    area_form: str = "per_pixel"
-    simulate: bool = True
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if self.segmenter not in SEGMENTERS:
-            raise ConfigError(
-                f"unknown segmenter {self.segmenter!r}; choose one of {', '.join(SEGMENTERS)}"
-            )
-        if self.area_form not in ("median", "per_pixel"):
-            raise ConfigError(f"area form must be 'median' or 'per_pixel', got {self.area_form!r}")
-        if self.prompt_box is not None:
-            parse_box(self.prompt_box)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
-
-
-def make_segmenter(
-    options: ProcessOptions,
-    num_frames: int | None = None,
-    depth_scale_m: float = 0.001,
-    device: str = "auto",
-) -> Segmenter:
-    """The segmenter ``options`` name; ``device`` (SAM-2 only) does not change its output."""
-    if options.segmenter == "classical":
-        return ClassicalSegmenter(ClassicalConfig(depth_scale=depth_scale_m), seed=options.seed)
-    from kerchief.segmentation.sam2_segmenter import Sam2Config, Sam2Segmenter
-
-    kwargs: dict[str, Any] = {
-        "checkpoint": options.sam2_checkpoint,
-        "num_frames": num_frames,
-        "classical": ClassicalConfig(depth_scale=depth_scale_m),  # its first-frame prompt
-        "device": device,
-    }
-    if options.sam2_config:
-        kwargs["config_name"] = options.sam2_config
-    if options.sam2_image_size:
-        kwargs["image_size"] = options.sam2_image_size
-    return Sam2Segmenter(Sam2Config(**kwargs))
 
 
 @dataclass
@@ -108,6 +53,7 @@ class PreparedSession:
 
     reader: SessionReader
     context: SessionContext
+    calibration: Calibration
     intrinsics: Intrinsics
     geometry: WristGeometry
     reference_area_m2: float
@@ -166,12 +112,14 @@ def prepare_session(session_dir: str | Path, options: ProcessOptions) -> Prepare
         if np.any(np.diff(frame_t) <= 0):  # device clock unusable: fall back to arrival times
             clock, frame_t = None, host
     # fitted times are the earliest arrival; exposure happened a known latency earlier
-    frame_t = np.asarray(frame_t, dtype=np.int64) - int(round(manifest.camera.latency_ms * 1e6))
+    calibration = Calibration.from_manifest(manifest)
+    frame_t = np.asarray(frame_t, dtype=np.int64) - calibration.latency_ns
     timing = frame_timing(device, manifest.camera.fps).to_dict() if len(device) > 1 else {}
     context = SessionContext(str(session_dir), manifest, float(manifest.camera.fps))
     prepared = PreparedSession(
         reader=reader,
         context=context,
+        calibration=calibration,
         intrinsics=intrinsics,
         geometry=geometry,
         reference_area_m2=float(manifest.handkerchief.unfolded_area_m2),
@@ -220,7 +168,7 @@ def _align_wrist(p: PreparedSession) -> None:
 
 def _simulate(p: PreparedSession, seed: int) -> None:
     """The simulator on the decoded commands (the fingertip path in the rotation plane),
-    as an ensemble: see :func:`kerchief.pipelines.simulate.simulate_recorded`."""
+    as an ensemble: see :func:`kerchief.pipeline.simulate.simulate_recorded`."""
     from kerchief.sim import SimParams
 
     c = p.wrist.reference if p.wrist.reference is not None else p.wrist.columns
@@ -234,9 +182,11 @@ def _simulate(p: PreparedSession, seed: int) -> None:
         t, tip[:, :2], p.frame_t_ns, params=params, seed=seed, ensemble=SIM_ENSEMBLE
     )
     result = out["result"]
-    ft = (p.frame_t_ns - int(t[0])) * 1e-9
+    # the drawn rollout's state nearest each frame, within half its sampling period
+    sample_ns = int(t[0]) + np.rint(np.asarray(result.t_s) * 1e9).astype(np.int64)
+    half_period_ns = int(np.median(np.diff(sample_ns)) // 2) if len(sample_ns) > 1 else 0
+    nearest = align_events(sample_ns, p.frame_t_ns, half_period_ns)
     inside = np.isfinite(out["frame_unfolding"])
-    nearest = np.clip(np.searchsorted(result.t_s, ft), 0, len(result.t_s) - 1)
     p.sim = {
         "t0_ns": int(t[0]),
         "frame_unfolding": out["frame_unfolding"],
@@ -249,74 +199,31 @@ def _simulate(p: PreparedSession, seed: int) -> None:
     }
 
 
-def _values_for(
-    p: PreparedSession, frame: Frame, k: int, mask: np.ndarray, options: ProcessOptions
-) -> dict[str, Any]:
-    area = pinhole_area(
-        mask, frame.depth, p.intrinsics.fx, p.intrinsics.fy, p.intrinsics.depth_scale
-    )
-    chosen = area.area_m2_median if options.area_form == "median" else area.area_m2_per_pixel
-    t0 = int(p.frame_t_ns[0])
-    values: dict[str, Any] = dict.fromkeys(METRICS_COLUMNS, math.nan)
-    values.update(
-        frame_index=int(frame.index),
-        t_ns=int(p.frame_t_ns[k]),
-        t_s=(int(p.frame_t_ns[k]) - t0) * 1e-9,
-        device_t_ns=int(frame.device_t_ns if frame.device_t_ns is not None else -1),
-        mask_px=int(area.mask_px),
-        median_depth_m=float(area.median_depth_m),
-        area_m2=float(area.area_m2_median),
-        area_m2_per_pixel=float(area.area_m2_per_pixel),
-        unfolding=float(unfolding_ratio(chosen, p.reference_area_m2)),
-        valid_depth_fraction=float(area.valid_depth_fraction),
-        flags=";".join(area.flags),
-    )
-    for name, series in p.aligned.items():
-        values[name] = float(series[k])
-    if p.sim is not None:
-        values["sim_unfolding"] = float(p.sim["frame_unfolding"][k])
-    return values
+class RecordedContext:
+    """A prepared session's per-frame time, aligned wrist signals and simulator prediction."""
 
+    def __init__(self, prepared: PreparedSession) -> None:
+        self.prepared = prepared
+        self.position = prepared.frame_position()
+        self.origin_ns: int | None = int(prepared.frame_t_ns[0])
 
-def prefetch(items: Iterable[Frame], depth: int = 8) -> Iterator[Frame]:
-    """Decode ahead in a thread (OpenCV releases the GIL), at most ``depth`` frames ahead.
+    def time_ns(self, frame: Frame) -> int | None:
+        k = self.position.get(frame.index)
+        return None if k is None else int(self.prepared.frame_t_ns[k])
 
-    The bounded queue keeps memory flat; an error in the reader is re-raised here.
-    """
-    import queue
-    import threading
+    def signals(self, frame: Frame, t_ns: int) -> dict[str, float]:
+        k = self.position[frame.index]
+        return {name: float(series[k]) for name, series in self.prepared.aligned.items()}
 
-    q: queue.Queue = queue.Queue(maxsize=depth)
-    done = object()
-    stop = threading.Event()
-
-    def work() -> None:
-        try:
-            for item in items:
-                while not stop.is_set():
-                    try:
-                        q.put(item, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-            q.put(done)
-        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
-            q.put(exc)
-
-    thread = threading.Thread(target=work, name="kerchief-prefetch", daemon=True)
-    thread.start()
-    try:
-        while True:
-            item = q.get()
-            if item is done:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-    finally:
-        stop.set()
+    def simulated(self, frame: Frame, t_ns: int) -> tuple[float, Any, Any] | None:
+        sim = self.prepared.sim
+        if sim is None:
+            return None
+        k = self.position[frame.index]
+        j = int(sim["nearest"][k])
+        positions = sim["positions_m"][j] if j >= 0 else None
+        contact = sim["contact_m"][j] if j >= 0 else None
+        return float(sim["frame_unfolding"][k]), positions, contact
 
 
 def iter_frame_records(
@@ -326,35 +233,16 @@ def iter_frame_records(
     on_frame: Callable[[int], None] | None = None,
     segmenter: Segmenter | None = None,
 ) -> Iterator[FrameRecord]:
-    """Segment and measure the session's frames, yielding one record per frame.
-
-    ``segmenter``: a pre-built one (a Ray actor keeps one loaded model across sessions);
-    default: a fresh one from ``options``.
-    """
-    position = prepared.frame_position()
+    """A prepared session's frames (default: all of them, decoded ahead in a thread) through
+    the measuring stage, one record per frame."""
     source = prefetch(prepared.reader.frames()) if frames is None else frames
-    held: deque[Frame] = deque()
-
-    def tap() -> Iterator[Frame]:
-        for frame in source:
-            if frame.index not in position:
-                continue
-            held.append(frame)
-            yield frame
-
-    prompt = parse_box(options.prompt_box) if options.prompt_box else None
-    if segmenter is None:
-        segmenter = make_segmenter(
-            options, len(prepared.frame_index), depth_scale_m=prepared.intrinsics.depth_scale
-        )
-    for n, mask in enumerate(segmenter.segment(tap(), prompt), start=1):
-        frame = held.popleft()
-        k = position[frame.index]
-        record = FrameRecord(frame, _values_for(prepared, frame, k, mask, options), mask=mask)
-        if prepared.sim is not None and prepared.sim["nearest"][k] >= 0:
-            j = int(prepared.sim["nearest"][k])
-            record.sim_positions_m = prepared.sim["positions_m"][j]
-            record.contact_m = prepared.sim["contact_m"][j]
-        if on_frame is not None:
-            on_frame(n)
-        yield record
+    return measure_frames(
+        source,
+        RecordedContext(prepared),
+        prepared.calibration,
+        options,
+        segmenter=segmenter,
+        num_frames=len(prepared.frame_index),
+        problems=prepared.reader.problems,
+        on_frame=on_frame,
+    )

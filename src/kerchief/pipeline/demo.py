@@ -7,11 +7,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from kerchief.capture.twin import record_twin_session
 from kerchief.errors import ConfigError
-from kerchief.pipelines.batch import inputs_hash
-from kerchief.pipelines.process import process_session
-from kerchief.pipelines.stages import ProcessOptions
+from kerchief.pipeline.batch import inputs_hash
+from kerchief.pipeline.options import ProcessOptions
+from kerchief.pipeline.process import process_session
+from kerchief.twin.rig import record_twin_session
 
 
 def run_demo(

@@ -27,8 +27,8 @@ import numpy as np
 
 from kerchief.errors import DataError
 from kerchief.metrics.series import mean_and_cv
-from kerchief.pipelines import rerun_layout as L
-from kerchief.pipelines.records import FrameRecord, SessionContext
+from kerchief.sinks import rerun_layout as L
+from kerchief.types import FrameRecord, SessionContext
 
 DEFAULT_CV_WINDOW_S = 1.0
 DEFAULT_JPEG_QUALITY = 85
@@ -65,7 +65,7 @@ def _temp_next_to(target: Path) -> Path:
 
 
 class RerunSink:
-    """A :class:`~kerchief.pipelines.records.Sink` writing a Rerun recording.
+    """A :class:`~kerchief.types.Sink` writing a Rerun recording.
 
     ``save_path``: write a ``.rrd`` file (atomically). ``serve``: a ``(bind_ip, port)`` to
     host a gRPC server in this process (see :mod:`rerun_viewer` for the web viewer).

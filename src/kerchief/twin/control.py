@@ -19,13 +19,13 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from kerchief.capture.twin_config import TwinCan
 from kerchief.control.closed_loop import virtual_buses
 from kerchief.control.controller import HierarchicalController
 from kerchief.control.protocol import WristProtocol
 from kerchief.control.simulated_wrist import SimulatedWrist
 from kerchief.control.strategies import Strategy
 from kerchief.errors import SafetyStop
+from kerchief.twin.config import TwinCan
 from kerchief.types import WristGeometry
 
 QUEUE_FRAMES = 8  # how far the control process may run ahead of the camera

@@ -1,0 +1,1 @@
+"""Run one function over many items (sessions, grid points): a local process pool or Ray."""

@@ -1,1 +1,0 @@
-"""kerchief.pipelines"""
