@@ -64,6 +64,8 @@ bench: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests bench
 	$(VENV)/bin/ruff format --check src tests bench
+	@# the data-flow layers (pyproject.toml [tool.importlinter]): no module imports upward
+	$(VENV)/bin/lint-imports
 
 clean-venv:
 	rm -rf $(VENV)
