@@ -79,6 +79,10 @@ class CameraModel(_Strict):
     depth: IntrinsicsModel
     depth_scale_m: float = Field(default=0.001, gt=0, allow_inf_nan=False)
     depth_to_color: ExtrinsicsModel = Field(default_factory=ExtrinsicsModel)
+    # True: stored depth already lies in the colour camera's pixel grid (a folder of
+    # pre-aligned frames) and is never registered again; False: depth as the depth sensor
+    # gave it, registered with `depth_to_color` when measured.
+    depth_registered: bool = False
     color_format: Literal["jpg", "png"] = "jpg"
     # Minimum delay from exposure to host arrival, if calibrated (0: unknown). Timestamps
     # alone cannot reveal it; the pipeline subtracts it from the fitted frame times.

@@ -3,7 +3,9 @@
 Each list file has lines ``timestamp filename`` (seconds, ``#`` comments). Without list
 files, images are paired by sorted order and file names must be timestamps in seconds
 (as TUM names them). Color and depth are associated by nearest timestamp within
-``max_dt_s`` (TUM's associate.py uses 0.02 s). TUM depth PNGs hold 5000 units per metre.
+``max_dt_s`` (TUM's associate.py uses 0.02 s). TUM depth PNGs hold 5000 units per metre
+and are registered to the colour camera already (one set of intrinsics for both), so the
+manifest says ``depth_registered``.
 """
 
 from __future__ import annotations
@@ -135,6 +137,7 @@ class ImageFolderSource(FrameSource):
             color=k,
             depth=k,
             depth_scale_m=self._depth_scale_m,
+            depth_registered=True,
             color_format="png",
         )
 

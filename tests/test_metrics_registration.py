@@ -1,0 +1,270 @@
+"""Depth registered to the colour camera: analytic geometry, then librealsense's rs.align.
+
+rs.align keeps the depth sensor's own z; ours stores the colour camera's z by default, so
+the comparison is made twice: ``z_frame="depth"`` against rs.align as it is, and the
+default against rs.align's values moved to the colour frame by the inverse geometry.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kerchief.errors import DataError
+from kerchief.metrics import needs_registration, register_depth_to_color
+from kerchief.types import Intrinsics
+from realsense_samples import (
+    D435_BAG,
+    D435_BAG_SHA256,
+    D435_COLOR_K,
+    D435_DEPTH_K,
+    D435_DEPTH_SCALE_M,
+    D435_TRANSLATION_M,
+    d435_rotation,
+    real_recording,
+)
+
+I3, ZERO = np.eye(3), np.zeros(3)
+
+
+def _k(w=320, h=240, fx=300.0, fy=300.0, cx=159.5, cy=119.5, scale=0.001) -> Intrinsics:
+    return Intrinsics(w, h, fx, fy, cx, cy, depth_scale=scale)
+
+
+def _rot_y(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+# --- analytic cases -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("fill", [True, False])
+def test_same_camera_is_the_identity(fill):
+    rng = np.random.default_rng(3)
+    depth = rng.integers(300, 4000, size=(240, 320)).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.2] = 0  # holes stay holes
+    k = _k()
+    assert not needs_registration(k, k, I3, ZERO)
+    out = register_depth_to_color(depth, k, k, I3, ZERO, fill_splat_gaps=fill)
+    np.testing.assert_array_equal(out, depth)
+
+
+def test_needs_registration_when_cameras_differ():
+    k = _k()
+    assert needs_registration(k, _k(fx=301.0), I3, ZERO)
+    assert needs_registration(k, _k(w=640, h=480), I3, ZERO)
+    assert needs_registration(k, k, I3, [0.015, 0.0, 0.0])
+    assert needs_registration(k, k, _rot_y(0.5), ZERO)
+    assert not needs_registration(k, _k(scale=0.0001), I3, ZERO)  # units are kept anyway
+
+
+def test_a_patch_at_known_depth_lands_where_the_baseline_puts_it():
+    """A square at Z seen by a second camera b to the side moves by fx_c * b / Z pixels."""
+    z_m, b_m, scale = 0.8, 0.015, 0.0001  # D405-like 0.1 mm units
+    dk = Intrinsics(*D435_DEPTH_K, depth_scale=scale)
+    ck = Intrinsics(*D435_COLOR_K, depth_scale=scale)
+    depth = np.zeros((dk.height, dk.width), np.uint16)
+    ua, ub, va, vb = 300, 339, 200, 229  # depth pixels of the patch (inclusive)
+    depth[va : vb + 1, ua : ub + 1] = round(z_m / scale)
+    out = register_depth_to_color(depth, dk, ck, I3, [b_m, 0.0, 0.0])
+    rows, cols = np.nonzero(out)
+    assert set(np.unique(out[rows, cols])) == {round(z_m / scale)}  # a plane keeps its Z
+
+    def colour_u(u_d):  # geometry: X = (u - cx) Z / fx in depth, X + b in colour
+        return ck.fx * ((u_d - dk.cx) * z_m / dk.fx + b_m) / z_m + ck.cx
+
+    def colour_v(v_d):
+        return ck.fy * ((v_d - dk.cy) / dk.fy) + ck.cy
+
+    # every colour pixel overlapping the patch's projected outline, and no other
+    lo_u, hi_u = colour_u(ua - 0.5), colour_u(ub + 0.5)
+    lo_v, hi_v = colour_v(va - 0.5), colour_v(vb + 0.5)
+    assert cols.min() == int(np.floor(lo_u + 0.5)) and cols.max() == int(np.floor(hi_u + 0.5))
+    assert rows.min() == int(np.floor(lo_v + 0.5)) and rows.max() == int(np.floor(hi_v + 0.5))
+    box = out[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
+    assert (box > 0).all()  # footprints leave no splat gaps
+    assert abs(cols.mean() - colour_u((ua + ub) / 2)) < 0.5
+    # against the same cameras without the baseline: the disparity fx_c * b / Z (11.5 px)
+    _, cols0 = np.nonzero(register_depth_to_color(depth, dk, ck, I3, ZERO))
+    assert abs(cols.mean() - cols0.mean() - ck.fx * b_m / z_m) < 0.5
+    # centres only: the same patch lands in the same place, with the lattice of gaps
+    sparse = register_depth_to_color(depth, dk, ck, I3, [b_m, 0.0, 0.0], fill_splat_gaps=False)
+    sr, sc = np.nonzero(sparse)
+    assert sc.min() >= cols.min() and sc.max() <= cols.max() and sr.max() <= rows.max()
+    assert np.count_nonzero(sparse) == np.count_nonzero(depth)  # one colour pixel each
+    assert np.count_nonzero(sparse) < 0.5 * box.size
+
+
+def test_a_rotated_camera_sees_the_plane_at_its_own_z():
+    """A plane z = Z0 in the depth frame, seen by a camera turned 2 deg about y."""
+    z0_m, r = 1.0, _rot_y(2.0)
+    k = _k()
+    depth = np.full((k.height, k.width), round(z0_m / k.depth_scale), np.uint16)
+    out = register_depth_to_color(depth, k, k, r, ZERO)
+    v, u = np.nonzero(out)
+    ray = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones(u.size)])
+    # q = s * ray lies on the plane where (R^T q)_z = Z0; its colour-frame z is s
+    expected_m = z0_m / (r[:, 2] @ ray)
+    got_m = out[v, u] * k.depth_scale
+    assert np.abs(got_m - expected_m).max() < 1.5e-3  # 1 mm units, < 1 pixel of slope
+    assert np.ptp(expected_m) > 0.01  # the check has something to see
+    as_sensor = register_depth_to_color(depth, k, k, r, ZERO, z_frame="depth")
+    assert set(np.unique(as_sensor[as_sensor > 0])) == {round(z0_m / k.depth_scale)}
+
+
+def test_nearest_surface_wins_and_the_occlusion_shadow_stays_a_hole():
+    """A near strip before a far wall, seen from a camera b to the side."""
+    k = _k(w=480, fx=400.0, cx=239.5)
+    z_far, z_near, b = 1.5, 0.5, 0.05
+    depth = np.full((k.height, k.width), round(z_far / k.depth_scale), np.uint16)
+    depth[:, 200:240] = round(z_near / k.depth_scale)
+    out = register_depth_to_color(depth, k, k, I3, [b, 0.0, 0.0])
+    shift_near, shift_far = k.fx * b / z_near, k.fx * b / z_far  # 40 and 13.3 px
+    row = out[120]
+    near_cols = np.flatnonzero(row == round(z_near / k.depth_scale))
+    # the strip moved by its own disparity and nothing far shows through it
+    assert near_cols.min() == 200 + round(shift_near) and near_cols.max() == 239 + round(shift_near)
+    assert np.all(np.diff(near_cols) == 1)
+    # background the depth camera could not see (behind the strip) has no depth
+    hole = np.flatnonzero(row == 0)
+    hole = hole[(hole > 200) & (hole < 240 + shift_near)]
+    assert abs(hole.size - (shift_near - shift_far)) <= 1.0
+    assert hole.max() == near_cols.min() - 1
+    assert set(np.unique(row[row > 0])) == {
+        round(z_far / k.depth_scale),
+        round(z_near / k.depth_scale),
+    }
+
+
+def test_bad_inputs_are_data_errors():
+    k = _k()
+    with pytest.raises(DataError, match="shape"):
+        register_depth_to_color(np.zeros((10, 10), np.uint16), k, k, I3, ZERO)
+    with pytest.raises(DataError, match="integer"):
+        register_depth_to_color(np.zeros((240, 320), np.float32), k, k, I3, ZERO)
+    with pytest.raises(DataError, match="3x3"):
+        register_depth_to_color(np.zeros((240, 320), np.uint16), k, k, np.eye(2), ZERO)
+    empty = register_depth_to_color(np.zeros((240, 320), np.uint16), k, _k(w=64, h=48), I3, ZERO)
+    assert empty.shape == (48, 64) and not empty.any()
+
+
+# --- against librealsense's rs.align --------------------------------------------------
+
+
+def _rs_align(rs, path):
+    """(raw depth, rs.align depth in the colour grid) for each frameset of a recording."""
+    pipe, cfg = rs.pipeline(), rs.config()
+    cfg.enable_device_from_file(str(path), repeat_playback=False)
+    profile = pipe.start(cfg)
+    profile.get_device().as_playback().set_real_time(False)
+    align, out = rs.align(rs.stream.color), []
+    try:
+        while True:
+            ok, frames = pipe.try_wait_for_frames(2000)
+            if not ok:
+                break
+            if frames.get_depth_frame() and frames.get_color_frame():
+                raw = np.asanyarray(frames.get_depth_frame().get_data()).copy()
+                aligned = np.asanyarray(align.process(frames).get_depth_frame().get_data())
+                out.append((raw, aligned.copy()))
+    finally:
+        pipe.stop()
+    return out
+
+
+def _camera_of(path, max_pair_gap_ms=None):
+    from kerchief.capture.sources.realsense import RealSenseSource
+
+    with RealSenseSource(file=path, max_pair_gap_ms=max_pair_gap_ms) as src:
+        return src.camera()
+
+
+def _compare(raw, aligned, cam):
+    """Figures of ours against rs.align: sensor z as it is, colour z via inverse geometry."""
+    dk, ck = cam.depth_intrinsics(), cam.color_intrinsics()
+    r = np.asarray(cam.depth_to_color.rotation)
+    t = np.asarray(cam.depth_to_color.translation_m)
+    scale = cam.depth_scale_m
+    rs_filled = aligned > 0
+    figures = {}
+    for z_frame in ("depth", "color"):
+        ours = register_depth_to_color(raw, dk, ck, r, t, z_frame=z_frame)
+        both = rs_filled & (ours > 0)
+        v, u = np.nonzero(both)
+        ref_m = aligned[v, u] * scale
+        if z_frame == "color":  # the colour-frame z of the point rs.align's z_d names
+            ray = np.stack([(u - ck.cx) / ck.fx, (v - ck.cy) / ck.fy, np.ones(u.size)])
+            ref_m = (ref_m + (r.T @ t)[2]) / (r[:, 2] @ ray)
+        dz_mm = np.abs(ours[v, u] * scale - ref_m) * 1e3
+        figures[z_frame] = (float(np.median(dz_mm)), both.sum() / rs_filled.sum())
+    return figures
+
+
+def _scene(dk: Intrinsics, rng) -> np.ndarray:
+    """A tilted floor-to-wall plane, a near box and holes, in 1 mm units."""
+    v, u = np.mgrid[0 : dk.height, 0 : dk.width]
+    z_m = 1.1 + 0.4 * v / dk.height + 0.2 * u / dk.width + rng.normal(0, 0.002, v.shape)
+    z_m[(abs(u - 250) < 70) & (abs(v - 260) < 60)] = 0.65  # a box in front
+    depth = np.round(z_m / dk.depth_scale).astype(np.uint16)
+    for _ in range(40):  # dropouts of a few pixels, as stereo depth has
+        cu, cv, rad = rng.integers(0, dk.width), rng.integers(0, dk.height), rng.integers(1, 6)
+        depth[(u - cu) ** 2 + (v - cv) ** 2 <= rad**2] = 0
+    return depth
+
+
+def test_agrees_with_rs_align_on_a_d435_calibration(tmp_path, requires_pyrealsense2):
+    """A scene recorded with the real D435's calibration, aligned by librealsense."""
+    from kerchief.capture.manifest import ExtrinsicsModel, IntrinsicsModel
+    from kerchief.capture.sources.realsense_recording import StreamSpec, write_stream_recording
+
+    rs = requires_pyrealsense2
+    keys = ("width", "height", "fx", "fy", "cx", "cy")
+    dkm = IntrinsicsModel(**dict(zip(keys, D435_DEPTH_K, strict=True)))
+    ckm = IntrinsicsModel(**dict(zip(keys, D435_COLOR_K, strict=True)))
+    dk = dkm.to_intrinsics(D435_DEPTH_SCALE_M)
+    rng = np.random.default_rng(7)
+    depths = [_scene(dk, rng) for _ in range(2)]
+    colors = [np.full((ckm.height, ckm.width, 3), 90, np.uint8) for _ in depths]
+    times = [1000.0 + 1000.0 / 6 * i for i in range(len(depths))]
+    ext = ExtrinsicsModel(rotation=d435_rotation().tolist(), translation_m=list(D435_TRANSLATION_M))
+    path = write_stream_recording(
+        tmp_path / "d435.db3",
+        list(zip(colors, times, strict=True)),
+        list(zip(depths, times, strict=True)),
+        StreamSpec(ckm, "rgb8", 6),
+        StreamSpec(dkm, "z16", 6),
+        D435_DEPTH_SCALE_M,
+        ext,
+    )
+    cam = _camera_of(path)
+    pairs = _rs_align(rs, path)
+    assert len(pairs) >= 1
+    for raw, aligned in pairs:
+        figures = _compare(raw, aligned, cam)
+        print(f"D435 calibration, synthetic scene: {figures}")
+        for z_frame, (median_mm, filled) in figures.items():
+            assert median_mm <= 2.0, (z_frame, median_mm)
+            assert filled >= 0.98, (z_frame, filled)
+
+
+def test_agrees_with_rs_align_on_a_real_d435_recording(requires_pyrealsense2):
+    """librealsense's own D435 recording (6 fps, depth fx 390, colour fx 613, 14 mm apart)."""
+    rs = requires_pyrealsense2
+    path = real_recording(D435_BAG, D435_BAG_SHA256)
+    cam = _camera_of(path, max_pair_gap_ms=150)  # its nearest pair is 101.6 ms apart
+    assert needs_registration(
+        cam.depth_intrinsics(),
+        cam.color_intrinsics(),
+        np.asarray(cam.depth_to_color.rotation),
+        np.asarray(cam.depth_to_color.translation_m),
+    )
+    pairs = _rs_align(rs, path)
+    assert len(pairs) >= 1
+    for raw, aligned in pairs:
+        assert (raw > 0).mean() > 0.5  # a real scene, mostly with depth
+        figures = _compare(raw, aligned, cam)
+        print(f"real D435 recording: {figures}")
+        for z_frame, (median_mm, filled) in figures.items():
+            assert median_mm <= 2.0, (z_frame, median_mm)
+            assert filled >= 0.98, (z_frame, filled)
