@@ -75,6 +75,11 @@ def test_truncated_blf_reads_a_clean_prefix(tmp_path):
 def test_truncated_foreign_blf_is_flagged(tmp_path, cut):
     data = (DATA / "test_CanFdMessage.blf").read_bytes()
     (tmp_path / "cut.blf").write_bytes(data[: len(data) - cut])
+    if cut == 300:  # both messages lost: nothing to attach, so nothing is written
+        with pytest.raises(DataError, match="no CAN messages could be read"):
+            import_can_log(tmp_path / "cut.blf", tmp_path / "can.blf")
+        assert not (tmp_path / "can.blf").exists()
+        return
     result = import_can_log(tmp_path / "cut.blf", tmp_path / "can.blf")
     assert result.count < 2 or cut <= 80  # small cuts only lose padding
     assert result.problems.counts["can_log_truncated"] >= 1

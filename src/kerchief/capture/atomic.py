@@ -1,18 +1,59 @@
-"""Atomic file writes (temp file in the same folder + rename) for everything in ``derived/``.
+"""Atomic file writes (temp file in the same folder + rename) for everything in ``derived/``,
+stale temp-file cleanup, and an exclusive lock on an output.
 
 A reader never sees a half-written file: either the old content or the new one. The temp
-file sits in the target's folder so the final ``os.replace`` never crosses a file system.
+file sits in the target's folder so the final ``os.replace`` never crosses a file system;
+its name carries the writer's pid (``.NAME.PID-RANDOM.tmp.EXT``) so a later run can tell
+a dead writer's leftover from a live writer's file. The result gets the permissions any
+new file gets (``0666`` less the umask), not ``mkstemp``'s private ``0600``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import json
 import os
+import re
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from kerchief.errors import ConfigError
+
+_TEMP_NAME = re.compile(r"^\..+\.(\d+)-[^.]+\.tmp")
+
+
+def _umask() -> int:
+    try:  # Linux >= 4.7 reports it without changing it
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def new_file_mode() -> int:
+    """The mode ``open(..., "w")`` would give a new file here."""
+    return 0o666 & ~_umask()
+
+
+def pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
 
 
 @contextlib.contextmanager
@@ -25,11 +66,12 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(
-        prefix=f".{target.name}.", suffix=".tmp" + target.suffix, dir=target.parent
+        prefix=f".{target.name}.{os.getpid()}-", suffix=".tmp" + target.suffix, dir=target.parent
     )
     os.close(fd)
     tmp = Path(tmp_name)
     try:
+        os.chmod(tmp, new_file_mode())
         yield tmp
         os.replace(tmp, target)
     finally:
@@ -52,3 +94,66 @@ def atomic_write_text(target: str | os.PathLike, text: str) -> Path:
 
 def atomic_write_json(target: str | os.PathLike, obj: Any, indent: int = 2) -> Path:
     return atomic_write_text(target, json.dumps(obj, indent=indent, sort_keys=False) + "\n")
+
+
+def remove_stale_temps(folder: str | os.PathLike, recursive: bool = True) -> int:
+    """Delete the temp files of :func:`atomic_path` whose writer is dead; returns the count.
+
+    A temp file of a live process (another run writing the same folder) is left alone.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return 0
+    removed = 0
+    for path in folder.rglob(".*.tmp*") if recursive else folder.glob(".*.tmp*"):
+        m = _TEMP_NAME.match(path.name)
+        if m is None or pid_alive(int(m.group(1))) or not path.is_file():
+            continue
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+            removed += 1
+    return removed
+
+
+def lock_path(target: str | os.PathLike) -> Path:
+    target = Path(os.path.abspath(target))
+    return target.parent / f".{target.name}.kerchief-lock"
+
+
+@contextlib.contextmanager
+def output_lock(target: str | os.PathLike, what: str = "output") -> Iterator[Path]:
+    """Hold an exclusive lock on ``target`` (a file beside it) for the block.
+
+    A second writer gets a ConfigError naming the holder's pid instead of racing the first.
+    The lock is the kernel's (``flock``): a killed holder releases it, no stale lock stays.
+    """
+    path = lock_path(target)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, new_file_mode())
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "?"
+            os.close(fd)
+            if err.errno not in (errno.EAGAIN, errno.EACCES):
+                raise
+            raise ConfigError(
+                f"{Path(target)}: another kerchief process (pid {holder}) is writing this "
+                f"{what}; wait for it to finish, or choose another output"
+            ) from None
+        try:  # the holder before us may have removed the file: lock the one on disk
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield path
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+        os.close(fd)

@@ -17,12 +17,17 @@ from pathlib import Path
 import can
 from can.util import channel2int
 
+from kerchief.capture.can_readers import (
+    TEXT_READERS,
+    BoundedBLFReader,
+    check_blf_header,
+    iter_text_log,
+)
 from kerchief.capture.problems import Problems
 from kerchief.errors import ConfigError, DataError
 
 CAN_LOG_NAME = "can.blf"
 DEFAULT_FLUSH_INTERVAL_S = 0.5
-TEXT_LOG_SUFFIXES = (".asc", ".trc", ".log", ".csv")
 
 
 class CanLogWriter:
@@ -42,6 +47,9 @@ class CanLogWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = can.BLFWriter(self.path, compression_level=compression_level)
+        # the header on disk at once: a crash before the first container still leaves a
+        # valid (empty) BLF, not a 0-byte file
+        self._writer.file.flush()
         self._interval_s = flush_interval_s
         self._last_flush_s = time.monotonic()
         self._lock = threading.Lock()
@@ -162,27 +170,49 @@ class CanReadResult:
 
 
 def open_log_reader(path: str | os.PathLike):
-    """A python-can reader for any supported log; ASC timestamps kept absolute."""
+    """A python-can reader for a log kerchief has no damage-tolerant reader for (.mf4, .gz)."""
     path = Path(path)
-    if not path.exists():
-        raise DataError(f"{path}: CAN log not found")
-    suffixes = [s.lower() for s in path.suffixes]
-    kwargs = {"relative_timestamp": False} if ".asc" in suffixes else {}
     try:
-        return can.LogReader(path, **kwargs)
+        return can.LogReader(path)
     except ValueError as err:
         raise DataError(f"{path}: unsupported CAN log format: {err}") from None
+    except Exception as err:  # a reader that cannot even start: the file is damaged
+        raise DataError(f"{path.name}: unreadable CAN log ({type(err).__name__}: {err})") from None
 
 
 def iter_log(path: str | os.PathLike, result: CanReadResult):
-    """Yield messages of a log; a truncated or corrupt tail ends it with a counted problem."""
+    """Yield messages of a log; damaged parts are skipped and counted in ``result.problems``.
+
+    A file that cannot be a log at all (missing, empty, not the format its name says)
+    raises DataError before anything is yielded.
+    """
     path = Path(path)
-    reader = open_log_reader(path)
-    _check_blf_size(path, result)
-    text_log = any(s.lower() in TEXT_LOG_SUFFIXES for s in path.suffixes)
-    last: can.Message | None = None
-    it = iter(reader)
+    if not path.exists():
+        raise DataError(f"{path}: CAN log not found")
+    if not path.is_file():
+        raise DataError(f"{path}: not a regular file")
+    suffix = path.suffix.lower()
+    if suffix == ".blf":
+        check_blf_header(path)
+        _check_blf_size(path, result)
+        messages = _iter_reader(BoundedBLFReader(path), path, result)
+    elif suffix in TEXT_READERS:
+        kwargs = {"relative_timestamp": False} if suffix == ".asc" else {}
+        messages = iter_text_log(path, result.problems.add, **kwargs)
+    else:
+        messages = _iter_reader(open_log_reader(path), path, result)
+    for msg in messages:
+        result.count += 1
+        if result.first_t_s is None:
+            result.first_t_s = msg.timestamp
+        result.last_t_s = msg.timestamp
+        yield msg
+
+
+def _iter_reader(reader, path: Path, result: CanReadResult):
+    """A python-can reader's messages; an error ends them with a counted problem."""
     try:
+        it = iter(reader)
         while True:
             try:
                 msg = next(it)
@@ -190,44 +220,24 @@ def iter_log(path: str | os.PathLike, result: CanReadResult):
                 break
             except Exception as err:  # every reader has its own parse errors
                 result.problems.add(
-                    "can_log_truncated",
+                    "can_log_corrupt",
                     f"{path.name}: unreadable after message {result.count} ({type(err).__name__}: {err}); rest skipped",
                 )
                 break
-            if last is not None:
-                yield last
-            last = msg
-            result.count += 1
-            if result.first_t_s is None:
-                result.first_t_s = msg.timestamp
-            result.last_t_s = msg.timestamp
+            yield msg
     finally:
         stop = getattr(reader, "stop", None)
         if stop is not None:
             stop()
-    if last is not None:
-        # A text log cut mid-line parses into a message with fewer data bytes than its DLC.
-        if text_log and not last.is_remote_frame and len(last.data) != last.dlc:
-            result.count -= 1
-            result.problems.add(
-                "can_log_truncated",
-                f"{path.name}: last message has {len(last.data)} data bytes but DLC {last.dlc}; skipped as truncated",
-            )
-        else:
-            yield last
 
 
 def _check_blf_size(path: Path, result: CanReadResult) -> None:
     """A BLF header records the file size; a shorter file was cut (the reader itself
     often just stops early without an error)."""
-    if path.suffix.lower() != ".blf":
-        return
     from can.io.blf import FILE_HEADER_STRUCT
 
     with open(path, "rb") as f:
         head = f.read(FILE_HEADER_STRUCT.size)
-    if len(head) < FILE_HEADER_STRUCT.size or not head.startswith(b"LOGG"):
-        return  # the reader reports what is wrong with it
     declared = FILE_HEADER_STRUCT.unpack_from(head)[10]
     actual = path.stat().st_size
     if actual < declared:
@@ -237,10 +247,22 @@ def _check_blf_size(path: Path, result: CanReadResult) -> None:
         )
 
 
-def import_can_log(log_path: str | os.PathLike, blf_path: str | os.PathLike) -> CanReadResult:
-    """Copy any python-can log into a BLF file (written atomically) and count its messages."""
+def _describe_problems(problems: Problems) -> str:
+    return ", ".join(f"{n} {kind.replace('_', ' ')}" for kind, n in sorted(problems.counts.items()))
+
+
+def import_can_log(
+    log_path: str | os.PathLike, blf_path: str | os.PathLike, *, replace: bool = False
+) -> CanReadResult:
+    """Copy any python-can log into a BLF file (written atomically) and count its messages.
+
+    An existing ``blf_path`` is replaced only by a log that read without a problem, or,
+    with ``replace``, by any log with at least one message; an empty result never
+    replaces anything (DataError, the old file untouched).
+    """
     from kerchief.capture.atomic import atomic_path
 
+    log_path, blf_path = Path(log_path), Path(blf_path)
     result = CanReadResult()
     with atomic_path(blf_path) as tmp:
         writer = can.BLFWriter(tmp, compression_level=1)
@@ -249,12 +271,31 @@ def import_can_log(log_path: str | os.PathLike, blf_path: str | os.PathLike) -> 
                 writer.on_message_received(msg)
         finally:
             writer.stop()
+        kept = f"; {blf_path.name} left as it was" if blf_path.exists() else ""
+        if result.count == 0:
+            why = f" ({_describe_problems(result.problems)})" if result.problems else ""
+            raise DataError(f"{log_path}: no CAN messages could be read{why}{kept}")
+        if result.problems and blf_path.exists() and not replace:
+            raise DataError(
+                f"{log_path}: damaged ({_describe_problems(result.problems)}; "
+                f"{result.count} messages readable){kept}; pass --replace to attach it anyway"
+            )
     return result
 
 
 def read_blf(path: str | os.PathLike, result: CanReadResult | None = None):
-    """Stream messages of a session's BLF file (absent file -> nothing)."""
+    """Stream messages of a session's BLF file (absent file -> nothing). A file that is no
+    readable BLF at all (empty after a crash, random) is a counted problem, not an error:
+    the session still opens, without CAN messages."""
     result = result if result is not None else CanReadResult()
     if not Path(path).exists():
         return
-    yield from iter_log(path, result)
+    try:
+        messages = iter_log(path, result)
+        first = next(messages, None)
+    except DataError as err:
+        result.problems.add("can_log_unreadable", f"{err}; no CAN messages read")
+        return
+    if first is not None:
+        yield first
+        yield from messages

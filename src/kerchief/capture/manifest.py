@@ -20,6 +20,12 @@ from kerchief.types import Intrinsics, WristGeometry
 
 SCHEMA_VERSION = 1
 MANIFEST_NAME = "session.json"
+# Bounds that keep a hostile manifest from sizing allocations or divisions: a real
+# session.json is a few kB, images are at most 8K, a camera delivers >= 0.1 frame/s.
+MAX_MANIFEST_BYTES = 1 << 20
+MAX_JSON_DEPTH = 32
+MAX_IMAGE_SIDE = 8192
+MIN_FPS = 0.1
 
 # The reference scene of DESIGN.md: octagon through the 8 sector centroids, 2*sqrt(2)*r_c^2.
 REFERENCE_CENTROID_RADIUS_M = 0.1565
@@ -31,12 +37,12 @@ class _Strict(BaseModel):
 
 
 class IntrinsicsModel(_Strict):
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
-    fx: float = Field(gt=0, allow_inf_nan=False)
-    fy: float = Field(gt=0, allow_inf_nan=False)
-    cx: float = Field(allow_inf_nan=False)
-    cy: float = Field(allow_inf_nan=False)
+    width: int = Field(gt=0, le=MAX_IMAGE_SIDE)
+    height: int = Field(gt=0, le=MAX_IMAGE_SIDE)
+    fx: float = Field(gt=0, le=1e7, allow_inf_nan=False)
+    fy: float = Field(gt=0, le=1e7, allow_inf_nan=False)
+    cx: float = Field(ge=-1e7, le=1e7, allow_inf_nan=False)
+    cy: float = Field(ge=-1e7, le=1e7, allow_inf_nan=False)
 
     def to_intrinsics(self, depth_scale: float) -> Intrinsics:
         return Intrinsics(
@@ -74,10 +80,10 @@ class ExtrinsicsModel(_Strict):
 class CameraModel(_Strict):
     model: str = "unknown"
     serial: str = ""
-    fps: float = Field(gt=0, le=1000, allow_inf_nan=False)
+    fps: float = Field(ge=MIN_FPS, le=1000, allow_inf_nan=False)
     color: IntrinsicsModel
     depth: IntrinsicsModel
-    depth_scale_m: float = Field(default=0.001, gt=0, allow_inf_nan=False)
+    depth_scale_m: float = Field(default=0.001, gt=1e-9, le=1.0, allow_inf_nan=False)
     depth_to_color: ExtrinsicsModel = Field(default_factory=ExtrinsicsModel)
     # True: stored depth already lies in the colour camera's pixel grid (a folder of
     # pre-aligned frames) and is never registered again; False: depth as the depth sensor
@@ -159,7 +165,23 @@ def _describe(err: ValidationError) -> str:
     return "; ".join(parts)
 
 
+def _depth(obj: Any) -> int:
+    """Nesting depth of decoded JSON, iteratively (no recursion to exhaust)."""
+    deepest, stack = 0, [(obj, 1)]
+    while stack:
+        item, d = stack.pop()
+        if isinstance(item, dict | list):
+            deepest = max(deepest, d)
+            if d <= MAX_JSON_DEPTH:
+                stack.extend(
+                    (v, d + 1) for v in (item.values() if isinstance(item, dict) else item)
+                )
+    return deepest
+
+
 def manifest_from_dict(data: Any, origin: str = "manifest") -> SessionManifest:
+    if _depth(data) > MAX_JSON_DEPTH:
+        raise ConfigError(f"{origin}: session manifest nested deeper than {MAX_JSON_DEPTH} levels")
     try:
         return SessionManifest.model_validate(data)
     except ValidationError as err:
@@ -167,16 +189,30 @@ def manifest_from_dict(data: Any, origin: str = "manifest") -> SessionManifest:
 
 
 def read_manifest(path: str | os.PathLike) -> SessionManifest:
-    """Read and validate ``session.json`` (``path`` may be the file or the session folder)."""
+    """Read and validate ``session.json`` (``path`` may be the file or the session folder).
+
+    The read is bounded (a regular file of at most 1 MiB: a link to /dev/zero is refused),
+    and so is the JSON's nesting.
+    """
+    from kerchief.capture.safe_io import read_bounded
+
     path = Path(path)
     if path.is_dir():
         path = path / MANIFEST_NAME
     if not path.exists():
         raise SessionError(f"{path}: no session manifest (is this a session folder?)")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        raw = read_bounded(path, MAX_MANIFEST_BYTES, "session manifest")
+    except (OSError, ValueError) as err:
+        raise SessionError(f"{path}: cannot read the session manifest: {err}") from None
+    try:
+        data = json.loads(raw.decode("utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"{path}: session manifest is not valid JSON: {err}") from None
+    except RecursionError:
+        raise ConfigError(
+            f"{path}: session manifest nested deeper than {MAX_JSON_DEPTH} levels"
+        ) from None
     return manifest_from_dict(data, origin=str(path))
 
 

@@ -17,11 +17,22 @@ import cv2
 import numpy as np
 
 from kerchief.capture.can_io import CAN_LOG_NAME, CanReadResult, read_blf
-from kerchief.capture.manifest import SessionManifest, read_manifest
+from kerchief.capture.manifest import MANIFEST_NAME, SessionManifest, read_manifest
 from kerchief.capture.problems import Problems
+from kerchief.capture.safe_io import (
+    MAX_IMAGE_PIXELS,
+    MAX_UNKNOWN_IMAGE_BYTES,
+    PathGuard,
+    check_regular,
+    image_size,
+    read_bounded,
+)
 from kerchief.capture.session_writer import DERIVED_DIR, INDEX_COLUMNS, INDEX_NAME, TRUTH_DIR
 from kerchief.errors import SessionError
 from kerchief.types import Frame
+
+MAX_INDEX_LINE_BYTES = 4096
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 
 
 @dataclass(frozen=True)
@@ -40,9 +51,20 @@ class SessionReader:
         self.root = Path(path)
         if not self.root.is_dir():
             raise SessionError(f"{self.root}: not a session folder")
+        self.guard = PathGuard(self.root)
+        outside = self.guard.problem(MANIFEST_NAME)
+        if outside:
+            raise SessionError(f"{self.root}: {outside}; refused")
         self.manifest: SessionManifest = read_manifest(self.root)
-        if not (self.root / INDEX_NAME).exists():
+        index = self.root / INDEX_NAME
+        if not index.exists() and not index.is_symlink():
             raise SessionError(f"{self.root}: no {INDEX_NAME} (frame index) in the session")
+        why = self.guard.problem(INDEX_NAME) or check_regular(index, INDEX_NAME)
+        if why:
+            raise SessionError(f"{self.root}: {why}; refused")
+        color, depth = self.manifest.camera.color, self.manifest.camera.depth
+        self.frame_hw = (color.height, color.width)  # what every color image must be
+        self.depth_hw = (depth.height, depth.width)
         self.problems = Problems()
         self.can_result = CanReadResult(problems=self.problems)
 
@@ -63,24 +85,50 @@ class SessionReader:
         problems = self.problems if problems is None else problems
         last_host = None
         seen: set[int] = set()
-        with open(self.root / INDEX_NAME, encoding="utf-8", newline="") as f:
-            header = f.readline().rstrip("\r\n").split(",")
+        with open(self.root / INDEX_NAME, "rb") as f:
+            head = f.readline(MAX_INDEX_LINE_BYTES).decode("utf-8", "replace")
+            header = head.rstrip("\r\n").split(",")
             if tuple(header) != INDEX_COLUMNS:
                 raise SessionError(
-                    f"{self.root / INDEX_NAME}: header {header} is not {list(INDEX_COLUMNS)}"
+                    f"{self.root / INDEX_NAME}: header {header[:8]} is not {list(INDEX_COLUMNS)}"
                 )
-            for line_no, line in enumerate(f, start=2):
-                if not line.endswith("\n"):
+            line_no = 1
+            while raw := f.readline(MAX_INDEX_LINE_BYTES):
+                line_no += 1
+                if not raw.endswith(b"\n"):
+                    if len(raw) < MAX_INDEX_LINE_BYTES:
+                        problems.add(
+                            "truncated_index",
+                            f"{INDEX_NAME} line {line_no}: truncated last row {raw[:80]!r}; skipped",
+                        )
+                        break
+                    while (more := f.readline(MAX_INDEX_LINE_BYTES)) and not more.endswith(b"\n"):
+                        pass
                     problems.add(
-                        "truncated_index",
-                        f"{INDEX_NAME} line {line_no}: truncated last row {line!r}; skipped",
+                        "malformed_index_row",
+                        f"{INDEX_NAME} line {line_no}: longer than {MAX_INDEX_LINE_BYTES} bytes; skipped",
                     )
-                    break
+                    continue
+                try:
+                    line = raw.decode("utf-8")
+                except UnicodeDecodeError:
+                    problems.add(
+                        "malformed_index_row",
+                        f"{INDEX_NAME} line {line_no}: not UTF-8 text {raw[:80]!r}; skipped",
+                    )
+                    continue
                 row = _parse_row(line)
                 if row is None:
                     problems.add(
                         "malformed_index_row",
-                        f"{INDEX_NAME} line {line_no}: malformed row {line.strip()!r}; skipped",
+                        f"{INDEX_NAME} line {line_no}: malformed row {line.strip()[:200]!r}; skipped",
+                    )
+                    continue
+                outside = self.guard.problem(row.color_file) or self.guard.problem(row.depth_file)
+                if outside:
+                    problems.add(
+                        "path_outside_session",
+                        f"{INDEX_NAME} line {line_no}: frame {row.index}: {outside}; refused",
                     )
                     continue
                 if row.index in seen:
@@ -115,9 +163,16 @@ class SessionReader:
 
     def load_frame(self, row: IndexRow) -> Frame | None:
         """Decode one frame's images; None (and a counted problem) if either is unusable."""
-        images = read_rgbd(self.root, row.color_file, row.depth_file)
-        if isinstance(images, str):
-            self.problems.add("corrupt_frame", f"frame {row.index}: {images}; skipped")
+        images = read_rgbd(
+            self.root,
+            row.color_file,
+            row.depth_file,
+            color_hw=self.frame_hw,
+            depth_hw=self.depth_hw,
+            guard=self.guard,
+        )
+        if isinstance(images, FrameFault):
+            self.problems.add(images.kind, f"frame {row.index}: {images}; skipped")
             return None
         color, depth = images
         return Frame(
@@ -132,6 +187,9 @@ class SessionReader:
         """Cheap check without decoding: both files exist, are non-empty and not cut short."""
         for name in (row.color_file, row.depth_file):
             path = self.root / name
+            why = self.guard.problem(name) or check_regular(path, name)
+            if why:
+                return why
             try:
                 size = path.stat().st_size
                 with open(path, "rb") as f:
@@ -147,7 +205,16 @@ class SessionReader:
     def can_messages(self) -> Iterator[can.Message]:
         """CAN messages of ``can.blf`` in file order (none if the session has no CAN log)."""
         self.can_result.count = 0
-        yield from read_blf(self.can_path, self.can_result)
+        last = None
+        for i, msg in enumerate(read_blf(self.can_path, self.can_result)):
+            if last is not None and msg.timestamp < last:
+                self.problems.add(
+                    "can_time_backwards",
+                    f"{CAN_LOG_NAME} message {i}: timestamp {msg.timestamp:.6f} s is before "
+                    f"{last:.6f} s; decoded in time order",
+                )
+            last = msg.timestamp
+            yield msg
 
     def timestamps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(index, device_t_ns, host_t_ns) int64 arrays of the valid index rows."""
@@ -157,19 +224,87 @@ class SessionReader:
         return arr[:, 0], arr[:, 1], arr[:, 2]
 
 
-def read_rgbd(root: Path, color_file: str, depth_file: str) -> tuple[np.ndarray, np.ndarray] | str:
-    """(RGB uint8, 16-bit depth) of one frame's two files, or why they are unusable."""
-    color = _imread(root / color_file, cv2.IMREAD_COLOR)
-    depth = _imread(root / depth_file, cv2.IMREAD_UNCHANGED)
+class FrameFault(str):
+    """Why a frame's images are unusable; ``kind`` is the problem it is counted as."""
+
+    kind: str
+
+    def __new__(cls, message: str, kind: str = "corrupt_frame") -> FrameFault:
+        fault = super().__new__(cls, message)
+        fault.kind = kind
+        return fault
+
+
+def read_rgbd(
+    root: Path,
+    color_file: str,
+    depth_file: str,
+    *,
+    color_hw: tuple[int, int] | None = None,
+    depth_hw: tuple[int, int] | None = None,
+    guard: PathGuard | None = None,
+) -> tuple[np.ndarray, np.ndarray] | FrameFault:
+    """(RGB uint8, 16-bit depth) of one frame's two files, or why they are unusable.
+
+    Both files must lie inside ``root`` and be PNG or JPEG whose headers declare
+    ``color_hw`` and ``depth_hw`` (height, width; depth defaults to the color's size),
+    checked before anything is decoded.
+    """
+    guard = guard or PathGuard(root)
+    color_buf = _read_image(root, color_file, color_hw, guard)
+    if isinstance(color_buf, FrameFault):
+        return color_buf
+    depth_buf = _read_image(root, depth_file, depth_hw or color_buf[1], guard)
+    if isinstance(depth_buf, FrameFault):
+        return depth_buf
+    color = cv2.imdecode(color_buf[0], cv2.IMREAD_COLOR)
+    depth = cv2.imdecode(depth_buf[0], cv2.IMREAD_UNCHANGED)
     if color is None:
-        return f"color file {color_file} missing or corrupt"
+        return FrameFault(f"color file {color_file} missing or corrupt")
     if depth is None:
-        return f"depth file {depth_file} missing or corrupt"
+        return FrameFault(f"depth file {depth_file} missing or corrupt")
     if depth.dtype != np.uint16 or depth.ndim != 2:
-        return f"depth file {depth_file} is {depth.dtype} {depth.shape}, not 16-bit single channel"
-    if depth.shape != color.shape[:2]:
-        return f"depth {depth.shape} and color {color.shape[:2]} sizes differ"
+        return FrameFault(
+            f"depth file {depth_file} is {depth.dtype} {depth.shape}, not 16-bit single channel"
+        )
+    if depth.shape != depth_buf[1] or color.shape[:2] != color_buf[1]:  # header lied
+        return FrameFault(f"{color_file} / {depth_file} decode to another size than declared")
     return cv2.cvtColor(color, cv2.COLOR_BGR2RGB), depth
+
+
+def _read_image(
+    root: Path, name: str, expected_hw: tuple[int, int] | None, guard: PathGuard
+) -> tuple[np.ndarray, tuple[int, int]] | FrameFault:
+    """The encoded bytes of one image and its (height, width), read only when both the
+    path and the header are acceptable."""
+    outside = guard.problem(name)
+    if outside:
+        return FrameFault(outside, "path_outside_session")
+    if expected_hw is None:
+        limit = MAX_UNKNOWN_IMAGE_BYTES
+    else:
+        limit = 8 * expected_hw[0] * expected_hw[1] + (1 << 20)  # 16-bit RGBA, no compression
+    try:
+        data = read_bounded(root / name, limit, "image")
+    except FileNotFoundError:
+        return FrameFault(f"{name} missing")
+    except (OSError, ValueError) as err:
+        return FrameFault(f"{name}: {err}")
+    buf = np.frombuffer(data, dtype=np.uint8)
+    if buf.size == 0 or not _complete(buf):
+        return FrameFault(f"{name} empty or cut short")
+    size = image_size(data)
+    if size is None:
+        return FrameFault(f"{name} is not a readable PNG or JPEG")
+    hw = (size[1], size[0])
+    if expected_hw is not None and hw != tuple(expected_hw):
+        return FrameFault(
+            f"{name} is {hw[1]}x{hw[0]}, the manifest says {expected_hw[1]}x{expected_hw[0]}",
+            "wrong_frame_size",
+        )
+    if hw[0] * hw[1] > MAX_IMAGE_PIXELS or 0 in hw:
+        return FrameFault(f"{name} declares {hw[1]}x{hw[0]} pixels; refused")
+    return buf, hw
 
 
 def _parse_row(line: str) -> IndexRow | None:
@@ -177,20 +312,14 @@ def _parse_row(line: str) -> IndexRow | None:
     if len(parts) != len(INDEX_COLUMNS) or not parts[3] or not parts[4]:
         return None
     try:
-        return IndexRow(int(parts[0]), int(parts[1]), int(parts[2]), parts[3], parts[4])
+        index, device, host = int(parts[0]), int(parts[1]), int(parts[2])
     except ValueError:
         return None
-
-
-def _imread(path: Path, flags: int) -> np.ndarray | None:
-    # np.fromfile + imdecode: a missing or truncated file gives None, never an exception.
-    try:
-        buf = np.fromfile(path, dtype=np.uint8)
-    except OSError:
-        return None
-    if buf.size == 0 or not _complete(buf):
-        return None
-    return cv2.imdecode(buf, flags)
+    if not (
+        0 <= index <= INT64_MAX and INT64_MIN <= device <= INT64_MAX and 0 <= host <= INT64_MAX
+    ):
+        return None  # does not fit the int64 the pipeline computes in
+    return IndexRow(index, device, host, parts[3], parts[4])
 
 
 def _complete(buf: np.ndarray) -> bool:

@@ -61,8 +61,16 @@ class SessionWriter:
         with_can: bool = True,
     ) -> None:
         self.root = Path(out_dir)
-        if (self.root / "session.json").exists() and not overwrite:
-            raise SessionError(f"{self.root}: already holds a session (choose another --out)")
+        if self.root.exists() and not self.root.is_dir():
+            raise SessionError(f"{self.root}: exists and is not a folder; choose another --out")
+        if (self.root / "session.json").exists():
+            if not overwrite:
+                raise SessionError(f"{self.root}: already holds a session (choose another --out)")
+        elif self.root.is_dir() and any(self.root.iterdir()):
+            raise SessionError(
+                f"{self.root}: not empty and not a session folder; its files are not "
+                "overwritten (choose a new or empty --out)"
+            )
         self.root.mkdir(parents=True, exist_ok=True)
         (self.root / DERIVED_DIR).mkdir(exist_ok=True)
         if manifest.created_ns == 0:

@@ -14,6 +14,7 @@ corrections included), are always there. meas_alpha / meas_beta come from the en
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,8 @@ EXTRA_COLUMNS: tuple[str, ...] = (
     "motor_cmd_beta",
 )
 LOG_COLUMNS = WRIST_LOG_COLUMNS + EXTRA_COLUMNS
+# |timestamp| beyond this (year ~2286) does not fit int64 ns: such a frame is damaged
+MAX_TIMESTAMP_S = 9.2e9
 # Columns read straight off the bus (the rest are derived after decoding).
 BUS_COLUMNS = (
     "cmd_alpha",
@@ -62,6 +65,9 @@ class WristLog:
     # it can be interpolated at encoder times instead of held (a held reference lags by up
     # to one control period, ~2.5 mm at the paper's spin speed). None without such frames.
     reference: dict[str, np.ndarray] | None = None
+    # decoded frames whose timestamp was before the previous one's (sorted before decoding)
+    reordered: int = 0
+    bad_timestamps: int = 0  # frames dropped for a non-finite or out-of-range timestamp
 
     def __len__(self) -> int:
         return len(self.columns["t_ns"])
@@ -85,21 +91,33 @@ def decode_wrist_log(
     proto = protocol or WristProtocol()
     g = geometry or WristGeometry()
     stats = DecodeStats()
-    current = dict.fromkeys(BUS_COLUMNS, np.nan)
-    t_rows: list[int] = []
-    value_rows: list[tuple[float, ...]] = []
-    ref_rows: list[tuple[int, float, float]] = []
+    decoded: list[tuple[int, dict[str, float]]] = []
+    backwards = bad_time = 0
     for msg in messages:
         values = proto.decode(msg, stats)
         if values is None:
             continue
+        if not math.isfinite(msg.timestamp) or abs(msg.timestamp) > MAX_TIMESTAMP_S:
+            bad_time += 1
+            continue
+        t_ns = round(msg.timestamp * 1e9)
+        if decoded and t_ns < decoded[-1][0]:
+            backwards += 1
+        decoded.append((t_ns, values))
+    if backwards:  # "latest value before a frame" means by time, not by file position
+        decoded.sort(key=lambda item: item[0])
+    current = dict.fromkeys(BUS_COLUMNS, np.nan)
+    t_rows: list[int] = []
+    value_rows: list[tuple[float, ...]] = []
+    ref_rows: list[tuple[int, float, float]] = []
+    for t_ns, values in decoded:
         for role, value in values.items():
             if role in current:
                 current[role] = value
         if "cmd_alpha" in values and "cmd_beta" in values:
-            ref_rows.append((round(msg.timestamp * 1e9), values["cmd_alpha"], values["cmd_beta"]))
+            ref_rows.append((t_ns, values["cmd_alpha"], values["cmd_beta"]))
         if rows == "all" or "joint_1" in values:
-            t_rows.append(round(msg.timestamp * 1e9))
+            t_rows.append(t_ns)
             value_rows.append(tuple(current[c] for c in BUS_COLUMNS))
     table = np.array(value_rows, dtype=float).reshape(len(value_rows), len(BUS_COLUMNS))
     cols: dict[str, np.ndarray] = {"t_ns": np.array(t_rows, dtype=np.int64)}
@@ -118,14 +136,14 @@ def decode_wrist_log(
     )
     reference = None
     if len(ref_rows) >= 2:
-        ref = np.array(ref_rows, dtype=float)
-        order = np.argsort(ref[:, 0], kind="stable")
-        reference = {
-            "t_ns": ref[order, 0].astype(np.int64),
-            "cmd_alpha": ref[order, 1],
-            "cmd_beta": ref[order, 2],
-        }
-    return WristLog({name: cols[name] for name in LOG_COLUMNS}, stats, reference)
+        ref_t = np.array([r[0] for r in ref_rows], dtype=np.int64)
+        ref = np.array([r[1:] for r in ref_rows], dtype=float)
+        last = np.append(np.diff(ref_t) > 0, True)  # of equal times the last frame counts
+        if last.sum() >= 2:
+            reference = {"t_ns": ref_t[last], "cmd_alpha": ref[last, 0], "cmd_beta": ref[last, 1]}
+    log = WristLog({name: cols[name] for name in LOG_COLUMNS}, stats, reference)
+    log.reordered, log.bad_timestamps = backwards, bad_time
+    return log
 
 
 def unwrap_finite(angle_rad: np.ndarray) -> np.ndarray:

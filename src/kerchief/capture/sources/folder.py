@@ -13,11 +13,18 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import cv2
 import numpy as np
+from pydantic import ValidationError
 
-from kerchief.capture.manifest import CameraModel, IntrinsicsModel
+from kerchief.capture.manifest import CameraModel, IntrinsicsModel, _describe
 from kerchief.capture.problems import Problems
+from kerchief.capture.safe_io import (
+    MAX_IMAGE_PIXELS,
+    MAX_UNKNOWN_IMAGE_BYTES,
+    PathGuard,
+    image_size,
+    read_bounded,
+)
 from kerchief.capture.session_reader import read_rgbd
 from kerchief.capture.sources.base import FrameSource
 from kerchief.errors import DataError
@@ -80,6 +87,7 @@ class ImageFolderSource(FrameSource):
         self.root = Path(root)
         if not self.root.is_dir():
             raise DataError(f"{self.root}: image folder not found")
+        self._guard = PathGuard(self.root)
         self.problems = Problems()
         self._intrinsics = intrinsics
         self._depth_scale_m = depth_scale_m
@@ -107,10 +115,14 @@ class ImageFolderSource(FrameSource):
             self._pairs.append((t, name, depth[k][1]))
         if not self._pairs:
             raise DataError(f"{self.root}: no color image has a depth image within tolerance")
-        first = cv2.imread(str(self.root / self._pairs[0][1]), cv2.IMREAD_COLOR)
-        if first is None:
-            raise DataError(f"{self.root / self._pairs[0][1]}: unreadable image")
-        self._size = (first.shape[1], first.shape[0])
+        first = self._pairs[0][1]
+        try:  # the size from the header: every frame must have it (checked before decoding)
+            size = image_size(read_bounded(self.root / first, MAX_UNKNOWN_IMAGE_BYTES, "image"))
+        except (OSError, ValueError) as err:
+            raise DataError(f"{self.root / first}: unreadable image ({err})") from None
+        if size is None or size[0] * size[1] > MAX_IMAGE_PIXELS or 0 in size:
+            raise DataError(f"{self.root / first}: not a PNG or JPEG of a usable size")
+        self._size = size
 
     def camera(self) -> CameraModel:
         self._require_open()
@@ -130,25 +142,29 @@ class ImageFolderSource(FrameSource):
         if fps is None:
             ts = np.array([p[0] for p in self._pairs], dtype=np.int64)
             fps = 1e9 / float(np.median(np.diff(ts))) if len(ts) > 1 else 30.0
-        return CameraModel(
-            model="image folder",
-            serial=str(self.root),
-            fps=fps,
-            color=k,
-            depth=k,
-            depth_scale_m=self._depth_scale_m,
-            depth_registered=True,
-            color_format="png",
-        )
+        try:
+            return CameraModel(
+                model="image folder",
+                serial=str(self.root),
+                fps=fps,
+                color=k,
+                depth=k,
+                depth_scale_m=self._depth_scale_m,
+                depth_registered=True,
+                color_format="png",
+            )
+        except ValidationError as err:  # e.g. timestamps implying 1e-6 fps
+            raise DataError(f"{self.root}: no usable camera model ({_describe(err)})") from None
 
     def _read_next(self, timeout_s: float | None) -> Frame | None:
         while self._pos < len(self._pairs):
             i = self._pos
             self._pos += 1
             t, c_name, d_name = self._pairs[i]
-            images = read_rgbd(self.root, c_name, d_name)
+            w, h = self._size
+            images = read_rgbd(self.root, c_name, d_name, color_hw=(h, w), guard=self._guard)
             if isinstance(images, str):
-                self.problems.add("corrupt_frame", f"{c_name} / {d_name}: {images}; skipped")
+                self.problems.add(images.kind, f"{c_name} / {d_name}: {images}; skipped")
                 continue
             return Frame(i, t, images[0], images[1], device_t_ns=t)
         return None
