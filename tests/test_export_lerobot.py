@@ -210,13 +210,15 @@ def test_failure_mid_export_leaves_no_dataset_and_old_one_intact(sessions, tmp_p
         camera=default_camera(width=64, height=48, fps=30.0, color_format="png")
     )
     with SessionWriter(bad, manifest, with_can=False) as w:
-        small = np.zeros((24, 32, 3), np.uint8)  # frames smaller than the manifest says
+        # frames smaller than the manifest says: the reader skips each (wrong_frame_size),
+        # so this session fails only once its episode is being written
+        small = np.zeros((24, 32, 3), np.uint8)
         for i in range(3):
             w.write_frame(small, np.zeros((24, 32), np.uint16), host_t_ns=10**9 * (i + 1))
     pd.DataFrame({"frame_index": [0, 1, 2], "t_ns": [1, 2, 3]}).to_parquet(
         bad / "derived/metrics.parquet"
     )
-    with pytest.raises(DataError, match="frame 0 is"):
+    with pytest.raises(DataError, match="nothing to export"):
         export_lerobot([a, bad], tmp_path / "new")
     assert not (tmp_path / "new").exists()
     ds = tmp_path / "ds"

@@ -5,7 +5,8 @@ a hidden sibling folder and renamed into place at the end. An append builds the 
 in a sibling as well, starting from hard links of the existing files (no copying; every
 existing file is left untouched, metadata is replaced by new files), and then swaps the
 two folders. A crash leaves either the old dataset or the new one under the name, plus at
-worst a hidden leftover folder that the next export removes or names.
+worst a hidden leftover folder that the next export removes or names. An export holds a
+lock on its output for its whole run: a second export to the same folder is refused.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from kerchief.capture.atomic import atomic_path, atomic_write_json
+from kerchief.capture.atomic import atomic_path, atomic_write_json, output_lock, pid_alive
 from kerchief.datasets import lerobot_format as fmt
 from kerchief.datasets.episode_writer import write_episode
 from kerchief.datasets.session_input import SessionInput, open_session
@@ -41,7 +42,15 @@ def _old(out: Path) -> Path:
     return out.parent / f".{out.name}.kerchief-old"
 
 
+def _staging_owner(path: Path) -> int:
+    """The pid in a staging folder's name (0 if there is none)."""
+    parts = path.name.rsplit("-", 2)
+    return int(parts[1]) if len(parts) == 3 and parts[1].isdigit() else 0
+
+
 def _clean_leftovers(out: Path) -> None:
+    """Remove what a killed export left. Runs under the output lock; a staging folder whose
+    process still lives (an export of another kerchief without the lock) is never touched."""
     old = _old(out)
     if old.exists():
         if out.exists():  # the swap finished; only the deletion of the old copy did not
@@ -52,7 +61,26 @@ def _clean_leftovers(out: Path) -> None:
                 f"rename it back to {out} (mv '{old}' '{out}') and run the export again"
             )
     for stale in out.parent.glob(f".{out.name}.kerchief-staging-*"):
-        shutil.rmtree(stale, ignore_errors=True)
+        if not pid_alive(_staging_owner(stale)):
+            shutil.rmtree(stale, ignore_errors=True)
+
+
+def _check_out(out: Path, sessions: Sequence[str | os.PathLike]) -> Path:
+    """``out`` must name a folder of its own: not ``.``, not a folder holding the current
+    one or a session (the final swap would move those with it)."""
+    if out.name in ("", ".", ".."):
+        raise ConfigError(
+            f"--out {str(out)!r} must name a dataset folder, e.g. --out datasets/spin"
+        )
+    real = Path(os.path.realpath(out))
+    cwd = Path(os.path.realpath(os.getcwd()))
+    if real == cwd or real in cwd.parents:
+        raise ConfigError(f"--out {out} is the current folder or holds it; name a new folder")
+    for s in sessions:
+        rs = Path(os.path.realpath(s))
+        if real == rs or real in rs.parents:
+            raise ConfigError(f"--out {out} holds the session {s}; choose a folder outside it")
+    return out
 
 
 def _link_tree(src: Path, dst: Path) -> None:
@@ -144,8 +172,13 @@ def export_lerobot(
         raise ConfigError(f"--depth must be one of {', '.join(fmt.DEPTH_MODES)}, got {depth!r}")
     if codec is not None and codec not in fmt.COLOR_CODECS:
         raise ConfigError(f"--codec must be one of {', '.join(fmt.COLOR_CODECS)}, got {codec!r}")
-    out = Path(out)
-    _clean_leftovers(out)
+    out = _check_out(Path(out), sessions)
+    with output_lock(out, "dataset"):  # a second export to `out` is refused, not raced
+        _clean_leftovers(out)
+        return _export(sessions, out, task, depth, codec, crf, append, on_frame)
+
+
+def _export(sessions, out, task, depth, codec, crf, append, on_frame) -> dict:
     has_dataset = (out / fmt.INFO_PATH).exists()
     if out.exists() and not has_dataset and any(out.iterdir()):
         raise ConfigError(f"{out}: exists and is not a LeRobot dataset; choose another --out")
