@@ -212,3 +212,12 @@ def test_address_without_ray_executor_is_refused(tmp_path, capsys):
     code = main(["batch", str(tmp_path), "--address", "auto"])
     assert code == 2
     assert "--address needs --executor ray" in capsys.readouterr().err
+
+
+def test_address_none_means_a_private_local_cluster():
+    """``--address none`` (as the help offers) starts a local cluster instead of failing."""
+    pytest.importorskip("ray", reason="ray is not installed: pip install 'kerchief[ray]'")
+    from kerchief.executors.ray_executor import RayConnection
+
+    assert RayConnection("none").address is None and RayConnection("NONE").address is None
+    assert RayConnection("auto").address == "auto"

@@ -219,3 +219,20 @@ def test_segment_command_with_sam2_writes_masks(random_checkpoint, tmp_path, cap
     assert summary["segmenter"]["num_frames"] == 4
     masks = list(iter_masks(tmp_path / "s" / "derived" / "masks"))
     assert [m[0] for m in masks] == [0, 1, 2, 3] and masks[0][2].shape == (120, 160)
+
+
+def test_live_twin_takes_the_sam2_options(random_checkpoint, tmp_path, capsys):
+    """``live --segmenter sam2`` takes the same SAM-2 options as process."""
+    import json
+
+    from kerchief.cli import main
+
+    argv = ["live", "--camera", "sim", "--can", "sim", "--duration-s", "0.5", "--no-viewer",
+            "--save", str(tmp_path / "l.rrd"), "--segmenter", "sam2", "--sam2-checkpoint",
+            str(random_checkpoint), "--sam2-image-size", "128", "--sam2-device", "cpu", "--json"]  # fmt: skip
+    assert main(argv) == 0, capsys.readouterr().err
+    result = json.loads(capsys.readouterr().out)
+    assert result["frames_logged"] >= 1
+    assert main(["live", "--camera", "sim", "--sam2-checkpoint", "x.pt", "--no-viewer",
+                 "--save", str(tmp_path / "m.rrd")]) == 2  # fmt: skip
+    assert "only used with --segmenter sam2" in capsys.readouterr().err

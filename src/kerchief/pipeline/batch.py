@@ -172,7 +172,8 @@ def run_batch(
     dirs = _checked_dirs(session_dirs)
     work = functools.partial(_run_one, process, options=options, resume=resume)
     wrap = progress or (lambda it: it)
-    outcomes = {d: _outcome(d, r) for d, r in wrap(map_processes(work, dirs, jobs))}
+    stream = (_outcome(d, r) for d, r in map_processes(work, dirs, jobs))
+    outcomes = {o.session: o for o in wrap(stream)}
     return BatchResult([outcomes[d] for d in dirs])
 
 

@@ -19,7 +19,6 @@ import dataclasses
 import functools
 import os
 from collections.abc import Callable, Iterable, Sequence
-from pathlib import Path
 from typing import Any
 
 from kerchief.executors.ray_executor import DEFAULT_MAX_RETRIES, map_actors, map_tasks
@@ -80,5 +79,5 @@ def run_batch_ray(
         work = functools.partial(_run_one, process, options=options, resume=resume)
         stream = map_tasks(work, dirs, **where)
     wrap = progress or (lambda it: it)
-    outcomes = {str(Path(d)): _outcome(d, r) for d, r in wrap(stream)}
+    outcomes = {o.session: o for o in wrap(_outcome(d, r) for d, r in stream)}
     return BatchResult([outcomes[d] for d in dirs])
