@@ -59,11 +59,11 @@ def test_run_logs_blf(capsys, tmp_path):
         (["wrist", "run", "--param", "tk_s=-1"], "tk_s"),
         (["wrist", "run", "--param", "oops"], "NAME=VALUE"),
         (["wrist", "run", "--motor-nodes", "1"], "motor-nodes"),
-        (["wrist", "run", "--duration-s", "0"], "duration_s"),
+        (["wrist", "run", "--duration-s", "0"], "--duration-s"),
         (["wrist", "tendons", "--alpha-deg", "1"], "both --alpha-deg and --beta-deg"),
         (["wrist", "tendons"], "give either"),
         (["wrist", "tendons", "--l-r-mm", "40", "--l-p-mm", "1"], "tunnel width"),
-        (["wrist", "design", "--wc-mm", "-3"], "wc_mm"),
+        (["wrist", "design", "--wc-mm", "-3"], "--wc-mm"),
         (["wrist", "fk", "--alpha-deg", "1", "--beta-deg", "1", "--d-mm", "0"], "d-mm"),
     ],
 )

@@ -13,6 +13,7 @@ import json
 import pkgutil
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from kerchief import __version__
 from kerchief.commands import Result
@@ -23,8 +24,16 @@ EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """argparse whose errors are one line (bad input: one line on stderr, exit code 2);
+    the usage stays one ``--help`` away. Subcommand parsers inherit the class."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="kerchief",
         description=(
             "Experiment data pipeline for handkerchief spinning with a tendon-driven wrist: "
@@ -60,7 +69,10 @@ def emit(result: object, as_json: bool) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help / --version (0) or a bad command line (2)
+        return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
     try:
         result = args.func(args)
     except KerchiefError as exc:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._numbers import int_in
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,7 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "LeRobot's 12-bit log-quantized depth video, or not at all",
     )
     p.add_argument("--codec", choices=("av1", "h264"), default=None, help="color video codec (av1)")
-    p.add_argument("--crf", type=int, default=None, help="color video quality, lower is better")
+    p.add_argument(
+        "--crf", type=int_in(0, 63), default=None, help="color video quality, lower is better"
+    )
     p.add_argument("--append", action="store_true", help="add the sessions to an existing dataset")
     p.add_argument(
         "--no-process",

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._numbers import int_in
 from kerchief.commands._options import (
     add_processing_options,
     add_quiet_flag,
@@ -47,7 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_processing_options(b)
     b.add_argument(
         "--jobs",
-        type=int,
+        type=int_in(1, 1024),
         default=1,
         help="parallel worker processes (default 1); with --executor ray, the CPUs of the local Ray cluster (default: all)",
     )

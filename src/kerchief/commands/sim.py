@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._numbers import SEED, duration_s, float_in, int_in
 from kerchief.commands._options import add_quiet_flag, show_progress
 from kerchief.control.strategies import STRATEGIES
 from kerchief.errors import ConfigError
@@ -28,6 +29,10 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     add_json_flag(p)
 
 
+# simulated seconds: the paper spins for 10-20 s; memory grows with the duration
+MAX_SIM_S = 600.0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     sim = sub.add_parser("sim", help="particle-spring handkerchief simulator", description=__doc__)
     ssub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
@@ -35,9 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = ssub.add_parser("run", help="simulate one strategy", description="Simulate one strategy.")
     p.add_argument("--strategy", choices=sorted(STRATEGIES), default="accel")
     p.add_argument("--strategy-param", action="append", metavar="NAME=VALUE")
-    p.add_argument("--duration-s", type=float, default=10.0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--record-hz", type=float, default=120.0)
+    p.add_argument("--duration-s", type=duration_s(MAX_SIM_S), default=10.0)
+    p.add_argument("--seed", type=SEED, default=0)
+    p.add_argument("--record-hz", type=float_in(0.0, 1000.0, lo_open=True), default=120.0)
     p.add_argument("--out", help="write the trajectory table (.parquet or .csv)")
     _add_common(p)
     p.set_defaults(func=cmd_run)
@@ -48,8 +53,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Re-measure the paper's strategy comparison: unfolding, t90, steady time, "
         "Floquet multipliers of the converged orbit and the finite-time Jacobian radius.",
     )
-    p.add_argument("--seeds", type=int, default=0, help="noisy rollouts per strategy")
-    p.add_argument("--duration-s", type=float, default=20.0)
+    p.add_argument("--seeds", type=int_in(0, 1000), default=0, help="noisy rollouts per strategy")
+    p.add_argument("--duration-s", type=duration_s(MAX_SIM_S), default=20.0)
     _add_common(p)
     p.set_defaults(func=cmd_strategies)
 
@@ -62,8 +67,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--strategy", choices=sorted(STRATEGIES), default="accel")
     p.add_argument("--strategy-param", action="append", metavar="NAME=VALUE")
     p.add_argument("--grid", action="append", metavar="NAME=V1,V2,...", required=True)
-    p.add_argument("--duration-s", type=float, default=20.0)
-    p.add_argument("--seeds", type=int, default=0, help="noisy rollouts per grid point")
+    p.add_argument("--duration-s", type=duration_s(MAX_SIM_S), default=20.0)
+    p.add_argument("--seeds", type=int_in(0, 1000), default=0, help="noisy rollouts per grid point")
     p.add_argument("--no-floquet", action="store_true", help="skip the Newton/Floquet analysis")
     p.add_argument("--out", help="table file (.csv or .parquet)")
     add_quiet_flag(p)

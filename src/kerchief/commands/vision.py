@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._numbers import float_in, int_in
 from kerchief.commands._options import (
     add_processing_options,
     add_quiet_flag,
@@ -16,6 +17,8 @@ from kerchief.commands._options import (
     show_progress,
 )
 from kerchief.errors import ConfigError, DataError
+
+FOCAL_PX = float_in(0.0, 1e7, lo_open=True)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,11 +35,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--depth", required=True, help="depth image aligned with the mask: 16-bit PNG or .npy"
     )
-    p.add_argument("--fx", required=True, type=float, help="focal length x in pixels")
-    p.add_argument("--fy", required=True, type=float, help="focal length y in pixels")
+    p.add_argument("--fx", required=True, type=FOCAL_PX, help="focal length x in pixels")
+    p.add_argument("--fy", required=True, type=FOCAL_PX, help="focal length y in pixels")
     p.add_argument(
         "--depth-scale",
-        type=float,
+        type=float_in(0.0, 1.0, lo_open=True),
         default=None,
         help="metres per depth unit (default 0.001 for integer depth; float .npy depth is metres)",
     )
@@ -53,7 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("dir", metavar="DIR", help="session folder")
     add_processing_options(s, simulate=False)
-    s.add_argument("--chunk-frames", type=int, default=100, help="masks per chunk file")
+    s.add_argument(
+        "--chunk-frames", type=int_in(1, 100_000), default=100, help="masks per chunk file"
+    )
     add_quiet_flag(s)
     add_json_flag(s)
     s.set_defaults(func=run_segment)

@@ -6,6 +6,7 @@ import argparse
 import math
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._numbers import ANGLE_DEG, LENGTH_MM, SEED, duration_s, float_in, int_in
 from kerchief.errors import ConfigError
 
 
@@ -18,27 +19,33 @@ def register(sub: argparse._SubParsersAction) -> None:
     wsub = p.add_subparsers(dest="wrist_command", metavar="WRIST_COMMAND", required=True)
 
     d = wsub.add_parser("design", help="rolling radius r(psi) of the anti-parallelogram (eq. 3)")
-    d.add_argument("--ho-mm", type=float, default=8.0, help="h_o [mm] (paper: 8)")
-    d.add_argument("--wc-mm", type=float, default=35.0, help="w_c [mm] (paper: 35)")
-    d.add_argument("--hc-mm", type=float, default=47.0, help="h_c [mm] (paper: 47)")
-    d.add_argument("--psi-max-deg", type=float, default=45.0, help="range of psi [deg]")
-    d.add_argument("--points", type=int, default=46, help="number of psi samples")
+    d.add_argument("--ho-mm", type=LENGTH_MM, default=8.0, help="h_o [mm] (paper: 8)")
+    d.add_argument("--wc-mm", type=LENGTH_MM, default=35.0, help="w_c [mm] (paper: 35)")
+    d.add_argument("--hc-mm", type=LENGTH_MM, default=47.0, help="h_c [mm] (paper: 47)")
+    d.add_argument(
+        "--psi-max-deg", type=float_in(0.0, 90.0, lo_open=True), default=45.0,
+        help="range of psi [deg]",
+    )  # fmt: skip
+    d.add_argument("--points", type=int_in(2, 100_000), default=46, help="number of psi samples")
     d.add_argument(
         "--optimise-radius-mm",
-        type=float,
+        type=LENGTH_MM,
         default=None,
         help="instead: pick (h_o, w_c, h_c) for this rolling radius r(0)",
     )
     d.add_argument(
-        "--max-length-to-width", type=float, default=1.34, help="h_c / w_c bound for --optimise"
+        "--max-length-to-width",
+        type=float_in(0.0, 100.0, lo_open=True),
+        default=1.34,
+        help="h_c / w_c bound for --optimise",
     )
     add_json_flag(d)
     d.set_defaults(func=run_design)
 
     f = wsub.add_parser("fk", help="forward kinematics: base-to-end 4x4 transform")
-    f.add_argument("--alpha-deg", type=float, required=True, help="bending-plane angle [deg]")
-    f.add_argument("--beta-deg", type=float, required=True, help="bend [deg]")
-    f.add_argument("--d-mm", type=float, default=63.0, help="rolling-centre distance D [mm]")
+    f.add_argument("--alpha-deg", type=ANGLE_DEG, required=True, help="bending-plane angle [deg]")
+    f.add_argument("--beta-deg", type=ANGLE_DEG, required=True, help="bend [deg]")
+    f.add_argument("--d-mm", type=LENGTH_MM, default=63.0, help="rolling-centre distance D [mm]")
     add_json_flag(f)
     f.set_defaults(func=run_fk)
 
@@ -47,12 +54,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="tendon displacements from (alpha, beta), or (alpha, beta) from them",
         description="Give --alpha-deg and --beta-deg, or --l-r-mm and --l-p-mm.",
     )
-    t.add_argument("--alpha-deg", type=float)
-    t.add_argument("--beta-deg", type=float)
-    t.add_argument("--l-r-mm", type=float)
-    t.add_argument("--l-p-mm", type=float)
-    t.add_argument("--w-mm", type=float, default=35.0, help="tendon tunnel width w [mm]")
-    t.add_argument("--theta-deg", type=float, default=45.0, help="tunnel angle theta [deg]")
+    t.add_argument("--alpha-deg", type=ANGLE_DEG)
+    t.add_argument("--beta-deg", type=ANGLE_DEG)
+    t.add_argument("--l-r-mm", type=float_in(-10_000.0, 10_000.0))
+    t.add_argument("--l-p-mm", type=float_in(-10_000.0, 10_000.0))
+    t.add_argument("--w-mm", type=LENGTH_MM, default=35.0, help="tendon tunnel width w [mm]")
+    t.add_argument("--theta-deg", type=ANGLE_DEG, default=45.0, help="tunnel angle theta [deg]")
     add_json_flag(t)
     t.set_defaults(func=run_tendons)
 
@@ -74,11 +81,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="NAME=VALUE",
         help="strategy parameter, e.g. --param vt_rev_s=3 (repeatable)",
     )
-    r.add_argument("--duration-s", type=float, default=5.0, help="simulated seconds")
+    r.add_argument("--duration-s", type=duration_s(3600.0), default=5.0, help="simulated seconds")
     r.add_argument("--bus", default="virtual", choices=["virtual"], help="CAN bus interface")
     r.add_argument("--log", default=None, help="write all CAN traffic here (.blf, .asc, ...)")
-    r.add_argument("--seed", type=int, default=0, help="seed of the simulated wrist's noise")
-    r.add_argument("--rate-hz", type=float, default=500.0, help="control rate")
+    r.add_argument("--seed", type=SEED, default=0, help="seed of the simulated wrist's noise")
+    r.add_argument(
+        "--rate-hz", type=float_in(0.0, 10_000.0, lo_open=True), default=500.0, help="control rate"
+    )
     r.add_argument("--motor-nodes", default="1,2", help="ODrive node ids of motor 1 and 2")
     add_json_flag(r)
     r.set_defaults(func=run_run)
