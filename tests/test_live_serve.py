@@ -66,7 +66,7 @@ def test_bad_command_lines_are_refused(session, capsys):
         ViewerTargets(spawn=False)
 
 
-def test_headless_screenshot_is_not_blank(session, tmp_path):
+def test_headless_screenshot_is_not_blank(session, tmp_path, requires_vulkan):
     try:
         with viewers.headless_viewer() as empty:
             blank = viewers.take_screenshot(

@@ -242,8 +242,8 @@ def test_bad_specs_give_one_line_and_exit_2(argv, message, tmp_path, capsys):
     assert not (tmp_path / "x.rrd").exists()
 
 
-def test_realsense_without_a_camera_is_a_one_line_error(tmp_path, capsys):
-    rs = pytest.importorskip("pyrealsense2", reason="pyrealsense2 (kerchief[realsense]) absent")
+def test_realsense_without_a_camera_is_a_one_line_error(tmp_path, capsys, requires_pyrealsense2):
+    rs = requires_pyrealsense2
     if len(rs.context().query_devices()) > 0:
         pytest.skip("a RealSense camera is attached: the no-camera path cannot be tested")
     argv = ["live", "--camera", "realsense", "--can", "virtual:kerchief-none",
@@ -276,9 +276,8 @@ def test_ctrl_c_stops_cleanly_and_finishes_the_recording(tmp_path):
     assert not list(Path(tmp_path).glob("*.tmp.rrd"))
 
 
-def test_realsense_recording_as_a_live_camera(tmp_path, capsys, twin_truth):
+def test_realsense_recording_as_a_live_camera(tmp_path, capsys, twin_truth, requires_pyrealsense2):
     """``--camera bag:FILE``: the RealSense path (pyrealsense2 playback) end to end."""
-    pytest.importorskip("pyrealsense2", reason="pyrealsense2 (kerchief[realsense]) absent")
     from kerchief.capture.sources.realsense_recording import write_software_recording
 
     run = TwinRun("accel", 2.0, 0, TwinConfig())
