@@ -17,11 +17,14 @@ import numpy as np
 import pandas as pd
 
 from kerchief.capture.manifest import SessionManifest
+from kerchief.capture.safe_io import check_regular
 from kerchief.capture.session_reader import SessionReader
 from kerchief.errors import ConfigError, DataError
 from kerchief.types import Frame
 
 METRICS_NAME = "metrics.parquet"
+MAX_METRICS_ROWS = 50_000_000  # frames: ~19 days at 30 fps
+MAX_METRICS_COLUMNS = 1_000
 
 
 @dataclass
@@ -71,9 +74,36 @@ def integer_fps(fps: float, where: os.PathLike | str) -> int:
 
 
 def read_metrics(path: Path) -> pd.DataFrame:
-    table = pd.read_parquet(path)
+    """A session's per-frame metrics table; a damaged or foreign file is a DataError.
+
+    Its size is checked from the parquet footer before any column is decoded, so a small
+    file cannot declare its way to gigabytes; rows with a repeated frame index keep the first.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    why = check_regular(path, METRICS_NAME)
+    if why:
+        raise DataError(f"{path}: {why}")
+    try:
+        meta = pq.ParquetFile(path).metadata
+        if meta.num_rows > MAX_METRICS_ROWS or meta.num_columns > MAX_METRICS_COLUMNS:
+            raise DataError(
+                f"{path}: {meta.num_rows} rows x {meta.num_columns} columns is not a metrics table"
+            )
+        table = pd.read_parquet(path)
+    except (OSError, ValueError, pa.ArrowException) as err:
+        if isinstance(err, DataError):
+            raise
+        raise DataError(
+            f"{path}: unreadable ({type(err).__name__}: {str(err)[:200]}); "
+            "run `kerchief process` on the session again"
+        ) from None
     if "frame_index" not in table.columns:
         raise DataError(f"{path}: no frame_index column (not a kerchief metrics table)")
+    if not pd.api.types.is_integer_dtype(table["frame_index"]):
+        raise DataError(f"{path}: frame_index is {table['frame_index'].dtype}, not integers")
+    table = table.drop_duplicates("frame_index", keep="first")
     return table.sort_values("frame_index", kind="stable").reset_index(drop=True)
 
 
@@ -82,6 +112,9 @@ def open_session(path: str | os.PathLike) -> SessionInput:
     root = Path(path)
     reader = SessionReader(root)
     metrics_path = reader.derived_dir / METRICS_NAME
+    outside = reader.guard.problem(f"derived/{METRICS_NAME}")
+    if outside:
+        raise DataError(f"{root}: {outside}; refused")
     if not metrics_path.exists():
         raise ConfigError(
             f"{root}: no derived/{METRICS_NAME}; run `kerchief process {root}` first "
