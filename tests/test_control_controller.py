@@ -15,14 +15,21 @@ from kerchief.errors import ConfigError
 @pytest.fixture(scope="module")
 def accel_run(tmp_path_factory):
     path = tmp_path_factory.mktemp("run") / "out.blf"
-    return run_closed_loop(make_wrist_strategy("accel"), 4.0, log_path=path, keep_messages=True)
+    # the default wrist is hardware-like (friction, backlash: ~2.9 mm RMSE, the radius rippling
+    # ~10 %), which a 5 % steady band never accepts; 12 % lets the switch be tested on it
+    cfg = ControllerConfig(steady_tolerance=0.12)
+    return run_closed_loop(
+        make_wrist_strategy("accel"), 4.0, controller_config=cfg, log_path=path, keep_messages=True
+    )
 
 
 def test_accel_run_tracks_and_switches_to_the_low_level(accel_run):
     r = accel_run
     assert r.safety_stop is None
-    assert r.commands_sent == 2 * (r.cycles - 1)  # the first cycle only waits for encoders
-    assert r.encoder_frames == r.cycles
+    # each encoder frame crosses the bus (latency + jitter < one cycle) and is read one cycle
+    # later, so the last one is still in flight; the first frame's cycle only waits
+    assert r.encoder_frames == r.cycles - 1
+    assert r.commands_sent == 2 * (r.encoder_frames - 1)
     # steady only after the ramp (approach 0.5 s + T_k 2 s) and a 2-period window
     assert 2.5 + 0.5 <= r.switched_to_low_level_s < 3.5
     assert r.tracking_rmse_mm < 5.0 and r.tracking_r2 > 0.99

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
+from kerchief.control.simulated_wrist import WristDynamics
 from kerchief.errors import ConfigError
 
 DEFAULT_START_HOST_NS = 1_750_000_000_000_000_000  # a fixed epoch keeps runs reproducible
@@ -88,6 +89,8 @@ class TwinConfig:
     camera: TwinCamera = field(default_factory=TwinCamera)
     clock: TwinClock = field(default_factory=TwinClock)
     can: TwinCan = field(default_factory=TwinCan)
+    # the wrist as hardware: compliance, friction, backlash, limits, encoders, bus delay
+    wrist: WristDynamics = field(default_factory=WristDynamics)
     start_host_ns: int | None = DEFAULT_START_HOST_NS  # None: the wall clock at start
     realtime: bool = False  # pace frames and CAN to the wall clock (live `record`)
     write_masks: bool = False  # truth/masks/NNNNNN.png, the noise-free cloth silhouette

@@ -21,8 +21,8 @@ import numpy as np
 
 from kerchief.control.closed_loop import virtual_buses
 from kerchief.control.controller import HierarchicalController
-from kerchief.control.protocol import WristProtocol
-from kerchief.control.simulated_wrist import SimulatedWrist
+from kerchief.control.protocol import ProtocolConfig, WristProtocol
+from kerchief.control.simulated_wrist import SimulatedWrist, WristDynamics
 from kerchief.control.strategies import Strategy
 from kerchief.errors import SafetyStop
 from kerchief.twin.config import TwinCan
@@ -65,14 +65,17 @@ def control_packets(
     frame_period_ns: int,
     n_frames: int,
     can_cfg: TwinCan,
+    dynamics: WristDynamics | None = None,
+    protocol_config: ProtocolConfig | None = None,
 ) -> Iterator[ControlPacket]:
     rng_can = np.random.default_rng([seed, 12])
     ctrl_bus, wrist_bus = virtual_buses(2)
     sent: list[can.Message] = []
-    protocol = WristProtocol()
+    protocol = WristProtocol(protocol_config)  # the rig's protocol (None: kerchief's default)
     wrist = SimulatedWrist(
-        _TappedBus(wrist_bus, sent), protocol, geometry, seed=seed, start_t_ns=start_host_ns
-    )
+        _TappedBus(wrist_bus, sent), protocol, geometry, dynamics, seed=seed,
+        start_t_ns=start_host_ns,
+    )  # fmt: skip
     ctrl = HierarchicalController(
         strategy, _TappedBus(ctrl_bus, sent), protocol, geometry, start_t_ns=start_host_ns
     )

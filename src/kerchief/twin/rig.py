@@ -32,6 +32,7 @@ from kerchief.capture.manifest import (
     default_camera,
 )
 from kerchief.control.kinematics import fingertip_position_m
+from kerchief.control.protocol import ProtocolConfig
 from kerchief.control.strategies import Strategy, make_strategy
 from kerchief.errors import ConfigError
 from kerchief.sim.drive import SampledDrive, sample_drive
@@ -94,7 +95,9 @@ class TwinRun:
         geometry: WristGeometry | None = None,
         sim_params: SimParams | None = None,
         strategy_params: dict | None = None,
+        protocol_config: ProtocolConfig | None = None,
     ) -> None:
+        self.protocol_config = protocol_config  # the CAN protocol it speaks (None: default)
         if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_TWIN_DURATION_S):
             raise ConfigError(
                 f"duration_s must be in (0, {MAX_TWIN_DURATION_S}], got {duration_s!r}"
@@ -182,7 +185,7 @@ class TwinRun:
         cfg, p, g = self.config, self.params, self.geometry
         rng_clock = np.random.default_rng([self.seed, 11])
         args = (self.strategy, g, self.seed, self.start_host_ns, self.frame_period_ns,
-                self.n_frames, cfg.can)  # fmt: skip
+                self.n_frames, cfg.can, cfg.wrist, self.protocol_config)  # fmt: skip
         packets = (
             control_packets_in_process(*args) if cfg.control_process else control_packets(*args)
         )
