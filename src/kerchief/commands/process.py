@@ -41,7 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=(
             "Process many sessions with a process pool. A broken session is reported and "
             "the rest go on; with --resume a session whose outputs match its inputs is skipped. "
-            "Writes a summary table across sessions (parquet and CSV)."
+            "Writes a summary table across sessions (parquet and CSV) and, beside it, the "
+            "experiment report page (as kerchief report)."
         ),
     )
     b.add_argument("sessions", nargs="+", help="session folders")
@@ -138,6 +139,7 @@ def run_batch(args: argparse.Namespace) -> Result:
 
     from kerchief.pipeline.batch import run_batch as batch
     from kerchief.pipeline.batch import write_batch_table
+    from kerchief.pipeline.experiment_report import write_batch_report
     from kerchief.pipeline.process import process_session
 
     for d in args.sessions:
@@ -174,10 +176,14 @@ def run_batch(args: argparse.Namespace) -> Result:
             progress=progress if show_progress(args) else None,
         )
     parquet, csv = write_batch_table(result, Path(args.table))
+    ok = [o.session for o in result.outcomes if o.status != "failed"]
+    report = write_batch_report(ok, Path(args.table))
     data = result.to_dict()
     data["table"] = {"parquet": str(parquet), "csv": str(csv)}
+    data["report"] = report
     text = result.table().drop(columns=["error"]).to_string(index=False)
     for failure in result.failed:
         text += f"\nFAILED {failure.session}: {failure.error}"
     text += f"\ntable: {parquet} and {csv}"
+    text += f"\nreport: {report.get('html') or 'not written: ' + report['error']}"
     return Result(data, text, exit_code=1 if result.failed else 0)

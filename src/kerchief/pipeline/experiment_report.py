@@ -342,3 +342,18 @@ def describe(result: dict[str, Any]) -> str:
     lines.append(f"report: {result['html']}")
     lines.append(f"tables: {result['groups_table']['csv']} and .parquet")
     return "\n".join(lines)
+
+
+def write_batch_report(processed: list[str], table_stem: str | os.PathLike) -> dict[str, Any]:
+    """The experiment page of a batch, beside its table (``<stem>.html``, ``<stem>_groups.*``),
+    over the sessions that processed; ``{"error": ...}`` instead of raising, since the batch
+    itself is done by then."""
+    from kerchief.errors import KerchiefError
+
+    stem = Path(table_stem)
+    if not processed:
+        return {"error": "no session processed, no report"}
+    try:
+        return write_experiment_report(processed, stem.parent, stem=stem.name, sessions_table=False)
+    except KerchiefError as exc:
+        return {"error": str(exc)}
