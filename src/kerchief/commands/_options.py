@@ -105,3 +105,15 @@ def add_quiet_flag(p: argparse.ArgumentParser) -> None:
 
 def show_progress(args: argparse.Namespace) -> bool:
     return not (getattr(args, "quiet", False) or getattr(args, "json", False))
+
+
+def add_max_pair_gap_flag(p: argparse.ArgumentParser) -> None:
+    """``--max-pair-gap-ms``: how far apart a RealSense colour and depth frame may pair."""
+    p.add_argument(
+        "--max-pair-gap-ms",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="RealSense: pair colour and depth frames at most this far apart "
+        "(default: half the slower stream's frame period)",
+    )

@@ -6,7 +6,11 @@ import argparse
 import math
 
 from kerchief.commands import Result, add_json_flag
-from kerchief.commands._options import add_processing_options, options_from_args
+from kerchief.commands._options import (
+    add_max_pair_gap_flag,
+    add_processing_options,
+    options_from_args,
+)
 from kerchief.errors import ConfigError
 
 
@@ -53,6 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="with --camera: also record the session (every frame the source delivered, colour "
         "as PNG, and the CAN traffic) into the new folder DIR, for 'kerchief process' later",
     )  # fmt: skip
+    add_max_pair_gap_flag(p)
     p.add_argument("--save", metavar="OUT.rrd", help="also write the recording to this file")
     p.add_argument("--serve", action="store_true", help="serve the web viewer and the data stream")
     p.add_argument(
@@ -127,10 +132,13 @@ def run(args: argparse.Namespace) -> Result:
             on_ready=None if args.json else announce,
             options=options,
             record_dir=args.record,
+            max_pair_gap_ms=args.max_pair_gap_ms,
         )
     else:
         if args.can is not None or args.duration_s is not None or args.record is not None:
             raise ConfigError("--can, --duration-s and --record go with --camera, not --replay")
+        if args.max_pair_gap_ms is not None:
+            raise ConfigError("--max-pair-gap-ms goes with --camera realsense|bag:PATH")
         result = replay_session(
             args.replay,
             targets,

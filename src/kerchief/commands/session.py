@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._options import add_max_pair_gap_flag
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,6 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r = isub.add_parser("realsense", help="RealSense recording (.bag or .db3)")
     r.add_argument("file", help="recording file")
     r.add_argument("--out", required=True, help="new session folder")
+    add_max_pair_gap_flag(r)
     add_json_flag(r)
     r.set_defaults(func=run_import_realsense)
     c = isub.add_parser(
@@ -92,8 +94,9 @@ def run_import_folder(args: argparse.Namespace) -> Result:
 def run_import_realsense(args: argparse.Namespace) -> Result:
     from kerchief.pipeline.record import import_realsense
 
-    out = import_realsense(args.file, args.out)
-    return Result(out, f"imported {out['frames']} frames into {out['out']}")
+    out = import_realsense(args.file, args.out, max_pair_gap_ms=args.max_pair_gap_ms)
+    extra = "".join(f"\n  {p}" for p in out["problems"])
+    return Result(out, f"imported {out['frames']} frames into {out['out']}{extra}")
 
 
 def run_import_can(args: argparse.Namespace) -> Result:

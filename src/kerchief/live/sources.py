@@ -148,7 +148,7 @@ def _bus_reader(
 
 def open_device_source(
     camera: str, can_spec: str | None, strategy: str, duration_s: float | None,
-    stop: threading.Event, record_dir: str | None = None,
+    stop: threading.Event, record_dir: str | None = None, max_pair_gap_ms: float | None = None,
 ) -> LiveSource:  # fmt: skip
     """A RealSense camera (or recording) and, if given, a CAN bus read in a thread."""
     from kerchief.capture.can_io import open_bus
@@ -160,7 +160,7 @@ def open_device_source(
 
     kind, path = parse_camera(camera)
     make_strategy(strategy)  # an unknown name fails here, before any device is opened
-    camera_source = RealSenseSource(file=path) if kind == "bag" else RealSenseSource()
+    camera_source = RealSenseSource(file=path, max_pair_gap_ms=max_pair_gap_ms)
     if kind == "realsense" and len(camera_source.rs.context().query_devices()) == 0:
         # asked first: librealsense's pipeline waits ~15 s before it says the same
         raise DataError("no RealSense camera is attached (connect one, or use --camera sim)")
@@ -320,6 +320,7 @@ def run_live_sources(
     stop: threading.Event | None = None,
     options: ProcessOptions | None = None,
     record_dir: str | None = None,
+    max_pair_gap_ms: float | None = None,
 ) -> dict[str, Any]:
     """``kerchief live --camera ... --can ...``: a live source into the dashboard ``targets``
     (a :class:`~kerchief.live.dashboard.ViewerTargets`). ``can``: None means sim with
@@ -340,6 +341,8 @@ def run_live_sources(
             "--camera sim and --can sim go together (the twin simulates both); a real camera "
             "takes a real CAN interface such as socketcan:can0, or --can none"
         )
+    if kind == "sim" and max_pair_gap_ms is not None:
+        raise ConfigError("--max-pair-gap-ms goes with a RealSense camera or recording")
     stop = stop or threading.Event()
     interrupted: list[bool] = []
     if kind == "sim":
@@ -348,7 +351,9 @@ def run_live_sources(
         twin_s = MAX_TWIN_DURATION_S if duration_s is None else duration_s
         source = open_twin_source(strategy, twin_s, seed, stop, record_dir)
     else:
-        source = open_device_source(camera, can, strategy, duration_s, stop, record_dir)
+        source = open_device_source(
+            camera, can, strategy, duration_s, stop, record_dir, max_pair_gap_ms
+        )
     try:
         stage = live_stage(source.context, source.wrist, options or ProcessOptions(seed=seed))
         # the runner keeps its own stop event: ``stop`` ends the source, and what is

@@ -11,6 +11,7 @@ import os
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -42,8 +43,11 @@ def record(
     duration_s: float = 10.0,
     seed: int = 0,
     progress: Progress | None = None,
+    rig: tuple[Any, Path | None] | None = None,
 ) -> dict:
-    """Record a session; returns counts. The twin runs paced to the wall clock."""
+    """Record a session; returns counts. The twin runs paced to the wall clock.
+    ``rig``: (a :class:`~kerchief.capture.rig.Rig`, the folder its paths are relative to):
+    its geometry, cloth and CAN protocol are used and stored in the session."""
     kind, path = parse_camera(camera)
     if not (duration_s > 0):
         raise ConfigError(f"--duration-s must be > 0, got {duration_s}")
@@ -58,7 +62,13 @@ def record(
 
         # control in a child process: with two cores the twin keeps real time
         cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
-        res = record_twin_session(out_dir, strategy, duration_s, seed, cfg, progress=progress)
+        res = record_twin_session(
+            out_dir, strategy, duration_s, seed, cfg, progress=progress, **_twin_rig(rig)
+        )
+        if rig is not None:
+            from kerchief.capture.rig import attach_rig
+
+            attach_rig(out_dir, rig[0], rig[1], keep_cloth=True)
         return {
             "out": str(out_dir),
             "frames": res.frames_written,
@@ -72,9 +82,33 @@ def record(
     source = RealSenseSource(file=path) if kind == "bag" else RealSenseSource()
     bus = open_bus(can)
     try:
-        return record_source(out_dir, source, bus, strategy, duration_s, progress)
+        out = record_source(out_dir, source, bus, strategy, duration_s, progress)
     finally:
         bus.shutdown()
+    return _with_rig(out, out_dir, rig)
+
+
+def _twin_rig(rig: tuple[Any, Path | None] | None) -> dict[str, Any]:
+    """The twin built as the rig describes it: geometry, cloth tip radius, CAN protocol."""
+    if rig is None:
+        return {}
+    from kerchief.sim import SimParams
+
+    r, base = rig
+    return {
+        "geometry": r.wrist.geometry_model().to_geometry(),
+        "sim_params": SimParams(tip_radius_m=r.handkerchief.tip_radius_m),
+        "protocol_config": r.protocol_config(base),
+    }
+
+
+def _with_rig(result: dict, out_dir: str | os.PathLike, rig) -> dict:
+    if rig is not None:
+        from kerchief.capture.rig import attach_rig
+
+        attach_rig(out_dir, rig[0], rig[1])
+        result["rig"] = rig[0].name
+    return result
 
 
 def record_source(
@@ -121,16 +155,26 @@ def record_source(
             }
 
 
-def import_folder(src: str | os.PathLike, out_dir: str | os.PathLike) -> dict:
+def import_folder(src: str | os.PathLike, out_dir: str | os.PathLike, rig=None) -> dict:
     from kerchief.capture.sources.folder import ImageFolderSource
 
-    return record_source(out_dir, ImageFolderSource(src), source_name=f"image folder {src}")
+    out = record_source(out_dir, ImageFolderSource(src), source_name=f"image folder {src}")
+    return _with_rig(out, out_dir, rig)
 
 
-def import_realsense(file: str | os.PathLike, out_dir: str | os.PathLike) -> dict:
+def import_realsense(
+    file: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    max_pair_gap_ms: float | None = None,
+    rig=None,
+) -> dict:
+    """A RealSense recording as a session; colour and depth pair within ``max_pair_gap_ms``
+    (default: half the slower stream's period). No pair at all: DataError, nothing written."""
     from kerchief.capture.sources.realsense import RealSenseSource
 
-    return record_source(out_dir, RealSenseSource(file=file), source_name=f"RealSense {file}")
+    source = RealSenseSource(file=file, max_pair_gap_ms=max_pair_gap_ms)
+    out = record_source(out_dir, source, source_name=f"RealSense {file}")
+    return _with_rig(out, out_dir, rig)
 
 
 def import_can(session_dir: str | os.PathLike, log_file: str | os.PathLike) -> dict:

@@ -36,7 +36,8 @@ def to_rgb(data: np.ndarray, fmt: str, width: int, height: int) -> np.ndarray:
             f"colour format {fmt!r} is not supported; use one of "
             f"{', '.join(SUPPORTED_COLOR_FORMATS)}"
         )
-    raw = np.ascontiguousarray(data, dtype=np.uint8).reshape(-1)
+    raw = np.ascontiguousarray(data)
+    raw = (raw if raw.dtype == np.uint8 else raw.view(np.uint8)).reshape(-1)  # bytes as given
     bpp = BYTES_PER_PIXEL[fmt]
     if raw.size != width * height * bpp:
         raise DataError(
