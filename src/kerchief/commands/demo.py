@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> Result:
 
     from kerchief.commands.process import _describe
     from kerchief.pipeline.demo import run_demo
+    from kerchief.pipeline.report import headline_text
 
     bars: dict[str, tqdm] = {}
     frames_total = int(round(args.duration_s * 30))
@@ -73,4 +74,9 @@ def run(args: argparse.Namespace) -> Result:
     finally:
         for b in bars.values():
             b.close()
-    return Result(out, _describe(out["summary"], Path(out["session"])))
+    summary = out["summary"]
+    out["headline"] = headline_text(summary)
+    text = _describe({k: v for k, v in summary.items() if k != "report"}, Path(out["session"]))
+    # ends with where the session report is and its headline, on one line each
+    text += f"\nreport: {summary.get('report', '—')}\nheadline: {out['headline']}"
+    return Result(out, text)

@@ -130,6 +130,22 @@ def headline_cards(summary: dict) -> str:
     return f'<section class="headline" id="headline">{"".join(cards)}</section>'
 
 
+def headline_text(summary: dict) -> str:
+    """The headline figures on one line (what ``make demo`` ends with)."""
+    sim, cmp = summary.get("sim") or {}, summary.get("comparison") or {}
+    return (
+        f"unfolding {fmt_pct(summary.get('unfolding_steady_mean'))} steady "
+        f"(CV {fmt_pct(summary.get('unfolding_cv'), 2)}), "
+        f"t90 {fmt_num(summary.get('t90_s'), '.2f', 's')}, "
+        f"tracking RMSE {fmt_num(summary.get('tracking_rmse_mm'), '.2f', 'mm')} "
+        f"(R² {fmt_num(summary.get('tracking_r2'), '.4f')}), "
+        f"simulator {fmt_pct(sim.get('unfolding_steady_mean'))} "
+        f"({fmt_pp(cmp.get('steady_mean_diff'))}), "
+        f"frames {summary.get('frames_used', '—')}/{summary.get('frames', '—')} used, "
+        f"{summary.get('frames_flagged', 0)} flagged"
+    )
+
+
 def _kv(rows: list[tuple[str, Any]]) -> str:
     return table(("field", "value"), [(k, v) for k, v in rows])
 
