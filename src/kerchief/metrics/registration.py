@@ -130,22 +130,19 @@ def register_depth_to_color(
     if idx.size == 0:
         return out
     z = flat[idx].astype(np.float64) * scale
-    u = (idx % depth_k.width).astype(np.float64)
-    v = (idx // depth_k.width).astype(np.float64)
-
-    def to_color(du: float, dv: float) -> np.ndarray:
-        # q = R (z * ray) + t per component, shape (3, N) (faster than an (N,3) @ (3,3))
-        ray_x = (u + du - depth_k.cx) / depth_k.fx
-        ray_y = (v + dv - depth_k.cy) / depth_k.fy
-        q = np.empty((3, idx.size))
-        for i in range(3):
-            q[i] = (r[i, 0] * ray_x + r[i, 1] * ray_y + r[i, 2]) * z + t[i]
-        return q
-
-    centre = to_color(0.0, 0.0)
+    # rays through the pixel centres, one value per column and per row
+    ray_x = ((np.arange(depth_k.width) - depth_k.cx) / depth_k.fx)[idx % depth_k.width]
+    ray_y = ((np.arange(depth_k.height) - depth_k.cy) / depth_k.fy)[idx // depth_k.width]
+    # q = R (z * ray) + t per component, shape (3, N) (faster than an (N,3) @ (3,3))
+    centre = np.empty((3, idx.size))
+    for i in range(3):
+        centre[i] = (r[i, 0] * ray_x + r[i, 1] * ray_y + r[i, 2]) * z + t[i]
     value = centre[2] if z_frame == "color" else z
     if fill_splat_gaps:
-        lo, hi = to_color(-0.5, -0.5), to_color(0.5, 0.5)
+        # corners (u -/+ 0.5, v -/+ 0.5) at the same depth: q -/+ z * R (0.5/fx, 0.5/fy, 0)
+        half = r[:, 0] * (0.5 / depth_k.fx) + r[:, 1] * (0.5 / depth_k.fy)
+        step = half[:, None] * z
+        lo, hi = centre - step, centre + step
         ok = (centre[2] > 0) & (lo[2] > 0) & (hi[2] > 0)
         lo, hi, value = lo[:, ok], hi[:, ok], value[ok]
         ua, va = _uv(lo, color_k)
