@@ -93,7 +93,8 @@ def _decode_wrist(reader: SessionReader, geometry: WristGeometry) -> tuple[Wrist
     keep = np.concatenate([[True], np.diff(cols["t_ns"]) > 0])
     if not keep.all():
         problems.append(f"{int((~keep).sum())} encoder frames with repeated timestamps dropped")
-    return WristLog({k: v[keep] for k, v in cols.items()}, log.stats, log.reference), problems
+    kept = {k: v[keep] for k, v in cols.items()}
+    return WristLog(kept, log.stats, log.reference, source=log.source), problems
 
 
 def prepare_session(session_dir: str | Path, options: ProcessOptions) -> PreparedSession:

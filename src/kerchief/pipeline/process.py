@@ -72,6 +72,7 @@ def summarise(table: pd.DataFrame, prepared: PreparedSession) -> dict[str, Any]:
         "t90_s": _finite_or_none(_t90(t, measured, t0)),
         "tracking_rmse_mm": None,
         "tracking_r2": None,
+        "wrist_source": None,  # joint_encoders, or motor_encoders on an ODrive-only bus
     }
     if steady["window_ns"] is not None:
         summary["steady_window_s"] = [(w - int(t[0])) * 1e-9 for w in steady["window_ns"]]
@@ -80,6 +81,7 @@ def summarise(table: pd.DataFrame, prepared: PreparedSession) -> dict[str, Any]:
         summary["tracking_rmse_mm"] = _finite_or_none(tracking["tracking_rmse_mm"])
         summary["tracking_r2"] = _finite_or_none(tracking["tracking_r2"])
         summary["tracking_samples"] = int(tracking["samples"])
+        summary["wrist_source"] = prepared.wrist.source
     sim = table["sim_unfolding"].to_numpy(dtype=float)
     summary["sim"] = {"unfolding_steady_mean": None, "t90_s": None}
     summary["comparison"] = {

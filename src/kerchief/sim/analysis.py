@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kerchief.errors import ConfigError
+from kerchief.sim.batch import advance_lanes
 from kerchief.sim.drive import sample_drive
 from kerchief.sim.kernel_numba import collision_pairs, integrate_many, pack_params
 from kerchief.sim.kernel_numpy import integrate_one_numpy
@@ -136,6 +137,8 @@ def period_map(
         v = np.ascontiguousarray(states[:, half:].reshape(b, N_PARTICLES, 3))
         out_x = np.zeros((b, 1, N_PARTICLES, 3))
         out_v = np.zeros_like(out_x)
+        if backend == "numba" and not params.collisions:
+            return advance_lanes(params, arrays, x, v)
         if backend == "numba":
             integrate_many(x, v, d, e, xi, np.zeros(b, np.int64), prm, si, sj, rest, mat,
                            pp, pa, pb, rec, out_x, out_v)  # fmt: skip

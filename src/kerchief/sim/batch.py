@@ -1,16 +1,37 @@
-"""Many rollouts at once (noise seeds, parameter grids) through the parallel Numba kernel."""
+"""Many rollouts at once (noise seeds, parameter sets, drives) through the SoA Numba kernel.
+
+:func:`rollout_lanes` is the general form: lane b runs ``params[b]`` on ``drives[b]`` with
+``seeds[b]``, settling and noise included, in chunks of :data:`LANES` rollouts laid side by
+side (:mod:`kerchief.sim.kernel_soa`), chunks in parallel. Lanes share the structural
+fields (sub-step, topology, tether rule, start, frame, gravity); physical constants (mass,
+k_s, k_c, c, gamma, tip radius, noise levels) may differ per lane. Collisions run through the
+per-rollout kernel (``integrate_many``).
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
-from kerchief.sim.drive import sample_drive
+from kerchief.errors import ConfigError
+from kerchief.sim.drive import (
+    damping_noise,
+    jitter_seed,
+    ou_draws,
+    plane_positions,
+    sample_drive,
+)
 from kerchief.sim.kernel_numba import collision_pairs, integrate_many, pack_params
+from kerchief.sim.kernel_soa import L_C, L_KC, L_KS, L_MASS, L_XI, N_LANE, fill_contact, soa_many
 from kerchief.sim.params import N_PARTICLES, SimParams
 from kerchief.sim.rollout import (
+    SETTLE_GAMMA_PER_S,
+    SETTLE_MIN_DAMPING,
+    flat_state,
     initial_state,
     n_substeps_for,
     poincare_indices,
@@ -18,7 +39,12 @@ from kerchief.sim.rollout import (
 )
 from kerchief.sim.unfolding import particle_unfolding
 
-CHUNK = 32  # rollouts per kernel call: bounds the memory of the sampled drives
+CHUNK = 32  # rollouts per per-rollout kernel call (collisions): bounds the drives' memory
+LANES = 32  # rollouts side by side in one SoA chunk
+GROUP_LANES = 128  # rollouts per SoA call: bounds the memory of the per-lane drives
+# fields every lane of one SoA call must share
+STRUCTURAL = ("substep_s", "bending_springs", "rest_follow", "initial_state", "settle_s",
+              "spin_axis", "plane_x", "gravity_m_s2", "collisions")  # fmt: skip
 
 
 @dataclass
@@ -39,6 +65,182 @@ class RolloutBatch:
         return self.unfolding[:, sel].mean(axis=1)
 
 
+def _check_lanes(params: Sequence[SimParams]) -> None:
+    first = params[0]
+    for p in params[1:]:
+        for name in STRUCTURAL:
+            if getattr(p, name) != getattr(first, name):
+                raise ConfigError(
+                    f"batched rollouts must share sim parameter {name} "
+                    f"({getattr(first, name)!r} vs {getattr(p, name)!r})"
+                )
+
+
+def _lane_matrix(params: Sequence[SimParams], settle: bool) -> np.ndarray:
+    lane = np.empty((N_LANE, len(params)))
+    for b, p in enumerate(params):
+        lane[L_MASS, b] = p.particle_mass_kg
+        lane[L_KS, b] = p.k_tension_n_m
+        lane[L_KC, b] = p.k_compression_n_m
+        c = p.spring_damping_n_s_m
+        lane[L_C, b] = max(c, SETTLE_MIN_DAMPING) if settle else c
+        h = p.substep_s
+        lane[L_XI, b] = math.exp(-SETTLE_GAMMA_PER_S * h) if settle else p.velocity_factor(h)
+    return lane
+
+
+def _run_group(params, drives, seeds, n, rec_idx, noisy):
+    """One SoA call over len(params) lanes -> x, v at rec_idx, shapes (B, n_rec, 8, 3)."""
+    b_n = len(params)
+    p0 = params[0]
+    h = p0.substep_s
+    w = min(LANES, b_n)
+    n_chunks = -(-b_n // w)
+    pad = n_chunks * w - b_n  # pad with copies of lane 0 (results dropped)
+    params = list(params) + [params[0]] * pad
+    drives = list(drives) + [drives[0]] * pad
+    seeds = [int(s) for s in seeds] + [int(seeds[0])] * pad
+    lanes = len(params)
+    index: dict[int, int] = {}
+    planes, rests = [], []
+    for d in drives:
+        if id(d) not in index:
+            index[id(d)] = len(planes)
+            arr = sample_drive(p0, d, 0.0, n, noise=False)
+            planes.append(plane_positions(d, h * np.arange(n + 1)))
+            rests.append(arr.rest_radius_m)
+    drive_of = np.array([index[id(d)] for d in drives], np.int64)
+    rest_by_drive = np.stack(rests)
+    jit0 = np.zeros((lanes, 3))
+    ou_a, ou_kick = np.zeros(lanes), np.zeros(lanes)
+    jit_noise = np.zeros((lanes if noisy else 0, n + 1, 3))
+    xi_rand = np.ones((lanes, n)) if noisy else None
+    x = np.empty((lanes, N_PARTICLES, 3))
+    rest = np.empty((lanes, p0.springs[2].size))
+    mat = np.empty((lanes, N_PARTICLES, 2))
+    for b, (p, d, s) in enumerate(zip(params, drives, seeds, strict=True)):
+        if noisy:
+            jit0[b], jit_noise[b], ou_a[b], ou_kick[b] = ou_draws(
+                n + 1, h, p.contact_jitter_m, p.contact_jitter_tau_s, jitter_seed(s)
+            )
+            xi_rand[b] = damping_noise(p, s, n, h)
+        x[b] = flat_state(p, d, s)[0]
+        rest[b] = p.springs[2]
+        mat[b] = p.material_xy_m
+
+    def chunked(a):  # (B, ...) -> (C, ..., W): lanes last and contiguous
+        a = a.reshape(n_chunks, w, *a.shape[1:])
+        return np.ascontiguousarray(np.moveaxis(a, 1, -1))
+
+    contact = np.empty((n_chunks, n + 1, 3, w))
+    fill_contact(np.stack(planes), drive_of, jit0, jit_noise, ou_a, ou_kick, p0.basis, contact)
+    e = chunked(rest_by_drive[drive_of])
+    xi_c = chunked(xi_rand) if noisy else np.ones((n_chunks, n, w))
+    si, sj, _ = p0.springs
+    grav = p0.gravity_vec_m_s2
+    rest_c, mat_c = chunked(rest), chunked(mat)
+    xc, vc = chunked(x), np.zeros((n_chunks, N_PARTICLES, 3, w))
+    n_settle = int(round(p0.settle_s / h)) if p0.initial_state == "drape" else 0
+    if n_settle > 0:  # hang still with the contact held at its first, noise-free position
+        held = np.ascontiguousarray(
+            chunked(np.stack(planes)[drive_of][:, :1] @ p0.basis)
+        )  # (C, 1, 3, W)
+        out = np.zeros((n_chunks, 1, N_PARTICLES, 3, w))
+        soa_many(xc, vc, held, np.ascontiguousarray(e[:, :1]), np.ones((n_chunks, n_settle, w)),
+                 True, chunked(_lane_matrix(params, True).T), grav, si, sj, rest_c, mat_c, h,
+                 np.zeros(0, np.int64), out, out)  # fmt: skip
+    out_x = np.zeros((n_chunks, rec_idx.size, N_PARTICLES, 3, w))
+    out_v = np.zeros_like(out_x)
+    soa_many(xc, vc, contact, e, xi_c, False, chunked(_lane_matrix(params, False).T), grav,
+             si, sj, rest_c, mat_c, h, rec_idx, out_x, out_v)  # fmt: skip
+
+    def lanes_first(a):  # (C, r, 8, 3, W) -> (C W, r, 8, 3)
+        return np.moveaxis(a, 4, 1).reshape(lanes, *a.shape[1:4])[:b_n]
+
+    return lanes_first(out_x), lanes_first(out_v)
+
+
+def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """States (B, 48) after ``arrays.n_substeps`` of one noise-free sampled drive from B
+    starting states x, v (B, 8, 3): the period map's batch, through the SoA kernel."""
+    b_n = x.shape[0]
+    w = min(LANES, b_n)
+    n_chunks = -(-b_n // w)
+    lanes = n_chunks * w
+    n = arrays.n_substeps
+
+    def chunked(a):
+        a = np.concatenate([a, np.repeat(a[:1], lanes - b_n, axis=0)])
+        a = a.reshape(n_chunks, w, *a.shape[1:])
+        return np.ascontiguousarray(np.moveaxis(a, 1, -1))
+
+    one = lambda a: np.repeat(np.asarray(a)[None], b_n, axis=0)  # noqa: E731
+    pk = pack_params(params, arrays.substep_s)
+    lane = np.empty((b_n, N_LANE))
+    lane[:, L_MASS], lane[:, L_KS], lane[:, L_KC] = pk[0], pk[1], pk[2]
+    lane[:, L_C], lane[:, L_XI] = pk[3], pk[7]
+    xc, vc = chunked(x), chunked(v)
+    out_x = np.zeros((n_chunks, 1, N_PARTICLES, 3, w))
+    out_v = np.zeros_like(out_x)
+    si, sj, rest = params.springs
+    soa_many(xc, vc, chunked(one(arrays.contact_m)), chunked(one(arrays.rest_radius_m)),
+             chunked(one(arrays.xi_rand)), False, chunked(lane), params.gravity_vec_m_s2, si,
+             sj, chunked(one(rest)), chunked(one(params.material_xy_m)), arrays.substep_s,
+             np.array([n], np.int64), out_x, out_v)  # fmt: skip
+
+    def lanes_first(a):
+        return np.moveaxis(a[:, 0], 3, 1).reshape(lanes, -1)[:b_n]
+
+    return np.concatenate([lanes_first(out_x), lanes_first(out_v)], axis=1)
+
+
+def rollout_lanes(
+    params: Sequence[SimParams],
+    drives: Sequence[object],
+    seeds: Sequence[int],
+    n_substeps: int,
+    rec_idx: np.ndarray,
+    *,
+    noise: bool | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Lane b: ``params[b]`` on ``drives[b]`` from the seeded start of ``seeds[b]`` over
+    ``n_substeps``; positions and velocities at sub-steps ``rec_idx``, (B, n_rec, 8, 3) each.
+
+    Drives shorter than ``n_substeps`` hold their last sample (records beyond their end are
+    the cloth spinning on at that contact). ``noise`` None: the parameters' own switch.
+    """
+    if not (len(params) == len(drives) == len(seeds) > 0):
+        raise ConfigError("rollout_lanes needs as many drives and seeds as parameter sets (> 0)")
+    _check_lanes(params)
+    noisy = params[0].noise if noise is None else bool(noise)
+    rec_idx = np.ascontiguousarray(rec_idx, dtype=np.int64)
+    if params[0].collisions:
+        return _collision_lanes(params, drives, seeds, n_substeps, rec_idx, noisy)
+    xs, vs = [], []
+    for lo in range(0, len(params), GROUP_LANES):
+        sl = slice(lo, lo + GROUP_LANES)
+        x, v = _run_group(params[sl], drives[sl], seeds[sl], n_substeps, rec_idx, noisy)
+        xs.append(x)
+        vs.append(v)
+    return np.concatenate(xs), np.concatenate(vs)
+
+
+def _collision_lanes(params, drives, seeds, n, rec_idx, noisy):
+    """The per-rollout kernel, one call per lane (collisions are not in the SoA kernel)."""
+    out_x = np.zeros((len(params), rec_idx.size, N_PARTICLES, 3))
+    out_v = np.zeros_like(out_x)
+    for b, (p, d, s) in enumerate(zip(params, drives, seeds, strict=True)):
+        a = sample_drive(p, d, 0.0, n, seed=int(s), noise=noisy)
+        x0, v0 = initial_state(p, d, int(s))
+        si, sj, rest = p.springs
+        pp, pa, pb = collision_pairs(p)
+        integrate_many(x0[None], v0[None], a.contact_m[None], a.rest_radius_m[None],
+                       a.xi_rand[None], np.zeros(1, np.int64), pack_params(p), si, sj, rest,
+                       p.material_xy_m, pp, pa, pb, rec_idx, out_x[b : b + 1],
+                       out_v[b : b + 1])  # fmt: skip
+    return out_x, out_v
+
+
 def rollout_batch(
     params: SimParams,
     drive: object,
@@ -54,39 +256,14 @@ def rollout_batch(
     rec = record_indices(params, n, record_hz)
     pidx, period = poincare_indices(drive, params, n)
     all_idx = np.union1d(rec, pidx)
-    si, sj, rest = params.springs
-    pp, pa, pb = collision_pairs(params)
-    prm = pack_params(params)
-    out_all = np.zeros((seeds.size, all_idx.size, N_PARTICLES, 3))
-    vel_p = np.zeros((seeds.size, pidx.size, N_PARTICLES, 3))
-    noisy = params.noise if noise is None else noise
-    for lo in range(0, seeds.size, CHUNK):
-        chunk = seeds[lo : lo + CHUNK]
-        b = chunk.size
-        if noisy:
-            arrays = [sample_drive(params, drive, 0.0, n, seed=int(s), noise=True) for s in chunk]
-        else:  # one shared drive for every rollout
-            arrays = [sample_drive(params, drive, 0.0, n, noise=False)]
-        d = np.stack([a.contact_m for a in arrays])
-        e = np.stack([a.rest_radius_m for a in arrays])
-        xi = np.stack([a.xi_rand for a in arrays])
-        drive_of = np.arange(b, dtype=np.int64) if noisy else np.zeros(b, np.int64)
-        starts = [initial_state(params, drive, int(s)) for s in chunk]
-        x = np.stack([s[0] for s in starts])
-        v = np.stack([s[1] for s in starts])
-        out_x = np.zeros((b, all_idx.size, N_PARTICLES, 3))
-        out_v = np.zeros_like(out_x)
-        integrate_many(x, v, d, e, xi, drive_of, prm, si, sj, rest, params.material_xy_m,
-                       pp, pa, pb, all_idx, out_x, out_v)  # fmt: skip
-        out_all[lo : lo + b] = out_x
-        vel_p[lo : lo + b] = out_v[:, np.searchsorted(all_idx, pidx)]
+    b = seeds.size
+    out_x, out_v = rollout_lanes([params] * b, [drive] * b, seeds, n, all_idx, noise=noise)
     where_rec = np.searchsorted(all_idx, rec)
     where_p = np.searchsorted(all_idx, pidx)
-    pos = out_all[:, where_rec]
     states = np.concatenate(
         [
-            out_all[:, where_p].reshape(seeds.size, pidx.size, 3 * N_PARTICLES),
-            vel_p.reshape(seeds.size, pidx.size, 3 * N_PARTICLES),
+            out_x[:, where_p].reshape(b, pidx.size, 3 * N_PARTICLES),
+            out_v[:, where_p].reshape(b, pidx.size, 3 * N_PARTICLES),
         ],
         axis=2,
     )
@@ -94,8 +271,13 @@ def rollout_batch(
     return RolloutBatch(
         seeds=seeds,
         t_s=rec * h,
-        unfolding=particle_unfolding(pos, params.basis, params.unfolded_area_m2),
+        unfolding=particle_unfolding(out_x[:, where_rec], params.basis, params.unfolded_area_m2),
         poincare_t_s=pidx * h,
         poincare_states=states,
         period_s=period,
     )
+
+
+def threads() -> int:
+    """Threads the parallel kernels use."""
+    return int(nb.get_num_threads())

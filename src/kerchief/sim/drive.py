@@ -108,13 +108,43 @@ def plane_positions(drive: object, t_s: np.ndarray) -> np.ndarray:
     )
 
 
-def ou_jitter(n: int, substep_s: float, sigma_m: float, tau_s: float, seed: int) -> np.ndarray:
-    """Stationary Ornstein-Uhlenbeck jitter (n, 3) with std ``sigma_m`` and time scale ``tau_s``."""
+def ou_draws(
+    n: int, substep_s: float, sigma_m: float, tau_s: float, seed: int
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The seeded draws of an OU jitter: start state (3,), unit normals (n, 3), a and kick."""
     rng = np.random.default_rng(seed)
     a = math.exp(-substep_s / tau_s)
     kick = sigma_m * math.sqrt(1.0 - a * a)
     state = sigma_m * rng.standard_normal(3)
-    return ou_recursion(state, rng.standard_normal((n, 3)), a, kick)
+    return state, rng.standard_normal((n, 3)), a, kick
+
+
+def ou_jitter(n: int, substep_s: float, sigma_m: float, tau_s: float, seed: int) -> np.ndarray:
+    """Stationary Ornstein-Uhlenbeck jitter (n, 3) with std ``sigma_m`` and time scale ``tau_s``."""
+    return ou_recursion(*ou_draws(n, substep_s, sigma_m, tau_s, seed))
+
+
+def damping_noise(params: SimParams, seed: int, n_substeps: int, substep_s: float) -> np.ndarray:
+    """The stochastic damping factor xi_rand (n,), capped so xi xi_rand never amplifies."""
+    rng = np.random.default_rng([seed, 1])
+    sig = params.damping_noise_per_sqrt_s * math.sqrt(substep_s)
+    xi_rand = np.exp(sig * rng.standard_normal(n_substeps))
+    return np.minimum(xi_rand, 1.0 / params.velocity_factor(substep_s))
+
+
+def drive_noise(
+    params: SimParams, seed: int, n_substeps: int, substep_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """One seed's noise: OU contact jitter (n+1, 3) in plane coordinates and xi_rand (n,)."""
+    jit = ou_jitter(
+        n_substeps + 1, substep_s, params.contact_jitter_m, params.contact_jitter_tau_s,
+        seed=jitter_seed(seed),
+    )  # fmt: skip
+    return jit, damping_noise(params, seed, n_substeps, substep_s)
+
+
+def jitter_seed(seed: int) -> int:
+    return int(seed) + 7919
 
 
 def sample_drive(
@@ -147,14 +177,8 @@ def sample_drive(
         rest = np.zeros(t.size)
     xi_rand = np.ones(n_substeps)
     if noisy:
-        rng = np.random.default_rng([seed, 1])
-        jit = ou_jitter(
-            t.size, h, params.contact_jitter_m, params.contact_jitter_tau_s, seed=seed + 7919
-        )
+        jit, xi_rand = drive_noise(params, seed, n_substeps, h)
         plane = plane + jit
-        sig = params.damping_noise_per_sqrt_s * math.sqrt(h)
-        xi_rand = np.exp(sig * rng.standard_normal(n_substeps))
-        xi_rand = np.minimum(xi_rand, 1.0 / params.velocity_factor(h))  # never amplify
     world = plane @ params.basis  # rows e1, e2, n
     if not np.all(np.isfinite(world)):
         raise DataError("the drive produced non-finite contact positions")

@@ -219,8 +219,10 @@ def collision_pairs(params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def ou_recursion(state0, noise, a, kick):
     """out[k] = state_k with state_{k+1} = a state_k + kick noise[k] (an OU process sampled)."""
     out = np.empty_like(noise)
-    s = state0.copy()
+    s0, s1, s2 = state0[0], state0[1], state0[2]
     for k in range(noise.shape[0]):
-        out[k] = s
-        s = a * s + kick * noise[k]
+        out[k, 0], out[k, 1], out[k, 2] = s0, s1, s2
+        s0 = a * s0 + kick * noise[k, 0]
+        s1 = a * s1 + kick * noise[k, 1]
+        s2 = a * s2 + kick * noise[k, 2]
     return out

@@ -1,0 +1,59 @@
+"""The structure-of-arrays batch against the NumPy reference: per-lane parameters, drives,
+seeds, settling and noise inside the batch, and the period map built on it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kerchief.control.strategies import make_strategy
+from kerchief.errors import ConfigError
+from kerchief.sim import SampledDrive, SimParams, rollout
+from kerchief.sim.analysis import period_map
+from kerchief.sim.batch import rollout_lanes
+from kerchief.sim.rollout import record_indices
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_lanes_with_their_own_parameters_match_the_reference(noise):
+    base = SimParams(noise=noise, settle_s=0.5)
+    lanes = [
+        base,
+        base.with_(gamma_per_s=2.0, k_tension_n_m=500.0),
+        base.with_(spring_damping_n_s_m=0.4, tip_radius_m=0.25, k_compression_n_m=20.0),
+    ]
+    t = np.linspace(0.0, 0.6, 61)
+    recorded = SampledDrive.from_arrays(
+        t, np.stack([0.03 * np.cos(12 * t), 0.03 * np.sin(12 * t)], axis=1)
+    )
+    drives = [make_strategy("accel"), recorded, make_strategy("accel")]
+    seeds = [3, 11, 4]
+    n = 600  # 0.5 s: the recorded drive ends at 0.6 s, the others go on
+    rec = record_indices(base, n, 60.0)
+    out_x, out_v = rollout_lanes(lanes, drives, seeds, n, rec)
+    for b, (p, d, s) in enumerate(zip(lanes, drives, seeds, strict=True)):
+        ref = rollout(p, d, n * p.substep_s, seed=s, record_hz=60.0, backend="numpy")
+        np.testing.assert_allclose(out_x[b], ref.positions_m, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(out_v[b], ref.velocities_m_s, rtol=0, atol=1e-9)
+    # the lanes really differ (a parameter that reached no lane would pass the above too)
+    assert np.abs(out_x[0] - out_x[2]).max() > 1e-3
+
+
+def test_lanes_must_share_structural_fields():
+    drive = make_strategy("accel")
+    with pytest.raises(ConfigError, match="rest_follow"):
+        rollout_lanes(
+            [SimParams(), SimParams(rest_follow="initial")], [drive] * 2, [0, 1], 10, np.arange(3)
+        )
+
+
+def test_period_map_batch_matches_the_reference_map():
+    p = SimParams()
+    drive = make_strategy("accel")
+    res = rollout(p, drive, 6.0, record_hz=10.0)
+    x0 = res.poincare_states[-1]
+    rng = np.random.default_rng(0)
+    states = x0[None] + 1e-4 * rng.standard_normal((5, x0.size))
+    fast = period_map(p, drive, float(res.poincare_t_s[-1]), drive.period_s)(states)
+    ref = period_map(p, drive, float(res.poincare_t_s[-1]), drive.period_s, backend="numpy")(states)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-9)
