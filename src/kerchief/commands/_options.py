@@ -117,3 +117,53 @@ def add_max_pair_gap_flag(p: argparse.ArgumentParser) -> None:
         help="RealSense: pair colour and depth frames at most this far apart "
         "(default: half the slower stream's frame period)",
     )
+
+
+def add_rig_options(p: argparse.ArgumentParser) -> None:
+    """``--rig FILE`` and the flags that override single rig fields (recorded as overrides)."""
+    g = p.add_argument_group("rig (see `kerchief rig init`)")
+    g.add_argument(
+        "--rig", metavar="FILE",
+        help="rig file (TOML): camera, CAN protocol, wrist geometry and cloth, stored in the session",
+    )  # fmt: skip
+    g.add_argument(
+        "--unfolded-area-m2", type=float, metavar="M2",
+        help="the cloth's fully unfolded area (overrides the rig's handkerchief.unfolded_area_m2)",
+    )  # fmt: skip
+    g.add_argument(
+        "--protocol", metavar="FILE.json",
+        help='CAN protocol {"dbc": PATH, "signals": {ROLE: {"message", "signal", ...}}} '
+        "(overrides the rig's can.dbc and can.signals)",
+    )  # fmt: skip
+
+
+def rig_from_args(args: argparse.Namespace):
+    """(rig, folder its paths are relative to) from --rig and the override flags; None when
+    none of them is given."""
+    import json
+    from pathlib import Path
+
+    from kerchief.capture.rig import Rig, load_rig, with_overrides
+
+    if args.rig is None and args.unfolded_area_m2 is None and args.protocol is None:
+        return None
+    rig, base = load_rig(args.rig) if args.rig is not None else (Rig(), None)
+    fields: dict = {"handkerchief.unfolded_area_m2": args.unfolded_area_m2}
+    if args.protocol is not None:
+        path = Path(args.protocol)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ConfigError(
+                f"--protocol {path}: not a readable JSON protocol file ({exc})"
+            ) from None
+        if not isinstance(data, dict) or "dbc" not in data or "signals" not in data:
+            raise ConfigError(f'--protocol {path}: needs "dbc" and "signals" (see docs/rig.md)')
+        dbc = Path(str(data["dbc"]))
+        fields["can.dbc"] = str(dbc if dbc.is_absolute() else (path.parent / dbc).resolve())
+        fields["can.signals"] = data["signals"]
+    rig = with_overrides(rig, **fields)
+    from kerchief.control.protocol import WristProtocol
+
+    WristProtocol(rig.protocol_config(base))  # a bad protocol fails before recording
+    return rig, base

@@ -9,7 +9,9 @@ from kerchief.commands import Result, add_json_flag
 from kerchief.commands._options import (
     add_max_pair_gap_flag,
     add_processing_options,
+    add_rig_options,
     options_from_args,
+    rig_from_args,
 )
 from kerchief.errors import ConfigError
 
@@ -89,6 +91,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-viewer", action="store_true", help="do not spawn a local viewer")
     add_processing_options(p)
+    add_rig_options(p)
     add_json_flag(p)
     p.set_defaults(func=run)
 
@@ -133,6 +136,7 @@ def run(args: argparse.Namespace) -> Result:
             options=options,
             record_dir=args.record,
             max_pair_gap_ms=args.max_pair_gap_ms,
+            rig=rig_from_args(args),
         )
     else:
         if args.can is not None or args.duration_s is not None or args.record is not None:

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from kerchief.commands import Result, add_json_flag
-from kerchief.commands._options import add_max_pair_gap_flag
+from kerchief.commands._options import add_max_pair_gap_flag, add_rig_options, rig_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,13 +20,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--camera", default="sim", help="sim | realsense | bag:PATH (default sim)")
     p.add_argument(
-        "--can", default="sim", help="sim | INTERFACE:CHANNEL, e.g. socketcan:can0 (default sim)"
-    )
+        "--can", default=None,
+        help="sim | INTERFACE:CHANNEL, e.g. socketcan:can0 (default: sim with --camera sim, "
+        "else the rig's can.interface:can.channel)",
+    )  # fmt: skip
     p.add_argument("--strategy", default="accel", help="accel | throw | inject (default accel)")
     p.add_argument("--duration-s", type=float, default=10.0, help="seconds to record (default 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the synthetic twin (default 0)")
     p.add_argument("--out", required=True, help="new session folder")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
+    add_rig_options(p)
     add_json_flag(p)
     p.set_defaults(func=run_record)
 
@@ -35,12 +38,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     f = isub.add_parser("folder", help="TUM-style image folder (rgb/, depth/, rgb.txt, depth.txt)")
     f.add_argument("src", help="image folder")
     f.add_argument("--out", required=True, help="new session folder")
+    add_rig_options(f)
     add_json_flag(f)
     f.set_defaults(func=run_import_folder)
     r = isub.add_parser("realsense", help="RealSense recording (.bag or .db3)")
     r.add_argument("file", help="recording file")
     r.add_argument("--out", required=True, help="new session folder")
     add_max_pair_gap_flag(r)
+    add_rig_options(r)
     add_json_flag(r)
     r.set_defaults(func=run_import_realsense)
     c = isub.add_parser(
@@ -71,9 +76,17 @@ def _progress(quiet: bool):
 def run_record(args: argparse.Namespace) -> Result:
     from kerchief.pipeline.record import record
 
+    rig = rig_from_args(args)
+    can = args.can
+    if can is None:
+        can = (
+            "sim"
+            if args.camera == "sim" or rig is None
+            else f"{rig[0].can.interface}:{rig[0].can.channel}"
+        )
     out = record(
-        args.out, args.camera, args.can, args.strategy, args.duration_s, args.seed,
-        progress=_progress(args.quiet),
+        args.out, args.camera, can, args.strategy, args.duration_s, args.seed,
+        progress=_progress(args.quiet), rig=rig,
     )  # fmt: skip
     if not args.quiet:
         sys.stderr.write("\n")
@@ -87,14 +100,16 @@ def run_record(args: argparse.Namespace) -> Result:
 def run_import_folder(args: argparse.Namespace) -> Result:
     from kerchief.pipeline.record import import_folder
 
-    out = import_folder(args.src, args.out)
+    out = import_folder(args.src, args.out, rig=rig_from_args(args))
     return Result(out, f"imported {out['frames']} frames into {out['out']}")
 
 
 def run_import_realsense(args: argparse.Namespace) -> Result:
     from kerchief.pipeline.record import import_realsense
 
-    out = import_realsense(args.file, args.out, max_pair_gap_ms=args.max_pair_gap_ms)
+    out = import_realsense(
+        args.file, args.out, max_pair_gap_ms=args.max_pair_gap_ms, rig=rig_from_args(args)
+    )
     extra = "".join(f"\n  {p}" for p in out["problems"])
     return Result(out, f"imported {out['frames']} frames into {out['out']}{extra}")
 

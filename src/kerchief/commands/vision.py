@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from kerchief.commands import Result, add_json_flag
-from kerchief.commands._numbers import float_in, int_in
+from kerchief.commands._numbers import int_in
 from kerchief.commands._options import (
     add_processing_options,
     add_quiet_flag,
@@ -17,8 +17,6 @@ from kerchief.commands._options import (
     show_progress,
 )
 from kerchief.errors import ConfigError, DataError
-
-FOCAL_PX = float_in(0.0, 1e7, lo_open=True)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,18 +26,26 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=(
             "Measure the area under a mask with the pinhole model: the paper's median form "
             "N_px (Z/fx)(Z/fy) and the per-pixel form sum Z_i^2/(fx fy). Pixels without "
-            "depth (0, NaN) are excluded and reported as valid_depth_fraction."
+            "depth (0, NaN) are excluded and reported as valid_depth_fraction. Either a depth "
+            "image with its focal lengths (--depth --fx --fy), or a session frame "
+            "(--session DIR --frame N): then the mask is drawn on that frame's colour image "
+            "and measured exactly as `kerchief process` measures it, on depth registered to "
+            "the colour camera."
         ),
     )
     p.add_argument("--mask", required=True, help="mask image (PNG/JPEG/NPY); nonzero = object")
+    p.add_argument("--depth", help="depth image aligned with the mask: 16-bit PNG or .npy")
+    p.add_argument("--fx", type=float, help="focal length x in pixels (with --depth)")
+    p.add_argument("--fy", type=float, help="focal length y in pixels (with --depth)")
+    p.add_argument("--session", metavar="DIR", help="session folder instead of --depth")
+    p.add_argument("--frame", type=int, metavar="N", help="with --session: frame index")
     p.add_argument(
-        "--depth", required=True, help="depth image aligned with the mask: 16-bit PNG or .npy"
-    )
-    p.add_argument("--fx", required=True, type=FOCAL_PX, help="focal length x in pixels")
-    p.add_argument("--fy", required=True, type=FOCAL_PX, help="focal length y in pixels")
+        "--no-register-depth", action="store_true",
+        help="with --session: raw depth on colour pixels (only to see what registration does)",
+    )  # fmt: skip
     p.add_argument(
         "--depth-scale",
-        type=float_in(0.0, 1.0, lo_open=True),
+        type=float,
         default=None,
         help="metres per depth unit (default 0.001 for integer depth; float .npy depth is metres)",
     )
@@ -81,12 +87,37 @@ def _load_array(path_text: str, what: str) -> np.ndarray:
     return image
 
 
+def _session_area(args: argparse.Namespace, mask: np.ndarray) -> Result:
+    from kerchief.pipeline.frame_area import measure_session_frame
+    from kerchief.pipeline.options import ProcessOptions
+
+    if args.depth is not None or args.fx is not None or args.fy is not None:
+        raise ConfigError(
+            "--session takes its depth and intrinsics from the session: drop --depth/--fx/--fy"
+        )
+    if args.frame is None:
+        raise ConfigError("--session needs --frame N (the frame index the mask was drawn on)")
+    options = ProcessOptions(register_depth=not args.no_register_depth)
+    data = measure_session_frame(args.session, args.frame, mask != 0, options)
+    text = (
+        f"frame {data['frame']}: {data['mask_px']} px, area {data['area_m2_per_pixel'] * 1e4:.2f} "
+        f"cm^2 (per-pixel form), {data['area_m2_median'] * 1e4:.2f} cm^2 (median form), valid "
+        f"depth {data['valid_depth_fraction'] * 100:.1f} %, depth "
+        f"{'registered to colour' if data['registered'] else 'as stored'}"
+    )
+    return Result(data, text)
+
+
 def run_area(args: argparse.Namespace) -> Result:
     from kerchief.metrics import pinhole_area
 
     mask = _load_array(args.mask, "mask")
     if mask.ndim == 3:  # a colour or RGBA mask image: any nonzero channel is the object
         mask = np.any(mask != 0, axis=2)
+    if args.session is not None:
+        return _session_area(args, mask)
+    if args.depth is None or args.fx is None or args.fy is None:
+        raise ConfigError("give --depth, --fx and --fy (or --session DIR --frame N)")
     depth = _load_array(args.depth, "depth")
     if depth.ndim == 3:
         raise DataError(f"depth {args.depth} has {depth.shape[2]} channels; it must be one channel")

@@ -72,17 +72,33 @@ def _sleep_until(due_monotonic_s: float, stop: threading.Event) -> None:
         stop.wait(min(left, _PACE_SLICE_S))
 
 
-def _open_recorder(record_dir: str | None, manifest: Any, with_can: bool):
+def _open_recorder(record_dir: str | None, manifest: Any, with_can: bool, rig=None):
     """A session writer for ``--record``: colour stored losslessly (PNG), so the recorded
-    session holds exactly the pixels the live stage measured."""
+    session holds exactly the pixels the live stage measured; the rig stored beside."""
     if record_dir is None:
         return None, manifest
+    from kerchief.capture.rig import store_rig
     from kerchief.capture.session_writer import SessionWriter
 
     camera = manifest.camera.model_copy(update={"color_format": "png"})
     manifest = manifest.model_copy(update={"camera": camera})
     writer = SessionWriter(record_dir, manifest, with_can=with_can)
+    if rig is not None:
+        store_rig(rig[0], rig[1], record_dir)
     return writer, writer.manifest
+
+
+def _rig_parts(rig, manifest: Any, keep_cloth: bool) -> tuple[Any, Any]:
+    """(manifest with the rig's geometry and cloth, the rig's wrist protocol or None)."""
+    if rig is None:
+        return manifest, None
+    from kerchief.capture.rig import apply_to_manifest
+    from kerchief.control.protocol import WristProtocol
+
+    updated = apply_to_manifest(rig[0], manifest)
+    if keep_cloth:  # the twin's own cloth, whose area is exact
+        updated = updated.model_copy(update={"handkerchief": manifest.handkerchief})
+    return updated, WristProtocol(rig[0].protocol_config(rig[1]))
 
 
 def open_twin_source(
@@ -91,14 +107,21 @@ def open_twin_source(
     seed: int,
     stop: threading.Event,
     record_dir: str | None = None,
+    rig=None,
 ) -> LiveSource:
-    """The twin at real speed: frames and CAN as they would arrive from the hardware."""
+    """The twin at real speed: frames and CAN as they would arrive from the hardware;
+    ``rig`` (rig, base folder): the twin built and decoded as the rig describes."""
+    from kerchief.pipeline.record import twin_rig_parts
     from kerchief.twin.config import TwinConfig
     from kerchief.twin.rig import TwinRun
 
-    run = TwinRun(strategy, duration_s, seed, TwinConfig(start_host_ns=None, realtime=True))
-    writer, manifest = _open_recorder(record_dir, run.manifest(), with_can=True)
-    wrist = LiveWristState(manifest.wrist.to_geometry())
+    parts = twin_rig_parts(rig)
+    cfg = TwinConfig(start_host_ns=None, realtime=True)
+    run = TwinRun(strategy, duration_s, seed, cfg, parts.get("geometry"),
+                  parts.get("sim_params"), None, parts.get("protocol_config"))  # fmt: skip
+    manifest, protocol = _rig_parts(rig, run.manifest(), keep_cloth=True)
+    writer, manifest = _open_recorder(record_dir, manifest, with_can=True, rig=rig)
+    wrist = LiveWristState(manifest.wrist.to_geometry(), protocol)
     steps = run.steps()
 
     def frames() -> Iterator[Frame]:
@@ -149,6 +172,7 @@ def _bus_reader(
 def open_device_source(
     camera: str, can_spec: str | None, strategy: str, duration_s: float | None,
     stop: threading.Event, record_dir: str | None = None, max_pair_gap_ms: float | None = None,
+    rig=None,
 ) -> LiveSource:  # fmt: skip
     """A RealSense camera (or recording) and, if given, a CAN bus read in a thread."""
     from kerchief.capture.can_io import open_bus
@@ -173,7 +197,10 @@ def open_device_source(
             camera=camera_source.camera(),
             strategy=StrategyModel(name=strategy),
         )
-        writer, manifest = _open_recorder(record_dir, manifest, with_can=can_spec is not None)
+        manifest, protocol = _rig_parts(rig, manifest, keep_cloth=False)
+        writer, manifest = _open_recorder(
+            record_dir, manifest, with_can=can_spec is not None, rig=rig
+        )
         if writer is not None:
             source.closers.insert(0, writer.close)
             source.info["recorded"] = str(record_dir)
@@ -184,7 +211,7 @@ def open_device_source(
         if can_spec is not None:
             bus = open_bus(can_spec)
             source.closers.append(bus.shutdown)
-            source.wrist = LiveWristState(manifest.wrist.to_geometry())
+            source.wrist = LiveWristState(manifest.wrist.to_geometry(), protocol)
             thread = threading.Thread(
                 target=_bus_reader, args=(bus, source.wrist, stop, errors, writer),
                 name="kerchief-live-can", daemon=True,
@@ -320,6 +347,7 @@ def run_live_sources(
     stop: threading.Event | None = None,
     options: ProcessOptions | None = None,
     record_dir: str | None = None,
+    rig=None,
     max_pair_gap_ms: float | None = None,
 ) -> dict[str, Any]:
     """``kerchief live --camera ... --can ...``: a live source into the dashboard ``targets``
@@ -349,10 +377,10 @@ def run_live_sources(
         from kerchief.twin.rig import MAX_TWIN_DURATION_S
 
         twin_s = MAX_TWIN_DURATION_S if duration_s is None else duration_s
-        source = open_twin_source(strategy, twin_s, seed, stop, record_dir)
+        source = open_twin_source(strategy, twin_s, seed, stop, record_dir, rig=rig)
     else:
         source = open_device_source(
-            camera, can, strategy, duration_s, stop, record_dir, max_pair_gap_ms
+            camera, can, strategy, duration_s, stop, record_dir, max_pair_gap_ms, rig=rig
         )
     try:
         stage = live_stage(source.context, source.wrist, options or ProcessOptions(seed=seed))

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from kerchief.capture.clock import ClockFit, fit_clock, frame_timing
+from kerchief.capture.rig import session_protocol
 from kerchief.capture.session_reader import SessionReader
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.wrist_log import WristLog, decode_wrist_log, reference_at, unwrap_finite
@@ -75,7 +76,8 @@ class PreparedSession:
 def _decode_wrist(reader: SessionReader, geometry: WristGeometry) -> tuple[WristLog | None, list]:
     if not reader.can_path.exists():
         return None, ["no can.blf in the session: no commands, encoders or simulator comparison"]
-    log = decode_wrist_log(reader.can_messages(), geometry=geometry)
+    protocol = session_protocol(reader.root)  # the rig's, stored in the session (or default)
+    log = decode_wrist_log(reader.can_messages(), protocol=protocol, geometry=geometry)
     problems = []
     stats = log.stats.as_dict()
     if log.stats.unknown_frames:
@@ -167,20 +169,36 @@ def _align_wrist(p: PreparedSession) -> None:
         p.drive_t0_ns = int(t[np.flatnonzero(commanded)[0]])
 
 
-def _simulate(p: PreparedSession, seed: int) -> None:
-    """The simulator on the decoded commands (the fingertip path in the rotation plane),
-    as an ensemble: see :func:`kerchief.pipeline.simulate.simulate_recorded`."""
-    from kerchief.sim import SimParams
-
+def commanded_path(p: PreparedSession) -> tuple[np.ndarray, np.ndarray] | None:
+    """The decoded commands as the simulator's drive: host ns and the fingertip path in the
+    rotation plane (n, 2) metres; None without at least two commanded samples."""
+    if p.wrist is None:
+        return None
     c = p.wrist.reference if p.wrist.reference is not None else p.wrist.columns
     ok = np.isfinite(c["cmd_alpha"]) & np.isfinite(c["cmd_beta"])
     if ok.sum() < 2:
-        return
-    t = c["t_ns"][ok]
+        return None
     tip = fingertip_position_m(c["cmd_alpha"][ok], c["cmd_beta"][ok], p.geometry)
-    params = SimParams(tip_radius_m=float(p.context.manifest.handkerchief.tip_radius_m))
+    return c["t_ns"][ok], tip[:, :2]
+
+
+def session_sim_params(p: PreparedSession):
+    """The reference scene with this session's cloth size."""
+    from kerchief.sim import SimParams
+
+    return SimParams(tip_radius_m=float(p.context.manifest.handkerchief.tip_radius_m))
+
+
+def _simulate(p: PreparedSession, seed: int) -> None:
+    """The simulator on the decoded commands (the fingertip path in the rotation plane),
+    as an ensemble: see :func:`kerchief.pipeline.simulate.simulate_recorded`."""
+    path = commanded_path(p)
+    if path is None:
+        return
+    t, tip_xy = path
+    params = session_sim_params(p)
     out = simulate_recorded(
-        t, tip[:, :2], p.frame_t_ns, params=params, seed=seed, ensemble=SIM_ENSEMBLE
+        t, tip_xy, p.frame_t_ns, params=params, seed=seed, ensemble=SIM_ENSEMBLE
     )
     result = out["result"]
     # the drawn rollout's state nearest each frame, within half its sampling period

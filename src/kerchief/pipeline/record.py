@@ -79,7 +79,11 @@ def record(
         }
     from kerchief.capture.sources.realsense import RealSenseSource
 
-    source = RealSenseSource(file=path) if kind == "bag" else RealSenseSource()
+    cam = rig[0].camera if rig is not None else None
+    live_camera = {} if cam is None else {
+        "serial": cam.serial or None, "width": cam.width, "height": cam.height, "fps": int(cam.fps)
+    }  # fmt: skip
+    source = RealSenseSource(file=path) if kind == "bag" else RealSenseSource(**live_camera)
     bus = open_bus(can)
     try:
         out = record_source(out_dir, source, bus, strategy, duration_s, progress)
@@ -244,10 +248,12 @@ def _count_can(reader: SessionReader) -> tuple[int, int | None]:
     if not reader.can_path.exists():
         return 0, None
     try:
+        from kerchief.capture.rig import session_protocol
         from kerchief.control.protocol import WristProtocol
 
-        known = WristProtocol().known_frame_ids
-    except (ImportError, SessionError, ConfigError):  # protocol unavailable: count only
+        known = (session_protocol(reader.root) or WristProtocol()).known_frame_ids
+    except (ImportError, SessionError, ConfigError) as exc:  # protocol unusable: count only
+        reader.problems.add("rig", f"the session's CAN protocol cannot be built ({exc})")
         known = None
     count = unknown = 0
     for msg in reader.can_messages():

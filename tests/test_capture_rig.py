@@ -1,0 +1,116 @@
+"""The rig file: template, validation, and a rig unlike the paper's end to end on the twin.
+
+The end-to-end test records the twin speaking a user's own CAN protocol (another DBC with
+other ids and units), with another wrist geometry and cloth, and checks that ``process``
+(with no flag) decodes it back to the twin's true joint angles and cloth unfolding.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from kerchief.capture.rig import Rig, load_rig, session_protocol
+from kerchief.cli import main
+
+DATA = Path(__file__).parent / "data" / "rig"
+
+
+def _cli(capsys, *argv: str) -> tuple[int, dict | None, str]:
+    code = main([*argv, "--json"])
+    out, err = capsys.readouterr()
+    return code, (json.loads(out) if code == 0 and out.strip() else None), err
+
+
+def test_template_is_the_default_rig_and_checks(tmp_path, capsys):
+    path = tmp_path / "rig.toml"
+    assert main(["rig", "init", "--out", str(path)]) == 0
+    capsys.readouterr()
+    rig, base = load_rig(path)
+    assert rig == Rig() and base == tmp_path
+    code, data, _ = _cli(capsys, "rig", "check", str(path))
+    assert code == 0 and data["wrist"]["d_m"] == pytest.approx(0.063)
+    assert main(["rig", "init", "--out", str(path)]) == 2  # never replaced silently
+    assert "--force" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        ("[wrist]\nd_mm = 63\n", "wrist.d_mm"),
+        ("[wrist]\nd_m = -1\n", "wrist.d_m"),
+        ("[handkerchief]\nunfolded_area_m2 = 'big'\n", "handkerchief.unfolded_area_m2"),
+        ("[can.signals.joint_9]\nmessage = 'A'\nsignal = 'B'\n", "joint_9"),
+        ("[can]\ndbc = 'missing.dbc'\n", "can.dbc and can.signals go together"),
+        ("[wrist\n", "not valid TOML"),
+    ],
+)
+def test_bad_rig_files_name_the_field(tmp_path, capsys, text, needle):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    code, _, err = _cli(capsys, "rig", "check", str(path))
+    assert code == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_session_rig_reads_only_inside_the_session(tmp_path):
+    rig_dir = tmp_path / "s" / "rig"
+    rig_dir.mkdir(parents=True)
+    data = Rig().model_dump()
+    data["can"]["dbc"] = "../../outside.dbc"
+    data["can"]["signals"] = {"joint_1": {"message": "A", "signal": "B"}}
+    (rig_dir / "rig.json").write_text(json.dumps(data))
+    from kerchief.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="inside"):
+        session_protocol(tmp_path / "s")
+
+
+@pytest.fixture(scope="module")
+def rig_session(tmp_path_factory):
+    """The twin recorded with tests/data/rig/other_rig.toml, then processed with no flag."""
+    root = tmp_path_factory.mktemp("rig")
+    rig_file = root / "my_rig.toml"  # a rig file and its DBC somewhere of the user's
+    shutil.copy(DATA / "other_rig.toml", rig_file)
+    shutil.copy(DATA / "other_wrist.dbc", root / "other_wrist.dbc")
+    session = root / "session"
+    argv = ["record", "--camera", "sim", "--rig", str(rig_file), "--duration-s", "2",
+            "--out", str(session), "--quiet", "--json"]  # fmt: skip
+    assert main(argv) == 0
+    (root / "other_wrist.dbc").unlink()  # the session must not need the user's files
+    assert main(["process", str(session), "--no-report", "--quiet", "--json"]) == 0
+    return session
+
+
+def test_rig_session_decodes_to_the_twins_truth(rig_session, capsys):
+    manifest = json.loads((rig_session / "session.json").read_text())
+    assert manifest["wrist"]["d_m"] == pytest.approx(0.070)
+    assert manifest["handkerchief"]["tip_radius_m"] == pytest.approx(0.22)
+    assert (rig_session / "rig" / "wrist.dbc").is_file()
+    # kerchief's default protocol finds no encoder frame in this traffic: the rig's is used
+    proto = session_protocol(rig_session)
+    assert 0x1A0 in proto.known_frame_ids and 0x310 not in proto.known_frame_ids
+    metrics = pd.read_parquet(rig_session / "derived" / "metrics.parquet")
+    truth = pd.read_csv(rig_session / "truth" / "frames.csv").set_index("index")
+    t = truth.loc[metrics["frame_index"]]
+    beta_err = np.abs(metrics["meas_beta_rad"].to_numpy() - t["beta_rad"].to_numpy())
+    assert np.isfinite(beta_err).mean() > 0.9 and np.nanmedian(beta_err) < 2e-3
+    summary = json.loads((rig_session / "derived" / "summary.json").read_text())
+    assert summary["tracking_rmse_mm"] is not None and summary["tracking_rmse_mm"] < 10
+    unfolding_err = np.abs(metrics["unfolding"].to_numpy() - t["unfolding"].to_numpy())
+    assert np.nanmedian(unfolding_err) < 0.05
+    code, info, _ = _cli(capsys, "info", str(rig_session))
+    assert code == 0 and info["can_messages"] > 0 and info["can_unknown"] == 0
+
+
+def test_measure_cloth_gives_the_unfolded_area_of_a_flat_cloth(rig_session, capsys):
+    code, data, err = _cli(capsys, "rig", "measure-cloth", str(rig_session), "--frame", "40")
+    assert code == 0, err
+    assert data["unfolded_area_m2"] == pytest.approx(data["area_m2_per_pixel"])
+    assert 0 < data["unfolded_area_m2"] < 0.2
+    code, _, err = _cli(capsys, "rig", "measure-cloth", str(rig_session), "--frame", "99999")
+    assert code == 2 and "no readable frame" in err
