@@ -1,4 +1,4 @@
-"""Shared test helpers: skip (with the reason) where a system library a test needs is missing.
+"""Shared test helpers: skip (with the reason) where a library or program a test needs is missing.
 
 ``pytest.importorskip`` only skips a ``ModuleNotFoundError``; a wheel that is installed but
 whose shared library is absent (pyrealsense2 without libusb) raises ``ImportError`` or
@@ -10,6 +10,8 @@ from __future__ import annotations
 import ctypes
 import functools
 import os
+import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -44,6 +46,34 @@ def vulkan_problem() -> str | None:
     if not any(p.is_file() and p.stat().st_size > 0 for p in icds):
         return "no Vulkan driver (ICD) installed; install mesa-vulkan-drivers"
     return None
+
+
+CHROMIUM_NAMES = ("chromium", "chromium-browser")
+
+
+@functools.cache
+def chromium_problem() -> str | None:
+    """Why no headless Chromium can be started here, or None when one can."""
+    found = [shutil.which(n) for n in CHROMIUM_NAMES]
+    binary = next((b for b in found if b), None)
+    if binary is None:
+        return "no chromium on PATH; install Debian's chromium package (.ci/run does)"
+    try:
+        run = subprocess.run([binary, "--version"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError) as exc:
+        return f"{binary} cannot run ({type(exc).__name__}: {exc})"
+    if run.returncode != 0 or "chrom" not in run.stdout.lower():
+        return f"{binary} --version failed (exit {run.returncode}): {run.stderr.strip()[-200:]}"
+    return None
+
+
+@pytest.fixture
+def requires_chromium() -> str:
+    """The path of a runnable Chromium; the test skips with the reason where there is none."""
+    reason = chromium_problem()
+    if reason:
+        pytest.skip(reason)
+    return next(b for b in (shutil.which(n) for n in CHROMIUM_NAMES) if b)
 
 
 @pytest.fixture
