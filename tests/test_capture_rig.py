@@ -114,3 +114,21 @@ def test_measure_cloth_gives_the_unfolded_area_of_a_flat_cloth(rig_session, caps
     assert 0 < data["unfolded_area_m2"] < 0.2
     code, _, err = _cli(capsys, "rig", "measure-cloth", str(rig_session), "--frame", "99999")
     assert code == 2 and "no readable frame" in err
+
+
+def test_the_rigs_segmentation_defaults_apply_unless_a_flag_says_otherwise(
+    rig_session, tmp_path, capsys
+):
+    session = tmp_path / "s"
+    shutil.copytree(rig_session, session, ignore=shutil.ignore_patterns("derived"))
+    stored = session / "rig" / "rig.json"
+    rig = json.loads(stored.read_text())
+    rig["segmentation"]["prompt_box"] = "20,20,620,460"
+    stored.write_text(json.dumps(rig))
+    code, summary, err = _cli(capsys, "process", str(session), "--no-report", "--no-sim")
+    assert code == 0, err
+    assert summary["options"]["prompt_box"] == "20,20,620,460"
+    code, summary, err = _cli(capsys, "process", str(session), "--no-report", "--no-sim",
+                              "--prompt-point", "320,240")  # fmt: skip
+    assert code == 0 and summary["options"]["prompt_box"] is None
+    assert summary["options"]["prompt_points"] == ["320,240"]

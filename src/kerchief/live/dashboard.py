@@ -76,14 +76,14 @@ def replay_session(
     processed; at a real-time pace a stage that falls behind drops the oldest frame, as it
     would live, and the drops are counted.
     """
-    from kerchief.pipeline.options import ProcessOptions
+    from kerchief.pipeline.options import ProcessOptions, with_rig_defaults
     from kerchief.pipeline.prepare import iter_frame_records, prepare_session
 
     if not (speed >= 0 and speed != float("inf")):
         raise ConfigError(
             f"--speed must be a finite number >= 0 (0: as fast as possible), got {speed}"
         )
-    options = options or ProcessOptions()
+    options = with_rig_defaults(options or ProcessOptions(), session_dir)
     prepared = prepare_session(session_dir, options)
 
     def process(frames):

@@ -22,11 +22,11 @@ from typing import Any
 import pandas as pd
 
 from kerchief import __version__
-from kerchief.capture.atomic import atomic_path
+from kerchief.capture.atomic import atomic_path, remove_stale_temps
 from kerchief.errors import ConfigError, KerchiefError
 from kerchief.executors.local import WorkerDied, map_processes
 
-HASHED_FILES = ("session.json", "frames.csv", "can.blf")
+HASHED_FILES = ("session.json", "frames.csv", "can.blf", "rig/rig.json")
 SUMMARY_NAME = "summary.json"
 TABLE_COLUMNS = (
     "frames",
@@ -61,16 +61,8 @@ def inputs_hash(session_dir: Path, options: dict[str, Any]) -> str:
 
 
 def remove_stale_temp_files(session_dir: Path) -> int:
-    """Delete temp files (``.name.*.tmp*``) a killed run left in ``derived/``; returns the count."""
-    derived = Path(session_dir) / "derived"
-    if not derived.is_dir():
-        return 0
-    removed = 0
-    for path in derived.rglob(".*.tmp*"):
-        if path.is_file():
-            path.unlink()
-            removed += 1
-    return removed
+    """Delete temp files a killed run left in ``derived/`` (a live run's stay); the count."""
+    return remove_stale_temps(Path(session_dir) / "derived")
 
 
 def is_up_to_date(session_dir: Path, digest: str) -> bool:

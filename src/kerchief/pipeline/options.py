@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from kerchief.errors import ConfigError
@@ -114,3 +114,22 @@ def make_segmenter(
     if options.sam2_image_size:
         kwargs["image_size"] = options.sam2_image_size
     return Sam2Segmenter(Sam2Config(**kwargs))
+
+
+def with_rig_defaults(options: ProcessOptions, session_dir: Any) -> ProcessOptions:
+    """``options`` with the session's rig segmentation defaults (segmenter, prompts) filled
+    in where the options leave them at kerchief's defaults: a flag that was given wins."""
+    from kerchief.capture.rig import session_rig
+
+    rig = session_rig(session_dir)
+    if rig is None:
+        return options
+    seg, base = rig.segmentation, ProcessOptions()
+    update: dict[str, Any] = {}
+    if options.segmenter == base.segmenter and seg.segmenter != base.segmenter:
+        update["segmenter"] = seg.segmenter
+    if not (options.prompt_box or options.prompt_points or options.prompt_bg_points):
+        update["prompt_box"] = seg.prompt_box or None
+        update["prompt_points"] = tuple(seg.prompt_points)
+        update["prompt_bg_points"] = tuple(seg.prompt_bg_points)
+    return replace(options, **update) if update else options

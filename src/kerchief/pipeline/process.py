@@ -2,7 +2,9 @@
 
 ``process_session`` streams the session through :func:`kerchief.pipeline.stage.measure_frames` into the
 sinks (metrics table, masks, optional Rerun recording) and writes, each atomically, into
-``derived/``: ``metrics.parquet``, ``masks/``, ``summary.json`` and ``report/``.
+``derived/``: ``metrics.parquet``, ``masks/``, ``summary.json`` and ``report/``. The
+new outputs are built beside the old ones and swapped in at the end, ``summary.json``
+(the completion marker with the inputs hash) last.
 """
 
 from __future__ import annotations
@@ -16,12 +18,17 @@ import numpy as np
 import pandas as pd
 
 from kerchief import __version__
-from kerchief.capture.atomic import atomic_path, atomic_write_json
+from kerchief.capture.atomic import (
+    atomic_path,
+    atomic_write_json,
+    output_lock,
+    remove_stale_temps,
+)
 from kerchief.control.wrist_log import fingertip_tracking
 from kerchief.errors import DataError
 from kerchief.jsonable import to_jsonable
 from kerchief.metrics.series import detect_steady_state, time_to_stay_above
-from kerchief.pipeline.options import ProcessOptions
+from kerchief.pipeline.options import ProcessOptions, with_rig_defaults
 from kerchief.pipeline.prepare import PreparedSession, iter_frame_records, prepare_session
 from kerchief.segmentation import Segmenter
 from kerchief.sinks.mask_store import MaskWriter
@@ -161,8 +168,20 @@ def process_session(
     ``prebuilt_segmenter``: one to reuse, e.g. a Ray actor's loaded model (default: one
     built from ``options``).
     """
-    opts = ProcessOptions(**options)
+    opts = with_rig_defaults(ProcessOptions(**options), session_dir)
     prepared = prepare_session(session_dir, opts)
+    derived = prepared.reader.derived_dir
+    with output_lock(derived, "session's derived/ folder"):  # one writer per session
+        remove_stale_temps(derived, untagged=True)  # what a killed run left
+        return _process_locked(
+            session_dir, prepared, opts, inputs_hash, write_report, rrd, on_frame,
+            prebuilt_segmenter,
+        )  # fmt: skip
+
+
+def _process_locked(
+    session_dir, prepared, opts, inputs_hash, write_report, rrd, on_frame, prebuilt_segmenter
+) -> dict[str, Any]:
     derived = prepared.reader.derived_dir
     total = len(prepared.frame_index)
     table_sink = MetricsTableSink()
@@ -177,21 +196,25 @@ def process_session(
                 rerun_sink.write(record)
             if on_frame is not None:
                 on_frame(n, total)
+        if not table_sink.rows:
+            raise DataError(f"{session_dir}: no frame could be read (see the session's problems)")
     except BaseException:
+        masks.abort()  # the old masks stay whole
         if rerun_sink is not None:
             rerun_sink.abort()  # no half recording left behind
         raise
-    finally:
-        masks.close()
-    if rerun_sink is not None:
-        rerun_sink.close()
-    if not table_sink.rows:
-        raise DataError(f"{session_dir}: no frame could be read (see the session's problems)")
     table = table_sink.table()
     summary = summarise(table, prepared)
     summary["options"] = opts.to_dict()
     summary["kerchief_version"] = __version__
     summary["inputs_hash"] = inputs_hash
+    # Swap the new outputs in. The completion marker goes first: a kill from here on leaves
+    # no summary.json (so `batch --resume` processes the session again), never one whose
+    # hash vouches for outputs that are half old, half new.
+    (derived / "summary.json").unlink(missing_ok=True)
+    masks.close()
+    if rerun_sink is not None:
+        rerun_sink.close()
     with atomic_path(derived / "metrics.parquet") as tmp:
         table.to_parquet(tmp, index=False)
     if write_report:

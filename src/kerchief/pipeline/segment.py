@@ -13,7 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from kerchief.pipeline.options import ProcessOptions, make_segmenter
+from kerchief.pipeline.options import ProcessOptions, make_segmenter, with_rig_defaults
 from kerchief.pipeline.prepare import iter_frame_records, prepare_session
 from kerchief.sinks.mask_store import MaskWriter
 
@@ -27,7 +27,7 @@ def segment_session(
 ) -> dict[str, Any]:
     """Segment every frame of a session into ``derived/masks/``; returns a summary.
     ``on_frame(done, total)`` reports progress."""
-    options = replace(options, simulate=False)
+    options = replace(with_rig_defaults(options, session_dir), simulate=False)
     prepared = prepare_session(session_dir, options)
     total = len(prepared.frame_index)
     segmenter = make_segmenter(options, total, prepared.calibration.depth.depth_scale)
@@ -42,8 +42,10 @@ def segment_session(
             writer.add(record.frame.index, record.values["t_ns"], record.mask)
             if on_frame is not None:
                 on_frame(n, total)
-    finally:
-        writer.close()
+    except BaseException:
+        writer.abort()  # the old masks stay whole
+        raise
+    writer.close()
     return {
         "masks_dir": str(Path(folder)),
         "frames": writer.frames,
