@@ -2,8 +2,14 @@
 
 The default is ``wrist.dbc`` in this package: ODrive CANSimple for the two motors (bus id
 = node_id << 5 | command; Set_Input_Pos 0x0C, Get_Encoder_Estimates 0x09, Heartbeat 0x01,
-Set_Axis_State 0x07) and kerchief's own joint-encoder frame ``Joint_Encoders`` (0x310,
-8 bytes: two int24 angles in micro-radians, a sequence counter and a status byte).
+Set_Axis_State 0x07, all 8 bytes as in ODrive's own ``odrive-cansimple.dbc``) and
+kerchief's own joint-encoder frame ``Joint_Encoders`` (0x310, 8 bytes: two int24 angles in
+micro-radians, a sequence counter and a status byte).
+
+Short frames: a frame shorter than its DBC length decodes (zero-padded) only when every
+signal of its message lies inside the bytes it has, e.g. the 4-byte ``Set_Axis_State``
+some CANSimple clients send (the ODrive reads only its first 4 bytes). Any other length
+is a wrong-length frame.
 
 A wrist with other motors keeps the code: write a DBC and a :class:`ProtocolConfig`
 (``ProtocolConfig.from_dict`` / ``from_json_file``) saying, for each *role* below, which
@@ -162,6 +168,18 @@ class _FrameSpec:
     message: cantools.database.Message
     roles: list[tuple[str, str, float]]  # (role, signal, scale)
     defaults: dict[str, float]
+    min_length: int = 0  # the fewest bytes holding every signal (shorter frames are wrong)
+
+
+def _signal_bytes(message: cantools.database.Message) -> int:
+    """Bytes needed to hold every signal of ``message`` (a message with a big-endian signal
+    takes no short form: all its bytes)."""
+    need = 0
+    for sig in message.signals:
+        if sig.byte_order != "little_endian":
+            return message.length
+        need = max(need, (sig.start + sig.length - 1) // 8 + 1)
+    return need
 
 
 def _load_database(dbc_path: str | None):
@@ -206,7 +224,7 @@ class WristProtocol:
             spec = self._by_id.get(frame_id)
             if spec is None:
                 defaults = {s.name: (s.initial or 0) for s in message.signals}
-                spec = _FrameSpec(frame_id, message, [], defaults)
+                spec = _FrameSpec(frame_id, message, [], defaults, _signal_bytes(message))
                 self._by_id[frame_id] = spec
             elif spec.message.name != message.name:
                 raise ConfigError(
@@ -277,7 +295,10 @@ class WristProtocol:
                 )
             return None
         data = bytes(msg.data)
-        if len(data) != spec.message.length or msg.dlc != len(data):
+        length = spec.message.length
+        if len(data) != length and msg.dlc == len(data) and spec.min_length <= len(data) < length:
+            data = data + bytes(length - len(data))  # a short form holding every signal
+        elif len(data) != length or msg.dlc != len(data):
             if stats is None:
                 raise CanProtocolError(
                     f"frame {msg.arbitration_id:#x} ({spec.message.name}) has {len(data)} bytes "

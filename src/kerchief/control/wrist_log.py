@@ -10,6 +10,13 @@ cmd_alpha / cmd_beta are the high level's joint-space reference, from the contro
 the motor commands instead: motor_cmd_alpha / motor_cmd_beta, the joint angles the two
 motor position commands imply through the tendon kinematics (clipping and feedback
 corrections included), are always there. meas_alpha / meas_beta come from the encoders.
+
+A bus with ODrive traffic only (no joint-encoder frame at all) still gives a log: one row
+per pair of ``Get_Encoder_Estimates`` frames (a row once both motors have reported since
+the last one, at the later frame's time), meas_alpha / meas_beta from the motor positions
+through the spool radius and the tendon map (:func:`motor_joint_angles`; tendon stretch
+and backlash are invisible to it), joint_1 / joint_2 NaN, and ``WristLog.source`` is
+``"motor_encoders"`` (``"joint_encoders"`` otherwise).
 """
 
 from __future__ import annotations
@@ -44,6 +51,8 @@ EXTRA_COLUMNS: tuple[str, ...] = (
     "motor_cmd_beta",
 )
 LOG_COLUMNS = WRIST_LOG_COLUMNS + EXTRA_COLUMNS
+SOURCE_JOINT_ENCODERS = "joint_encoders"
+SOURCE_MOTOR_ENCODERS = "motor_encoders"  # no joint encoders on the bus: motor-derived angles
 # |timestamp| beyond this (year ~2286) does not fit int64 ns: such a frame is damaged
 MAX_TIMESTAMP_S = 9.2e9
 # Columns read straight off the bus (the rest are derived after decoding).
@@ -68,6 +77,7 @@ class WristLog:
     # decoded frames whose timestamp was before the previous one's (sorted before decoding)
     reordered: int = 0
     bad_timestamps: int = 0  # frames dropped for a non-finite or out-of-range timestamp
+    source: str = SOURCE_JOINT_ENCODERS  # where meas_alpha / meas_beta come from
 
     def __len__(self) -> int:
         return len(self.columns["t_ns"])
@@ -110,15 +120,31 @@ def decode_wrist_log(
     t_rows: list[int] = []
     value_rows: list[tuple[float, ...]] = []
     ref_rows: list[tuple[int, float, float]] = []
+    motor_t: list[int] = []  # rows at motor-estimate frames, used when no encoder frame came
+    motor_rows: list[tuple[float, ...]] = []
+    saw_encoder = False
+    fresh: set[str] = set()  # motors whose estimate came since the last motor row
     for t_ns, values in decoded:
         for role, value in values.items():
             if role in current:
                 current[role] = value
         if "cmd_alpha" in values and "cmd_beta" in values:
             ref_rows.append((t_ns, values["cmd_alpha"], values["cmd_beta"]))
+        saw_encoder = saw_encoder or "joint_1" in values
         if rows == "all" or "joint_1" in values:
             t_rows.append(t_ns)
             value_rows.append(tuple(current[c] for c in BUS_COLUMNS))
+        elif not saw_encoder and ("motor_pos_1" in values or "motor_pos_2" in values):
+            fresh.update(r for r in ("motor_pos_1", "motor_pos_2") if r in values)
+            if len(fresh) == 2:  # a row once both motors have reported anew
+                motor_t.append(t_ns)
+                motor_rows.append(tuple(current[c] for c in BUS_COLUMNS))
+                fresh.clear()
+    source = SOURCE_JOINT_ENCODERS
+    if not saw_encoder and (motor_t or (rows == "all" and np.isfinite(current["motor_pos_1"]))):
+        source = SOURCE_MOTOR_ENCODERS
+        if rows == "encoder":
+            t_rows, value_rows = motor_t, motor_rows
     table = np.array(value_rows, dtype=float).reshape(len(value_rows), len(BUS_COLUMNS))
     cols: dict[str, np.ndarray] = {"t_ns": np.array(t_rows, dtype=np.int64)}
     for i, name in enumerate(BUS_COLUMNS):
@@ -134,6 +160,10 @@ def decode_wrist_log(
     cols["meas_alpha"], cols["meas_beta"] = joints_from_encoder_angles(
         cols["joint_1"], cols["joint_2"]
     )
+    if source == SOURCE_MOTOR_ENCODERS:
+        cols["meas_alpha"], cols["meas_beta"] = motor_joint_angles(
+            cols["motor_pos_1"], cols["motor_pos_2"], g, motor_zero_rev
+        )
     reference = None
     if len(ref_rows) >= 2:
         ref_t = np.array([r[0] for r in ref_rows], dtype=np.int64)
@@ -143,7 +173,22 @@ def decode_wrist_log(
             reference = {"t_ns": ref_t[last], "cmd_alpha": ref[last, 0], "cmd_beta": ref[last, 1]}
     log = WristLog({name: cols[name] for name in LOG_COLUMNS}, stats, reference)
     log.reordered, log.bad_timestamps = backwards, bad_time
+    log.source = source
     return log
+
+
+def motor_joint_angles(
+    motor_pos_1_rev, motor_pos_2_rev, geometry: WristGeometry, motor_zero_rev=(0.0, 0.0)
+) -> tuple[np.ndarray, np.ndarray]:
+    """(alpha, beta) the two motor positions imply through the spool radius and the tendon
+    map (rigid, inextensible tendons: what the motors alone can tell). NaN where unknown."""
+    l_r = tendon_from_motor_revolutions(
+        np.asarray(motor_pos_1_rev, float) - motor_zero_rev[0], geometry
+    )
+    l_p = tendon_from_motor_revolutions(
+        np.asarray(motor_pos_2_rev, float) - motor_zero_rev[1], geometry
+    )
+    return joint_angles_from_tendons(l_r, l_p, geometry, strict=False)
 
 
 def unwrap_finite(angle_rad: np.ndarray) -> np.ndarray:

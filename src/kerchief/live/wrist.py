@@ -6,6 +6,9 @@
 every bus signal (the same rows the batch decoder makes), kept in a bounded history. The
 state at a frame time is interpolated between rows and, after the newest row, held for
 at most ``max_gap_ns`` (the newest encoder frame may be a few ms older than the frame).
+Until a joint-encoder frame arrives, rows come from the motors' encoder estimates and the
+joint angles from the motor positions, as the batch decoder does on an ODrive-only bus
+(``source`` says which); the first joint-encoder frame starts the history afresh.
 
 :class:`LiveSimulator` advances the particle-spring cloth (:mod:`kerchief.sim`, Numba
 kernel) on the commanded fingertip path as the commands come in, exactly as the twin
@@ -31,7 +34,13 @@ from kerchief.control.kinematics import (
     tendon_from_motor_revolutions,
 )
 from kerchief.control.protocol import DecodeStats, WristProtocol
-from kerchief.control.wrist_log import BUS_COLUMNS, unwrap_finite  # batch decoder's rows
+from kerchief.control.wrist_log import (  # the batch decoder's rows
+    BUS_COLUMNS,
+    SOURCE_JOINT_ENCODERS,
+    SOURCE_MOTOR_ENCODERS,
+    motor_joint_angles,
+    unwrap_finite,
+)
 from kerchief.errors import ConfigError
 from kerchief.metrics.align import align_continuous
 from kerchief.pipeline.simulate import ensemble_seeds
@@ -80,6 +89,8 @@ class LiveWristState:
         self._seen_reference = False  # a Wrist_Reference frame was on the bus
         self._lock = threading.Lock()
         self.encoder_rows = 0
+        self.source = SOURCE_MOTOR_ENCODERS  # until the first joint-encoder frame
+        self._fresh: set[str] = set()  # motors that reported since the last motor row
 
     def push(self, msg: can.Message) -> None:
         with self._lock:
@@ -91,12 +102,22 @@ class LiveWristState:
                     self._current[role] = value
             if "cmd_alpha" in values:
                 self._seen_reference = True
-            if "joint_1" in values:
+            encoder = "joint_1" in values
+            if encoder and self.source == SOURCE_MOTOR_ENCODERS:
+                self.source = SOURCE_JOINT_ENCODERS
+                self._rows.clear()  # motor-derived rows are not mixed with encoder rows
+            motor = False
+            if not encoder and self.source == SOURCE_MOTOR_ENCODERS:
+                self._fresh.update(r for r in ("motor_pos_1", "motor_pos_2") if r in values)
+                motor = len(self._fresh) == 2  # a row once both motors have reported anew
+            if motor:
+                self._fresh.clear()
+            if encoder or motor:
                 t_ns = round(msg.timestamp * 1e9)
                 if self._rows and t_ns <= self._rows[-1][0]:
                     return  # out of order or repeated: the history stays strictly increasing
                 self._rows.append((t_ns, tuple(self._current[c] for c in BUS_COLUMNS)))
-                self.encoder_rows += 1
+                self.encoder_rows += encoder
 
     def push_many(self, messages: Iterable[can.Message]) -> None:
         for msg in messages:
@@ -107,6 +128,7 @@ class LiveWristState:
         with self._lock:
             rows = list(self._rows)
             reference = self._seen_reference
+            source = self.source
         t = np.array([r[0] for r in rows], dtype=np.int64)
         table = np.array([r[1] for r in rows], dtype=float).reshape(len(rows), len(BUS_COLUMNS))
         cols = {name: table[:, i] for i, name in enumerate(BUS_COLUMNS)}
@@ -120,6 +142,10 @@ class LiveWristState:
         cols["meas_alpha"], cols["meas_beta"] = joints_from_encoder_angles(
             cols["joint_1"], cols["joint_2"]
         )
+        if source == SOURCE_MOTOR_ENCODERS:
+            cols["meas_alpha"], cols["meas_beta"] = motor_joint_angles(
+                cols["motor_pos_1"], cols["motor_pos_2"], g, zero
+            )
         return cols
 
     def values_at(self, t_ns: int) -> dict[str, float]:
@@ -198,7 +224,9 @@ class LiveSimulator:
         from kerchief.sim.unfolding import particle_unfolding
 
         p = self.params
-        return np.array([float(particle_unfolding(x, p.basis, p.unfolded_area_m2)) for x in self._xs])
+        return np.array(
+            [float(particle_unfolding(x, p.basis, p.unfolded_area_m2)) for x in self._xs]
+        )
 
     @property
     def positions_m(self) -> np.ndarray | None:
