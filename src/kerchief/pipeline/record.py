@@ -63,7 +63,7 @@ def record(
         # control in a child process: with two cores the twin keeps real time
         cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
         res = record_twin_session(
-            out_dir, strategy, duration_s, seed, cfg, progress=progress, **_twin_rig(rig)
+            out_dir, strategy, duration_s, seed, cfg, progress=progress, **twin_rig_parts(rig)
         )
         if rig is not None:
             from kerchief.capture.rig import attach_rig
@@ -92,7 +92,7 @@ def record(
     return _with_rig(out, out_dir, rig)
 
 
-def _twin_rig(rig: tuple[Any, Path | None] | None) -> dict[str, Any]:
+def twin_rig_parts(rig: tuple[Any, Path | None] | None) -> dict[str, Any]:
     """The twin built as the rig describes it: geometry, cloth tip radius, CAN protocol."""
     if rig is None:
         return {}

@@ -24,6 +24,7 @@ import numpy as np
 
 from kerchief.capture.problems import Problems
 from kerchief.metrics.area import pinhole_area, unfolding_ratio
+from kerchief.metrics.registration import needs_registration, register_depth_to_color
 from kerchief.pipeline.options import ProcessOptions, make_segmenter
 from kerchief.segmentation import Segmenter
 from kerchief.types import METRICS_COLUMNS, Frame, FrameRecord, Intrinsics
@@ -67,11 +68,7 @@ class Calibration:
         """True when depth pixels do not already sit on the colour pixels they measure."""
         if self.rotation is None:
             return False
-        same_grid = (self.color.width, self.color.height, self.color.fx, self.color.fy,
-                     self.color.cx, self.color.cy) == (self.depth.width, self.depth.height,
-                     self.depth.fx, self.depth.fy, self.depth.cx, self.depth.cy)  # fmt: skip
-        identity = np.allclose(self.rotation, np.eye(3)) and np.allclose(self.translation_m, 0)
-        return not (same_grid and identity)
+        return needs_registration(self.depth, self.color, self.rotation, self.translation_m)
 
     @property
     def measuring(self) -> Intrinsics:
@@ -83,8 +80,6 @@ class Calibration:
         there, or when ``enabled`` is False)."""
         if not enabled or frame.depth is None or not self.needs_registration:
             return frame
-        from kerchief.metrics.registration import register_depth_to_color
-
         depth = register_depth_to_color(
             frame.depth, self.depth, self.color, self.rotation, self.translation_m
         )
