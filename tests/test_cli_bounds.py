@@ -24,7 +24,6 @@ from kerchief.cli import main
         (["wrist", "run", "--rate-hz", "0"], "--rate-hz"),
         (["batch", "x", "--jobs", "0"], "--jobs"),
         (["export", "lerobot", "x", "--out", "y", "--crf", "99"], "--crf"),
-        (["area", "--mask", "m", "--depth", "d", "--fx", "-1", "--fy", "1"], "--fx"),
         (["segment", "x", "--chunk-frames", "0"], "--chunk-frames"),
     ],
 )

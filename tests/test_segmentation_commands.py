@@ -169,7 +169,7 @@ def test_mask_store_round_trip_in_chunks(tmp_path):
     w = MaskWriter(tmp_path / "masks", chunk_frames=10, meta={"segmenter": {"segmenter": "x"}})
     for i, m in enumerate(masks):
         w.add(100 + i, 1000 * i, m)
-    assert read_mask_manifest(tmp_path / "masks")["complete"] is False
+    assert not (tmp_path / "masks").exists()  # built aside, swapped in at close
     w.close()
     doc = read_mask_manifest(tmp_path / "masks")
     assert doc["complete"] and doc["frames"] == 23 and len(doc["chunks"]) == 3

@@ -96,10 +96,13 @@ def atomic_write_json(target: str | os.PathLike, obj: Any, indent: int = 2) -> P
     return atomic_write_text(target, json.dumps(obj, indent=indent, sort_keys=False) + "\n")
 
 
-def remove_stale_temps(folder: str | os.PathLike, recursive: bool = True) -> int:
-    """Delete the temp files of :func:`atomic_path` whose writer is dead; returns the count.
-
-    A temp file of a live process (another run writing the same folder) is left alone.
+def remove_stale_temps(
+    folder: str | os.PathLike, recursive: bool = True, *, untagged: bool = False
+) -> int:
+    """Delete the temp files (``.NAME.PID-RANDOM.tmp*``) whose writer is dead; returns the
+    count. A temp file of a live process (another run writing the same folder) is left
+    alone. ``untagged``: also delete temp files without a pid in their name (older
+    writers); only safe while holding the folder's :func:`output_lock`.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -107,7 +110,9 @@ def remove_stale_temps(folder: str | os.PathLike, recursive: bool = True) -> int
     removed = 0
     for path in folder.rglob(".*.tmp*") if recursive else folder.glob(".*.tmp*"):
         m = _TEMP_NAME.match(path.name)
-        if m is None or pid_alive(int(m.group(1))) or not path.is_file():
+        if m is None and not (untagged and ".tmp" in path.name):
+            continue
+        if (m is not None and pid_alive(int(m.group(1)))) or not path.is_file():
             continue
         with contextlib.suppress(FileNotFoundError):
             path.unlink()

@@ -8,8 +8,11 @@ Layout of a mask folder (``derived/masks/`` of a session)::
     chunk-000000.npz        index (int64), t_ns (int64), bits (uint8, packbits of
                             the (n, H, W) masks), shape (3,)
 
-Every file is written to a temp name and renamed, and ``masks.json`` is rewritten after
-each chunk, so an interrupted run leaves a readable prefix (``complete: false``).
+A writer builds the new folder beside the old one (``.masks.PID-staging``) and swaps it
+into place only at :meth:`MaskWriter.close`: until then the old masks stay whole, and a
+killed run leaves the old folder plus a staging folder the next writer removes.
+:meth:`MaskWriter.abort` discards the new masks. Within the staging folder every file is
+written to a temp name and renamed, and ``masks.json`` is rewritten after each chunk.
 This module does file I/O on a folder it is given; it knows nothing about sessions.
 """
 
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -38,7 +42,7 @@ class MaskWriter:
     ):
         if chunk_frames < 1:
             raise DataError(f"chunk_frames must be >= 1, got {chunk_frames}")
-        self.folder = Path(folder)
+        self.target = Path(folder)
         self.chunk_frames = chunk_frames
         self.meta = dict(meta or {})
         self.chunks: list[str] = []
@@ -47,9 +51,14 @@ class MaskWriter:
         self._index: list[int] = []
         self._t_ns: list[int] = []
         self._masks: list[np.ndarray] = []
-        self.folder.mkdir(parents=True, exist_ok=True)
-        for old in self.folder.glob("chunk-*.npz"):  # a re-run replaces the old masks
-            old.unlink()
+        if self.target.exists() and not self.target.is_dir():
+            raise DataError(f"{self.target}: exists and is not a folder")
+        self.target.parent.mkdir(parents=True, exist_ok=True)
+        _remove_dead_leftovers(self.target)
+        self.folder = self.target.parent / f".{self.target.name}.{os.getpid()}-staging"
+        shutil.rmtree(self.folder, ignore_errors=True)
+        self.folder.mkdir()
+        self._done = False
         self._write_manifest(complete=False)
 
     def add(self, index: int, t_ns: int, mask: np.ndarray) -> None:
@@ -98,8 +107,33 @@ class MaskWriter:
         atomic_write_text(self.folder / MANIFEST, json.dumps(doc, indent=1))
 
     def close(self) -> None:
+        """Write the last chunk and swap the new folder in place of the old one."""
+        if self._done:
+            return
         self._flush()
         self._write_manifest(complete=True)
+        old = self.target.parent / f".{self.target.name}.{os.getpid()}-old"
+        if self.target.exists():
+            os.replace(self.target, old)
+        os.replace(self.folder, self.target)
+        self._done = True
+        shutil.rmtree(old, ignore_errors=True)
+
+    def abort(self) -> None:
+        """Discard the masks written so far; the old folder stays as it was."""
+        if not self._done:
+            self._done = True
+            shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def _remove_dead_leftovers(target: Path) -> None:
+    """Staging and old folders of writers that died (a kill -9) next to ``target``."""
+    from kerchief.capture.atomic import pid_alive
+
+    for leftover in target.parent.glob(f".{target.name}.*-*"):
+        pid, _, kind = leftover.name.rsplit(".", 1)[-1].partition("-")
+        if kind in ("staging", "old") and pid.isdigit() and not pid_alive(int(pid)):
+            shutil.rmtree(leftover, ignore_errors=True)
 
 
 def read_mask_manifest(folder: str | os.PathLike) -> dict:

@@ -59,7 +59,9 @@ def _finite(*values: float) -> bool:
 
 def _temp_next_to(target: Path) -> Path:
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp.rrd", dir=target.parent)
+    fd, name = tempfile.mkstemp(
+        prefix=f".{target.name}.{os.getpid()}-", suffix=".tmp.rrd", dir=target.parent
+    )
     os.close(fd)
     return Path(name)
 
