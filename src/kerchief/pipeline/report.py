@@ -244,16 +244,18 @@ def details_html(summary: dict) -> str:
     return "".join(f"<details><summary>{esc(t)}</summary>{b}</details>" for t, b in parts)
 
 
-def _title(derived: Path) -> tuple[str, str]:
+def _title(derived: Path) -> str:
+    """The session (its folder's last two names), strategy and source, for the page's top."""
     from kerchief.capture.manifest import read_manifest
     from kerchief.errors import KerchiefError
 
     session = Path(derived).resolve().parent
+    name = "/".join(session.parts[-2:])
     try:
         m = read_manifest(session)
     except (KerchiefError, OSError):
-        return session.name, ""
-    return session.name, f"strategy {m.strategy.name} · source: {m.source}"
+        return name
+    return f"{name} · strategy {m.strategy.name} · source: {m.source}"
 
 
 def write_report(metrics: pd.DataFrame, summary: dict, derived: Path) -> Path:
@@ -266,9 +268,9 @@ def write_report(metrics: pd.DataFrame, summary: dict, derived: Path) -> Path:
         plots.append(("tracking_error_hist", plot_error_histogram(metrics), "Error histogram"))
     for name, png, _ in plots:
         atomic_write_bytes(folder / f"{name}.png", png)
-    name, sub = _title(Path(derived))
+    title = _title(Path(derived))
     body = (
-        f"<h1>Session {esc(name)}</h1><p class='sub'>{esc(sub)}</p>"
+        f"<h1>Session report</h1><p class='sub'>{esc(title)}</p>"
         + headline_cards(summary)
         + _problems(summary.get("problems") or [])
         + "<h2>Figures</h2>"
@@ -276,4 +278,6 @@ def write_report(metrics: pd.DataFrame, summary: dict, derived: Path) -> Path:
         + "<h2>Details</h2>"
         + details_html(summary)
     )
-    return atomic_write_text(folder / "report.html", page(f"kerchief session {name}", body))
+    return atomic_write_text(
+        folder / "report.html", page(f"kerchief session {title.split(' · ')[0]}", body)
+    )

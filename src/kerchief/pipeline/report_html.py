@@ -18,23 +18,24 @@ EPOCH_NS_MIN = 10**17
 STYLE = """
 :root{--ink:#1d2430;--mute:#5b6472;--line:#d9dde3;--card:#f5f7fa;--good:#1b7f3b;--bad:#b3261e}
 body{font:15px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;color:var(--ink);
- max-width:64em;margin:1.5em auto;padding:0 1em}
+ max-width:72em;margin:1.5em auto;padding:0 1em}
 h1{font-size:1.5em;margin:0 0 .2em} h2{font-size:1.15em;margin:1.6em 0 .5em;
  border-bottom:1px solid var(--line);padding-bottom:.2em}
 .sub{color:var(--mute);margin:0 0 1em}
-.headline{display:grid;grid-template-columns:repeat(auto-fill,minmax(9em,1fr));gap:.6em}
+.headline{display:grid;grid-template-columns:repeat(auto-fill,minmax(8.5em,1fr));gap:.6em}
 .card{background:var(--card);border:1px solid var(--line);border-radius:6px;padding:.5em .7em}
 .card .label{font-size:.8em;color:var(--mute);text-transform:uppercase;letter-spacing:.03em}
-.card .value{font-size:1.45em;font-weight:600;font-variant-numeric:tabular-nums}
+.card .value{font-size:1.3em;font-weight:600;font-variant-numeric:tabular-nums}
 .card .note{font-size:.8em;color:var(--mute)}
 .ok{color:var(--good)} .fail{color:var(--bad)}
-table{border-collapse:collapse;font-variant-numeric:tabular-nums;margin:.3em 0}
-th,td{padding:3px 10px;border-bottom:1px solid var(--line);text-align:left;vertical-align:top}
+table{border-collapse:collapse;font-size:.93em;font-variant-numeric:tabular-nums;margin:.3em 0}
+th,td{padding:3px 8px;border-bottom:1px solid var(--line);text-align:left;vertical-align:top}
 th{background:var(--card);font-weight:600} td.num,th.num{text-align:right} td.num{white-space:nowrap}
 figure{margin:1em 0} figure img{max-width:100%;height:auto;display:block}
 figcaption{font-size:.85em;color:var(--mute)}
 details{margin:.6em 0} summary{cursor:pointer;font-weight:600}
 .problems{border-left:4px solid var(--bad);padding:.3em .8em;background:#fdf3f2}
+.scroll{overflow-x:auto}
 pre{white-space:pre-wrap;font-size:.8em;background:var(--card);padding:.6em}
 @media print{body{max-width:none;margin:0;font-size:11px} figure,table,.card{break-inside:avoid}
  h2{break-after:avoid} a{color:inherit;text-decoration:none} summary{list-style:none}}
@@ -102,7 +103,7 @@ def fmt_mean_sd(
     tail = f" {unit}" if unit else ""
     if sd is None:
         return f"{mean * scale:{spec}}{tail}"
-    return f"{mean * scale:{spec}} ± {sd * scale:{spec}}{tail}"
+    return f"{mean * scale:{spec}} ± {sd * scale:{spec.replace('+', '')}}{tail}"
 
 
 def fmt_duration_ns(ns: Any) -> str:
@@ -162,7 +163,8 @@ def table(
             text = cell.html if isinstance(cell, Raw) else esc(cell)
             cells.append(f'<td class="num">{text}</td>' if n else f"<td>{text}</td>")
         body.append(f"<tr>{''.join(cells)}</tr>")
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+    rows_html = "".join(body)
+    return f'<div class="scroll"><table><thead><tr>{head}</tr></thead><tbody>{rows_html}</tbody></table></div>'
 
 
 class Raw:
