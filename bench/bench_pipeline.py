@@ -59,6 +59,34 @@ def peak_rss_mb(session: Path) -> float:
     return json.loads(out.stdout.strip().splitlines()[-1])["max_rss_mb"]
 
 
+def registration_ms() -> dict[str, float]:
+    """Depth-to-colour registration of one 640x480 D435 frame (depth fx 390, colour fx 613,
+    14 mm baseline), the compiled path and the NumPy reference side by side (best of 10)."""
+    import numpy as np
+
+    from kerchief.metrics.registration import register_depth_to_color
+    from kerchief.types import Intrinsics
+
+    dk = Intrinsics(640, 480, 390.4, 390.4, 320.5, 238.7, 0.001)
+    ck = Intrinsics(640, 480, 613.2, 613.0, 323.1, 240.9, 0.001)
+    a = np.radians(0.74)
+    r = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    t = np.array([0.0143, 0.0001, 0.0003])
+    rng = np.random.default_rng(0)
+    depth = (1480 + rng.normal(0, 20, (480, 640))).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.07] = 0
+    out = {}
+    for backend in ("numba", "numpy"):
+        register_depth_to_color(depth, dk, ck, r, t, backend=backend)  # compile / warm up
+        times = []
+        for _ in range(10):
+            t0 = time.perf_counter()
+            register_depth_to_color(depth, dk, ck, r, t, backend=backend)
+            times.append(time.perf_counter() - t0)
+        out[backend] = 1e3 * min(times)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--short-s", type=float, default=10.0, help="short session length (300 frames)")
@@ -78,6 +106,11 @@ def main() -> None:
             f"segment + measure     : {stage:7.1f} frames/s  ratio {stage / decode:.2f} (target >= 0.7)"
         )
         print(f"whole process_session : {whole:7.1f} frames/s  ratio {whole / decode:.2f}")
+        reg = registration_ms()
+        print(
+            f"depth registration    : {reg['numba']:7.1f} ms/frame compiled, {reg['numpy']:.1f} ms "
+            f"NumPy reference (ratio {reg['numpy'] / reg['numba']:.1f}x; D435 640x480)"
+        )
         t0 = time.perf_counter()
         record_twin_session(long, "accel", duration_s=args.long_s, seed=0)
         print(f"recorded {args.long_s:.0f} s twin session in {time.perf_counter() - t0:.1f} s")

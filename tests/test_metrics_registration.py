@@ -268,3 +268,21 @@ def test_agrees_with_rs_align_on_a_real_d435_recording(requires_pyrealsense2):
         for z_frame, (median_mm, filled) in figures.items():
             assert median_mm <= 2.0, (z_frame, median_mm)
             assert filled >= 0.98, (z_frame, filled)
+
+
+@pytest.mark.parametrize("fill", [True, False])
+@pytest.mark.parametrize("z_frame", ["color", "depth"])
+def test_compiled_path_equals_the_numpy_reference(fill, z_frame):
+    """The default (Numba, one pass) and the NumPy reference give the same image, on a
+    D435-like pair of cameras and a scene with steps, holes and grazing depth."""
+    dk = Intrinsics(640, 480, 390.4, 390.4, 320.5, 238.7, 0.001)
+    ck = Intrinsics(640, 480, 613.2, 613.0, 323.1, 240.9, 0.001)
+    rng = np.random.default_rng(7)
+    depth = (1480 + rng.normal(0, 20, (480, 640))).astype(np.uint16)
+    depth[100:200, 150:300] = 600  # a near box: occlusion and a shadow band
+    depth[rng.random((480, 640)) < 0.07] = 0  # holes
+    depth[:5] = 3  # 3 mm: footprints too wide to splat are skipped
+    r, t = _rot_y(0.74), [0.0143, 0.0001, 0.0003]
+    ref = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame, backend="numpy")
+    fast = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame)
+    np.testing.assert_array_equal(fast, ref)

@@ -102,6 +102,7 @@ def register_depth_to_color(
     translation_m: np.ndarray,
     fill_splat_gaps: bool = True,
     z_frame: Literal["color", "depth"] = "color",
+    backend: Literal["numba", "numpy"] = "numba",
 ) -> np.ndarray:
     """Depth (uint16, units of ``depth_k.depth_scale``) re-drawn in the colour camera's grid.
 
@@ -109,7 +110,8 @@ def register_depth_to_color(
     ``(color_k.height, color_k.width)``, dtype uint16, the same units, 0 = no depth. See the
     module docstring for the method and exactly what ``fill_splat_gaps`` adds.
     ``z_frame="depth"`` stores (and z-buffers) the depth sensor's own ``z`` as ``rs.align``
-    does, instead of the distance along the colour camera's axis.
+    does, instead of the distance along the colour camera's axis. ``backend``: the compiled
+    single pass (default) or the NumPy reference it is tested against.
     """
     depth = np.asarray(depth)
     if depth.shape != (depth_k.height, depth_k.width):
@@ -121,9 +123,21 @@ def register_depth_to_color(
         raise DataError(f"depth to register must be integer depth units, got {depth.dtype}")
     if z_frame not in ("color", "depth"):
         raise DataError(f"z_frame must be 'color' or 'depth', got {z_frame!r}")
+    if backend not in ("numba", "numpy"):
+        raise DataError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     r, t = _check_extrinsics(rotation, translation_m)
     scale = float(depth_k.depth_scale)
     w, h = color_k.width, color_k.height
+    if backend == "numba":
+        from kerchief.metrics.registration_kernel import zbuffer
+
+        zbuf = zbuffer(
+            depth, np.array([depth_k.fx, depth_k.fy, depth_k.cx, depth_k.cy], np.float64),
+            np.array([color_k.fx, color_k.fy, color_k.cx, color_k.cy], np.float64),
+            np.array([w, h], np.int64), r, t, scale, bool(fill_splat_gaps), z_frame == "color",
+            _OVERLAP_EPS_PX, MAX_FOOTPRINT_PX,
+        )  # fmt: skip
+        return _to_units(zbuf, h, w, scale)
     flat = depth.reshape(-1)
     idx = np.flatnonzero(flat > 0)
     out = np.zeros((h, w), dtype=np.uint16)
@@ -172,6 +186,11 @@ def register_depth_to_color(
         for dx in range(int(span_x.max()) + 1):
             m = (span_x >= dx) & (span_y >= dy)
             np.minimum.at(zbuf, (y0i[m] + dy) * w + (x0i[m] + dx), value[m])
+    return _to_units(zbuf, h, w, scale)
+
+
+def _to_units(zbuf: np.ndarray, h: int, w: int, scale: float) -> np.ndarray:
+    out = np.zeros((h, w), dtype=np.uint16)
     hit = np.isfinite(zbuf)
     out.reshape(-1)[hit] = np.clip(np.rint(zbuf[hit] / scale), 1, _UINT16_MAX).astype(np.uint16)
     return out

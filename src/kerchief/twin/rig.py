@@ -5,8 +5,11 @@ virtual bus and the controller (issue 2's :mod:`kerchief.control`) sends its com
 tap on the bus records the traffic, with capture latency, jitter and drops. Every camera
 frame the cloth (:mod:`kerchief.sim`) is advanced over the frame interval, driven by the
 fingertip path the wrist actually followed, then rendered by a pinhole camera on the spin
-axis (:mod:`kerchief.twin.render`). The result is an ordinary session folder plus
-``truth/`` (see docs/sessions.md for every column). All randomness is seeded.
+axis and its depth sensor beside it (:mod:`kerchief.twin.sensor`, a D435-like rig: own
+intrinsics, ~15 mm baseline, depth exposed ``depth_offset_ms`` before colour, in its own
+frame, with stereo artefacts), see :mod:`kerchief.twin.render`. The result is an ordinary
+session folder plus ``truth/`` (see docs/sessions.md for every column; truth is the
+colour camera's, noise-free). All randomness is seeded.
 """
 
 from __future__ import annotations
@@ -24,12 +27,12 @@ import can
 import numpy as np
 
 from kerchief.capture.manifest import (
+    CameraModel,
     ClockModel,
     HandkerchiefModel,
     SessionManifest,
     StrategyModel,
     WristGeometryModel,
-    default_camera,
 )
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.protocol import ProtocolConfig
@@ -42,7 +45,8 @@ from kerchief.sim.rollout import initial_state, run_kernel
 from kerchief.sim.unfolding import signed_polygon_area
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.control import control_packets, control_packets_in_process
-from kerchief.twin.render import NoiseBank, noisy_depth, rasterize, shade, triangle_shading
+from kerchief.twin.render import NoiseBank, SceneShader, fan_attributes, noisy_depth, rasterize
+from kerchief.twin.sensor import Rig, background_image, depth_artefacts
 from kerchief.twin.truth import TruthWriter
 from kerchief.types import Frame, WristGeometry
 
@@ -109,10 +113,13 @@ class TwinRun:
         self.geometry = geometry or WristGeometry()
         self.params = sim_params or SimParams()
         cam = self.config.camera
-        self.camera = default_camera(
-            cam.width, cam.height, cam.fps, cam.hfov_deg, model="kerchief synthetic twin",
-            serial=f"twin-seed-{self.seed}", depth_scale_m=cam.depth_scale_m,
-            color_format=cam.color_format, latency_ms=self.config.clock.latency_min_ms,
+        self.rig = Rig(cam)
+        self.camera = CameraModel(
+            model="kerchief synthetic twin (D435-like rig)", serial=f"twin-seed-{self.seed}",
+            fps=cam.fps, color=self.rig.color, depth=self.rig.depth,
+            depth_scale_m=cam.depth_scale_m, depth_to_color=self.rig.extrinsics,
+            depth_registered=False, color_format=cam.color_format,
+            latency_ms=self.config.clock.latency_min_ms,
         )  # fmt: skip
         self.start_host_ns = (
             time.time_ns() if self.config.start_host_ns is None else int(self.config.start_host_ns)
@@ -200,6 +207,14 @@ class TwinRun:
         prm = pack_params(p, h)
         k_cam = self.camera.color
         self._noise = NoiseBank(k_cam.height, k_cam.width, self.seed)
+        self._depth_noise = NoiseBank(self.rig.depth.height, self.rig.depth.width, self.seed + 7)
+        scene = cfg.scene
+        self._shader = SceneShader(scene, background_image(scene, k_cam, self.seed), self._noise,
+                                   cfg.camera.color_noise_sigma)  # fmt: skip
+        self._bg_depth = self.rig.background_depth_m(scene.background_distance_m)
+        # the depth sensor exposes this many sub-steps before the colour camera
+        n_early = min(n_sub - 1, round(cfg.camera.depth_offset_ms * 1e-3 / h))
+        x_depth, contact_depth = x.copy(), None
         cam_offset = np.array([0.0, 0.0, cfg.camera.distance_m])
         last_arrival = -1
         for k, packet in enumerate(packets):
@@ -214,12 +229,18 @@ class TwinRun:
                 drive = SampledDrive.from_arrays(ts, tips)
                 t_prev = (t_k - self.frame_period_ns) / 1e9
                 arrays = sample_drive(p, drive, t_prev, n_sub, noise=False, substep_s=h)
-                run_kernel(p, x, v, arrays, np.array([n_sub]), backend=cfg.sim_backend, prm=prm)
+                rec = np.array([n_sub - n_early, n_sub])
+                states, _ = run_kernel(p, x, v, arrays, rec, backend=cfg.sim_backend, prm=prm)
+                x_depth = states[0]
+                contact_depth = arrays.contact_m[n_sub - n_early]
             s_k = t_k / 1e9
             alpha = float(np.interp(s_k, ts, np.unwrap(history[:, 1])))
             beta = float(np.interp(s_k, ts, history[:, 2]))
             tip_plane = np.array([np.interp(s_k, ts, tips[:, j]) for j in range(3)])
             contact = tip_plane @ p.basis
+            if contact_depth is None:  # frame 0: nothing has moved yet
+                x_depth, contact_depth = x.copy(), contact
+            self._depth_state = (x_depth, contact_depth)
             yield self._camera_step(k, t_k, x, contact, alpha, beta, tip_plane, packet.messages,
                                     rng_clock, k_cam, cam_offset, last_arrival)  # fmt: skip
             if self._last_delivered is not None:
@@ -228,13 +249,9 @@ class TwinRun:
     def _camera_step(self, k, t_k, x, contact, alpha, beta, tip_plane, msgs, rng, k_cam,
                      cam_offset, last_arrival) -> TwinStep:  # fmt: skip
         cfg, p = self.config, self.params
-        world = np.vstack([contact[None, :], x])  # row 0: contact, rows 1..8: particles
-        cam = world + cam_offset
-        idx = np.arange(8)
-        tris = np.stack(
-            [np.repeat(cam[:1], 8, axis=0), cam[1 + idx], cam[1 + (idx + 1) % 8]], axis=1
-        )
-        depth_m, tri_id = rasterize(tris, k_cam)
+        tris = _fan(contact, x, cam_offset)
+        attrs = fan_attributes(tris, p.material_xy_m)
+        depth_m, tri_id, attr_img = rasterize(tris, k_cam, attrs)
         mask = tri_id >= 0
         zs = depth_m[mask].astype(np.float64)
         plane_xy = x @ p.basis[:2].T
@@ -250,12 +267,8 @@ class TwinRun:
         frame = None
         self._last_delivered = None
         if not dropped:
-            color = shade(tri_id, triangle_shading(tris), self._noise,
-                          noise_sigma=cfg.camera.color_noise_sigma)  # fmt: skip
-            depth = noisy_depth(
-                depth_m, self._noise, cfg.camera.depth_scale_m, cfg.camera.depth_sigma_per_m2,
-                cfg.camera.hole_fraction, cfg.camera.edge_hole_probability,
-            )  # fmt: skip
+            color = self._shader(tri_id, attr_img)
+            depth = self._depth_frame(cam_offset)
             frame = Frame(k, arrival, color, depth, device_t_ns=device)
             self._last_delivered = arrival
         truth = {
@@ -276,6 +289,28 @@ class TwinRun:
             "fingertip_w_m": float(tip_plane[2]),
         }
         return TwinStep(frame, truth, mask, msgs, x.copy())
+
+    def _depth_frame(self, cam_offset: np.ndarray) -> np.ndarray:
+        """The depth sensor's frame: the cloth at the depth exposure, in the depth frame,
+        over the background plane, with stereo noise, holes, flying pixels, IR shadow."""
+        cam = self.config.camera
+        x_d, contact_d = self._depth_state
+        tris = self.rig.to_depth_frame(_fan(contact_d, x_d, cam_offset))
+        cloth_z, cloth_id = rasterize(tris, self.rig.depth)
+        cloth = cloth_id >= 0
+        z = np.where(cloth, cloth_z, self._bg_depth)
+        bank = self._depth_noise
+        z, shadow = depth_artefacts(z, cloth, cloth_z, self._bg_depth, bank.window(bank.uniform),
+                                    cam, self.rig.depth.fx)  # fmt: skip
+        return noisy_depth(z, bank, cam.depth_scale_m, cam.depth_sigma_per_m2, cam.hole_fraction,
+                           cam.edge_hole_probability, cloth=cloth, extra_holes=shadow)  # fmt: skip
+
+
+def _fan(contact: np.ndarray, x: np.ndarray, cam_offset: np.ndarray) -> np.ndarray:
+    """The cloth as 8 triangles (contact, particle i, particle i + 1) in the colour frame."""
+    cam = np.vstack([contact[None, :], x]) + cam_offset  # row 0: contact, 1..8: particles
+    idx = np.arange(8)
+    return np.stack([np.repeat(cam[:1], 8, axis=0), cam[1 + idx], cam[1 + (idx + 1) % 8]], axis=1)
 
 
 def record_twin_session(
