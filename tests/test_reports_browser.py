@@ -1,7 +1,8 @@
 """The session and experiment reports, opened in a real headless Chromium: the headline
 figures show summary.json's numbers, every embedded figure decodes to a non-blank image,
 the screenshot shows them, and the session links resolve. The tables beside the experiment
-page are checked against the sessions' own summary.json files.
+page are checked against the sessions' own summary.json files; batch writes the page beside
+its table; the demo ends with the report's path and its headline.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import base64
 import io
 import json
 import re
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -221,3 +223,27 @@ def test_report_groups_by_a_field_and_refuses_bad_input(sessions, tmp_path, caps
     assert len(err.splitlines()) == 1 and f"kerchief process {unprocessed}" in err
     assert main(["report", str(sessions[0]), "--out", str(out), "--group-by", "no.such"]) == 2
     assert "no.such" in capsys.readouterr().err
+
+
+def test_batch_writes_the_experiment_page_beside_its_table(sessions, tmp_path, capsys):
+    copies = [shutil.copytree(s, tmp_path / "in" / s.name) for s in sessions[1:]]
+    stem = tmp_path / "out" / "summary"
+    args = ["batch", *map(str, copies), "--table", str(stem), "--quiet", "--json"]
+    assert main(args) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["report"]["html"] == str(stem.with_suffix(".html"))
+    html = stem.with_suffix(".html").read_text()
+    for copy in copies:  # each session linked, relative to the page
+        assert f'href="../in/{copy.name}/derived/report/report.html"' in html
+    groups = pd.read_csv(tmp_path / "out" / "summary_groups.csv")
+    assert list(groups["group"]) == ["accel", "throw"] and list(groups["n"]) == [1, 1]
+
+
+def test_demo_ends_with_the_report_path_and_the_headline(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--duration-s", "2", "--quiet"]) == 0
+    *_, report_line, headline_line = capsys.readouterr().out.strip().splitlines()
+    summary = json.loads((tmp_path / "session" / "derived" / "summary.json").read_text())
+    assert report_line == f"report: {summary['report']}" and Path(summary["report"]).is_file()
+    assert headline_line.startswith("headline: unfolding ")
+    assert f"tracking RMSE {summary['tracking_rmse_mm']:.2f} mm" in headline_line
+    assert f"frames {summary['frames_used']}/{summary['frames']} used" in headline_line
