@@ -58,7 +58,7 @@ def psnr(a, b) -> float:
 def test_export_writes_complete_v3_dataset(sessions, tmp_path):
     a, b, _ = sessions
     ds = tmp_path / "ds"
-    summary = export_lerobot([a, b], ds)
+    summary = export_lerobot([a, b], ds, depth="image")
     assert summary["total_episodes"] == 2 and summary["total_frames"] == 18 + 12
     info = json.loads((ds / "meta/info.json").read_text())
     assert info["codebase_version"] == "v3.0" and info["fps"] == 30
@@ -151,7 +151,7 @@ def test_append_keeps_old_files_and_pools_stats(sessions, tmp_path):
 def test_fps_and_size_mismatch_refused_before_writing(sessions, tmp_path):
     a, _, _ = sessions
     ds = tmp_path / "ds"
-    export_lerobot([a], ds)
+    export_lerobot([a], ds, depth="image")
     before = (ds / "meta/info.json").read_bytes()
     fast = write_demo_session(tmp_path / "fast", n_frames=6, fps=60.0)
     with pytest.raises(ConfigError, match="60 fps but the dataset .* is 30 fps"):
@@ -200,9 +200,13 @@ def test_unprocessed_session_is_processed_or_refused(tmp_path, capsys):
     code = main(["export", "lerobot", str(raw), "--out", str(tmp_path / "ds2"), "--no-process"])
     assert code == 2 and "kerchief process" in capsys.readouterr().err
     code = main(["export", "lerobot", str(raw), "--out", str(tmp_path / "ds"), "--json"])
-    summary = json.loads(capsys.readouterr().out)  # the command processed it first
-    assert code == 0 and summary["processed_now"] == [str(raw)]
+    # the command processed it first; with no CAN log it has no wrist state to export
     assert (raw / "derived/metrics.parquet").exists()
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err and "observation.state" in err and "import can" in err
+    assert not (tmp_path / "ds").exists()
+
+
 def test_failure_mid_export_leaves_no_dataset_and_old_one_intact(sessions, tmp_path):
     a, b, _ = sessions
     bad = tmp_path / "bad"
@@ -239,19 +243,6 @@ def test_interrupted_swap_is_reported(sessions, tmp_path):
         export_lerobot([a], ds, append=True)
 
 
-def test_nan_signals_kept_in_data_and_left_out_of_stats(tmp_path):
-    s = write_demo_session(tmp_path / "s", n_frames=8)
-    m = pd.read_parquet(s / "derived/metrics.parquet")
-    m.loc[2:4, "motor_vel_1_rev_s"] = np.nan
-    m.to_parquet(s / "derived/metrics.parquet", index=False)
-    summary = export_lerobot([s], tmp_path / "ds")
-    assert summary["sessions"][0]["nan_frames"] == {"observation.state": 3}
-    state = np.stack(data_table(tmp_path / "ds")["observation.state"])
-    assert np.isnan(state[2:5, 4]).all()
-    stats = json.loads((tmp_path / "ds/meta/stats.json").read_text())
-    assert stats["observation.state"]["mean"][4] == pytest.approx(np.nanmean(state[:, 4]), rel=1e-6)
-
-
 def test_depth_video_is_lerobot_log_quantization(tmp_path):
     mm = np.array([10.0, 300.0, 1000.0, 4000.0, 9999.0])
     back = dequantize_depth_mm(quantize_depth_mm(mm))
@@ -275,11 +266,9 @@ def test_depth_video_is_lerobot_log_quantization(tmp_path):
 
 def test_cli_errors_are_one_line(sessions, tmp_path, capsys):
     a, _, _ = sessions
-    assert (
-        main(["export", "lerobot", str(a), "--out", str(tmp_path / "ds"), "--depth", "none"]) == 0
-    )
+    assert main(["export", "lerobot", str(a), "--out", str(tmp_path / "ds")]) == 0
     info = json.loads((tmp_path / "ds/meta/info.json").read_text())
-    assert "observation.images.depth" not in info["features"]
+    assert "observation.images.depth" not in info["features"]  # no depth by default
     capsys.readouterr()
     assert main(["export", "lerobot", str(a), "--out", str(tmp_path / "ds")]) == 2
     err = capsys.readouterr().err.strip()

@@ -36,7 +36,7 @@ def test_real_lerobot_loads_export_and_append(tmp_path):
     s2 = write_demo_session(tmp_path / "s2", n_frames=18, seed=1, **size)
     s3 = write_demo_session(tmp_path / "s3", n_frames=12, seed=2, **size)
     two = tmp_path / "two"
-    export_lerobot([s1, s2], two)
+    export_lerobot([s1, s2], two, depth="image")
     appended = tmp_path / "appended"
     export_lerobot([s1, s2], appended, depth="video")
     export_lerobot([s3], appended, append=True)

@@ -26,10 +26,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--task", default=None, help="task text of these episodes")
     p.add_argument(
         "--depth",
-        choices=("video", "image", "none"),
+        choices=("none", "rgb", "image", "video"),
         default=None,
-        help="depth as lossless 16-bit PNG images in mm (default for a new dataset), "
-        "LeRobot's 12-bit log-quantized depth video, or not at all",
+        help="none (default for a new dataset: LeRobot's image policies train as they are); "
+        "rgb: an 8-bit 3-channel depth video that image policies take as another camera; "
+        "image: the depth map as lossless 16-bit PNG in mm; video: LeRobot's 12-bit "
+        "log-quantized depth video (image and video are 1-channel: not for RGB backbones)",
+    )
+    p.add_argument(
+        "--missing",
+        choices=("drop", "fill"),
+        default=None,
+        help="frames without a valid state, action, unfolding or area: drop leaves them out "
+        "(default for a new dataset); fill holds the last valid value and adds signal_valid",
     )
     p.add_argument("--codec", choices=("av1", "h264"), default=None, help="color video codec (av1)")
     p.add_argument(
@@ -76,15 +85,17 @@ def cmd_lerobot(args: argparse.Namespace) -> Result:
         codec=args.codec,
         crf=args.crf,
         append=args.append,
+        missing=args.missing,
     )
     summary["processed_now"] = processed
     lines = [
         f"{summary['out']}: {summary['total_episodes']} episodes, {summary['total_frames']} frames "
         f"at {summary['fps']} fps (added {summary['episodes_added']}; depth {summary['depth']}, "
-        f"video {summary['codec']})"
+        f"video {summary['codec']}, missing signals: {summary['missing']})"
     ]
     for s in summary["sessions"]:
-        note = f", frames with NaN: {s['nan_frames']}" if s["nan_frames"] else ""
+        how = "left out" if summary["missing"] == "drop" else "filled"
+        note = f", {how}: {s['missing_frames']}" if s["missing_frames"] else ""
         lines.append(f"  episode {s['episode_index']}: {s['session']} ({s['frames']} frames{note})")
     return Result(summary, "\n".join(lines))
 

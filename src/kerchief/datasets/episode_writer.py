@@ -1,7 +1,9 @@
 """Write one session as one LeRobot episode: its data file, its videos, its statistics.
 
 Streaming: frames are read, encoded and written in batches, so memory stays flat for
-sessions of any length. Each episode gets its own data file and video files (file n of
+sessions of any length. Frames without a valid signal are left out or filled
+(datasets/signals.py) before anything of them is written, so the videos, the data file and
+the statistics all hold exactly the exported frames. Each episode gets its own data file and video files (file n of
 a kind is episode n), so appending never rewrites an existing file.
 """
 
@@ -18,7 +20,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from kerchief.datasets import lerobot_format as fmt
-from kerchief.datasets.session_input import SessionInput, column
+from kerchief.datasets.session_input import SessionInput
+from kerchief.datasets.signals import Signals, read_signals
 from kerchief.datasets.stats import HistogramStats, Stats, vector_stats
 from kerchief.datasets.video import VideoStreamWriter
 from kerchief.errors import DataError
@@ -31,8 +34,9 @@ class EpisodeResult:
     row: dict[str, Any]  # the episodes-table row (without meta/episodes/* pointers)
     stats: dict[str, Stats]
     length: int
-    skipped_frames: int
-    nan_counts: dict[str, int] = field(default_factory=dict)
+    skipped_frames: int  # frames that do not decode or have no metrics row
+    dropped_frames: int = 0  # frames left out for a missing signal (--missing drop)
+    missing_counts: dict[str, int] = field(default_factory=dict)  # per feature, dropped or filled
 
 
 def depth_to_mm(depth: np.ndarray, depth_scale_m: float) -> np.ndarray:
@@ -41,6 +45,16 @@ def depth_to_mm(depth: np.ndarray, depth_scale_m: float) -> np.ndarray:
         return depth
     mm = np.rint(depth.astype(np.float64) * (depth_scale_m * 1000.0))
     return np.clip(mm, 0, 65535).astype(np.uint16)
+
+
+def depth_to_gray8(depth_mm: np.ndarray) -> np.ndarray:
+    """Millimetre depth -> (H, W, 3) uint8 for --depth rgb: 1 at the near limit to 255 at
+    the far limit (linear, clipped), 0 where depth is invalid (0)."""
+    near, far = fmt.DEPTH_RGB_NEAR_M * 1000.0, fmt.DEPTH_RGB_FAR_M * 1000.0
+    d = np.clip(depth_mm.astype(np.float32), near, far)
+    gray = np.rint(1.0 + (d - near) * (254.0 / (far - near))).astype(np.uint8)
+    gray[depth_mm == 0] = 0
+    return np.repeat(gray[..., None], 3, axis=2)
 
 
 def write_episode(
@@ -56,8 +70,8 @@ def write_episode(
     on_frame: Callable[[int], None] | None = None,
 ) -> EpisodeResult:
     height, width = features[fmt.COLOR_KEY]["shape"][:2]
-    depth_ft = features.get(fmt.DEPTH_KEY)
-    depth_mode = "none" if depth_ft is None else depth_ft["dtype"]
+    depth_mode = fmt.depth_mode_of(features)
+    fill = fmt.missing_mode_of(features) == "fill"
     chunk, file = fmt.chunk_file(episode_index)
     data_path = root / fmt.DATA_PATH.format(chunk_index=chunk, file_index=file)
     data_path.parent.mkdir(parents=True, exist_ok=True)
@@ -66,10 +80,7 @@ def write_episode(
         return root / fmt.VIDEO_PATH.format(video_key=key, chunk_index=chunk, file_index=file)
 
     m = session.metrics
-    state_all = np.stack([column(m, c) for c in fmt.STATE_COLUMNS], axis=1).astype(np.float32)
-    action_all = np.stack([column(m, c) for c in fmt.ACTION_COLUMNS], axis=1).astype(np.float32)
-    unfolding_all = column(m, "unfolding").astype(np.float32)
-    area_all = column(m, "area_m2").astype(np.float32)
+    signals = read_signals(m, "fill" if fill else "drop", session.path)
 
     schema = fmt.data_schema(features)
     writers: dict[str, VideoStreamWriter] = {
@@ -79,8 +90,16 @@ def write_episode(
         writers[fmt.DEPTH_KEY] = VideoStreamWriter(
             video_path(fmt.DEPTH_KEY), fmt.DEPTH_CODEC, width, height, fps
         )
+    elif depth_mode == "rgb":
+        writers[fmt.DEPTH_KEY] = VideoStreamWriter(
+            video_path(fmt.DEPTH_KEY), color_codec, width, height, fps
+        )
     color_hist = HistogramStats(3, 256, scale=255.0)
-    depth_hist = HistogramStats(1, 65536, scale=1.0)
+    if depth_mode == "rgb":
+        depth_hist = HistogramStats(3, 256, scale=255.0)
+    else:
+        depth_hist = HistogramStats(1, 65536, scale=1.0)
+    dropped: list[int] = []  # metrics rows of frames left out for a missing signal
     png_params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
     positions: list[int] = []
     capture_ns: list[int] = []
@@ -95,6 +114,9 @@ def write_episode(
                     f"{session.path}: frame {frame.index} is {frame.color.shape[:2]}, "
                     f"the dataset's images are {(height, width)}"
                 )
+            if not signals.keep[pos]:
+                dropped.append(pos)
+                continue
             k = len(positions)
             positions.append(pos)
             capture_ns.append(int(frame.t_ns))
@@ -103,27 +125,21 @@ def write_episode(
             color_hist.update(frame.color)
             if depth_mode != "none":
                 depth_mm = depth_to_mm(frame.depth, session.depth_scale_m)
-                depth_hist.update(depth_mm)
+                if depth_mode == "rgb":
+                    gray = depth_to_gray8(depth_mm)
+                    depth_hist.update(gray)
+                    writers[fmt.DEPTH_KEY].write_rgb(gray)
+                else:
+                    depth_hist.update(depth_mm)
                 if depth_mode == "video":
                     writers[fmt.DEPTH_KEY].write_depth_mm(depth_mm)
-                else:
+                elif depth_mode == "image":
                     ok_png, buf = cv2.imencode(".png", depth_mm, png_params)
                     if not ok_png:
                         raise DataError(f"{session.path}: frame {frame.index}: PNG encoding failed")
                     batch[fmt.DEPTH_KEY].append({"bytes": buf.tobytes(), "path": None})
             _append_row(
-                batch,
-                k,
-                pos,
-                frame,
-                state_all,
-                action_all,
-                unfolding_all,
-                area_all,
-                fps,
-                episode_index,
-                from_index,
-                task_index,
+                batch, k, pos, frame, signals, fill, fps, episode_index, from_index, task_index
             )
             if len(batch["index"]) >= ROWS_PER_BATCH:
                 _flush(pq_writer, schema, batch)
@@ -144,19 +160,18 @@ def write_episode(
         data_path.unlink(missing_ok=True)
         for w in writers.values():
             w.path.unlink(missing_ok=True)
+        why = f" ({len(dropped)} left out for missing signals)" if dropped else ""
         raise DataError(
-            f"{session.path}: no frame has both readable images and a metrics row; nothing to export"
+            f"{session.path}: no frame has readable images, a metrics row and valid "
+            f"signals{why}; nothing to export"
         )
     pos_arr = np.asarray(positions)
     stats: dict[str, Stats] = {fmt.COLOR_KEY: color_hist.stats()}
     if depth_mode != "none":
         stats[fmt.DEPTH_KEY] = depth_hist.stats()
-    vectors = {
-        fmt.STATE_KEY: state_all[pos_arr],
-        fmt.ACTION_KEY: action_all[pos_arr],
-        fmt.UNFOLDING_KEY: unfolding_all[pos_arr],
-        fmt.AREA_KEY: area_all[pos_arr],
-    }
+    vectors = {k: v[pos_arr] for k, v in signals.values.items()}
+    if fill:
+        vectors[fmt.VALID_KEY] = signals.valid[pos_arr]
     frame_idx = np.arange(n)
     columns = {
         **vectors,
@@ -190,32 +205,20 @@ def write_episode(
     for key, st in stats.items():
         for sk, value in st.items():
             row[f"stats/{key}/{sk}"] = np.asarray(value).tolist()
-    nan_counts = {
-        k: int(np.isnan(v).any(axis=-1).sum() if v.ndim > 1 else np.isnan(v).sum())
-        for k, v in vectors.items()
-    }
-    skipped = int(len(m) - n)
-    return EpisodeResult(row, stats, n, skipped, {k: c for k, c in nan_counts.items() if c})
+    # per feature, frames (that decode) whose value was missing: filled, or dropped
+    missing = signals.missing_counts(pos_arr if fill else np.asarray(dropped, dtype=np.int64))
+    skipped = int(len(m) - n - len(dropped))
+    return EpisodeResult(row, stats, n, skipped, len(dropped), missing)
 
 
 def _append_row(
-    batch,
-    k,
-    pos,
-    frame,
-    state_all,
-    action_all,
-    unfolding_all,
-    area_all,
-    fps,
-    episode_index,
-    from_index,
-    task_index,
+    batch, k, pos, frame, signals: Signals, fill, fps, episode_index, from_index, task_index
 ) -> None:
-    batch[fmt.STATE_KEY].append(state_all[pos])
-    batch[fmt.ACTION_KEY].append(action_all[pos])
-    batch[fmt.UNFOLDING_KEY].append(unfolding_all[pos])
-    batch[fmt.AREA_KEY].append(area_all[pos])
+    for key, values in signals.values.items():
+        v = values[pos]
+        batch[key].append(v[0] if len(v) == 1 else v)
+    if fill:
+        batch[fmt.VALID_KEY].append(signals.valid[pos])
     batch[fmt.CAPTURE_TIME_KEY].append(int(frame.t_ns))
     batch[fmt.SESSION_FRAME_KEY].append(int(frame.index))
     batch["timestamp"].append(np.float32(k / fps))
@@ -232,7 +235,8 @@ def _flush(writer: pq.ParquetWriter, schema: pa.Schema, batch: dict[str, list]) 
     for f in schema:
         values = batch[f.name]
         if pa.types.is_fixed_size_list(f.type):
-            flat = np.concatenate([np.asarray(v, dtype=np.float32) for v in values])
+            dtype = f.type.value_type.to_pandas_dtype()
+            flat = np.concatenate([np.asarray(v, dtype=dtype) for v in values])
             arrays.append(pa.FixedSizeListArray.from_arrays(pa.array(flat), f.type.list_size))
         else:
             arrays.append(pa.array(values, type=f.type))

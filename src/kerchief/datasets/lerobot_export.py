@@ -28,6 +28,7 @@ from kerchief.capture.atomic import atomic_path, atomic_write_json, output_lock,
 from kerchief.datasets import lerobot_format as fmt
 from kerchief.datasets.episode_writer import write_episode
 from kerchief.datasets.session_input import SessionInput, open_session
+from kerchief.datasets.signals import check_missing_mode, read_signals
 from kerchief.datasets.stats import Stats, aggregate, from_json, to_json
 from kerchief.errors import ConfigError
 
@@ -132,8 +133,7 @@ def _codec_of(features: dict[str, dict]) -> fmt.VideoCodec:
 
 
 def _depth_of(features: dict[str, dict]) -> str:
-    ft = features.get(fmt.DEPTH_KEY)
-    return "none" if ft is None else ft["dtype"]
+    return fmt.depth_mode_of(features)
 
 
 def _diff(expected: dict[str, dict], got: dict[str, dict]) -> str:
@@ -154,14 +154,19 @@ def export_lerobot(
     crf: int | None = None,
     append: bool = False,
     on_frame: Callable[[str, int], None] | None = None,
+    missing: str | None = None,
 ) -> dict[str, Any]:
     """Export sessions as episodes of a LeRobot v3.0 dataset at ``out``; returns a summary.
 
-    ``depth``: "image" (default; lossless 16-bit PNG in mm), "video" (12-bit log-quantized
-    HEVC, LeRobot's depth video) or "none". ``codec``: "av1" (default, LeRobot's) or "h264";
+    ``depth``: "none" (default), "rgb" (an 8-bit 3-channel video that LeRobot's image
+    policies take as a camera), "image" (the depth map as lossless 16-bit PNG in mm) or
+    "video" (12-bit log-quantized HEVC, LeRobot's depth video); the last two are 1-channel
+    and not accepted by RGB backbones. ``missing``: "drop" (default) leaves frames without
+    a valid state, action, unfolding or area out; "fill" holds the last valid value and
+    adds ``signal_valid`` (datasets/signals.py). ``codec``: "av1" (default, LeRobot's) or "h264";
     ``crf`` its quality (lower is better and larger; default LeRobot's 30 for AV1).
     With ``append`` the sessions are added to an existing dataset (created if absent);
-    its depth mode, codec, fps and image size then rule, and a session that differs is
+    its depth mode, missing rule, codec, fps and image size then rule, and a session that differs is
     refused before anything is written.
     """
     if not sessions:
@@ -170,15 +175,17 @@ def export_lerobot(
         raise ConfigError("--task must not be empty")
     if depth is not None and depth not in fmt.DEPTH_MODES:
         raise ConfigError(f"--depth must be one of {', '.join(fmt.DEPTH_MODES)}, got {depth!r}")
+    if missing is not None:
+        check_missing_mode(missing)
     if codec is not None and codec not in fmt.COLOR_CODECS:
         raise ConfigError(f"--codec must be one of {', '.join(fmt.COLOR_CODECS)}, got {codec!r}")
     out = _check_out(Path(out), sessions)
     with output_lock(out, "dataset"):  # a second export to `out` is refused, not raced
         _clean_leftovers(out)
-        return _export(sessions, out, task, depth, codec, crf, append, on_frame)
+        return _export(sessions, out, task, depth, codec, crf, append, on_frame, missing)
 
 
-def _export(sessions, out, task, depth, codec, crf, append, on_frame) -> dict:
+def _export(sessions, out, task, depth, codec, crf, append, on_frame, missing) -> dict:
     has_dataset = (out / fmt.INFO_PATH).exists()
     if out.exists() and not has_dataset and any(out.iterdir()):
         raise ConfigError(f"{out}: exists and is not a LeRobot dataset; choose another --out")
@@ -193,21 +200,27 @@ def _export(sessions, out, task, depth, codec, crf, append, on_frame) -> dict:
         depth_mode, color_codec = _depth_of(features), _codec_of(features)
         if depth is not None and depth != depth_mode:
             raise ConfigError(f"{out}: the dataset stores depth as {depth_mode!r}, not {depth!r}")
+        missing_mode = fmt.missing_mode_of(features)
+        if missing is not None and missing != missing_mode:
+            raise ConfigError(
+                f"{out}: the dataset was exported with --missing {missing_mode}, not {missing}"
+            )
         if codec is not None and fmt.COLOR_CODECS[codec].codec != color_codec.codec:
             raise ConfigError(f"{out}: the dataset's videos are {color_codec.codec}, not {codec}")
         if crf is not None and crf != color_codec.crf:
             raise ConfigError(f"{out}: the dataset's videos use crf {color_codec.crf}, not {crf}")
     else:
         fps = inputs[0].fps
-        depth_mode = depth or "image"
+        depth_mode = depth or "none"
+        missing_mode = missing or "drop"
         color_codec = fmt.COLOR_CODECS[codec or "av1"]
         if crf is not None:
             if not 0 <= crf <= 63:
                 raise ConfigError(f"--crf must be between 0 and 63, got {crf}")
             color_codec = dataclasses.replace(color_codec, crf=int(crf))
         h, w = inputs[0].size_hw
-        features = fmt.build_features(h, w, fps, depth_mode, color_codec)
-    _check_sessions(inputs, features, fps, depth_mode, color_codec, out)
+        features = fmt.build_features(h, w, fps, depth_mode, color_codec, missing_mode)
+    _check_sessions(inputs, features, fps, depth_mode, color_codec, out, missing_mode)
 
     staging = _staging(out)
     try:
@@ -225,7 +238,7 @@ def _export(sessions, out, task, depth, codec, crf, append, on_frame) -> dict:
 
 
 def _check_sessions(
-    inputs: list[SessionInput], features, fps, depth_mode, color_codec, out
+    inputs: list[SessionInput], features, fps, depth_mode, color_codec, out, missing_mode
 ) -> None:
     for s in inputs:
         if s.fps != fps:
@@ -234,12 +247,13 @@ def _check_sessions(
                 "LeRobot datasets have one fps: export it into a separate dataset"
             )
         h, w = s.size_hw
-        expected = fmt.build_features(h, w, fps, depth_mode, color_codec)
+        expected = fmt.build_features(h, w, fps, depth_mode, color_codec, missing_mode)
         if expected != features:
             raise ConfigError(
                 f"{s.path}: does not fit the dataset {out} ({_diff(features, expected)}); "
                 "export it into a separate dataset"
             )
+        read_signals(s.metrics, missing_mode, s.path)  # refuses a signal missing altogether
 
 
 def _write_all(root, inputs, features, fps, color_codec, task, existing, on_frame) -> dict:
@@ -277,7 +291,8 @@ def _write_all(root, inputs, features, fps, color_codec, task, existing, on_fram
                 "episode_index": ep0 + i,
                 "frames": res.length,
                 "frames_skipped": res.skipped_frames,
-                "nan_frames": res.nan_counts,
+                "frames_dropped": res.dropped_frames,
+                "missing_frames": res.missing_counts,
             }
         )
         from_index += res.length
@@ -311,6 +326,7 @@ def _write_all(root, inputs, features, fps, color_codec, task, existing, on_fram
         "tasks": tasks,
         "sessions": sessions,
         "depth": _depth_of(features),
+        "missing": fmt.missing_mode_of(features),
         "codec": color_codec.codec,
     }
 

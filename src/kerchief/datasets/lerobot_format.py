@@ -37,6 +37,7 @@ AREA_KEY = "observation.area_m2"
 # Not under "observation.": policies take observation.* as inputs; these are bookkeeping.
 CAPTURE_TIME_KEY = "capture_t_ns"  # host clock of the frame, integer ns
 SESSION_FRAME_KEY = "session_frame_index"  # the frame's index in its session folder
+VALID_KEY = "signal_valid"  # --missing fill: per feature, measured (True) or filled (False)
 
 # metrics.parquet column -> position in the vector feature, in order.
 STATE_COLUMNS: tuple[str, ...] = (
@@ -50,8 +51,10 @@ STATE_COLUMNS: tuple[str, ...] = (
 ACTION_COLUMNS: tuple[str, ...] = ("motor_cmd_1_rev", "motor_cmd_2_rev")
 
 DEFAULT_FEATURE_NAMES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
-DepthMode = Literal["video", "image", "none"]
-DEPTH_MODES: tuple[str, ...] = ("video", "image", "none")
+DepthMode = Literal["none", "rgb", "image", "video"]
+# none: no depth; rgb: an 8-bit 3-channel video that image policies take as another camera;
+# image / video: the depth map itself (1 channel, mm), for analysis and 1-channel models.
+DEPTH_MODES: tuple[str, ...] = ("none", "rgb", "image", "video")
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,9 @@ DEPTH_CODEC = VideoCodec(
 DEPTH_MIN_M = 0.01
 DEPTH_MAX_M = 10.0
 DEPTH_SHIFT_M = 3.5
+# --depth rgb: gray level 1 at DEPTH_RGB_NEAR_M to 255 at DEPTH_RGB_FAR_M (clipped), 0 invalid
+DEPTH_RGB_NEAR_M = 0.1
+DEPTH_RGB_FAR_M = 2.0
 
 
 def scalar(dtype: str) -> dict[str, Any]:
@@ -96,9 +102,16 @@ def scalar(dtype: str) -> dict[str, Any]:
 
 
 def build_features(
-    height: int, width: int, fps: int, depth: DepthMode, color_codec: VideoCodec
+    height: int,
+    width: int,
+    fps: int,
+    depth: DepthMode,
+    color_codec: VideoCodec,
+    missing: str = "drop",
 ) -> dict[str, dict[str, Any]]:
-    """The ``features`` block of info.json (kerchief's features, then LeRobot's defaults)."""
+    """The ``features`` block of info.json (kerchief's features, then LeRobot's defaults).
+
+    ``missing`` "fill" adds the :data:`VALID_KEY` feature (see datasets/signals.py)."""
     feats: dict[str, dict[str, Any]] = {
         COLOR_KEY: {
             "dtype": "video",
@@ -124,6 +137,21 @@ def build_features(
             "names": ["height", "width", "channels"],
             "info": info,
         }
+    elif depth == "rgb":
+        info = video_info(color_codec, height, width, fps, channels=3, is_depth=False)
+        info.update(
+            {
+                "depth_encoding": "gray8_linear",
+                "depth_near_m": DEPTH_RGB_NEAR_M,
+                "depth_far_m": DEPTH_RGB_FAR_M,
+            }
+        )
+        feats[DEPTH_KEY] = {
+            "dtype": "video",
+            "shape": [height, width, 3],
+            "names": ["height", "width", "channels"],
+            "info": info,
+        }
     elif depth == "image":
         feats[DEPTH_KEY] = {
             "dtype": "image",
@@ -143,6 +171,12 @@ def build_features(
     }
     feats[UNFOLDING_KEY] = scalar("float32")
     feats[AREA_KEY] = scalar("float32")
+    if missing == "fill":
+        feats[VALID_KEY] = {
+            "dtype": "bool",
+            "shape": [4],
+            "names": [STATE_KEY, ACTION_KEY, UNFOLDING_KEY, AREA_KEY],
+        }
     feats[CAPTURE_TIME_KEY] = scalar("int64")
     feats[SESSION_FRAME_KEY] = scalar("int64")
     feats["timestamp"] = scalar("float32")
@@ -170,6 +204,21 @@ def video_info(
         "video.extra_options": dict(codec.extra_options),
         "is_depth_map": is_depth,
     }
+
+
+def depth_mode_of(features: dict[str, dict]) -> str:
+    """The --depth mode a features block was built with."""
+    ft = features.get(DEPTH_KEY)
+    if ft is None:
+        return "none"
+    if ft["dtype"] == "video" and list(ft["shape"])[-1] == 3:
+        return "rgb"
+    return ft["dtype"]
+
+
+def missing_mode_of(features: dict[str, dict]) -> str:
+    """The --missing rule a features block was built with."""
+    return "fill" if VALID_KEY in features else "drop"
 
 
 def video_keys(features: dict[str, dict]) -> list[str]:
