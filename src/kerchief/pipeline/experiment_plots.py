@@ -46,8 +46,9 @@ def resample(t_s: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarra
     return out
 
 
-def time_grid(curves: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
-    end = max((float(np.nanmax(t)) for t, _, _ in curves if len(t)), default=0.0)
+def time_grid(times_s: Sequence[np.ndarray]) -> np.ndarray:
+    """A common grid from 0 to the latest of the sessions' times, every GRID_STEP_S."""
+    end = max((float(np.nanmax(t)) for t in times_s if len(t)), default=0.0)
     return np.arange(0.0, end + GRID_STEP_S / 2, GRID_STEP_S)
 
 

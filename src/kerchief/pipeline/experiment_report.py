@@ -191,26 +191,16 @@ def group_table(sessions: pd.DataFrame, threshold: float) -> pd.DataFrame:
     return out
 
 
-def _curves(
-    sessions: list[Session], table_: pd.DataFrame, groups: pd.DataFrame
-) -> list[GroupCurves]:
-    grid = time_grid([(s.curves["t_s"].to_numpy(), None, None) for s in sessions])
+def _curves(sessions: list[Session], groups: pd.DataFrame) -> list[GroupCurves]:
+    """Each group's measured and simulated curves on one time grid shared by all groups."""
+    grid = time_grid([s.curves["t_s"].to_numpy() for s in sessions])
     out = []
     for row in groups.itertuples(index=False):
         members = [s for s in sessions if s.group == row.group]
-        t = [s.curves["t_s"].to_numpy() for s in members]
-        measured = np.array(
-            [
-                resample(ti, s.curves["unfolding"].to_numpy(), grid)
-                for ti, s in zip(t, members, strict=True)
-            ]
-        )
-        simulated = np.array(
-            [
-                resample(ti, s.curves["sim_unfolding"].to_numpy(), grid)
-                for ti, s in zip(t, members, strict=True)
-            ]
-        )
+        measured, simulated = (
+            np.array([resample(m.curves["t_s"].to_numpy(), m.curves[col].to_numpy(), grid) for m in members])
+            for col in ("unfolding", "sim_unfolding")
+        )  # fmt: skip
         out.append(
             GroupCurves(
                 row.group, grid, measured, simulated,
@@ -222,7 +212,7 @@ def _curves(
     return out
 
 
-def _group_html(sessions: pd.DataFrame, groups: pd.DataFrame, threshold: float) -> str:
+def _group_html(sessions: pd.DataFrame, threshold: float) -> str:
     header = ("group", "n", "steady mean", "CV", "t90", f"success (≥ {threshold:.0%})",
               "tracking RMSE", "simulated steady mean", "measured − simulated")  # fmt: skip
     rows = []
@@ -290,7 +280,7 @@ def write_experiment_report(
     out.mkdir(parents=True, exist_ok=True)
     per_session = session_table(sessions, success_threshold)
     groups = group_table(per_session, success_threshold)
-    curves = _curves(sessions, per_session, groups)
+    curves = _curves(sessions, groups)
     by = group_by or "strategy"
     ok = int(per_session["success"].sum())
     cards = [
@@ -308,7 +298,7 @@ def write_experiment_report(
         f"<h1>Experiment report</h1><p class='sub'>{len(sessions)} sessions, grouped by {esc(by)}; "
         f"unfolding ratio = projected / fully unfolded area; t90 from the first command</p>"
         f'<section class="headline" id="headline">{"".join(cards)}</section>'
-        f"<h2>Groups</h2>{_group_html(per_session, groups, success_threshold)}"
+        f"<h2>Groups</h2>{_group_html(per_session, success_threshold)}"
         f"<p class='sub'>mean ± sd over sessions (sd with n − 1); a session without a steady "
         f"state counts as no success and has no steady mean, CV or difference.</p>"
         "<h2>Figures</h2>" + "".join(figure_html(png, cap, cap) for png, cap in figures)
