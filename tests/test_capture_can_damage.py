@@ -186,3 +186,13 @@ def test_a_log_writer_killed_before_its_first_container_leaves_a_valid_file(tmp_
     assert snapshot.stat().st_size == blf.FILE_HEADER_SIZE
     w.close()
     assert len(list(read_blf(tmp_path / "can.blf"))) == 1
+
+
+def test_an_unreadable_old_log_does_not_need_replace(tmp_path):
+    lines = _write_asc(tmp_path / "w.asc", _messages(8, seed=5))
+    lines.insert(len(lines) - 2, "   1.5 1  1F3  Rx d 8 qq 00\n")
+    (tmp_path / "w.asc").write_text("".join(lines))
+    (tmp_path / "can.blf").write_bytes(b"")  # what a kill -9 of an old recorder left
+    result = import_can_log(tmp_path / "w.asc", tmp_path / "can.blf")
+    assert result.count == 8 and result.problems.counts["can_log_garbage"] == 1
+    assert len(list(read_blf(tmp_path / "can.blf"))) == 8

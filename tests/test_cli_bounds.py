@@ -25,6 +25,9 @@ from kerchief.cli import main
         (["batch", "x", "--jobs", "0"], "--jobs"),
         (["export", "lerobot", "x", "--out", "y", "--crf", "99"], "--crf"),
         (["segment", "x", "--chunk-frames", "0"], "--chunk-frames"),
+        (["record", "--out", "r", "--seed", "-1"], "--seed"),
+        (["record", "--out", "r", "--duration-s", "nan"], "--duration-s"),
+        (["record", "--out", "r", "--duration-s", "1e9"], "--duration-s"),
     ],
 )
 def test_out_of_range_numbers_are_one_line_exit_2(argv, flag, tmp_path, monkeypatch, capsys):

@@ -90,7 +90,11 @@ def test_import_can_attaches_logs_and_flags_truncation(tmp_path, capsys):
     cut = tmp_path / "cut.blf"
     data = (DATA / "test_CanFdMessage.blf").read_bytes()
     cut.write_bytes(data[: len(data) - 40])
-    rc, out = _cli_json(capsys, "import", "can", str(tmp_path / "s"), str(cut))
+    before = (tmp_path / "s" / "can.blf").read_bytes()
+    rc, err = _cli_json(capsys, "import", "can", str(tmp_path / "s"), str(cut))
+    assert rc == 2 and "--replace" in err and err.count("\n") == 1  # damaged: the good log stays
+    assert (tmp_path / "s" / "can.blf").read_bytes() == before
+    rc, out = _cli_json(capsys, "import", "can", str(tmp_path / "s"), str(cut), "--replace")
     assert rc == 0
     assert out["replaced_existing_log"] is True
     assert out["can_messages"] < 2 or out["problems"]

@@ -256,9 +256,9 @@ def import_can_log(
 ) -> CanReadResult:
     """Copy any python-can log into a BLF file (written atomically) and count its messages.
 
-    An existing ``blf_path`` is replaced only by a log that read without a problem, or,
-    with ``replace``, by any log with at least one message; an empty result never
-    replaces anything (DataError, the old file untouched).
+    An existing ``blf_path`` holding messages is replaced only by a log that read without
+    a problem, or, with ``replace``, by any log with at least one message; an empty result
+    never replaces anything (DataError, the old file untouched).
     """
     from kerchief.capture.atomic import atomic_path
 
@@ -275,12 +275,20 @@ def import_can_log(
         if result.count == 0:
             why = f" ({_describe_problems(result.problems)})" if result.problems else ""
             raise DataError(f"{log_path}: no CAN messages could be read{why}{kept}")
-        if result.problems and blf_path.exists() and not replace:
+        if result.problems and not replace and _has_messages(blf_path):
             raise DataError(
                 f"{log_path}: damaged ({_describe_problems(result.problems)}; "
                 f"{result.count} messages readable){kept}; pass --replace to attach it anyway"
             )
     return result
+
+
+def _has_messages(blf_path: Path) -> bool:
+    """Whether ``blf_path`` is a log worth keeping: it exists and yields a message."""
+    if not blf_path.exists():
+        return False
+    result = CanReadResult()
+    return next(read_blf(blf_path, result), None) is not None
 
 
 def read_blf(path: str | os.PathLike, result: CanReadResult | None = None):

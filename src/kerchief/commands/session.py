@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._numbers import DAY_S, SEED, duration_s
 from kerchief.commands._options import add_max_pair_gap_flag, add_rig_options, rig_from_args
 
 
@@ -25,8 +26,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "else the rig's can.interface:can.channel)",
     )  # fmt: skip
     p.add_argument("--strategy", default="accel", help="accel | throw | inject (default accel)")
-    p.add_argument("--duration-s", type=float, default=10.0, help="seconds to record (default 10)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the synthetic twin (default 0)")
+    p.add_argument(
+        "--duration-s", type=duration_s(DAY_S), default=10.0,
+        help="seconds to record (default 10, at most a day)",
+    )  # fmt: skip
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the synthetic twin (default 0)")
     p.add_argument("--out", required=True, help="new session folder")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     add_rig_options(p)
@@ -53,6 +57,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     c.add_argument("session", help="session folder")
     c.add_argument("logfile", help="CAN log file")
+    c.add_argument(
+        "--replace", action="store_true",
+        help="replace the session's readable can.blf even when this log has damaged parts "
+        "(without it such a log is refused and the old one kept)",
+    )  # fmt: skip
     add_json_flag(c)
     c.set_defaults(func=run_import_can)
 
@@ -117,7 +126,7 @@ def run_import_realsense(args: argparse.Namespace) -> Result:
 def run_import_can(args: argparse.Namespace) -> Result:
     from kerchief.pipeline.record import import_can
 
-    out = import_can(args.session, args.logfile)
+    out = import_can(args.session, args.logfile, replace=args.replace)
     extra = "".join(f"\n  {p}" for p in out["problems"])
     return Result(out, f"attached {out['can_messages']} CAN messages to {out['session']}{extra}")
 

@@ -181,11 +181,15 @@ def import_realsense(
     return _with_rig(out, out_dir, rig)
 
 
-def import_can(session_dir: str | os.PathLike, log_file: str | os.PathLike) -> dict:
-    """Attach a CAN log of any python-can format to a session as ``can.blf``."""
+def import_can(
+    session_dir: str | os.PathLike, log_file: str | os.PathLike, *, replace: bool = False
+) -> dict:
+    """Attach a CAN log of any python-can format to a session as ``can.blf``; a readable
+    ``can.blf`` is kept unless the new log reads cleanly (or ``replace``), see
+    :func:`~kerchief.capture.can_io.import_can_log`."""
     reader = SessionReader(session_dir)  # validates that this is a session
     had = reader.can_path.exists() and reader.can_path.stat().st_size > 0
-    result = import_can_log(log_file, reader.can_path)
+    result = import_can_log(log_file, reader.can_path, replace=replace)
     extra = dict(reader.manifest.extra)
     extra["can_import"] = {"file": str(Path(log_file).resolve()), "messages": result.count}
     write_manifest(reader.root, reader.manifest.model_copy(update={"extra": extra}))
