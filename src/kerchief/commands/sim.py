@@ -1,4 +1,4 @@
-"""``kerchief sim run|strategies|sweep|bench``: the particle-spring handkerchief simulator."""
+"""``kerchief sim run|strategies|sweep|bench|fit``: the particle-spring handkerchief simulator."""
 
 from __future__ import annotations
 
@@ -88,6 +88,39 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_json_flag(p)
     p.set_defaults(func=cmd_bench)
 
+    p = ssub.add_parser(
+        "fit",
+        help="identify sim parameters from processed sessions",
+        description="Fit SimParams fields to the measured unfolding of processed sessions, each "
+        "replayed on its own recorded commands (seeded ensemble median, usable frames). "
+        "Writes DIR/fit.json (values, bootstrap intervals, per-session errors) and "
+        "DIR/report.html; use the fit with `kerchief process --sim-params DIR/fit.json`.",
+    )
+    p.add_argument("sessions", nargs="+", metavar="SESSION", help="processed session folders")
+    p.add_argument(
+        "--params", required=True, action="append", metavar="NAME[=LO:HI],...",
+        help="fields to fit, e.g. gamma_per_s=0.5:4,k_compression_n_m (default ranges: "
+        "docs/sim.md)",
+    )  # fmt: skip
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for fit.json, report.html")
+    p.add_argument(
+        "--holdout", type=int, default=0, metavar="K",
+        help="leave the last K sessions out of the fit and report their error",
+    )  # fmt: skip
+    p.add_argument("--bootstrap", type=int, default=20, help="bootstrap replicates (default 20)")
+    p.add_argument("--generations", type=int, default=40, help="CMA-ES generations at most")
+    p.add_argument("--ensemble", type=int, default=None, help="rollouts per prediction (8)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--param", action="append", metavar="NAME=VALUE",
+        help="hold a sim parameter at this value during the fit (repeatable)",
+    )  # fmt: skip
+    p.add_argument("--executor", choices=("local", "ray"), default="local")
+    p.add_argument("--address", help="Ray cluster address (with --executor ray)")
+    add_quiet_flag(p)
+    add_json_flag(p)
+    p.set_defaults(func=cmd_fit)
+
 
 def _check_duration(value: float) -> None:
     if not value > 0:
@@ -175,3 +208,48 @@ def cmd_bench(args: argparse.Namespace) -> Result:
     out = bench()
     text = "\n".join(f"{k}: {_fmt(v)}" for k, v in out.items() if k != "notes")
     return Result(out, text)
+
+
+def cmd_fit(args: argparse.Namespace) -> Result:
+    from kerchief.pipeline.fit import fit_sessions, parse_param_specs
+    from kerchief.pipeline.fit_output import write_fit
+    from kerchief.pipeline.simulate import SIM_ENSEMBLE, build_params, parse_assignments
+
+    if args.address is not None and args.executor != "ray":
+        raise ConfigError("--address needs --executor ray")
+    ensemble = SIM_ENSEMBLE if args.ensemble is None else args.ensemble
+    if ensemble < 1:
+        raise ConfigError(f"--ensemble must be >= 1, got {args.ensemble}")
+    overrides = parse_assignments(args.param)
+    fixed_params = build_params(overrides)
+    fixed = {k: getattr(fixed_params, k) for k in overrides}
+    specs = parse_param_specs(args.params, fixed_params)
+    clash = sorted({s.name for s in specs} & set(fixed))
+    if clash:
+        raise ConfigError(f"{clash[0]} is both fitted (--params) and held (--param)")
+    say = None
+    if show_progress(args):
+        import sys
+
+        def say(text: str) -> None:
+            print(f"sim fit: {text}", file=sys.stderr, flush=True)
+
+    result, problem, before, after = fit_sessions(
+        args.sessions, specs, fixed=fixed, holdout=args.holdout, bootstrap=args.bootstrap,
+        generations=args.generations, ensemble=ensemble, seed=args.seed,
+        executor=args.executor, address=args.address, progress=say,
+    )  # fmt: skip
+    result["out"] = write_fit(args.out, result, problem, before, after)
+    lines = [
+        f"{name} = {p['value']:.4g}  [{p['interval'][0]:.4g}, {p['interval'][1]:.4g}]"
+        for name, p in result["params"].items()
+    ]
+    lines.append(
+        f"RMSE {result['objective_before']:.4f} -> {result['objective_after']:.4f} "
+        f"over {sum(s['role'] == 'fit' for s in result['sessions'])} sessions"
+    )
+    if result["holdout"]:
+        h = result["holdout"]
+        lines.append(f"held out: RMSE {h['rmse_before']:.4f} -> {h['rmse_after']:.4f}")
+    lines.append(f"wrote {result['out']['fit']} and {result['out']['report']}")
+    return Result(result, "\n".join(lines))

@@ -24,8 +24,10 @@ from kerchief.sim import (
     rollout,
     rollout_batch,
 )
-from kerchief.sim.batch import threads
+from kerchief.sim.batch import rollout_lanes, threads
 from kerchief.sim.params import parse_param_value
+from kerchief.sim.rollout import n_substeps_for, record_indices
+from kerchief.sim.unfolding import particle_unfolding
 
 PERIODIC_RESIDUAL = 1e-8  # |P(X) - X| below this counts as a periodic orbit
 SUCCESS_UNFOLDING = 0.9
@@ -277,6 +279,58 @@ def ensemble_seeds(seed: int, ensemble: int) -> list[int]:
     return [int(seed)] if ensemble == 1 else [int(seed) * ensemble + k for k in range(ensemble)]
 
 
+def recorded_drive(t_ns: np.ndarray, contact_xy_m: np.ndarray) -> SampledDrive:
+    """A recorded fingertip path (rotation-plane metres at host ns) as the sim's drive."""
+    return SampledDrive.from_arrays(t_ns, contact_xy_m, time_unit="ns")
+
+
+def at_frames(
+    t0_ns: int, frame_t_ns: np.ndarray, t_s: np.ndarray, unfolding: np.ndarray
+) -> np.ndarray:
+    """A predicted series at frame times (same clock as the drive's ``t0_ns``); NaN outside."""
+    ft = (np.asarray(frame_t_ns, dtype=np.int64) - int(t0_ns)) * 1e-9
+    return np.interp(ft, t_s, unfolding, left=np.nan, right=np.nan)
+
+
+def predict_recorded(
+    drives: Sequence[SampledDrive],
+    params: Sequence[SimParams],
+    *,
+    seed: int = 0,
+    ensemble: int = SIM_ENSEMBLE,
+    record_hz: float = 120.0,
+) -> list[dict]:
+    """The ensemble prediction of case j = (``drives[j]``, ``params[j]``), all cases side by
+    side in one batch: per case ``t_s``, the per-time median ``unfolding`` and every member's
+    ``final_unfolding`` (mean over the last second). The one replay of recorded commands
+    (process, live and ``sim fit`` use it)."""
+    if len(drives) != len(params) or not drives:
+        raise ConfigError("predict_recorded needs one parameter set per drive (and > 0)")
+    seeds = ensemble_seeds(seed, ensemble)
+    p0 = params[0]
+    n_of = [n_substeps_for(p0, float(d.t_s[-1])) for d in drives]
+    n = max(n_of)
+    rec = record_indices(p0, n, record_hz)
+    lanes_p = [p for p in params for _ in seeds]
+    lanes_d = [d for d in drives for _ in seeds]
+    out_x, _ = rollout_lanes(lanes_p, lanes_d, seeds * len(drives), n, rec)
+    out = []
+    for j, (p, n_j) in enumerate(zip(params, n_of, strict=True)):
+        keep = rec <= n_j
+        x = out_x[j * len(seeds) : (j + 1) * len(seeds), keep]
+        t_s = rec[keep] * p0.substep_s
+        members = particle_unfolding(x, p.basis, p.unfolded_area_m2)
+        last = t_s >= t_s[-1] - 1.0 + 1e-12
+        out.append(
+            {
+                "t_s": t_s,
+                "unfolding": np.median(members, axis=0),
+                "final_unfolding": [float(v) for v in members[:, last].mean(axis=1)],
+            }
+        )
+    return out
+
+
 def simulate_recorded(
     t_ns: np.ndarray,
     contact_xy_m: np.ndarray,
@@ -291,22 +345,23 @@ def simulate_recorded(
     predicted unfolding, at ``frame_t_ns`` if given (same clock as ``t_ns``).
 
     With ``ensemble`` > 1 the prediction is the per-time median of that many rollouts
-    (seeds ``seed * ensemble + k``): which attractor one rollout ends on depends on its
-    start jitter. ``result`` is then the member whose final unfolding is closest to the
-    ensemble's median, for drawing; ``final_unfolding`` lists every member's.
+    (seeds ``seed * ensemble + k``, :func:`predict_recorded`): which attractor one rollout
+    ends on depends on its start jitter. ``result`` is then the member whose final unfolding
+    is closest to the ensemble's median, for drawing; ``final_unfolding`` lists every member's.
     """
     seeds = ensemble_seeds(seed, ensemble)
     params = params or SimParams()
-    drive = SampledDrive.from_arrays(t_ns, contact_xy_m, time_unit="ns")
+    drive = recorded_drive(t_ns, contact_xy_m)
     duration = float(drive.t_s[-1])
     if ensemble == 1:
         drawn = seeds[0]
         result = rollout(params, drive, duration, seed=drawn, record_hz=record_hz)
         t_s, unfolding, finals = result.t_s, result.unfolding, [result.final_unfolding]
     else:
-        batch = rollout_batch(params, drive, duration, seeds, record_hz=record_hz)
-        t_s, unfolding = batch.t_s, np.median(batch.unfolding, axis=0)
-        finals = [float(v) for v in batch.final_unfolding()]
+        pred = predict_recorded(
+            [drive], [params], seed=seed, ensemble=ensemble, record_hz=record_hz
+        )[0]
+        t_s, unfolding, finals = pred["t_s"], pred["unfolding"], pred["final_unfolding"]
         drawn = seeds[int(np.argmin(np.abs(np.asarray(finals) - np.median(finals))))]
         result = rollout(params, drive, duration, seed=drawn, record_hz=record_hz)
     out = {
@@ -316,10 +371,10 @@ def simulate_recorded(
         "seeds": seeds,
         "final_unfolding": finals,
         "drawn_seed": drawn,
+        "params": params,
     }
     if frame_t_ns is not None:
-        ft = (np.asarray(frame_t_ns, dtype=np.int64) - int(np.asarray(t_ns)[0])) * 1e-9
-        out["frame_unfolding"] = np.interp(ft, t_s, unfolding, left=np.nan, right=np.nan)
+        out["frame_unfolding"] = at_frames(int(np.asarray(t_ns)[0]), frame_t_ns, t_s, unfolding)
     return out
 
 

@@ -1,0 +1,394 @@
+"""``kerchief sim fit``: identify SimParams fields from processed sessions' measured unfolding.
+
+Each session is replayed on its own recorded commands through the pipeline's replay
+(:func:`kerchief.pipeline.prepare.commanded_path` -> :func:`kerchief.pipeline.simulate.
+predict_recorded`, the seeded ensemble median), compared on its usable frames (finite
+unfolding, no unusable flag). The objective is the mean over sessions of each session's mean
+squared error (every session weighs the same); it is reported as its root (an RMSE).
+CMA-ES (the ``cmaes`` package) searches the chosen fields in [0, 1]-scaled coordinates
+(logarithmic for positive ranges); a whole generation is one batch of rollouts (or one Ray
+task per candidate). Intervals: a bootstrap over sessions, each replicate refitted from the
+optimum. ``holdout`` sessions are left out of the fit and only scored.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from kerchief.errors import ConfigError, DataError
+from kerchief.pipeline.options import ProcessOptions
+from kerchief.pipeline.simulate import SIM_ENSEMBLE, at_frames, predict_recorded, recorded_drive
+from kerchief.sim import SampledDrive, SimParams
+
+# default search ranges of the usual fields (others: a factor 4 either side of the default)
+DEFAULT_RANGES = {
+    "gamma_per_s": (0.2, 5.0),
+    "k_tension_n_m": (200.0, 3000.0),
+    "k_compression_n_m": (1.0, 100.0),
+    "spring_damping_n_s_m": (0.02, 2.0),
+    "tip_radius_m": (0.2, 0.35),
+    "damping_noise_per_sqrt_s": (0.0, 0.5),
+}
+GENERATIONS = 40
+BOOTSTRAP = 20
+BOOT_SIGMA = 0.08  # start step of a bootstrap refit, in scaled coordinates
+UNUSABLE_FLAGS = ("empty_mask", "no_valid_depth")  # as pipeline.process: no usable area
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One fitted field and its search range (log-scaled when both ends are > 0)."""
+
+    name: str
+    lo: float
+    hi: float
+
+    @property
+    def log(self) -> bool:
+        return self.lo > 0
+
+    def value(self, u: float) -> float:
+        u = min(max(float(u), 0.0), 1.0)
+        if self.log:
+            return float(math.exp(math.log(self.lo) + u * (math.log(self.hi) - math.log(self.lo))))
+        return float(self.lo + u * (self.hi - self.lo))
+
+    def scaled(self, value: float) -> float:
+        if self.log:
+            return (math.log(value) - math.log(self.lo)) / (math.log(self.hi) - math.log(self.lo))
+        return (value - self.lo) / (self.hi - self.lo)
+
+
+def parse_param_specs(text: str | Sequence[str], base: SimParams | None = None) -> list[ParamSpec]:
+    """``"gamma_per_s=0.5:4,k_tension_n_m"`` -> specs; unknown, non-numeric, empty or
+    unstable ranges are refused by name."""
+    base = base or SimParams()
+    items = [text] if isinstance(text, str) else list(text)
+    parts = [p.strip() for item in items for p in item.split(",") if p.strip()]
+    if not parts:
+        raise ConfigError("--params needs at least one NAME[=LO:HI]")
+    kinds = {f.name: f.type for f in fields(SimParams)}
+    specs: list[ParamSpec] = []
+    for part in parts:
+        name, sep, rng = part.partition("=")
+        name = name.strip()
+        if name not in kinds:
+            raise ConfigError(f"unknown sim parameter {name!r}; known: {', '.join(sorted(kinds))}")
+        if kinds[name] != "float":
+            raise ConfigError(f"sim parameter {name} is not a number and cannot be fitted")
+        if sep:
+            lo_s, colon, hi_s = rng.partition(":")
+            try:
+                lo, hi = float(lo_s), float(hi_s)
+            except ValueError:
+                lo = hi = math.nan
+            if not colon or not (math.isfinite(lo) and math.isfinite(hi)):
+                raise ConfigError(f"--params {part!r}: the range must be LO:HI numbers")
+        else:
+            default = float(getattr(base, name))
+            lo, hi = DEFAULT_RANGES.get(name, (default / 4.0, default * 4.0))
+        if not lo < hi:
+            raise ConfigError(f"--params {name}: LO must be below HI, got {lo}:{hi}")
+        for end in (lo, hi):
+            try:
+                base.with_(**{name: end})
+            except ConfigError as exc:
+                raise ConfigError(
+                    f"--params {name}: the range end {end} is refused: {exc}"
+                ) from None
+        if any(s.name == name for s in specs):
+            raise ConfigError(f"--params names {name} twice")
+        specs.append(ParamSpec(name, lo, hi))
+    return specs
+
+
+@dataclass
+class FitSession:
+    """One processed session as the fit sees it: its drive and its usable measurements."""
+
+    path: str
+    drive: SampledDrive
+    t0_ns: int
+    frame_t_ns: np.ndarray
+    measured: np.ndarray
+    base: SimParams
+
+    @property
+    def name(self) -> str:
+        return Path(self.path).name
+
+
+def load_fit_session(session_dir: str | Path) -> FitSession:
+    """derived/metrics.parquet + the recorded commands, decoded as ``process`` decodes them."""
+    from kerchief.pipeline.prepare import commanded_path, prepare_session, session_sim_params
+
+    metrics_path = Path(session_dir) / "derived" / "metrics.parquet"
+    if not metrics_path.exists():
+        raise DataError(f"{session_dir}: not processed (no derived/metrics.parquet); run process")
+    table = pd.read_parquet(metrics_path, columns=["t_ns", "unfolding", "flags"])
+    prepared = prepare_session(session_dir, ProcessOptions(simulate=False))
+    path = commanded_path(prepared)
+    if path is None:
+        raise DataError(f"{session_dir}: no recorded commands to replay (see `kerchief info`)")
+    flags = table["flags"].astype(str)
+    measured = table["unfolding"].to_numpy(dtype=float)
+    usable = np.isfinite(measured) & ~flags.str.contains("|".join(UNUSABLE_FLAGS), regex=True)
+    t_ns, xy = path
+    frame_t = table["t_ns"].to_numpy(dtype=np.int64)[usable.to_numpy()]
+    inside = (frame_t >= t_ns[0]) & (frame_t <= t_ns[-1])
+    if inside.sum() < 2:
+        raise DataError(f"{session_dir}: fewer than 2 usable frames while commands ran")
+    return FitSession(
+        path=str(session_dir),
+        drive=recorded_drive(t_ns, xy),
+        t0_ns=int(t_ns[0]),
+        frame_t_ns=frame_t[inside],
+        measured=measured[usable.to_numpy()][inside],
+        base=session_sim_params(prepared),
+    )
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Sessions, fitted fields, fixed overrides and the ensemble: what one evaluation needs."""
+
+    sessions: tuple[FitSession, ...]
+    specs: tuple[ParamSpec, ...]
+    fixed: tuple[tuple[str, Any], ...] = ()
+    seed: int = 0
+    ensemble: int = SIM_ENSEMBLE
+
+    def params(self, values: Sequence[float], session: FitSession) -> SimParams:
+        changes = dict(self.fixed)
+        changes.update({s.name: float(v) for s, v in zip(self.specs, values, strict=True)})
+        return session.base.with_(**changes)
+
+    def predictions(self, values: Sequence[float] | None) -> list[np.ndarray]:
+        """Per session, the ensemble median at its usable frames (``None``: fixed only)."""
+        return self.predictions_many([values])[0]
+
+    def predictions_many(self, cands: Sequence[Sequence[float] | None]) -> list[list[np.ndarray]]:
+        """:meth:`predictions` of many candidates, all in one batch of rollouts."""
+        params = []
+        for values in cands:
+            for s in self.sessions:
+                params.append(
+                    s.base.with_(**dict(self.fixed)) if values is None else self.params(values, s)
+                )
+        drives = [s.drive for _ in cands for s in self.sessions]
+        preds = predict_recorded(drives, params, seed=self.seed, ensemble=self.ensemble)
+        n = len(self.sessions)
+        return [
+            [
+                at_frames(s.t0_ns, s.frame_t_ns, p["t_s"], p["unfolding"])
+                for s, p in zip(self.sessions, preds[c * n : (c + 1) * n], strict=True)
+            ]
+            for c in range(len(cands))
+        ]
+
+    def session_mse(self, values: Sequence[float] | None) -> np.ndarray:
+        """Mean squared error per session (inf for a parameter set the sim refuses)."""
+        return self.session_mse_many([values])[0]
+
+    def session_mse_many(self, cands: Sequence[Sequence[float] | None]) -> np.ndarray:
+        """(candidates, sessions) mean squared errors; one batch of rollouts for them all."""
+        out = np.full((len(cands), len(self.sessions)), np.inf)
+        valid = []
+        for c, values in enumerate(cands):
+            try:
+                for s in self.sessions:
+                    if values is not None:
+                        self.params(values, s)
+                valid.append(c)
+            except ConfigError:  # e.g. k_c above k_s, or a step the springs make unstable
+                pass
+        if not valid:
+            return out
+        for c, preds in zip(valid, self.predictions_many([cands[c] for c in valid]), strict=True):
+            for k, (s, p) in enumerate(zip(self.sessions, preds, strict=True)):
+                ok = np.isfinite(p)
+                if ok.any():
+                    out[c, k] = float(np.mean((s.measured[ok] - p[ok]) ** 2))
+        return out
+
+
+def candidate_mse(problem: Problem, item: tuple[int, tuple[float, ...]]) -> np.ndarray:
+    """One candidate's per-session errors (what a Ray task runs)."""
+    return problem.session_mse(item[1])
+
+
+Evaluate = Callable[[list[np.ndarray]], np.ndarray]  # candidates -> (n, sessions) MSE
+
+
+def local_evaluator(problem: Problem) -> Evaluate:
+    """A whole generation in one batch of rollouts (lanes are independent: the same numbers
+    as one candidate at a time)."""
+    return lambda cands: problem.session_mse_many(cands)
+
+
+def ray_evaluator(problem: Problem, address: str | None) -> Evaluate:
+    """One Ray task per candidate (kerchief.executors.ray_executor.map_tasks)."""
+    from kerchief.executors.local import WorkerDied
+    from kerchief.executors.ray_executor import map_tasks
+
+    work = functools.partial(candidate_mse, problem)
+
+    def evaluate(cands: list[np.ndarray]) -> np.ndarray:
+        rows: list[Any] = [None] * len(cands)
+        items = [(k, tuple(float(v) for v in c)) for k, c in enumerate(cands)]
+        for item, mse in map_tasks(work, items, address=address):
+            if isinstance(mse, WorkerDied):
+                raise ConfigError(f"fit candidate {item[1]}: {mse.describe()}")
+            rows[item[0]] = mse
+        return np.stack(rows)
+
+    return evaluate
+
+
+def cma_search(
+    specs: Sequence[ParamSpec],
+    evaluate: Evaluate,
+    weights: np.ndarray,
+    *,
+    start: np.ndarray,
+    sigma: float,
+    generations: int,
+    seed: int,
+    on_generation: Callable[[int], None] | None = None,
+) -> tuple[np.ndarray, float, int]:
+    """CMA-ES over scaled coordinates in [0, 1]^d -> (best values, best objective, evaluations).
+
+    The objective is the weighted mean of the per-session MSEs (weights: session counts).
+    """
+    from cmaes import CMA
+
+    d = len(specs)
+    bounds = np.tile([0.0, 1.0], (d, 1))
+    opt = CMA(mean=np.clip(start, 0.0, 1.0), sigma=sigma, bounds=bounds, seed=seed)
+    w = np.asarray(weights, dtype=float) / float(np.sum(weights))
+    best_u, best_f, evals = np.clip(start, 0.0, 1.0), math.inf, 0
+    for g in range(generations):
+        us = [opt.ask() for _ in range(opt.population_size)]
+        vals = [np.array([s.value(u_k) for s, u_k in zip(specs, u, strict=True)]) for u in us]
+        mse = evaluate(vals)
+        obj = mse @ w
+        obj = np.where(np.isfinite(obj), obj, 1e6)
+        evals += len(us)
+        k = int(np.argmin(obj))
+        if obj[k] < best_f:
+            best_u, best_f = us[k], float(obj[k])
+        opt.tell(list(zip(us, obj.tolist(), strict=True)))
+        if on_generation is not None:
+            on_generation(g)
+        if opt.should_stop():
+            break
+    return np.array([s.value(u) for s, u in zip(specs, best_u, strict=True)]), best_f, evals
+
+
+def rmse(mse: np.ndarray, weights: np.ndarray | None = None) -> float:
+    w = np.ones_like(mse) if weights is None else np.asarray(weights, dtype=float)
+    return float(math.sqrt(np.sum(w * mse) / np.sum(w)))
+
+
+def fit_sessions(
+    session_dirs: Sequence[str | Path],
+    specs: Sequence[ParamSpec],
+    *,
+    fixed: dict[str, Any] | None = None,
+    holdout: int = 0,
+    bootstrap: int = BOOTSTRAP,
+    generations: int = GENERATIONS,
+    ensemble: int = SIM_ENSEMBLE,
+    seed: int = 0,
+    executor: str = "local",
+    address: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[dict, Problem, list[np.ndarray], list[np.ndarray]]:
+    """The fit -> (fit.json object, problem over all sessions, predictions before, after)."""
+    if executor not in ("local", "ray"):
+        raise ConfigError(f"executor must be 'local' or 'ray', got {executor!r}")
+    if not 0 <= holdout < len(session_dirs):
+        raise ConfigError(
+            f"--holdout {holdout} must leave at least one of the {len(session_dirs)} sessions to fit"
+        )
+    if bootstrap < 0 or generations < 1:
+        raise ConfigError("--bootstrap must be >= 0 and --generations >= 1")
+    sessions = tuple(load_fit_session(d) for d in session_dirs)
+    problem = Problem(sessions, tuple(specs), tuple(sorted((fixed or {}).items())), seed, ensemble)
+    n_fit = len(sessions) - holdout
+    train = Problem(sessions[:n_fit], problem.specs, problem.fixed, seed, ensemble)
+    evaluate = ray_evaluator(train, address) if executor == "ray" else local_evaluator(train)
+    say = progress or (lambda text: None)
+    base = sessions[0].base.with_(**dict(problem.fixed))
+    start = np.array([min(max(s.scaled(float(getattr(base, s.name))), 0.05), 0.95) for s in specs])
+    say("fit")
+    value, best, evals = cma_search(
+        specs, evaluate, np.ones(n_fit), start=start, sigma=0.3, generations=generations,
+        seed=seed,
+    )  # fmt: skip
+    u_best = np.array([s.scaled(v) for s, v in zip(specs, value, strict=True)])
+    rng = np.random.default_rng(seed)
+    boots = []
+    for r in range(bootstrap):
+        say(f"bootstrap {r + 1}/{bootstrap}")
+        counts = np.bincount(rng.integers(0, n_fit, n_fit), minlength=n_fit)
+        v, _, e = cma_search(
+            specs, evaluate, counts, start=u_best, sigma=BOOT_SIGMA,
+            generations=max(4, generations // 4), seed=seed + 1 + r,
+        )  # fmt: skip
+        boots.append(v)
+        evals += e
+    boots_arr = np.array(boots).reshape(len(boots), len(specs))
+    before = problem.session_mse(None)
+    after = problem.session_mse(value)
+    result = {
+        "params": {},
+        "objective_before": rmse(before[:n_fit]),
+        "objective_after": rmse(after[:n_fit]),
+        "objective": "sqrt(mean over fitted sessions of each session's mean squared unfolding "
+        "error on its usable frames); the prediction is the seeded ensemble's per-time median",
+        "sessions": [
+            {
+                "session": s.path,
+                "role": "fit" if k < n_fit else "holdout",
+                "frames": int(s.measured.size),
+                "rmse_before": math.sqrt(before[k]),
+                "rmse_after": math.sqrt(after[k]),
+            }
+            for k, s in enumerate(sessions)
+        ],
+        "holdout": None,
+        "fixed": dict(problem.fixed),
+        "ensemble": ensemble,
+        "seed": seed,
+        "optimizer": f"CMA-ES (cmaes), {generations} generations max, {evals} evaluations",
+        "bootstrap": {"replicates": bootstrap, "values": {}},
+        "executor": executor,
+    }
+    for j, s in enumerate(specs):
+        col = boots_arr[:, j] if bootstrap else np.array([value[j]])
+        lo, hi = np.percentile(col, [2.5, 97.5]) if col.size > 1 else (value[j], value[j])
+        result["params"][s.name] = {
+            "value": float(value[j]),
+            "interval": [float(min(lo, value[j])), float(max(hi, value[j]))],
+            "range": [s.lo, s.hi],
+        }
+        result["bootstrap"]["values"][s.name] = [float(v) for v in col] if bootstrap else []
+    if holdout:
+        result["holdout"] = {
+            "sessions": holdout,
+            "rmse_before": rmse(before[n_fit:]),
+            "rmse_after": rmse(after[n_fit:]),
+        }
+    say("predictions")
+    preds_before = problem.predictions(None)
+    preds_after = problem.predictions(value)
+    return result, problem, preds_before, preds_after
