@@ -28,6 +28,7 @@ class GroupCurves:
     cv_mean: float | None = None
     sim_steady_mean: float | None = None
     success: str = ""
+    steady_windows_s: tuple[tuple[float, float], ...] = ()  # per session that has one
 
     @property
     def n(self) -> int:
@@ -104,13 +105,17 @@ def plot_comparison(groups: Sequence[GroupCurves], threshold: float) -> bytes:
         if np.isfinite(g.simulated).any():
             sim, _ = _band(g.simulated)
             ax.plot(g.t_s, sim, color="k", lw=1.2, ls="--", label="model (same commands)")
+        for k, (start, end) in enumerate(g.steady_windows_s):
+            ax.hlines(1.04 - 0.015 * k, start, end, color=color, lw=2.5,
+                      label="steady windows" if k == 0 else None)  # fmt: skip
         ax.axhline(threshold, color="0.5", lw=0.8, ls=":")
         steady = "—" if g.steady_mean is None else f"{g.steady_mean:.1%}"
         ax.set_title(f"{g.name} (n={g.n})\nsteady {steady}, success {g.success}", fontsize=9)
         ax.set_xlabel("time [s]")
         ax.set_ylim(0, 1.1)
     axes[0][0].set_ylabel("unfolding ratio [–]")
-    axes[0][0].legend(loc="lower right", fontsize=7)
+    for ax in axes[0]:
+        ax.legend(loc="lower right", fontsize=7)
     fig.suptitle("Strategy comparison: experiment vs model", fontsize=10)
     data = png_bytes(fig)
     plt.close(fig)

@@ -207,6 +207,7 @@ def _curves(sessions: list[Session], groups: pd.DataFrame) -> list[GroupCurves]:
                 finite(row.unfolding_steady_mean_mean), finite(row.unfolding_steady_mean_sd),
                 finite(row.unfolding_cv_mean), finite(row.sim_unfolding_steady_mean_mean),
                 f"{int(row.successes)}/{int(row.n)}",
+                tuple(tuple(w) for m in members if (w := m.summary.get("steady_window_s"))),
             )
         )  # fmt: skip
     return out
