@@ -67,6 +67,12 @@ def add_processing_options(p: argparse.ArgumentParser, *, simulate: bool = True)
     g.add_argument(
         "--seed", type=int, default=0, help="seed of the simulator and segmenter (0..2^31-1)"
     )
+    if simulate:
+        g.add_argument(
+            "--sim-params", metavar="FIT.json",
+            help="compare against a fitted model (`kerchief sim fit`'s fit.json) instead of "
+            "the reference scene",
+        )  # fmt: skip
 
 
 def options_from_args(args: argparse.Namespace):
@@ -90,6 +96,7 @@ def options_from_args(args: argparse.Namespace):
         register_depth=not args.no_register_depth,
         simulate=not getattr(args, "no_sim", False),
         seed=args.seed,
+        sim_params=getattr(args, "sim_params", None),
     )
 
 

@@ -301,6 +301,8 @@ def live_stage(
     sim = None
     if options.simulate and wrist is not None:
         params = SimParams(tip_radius_m=float(manifest.handkerchief.tip_radius_m))
+        if options.sim_params:  # a fitted model (ProcessOptions.sim_params)
+            params = params.with_(**options.sim_params["params"])
         sim = LiveSimulator(wrist, params, seed=options.seed, ensemble=SIM_ENSEMBLE)
 
     def stage(frames: Iterator[Frame]) -> Iterator[FrameRecord]:

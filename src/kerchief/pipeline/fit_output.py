@@ -90,23 +90,33 @@ def _report(result: dict, problem: Problem, before, after) -> str:
     return page("kerchief sim fit", "".join(parts))
 
 
-def fitted_params(fit: dict | str | Path, base: SimParams) -> SimParams:
-    """``base`` with a fit's fixed fields and fitted values (a fit.json path or its object)."""
-    if not isinstance(fit, dict):
-        path = Path(fit)
+def fitted_params(fit: Any, base: SimParams) -> SimParams:
+    """``base`` with a fit's fixed fields and fitted values (see :func:`sim_model`)."""
+    return base.with_(**sim_model(fit)["params"])
+
+
+def sim_model(value: Any) -> dict:
+    """A fit (fit.json path, its object, or this function's own output) as the model the
+    pipeline runs: ``{"source": path or None, "params": {NAME: value}}``, checked against
+    :class:`SimParams` (unknown names and refused values fail here, by name)."""
+    if isinstance(value, (str, Path)):
+        source = str(value)
         try:
-            fit = json.loads(path.read_text(encoding="utf-8"))
+            data = json.loads(Path(value).read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
-            raise ConfigError(f"--sim-params {path}: not a readable fit.json ({exc})") from None
-    params = fit.get("params") if isinstance(fit, dict) else None
+            raise ConfigError(f"--sim-params {value}: not a readable fit.json ({exc})") from None
+    elif isinstance(value, dict):
+        source, data = value.get("source"), value
+    else:
+        raise ConfigError(f"--sim-params takes a fit.json path or its object, got {value!r}")
+    params = data.get("params") if isinstance(data, dict) else None
     if not isinstance(params, dict) or not params:
         raise ConfigError('--sim-params: a fit.json needs {"params": {NAME: {"value": v}}}')
-    changes: dict[str, Any] = dict(fit.get("fixed") or {})
+    changes: dict[str, Any] = dict(data.get("fixed") or {})
     for name, entry in params.items():
-        value = entry.get("value") if isinstance(entry, dict) else entry
-        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
-            raise ConfigError(f"--sim-params: {name} has no usable value ({entry!r})")
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"--sim-params: {name}={value} is not finite")
-        changes[name] = value
-    return base.with_(**changes)
+        v = entry.get("value") if isinstance(entry, dict) else entry
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"--sim-params: {name}={v} is not finite")
+        changes[name] = v
+    checked = SimParams().with_(**changes)  # unknown names, wrong types, unstable steps
+    return {"source": source, "params": {n: getattr(checked, n) for n in sorted(changes)}}

@@ -49,6 +49,9 @@ class ProcessOptions:
     register_depth: bool = True
     simulate: bool = True
     seed: int = 0
+    # the model the sim runs: a `kerchief sim fit` fit.json (path or object), kept as its
+    # values (and source) so the resumability hash follows the model itself
+    sim_params: Any = None
 
     def __post_init__(self) -> None:
         if self.segmenter not in SEGMENTERS:
@@ -67,6 +70,10 @@ class ProcessOptions:
         object.__setattr__(self, "prompt_points", tuple(self.prompt_points or ()))
         object.__setattr__(self, "prompt_bg_points", tuple(self.prompt_bg_points or ()))
         self.prompt()  # a malformed prompt fails here, before any frame is read
+        if self.sim_params is not None:
+            from kerchief.pipeline.fit_output import sim_model
+
+            object.__setattr__(self, "sim_params", sim_model(self.sim_params))
 
     def prompt(self) -> Prompt | None:
         """The first-frame prompt these options describe (None without one)."""

@@ -137,7 +137,7 @@ def prepare_session(session_dir: str | Path, options: ProcessOptions) -> Prepare
     if prepared.wrist is not None:
         _align_wrist(prepared)
         if options.simulate:
-            _simulate(prepared, options.seed)
+            _simulate(prepared, options.seed, options.sim_params)
     return prepared
 
 
@@ -182,21 +182,23 @@ def commanded_path(p: PreparedSession) -> tuple[np.ndarray, np.ndarray] | None:
     return c["t_ns"][ok], tip[:, :2]
 
 
-def session_sim_params(p: PreparedSession):
-    """The reference scene with this session's cloth size."""
+def session_sim_params(p: PreparedSession, model: dict | None = None):
+    """The reference scene with this session's cloth size, or a fitted ``model`` on it
+    (:func:`kerchief.pipeline.fit_output.sim_model`)."""
     from kerchief.sim import SimParams
 
-    return SimParams(tip_radius_m=float(p.context.manifest.handkerchief.tip_radius_m))
+    base = SimParams(tip_radius_m=float(p.context.manifest.handkerchief.tip_radius_m))
+    return base.with_(**model["params"]) if model else base
 
 
-def _simulate(p: PreparedSession, seed: int) -> None:
+def _simulate(p: PreparedSession, seed: int, model: dict | None = None) -> None:
     """The simulator on the decoded commands (the fingertip path in the rotation plane),
     as an ensemble: see :func:`kerchief.pipeline.simulate.simulate_recorded`."""
     path = commanded_path(p)
     if path is None:
         return
     t, tip_xy = path
-    params = session_sim_params(p)
+    params = session_sim_params(p, model)
     out = simulate_recorded(
         t, tip_xy, p.frame_t_ns, params=params, seed=seed, ensemble=SIM_ENSEMBLE
     )
@@ -215,6 +217,7 @@ def _simulate(p: PreparedSession, seed: int) -> None:
         "ensemble_seeds": out["seeds"],
         "ensemble_final_unfolding": out["final_unfolding"],
         "drawn_seed": out["drawn_seed"],
+        "model": model or {"source": "reference scene", "params": {}},
     }
 
 

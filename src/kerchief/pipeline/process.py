@@ -105,6 +105,7 @@ def summarise(table: pd.DataFrame, prepared: PreparedSession) -> dict[str, Any]:
             "unfolding_steady_mean": _finite_or_none(sim_steady["mean"]),
             "t90_s": _finite_or_none(sim_t90),
             "prediction": "per-time median of an ensemble of seeded rollouts",
+            "model": prepared.sim.get("model"),
             "ensemble_seeds": prepared.sim["ensemble_seeds"],
             "ensemble_final_unfolding": finals,
             "ensemble_unfolded_fraction": float(np.mean(np.asarray(finals) >= 0.9)),
