@@ -8,13 +8,18 @@ PIP     = $(PY) -m pip
 TORCH_SPEC  ?= torch>=2.5,<3
 TORCH_INDEX ?=
 STAMP   = $(VENV)/.kerchief-installed
-# lerobot (for the export compatibility test) needs Python >= 3.12 and its own torch.
+# lerobot (for the export compatibility and training tests) needs Python >= 3.12 and its own
+# torch; the training extra brings lerobot-train. TORCH_INDEX applies there too (CPU wheels).
 LEROBOT_VENV   ?= .venv-lerobot
+LEROBOT_VERSION = 0.7.1
+LEROBOT_SPEC    = lerobot[dataset,training]==$(LEROBOT_VERSION)
+LEROBOT_TORCH   = "torch>=2.7,<2.16" "torchvision>=0.22,<0.30"
 # .ci/find-python312 looks on PATH and in pyenv; empty when none is found: that test then skips.
 ifeq ($(origin LEROBOT_PYTHON),undefined)
 LEROBOT_PYTHON := $(shell sh .ci/find-python312)
 endif
-LEROBOT_STAMP   = $(LEROBOT_VENV)/.lerobot-installed
+# named after the version: a venv built for another lerobot is upgraded, not trusted
+LEROBOT_STAMP   = $(LEROBOT_VENV)/.lerobot-$(LEROBOT_VERSION)-installed
 
 .PHONY: demo test bench lint venv clean-venv lerobot-venv
 
@@ -39,14 +44,15 @@ demo: $(STAMP)
 	$(VENV)/bin/kerchief demo
 
 # Best effort: without a Python >= 3.12, or when lerobot cannot be installed, `make test` goes on
-# and the compatibility test skips, saying why (KERCHIEF_LEROBOT_SKIP).
+# and the compatibility and training tests skip, saying why (KERCHIEF_LEROBOT_SKIP).
 $(LEROBOT_STAMP):
 	@if [ -z "$(LEROBOT_PYTHON)" ]; then \
-	  echo "note: no Python >= 3.12 found (PATH or pyenv); the lerobot compatibility test will skip"; \
+	  echo "note: no Python >= 3.12 found (PATH or pyenv); the lerobot compatibility and training tests will skip"; \
 	elif $(LEROBOT_PYTHON) -m venv $(LEROBOT_VENV) && \
-	     $(LEROBOT_VENV)/bin/python -m pip install -q "lerobot[dataset]==0.6.1"; then \
+	     $(LEROBOT_VENV)/bin/python -m pip install -q $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) $(LEROBOT_TORCH) && \
+	     $(LEROBOT_VENV)/bin/python -m pip install -q "$(LEROBOT_SPEC)"; then \
 	  touch $(LEROBOT_STAMP); \
-	else echo "note: could not install lerobot into $(LEROBOT_VENV); its compatibility test will skip"; fi
+	else echo "note: could not install lerobot into $(LEROBOT_VENV); its compatibility and training tests will skip"; fi
 
 lerobot-venv: $(LEROBOT_STAMP)
 

@@ -1,0 +1,116 @@
+"""An export trains a real LeRobot policy: ``lerobot-train`` with ACT on a twin session.
+
+Runs lerobot's own ``lerobot-train`` (``make lerobot-venv``: ``lerobot[dataset,training]``,
+Python >= 3.12; ``make test`` sets ``KERCHIEF_LEROBOT_PYTHON``) on CPU, with no pretrained
+weights and no network: one epoch, so that every exported frame reaches the model once (a
+single NaN row makes every loss after it NaN). Checked: training ends, each step logs a
+finite loss, and the policy took the visual inputs it should (from its saved config).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from kerchief.cli import main
+from kerchief.twin.config import TwinCamera, TwinConfig
+from kerchief.twin.rig import record_twin_session
+
+PYTHON = os.environ.get("KERCHIEF_LEROBOT_PYTHON", "")
+TRAIN = Path(PYTHON).parent / "lerobot-train" if PYTHON else Path("lerobot-train")
+BATCH = 2
+WIDTH, HEIGHT = 160, 120  # small frames keep a CPU step around a second
+
+pytestmark = pytest.mark.skipif(
+    not PYTHON or not TRAIN.exists(),
+    reason=os.environ.get("KERCHIEF_LEROBOT_SKIP")
+    or "KERCHIEF_LEROBOT_PYTHON is unset or its venv has no lerobot-train: run `make "
+    "lerobot-venv` (lerobot[dataset,training]; make test sets it to .venv-lerobot/bin/python)",
+)
+STEP_LINE = re.compile(r"\bstep:(\d+)\b.*?\bloss:(\S+)")
+
+
+def train_act(dataset: Path, out: Path, steps: int) -> tuple[list[float], dict]:
+    """lerobot-train ACT as a user would (docs/datasets.md); (losses by step, input_features)."""
+    cmd = [
+        str(TRAIN),
+        "--dataset.repo_id=local/kerchief",
+        f"--dataset.root={dataset}",
+        "--policy.type=act",
+        "--policy.pretrained_backbone_weights=null",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        f"--steps={steps}",
+        f"--batch_size={BATCH}",
+        "--log_freq=1",
+        "--num_workers=0",
+        "--trackio.enable=false",
+        f"--output_dir={out}",
+    ]
+    env = {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "HF_DATASETS_OFFLINE": "1",
+        "HF_HOME": str(out.parent / "hf"),
+    }
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-4000:]
+    assert "End of training" in log, log[-4000:]
+    losses = {int(s): float(v) for s, v in STEP_LINE.findall(log)}
+    config = out / f"checkpoints/{steps:06d}/pretrained_model/config.json"
+    features = json.loads(config.read_text())["input_features"]
+    shutil.rmtree(out)  # the checkpoint is about 600 MB
+    assert sorted(losses) == list(range(1, steps + 1)), log[-4000:]
+    return [losses[k] for k in sorted(losses)], features
+
+
+@pytest.fixture(scope="module")
+def twin(tmp_path_factory):
+    """A 1 s twin session: its first camera frame comes before the first CAN sample."""
+    path = tmp_path_factory.mktemp("twin") / "session"
+    config = TwinConfig(camera=TwinCamera(width=WIDTH, height=HEIGHT))
+    record_twin_session(path, "accel", duration_s=1.0, seed=0, config=config)
+    return path
+
+
+def export(twin: Path, out: Path, *options: str) -> dict:
+    code = main(["export", "lerobot", str(twin), "--out", str(out), "--json", *options])
+    assert code == 0
+    info = json.loads((out / "meta/info.json").read_text())
+    return info
+
+
+def visual(features: dict) -> dict:
+    return {k: f["shape"] for k, f in features.items() if f["type"] == "VISUAL"}
+
+
+def test_act_trains_on_the_default_export(twin, tmp_path, capsys):
+    info = export(twin, tmp_path / "ds")
+    capsys.readouterr()
+    steps = math.ceil(info["total_frames"] / BATCH)  # one epoch: every frame once
+    losses, features = train_act(tmp_path / "ds", tmp_path / "run", steps)
+    assert all(math.isfinite(x) for x in losses), losses
+    assert visual(features) == {"observation.images.color": [3, HEIGHT, WIDTH]}
+    assert features["observation.state"]["shape"] == [6]
+    print("default export, ACT losses:", [round(x, 3) for x in losses])
+
+
+def test_act_trains_with_depth_as_a_second_camera(twin, tmp_path, capsys):
+    info = export(twin, tmp_path / "ds", "--depth", "rgb")
+    capsys.readouterr()
+    steps = math.ceil(info["total_frames"] / BATCH)
+    losses, features = train_act(tmp_path / "ds", tmp_path / "run", steps)
+    assert all(math.isfinite(x) for x in losses), losses
+    assert visual(features) == {
+        "observation.images.color": [3, HEIGHT, WIDTH],
+        "observation.images.depth": [3, HEIGHT, WIDTH],
+    }
+    print("--depth rgb export, ACT losses:", [round(x, 3) for x in losses])
