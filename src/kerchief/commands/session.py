@@ -31,6 +31,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="seconds to record (default 10, at most a day)",
     )  # fmt: skip
     p.add_argument("--seed", type=SEED, default=0, help="seed of the synthetic twin (default 0)")
+    p.add_argument(
+        "--sim-param", action="append", metavar="NAME=VALUE",
+        help="with --camera sim: a cloth parameter of the twin (repeatable), e.g. "
+        "gamma_per_s=2; kept in the manifest's twin settings",
+    )  # fmt: skip
     p.add_argument("--out", required=True, help="new session folder")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     add_rig_options(p)
@@ -84,8 +89,10 @@ def _progress(quiet: bool):
 
 def run_record(args: argparse.Namespace) -> Result:
     from kerchief.pipeline.record import record
+    from kerchief.pipeline.simulate import parse_assignments
 
     rig = rig_from_args(args)
+    sim_params = parse_assignments(args.sim_param, "--sim-param")
     can = args.can
     if can is None:
         can = (
@@ -95,7 +102,7 @@ def run_record(args: argparse.Namespace) -> Result:
         )
     out = record(
         args.out, args.camera, can, args.strategy, args.duration_s, args.seed,
-        progress=_progress(args.quiet), rig=rig,
+        progress=_progress(args.quiet), rig=rig, sim_params=sim_params,
     )  # fmt: skip
     if not args.quiet:
         sys.stderr.write("\n")

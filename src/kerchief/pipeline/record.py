@@ -44,10 +44,13 @@ def record(
     seed: int = 0,
     progress: Progress | None = None,
     rig: tuple[Any, Path | None] | None = None,
+    sim_params: dict[str, str] | None = None,
 ) -> dict:
     """Record a session; returns counts. The twin runs paced to the wall clock.
     ``rig``: (a :class:`~kerchief.capture.rig.Rig`, the folder its paths are relative to):
-    its geometry, cloth and CAN protocol are used and stored in the session."""
+    its geometry, cloth and CAN protocol are used and stored in the session.
+    ``sim_params``: NAME -> VALUE strings for the twin's cloth (``--sim-param``; kept in the
+    manifest's twin settings)."""
     kind, path = parse_camera(camera)
     if not (duration_s > 0):
         raise ConfigError(f"--duration-s must be > 0, got {duration_s}")
@@ -56,14 +59,20 @@ def record(
             "--camera sim and --can sim go together (the twin simulates both); "
             "a real camera needs a real CAN interface such as socketcan:can0"
         )
+    if sim_params and kind != "sim":
+        raise ConfigError("--sim-param sets the synthetic twin's cloth: it needs --camera sim")
     if kind == "sim":
+        from kerchief.pipeline.simulate import build_params
         from kerchief.twin.config import TwinConfig
         from kerchief.twin.rig import record_twin_session
 
+        parts = twin_rig_parts(rig)
+        if sim_params:
+            parts["sim_params"] = build_params(sim_params, parts.get("sim_params"))
         # control in a child process: with two cores the twin keeps real time
         cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
         res = record_twin_session(
-            out_dir, strategy, duration_s, seed, cfg, progress=progress, **twin_rig_parts(rig)
+            out_dir, strategy, duration_s, seed, cfg, progress=progress, **parts
         )
         if rig is not None:
             from kerchief.capture.rig import attach_rig

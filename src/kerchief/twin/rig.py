@@ -157,8 +157,16 @@ class TwinRun:
                 can_clock="twin host clock at simulated CAN reception",
                 notes="true clock mapping in truth/clock.json",
             ),
-            extra={"twin": self.config.to_dict(), "seed": self.seed},
+            extra={
+                "twin": {**self.config.to_dict(), "sim_params": self.cloth_settings()},
+                "seed": self.seed,
+            },
         )
+
+    def cloth_settings(self) -> dict:
+        """The twin cloth's SimParams fields that differ from the reference scene."""
+        ref = SimParams().to_dict()
+        return {k: v for k, v in self.params.to_dict().items() if v != ref[k]}
 
     # -- clocks ------------------------------------------------------------------------------
     def clock_truth(self) -> dict:
