@@ -6,6 +6,7 @@ import pytest
 from kerchief.capture.clock import fit_clock, frame_timing
 from kerchief.capture.session_reader import SessionReader
 from kerchief.errors import ConfigError
+from kerchief.pipeline.stage import Calibration
 from kerchief.twin.config import TwinCamera, TwinClock, TwinConfig
 from kerchief.twin.rig import TwinRun, record_twin_session
 from kerchief.twin.truth import read_truth
@@ -34,12 +35,18 @@ def test_vga_session_reads_back_frame_for_frame(vga_session):
     assert [f.t_ns for f in frames] == delivered["host_t_ns"].tolist()
     assert [f.device_t_ns for f in frames] == delivered["device_t_ns"].tolist()
     scale = cam.depth_scale_m
+    # two sensors: depth in its own frame, registered to colour to be read under a mask
+    assert cam.depth.fx < 0.7 * cam.color.fx and not cam.depth_registered
+    calibration = Calibration.from_manifest(reader.manifest)
+    assert calibration.needs_registration
     for f, row in zip(frames, delivered.itertuples(), strict=True):
         assert f.color.shape == (480, 640, 3) and f.depth.shape == (480, 640)
-        red = (f.color[..., 0] > 90) & (f.color[..., 1] < 70)  # red fabric on dark ground
+        r, g = f.color[..., 0].astype(int), f.color[..., 1].astype(int)
+        red = r > 2 * g + 20  # red fabric, shaded down to ~0.3, on a beige ground
         assert abs(int(red.sum()) - row.silhouette_px) <= 0.03 * row.silhouette_px + 50
+        f = calibration.registered(f)
         valid = f.depth[red] > 0
-        assert valid.mean() > 0.9  # holes: 1 % random plus half the border
+        assert valid.mean() > 0.9  # holes: 1 % random plus edge holes and flying pixels
         assert np.median(f.depth[red][valid]) * scale == pytest.approx(row.median_depth_m, abs=0.01)
 
 

@@ -3,8 +3,10 @@
 Triangles in camera coordinates (x right, y down, z forward, metres) are rasterised with
 edge functions over their bounding boxes (vectorised NumPy per triangle) and
 perspective-correct depth (1/z is linear in screen space). The result is the exact depth
-of the nearest surface per pixel and which triangle it belongs to; noise is added
-afterwards by :func:`noisy_depth` and :func:`shade`, so truth stays noise-free.
+of the nearest surface per pixel, which triangle it belongs to and, if asked, vertex
+attributes interpolated perspective-correctly (the cloth's normals and material
+coordinates, for shading and a printed pattern); noise is added afterwards by
+:func:`noisy_depth` and :func:`shade`, so truth stays noise-free.
 """
 
 from __future__ import annotations
@@ -16,12 +18,19 @@ from kerchief.capture.manifest import IntrinsicsModel
 NEAR_M = 0.05
 
 
-def rasterize(tris_cam: np.ndarray, k: IntrinsicsModel) -> tuple[np.ndarray, np.ndarray]:
-    """Depth (H, W) float32 metres (inf = background) and triangle id (H, W) int16 (-1)."""
+def rasterize(
+    tris_cam: np.ndarray, k: IntrinsicsModel, attrs: np.ndarray | None = None
+) -> tuple[np.ndarray, ...]:
+    """Depth (H, W) float32 metres (inf = background) and triangle id (H, W) int16 (-1);
+    with ``attrs`` (T, 3, A) per-vertex values, also their (H, W, A) float32 image."""
     h, w = k.height, k.width
     depth = np.full((h, w), np.inf, dtype=np.float32)
     tri_id = np.full((h, w), -1, dtype=np.int16)
     tris = np.asarray(tris_cam, dtype=np.float64)
+    attr_img = None
+    if attrs is not None:
+        attrs = np.asarray(attrs, dtype=np.float64)
+        attr_img = np.zeros((h, w, attrs.shape[2]), dtype=np.float32)
     for t, tri in enumerate(tris):
         z = tri[:, 2]
         if np.any(z <= NEAR_M):  # behind or at the camera: not drawn (never happens in the twin)
@@ -49,7 +58,49 @@ def rasterize(tris_cam: np.ndarray, k: IntrinsicsModel) -> tuple[np.ndarray, np.
         closer = inside & (zpix < sub_d)
         sub_d[closer] = zpix[closer]
         tri_id[y0 : y1 + 1, x0 : x1 + 1][closer] = t
+        if attr_img is not None:
+            zc = zpix[closer][:, None]
+            a = attrs[t] / z[:, None]  # perspective-correct: attribute / z is linear
+            val = (w0[closer][:, None] * a[0] + w1[closer][:, None] * a[1]
+                   + w2[closer][:, None] * a[2]) * zc  # fmt: skip
+            attr_img[y0 : y1 + 1, x0 : x1 + 1][closer] = val
+    if attr_img is not None:
+        return depth, tri_id, attr_img
     return depth, tri_id
+
+
+def fan_attributes(
+    tris_cam: np.ndarray,
+    material_xy_m: np.ndarray,
+    light_dir: np.ndarray,
+    ambient: float,
+    pattern: bool = False,
+) -> np.ndarray:
+    """Per-vertex (brightness[, material x]) of the 8-triangle fan (contact, particle i,
+    i + 1): Lambert brightness ``ambient + (1 - ambient) |n . l|`` of the smooth vertex
+    normals (the contact's: the mean of all faces, a particle's: of its two faces), so
+    folds show as gradients; with ``pattern`` also the vertex's material x coordinate."""
+    a, b, c = tris_cam[:, 0], tris_cam[:, 1], tris_cam[:, 2]
+    face = np.cross(b - a, c - a)
+    face /= np.maximum(np.linalg.norm(face, axis=1, keepdims=True), 1e-12)
+    light = np.asarray(light_dir, dtype=np.float64)
+    light = light / np.linalg.norm(light)
+
+    def bright(n: np.ndarray) -> np.ndarray:
+        n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+        return ambient + (1.0 - ambient) * np.abs(n @ light)
+
+    vert = bright(face + np.roll(face, 1, axis=0))  # particle i touches faces i - 1 and i
+    out = np.zeros((len(tris_cam), 3, 2 if pattern else 1))
+    out[:, 0, 0] = bright(face.sum(axis=0))
+    out[:, 1, 0] = vert
+    out[:, 2, 0] = np.roll(vert, -1)
+    if pattern:
+        mx = np.asarray(material_xy_m, dtype=np.float64)[:, 0]
+        out[:, 0, 1] = mx.mean()
+        out[:, 1, 1] = mx
+        out[:, 2, 1] = np.roll(mx, -1)
+    return out
 
 
 def triangle_shading(tris_cam: np.ndarray) -> np.ndarray:
@@ -118,12 +169,9 @@ def shade(
     background_rgb: tuple[int, int, int] = (16, 16, 20),
     noise_sigma: float = 4.0,
 ) -> np.ndarray:
-    """RGB uint8 image: shaded red fabric on a dark background, plus Gaussian colour noise.
-
-    ``noise`` supplies unit Gaussian noise (scaled by ``noise_sigma``); None: no noise.
-    Only the cloth's bounding box is computed per frame; the background is a window of a
-    pre-drawn noisy background.
-    """
+    """RGB uint8 image: flat-shaded fabric (``lambert`` per triangle) on a uniform background,
+    plus Gaussian colour noise (``noise`` None: no noise). The twin itself uses
+    :func:`shade_scene`; this is the simple form for synthetic tests and benchmarks."""
     h, w = tri_id.shape
     noisy = noise is not None and noise_sigma > 0
     if noisy:
@@ -145,6 +193,51 @@ def shade(
     return img
 
 
+class SceneShader:
+    """Colour frames of the twin's scene: a static textured background (a few pre-drawn noisy
+    copies, one per frame at random) and the cloth shaded per pixel from its normals by a
+    directional light plus ambient, optionally with printed stripes."""
+
+    COPIES = 4
+
+    def __init__(self, scene, background: np.ndarray, noise: NoiseBank | None, sigma: float):
+        self.scene = scene
+        self.noise = noise if sigma > 0 else None
+        self.sigma = sigma
+        self.fabric = np.asarray(scene.fabric_rgb, np.float32)
+        self.pattern = np.asarray(scene.pattern_rgb, np.float32)
+        if self.noise is None:
+            self.backgrounds = [np.clip(np.rint(background), 0, 255).astype(np.uint8)]
+        else:
+            self.backgrounds = [
+                np.clip(
+                    np.rint(background + noise.window(noise.color) * (sigma / 1000.0)), 0, 255
+                ).astype(np.uint8)
+                for _ in range(self.COPIES)
+            ]
+
+    def __call__(self, tri_id: np.ndarray, attrs: np.ndarray) -> np.ndarray:
+        rng = self.noise.rng if self.noise is not None else None
+        pick = int(rng.integers(len(self.backgrounds))) if rng is not None else 0
+        img = self.backgrounds[pick].copy()
+        box = bounding_box(tri_id >= 0)
+        if box is None:
+            return img
+        m = tri_id[box] >= 0
+        a = attrs[box][m]  # (brightness[, material x]) per cloth pixel, from fan_attributes
+        sc = self.scene
+        lam = a[:, :1]
+        if sc.pattern == "stripes":
+            stripe = (np.floor(a[:, 1] / sc.pattern_period_m) % 2) == 0
+            fabric = np.where(stripe[:, None], self.pattern, self.fabric) * lam
+        else:
+            fabric = self.fabric[None, :] * lam
+        if self.noise is not None:
+            fabric = fabric + self.noise.window(self.noise.color)[box][m] * (self.sigma / 1000.0)
+        img[box][m] = np.clip(np.rint(fabric), 0, 255).astype(np.uint8)
+        return img
+
+
 def noisy_depth(
     depth_m: np.ndarray,
     noise: NoiseBank | None,
@@ -152,10 +245,14 @@ def noisy_depth(
     sigma_per_m2: float = 0.0035,
     hole_fraction: float = 0.01,
     edge_hole_probability: float = 0.5,
+    cloth: np.ndarray | None = None,
+    extra_holes: np.ndarray | None = None,
 ) -> np.ndarray:
     """uint16 depth: noise with std ``sigma_per_m2 * Z^2`` (stereo), random and edge holes.
 
-    Pixels with no surface (inf) read 0, as a depth camera reports no return.
+    Pixels with no surface (inf) read 0, as a depth camera reports no return. Edge holes
+    fall on the border of ``cloth`` (default: of the finite pixels); ``extra_holes`` (the
+    IR shadow) read 0 too.
     """
     out = np.zeros(depth_m.shape, np.uint16)
     valid_full = np.isfinite(depth_m)
@@ -165,6 +262,8 @@ def noisy_depth(
     valid = valid_full[box]
     z = np.where(valid, depth_m[box], 0.0).astype(np.float32)
     holes = ~valid
+    if extra_holes is not None:
+        holes |= extra_holes[box]
     if noise is not None:
         if sigma_per_m2 > 0:
             z += noise.window(noise.gauss)[box] * (sigma_per_m2 * z * z)
@@ -173,9 +272,10 @@ def noisy_depth(
             holes |= u < hole_fraction
         if edge_hole_probability > 0:
             # stereo matching fails along depth discontinuities: the silhouette border
-            edge = np.zeros_like(valid)
-            edge[1:, :] |= valid[1:, :] != valid[:-1, :]
-            edge[:, 1:] |= valid[:, 1:] != valid[:, :-1]
+            fg = valid if cloth is None else cloth[box]
+            edge = np.zeros_like(fg)
+            edge[1:, :] |= fg[1:, :] != fg[:-1, :]
+            edge[:, 1:] |= fg[:, 1:] != fg[:, :-1]
             holes |= edge & (u > 1.0 - edge_hole_probability)
     units = np.clip(np.rint(z / depth_scale_m), 0, 65535).astype(np.uint16)
     units[holes] = 0

@@ -45,8 +45,15 @@ from kerchief.sim.rollout import initial_state, run_kernel
 from kerchief.sim.unfolding import signed_polygon_area
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.control import control_packets, control_packets_in_process
-from kerchief.twin.render import NoiseBank, SceneShader, fan_attributes, noisy_depth, rasterize
-from kerchief.twin.sensor import Rig, background_image, depth_artefacts
+from kerchief.twin.render import (
+    NoiseBank,
+    SceneShader,
+    bounding_box,
+    fan_attributes,
+    noisy_depth,
+    rasterize,
+)
+from kerchief.twin.sensor import Rig, background_image, depth_artefacts, shadow_width_px
 from kerchief.twin.truth import TruthWriter
 from kerchief.types import Frame, WristGeometry
 
@@ -220,6 +227,22 @@ class TwinRun:
         self._shader = SceneShader(scene, background_image(scene, k_cam, self.seed), self._noise,
                                    cfg.camera.color_noise_sigma)  # fmt: skip
         self._bg_depth = self.rig.background_depth_m(scene.background_distance_m)
+        cam_cfg = cfg.camera
+        finite_bg = self._bg_depth[np.isfinite(self._bg_depth)]
+        self._bg_mean_m = float(finite_bg.mean()) if finite_bg.size else float("inf")
+        # a few noisy copies of the static background's depth (one per frame at random);
+        # each frame then redraws only the window around the cloth and its shadow
+        self._bg_units = [
+            noisy_depth(
+                self._bg_depth,
+                self._depth_noise,
+                cam_cfg.depth_scale_m,
+                cam_cfg.depth_sigma_per_m2,
+                cam_cfg.hole_fraction,
+                0.0,
+            )  # fmt: skip
+            for _ in range(SceneShader.COPIES)
+        ]
         # the depth sensor exposes this many sub-steps before the colour camera
         n_early = min(n_sub - 1, round(cfg.camera.depth_offset_ms * 1e-3 / h))
         x_depth, contact_depth = x.copy(), None
@@ -258,7 +281,9 @@ class TwinRun:
                      cam_offset, last_arrival) -> TwinStep:  # fmt: skip
         cfg, p = self.config, self.params
         tris = _fan(contact, x, cam_offset)
-        attrs = fan_attributes(tris, p.material_xy_m)
+        sc = cfg.scene
+        attrs = fan_attributes(tris, p.material_xy_m, sc.light_dir, sc.ambient,
+                               pattern=sc.pattern != "none")  # fmt: skip
         depth_m, tri_id, attr_img = rasterize(tris, k_cam, attrs)
         mask = tri_id >= 0
         zs = depth_m[mask].astype(np.float64)
@@ -302,16 +327,27 @@ class TwinRun:
         """The depth sensor's frame: the cloth at the depth exposure, in the depth frame,
         over the background plane, with stereo noise, holes, flying pixels, IR shadow."""
         cam = self.config.camera
+        bank = self._depth_noise
+        out = self._bg_units[int(bank.rng.integers(len(self._bg_units)))].copy()
         x_d, contact_d = self._depth_state
         tris = self.rig.to_depth_frame(_fan(contact_d, x_d, cam_offset))
         cloth_z, cloth_id = rasterize(tris, self.rig.depth)
         cloth = cloth_id >= 0
-        z = np.where(cloth, cloth_z, self._bg_depth)
-        bank = self._depth_noise
-        z, shadow = depth_artefacts(z, cloth, cloth_z, self._bg_depth, bank.window(bank.uniform),
-                                    cam, self.rig.depth.fx)  # fmt: skip
-        return noisy_depth(z, bank, cam.depth_scale_m, cam.depth_sigma_per_m2, cam.hole_fraction,
-                           cam.edge_hole_probability, cloth=cloth, extra_holes=shadow)  # fmt: skip
+        if not cloth.any():
+            return out
+        z_cloth = float(np.mean(cloth_z[cloth]))
+        grow = shadow_width_px(cam, self.rig.depth.fx, z_cloth, self._bg_mean_m) + 2
+        rows, cols = bounding_box(cloth, grow=2)
+        cols = slice(max(cols.start - grow, 0), cols.stop)  # the shadow falls to the left
+        box = (rows, cols)
+        c, cz, bg = cloth[box], cloth_z[box], self._bg_depth[box]
+        z = np.where(c, cz, bg)
+        uniform = bank.window(bank.uniform)[box]
+        z, shadow = depth_artefacts(z, c, cz, bg, uniform, cam, self.rig.depth.fx)
+        out[box] = noisy_depth(z, bank, cam.depth_scale_m, cam.depth_sigma_per_m2,
+                               cam.hole_fraction, cam.edge_hole_probability, cloth=c,
+                               extra_holes=shadow)  # fmt: skip
+        return out
 
 
 def _fan(contact: np.ndarray, x: np.ndarray, cam_offset: np.ndarray) -> np.ndarray:
