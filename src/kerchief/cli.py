@@ -11,7 +11,9 @@ import argparse
 import importlib
 import json
 import pkgutil
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from typing import NoReturn
 
@@ -67,12 +69,26 @@ def emit(result: object, as_json: bool) -> None:
         print(text)
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _stop_cleanly_on_sigterm() -> list:
+    """SIGTERM (``kill``, a service manager) stops a command as Ctrl-C does: its cleanup runs
+    (viewer processes stopped, temp files removed, a live recording finished). Returns the
+    handler it replaced, in a list (empty off the main thread, where none can be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return []
+    return [signal.signal(signal.SIGTERM, _interrupt)]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help / --version (0) or a bad command line (2)
         return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
+    previous = _stop_cleanly_on_sigterm()
     try:
         result = args.func(args)
     except KerchiefError as exc:
@@ -84,6 +100,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("kerchief: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        for handler in previous:
+            signal.signal(signal.SIGTERM, handler if handler is not None else signal.SIG_DFL)
     emit(result, getattr(args, "json", False))
     return result.exit_code if isinstance(result, Result) else 0
 

@@ -6,6 +6,7 @@ import argparse
 import math
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._numbers import DAY_S, PORT, duration_s, float_in, int_in
 from kerchief.commands._options import (
     add_max_pair_gap_flag,
     add_processing_options,
@@ -44,12 +45,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--strategy", default="accel", help="accel | throw | inject (default accel)")
     p.add_argument(
-        "--duration-s", type=float, default=None,
+        "--duration-s", type=duration_s(DAY_S), default=None,
         help="with --camera: stop after this many seconds (default: until Ctrl-C)",
     )  # fmt: skip
     p.add_argument(
         "--speed",
-        type=float,
+        type=float_in(0.0, 1000.0),
         default=1.0,
         help="replay speed (1 = real time, dropping frames a stage cannot keep up with, as "
         "live; 0 = as fast as possible, every frame processed)",
@@ -69,13 +70,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="address to serve on (default 127.0.0.1; needs --serve)",
     )
     p.add_argument(
-        "--grpc-port", type=int, default=None, help="data stream port (default: a free one)"
+        "--grpc-port", type=PORT, default=None, help="data stream port (default: a free one)"
     )
     p.add_argument(
-        "--web-port", type=int, default=None, help="web viewer port (default: a free one)"
+        "--web-port", type=PORT, default=None, help="web viewer port (default: a free one)"
     )
     p.add_argument(
-        "--hold", type=float, default=math.inf, metavar="SECONDS",
+        "--hold", type=float_in(0.0, math.inf, allow_inf=True), default=math.inf, metavar="SECONDS",
         help="with --serve: keep serving after the replay ends (default: until Ctrl-C)",
     )  # fmt: skip
     p.add_argument(
@@ -85,7 +86,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--queue-size",
-        type=int,
+        type=int_in(1, 100_000),
         default=1,
         help="frames held between stages before dropping the oldest",
     )
