@@ -1,4 +1,4 @@
-"""The export loads in the real ``lerobot`` (0.6.1, its own Python 3.12 venv).
+"""The export loads in the real ``lerobot`` (0.7.1, its own Python 3.12 venv).
 
 ``make lerobot-venv`` builds ``.venv-lerobot`` and ``make test`` points
 ``KERCHIEF_LEROBOT_PYTHON`` at it. The check script (tests/lerobot_compat/check_dataset.py)
@@ -40,10 +40,13 @@ def test_real_lerobot_loads_export_and_append(tmp_path):
     appended = tmp_path / "appended"
     export_lerobot([s1, s2], appended, depth="video")
     export_lerobot([s3], appended, append=True)
+    rgb = tmp_path / "rgb"  # depth as a 3-channel camera, missing values filled
+    export_lerobot([s3], rgb, depth="rgb", missing="fill")
     spec = {
         "datasets": [
             {"root": str(two), "sessions": [str(s1), str(s2)], "depth": "image"},
             {"root": str(appended), "sessions": [str(s1), str(s2), str(s3)], "depth": "video"},
+            {"root": str(rgb), "sessions": [str(s3)], "depth": "rgb", "missing": "fill"},
         ],
         "lerobot_append": str(two),
     }
@@ -55,11 +58,13 @@ def test_real_lerobot_loads_export_and_append(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     report = json.loads(proc.stdout.strip().splitlines()[-1])
-    first, second = report["datasets"]
+    first, second, third = report["datasets"]
     assert (first["episodes"], first["frames"]) == (2, 22 + 18)
     assert (second["episodes"], second["frames"]) == (3, 22 + 18 + 12)
     assert min(first["min_psnr_db"], second["min_psnr_db"]) > 35.0
     assert first["max_depth_rel_err"] == 0.0  # depth images are lossless
     assert second["max_depth_rel_err"] < 0.005  # 12-bit log-quantized depth video
     assert first["dataloader_items"] == 40 and second["dataloader_items"] == 52
+    assert (third["episodes"], third["frames"], third["dataloader_items"]) == (1, 12, 12)
+    assert third["min_psnr_db"] > 35.0  # colour and the depth gray map alike
     assert report["lerobot_append"] == {"episodes": 3, "frames": 46}

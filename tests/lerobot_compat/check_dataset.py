@@ -1,13 +1,14 @@
 """Load kerchief exports with the real ``lerobot`` and check them against their sessions.
 
 Runs in lerobot's own virtual environment (``make lerobot-venv``: Python 3.12,
-``lerobot[dataset]==0.6.1``), which has no kerchief in it: the truth it compares with is
+``lerobot[dataset,training]==0.7.1``), which has no kerchief in it: the truth it compares with is
 read straight from the session folders (``frames.csv``, the image files, and
 ``derived/metrics.parquet``) with PIL and pandas.
 
     python check_dataset.py SPEC.json
 
-SPEC: {"datasets": [{"root": DIR, "sessions": [SESSION, ...], "depth": "image"}, ...],
+SPEC: {"datasets": [{"root": DIR, "sessions": [SESSION, ...], "depth": "image",
+                     "missing": "drop"}, ...],
        "lerobot_append": DIR or null}
 Prints a JSON report; any failed check raises (non-zero exit).
 """
@@ -39,6 +40,19 @@ STATE = [
 ]
 ACTION = ["motor_cmd_1_rev", "motor_cmd_2_rev"]
 MIN_PSNR_DB = 35.0
+VALID_FEATURES = [
+    "observation.state",
+    "action",
+    "observation.unfolding_ratio",
+    "observation.area_m2",
+]
+
+
+def depth_gray(depth_mm: np.ndarray) -> np.ndarray:
+    """--depth rgb as docs/datasets.md defines it: 1 at 0.1 m to 255 at 2.0 m, 0 invalid."""
+    d = np.clip(depth_mm.astype(np.float64), 100.0, 2000.0)
+    gray = 1.0 + (d - 100.0) * 254.0 / 1900.0
+    return np.where(depth_mm == 0, 0.0, gray)
 
 
 def psnr_db(a: np.ndarray, b: np.ndarray) -> float:
@@ -58,7 +72,9 @@ def same(a, b) -> bool:
     return a.shape == b.shape and bool(np.all((a == b) | (np.isnan(a) & np.isnan(b))))
 
 
-def check_dataset(root: Path, sessions: list[Path], depth: str, backend: str | None) -> dict:
+def check_dataset(
+    root: Path, sessions: list[Path], depth: str, backend: str | None, missing: str = "drop"
+) -> dict:
     ds = LeRobotDataset("local/kerchief_export", root=root, video_backend=backend)
     truths = [session_truth(s) for s in sessions]
     expected_frames = [len(set(i.index) & set(m.index)) for i, m in truths]
@@ -77,8 +93,13 @@ def check_dataset(root: Path, sessions: list[Path], depth: str, backend: str | N
         "capture_t_ns",
     ):
         assert key in features, f"feature {key} missing"
-    if depth != "none":
+    if depth in ("image", "video"):
         assert "observation.images.depth" in ds.meta.depth_keys, ds.meta.depth_keys
+    elif depth == "rgb":  # a camera like the colour one, not a depth map
+        assert "observation.images.depth" in ds.meta.camera_keys
+        assert "observation.images.depth" not in ds.meta.depth_keys, ds.meta.depth_keys
+    if missing == "fill":
+        assert ds.meta.features["signal_valid"]["names"] == VALID_FEATURES
     assert set(ds.meta.stats) == features, set(features) ^ set(ds.meta.stats)
     for key, st in ds.meta.stats.items():
         for s in ("min", "max", "mean", "std", "count", "q01", "q50", "q99"):
@@ -107,7 +128,16 @@ def check_dataset(root: Path, sessions: list[Path], depth: str, backend: str | N
             assert tuple(got.shape) == (3, *truth_rgb.shape[:2]), got.shape
             got_rgb = np.rint(got.permute(1, 2, 0).numpy() * 255.0).astype(np.uint8)
             psnrs.append(psnr_db(got_rgb, truth_rgb))
-            if depth != "none":
+            if missing == "fill":  # these sessions miss nothing: every value measured
+                assert bool(item["signal_valid"].all()), (ep, k)
+            if depth == "rgb":
+                truth_d = np.asarray(Image.open(session / index.loc[fi, "depth_file"]))
+                got = item["observation.images.depth"]  # (3, H, W) in [0, 1]
+                assert tuple(got.shape) == (3, *truth_d.shape), got.shape
+                got_g = np.rint(got.permute(1, 2, 0).numpy() * 255.0).astype(np.uint8)
+                truth_g = np.repeat(np.rint(depth_gray(truth_d))[..., None], 3, axis=2)
+                psnrs.append(psnr_db(got_g, truth_g.astype(np.uint8)))
+            elif depth != "none":
                 truth_d = np.asarray(Image.open(session / index.loc[fi, "depth_file"])).astype(
                     np.float64
                 )
@@ -185,6 +215,7 @@ def main() -> int:
                     [Path(s) for s in d["sessions"]],
                     d.get("depth", "image"),
                     backend,
+                    d.get("missing", "drop"),
                 )
             )
     if spec.get("lerobot_append"):

@@ -1,6 +1,6 @@
 """LeRobot dataset format v3.0: paths, feature declarations, info.json and table schemas.
 
-Everything here is the on-disk contract that ``lerobot.datasets.LeRobotDataset`` (0.6.x)
+Everything here is the on-disk contract that ``lerobot.datasets.LeRobotDataset`` (0.7.x)
 reads; tests/lerobot_compat/check_dataset.py verifies it against the real library.
 Written from the format (meta/info.json, meta/stats.json, meta/tasks.parquet,
 meta/episodes/chunk-XXX/file-XXX.parquet, data/..., videos/<key>/...), not from its code.
