@@ -112,6 +112,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ensemble", type=int, default=None, help="rollouts per prediction (8)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
+        "--drive", choices=("commanded", "measured"), default="commanded",
+        help="replay the recorded commands (default) or the fingertip path the joint encoders "
+        "measured (the path the cloth followed: calibrates the cloth apart from the tracking)",
+    )  # fmt: skip
+    p.add_argument(
+        "--gain", action="store_true",
+        help="also fit a measurement gain (measured ~ g x simulated): the error of the cloth's "
+        "unfolded reference area and of the camera's area",
+    )  # fmt: skip
+    p.add_argument(
         "--param", action="append", metavar="NAME=VALUE",
         help="hold a sim parameter at this value during the fit (repeatable)",
     )  # fmt: skip
@@ -236,7 +246,8 @@ def cmd_fit(args: argparse.Namespace) -> Result:
 
     result, problem, before, after = fit_sessions(
         args.sessions, specs, fixed=fixed, holdout=args.holdout, bootstrap=args.bootstrap,
-        generations=args.generations, ensemble=ensemble, seed=args.seed,
+        generations=args.generations, ensemble=ensemble, seed=args.seed, fit_gain=args.gain,
+        drive=args.drive,
         executor=args.executor, address=args.address, progress=say,
     )  # fmt: skip
     result["out"] = write_fit(args.out, result, problem, before, after)
@@ -244,6 +255,11 @@ def cmd_fit(args: argparse.Namespace) -> Result:
         f"{name} = {p['value']:.4g}  [{p['interval'][0]:.4g}, {p['interval'][1]:.4g}]"
         for name, p in result["params"].items()
     ]
+    if result["measurement_gain"]:
+        g = result["measurement_gain"]
+        lines.append(
+            f"measurement gain = {g['value']:.4g}  [{g['interval'][0]:.4g}, {g['interval'][1]:.4g}]"
+        )
     lines.append(
         f"RMSE {result['objective_before']:.4f} -> {result['objective_after']:.4f} "
         f"over {sum(s['role'] == 'fit' for s in result['sessions'])} sessions"

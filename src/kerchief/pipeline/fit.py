@@ -126,18 +126,29 @@ class FitSession:
         return Path(self.path).name
 
 
-def load_fit_session(session_dir: str | Path) -> FitSession:
-    """derived/metrics.parquet + the recorded commands, decoded as ``process`` decodes them."""
-    from kerchief.pipeline.prepare import commanded_path, prepare_session, session_sim_params
+DRIVES = ("commanded", "measured")
 
+
+def load_fit_session(session_dir: str | Path, drive: str = "commanded") -> FitSession:
+    """derived/metrics.parquet + the recorded commands, decoded as ``process`` decodes them
+    (``drive="measured"``: the fingertip path the joint encoders measured instead)."""
+    from kerchief.pipeline.prepare import (
+        commanded_path,
+        measured_path,
+        prepare_session,
+        session_sim_params,
+    )
+
+    if drive not in DRIVES:
+        raise ConfigError(f"drive must be one of {', '.join(DRIVES)}, got {drive!r}")
     metrics_path = Path(session_dir) / "derived" / "metrics.parquet"
     if not metrics_path.exists():
         raise DataError(f"{session_dir}: not processed (no derived/metrics.parquet); run process")
     table = pd.read_parquet(metrics_path, columns=["t_ns", "unfolding", "flags"])
     prepared = prepare_session(session_dir, ProcessOptions(simulate=False))
-    path = commanded_path(prepared)
+    path = (commanded_path if drive == "commanded" else measured_path)(prepared)
     if path is None:
-        raise DataError(f"{session_dir}: no recorded commands to replay (see `kerchief info`)")
+        raise DataError(f"{session_dir}: no {drive} fingertip path to replay (`kerchief info`)")
     flags = table["flags"].astype(str)
     measured = table["unfolding"].to_numpy(dtype=float)
     usable = np.isfinite(measured) & ~flags.str.contains("|".join(UNUSABLE_FLAGS), regex=True)
@@ -194,13 +205,14 @@ class Problem:
             for c in range(len(cands))
         ]
 
-    def session_mse(self, values: Sequence[float] | None) -> np.ndarray:
-        """Mean squared error per session (inf for a parameter set the sim refuses)."""
-        return self.session_mse_many([values])[0]
+    def session_stats(self, values: Sequence[float] | None) -> np.ndarray:
+        """Per session [frames, sum m^2, sum m p, sum p^2] (NaN for a refused parameter set)."""
+        return self.session_stats_many([values])[0]
 
-    def session_mse_many(self, cands: Sequence[Sequence[float] | None]) -> np.ndarray:
-        """(candidates, sessions) mean squared errors; one batch of rollouts for them all."""
-        out = np.full((len(cands), len(self.sessions)), np.inf)
+    def session_stats_many(self, cands: Sequence[Sequence[float] | None]) -> np.ndarray:
+        """(candidates, sessions, 4) error statistics (m measured, p predicted, on the frames
+        where both are finite); one batch of rollouts for them all."""
+        out = np.full((len(cands), len(self.sessions), 4), np.nan)
         valid = []
         for c, values in enumerate(cands):
             try:
@@ -216,22 +228,47 @@ class Problem:
             for k, (s, p) in enumerate(zip(self.sessions, preds, strict=True)):
                 ok = np.isfinite(p)
                 if ok.any():
-                    out[c, k] = float(np.mean((s.measured[ok] - p[ok]) ** 2))
+                    m, q = s.measured[ok], p[ok]
+                    out[c, k] = (ok.sum(), m @ m, m @ q, q @ q)
         return out
 
 
-def candidate_mse(problem: Problem, item: tuple[int, tuple[float, ...]]) -> np.ndarray:
-    """One candidate's per-session errors (what a Ray task runs)."""
-    return problem.session_mse(item[1])
+def best_gain(stats: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Least-squares measurement gain g (measured ~ g x predicted) per candidate, for the
+    session-weighted objective; stats (..., sessions, 4)."""
+    w = np.asarray(weights, dtype=float) / stats[..., 0]
+    return np.sum(w * stats[..., 2], axis=-1) / np.sum(w * stats[..., 3], axis=-1)
 
 
-Evaluate = Callable[[list[np.ndarray]], np.ndarray]  # candidates -> (n, sessions) MSE
+def session_mse(stats: np.ndarray, gain: np.ndarray | float = 1.0) -> np.ndarray:
+    """Mean squared error per session of measured vs gain x predicted; stats (..., S, 4)."""
+    g = np.asarray(gain, dtype=float)[..., None]
+    n, mm, mp, pp = np.moveaxis(stats, -1, 0)
+    return np.maximum(mm - 2.0 * g * mp + g * g * pp, 0.0) / n
+
+
+def objective(
+    stats: np.ndarray, weights: np.ndarray, fit_gain: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """(session-weighted mean MSE, gain) per candidate; inf where a session has no error."""
+    gain = best_gain(stats, weights) if fit_gain else np.ones(stats.shape[:-2])
+    w = np.asarray(weights, dtype=float)
+    obj = session_mse(stats, gain) @ (w / w.sum())
+    return np.where(np.isfinite(obj), obj, np.inf), gain
+
+
+def candidate_stats(problem: Problem, item: tuple[int, tuple[float, ...]]) -> np.ndarray:
+    """One candidate's per-session statistics (what a Ray task runs)."""
+    return problem.session_stats(item[1])
+
+
+Evaluate = Callable[[list[np.ndarray]], np.ndarray]  # candidates -> (n, sessions, 4) stats
 
 
 def local_evaluator(problem: Problem) -> Evaluate:
     """A whole generation in one batch of rollouts (lanes are independent: the same numbers
     as one candidate at a time)."""
-    return lambda cands: problem.session_mse_many(cands)
+    return lambda cands: problem.session_stats_many(cands)
 
 
 def ray_evaluator(problem: Problem, address: str | None) -> Evaluate:
@@ -239,15 +276,15 @@ def ray_evaluator(problem: Problem, address: str | None) -> Evaluate:
     from kerchief.executors.local import WorkerDied
     from kerchief.executors.ray_executor import map_tasks
 
-    work = functools.partial(candidate_mse, problem)
+    work = functools.partial(candidate_stats, problem)
 
     def evaluate(cands: list[np.ndarray]) -> np.ndarray:
         rows: list[Any] = [None] * len(cands)
         items = [(k, tuple(float(v) for v in c)) for k, c in enumerate(cands)]
-        for item, mse in map_tasks(work, items, address=address):
-            if isinstance(mse, WorkerDied):
-                raise ConfigError(f"fit candidate {item[1]}: {mse.describe()}")
-            rows[item[0]] = mse
+        for item, stats in map_tasks(work, items, address=address):
+            if isinstance(stats, WorkerDied):
+                raise ConfigError(f"fit candidate {item[1]}: {stats.describe()}")
+            rows[item[0]] = stats
         return np.stack(rows)
 
     return evaluate
@@ -262,9 +299,9 @@ def cma_search(
     sigma: float,
     generations: int,
     seed: int,
-    on_generation: Callable[[int], None] | None = None,
-) -> tuple[np.ndarray, float, int]:
-    """CMA-ES over scaled coordinates in [0, 1]^d -> (best values, best objective, evaluations).
+    fit_gain: bool = False,
+) -> tuple[np.ndarray, float, float, int]:
+    """CMA-ES over scaled coordinates in [0, 1]^d -> (best values, objective, gain, evaluations).
 
     The objective is the weighted mean of the per-session MSEs (weights: session counts).
     """
@@ -273,24 +310,21 @@ def cma_search(
     d = len(specs)
     bounds = np.tile([0.0, 1.0], (d, 1))
     opt = CMA(mean=np.clip(start, 0.0, 1.0), sigma=sigma, bounds=bounds, seed=seed)
-    w = np.asarray(weights, dtype=float) / float(np.sum(weights))
-    best_u, best_f, evals = np.clip(start, 0.0, 1.0), math.inf, 0
-    for g in range(generations):
+    best_u, best_f, best_g, evals = np.clip(start, 0.0, 1.0), math.inf, 1.0, 0
+    for _ in range(generations):
         us = [opt.ask() for _ in range(opt.population_size)]
         vals = [np.array([s.value(u_k) for s, u_k in zip(specs, u, strict=True)]) for u in us]
-        mse = evaluate(vals)
-        obj = mse @ w
+        obj, gain = objective(evaluate(vals), weights, fit_gain)
         obj = np.where(np.isfinite(obj), obj, 1e6)
         evals += len(us)
         k = int(np.argmin(obj))
         if obj[k] < best_f:
-            best_u, best_f = us[k], float(obj[k])
+            best_u, best_f, best_g = us[k], float(obj[k]), float(gain[k])
         opt.tell(list(zip(us, obj.tolist(), strict=True)))
-        if on_generation is not None:
-            on_generation(g)
         if opt.should_stop():
             break
-    return np.array([s.value(u) for s, u in zip(specs, best_u, strict=True)]), best_f, evals
+    values = np.array([s.value(u) for s, u in zip(specs, best_u, strict=True)])
+    return values, best_f, best_g, evals
 
 
 def rmse(mse: np.ndarray, weights: np.ndarray | None = None) -> float:
@@ -308,11 +342,19 @@ def fit_sessions(
     generations: int = GENERATIONS,
     ensemble: int = SIM_ENSEMBLE,
     seed: int = 0,
+    fit_gain: bool = False,
+    drive: str = "commanded",
     executor: str = "local",
     address: str | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[dict, Problem, list[np.ndarray], list[np.ndarray]]:
-    """The fit -> (fit.json object, problem over all sessions, predictions before, after)."""
+    """The fit -> (fit.json object, problem over all sessions, predictions before, after).
+
+    ``fit_gain``: also fit one measurement gain g (measured ~ g x simulated; the error of
+    the unfolded reference area and of the camera's area), in closed form per candidate.
+    The reference scene ("before") is scored with g = 1; "after" predictions include g.
+    ``drive``: replay the recorded commands (default) or the measured fingertip path.
+    """
     if executor not in ("local", "ray"):
         raise ConfigError(f"executor must be 'local' or 'ray', got {executor!r}")
     if not 0 <= holdout < len(session_dirs):
@@ -321,7 +363,7 @@ def fit_sessions(
         )
     if bootstrap < 0 or generations < 1:
         raise ConfigError("--bootstrap must be >= 0 and --generations >= 1")
-    sessions = tuple(load_fit_session(d) for d in session_dirs)
+    sessions = tuple(load_fit_session(d, drive) for d in session_dirs)
     problem = Problem(sessions, tuple(specs), tuple(sorted((fixed or {}).items())), seed, ensemble)
     n_fit = len(sessions) - holdout
     train = Problem(sessions[:n_fit], problem.specs, problem.fixed, seed, ensemble)
@@ -330,9 +372,9 @@ def fit_sessions(
     base = sessions[0].base.with_(**dict(problem.fixed))
     start = np.array([min(max(s.scaled(float(getattr(base, s.name))), 0.05), 0.95) for s in specs])
     say("fit")
-    value, best, evals = cma_search(
+    value, _, gain, evals = cma_search(
         specs, evaluate, np.ones(n_fit), start=start, sigma=0.3, generations=generations,
-        seed=seed,
+        seed=seed, fit_gain=fit_gain,
     )  # fmt: skip
     u_best = np.array([s.scaled(v) for s, v in zip(specs, value, strict=True)])
     rng = np.random.default_rng(seed)
@@ -340,15 +382,15 @@ def fit_sessions(
     for r in range(bootstrap):
         say(f"bootstrap {r + 1}/{bootstrap}")
         counts = np.bincount(rng.integers(0, n_fit, n_fit), minlength=n_fit)
-        v, _, e = cma_search(
+        v, _, g, e = cma_search(
             specs, evaluate, counts, start=u_best, sigma=BOOT_SIGMA,
-            generations=max(4, generations // 4), seed=seed + 1 + r,
+            generations=max(4, generations // 4), seed=seed + 1 + r, fit_gain=fit_gain,
         )  # fmt: skip
-        boots.append(v)
+        boots.append([*v, g])
         evals += e
-    boots_arr = np.array(boots).reshape(len(boots), len(specs))
-    before = problem.session_mse(None)
-    after = problem.session_mse(value)
+    boots_arr = np.array(boots).reshape(len(boots), len(specs) + 1)
+    before = session_mse(problem.session_stats(None))
+    after = session_mse(problem.session_stats(value), gain)
     result = {
         "params": {},
         "objective_before": rmse(before[:n_fit]),
@@ -366,22 +408,26 @@ def fit_sessions(
             for k, s in enumerate(sessions)
         ],
         "holdout": None,
+        "measurement_gain": None,
         "fixed": dict(problem.fixed),
         "ensemble": ensemble,
         "seed": seed,
+        "drive": drive,
         "optimizer": f"CMA-ES (cmaes), {generations} generations max, {evals} evaluations",
         "bootstrap": {"replicates": bootstrap, "values": {}},
         "executor": executor,
     }
-    for j, s in enumerate(specs):
-        col = boots_arr[:, j] if bootstrap else np.array([value[j]])
-        lo, hi = np.percentile(col, [2.5, 97.5]) if col.size > 1 else (value[j], value[j])
-        result["params"][s.name] = {
-            "value": float(value[j]),
-            "interval": [float(min(lo, value[j])), float(max(hi, value[j]))],
-            "range": [s.lo, s.hi],
-        }
-        result["bootstrap"]["values"][s.name] = [float(v) for v in col] if bootstrap else []
+    names = [s.name for s in specs] + ["measurement_gain"]
+    for j, (name, v) in enumerate(zip(names, [*value, gain], strict=True)):
+        col = boots_arr[:, j] if bootstrap else np.array([v])
+        lo, hi = np.percentile(col, [2.5, 97.5]) if col.size > 1 else (v, v)
+        entry = {"value": float(v), "interval": [float(min(lo, v)), float(max(hi, v))]}
+        if j < len(specs):
+            result["params"][name] = {**entry, "range": [specs[j].lo, specs[j].hi]}
+        elif fit_gain:
+            result["measurement_gain"] = entry
+        if j < len(specs) or fit_gain:
+            result["bootstrap"]["values"][name] = [float(x) for x in col] if bootstrap else []
     if holdout:
         result["holdout"] = {
             "sessions": holdout,
@@ -390,5 +436,5 @@ def fit_sessions(
         }
     say("predictions")
     preds_before = problem.predictions(None)
-    preds_after = problem.predictions(value)
+    preds_after = [gain * p for p in problem.predictions(value)]
     return result, problem, preds_before, preds_after

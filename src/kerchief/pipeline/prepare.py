@@ -182,6 +182,19 @@ def commanded_path(p: PreparedSession) -> tuple[np.ndarray, np.ndarray] | None:
     return c["t_ns"][ok], tip[:, :2]
 
 
+def measured_path(p: PreparedSession) -> tuple[np.ndarray, np.ndarray] | None:
+    """The fingertip path the joint encoders measured, like :func:`commanded_path`: the path
+    the cloth actually followed (for calibrating the cloth apart from the wrist's tracking)."""
+    if p.wrist is None:
+        return None
+    c = p.wrist.columns
+    ok = np.isfinite(c["meas_alpha"]) & np.isfinite(c["meas_beta"])
+    if ok.sum() < 2:
+        return None
+    tip = fingertip_position_m(c["meas_alpha"][ok], c["meas_beta"][ok], p.geometry)
+    return c["t_ns"][ok], tip[:, :2]
+
+
 def session_sim_params(p: PreparedSession, model: dict | None = None):
     """The reference scene with this session's cloth size, or a fitted ``model`` on it
     (:func:`kerchief.pipeline.fit_output.sim_model`)."""
