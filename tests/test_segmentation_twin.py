@@ -16,6 +16,7 @@ import pytest
 
 from kerchief.capture.session_reader import SessionReader
 from kerchief.metrics import pinhole_area, unfolding_ratio
+from kerchief.pipeline.stage import Calibration
 from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter
 from kerchief.segmentation.synthetic import iou
 from kerchief.twin.config import TwinCamera, TwinConfig
@@ -34,11 +35,12 @@ def twin_session(tmp_path_factory):
 def test_classical_unfolding_within_003_of_twin_truth(twin_session):
     reader = SessionReader(twin_session)
     manifest = reader.manifest
-    intr = manifest.camera.color_intrinsics()
+    calibration = Calibration.from_manifest(manifest)  # the twin's depth is its own sensor's
+    intr = calibration.measuring
     ref = manifest.handkerchief.unfolded_area_m2
     truth = read_truth(twin_session).set_index("index")
     seg = ClassicalSegmenter(ClassicalConfig(depth_scale=manifest.camera.depth_scale_m))
-    frames = list(reader.frames())
+    frames = [calibration.registered(f) for f in reader.frames()]
     assert len(frames) > 100
     err_pp, err_med, ious = [], [], []
     for frame, mask in zip(frames, seg.segment(frames), strict=True):

@@ -53,7 +53,7 @@ class TwinCamera:
     # p_color = R p_depth + t (a D435: the colour imager ~15 mm from the left IR imager)
     depth_to_color_translation_m: tuple[float, float, float] = (0.0148, 0.0001, 0.0005)
     depth_to_color_rotation_deg: tuple[float, float, float] = (0.09, -0.36, 0.14)  # x, y, z
-    depth_offset_ms: float = 5.0  # depth exposed this long before colour (no hardware sync)
+    depth_offset_ms: float = 2.0  # depth exposed this long before colour (no hardware sync)
     depth_scale_m: float = 0.001
     depth_sigma_per_m2: float = 0.0035  # RealSense-like stereo noise, std = k Z^2
     hole_fraction: float = 0.01
