@@ -6,23 +6,18 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from kerchief.errors import ConfigError
-from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter, Prompt, Segmenter, parse_box
+from kerchief.segmentation import (
+    ClassicalConfig,
+    ClassicalSegmenter,
+    Prompt,
+    Segmenter,
+    parse_box,
+    parse_point,
+)
 
 SEGMENTERS = ("classical", "sam2")
 AREA_FORMS = ("median", "per_pixel")
 MAX_SEED = 2**31 - 1
-
-
-def parse_point(text: str, what: str = "--prompt-point") -> tuple[float, float]:
-    """``"x,y"`` (pixels) -> (x, y); a clear error for anything else."""
-    parts = [p.strip() for p in str(text).split(",")]
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        values = ()
-    if len(values) != 2 or not all(v == v and abs(v) != float("inf") for v in values):
-        raise ConfigError(f"{what} must be two numbers x,y in pixels, got {text!r}")
-    return values  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)

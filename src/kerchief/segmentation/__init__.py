@@ -4,7 +4,7 @@ SAM-2 lives in :mod:`kerchief.segmentation.sam2_segmenter` and is imported only 
 for, so ``import kerchief.segmentation`` never needs torch.
 """
 
-from kerchief.segmentation.base import Prompt, Segmenter, parse_box
+from kerchief.segmentation.base import Prompt, Segmenter, parse_box, parse_point
 from kerchief.segmentation.classical import ClassicalConfig, ClassicalSegmenter, ClassicalTracker
 
 __all__ = [
@@ -14,4 +14,5 @@ __all__ = [
     "Prompt",
     "Segmenter",
     "parse_box",
+    "parse_point",
 ]

@@ -5,6 +5,10 @@ A segmenter never holds more than a few frames: it consumes an iterator of
 streams through in bounded memory. An optional :class:`Prompt` (points and/or a box in
 the first frame's pixel coordinates) says which object is the cloth; without one the
 segmenter finds it by itself.
+
+After yielding a mask a segmenter exposes how much it trusts it: ``last_confidence``
+(0..1) and ``last_flags`` (";"-joined words such as ``empty``, ``area_jump``, ``border``,
+``reinit``), for the metrics table.
 """
 
 from __future__ import annotations
@@ -46,36 +50,66 @@ class Prompt:
             raise ConfigError("a prompt needs at least one point or a box")
 
     def check_inside(self, width: int, height: int) -> None:
-        """Raise if the prompt lies outside a ``width`` x ``height`` frame."""
+        """Raise a ConfigError unless every point and the whole box lie in a ``width`` x
+        ``height`` frame (pixels 0..width-1, 0..height-1; a box may end at width/height)."""
         for x, y in self.points_xy:
             if not (0 <= x < width and 0 <= y < height):
-                raise ConfigError(f"prompt point ({x}, {y}) is outside the {width}x{height} frame")
+                raise ConfigError(
+                    f"prompt point {_fmt((x, y))} is outside the {width}x{height} frame "
+                    f"(x must be in 0..{width - 1}, y in 0..{height - 1})"
+                )
         if self.box_xyxy is not None:
             x0, y0, x1, y1 = self.box_xyxy
-            if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height:
+            if x0 < 0 or y0 < 0 or x1 > width or y1 > height:
                 raise ConfigError(
-                    f"prompt box {self.box_xyxy} is outside the {width}x{height} frame"
+                    f"prompt box {_fmt(self.box_xyxy)} reaches outside the {width}x{height} frame "
+                    f"(need 0 <= x0 < x1 <= {width} and 0 <= y0 < y1 <= {height})"
                 )
 
     @property
     def positive_points(self) -> list[tuple[int, int]]:
+        return self._points(1)
+
+    @property
+    def negative_points(self) -> list[tuple[int, int]]:
+        return self._points(0)
+
+    def _points(self, want: int) -> list[tuple[int, int]]:
         return [
             (int(x), int(y))
             for (x, y), label in zip(self.points_xy, self.point_labels, strict=True)
-            if label
+            if label == want
         ]
+
+
+def _fmt(values: tuple[float, ...]) -> str:
+    return "(" + ", ".join(f"{v:g}" for v in values) + ")"
+
+
+def _numbers(text: str, n: int) -> tuple[float, ...] | None:
+    try:
+        values = tuple(float(p.strip()) for p in str(text).split(","))
+    except ValueError:
+        return None
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        return None
+    return values
 
 
 def parse_box(text: str) -> Prompt:
     """``"x0,y0,x1,y1"`` (pixels) -> a box prompt; a clear error for anything else."""
-    parts = [p.strip() for p in text.split(",")]
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        values = ()
-    if len(values) != 4:
+    values = _numbers(text, 4)
+    if values is None:
         raise ConfigError(f"--prompt-box must be four numbers x0,y0,x1,y1 in pixels, got {text!r}")
     return Prompt(box_xyxy=values)  # type: ignore[arg-type]
+
+
+def parse_point(text: str, what: str = "--prompt-point") -> tuple[float, float]:
+    """``"x,y"`` (pixels) -> (x, y); a clear error for anything else."""
+    values = _numbers(text, 2)
+    if values is None:
+        raise ConfigError(f"{what} must be two numbers x,y in pixels, got {text!r}")
+    return values  # type: ignore[return-value]
 
 
 def check_frame(frame: Frame) -> tuple[int, int]:
@@ -97,6 +131,8 @@ class Segmenter(abc.ABC):
     """Turns a frame stream into a mask stream (bool (H, W), one per frame, same order)."""
 
     name: str = "segmenter"
+    last_confidence: float = math.nan  # of the mask yielded last (0..1; NaN before any)
+    last_flags: str = ""  # ";"-joined track flags of the mask yielded last
 
     @abc.abstractmethod
     def segment(

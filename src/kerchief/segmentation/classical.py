@@ -1,39 +1,46 @@
 """Classical cloth segmenter (default, no weights): colour model + depth band + morphology.
 
-Per frame: a colour look-up table (a quadratic discriminant between a Gaussian model of
-the cloth's colour and one of the background, learnt from the prompt or from the first
-frames) marks cloth-coloured pixels; a depth band around the cloth's last median depth
-removes things in front of or behind it (pixels without depth are kept, so holes in the
-depth never cut the mask); an opening and a closing clean speckle; and the connected
-region that continues the previous frame's mask (or holds the prompt) is kept.
+Initialisation (first frame, and re-initialisation when the track is lost) is in
+:mod:`kerchief.segmentation.init`: the near surface of the depth image, else a flood of the
+background from the frame border (or outside a prompt box) followed by GrabCut. The colour
+model is then fitted to that first mask.
 
-Without a prompt the first frame is bootstrapped from its border: the border is taken as
-background, and the largest region whose colour the border model does not explain is
-the cloth (the camera looks at the cloth, which fills the middle of the picture).
+Per frame after that: the colour look-up table (a quadratic discriminant between a
+Gaussian model of the cloth's colour and one of the background,
+:mod:`kerchief.segmentation.colour`) marks cloth-coloured pixels; a depth band around the
+cloth's last median depth removes things in front of or behind it (pixels without depth
+are kept, so holes in the depth never cut the mask); an opening and a closing clean
+speckle; and the connected region that continues the previous frame's mask (or holds the
+prompt) is kept.
+
+Track loss: a mask that is empty, whose area jumps by more than ``area_jump`` times the
+median of the last good areas, or that newly sticks to the frame border is "lost"; the
+tracker then goes back to its last good state (colour model, depth reference) and
+re-initialises around the last good mask (at most every ``reinit_gap_frames``). Each step
+leaves ``last_confidence`` (0..1) and ``last_flags`` for the metrics table.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from kerchief.errors import ConfigError
 from kerchief.segmentation.base import Prompt, Segmenter, check_frame
+from kerchief.segmentation.colour import ColourModel
+from kerchief.segmentation.init import InitParams, initial_mask
+from kerchief.segmentation.track import LOST, GoodState, check_track, edge_touch
 from kerchief.types import Frame
-
-_BINS = 32  # per channel: 32^3 colour cells, each 8 levels wide
-_MAX_SAMPLES = 20_000  # pixels per class and frame used to fit a colour model
-_LLR_THRESHOLD = 0.0  # log-likelihood ratio above which a colour is cloth (equal priors)
 
 
 @dataclass(frozen=True)
 class ClassicalConfig:
-    """Tuning of :class:`ClassicalSegmenter` (defaults suit a coloured cloth on a plain
-    background seen from 0.3-3 m)."""
+    """Tuning of :class:`ClassicalSegmenter` (defaults suit a cloth seen from 0.3-3 m)."""
 
     learn_frames: int = 5  # colour statistics accumulate over this many first frames
     adapt_every: int = 10  # then follow slow lighting changes every N frames (0: never)
@@ -41,12 +48,15 @@ class ClassicalConfig:
     depth_band_m: float = 0.3  # half width of the depth band around the cloth's median depth
     depth_scale: float = 0.001  # metres per unit of integer depth
     morph_px: int = 5  # opening/closing kernel diameter
-    border_frac: float = 0.06  # auto prompt: border width as a fraction of the frame size
-    bootstrap_chi2: float = 30.0  # auto prompt: Mahalanobis^2 beyond which a pixel is "not border"
     min_region_px: int = 64  # smaller regions are never the cloth
     # classify only a window around the last mask (its reach, as region keeping uses);
     # a mask touching the window's edge is redone on the whole frame
     roi: bool = True
+    init: InitParams = field(default_factory=InitParams)
+    area_jump: float = 3.0  # lost: area beyond this factor of the recent median, either way
+    border_touch: float = 0.1  # lost: newly touching this fraction of the frame's edge
+    reinit_gap_frames: int = 5  # at most one re-initialisation per this many frames
+    area_history: int = 5  # good frames whose median area is the reference
 
     def __post_init__(self) -> None:
         if self.learn_frames < 1:
@@ -57,120 +67,10 @@ class ClassicalConfig:
             raise ConfigError("adapt_every must be >= 0 and adapt_keep in (0, 1]")
         if self.morph_px < 1:
             raise ConfigError(f"morph_px must be >= 1, got {self.morph_px}")
-
-
-class _Gaussian:
-    """Running mean/covariance of RGB samples (sufficient statistics)."""
-
-    def __init__(self) -> None:
-        self.n = 0
-        self.s = np.zeros(3)
-        self.ss = np.zeros((3, 3))
-
-    def decay(self, keep: float) -> None:
-        self.n *= keep
-        self.s *= keep
-        self.ss *= keep
-
-    def add(self, rgb: np.ndarray) -> None:
-        x = rgb.reshape(-1, 3).astype(np.float64)
-        self.n += x.shape[0]
-        self.s += x.sum(axis=0)
-        self.ss += x.T @ x
-
-    def mean_cov(self, shading_spread: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and covariance; ``shading_spread`` widens the covariance along the mean
-        colour's direction by that fraction of its length (1 sigma): folds and lighting
-        scale a cloth's colour, they do not change its hue. The 16 (4 levels squared)
-        floor covers LUT quantisation and a perfectly flat colour."""
-        mean = self.s / self.n
-        cov = self.ss / self.n - np.outer(mean, mean) + np.eye(3) * 16.0
-        return mean, cov + shading_spread**2 * np.outer(mean, mean)
-
-
-def _log_density(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    inv = np.linalg.inv(cov)
-    d = x - mean
-    maha = np.einsum("ij,jk,ik->i", d, inv, d)
-    return -0.5 * (maha + np.log(np.linalg.det(cov)))
-
-
-_GRID = (
-    np.stack(np.meshgrid(*[np.arange(_BINS)] * 3, indexing="ij"), axis=-1).reshape(-1, 3) + 0.5
-) * (256 / _BINS)
-
-
-def _subsample(pixels: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    if pixels.shape[0] > _MAX_SAMPLES:
-        pixels = pixels[rng.choice(pixels.shape[0], _MAX_SAMPLES, replace=False)]
-    return pixels
-
-
-class ColourModel:
-    """Cloth-vs-background colour classifier as a 32^3 LUT applied with calcBackProject."""
-
-    def __init__(self, shading_spread: float = 0.15) -> None:
-        self.shading_spread = shading_spread
-        self.cloth = _Gaussian()
-        self.background = _Gaussian()
-        self.lut: np.ndarray | None = None
-
-    def learn(
-        self,
-        color: np.ndarray,
-        cloth: np.ndarray,
-        background: np.ndarray,
-        seed: int,
-        keep: float = 1.0,
-    ) -> None:
-        """Add the pixels of ``cloth``/``background`` to the statistics (after scaling the
-        old ones by ``keep``: < 1 forgets slowly) and rebuild the LUT."""
-        rng = np.random.default_rng(seed)
-        fg, bg = color[cloth], color[background]
-        if fg.shape[0] < 16 or bg.shape[0] < 16:
-            return
-        self.cloth.decay(keep)
-        self.background.decay(keep)
-        self.cloth.add(_subsample(fg, rng))
-        self.background.add(_subsample(bg, rng))
-        mean_f, cov_f = self.cloth.mean_cov(self.shading_spread)
-        mean_b, cov_b = self.background.mean_cov()
-        # One covariance for both classes (the average, not count-weighted): the boundary
-        # then lies halfway between them. With its own, much tighter covariance the plain
-        # dark background would lose every odd pixel near the cloth's edge (JPEG ringing,
-        # chroma bleeding) to the broader cloth model.
-        pooled = 0.5 * (cov_f + cov_b)
-        llr = _log_density(_GRID, mean_f, pooled) - _log_density(_GRID, mean_b, pooled)
-        self.lut = (
-            np.where(llr > _LLR_THRESHOLD, 255.0, 0.0)
-            .astype(np.float32)
-            .reshape(_BINS, _BINS, _BINS)
-        )
-
-    def classify(self, color: np.ndarray) -> np.ndarray:
-        assert self.lut is not None
-        scores = cv2.calcBackProject([color], [0, 1, 2], self.lut, [0, 256, 0, 256, 0, 256], 1)
-        return scores > 0
-
-
-def _border_mask(h: int, w: int, frac: float) -> np.ndarray:
-    b = max(1, int(round(min(h, w) * frac)))
-    m = np.zeros((h, w), bool)
-    m[:b], m[-b:], m[:, :b], m[:, -b:] = True, True, True, True
-    return m
-
-
-def _outliers_of(color: np.ndarray, sample: np.ndarray, chi2: float) -> np.ndarray:
-    """Pixels whose RGB is far (Mahalanobis) from the Gaussian of ``sample`` pixels.
-
-    Plain RGB here, not chromaticity: on a dark background chromaticity is mostly noise,
-    while the cloth stands out in every channel."""
-    x = sample.reshape(-1, 3).astype(np.float64)
-    mean = x.mean(axis=0)
-    cov = np.cov(x, rowvar=False) + np.eye(3) * 16.0
-    d = color.reshape(-1, 3).astype(np.float32) - mean.astype(np.float32)
-    maha = np.einsum("ij,jk,ik->i", d, np.linalg.inv(cov).astype(np.float32), d)
-    return (maha > chi2).reshape(color.shape[:2])
+        if not self.area_jump > 1 or not 0 < self.border_touch <= 1:
+            raise ConfigError("area_jump must be > 1 and border_touch in (0, 1]")
+        if self.reinit_gap_frames < 1 or self.area_history < 1:
+            raise ConfigError("reinit_gap_frames and area_history must be >= 1")
 
 
 class ClassicalTracker:
@@ -190,41 +90,78 @@ class ClassicalTracker:
         self._prev_centroid: tuple[float, float] = (0.0, 0.0)
         self._prev_reach: float | None = None
         self._next_shape: tuple[float, float, float] | None = None
+        self._areas: deque[int] = deque(maxlen=self.config.area_history)
+        self._good: GoodState | None = None
+        self._last_init = -(10**9)  # frame count of the last (re-)initialisation attempt
+        self.last_confidence = math.nan
+        self.last_flags = ""
+        self.init_method = ""  # "depth" or "colour": how the last initialisation found the cloth
 
-    # -- bootstrap ----------------------------------------------------------------------
-    def _initial_mask(self, frame: Frame, prompt: Prompt | None) -> np.ndarray:
-        color = frame.color
-        h, w = color.shape[:2]
-        cfg = self.config
-        if prompt is not None and prompt.box_xyxy is not None:
-            x0, y0, x1, y1 = (int(round(v)) for v in prompt.box_xyxy)
-            inside = np.zeros((h, w), bool)
-            inside[max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)] = True
-            candidates = inside & _outliers_of(color, color[~inside], cfg.bootstrap_chi2)
-        elif prompt is not None and prompt.positive_points:
-            # colour of small patches around the cloth points versus the frame border
-            cloth = np.zeros((h, w), bool)
-            for x, y in prompt.positive_points:
-                cloth[max(0, y - 3) : y + 4, max(0, x - 3) : x + 4] = True
-            border = _border_mask(h, w, cfg.border_frac) & ~cloth
-            for (x, y), label in zip(prompt.points_xy, prompt.point_labels, strict=True):
-                if not label:
-                    border[max(0, int(y) - 3) : int(y) + 4, max(0, int(x) - 3) : int(x) + 4] = True
-            model = ColourModel()
-            model.learn(color, cloth, border, self.seed)
-            candidates = model.classify(color) if model.lut is not None else cloth
-        else:
-            border = _border_mask(h, w, cfg.border_frac)
-            candidates = _outliers_of(color, color[border], cfg.bootstrap_chi2) & ~border
-        candidates = self._clean(candidates)
+    # -- initialisation -----------------------------------------------------------------
+    def _initialise(
+        self,
+        frame: Frame,
+        prompt: Prompt | None,
+        box: tuple[float, float, float, float] | None = None,
+        like: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, float]:
+        """(mask, confidence) of a fresh start on ``frame``; the colour model is refitted."""
+        self._last_init = self.frames_seen
         self._seed_points = prompt.positive_points if prompt is not None else []
-        return self._pick_region(candidates, None)
+        cfg = self.config
+        rough, self.init_method = initial_mask(
+            frame, prompt, box, like, cfg.depth_band_m, cfg.depth_scale, cfg.init,
+            cfg.min_region_px, self.seed,
+        )  # fmt: skip
+        if not rough.any():
+            self.frames_seen += 1
+            return rough, 0.0
+        self.colour = ColourModel()
+        self.frames_learnt = 0
+        self.prev = None
+        self._prev_reach = None
+        self._learn(frame, rough)
+        self._update_depth_ref(rough, frame.depth)
+        agreement = self._agreement(frame, rough)
+        if self.init_method == "depth" and self.colour.lut is not None:
+            # depth edges are coarse (holes, flying pixels): the colour model just learnt
+            # from the rough mask decides the same frame again
+            self._pick_region(self._clean(rough), None)
+            self._accept_shape()
+            mask = self._classify(frame, rough)
+            mask = mask if mask.any() else rough
+        else:
+            mask = rough
+            self._pick_region(self._clean(rough), None)
+        return mask, agreement
+
+    def _agreement(self, frame: Frame, mask: np.ndarray) -> float:
+        """IoU, around the mask, between the mask and what the colour model (and depth band)
+        classify as cloth: how well the model that tracks the next frames reproduces it."""
+        if self.colour.lut is None:
+            return 0.0
+        ys, xs = np.nonzero(mask)
+        h, w = mask.shape
+        my, mx = (ys.max() - ys.min()) // 4 + 4, (xs.max() - xs.min()) // 4 + 4
+        y0, y1 = max(0, ys.min() - my), min(h, ys.max() + my + 1)
+        x0, x1 = max(0, xs.min() - mx), min(w, xs.max() + mx + 1)
+        win = (slice(y0, y1), slice(x0, x1))
+        cloth = self.colour.classify(np.ascontiguousarray(frame.color[win])) > 0
+        ok = self._depth_ok(None if frame.depth is None else frame.depth[win])
+        if ok is not None:
+            cloth &= ok
+        cloth = self._clean(cloth) > 0
+        m = mask[win]
+        union = np.count_nonzero(cloth | m)
+        return float(np.count_nonzero(cloth & m) / union) if union else 0.0
 
     # -- per frame ----------------------------------------------------------------------
     def _clean(self, mask: np.ndarray) -> np.ndarray:
+        # closing first: pinholes (pixels whose noise crossed the colour boundary) would
+        # otherwise grow into gaps under the opening
         m = mask.astype(np.uint8)
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, self._kernel)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
         return m
 
     def _pick_region(
@@ -362,23 +299,67 @@ class ClassicalTracker:
         return self._pick_region(self._clean(candidates), prev)
 
     def step(self, frame: Frame, prompt: Prompt | None = None) -> np.ndarray:
-        """Mask of one frame; the first call (or any call before a model exists) bootstraps."""
+        """Mask of one frame; the first call (or any call before a model exists)
+        initialises. Sets ``last_confidence`` and ``last_flags``."""
         check_frame(frame)
+        cfg = self.config
         if self.colour.lut is None:
-            rough = self._initial_mask(frame, prompt)
-            self._accept_shape()
-            self._learn(frame, rough)
-            self._update_depth_ref(rough, frame.depth)
-            # the bootstrap is coarse (a threshold against the border or box); classify
-            # the same frame again with the colour model just learnt from it
-            mask = self._classify(frame, rough) if self.colour.lut is not None else rough
-        else:
-            mask = self._classify(frame, self.prev)
-            self._learn(frame, mask)
+            if self.frames_seen - self._last_init < cfg.reinit_gap_frames:
+                self.frames_seen += 1  # nothing found lately: retry every few frames only
+                return self._finish(np.zeros(frame.color.shape[:2], bool), 0.0, ["empty"])
+            mask, confidence = self._initialise(frame, prompt)
+            flags = ["init"] if mask.any() else ["empty"]
+            return self._finish(mask, confidence, flags)
+        mask = self._classify(frame, self.prev)
+        self._learn(frame, mask)
         self._update_depth_ref(mask, frame.depth)
+        flags, confidence = self._check(mask)
+        lost = bool(LOST & set(flags))
+        good = self._good
+        if lost and good is not None and self.frames_seen - self._last_init > cfg.reinit_gap_frames:
+            mask, confidence, flags = self._reinitialise(frame, good, mask, flags)
+        return self._finish(mask, confidence, flags)
+
+    def _reinitialise(
+        self, frame: Frame, good: GoodState, lost_mask: np.ndarray, lost_flags: list[str]
+    ) -> tuple[np.ndarray, float, list[str]]:
+        """Go back to the last good state and start again around its mask."""
+        h, w = frame.color.shape[:2]
+        cx, cy, reach = good.shape
+        half = 1.25 * reach + 10.0
+        box = (max(0.0, cx - half), max(0.0, cy - half), min(w, cx + half), min(h, cy + half))
+        frames_seen = self.frames_seen
+        mask, agreement = self._initialise(frame, None, box=box, like=good.mask)
+        self.frames_seen = frames_seen
+        flags, confidence = self._check(mask)
+        if mask.any() and not {"empty", "area_jump"} & set(flags):
+            return mask, min(confidence, agreement), ["reinit", *flags]
+        # no better start: keep the last good model and report what was seen
+        self.colour = good.colour.snapshot()
+        self.depth_ref = good.depth_ref
+        self.frames_learnt = self.config.learn_frames
+        self.prev = good.mask
+        self._prev_centroid, self._prev_reach = good.shape[:2], good.shape[2]
+        self._next_shape = None
+        return lost_mask, 0.0, [*lost_flags, "reinit_failed"]
+
+    def _check(self, mask: np.ndarray) -> tuple[list[str], float]:
+        before = self._good.touch if self._good is not None else 0.0
+        return check_track(mask, self._areas, before, self.config)
+
+    def _finish(self, mask: np.ndarray, confidence: float, flags: list[str]) -> np.ndarray:
         if mask.any():
             self.prev = mask
             self._accept_shape()
+        if mask.any() and not {"empty", "area_jump", "border", "reinit_failed"} & set(flags):
+            self._areas.append(int(np.count_nonzero(mask)))
+            if self._prev_reach is not None:
+                shape = (*self._prev_centroid, self._prev_reach)
+                self._good = GoodState(
+                    self.colour.snapshot(), self.depth_ref, mask, shape, edge_touch(mask)
+                )
+        self.last_confidence = float(min(1.0, max(0.0, confidence)))
+        self.last_flags = ";".join(flags)
         return mask
 
     def _accept_shape(self) -> None:
@@ -405,7 +386,9 @@ class ClassicalSegmenter(Segmenter):
             if i == 0 and prompt is not None:
                 h, w = check_frame(frame)
                 prompt.check_inside(w, h)
-            yield tracker.step(frame, prompt if i == 0 else None)
+            mask = tracker.step(frame, prompt if i == 0 else None)
+            self.last_confidence, self.last_flags = tracker.last_confidence, tracker.last_flags
+            yield mask
 
     def describe(self) -> dict[str, object]:
         from dataclasses import asdict
