@@ -278,13 +278,19 @@ def test_ctrl_c_stops_cleanly_and_finishes_the_recording(tmp_path):
 
 def test_realsense_recording_as_a_live_camera(tmp_path, capsys, twin_truth, requires_pyrealsense2):
     """``--camera bag:FILE``: the RealSense path (pyrealsense2 playback) end to end."""
-    from kerchief.capture.sources.realsense_recording import write_software_recording
+    from kerchief.capture.sources.realsense_recording import StreamSpec, write_stream_recording
 
     run = TwinRun("accel", 2.0, 0, TwinConfig())
     steps = [s for s in twin_truth[30:50] if s.frame is not None]
-    triples = [(s.frame.color, s.frame.depth, s.frame.device_t_ns / 1e6) for s in steps]
-    rec = write_software_recording(
-        tmp_path / "rec.db3", triples, run.camera.color, run.camera.depth_scale_m
+    cam = run.camera  # the twin's two sensors and their extrinsics, as a D435 records them
+    rec = write_stream_recording(
+        tmp_path / "rec.db3",
+        [(s.frame.color, s.frame.device_t_ns / 1e6) for s in steps],
+        [(s.frame.depth, s.frame.device_t_ns / 1e6) for s in steps],
+        StreamSpec(cam.color, "rgb8"),
+        StreamSpec(cam.depth, "z16"),
+        cam.depth_scale_m,
+        cam.depth_to_color,
     )
     out = tmp_path / "bag.rrd"
     argv = ["live", "--camera", f"bag:{rec}", "--can", "none", "--save", str(out),
