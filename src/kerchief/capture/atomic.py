@@ -16,6 +16,7 @@ import fcntl
 import json
 import os
 import re
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,6 +25,8 @@ from typing import Any
 from kerchief.errors import ConfigError
 
 _TEMP_NAME = re.compile(r"^\..+\.(\d+)-[^.]+\.tmp")
+# folders a writer builds beside its target (.NAME.PID-staging) or moves aside (.NAME.PID-old)
+_TEMP_DIR = re.compile(r"^\..+\.(\d+)-(staging|old)$")
 
 
 def _umask() -> int:
@@ -99,15 +102,21 @@ def atomic_write_json(target: str | os.PathLike, obj: Any, indent: int = 2) -> P
 def remove_stale_temps(
     folder: str | os.PathLike, recursive: bool = True, *, untagged: bool = False
 ) -> int:
-    """Delete the temp files (``.NAME.PID-RANDOM.tmp*``) whose writer is dead; returns the
-    count. A temp file of a live process (another run writing the same folder) is left
-    alone. ``untagged``: also delete temp files without a pid in their name (older
-    writers); only safe while holding the folder's :func:`output_lock`.
+    """Delete the temp files (``.NAME.PID-RANDOM.tmp*``) and staging folders
+    (``.NAME.PID-staging``, ``.NAME.PID-old``) whose writer is dead; returns the count. Those
+    of a live process (another run writing the same folder) are left alone. ``untagged``:
+    also delete temp files without a pid in their name (older writers); only safe while
+    holding the folder's :func:`output_lock`.
     """
     folder = Path(folder)
     if not folder.is_dir():
         return 0
     removed = 0
+    for path in sorted(folder.rglob(".*-*") if recursive else folder.glob(".*-*")):
+        m = _TEMP_DIR.match(path.name)
+        if m and path.is_dir() and not path.is_symlink() and not pid_alive(int(m.group(1))):
+            shutil.rmtree(path, ignore_errors=True)
+            removed += 1
     for path in folder.rglob(".*.tmp*") if recursive else folder.glob(".*.tmp*"):
         m = _TEMP_NAME.match(path.name)
         if m is None and not (untagged and ".tmp" in path.name):

@@ -126,11 +126,11 @@ def _run_one(
     path = Path(session_dir)
     options = options or {}
     try:
+        remove_stale_temp_files(path)  # also where the session is then skipped
         digest = inputs_hash(path, options)
         if resume and is_up_to_date(path, digest):
             summary = json.loads((path / "derived" / SUMMARY_NAME).read_text())
             return SessionOutcome(str(path), "skipped", summary)
-        remove_stale_temp_files(path)
         summary = process(path, inputs_hash=digest, **options)
         return SessionOutcome(str(path), "done", summary)
     except KerchiefError as exc:
