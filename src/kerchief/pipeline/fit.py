@@ -379,15 +379,19 @@ def fit_sessions(
     u_best = np.array([s.scaled(v) for s, v in zip(specs, value, strict=True)])
     rng = np.random.default_rng(seed)
     boots = []
+    refits: dict[tuple[int, ...], list[float]] = {}  # few sessions: resamples repeat
     for r in range(bootstrap):
         say(f"bootstrap {r + 1}/{bootstrap}")
         counts = np.bincount(rng.integers(0, n_fit, n_fit), minlength=n_fit)
-        v, _, g, e = cma_search(
-            specs, evaluate, counts, start=u_best, sigma=BOOT_SIGMA,
-            generations=max(4, generations // 4), seed=seed + 1 + r, fit_gain=fit_gain,
-        )  # fmt: skip
-        boots.append([*v, g])
-        evals += e
+        key = tuple(int(c) for c in counts)
+        if key not in refits:
+            v, _, g, e = cma_search(
+                specs, evaluate, counts, start=u_best, sigma=BOOT_SIGMA,
+                generations=max(4, generations // 4), seed=seed + 1 + r, fit_gain=fit_gain,
+            )  # fmt: skip
+            refits[key] = [*v, g]
+            evals += e
+        boots.append(refits[key])
     boots_arr = np.array(boots).reshape(len(boots), len(specs) + 1)
     before = session_mse(problem.session_stats(None))
     after = session_mse(problem.session_stats(value), gain)
@@ -414,7 +418,7 @@ def fit_sessions(
         "seed": seed,
         "drive": drive,
         "optimizer": f"CMA-ES (cmaes), {generations} generations max, {evals} evaluations",
-        "bootstrap": {"replicates": bootstrap, "values": {}},
+        "bootstrap": {"replicates": bootstrap, "distinct_resamples": len(refits), "values": {}},
         "executor": executor,
     }
     names = [s.name for s in specs] + ["measurement_gain"]

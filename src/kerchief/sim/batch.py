@@ -89,13 +89,23 @@ def _lane_matrix(params: Sequence[SimParams], settle: bool) -> np.ndarray:
     return lane
 
 
+def _chunking(b_n: int) -> tuple[int, int]:
+    """(lanes per chunk, chunks) for b_n rollouts: chunks of at most LANES, as many as a
+    multiple of the threads when there is enough work, evenly filled (little padding)."""
+    n_chunks = -(-b_n // LANES)
+    t = threads()
+    if b_n >= 8 * t and n_chunks % t:
+        n_chunks += t - n_chunks % t
+    w = -(-b_n // n_chunks)
+    return w, -(-b_n // w)
+
+
 def _run_group(params, drives, seeds, n, rec_idx, noisy):
     """One SoA call over len(params) lanes -> x, v at rec_idx, shapes (B, n_rec, 8, 3)."""
     b_n = len(params)
     p0 = params[0]
     h = p0.substep_s
-    w = min(LANES, b_n)
-    n_chunks = -(-b_n // w)
+    w, n_chunks = _chunking(b_n)
     pad = n_chunks * w - b_n  # pad with copies of lane 0 (results dropped)
     params = list(params) + [params[0]] * pad
     drives = list(drives) + [drives[0]] * pad

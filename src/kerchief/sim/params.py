@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields, replace
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -208,25 +208,10 @@ class SimParams:
         mode with stiffness eigenvalue w^2 and axial damping ratio z = c w / (2 k_s) is stable
         for h w < 2 (sqrt(1 + z^2) - z). Stretch under spin stiffens little for these springs.
         """
-        n = N_PARTICLES
-        k_mat = np.zeros((3 * n, 3 * n))
-        xy3 = np.zeros((n, 3))
-        xy3[:, :2] = self.material_xy_m
-        si, sj, _ = self.springs
-        ks = self.k_tension_n_m
-        for a, b in zip(si, sj, strict=True):
-            u = xy3[b] - xy3[a]
-            uu = np.outer(u, u) / (u @ u)
-            for p, q, s in ((a, a, 1), (b, b, 1), (a, b, -1), (b, a, -1)):
-                k_mat[3 * p : 3 * p + 3, 3 * q : 3 * q + 3] += s * ks * uu
-        for a in range(n):  # tethers to a fixed contact at the centre
-            u = xy3[a]
-            k_mat[3 * a : 3 * a + 3, 3 * a : 3 * a + 3] += ks * np.outer(u, u) / (u @ u)
-        w2 = np.linalg.eigvalsh(k_mat / self.particle_mass_kg)
-        w = np.sqrt(np.clip(w2, 0.0, None))
-        w = w[w > 1e-9]
-        z = self.spring_damping_n_s_m * w / (2.0 * ks)
-        return float(np.min(2.0 * (np.sqrt(1.0 + z**2) - z) / w))
+        return _stable_bound(
+            self.centroid_radius_m, self.bending_springs, self.k_tension_n_m,
+            self.particle_mass_kg, self.spring_damping_n_s_m,
+        )  # fmt: skip
 
     # ---- convenience ------------------------------------------------------------------------
     def with_(self, **changes: object) -> SimParams:
@@ -241,6 +226,32 @@ class SimParams:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+@lru_cache(maxsize=4096)
+def _stable_bound(r_c: float, bending: bool, ks: float, mass: float, c: float) -> float:
+    """:attr:`SimParams.stable_substep_bound_s` (cached: fits build many parameter sets)."""
+    n = N_PARTICLES
+    theta = np.arange(n) * (2.0 * math.pi / n)
+    xy3 = np.zeros((n, 3))
+    xy3[:, 0], xy3[:, 1] = r_c * np.cos(theta), r_c * np.sin(theta)
+    idx = np.arange(n)
+    si = [idx] + ([idx] if bending else [])
+    sj = [(idx + 1) % n] + ([(idx + 2) % n] if bending else [])
+    k_mat = np.zeros((3 * n, 3 * n))
+    for a, b in zip(np.concatenate(si), np.concatenate(sj), strict=True):
+        u = xy3[b] - xy3[a]
+        uu = np.outer(u, u) / (u @ u)
+        for p, q, s in ((a, a, 1), (b, b, 1), (a, b, -1), (b, a, -1)):
+            k_mat[3 * p : 3 * p + 3, 3 * q : 3 * q + 3] += s * ks * uu
+    for a in range(n):  # tethers to a fixed contact at the centre
+        u = xy3[a]
+        k_mat[3 * a : 3 * a + 3, 3 * a : 3 * a + 3] += ks * np.outer(u, u) / (u @ u)
+    w2 = np.linalg.eigvalsh(k_mat / mass)
+    w = np.sqrt(np.clip(w2, 0.0, None))
+    w = w[w > 1e-9]
+    z = c * w / (2.0 * ks)
+    return float(np.min(2.0 * (np.sqrt(1.0 + z**2) - z) / w))
 
 
 def parse_param_value(params: SimParams, name: str, text: str) -> object:
