@@ -1,0 +1,62 @@
+"""Command-level refusals and survivals from issue 15, each as the user would meet it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from kerchief.cli import main
+from kerchief.twin.config import TwinCamera, TwinConfig
+from kerchief.twin.rig import record_twin_session
+
+
+@pytest.fixture(scope="module")
+def twin(tmp_path_factory):
+    root = tmp_path_factory.mktemp("refusals") / "twin"
+    cfg = TwinConfig(camera=TwinCamera(width=160, height=120))
+    record_twin_session(root, "accel", duration_s=0.5, seed=2, config=cfg)
+    return root
+
+
+def _one_line_exit_2(capsys, argv) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and err.startswith("kerchief"), err
+    return err
+
+
+def test_a_prompt_box_outside_the_frame_is_exit_2(twin, tmp_path, capsys):
+    s = tmp_path / "s"
+    shutil.copytree(twin, s)
+    err = _one_line_exit_2(capsys, ["process", str(s), "--prompt-box", "700,500,800,600"])
+    assert "outside the 160x120 frame" in err
+    assert not (s / "derived" / "summary.json").exists()
+
+
+def test_record_never_writes_over_what_is_not_a_session(tmp_path, capsys):
+    argv = ["record", "--camera", "sim", "--can", "sim", "--duration-s", "1", "--quiet"]
+    err = _one_line_exit_2(capsys, [*argv, "--out", "/dev/null"])
+    assert "not a folder" in err
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    err = _one_line_exit_2(capsys, [*argv, "--out", str(mine)])
+    assert "not empty and not a session folder" in err
+    assert [p.name for p in mine.iterdir()] == ["notes.txt"]
+
+
+@pytest.mark.parametrize("content", [b"", b"LOGG", b"\x8b" * 999])
+def test_an_empty_or_random_can_log_is_a_named_problem_not_a_crash(twin, tmp_path, capsys, content):
+    s = tmp_path / "s"
+    shutil.copytree(twin, s)
+    (s / "can.blf").write_bytes(content)  # e.g. what a kill -9 of an old recorder left
+    assert main(["info", str(s), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["can_messages"] == 0
+    assert any("can_log_unreadable" in p for p in info["problems"]), info["problems"]
+    assert main(["process", str(s), "--json", "--no-report"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["frames_used"] > 0 and summary["tracking_rmse_mm"] is None
+    assert any("can_log_unreadable" in p for p in summary["problems"])
