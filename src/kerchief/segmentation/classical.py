@@ -32,7 +32,7 @@ import numpy as np
 
 from kerchief.errors import ConfigError
 from kerchief.segmentation.base import Prompt, Segmenter, check_frame
-from kerchief.segmentation.colour import ColourModel
+from kerchief.segmentation.colour import ColourModel, MixtureColourModel
 from kerchief.segmentation.init import InitParams, initial_mask
 from kerchief.segmentation.track import LOST, GoodState, check_track, edge_touch
 from kerchief.types import Frame
@@ -79,7 +79,7 @@ class ClassicalTracker:
     def __init__(self, config: ClassicalConfig | None = None, seed: int = 0) -> None:
         self.config = config or ClassicalConfig()
         self.seed = seed
-        self.colour = ColourModel()
+        self.colour: ColourModel | MixtureColourModel = ColourModel()
         self.prev: np.ndarray | None = None
         self.depth_ref: float | None = None  # in the frame's depth units
         self.frames_learnt = 0
@@ -109,14 +109,16 @@ class ClassicalTracker:
         self._last_init = self.frames_seen
         self._seed_points = prompt.positive_points if prompt is not None else []
         cfg = self.config
-        rough, self.init_method = initial_mask(
+        rough, self.init_method, mixtures = initial_mask(
             frame, prompt, box, like, cfg.depth_band_m, cfg.depth_scale, cfg.init,
             cfg.min_region_px, self.seed,
         )  # fmt: skip
         if not rough.any():
             self.frames_seen += 1
             return rough, 0.0
-        self.colour = ColourModel()
+        # a colour-only start tracks with GrabCut's mixtures (many-coloured cloth and scenes);
+        # a depth start with the two Gaussians (the depth band does the rest)
+        self.colour = ColourModel() if mixtures is None else MixtureColourModel(*mixtures)
         self.frames_learnt = 0
         self.prev = None
         self._prev_reach = None
@@ -332,7 +334,7 @@ class ClassicalTracker:
         mask, agreement = self._initialise(frame, None, box=box, like=good.mask)
         self.frames_seen = frames_seen
         flags, confidence = self._check(mask)
-        if mask.any() and not {"empty", "area_jump"} & set(flags):
+        if mask.any() and not LOST & set(flags):
             return mask, min(confidence, agreement), ["reinit", *flags]
         # no better start: keep the last good model and report what was seen
         self.colour = good.colour.snapshot()

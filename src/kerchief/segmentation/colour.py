@@ -8,6 +8,7 @@ and green alone); tests/test_segmentation_classical.py pins the look-up against 
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 _BINS = 32  # per channel: 32^3 colour cells, each 8 levels wide
@@ -123,3 +124,97 @@ def lut_index(color: np.ndarray) -> np.ndarray:
     idx <<= 5
     idx |= q[..., 2]
     return idx
+
+
+def mixture_log_density(x: np.ndarray, model: np.ndarray, floor: float = 0.0) -> np.ndarray:
+    """Log density of rows of ``x`` (N, 3) under a Gaussian mixture in OpenCV GrabCut's
+    layout (K weights, K means, K covariances; 13 K doubles); ``floor`` is added to each
+    covariance's diagonal."""
+    m = np.asarray(model, np.float64).ravel()
+    k = m.size // 13
+    weights, means = m[:k], m[k : 4 * k].reshape(k, 3)
+    covs = m[4 * k :].reshape(k, 3, 3) + np.eye(3) * max(floor, 1e-2)
+    out = np.full(x.shape[0], -np.inf)
+    for j in range(k):
+        if weights[j] <= 0:
+            continue
+        d = x - means[j]
+        maha = np.einsum("ij,jk,ik->i", d, np.linalg.inv(covs[j]), d)
+        out = np.logaddexp(out, np.log(weights[j]) - 0.5 * (maha + np.log(np.linalg.det(covs[j]))))
+    return out
+
+
+def fit_mixture(pixels: np.ndarray, k: int, seed: int) -> np.ndarray | None:
+    """A k-component Gaussian mixture (GrabCut layout) of RGB samples by k-means."""
+    x = pixels.reshape(-1, 3).astype(np.float32)
+    if x.shape[0] < 4 * k:
+        return None
+    cv2.setRNGSeed(seed)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 10, 1.0)
+    _, labels, _ = cv2.kmeans(x, k, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
+    labels = labels.ravel()
+    weights, means, covs = np.zeros(k), np.zeros((k, 3)), np.tile(np.eye(3), (k, 1, 1))
+    for j in range(k):
+        xj = x[labels == j].astype(np.float64)
+        if xj.shape[0] < 2:
+            continue
+        weights[j] = xj.shape[0] / x.shape[0]
+        means[j] = xj.mean(axis=0)
+        covs[j] = np.cov(xj, rowvar=False) + np.eye(3) * 1e-2
+    return np.concatenate([weights, means.ravel(), covs.ravel()])[None, :]
+
+
+class MixtureColourModel:
+    """Cloth-vs-background classifier from two Gaussian mixtures (one per class), as the
+    same 32^3 table: for many-coloured cloth (checks, prints) and backgrounds.
+
+    It starts from the mixtures GrabCut fitted at initialisation. ``learn`` with
+    ``keep`` < 1 refits both mixtures by k-means on the given pixels and blends their
+    log-density tables into the old ones with weight ``keep`` (slow lighting changes);
+    ``keep`` = 1 (the first frames) leaves the initial mixtures as they are.
+    """
+
+    components = 5
+
+    def __init__(self, cloth: np.ndarray, background: np.ndarray, floor: float = 25.0) -> None:
+        # the floor (5 levels, squared) covers pixel noise at full resolution: GrabCut
+        # fitted the mixtures on a down-scaled, so smoother, frame
+        self.floor = floor
+        self.log_cloth = mixture_log_density(_GRID, cloth, floor)
+        self.log_background = mixture_log_density(_GRID, background, floor)
+        self.lut: np.ndarray | None = self.log_cloth - self.log_background > _LLR_THRESHOLD
+
+    def learn(
+        self,
+        color: np.ndarray,
+        cloth: np.ndarray,
+        background: np.ndarray,
+        seed: int,
+        keep: float = 1.0,
+    ) -> None:
+        if keep >= 1.0:
+            return
+        rng = np.random.default_rng(seed)
+        fg = fit_mixture(_subsample(color[cloth], rng)[:5000], self.components, seed)
+        bg = fit_mixture(_subsample(color[background], rng)[:5000], self.components, seed + 1)
+        if fg is None or bg is None:
+            return
+        self.log_cloth = keep * self.log_cloth + (1 - keep) * mixture_log_density(
+            _GRID, fg, self.floor
+        )
+        self.log_background = keep * self.log_background + (1 - keep) * mixture_log_density(
+            _GRID, bg, self.floor
+        )
+        self.lut = self.log_cloth - self.log_background > _LLR_THRESHOLD
+
+    def snapshot(self) -> MixtureColourModel:
+        out = object.__new__(MixtureColourModel)
+        out.floor, out.log_cloth, out.log_background, out.lut = (
+            self.floor, self.log_cloth, self.log_background, self.lut,
+        )  # fmt: skip
+        return out
+
+    def classify(self, color: np.ndarray) -> np.ndarray:
+        """Cloth pixels (bool) of an (H, W, 3) uint8 image."""
+        assert self.lut is not None
+        return self.lut[lut_index(color)]

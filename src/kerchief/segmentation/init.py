@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from kerchief.segmentation.base import Prompt
+from kerchief.segmentation.colour import mixture_log_density
 from kerchief.types import Frame
 
 _K = 5  # Gaussian components per class in OpenCV's GrabCut model (65 doubles)
@@ -167,22 +168,6 @@ def flood_background(lab: np.ndarray, seeds: np.ndarray, step: float) -> np.ndar
     return mask[1:-1, 1:-1] > 0
 
 
-def _gmm_log_density(x: np.ndarray, model: np.ndarray) -> np.ndarray:
-    """Log density of rows of ``x`` (N, 3) under an OpenCV GrabCut mixture (1, 65)."""
-    m = model.ravel()
-    weights, means = m[:_K], m[_K : 4 * _K].reshape(_K, 3)
-    covs = m[4 * _K :].reshape(_K, 3, 3)
-    out = np.full(x.shape[0], -np.inf)
-    for k in range(_K):
-        if weights[k] <= 0:
-            continue
-        cov = covs[k] + np.eye(3) * 1e-2
-        d = x - means[k]
-        maha = np.einsum("ij,jk,ik->i", d, np.linalg.inv(cov), d)
-        out = np.logaddexp(out, np.log(weights[k]) - 0.5 * (maha + np.log(np.linalg.det(cov))))
-    return out
-
-
 def _scaled_points(points: list[tuple[int, int]], ox: int, oy: int, s: float) -> list:
     return [(int((x - ox) * s), int((y - oy) * s)) for x, y in points]
 
@@ -193,9 +178,11 @@ def grabcut_mask(
     box: tuple[float, float, float, float] | None,
     params: InitParams,
     min_px: int,
-) -> np.ndarray:
-    """Cloth mask of an RGB frame from colour alone (see module docstring). ``box``: the
-    prompt's box or a re-initialisation box (None: the whole frame, border as background)."""
+    seed: int = 0,
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    """(cloth mask, (cloth, background) mixtures) of an RGB frame from colour alone (module
+    docstring; no mixtures when nothing was found). ``box``: the prompt's box or a
+    re-initialisation box (None: the whole frame, its border as background)."""
     H, W = color.shape[:2]
     ox, oy, cx1, cy1 = 0, 0, W, H
     if box is not None:
@@ -242,12 +229,13 @@ def grabcut_mask(
         cv2.circle(gc, (x, y), radius, cv2.GC_FGD, -1)
     fg_seed = (gc == cv2.GC_PR_FGD) | (gc == cv2.GC_FGD)
     if np.count_nonzero(fg_seed) < 16 or np.count_nonzero(~fg_seed) < 16:
-        return np.zeros((H, W), bool)
+        return np.zeros((H, W), bool), None
     bgm, fgm = np.zeros((1, 13 * _K)), np.zeros((1, 13 * _K))
+    cv2.setRNGSeed(seed)  # GrabCut's k-means start draws from OpenCV's global generator
     try:
         cv2.grabCut(small, gc, None, bgm, fgm, params.iterations, cv2.GC_INIT_WITH_MASK)
-    except cv2.error:  # a degenerate colour set (e.g. one colour only): keep the seeds
-        return np.zeros((H, W), bool)
+    except cv2.error:  # a degenerate colour set (one colour only): nothing to separate
+        return np.zeros((H, W), bool), None
     fg = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
     fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     fg = pick_component(fg, pos, max(1, int(min_px * s * s)))
@@ -258,7 +246,7 @@ def grabcut_mask(
     up = fill_holes(up, params.hole_frac)
     out = np.zeros((H, W), bool)
     out[oy:cy1, ox:cx1] = up
-    return out
+    return out, (fgm, bgm)
 
 
 def _refine_band(
@@ -270,7 +258,7 @@ def _refine_band(
     ring = (cv2.dilate(u8, k) > 0) & ~(cv2.erode(u8, k) > 0)
     x = crop[ring].astype(np.float64)
     out = up.copy()
-    out[ring] = _gmm_log_density(x, fgm) > _gmm_log_density(x, bgm)
+    out[ring] = mixture_log_density(x, fgm) > mixture_log_density(x, bgm)
     return cv2.medianBlur(out.astype(np.uint8) * 255, 5) > 127
 
 
@@ -284,9 +272,9 @@ def initial_mask(
     params: InitParams,
     min_px: int,
     seed: int = 0,
-) -> tuple[np.ndarray, str]:
-    """(rough cloth mask, "depth" or "colour") of ``frame``: the near surface of its depth
-    when that separates, else :func:`grabcut_mask`. ``box``: a re-initialisation box
+) -> tuple[np.ndarray, str, tuple[np.ndarray, np.ndarray] | None]:
+    """(rough cloth mask, "depth" or "colour", GrabCut's mixtures or None) of ``frame``: the
+    near surface of its depth when that separates, else :func:`grabcut_mask`. ``box``: a re-initialisation box
     (default: the prompt's); ``like``: the region to prefer among several (the last good
     mask)."""
     points = prompt.positive_points if prompt is not None else []
@@ -303,5 +291,6 @@ def initial_mask(
         if fg is not None:
             fg = pick_component(fg, points, min_px, like=like)
             if fg.any():
-                return fg, "depth"
-    return grabcut_mask(frame.color, prompt, box, params, min_px), "colour"
+                return fg, "depth", None
+    mask, mixtures = grabcut_mask(frame.color, prompt, box, params, min_px, seed)
+    return mask, "colour", mixtures
