@@ -18,12 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from kerchief.capture.manifest import default_camera
 from kerchief.capture.session_reader import SessionReader
 from kerchief.pipeline.record import session_info
 from kerchief.twin.config import TwinConfig
-from kerchief.twin.render import NoiseBank, noisy_depth, rasterize, shade, triangle_shading
-from kerchief.twin.rig import TwinRun, record_twin_session
+from kerchief.twin.render import fan_attributes, rasterize
+from kerchief.twin.rig import TwinRun, _fan, record_twin_session
 
 DURATION_S = 5.0
 
@@ -57,17 +56,25 @@ def main() -> None:
         print(
             f"  twin steps only (control + cloth + render, no files): {steps_wall / n * 1e3:.1f} ms/frame"
         )
-        k = default_camera().color
-        th = np.arange(9) * np.pi / 4
-        pts = np.stack([0.1565 * np.cos(th), 0.1565 * np.sin(th), np.full(9, 0.8)], 1)
-        tris = np.stack([np.tile([0.0, 0.0, 0.8], (8, 1)), pts[:8], pts[1:9]], 1)
-        bank = NoiseBank(480, 640, 0)
+        # the D435-like rig's two renders of one frame: colour (raster + shading) and depth
+        # (raster in the depth frame + background + stereo artefacts + noise)
+        run = TwinRun("accel", 2.0, seed=0)
+        for _ in run.steps():
+            pass
+        p, sc = run.params, run.config.scene
+        offset = np.array([0.0, 0.0, run.config.camera.distance_m])
+        tris = _fan(run._depth_state[1], run._depth_state[0], offset)
         t0 = time.perf_counter()
         for _ in range(50):
-            depth, tri = rasterize(tris, k)
-            shade(tri, triangle_shading(tris), bank)
-            noisy_depth(depth, bank, 0.001)
-        print(f"  render + noise only: {(time.perf_counter() - t0) / 50 * 1e3:.1f} ms/frame")
+            attrs = fan_attributes(tris, p.material_xy_m, sc.light_dir, sc.ambient)
+            _, tri, attr_img = rasterize(tris, run.rig.color, attrs)
+            run._shader(tri, attr_img)
+        color_ms = (time.perf_counter() - t0) / 50 * 1e3
+        t0 = time.perf_counter()
+        for _ in range(50):
+            run._depth_frame(offset)
+        depth_ms = (time.perf_counter() - t0) / 50 * 1e3
+        print(f"  render only: colour {color_ms:.1f} ms/frame, depth {depth_ms:.1f} ms/frame")
         reader = SessionReader(Path(tmp) / "s")
         t0 = time.perf_counter()
         frames = sum(1 for _ in reader.frames())
