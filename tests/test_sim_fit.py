@@ -145,3 +145,16 @@ def test_record_keeps_the_twin_cloth_in_the_manifest():
         "k_tension_n_m": 500.0,
     }
     assert TwinRun("accel", 1.0).manifest().extra["twin"]["sim_params"] == {}
+
+
+def test_ray_executor_gives_the_local_fit(sessions, tmp_path, capsys):
+    pytest.importorskip("ray")
+    results = []
+    for executor in ("local", "ray"):
+        argv = ["sim", "fit", *sessions[:2], "--params", "gamma_per_s", "--out",
+                str(tmp_path / executor), "--ensemble", "2", "--bootstrap", "1",
+                "--generations", "2", "--executor", executor, "--json"]  # fmt: skip
+        assert main(argv) == 0
+        results.append(json.loads(capsys.readouterr().out))
+    for key in ("params", "objective_before", "objective_after", "sessions"):
+        assert results[0][key] == results[1][key]

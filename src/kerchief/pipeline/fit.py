@@ -13,10 +13,11 @@ optimum. ``holdout`` sessions are left out of the fit and only scored.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,90 +25,17 @@ import numpy as np
 import pandas as pd
 
 from kerchief.errors import ConfigError, DataError
+from kerchief.pipeline.fit_space import ParamSpec, parse_param_specs
 from kerchief.pipeline.options import ProcessOptions
 from kerchief.pipeline.simulate import SIM_ENSEMBLE, at_frames, predict_recorded, recorded_drive
 from kerchief.sim import SampledDrive, SimParams
 
-# default search ranges of the usual fields (others: a factor 4 either side of the default)
-DEFAULT_RANGES = {
-    "gamma_per_s": (0.2, 5.0),
-    "k_tension_n_m": (200.0, 3000.0),
-    "k_compression_n_m": (1.0, 100.0),
-    "spring_damping_n_s_m": (0.02, 2.0),
-    "tip_radius_m": (0.2, 0.35),
-    "damping_noise_per_sqrt_s": (0.0, 0.5),
-}
+__all__ = ["ParamSpec", "Problem", "fit_sessions", "load_fit_session", "parse_param_specs"]
+
 GENERATIONS = 40
 BOOTSTRAP = 20
 BOOT_SIGMA = 0.08  # start step of a bootstrap refit, in scaled coordinates
 UNUSABLE_FLAGS = ("empty_mask", "no_valid_depth")  # as pipeline.process: no usable area
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One fitted field and its search range (log-scaled when both ends are > 0)."""
-
-    name: str
-    lo: float
-    hi: float
-
-    @property
-    def log(self) -> bool:
-        return self.lo > 0
-
-    def value(self, u: float) -> float:
-        u = min(max(float(u), 0.0), 1.0)
-        if self.log:
-            return float(math.exp(math.log(self.lo) + u * (math.log(self.hi) - math.log(self.lo))))
-        return float(self.lo + u * (self.hi - self.lo))
-
-    def scaled(self, value: float) -> float:
-        if self.log:
-            return (math.log(value) - math.log(self.lo)) / (math.log(self.hi) - math.log(self.lo))
-        return (value - self.lo) / (self.hi - self.lo)
-
-
-def parse_param_specs(text: str | Sequence[str], base: SimParams | None = None) -> list[ParamSpec]:
-    """``"gamma_per_s=0.5:4,k_tension_n_m"`` -> specs; unknown, non-numeric, empty or
-    unstable ranges are refused by name."""
-    base = base or SimParams()
-    items = [text] if isinstance(text, str) else list(text)
-    parts = [p.strip() for item in items for p in item.split(",") if p.strip()]
-    if not parts:
-        raise ConfigError("--params needs at least one NAME[=LO:HI]")
-    kinds = {f.name: f.type for f in fields(SimParams)}
-    specs: list[ParamSpec] = []
-    for part in parts:
-        name, sep, rng = part.partition("=")
-        name = name.strip()
-        if name not in kinds:
-            raise ConfigError(f"unknown sim parameter {name!r}; known: {', '.join(sorted(kinds))}")
-        if kinds[name] != "float":
-            raise ConfigError(f"sim parameter {name} is not a number and cannot be fitted")
-        if sep:
-            lo_s, colon, hi_s = rng.partition(":")
-            try:
-                lo, hi = float(lo_s), float(hi_s)
-            except ValueError:
-                lo = hi = math.nan
-            if not colon or not (math.isfinite(lo) and math.isfinite(hi)):
-                raise ConfigError(f"--params {part!r}: the range must be LO:HI numbers")
-        else:
-            default = float(getattr(base, name))
-            lo, hi = DEFAULT_RANGES.get(name, (default / 4.0, default * 4.0))
-        if not lo < hi:
-            raise ConfigError(f"--params {name}: LO must be below HI, got {lo}:{hi}")
-        for end in (lo, hi):
-            try:
-                base.with_(**{name: end})
-            except ConfigError as exc:
-                raise ConfigError(
-                    f"--params {name}: the range end {end} is refused: {exc}"
-                ) from None
-        if any(s.name == name for s in specs):
-            raise ConfigError(f"--params names {name} twice")
-        specs.append(ParamSpec(name, lo, hi))
-    return specs
 
 
 @dataclass
@@ -363,6 +291,19 @@ def fit_sessions(
         )
     if bootstrap < 0 or generations < 1:
         raise ConfigError("--bootstrap must be >= 0 and --generations >= 1")
+    with contextlib.ExitStack() as stack:
+        if executor == "ray":  # one cluster connection for every generation
+            from kerchief.executors.ray_executor import RayConnection
+
+            stack.enter_context(RayConnection(address))
+        return _fit(
+            session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, seed,
+            fit_gain, drive, executor, address, progress,
+        )  # fmt: skip
+
+
+def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, seed,
+         fit_gain, drive, executor, address, progress):  # fmt: skip
     sessions = tuple(load_fit_session(d, drive) for d in session_dirs)
     problem = Problem(sessions, tuple(specs), tuple(sorted((fixed or {}).items())), seed, ensemble)
     n_fit = len(sessions) - holdout
