@@ -60,3 +60,31 @@ def test_an_empty_or_random_can_log_is_a_named_problem_not_a_crash(twin, tmp_pat
     summary = json.loads(capsys.readouterr().out)
     assert summary["frames_used"] > 0 and summary["tracking_rmse_mm"] is None
     assert any("can_log_unreadable" in p for p in summary["problems"])
+
+
+def test_can_timestamps_going_backwards_are_sorted_and_reported_by_process(twin, tmp_path, capsys):
+    import can
+
+    from kerchief.capture.can_io import CanLogWriter, read_blf
+
+    s = tmp_path / "s"
+    shutil.copytree(twin, s)
+    msgs = list(read_blf(s / "can.blf"))
+    for i in range(0, len(msgs) - 10, len(msgs) // 8):
+        msgs[i], msgs[i + 5] = msgs[i + 5], msgs[i]  # a few messages out of time order
+    # (the first one too: BLF stores times after the first message's, so the writer clamps
+    # the earlier ones onto it, and equal reference times used to stop the simulator)
+    (s / "can.blf").unlink()
+    with CanLogWriter(s / "can.blf") as w:
+        for m in msgs:
+            w.write(can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id,
+                                is_extended_id=m.is_extended_id, data=m.data))  # fmt: skip
+    assert main(["process", str(s), "--json", "--no-report"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert any("can_time_backwards" in p for p in summary["problems"])
+    assert summary["tracking_rmse_mm"] is not None
+
+
+def test_a_negative_seed_is_exit_2_for_process(twin, capsys):
+    err = _one_line_exit_2(capsys, ["process", str(twin), "--seed", "-1"])
+    assert "--seed" in err
