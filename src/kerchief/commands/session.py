@@ -8,6 +8,7 @@ import sys
 from kerchief.commands import Result, add_json_flag
 from kerchief.commands._numbers import DAY_S, SEED, duration_s
 from kerchief.commands._options import add_max_pair_gap_flag, add_rig_options, rig_from_args
+from kerchief.errors import ConfigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,6 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     f = isub.add_parser("folder", help="TUM-style image folder (rgb/, depth/, rgb.txt, depth.txt)")
     f.add_argument("src", help="image folder")
     f.add_argument("--out", required=True, help="new session folder")
+    add_folder_camera_options(f)
     add_rig_options(f)
     add_json_flag(f)
     f.set_defaults(func=run_import_folder)
@@ -113,10 +115,52 @@ def run_record(args: argparse.Namespace) -> Result:
     )
 
 
+def add_folder_camera_options(p: argparse.ArgumentParser) -> None:
+    """The camera behind an image folder (default: TUM freiburg1, 5000 depth units/m)."""
+    g = p.add_argument_group("camera (default: TUM fr1 intrinsics, depth 1/5000 m per unit)")
+    for name in ("fx", "fy"):
+        g.add_argument(f"--{name}", type=float, metavar="PX", help=f"colour focal length {name}")
+    for name in ("cx", "cy"):
+        g.add_argument(f"--{name}", type=float, metavar="PX", help=f"colour principal point {name}")
+    g.add_argument(
+        "--depth-scale", type=float, metavar="M",
+        help="metres per depth unit (0.001 for millimetre depth; TUM: 0.0002)",
+    )  # fmt: skip
+    g.add_argument(
+        "--calibration", metavar="FILE",
+        help="JSON calibration instead of the flags: colour (and depth) intrinsics, depth "
+        "scale, depth-to-colour transform (docs/sessions.md)",
+    )  # fmt: skip
+
+
+def folder_camera_from_args(args: argparse.Namespace) -> dict:
+    """ImageFolderSource keyword arguments the camera flags describe."""
+    from kerchief.capture.sources.folder import FolderCalibration, load_calibration
+
+    pinhole = [getattr(args, k, None) for k in ("fx", "fy", "cx", "cy")]
+    depth_scale = getattr(args, "depth_scale", None)
+    if getattr(args, "calibration", None):
+        if any(v is not None for v in pinhole) or depth_scale is not None:
+            raise ConfigError(
+                "--calibration already holds the camera: drop --fx/--fy/--cx/--cy/--depth-scale"
+            )
+        return {"calibration": load_calibration(args.calibration)}
+    if any(v is not None for v in pinhole):
+        if any(v is None for v in pinhole):
+            raise ConfigError("give all of --fx --fy --cx --cy (the colour camera's intrinsics)")
+        extra = {} if depth_scale is None else {"depth_scale_m": depth_scale}
+        return {"calibration": FolderCalibration(tuple(pinhole), **extra)}
+    if depth_scale is not None:
+        FolderCalibration((1.0, 1.0, 0.0, 0.0), depth_scale)  # checks the value
+        return {"depth_scale_m": depth_scale}
+    return {}
+
+
 def run_import_folder(args: argparse.Namespace) -> Result:
     from kerchief.pipeline.record import import_folder
 
-    out = import_folder(args.src, args.out, rig=rig_from_args(args))
+    camera = folder_camera_from_args(args)
+    out = import_folder(args.src, args.out, rig=rig_from_args(args), camera=camera)
     return Result(out, f"imported {out['frames']} frames into {out['out']}")
 
 

@@ -168,10 +168,14 @@ def record_source(
             }
 
 
-def import_folder(src: str | os.PathLike, out_dir: str | os.PathLike, rig=None) -> dict:
+def import_folder(
+    src: str | os.PathLike, out_dir: str | os.PathLike, rig=None, camera: dict | None = None
+) -> dict:
+    """``camera``: ImageFolderSource keywords (``calibration`` or ``depth_scale_m``)."""
     from kerchief.capture.sources.folder import ImageFolderSource
 
-    out = record_source(out_dir, ImageFolderSource(src), source_name=f"image folder {src}")
+    source = ImageFolderSource(src, **(camera or {}))
+    out = record_source(out_dir, source, source_name=f"image folder {src}")
     return _with_rig(out, out_dir, rig)
 
 

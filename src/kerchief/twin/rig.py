@@ -45,15 +45,8 @@ from kerchief.sim.rollout import initial_state, run_kernel
 from kerchief.sim.unfolding import signed_polygon_area
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.control import control_packets, control_packets_in_process
-from kerchief.twin.render import (
-    NoiseBank,
-    SceneShader,
-    bounding_box,
-    fan_attributes,
-    noisy_depth,
-    rasterize,
-)
-from kerchief.twin.sensor import Rig, background_image, depth_artefacts, shadow_width_px
+from kerchief.twin.render import NoiseBank, SceneShader, fan_attributes, fan_triangles, rasterize
+from kerchief.twin.sensor import DepthSensor, Rig, background_image
 from kerchief.twin.truth import TruthWriter
 from kerchief.types import Frame, WristGeometry
 
@@ -222,27 +215,10 @@ class TwinRun:
         prm = pack_params(p, h)
         k_cam = self.camera.color
         self._noise = NoiseBank(k_cam.height, k_cam.width, self.seed)
-        self._depth_noise = NoiseBank(self.rig.depth.height, self.rig.depth.width, self.seed + 7)
         scene = cfg.scene
         self._shader = SceneShader(scene, background_image(scene, k_cam, self.seed), self._noise,
                                    cfg.camera.color_noise_sigma)  # fmt: skip
-        self._bg_depth = self.rig.background_depth_m(scene.background_distance_m)
-        cam_cfg = cfg.camera
-        finite_bg = self._bg_depth[np.isfinite(self._bg_depth)]
-        self._bg_mean_m = float(finite_bg.mean()) if finite_bg.size else float("inf")
-        # a few noisy copies of the static background's depth (one per frame at random);
-        # each frame then redraws only the window around the cloth and its shadow
-        self._bg_units = [
-            noisy_depth(
-                self._bg_depth,
-                self._depth_noise,
-                cam_cfg.depth_scale_m,
-                cam_cfg.depth_sigma_per_m2,
-                cam_cfg.hole_fraction,
-                0.0,
-            )  # fmt: skip
-            for _ in range(SceneShader.COPIES)
-        ]
+        self.depth_sensor = DepthSensor(self.rig, cfg.camera, scene, self.seed)
         # the depth sensor exposes this many sub-steps before the colour camera
         n_early = min(n_sub - 1, round(cfg.camera.depth_offset_ms * 1e-3 / h))
         x_depth, contact_depth = x.copy(), None
@@ -280,7 +256,7 @@ class TwinRun:
     def _camera_step(self, k, t_k, x, contact, alpha, beta, tip_plane, msgs, rng, k_cam,
                      cam_offset, last_arrival) -> TwinStep:  # fmt: skip
         cfg, p = self.config, self.params
-        tris = _fan(contact, x, cam_offset)
+        tris = fan_triangles(contact, x, cam_offset)
         sc = cfg.scene
         attrs = fan_attributes(tris, p.material_xy_m, sc.light_dir, sc.ambient,
                                pattern=sc.pattern != "none")  # fmt: skip
@@ -301,7 +277,7 @@ class TwinRun:
         self._last_delivered = None
         if not dropped:
             color = self._shader(tri_id, attr_img)
-            depth = self._depth_frame(cam_offset)
+            depth = self.depth_sensor(fan_triangles(*self._depth_state[::-1], cam_offset))
             frame = Frame(k, arrival, color, depth, device_t_ns=device)
             self._last_delivered = arrival
         truth = {
@@ -322,40 +298,6 @@ class TwinRun:
             "fingertip_w_m": float(tip_plane[2]),
         }
         return TwinStep(frame, truth, mask, msgs, x.copy())
-
-    def _depth_frame(self, cam_offset: np.ndarray) -> np.ndarray:
-        """The depth sensor's frame: the cloth at the depth exposure, in the depth frame,
-        over the background plane, with stereo noise, holes, flying pixels, IR shadow."""
-        cam = self.config.camera
-        bank = self._depth_noise
-        out = self._bg_units[int(bank.rng.integers(len(self._bg_units)))].copy()
-        x_d, contact_d = self._depth_state
-        tris = self.rig.to_depth_frame(_fan(contact_d, x_d, cam_offset))
-        cloth_z, cloth_id = rasterize(tris, self.rig.depth)
-        cloth = cloth_id >= 0
-        if not cloth.any():
-            return out
-        z_cloth = float(np.mean(cloth_z[cloth]))
-        grow = shadow_width_px(cam, self.rig.depth.fx, z_cloth, self._bg_mean_m) + 2
-        rows, cols = bounding_box(cloth, grow=2)
-        cols = slice(max(cols.start - grow, 0), cols.stop)  # the shadow falls to the left
-        box = (rows, cols)
-        c, cz, bg = cloth[box], cloth_z[box], self._bg_depth[box]
-        z = np.where(c, cz, bg)
-        uniform = bank.window(bank.uniform)[box]
-        z, shadow = depth_artefacts(z, c, cz, bg, uniform, cam, self.rig.depth.fx)
-        out[box] = noisy_depth(z, bank, cam.depth_scale_m, cam.depth_sigma_per_m2,
-                               cam.hole_fraction, cam.edge_hole_probability, cloth=c,
-                               extra_holes=shadow)  # fmt: skip
-        return out
-
-
-def _fan(contact: np.ndarray, x: np.ndarray, cam_offset: np.ndarray) -> np.ndarray:
-    """The cloth as 8 triangles (contact, particle i, particle i + 1) in the colour frame."""
-    cam = np.vstack([contact[None, :], x]) + cam_offset  # row 0: contact, 1..8: particles
-    idx = np.arange(8)
-    return np.stack([np.repeat(cam[:1], 8, axis=0), cam[1 + idx], cam[1 + (idx + 1) % 8]], axis=1)
-
 
 def record_twin_session(
     out_dir: str | os.PathLike,

@@ -6,17 +6,35 @@ files, images are paired by sorted order and file names must be timestamps in se
 ``max_dt_s`` (TUM's associate.py uses 0.02 s). TUM depth PNGs hold 5000 units per metre
 and are registered to the colour camera already (one set of intrinsics for both), so the
 manifest says ``depth_registered``.
+
+Another camera is described by a :class:`FolderCalibration` (``kerchief import folder
+--fx --fy --cx --cy --depth-scale``, or ``--calibration FILE``): the colour intrinsics at
+the images' size, metres per depth unit, and, for depth that is not registered to the
+colour images, the depth camera's own intrinsics and the depth-to-colour transform. A
+calibration file is JSON::
+
+    {"color": {"fx": 615.0, "fy": 615.0, "cx": 320.0, "cy": 240.0},
+     "depth_scale_m": 0.001,
+     "depth": {"fx": 385.0, "fy": 385.0, "cx": 320.0, "cy": 240.0},
+     "depth_to_color": {"rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+                        "translation_m": [0.015, 0, 0]}}
+
+(``color`` may also be given as top-level ``fx`` ... ``cy``; ``depth`` and
+``depth_to_color`` are optional and mean "not registered" when present.)
 """
 
 from __future__ import annotations
 
+import json
+import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from pydantic import ValidationError
 
-from kerchief.capture.manifest import CameraModel, IntrinsicsModel, _describe
+from kerchief.capture.manifest import CameraModel, ExtrinsicsModel, IntrinsicsModel, _describe
 from kerchief.capture.problems import Problems
 from kerchief.capture.safe_io import (
     MAX_IMAGE_PIXELS,
@@ -27,13 +45,85 @@ from kerchief.capture.safe_io import (
 )
 from kerchief.capture.session_reader import read_rgbd
 from kerchief.capture.sources.base import FrameSource
-from kerchief.errors import DataError
+from kerchief.errors import ConfigError, DataError
 from kerchief.types import Frame
 
 TUM_DEPTH_SCALE_M = 1.0 / 5000.0
 # TUM "freiburg1" defaults, used only when the caller gives no intrinsics
 TUM_FR1 = dict(fx=517.3, fy=516.5, cx=318.6, cy=255.3)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+_PINHOLE = ("fx", "fy", "cx", "cy")
+
+
+@dataclass(frozen=True)
+class FolderCalibration:
+    """How the camera behind an image folder maps pixels to metres (module docstring).
+    ``color``/``depth``: (fx, fy, cx, cy) in pixels at the images' own size; ``depth`` None:
+    depth is registered to colour (one set of intrinsics)."""
+
+    color: tuple[float, float, float, float]
+    depth_scale_m: float = TUM_DEPTH_SCALE_M
+    depth: tuple[float, float, float, float] | None = None
+    depth_to_color: ExtrinsicsModel | None = None
+
+    def __post_init__(self) -> None:
+        for name, k in (("colour", self.color), ("depth", self.depth)):
+            if k is None:
+                continue
+            if len(k) != 4 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in k):
+                raise ConfigError(f"{name} intrinsics must be four numbers fx, fy, cx, cy")
+            if not (k[0] > 0 and k[1] > 0):
+                raise ConfigError(f"{name} focal lengths fx, fy must be > 0 pixels, got {k[:2]}")
+        d = self.depth_scale_m
+        if not (isinstance(d, (int, float)) and math.isfinite(d) and 0 < d <= 1):
+            raise ConfigError(f"depth scale must be in (0, 1] metres per unit, got {d!r}")
+
+    @property
+    def registered(self) -> bool:
+        return self.depth is None and self.depth_to_color is None
+
+
+def _pinhole(block: object, where: str) -> tuple[float, float, float, float]:
+    if not isinstance(block, dict) or set(block) != set(_PINHOLE):
+        keys = sorted(block) if isinstance(block, dict) else type(block).__name__
+        raise ConfigError(f"{where} must have exactly the keys fx, fy, cx, cy, got {keys}")
+    values = tuple(block[k] for k in _PINHOLE)
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        raise ConfigError(f"{where}: fx, fy, cx, cy must be numbers, got {values}")
+    return values  # type: ignore[return-value]
+
+
+def load_calibration(path: str | os.PathLike) -> FolderCalibration:
+    """A :class:`FolderCalibration` from a JSON file; ConfigError for anything else."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ConfigError(f"calibration file {path}: {err.strerror or err}") from None
+    except (ValueError, UnicodeDecodeError) as err:
+        raise ConfigError(f"calibration file {path} is not JSON ({err})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"calibration file {path} must hold a JSON object")
+    known = {"color", "depth", "depth_scale_m", "depth_to_color", *_PINHOLE}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(
+            f"calibration file {path}: unknown keys {unknown} (known: {sorted(known)})"
+        )
+    if "color" in data:
+        if set(_PINHOLE) & set(data):
+            raise ConfigError(f"calibration file {path}: give colour fx..cy once, not twice")
+        color = _pinhole(data["color"], f"{path}: color")
+    else:
+        color = _pinhole({k: data[k] for k in _PINHOLE if k in data}, f"{path}")
+    depth = _pinhole(data["depth"], f"{path}: depth") if "depth" in data else None
+    extrinsics = None
+    if "depth_to_color" in data:
+        try:
+            extrinsics = ExtrinsicsModel.model_validate(data["depth_to_color"])
+        except ValidationError as err:
+            raise ConfigError(f"{path}: depth_to_color: {_describe(err)}") from None
+    return FolderCalibration(color, data.get("depth_scale_m", TUM_DEPTH_SCALE_M), depth, extrinsics)
 
 
 def seconds_to_ns(text: str) -> int:
@@ -82,20 +172,25 @@ class ImageFolderSource(FrameSource):
         depth_scale_m: float = TUM_DEPTH_SCALE_M,
         fps: float | None = None,
         max_dt_s: float = 0.02,
+        calibration: FolderCalibration | None = None,
     ) -> None:
         super().__init__()
+        if calibration is not None and intrinsics is not None:
+            raise ConfigError("give intrinsics or a calibration, not both")
         self.root = Path(root)
         if not self.root.is_dir():
             raise DataError(f"{self.root}: image folder not found")
         self._guard = PathGuard(self.root)
         self.problems = Problems()
         self._intrinsics = intrinsics
-        self._depth_scale_m = depth_scale_m
+        self._calibration = calibration
+        self._depth_scale_m = calibration.depth_scale_m if calibration else depth_scale_m
         self._fps = fps
         self._max_dt_ns = int(max_dt_s * 1e9)
         self._pairs: list[tuple[int, str, str]] = []
         self._pos = 0
         self._size: tuple[int, int] | None = None
+        self._depth_size: tuple[int, int] | None = None
 
     def _open(self) -> None:
         rgb = sorted(_read_list(self.root, "rgb", self.problems))
@@ -115,19 +210,40 @@ class ImageFolderSource(FrameSource):
             self._pairs.append((t, name, depth[k][1]))
         if not self._pairs:
             raise DataError(f"{self.root}: no color image has a depth image within tolerance")
-        first = self._pairs[0][1]
-        try:  # the size from the header: every frame must have it (checked before decoding)
-            size = image_size(read_bounded(self.root / first, MAX_UNKNOWN_IMAGE_BYTES, "image"))
+        # sizes from the headers: every frame must have them (checked before decoding)
+        self._size = self._header_size(self._pairs[0][1])
+        self._depth_size = self._header_size(self._pairs[0][2])
+        registered = self._calibration is None or self._calibration.depth is None
+        if registered and self._depth_size != self._size:
+            (w, h), (dw, dh) = self._size, self._depth_size
+            raise DataError(
+                f"{self.root}: depth images are {dw}x{dh} but colour images {w}x{h}: depth "
+                "is not registered to colour; give the depth camera's intrinsics and the "
+                "depth-to-colour transform in a calibration file (--calibration)"
+            )
+
+    def _header_size(self, name: str) -> tuple[int, int]:
+        try:
+            size = image_size(read_bounded(self.root / name, MAX_UNKNOWN_IMAGE_BYTES, "image"))
         except (OSError, ValueError) as err:
-            raise DataError(f"{self.root / first}: unreadable image ({err})") from None
+            raise DataError(f"{self.root / name}: unreadable image ({err})") from None
         if size is None or size[0] * size[1] > MAX_IMAGE_PIXELS or 0 in size:
-            raise DataError(f"{self.root / first}: not a PNG or JPEG of a usable size")
-        self._size = size
+            raise DataError(f"{self.root / name}: not a PNG or JPEG of a usable size")
+        return size
 
     def camera(self) -> CameraModel:
         self._require_open()
         w, h = self._size
         k = self._intrinsics
+        cal = self._calibration
+        depth_k = None
+        if cal is not None:
+            k = IntrinsicsModel(width=w, height=h, **dict(zip(_PINHOLE, cal.color, strict=True)))
+            if cal.depth is not None:
+                dw, dh = self._depth_size
+                depth_k = IntrinsicsModel(
+                    width=dw, height=dh, **dict(zip(_PINHOLE, cal.depth, strict=True))
+                )
         if k is None:
             sx, sy = w / 640.0, h / 480.0  # TUM defaults scale with the image size
             k = IntrinsicsModel(
@@ -148,9 +264,10 @@ class ImageFolderSource(FrameSource):
                 serial=str(self.root),
                 fps=fps,
                 color=k,
-                depth=k,
+                depth=depth_k or k,
                 depth_scale_m=self._depth_scale_m,
-                depth_registered=True,
+                depth_to_color=(cal.depth_to_color if cal else None) or ExtrinsicsModel(),
+                depth_registered=cal is None or cal.registered,
                 color_format="png",
             )
         except ValidationError as err:  # e.g. timestamps implying 1e-6 fps
@@ -161,8 +278,10 @@ class ImageFolderSource(FrameSource):
             i = self._pos
             self._pos += 1
             t, c_name, d_name = self._pairs[i]
-            w, h = self._size
-            images = read_rgbd(self.root, c_name, d_name, color_hw=(h, w), guard=self._guard)
+            (w, h), (dw, dh) = self._size, self._depth_size
+            images = read_rgbd(
+                self.root, c_name, d_name, color_hw=(h, w), depth_hw=(dh, dw), guard=self._guard
+            )
             if isinstance(images, str):
                 self.problems.add(images.kind, f"{c_name} / {d_name}: {images}; skipped")
                 continue
