@@ -65,6 +65,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument(
         "--chunk-frames", type=int_in(1, 100_000), default=100, help="masks per chunk file"
     )
+    s.add_argument(
+        "--export-masks", metavar="OUT_DIR",
+        help="also write one PNG per frame to OUT_DIR: mask_<frame index>.png, 0/255",
+    )  # fmt: skip
+    s.add_argument(
+        "--eval", metavar="GT_DIR",
+        help="compare the masks with reference masks in GT_DIR (images whose name holds the "
+        "frame index, nonzero = cloth): IoU per frame, mean, min, frames below 0.9",
+    )  # fmt: skip
     add_quiet_flag(s)
     add_json_flag(s)
     s.set_defaults(func=run_segment)
@@ -157,6 +166,10 @@ def run_segment(args: argparse.Namespace) -> Result:
     if args.chunk_frames < 1:
         raise ConfigError(f"--chunk-frames must be >= 1, got {args.chunk_frames}")
     options = options_from_args(args)
+    if args.eval is not None:
+        from kerchief.pipeline.mask_eval import reference_masks
+
+        reference_masks(args.eval)  # a wrong folder fails before any frame is segmented
     bar = None
 
     def on_frame(done: int, total: int) -> None:
@@ -181,4 +194,32 @@ def run_segment(args: argparse.Namespace) -> Result:
         f"{summary['frames']} masks ({summary['empty_masks']} empty) by {args.segmenter} "
         f"in {summary['masks_dir']}"
     )
+    if args.export_masks is not None or args.eval is not None:
+        text += _export_and_eval(args, summary)
     return Result(summary, text)
+
+
+def _export_and_eval(args: argparse.Namespace, summary: dict) -> str:
+    """--export-masks and --eval on the masks just written; adds to ``summary``."""
+    from kerchief.pipeline.mask_eval import evaluate_masks, export_mask_pngs
+    from kerchief.sinks.mask_store import iter_masks
+
+    text = ""
+    if args.export_masks is not None:
+        n = export_mask_pngs(iter_masks(summary["masks_dir"]), args.export_masks)
+        summary["exported_masks"] = {"dir": str(Path(args.export_masks)), "files": n}
+        text += f"; {n} PNG masks in {args.export_masks}"
+    if args.eval is not None:
+        ev = evaluate_masks(iter_masks(summary["masks_dir"]), args.eval)
+        summary["eval"] = ev
+        below = ev["frames_below_threshold"]
+        text += (
+            f"\nIoU against {args.eval}: mean {ev['mean_iou']:.3f}, min {ev['min_iou']:.3f} "
+            f"over {ev['frames']} frames; {len(below)} below {ev['threshold']}"
+            + (
+                f": {', '.join(map(str, below[:20]))}{' ...' if len(below) > 20 else ''}"
+                if below
+                else ""
+            )
+        )
+    return text
