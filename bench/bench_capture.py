@@ -21,8 +21,8 @@ import numpy as np
 from kerchief.capture.session_reader import SessionReader
 from kerchief.pipeline.record import session_info
 from kerchief.twin.config import TwinConfig
-from kerchief.twin.render import fan_attributes, rasterize
-from kerchief.twin.rig import TwinRun, _fan, record_twin_session
+from kerchief.twin.render import fan_attributes, fan_triangles, rasterize
+from kerchief.twin.rig import TwinRun, record_twin_session
 
 DURATION_S = 5.0
 
@@ -63,7 +63,7 @@ def main() -> None:
             pass
         p, sc = run.params, run.config.scene
         offset = np.array([0.0, 0.0, run.config.camera.distance_m])
-        tris = _fan(run._depth_state[1], run._depth_state[0], offset)
+        tris = fan_triangles(run._depth_state[1], run._depth_state[0], offset)
         t0 = time.perf_counter()
         for _ in range(50):
             attrs = fan_attributes(tris, p.material_xy_m, sc.light_dir, sc.ambient)
@@ -72,7 +72,7 @@ def main() -> None:
         color_ms = (time.perf_counter() - t0) / 50 * 1e3
         t0 = time.perf_counter()
         for _ in range(50):
-            run._depth_frame(offset)
+            run.depth_sensor(tris)
         depth_ms = (time.perf_counter() - t0) / 50 * 1e3
         print(f"  render only: colour {color_ms:.1f} ms/frame, depth {depth_ms:.1f} ms/frame")
         reader = SessionReader(Path(tmp) / "s")

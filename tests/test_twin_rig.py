@@ -20,8 +20,16 @@ from kerchief.pipeline.process import (
     process_session,
 )
 from kerchief.twin.config import TwinCamera, TwinConfig, TwinScene
-from kerchief.twin.render import NoiseBank, noisy_depth
+from kerchief.twin.render import (
+    NoiseBank,
+    SceneShader,
+    fan_attributes,
+    fan_triangles,
+    noisy_depth,
+    rasterize,
+)
 from kerchief.twin.rig import record_twin_session
+from kerchief.twin.sensor import Rig
 from kerchief.twin.truth import read_truth
 
 # D435 units at 640x480 as rs-enumerate-devices lists them (librealsense #7300: colour fx
@@ -131,6 +139,31 @@ def test_a_session_without_joint_encoders_reports_motor_derived_tracking(session
     summary = process_session(copy, write_report=False, simulate=False)
     assert summary["wrist_source"] == "motor_encoders"
     assert summary["tracking_samples"] > 0 and summary["tracking_rmse_mm"] is not None
+
+
+def _render_star(fold_m: float, scene: TwinScene) -> tuple[np.ndarray, np.ndarray]:
+    """A star of 8 particles at 0.2 m, alternately raised by ``fold_m`` (folds), 0.8 m up."""
+    th = np.arange(8) * np.pi / 4
+    x = np.stack([0.2 * np.cos(th), 0.2 * np.sin(th), fold_m * (-1.0) ** np.arange(8)], 1)
+    tris = fan_triangles(np.zeros(3), x, np.array([0.0, 0.0, 0.8]))
+    k = Rig(TwinCamera(width=320, height=240)).color
+    material = x[:, :2]
+    attrs = fan_attributes(tris, material, scene.light_dir, scene.ambient, scene.pattern != "none")
+    _, tri, attr_img = rasterize(tris, k, attrs)
+    shader = SceneShader(scene, np.zeros((k.height, k.width, 3), np.float32), None, 0.0)
+    return shader(tri, attr_img), tri >= 0
+
+
+def test_cloth_shading_follows_its_geometry_and_prints_a_pattern():
+    flat, m_flat = _render_star(0.0, TwinScene())
+    folded, m_fold = _render_star(0.08, TwinScene())
+    red_flat, red_fold = flat[..., 0][m_flat].astype(float), folded[..., 0][m_fold].astype(float)
+    assert np.ptp(red_flat) <= 1  # a flat cloth under a directional light: one brightness
+    assert np.ptp(red_fold) > 40  # folds: the brightness follows the normals
+    striped, m = _render_star(0.0, TwinScene(pattern="stripes", pattern_period_m=0.05))
+    colours = {tuple(c) for c in striped[m]}
+    assert len(colours) == 2  # fabric and print, no noise, flat
+    assert tuple(TwinScene().fabric_rgb) != max(colours)  # the print is the lighter one
 
 
 @pytest.mark.parametrize(

@@ -69,6 +69,13 @@ def rasterize(
     return depth, tri_id
 
 
+def fan_triangles(contact: np.ndarray, x: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """The cloth as 8 triangles (contact, particle i, particle i + 1), moved by ``offset``."""
+    cam = np.vstack([contact[None, :], x]) + offset  # row 0: contact, 1..8: particles
+    idx = np.arange(8)
+    return np.stack([np.repeat(cam[:1], 8, axis=0), cam[1 + idx], cam[1 + (idx + 1) % 8]], axis=1)
+
+
 def fan_attributes(
     tris_cam: np.ndarray,
     material_xy_m: np.ndarray,

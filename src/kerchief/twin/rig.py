@@ -277,7 +277,8 @@ class TwinRun:
         self._last_delivered = None
         if not dropped:
             color = self._shader(tri_id, attr_img)
-            depth = self.depth_sensor(fan_triangles(*self._depth_state[::-1], cam_offset))
+            x_d, contact_d = self._depth_state  # the cloth at the depth exposure
+            depth = self.depth_sensor(fan_triangles(contact_d, x_d, cam_offset))
             frame = Frame(k, arrival, color, depth, device_t_ns=device)
             self._last_delivered = arrival
         truth = {
@@ -298,6 +299,7 @@ class TwinRun:
             "fingertip_w_m": float(tip_plane[2]),
         }
         return TwinStep(frame, truth, mask, msgs, x.copy())
+
 
 def record_twin_session(
     out_dir: str | os.PathLike,

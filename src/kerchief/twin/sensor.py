@@ -23,6 +23,9 @@ import numpy as np
 
 from kerchief.capture.manifest import ExtrinsicsModel, IntrinsicsModel
 from kerchief.twin.config import TwinCamera, TwinScene
+from kerchief.twin.render import NoiseBank, bounding_box, noisy_depth, rasterize
+
+BACKGROUND_COPIES = 4  # pre-drawn noisy background depth frames, one per frame at random
 
 
 def _pinhole(width: int, height: int, hfov_deg: float) -> IntrinsicsModel:
@@ -149,3 +152,48 @@ def depth_artefacts(
             z_m = z_m.copy()
             z_m[fly] = near_fg[fly] + mix * (background_z_m[fly] - near_fg[fly])
     return z_m, shadow
+
+
+class DepthSensor:
+    """The depth sensor's frames: the cloth (triangles in the colour frame) rendered in the
+    depth frame over the background plane, with stereo noise, holes, flying pixels and the
+    IR shadow. The static background's noisy depth is pre-drawn a few times; each frame
+    redraws only the window around the cloth and its shadow."""
+
+    def __init__(self, rig: Rig, cam: TwinCamera, scene: TwinScene, seed: int) -> None:
+        self.rig, self.cam = rig, cam
+        k = rig.depth
+        self.bank = NoiseBank(k.height, k.width, seed + 7)
+        self.background_m = rig.background_depth_m(scene.background_distance_m)
+        finite = self.background_m[np.isfinite(self.background_m)]
+        self.background_mean_m = float(finite.mean()) if finite.size else math.inf
+        self.copies = [
+            noisy_depth(
+                self.background_m,
+                self.bank,
+                cam.depth_scale_m,
+                cam.depth_sigma_per_m2,
+                cam.hole_fraction,
+                0.0,
+            )  # fmt: skip
+            for _ in range(BACKGROUND_COPIES)
+        ]
+
+    def __call__(self, tris_color: np.ndarray) -> np.ndarray:
+        cam, bank, fx = self.cam, self.bank, self.rig.depth.fx
+        out = self.copies[int(bank.rng.integers(len(self.copies)))].copy()
+        cloth_z, cloth_id = rasterize(self.rig.to_depth_frame(tris_color), self.rig.depth)
+        cloth = cloth_id >= 0
+        if not cloth.any():
+            return out
+        z_cloth = float(np.mean(cloth_z[cloth]))
+        grow = shadow_width_px(cam, fx, z_cloth, self.background_mean_m) + 2
+        rows, cols = bounding_box(cloth, grow=2)
+        box = (rows, slice(max(cols.start - grow, 0), cols.stop))  # the shadow falls left
+        c, cz, bg = cloth[box], cloth_z[box], self.background_m[box]
+        z = np.where(c, cz, bg)
+        z, shadow = depth_artefacts(z, c, cz, bg, bank.window(bank.uniform)[box], cam, fx)
+        out[box] = noisy_depth(z, bank, cam.depth_scale_m, cam.depth_sigma_per_m2,
+                               cam.hole_fraction, cam.edge_hole_probability, cloth=c,
+                               extra_holes=shadow)  # fmt: skip
+        return out
