@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from kerchief.pipeline.simulate import bench
+from kerchief.pipeline.sim_runs import bench
 
 if __name__ == "__main__":
     result = bench()

@@ -10,7 +10,8 @@ import pytest
 
 from kerchief.cli import main
 from kerchief.control.strategies import make_strategy
-from kerchief.pipeline.simulate import analyse_strategy, simulate_recorded, sweep
+from kerchief.pipeline.sim_runs import analyse_strategy, sweep
+from kerchief.pipeline.simulate import simulate_recorded
 from kerchief.sim import SimParams, rollout
 
 

@@ -62,7 +62,7 @@ def record(
     if sim_params and kind != "sim":
         raise ConfigError("--sim-param sets the synthetic twin's cloth: it needs --camera sim")
     if kind == "sim":
-        from kerchief.pipeline.simulate import build_params
+        from kerchief.pipeline.sim_runs import build_params
         from kerchief.twin.config import TwinConfig
         from kerchief.twin.rig import record_twin_session
 
