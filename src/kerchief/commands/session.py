@@ -91,7 +91,7 @@ def _progress(quiet: bool):
 
 def run_record(args: argparse.Namespace) -> Result:
     from kerchief.pipeline.record import record
-    from kerchief.pipeline.simulate import parse_assignments
+    from kerchief.pipeline.sim_runs import parse_assignments
 
     rig = rig_from_args(args)
     sim_params = parse_assignments(args.sim_param, "--sim-param")
