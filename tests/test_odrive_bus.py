@@ -2,6 +2,7 @@
 Set_Axis_State some clients send, and a wrist log from ODrive traffic alone."""
 
 import dataclasses
+import hashlib
 import struct
 from pathlib import Path
 
@@ -40,6 +41,35 @@ ODRIVE_CANSIMPLE = {
 }
 KERCHIEF_DBC = Path(__import__("kerchief.control", fromlist=["x"]).__path__[0]) / "wrist.dbc"
 ENCODER_ID = 0x310
+# ODrive's file itself is fetched data, never committed: looked for beside the checkout
+ODRIVE_DBC_NAME = "odrive-cansimple.dbc"
+ODRIVE_DBC_SHA256 = "4db07a4cef0ee1a87cfbfc779cabd7db3176072c688a694e3b8842c2dd9bcb55"
+ODRIVE_DBC_DIRS = (
+    Path(__file__).resolve().parents[2] / "shared" / "data" / "odrive",
+    Path(__file__).parent / "data" / "odrive",
+)
+
+
+def test_the_transcribed_layouts_are_odrives_own_dbc():
+    """The table above against ODrive's DBC file, where a copy of it is available."""
+    for folder in ODRIVE_DBC_DIRS:
+        path = folder / ODRIVE_DBC_NAME
+        if path.is_file():
+            break
+    else:
+        where = " or ".join(str(d) for d in ODRIVE_DBC_DIRS)
+        pytest.skip(f"ODrive's {ODRIVE_DBC_NAME} (see tests/data/README.md) is in neither {where}")
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == ODRIVE_DBC_SHA256
+    odrive = cantools.database.load_file(str(path))
+    for name, (cmd, length, signals) in ODRIVE_CANSIMPLE.items():
+        for axis in range(8):  # every axis's message, node id << 5 | command
+            msg = odrive.get_message_by_name(f"Axis{axis}_{name}")
+            assert (msg.frame_id, msg.length) == (axis << 5 | cmd, length), msg.name
+            for sig_name, (start, bits, is_float) in signals.items():
+                sig = msg.get_signal_by_name(sig_name)
+                got = (sig.start, sig.length, sig.is_float, sig.byte_order)
+                assert got == (start, bits, is_float, "little_endian"), (msg.name, sig_name)
+                assert sig.scale == (0.001 if sig_name == "Vel_FF" else 1.0)
 
 
 def test_kerchief_dbc_lays_out_the_odrive_frames_as_odrive_does():
