@@ -27,7 +27,8 @@ from kerchief.control.kinematics import encoder_angles_rad, fingertip_position_m
 from kerchief.control.protocol import WristProtocol
 from kerchief.control.wrist_log import decode_wrist_log
 from kerchief.errors import ConfigError
-from kerchief.live.sources import OnlineClock, _bus_reader
+from kerchief.live.sources import _bus_reader
+from kerchief.live.stage import OnlineClock
 from kerchief.live.wrist import LiveSimulator, LiveWristState
 from kerchief.sim import SampledDrive, SimParams, rollout
 from kerchief.sinks import rerun_layout as L
