@@ -123,17 +123,18 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy):
     rest_by_drive = np.stack(rests)
     jit0 = np.zeros((lanes, 3))
     ou_a, ou_kick = np.zeros(lanes), np.zeros(lanes)
-    jit_noise = np.zeros((lanes if noisy else 0, n + 1, 3))
-    xi_rand = np.ones((lanes, n)) if noisy else None
+    jit_noise = np.empty((lanes if noisy else 0, n + 1, 3))
+    xi_rand = np.empty((lanes, n)) if noisy else None
     x = np.empty((lanes, N_PARTICLES, 3))
     rest = np.empty((lanes, p0.springs[2].size))
     mat = np.empty((lanes, N_PARTICLES, 2))
     for b, (p, d, s) in enumerate(zip(params, drives, seeds, strict=True)):
         if noisy:
-            jit0[b], jit_noise[b], ou_a[b], ou_kick[b] = ou_draws(
-                n + 1, h, p.contact_jitter_m, p.contact_jitter_tau_s, jitter_seed(s)
-            )
-            xi_rand[b] = damping_noise(p, s, n, h)
+            jit0[b], _, ou_a[b], ou_kick[b] = ou_draws(
+                n + 1, h, p.contact_jitter_m, p.contact_jitter_tau_s, jitter_seed(s),
+                out=jit_noise[b],
+            )  # fmt: skip
+            damping_noise(p, s, n, h, out=xi_rand[b])
         x[b] = flat_state(p, d, s)[0]
         rest[b] = p.springs[2]
         mat[b] = p.material_xy_m

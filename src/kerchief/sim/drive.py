@@ -109,14 +109,21 @@ def plane_positions(drive: object, t_s: np.ndarray) -> np.ndarray:
 
 
 def ou_draws(
-    n: int, substep_s: float, sigma_m: float, tau_s: float, seed: int
+    n: int,
+    substep_s: float,
+    sigma_m: float,
+    tau_s: float,
+    seed: int,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """The seeded draws of an OU jitter: start state (3,), unit normals (n, 3), a and kick."""
+    """The seeded draws of an OU jitter: start state (3,), unit normals (n, 3) (into ``out``
+    when given), a and kick."""
     rng = np.random.default_rng(seed)
     a = math.exp(-substep_s / tau_s)
     kick = sigma_m * math.sqrt(1.0 - a * a)
     state = sigma_m * rng.standard_normal(3)
-    return state, rng.standard_normal((n, 3)), a, kick
+    noise = rng.standard_normal((n, 3), out=out)
+    return state, noise, a, kick
 
 
 def ou_jitter(n: int, substep_s: float, sigma_m: float, tau_s: float, seed: int) -> np.ndarray:
@@ -124,12 +131,21 @@ def ou_jitter(n: int, substep_s: float, sigma_m: float, tau_s: float, seed: int)
     return ou_recursion(*ou_draws(n, substep_s, sigma_m, tau_s, seed))
 
 
-def damping_noise(params: SimParams, seed: int, n_substeps: int, substep_s: float) -> np.ndarray:
-    """The stochastic damping factor xi_rand (n,), capped so xi xi_rand never amplifies."""
+def damping_noise(
+    params: SimParams,
+    seed: int,
+    n_substeps: int,
+    substep_s: float,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
+    """The stochastic damping factor xi_rand (n,) (into ``out`` when given), capped so
+    xi xi_rand never amplifies."""
     rng = np.random.default_rng([seed, 1])
     sig = params.damping_noise_per_sqrt_s * math.sqrt(substep_s)
-    xi_rand = np.exp(sig * rng.standard_normal(n_substeps))
-    return np.minimum(xi_rand, 1.0 / params.velocity_factor(substep_s))
+    xi_rand = rng.standard_normal(n_substeps, out=out)
+    xi_rand *= sig
+    np.exp(xi_rand, out=xi_rand)
+    return np.minimum(xi_rand, 1.0 / params.velocity_factor(substep_s), out=xi_rand)
 
 
 def drive_noise(
