@@ -88,3 +88,21 @@ def test_can_timestamps_going_backwards_are_sorted_and_reported_by_process(twin,
 def test_a_negative_seed_is_exit_2_for_process(twin, capsys):
     err = _one_line_exit_2(capsys, ["process", str(twin), "--seed", "-1"])
     assert "--seed" in err
+
+
+@pytest.mark.parametrize("name", ["frames.csv", "session.json", "can.blf"])
+def test_inputs_linked_to_dev_zero_end_at_once(twin, tmp_path, name):
+    import subprocess
+    import sys
+
+    s = tmp_path / "s"
+    shutil.copytree(twin, s)
+    (s / name).unlink()
+    (s / name).symlink_to("/dev/zero")  # an unbounded read would never end
+    for argv in (["info", str(s)], ["process", str(s), "--no-report"], ["batch", str(s)]):
+        done = subprocess.run([sys.executable, "-m", "kerchief.cli", *argv, "--json"],
+                              capture_output=True, text=True, timeout=120)  # fmt: skip
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode in (0, 1, 2) and "Traceback" not in done.stderr, done.stderr
+        if done.returncode == 2:
+            assert len(lines) == 1, done.stderr

@@ -47,7 +47,7 @@ def _audit(event: str, args: tuple) -> None:
         return
     with contextlib.suppress(TypeError, ValueError, OSError):
         real = os.path.realpath(os.fsdecode(path))
-        if real.startswith(_AUDIT["outside"]):
+        if real.startswith(_AUDIT["outside"]) or real in ("/dev/zero", "/dev/random"):
             _AUDIT["opened"].append(real)
 
 

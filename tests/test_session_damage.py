@@ -241,3 +241,14 @@ def test_a_writer_never_takes_over_a_folder_that_is_not_a_session(tmp_path):
     (tmp_path / "empty").mkdir()
     SessionWriter(tmp_path / "empty", m, with_can=False).close()  # an empty folder is fine
     assert (tmp_path / "empty" / "session.json").exists()
+
+
+def test_a_can_log_linked_out_of_the_session_is_not_read(tmp_path):
+    root = _session(tmp_path / "s")
+    outside = tmp_path / "other.blf"
+    with CanLogWriter(outside) as w:
+        w.write(can.Message(timestamp=1.7e9, arbitration_id=0x10, data=b"\1"))
+    (root / "can.blf").symlink_to(outside)
+    r = SessionReader(root)
+    assert list(r.can_messages()) == []
+    assert r.problems.counts["path_outside_session"] == 1

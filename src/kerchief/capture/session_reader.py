@@ -205,6 +205,10 @@ class SessionReader:
     def can_messages(self) -> Iterator[can.Message]:
         """CAN messages of ``can.blf`` in file order (none if the session has no CAN log)."""
         self.can_result.count = 0
+        outside = self.guard.problem(CAN_LOG_NAME)
+        if outside:
+            self.problems.add("path_outside_session", f"{outside}; no CAN messages read")
+            return
         last = None
         for i, msg in enumerate(read_blf(self.can_path, self.can_result)):
             if last is not None and msg.timestamp < last:

@@ -23,6 +23,7 @@ import pandas as pd
 
 from kerchief import __version__
 from kerchief.capture.atomic import atomic_path, remove_stale_temps
+from kerchief.capture.safe_io import PathGuard, check_regular
 from kerchief.errors import ConfigError, KerchiefError
 from kerchief.executors.local import WorkerDied, map_processes
 
@@ -45,9 +46,16 @@ def inputs_hash(session_dir: Path, options: dict[str, Any]) -> str:
     hashed = {k: v for k, v in options.items() if k != "sam2_device"}  # where, not what
     h.update(json.dumps({"kerchief": __version__, **hashed}, sort_keys=True).encode())
     session_dir = Path(session_dir)
+    guard = PathGuard(session_dir)
     for name in HASHED_FILES:
         path = session_dir / name
         h.update(name.encode())
+        if not (path.exists() or path.is_symlink()):
+            continue
+        refused = guard.problem(name) or check_regular(path, name)
+        if refused:  # a link out or to /dev/zero is never read (the reader refuses it too)
+            h.update(refused.encode())
+            continue
         if path.exists():
             with open(path, "rb") as f:
                 for block in iter(lambda: f.read(1 << 20), b""):
