@@ -17,6 +17,7 @@ import io
 import json
 import os
 import shutil
+import signal
 import sys
 import tempfile
 from collections import Counter
@@ -225,6 +226,17 @@ DAMAGE = st.one_of(
 
 
 # -- the promise --------------------------------------------------------------------------
+COMMAND_TIMEOUT_S = 120
+
+
+class CommandHung(Exception):
+    pass
+
+
+def _hung(signum, frame):
+    raise CommandHung(f"a command ran over {COMMAND_TIMEOUT_S} s (an unbounded read?)")
+
+
 def _run_damaged(base, damages, argv_for) -> tuple[int, str, str]:
     session, outside = base
     with tempfile.TemporaryDirectory(dir=session.parent) as work:
@@ -234,10 +246,14 @@ def _run_damaged(base, damages, argv_for) -> tuple[int, str, str]:
             fn(s, outside, *args)
         out, err = io.StringIO(), io.StringIO()
         _AUDIT["outside"], _AUDIT["opened"] = str(outside) + os.sep, []
+        previous = signal.signal(signal.SIGALRM, _hung)
+        signal.alarm(COMMAND_TIMEOUT_S)  # a read that never ends fails the test, not the suite
         try:
             with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
                 code = main(argv_for(s, Path(work)))
         finally:
+            signal.alarm(0)
+            signal.signal(signal.SIGALRM, previous)
             _AUDIT["outside"] = None
         assert not _AUDIT["opened"], f"read outside the session: {_AUDIT['opened']}"
         return code, out.getvalue(), err.getvalue()
