@@ -1,5 +1,6 @@
-"""Simulator speed, measured side by side in one run (targets: rollout_10s_ms <= 10,
-speedup >= 200, batch256 per-rollout cost <= the single rollout's, floquet_ms <= 100)."""
+"""Simulator speed, measured side by side in one run (targets: rollout_10s_ms <= 5,
+speedup >= 200, batch_rollout_ms_per_core <= 1 (one core's time per full noisy 10 s rollout
+in a batch of 256), floquet_ms <= 30; docs/sim.md has the measured figures)."""
 
 from __future__ import annotations
 

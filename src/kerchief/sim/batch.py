@@ -175,8 +175,7 @@ def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np
     """States (B, 48) after ``arrays.n_substeps`` of one noise-free sampled drive from B
     starting states x, v (B, 8, 3): the period map's batch, through the SoA kernel."""
     b_n = x.shape[0]
-    w = min(LANES, b_n)
-    n_chunks = -(-b_n // w)
+    w, n_chunks = _chunking(b_n)
     lanes = n_chunks * w
     n = arrays.n_substeps
 
