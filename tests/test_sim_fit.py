@@ -158,3 +158,23 @@ def test_ray_executor_gives_the_local_fit(sessions, tmp_path, capsys):
         results.append(json.loads(capsys.readouterr().out))
     for key in ("params", "objective_before", "objective_after", "sessions"):
         assert results[0][key] == results[1][key]
+
+
+@pytest.mark.parametrize(
+    ("extra", "word"),
+    [
+        (["--holdout", "1"], "holdout"),
+        (["--param", "gamma_per_s=2"], "both fitted"),
+        (["--ensemble", "0"], "ensemble"),
+    ],
+)
+def test_fit_cli_refuses_bad_input_in_one_line(tmp_path, capsys, extra, word):
+    argv = ["sim", "fit", str(tmp_path), "--params", "gamma_per_s", "--out", str(tmp_path / "o")]
+    assert main(argv + extra) == 2
+    assert word in capsys.readouterr().err
+
+
+def test_fit_refuses_an_unprocessed_session(tmp_path, capsys):
+    argv = ["sim", "fit", str(tmp_path), "--params", "gamma_per_s", "--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    assert "not processed" in capsys.readouterr().err
