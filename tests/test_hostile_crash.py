@@ -126,10 +126,13 @@ def test_batch_survives_a_killed_worker(twin, tmp_path):
         deadline = time.monotonic() + 120
         while victim is None and proc.poll() is None and time.monotonic() < deadline:
             workers = [c for c in psutil.Process(proc.pid).children(recursive=True)
-                       if "multiprocessing" in " ".join(c.cmdline())]  # fmt: skip
-            busy = [w for w in workers if w.cpu_percent(interval=0.2) > 10]
-            victim = busy[0] if busy else None
-        assert victim is not None, "no busy worker seen"
+                       if "--multiprocessing-fork" in c.cmdline()]  # fmt: skip
+            if workers:
+                time.sleep(1.0)  # let it start on a session
+                victim = workers[0]
+            else:
+                time.sleep(0.05)
+        assert victim is not None, "the batch ended before a worker was seen"
         victim.send_signal(signal.SIGKILL)  # what the OOM killer does
         out, err = proc.communicate(timeout=300)
     finally:
