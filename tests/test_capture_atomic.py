@@ -93,3 +93,23 @@ def test_an_output_lock_refuses_a_second_writer_and_dies_with_its_holder(tmp_pat
     with output_lock(out) as path:  # the kernel dropped the dead holder's lock
         assert path == lock_path(out) and path.read_text().strip() == str(os.getpid())
     assert not lock_path(out).exists()
+
+
+def test_a_killed_writer_that_is_a_zombie_counts_as_dead(tmp_path):
+    """A killed, unreaped writer (a zombie, as under a container init that does not reap)
+    writes nothing any more: its temp files are stale."""
+    import subprocess
+    import time
+
+    from kerchief.capture.atomic import pid_alive, remove_stale_temps
+
+    child = subprocess.Popen(["sleep", "0.05"])
+    time.sleep(0.5)  # it has exited; not reaped yet, so it is a zombie
+    try:
+        assert not pid_alive(child.pid)
+        stale = tmp_path / f".metrics.parquet.{child.pid}-abc.tmp.parquet"
+        stale.write_bytes(b"partial")
+        assert remove_stale_temps(tmp_path) == 1 and not stale.exists()
+    finally:
+        child.wait()
+    assert pid_alive(os.getpid())

@@ -48,6 +48,8 @@ def new_file_mode() -> int:
 
 
 def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` still runs. A zombie (killed, not yet reaped: in a container
+    whose init does not reap, it may stay so) is dead: it writes nothing any more."""
     if pid <= 0:
         return False
     try:
@@ -55,8 +57,12 @@ def pid_alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     except PermissionError:  # exists, owned by someone else
+        pass
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:  # no procfs (macOS): the signal test is all there is
         return True
-    return True
+    return stat.rsplit(")", 1)[-1].split()[:1] != ["Z"]
 
 
 @contextlib.contextmanager
