@@ -71,9 +71,15 @@ def test_masks_have_the_frame_shape_and_box_prompt_works(seg128):
     assert all(m.shape == (120, 160) and m.dtype == bool for m in masks)
 
 
-def _jpeg_folder_logits(predictor, folder, classical_mask, n):
+def _jpeg_folder_logits(predictor, folder, classical_mask, n, prompt=None):
     state = predictor.init_state(str(folder))
-    predictor.add_new_mask(state, 0, 1, classical_mask)
+    if prompt is None:
+        predictor.add_new_mask(state, 0, 1, classical_mask)
+    else:
+        points = np.asarray(prompt.points_xy, np.float32)
+        labels = np.asarray(prompt.point_labels, np.int32)
+        predictor.add_new_points_or_box(state, 0, 1, points=points, labels=labels,
+                                        box=prompt.box_xyxy)  # fmt: skip
     return {i: m[0, 0].float().numpy() for i, _, m in predictor.propagate_in_video(state)}
 
 
@@ -93,7 +99,8 @@ def test_lazy_stream_equals_jpeg_folder_path(seg256, tmp_path):
     first_mask = ClassicalTracker(seg256.config.classical, seg256.seed).step(frames[0])
     assert first_mask.any()
     expected = _jpeg_folder_logits(seg256.predictor, tmp_path, first_mask, n)
-    seg = dataclasses.replace(seg256.config, num_frames=n)  # the model reads the length
+    # the model reads the length; a mask prompt as the JPEG path above is given
+    seg = dataclasses.replace(seg256.config, num_frames=n, auto_prompt="mask")
     streaming = Sam2Segmenter.__new__(Sam2Segmenter)
     streaming.__dict__.update(seg256.__dict__, config=seg)
     got = dict(streaming.segment_logits(iter(frames)))
@@ -101,6 +108,54 @@ def test_lazy_stream_equals_jpeg_folder_path(seg256, tmp_path):
     for i in range(n):
         np.testing.assert_array_equal(got[i], expected[i])
     assert any(np.any(expected[i] > 0) for i in range(n))
+
+
+def test_automatic_box_and_points_prompt_equals_sam2s_own_path(seg128, tmp_path):
+    """The default first-frame prompt is the classical mask's box and the points deepest
+    inside it, given to SAM-2 as a box-and-points prompt: the same logits as sam2's
+    JPEG-folder path prompted with that box and those points."""
+    import cv2
+    from PIL import Image
+
+    n = 6
+    frames = []
+    for i, (frame, _) in enumerate(SMALL.frames(n)):
+        cv2.imwrite(str(tmp_path / f"{i:05d}.jpg"), cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR))
+        rgb = np.array(Image.open(tmp_path / f"{i:05d}.jpg").convert("RGB"))
+        frames.append(dataclasses.replace(frame, color=rgb))
+    first_mask = ClassicalTracker(seg128.config.classical, seg128.seed).step(frames[0])
+    prompt = Prompt.from_mask(first_mask, seg128.config.prompt_points)
+    assert len(prompt.points_xy) == 3 and all(
+        first_mask[int(y), int(x)] for x, y in prompt.points_xy
+    )
+    expected = _jpeg_folder_logits(seg128.predictor, tmp_path, first_mask, n, prompt)
+    streaming = Sam2Segmenter.__new__(Sam2Segmenter)
+    streaming.__dict__.update(
+        seg128.__dict__, config=dataclasses.replace(seg128.config, num_frames=n)
+    )
+    assert streaming.config.auto_prompt == "box_points"
+    got = dict(streaming.segment_logits(iter(frames)))
+    for i in range(n):
+        np.testing.assert_array_equal(got[i], expected[i])
+    inputs = streaming.state["point_inputs_per_obj"][0][0]
+    assert inputs["point_labels"].tolist() == [[2, 3, 1, 1, 1]]  # box corners, then points
+
+
+def test_confidence_and_flags_and_the_cuda_switches_on_cpu(seg128):
+    masks = []
+    for mask in seg128.segment(f for f, _ in SMALL.frames(3)):
+        masks.append(mask)
+        assert 0.0 <= seg128.last_confidence <= 1.0
+        assert seg128.last_flags in ("", "empty", "reprompt")
+        assert (seg128.last_flags == "empty") == (not mask.any())
+    described = seg128.describe()
+    assert (described["vos_optimized"], described["bf16"], described["resize_on_device"]) == (
+        False, False, False,
+    )  # fmt: skip
+    assert seg128.resize == "pil" and seg128.bf16 is False
+    for flag in ("vos_optimized", "bf16", "resize_on_device"):
+        with pytest.raises(ConfigError, match="needs a CUDA device"):
+            Sam2Config("x.pt", **{flag: True}).on_cuda(True, "cpu")
 
 
 def _rss_bytes() -> int:
@@ -143,7 +198,9 @@ def test_reprompt_when_track_disagrees_with_classical(random_checkpoint, seg128)
     seg = Sam2Segmenter.__new__(Sam2Segmenter)
     seg.__dict__.update(
         seg128.__dict__,
-        config=dataclasses.replace(seg128.config, reprompt=policy, max_cond_frames=2),
+        config=dataclasses.replace(
+            seg128.config, reprompt=policy, max_cond_frames=2, auto_prompt="mask"
+        ),
     )
     frames = [f for f, _ in SMALL.frames(14)]
     masks = list(seg.segment(frames))

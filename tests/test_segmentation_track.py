@@ -193,3 +193,15 @@ def test_colour_model_uses_the_blue_channel():
     model = ColourModel()
     model.learn(color, cloth, ~cloth, seed=0)
     assert np.array_equal(model.classify(color), cloth)
+
+
+def test_prompt_from_mask_is_its_box_and_deepest_points():
+    mask = np.zeros((100, 200), bool)
+    mask[10:51, 20:61] = True  # 41 x 41 square, centre (40, 30)
+    mask[60:81, 150:171] = True  # 21 x 21 square, centre (160, 70)
+    prompt = Prompt.from_mask(mask, 3)
+    assert prompt.box_xyxy == (20.0, 10.0, 171.0, 81.0)
+    assert prompt.points_xy[:2] == ((40.0, 30.0), (160.0, 70.0))
+    assert all(mask[int(y), int(x)] for x, y in prompt.points_xy)
+    assert prompt.point_labels == (1,) * len(prompt.points_xy)
+    assert Prompt.from_mask(np.zeros((5, 5), bool)) is None

@@ -66,6 +66,28 @@ class Prompt:
                     f"(need 0 <= x0 < x1 <= {width} and 0 <= y0 < y1 <= {height})"
                 )
 
+    @classmethod
+    def from_mask(cls, mask: np.ndarray, n_points: int = 3) -> Prompt | None:
+        """A box around ``mask`` and up to ``n_points`` positive points deepest inside it
+        (maxima of the distance to the background, each at least its own depth away from
+        the ones before); None for an empty mask."""
+        import cv2
+
+        ys, xs = np.nonzero(mask)
+        if xs.size == 0:
+            return None
+        box = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
+        dist = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5)
+        points: list[tuple[float, float]] = []
+        for _ in range(n_points):
+            y, x = np.unravel_index(int(np.argmax(dist)), dist.shape)
+            depth = float(dist[y, x])
+            if depth <= 0:
+                break
+            points.append((float(x), float(y)))
+            cv2.circle(dist, (int(x), int(y)), max(1, int(round(depth))), 0.0, -1)
+        return cls(points_xy=tuple(points), point_labels=(1,) * len(points), box_xyxy=box)
+
     @property
     def positive_points(self) -> list[tuple[int, int]]:
         return self._points(1)

@@ -9,14 +9,22 @@ frames older than ``keep_frames`` (16: the model looks back at most 6 frames for
 memories and 15 for object pointers) are dropped, so memory stays flat over any session
 length while the masks stay identical to the JPEG-folder path.
 
-The first frame is prompted with the user's points/box, or else with the classical
-segmenter's mask. When the track is lost (mask area collapses, or it disagrees with the
-classical mask) the frame can be re-prompted with the classical mask; see
-:class:`RepromptPolicy`.
+The first frame is prompted with the user's points/box, or else automatically from the
+classical segmenter's mask: its bounding box and up to ``prompt_points`` points deepest
+inside it (``auto_prompt="box_points"``, the default), or the mask itself (``"mask"``,
+passed through as the frame's output). When the track is lost (the mask area collapses,
+or it disagrees with the classical mask) the frame is re-prompted the same way from the
+classical mask of that frame; see :class:`RepromptPolicy`.
+
+On CUDA (defaults, each can be switched off): bf16 autocast, TF32 matmuls on GPUs that
+have them, frames resized on the GPU, and sam2's own ``vos_optimized`` predictor
+(``SAM2VideoPredictorVOS``: ``torch.compile`` of the image encoder, memory attention,
+memory encoder, prompt encoder and mask decoder; minutes to compile the first time).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from collections.abc import Iterable, Iterator
@@ -29,6 +37,7 @@ import numpy as np
 from kerchief.errors import ConfigError, MissingDependencyError
 from kerchief.segmentation.base import Prompt, Segmenter, check_frame
 from kerchief.segmentation.classical import ClassicalConfig, ClassicalTracker
+from kerchief.segmentation.sam2_state import LazyFrames, new_inference_state, state_tensor_bytes
 from kerchief.segmentation.synthetic import iou
 from kerchief.types import Frame
 
@@ -38,10 +47,9 @@ WEIGHTS_HINT = (
     "(e.g. sam2.1_hiera_tiny.pt for configs/sam2.1/sam2.1_hiera_t.yaml, listed in the "
     "sam2 repository's checkpoints/download_ckpts.sh); pass the file with --sam2-checkpoint PATH"
 )
-# ImageNet statistics, as sam2.utils.misc.load_video_frames normalises frames
-_IMG_MEAN = (0.485, 0.456, 0.406)
-_IMG_STD = (0.229, 0.224, 0.225)
 _OBJ_ID = 1
+AUTO_PROMPTS = ("box_points", "mask")
+__all__ = ["LazyFrames", "RepromptPolicy", "Sam2Config", "Sam2Segmenter", "state_tensor_bytes"]
 
 
 @dataclass(frozen=True)
@@ -77,6 +85,12 @@ class Sam2Config:
     num_frames: int | None = None  # session length if known (the model uses it, see docs)
     reprompt: RepromptPolicy = field(default_factory=RepromptPolicy)
     classical: ClassicalConfig = field(default_factory=ClassicalConfig)
+    auto_prompt: str = "box_points"  # from the classical mask: "box_points" or "mask"
+    prompt_points: int = 3  # positive points of a box_points prompt
+    # CUDA path; None: on when the device is CUDA, off otherwise
+    vos_optimized: bool | None = None  # sam2's torch.compile'd SAM2VideoPredictorVOS
+    bf16: bool | None = None  # autocast to bfloat16 (and TF32 matmuls)
+    resize_on_device: bool | None = None  # frames resized by torch on the device, not PIL
 
     def __post_init__(self) -> None:
         if self.image_size is not None and (self.image_size < 64 or self.image_size % 32):
@@ -89,6 +103,21 @@ class Sam2Config:
             )
         if self.max_cond_frames < 1:
             raise ConfigError(f"max_cond_frames must be >= 1, got {self.max_cond_frames}")
+        if self.auto_prompt not in AUTO_PROMPTS:
+            raise ConfigError(
+                f"auto_prompt must be one of {AUTO_PROMPTS}, got {self.auto_prompt!r}"
+            )
+        if self.prompt_points < 1:
+            raise ConfigError(f"prompt_points must be >= 1, got {self.prompt_points}")
+
+    def on_cuda(self, flag: bool | None, device: str) -> bool:
+        """A CUDA-path switch resolved for ``device`` (None: on exactly on CUDA)."""
+        cuda = device.startswith("cuda")
+        if flag and not cuda:
+            raise ConfigError(
+                f"the SAM-2 CUDA path (vos_optimized, bf16) needs a CUDA device, not {device}"
+            )
+        return cuda if flag is None else flag
 
 
 def _import_sam2() -> tuple[Any, Any]:
@@ -124,13 +153,16 @@ def build_predictor(cfg: Sam2Config, device: str) -> Any:
     if not ckpt.is_file():
         raise ConfigError(f"SAM-2 checkpoint {ckpt} does not exist. {WEIGHTS_HINT}")
     overrides = [] if cfg.image_size is None else [f"++model.image_size={cfg.image_size}"]
+    if cfg.on_cuda(cfg.bf16, device):
+        torch.backends.cuda.matmul.allow_tf32 = True  # as sam2's own benchmark.py
+        torch.backends.cudnn.allow_tf32 = True
     try:
         predictor = build_sam2_video_predictor(
             cfg.config_name,
             str(ckpt),
             device=device,
             hydra_overrides_extra=overrides,
-            vos_optimized=False,  # torch.compile takes minutes (and fails on CPU)
+            vos_optimized=cfg.on_cuda(cfg.vos_optimized, device),
         )
     except Exception as exc:  # hydra, torch.load and load_state_dict all raise their own
         name = type(exc).__name__
@@ -151,72 +183,6 @@ def build_predictor(cfg: Sam2Config, device: str) -> Any:
     return predictor
 
 
-class LazyFrames:
-    """Indexable stand-in for ``init_state``'s image tensor: holds only the frames fed to it
-    (the current one, and the one before for a re-prompt), preprocessed exactly as
-    ``sam2.utils.misc`` preprocesses a JPEG (PIL resize to image_size^2, /255, ImageNet
-    normalisation)."""
-
-    def __init__(self, image_size: int, num_frames: int, device: Any, hold: int = 2) -> None:
-        torch, _ = _import_sam2()
-        self._torch = torch
-        self.image_size = image_size
-        self.num_frames = num_frames
-        self.device = device
-        self.hold = hold
-        self._images: dict[int, Any] = {}
-        self._mean = torch.tensor(_IMG_MEAN, dtype=torch.float32)[:, None, None]
-        self._std = torch.tensor(_IMG_STD, dtype=torch.float32)[:, None, None]
-
-    def feed(self, index: int, color_rgb: np.ndarray) -> None:
-        from PIL import Image
-
-        torch = self._torch
-        resized = Image.fromarray(color_rgb).resize((self.image_size, self.image_size))
-        img = torch.from_numpy(np.asarray(resized) / 255.0).permute(2, 0, 1).float()
-        img -= self._mean
-        img /= self._std
-        self._images[index] = img.to(self.device)
-        for old in [k for k in self._images if k <= index - self.hold]:
-            del self._images[old]
-
-    def __getitem__(self, index: int) -> Any:
-        try:
-            return self._images[index]
-        except KeyError:
-            raise IndexError(f"frame {index} is no longer held by the lazy frame source") from None
-
-    def __len__(self) -> int:
-        return self.num_frames
-
-
-def new_inference_state(predictor: Any, images: LazyFrames, height: int, width: int) -> dict:
-    """The dict ``SAM2VideoPredictor.init_state`` builds, around a lazy frame source."""
-    from collections import OrderedDict
-
-    device = predictor.device
-    return {
-        "images": images,
-        "num_frames": len(images),
-        "offload_video_to_cpu": False,
-        "offload_state_to_cpu": False,
-        "video_height": height,
-        "video_width": width,
-        "device": device,
-        "storage_device": device,
-        "point_inputs_per_obj": {},
-        "mask_inputs_per_obj": {},
-        "cached_features": {},
-        "constants": {},
-        "obj_id_to_idx": OrderedDict(),
-        "obj_idx_to_id": OrderedDict(),
-        "obj_ids": [],
-        "output_dict_per_obj": {},
-        "temp_output_dict_per_obj": {},
-        "frames_tracked_per_obj": {},
-    }
-
-
 class Sam2Segmenter(Segmenter):
     """SAM-2 tracking of one object (the cloth) over a frame stream; see module docstring."""
 
@@ -230,17 +196,30 @@ class Sam2Segmenter(Segmenter):
         self.torch, _ = _import_sam2()
         self.reprompted_frames: list[int] = []
         self.state: dict | None = None  # the live inference state (for inspection)
+        self.bf16 = config.on_cuda(config.bf16, self.device)
+        self.resize = "device" if config.on_cuda(config.resize_on_device, self.device) else "pil"
 
     def describe(self) -> dict[str, object]:
         cfg = asdict(self.config)
         cfg["checkpoint"] = str(self.config.checkpoint)
+        for key in ("vos_optimized", "bf16", "resize_on_device"):  # as resolved, not None
+            cfg[key] = self.config.on_cuda(cfg[key], self.device)
         return {"segmenter": self.name, "device": self.device, "seed": self.seed, **cfg}
 
     def segment(
         self, frames: Iterable[Frame], prompt: Prompt | None = None
     ) -> Iterator[np.ndarray]:
-        for _, logits in self.segment_logits(frames, prompt):
-            yield logits > 0
+        for idx, logits in self.segment_logits(frames, prompt):
+            mask = logits > 0
+            # confidence: mean probability SAM-2 gives the pixels it calls cloth
+            if mask.any():
+                self.last_confidence = float(np.mean(1.0 / (1.0 + np.exp(-logits[mask]))))
+            else:
+                self.last_confidence = 0.0
+            reprompted = bool(self.reprompted_frames) and self.reprompted_frames[-1] == idx
+            flags = (["reprompt"] if reprompted else []) + ([] if mask.any() else ["empty"])
+            self.last_flags = ";".join(flags)
+            yield mask
 
     # -- the streaming loop --------------------------------------------------------------
     def segment_logits(
@@ -260,7 +239,9 @@ class Sam2Segmenter(Segmenter):
             if state is None:
                 if prompt is not None:
                     prompt.check_inside(w, h)
-                images = LazyFrames(p.image_size, cfg.num_frames or sys.maxsize, p.device)
+                images = LazyFrames(
+                    p.image_size, cfg.num_frames or sys.maxsize, p.device, resize=self.resize
+                )
                 state = self.state = new_inference_state(p, images, h, w)
             elif (h, w) != (state["video_height"], state["video_width"]):
                 raise ConfigError(f"frame {frame.index}: size {w}x{h} changed mid-stream")
@@ -269,7 +250,12 @@ class Sam2Segmenter(Segmenter):
             classical_mask = (
                 classical.step(frame, prompt if idx == 0 else None) if need_classical else None
             )
-            with torch.inference_mode():
+            autocast = (
+                torch.autocast("cuda", dtype=torch.bfloat16)
+                if self.bf16
+                else contextlib.nullcontext()
+            )
+            with torch.inference_mode(), autocast:
                 if idx == 0:
                     logits = self._prompt(state, 0, prompt, classical_mask)
                 else:
@@ -290,6 +276,8 @@ class Sam2Segmenter(Segmenter):
 
     def _prompt(self, state: dict, idx: int, prompt: Prompt | None, classical_mask) -> Any:
         p = self.predictor
+        if prompt is None and self.config.auto_prompt == "box_points":
+            prompt = Prompt.from_mask(classical_mask, self.config.prompt_points)
         if prompt is not None:
             points = (
                 np.asarray(prompt.points_xy, np.float32).reshape(-1, 2)
@@ -300,8 +288,11 @@ class Sam2Segmenter(Segmenter):
             p.add_new_points_or_box(
                 state, idx, _OBJ_ID, points=points, labels=labels, box=prompt.box_xyxy
             )
-        else:
+        elif classical_mask is not None and classical_mask.any():
             p.add_new_mask(state, idx, _OBJ_ID, classical_mask)
+        else:  # nothing to prompt with: an empty mask prompt (the model tracks nothing)
+            h, w = state["video_height"], state["video_width"]
+            p.add_new_mask(state, idx, _OBJ_ID, np.zeros((h, w), bool))
         p.propagate_in_video_preflight(state)
         out = state["output_dict_per_obj"][0]["cond_frame_outputs"][idx]
         state["frames_tracked_per_obj"][0][idx] = {"reverse": False}
@@ -372,29 +363,3 @@ class Sam2Segmenter(Segmenter):
                 tracked.pop(k, None)
                 state["point_inputs_per_obj"][0].pop(k, None)
                 state["mask_inputs_per_obj"][0].pop(k, None)
-
-
-def state_tensor_bytes(state: dict) -> int:
-    """Bytes of all tensors reachable from an inference state (each storage once); the
-    lazy frame source's images are counted too. Used to show memory stays flat."""
-    seen: set[int] = set()
-    total = 0
-
-    def walk(obj: Any) -> None:
-        nonlocal total
-        if hasattr(obj, "untyped_storage") and hasattr(obj, "element_size"):
-            storage = obj.untyped_storage()
-            if storage.data_ptr() not in seen:
-                seen.add(storage.data_ptr())
-                total += storage.nbytes()
-        elif isinstance(obj, dict):
-            for v in obj.values():
-                walk(v)
-        elif isinstance(obj, (list, tuple)):
-            for v in obj:
-                walk(v)
-        elif isinstance(obj, LazyFrames):
-            walk(obj._images)
-
-    walk(state)
-    return total
