@@ -16,12 +16,17 @@ def session(tmp_path):
     return write_demo_session(tmp_path / "a", n_frames=6, seed=0)
 
 
-def test_flipped_bytes_in_the_metrics_table_are_a_one_line_error(session, tmp_path, capsys):
+@pytest.mark.parametrize("where", ["middle and footer", "first page header"])
+def test_flipped_bytes_in_the_metrics_table_are_a_one_line_error(session, tmp_path, capsys, where):
     path = session / "derived/metrics.parquet"
     raw = bytearray(path.read_bytes())
-    for k in range(len(raw) // 3, len(raw) // 3 + 64):
-        raw[k] ^= 0xFF
-    raw[-6] ^= 0xFF  # the footer length too
+    if where == "middle and footer":
+        for k in range(len(raw) // 3, len(raw) // 3 + 64):
+            raw[k] ^= 0xFF
+        raw[-6] ^= 0xFF  # the footer length too
+    else:  # pyarrow's message for this one spans several lines (found by the fuzz suite)
+        for k in range(5):
+            raw[k] ^= 0x01
     path.write_bytes(bytes(raw))
     with pytest.raises(DataError, match="metrics.parquet: unreadable"):
         open_session(session)

@@ -196,7 +196,7 @@ MANIFEST_KEYS = [("camera", "fps"), ("camera", "color", "width"), ("camera", "co
 def manifest_value(s: Path, outside: Path, key: tuple, value) -> None:
     try:
         doc = json.loads((s / "session.json").read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return  # an earlier damage already broke it
     node = doc
     for k in key[:-1]:

@@ -69,6 +69,11 @@ def emit(result: object, as_json: bool) -> None:
         print(text)
 
 
+def _one_line(exc: BaseException) -> str:
+    """The error as one line: a message quoting a library's multi-line text is folded."""
+    return " ".join(str(exc).split())
+
+
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
@@ -92,10 +97,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         result = args.func(args)
     except KerchiefError as exc:
-        print(f"kerchief: error: {exc}", file=sys.stderr)
+        print(f"kerchief: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except (FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError) as exc:
-        print(f"kerchief: error: {exc}", file=sys.stderr)
+        print(f"kerchief: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("kerchief: interrupted", file=sys.stderr)

@@ -96,7 +96,7 @@ def read_metrics(path: Path) -> pd.DataFrame:
         if isinstance(err, DataError):
             raise
         raise DataError(
-            f"{path}: unreadable ({type(err).__name__}: {str(err)[:200]}); "
+            f"{path}: unreadable ({type(err).__name__}: {' '.join(str(err).split())[:200]}); "
             "run `kerchief process` on the session again"
         ) from None
     if "frame_index" not in table.columns:
