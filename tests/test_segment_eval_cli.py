@@ -1,6 +1,6 @@
 """``kerchief segment --export-masks DIR --eval GT_DIR``: PNG masks out, IoU against reference
 masks in, on a twin session (its noise-free silhouettes are the reference) and on a real
-photograph imported as a colour-only folder (hand-drawn reference, tests/data/cloth)."""
+photograph imported as a colour-only folder (hand-drawn reference, tests/cloth_samples.py)."""
 
 from __future__ import annotations
 
@@ -11,13 +11,12 @@ import cv2
 import numpy as np
 import pytest
 
+from cloth_samples import reference
 from kerchief.cli import main
 from kerchief.errors import DataError
 from kerchief.pipeline.mask_eval import evaluate_masks, reference_masks
 from kerchief.twin.config import TwinCamera, TwinConfig
 from kerchief.twin.rig import record_twin_session
-
-CLOTH = Path(__file__).parent / "data" / "cloth"
 
 
 def cli(capsys, *argv):
@@ -67,16 +66,13 @@ def test_export_and_eval_on_a_twin_session(twin, tmp_path, capsys):
 def test_eval_of_a_real_photograph_imported_without_depth(tmp_path, capsys):
     """A real frame (the black jeans on a wood floor), repeated as a 3-frame folder with
     zero depth: segment on colour alone reaches the hand-drawn reference."""
-    entry = json.loads((CLOTH / "clopema" / "polygons.json").read_text())["cloC00023"]
-    bgr = cv2.imread(str(CLOTH / "clopema" / "cloC00023.jpg"))
+    name, rgb, truth, _ = reference("clopema")[0]
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    truth = np.where(truth, 255, 0).astype(np.uint8)
     src, gt = tmp_path / "src", tmp_path / "gt"
     for sub in ("rgb", "depth"):
         (src / sub).mkdir(parents=True)
     gt.mkdir()
-    truth = np.zeros(bgr.shape[:2], np.uint8)
-    cv2.fillPoly(
-        truth, [np.round(np.asarray(p)).astype(np.int32) for p in entry["polygons_xy"]], 255
-    )
     for i in range(3):
         t = f"5.{i * 33333:06d}"
         cv2.imwrite(str(src / "rgb" / f"{t}.png"), bgr)

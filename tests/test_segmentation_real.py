@@ -1,7 +1,8 @@
 """The classical segmenter on real photographs of cloth against hand-drawn reference masks.
 
-tests/data/cloth/<source>/ holds frames from three public sources (tests/data/README.md)
-and polygons.json, the reference outlines drawn by eye (independent of any segmenter).
+Frames from three public sources (tests/cloth_samples.py, tests/data/README.md; skipped
+when the files are not there) and tests/data/cloth/<source>/polygons.json, the reference
+outlines drawn by eye (independent of any segmenter).
 The frames have no registered depth, so this is the colour-only initialisation: a flood
 of the background from the frame border, then GrabCut. At most one prompt per source,
 the same for all its frames.
@@ -9,37 +10,16 @@ the same for all its frames.
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
-import cv2
 import numpy as np
 import pytest
 
+from cloth_samples import SOURCES, reference
 from kerchief.segmentation import ClassicalSegmenter, parse_box
 from kerchief.types import Frame
 
-DATA = Path(__file__).parent / "data" / "cloth"
-SOURCES = ("clopema", "artf", "folding")
 # the one prompt a source gets: the aRTF frames show a table (or bed) that fills most of
 # the picture, so the border is not the cloth's background; one box holds all four cloths
 PROMPTS = {"artf": "140,25,425,240"}
-
-
-def reference(source: str) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
-    """(name, RGB frame, reference mask, pixels that count) for every frame of a source."""
-    out = []
-    for name, entry in json.loads((DATA / source / "polygons.json").read_text()).items():
-        bgr = cv2.imread(str(DATA / source / f"{name}.jpg"))
-        assert bgr is not None and [bgr.shape[1], bgr.shape[0]] == entry["size_wh"]
-        truth = np.zeros(bgr.shape[:2], np.uint8)
-        polygons = [np.round(np.asarray(p)).astype(np.int32) for p in entry["polygons_xy"]]
-        cv2.fillPoly(truth, polygons, 1)
-        care = np.ones(bgr.shape[:2], np.uint8)
-        for x, y, r in entry.get("ignore_circles_xyr", []):  # keypoint dots drawn on the frame
-            cv2.circle(care, (x, y), r, 0, -1)
-        out.append((name, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), truth > 0, care > 0))
-    return out
 
 
 def iou(mask: np.ndarray, truth: np.ndarray, care: np.ndarray) -> float:

@@ -50,7 +50,6 @@ class InitParams:
     box_pad: float = 0.08  # margin around a box, fraction of its longer side
     core_frac: float = 0.03  # "core": unflooded pixels this deep (fraction of the shorter side)
     min_core_frac: float = 0.01  # a core below this share of the frame: the flood leaked
-    flood_box: bool = False
     hole_frac: float = 0.15  # enclosed holes smaller than this fraction of the mask are filled
     min_valid_depth: float = 0.2  # depth is used when at least this fraction of pixels has it
     morph_px: int = 5
@@ -208,16 +207,13 @@ def grabcut_mask(
     lab = cv2.cvtColor(cv2.medianBlur(small, 5), cv2.COLOR_RGB2LAB)
     free = np.count_nonzero(~seeds)
     core_px = max(3.0, params.core_frac * min(hh, ww))
-    steps = (params.flood_step, params.flood_step / 2, params.flood_step / 4)
-    for step in steps if (box is None or params.flood_box) else ():
+    for step in (params.flood_step, params.flood_step / 2, params.flood_step / 4):
         flooded = flood_background(lab, seeds, step)
         # a cloth leaves a solid unflooded core; without one the flood found a weak spot
         # in the cloth's edge and ran over it: smaller steps
         inside = cv2.distanceTransform((~flooded).astype(np.uint8), cv2.DIST_L2, 3)
         if np.count_nonzero(inside > core_px) >= params.min_core_frac * free:
             break
-    else:
-        flooded = seeds  # a box: GrabCut's own start, everything inside probably cloth
     gc = np.where(flooded, cv2.GC_PR_BGD, cv2.GC_PR_FGD).astype(np.uint8)
     gc[seeds] = cv2.GC_BGD
     radius = max(2, int(round(0.015 * min(hh, ww))))
