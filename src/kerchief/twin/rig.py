@@ -311,6 +311,7 @@ def record_twin_session(
     strategy_params: dict | None = None,
     geometry: WristGeometry | None = None,
     sim_params: SimParams | None = None,
+    protocol_config: ProtocolConfig | None = None,
     progress=None,
     overwrite: bool = False,
 ) -> TwinResult:
@@ -322,7 +323,9 @@ def record_twin_session(
     """
     from kerchief.capture.session_writer import SessionWriter
 
-    run = TwinRun(strategy, duration_s, seed, config, geometry, sim_params, strategy_params)
+    run = TwinRun(
+        strategy, duration_s, seed, config, geometry, sim_params, strategy_params, protocol_config
+    )
     cfg = run.config
     wall0 = time.monotonic()
     result = TwinResult(str(out_dir), 0, 0, 0, 0, 0.0, 0.0)
