@@ -24,13 +24,17 @@ ROOT = Path(__file__).resolve().parents[1]
 POLYGONS = ROOT / "tests" / "data" / "cloth"
 SEARCH_DIRS = (ROOT.parent / "shared" / "data" / "cloth", POLYGONS)
 
-FILES = {  # (source, file name) -> sha256 of the file as its repository holds it
-    ("clopema", "cloC00023.png"): "098b8060ce33041b57f40a170654078770896666d4539ec7d062de1f3e89168a",
-    ("clopema", "cloC01158.png"): "a6d2d35a6e844e19fb0944592819ba8d3402d1b28fe6984cce686bb139e46db3",
-    ("clopema", "cloC02321.png"): "99954af4fba98f92008ee39fa87a65c78d6987f3c31b5427f512720371a86b5d",
-    ("artf", "examples.png"): "9e42f30d89e57b2da280e8deec0fd771ea728a8574de640f6a476d0fa8f847e5",
-    ("folding", "towels.jpg"): "2423e463333ddafbb022559a10296a38d71071bd598d702d8c8d18ecd1f2a86b",
-    ("folding", "shirts.jpg"): "aae6830c67ce247ee96f30dafe0935278a81a3aeb7db6a67f6dec78972889ea9",
+FILES = {  # source -> file name -> sha256 of the file as its repository holds it
+    "clopema": {
+        "cloC00023.png": "098b8060ce33041b57f40a170654078770896666d4539ec7d062de1f3e89168a",
+        "cloC01158.png": "a6d2d35a6e844e19fb0944592819ba8d3402d1b28fe6984cce686bb139e46db3",
+        "cloC02321.png": "99954af4fba98f92008ee39fa87a65c78d6987f3c31b5427f512720371a86b5d",
+    },
+    "artf": {"examples.png": "9e42f30d89e57b2da280e8deec0fd771ea728a8574de640f6a476d0fa8f847e5"},
+    "folding": {
+        "towels.jpg": "2423e463333ddafbb022559a10296a38d71071bd598d702d8c8d18ecd1f2a86b",
+        "shirts.jpg": "aae6830c67ce247ee96f30dafe0935278a81a3aeb7db6a67f6dec78972889ea9",
+    },
 }
 # frame name -> (file, tile x0, y0, x1, y1 in the file or None)
 FRAMES = {
@@ -48,7 +52,7 @@ SOURCES = tuple(FRAMES)
 
 @cache
 def _verified(source: str, name: str) -> Path:
-    want = FILES[(source, name)]
+    want = FILES[source][name]
     for folder in SEARCH_DIRS:
         path = folder / source / name
         if path.is_file():
