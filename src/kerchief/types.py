@@ -116,6 +116,8 @@ METRICS_COLUMNS: tuple[str, ...] = (
     "unfolding",  # area_m2 / the manifest's fully unfolded area
     "valid_depth_fraction",
     "flags",  # str, ";"-joined (empty when the frame is clean)
+    "seg_confidence",  # the segmenter's confidence in this frame's mask, 0..1
+    "seg_flags",  # str, ";"-joined track events (empty, area_jump, border, reinit, ...)
     "cmd_alpha_rad",
     "cmd_beta_rad",
     "meas_alpha_rad",  # from the joint encoders

@@ -25,7 +25,7 @@ from kerchief.errors import DataError
 from kerchief.metrics.align import align_continuous, align_events
 from kerchief.pipeline.options import ProcessOptions
 from kerchief.pipeline.simulate import SIM_ENSEMBLE, simulate_recorded
-from kerchief.pipeline.stage import Calibration, measure_frames, prefetch
+from kerchief.pipeline.stage import Calibration, measure_frames, prefetch, registered_ahead
 from kerchief.segmentation import Segmenter
 from kerchief.types import Frame, FrameRecord, Intrinsics, SessionContext, WristGeometry
 
@@ -270,7 +270,9 @@ def iter_frame_records(
 ) -> Iterator[FrameRecord]:
     """A prepared session's frames (default: all of them, decoded ahead in a thread) through
     the measuring stage, one record per frame."""
-    source = prefetch(prepared.reader.frames()) if frames is None else frames
+    if frames is None:  # decode and register ahead in a thread
+        frames = prefetch(registered_ahead(prepared.reader.frames(), prepared.calibration, options))
+    source = frames
     return measure_frames(
         source,
         RecordedContext(prepared),

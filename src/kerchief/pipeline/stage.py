@@ -29,6 +29,8 @@ from kerchief.pipeline.options import ProcessOptions, make_segmenter
 from kerchief.segmentation import Segmenter
 from kerchief.types import METRICS_COLUMNS, Frame, FrameRecord, Intrinsics
 
+REGISTERED = "depth_registered"  # Frame.flags mark: depth already in the colour grid
+
 
 @dataclass(frozen=True)
 class Calibration:
@@ -78,12 +80,27 @@ class Calibration:
     def registered(self, frame: Frame, enabled: bool = True) -> Frame:
         """``frame`` with its depth in the colour camera's grid (unchanged when it is already
         there, or when ``enabled`` is False)."""
-        if not enabled or frame.depth is None or not self.needs_registration:
+        if not enabled or frame.depth is None or REGISTERED in frame.flags:
+            return frame
+        if not self.needs_registration:
             return frame
         depth = register_depth_to_color(
             frame.depth, self.depth, self.color, self.rotation, self.translation_m
         )
-        return replace(frame, depth=depth)
+        return replace(frame, depth=depth, flags=(*frame.flags, REGISTERED))
+
+
+def registered_ahead(
+    frames: Iterable[Frame], calibration: Calibration, options: ProcessOptions
+) -> Iterator[Frame]:
+    """``frames`` registered as they are read (in the decode thread, see :func:`prefetch`,
+    so registration overlaps segmenting on another core). A frame of the wrong size is
+    passed on as it is: :func:`measure_frames` names and skips it."""
+    depth_k = calibration.depth if calibration.needs_registration else calibration.color
+    for frame in frames:
+        if _size_problem(frame, calibration.color, depth_k) is None:
+            frame = calibration.registered(frame, options.register_depth)
+        yield frame
 
 
 class FrameContext(Protocol):
@@ -164,7 +181,10 @@ def measure_frames(
             t_ns = context.time_ns(frame)
             if t_ns is None:
                 continue
-            problem = _size_problem(frame, calibration.color, depth_k)
+            registered = REGISTERED in frame.flags
+            problem = _size_problem(
+                frame, calibration.color, calibration.color if registered else depth_k
+            )
             if problem is not None:
                 if problems is not None:
                     problems.add("frame_size", problem)
@@ -179,6 +199,10 @@ def measure_frames(
         origin = t_ns if origin is None else origin
         values: dict[str, Any] = dict.fromkeys(METRICS_COLUMNS, math.nan)
         values.update(frame_values(frame, mask, calibration, options.area_form))
+        values.update(
+            seg_confidence=float(getattr(segmenter, "last_confidence", math.nan)),
+            seg_flags=str(getattr(segmenter, "last_flags", "")),
+        )
         values.update(t_ns=int(t_ns), t_s=(int(t_ns) - int(origin)) * 1e-9)
         values.update(context.signals(frame, t_ns))
         record = FrameRecord(frame, values, mask=mask)
