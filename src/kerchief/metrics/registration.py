@@ -91,7 +91,8 @@ def needs_registration(
 
 def _uv(q: np.ndarray, k: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
     """Pixel coordinates of points ``q`` (3, N) in a camera with intrinsics ``k``."""
-    return q[0] / q[2] * k.fx + k.cx, q[1] / q[2] * k.fy + k.cy
+    inv = 1.0 / q[2]  # one reciprocal, as the compiled path computes it
+    return q[0] * inv * k.fx + k.cx, q[1] * inv * k.fy + k.cy
 
 
 def register_depth_to_color(
@@ -129,7 +130,7 @@ def register_depth_to_color(
     scale = float(depth_k.depth_scale)
     w, h = color_k.width, color_k.height
     if backend == "numba":
-        from kerchief.metrics.registration_kernel import zbuffer
+        from kerchief.metrics.registration_kernel import to_units, zbuffer
 
         zbuf = zbuffer(
             depth, np.array([depth_k.fx, depth_k.fy, depth_k.cx, depth_k.cy], np.float64),
@@ -137,7 +138,7 @@ def register_depth_to_color(
             np.array([w, h], np.int64), r, t, scale, bool(fill_splat_gaps), z_frame == "color",
             _OVERLAP_EPS_PX, MAX_FOOTPRINT_PX,
         )  # fmt: skip
-        return _to_units(zbuf, h, w, scale)
+        return to_units(zbuf, h, w, scale)
     flat = depth.reshape(-1)
     idx = np.flatnonzero(flat > 0)
     out = np.zeros((h, w), dtype=np.uint16)

@@ -91,16 +91,32 @@ class Calibration:
 
 
 def registered_ahead(
-    frames: Iterable[Frame], calibration: Calibration, options: ProcessOptions
+    frames: Iterable[Frame], calibration: Calibration, options: ProcessOptions, workers: int = 2
 ) -> Iterator[Frame]:
-    """``frames`` registered as they are read (in the decode thread, see :func:`prefetch`,
-    so registration overlaps segmenting on another core). A frame of the wrong size is
-    passed on as it is: :func:`measure_frames` names and skips it."""
+    """``frames`` registered as they are read, in order, by ``workers`` threads (the compiled
+    registration releases the GIL, so it runs beside decoding and segmenting on the other
+    cores). A frame of the wrong size is passed on as it is: :func:`measure_frames` names
+    and skips it. At most ``2 * workers`` frames are in flight."""
+    from concurrent.futures import ThreadPoolExecutor
+
     depth_k = calibration.depth if calibration.needs_registration else calibration.color
-    for frame in frames:
+
+    def register(frame: Frame) -> Frame:
         if _size_problem(frame, calibration.color, depth_k) is None:
-            frame = calibration.registered(frame, options.register_depth)
-        yield frame
+            return calibration.registered(frame, options.register_depth)
+        return frame
+
+    if not (options.register_depth and calibration.needs_registration):
+        yield from frames
+        return
+    pending: deque = deque()
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="kerchief-register") as pool:
+        for frame in frames:
+            pending.append(pool.submit(register, frame))
+            if len(pending) >= 2 * workers:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
 
 
 class FrameContext(Protocol):
