@@ -93,3 +93,17 @@ def requires_vulkan() -> None:
     reason = vulkan_problem()
     if reason:
         pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def small_twin_session(tmp_path_factory):
+    """One small twin session per test run (160x120, 1 s, accel, seed 3), shared by the
+    tests that only read a session; a test that writes into one copies it first
+    (``session_copies.copy_session``)."""
+    from kerchief.twin.config import TwinCamera, TwinConfig
+    from kerchief.twin.rig import record_twin_session
+
+    root = tmp_path_factory.mktemp("shared-twin") / "small"
+    cfg = TwinConfig(camera=TwinCamera(width=160, height=120))
+    record_twin_session(root, "accel", duration_s=1.0, seed=3, config=cfg)
+    return root

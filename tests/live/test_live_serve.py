@@ -9,16 +9,12 @@ from kerchief.errors import ConfigError
 from kerchief.live.dashboard import ViewerTargets, replay_session
 from kerchief.sinks import rerun_viewer as viewers
 from kerchief.sinks.rerun_session import read_rrd, rrd_scalars
-from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from session_copies import copy_session
 
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory):
-    root = tmp_path_factory.mktemp("live") / "twin"
-    cfg = TwinConfig(camera=TwinCamera(width=160, height=120))
-    record_twin_session(root, "accel", duration_s=0.5, seed=5, config=cfg)
-    return root
+def session(small_twin_session, tmp_path_factory):
+    return copy_session(small_twin_session, tmp_path_factory.mktemp("live") / "twin")
 
 
 def test_serve_listens_on_localhost_only_by_default(session, tmp_path):

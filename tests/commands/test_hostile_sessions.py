@@ -32,8 +32,7 @@ from hypothesis import strategies as st
 
 from kerchief.capture.can_io import CanLogWriter, read_blf
 from kerchief.cli import main
-from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from session_copies import copy_session
 
 SCALE = float(os.environ.get("KERCHIEF_FUZZ_EXAMPLES", "1"))
 TALLY: dict[str, Counter] = {}
@@ -56,12 +55,10 @@ sys.addaudithook(_audit)
 
 
 @pytest.fixture(scope="session")
-def base(tmp_path_factory):
+def base(small_twin_session, tmp_path_factory):
     """(processed tiny twin session, folder outside it holding files nothing may read)."""
     root = tmp_path_factory.mktemp("hostile")
-    session = root / "base"
-    cfg = TwinConfig(camera=TwinCamera(width=160, height=120))
-    record_twin_session(session, "accel", duration_s=1.0, seed=3, config=cfg)
+    session = copy_session(small_twin_session, root / "base")
     with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
         assert main(["process", str(session), "--no-report", "--json"]) == 0
     outside = root / "outside"

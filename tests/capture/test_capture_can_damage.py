@@ -18,7 +18,7 @@ from kerchief.capture.can_io import CanLogWriter, CanReadResult, import_can_log,
 from kerchief.capture.can_readers import MAX_BLF_CONTAINER_BYTES
 from kerchief.errors import DataError
 
-DATA = Path(__file__).parent / "data" / "can"
+DATA = Path(__file__).parents[1] / "data" / "can"
 ASC_MESSAGES = 20  # tests/data/can/README.md: hand count of logfile.asc
 
 

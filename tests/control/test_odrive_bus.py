@@ -45,8 +45,8 @@ ENCODER_ID = 0x310
 ODRIVE_DBC_NAME = "odrive-cansimple.dbc"
 ODRIVE_DBC_SHA256 = "4db07a4cef0ee1a87cfbfc779cabd7db3176072c688a694e3b8842c2dd9bcb55"
 ODRIVE_DBC_DIRS = (
-    Path(__file__).resolve().parents[2] / "shared" / "data" / "odrive",
-    Path(__file__).parent / "data" / "odrive",
+    Path(__file__).resolve().parents[3] / "shared" / "data" / "odrive",
+    Path(__file__).parents[1] / "data" / "odrive",
 )
 
 

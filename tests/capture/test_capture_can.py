@@ -17,7 +17,7 @@ from kerchief.capture.can_io import (
 )
 from kerchief.errors import ConfigError, DataError
 
-DATA = Path(__file__).parent / "data" / "can"
+DATA = Path(__file__).parents[1] / "data" / "can"
 # counts established independently of python-can's readers (see tests/data/can/README.md)
 EXPECTED = {
     "logfile.asc": 20,

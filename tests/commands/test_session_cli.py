@@ -17,7 +17,7 @@ from kerchief.twin.config import TwinCamera, TwinConfig
 from kerchief.twin.rig import record_twin_session
 from kerchief.twin.truth import read_truth
 
-DATA = Path(__file__).parent / "data" / "can"
+DATA = Path(__file__).parents[1] / "data" / "can"
 
 
 def _cli_json(capsys, *argv) -> tuple[int, dict | str]:

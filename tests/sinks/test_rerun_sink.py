@@ -14,8 +14,7 @@ from kerchief.pipeline.process import process_session
 from kerchief.sinks import rerun_layout as L
 from kerchief.sinks.rerun_session import read_rrd, rrd_column, rrd_scalars, write_session_rrd
 from kerchief.sinks.rerun_sink import RerunSink, RunningCV
-from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from session_copies import copy_session
 
 DOCUMENTED = {
     L.CAMERA, L.RGB, L.DEPTH, L.MASK, L.WRIST, L.WRIST_END, L.TIP_MEASURED, L.TIP_COMMANDED,
@@ -25,11 +24,9 @@ DOCUMENTED = {
 
 
 @pytest.fixture(scope="module")
-def processed(tmp_path_factory):
-    """A 1 s twin session (small camera) processed with --rrd."""
-    root = tmp_path_factory.mktemp("rerun") / "twin"
-    cfg = TwinConfig(camera=TwinCamera(width=160, height=120))
-    record_twin_session(root, "accel", duration_s=1.0, seed=3, config=cfg)
+def processed(small_twin_session, tmp_path_factory):
+    """The shared 1 s twin session (small camera), copied and processed with --rrd."""
+    root = copy_session(small_twin_session, tmp_path_factory.mktemp("rerun") / "twin")
     process_session(root, rrd=True, write_report=False)
     return root
 

@@ -18,7 +18,7 @@ import pytest
 from kerchief.capture.rig import Rig, load_rig, session_protocol
 from kerchief.cli import main
 
-DATA = Path(__file__).parent / "data" / "rig"
+DATA = Path(__file__).parents[1] / "data" / "rig"
 
 
 def _cli(capsys, *argv: str) -> tuple[int, dict | None, str]:

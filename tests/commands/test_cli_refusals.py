@@ -8,16 +8,12 @@ import shutil
 import pytest
 
 from kerchief.cli import main
-from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from session_copies import copy_session
 
 
 @pytest.fixture(scope="module")
-def twin(tmp_path_factory):
-    root = tmp_path_factory.mktemp("refusals") / "twin"
-    cfg = TwinConfig(camera=TwinCamera(width=160, height=120))
-    record_twin_session(root, "accel", duration_s=0.5, seed=2, config=cfg)
-    return root
+def twin(small_twin_session, tmp_path_factory):
+    return copy_session(small_twin_session, tmp_path_factory.mktemp("refusals") / "twin")
 
 
 def _one_line_exit_2(capsys, argv) -> str:
