@@ -102,7 +102,8 @@ def test_process_killed_anywhere_then_resumed_equals_an_uninterrupted_run(twin, 
         shutil.copytree(ref if k % 2 else twin, s)  # a re-process, and a first process
         _killed_after(frac * length_s, "process", str(s), "--no-report", "--quiet")
         states.append(_consistent_or_incomplete(s))
-        done = _run("batch", str(s), "--resume", "--quiet", "--json")
+        done = _run("batch", str(s), "--resume", "--quiet", "--json",
+                    "--table", str(tmp_path / f"table{k}"))  # fmt: skip
         assert done.returncode == 0, done.stderr
         metrics, masks, _ = _outputs(s)
         pd.testing.assert_frame_equal(metrics, expected_metrics)
