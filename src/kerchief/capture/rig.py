@@ -158,6 +158,16 @@ def rig_from_dict(data: Any, origin: str) -> Rig:
         raise ConfigError(f"{origin}: {_describe(err)}") from None
 
 
+def _read(path: Path, kind: str, parse: Any, error: type[Exception]) -> Any:
+    """A rig's text, bounded in size, parsed; one-line errors naming the file."""
+    if path.stat().st_size > MAX_RIG_BYTES:
+        raise ConfigError(f"rig file {path} is larger than {MAX_RIG_BYTES} bytes; not a rig")
+    try:
+        return parse(path.read_text(encoding="utf-8"))
+    except (error, UnicodeDecodeError) as exc:
+        raise ConfigError(f"rig file {path} is not valid {kind}: {exc}") from None
+
+
 def load_rig(path: str | os.PathLike) -> tuple[Rig, Path]:
     """Read and validate a rig file (TOML); returns the rig and the folder its paths are
     relative to. Its protocol is built once here, so a bad DBC or signal map fails now."""
@@ -166,13 +176,7 @@ def load_rig(path: str | os.PathLike) -> tuple[Rig, Path]:
         raise ConfigError(
             f"rig file {p} does not exist (make one with `kerchief rig init --out {p}`)"
         )
-    if p.stat().st_size > MAX_RIG_BYTES:
-        raise ConfigError(f"rig file {p} is larger than {MAX_RIG_BYTES} bytes; not a rig file")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"rig file {p} is not valid TOML: {exc}") from None
-    rig = rig_from_dict(data, str(p))
+    rig = rig_from_dict(_read(p, "TOML", tomllib.loads, tomllib.TOMLDecodeError), str(p))
     WristProtocol(rig.protocol_config(p.parent))
     return rig, p.parent
 
@@ -234,13 +238,7 @@ def session_rig(session_dir: str | os.PathLike) -> Rig | None:
     path = folder / RIG_JSON
     if not path.is_file():
         return None
-    if path.stat().st_size > MAX_RIG_BYTES:
-        raise ConfigError(f"{path}: larger than {MAX_RIG_BYTES} bytes; not a rig")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not valid JSON ({exc})") from None
-    rig = rig_from_dict(data, str(path))
+    rig = rig_from_dict(_read(path, "JSON", json.loads, json.JSONDecodeError), str(path))
     if rig.can.dbc and Path(rig.can.dbc).name != rig.can.dbc:
         raise ConfigError(f"{path}: can.dbc must name a file inside {folder}, got {rig.can.dbc!r}")
     return rig
