@@ -19,8 +19,8 @@ from kerchief.pipeline.fit import (
     parse_param_specs,
     session_mse,
 )
-from kerchief.pipeline.fit_output import sim_model
 from kerchief.pipeline.process import process_session
+from kerchief.pipeline.sim_model import sim_model
 from kerchief.sim import SimParams
 from kerchief.twin.config import TwinCamera, TwinConfig
 from kerchief.twin.rig import TwinRun, record_twin_session

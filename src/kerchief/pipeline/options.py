@@ -66,7 +66,7 @@ class ProcessOptions:
         object.__setattr__(self, "prompt_bg_points", tuple(self.prompt_bg_points or ()))
         self.prompt()  # a malformed prompt fails here, before any frame is read
         if self.sim_params is not None:
-            from kerchief.pipeline.fit_output import sim_model
+            from kerchief.pipeline.sim_model import sim_model
 
             object.__setattr__(self, "sim_params", sim_model(self.sim_params))
 

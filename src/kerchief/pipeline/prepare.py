@@ -197,7 +197,7 @@ def measured_path(p: PreparedSession) -> tuple[np.ndarray, np.ndarray] | None:
 
 def session_sim_params(p: PreparedSession, model: dict | None = None):
     """The reference scene with this session's cloth size, or a fitted ``model`` on it
-    (:func:`kerchief.pipeline.fit_output.sim_model`)."""
+    (:func:`kerchief.pipeline.sim_model.sim_model`)."""
     from kerchief.sim import SimParams
 
     base = SimParams(tip_radius_m=float(p.context.manifest.handkerchief.tip_radius_m))

@@ -11,12 +11,11 @@ from kerchief.sim.analysis import (
     finite_time_jacobian_radius,
     floquet_analysis,
     newton_fixed_point,
-    steady_time_s,
 )
 from kerchief.sim.batch import RolloutBatch, rollout_batch
 from kerchief.sim.drive import SampledDrive, sample_drive
 from kerchief.sim.params import SimParams
-from kerchief.sim.rollout import RolloutResult, initial_state, rollout
+from kerchief.sim.rollout import RolloutResult, initial_state, rollout, steady_time_s
 from kerchief.sim.unfolding import particle_unfolding, signed_polygon_area
 
 __all__ = [

@@ -27,21 +27,6 @@ from kerchief.sim.params import N_PARTICLES, SimParams
 MapMany = Callable[[np.ndarray], np.ndarray]  # (B, n) states -> (B, n) states one period on
 
 
-def steady_time_s(
-    poincare_t_s: np.ndarray, states: np.ndarray, rel_tol: float = 0.01
-) -> float | None:
-    """First Poincaré sample after which the relative state change per period stays < tol."""
-    if len(poincare_t_s) < 3:
-        return None
-    change = np.linalg.norm(np.diff(states, axis=0), axis=1)
-    scale = np.maximum(np.linalg.norm(states[:-1], axis=1), 1e-300)
-    bad = np.nonzero(change / scale >= rel_tol)[0]
-    if bad.size == 0:
-        return float(poincare_t_s[0])
-    last = bad[-1]
-    return None if last == len(change) - 1 else float(poincare_t_s[last + 1])
-
-
 def default_fd_steps(n_state: int) -> np.ndarray:
     """Central-difference steps: 1e-7 m for positions, 1e-6 m/s for velocities."""
     half = n_state // 2

@@ -143,7 +143,6 @@ class RolloutResult:
 
     def summary(self) -> dict:
         from kerchief.metrics.series import time_to_stay_above
-        from kerchief.sim.analysis import steady_time_s
 
         t_ns = np.rint(np.asarray(self.t_s) * 1e9).astype(np.int64)
         t90_s = time_to_stay_above(t_ns, self.unfolding, 0.9, t0_ns=0)
@@ -210,3 +209,18 @@ def rollout(
         final_v=v,
         params=params,
     )
+
+
+def steady_time_s(
+    poincare_t_s: np.ndarray, states: np.ndarray, rel_tol: float = 0.01
+) -> float | None:
+    """First Poincaré sample after which the relative state change per period stays < tol."""
+    if len(poincare_t_s) < 3:
+        return None
+    change = np.linalg.norm(np.diff(states, axis=0), axis=1)
+    scale = np.maximum(np.linalg.norm(states[:-1], axis=1), 1e-300)
+    bad = np.nonzero(change / scale >= rel_tol)[0]
+    if bad.size == 0:
+        return float(poincare_t_s[0])
+    last = bad[-1]
+    return None if last == len(change) - 1 else float(poincare_t_s[last + 1])
