@@ -95,7 +95,9 @@ def test_inputs_linked_to_dev_zero_end_at_once(twin, tmp_path, name):
     shutil.copytree(twin, s)
     (s / name).unlink()
     (s / name).symlink_to("/dev/zero")  # an unbounded read would never end
-    for argv in (["info", str(s)], ["process", str(s), "--no-report"], ["batch", str(s)]):
+    table = str(tmp_path / "table")  # not the working directory
+    for argv in (["info", str(s)], ["process", str(s), "--no-report"],
+                 ["batch", str(s), "--table", table]):  # fmt: skip
         done = subprocess.run([sys.executable, "-m", "kerchief.cli", *argv, "--json"],
                               capture_output=True, text=True, timeout=120)  # fmt: skip
         lines = done.stderr.strip().splitlines()
