@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from kerchief.capture.session_reader import SessionReader
-from kerchief.pipeline.record import session_info
+from kerchief.recording.record import session_info
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.render import fan_attributes, fan_triangles, rasterize
 from kerchief.twin.rig import TwinRun, record_twin_session

@@ -17,7 +17,7 @@ from pathlib import Path
 
 MEMORY_PROBE = """
 import json, resource, sys
-from kerchief.pipeline.process import process_session
+from kerchief.processing.process import process_session
 process_session(sys.argv[1], write_report=False)
 print(json.dumps({"max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
@@ -34,9 +34,9 @@ def decode_only_fps(session: Path) -> float:
 
 def pipeline_fps(session: Path) -> tuple[float, float]:
     """Frames/s of the frame stage alone and of the whole process_session (prep included)."""
-    from kerchief.pipeline.options import ProcessOptions
-    from kerchief.pipeline.prepare import iter_frame_records, prepare_session
-    from kerchief.pipeline.process import process_session
+    from kerchief.processing.process import process_session
+    from kerchief.stage.options import ProcessOptions
+    from kerchief.stage.prepare import iter_frame_records, prepare_session
 
     options = ProcessOptions()
     prepared = prepare_session(session, options)

@@ -17,8 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from kerchief.pipeline.batch import run_batch
-from kerchief.pipeline.process import process_session
+from kerchief.batch.run import run_batch
+from kerchief.processing.process import process_session
 from kerchief.twin.rig import record_twin_session
 
 OPTIONS = {"simulate": False, "seed": 0}
@@ -46,7 +46,7 @@ def main(n_sessions: int = 8, jobs: int = 2) -> dict:
     except ImportError:
         print("ray is not installed: pip install 'kerchief[ray]'")
         return {}
-    from kerchief.pipeline.batch_ray import run_batch_ray
+    from kerchief.batch.ray_tasks import run_batch_ray
 
     with tempfile.TemporaryDirectory() as tmp:
         dirs = _sessions(Path(tmp), n_sessions)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 
-from kerchief.pipeline.sim_runs import bench
+from kerchief.modelling.runs import bench
 
 if __name__ == "__main__":
     result = bench()

@@ -16,8 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from kerchief.pipeline.fit import fit_sessions, parse_param_specs
-from kerchief.pipeline.process import process_session
+from kerchief.modelling.fit import fit_sessions, parse_param_specs
+from kerchief.processing.process import process_session
 from kerchief.sim import SimParams
 from kerchief.twin.config import TwinCamera, TwinConfig
 from kerchief.twin.rig import record_twin_session

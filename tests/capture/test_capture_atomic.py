@@ -11,14 +11,14 @@ import sys
 
 import pytest
 
-from kerchief.capture.atomic import (
+from kerchief.errors import ConfigError
+from kerchief.fileio.atomic import (
     atomic_path,
     atomic_write_json,
     lock_path,
     output_lock,
     remove_stale_temps,
 )
-from kerchief.errors import ConfigError
 
 
 @pytest.mark.parametrize("umask", [0o022, 0o027, 0o002])
@@ -71,7 +71,7 @@ def test_an_output_lock_refuses_a_second_writer_and_dies_with_its_holder(tmp_pat
     out = tmp_path / "dataset"
     code = (
         "import sys, time\n"
-        "from kerchief.capture.atomic import output_lock\n"
+        "from kerchief.fileio.atomic import output_lock\n"
         "with output_lock(sys.argv[1]):\n"
         "    print('locked', flush=True)\n"
         "    time.sleep(60)\n"
@@ -101,7 +101,7 @@ def test_a_killed_writer_that_is_a_zombie_counts_as_dead(tmp_path):
     import subprocess
     import time
 
-    from kerchief.capture.atomic import pid_alive, remove_stale_temps
+    from kerchief.fileio.atomic import pid_alive, remove_stale_temps
 
     child = subprocess.Popen(["sleep", "0.05"])
     time.sleep(0.5)  # it has exited; not reaped yet, so it is a zombie

@@ -16,10 +16,10 @@ import pytest
 
 from kerchief.capture.manifest import IntrinsicsModel, manifest_from_dict
 from kerchief.capture.problems import Problems
-from kerchief.capture.sources.color_formats import to_rgb
-from kerchief.capture.sources.pairing import StreamPairer, default_pair_tolerance_ms
 from kerchief.cli import main
 from kerchief.errors import DataError
+from kerchief.sources.color_formats import to_rgb
+from kerchief.sources.pairing import StreamPairer, default_pair_tolerance_ms
 from realsense_samples import (
     D435_BAG,
     D435_BAG_SHA256,
@@ -139,7 +139,7 @@ def _color_index(rgb: np.ndarray, fmt: str) -> int:
 
 
 def _record(path, tc, td, fmt="rgb8", color_fps=30, depth_fps=15, scale=0.0001):
-    from kerchief.capture.sources.realsense_recording import StreamSpec, write_stream_recording
+    from kerchief.sources.realsense_recording import StreamSpec, write_stream_recording
 
     depth = [
         (np.full((DEPTH_K.height, DEPTH_K.width), 2000 + i, np.uint16), t) for i, t in enumerate(td)
@@ -175,7 +175,7 @@ def _first_color_frame(rs, path, decoder):
 def test_streams_of_other_rates_sizes_formats_and_units_import(
     tmp_path, fmt, requires_pyrealsense2
 ):
-    from kerchief.capture.sources.realsense import RealSenseSource
+    from kerchief.sources.realsense import RealSenseSource
 
     rng = np.random.default_rng(1)
     tc = list(5000 + np.arange(24) * 1000 / 30 + rng.uniform(-1, 1, 24))
@@ -201,7 +201,7 @@ def test_streams_of_other_rates_sizes_formats_and_units_import(
 
 
 def test_yuyv_decodes_as_librealsense_decodes_it(tmp_path, requires_pyrealsense2):
-    from kerchief.capture.sources.realsense_recording import StreamSpec, write_stream_recording
+    from kerchief.sources.realsense_recording import StreamSpec, write_stream_recording
 
     rs = requires_pyrealsense2
     yuyv = np.random.default_rng(0).integers(0, 256, (COLOR_K.height, COLOR_K.width * 2), np.uint8)
@@ -219,7 +219,7 @@ def test_yuyv_decodes_as_librealsense_decodes_it(tmp_path, requires_pyrealsense2
 def test_a_dropped_colour_frame_costs_one_depth_frame_not_the_alignment(
     tmp_path, requires_pyrealsense2
 ):
-    from kerchief.capture.sources.realsense import RealSenseSource
+    from kerchief.sources.realsense import RealSenseSource
 
     td = [1000 + 33.3 * i for i in range(12)]
     tc = [t + 0.5 for i, t in enumerate(td) if i != 5]

@@ -4,9 +4,9 @@ import pytest
 
 from kerchief.capture.manifest import IntrinsicsModel, SessionManifest, default_camera
 from kerchief.capture.session_writer import SessionWriter
-from kerchief.capture.sources import ImageFolderSource, SessionReplaySource
-from kerchief.capture.sources.folder import seconds_to_ns
 from kerchief.errors import DataError, MissingDependencyError, SessionError
+from kerchief.sources import ImageFolderSource, SessionReplaySource
+from kerchief.sources.folder import seconds_to_ns
 
 W, H = 32, 24
 
@@ -85,8 +85,8 @@ def test_session_replay_source(tmp_path):
 
 
 def test_realsense_recording_plays_back(tmp_path, requires_pyrealsense2):
-    from kerchief.capture.sources.realsense import RealSenseSource
-    from kerchief.capture.sources.realsense_recording import write_software_recording
+    from kerchief.sources.realsense import RealSenseSource
+    from kerchief.sources.realsense_recording import write_software_recording
 
     k = IntrinsicsModel(width=W, height=H, fx=40.0, fy=41.0, cx=15.5, cy=11.25)
     frames = [
@@ -116,7 +116,7 @@ def test_realsense_recording_plays_back(tmp_path, requires_pyrealsense2):
 def test_realsense_missing_dependency_message(monkeypatch):
     import builtins
 
-    from kerchief.capture.sources import realsense
+    from kerchief.sources import realsense
 
     real_import = builtins.__import__
 

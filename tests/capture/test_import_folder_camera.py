@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from kerchief.capture.manifest import read_manifest
-from kerchief.capture.sources.folder import FolderCalibration, load_calibration
 from kerchief.cli import main
 from kerchief.errors import ConfigError
+from kerchief.sources.folder import FolderCalibration, load_calibration
 
 SIDE_M, Z_M = 0.2, 1.0
 

@@ -18,12 +18,12 @@ from PIL import Image
 
 from kerchief.capture.can_io import CanLogWriter
 from kerchief.capture.manifest import SessionManifest, default_camera, read_manifest
-from kerchief.capture.safe_io import image_size
 from kerchief.capture.session_reader import SessionReader
 from kerchief.capture.session_writer import INDEX_NAME, SessionWriter
 from kerchief.control.protocol import WristProtocol
 from kerchief.control.wrist_log import decode_wrist_log
 from kerchief.errors import ConfigError, SessionError
+from kerchief.fileio.safe_io import image_size
 
 W, H, N = 32, 24, 8
 

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from kerchief.capture.atomic import atomic_path, atomic_write_json
 from kerchief.capture.manifest import SessionManifest, default_camera
 from kerchief.capture.session_reader import SessionReader
 from kerchief.capture.session_writer import FRAMES_PER_CHUNK, SessionWriter
 from kerchief.errors import SessionError
+from kerchief.fileio.atomic import atomic_path, atomic_write_json
 
 W, H = 64, 48
 

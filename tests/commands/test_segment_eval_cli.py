@@ -14,7 +14,7 @@ import pytest
 from cloth_samples import reference
 from kerchief.cli import main
 from kerchief.errors import DataError
-from kerchief.pipeline.mask_eval import evaluate_masks, reference_masks
+from kerchief.segmentation.evaluate import evaluate_masks, reference_masks
 from kerchief.twin.config import TwinCamera, TwinConfig
 from kerchief.twin.rig import record_twin_session
 

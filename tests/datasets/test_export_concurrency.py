@@ -17,7 +17,7 @@ from kerchief.errors import ConfigError
 
 HOLD = (
     "import sys, time\n"
-    "from kerchief.capture.atomic import output_lock\n"
+    "from kerchief.fileio.atomic import output_lock\n"
     "with output_lock(sys.argv[1], 'dataset'):\n"
     "    print('locked', flush=True)\n"
     "    time.sleep(60)\n"

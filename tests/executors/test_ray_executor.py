@@ -18,10 +18,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from kerchief.batch.run import run_batch
 from kerchief.cli import main
 from kerchief.errors import MissingDependencyError
-from kerchief.pipeline.batch import run_batch
-from kerchief.pipeline.process import process_session
+from kerchief.processing.process import process_session
 from kerchief.twin.rig import record_twin_session
 
 # The simulator comparison is left out to keep the module quick on two shared cores: it is
@@ -92,7 +92,7 @@ def _assert_same_as_local(d: Path, reference: dict) -> None:
 
 
 def test_ray_batch_equals_local_batch(ray_cluster, sessions, local_reference):
-    from kerchief.pipeline.batch_ray import run_batch_ray
+    from kerchief.batch.ray_tasks import run_batch_ray
 
     local, reference = local_reference
     _clear(sessions)
@@ -120,7 +120,7 @@ def test_ray_batch_equals_local_batch(ray_cluster, sessions, local_reference):
 
 def test_actor_path_reuses_one_segmenter_and_equals_local(ray_cluster, sessions, local_reference):
     """The SAM-2 streaming path (actors holding a built segmenter), run with the classical one."""
-    from kerchief.pipeline.batch_ray import run_batch_ray
+    from kerchief.batch.ray_tasks import run_batch_ray
 
     _, reference = local_reference
     two = sessions[1:3]
@@ -146,7 +146,7 @@ def _kill_once_mid_session(session_dir, **kwargs):
 def test_killed_worker_is_retried_and_leaves_nothing_partial(
     ray_cluster, tmp_path, sessions, local_reference
 ):
-    from kerchief.pipeline.batch_ray import run_batch_ray
+    from kerchief.batch.ray_tasks import run_batch_ray
 
     _, reference = local_reference
     killed = tmp_path / "k0"
@@ -173,7 +173,7 @@ def test_killed_worker_is_retried_and_leaves_nothing_partial(
 
 
 def test_broken_session_is_reported_and_the_others_finish(ray_cluster, tmp_path, sessions):
-    from kerchief.pipeline.batch_ray import run_batch_ray
+    from kerchief.batch.ray_tasks import run_batch_ray
 
     good = tmp_path / "good"
     broken = tmp_path / "broken"

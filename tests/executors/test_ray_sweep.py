@@ -9,7 +9,7 @@ import pytest
 
 from kerchief.cli import main
 from kerchief.errors import ConfigError
-from kerchief.pipeline.sim_runs import sweep
+from kerchief.modelling.runs import sweep
 from kerchief.sim import SimParams
 
 GRID = {"bending_springs": ["on", "off"], "strategy.rt_m": ["0.04", "0.05"]}

@@ -279,7 +279,7 @@ def test_ctrl_c_stops_cleanly_and_finishes_the_recording(tmp_path):
 
 def test_realsense_recording_as_a_live_camera(tmp_path, capsys, twin_truth, requires_pyrealsense2):
     """``--camera bag:FILE``: the RealSense path (pyrealsense2 playback) end to end."""
-    from kerchief.capture.sources.realsense_recording import StreamSpec, write_stream_recording
+    from kerchief.sources.realsense_recording import StreamSpec, write_stream_recording
 
     run = TwinRun("accel", 2.0, 0, TwinConfig())
     steps = [s for s in twin_truth[30:50] if s.frame is not None]

@@ -174,7 +174,7 @@ def _rs_align(rs, path):
 
 
 def _camera_of(path, max_pair_gap_ms=None):
-    from kerchief.capture.sources.realsense import RealSenseSource
+    from kerchief.sources.realsense import RealSenseSource
 
     with RealSenseSource(file=path, max_pair_gap_ms=max_pair_gap_ms) as src:
         return src.camera()
@@ -216,7 +216,7 @@ def _scene(dk: Intrinsics, rng) -> np.ndarray:
 def test_agrees_with_rs_align_on_a_d435_calibration(tmp_path, requires_pyrealsense2):
     """A scene recorded with the real D435's calibration, aligned by librealsense."""
     from kerchief.capture.manifest import ExtrinsicsModel, IntrinsicsModel
-    from kerchief.capture.sources.realsense_recording import StreamSpec, write_stream_recording
+    from kerchief.sources.realsense_recording import StreamSpec, write_stream_recording
 
     rs = requires_pyrealsense2
     keys = ("width", "height", "fx", "fy", "cx", "cy")

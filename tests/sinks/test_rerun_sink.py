@@ -10,7 +10,7 @@ import pytest
 
 from kerchief.errors import DataError, SessionError
 from kerchief.metrics.series import mean_and_cv
-from kerchief.pipeline.process import process_session
+from kerchief.processing.process import process_session
 from kerchief.sinks import rerun_layout as L
 from kerchief.sinks.rerun_session import read_rrd, rrd_column, rrd_scalars, write_session_rrd
 from kerchief.sinks.rerun_sink import RerunSink, RunningCV

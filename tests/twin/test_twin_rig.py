@@ -13,7 +13,7 @@ from kerchief.capture.session_reader import SessionReader
 from kerchief.control.simulated_wrist import WristDynamics
 from kerchief.errors import ConfigError
 from kerchief.metrics.series import detect_steady_state
-from kerchief.pipeline.process import (
+from kerchief.processing.process import (
     STEADY_MIN_DURATION_S,
     STEADY_TOLERANCE,
     STEADY_WINDOW_S,

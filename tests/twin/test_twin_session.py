@@ -6,7 +6,7 @@ import pytest
 from kerchief.capture.clock import fit_clock, frame_timing
 from kerchief.capture.session_reader import SessionReader
 from kerchief.errors import ConfigError
-from kerchief.pipeline.stage import Calibration
+from kerchief.stage.measure import Calibration
 from kerchief.twin.config import TwinCamera, TwinClock, TwinConfig
 from kerchief.twin.rig import TwinRun, record_twin_session
 from kerchief.twin.truth import read_truth

@@ -260,7 +260,7 @@ def import_can_log(
     a problem, or, with ``replace``, by any log with at least one message; an empty result
     never replaces anything (DataError, the old file untouched).
     """
-    from kerchief.capture.atomic import atomic_path
+    from kerchief.fileio.atomic import atomic_path
 
     log_path, blf_path = Path(log_path), Path(blf_path)
     result = CanReadResult()

@@ -14,8 +14,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from kerchief.capture.atomic import atomic_write_text
 from kerchief.errors import ConfigError, SessionError
+from kerchief.fileio.atomic import atomic_write_text
 from kerchief.types import Intrinsics, WristGeometry
 
 SCHEMA_VERSION = 1
@@ -194,7 +194,7 @@ def read_manifest(path: str | os.PathLike) -> SessionManifest:
     The read is bounded (a regular file of at most 1 MiB: a link to /dev/zero is refused),
     and so is the JSON's nesting.
     """
-    from kerchief.capture.safe_io import read_bounded
+    from kerchief.fileio.safe_io import read_bounded
 
     path = Path(path)
     if path.is_dir():

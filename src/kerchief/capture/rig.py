@@ -21,7 +21,6 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from kerchief.capture.atomic import atomic_write_json
 from kerchief.capture.manifest import (
     REFERENCE_UNFOLDED_AREA_M2,
     HandkerchiefModel,
@@ -37,6 +36,7 @@ from kerchief.control.protocol import (
     WristProtocol,
 )
 from kerchief.errors import ConfigError
+from kerchief.fileio.atomic import atomic_write_json
 from kerchief.types import WristGeometry
 
 RIG_DIR = "rig"  # inside a session folder

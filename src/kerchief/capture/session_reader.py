@@ -19,7 +19,9 @@ import numpy as np
 from kerchief.capture.can_io import CAN_LOG_NAME, CanReadResult, read_blf
 from kerchief.capture.manifest import MANIFEST_NAME, SessionManifest, read_manifest
 from kerchief.capture.problems import Problems
-from kerchief.capture.safe_io import (
+from kerchief.capture.session_writer import DERIVED_DIR, INDEX_COLUMNS, INDEX_NAME, TRUTH_DIR
+from kerchief.errors import SessionError
+from kerchief.fileio.safe_io import (
     MAX_IMAGE_PIXELS,
     MAX_UNKNOWN_IMAGE_BYTES,
     PathGuard,
@@ -27,8 +29,6 @@ from kerchief.capture.safe_io import (
     image_size,
     read_bounded,
 )
-from kerchief.capture.session_writer import DERIVED_DIR, INDEX_COLUMNS, INDEX_NAME, TRUTH_DIR
-from kerchief.errors import SessionError
 from kerchief.types import Frame
 
 MAX_INDEX_LINE_BYTES = 4096

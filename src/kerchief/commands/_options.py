@@ -76,8 +76,8 @@ def add_processing_options(p: argparse.ArgumentParser, *, simulate: bool = True)
 
 
 def options_from_args(args: argparse.Namespace):
-    """The :class:`~kerchief.pipeline.options.ProcessOptions` the parsed flags describe."""
-    from kerchief.pipeline.options import ProcessOptions
+    """The :class:`~kerchief.stage.options.ProcessOptions` the parsed flags describe."""
+    from kerchief.stage.options import ProcessOptions
 
     sam2_flags = [f for f in ("sam2_checkpoint", "sam2_config", "sam2_image_size")
                   if getattr(args, f, None) is not None]  # fmt: skip

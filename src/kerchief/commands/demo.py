@@ -41,8 +41,8 @@ def run(args: argparse.Namespace) -> Result:
     from tqdm import tqdm
 
     from kerchief.commands.process import _describe
-    from kerchief.pipeline.demo import run_demo
-    from kerchief.pipeline.report import headline_text
+    from kerchief.processing.demo import run_demo
+    from kerchief.reports.session_report import headline_text
 
     bars: dict[str, tqdm] = {}
     frames_total = int(round(args.duration_s * 30))

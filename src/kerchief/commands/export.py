@@ -68,7 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _processed(args: argparse.Namespace) -> list[str]:
     """Process the sessions that have no metrics yet, unless --no-process; returns those."""
-    from kerchief.pipeline.process import process_unprocessed
+    from kerchief.processing.process import process_unprocessed
 
     return [] if args.no_process else process_unprocessed(args.sessions)
 

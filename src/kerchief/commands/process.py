@@ -83,8 +83,8 @@ def _progress_bar(total: int, desc: str):
 
 
 def run_process(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.batch import inputs_hash, remove_stale_temp_files
-    from kerchief.pipeline.process import process_session
+    from kerchief.processing.process import process_session
+    from kerchief.processing.resume import inputs_hash, remove_stale_temp_files
 
     session = Path(args.session)
     if not session.is_dir():
@@ -137,10 +137,10 @@ def _describe(s: dict, session: Path) -> str:
 def run_batch(args: argparse.Namespace) -> Result:
     from tqdm import tqdm
 
-    from kerchief.pipeline.batch import run_batch as batch
-    from kerchief.pipeline.batch import write_batch_table
-    from kerchief.pipeline.experiment_report import write_batch_report
-    from kerchief.pipeline.process import process_session
+    from kerchief.batch.run import run_batch as batch
+    from kerchief.batch.run import write_batch_table
+    from kerchief.processing.process import process_session
+    from kerchief.reports.experiment import write_batch_report
 
     for d in args.sessions:
         if not Path(d).is_dir():
@@ -153,7 +153,7 @@ def run_batch(args: argparse.Namespace) -> Result:
     if args.address is not None and args.executor != "ray":
         raise ConfigError("--address needs --executor ray")
     if args.executor == "ray":
-        from kerchief.pipeline.batch_ray import run_batch_ray
+        from kerchief.batch.ray_tasks import run_batch_ray
 
         if args.jobs < 1:
             raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")

@@ -1,4 +1,4 @@
-"""``kerchief report``: one HTML page across processed sessions (kerchief.pipeline.experiment_report)."""
+"""``kerchief report``: one HTML page across processed sessions (kerchief.reports.experiment)."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.experiment_report import describe, write_experiment_report
+    from kerchief.reports.experiment import describe, write_experiment_report
 
     out = write_experiment_report(
         args.sessions,

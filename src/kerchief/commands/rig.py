@@ -48,8 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_init(args: argparse.Namespace) -> Result | None:
-    from kerchief.capture.atomic import atomic_write_text
     from kerchief.capture.rig_template import rig_template
+    from kerchief.fileio.atomic import atomic_write_text
 
     text = rig_template()
     if args.out is None:
@@ -83,7 +83,7 @@ def run_check(args: argparse.Namespace) -> Result:
 
 
 def run_measure_cloth(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.frame_area import measure_cloth
+    from kerchief.stage.frame_area import measure_cloth
 
     data = measure_cloth(args.session, args.frame, options_from_args(args))
     text = (

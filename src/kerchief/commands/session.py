@@ -90,8 +90,8 @@ def _progress(quiet: bool):
 
 
 def run_record(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.record import record
-    from kerchief.pipeline.sim_runs import parse_assignments
+    from kerchief.modelling.runs import parse_assignments
+    from kerchief.recording.record import record
 
     rig = rig_from_args(args)
     sim_params = parse_assignments(args.sim_param, "--sim-param")
@@ -135,7 +135,7 @@ def add_folder_camera_options(p: argparse.ArgumentParser) -> None:
 
 def folder_camera_from_args(args: argparse.Namespace) -> dict:
     """ImageFolderSource keyword arguments the camera flags describe."""
-    from kerchief.capture.sources.folder import FolderCalibration, load_calibration
+    from kerchief.sources.folder import FolderCalibration, load_calibration
 
     pinhole = [getattr(args, k, None) for k in ("fx", "fy", "cx", "cy")]
     depth_scale = getattr(args, "depth_scale", None)
@@ -157,7 +157,7 @@ def folder_camera_from_args(args: argparse.Namespace) -> dict:
 
 
 def run_import_folder(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.record import import_folder
+    from kerchief.recording.record import import_folder
 
     camera = folder_camera_from_args(args)
     out = import_folder(args.src, args.out, rig=rig_from_args(args), camera=camera)
@@ -165,7 +165,7 @@ def run_import_folder(args: argparse.Namespace) -> Result:
 
 
 def run_import_realsense(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.record import import_realsense
+    from kerchief.recording.record import import_realsense
 
     out = import_realsense(
         args.file, args.out, max_pair_gap_ms=args.max_pair_gap_ms, rig=rig_from_args(args)
@@ -175,7 +175,7 @@ def run_import_realsense(args: argparse.Namespace) -> Result:
 
 
 def run_import_can(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.record import import_can
+    from kerchief.recording.record import import_can
 
     out = import_can(args.session, args.logfile, replace=args.replace)
     extra = "".join(f"\n  {p}" for p in out["problems"])
@@ -183,7 +183,7 @@ def run_import_can(args: argparse.Namespace) -> Result:
 
 
 def run_info(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.record import session_info
+    from kerchief.recording.record import session_info
 
     info = session_info(args.session)
     clock = info["clock"]

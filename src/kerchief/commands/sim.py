@@ -138,7 +138,7 @@ def _check_duration(value: float) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.sim_runs import build_params, parse_assignments, run_strategy
+    from kerchief.modelling.runs import build_params, parse_assignments, run_strategy
 
     _check_duration(args.duration_s)
     params = build_params(parse_assignments(args.param))
@@ -159,7 +159,7 @@ def cmd_run(args: argparse.Namespace) -> Result:
 
 
 def cmd_strategies(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.sim_runs import build_params, compare_strategies, parse_assignments
+    from kerchief.modelling.runs import build_params, compare_strategies, parse_assignments
 
     _check_duration(args.duration_s)
     if args.seeds < 0:
@@ -181,7 +181,7 @@ def cmd_strategies(args: argparse.Namespace) -> Result:
 
 
 def cmd_sweep(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.sim_runs import build_params, parse_assignments, sweep
+    from kerchief.modelling.runs import build_params, parse_assignments, sweep
 
     _check_duration(args.duration_s)
     if args.address is not None and args.executor != "ray":
@@ -213,7 +213,7 @@ def cmd_sweep(args: argparse.Namespace) -> Result:
 
 
 def cmd_bench(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.sim_runs import bench
+    from kerchief.modelling.runs import bench
 
     out = bench()
     text = "\n".join(f"{k}: {_fmt(v)}" for k, v in out.items() if k != "notes")
@@ -221,10 +221,10 @@ def cmd_bench(args: argparse.Namespace) -> Result:
 
 
 def cmd_fit(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.fit import fit_sessions, parse_param_specs
-    from kerchief.pipeline.fit_output import write_fit
-    from kerchief.pipeline.sim_runs import build_params, parse_assignments
-    from kerchief.pipeline.simulate import SIM_ENSEMBLE
+    from kerchief.modelling.fit import fit_sessions, parse_param_specs
+    from kerchief.modelling.fit_output import write_fit
+    from kerchief.modelling.runs import build_params, parse_assignments
+    from kerchief.stage.simulate import SIM_ENSEMBLE
 
     if args.address is not None and args.executor != "ray":
         raise ConfigError("--address needs --executor ray")

@@ -97,8 +97,8 @@ def _load_array(path_text: str, what: str) -> np.ndarray:
 
 
 def _session_area(args: argparse.Namespace, mask: np.ndarray) -> Result:
-    from kerchief.pipeline.frame_area import measure_session_frame
-    from kerchief.pipeline.options import ProcessOptions
+    from kerchief.stage.frame_area import measure_session_frame
+    from kerchief.stage.options import ProcessOptions
 
     if args.depth is not None or args.fx is not None or args.fy is not None:
         raise ConfigError(
@@ -161,13 +161,13 @@ def run_area(args: argparse.Namespace) -> Result:
 
 
 def run_segment(args: argparse.Namespace) -> Result:
-    from kerchief.pipeline.segment import segment_session
+    from kerchief.processing.segment import segment_session
 
     if args.chunk_frames < 1:
         raise ConfigError(f"--chunk-frames must be >= 1, got {args.chunk_frames}")
     options = options_from_args(args)
     if args.eval is not None:
-        from kerchief.pipeline.mask_eval import reference_masks
+        from kerchief.segmentation.evaluate import reference_masks
 
         reference_masks(args.eval)  # a wrong folder fails before any frame is segmented
     bar = None
@@ -201,7 +201,7 @@ def run_segment(args: argparse.Namespace) -> Result:
 
 def _export_and_eval(args: argparse.Namespace, summary: dict) -> str:
     """--export-masks and --eval on the masks just written; adds to ``summary``."""
-    from kerchief.pipeline.mask_eval import evaluate_masks, export_mask_pngs
+    from kerchief.segmentation.evaluate import evaluate_masks, export_mask_pngs
     from kerchief.sinks.mask_store import iter_masks
 
     text = ""

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from kerchief.capture.atomic import atomic_path
 from kerchief.capture.manifest import SessionManifest, StrategyModel, default_camera
 from kerchief.capture.session_writer import SessionWriter
+from kerchief.fileio.atomic import atomic_path
 from kerchief.types import METRICS_COLUMNS
 
 

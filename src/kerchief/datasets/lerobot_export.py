@@ -24,13 +24,13 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from kerchief.capture.atomic import atomic_path, atomic_write_json, output_lock, pid_alive
 from kerchief.datasets import lerobot_format as fmt
 from kerchief.datasets.episode_writer import write_episode
 from kerchief.datasets.session_input import SessionInput, open_session
 from kerchief.datasets.signals import check_missing_mode, read_signals
 from kerchief.datasets.stats import Stats, aggregate, from_json, to_json
 from kerchief.errors import ConfigError
+from kerchief.fileio.atomic import atomic_path, atomic_write_json, output_lock, pid_alive
 
 DEFAULT_TASK = "spin the handkerchief until it is unfolded"
 

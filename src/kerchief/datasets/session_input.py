@@ -17,9 +17,9 @@ import numpy as np
 import pandas as pd
 
 from kerchief.capture.manifest import SessionManifest
-from kerchief.capture.safe_io import check_regular
 from kerchief.capture.session_reader import SessionReader
 from kerchief.errors import ConfigError, DataError
+from kerchief.fileio.safe_io import check_regular
 from kerchief.types import Frame
 
 METRICS_NAME = "metrics.parquet"

@@ -14,9 +14,9 @@ from typing import Any
 
 import pandas as pd
 
-from kerchief.capture.atomic import atomic_path
 from kerchief.datasets.session_input import open_session
 from kerchief.errors import ConfigError
+from kerchief.fileio.atomic import atomic_path
 
 SESSION_COLUMNS = ("session", "session_path", "strategy", "fps")
 

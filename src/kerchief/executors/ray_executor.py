@@ -6,7 +6,7 @@ build an expensive state once (a loaded model) and call a function with it per i
 yield ``(item, result)`` in completion order; an item whose worker died more often than
 the retries allow comes back as a :class:`~kerchief.executors.local.WorkerDied`. A task
 that raised re-raises here (a :class:`~kerchief.errors.KerchiefError` as itself).
-What the function does is the caller's business (kerchief.pipeline.batch, sweeps).
+What the function does is the caller's business (kerchief.batch.run, sweeps).
 """
 
 from __future__ import annotations

@@ -69,15 +69,15 @@ def replay_session(
     stop: threading.Event | None = None,
 ) -> dict[str, Any]:
     """Replay a recorded session through the measuring stage into the dashboard, at
-    ``speed`` times its recorded pace. ``options``: a :class:`~kerchief.pipeline.options.
+    ``speed`` times its recorded pace. ``options``: a :class:`~kerchief.stage.options.
     ProcessOptions` (default: process's defaults), so a replay shows what process computes.
 
     At ``speed`` 0 (as fast as possible) the stages apply back-pressure and every frame is
     processed; at a real-time pace a stage that falls behind drops the oldest frame, as it
     would live, and the drops are counted.
     """
-    from kerchief.pipeline.options import ProcessOptions, with_rig_defaults
-    from kerchief.pipeline.prepare import iter_frame_records, prepare_session
+    from kerchief.stage.options import ProcessOptions, with_rig_defaults
+    from kerchief.stage.prepare import iter_frame_records, prepare_session
 
     if not (speed >= 0 and speed != float("inf")):
         raise ConfigError(

@@ -7,7 +7,7 @@ that the CAN traffic is pushed into as it arrives:
   run at real speed, paced by each frame's exposure time like ``kerchief record``; each
   frame's CAN messages are pushed just before the frame is handed on.
 - ``--camera realsense`` (first camera attached) or ``bag:PATH`` (a recording, paced at its
-  recorded speed) through :class:`~kerchief.capture.sources.realsense.RealSenseSource`;
+  recorded speed) through :class:`~kerchief.sources.realsense.RealSenseSource`;
   ``--can IFACE:CHANNEL`` a python-can bus read in a background thread.
 
 The processing stage segments each frame on its own (the classical tracker), measures it
@@ -31,7 +31,7 @@ from typing import Any
 from kerchief.errors import ConfigError, DataError
 from kerchief.live.stage import live_stage
 from kerchief.live.wrist import LiveWristState
-from kerchief.pipeline.options import ProcessOptions
+from kerchief.stage.options import ProcessOptions
 from kerchief.types import Frame, SessionContext
 
 _PACE_SLICE_S = 0.05  # how often a paced wait looks at the stop flag
@@ -110,7 +110,7 @@ def open_twin_source(
 ) -> LiveSource:
     """The twin at real speed: frames and CAN as they would arrive from the hardware;
     ``rig`` (rig, base folder): the twin built and decoded as the rig describes."""
-    from kerchief.pipeline.record import twin_rig_parts
+    from kerchief.recording.record import twin_rig_parts
     from kerchief.twin.config import TwinConfig
     from kerchief.twin.rig import TwinRun
 
@@ -176,10 +176,10 @@ def open_device_source(
     """A RealSense camera (or recording) and, if given, a CAN bus read in a thread."""
     from kerchief.capture.can_io import open_bus
     from kerchief.capture.manifest import SessionManifest, StrategyModel
-    from kerchief.capture.sources.realsense import RealSenseSource
     from kerchief.control.strategies import make_strategy
     from kerchief.live.runner import paced
-    from kerchief.pipeline.record import parse_camera
+    from kerchief.recording.record import parse_camera
+    from kerchief.sources.realsense import RealSenseSource
 
     kind, path = parse_camera(camera)
     make_strategy(strategy)  # an unknown name fails here, before any device is opened
@@ -288,7 +288,7 @@ def run_live_sources(
     frames are measured (default: process's defaults with ``seed``); ``record_dir``: also
     write the session (every frame the source delivered, and the CAN traffic) there."""
     from kerchief.live.dashboard import run_dashboard
-    from kerchief.pipeline.record import parse_camera
+    from kerchief.recording.record import parse_camera
 
     kind, _ = parse_camera(camera)
     if can is None and kind != "sim":

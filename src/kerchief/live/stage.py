@@ -1,4 +1,4 @@
-"""The measuring stage for live sources: the same :func:`~kerchief.pipeline.stage.
+"""The measuring stage for live sources: the same :func:`~kerchief.stage.measure.
 measure_frames` as process, with a context fed in real time (online clock fit, the wrist
 state decoded from CAN as it arrives, the simulator advanced to each frame)."""
 
@@ -8,9 +8,9 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 from kerchief.live.wrist import LiveSimulator, LiveWristState
-from kerchief.pipeline.options import ProcessOptions
-from kerchief.pipeline.simulate import SIM_ENSEMBLE
-from kerchief.pipeline.stage import Calibration, measure_frames
+from kerchief.stage.measure import Calibration, measure_frames
+from kerchief.stage.options import ProcessOptions
+from kerchief.stage.simulate import SIM_ENSEMBLE
 from kerchief.types import Frame, FrameRecord, SessionContext
 
 
@@ -64,7 +64,7 @@ def live_stage(
     context: SessionContext, wrist: LiveWristState | None, options: ProcessOptions
 ) -> Callable[[Iterator[Frame]], Iterator[FrameRecord]]:
     """The measuring stage (frames in, records out) for a live source: the same
-    :func:`~kerchief.pipeline.stage.measure_frames` as process, with a live context."""
+    :func:`~kerchief.stage.measure.measure_frames` as process, with a live context."""
     from kerchief.sim import SimParams
 
     manifest = context.manifest

@@ -43,7 +43,7 @@ from kerchief.control.wrist_log import (  # the batch decoder's rows
 )
 from kerchief.errors import ConfigError
 from kerchief.metrics.align import align_continuous
-from kerchief.pipeline.simulate import ensemble_seeds
+from kerchief.stage.simulate import ensemble_seeds
 from kerchief.types import WristGeometry
 
 DEFAULT_HISTORY_ROWS = 512  # ~1 s of encoder frames at 500 Hz

@@ -10,6 +10,7 @@ damping c, velocity damping xi = exp(-gamma h) per sub-step, h = 1/1200 s.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
 from functools import cached_property, lru_cache
 
@@ -275,3 +276,12 @@ def parse_param_value(params: SimParams, name: str, text: str) -> object:
         except ValueError:
             raise ConfigError(f"sim parameter {name} must be a number, got {text!r}") from None
     raise ConfigError(f"sim parameter {name} cannot be set from the command line")
+
+
+def build_params(
+    overrides: Mapping[str, str] | None = None, base: SimParams | None = None
+) -> SimParams:
+    """SimParams from command-line strings (validated; unknown names refused)."""
+    base = base or SimParams()
+    values = {k: parse_param_value(base, k, v) for k, v in (overrides or {}).items()}
+    return base.with_(**values)

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kerchief.capture.atomic import atomic_path, atomic_write_text
 from kerchief.errors import DataError
+from kerchief.fileio.atomic import atomic_path, atomic_write_text
 
 MANIFEST = "masks.json"
 FORMAT = "kerchief-masks"
@@ -128,7 +128,7 @@ class MaskWriter:
 
 def _remove_dead_leftovers(target: Path) -> None:
     """Staging and old folders of writers that died (a kill -9) next to ``target``."""
-    from kerchief.capture.atomic import pid_alive
+    from kerchief.fileio.atomic import pid_alive
 
     for leftover in target.parent.glob(f".{target.name}.*-*"):
         pid, _, kind = leftover.name.rsplit(".", 1)[-1].partition("-")

@@ -203,7 +203,7 @@ def take_screenshot(
         png = client.take_screenshot()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    from kerchief.capture.atomic import atomic_write_bytes
+    from kerchief.fileio.atomic import atomic_write_bytes
 
     atomic_write_bytes(out, png)
     return out

@@ -4,7 +4,7 @@ skipped); the step behind the last frame (truth, CAN traffic) is in ``last_step`
 from __future__ import annotations
 
 from kerchief.capture.manifest import CameraModel
-from kerchief.capture.sources.base import FrameSource
+from kerchief.sources.base import FrameSource
 from kerchief.types import Frame
 
 

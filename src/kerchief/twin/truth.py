@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from kerchief.capture.atomic import atomic_path, atomic_write_json
+from kerchief.fileio.atomic import atomic_path, atomic_write_json
 
 TRUTH_COLUMNS = (
     "index",

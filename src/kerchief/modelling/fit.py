@@ -1,0 +1,385 @@
+"""``kerchief sim fit``: identify SimParams fields from processed sessions' measured unfolding.
+
+Each session is replayed on its own recorded commands through the pipeline's replay
+(:func:`kerchief.stage.prepare.commanded_path` -> :func:`kerchief.stage.simulate.
+predict_recorded`, the seeded ensemble median), compared on its usable frames (finite
+unfolding, no unusable flag). The objective is the mean over sessions of each session's mean
+squared error (every session weighs the same); it is reported as its root (an RMSE).
+CMA-ES (the ``cmaes`` package) searches the chosen fields in [0, 1]-scaled coordinates
+(logarithmic for positive ranges); a whole generation is one batch of rollouts (or one Ray
+task per candidate). Intervals: a bootstrap over sessions, each replicate refitted from the
+optimum. ``holdout`` sessions are left out of the fit and only scored.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from kerchief.errors import ConfigError, DataError
+from kerchief.modelling.fit_space import ParamSpec, parse_param_specs
+from kerchief.sim import SampledDrive, SimParams
+from kerchief.stage.options import ProcessOptions
+from kerchief.stage.simulate import SIM_ENSEMBLE, at_frames, predict_recorded, recorded_drive
+
+__all__ = ["ParamSpec", "Problem", "fit_sessions", "load_fit_session", "parse_param_specs"]
+
+GENERATIONS = 40
+BOOTSTRAP = 20
+BOOT_SIGMA = 0.08  # start step of a bootstrap refit, in scaled coordinates
+UNUSABLE_FLAGS = ("empty_mask", "no_valid_depth")  # as pipeline.process: no usable area
+
+
+@dataclass
+class FitSession:
+    """One processed session as the fit sees it: its drive and its usable measurements."""
+
+    path: str
+    drive: SampledDrive
+    t0_ns: int
+    frame_t_ns: np.ndarray
+    measured: np.ndarray
+    base: SimParams
+
+    @property
+    def name(self) -> str:
+        return Path(self.path).name
+
+
+DRIVES = ("commanded", "measured")
+
+
+def load_fit_session(session_dir: str | Path, drive: str = "commanded") -> FitSession:
+    """derived/metrics.parquet + the recorded commands, decoded as ``process`` decodes them
+    (``drive="measured"``: the fingertip path the joint encoders measured instead)."""
+    from kerchief.stage.prepare import (
+        commanded_path,
+        measured_path,
+        prepare_session,
+        session_sim_params,
+    )
+
+    if drive not in DRIVES:
+        raise ConfigError(f"drive must be one of {', '.join(DRIVES)}, got {drive!r}")
+    metrics_path = Path(session_dir) / "derived" / "metrics.parquet"
+    if not metrics_path.exists():
+        raise DataError(f"{session_dir}: not processed (no derived/metrics.parquet); run process")
+    table = pd.read_parquet(metrics_path, columns=["t_ns", "unfolding", "flags"])
+    prepared = prepare_session(session_dir, ProcessOptions(simulate=False))
+    path = (commanded_path if drive == "commanded" else measured_path)(prepared)
+    if path is None:
+        raise DataError(f"{session_dir}: no {drive} fingertip path to replay (`kerchief info`)")
+    flags = table["flags"].astype(str)
+    measured = table["unfolding"].to_numpy(dtype=float)
+    usable = np.isfinite(measured) & ~flags.str.contains("|".join(UNUSABLE_FLAGS), regex=True)
+    t_ns, xy = path
+    frame_t = table["t_ns"].to_numpy(dtype=np.int64)[usable.to_numpy()]
+    inside = (frame_t >= t_ns[0]) & (frame_t <= t_ns[-1])
+    if inside.sum() < 2:
+        raise DataError(f"{session_dir}: fewer than 2 usable frames while commands ran")
+    return FitSession(
+        path=str(session_dir),
+        drive=recorded_drive(t_ns, xy),
+        t0_ns=int(t_ns[0]),
+        frame_t_ns=frame_t[inside],
+        measured=measured[usable.to_numpy()][inside],
+        base=session_sim_params(prepared),
+    )
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Sessions, fitted fields, fixed overrides and the ensemble: what one evaluation needs."""
+
+    sessions: tuple[FitSession, ...]
+    specs: tuple[ParamSpec, ...]
+    fixed: tuple[tuple[str, Any], ...] = ()
+    seed: int = 0
+    ensemble: int = SIM_ENSEMBLE
+
+    def params(self, values: Sequence[float], session: FitSession) -> SimParams:
+        changes = dict(self.fixed)
+        changes.update({s.name: float(v) for s, v in zip(self.specs, values, strict=True)})
+        return session.base.with_(**changes)
+
+    def predictions(self, values: Sequence[float] | None) -> list[np.ndarray]:
+        """Per session, the ensemble median at its usable frames (``None``: fixed only)."""
+        return self.predictions_many([values])[0]
+
+    def predictions_many(self, cands: Sequence[Sequence[float] | None]) -> list[list[np.ndarray]]:
+        """:meth:`predictions` of many candidates, all in one batch of rollouts."""
+        params = []
+        for values in cands:
+            for s in self.sessions:
+                params.append(
+                    s.base.with_(**dict(self.fixed)) if values is None else self.params(values, s)
+                )
+        drives = [s.drive for _ in cands for s in self.sessions]
+        preds = predict_recorded(drives, params, seed=self.seed, ensemble=self.ensemble)
+        n = len(self.sessions)
+        return [
+            [
+                at_frames(s.t0_ns, s.frame_t_ns, p["t_s"], p["unfolding"])
+                for s, p in zip(self.sessions, preds[c * n : (c + 1) * n], strict=True)
+            ]
+            for c in range(len(cands))
+        ]
+
+    def session_stats(self, values: Sequence[float] | None) -> np.ndarray:
+        """Per session [frames, sum m^2, sum m p, sum p^2] (NaN for a refused parameter set)."""
+        return self.session_stats_many([values])[0]
+
+    def session_stats_many(self, cands: Sequence[Sequence[float] | None]) -> np.ndarray:
+        """(candidates, sessions, 4) error statistics (m measured, p predicted, on the frames
+        where both are finite); one batch of rollouts for them all."""
+        out = np.full((len(cands), len(self.sessions), 4), np.nan)
+        valid = []
+        for c, values in enumerate(cands):
+            try:
+                for s in self.sessions:
+                    if values is not None:
+                        self.params(values, s)
+                valid.append(c)
+            except ConfigError:  # e.g. k_c above k_s, or a step the springs make unstable
+                pass
+        if not valid:
+            return out
+        for c, preds in zip(valid, self.predictions_many([cands[c] for c in valid]), strict=True):
+            for k, (s, p) in enumerate(zip(self.sessions, preds, strict=True)):
+                ok = np.isfinite(p)
+                if ok.any():
+                    m, q = s.measured[ok], p[ok]
+                    out[c, k] = (ok.sum(), m @ m, m @ q, q @ q)
+        return out
+
+
+def best_gain(stats: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Least-squares measurement gain g (measured ~ g x predicted) per candidate, for the
+    session-weighted objective; stats (..., sessions, 4)."""
+    w = np.asarray(weights, dtype=float) / stats[..., 0]
+    return np.sum(w * stats[..., 2], axis=-1) / np.sum(w * stats[..., 3], axis=-1)
+
+
+def session_mse(stats: np.ndarray, gain: np.ndarray | float = 1.0) -> np.ndarray:
+    """Mean squared error per session of measured vs gain x predicted; stats (..., S, 4)."""
+    g = np.asarray(gain, dtype=float)[..., None]
+    n, mm, mp, pp = np.moveaxis(stats, -1, 0)
+    return np.maximum(mm - 2.0 * g * mp + g * g * pp, 0.0) / n
+
+
+def objective(
+    stats: np.ndarray, weights: np.ndarray, fit_gain: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """(session-weighted mean MSE, gain) per candidate; inf where a session has no error."""
+    gain = best_gain(stats, weights) if fit_gain else np.ones(stats.shape[:-2])
+    w = np.asarray(weights, dtype=float)
+    obj = session_mse(stats, gain) @ (w / w.sum())
+    return np.where(np.isfinite(obj), obj, np.inf), gain
+
+
+def candidate_stats(problem: Problem, item: tuple[int, tuple[float, ...]]) -> np.ndarray:
+    """One candidate's per-session statistics (what a Ray task runs)."""
+    return problem.session_stats(item[1])
+
+
+Evaluate = Callable[[list[np.ndarray]], np.ndarray]  # candidates -> (n, sessions, 4) stats
+
+
+def local_evaluator(problem: Problem) -> Evaluate:
+    """A whole generation in one batch of rollouts (lanes are independent: the same numbers
+    as one candidate at a time)."""
+    return lambda cands: problem.session_stats_many(cands)
+
+
+def ray_evaluator(problem: Problem, address: str | None) -> Evaluate:
+    """One Ray task per candidate (kerchief.executors.ray_executor.map_tasks)."""
+    from kerchief.executors.local import WorkerDied
+    from kerchief.executors.ray_executor import map_tasks
+
+    work = functools.partial(candidate_stats, problem)
+
+    def evaluate(cands: list[np.ndarray]) -> np.ndarray:
+        rows: list[Any] = [None] * len(cands)
+        items = [(k, tuple(float(v) for v in c)) for k, c in enumerate(cands)]
+        for item, stats in map_tasks(work, items, address=address):
+            if isinstance(stats, WorkerDied):
+                raise ConfigError(f"fit candidate {item[1]}: {stats.describe()}")
+            rows[item[0]] = stats
+        return np.stack(rows)
+
+    return evaluate
+
+
+def cma_search(
+    specs: Sequence[ParamSpec],
+    evaluate: Evaluate,
+    weights: np.ndarray,
+    *,
+    start: np.ndarray,
+    sigma: float,
+    generations: int,
+    seed: int,
+    fit_gain: bool = False,
+) -> tuple[np.ndarray, float, float, int]:
+    """CMA-ES over scaled coordinates in [0, 1]^d -> (best values, objective, gain, evaluations).
+
+    The objective is the weighted mean of the per-session MSEs (weights: session counts).
+    """
+    from cmaes import CMA
+
+    d = len(specs)
+    bounds = np.tile([0.0, 1.0], (d, 1))
+    opt = CMA(mean=np.clip(start, 0.0, 1.0), sigma=sigma, bounds=bounds, seed=seed)
+    best_u, best_f, best_g, evals = np.clip(start, 0.0, 1.0), math.inf, 1.0, 0
+    for _ in range(generations):
+        us = [opt.ask() for _ in range(opt.population_size)]
+        vals = [np.array([s.value(u_k) for s, u_k in zip(specs, u, strict=True)]) for u in us]
+        obj, gain = objective(evaluate(vals), weights, fit_gain)
+        obj = np.where(np.isfinite(obj), obj, 1e6)
+        evals += len(us)
+        k = int(np.argmin(obj))
+        if obj[k] < best_f:
+            best_u, best_f, best_g = us[k], float(obj[k]), float(gain[k])
+        opt.tell(list(zip(us, obj.tolist(), strict=True)))
+        if opt.should_stop():
+            break
+    values = np.array([s.value(u) for s, u in zip(specs, best_u, strict=True)])
+    return values, best_f, best_g, evals
+
+
+def rmse(mse: np.ndarray, weights: np.ndarray | None = None) -> float:
+    w = np.ones_like(mse) if weights is None else np.asarray(weights, dtype=float)
+    return float(math.sqrt(np.sum(w * mse) / np.sum(w)))
+
+
+def fit_sessions(
+    session_dirs: Sequence[str | Path],
+    specs: Sequence[ParamSpec],
+    *,
+    fixed: dict[str, Any] | None = None,
+    holdout: int = 0,
+    bootstrap: int = BOOTSTRAP,
+    generations: int = GENERATIONS,
+    ensemble: int = SIM_ENSEMBLE,
+    seed: int = 0,
+    fit_gain: bool = False,
+    drive: str = "commanded",
+    executor: str = "local",
+    address: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[dict, Problem, list[np.ndarray], list[np.ndarray]]:
+    """The fit -> (fit.json object, problem over all sessions, predictions before, after).
+
+    ``fit_gain``: also fit one measurement gain g (measured ~ g x simulated; the error of
+    the unfolded reference area and of the camera's area), in closed form per candidate.
+    The reference scene ("before") is scored with g = 1; "after" predictions include g.
+    ``drive``: replay the recorded commands (default) or the measured fingertip path.
+    """
+    if executor not in ("local", "ray"):
+        raise ConfigError(f"executor must be 'local' or 'ray', got {executor!r}")
+    if not 0 <= holdout < len(session_dirs):
+        raise ConfigError(
+            f"--holdout {holdout} must leave at least one of the {len(session_dirs)} sessions to fit"
+        )
+    if bootstrap < 0 or generations < 1:
+        raise ConfigError("--bootstrap must be >= 0 and --generations >= 1")
+    with contextlib.ExitStack() as stack:
+        if executor == "ray":  # one cluster connection for every generation
+            from kerchief.executors.ray_executor import RayConnection
+
+            stack.enter_context(RayConnection(address))
+        return _fit(
+            session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, seed,
+            fit_gain, drive, executor, address, progress,
+        )  # fmt: skip
+
+
+def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, seed,
+         fit_gain, drive, executor, address, progress):  # fmt: skip
+    sessions = tuple(load_fit_session(d, drive) for d in session_dirs)
+    problem = Problem(sessions, tuple(specs), tuple(sorted((fixed or {}).items())), seed, ensemble)
+    n_fit = len(sessions) - holdout
+    train = Problem(sessions[:n_fit], problem.specs, problem.fixed, seed, ensemble)
+    evaluate = ray_evaluator(train, address) if executor == "ray" else local_evaluator(train)
+    say = progress or (lambda text: None)
+    base = sessions[0].base.with_(**dict(problem.fixed))
+    start = np.array([min(max(s.scaled(float(getattr(base, s.name))), 0.05), 0.95) for s in specs])
+    say("fit")
+    value, _, gain, evals = cma_search(
+        specs, evaluate, np.ones(n_fit), start=start, sigma=0.3, generations=generations,
+        seed=seed, fit_gain=fit_gain,
+    )  # fmt: skip
+    u_best = np.array([s.scaled(v) for s, v in zip(specs, value, strict=True)])
+    rng = np.random.default_rng(seed)
+    boots = []
+    refits: dict[tuple[int, ...], list[float]] = {}  # few sessions: resamples repeat
+    for r in range(bootstrap):
+        say(f"bootstrap {r + 1}/{bootstrap}")
+        counts = np.bincount(rng.integers(0, n_fit, n_fit), minlength=n_fit)
+        key = tuple(int(c) for c in counts)
+        if key not in refits:
+            v, _, g, e = cma_search(
+                specs, evaluate, counts, start=u_best, sigma=BOOT_SIGMA,
+                generations=max(4, generations // 4), seed=seed + 1 + r, fit_gain=fit_gain,
+            )  # fmt: skip
+            refits[key] = [*v, g]
+            evals += e
+        boots.append(refits[key])
+    boots_arr = np.array(boots).reshape(len(boots), len(specs) + 1)
+    before = session_mse(problem.session_stats(None))
+    after = session_mse(problem.session_stats(value), gain)
+    result = {
+        "params": {},
+        "objective_before": rmse(before[:n_fit]),
+        "objective_after": rmse(after[:n_fit]),
+        "objective": "sqrt(mean over fitted sessions of each session's mean squared unfolding "
+        "error on its usable frames); the prediction is the seeded ensemble's per-time median",
+        "sessions": [
+            {
+                "session": s.path,
+                "role": "fit" if k < n_fit else "holdout",
+                "frames": int(s.measured.size),
+                "rmse_before": math.sqrt(before[k]),
+                "rmse_after": math.sqrt(after[k]),
+            }
+            for k, s in enumerate(sessions)
+        ],
+        "holdout": None,
+        "measurement_gain": None,
+        "fixed": dict(problem.fixed),
+        "ensemble": ensemble,
+        "seed": seed,
+        "drive": drive,
+        "optimizer": f"CMA-ES (cmaes), {generations} generations max, {evals} evaluations",
+        "bootstrap": {"replicates": bootstrap, "distinct_resamples": len(refits), "values": {}},
+        "executor": executor,
+    }
+    names = [s.name for s in specs] + ["measurement_gain"]
+    for j, (name, v) in enumerate(zip(names, [*value, gain], strict=True)):
+        col = boots_arr[:, j] if bootstrap else np.array([v])
+        lo, hi = np.percentile(col, [2.5, 97.5]) if col.size > 1 else (v, v)
+        entry = {"value": float(v), "interval": [float(min(lo, v)), float(max(hi, v))]}
+        if j < len(specs):
+            result["params"][name] = {**entry, "range": [specs[j].lo, specs[j].hi]}
+        elif fit_gain:
+            result["measurement_gain"] = entry
+        if j < len(specs) or fit_gain:
+            result["bootstrap"]["values"][name] = [float(x) for x in col] if bootstrap else []
+    if holdout:
+        result["holdout"] = {
+            "sessions": holdout,
+            "rmse_before": rmse(before[n_fit:]),
+            "rmse_after": rmse(after[n_fit:]),
+        }
+    say("predictions")
+    preds_before = problem.predictions(None)
+    preds_after = [gain * p for p in problem.predictions(value)]
+    return result, problem, preds_before, preds_after

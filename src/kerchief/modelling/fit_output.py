@@ -1,0 +1,94 @@
+"""What ``kerchief sim fit`` writes and what reads it back: DIR/fit.json, DIR/report.html
+(measured vs simulated before and after the fit, per session, figures embedded), and
+:func:`fitted_params` for ``process --sim-params``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kerchief.fileio.atomic import atomic_write_text
+from kerchief.modelling.fit import Problem
+from kerchief.reports.html import (
+    card,
+    esc,
+    figure_html,
+    fmt_num,
+    page,
+    png_bytes,
+    pyplot,
+    table,
+)
+from kerchief.sim import SimParams
+from kerchief.stage.sim_model import sim_model
+
+
+def write_fit(
+    out_dir: str | Path,
+    result: dict,
+    problem: Problem,
+    before: list[np.ndarray],
+    after: list[np.ndarray],
+) -> dict[str, str]:
+    """DIR/fit.json and DIR/report.html; returns their paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fit_path = atomic_write_text(out / "fit.json", json.dumps(result, indent=2) + "\n")
+    report = atomic_write_text(out / "report.html", _report(result, problem, before, after))
+    return {"fit": str(fit_path), "report": str(report)}
+
+
+def _report(result: dict, problem: Problem, before, after) -> str:
+    plt = pyplot()
+    parts = [
+        '<div class="headline">',
+        card("RMSE before", fmt_num(result["objective_before"]), "reference scene"),
+        card("RMSE after", fmt_num(result["objective_after"]), "fitted model"),
+    ]
+    if result.get("holdout"):
+        h = result["holdout"]
+        parts.append(
+            card("held-out RMSE", fmt_num(h["rmse_after"]), f"before {fmt_num(h['rmse_before'])}")
+        )
+    parts.append("</div><h2>Parameters</h2>")
+    rows = [
+        (name, fmt_num(p["value"], ".4g"), f"{fmt_num(p['interval'][0], '.4g')} – "
+         f"{fmt_num(p['interval'][1], '.4g')}", f"{p['range'][0]:g} – {p['range'][1]:g}")
+        for name, p in result["params"].items()
+    ]  # fmt: skip
+    parts.append(table(["field", "value", "interval (bootstrap 95 %)", "searched"], rows))
+    parts.append(f"<p class='sub'>{esc(result['objective'])}; {esc(result['optimizer'])}.</p>")
+    parts.append("<h2>Sessions</h2>")
+    srows = [
+        (s["session"], s["role"], s["frames"], fmt_num(s["rmse_before"]), fmt_num(s["rmse_after"]))
+        for s in result["sessions"]
+    ]
+    parts.append(table(["session", "role", "frames", "RMSE before", "RMSE after"], srows))
+    for k, s in enumerate(problem.sessions):
+        fig, ax = plt.subplots(figsize=(8, 2.8), layout="constrained")
+        t = (s.frame_t_ns - s.frame_t_ns[0]) * 1e-9
+        ax.plot(t, s.measured, ".", ms=3, color="k", label="measured")
+        ax.plot(t, before[k], color="tab:gray", lw=1.2, label="reference scene")
+        ax.plot(t, after[k], color="tab:red", lw=1.5, label="fitted")
+        ax.set_xlabel("time from the first usable frame (s)")
+        ax.set_ylabel("unfolding")
+        ax.legend(loc="lower right", fontsize=8)
+        role = result["sessions"][k]["role"]
+        parts.append(
+            figure_html(
+                png_bytes(fig),
+                f"unfolding of {s.name}",
+                f"{s.name} ({role}): measured unfolding and the ensemble median of the sim "
+                "replayed on the session's recorded commands, before and after the fit",
+            )
+        )
+        plt.close(fig)
+    return page("kerchief sim fit", "".join(parts))
+
+
+def fitted_params(fit: Any, base: SimParams) -> SimParams:
+    """``base`` with a fit's fixed fields and fitted values (see :func:`sim_model`)."""
+    return base.with_(**sim_model(fit)["params"])

@@ -1,0 +1,280 @@
+"""Wiring for `kerchief record`, `kerchief import ...` and `kerchief info`.
+
+Recording writes any frame source and any CAN bus into one session folder; the synthetic
+twin (``--camera sim --can sim``) records itself in real time. Every path ends cleanly on
+Ctrl-C: the frames and CAN traffic so far are on disk and the session opens.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kerchief.capture.can_io import CanCapture, import_can_log, open_bus
+from kerchief.capture.clock import fit_clock, frame_timing
+from kerchief.capture.manifest import SessionManifest, StrategyModel, write_manifest
+from kerchief.capture.session_reader import SessionReader
+from kerchief.capture.session_writer import SessionWriter
+from kerchief.errors import ConfigError, DataError, SessionError
+from kerchief.sources.base import FrameSource
+
+Progress = Callable[[int, int, int], None]
+
+
+def parse_camera(spec: str) -> tuple[str, str | None]:
+    """``sim`` | ``realsense`` | ``bag:PATH`` -> (kind, path)."""
+    if spec in ("sim", "realsense"):
+        return spec, None
+    if spec.startswith("bag:") and len(spec) > 4:
+        return "bag", spec[4:]
+    raise ConfigError(f"--camera {spec!r}: use sim, realsense or bag:PATH")
+
+
+def record(
+    out_dir: str | os.PathLike,
+    camera: str = "sim",
+    can: str = "sim",
+    strategy: str = "accel",
+    duration_s: float = 10.0,
+    seed: int = 0,
+    progress: Progress | None = None,
+    rig: tuple[Any, Path | None] | None = None,
+    sim_params: dict[str, str] | None = None,
+) -> dict:
+    """Record a session; returns counts. The twin runs paced to the wall clock.
+    ``rig``: (a :class:`~kerchief.capture.rig.Rig`, the folder its paths are relative to):
+    its geometry, cloth and CAN protocol are used and stored in the session.
+    ``sim_params``: NAME -> VALUE strings for the twin's cloth (``--sim-param``; kept in the
+    manifest's twin settings)."""
+    kind, path = parse_camera(camera)
+    if not (duration_s > 0):
+        raise ConfigError(f"--duration-s must be > 0, got {duration_s}")
+    if (kind == "sim") != (can == "sim"):
+        raise ConfigError(
+            "--camera sim and --can sim go together (the twin simulates both); "
+            "a real camera needs a real CAN interface such as socketcan:can0"
+        )
+    if sim_params and kind != "sim":
+        raise ConfigError("--sim-param sets the synthetic twin's cloth: it needs --camera sim")
+    if kind == "sim":
+        from kerchief.sim.params import build_params
+        from kerchief.twin.config import TwinConfig
+        from kerchief.twin.rig import record_twin_session
+
+        parts = twin_rig_parts(rig)
+        if sim_params:
+            parts["sim_params"] = build_params(sim_params, parts.get("sim_params"))
+        # control in a child process: with two cores the twin keeps real time
+        cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
+        res = record_twin_session(
+            out_dir, strategy, duration_s, seed, cfg, progress=progress, **parts
+        )
+        if rig is not None:
+            from kerchief.capture.rig import attach_rig
+
+            attach_rig(out_dir, rig[0], rig[1], keep_cloth=True)
+        return {
+            "out": str(out_dir),
+            "frames": res.frames_written,
+            "can_messages": res.can_messages_written,
+            "dropped_frames": res.frames_dropped,
+            "interrupted": res.interrupted,
+            "safety_stop": res.safety_stop,
+        }
+    from kerchief.sources.realsense import RealSenseSource
+
+    cam = rig[0].camera if rig is not None else None
+    live_camera = {} if cam is None else {
+        "serial": cam.serial or None, "width": cam.width, "height": cam.height, "fps": int(cam.fps)
+    }  # fmt: skip
+    source = RealSenseSource(file=path) if kind == "bag" else RealSenseSource(**live_camera)
+    bus = open_bus(can)
+    try:
+        out = record_source(out_dir, source, bus, strategy, duration_s, progress)
+    finally:
+        bus.shutdown()
+    return _with_rig(out, out_dir, rig)
+
+
+def twin_rig_parts(rig: tuple[Any, Path | None] | None) -> dict[str, Any]:
+    """The twin built as the rig describes it: geometry, cloth tip radius, CAN protocol."""
+    if rig is None:
+        return {}
+    from kerchief.sim import SimParams
+
+    r, base = rig
+    return {
+        "geometry": r.wrist.geometry_model().to_geometry(),
+        "sim_params": SimParams(tip_radius_m=r.handkerchief.tip_radius_m),
+        "protocol_config": r.protocol_config(base),
+    }
+
+
+def _with_rig(result: dict, out_dir: str | os.PathLike, rig) -> dict:
+    if rig is not None:
+        from kerchief.capture.rig import attach_rig
+
+        attach_rig(out_dir, rig[0], rig[1])
+        result["rig"] = rig[0].name
+    return result
+
+
+def record_source(
+    out_dir: str | os.PathLike,
+    source: FrameSource,
+    bus=None,
+    strategy: str = "accel",
+    duration_s: float | None = None,
+    progress: Progress | None = None,
+    source_name: str = "live",
+) -> dict:
+    """Write every frame of ``source`` (and, if given, everything on ``bus``) to a session."""
+    frames = 0
+    interrupted = False
+    with source:
+        manifest = SessionManifest(
+            source=source_name, camera=source.camera(), strategy=StrategyModel(name=strategy)
+        )
+        with SessionWriter(out_dir, manifest, with_can=bus is not None) as writer:
+            capture = CanCapture(bus, writer.can_log).start() if bus is not None else None
+            t_end = None if duration_s is None else time.monotonic() + duration_s
+            try:
+                while t_end is None or time.monotonic() < t_end:
+                    frame = source.read(timeout_s=1.0)
+                    if frame is None:
+                        break
+                    writer.add_frame(frame)
+                    frames += 1
+                    if progress is not None:
+                        progress(frames, writer.can_messages_written, 0)
+            except KeyboardInterrupt:
+                interrupted = True
+            finally:
+                if capture is not None:
+                    capture.stop()
+            source_problems = getattr(source, "problems", None)
+            problems = source_problems.summary() if source_problems is not None else []
+            return {
+                "out": str(out_dir),
+                "frames": frames,
+                "can_messages": writer.can_messages_written,
+                "interrupted": interrupted,
+                "problems": problems,
+            }
+
+
+def import_folder(
+    src: str | os.PathLike, out_dir: str | os.PathLike, rig=None, camera: dict | None = None
+) -> dict:
+    """``camera``: ImageFolderSource keywords (``calibration`` or ``depth_scale_m``)."""
+    from kerchief.sources.folder import ImageFolderSource
+
+    source = ImageFolderSource(src, **(camera or {}))
+    out = record_source(out_dir, source, source_name=f"image folder {src}")
+    return _with_rig(out, out_dir, rig)
+
+
+def import_realsense(
+    file: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    max_pair_gap_ms: float | None = None,
+    rig=None,
+) -> dict:
+    """A RealSense recording as a session; colour and depth pair within ``max_pair_gap_ms``
+    (default: half the slower stream's period). No pair at all: DataError, nothing written."""
+    from kerchief.sources.realsense import RealSenseSource
+
+    source = RealSenseSource(file=file, max_pair_gap_ms=max_pair_gap_ms)
+    out = record_source(out_dir, source, source_name=f"RealSense {file}")
+    return _with_rig(out, out_dir, rig)
+
+
+def import_can(
+    session_dir: str | os.PathLike, log_file: str | os.PathLike, *, replace: bool = False
+) -> dict:
+    """Attach a CAN log of any python-can format to a session as ``can.blf``; a readable
+    ``can.blf`` is kept unless the new log reads cleanly (or ``replace``), see
+    :func:`~kerchief.capture.can_io.import_can_log`."""
+    reader = SessionReader(session_dir)  # validates that this is a session
+    had = reader.can_path.exists() and reader.can_path.stat().st_size > 0
+    result = import_can_log(log_file, reader.can_path, replace=replace)
+    extra = dict(reader.manifest.extra)
+    extra["can_import"] = {"file": str(Path(log_file).resolve()), "messages": result.count}
+    write_manifest(reader.root, reader.manifest.model_copy(update={"extra": extra}))
+    return {
+        "session": str(session_dir),
+        "can_messages": result.count,
+        "replaced_existing_log": had,
+        "first_t_s": result.first_t_s,
+        "last_t_s": result.last_t_s,
+        "problems": result.problems.summary(),
+    }
+
+
+def session_info(session_dir: str | os.PathLike) -> dict:
+    """Counts, clock fit and problems of a session, without decoding any image."""
+    reader = SessionReader(session_dir)
+    fps_nominal = reader.manifest.camera.fps
+    idx, dev, host = [], [], []
+    for row in reader.index_rows():
+        bad = reader.check_files(row)
+        if bad is not None:
+            reader.problems.add("corrupt_frame", f"frame {row.index}: {bad}; skipped")
+            continue
+        idx.append(row.index)
+        dev.append(row.device_t_ns)
+        host.append(row.host_t_ns)
+    dev_a, host_a = np.array(dev, np.int64), np.array(host, np.int64)
+    n = len(idx)
+    clock = {"offset_ms": None, "drift_ppm": None, "residual_ms": None}
+    if n >= 2:
+        try:
+            fit = fit_clock(dev_a, host_a)
+            clock = {
+                "offset_ms": fit.offset_ms,
+                "drift_ppm": fit.drift_ppm,
+                "residual_ms": fit.residual_ms,
+                "outliers": fit.n_outliers,
+            }
+        except DataError as err:
+            reader.problems.add("clock_fit", str(err))
+    timing = frame_timing(dev_a, fps_nominal)
+    span_s = float(dev_a[-1] - dev_a[0]) / 1e9 if n >= 2 else 0.0
+    can_count, unknown = _count_can(reader)
+    return {
+        "session": str(session_dir),
+        "frames": n,
+        "duration_s": span_s + (1.0 / fps_nominal if n else 0.0),
+        "fps": (n - 1) / span_s if span_s > 0 else None,
+        "fps_nominal": fps_nominal,
+        "can_messages": can_count,
+        "can_unknown": unknown,
+        "clock": clock,
+        "dropped_frames": timing.dropped_frames,
+        "duplicated_frames": timing.duplicated_frames,
+        "problems": reader.problems.summary(),
+    }
+
+
+def _count_can(reader: SessionReader) -> tuple[int, int | None]:
+    if not reader.can_path.exists():
+        return 0, None
+    try:
+        from kerchief.capture.rig import session_protocol
+        from kerchief.control.protocol import WristProtocol
+
+        known = (session_protocol(reader.root) or WristProtocol()).known_frame_ids
+    except (ImportError, SessionError, ConfigError) as exc:  # protocol unusable: count only
+        reader.problems.add("rig", f"the session's CAN protocol cannot be built ({exc})")
+        known = None
+    count = unknown = 0
+    for msg in reader.can_messages():
+        count += 1
+        if known is not None and msg.arbitration_id not in known:
+            unknown += 1
+    return count, unknown if known is not None else None

@@ -1,0 +1,7 @@
+"""Frame sources: one base class, many cameras and files (see :class:`FrameSource`)."""
+
+from kerchief.sources.base import FrameSource
+from kerchief.sources.folder import ImageFolderSource
+from kerchief.sources.replay import SessionReplaySource
+
+__all__ = ["FrameSource", "ImageFolderSource", "SessionReplaySource"]

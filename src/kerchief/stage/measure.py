@@ -1,0 +1,271 @@
+"""The one measuring stage: frames and their context in, one :class:`FrameRecord` per frame out.
+
+process, batch, ``live --replay`` and every live source run frames through
+:func:`measure_frames`; what differs between them is only where a frame's time and the
+wrist and simulator signals come from (a :class:`FrameContext`: the recorded session's
+whole-signal alignment, or the live state fed from CAN). So the same frame gives the same
+mask, area and unfolding whichever way it arrives.
+
+Per frame: depth is registered to the colour camera (unless the session's depth is
+registered already), the segmenter turns the colour frame into a mask, the mask and the
+registered depth give the pinhole area, the area over the cloth's unfolded area gives the
+unfolding ratio; the context adds the aligned wrist signals and the simulator's prediction.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, replace
+from typing import Any, Protocol
+
+import numpy as np
+
+from kerchief.capture.problems import Problems
+from kerchief.metrics.area import pinhole_area, unfolding_ratio
+from kerchief.metrics.registration import needs_registration, register_depth_to_color
+from kerchief.segmentation import Segmenter
+from kerchief.stage.options import ProcessOptions, make_segmenter
+from kerchief.types import METRICS_COLUMNS, Frame, FrameRecord, Intrinsics
+
+REGISTERED = "depth_registered"  # Frame.flags mark: depth already in the colour grid
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """What measuring needs from the camera: both sensors' intrinsics (``depth_scale`` on the
+    depth one), the depth-to-colour transform (None when stored depth is registered
+    already), the cloth's fully unfolded area and the exposure-to-arrival latency."""
+
+    color: Intrinsics
+    depth: Intrinsics
+    rotation: np.ndarray | None  # (3, 3), p_color = R p_depth + t
+    translation_m: np.ndarray | None  # (3,)
+    reference_area_m2: float
+    latency_ns: int = 0
+
+    @classmethod
+    def from_manifest(cls, manifest: Any) -> Calibration:
+        cam = manifest.camera
+        color = cam.color_intrinsics()
+        depth = cam.depth_intrinsics()
+        registered = bool(getattr(cam, "depth_registered", False))
+        rotation = translation = None
+        if not registered:
+            ext = cam.depth_to_color
+            rotation = np.asarray(ext.rotation, dtype=float).reshape(3, 3)
+            translation = np.asarray(ext.translation_m, dtype=float).reshape(3)
+        return cls(
+            color=color,
+            depth=depth,
+            rotation=rotation,
+            translation_m=translation,
+            reference_area_m2=float(manifest.handkerchief.unfolded_area_m2),
+            latency_ns=int(round(float(cam.latency_ms) * 1e6)),
+        )
+
+    @property
+    def needs_registration(self) -> bool:
+        """True when depth pixels do not already sit on the colour pixels they measure."""
+        if self.rotation is None:
+            return False
+        return needs_registration(self.depth, self.color, self.rotation, self.translation_m)
+
+    @property
+    def measuring(self) -> Intrinsics:
+        """Intrinsics of the depth that is measured: the colour grid, the depth sensor's scale."""
+        return replace(self.color, depth_scale=self.depth.depth_scale)
+
+    def registered(self, frame: Frame, enabled: bool = True) -> Frame:
+        """``frame`` with its depth in the colour camera's grid (unchanged when it is already
+        there, or when ``enabled`` is False)."""
+        if not enabled or frame.depth is None or REGISTERED in frame.flags:
+            return frame
+        if not self.needs_registration:
+            return frame
+        depth = register_depth_to_color(
+            frame.depth, self.depth, self.color, self.rotation, self.translation_m
+        )
+        return replace(frame, depth=depth, flags=(*frame.flags, REGISTERED))
+
+
+def registered_ahead(
+    frames: Iterable[Frame], calibration: Calibration, options: ProcessOptions, workers: int = 2
+) -> Iterator[Frame]:
+    """``frames`` registered as they are read, in order, by ``workers`` threads (the compiled
+    registration releases the GIL, so it runs beside decoding and segmenting on the other
+    cores). A frame of the wrong size is passed on as it is: :func:`measure_frames` names
+    and skips it. At most ``2 * workers`` frames are in flight."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    depth_k = calibration.depth if calibration.needs_registration else calibration.color
+
+    def register(frame: Frame) -> Frame:
+        if _size_problem(frame, calibration.color, depth_k) is None:
+            return calibration.registered(frame, options.register_depth)
+        return frame
+
+    if not (options.register_depth and calibration.needs_registration):
+        yield from frames
+        return
+    pending: deque = deque()
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="kerchief-register") as pool:
+        for frame in frames:
+            pending.append(pool.submit(register, frame))
+            if len(pending) >= 2 * workers:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+
+
+class FrameContext(Protocol):
+    """Where a frame's time and its wrist and simulator signals come from."""
+
+    origin_ns: int | None  # time zero of ``t_s`` (None: the first frame's time)
+
+    def time_ns(self, frame: Frame) -> int | None:
+        """Exposure time on the host clock; None if the frame is not part of the session."""
+
+    def signals(self, frame: Frame, t_ns: int) -> dict[str, float]:
+        """Metrics-table wrist columns at the frame (NaN where unknown)."""
+
+    def simulated(self, frame: Frame, t_ns: int) -> tuple[float, Any, Any] | None:
+        """(predicted unfolding, particle positions, contact point) or None."""
+
+
+def frame_values(
+    frame: Frame, mask: np.ndarray, calibration: Calibration, area_form: str
+) -> dict[str, Any]:
+    """The measurement of one frame whose depth is registered: mask, area, unfolding."""
+    k = calibration.measuring
+    area = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale)
+    chosen = area.area_m2_median if area_form == "median" else area.area_m2_per_pixel
+    return {
+        "frame_index": int(frame.index),
+        "device_t_ns": int(frame.device_t_ns if frame.device_t_ns is not None else -1),
+        "mask_px": int(area.mask_px),
+        "median_depth_m": float(area.median_depth_m),
+        "area_m2": float(area.area_m2_median),
+        "area_m2_per_pixel": float(area.area_m2_per_pixel),
+        "unfolding": float(unfolding_ratio(chosen, calibration.reference_area_m2)),
+        "valid_depth_fraction": float(area.valid_depth_fraction),
+        "flags": ";".join(area.flags),
+    }
+
+
+def _size_problem(frame: Frame, k: Intrinsics, depth_k: Intrinsics) -> str | None:
+    color = getattr(frame.color, "shape", None)
+    if color is None or len(color) != 3 or color[:2] != (k.height, k.width):
+        return (
+            f"frame {frame.index}: colour {color} is not the {k.width}x{k.height} of the intrinsics"
+        )
+    if frame.depth is not None:
+        want = (depth_k.height, depth_k.width)
+        if frame.depth.shape != want:
+            return (
+                f"frame {frame.index}: depth {frame.depth.shape} is not the "
+                f"{depth_k.width}x{depth_k.height} of the depth intrinsics"
+            )
+    return None
+
+
+def measure_frames(
+    frames: Iterable[Frame],
+    context: FrameContext,
+    calibration: Calibration,
+    options: ProcessOptions,
+    *,
+    segmenter: Segmenter | None = None,
+    num_frames: int | None = None,
+    problems: Problems | None = None,
+    on_frame: Callable[[int], None] | None = None,
+) -> Iterator[FrameRecord]:
+    """Register, segment and measure ``frames``, yielding one record per frame in order.
+
+    A frame whose size differs from the calibration is skipped and named in ``problems``;
+    so is one outside the context. ``segmenter``: a pre-built one (a Ray actor keeps a
+    loaded model across sessions); default: one from ``options``.
+    """
+    if segmenter is None:
+        segmenter = make_segmenter(options, num_frames, depth_scale_m=calibration.depth.depth_scale)
+    depth_k = calibration.depth if calibration.needs_registration else calibration.color
+    held: deque[tuple[Frame, int]] = deque()
+
+    def tap() -> Iterator[Frame]:
+        for frame in frames:
+            t_ns = context.time_ns(frame)
+            if t_ns is None:
+                continue
+            registered = REGISTERED in frame.flags
+            problem = _size_problem(
+                frame, calibration.color, calibration.color if registered else depth_k
+            )
+            if problem is not None:
+                if problems is not None:
+                    problems.add("frame_size", problem)
+                continue
+            frame = calibration.registered(frame, options.register_depth)
+            held.append((frame, t_ns))
+            yield frame
+
+    origin = context.origin_ns
+    for n, mask in enumerate(segmenter.segment(tap(), options.prompt()), start=1):
+        frame, t_ns = held.popleft()
+        origin = t_ns if origin is None else origin
+        values: dict[str, Any] = dict.fromkeys(METRICS_COLUMNS, math.nan)
+        values.update(frame_values(frame, mask, calibration, options.area_form))
+        values.update(
+            seg_confidence=float(getattr(segmenter, "last_confidence", math.nan)),
+            seg_flags=str(getattr(segmenter, "last_flags", "")),
+        )
+        values.update(t_ns=int(t_ns), t_s=(int(t_ns) - int(origin)) * 1e-9)
+        values.update(context.signals(frame, t_ns))
+        record = FrameRecord(frame, values, mask=mask)
+        sim = context.simulated(frame, t_ns) if options.simulate else None
+        if sim is not None:
+            values["sim_unfolding"], record.sim_positions_m, record.contact_m = sim
+        if on_frame is not None:
+            on_frame(n)
+        yield record
+
+
+def prefetch(items: Iterable[Frame], depth: int = 8) -> Iterator[Frame]:
+    """Decode ahead in a thread (OpenCV releases the GIL), at most ``depth`` frames ahead.
+
+    The bounded queue keeps memory flat; an error in the reader is re-raised here.
+    """
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    done = object()
+    stop = threading.Event()
+
+    def work() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(done)
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            q.put(exc)
+
+    thread = threading.Thread(target=work, name="kerchief-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = q.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
