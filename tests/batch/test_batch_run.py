@@ -44,7 +44,9 @@ def _partials(sessions: list[Path]) -> list[Path]:
     return [p for s in sessions for p in (s / "derived").rglob(".*.tmp*")]
 
 
-def test_broken_session_is_reported_and_resume_redoes_nothing(template, tmp_path, capsys):
+def test_broken_session_is_reported_and_resume_redoes_nothing(
+    template, tmp_path, capsys, monkeypatch
+):
     sessions = _copies(template, tmp_path, 5)
     _damage_manifest(sessions[2])
     table = tmp_path / "table"
@@ -78,10 +80,16 @@ def test_broken_session_is_reported_and_resume_redoes_nothing(template, tmp_path
     assert again["skipped"] == 4 and again["done"] == 0
     for s, stamp in stamps.items():
         assert (s / "derived" / "metrics.parquet").stat().st_mtime_ns == stamp
-    # a changed option changes the inputs hash: the session is processed again
-    assert main(["batch", str(sessions[0]), "--json", "--no-sim", "--seed", "1", "--resume",
-                 "--table", str(table)]) == 0  # fmt: skip
-    assert json.loads(capsys.readouterr().out)["done"] == 1
+    # a changed option changes the inputs hash: the session is processed again; without
+    # --table the table and its page go beside the sessions, not into the current folder
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert main(["batch", str(sessions[0]), "--json", "--no-sim", "--seed", "1", "--resume"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["done"] == 1
+    assert out["table"]["parquet"] == str(tmp_path / "batch_summary.parquet")
+    assert (tmp_path / "batch_summary.html").is_file() and list(elsewhere.iterdir()) == []
 
 
 def test_batch_killed_with_sigkill_resumes_to_completion(template, tmp_path, capsys):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from kerchief.errors import DataError
-from kerchief.metrics import detect_steady_state, mean_and_cv, time_to_stay_above
+from kerchief.metrics import detect_steady_state, mean_and_cv, stay_above, time_to_stay_above
 
 FPS = 30
 NS = 1_000_000_000
@@ -78,6 +78,23 @@ def test_t90_is_first_time_after_which_it_stays_above():
     assert time_to_stay_above(t, v2, 0.9) == pytest.approx(3.6, abs=1.0 / FPS)
     assert time_to_stay_above(t, v2, 0.9, t0_ns=NS) == pytest.approx(2.6, abs=1.0 / FPS)
     assert math.isnan(time_to_stay_above(t, v2 * 0.5, 0.9))
+
+
+def test_t90_that_has_not_held_the_minimum_hold_is_censored():
+    t = timeline(10)  # samples 0 .. 10 s - 1 frame
+    last_s = t[-1] / NS
+    v = np.where(t / NS >= 9.73, 1.0, 0.5)  # crosses 90 % in the last 0.27 s
+    late = stay_above(t, v, 0.9)
+    assert math.isnan(late.t_s) and late.held_s == pytest.approx(last_s - 9.75, abs=1.0 / FPS)
+    assert "9.7" in late.reason and "1 s hold" in late.reason
+    # the same crossing with a shorter required hold, or one that holds long enough, counts
+    assert stay_above(t, v, 0.9, min_hold_s=0.1).t_s == pytest.approx(9.75, abs=1.0 / FPS)
+    v_early = np.where(t / NS >= last_s - 1.05, 1.0, 0.5)  # holds just over 1 s
+    assert stay_above(t, v_early, 0.9).t_s == pytest.approx(last_s - 1.05, abs=1.0 / FPS)
+    assert stay_above(t, v * 0.5, 0.9).reason == "never reached 90%"
+    assert stay_above(t, np.full(t.shape, np.nan)).reason == "no usable samples"
+    with pytest.raises(DataError):
+        stay_above(t, v, 0.9, min_hold_s=-1.0)
 
 
 @pytest.mark.parametrize(

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 
 from kerchief.errors import ConfigError
+from kerchief.metrics.series import T90_MIN_HOLD_S
 
 
 def add_processing_options(p: argparse.ArgumentParser, *, simulate: bool = True) -> None:
@@ -97,7 +98,17 @@ def options_from_args(args: argparse.Namespace):
         simulate=not getattr(args, "no_sim", False),
         seed=args.seed,
         sim_params=getattr(args, "sim_params", None),
+        t90_min_hold_s=getattr(args, "t90_min_hold_s", T90_MIN_HOLD_S),
     )
+
+
+def add_t90_flag(p: argparse.ArgumentParser) -> None:
+    """``--t90-min-hold-s``: for the commands that write a session summary."""
+    p.add_argument(
+        "--t90-min-hold-s", type=float, default=T90_MIN_HOLD_S, metavar="S",
+        help="t90 counts once 90 %% has then held this long to the end of the recording; "
+        "otherwise it is 'not reached' (null, with the reason; default %(default)s)",
+    )  # fmt: skip
 
 
 def add_quiet_flag(p: argparse.ArgumentParser) -> None:

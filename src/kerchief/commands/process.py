@@ -11,6 +11,7 @@ from kerchief.commands._numbers import int_in
 from kerchief.commands._options import (
     add_processing_options,
     add_quiet_flag,
+    add_t90_flag,
     options_from_args,
     show_progress,
 )
@@ -29,6 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("session", help="session folder (as written by 'kerchief record')")
     add_processing_options(p)
+    add_t90_flag(p)
     p.add_argument("--rrd", action="store_true", help="also write derived/session.rrd for Rerun")
     p.add_argument("--no-report", action="store_true", help="skip the HTML/PNG report")
     add_quiet_flag(p)
@@ -47,6 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     b.add_argument("sessions", nargs="+", help="session folders")
     add_processing_options(b)
+    add_t90_flag(b)
     b.add_argument(
         "--jobs",
         type=int_in(1, 1024),
@@ -58,8 +61,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     b.add_argument(
         "--table",
-        default="batch_summary",
-        help="stem of the summary table files (default batch_summary)",
+        default=None,
+        metavar="STEM",
+        help="path stem of the summary table (STEM.parquet, STEM.csv) and of the report page "
+        "beside it (STEM.html); default: batch_summary in the sessions' common parent folder",
     )
     b.add_argument(
         "--executor",
@@ -134,6 +139,15 @@ def _describe(s: dict, session: Path) -> str:
     return "\n".join(lines)
 
 
+def _default_table(sessions: list[str]) -> Path:
+    """``batch_summary`` beside the sessions (their common parent), not in whatever folder
+    the command happened to run from."""
+    import os
+
+    parents = [str(Path(d).resolve().parent) for d in sessions]
+    return Path(os.path.commonpath(parents)) / "batch_summary"
+
+
 def run_batch(args: argparse.Namespace) -> Result:
     from tqdm import tqdm
 
@@ -175,9 +189,10 @@ def run_batch(args: argparse.Namespace) -> Result:
             resume=args.resume,
             progress=progress if show_progress(args) else None,
         )
-    parquet, csv = write_batch_table(result, Path(args.table))
+    stem = Path(args.table) if args.table is not None else _default_table(args.sessions)
+    parquet, csv = write_batch_table(result, stem)
     ok = [o.session for o in result.outcomes if o.status != "failed"]
-    report = write_batch_report(ok, Path(args.table))
+    report = write_batch_report(ok, stem)
     data = result.to_dict()
     data["table"] = {"parquet": str(parquet), "csv": str(csv)}
     data["report"] = report

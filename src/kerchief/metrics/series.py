@@ -142,22 +142,63 @@ def detect_steady_state(
     )
 
 
-def time_to_stay_above(
-    t_ns: np.ndarray, values: np.ndarray, level: float = 0.9, t0_ns: int | None = None
-) -> float:
+# A crossing that has not held this long is "not reached" (censored): a 10 s recording
+# that reaches 90 % in its last 0.27 s has not shown that it stays there.
+T90_MIN_HOLD_S = 1.0
+
+
+@dataclass(frozen=True)
+class StayAbove:
+    """When a series settles above a level: ``t_s`` (NaN when not reached) and, when not
+    reached, ``reason`` (why, in words); ``held_s``: how long the last crossing held."""
+
+    t_s: float
+    reason: str | None
+    held_s: float | None = None
+
+
+def stay_above(
+    t_ns: np.ndarray,
+    values: np.ndarray,
+    level: float = 0.9,
+    t0_ns: int | None = None,
+    min_hold_s: float = T90_MIN_HOLD_S,
+) -> StayAbove:
     """Seconds from ``t0_ns`` (default: the first sample) to the first sample after which
-    every finite value stays >= ``level`` (t90 for level 0.9). NaN if it never settles."""
+    every finite value stays >= ``level`` (t90 for level 0.9), provided it then holds for
+    ``min_hold_s`` up to the last sample; otherwise NaN with the reason."""
     t, v = _check_series(t_ns, values)
-    if t.size == 0:
-        return float("nan")
+    if not (math.isfinite(min_hold_s) and min_hold_s >= 0):
+        raise DataError(f"min_hold_s must be >= 0 seconds, got {min_hold_s!r}")
+    nan = float("nan")
     finite = np.isfinite(v)
-    below = finite & (v < level)
     if not np.any(finite):
-        return float("nan")
+        return StayAbove(nan, "no usable samples")
+    below = finite & (v < level)
     last_below = int(np.flatnonzero(below)[-1]) if np.any(below) else -1
     after = np.flatnonzero(finite[last_below + 1 :])
     if after.size == 0:
-        return float("nan")
+        return StayAbove(nan, f"never reached {level:.0%}")
     first = last_below + 1 + int(after[0])
+    held_s = (int(t[-1]) - int(t[first])) / NS_PER_S
     origin = int(t[0]) if t0_ns is None else int(t0_ns)
-    return (int(t[first]) - origin) / NS_PER_S
+    if held_s < min_hold_s:
+        at_s = (int(t[first]) - origin) / NS_PER_S
+        return StayAbove(
+            nan,
+            f"reached {level:.0%} at {at_s:.2f} s but the recording ended {held_s:.2f} s later "
+            f"(needs a {min_hold_s:g} s hold)",
+            held_s,
+        )
+    return StayAbove((int(t[first]) - origin) / NS_PER_S, None, held_s)
+
+
+def time_to_stay_above(
+    t_ns: np.ndarray,
+    values: np.ndarray,
+    level: float = 0.9,
+    t0_ns: int | None = None,
+    min_hold_s: float = T90_MIN_HOLD_S,
+) -> float:
+    """:func:`stay_above`'s time alone: NaN when not reached (see its reason there)."""
+    return stay_above(t_ns, values, level, t0_ns, min_hold_s).t_s

@@ -27,7 +27,7 @@ from kerchief.fileio.atomic import (
     remove_stale_temps,
 )
 from kerchief.jsonable import to_jsonable
-from kerchief.metrics.series import detect_steady_state, time_to_stay_above
+from kerchief.metrics.series import T90_MIN_HOLD_S, StayAbove, detect_steady_state, stay_above
 from kerchief.segmentation import Segmenter
 from kerchief.sinks.mask_store import MaskWriter
 from kerchief.stage.options import ProcessOptions, with_rig_defaults
@@ -52,31 +52,37 @@ def _steady(t_ns: np.ndarray, values: np.ndarray) -> dict[str, Any]:
     return {"found": s.found, "mean": s.mean, "cv": s.cv, "window_ns": window}
 
 
-def _t90(t_ns: np.ndarray, values: np.ndarray, t0_ns: int) -> float:
+def _t90(t_ns: np.ndarray, values: np.ndarray, t0_ns: int, min_hold_s: float) -> StayAbove:
     ok = np.isfinite(values)
     if ok.sum() == 0:
-        return math.nan
-    return time_to_stay_above(t_ns[ok], values[ok], 0.9, t0_ns=t0_ns)
+        return StayAbove(math.nan, "no usable frames")
+    return stay_above(t_ns[ok], values[ok], 0.9, t0_ns=t0_ns, min_hold_s=min_hold_s)
 
 
 def _finite_or_none(x: float) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
 
 
-def summarise(table: pd.DataFrame, prepared: PreparedSession) -> dict[str, Any]:
-    """The session summary (the ``kerchief process --json`` object)."""
+def summarise(
+    table: pd.DataFrame, prepared: PreparedSession, t90_min_hold_s: float = T90_MIN_HOLD_S
+) -> dict[str, Any]:
+    """The session summary (the ``kerchief process --json`` object). ``t90_s`` is null when
+    90 % was not reached and held ``t90_min_hold_s``; ``t90_reason`` then says why."""
     t = table["t_ns"].to_numpy(dtype=np.int64)
     measured = table["unfolding"].to_numpy(dtype=float)
     usable = ~table["flags"].str.contains("|".join(UNUSABLE_FLAGS), regex=True)
     measured = np.where(usable, measured, np.nan)
     t0 = prepared.drive_t0_ns if prepared.drive_t0_ns is not None else int(t[0]) if len(t) else 0
     steady = _steady(t, measured)
+    t90 = _t90(t, measured, t0, t90_min_hold_s)
     summary: dict[str, Any] = {
         "frames": int(len(prepared.frame_index)),
         "frames_used": int(np.isfinite(measured).sum()),
         "unfolding_steady_mean": _finite_or_none(steady["mean"]),
         "unfolding_cv": _finite_or_none(steady["cv"]),
-        "t90_s": _finite_or_none(_t90(t, measured, t0)),
+        "t90_s": _finite_or_none(t90.t_s),
+        "t90_reason": t90.reason,
+        "t90_min_hold_s": t90_min_hold_s,
         "tracking_rmse_mm": None,
         "tracking_r2": None,
         "wrist_source": None,  # joint_encoders, or motor_encoders on an ODrive-only bus
@@ -90,7 +96,7 @@ def summarise(table: pd.DataFrame, prepared: PreparedSession) -> dict[str, Any]:
         summary["tracking_samples"] = int(tracking["samples"])
         summary["wrist_source"] = prepared.wrist.source
     sim = table["sim_unfolding"].to_numpy(dtype=float)
-    summary["sim"] = {"unfolding_steady_mean": None, "t90_s": None}
+    summary["sim"] = {"unfolding_steady_mean": None, "t90_s": None, "t90_reason": None}
     summary["comparison"] = {
         "unfolding_rmse": None,
         "steady_mean_diff": None,
@@ -99,11 +105,12 @@ def summarise(table: pd.DataFrame, prepared: PreparedSession) -> dict[str, Any]:
     }
     if np.isfinite(sim).any():
         sim_steady = _steady(t, sim)
-        sim_t90 = _t90(t, sim, t0)
+        sim_t90 = _t90(t, sim, t0, t90_min_hold_s)
         finals = prepared.sim["ensemble_final_unfolding"]
         summary["sim"] = {
             "unfolding_steady_mean": _finite_or_none(sim_steady["mean"]),
-            "t90_s": _finite_or_none(sim_t90),
+            "t90_s": _finite_or_none(sim_t90.t_s),
+            "t90_reason": sim_t90.reason,
             "prediction": "per-time median of an ensemble of seeded rollouts",
             "model": prepared.sim.get("model"),
             "ensemble_seeds": prepared.sim["ensemble_seeds"],
@@ -119,8 +126,8 @@ def summarise(table: pd.DataFrame, prepared: PreparedSession) -> dict[str, Any]:
                 comparison["correlation"] = float(np.corrcoef(measured[both], sim[both])[0, 1])
         if summary["unfolding_steady_mean"] is not None and sim_steady["found"]:
             comparison["steady_mean_diff"] = summary["unfolding_steady_mean"] - sim_steady["mean"]
-        if summary["t90_s"] is not None and math.isfinite(sim_t90):
-            comparison["t90_diff_s"] = summary["t90_s"] - sim_t90
+        if summary["t90_s"] is not None and math.isfinite(sim_t90.t_s):
+            comparison["t90_diff_s"] = summary["t90_s"] - sim_t90.t_s
     flagged = table["flags"].str.len() > 0
     problems = list(prepared.reader.problems.summary()) + prepared.wrist_problems
     summary.update(
@@ -205,7 +212,7 @@ def _process_locked(
             rerun_sink.abort()  # no half recording left behind
         raise
     table = table_sink.table()
-    summary = summarise(table, prepared)
+    summary = summarise(table, prepared, opts.t90_min_hold_s)
     summary["options"] = opts.to_dict()
     summary["kerchief_version"] = __version__
     summary["inputs_hash"] = inputs_hash

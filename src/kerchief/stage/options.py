@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Any
 
 from kerchief.errors import ConfigError
+from kerchief.metrics.series import T90_MIN_HOLD_S
 from kerchief.segmentation import (
     ClassicalConfig,
     ClassicalSegmenter,
@@ -47,6 +49,8 @@ class ProcessOptions:
     # the model the sim runs: a `kerchief sim fit` fit.json (path or object), kept as its
     # values (and source) so the resumability hash follows the model itself
     sim_params: Any = None
+    # t90 counts only once 90 % has then held this long (else "not reached", censored)
+    t90_min_hold_s: float = T90_MIN_HOLD_S
 
     def __post_init__(self) -> None:
         if self.segmenter not in SEGMENTERS:
@@ -57,6 +61,10 @@ class ProcessOptions:
             raise ConfigError(f"area form must be 'median' or 'per_pixel', got {self.area_form!r}")
         if not (isinstance(self.seed, int) and 0 <= self.seed <= MAX_SEED):
             raise ConfigError(f"--seed must be an integer in 0..{MAX_SEED}, got {self.seed}")
+        hold = self.t90_min_hold_s
+        if not (isinstance(hold, (int, float)) and math.isfinite(hold) and hold >= 0):
+            raise ConfigError(f"--t90-min-hold-s must be >= 0 seconds, got {hold!r}")
+        object.__setattr__(self, "t90_min_hold_s", float(hold))
         if self.sam2_image_size is not None and not (64 <= self.sam2_image_size <= 4096):
             raise ConfigError(
                 f"--sam2-image-size must be between 64 and 4096, got {self.sam2_image_size}"
