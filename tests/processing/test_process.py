@@ -102,10 +102,26 @@ def test_process_cli_json_and_bad_input(processed, tmp_path, capsys):
     for key in ("frames", "frames_used", "unfolding_steady_mean", "unfolding_cv", "t90_s",
                 "tracking_rmse_mm", "tracking_r2", "sim", "comparison"):  # fmt: skip
         assert key in out
+    assert (out["t90_s"] is None) == (out["t90_reason"] is not None)
     assert main(["process", str(tmp_path / "missing")]) == 2
     assert "no such session folder" in capsys.readouterr().err
     assert main(["process", str(session), "--prompt-box", "1,2,3"]) == 2
     assert "--prompt-box" in capsys.readouterr().err
+
+
+def test_t90_not_held_for_the_minimum_hold_is_null_with_the_reason(processed, capsys):
+    session = processed[0]
+    args = ["process", str(session), "--json", "--no-report", "--no-sim"]
+    assert main([*args, "--t90-min-hold-s", "0"]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert first["t90_s"] is not None, first["t90_reason"]
+    # a hold longer than the recording: the same crossing is censored, and says when it was
+    assert main([*args, "--t90-min-hold-s", "1000"]) == 0
+    late = json.loads(capsys.readouterr().out)
+    assert late["t90_s"] is None and late["t90_min_hold_s"] == 1000.0
+    assert f"at {first['t90_s']:.2f} s" in late["t90_reason"]
+    assert main([*args, "--t90-min-hold-s", "-1"]) == 2
+    assert "--t90-min-hold-s" in capsys.readouterr().err
 
 
 def test_damaged_session_is_processed_with_counted_skips(processed, tmp_path):

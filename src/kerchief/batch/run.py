@@ -36,6 +36,7 @@ TABLE_COLUMNS = (
     "unfolding_steady_mean",
     "unfolding_cv",
     "t90_s",
+    "t90_reason",
     "tracking_rmse_mm",
     "tracking_r2",
 )

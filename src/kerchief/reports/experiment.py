@@ -39,6 +39,7 @@ from kerchief.reports.html import (
     fmt_num,
     fmt_pct,
     fmt_pp,
+    fmt_t90,
     mean_sd,
     page,
     table,
@@ -154,6 +155,8 @@ def session_table(sessions: list[Session], threshold: float) -> pd.DataFrame:
                 "unfolding_steady_mean": steady,
                 "unfolding_cv": finite(summ.get("unfolding_cv")),
                 "t90_s": finite(summ.get("t90_s")),
+                # null t90 with a reason: censored (reached too late to hold), not missing
+                "t90_reason": summ.get("t90_reason") or "",
                 "tracking_rmse_mm": finite(summ.get("tracking_rmse_mm")),
                 "tracking_r2": finite(summ.get("tracking_r2")),
                 "sim_unfolding_steady_mean": finite(sim.get("unfolding_steady_mean")),
@@ -165,7 +168,7 @@ def session_table(sessions: list[Session], threshold: float) -> pd.DataFrame:
         )
     table_ = pd.DataFrame(rows)
     for col in table_.columns:
-        if col not in ("session", "group", "strategy", "success"):
+        if col not in ("session", "group", "strategy", "success", "t90_reason"):
             table_[col] = pd.to_numeric(table_[col], errors="coerce").astype(float)
     return table_
 
@@ -178,13 +181,15 @@ def group_table(sessions: pd.DataFrame, threshold: float) -> pd.DataFrame:
         for col in GROUPED:
             mean, sd, count = mean_sd(g[col])
             row[f"{col}_mean"], row[f"{col}_sd"], row[f"{col}_n"] = mean, sd, count
+        # t90 is averaged over the sessions that reached it; the others are counted
+        row["t90_not_reached"] = len(g) - row["t90_s_n"]
         row["successes"] = int(g["success"].sum())
         row["success_rate"] = row["successes"] / len(g)
         row["success_threshold"] = threshold
         rows.append(row)
     out = pd.DataFrame(rows)
     for col in out.columns:
-        if col in ("n", "successes") or col.endswith("_n"):
+        if col in ("n", "successes", "t90_not_reached") or col.endswith("_n"):
             out[col] = out[col].astype("int64")
         elif col != "group":
             out[col] = pd.to_numeric(out[col]).astype(float)
@@ -221,11 +226,21 @@ def _group_html(sessions: pd.DataFrame, threshold: float) -> str:
         ok = int(g["success"].sum())
         rows.append(
             [name, len(g)]
-            + [fmt_mean_sd(g[c], **GROUPED[c]) for c in ("unfolding_steady_mean", "unfolding_cv", "t90_s")]
+            + [fmt_mean_sd(g[c], **GROUPED[c]) for c in ("unfolding_steady_mean", "unfolding_cv")]
+            + [_t90_cell(g)]
             + [f"{ok}/{len(g)} ({ok / len(g):.0%})"]
             + [fmt_mean_sd(g[c], **GROUPED[c]) for c in ("tracking_rmse_mm", "sim_unfolding_steady_mean", "steady_mean_diff")]
         )  # fmt: skip
     return table(header, rows, [False] + [True] * 8)
+
+
+def _t90_cell(g: pd.DataFrame) -> str:
+    """Mean ± sd of the t90s reached, and how many reached it: a t90 not reached (null) is
+    counted, never averaged in."""
+    reached = int(g["t90_s"].notna().sum())
+    if reached == 0:
+        return f"not reached (0/{len(g)})"
+    return f"{fmt_mean_sd(g['t90_s'], **GROUPED['t90_s'])} ({reached}/{len(g)} reached)"
 
 
 def _sessions_html(sessions: list[Session], table_: pd.DataFrame, out_dir: Path) -> str:
@@ -241,7 +256,7 @@ def _sessions_html(sessions: list[Session], table_: pd.DataFrame, out_dir: Path)
             cell = Raw(f"{name} <small>(no report)</small>")
         rows.append(
             [cell, s.group, fmt_num(r.duration_s, ".1f", "s"), fmt_pct(r.unfolding_steady_mean),
-             fmt_pct(r.unfolding_cv, 2), fmt_num(r.t90_s, ".2f", "s"),
+             fmt_pct(r.unfolding_cv, 2), fmt_t90({"t90_s": r.t90_s, "t90_reason": r.t90_reason}),
              fmt_num(r.tracking_rmse_mm, ".2f", "mm"), fmt_pct(r.sim_unfolding_steady_mean),
              fmt_pp(r.steady_mean_diff), Raw('<span class="ok">✓</span>' if r.success else '<span class="fail">✗</span>')]
         )  # fmt: skip

@@ -71,6 +71,15 @@ def fmt_num(value: Any, spec: str = ".3g", unit: str = "") -> str:
     return f"{x:{spec}}{' ' + unit if unit else ''}"
 
 
+def fmt_t90(summary: dict) -> str:
+    """A summary's (or its sim's) t90: seconds, "not reached" (censored: null with a
+    reason), or — where nothing was measured."""
+    t90 = finite(summary.get("t90_s"))
+    if t90 is not None:
+        return f"{t90:.2f} s"
+    return "not reached" if summary.get("t90_reason") else "—"
+
+
 def fmt_pct(value: Any, digits: int = 1) -> str:
     """A ratio (0.94) as a percentage (94.0 %)."""
     x = finite(value)

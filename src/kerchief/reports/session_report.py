@@ -26,6 +26,7 @@ from kerchief.reports.html import (
     fmt_num,
     fmt_pct,
     fmt_pp,
+    fmt_t90,
     fmt_time_ns,
     page,
     png_bytes,
@@ -50,6 +51,10 @@ def plot_unfolding(metrics: pd.DataFrame, summary: dict) -> bytes:
     if mean is not None and window:
         ax.hlines(mean, window[0], window[1], color="C0", lw=0.8, ls="-.", label="steady mean")
     ax.axhline(SUCCESS_THRESHOLD, color="0.5", lw=0.8, ls=":", label="90 % unfolded")
+    note = f"t90 {fmt_t90(summary)}"
+    if summary.get("t90_reason"):
+        note += f": {summary['t90_reason']}"
+    ax.text(0.01, 0.03, note, transform=ax.transAxes, fontsize=8, color="0.25")
     ax.set_xlabel("time since first frame [s]")
     ax.set_ylabel("unfolding ratio [–]")
     top = float(np.nanmax(metrics["unfolding"].to_numpy(), initial=0))
@@ -95,6 +100,14 @@ def plot_error_histogram(metrics: pd.DataFrame) -> bytes:
     return data
 
 
+def _t90_note(summary: dict) -> str:
+    if summary.get("t90_reason"):
+        return str(summary["t90_reason"])
+    hold = finite(summary.get("t90_min_hold_s"))
+    held = f", held ≥ {hold:g} s" if hold else ""
+    return f"first command → stays ≥ 90 %{held}"
+
+
 def headline_cards(summary: dict) -> str:
     sim, cmp = summary.get("sim") or {}, summary.get("comparison") or {}
     window = summary.get("steady_window_s")
@@ -107,7 +120,7 @@ def headline_cards(summary: dict) -> str:
     agreement = (
         f"RMSE {fmt_num(cmp.get('unfolding_rmse'), '.3f')} · "
         f"r {fmt_num(cmp.get('correlation'), '.3f')} · "
-        f"t90 {fmt_num(sim.get('t90_s'), '.2f', 's')}"
+        f"t90 {fmt_t90(sim)}"
     )
     timing = summary.get("frame_timing") or {}
     frames_note = (
@@ -117,7 +130,7 @@ def headline_cards(summary: dict) -> str:
     cards = [
         card("Unfolding, steady mean", fmt_pct(steady), steady_note, css),
         card("CV (steady window)", fmt_pct(summary.get("unfolding_cv"), 2), "sd / mean"),
-        card("t90", fmt_num(summary.get("t90_s"), ".2f", "s"), "first command → stays ≥ 90 %"),
+        card("t90", fmt_t90(summary), _t90_note(summary)),
         card("Tracking RMSE", fmt_num(summary.get("tracking_rmse_mm"), ".2f", "mm"), tracking_note),
         card("Simulator steady mean", fmt_pct(sim.get("unfolding_steady_mean")), agreement),
         card("Measured − simulated", fmt_pp(cmp.get("steady_mean_diff")), "steady means"),
@@ -136,7 +149,7 @@ def headline_text(summary: dict) -> str:
     return (
         f"unfolding {fmt_pct(summary.get('unfolding_steady_mean'))} steady "
         f"(CV {fmt_pct(summary.get('unfolding_cv'), 2)}), "
-        f"t90 {fmt_num(summary.get('t90_s'), '.2f', 's')}, "
+        f"t90 {fmt_t90(summary)}, "
         f"tracking RMSE {fmt_num(summary.get('tracking_rmse_mm'), '.2f', 'mm')} "
         f"(R² {fmt_num(summary.get('tracking_r2'), '.4f')}), "
         f"simulator {fmt_pct(sim.get('unfolding_steady_mean'))} "
@@ -189,7 +202,7 @@ def _sim_section(sim: dict, cmp: dict) -> str:
     rows = [
         ("prediction", sim.get("prediction", "— (simulator off)")),
         ("steady mean", fmt_pct(sim.get("unfolding_steady_mean"))),
-        ("t90", fmt_num(sim.get("t90_s"), ".2f", "s")),
+        ("t90", fmt_t90(sim) + (f" ({sim['t90_reason']})" if sim.get("t90_reason") else "")),
         ("members unfolded (final ≥ 90 %)", fmt_pct(sim.get("ensemble_unfolded_fraction"), 0)),
         ("RMSE measured vs simulated", fmt_num(cmp.get("unfolding_rmse"), ".4f")),
         ("steady mean, measured − simulated", fmt_pp(cmp.get("steady_mean_diff"))),
