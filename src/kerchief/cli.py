@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import pkgutil
 import signal
 import sys
@@ -108,7 +109,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         for handler in previous:
             signal.signal(signal.SIGTERM, handler if handler is not None else signal.SIG_DFL)
-    emit(result, getattr(args, "json", False))
+    try:
+        emit(result, getattr(args, "json", False))
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # the reader stopped early (`kerchief report --json | head`): not an error of ours;
+        # stdout goes to devnull so the interpreter's final flush does not fail again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return result.exit_code if isinstance(result, Result) else 0
 
 

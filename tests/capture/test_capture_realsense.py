@@ -307,3 +307,19 @@ def test_real_d435_recording_imports_with_a_wider_gap(tmp_path, capsys, requires
         sensor.close()
     np.testing.assert_array_equal(frame.depth, raw)
     assert (raw > 0).mean() > 0.5
+
+
+def test_record_from_a_recording_with_can_none_writes_the_camera_alone(
+    tmp_path, capsys, requires_pyrealsense2
+):
+    td = [1000 + 33.3 * i for i in range(4)]
+    path = _record(tmp_path / "near.db3", [t + 0.5 for t in td], td, color_fps=30, depth_fps=30)
+    out = tmp_path / "R"
+    argv = ["record", "--camera", f"bag:{path}", "--can", "none", "--out", str(out), "--quiet"]
+    assert main([*argv, "--json"]) == 0
+    recorded = json.loads(capsys.readouterr().out)
+    assert recorded["frames"] == 4 and recorded["can_messages"] == 0
+    assert not (out / "can.blf").exists()
+    # the twin simulates its own bus: --can none does not go with it
+    assert main(["record", "--camera", "sim", "--can", "none", "--out", str(tmp_path / "T")]) == 2
+    assert "go together" in capsys.readouterr().err

@@ -37,7 +37,7 @@ def add_processing_options(p: argparse.ArgumentParser, *, simulate: bool = True)
     )  # fmt: skip
     g.add_argument(
         "--sam2-device", default="auto", metavar="DEV",
-        help="with --segmenter sam2: auto, cpu or cuda[:N] (does not change the masks)",
+        help="with --segmenter sam2: auto, cpu or cuda[:N] (default auto; does not change the masks)",
     )  # fmt: skip
     g.add_argument(
         "--prompt-box", metavar="X0,Y0,X1,Y1",
@@ -66,7 +66,10 @@ def add_processing_options(p: argparse.ArgumentParser, *, simulate: bool = True)
     if simulate:
         g.add_argument("--no-sim", action="store_true", help="skip the simulator comparison")
     g.add_argument(
-        "--seed", type=int, default=0, help="seed of the simulator and segmenter (0..2^31-1)"
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the simulator and segmenter, 0..2^31-1 (default 0)",
     )
     if simulate:
         g.add_argument(

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from kerchief.commands import Result, add_json_flag
+from kerchief.commands import Result, add_json_flag, add_strategy_flags
 from kerchief.commands._numbers import SEED, duration_s
 from kerchief.commands._options import add_quiet_flag, show_progress
 
@@ -25,13 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--duration-s", type=duration_s(3600.0), default=10.0, help="seconds to record (default 10)"
     )
+    add_strategy_flags(p, params=False)
     p.add_argument(
-        "--strategy",
-        default="accel",
-        choices=("accel", "throw", "inject"),
-        help="initiation strategy",
+        "--seed", type=SEED, default=0, help="seed of the twin and the simulator (default 0)"
     )
-    p.add_argument("--seed", type=SEED, default=0, help="seed of the twin and the simulator")
     add_quiet_flag(p)
     add_json_flag(p)
     p.set_defaults(func=run)

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from kerchief.commands import Result, add_json_flag
 from kerchief.commands._numbers import int_in
+from kerchief.commands._options import add_quiet_flag, show_progress
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -40,9 +42,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="frames without a valid state, action, unfolding or area: drop leaves them out "
         "(default for a new dataset); fill holds the last valid value and adds signal_valid",
     )
-    p.add_argument("--codec", choices=("av1", "h264"), default=None, help="color video codec (av1)")
     p.add_argument(
-        "--crf", type=int_in(0, 63), default=None, help="color video quality, lower is better"
+        "--codec", choices=("av1", "h264"), default=None,
+        help="color video codec (default av1 for a new dataset, an appended one keeps its own)",
+    )  # fmt: skip
+    p.add_argument(
+        "--crf",
+        type=int_in(0, 63),
+        default=None,
+        help="color video quality, lower is better and larger (default LeRobot's 30 for a new "
+        "dataset, an appended one keeps its own)",
     )
     p.add_argument("--append", action="store_true", help="add the sessions to an existing dataset")
     p.add_argument(
@@ -50,6 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="refuse sessions without derived/metrics.parquet instead of processing them",
     )
+    add_quiet_flag(p)
     add_json_flag(p)
     p.set_defaults(func=cmd_lerobot)
 
@@ -59,18 +69,45 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Concatenate the sessions' derived/metrics.parquet with session columns.",
     )
     p.add_argument("sessions", nargs="+", metavar="DIR", help="session folders")
-    p.add_argument("--out", required=True, metavar="FILE.parquet")
+    p.add_argument("--out", required=True, metavar="FILE.parquet", help="the table file (required)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     p.add_argument("--no-process", action="store_true", help="refuse unprocessed sessions")
+    add_quiet_flag(p)
     add_json_flag(p)
     p.set_defaults(func=cmd_table)
+
+
+def _say(args: argparse.Namespace):
+    """Progress lines on stderr ("export: ..."); None with --quiet or --json."""
+    if not show_progress(args):
+        return None
+
+    def say(text: str) -> None:
+        print(f"export: {text}", file=sys.stderr, flush=True)
+
+    return say
 
 
 def _processed(args: argparse.Namespace) -> list[str]:
     """Process the sessions that have no metrics yet, unless --no-process; returns those."""
     from kerchief.processing.process import process_unprocessed
 
-    return [] if args.no_process else process_unprocessed(args.sessions)
+    say = _say(args)
+    tell = None if say is None else (lambda d: say(f"processing {d} (not processed yet)"))
+    return [] if args.no_process else process_unprocessed(args.sessions, progress=tell)
+
+
+def _episode_progress(args: argparse.Namespace):
+    say, seen = _say(args), set()
+    if say is None:
+        return None
+
+    def on_frame(session: str, frames: int) -> None:
+        if session not in seen:  # one line per episode, not one per frame
+            seen.add(session)
+            say(f"writing the episode of {session}")
+
+    return on_frame
 
 
 def cmd_lerobot(args: argparse.Namespace) -> Result:
@@ -86,6 +123,7 @@ def cmd_lerobot(args: argparse.Namespace) -> Result:
         crf=args.crf,
         append=args.append,
         missing=args.missing,
+        on_frame=_episode_progress(args),
     )
     summary["processed_now"] = processed
     lines = [

@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import math
 
-from kerchief.commands import Result, add_json_flag
+from kerchief.commands import Result, add_json_flag, add_strategy_flags
 from kerchief.commands._numbers import DAY_S, PORT, duration_s, float_in, int_in
 from kerchief.commands._options import (
     add_max_pair_gap_flag,
     add_processing_options,
+    add_quiet_flag,
     add_rig_options,
     options_from_args,
     rig_from_args,
@@ -43,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="with --camera: sim, INTERFACE:CHANNEL (e.g. socketcan:can0) or none "
         "(default: sim with --camera sim)",
     )
-    p.add_argument("--strategy", default="accel", help="accel | throw | inject (default accel)")
+    add_strategy_flags(p, params=False)
     p.add_argument(
         "--duration-s", type=duration_s(DAY_S), default=None,
         help="with --camera: stop after this many seconds (default: until Ctrl-C)",
@@ -52,8 +53,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--speed",
         type=float_in(0.0, 1000.0),
         default=1.0,
-        help="replay speed (1 = real time, dropping frames a stage cannot keep up with, as "
-        "live; 0 = as fast as possible, every frame processed)",
+        help="replay speed (default 1 = real time, dropping frames a stage cannot keep up "
+        "with, as live; 0 = as fast as possible, every frame processed)",
     )
     p.add_argument(
         "--record", metavar="DIR",
@@ -88,11 +89,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--queue-size",
         type=int_in(1, 100_000),
         default=1,
-        help="frames held between stages before dropping the oldest",
+        help="frames held between stages before dropping the oldest (default 1)",
     )
     p.add_argument("--no-viewer", action="store_true", help="do not spawn a local viewer")
     add_processing_options(p)
     add_rig_options(p)
+    add_quiet_flag(p)
     add_json_flag(p)
     p.set_defaults(func=run)
 

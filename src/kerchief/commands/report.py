@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from kerchief.commands import Result, add_json_flag
+from kerchief.commands._options import add_quiet_flag
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,6 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=0.9,
         help="steady unfolding mean that counts as a success (default 0.9)",
     )
+    add_quiet_flag(p)
     add_json_flag(p)
     p.set_defaults(func=run)
 

@@ -5,9 +5,15 @@ from __future__ import annotations
 import argparse
 import sys
 
-from kerchief.commands import Result, add_json_flag
+from kerchief.commands import Result, add_json_flag, add_strategy_flags
 from kerchief.commands._numbers import DAY_S, SEED, duration_s
-from kerchief.commands._options import add_max_pair_gap_flag, add_rig_options, rig_from_args
+from kerchief.commands._options import (
+    add_max_pair_gap_flag,
+    add_quiet_flag,
+    add_rig_options,
+    rig_from_args,
+    show_progress,
+)
 from kerchief.errors import ConfigError
 
 
@@ -23,10 +29,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", default="sim", help="sim | realsense | bag:PATH (default sim)")
     p.add_argument(
         "--can", default=None,
-        help="sim | INTERFACE:CHANNEL, e.g. socketcan:can0 (default: sim with --camera sim, "
-        "else the rig's can.interface:can.channel)",
+        help="sim | INTERFACE:CHANNEL, e.g. socketcan:can0 | none (the camera alone; default: "
+        "sim with --camera sim, else the rig's can.interface:can.channel, else none)",
     )  # fmt: skip
-    p.add_argument("--strategy", default="accel", help="accel | throw | inject (default accel)")
+    add_strategy_flags(p, params=False)
     p.add_argument(
         "--duration-s", type=duration_s(DAY_S), default=10.0,
         help="seconds to record (default 10, at most a day)",
@@ -38,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "gamma_per_s=2; kept in the manifest's twin settings",
     )  # fmt: skip
     p.add_argument("--out", required=True, help="new session folder")
-    p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
+    add_quiet_flag(p)
     add_rig_options(p)
     add_json_flag(p)
     p.set_defaults(func=run_record)
@@ -50,6 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--out", required=True, help="new session folder")
     add_folder_camera_options(f)
     add_rig_options(f)
+    add_quiet_flag(f)
     add_json_flag(f)
     f.set_defaults(func=run_import_folder)
     r = isub.add_parser("realsense", help="RealSense recording (.bag or .db3)")
@@ -57,6 +64,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", required=True, help="new session folder")
     add_max_pair_gap_flag(r)
     add_rig_options(r)
+    add_quiet_flag(r)
     add_json_flag(r)
     r.set_defaults(func=run_import_realsense)
     c = isub.add_parser(
@@ -69,6 +77,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="replace the session's readable can.blf even when this log has damaged parts "
         "(without it such a log is refused and the old one kept)",
     )  # fmt: skip
+    add_quiet_flag(c)
     add_json_flag(c)
     c.set_defaults(func=run_import_can)
 
@@ -78,8 +87,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.set_defaults(func=run_info)
 
 
-def _progress(quiet: bool):
-    if quiet:
+def _progress(args: argparse.Namespace):
+    """A progress line on stderr, ended by :func:`_end_progress`; None with --quiet/--json."""
+    if not show_progress(args):
         return None
 
     def show(frames: int, can_messages: int, dropped: int) -> None:
@@ -87,6 +97,11 @@ def _progress(quiet: bool):
         sys.stderr.flush()
 
     return show
+
+
+def _end_progress(args: argparse.Namespace) -> None:
+    if show_progress(args):
+        sys.stderr.write("\n")
 
 
 def run_record(args: argparse.Namespace) -> Result:
@@ -99,15 +114,16 @@ def run_record(args: argparse.Namespace) -> Result:
     if can is None:
         can = (
             "sim"
-            if args.camera == "sim" or rig is None
+            if args.camera == "sim"
+            else "none"
+            if rig is None
             else f"{rig[0].can.interface}:{rig[0].can.channel}"
         )
     out = record(
         args.out, args.camera, can, args.strategy, args.duration_s, args.seed,
-        progress=_progress(args.quiet), rig=rig, sim_params=sim_params,
+        progress=_progress(args), rig=rig, sim_params=sim_params,
     )  # fmt: skip
-    if not args.quiet:
-        sys.stderr.write("\n")
+    _end_progress(args)
     state = " (interrupted)" if out.get("interrupted") else ""
     return Result(
         out,
@@ -160,7 +176,10 @@ def run_import_folder(args: argparse.Namespace) -> Result:
     from kerchief.recording.record import import_folder
 
     camera = folder_camera_from_args(args)
-    out = import_folder(args.src, args.out, rig=rig_from_args(args), camera=camera)
+    out = import_folder(
+        args.src, args.out, rig=rig_from_args(args), camera=camera, progress=_progress(args)
+    )
+    _end_progress(args)
     return Result(out, f"imported {out['frames']} frames into {out['out']}")
 
 
@@ -168,8 +187,10 @@ def run_import_realsense(args: argparse.Namespace) -> Result:
     from kerchief.recording.record import import_realsense
 
     out = import_realsense(
-        args.file, args.out, max_pair_gap_ms=args.max_pair_gap_ms, rig=rig_from_args(args)
-    )
+        args.file, args.out, max_pair_gap_ms=args.max_pair_gap_ms, rig=rig_from_args(args),
+        progress=_progress(args),
+    )  # fmt: skip
+    _end_progress(args)
     extra = "".join(f"\n  {p}" for p in out["problems"])
     return Result(out, f"imported {out['frames']} frames into {out['out']}{extra}")
 

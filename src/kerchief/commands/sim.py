@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import argparse
 
-from kerchief.commands import Result, add_json_flag
+from kerchief.commands import (
+    Result,
+    add_json_flag,
+    add_renamed_flag,
+    add_sim_param_flag,
+    add_strategy_flags,
+)
 from kerchief.commands._numbers import SEED, duration_s, float_in, int_in
 from kerchief.commands._options import add_quiet_flag, show_progress
-from kerchief.control.strategies import STRATEGIES
 from kerchief.errors import ConfigError
 
 
@@ -20,12 +25,7 @@ def _fmt(value: object) -> str:
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--param",
-        action="append",
-        metavar="NAME=VALUE",
-        help="override a sim parameter (repeatable), e.g. --param k_tension_n_m=2000",
-    )
+    add_sim_param_flag(p)
     add_json_flag(p)
 
 
@@ -38,12 +38,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     ssub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
 
     p = ssub.add_parser("run", help="simulate one strategy", description="Simulate one strategy.")
-    p.add_argument("--strategy", choices=sorted(STRATEGIES), default="accel")
-    p.add_argument("--strategy-param", action="append", metavar="NAME=VALUE")
-    p.add_argument("--duration-s", type=duration_s(MAX_SIM_S), default=10.0)
-    p.add_argument("--seed", type=SEED, default=0)
-    p.add_argument("--record-hz", type=float_in(0.0, 1000.0, lo_open=True), default=120.0)
-    p.add_argument("--out", help="write the trajectory table (.parquet or .csv)")
+    add_strategy_flags(p)
+    p.add_argument(
+        "--duration-s", type=duration_s(MAX_SIM_S), default=10.0,
+        help=f"simulated seconds (default 10, at most {MAX_SIM_S:g})",
+    )  # fmt: skip
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the rollout's noise (default 0)")
+    p.add_argument(
+        "--record-hz", type=float_in(0.0, 1000.0, lo_open=True), default=120.0,
+        help="samples per simulated second in the trajectory (default 120)",
+    )  # fmt: skip
+    p.add_argument(
+        "--out", metavar="FILE",
+        help="write the trajectory table (.parquet or .csv; default: none, summary only)",
+    )  # fmt: skip
     _add_common(p)
     p.set_defaults(func=cmd_run)
 
@@ -53,8 +61,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Re-measure the paper's strategy comparison: unfolding, t90, steady time, "
         "Floquet multipliers of the converged orbit and the finite-time Jacobian radius.",
     )
-    p.add_argument("--seeds", type=int_in(0, 1000), default=0, help="noisy rollouts per strategy")
-    p.add_argument("--duration-s", type=duration_s(MAX_SIM_S), default=20.0)
+    p.add_argument(
+        "--seeds", type=int_in(0, 1000), default=0,
+        help="noisy rollouts per strategy (default 0: the noiseless one only)",
+    )  # fmt: skip
+    p.add_argument(
+        "--duration-s", type=duration_s(MAX_SIM_S), default=20.0,
+        help=f"simulated seconds (default 20, at most {MAX_SIM_S:g})",
+    )  # fmt: skip
     _add_common(p)
     p.set_defaults(func=cmd_strategies)
 
@@ -64,13 +78,23 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Run every combination of --grid values (sim parameters, or strategy."
         "<field> for the strategy) and write a table.",
     )
-    p.add_argument("--strategy", choices=sorted(STRATEGIES), default="accel")
-    p.add_argument("--strategy-param", action="append", metavar="NAME=VALUE")
-    p.add_argument("--grid", action="append", metavar="NAME=V1,V2,...", required=True)
-    p.add_argument("--duration-s", type=duration_s(MAX_SIM_S), default=20.0)
-    p.add_argument("--seeds", type=int_in(0, 1000), default=0, help="noisy rollouts per grid point")
+    add_strategy_flags(p)
+    p.add_argument(
+        "--grid", action="append", metavar="NAME=V1,V2,...", required=True,
+        help="values of a sim parameter, or strategy.<field>, to sweep (repeatable; required)",
+    )  # fmt: skip
+    p.add_argument(
+        "--duration-s", type=duration_s(MAX_SIM_S), default=20.0,
+        help=f"simulated seconds per point (default 20, at most {MAX_SIM_S:g})",
+    )  # fmt: skip
+    p.add_argument(
+        "--seeds", type=int_in(0, 1000), default=0,
+        help="noisy rollouts per grid point (default 0: the noiseless one only)",
+    )  # fmt: skip
     p.add_argument("--no-floquet", action="store_true", help="skip the Newton/Floquet analysis")
-    p.add_argument("--out", help="table file (.csv or .parquet)")
+    p.add_argument(
+        "--out", metavar="FILE", help="table file (.csv or .parquet; default: none, print only)"
+    )
     add_quiet_flag(p)
     p.add_argument(
         "--executor",
@@ -79,12 +103,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run points here (default) or as Ray tasks (needs kerchief[ray]; see docs/ray.md)",
     )
     p.add_argument(
-        "--address", help="Ray cluster address (auto: the running cluster; none: a local one)"
+        "--address",
+        help="Ray cluster address (auto: the running cluster; none: a local one; default: "
+        "Ray's own choice)",
     )
     _add_common(p)
     p.set_defaults(func=cmd_sweep)
 
-    p = ssub.add_parser("bench", help="time the simulator paths side by side")
+    p = ssub.add_parser(
+        "bench", help="time the simulator paths side by side",
+        description="Time the simulator paths (NumPy, Numba, Warp where present) side by side.",
+    )  # fmt: skip
     add_json_flag(p)
     p.set_defaults(func=cmd_bench)
 
@@ -98,19 +127,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("sessions", nargs="+", metavar="SESSION", help="processed session folders")
     p.add_argument(
-        "--params", required=True, action="append", metavar="NAME[=LO:HI],...",
-        help="fields to fit, e.g. gamma_per_s=0.5:4,k_compression_n_m (default ranges: "
-        "docs/sim.md)",
+        "--fit-param", required=True, action="append", metavar="NAME[=LO:HI],...",
+        help="sim parameters to fit, repeatable, e.g. gamma_per_s=0.5:4,k_compression_n_m "
+        "(required; default ranges: docs/sim.md)",
     )  # fmt: skip
+    add_renamed_flag(p, "--params", "the fields to fit are --fit-param NAME[=LO:HI],...", 1)
     p.add_argument("--out", required=True, metavar="DIR", help="folder for fit.json, report.html")
     p.add_argument(
         "--holdout", type=int, default=0, metavar="K",
-        help="leave the last K sessions out of the fit and report their error",
+        help="leave the last K sessions out of the fit and report their error (default 0)",
     )  # fmt: skip
     p.add_argument("--bootstrap", type=int, default=20, help="bootstrap replicates (default 20)")
-    p.add_argument("--generations", type=int, default=40, help="CMA-ES generations at most")
-    p.add_argument("--ensemble", type=int, default=None, help="rollouts per prediction (8)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--generations", type=int, default=40, help="CMA-ES generations at most (default 40)"
+    )
+    p.add_argument(
+        "--ensemble", type=int, default=None, help="seeded rollouts per prediction (default 8)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the optimiser and bootstrap (default 0)"
+    )
     p.add_argument(
         "--drive", choices=("commanded", "measured"), default="commanded",
         help="replay the recorded commands (default) or the fingertip path the joint encoders "
@@ -121,12 +157,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also fit a measurement gain (measured ~ g x simulated): the error of the cloth's "
         "unfolded reference area and of the camera's area",
     )  # fmt: skip
-    p.add_argument(
-        "--param", action="append", metavar="NAME=VALUE",
-        help="hold a sim parameter at this value during the fit (repeatable)",
+    add_sim_param_flag(
+        p, help="hold a sim parameter at this value during the fit, repeatable "
+        "(default: the reference scene's values)",
     )  # fmt: skip
-    p.add_argument("--executor", choices=("local", "ray"), default="local")
-    p.add_argument("--address", help="Ray cluster address (with --executor ray)")
+    p.add_argument(
+        "--executor", choices=("local", "ray"), default="local",
+        help="run the rollouts here (default) or as Ray tasks (needs kerchief[ray])",
+    )  # fmt: skip
+    p.add_argument(
+        "--address", help="Ray cluster address (with --executor ray; default: Ray's own choice)"
+    )
     add_quiet_flag(p)
     add_json_flag(p)
     p.set_defaults(func=cmd_fit)
@@ -141,7 +182,7 @@ def cmd_run(args: argparse.Namespace) -> Result:
     from kerchief.modelling.runs import build_params, parse_assignments, run_strategy
 
     _check_duration(args.duration_s)
-    params = build_params(parse_assignments(args.param))
+    params = build_params(parse_assignments(args.sim_param, "--sim-param"))
     out = run_strategy(
         args.strategy,
         strategy_params=parse_assignments(args.strategy_param, "--strategy-param"),
@@ -165,7 +206,9 @@ def cmd_strategies(args: argparse.Namespace) -> Result:
     if args.seeds < 0:
         raise ConfigError(f"--seeds must be >= 0, got {args.seeds}")
     out = compare_strategies(
-        build_params(parse_assignments(args.param)), seeds=args.seeds, duration_s=args.duration_s
+        build_params(parse_assignments(args.sim_param, "--sim-param")),
+        seeds=args.seeds,
+        duration_s=args.duration_s,
     )
     lines = [
         "strategy  unfolding  t90_s  steady_s  periodic  floquet_max|.|  residual  ftj_radius  noisy_ok"
@@ -193,7 +236,7 @@ def cmd_sweep(args: argparse.Namespace) -> Result:
         grid,
         strategy=args.strategy,
         strategy_params=parse_assignments(args.strategy_param, "--strategy-param"),
-        params=build_params(parse_assignments(args.param)),
+        params=build_params(parse_assignments(args.sim_param, "--sim-param")),
         duration_s=args.duration_s,
         seeds=args.seeds,
         floquet=not args.no_floquet,
@@ -231,13 +274,13 @@ def cmd_fit(args: argparse.Namespace) -> Result:
     ensemble = SIM_ENSEMBLE if args.ensemble is None else args.ensemble
     if ensemble < 1:
         raise ConfigError(f"--ensemble must be >= 1, got {args.ensemble}")
-    overrides = parse_assignments(args.param)
+    overrides = parse_assignments(args.sim_param, "--sim-param")
     fixed_params = build_params(overrides)
     fixed = {k: getattr(fixed_params, k) for k in overrides}
-    specs = parse_param_specs(args.params, fixed_params)
+    specs = parse_param_specs(args.fit_param, fixed_params)
     clash = sorted({s.name for s in specs} & set(fixed))
     if clash:
-        raise ConfigError(f"{clash[0]} is both fitted (--params) and held (--param)")
+        raise ConfigError(f"{clash[0]} is both fitted (--fit-param) and held (--sim-param)")
     say = None
     if show_progress(args):
         import sys

@@ -63,7 +63,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("dir", metavar="DIR", help="session folder")
     add_processing_options(s, simulate=False)
     s.add_argument(
-        "--chunk-frames", type=int_in(1, 100_000), default=100, help="masks per chunk file"
+        "--chunk-frames",
+        type=int_in(1, 100_000),
+        default=100,
+        help="masks per chunk file (default 100)",
     )
     s.add_argument(
         "--export-masks", metavar="OUT_DIR",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from kerchief.commands import Result, add_json_flag
+from kerchief.commands import Result, add_json_flag, add_renamed_flag, add_strategy_flags
 from kerchief.commands._numbers import ANGLE_DEG, LENGTH_MM, SEED, duration_s, float_in, int_in
 from kerchief.errors import ConfigError
 
@@ -19,14 +19,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     wsub = p.add_subparsers(dest="wrist_command", metavar="WRIST_COMMAND", required=True)
 
     d = wsub.add_parser("design", help="rolling radius r(psi) of the anti-parallelogram (eq. 3)")
-    d.add_argument("--ho-mm", type=LENGTH_MM, default=8.0, help="h_o [mm] (paper: 8)")
-    d.add_argument("--wc-mm", type=LENGTH_MM, default=35.0, help="w_c [mm] (paper: 35)")
-    d.add_argument("--hc-mm", type=LENGTH_MM, default=47.0, help="h_c [mm] (paper: 47)")
+    d.add_argument("--ho-mm", type=LENGTH_MM, default=8.0, help="h_o [mm] (default 8, the paper's)")
+    d.add_argument(
+        "--wc-mm", type=LENGTH_MM, default=35.0, help="w_c [mm] (default 35, the paper's)"
+    )
+    d.add_argument(
+        "--hc-mm", type=LENGTH_MM, default=47.0, help="h_c [mm] (default 47, the paper's)"
+    )
     d.add_argument(
         "--psi-max-deg", type=float_in(0.0, 90.0, lo_open=True), default=45.0,
-        help="range of psi [deg]",
+        help="range of psi [deg] (default 45)",
     )  # fmt: skip
-    d.add_argument("--points", type=int_in(2, 100_000), default=46, help="number of psi samples")
+    d.add_argument(
+        "--points", type=int_in(2, 100_000), default=46, help="number of psi samples (default 46)"
+    )
     d.add_argument(
         "--optimise-radius-mm",
         type=LENGTH_MM,
@@ -37,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--max-length-to-width",
         type=float_in(0.0, 100.0, lo_open=True),
         default=1.34,
-        help="h_c / w_c bound for --optimise",
+        help="h_c / w_c bound for --optimise-radius-mm (default 1.34)",
     )
     add_json_flag(d)
     d.set_defaults(func=run_design)
@@ -45,7 +51,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     f = wsub.add_parser("fk", help="forward kinematics: base-to-end 4x4 transform")
     f.add_argument("--alpha-deg", type=ANGLE_DEG, required=True, help="bending-plane angle [deg]")
     f.add_argument("--beta-deg", type=ANGLE_DEG, required=True, help="bend [deg]")
-    f.add_argument("--d-mm", type=LENGTH_MM, default=63.0, help="rolling-centre distance D [mm]")
+    f.add_argument(
+        "--d-mm", type=LENGTH_MM, default=63.0, help="rolling-centre distance D [mm] (default 63)"
+    )
     add_json_flag(f)
     f.set_defaults(func=run_fk)
 
@@ -54,12 +62,22 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="tendon displacements from (alpha, beta), or (alpha, beta) from them",
         description="Give --alpha-deg and --beta-deg, or --l-r-mm and --l-p-mm.",
     )
-    t.add_argument("--alpha-deg", type=ANGLE_DEG)
-    t.add_argument("--beta-deg", type=ANGLE_DEG)
-    t.add_argument("--l-r-mm", type=float_in(-10_000.0, 10_000.0))
-    t.add_argument("--l-p-mm", type=float_in(-10_000.0, 10_000.0))
-    t.add_argument("--w-mm", type=LENGTH_MM, default=35.0, help="tendon tunnel width w [mm]")
-    t.add_argument("--theta-deg", type=ANGLE_DEG, default=45.0, help="tunnel angle theta [deg]")
+    t.add_argument(
+        "--alpha-deg", type=ANGLE_DEG, help="bending-plane angle [deg] (with --beta-deg)"
+    )
+    t.add_argument("--beta-deg", type=ANGLE_DEG, help="bend [deg] (with --alpha-deg)")
+    t.add_argument(
+        "--l-r-mm", type=float_in(-10_000.0, 10_000.0), help="tendon displacement l_r [mm]"
+    )
+    t.add_argument(
+        "--l-p-mm", type=float_in(-10_000.0, 10_000.0), help="tendon displacement l_p [mm]"
+    )
+    t.add_argument(
+        "--w-mm", type=LENGTH_MM, default=35.0, help="tendon tunnel width w [mm] (default 35)"
+    )
+    t.add_argument(
+        "--theta-deg", type=ANGLE_DEG, default=45.0, help="tunnel angle theta [deg] (default 45)"
+    )
     add_json_flag(t)
     t.set_defaults(func=run_tendons)
 
@@ -71,24 +89,27 @@ def register(sub: argparse._SubParsersAction) -> None:
             "virtual bus in simulated time; optionally log all traffic (.blf, .asc, ...)."
         ),
     )
+    add_strategy_flags(r, extra=("axis-sweep",))
+    add_renamed_flag(r, "--param", "a strategy parameter is --strategy-param NAME=VALUE", 1)
     r.add_argument(
-        "--strategy", default="accel", help="accel | throw | inject | axis-sweep (default accel)"
+        "--duration-s", type=duration_s(3600.0), default=5.0, help="simulated seconds (default 5)"
     )
     r.add_argument(
-        "--param",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="strategy parameter, e.g. --param vt_rev_s=3 (repeatable)",
+        "--bus", default="virtual", choices=["virtual"], help="CAN bus interface (default virtual)"
     )
-    r.add_argument("--duration-s", type=duration_s(3600.0), default=5.0, help="simulated seconds")
-    r.add_argument("--bus", default="virtual", choices=["virtual"], help="CAN bus interface")
     r.add_argument("--log", default=None, help="write all CAN traffic here (.blf, .asc, ...)")
-    r.add_argument("--seed", type=SEED, default=0, help="seed of the simulated wrist's noise")
     r.add_argument(
-        "--rate-hz", type=float_in(0.0, 10_000.0, lo_open=True), default=500.0, help="control rate"
+        "--seed", type=SEED, default=0, help="seed of the simulated wrist's noise (default 0)"
     )
-    r.add_argument("--motor-nodes", default="1,2", help="ODrive node ids of motor 1 and 2")
+    r.add_argument(
+        "--rate-hz",
+        type=float_in(0.0, 10_000.0, lo_open=True),
+        default=500.0,
+        help="control rate [Hz] (default 500)",
+    )
+    r.add_argument(
+        "--motor-nodes", default="1,2", help="ODrive node ids of motor 1 and 2 (default 1,2)"
+    )
     add_json_flag(r)
     r.set_defaults(func=run_run)
 
@@ -166,11 +187,11 @@ def _parse_params(items: list[str]) -> dict[str, float]:
     for item in items:
         name, sep, value = item.partition("=")
         if not sep or not name:
-            raise ConfigError(f"--param wants NAME=VALUE, got {item!r}")
+            raise ConfigError(f"--strategy-param wants NAME=VALUE, got {item!r}")
         try:
             params[name.strip()] = float(value)
         except ValueError:
-            raise ConfigError(f"--param {name}: {value!r} is not a number") from None
+            raise ConfigError(f"--strategy-param {name}: {value!r} is not a number") from None
     return params
 
 
@@ -191,7 +212,7 @@ def run_run(args: argparse.Namespace) -> Result:
     from kerchief.control.protocol import ProtocolConfig
     from kerchief.errors import SafetyStop
 
-    strategy = make_wrist_strategy(args.strategy, **_parse_params(args.param))
+    strategy = make_wrist_strategy(args.strategy, **_parse_params(args.strategy_param))
     protocol = ProtocolConfig.cansimple(_parse_nodes(args.motor_nodes))
     result = run_closed_loop(
         strategy,

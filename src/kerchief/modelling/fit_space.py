@@ -51,7 +51,7 @@ def parse_param_specs(text: str | Sequence[str], base: SimParams | None = None) 
     items = [text] if isinstance(text, str) else list(text)
     parts = [p.strip() for item in items for p in item.split(",") if p.strip()]
     if not parts:
-        raise ConfigError("--params needs at least one NAME[=LO:HI]")
+        raise ConfigError("--fit-param needs at least one NAME[=LO:HI]")
     kinds = {f.name: f.type for f in fields(SimParams)}
     specs: list[ParamSpec] = []
     for part in parts:
@@ -68,18 +68,18 @@ def parse_param_specs(text: str | Sequence[str], base: SimParams | None = None) 
             except ValueError:
                 lo = hi = math.nan
             if not colon or not (math.isfinite(lo) and math.isfinite(hi)):
-                raise ConfigError(f"--params {part!r}: the range must be LO:HI numbers")
+                raise ConfigError(f"--fit-param {part!r}: the range must be LO:HI numbers")
         else:
             default = float(getattr(base, name))
             lo, hi = DEFAULT_RANGES.get(name, (default / 4.0, default * 4.0))
         if not lo < hi:
-            raise ConfigError(f"--params {name}: LO must be below HI, got {lo}:{hi}")
+            raise ConfigError(f"--fit-param {name}: LO must be below HI, got {lo}:{hi}")
         for end in (lo, hi):
             try:
                 base.with_(**{name: end})
             except ConfigError as exc:
                 raise ConfigError(
-                    f"--params {name}: the range end {end} is refused: {exc}"
+                    f"--fit-param {name}: the range end {end} is refused: {exc}"
                 ) from None
         if any(s.name == name for s in specs):
             raise ConfigError(f"--params names {name} twice")

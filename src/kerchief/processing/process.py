@@ -243,12 +243,17 @@ def _open_rerun_sink(prepared: PreparedSession, derived: Path):
     return sink
 
 
-def process_unprocessed(session_dirs: list[str | Path]) -> list[str]:
+def process_unprocessed(
+    session_dirs: list[str | Path], progress: Callable[[str], None] | None = None
+) -> list[str]:
     """Process, with the default options, each session that has no ``derived/metrics.parquet``
-    yet (an export reads processed sessions only); returns the ones processed now."""
+    yet (an export reads processed sessions only); returns the ones processed now.
+    ``progress(session)`` is told before each."""
     done = []
     for d in session_dirs:
         if Path(d).is_dir() and not (Path(d) / "derived" / "metrics.parquet").exists():
+            if progress is not None:
+                progress(str(d))
             process_session(d)
             done.append(str(d))
     return done

@@ -57,7 +57,7 @@ def record(
     if (kind == "sim") != (can == "sim"):
         raise ConfigError(
             "--camera sim and --can sim go together (the twin simulates both); "
-            "a real camera needs a real CAN interface such as socketcan:can0"
+            "a real camera takes a real CAN interface such as socketcan:can0, or --can none"
         )
     if sim_params and kind != "sim":
         raise ConfigError("--sim-param sets the synthetic twin's cloth: it needs --camera sim")
@@ -93,11 +93,12 @@ def record(
         "serial": cam.serial or None, "width": cam.width, "height": cam.height, "fps": int(cam.fps)
     }  # fmt: skip
     source = RealSenseSource(file=path) if kind == "bag" else RealSenseSource(**live_camera)
-    bus = open_bus(can)
+    bus = None if can == "none" else open_bus(can)  # none: the camera alone, no can.blf
     try:
         out = record_source(out_dir, source, bus, strategy, duration_s, progress)
     finally:
-        bus.shutdown()
+        if bus is not None:
+            bus.shutdown()
     return _with_rig(out, out_dir, rig)
 
 
@@ -169,13 +170,17 @@ def record_source(
 
 
 def import_folder(
-    src: str | os.PathLike, out_dir: str | os.PathLike, rig=None, camera: dict | None = None
+    src: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    rig=None,
+    camera: dict | None = None,
+    progress: Progress | None = None,
 ) -> dict:
     """``camera``: ImageFolderSource keywords (``calibration`` or ``depth_scale_m``)."""
     from kerchief.sources.folder import ImageFolderSource
 
     source = ImageFolderSource(src, **(camera or {}))
-    out = record_source(out_dir, source, source_name=f"image folder {src}")
+    out = record_source(out_dir, source, progress=progress, source_name=f"image folder {src}")
     return _with_rig(out, out_dir, rig)
 
 
@@ -184,13 +189,14 @@ def import_realsense(
     out_dir: str | os.PathLike,
     max_pair_gap_ms: float | None = None,
     rig=None,
+    progress: Progress | None = None,
 ) -> dict:
     """A RealSense recording as a session; colour and depth pair within ``max_pair_gap_ms``
     (default: half the slower stream's period). No pair at all: DataError, nothing written."""
     from kerchief.sources.realsense import RealSenseSource
 
     source = RealSenseSource(file=file, max_pair_gap_ms=max_pair_gap_ms)
-    out = record_source(out_dir, source, source_name=f"RealSense {file}")
+    out = record_source(out_dir, source, progress=progress, source_name=f"RealSense {file}")
     return _with_rig(out, out_dir, rig)
 
 
