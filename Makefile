@@ -9,17 +9,21 @@ TORCH_SPEC  ?= torch>=2.5,<3
 TORCH_INDEX ?=
 STAMP   = $(VENV)/.kerchief-installed
 # lerobot (for the export compatibility and training tests) needs Python >= 3.12 and its own
-# torch; the training extra brings lerobot-train. TORCH_INDEX applies there too (CPU wheels).
+# torch; the training extra brings lerobot-train, the diffusion extra the diffusers package the
+# Diffusion policy imports (ACT needs nothing more). TORCH_INDEX applies there too (CPU wheels).
 LEROBOT_VENV   ?= .venv-lerobot
 LEROBOT_VERSION = 0.7.1
-LEROBOT_SPEC    = lerobot[dataset,training]==$(LEROBOT_VERSION)
+LEROBOT_EXTRAS  = dataset,training,diffusion
+LEROBOT_SPEC    = lerobot[$(LEROBOT_EXTRAS)]==$(LEROBOT_VERSION)
 LEROBOT_TORCH   = "torch>=2.7,<2.16" "torchvision>=0.22,<0.30"
 # .ci/find-python312 looks on PATH and in pyenv; empty when none is found: that test then skips.
 ifeq ($(origin LEROBOT_PYTHON),undefined)
 LEROBOT_PYTHON := $(shell sh .ci/find-python312)
 endif
-# named after the version: a venv built for another lerobot is upgraded, not trusted
-LEROBOT_STAMP   = $(LEROBOT_VENV)/.lerobot-$(LEROBOT_VERSION)-installed
+# named after the version and extras: a venv built for another lerobot (or without the
+# diffusion extra) is upgraded, not trusted
+LEROBOT_STAMP   = $(LEROBOT_VENV)/.lerobot-$(LEROBOT_VERSION)-$(subst $(comma),-,$(LEROBOT_EXTRAS))-installed
+comma := ,
 
 .PHONY: demo test bench lint venv clean-venv lerobot-venv
 

@@ -188,5 +188,5 @@ def test_record_stops_cleanly_on_ctrl_c(tmp_path):
     assert proc.returncode == 0, stderr.decode()
     result = json.loads(stdout)
     assert result["interrupted"] is True and result["frames"] >= 15
-    assert b"frames " in stderr  # the progress line
+    assert b"frames " not in stderr  # --json implies --quiet: no progress line
     assert json.loads((out / "truth" / "summary.json").read_text())["interrupted"] is True

@@ -55,9 +55,9 @@ def test_run_logs_blf(capsys, tmp_path):
 @pytest.mark.parametrize(
     "argv,match",
     [
-        (["wrist", "run", "--strategy", "spin"], "unknown strategy"),
-        (["wrist", "run", "--param", "tk_s=-1"], "tk_s"),
-        (["wrist", "run", "--param", "oops"], "NAME=VALUE"),
+        (["wrist", "run", "--strategy", "spin"], "invalid choice"),
+        (["wrist", "run", "--strategy-param", "tk_s=-1"], "tk_s"),
+        (["wrist", "run", "--strategy-param", "oops"], "NAME=VALUE"),
         (["wrist", "run", "--motor-nodes", "1"], "motor-nodes"),
         (["wrist", "run", "--duration-s", "0"], "--duration-s"),
         (["wrist", "tendons", "--alpha-deg", "1"], "both --alpha-deg and --beta-deg"),

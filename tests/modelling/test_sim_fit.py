@@ -46,7 +46,7 @@ def sessions(tmp_path_factory):
 @pytest.fixture(scope="module")
 def fitted(sessions, tmp_path_factory):
     out = tmp_path_factory.mktemp("fit-out")
-    argv = ["sim", "fit", *sessions, "--params", "gamma_per_s,k_compression_n_m", "--out",
+    argv = ["sim", "fit", *sessions, "--fit-param", "gamma_per_s,k_compression_n_m", "--out",
             str(out), "--ensemble", "4", "--bootstrap", "16", "--generations", "20", "--gain",
             "--drive", "measured", "--json"]  # fmt: skip
     return argv, out
@@ -89,7 +89,7 @@ def test_process_records_which_model_ran(sessions, tmp_path):
 
 
 def test_holdout_scores_unseen_sessions(sessions, tmp_path, capsys):
-    argv = ["sim", "fit", *sessions, "--params", "gamma_per_s=0.5:4", "--out", str(tmp_path),
+    argv = ["sim", "fit", *sessions, "--fit-param", "gamma_per_s=0.5:4", "--out", str(tmp_path),
             "--ensemble", "2", "--bootstrap", "0", "--generations", "3", "--holdout", "1",
             "--json"]  # fmt: skip
     assert main(argv) == 0
@@ -151,7 +151,7 @@ def test_ray_executor_gives_the_local_fit(sessions, tmp_path, capsys):
     pytest.importorskip("ray")
     results = []
     for executor in ("local", "ray"):
-        argv = ["sim", "fit", *sessions[:2], "--params", "gamma_per_s", "--out",
+        argv = ["sim", "fit", *sessions[:2], "--fit-param", "gamma_per_s", "--out",
                 str(tmp_path / executor), "--ensemble", "2", "--bootstrap", "1",
                 "--generations", "2", "--executor", executor, "--json"]  # fmt: skip
         assert main(argv) == 0
@@ -164,17 +164,17 @@ def test_ray_executor_gives_the_local_fit(sessions, tmp_path, capsys):
     ("extra", "word"),
     [
         (["--holdout", "1"], "holdout"),
-        (["--param", "gamma_per_s=2"], "both fitted"),
+        (["--sim-param", "gamma_per_s=2"], "both fitted"),
         (["--ensemble", "0"], "ensemble"),
     ],
 )
 def test_fit_cli_refuses_bad_input_in_one_line(tmp_path, capsys, extra, word):
-    argv = ["sim", "fit", str(tmp_path), "--params", "gamma_per_s", "--out", str(tmp_path / "o")]
+    argv = ["sim", "fit", str(tmp_path), "--fit-param", "gamma_per_s", "--out", str(tmp_path / "o")]
     assert main(argv + extra) == 2
     assert word in capsys.readouterr().err
 
 
 def test_fit_refuses_an_unprocessed_session(tmp_path, capsys):
-    argv = ["sim", "fit", str(tmp_path), "--params", "gamma_per_s", "--out", str(tmp_path / "o")]
+    argv = ["sim", "fit", str(tmp_path), "--fit-param", "gamma_per_s", "--out", str(tmp_path / "o")]
     assert main(argv) == 2
     assert "not processed" in capsys.readouterr().err

@@ -60,7 +60,7 @@ def test_sweep_writes_a_table(tmp_path):
 
 def test_cli_run_json(tmp_path, capsys):
     code = main(["sim", "run", "--strategy", "throw", "--duration-s", "2", "--json",
-                 "--param", "settle_s=0.5", "--out", str(tmp_path / "traj.parquet")])  # fmt: skip
+                 "--sim-param", "settle_s=0.5", "--out", str(tmp_path / "traj.parquet")])  # fmt: skip
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out) >= {"final_unfolding", "t90_s", "t_steady_s"}
@@ -71,9 +71,9 @@ def test_cli_run_json(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("argv", "word"),
     [
-        (["sim", "run", "--param", "k_tension_n_m=-1"], "k_tension_n_m"),
-        (["sim", "run", "--param", "substep_s=0.01"], "stable bound"),
-        (["sim", "run", "--param", "oops"], "NAME=VALUE"),
+        (["sim", "run", "--sim-param", "k_tension_n_m=-1"], "k_tension_n_m"),
+        (["sim", "run", "--sim-param", "substep_s=0.01"], "stable bound"),
+        (["sim", "run", "--sim-param", "oops"], "NAME=VALUE"),
         (["sim", "run", "--strategy-param", "tk_s=0"], "tk_s"),
         (["sim", "run", "--duration-s", "0"], "duration"),
         (["sim", "sweep", "--grid", "nope=1,2"], "nope"),
