@@ -56,6 +56,21 @@ def test_slow_processing_drops_frames_and_counts_them():
     assert len(stats.latencies_ms) == stats.frames_logged
 
 
+def test_camera_drops_and_live_drops_are_each_counted_once():
+    """Frames the camera never delivered (gaps in its index) count as the camera's; frames
+    the runner dropped to keep up count as live's, never as both."""
+    missing = {3, 4, 11, 25}
+    frames = [f for f in _frames(40) if f.index not in missing]
+    sink = ListSink()
+    stats = run_live(paced(frames, speed=1.0), slowed(_measure, 0.01), sink, queue_size=1)
+    assert stats.camera_dropped == len(missing)
+    assert stats.dropped > 0 and stats.frames_logged + stats.dropped == len(frames)
+    for r in sink.records:  # running counts, up to the logged frame
+        assert r.extras["camera_dropped_frames"] == sum(m < r.frame.index for m in missing)
+    assert sink.records[-1].extras["camera_dropped_frames"] == len(missing)
+    assert stats.to_dict()["camera_dropped_frames"] == len(missing)
+
+
 def test_no_drops_when_the_consumer_keeps_up():
     frames = _frames(20, period_ns=20_000_000)  # 50 fps, processing is instant
     sink = ListSink()

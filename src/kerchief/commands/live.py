@@ -156,7 +156,8 @@ def run(args: argparse.Namespace) -> Result:
         )
     text = (
         f"{result['frames_logged']} of {result['frames_in']} frames logged, "
-        f"{result['dropped_frames']} dropped to keep up; frame-to-log latency "
+        f"{result['dropped_frames']} dropped to keep up, "
+        f"{result.get('camera_dropped_frames', 0)} dropped by the camera; frame-to-log latency "
         f"p50 {result['latency_ms_p50']:.1f} ms, p95 {result['latency_ms_p95']:.1f} ms"
     )
     if result.get("interrupted"):

@@ -10,6 +10,7 @@ source delivered the frame) and the running drop count, which the Rerun sink tur
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from collections import deque
@@ -89,6 +90,9 @@ class LiveStats:
     dropped_before_process: int = 0
     dropped_before_log: int = 0
     max_queue_depth: int = 0
+    # frames missing from the source's own index (the camera dropped them), apart from
+    # the ones this runner dropped to keep up: each drop is counted once, where it happened
+    camera_dropped: int = 0
     wall_s: float = 0.0
     latencies_ms: list[float] = field(default_factory=list)
 
@@ -107,6 +111,7 @@ class LiveStats:
             "frames_in": self.frames_in,
             "frames_logged": self.frames_logged,
             "dropped_frames": self.dropped,
+            "camera_dropped_frames": self.camera_dropped,
             "dropped_before_process": self.dropped_before_process,
             "dropped_before_log": self.dropped_before_log,
             "max_queue_depth": self.max_queue_depth,
@@ -157,16 +162,23 @@ def run_live(
     q_frames = DropOldestQueue(queue_size, drop_oldest)
     q_records = DropOldestQueue(queue_size, drop_oldest)
     received: dict[int, int] = {}
+    gaps: collections.deque[tuple[int, int]] = collections.deque()  # (index after, missing)
+    camera_dropped = 0
     lock = threading.Lock()
     errors: list[BaseException] = []
 
     def source() -> None:
+        previous: int | None = None
         try:
             for frame in frames:
                 if stop.is_set():
                     break
                 with lock:
                     received[frame.index] = time.monotonic_ns()
+                    if previous is not None and frame.index > previous + 1:
+                        stats.camera_dropped += frame.index - previous - 1
+                        gaps.append((frame.index, frame.index - previous - 1))
+                previous = frame.index
                 stats.frames_in += 1
                 q_frames.put(frame)
         except BaseException as exc:  # re-raised in the caller's thread
@@ -200,6 +212,10 @@ def run_live(
                 for old in [k for k in received if k < record.frame.index]:
                     del received[old]  # frames dropped on the way
             record.extras["dropped_frames"] = q_frames.dropped + q_records.dropped
+            with lock:  # gaps up to this frame only: later frames may have arrived already
+                while gaps and gaps[0][0] <= record.frame.index:
+                    camera_dropped += gaps.popleft()[1]
+            record.extras["camera_dropped_frames"] = camera_dropped
             if arrived is not None:
                 record.extras["received_ns"] = arrived
             if sink is not None:

@@ -150,7 +150,11 @@ class RerunSink:
         rec.set_time(L.TIMELINE_CAPTURE, timestamp=np.datetime64(t_ns, "ns"))
         if self.images:
             self._log_images(record)
-        camera_drops = index - self._first_index - self.frames_written
+        # the live runner knows which frames the camera dropped apart from its own drops;
+        # a session's frames (process --rrd) have only the camera's gaps in their index
+        camera_drops = record.extras.get(
+            "camera_dropped_frames", index - self._first_index - self.frames_written
+        )
         scalars = {
             L.UNFOLDING_MEASURED: float(v.get("unfolding", math.nan)),
             L.UNFOLDING_SIMULATED: float(v.get("sim_unfolding", math.nan)),
