@@ -55,8 +55,9 @@ def test_sigterm_stops_the_served_viewer(session, tmp_path):
                  if c.status == psutil.CONN_LISTEN}  # fmt: skip
         assert ports
         proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=30)
-        assert proc.returncode in (0, 130)  # stopped as by Ctrl-C, not killed (143)
+        _, err = proc.communicate(timeout=60)  # waits on the exit, draining stderr meanwhile
+        # stopped as by Ctrl-C, not killed (143) nor aborted (-6): stderr says why if not
+        assert proc.returncode in (0, 130), err[-3000:]
         gone, alive = psutil.wait_procs(children, timeout=10)
         assert not alive, alive
         listening = {c.laddr.port for c in psutil.net_connections("inet")

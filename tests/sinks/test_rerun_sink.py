@@ -121,3 +121,16 @@ def test_bad_inputs_have_clear_messages(tmp_path, processed):
     shutil.copytree(processed, empty, ignore=shutil.ignore_patterns("derived"))
     with pytest.raises(SessionError, match="run 'kerchief process' first"):
         write_session_rrd(empty)
+
+
+def test_a_viewer_that_does_not_answer_is_one_line_not_a_traceback(tmp_path):
+    import socket
+
+    from kerchief.sinks.rerun_viewer import ViewerError, take_screenshot
+
+    with socket.socket() as s:  # a port that nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(ViewerError, match="did not answer") as info:
+        take_screenshot(f"rerun+http://127.0.0.1:{port}/proxy", tmp_path / "x.png", timeout_s=2)
+    assert "\n" not in str(info.value) and not (tmp_path / "x.png").exists()

@@ -184,7 +184,18 @@ def serve_web_viewer(
 def take_screenshot(
     url: str, out: str | os.PathLike, settle_s: float = 1.0, timeout_s: float = 30.0
 ) -> Path:
-    """Wait until the viewer at ``url`` has loaded its data, then save a PNG of it."""
+    """Wait until the viewer at ``url`` has loaded its data, then save a PNG of it. A viewer
+    that does not answer (rerun's TimeoutError or ConnectionError) is a ViewerError, one line."""
+    try:
+        return _take_screenshot(url, out, settle_s, timeout_s)
+    except (TimeoutError, ConnectionError) as exc:
+        raise ViewerError(
+            f"the headless viewer at {url} did not answer in time for the screenshot ({exc}); "
+            "on a busy machine use --save OUT.rrd and open it later"
+        ) from None
+
+
+def _take_screenshot(url: str, out: str | os.PathLike, settle_s: float, timeout_s: float) -> Path:
     from rerun.experimental import ViewerClient
 
     client = ViewerClient.connect(url)
