@@ -8,6 +8,7 @@ import sys
 from kerchief.commands import Result, add_json_flag
 from kerchief.commands._numbers import int_in
 from kerchief.commands._options import add_quiet_flag, show_progress
+from kerchief.errors import ConfigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -53,7 +54,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="color video quality, lower is better and larger (default LeRobot's 30 for a new "
         "dataset, an appended one keeps its own)",
     )
-    p.add_argument("--append", action="store_true", help="add the sessions to an existing dataset")
+    p.add_argument(
+        "--append", action="store_true",
+        help="add the sessions to an existing dataset (from the same rig: DBC, signals, spool, "
+        "geometry)",
+    )  # fmt: skip
+    p.add_argument(
+        "--skip-bad", action="store_true",
+        help="leave out a session that cannot be exported (listed with the reason under "
+        "skipped) instead of refusing the whole export",
+    )  # fmt: skip
     p.add_argument(
         "--no-process",
         action="store_true",
@@ -88,13 +98,25 @@ def _say(args: argparse.Namespace):
     return say
 
 
-def _processed(args: argparse.Namespace) -> list[str]:
-    """Process the sessions that have no metrics yet, unless --no-process; returns those."""
+def _processed(args: argparse.Namespace, skipped: list | None = None) -> list[str]:
+    """Process the sessions that have no metrics yet, unless --no-process; returns those.
+    With ``skipped`` (--skip-bad) a session that fails to process is noted there instead."""
+    from kerchief.errors import KerchiefError
     from kerchief.processing.process import process_unprocessed
 
+    if args.no_process:
+        return []
     say = _say(args)
     tell = None if say is None else (lambda d: say(f"processing {d} (not processed yet)"))
-    return [] if args.no_process else process_unprocessed(args.sessions, progress=tell)
+    done = []
+    for d in args.sessions:
+        try:
+            done += process_unprocessed([d], progress=tell)
+        except KerchiefError as exc:
+            if skipped is None:
+                raise
+            skipped.append({"session": str(d), "reason": " ".join(str(exc).split())})
+    return done
 
 
 def _episode_progress(args: argparse.Namespace):
@@ -113,9 +135,14 @@ def _episode_progress(args: argparse.Namespace):
 def cmd_lerobot(args: argparse.Namespace) -> Result:
     from kerchief.datasets.lerobot_export import DEFAULT_TASK, export_lerobot
 
-    processed = _processed(args)
+    skipped: list[dict[str, str]] = []
+    processed = _processed(args, skipped if args.skip_bad else None)
+    failed = {s["session"] for s in skipped}
+    sessions = [d for d in args.sessions if str(d) not in failed]
+    if not sessions:
+        raise ConfigError(f"no session can be exported; the first refused: {skipped[0]['reason']}")
     summary = export_lerobot(
-        args.sessions,
+        sessions,
         args.out,
         task=args.task if args.task is not None else DEFAULT_TASK,
         depth=args.depth,
@@ -124,8 +151,10 @@ def cmd_lerobot(args: argparse.Namespace) -> Result:
         append=args.append,
         missing=args.missing,
         on_frame=_episode_progress(args),
+        skip_bad=args.skip_bad,
     )
     summary["processed_now"] = processed
+    summary["skipped"] = skipped + summary["skipped"]
     lines = [
         f"{summary['out']}: {summary['total_episodes']} episodes, {summary['total_frames']} frames "
         f"at {summary['fps']} fps (added {summary['episodes_added']}; depth {summary['depth']}, "
@@ -135,6 +164,8 @@ def cmd_lerobot(args: argparse.Namespace) -> Result:
         how = "left out" if summary["missing"] == "drop" else "filled"
         note = f", {how}: {s['missing_frames']}" if s["missing_frames"] else ""
         lines.append(f"  episode {s['episode_index']}: {s['session']} ({s['frames']} frames{note})")
+    for s in summary["skipped"]:
+        lines.append(f"  skipped {s['session']}: {s['reason']}")
     return Result(summary, "\n".join(lines))
 
 

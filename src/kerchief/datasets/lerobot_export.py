@@ -26,10 +26,17 @@ import pyarrow.parquet as pq
 
 from kerchief.datasets import lerobot_format as fmt
 from kerchief.datasets.episode_writer import write_episode
+from kerchief.datasets.export_checks import (
+    RIG_META_PATH,
+    check_same_rig,
+    missing_signal_reason,
+    read_rig_meta,
+    rig_identity,
+)
 from kerchief.datasets.session_input import SessionInput, open_session
 from kerchief.datasets.signals import check_missing_mode, read_signals
 from kerchief.datasets.stats import Stats, aggregate, from_json, to_json
-from kerchief.errors import ConfigError
+from kerchief.errors import ConfigError, DataError
 from kerchief.fileio.atomic import atomic_path, atomic_write_json, output_lock, pid_alive
 
 DEFAULT_TASK = "spin the handkerchief until it is unfolded"
@@ -155,6 +162,7 @@ def export_lerobot(
     append: bool = False,
     on_frame: Callable[[str, int], None] | None = None,
     missing: str | None = None,
+    skip_bad: bool = False,
 ) -> dict[str, Any]:
     """Export sessions as episodes of a LeRobot v3.0 dataset at ``out``; returns a summary.
 
@@ -167,7 +175,10 @@ def export_lerobot(
     ``crf`` its quality (lower is better and larger; default LeRobot's 30 for AV1).
     With ``append`` the sessions are added to an existing dataset (created if absent);
     its depth mode, missing rule, codec, fps and image size then rule, and a session that differs is
-    refused before anything is written.
+    refused before anything is written. Every episode comes from one rig (the first session's,
+    kept in ``meta/kerchief_rig.json``): a session from another is refused, naming the fields.
+    ``skip_bad``: a session that is refused is left out and listed in ``skipped`` instead of
+    refusing the export (unless none is left).
     """
     if not sessions:
         raise ConfigError("no session folders given")
@@ -182,10 +193,27 @@ def export_lerobot(
     out = _check_out(Path(out), sessions)
     with output_lock(out, "dataset"):  # a second export to `out` is refused, not raced
         _clean_leftovers(out)
-        return _export(sessions, out, task, depth, codec, crf, append, on_frame, missing)
+        return _export(sessions, out, task, depth, codec, crf, append, on_frame, missing, skip_bad)
 
 
-def _export(sessions, out, task, depth, codec, crf, append, on_frame, missing) -> dict:
+def _refused(skipped: list[dict[str, str]], skip_bad: bool, session, exc: Exception) -> None:
+    """Note a refused session under --skip-bad, or refuse the export as before."""
+    if not skip_bad:
+        raise exc
+    skipped.append({"session": str(session), "reason": " ".join(str(exc).split())})
+
+
+def _open_all(sessions, skip_bad: bool, skipped: list) -> list[SessionInput]:
+    opened = []
+    for path in sessions:
+        try:
+            opened.append(open_session(path))
+        except (ConfigError, DataError) as exc:
+            _refused(skipped, skip_bad, path, exc)
+    return opened
+
+
+def _export(sessions, out, task, depth, codec, crf, append, on_frame, missing, skip_bad) -> dict:
     has_dataset = (out / fmt.INFO_PATH).exists()
     if out.exists() and not has_dataset and any(out.iterdir()):
         raise ConfigError(f"{out}: exists and is not a LeRobot dataset; choose another --out")
@@ -193,7 +221,10 @@ def _export(sessions, out, task, depth, codec, crf, append, on_frame, missing) -
         raise ConfigError(f"{out}: a dataset is already there; pass --append to add sessions")
     existing = _read_existing(out) if has_dataset else None
 
-    inputs = [open_session(s) for s in sessions]
+    skipped: list[dict[str, str]] = []
+    inputs = _open_all(sessions, skip_bad, skipped)
+    if not inputs:
+        raise ConfigError(f"no session can be exported; the first refused: {skipped[0]['reason']}")
     if existing is not None:
         features = existing["info"]["features"]
         fps = int(existing["info"]["fps"])
@@ -220,7 +251,18 @@ def _export(sessions, out, task, depth, codec, crf, append, on_frame, missing) -
             color_codec = dataclasses.replace(color_codec, crf=int(crf))
         h, w = inputs[0].size_hw
         features = fmt.build_features(h, w, fps, depth_mode, color_codec, missing_mode)
-    _check_sessions(inputs, features, fps, depth_mode, color_codec, out, missing_mode)
+    rig = (read_rig_meta(out) if existing is not None else None) or rig_identity(inputs[0].path)
+    checked = []
+    for s in inputs:
+        try:
+            _check_session(s, features, fps, depth_mode, color_codec, out, missing_mode)
+            check_same_rig(s, rig, out)
+            checked.append(s)
+        except (ConfigError, DataError) as exc:
+            _refused(skipped, skip_bad, s.path, exc)
+    if not checked:
+        raise ConfigError(f"no session can be exported; the first refused: {skipped[0]['reason']}")
+    inputs = checked
 
     staging = _staging(out)
     try:
@@ -229,31 +271,33 @@ def _export(sessions, out, task, depth, codec, crf, append, on_frame, missing) -
         else:
             staging.mkdir(parents=True)
         summary = _write_all(staging, inputs, features, fps, color_codec, task, existing, on_frame)
+        atomic_write_json(staging / RIG_META_PATH, rig)
         _swap(staging, out, existing is not None)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
     summary["out"] = str(out)
+    summary["skipped"] = skipped
     return summary
 
 
-def _check_sessions(
-    inputs: list[SessionInput], features, fps, depth_mode, color_codec, out, missing_mode
+def _check_session(
+    s: SessionInput, features, fps, depth_mode, color_codec, out, missing_mode
 ) -> None:
-    for s in inputs:
-        if s.fps != fps:
-            raise ConfigError(
-                f"{s.path}: recorded at {s.fps} fps but the dataset {out} is {fps} fps; "
-                "LeRobot datasets have one fps: export it into a separate dataset"
-            )
-        h, w = s.size_hw
-        expected = fmt.build_features(h, w, fps, depth_mode, color_codec, missing_mode)
-        if expected != features:
-            raise ConfigError(
-                f"{s.path}: does not fit the dataset {out} ({_diff(features, expected)}); "
-                "export it into a separate dataset"
-            )
-        read_signals(s.metrics, missing_mode, s.path)  # refuses a signal missing altogether
+    if s.fps != fps:
+        raise ConfigError(
+            f"{s.path}: recorded at {s.fps} fps but the dataset {out} is {fps} fps; "
+            "LeRobot datasets have one fps: export it into a separate dataset"
+        )
+    h, w = s.size_hw
+    expected = fmt.build_features(h, w, fps, depth_mode, color_codec, missing_mode)
+    if expected != features:
+        raise ConfigError(
+            f"{s.path}: does not fit the dataset {out} ({_diff(features, expected)}); "
+            "export it into a separate dataset"
+        )
+    # refuses a signal missing altogether, saying why from the session itself
+    read_signals(s.metrics, missing_mode, s.path, why=lambda key: missing_signal_reason(s, key))
 
 
 def _write_all(root, inputs, features, fps, color_codec, task, existing, on_frame) -> dict:

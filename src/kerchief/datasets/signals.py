@@ -17,6 +17,7 @@ A session with a signal missing in every frame is refused: there is nothing to l
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,10 +77,16 @@ def hold_last(values: np.ndarray) -> np.ndarray:
     return out
 
 
-def read_signals(metrics: pd.DataFrame, mode: str, where: os.PathLike | str) -> Signals:
+def read_signals(
+    metrics: pd.DataFrame,
+    mode: str,
+    where: os.PathLike | str,
+    why: Callable[[str], str] | None = None,
+) -> Signals:
     """The exported features of every metrics row under rule ``mode`` ("drop" or "fill").
 
-    Raises DataError when a feature has a column without a single finite value.
+    Raises DataError when a feature has a column without a single finite value, saying why
+    (``why(feature)``: from the session itself; default: the usual cause).
     """
     raw: dict[str, np.ndarray] = {}
     for key, cols in FEATURE_COLUMNS.items():
@@ -89,7 +96,7 @@ def read_signals(metrics: pd.DataFrame, mode: str, where: os.PathLike | str) -> 
         if empty:
             raise DataError(
                 f"{where}: {key} ({', '.join(empty)}) has no valid value in any frame "
-                f"({_WHY[key]}); nothing to export"
+                f"({why(key) if why is not None else _WHY[key]}); nothing to export"
             )
     valid = np.stack([np.isfinite(v).all(axis=1) for v in raw.values()], axis=1)
     if mode == "fill":
