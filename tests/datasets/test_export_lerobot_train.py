@@ -1,10 +1,12 @@
-"""An export trains a real LeRobot policy: ``lerobot-train`` with ACT on a twin session.
+"""An export trains real LeRobot policies: ``lerobot-train`` with ACT and Diffusion on a twin
+session.
 
-Runs lerobot's own ``lerobot-train`` (``make lerobot-venv``: ``lerobot[dataset,training]``,
+Runs lerobot's own ``lerobot-train`` (``make lerobot-venv``: ``lerobot[dataset,training,diffusion]``,
 Python >= 3.12; ``make test`` sets ``KERCHIEF_LEROBOT_PYTHON``) on CPU, with no pretrained
 weights and no network: one epoch, so that every exported frame reaches the model once (a
 single NaN row makes every loss after it NaN). Checked: training ends, each step logs a
 finite loss, and the policy took the visual inputs it should (from its saved config).
+Diffusion (a small U-Net, so a CPU step stays short) trains a few steps with a finite loss.
 """
 
 from __future__ import annotations
@@ -32,18 +34,26 @@ pytestmark = pytest.mark.skipif(
     not PYTHON or not TRAIN.exists(),
     reason=os.environ.get("KERCHIEF_LEROBOT_SKIP")
     or "KERCHIEF_LEROBOT_PYTHON is unset or its venv has no lerobot-train: run `make "
-    "lerobot-venv` (lerobot[dataset,training]; make test sets it to .venv-lerobot/bin/python)",
+    "lerobot-venv` (lerobot[dataset,training,diffusion]; make test sets it to "
+    ".venv-lerobot/bin/python)",
 )
 STEP_LINE = re.compile(r"\bstep:(\d+)\b.*?\bloss:(\S+)")
 
 
 def train_act(dataset: Path, out: Path, steps: int) -> tuple[list[float], dict]:
     """lerobot-train ACT as a user would (docs/datasets.md); (losses by step, input_features)."""
+    return train(dataset, out, steps, ["--policy.type=act"])
+
+
+def train(
+    dataset: Path, out: Path, steps: int, policy: list[str], checkpoint: bool = True
+) -> tuple[list[float], dict]:
+    """lerobot-train with the ``policy`` options; (losses by step, input_features or {})."""
     cmd = [
         str(TRAIN),
         "--dataset.repo_id=local/kerchief",
         f"--dataset.root={dataset}",
-        "--policy.type=act",
+        *policy,
         "--policy.pretrained_backbone_weights=null",
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
@@ -52,6 +62,7 @@ def train_act(dataset: Path, out: Path, steps: int) -> tuple[list[float], dict]:
         "--log_freq=1",
         "--num_workers=0",
         "--trackio.enable=false",
+        f"--save_checkpoint={'true' if checkpoint else 'false'}",
         f"--output_dir={out}",
     ]
     env = {
@@ -65,9 +76,11 @@ def train_act(dataset: Path, out: Path, steps: int) -> tuple[list[float], dict]:
     assert proc.returncode == 0, log[-4000:]
     assert "End of training" in log, log[-4000:]
     losses = {int(s): float(v) for s, v in STEP_LINE.findall(log)}
-    config = out / f"checkpoints/{steps:06d}/pretrained_model/config.json"
-    features = json.loads(config.read_text())["input_features"]
-    shutil.rmtree(out)  # the checkpoint is about 600 MB
+    features = {}
+    if checkpoint:
+        config = out / f"checkpoints/{steps:06d}/pretrained_model/config.json"
+        features = json.loads(config.read_text())["input_features"]
+    shutil.rmtree(out, ignore_errors=True)  # an ACT checkpoint is about 600 MB
     assert sorted(losses) == list(range(1, steps + 1)), log[-4000:]
     return [losses[k] for k in sorted(losses)], features
 
@@ -114,3 +127,16 @@ def test_act_trains_with_depth_as_a_second_camera(twin, tmp_path, capsys):
         "observation.images.depth": [3, HEIGHT, WIDTH],
     }
     print("--depth rgb export, ACT losses:", [round(x, 3) for x in losses])
+
+
+def test_diffusion_trains_on_the_default_export(twin, tmp_path, capsys):
+    """The Diffusion policy as docs/datasets.md gives it, with a small U-Net (the default one
+    has 263 M parameters: minutes per CPU step): it needs diffusers (the venv's diffusion
+    extra) and, without downloads, no pretrained backbone."""
+    export(twin, tmp_path / "ds")
+    capsys.readouterr()
+    small = ["--policy.type=diffusion", "--policy.down_dims=[32,64,128]",
+             "--policy.diffusion_step_embed_dim=32"]  # fmt: skip
+    losses, _ = train(tmp_path / "ds", tmp_path / "run", 2, small, checkpoint=False)
+    assert len(losses) == 2 and all(math.isfinite(x) for x in losses), losses
+    print("default export, Diffusion losses:", [round(x, 3) for x in losses])
