@@ -1,4 +1,4 @@
-"""Session commands: ``kerchief record``, ``kerchief import folder|realsense|can``, ``kerchief info``."""
+"""Session commands: ``kerchief record``, ``kerchief import folder|realsense|rosbag|can``, ``kerchief info``."""
 
 from __future__ import annotations
 
@@ -59,6 +59,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_rig_options(r)
     add_json_flag(r)
     r.set_defaults(func=run_import_realsense)
+    b = isub.add_parser(
+        "rosbag",
+        help="ROS bag: rosbag2 folder (MCAP or sqlite3) or ROS 1 .bag, with its CAN topics",
+        description=(
+            "Turn a ROS bag into a session: colour and depth image topics found by message "
+            "type, intrinsics from camera_info, depth-to-colour from the realsense extrinsics "
+            "topic or /tf_static, header.stamp as device time and the bag's receive time as "
+            "host time; can_msgs/Frame topics go into the session's can.blf (docs/sessions.md)."
+        ),
+    )
+    b.add_argument("bag", help="rosbag2 folder (or a file in it) or ROS 1 .bag file")
+    b.add_argument("--out", required=True, help="new session folder")
+    b.add_argument(
+        "--color-topic", metavar="TOPIC",
+        help="colour image topic (default: the only colour sensor_msgs/Image or CompressedImage "
+        "topic; required when there are several)",
+    )  # fmt: skip
+    b.add_argument(
+        "--depth-topic", metavar="TOPIC",
+        help="depth image topic (default: the only 16UC1/32FC1/compressedDepth topic; required "
+        "when there are several, e.g. depth/image_rect_raw and aligned_depth_to_color/image_raw)",
+    )  # fmt: skip
+    add_max_pair_gap_flag(b)
+    add_rig_options(b)
+    add_json_flag(b)
+    b.set_defaults(func=run_import_rosbag)
     c = isub.add_parser(
         "can", help="attach a CAN log of any python-can format (asc, blf, trc, ...)"
     )
@@ -172,6 +198,21 @@ def run_import_realsense(args: argparse.Namespace) -> Result:
     )
     extra = "".join(f"\n  {p}" for p in out["problems"])
     return Result(out, f"imported {out['frames']} frames into {out['out']}{extra}")
+
+
+def run_import_rosbag(args: argparse.Namespace) -> Result:
+    from kerchief.recording.record import import_rosbag
+
+    out = import_rosbag(
+        args.bag, args.out, args.color_topic, args.depth_topic,
+        max_pair_gap_ms=args.max_pair_gap_ms, rig=rig_from_args(args),
+    )  # fmt: skip
+    extra = "".join(f"\n  {p}" for p in out["problems"])
+    return Result(
+        out,
+        f"imported {out['frames']} frames and {out['can_messages']} CAN messages into "
+        f"{out['out']}{extra}",
+    )
 
 
 def run_import_can(args: argparse.Namespace) -> Result:

@@ -194,6 +194,51 @@ def import_realsense(
     return _with_rig(out, out_dir, rig)
 
 
+def import_rosbag(
+    bag: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    color_topic: str | None = None,
+    depth_topic: str | None = None,
+    max_pair_gap_ms: float | None = None,
+    rig=None,
+) -> dict:
+    """A ROS bag (rosbag2 folder or ROS 1 .bag) as a session: colour/depth pairs, their
+    calibration, and every CAN topic into ``can.blf`` (:mod:`kerchief.sources.rosbag`)."""
+    from kerchief.capture.can_io import CAN_LOG_NAME, CanLogWriter
+    from kerchief.capture.manifest import ClockModel
+    from kerchief.capture.problems import Problems
+    from kerchief.fileio.atomic import atomic_path
+    from kerchief.sources.rosbag import RosbagSource, iter_can
+
+    source = RosbagSource(bag, color_topic, depth_topic, max_pair_gap_ms)
+    out = record_source(out_dir, source, source_name=f"ROS bag {bag}")
+    can_problems, count = Problems(), 0
+    messages = iter_can(bag, can_problems)
+    first = next(messages, None)
+    if first is not None:  # a bag without CAN topics gives a session without can.blf
+        with atomic_path(Path(out_dir) / CAN_LOG_NAME) as tmp, CanLogWriter(tmp) as log:
+            log.write(first)
+            for msg in messages:
+                log.write(msg)
+            count = log.count
+    reader = SessionReader(out_dir)
+    extra = dict(reader.manifest.extra)
+    extra["rosbag"] = {
+        "file": str(Path(bag).resolve()), **source.chosen_topics, "distortion": source.distortion
+    }
+    clock = ClockModel(
+        host_clock="bag receive time of the depth image",
+        camera_clock="header.stamp of the depth image",
+        can_clock="bag receive time of each CAN frame",
+    )
+    write_manifest(reader.root, reader.manifest.model_copy(update={"extra": extra, "clock": clock}))
+    out = _with_rig(out, out_dir, rig)
+    out["can_messages"] = count
+    out["can_unknown"] = _count_can(SessionReader(out_dir))[1] if count else None
+    out["problems"] = out["problems"] + can_problems.summary()
+    return out
+
+
 def import_can(
     session_dir: str | os.PathLike, log_file: str | os.PathLike, *, replace: bool = False
 ) -> dict:
