@@ -29,7 +29,7 @@ $(PY):
 $(STAMP): pyproject.toml Makefile | $(PY)
 	$(PIP) install -q --upgrade pip setuptools wheel
 	$(PIP) install -q $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) "$(TORCH_SPEC)"
-	$(PIP) install -q -e '.[dev,ray]'
+	$(PIP) install -q -e '.[dev,ray,ros]'
 	@# sam2 declares torchvision, which kerchief does not need and which cannot sit beside the CPU
 	@# torch here: install its real dependencies, then sam2 itself without them.
 	$(PIP) install -q "hydra-core>=1.3.2" "iopath>=0.1.10"

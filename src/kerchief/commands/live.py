@@ -38,6 +38,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "realsense (first camera attached) or bag:PATH (a RealSense recording)",
     )
     p.add_argument(
+        "--playback", metavar="FILE",
+        help="with --camera realsense: play this RealSense recording (.bag/.db3) as the camera, "
+        "through the same rs.pipeline and in real time (frames the stage cannot keep up with "
+        "are dropped and counted, as with a camera); default: the attached camera",
+    )  # fmt: skip
+    p.add_argument(
         "--can",
         metavar="BUS",
         help="with --camera: sim, INTERFACE:CHANNEL (e.g. socketcan:can0) or none "
@@ -138,10 +144,13 @@ def run(args: argparse.Namespace) -> Result:
             record_dir=args.record,
             max_pair_gap_ms=args.max_pair_gap_ms,
             rig=rig_from_args(args),
+            playback=args.playback,
         )
     else:
         if args.can is not None or args.duration_s is not None or args.record is not None:
             raise ConfigError("--can, --duration-s and --record go with --camera, not --replay")
+        if args.playback is not None:
+            raise ConfigError("--playback FILE goes with --camera realsense, not --replay")
         if args.max_pair_gap_ms is not None:
             raise ConfigError("--max-pair-gap-ms goes with --camera realsense|bag:PATH")
         result = replay_session(
@@ -154,7 +163,9 @@ def run(args: argparse.Namespace) -> Result:
         )
     text = (
         f"{result['frames_logged']} of {result['frames_in']} frames logged, "
-        f"{result['dropped_frames']} dropped to keep up; frame-to-log latency "
+        f"{result['dropped_frames']} dropped to keep up"
+        + (f", {result['camera_dropped_frames']} lost at the camera" if "camera_dropped_frames" in result else "")
+        + "; frame-to-log latency "
         f"p50 {result['latency_ms_p50']:.1f} ms, p95 {result['latency_ms_p95']:.1f} ms"
     )
     if result.get("interrupted"):

@@ -171,9 +171,11 @@ def _bus_reader(
 def open_device_source(
     camera: str, can_spec: str | None, strategy: str, duration_s: float | None,
     stop: threading.Event, record_dir: str | None = None, max_pair_gap_ms: float | None = None,
-    rig=None,
+    rig=None, playback: str | None = None,
 ) -> LiveSource:  # fmt: skip
-    """A RealSense camera (or recording) and, if given, a CAN bus read in a thread."""
+    """A RealSense camera (or recording) and, if given, a CAN bus read in a thread.
+    ``playback``: with ``realsense``, a recording played as the camera (real time, drops
+    counted as for a camera)."""
     from kerchief.capture.can_io import open_bus
     from kerchief.capture.manifest import SessionManifest, StrategyModel
     from kerchief.control.strategies import make_strategy
@@ -183,13 +185,22 @@ def open_device_source(
 
     kind, path = parse_camera(camera)
     make_strategy(strategy)  # an unknown name fails here, before any device is opened
-    camera_source = RealSenseSource(file=path, max_pair_gap_ms=max_pair_gap_ms)
-    if kind == "realsense" and len(camera_source.rs.context().query_devices()) == 0:
+    if playback is not None and kind != "realsense":
+        raise ConfigError("--playback FILE goes with --camera realsense")
+    camera_source = RealSenseSource(
+        file=path, max_pair_gap_ms=max_pair_gap_ms, playback=playback
+    )
+    if (
+        kind == "realsense"
+        and playback is None
+        and len(camera_source.rs.context().query_devices()) == 0
+    ):
         # asked first: librealsense's pipeline waits ~15 s before it says the same
         raise DataError("no RealSense camera is attached (connect one, or use --camera sim)")
     camera_source.open()  # no camera attached / unreadable file: DataError, one line
     source = LiveSource(None, iter(()), None, info={"camera": camera, "can": can_spec})  # type: ignore[arg-type]
     source.closers.append(camera_source.close)
+    source.info["camera_source"] = camera_source
     try:
         manifest = SessionManifest(
             source=f"kerchief live ({camera})",
@@ -281,6 +292,7 @@ def run_live_sources(
     record_dir: str | None = None,
     rig=None,
     max_pair_gap_ms: float | None = None,
+    playback: str | None = None,
 ) -> dict[str, Any]:
     """``kerchief live --camera ... --can ...``: a live source into the dashboard ``targets``
     (a :class:`~kerchief.live.dashboard.ViewerTargets`). ``can``: None means sim with
@@ -301,6 +313,8 @@ def run_live_sources(
             "--camera sim and --can sim go together (the twin simulates both); a real camera "
             "takes a real CAN interface such as socketcan:can0, or --can none"
         )
+    if playback is not None and kind != "realsense":
+        raise ConfigError("--playback FILE goes with --camera realsense")
     if kind == "sim" and max_pair_gap_ms is not None:
         raise ConfigError("--max-pair-gap-ms goes with a RealSense camera or recording")
     stop = stop or threading.Event()
@@ -312,7 +326,8 @@ def run_live_sources(
         source = open_twin_source(strategy, twin_s, seed, stop, record_dir, rig=rig)
     else:
         source = open_device_source(
-            camera, can, strategy, duration_s, stop, record_dir, max_pair_gap_ms, rig=rig
+            camera, can, strategy, duration_s, stop, record_dir, max_pair_gap_ms, rig=rig,
+            playback=playback,
         )
     try:
         stage = live_stage(source.context, source.wrist, options or ProcessOptions(seed=seed))
@@ -332,6 +347,8 @@ def run_live_sources(
     if source.wrist is not None:
         result["can_frames"] = source.wrist.stats.frames
         result["encoder_rows"] = source.wrist.encoder_rows
+    if "camera_source" in source.info:  # frames the camera gave that never reached the stage
+        result["camera_dropped_frames"] = source.info["camera_source"].dropped_frames
     if source.info.get("can_errors"):
         result["can_error"] = source.info["can_errors"][0]
     return result

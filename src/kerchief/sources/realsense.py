@@ -64,6 +64,13 @@ def _format_name(profile) -> str:
     return str(profile.format()).rsplit(".", 1)[-1]
 
 
+def _check_recording_path(path: Path) -> None:
+    if not path.exists():
+        raise DataError(f"{path}: RealSense recording not found")
+    if path.suffix.lower() not in (".bag", ".db3"):
+        raise ConfigError(f"{path}: RealSense recordings are .bag or .db3 files")
+
+
 class RealSenseSource(FrameSource):
     """``RealSenseSource()`` for the first live camera, ``RealSenseSource(file=...)`` to play back.
 
@@ -83,14 +90,18 @@ class RealSenseSource(FrameSource):
         depth_width: int | None = None,
         depth_height: int | None = None,
         depth_fps: int | None = None,
+        playback: str | os.PathLike | None = None,
     ) -> None:
         super().__init__()
+        if playback is not None and file is not None:
+            raise ConfigError("give a recording as file (imports) or playback (live), not both")
+        self.playback = None if playback is None else Path(playback)
+        if self.playback is not None:
+            _check_recording_path(self.playback)
         # the user's path is checked before the optional package: a typo is the first thing to say
         self.file = None if file is None else Path(file)
-        if self.file is not None and not self.file.exists():
-            raise DataError(f"{self.file}: RealSense recording not found")
-        if self.file is not None and self.file.suffix.lower() not in (".bag", ".db3"):
-            raise ConfigError(f"{self.file}: RealSense recordings are .bag or .db3 files")
+        if self.file is not None:
+            _check_recording_path(self.file)
         if max_pair_gap_ms is not None:
             pair_tolerance_ms(1.0, 1.0, max_pair_gap_ms)  # checks it before any device opens
         self.rs = import_pyrealsense2()
@@ -106,6 +117,9 @@ class RealSenseSource(FrameSource):
         self._pairer: StreamPairer | None = None
         self._first: Frame | None = None
         self._ended = False
+        # live: depth frames the camera numbered but no caller got (librealsense queue
+        # overflow, a frameset skipped, or drained by read_latest)
+        self.dropped_frames = 0
 
     def _open(self) -> None:
         if self.file is not None:
@@ -117,16 +131,26 @@ class RealSenseSource(FrameSource):
         rs = self.rs
         self._pipe = rs.pipeline()
         cfg = rs.config()
-        if self.serial:
-            cfg.enable_device(self.serial)
-        dw, dh = self.depth_size
-        cfg.enable_stream(rs.stream.depth, dw, dh, rs.format.z16, self.depth_fps)
-        cfg.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
+        if self.playback is not None:
+            # a recording played as the device: the streams it holds, in real time, frames
+            # dropped when the reader falls behind exactly as with a camera
+            cfg.enable_device_from_file(str(self.playback), repeat_playback=False)
+            cfg.enable_stream(rs.stream.depth)
+            cfg.enable_stream(rs.stream.color)
+        else:
+            if self.serial:
+                cfg.enable_device(self.serial)
+            dw, dh = self.depth_size
+            cfg.enable_stream(rs.stream.depth, dw, dh, rs.format.z16, self.depth_fps)
+            cfg.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
+        what = f"RealSense recording {self.playback}" if self.playback else "a live RealSense camera"
         try:
             profile = self._pipe.start(cfg)
         except RuntimeError as err:
-            raise DataError(f"cannot start a live RealSense camera: {err}") from None
+            raise DataError(f"cannot start {what}: {err}") from None
         self._device = profile.get_device()
+        if self.playback is not None:
+            self._device.as_playback().set_real_time(True)
         self._describe(profile.get_stream(rs.stream.depth), profile.get_stream(rs.stream.color))
 
     def _open_file(self) -> None:
@@ -298,6 +322,12 @@ class RealSenseSource(FrameSource):
                 f"(tolerance {self.tolerance_ms:.1f} ms); skipped",
             )
             return None
+        last = self._last_depth_number
+        if last is not None and number > last + 1:
+            self.dropped_frames += number - last - 1
+            self.problems.add(
+                "dropped_frame", f"camera: depth frames {last + 1}..{number - 1} never arrived"
+            )
         self._last_depth_number = number
         return self._frame(
             np.asanyarray(c.get_data()), np.asanyarray(d.get_data()), d.get_timestamp(),
@@ -315,7 +345,7 @@ class RealSenseSource(FrameSource):
             ms = 5000 if deadline is None else max(1, int((deadline - time.monotonic()) * 1000))
             ok, frames = self._pipe.try_wait_for_frames(ms)
             if not ok:
-                return None  # no frame in time
+                return None  # no frame in time (a played-back recording: its end)
             frame = self._pair(frames)
             if frame is not None:
                 return frame
@@ -326,8 +356,20 @@ class RealSenseSource(FrameSource):
             return self.read(timeout_s)
         newest = None
         while frames := self._pipe.poll_for_frames():  # drain the queue, keep the newest pair
-            newest = self._pair(frames) or newest
+            pair = self._pair(frames)
+            if pair is not None and newest is not None:
+                self.dropped_frames += 1
+                self.problems.add("dropped_frame", f"camera: frame at {newest.device_t_ns} ns "
+                                  "replaced by a newer one before it was read")  # fmt: skip
+            newest = pair or newest
         return newest if newest is not None else self.read(timeout_s)
+
+    def playback_ended(self) -> bool:
+        """A played-back recording has reached its end (live cameras never do)."""
+        if self.playback is None:
+            return False
+        status = self._device.as_playback().current_status()
+        return status == self.rs.playback_status.stopped
 
     def _close(self) -> None:
         if self.file is None:
