@@ -61,7 +61,9 @@ def write_bag(path: Path, layout: str, content: BagContent) -> Path:
     def info(k, stamp, frame):
         w, h, fx, fy, cx, cy = k
         kk = np.array([fx, 0, cx, 0, fy, cy, 0, 0, 1], dtype=np.float64)
-        roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        roi = T["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        )
         names = ("D", "K", "R", "P") if ros1 else ("d", "k", "r", "p")
         arrays = (np.zeros(5), kk, np.eye(3).reshape(-1), np.zeros(12))
         return T["sensor_msgs/msg/CameraInfo"](
@@ -80,13 +82,17 @@ def write_bag(path: Path, layout: str, content: BagContent) -> Path:
     def compressed(px: np.ndarray, depth: bool, stamp, frame):
         if depth:
             ok, buf = cv2.imencode(".png", px)
-            data = np.frombuffer(b"\0" * 12 + buf.tobytes(), np.uint8)  # ConfigHeader, unused for 16UC1
+            data = np.frombuffer(
+                b"\0" * 12 + buf.tobytes(), np.uint8
+            )  # ConfigHeader, unused for 16UC1
             fmt = "16UC1; compressedDepth png"
         else:
             ok, buf = cv2.imencode(".png", cv2.cvtColor(px, cv2.COLOR_RGB2BGR))
             data, fmt = buf.reshape(-1), "rgb8; png compressed bgr8"
         assert ok
-        return T["sensor_msgs/msg/CompressedImage"](header=header(stamp, frame), format=fmt, data=data)
+        return T["sensor_msgs/msg/CompressedImage"](
+            header=header(stamp, frame), format=fmt, data=data
+        )
 
     events = []  # (receive ns, topic, msgtype, message)
     img_type = "sensor_msgs/msg/CompressedImage" if content.compressed else "sensor_msgs/msg/Image"
@@ -94,20 +100,39 @@ def write_bag(path: Path, layout: str, content: BagContent) -> Path:
     depth_topic = content.depth_topic + ("/compressedDepth" if content.compressed else "")
     depth_frame = "camera_depth_optical_frame"
     for px, stamp in content.color:
-        msg = compressed(px, False, stamp, "camera_color_optical_frame") if content.compressed else image(px, content.color_encoding, stamp, "camera_color_optical_frame")
+        msg = (
+            compressed(px, False, stamp, "camera_color_optical_frame")
+            if content.compressed
+            else image(px, content.color_encoding, stamp, "camera_color_optical_frame")
+        )
         events.append((stamp + content.latency_ns, color_topic, img_type, msg))
     for px, stamp in content.depth:
-        msg = compressed(px, True, stamp, depth_frame) if content.compressed else image(px, "16UC1", stamp, depth_frame)
+        msg = (
+            compressed(px, True, stamp, depth_frame)
+            if content.compressed
+            else image(px, "16UC1", stamp, depth_frame)
+        )
         events.append((stamp + content.latency_ns, depth_topic, img_type, msg))
     t0 = min(e[0] for e in events)
-    events.append((t0, f"{NS}/color/camera_info", "sensor_msgs/msg/CameraInfo", info(content.color_k, t0, "camera_color_optical_frame")))
+    events.append(
+        (
+            t0,
+            f"{NS}/color/camera_info",
+            "sensor_msgs/msg/CameraInfo",
+            info(content.color_k, t0, "camera_color_optical_frame"),
+        )
+    )
     info_topic = depth_topic.rsplit("/", 2 if content.compressed else 1)[0] + "/camera_info"
-    events.append((t0, info_topic, "sensor_msgs/msg/CameraInfo", info(content.depth_k, t0, depth_frame)))
+    events.append(
+        (t0, info_topic, "sensor_msgs/msg/CameraInfo", info(content.depth_k, t0, depth_frame))
+    )
     ext = T["realsense2_camera_msgs/msg/Extrinsics"](
         rotation=np.asarray(content.rotation_column_major, dtype=np.float64),
         translation=np.asarray(content.translation_m, dtype=np.float64),
     )
-    events.append((t0, f"{NS}/extrinsics/depth_to_color", "realsense2_camera_msgs/msg/Extrinsics", ext))
+    events.append(
+        (t0, f"{NS}/extrinsics/depth_to_color", "realsense2_camera_msgs/msg/Extrinsics", ext)
+    )
     for m in content.can:
         t = int(round(m.timestamp * 1e9))
         if m.is_fd:

@@ -11,11 +11,11 @@ import json
 
 import numpy as np
 import pytest
-from realsense_samples import D435_BAG, D435_BAG_SHA256, real_recording
 
 from kerchief.capture.manifest import ExtrinsicsModel, IntrinsicsModel
 from kerchief.capture.session_reader import SessionReader
 from kerchief.cli import main
+from realsense_samples import D435_BAG, D435_BAG_SHA256, real_recording
 
 FRAMES = 30
 
@@ -23,10 +23,15 @@ FRAMES = 30
 @pytest.fixture
 def d435_recording(tmp_path, requires_pyrealsense2):
     """30 frames at 30 fps of the real D435 pair (shifted a column per frame), as a .db3."""
-    from realsense_samples import D435_COLOR_K, D435_DEPTH_K, D435_DEPTH_SCALE_M, d435_rotation, D435_TRANSLATION_M
-
     from kerchief.sources.realsense import RealSenseSource
     from kerchief.sources.realsense_recording import StreamSpec, write_stream_recording
+    from realsense_samples import (
+        D435_COLOR_K,
+        D435_DEPTH_K,
+        D435_DEPTH_SCALE_M,
+        D435_TRANSLATION_M,
+        d435_rotation,
+    )
 
     with RealSenseSource(file=real_recording(D435_BAG, D435_BAG_SHA256), max_pair_gap_ms=150) as s:
         (pair,) = list(s)

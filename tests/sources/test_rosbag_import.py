@@ -13,6 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from kerchief.capture.session_reader import SessionReader
+from kerchief.cli import main
+from kerchief.recording.record import import_can, import_folder, import_realsense, import_rosbag
+from kerchief.sources.rosbag import RosbagSource
 from realsense_samples import (
     D435_BAG,
     D435_BAG_SHA256,
@@ -25,11 +30,6 @@ from realsense_samples import (
     real_recording,
 )
 from rosbag_samples import LAYOUTS, BagContent, write_bag
-
-from kerchief.capture.session_reader import SessionReader
-from kerchief.cli import main
-from kerchief.recording.record import import_can, import_folder, import_realsense, import_rosbag
-from kerchief.sources.rosbag import RosbagSource
 
 pytest.importorskip("rosbags", reason="rosbags (kerchief[ros]) is needed to write test bags")
 ROOT = Path(__file__).resolve().parents[2]
@@ -47,7 +47,6 @@ def _frames(source) -> list:
 def d435_pair():
     """The real D435 recording's colour/depth pair, as librealsense reads it."""
     from conftest import pyrealsense2_problem
-
     from kerchief.sources.realsense import RealSenseSource
 
     if pyrealsense2_problem():
@@ -87,7 +86,9 @@ def _folder_session(folder: Path, session: Path) -> None:
 def _content(pair, can=(), **kw) -> BagContent:
     color, depth = pair
     t0 = int(can[0].timestamp * 1e9) if can else 1_000_000_000
-    shifted = [(np.roll(color, 7 * i, axis=1), np.roll(depth, 7 * i, axis=1)) for i in range(FRAMES)]
+    shifted = [
+        (np.roll(color, 7 * i, axis=1), np.roll(depth, 7 * i, axis=1)) for i in range(FRAMES)
+    ]
     return BagContent(
         color=[(c, t0 + i * PERIOD_NS) for i, (c, _) in enumerate(shifted)],
         depth=[(d, t0 + i * PERIOD_NS + 1_000_000) for i, (_, d) in enumerate(shifted)],
@@ -112,20 +113,36 @@ def _same_can(a, b) -> None:
 
 
 @pytest.mark.parametrize("layout", LAYOUTS)
-def test_each_layout_equals_the_realsense_frames_and_the_can_log(tmp_path, layout, d435_pair, can_log):
+def test_each_layout_equals_the_realsense_frames_and_the_can_log(
+    tmp_path, layout, d435_pair, can_log
+):
     content = _content(d435_pair, can_log)
     bag = write_bag(_bag_path(tmp_path, layout), layout, content)
     frames = _frames(RosbagSource(bag))
     assert len(frames) == FRAMES
-    for f, (c, tc), (d, td) in zip(frames, content.color, content.depth, strict=True):
+    for f, (c, _tc), (d, td) in zip(frames, content.color, content.depth, strict=True):
         assert np.array_equal(f.color, c) and np.array_equal(f.depth, d)
         assert f.device_t_ns == td and f.t_ns == td + content.latency_ns
     out = import_rosbag(bag, tmp_path / "s")
     assert out["frames"] == FRAMES and out["can_messages"] == len(can_log)
     reader = SessionReader(tmp_path / "s")
     cam = reader.manifest.camera
-    assert (cam.color.width, cam.color.height, cam.color.fx, cam.color.fy, cam.color.cx, cam.color.cy) == D435_COLOR_K
-    assert (cam.depth.width, cam.depth.height, cam.depth.fx, cam.depth.fy, cam.depth.cx, cam.depth.cy) == D435_DEPTH_K
+    assert (
+        cam.color.width,
+        cam.color.height,
+        cam.color.fx,
+        cam.color.fy,
+        cam.color.cx,
+        cam.color.cy,
+    ) == D435_COLOR_K
+    assert (
+        cam.depth.width,
+        cam.depth.height,
+        cam.depth.fx,
+        cam.depth.fy,
+        cam.depth.cx,
+        cam.depth.cy,
+    ) == D435_DEPTH_K
     assert np.allclose(cam.depth_to_color.rotation, d435_rotation(), atol=1e-12)
     assert cam.depth_to_color.translation_m == list(D435_TRANSLATION_M)
     assert cam.depth_scale_m == 0.001 and not cam.depth_registered
@@ -198,8 +215,12 @@ def test_truncated_mcap_keeps_what_reads(tmp_path, d435_pair, capsys):
         assert code == 0 and "bag_truncated" in out
 
 
-def test_topic_without_messages_unknown_encoding_and_ambiguity_are_refused(tmp_path, d435_pair, capsys):
-    content = _content(d435_pair, color_encoding="bayer_rggb8", empty_topic="/camera/camera/infra1/image_rect_raw")
+def test_topic_without_messages_unknown_encoding_and_ambiguity_are_refused(
+    tmp_path, d435_pair, capsys
+):
+    content = _content(
+        d435_pair, color_encoding="bayer_rggb8", empty_topic="/camera/camera/infra1/image_rect_raw"
+    )
     bag = write_bag(tmp_path / "b_bag", "sqlite3", content)
     err = _refused(capsys, ["import", "rosbag", str(bag), "--out", str(tmp_path / "s")])
     assert "no color image topic" in err and "bayer_rggb8" in err
@@ -222,5 +243,5 @@ def test_frame_of_another_size_is_skipped_and_named(tmp_path, d435_pair):
     bag = write_bag(tmp_path / "s_bag", "mcap", content)
     out = import_rosbag(bag, tmp_path / "s")
     assert out["frames"] == FRAMES - 1
-    assert any("frame_size: 1 total" == p for p in out["problems"])
+    assert any(p == "frame_size: 1 total" for p in out["problems"])
     assert any("640x240" in p for p in out["problems"])

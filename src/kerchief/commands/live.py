@@ -164,7 +164,11 @@ def run(args: argparse.Namespace) -> Result:
     text = (
         f"{result['frames_logged']} of {result['frames_in']} frames logged, "
         f"{result['dropped_frames']} dropped to keep up"
-        + (f", {result['camera_dropped_frames']} lost at the camera" if "camera_dropped_frames" in result else "")
+        + (
+            f", {result['camera_dropped_frames']} lost at the camera"
+            if "camera_dropped_frames" in result
+            else ""
+        )
         + "; frame-to-log latency "
         f"p50 {result['latency_ms_p50']:.1f} ms, p95 {result['latency_ms_p95']:.1f} ms"
     )

@@ -187,9 +187,7 @@ def open_device_source(
     make_strategy(strategy)  # an unknown name fails here, before any device is opened
     if playback is not None and kind != "realsense":
         raise ConfigError("--playback FILE goes with --camera realsense")
-    camera_source = RealSenseSource(
-        file=path, max_pair_gap_ms=max_pair_gap_ms, playback=playback
-    )
+    camera_source = RealSenseSource(file=path, max_pair_gap_ms=max_pair_gap_ms, playback=playback)
     if (
         kind == "realsense"
         and playback is None
@@ -326,7 +324,14 @@ def run_live_sources(
         source = open_twin_source(strategy, twin_s, seed, stop, record_dir, rig=rig)
     else:
         source = open_device_source(
-            camera, can, strategy, duration_s, stop, record_dir, max_pair_gap_ms, rig=rig,
+            camera,
+            can,
+            strategy,
+            duration_s,
+            stop,
+            record_dir,
+            max_pair_gap_ms,
+            rig=rig,
             playback=playback,
         )
     try:

@@ -224,7 +224,9 @@ def import_rosbag(
     reader = SessionReader(out_dir)
     extra = dict(reader.manifest.extra)
     extra["rosbag"] = {
-        "file": str(Path(bag).resolve()), **source.chosen_topics, "distortion": source.distortion
+        "file": str(Path(bag).resolve()),
+        **source.chosen_topics,
+        "distortion": source.distortion,
     }
     clock = ClockModel(
         host_clock="bag receive time of the depth image",

@@ -143,7 +143,9 @@ class RealSenseSource(FrameSource):
             dw, dh = self.depth_size
             cfg.enable_stream(rs.stream.depth, dw, dh, rs.format.z16, self.depth_fps)
             cfg.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
-        what = f"RealSense recording {self.playback}" if self.playback else "a live RealSense camera"
+        what = (
+            f"RealSense recording {self.playback}" if self.playback else "a live RealSense camera"
+        )
         try:
             profile = self._pipe.start(cfg)
         except RuntimeError as err:

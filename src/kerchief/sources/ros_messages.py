@@ -199,9 +199,7 @@ def extrinsics_model(m: np.ndarray) -> ExtrinsicsModel:
 def rs_extrinsics(msg) -> ExtrinsicsModel:
     """realsense2_camera_msgs/Extrinsics: librealsense's column-major rotation."""
     rot = np.asarray(msg.rotation, dtype=float).reshape(3, 3).T
-    return ExtrinsicsModel(
-        rotation=rot.tolist(), translation_m=[float(v) for v in msg.translation]
-    )
+    return ExtrinsicsModel(rotation=rot.tolist(), translation_m=[float(v) for v in msg.translation])
 
 
 class TransformTree:
@@ -213,7 +211,10 @@ class TransformTree:
     def add(self, tf_message) -> None:
         for ts in tf_message.transforms:
             child = str(ts.child_frame_id).lstrip("/")
-            self.parent[child] = (str(ts.header.frame_id).lstrip("/"), transform_matrix(ts.transform))
+            self.parent[child] = (
+                str(ts.header.frame_id).lstrip("/"),
+                transform_matrix(ts.transform),
+            )
 
     def _to_root(self, frame: str) -> tuple[str, np.ndarray]:
         m, seen = np.eye(4), {frame}

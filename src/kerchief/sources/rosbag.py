@@ -121,7 +121,9 @@ class RosbagSource(FrameSource):
             conn = next((c for c in images if c.topic == wanted), None)
             if conn is None:
                 listed = ", ".join(sorted({c.topic for c in images})) or "none"
-                raise ConfigError(f"{flag} {wanted}: no image topic of that name (image topics: {listed})")
+                raise ConfigError(
+                    f"{flag} {wanted}: no image topic of that name (image topics: {listed})"
+                )
             first = _peek(self._reader, conn)
             if not first:
                 raise DataError(f"{self.path}: topic {wanted} has no messages")
@@ -143,7 +145,9 @@ class RosbagSource(FrameSource):
             )
         if len(found) > 1:
             names = ", ".join(c.topic for c, _ in found)
-            raise ConfigError(f"{self.path}: several {kind} topics ({names}); choose one with {flag}")
+            raise ConfigError(
+                f"{self.path}: several {kind} topics ({names}); choose one with {flag}"
+            )
         return found[0]
 
     def _intrinsics(self, topic: str, kind: str):
@@ -183,9 +187,12 @@ class RosbagSource(FrameSource):
 
     def _sdk_extrinsics(self, conns) -> np.ndarray | None:
         """RealSense SDK recordings: ``<stream>/tf/0`` maps the reference stream into each."""
+
         def stream_tf(image_topic: str):
             base = image_topic.rsplit("/image/", 1)[0]
-            return next((c for c in conns if c.msgtype == rm.TRANSFORM and c.topic == f"{base}/tf/0"), None)
+            return next(
+                (c for c in conns if c.msgtype == rm.TRANSFORM and c.topic == f"{base}/tf/0"), None
+            )
 
         tc, td = stream_tf(self._color_conn.topic), stream_tf(self._depth_conn.topic)
         if tc is None or td is None:
@@ -221,7 +228,8 @@ class RosbagSource(FrameSource):
         self._color_conn, color_first = self._choose("color", self.color_topic, "--color-topic")
         self._depth_conn, depth_first = self._choose("depth", self.depth_topic, "--depth-topic")
         self.chosen_topics = {
-            "color_topic": self._color_conn.topic, "depth_topic": self._depth_conn.topic
+            "color_topic": self._color_conn.topic,
+            "depth_topic": self._depth_conn.topic,
         }
         color_k = self._intrinsics(self._color_conn.topic, "color")
         depth_k = self._intrinsics(self._depth_conn.topic, "depth")
@@ -339,7 +347,9 @@ def iter_can(path: str | os.PathLike, problems: Problems) -> Iterator:
                 break
             n += 1
             try:
-                yield rm.can_message(conn.msgtype, reader.deserialize(raw, conn.msgtype), t_ns / 1e9)
+                yield rm.can_message(
+                    conn.msgtype, reader.deserialize(raw, conn.msgtype), t_ns / 1e9
+                )
             except Exception as err:  # BadMessage, or the deserialiser's own errors
                 problems.add("corrupt_can_frame", f"{conn.topic} message {n}: {err}; skipped")
     finally:
