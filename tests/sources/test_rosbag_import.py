@@ -194,25 +194,39 @@ def _refused(capsys, argv) -> str:
     return err
 
 
-def test_truncated_bag_is_one_line_or_named(tmp_path, d435_pair, capsys):
-    bag = write_bag(tmp_path / "t.bag", "ros1", _content(d435_pair))
-    data = bag.read_bytes()
-    bag.write_bytes(data[: len(data) // 2])
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_truncated_bag_is_one_line_with_the_repair_tool(tmp_path, layout, d435_pair, capsys):
+    """rosbags needs a bag's index (ROS 1) or summary (MCAP), sqlite3 its pages: a bag cut
+    short is refused, naming the tools that rebuild it; nothing is written."""
+    bag = write_bag(_bag_path(tmp_path, layout), layout, _content(d435_pair))
+    (data_file,) = [bag] if layout == "ros1" else [*bag.glob("*.mcap"), *bag.glob("*.db3")]
+    data = data_file.read_bytes()
+    data_file.write_bytes(data[: len(data) * 3 // 4])
     err = _refused(capsys, ["import", "rosbag", str(bag), "--out", str(tmp_path / "s")])
-    assert "unreadable ROS bag" in err and not (tmp_path / "s").exists()
+    assert "unreadable ROS bag" in err and "reindex" in err
+    assert not (tmp_path / "s").exists()
 
 
-def test_truncated_mcap_keeps_what_reads(tmp_path, d435_pair, capsys):
-    bag = write_bag(tmp_path / "m_bag", "mcap", _content(d435_pair))
-    (mcap,) = bag.glob("*.mcap")
-    data = mcap.read_bytes()
-    mcap.write_bytes(data[: len(data) * 3 // 4])
-    code = main(["import", "rosbag", str(bag), "--out", str(tmp_path / "s"), "--json"])
-    out, err = capsys.readouterr()
-    if code == 2:
-        assert len(err.strip().splitlines()) == 1 and "ROS bag" in err
-    else:
-        assert code == 0 and "bag_truncated" in out
+def test_damaged_messages_are_skipped_counted_and_named(tmp_path, d435_pair, can_log):
+    """Two rows of a sqlite3 bag overwritten with garbage: one depth image, one CAN frame."""
+    import sqlite3
+
+    bag = write_bag(tmp_path / "d_bag", "sqlite3", _content(d435_pair, can_log))
+    (db,) = bag.glob("*.db3")
+    with sqlite3.connect(db) as con:
+        ids = dict(con.execute("SELECT name, id FROM topics").fetchall())
+        for topic, nth in (("/camera/camera/depth/image_rect_raw", 2), ("/from_can_bus", 0)):
+            (row,) = con.execute(
+                "SELECT id FROM messages WHERE topic_id = ? ORDER BY timestamp LIMIT 1 OFFSET ?",
+                (ids[topic], nth),
+            ).fetchall()
+            con.execute("UPDATE messages SET data = x'00010000ff' WHERE id = ?", row)
+    out = import_rosbag(bag, tmp_path / "s")
+    assert out["frames"] == FRAMES - 1
+    assert out["can_messages"] == len(can_log) - 1
+    assert "corrupt_frame: 1 total" in out["problems"]
+    assert "corrupt_can_frame: 1 total" in out["problems"]
+    assert any("/camera/camera/depth/image_rect_raw message 2" in p for p in out["problems"])
 
 
 def test_topic_without_messages_unknown_encoding_and_ambiguity_are_refused(

@@ -59,17 +59,27 @@ def open_bag(path: str | os.PathLike):
         reader = AnyReader([path], default_typestore=rm.ros_typestore(ros1=is_ros1))
         reader.open()
     except Exception as err:  # rosbags raises its own errors and plain ones on damage
-        raise DataError(f"{path}: unreadable ROS bag ({type(err).__name__}: {err})") from None
+        raise DataError(
+            f"{path}: unreadable ROS bag ({type(err).__name__}: {err}); a recording cut short "
+            "needs its index rebuilt first (rosbag reindex, ros2 bag reindex, mcap recover)"
+        ) from None
     return reader
 
 
 def _peek(reader, conn, n: int = PEEK_MESSAGES) -> list:
-    """The first ``n`` deserialised messages of one connection (fewer if it has fewer)."""
+    """The first ``n`` deserialisable messages of one connection (fewer if it has fewer);
+    a damaged one is left for the stream to count."""
     try:
         raw = list(itertools.islice(reader.messages(connections=[conn]), n))
-        return [reader.deserialize(data, conn.msgtype) for _, _, data in raw]
     except Exception as err:
         raise DataError(f"{conn.topic}: unreadable ({type(err).__name__}: {err})") from None
+    out = []
+    for _, _, data in raw:
+        try:
+            out.append(reader.deserialize(data, conn.msgtype))
+        except Exception:  # noqa: S112 - counted when the stream reaches it
+            continue
+    return out
 
 
 def _common_depth(a: str, b: str) -> int:
@@ -126,7 +136,8 @@ class RosbagSource(FrameSource):
                 )
             first = _peek(self._reader, conn)
             if not first:
-                raise DataError(f"{self.path}: topic {wanted} has no messages")
+                why = "has no messages" if not conn.msgcount else "has no readable message"
+                raise DataError(f"{self.path}: topic {wanted} {why}")
             got, enc = rm.image_kind(conn.msgtype, first[0])
             if got != kind:
                 raise DataError(f"{wanted}: encoding {enc!r} is not a supported {kind} encoding")
