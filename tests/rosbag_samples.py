@@ -33,6 +33,8 @@ class BagContent:
     depth_topic: str = f"{NS}/depth/image_rect_raw"
     color_encoding: str = "rgb8"
     empty_topic: str | None = None  # an Image topic with a connection and no message
+    second_depth_topic: str | None = None  # the depth frames once more, raw, on this topic
+    second_depth_info: bool = True  # with a camera_info beside it
 
 
 def _writer(path: Path, layout: str):
@@ -113,7 +115,25 @@ def write_bag(path: Path, layout: str, content: BagContent) -> Path:
             else image(px, "16UC1", stamp, depth_frame)
         )
         events.append((stamp + content.latency_ns, depth_topic, img_type, msg))
+    if content.second_depth_topic:
+        for px, stamp in content.depth:
+            msg = image(px, "16UC1", stamp, depth_frame)
+            events.append(
+                (
+                    stamp + content.latency_ns,
+                    content.second_depth_topic,
+                    "sensor_msgs/msg/Image",
+                    msg,
+                )
+            )
     t0 = min(e[0] for e in events)
+    if (
+        content.second_depth_topic and content.second_depth_info
+    ):  # realsense-ros: aligned depth has the colour camera_info
+        info_2 = content.second_depth_topic.rsplit("/", 1)[0] + "/camera_info"
+        events.append(
+            (t0, info_2, "sensor_msgs/msg/CameraInfo", info(content.color_k, t0, depth_frame))
+        )
     events.append(
         (
             t0,

@@ -16,7 +16,13 @@ import pytest
 
 from kerchief.capture.session_reader import SessionReader
 from kerchief.cli import main
-from kerchief.recording.record import import_can, import_folder, import_realsense, import_rosbag
+from kerchief.recording.record import (
+    import_can,
+    import_folder,
+    import_realsense,
+    import_rosbag,
+    session_info,
+)
 from kerchief.sources.rosbag import RosbagSource
 from realsense_samples import (
     D435_BAG,
@@ -150,6 +156,9 @@ def test_each_layout_equals_the_realsense_frames_and_the_can_log(
     rows = list(reader.index_rows())
     assert [r.device_t_ns for r in rows] == [t for _, t in content.depth]
     _same_can(list(reader.can_messages()), can_log)
+    clock = session_info(tmp_path / "s")["clock"]  # host = device + 3 ms, no drift
+    assert abs(clock["offset_ms"]) == pytest.approx(content.latency_ns / 1e6, abs=1e-6)
+    assert clock["drift_ppm"] == pytest.approx(0.0, abs=1e-3)
     assert out["can_unknown"] == len(can_log)  # logfile.asc holds none of the wrist's ids
 
 
@@ -259,3 +268,19 @@ def test_frame_of_another_size_is_skipped_and_named(tmp_path, d435_pair):
     assert out["frames"] == FRAMES - 1
     assert any(p == "frame_size: 1 total" for p in out["problems"])
     assert any("640x240" in p for p in out["problems"])
+
+
+def test_several_depth_topics_need_depth_topic(tmp_path, d435_pair, capsys):
+    aligned = "/camera/camera/aligned_depth_to_color/image_raw"
+    bag = write_bag(tmp_path / "two_bag", "mcap", _content(d435_pair, second_depth_topic=aligned))
+    err = _refused(capsys, ["import", "rosbag", str(bag), "--out", str(tmp_path / "s")])
+    assert "several depth topics" in err and aligned in err and "--depth-topic" in err
+    argv = ["import", "rosbag", str(bag), "--out", str(tmp_path / "s"), "--depth-topic", aligned]
+    assert main([*argv, "--json"]) == 0
+    cam = SessionReader(tmp_path / "s").manifest.camera
+    assert cam.depth_registered and cam.depth == cam.color
+    # without its camera_info, the aligned topic's intrinsics would be a guess: refused
+    content = _content(d435_pair, second_depth_topic=aligned, second_depth_info=False)
+    bag2 = write_bag(tmp_path / "tie_bag", "mcap", content)
+    err = _refused(capsys, [*argv[:2], str(bag2), "--out", str(tmp_path / "s2"), *argv[5:]])
+    assert "equally near" in err and not (tmp_path / "s2").exists()

@@ -115,13 +115,13 @@ def show_progress(args: argparse.Namespace) -> bool:
 
 
 def add_max_pair_gap_flag(p: argparse.ArgumentParser) -> None:
-    """``--max-pair-gap-ms``: how far apart a RealSense colour and depth frame may pair."""
+    """``--max-pair-gap-ms``: how far apart a colour and a depth frame may pair."""
     p.add_argument(
         "--max-pair-gap-ms",
         type=float,
         default=None,
         metavar="MS",
-        help="RealSense: pair colour and depth frames at most this far apart "
+        help="pair colour and depth frames at most this far apart "
         "(default: half the slower stream's frame period)",
     )
 

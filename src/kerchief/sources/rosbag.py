@@ -88,9 +88,17 @@ def _common_depth(a: str, b: str) -> int:
 
 
 def _nearest(topic: str, conns: list):
-    """The connection whose topic shares the longest prefix with ``topic`` (None if none)."""
+    """The connection whose topic shares the longest prefix with ``topic`` (None if none);
+    two equally near are refused: which camera the intrinsics belong to would be a guess."""
     scored = sorted(conns, key=lambda c: -_common_depth(topic, c.topic))
-    return scored[0] if scored and _common_depth(topic, scored[0].topic) > 0 else None
+    if not scored or _common_depth(topic, scored[0].topic) == 0:
+        return None
+    best = _common_depth(topic, scored[0].topic)
+    tied = [c.topic for c in scored if _common_depth(topic, c.topic) == best]
+    if len(set(tied)) > 1:
+        raise DataError(f"{topic}: camera_info topics {', '.join(tied)} are equally near; "
+                        "record the camera_info beside the image topic")  # fmt: skip
+    return scored[0]
 
 
 def _fps(stamps_ns: list[int]) -> float | None:
