@@ -22,7 +22,8 @@ FRAMES = 30
 
 @pytest.fixture
 def d435_recording(tmp_path, requires_pyrealsense2):
-    """30 frames at 30 fps of the real D435 pair (shifted a column per frame), as a .db3."""
+    """30 frames at 30 fps of the real D435 pair (shifted a column per frame), as a .db3:
+    one second of playback."""
     from kerchief.sources.realsense import RealSenseSource
     from kerchief.sources.realsense_recording import StreamSpec, write_stream_recording
     from realsense_samples import (
@@ -62,15 +63,33 @@ def test_playback_delivers_the_imported_frames_and_counts_drops(tmp_path, capsys
     assert len(truth) == FRAMES
     got = list(SessionReader(rec).frames())
     assert got and result["frames_in"] == len(got)
-    # real-time playback may lose the first frames while the pipeline starts; every frame
-    # after the first one delivered is either delivered or counted as dropped
-    numbers = sorted(truth)
-    first = numbers.index(got[0].device_t_ns)
+    # playback waits for the first read; from the first frame delivered on, every frame of
+    # the file is either delivered or counted as dropped (the stage cannot keep up with 30
+    # fps here, so read_latest drops)
+    first = sorted(truth).index(got[0].device_t_ns)
+    assert first <= 1  # librealsense's pipeline may drop frame 0 (DESIGN.md)
     assert len(got) + result["camera_dropped_frames"] == FRAMES - first
     for f in got:
         t = truth[f.device_t_ns]  # the same frame, pixel for pixel, as import realsense gives
         assert np.array_equal(f.color, t.color) and np.array_equal(f.depth, t.depth)
     assert result["frames_logged"] + result["dropped_frames"] == result["frames_in"]
+
+
+def test_a_slow_reader_loses_frames_and_they_are_counted(d435_recording):
+    """Real time: a reader at a third of the file's rate gets about a third of its frames."""
+    import time
+
+    from kerchief.sources.realsense import RealSenseSource
+
+    got = []
+    with RealSenseSource(playback=d435_recording) as source:
+        while (frame := source.read_latest(timeout_s=1.0)) is not None:
+            got.append(frame.device_t_ns)
+            time.sleep(0.1)
+        dropped = source.dropped_frames
+    first = sorted(got)[0]
+    assert got == sorted(got) and dropped > FRAMES // 3
+    assert len(got) + dropped == FRAMES - round((first / 1e6 - 1000.0) * 30 / 1000)
 
 
 def test_playback_needs_the_realsense_camera(tmp_path, capsys, d435_recording):

@@ -151,8 +151,13 @@ class RealSenseSource(FrameSource):
         except RuntimeError as err:
             raise DataError(f"cannot start {what}: {err}") from None
         self._device = profile.get_device()
+        self._paused = False
         if self.playback is not None:
+            # held until the first read: frames the file plays while the caller is still
+            # setting up would be lost before anyone could read them
             self._device.as_playback().set_real_time(True)
+            self._device.as_playback().pause()
+            self._paused = True
         self._describe(profile.get_stream(rs.stream.depth), profile.get_stream(rs.stream.color))
 
     def _open_file(self) -> None:
@@ -342,6 +347,7 @@ class RealSenseSource(FrameSource):
                 first, self._first = self._first, None
                 return first
             return self._read_file()
+        self._resume()
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
             ms = 5000 if deadline is None else max(1, int((deadline - time.monotonic()) * 1000))
@@ -356,6 +362,7 @@ class RealSenseSource(FrameSource):
         self._require_open()
         if self.file is not None:
             return self.read(timeout_s)
+        self._resume()
         newest = None
         while frames := self._pipe.poll_for_frames():  # drain the queue, keep the newest pair
             pair = self._pair(frames)
@@ -366,12 +373,10 @@ class RealSenseSource(FrameSource):
             newest = pair or newest
         return newest if newest is not None else self.read(timeout_s)
 
-    def playback_ended(self) -> bool:
-        """A played-back recording has reached its end (live cameras never do)."""
-        if self.playback is None:
-            return False
-        status = self._device.as_playback().current_status()
-        return status == self.rs.playback_status.stopped
+    def _resume(self) -> None:
+        if self._paused:
+            self._paused = False
+            self._device.as_playback().resume()
 
     def _close(self) -> None:
         if self.file is None:
