@@ -60,14 +60,21 @@ def test_live_records_what_was_played_onto_vcan(tmp_path, capsys, vcan, requires
     sent = _classic_frames()
     assert len(sent) == 13
 
+    rec = tmp_path / "live"
+
     def play() -> None:
-        time.sleep(0.5)  # the session's bus reader is up before the first frame comes
+        # the session's bus reader starts before its first frame: wait for that frame
+        deadline = time.monotonic() + 60
+        index = rec / "frames.csv"
+        while time.monotonic() < deadline and not (
+            index.exists() and len(index.read_text().splitlines()) > 1
+        ):
+            time.sleep(0.02)
         with can.Bus(interface="socketcan", channel=IFACE) as bus:
             for m in sent:
                 bus.send(m)
                 time.sleep(0.005)
 
-    rec = tmp_path / "live"
     player = threading.Thread(target=play)
     cam = default_camera(64, 48, 30)
     frames = [(np.full((48, 64, 3), i, np.uint8), np.full((48, 64), 1000 + i, np.uint16), 1000 + i * 33.3)
