@@ -57,6 +57,10 @@ class ClassicalConfig:
     border_touch: float = 0.1  # lost: newly touching this fraction of the frame's edge
     reinit_gap_frames: int = 5  # at most one re-initialisation per this many frames
     area_history: int = 5  # good frames whose median area is the reference
+    # colour-only drift: a mask beyond this factor of the reference area is held to what
+    # continues the last good mask, and to at most drift_px beyond it
+    drift_growth: float = 1.4
+    drift_px: int = 12
 
     def __post_init__(self) -> None:
         if self.learn_frames < 1:
@@ -69,6 +73,8 @@ class ClassicalConfig:
             raise ConfigError(f"morph_px must be >= 1, got {self.morph_px}")
         if not self.area_jump > 1 or not 0 < self.border_touch <= 1:
             raise ConfigError("area_jump must be > 1 and border_touch in (0, 1]")
+        if not self.drift_growth > 1 or self.drift_px < 0:
+            raise ConfigError("drift_growth must be > 1 and drift_px >= 0")
         if self.reinit_gap_frames < 1 or self.area_history < 1:
             raise ConfigError("reinit_gap_frames and area_history must be >= 1")
 
@@ -119,6 +125,8 @@ class ClassicalTracker:
         # a colour-only start tracks with GrabCut's mixtures (many-coloured cloth and scenes);
         # a depth start with the two Gaussians (the depth band does the rest)
         self.colour = ColourModel() if mixtures is None else MixtureColourModel(*mixtures)
+        if mixtures is not None:
+            self.colour.add_background(frame.color, self._surroundings(rough), self.seed)
         self.frames_learnt = 0
         self.prev = None
         self._prev_reach = None
@@ -136,6 +144,21 @@ class ClassicalTracker:
             mask = rough
             self._pick_region(self._clean(rough), None)
         return mask, agreement
+
+    def _surroundings(self, mask: np.ndarray) -> np.ndarray:
+        """Background the tracker will see: the window it classifies around ``mask`` (the
+        reach region picking allows), less a margin around the mask itself."""
+        ys, xs = np.nonzero(mask)
+        h, w = mask.shape
+        cy, cx = ys.mean(), xs.mean()
+        reach = math.hypot(max(ys.max() - cy, cy - ys.min()), max(xs.max() - cx, cx - xs.min()))
+        half = 1.25 * reach + 10.0 + 2 * self.config.morph_px + 4
+        window = np.zeros_like(mask)
+        y0, y1 = max(0, int(cy - half)), min(h, int(math.ceil(cy + half)) + 1)
+        x0, x1 = max(0, int(cx - half)), min(w, int(math.ceil(cx + half)) + 1)
+        window[y0:y1, x0:x1] = True
+        margin = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (15, 15))
+        return window & ~cv2.dilate(mask.astype(np.uint8), margin).astype(bool)
 
     def _agreement(self, frame: Frame, mask: np.ndarray) -> float:
         """IoU, around the mask, between the mask and what the colour model (and depth band)
@@ -313,14 +336,40 @@ class ClassicalTracker:
             flags = ["init"] if mask.any() else ["empty"]
             return self._finish(mask, confidence, flags)
         mask = self._classify(frame, self.prev)
-        self._learn(frame, mask)
-        self._update_depth_ref(mask, frame.depth)
+        mask, drift = self._hold_drift(mask)
         flags, confidence = self._check(mask)
+        if drift:
+            flags, confidence = [*flags, "drift"], confidence * 0.5
+        if not LOST & set(flags) and not drift:  # learn only from what is trusted
+            self._learn(frame, mask)
+        else:
+            self.frames_seen += 1
+        self._update_depth_ref(mask, frame.depth)
         lost = bool(LOST & set(flags))
         good = self._good
         if lost and good is not None and self.frames_seen - self._last_init > cfg.reinit_gap_frames:
             mask, confidence, flags = self._reinitialise(frame, good, mask, flags)
         return self._finish(mask, confidence, flags)
+
+    def _hold_drift(self, mask: np.ndarray) -> tuple[np.ndarray, bool]:
+        """On colour alone (no depth band to stop it), a mask that grows past
+        ``drift_growth`` times the recent good area has run into cloth-coloured background:
+        keep only what continues the last good mask, at most within ``drift_px`` of it.
+        Returns (mask, whether it was held)."""
+        cfg = self.config
+        good = self._good
+        if self.depth_ref is not None or good is None or not len(self._areas) or not mask.any():
+            return mask, False
+        reference = float(np.median(self._areas))
+        if np.count_nonzero(mask) <= cfg.drift_growth * reference:
+            return mask, False
+        n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+        touching = np.unique(labels[good.mask & mask])
+        held = np.isin(labels, touching[touching > 0])
+        if np.count_nonzero(held) > cfg.drift_growth * reference:
+            k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.drift_px + 1,) * 2)
+            held &= cv2.dilate(good.mask.astype(np.uint8), k).astype(bool)
+        return held, True
 
     def _reinitialise(
         self, frame: Frame, good: GoodState, lost_mask: np.ndarray, lost_flags: list[str]

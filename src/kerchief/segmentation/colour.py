@@ -207,6 +207,19 @@ class MixtureColourModel:
         )
         self.lut = self.log_cloth - self.log_background > _LLR_THRESHOLD
 
+    def add_background(self, color: np.ndarray, background: np.ndarray, seed: int) -> None:
+        """Widen the background class with a mixture fitted to ``background`` pixels: GrabCut
+        saw only the box's surroundings, the tracker classifies a wider window, so the
+        background is the union of both (the larger of the two densities)."""
+        rng = np.random.default_rng(seed)
+        bg = fit_mixture(_subsample(color[background], rng)[:5000], self.components, seed)
+        if bg is None:
+            return
+        self.log_background = np.maximum(
+            self.log_background, mixture_log_density(_GRID, bg, self.floor)
+        )
+        self.lut = self.log_cloth - self.log_background > _LLR_THRESHOLD
+
     def snapshot(self) -> MixtureColourModel:
         out = object.__new__(MixtureColourModel)
         out.floor, out.log_cloth, out.log_background, out.lut = (

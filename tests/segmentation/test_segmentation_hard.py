@@ -1,0 +1,62 @@
+"""The classical segmenter on hard cases: a box prompt as a hard constraint, soft-shaded
+low-contrast cloth, a second object at the border, and colour-only tracking that must not
+drift into cloth-coloured background.
+
+The synthetic scenes (hard_scenes.py) carry their exact truth; the real frames are the
+public photographs of tests/cloth_samples.py with their independently drawn outlines
+(skipped when the files are absent).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cloth_samples import reference
+from hard_scenes import satin_dress, two_objects
+from kerchief.segmentation import ClassicalSegmenter, parse_box
+from kerchief.types import Frame
+
+ARTF_BOX = "140,25,425,240"  # the one box the aRTF tiles get (test_segmentation_real.py)
+
+
+def iou(mask: np.ndarray, truth: np.ndarray, care: np.ndarray | None = None) -> float:
+    care = np.ones_like(truth) if care is None else care
+    return np.count_nonzero(mask & truth & care) / np.count_nonzero((mask | truth) & care)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_box_prompt_keeps_a_soft_shaded_pale_dress_whole(seed):
+    """The border flood used to walk into the skirt (steps under its tolerance) and
+    GrabCut returned the bodice alone (IoU 0.17): the box is now the constraint, and
+    the flood stops at edges."""
+    rgb, truth, box = satin_dress(seed=seed)
+    prompt = parse_box(box)
+    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], prompt))
+    assert iou(mask, truth) >= 0.95
+    x0, y0, x1, y1 = (int(v) for v in prompt.box_xyxy)
+    outside = np.ones_like(mask)
+    outside[y0:y1, x0:x1] = False
+    assert not (mask & outside).any()  # nothing outside the box is cloth
+    # without a prompt the edge-stopped border flood finds it too
+    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)]))
+    assert iou(mask, truth) >= 0.95
+
+
+def test_without_a_prompt_the_centred_object_wins_over_one_the_border_cuts():
+    rgb, truth = two_objects()
+    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)]))
+    assert iou(mask, truth) >= 0.95
+
+
+@pytest.mark.parametrize("index", range(4))
+def test_colour_only_tracking_of_a_repeated_real_frame_does_not_drift(index):
+    """The same picture three times is the same cloth three times: the towel on the
+    patterned bed and the T-shirt on the table fell to IoU 0.53 and 0.58 by the third
+    frame when the mask grew into cloth-coloured background."""
+    name, rgb, truth, care = reference("artf")[index]
+    seg = ClassicalSegmenter()
+    frames = [Frame(i, i, rgb, None) for i in range(4)]
+    masks = list(seg.segment(frames, parse_box(ARTF_BOX)))
+    scores = [iou(m, truth, care) for m in masks]
+    assert min(scores) >= 0.9, (name, scores)
