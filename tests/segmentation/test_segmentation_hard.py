@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ccp_samples import PHOTOS, garment
 from cloth_samples import reference
 from hard_scenes import satin_dress, two_objects
 from kerchief.segmentation import ClassicalSegmenter, parse_box
@@ -60,3 +61,25 @@ def test_colour_only_tracking_of_a_repeated_real_frame_does_not_drift(index):
     masks = list(seg.segment(frames, parse_box(ARTF_BOX)))
     scores = [iou(m, truth, care) for m in masks]
     assert min(scores) >= 0.9, (name, scores)
+
+
+def test_garments_on_people_against_their_authors_masks():
+    """21 street-fashion photos (CCP), one box prompt around the garment, scored against
+    the dataset authors' own pixel masks. Garments over garments, hair, bags and hands
+    inside the box make this harder than cloth on a table (docs/segmentation.md); the
+    floor is today's figure, so the set only gets better."""
+    scores = {}
+    for photo in PHOTOS:
+        label, rgb, truth, box = garment(photo)
+        mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], parse_box(box)))
+        scores[f"{photo} {label}"] = iou(mask, truth)
+    values = list(scores.values())
+    assert np.mean(values) >= 0.83 and min(values) >= 0.6, scores
+
+
+def test_an_edge_rich_background_does_not_trap_the_edge_stopped_flood():
+    """The sunlit table's spots are edges too: the flood stopped at them would leave the
+    table as cloth; the unstopped start is taken when it follows a far stronger edge."""
+    name, rgb, truth, care = reference("artf")[2]  # navy shorts on a sunlit table
+    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)]))
+    assert iou(mask, truth, care) >= 0.95, name

@@ -55,7 +55,7 @@ class InitParams:
     min_box_cover: float = 0.15  # a box prompt's mask covers at least this share of the box
     side_reach: float = 0.15  # ... and comes this close (share of the box) to its sides
     min_box_sides: int = 3  # ... on at least this many of the four sides
-    contrast_margin: float = 1.25  # a later hypothesis wins only with this much more contrast
+    contrast_margin: float = 1.5  # a later hypothesis wins only with this much more contrast
     min_valid_depth: float = 0.2  # depth is used when at least this fraction of pixels has it
     morph_px: int = 5
 
@@ -118,7 +118,9 @@ def pick_component(
     """The connected region(s) of ``mask`` holding ``points`` (the nearest region for a point
     in a gap), else the one overlapping ``like`` most, else the largest; empty if smaller
     than ``min_px``."""
-    n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    n, labels, stats, centroids = cv2.connectedComponentsWithStats(
+        mask.astype(np.uint8), connectivity=8
+    )
     if n <= 1:
         return np.zeros(mask.shape, bool)
     areas = stats[1:, cv2.CC_STAT_AREA]
@@ -257,14 +259,16 @@ def _crop(color: np.ndarray, box, params: InitParams) -> _Crop:
     return _Crop(crop, small, (ox, oy), s, inside, lab, edge_strength(lab))
 
 
-def _flood_labels(c: _Crop, params: InitParams, seeds: np.ndarray) -> np.ndarray:
+def _flood_labels(
+    c: _Crop, params: InitParams, seeds: np.ndarray, stop_at_edges: bool = True
+) -> np.ndarray:
     """GrabCut labels: ``seeds`` certain background, what the edge-stopped flood from them
     reaches probable background, the rest probable cloth (smaller steps when the flood
     leaves no solid core: it leaked through a weak spot of the cloth's edge)."""
     hh, ww = seeds.shape
     free = np.count_nonzero(~seeds)
     core_px = max(3.0, params.core_frac * min(hh, ww))
-    barrier = c.edges > params.edge_levels
+    barrier = c.edges > params.edge_levels if stop_at_edges else None
     for step in (params.flood_step, params.flood_step / 2, params.flood_step / 4):
         flooded = flood_background(c.lab, seeds, step, barrier)
         inside = cv2.distanceTransform((~flooded).astype(np.uint8), cv2.DIST_L2, 3)
@@ -279,7 +283,8 @@ def _hypotheses(c: _Crop, params: InitParams) -> list[tuple[str, np.ndarray]]:
     """Starting labels to try, in order. With a box, the box is the hard constraint: outside
     is background, inside starts as probable cloth ("box"); the alternative floods inward
     from the box's edge, stopped at edges ("box_flood"). Without one, the background is what
-    the edge-stopped flood reaches from the frame's border ("border")."""
+    the flood reaches from the frame's border, stopped at edges ("border") or not
+    ("border_open": a textured background is full of edges)."""
     hh, ww = c.small.shape[:2]
     if c.inside is not None:
         box_gc = np.where(c.inside, cv2.GC_PR_FGD, cv2.GC_BGD).astype(np.uint8)
@@ -287,7 +292,10 @@ def _hypotheses(c: _Crop, params: InitParams) -> list[tuple[str, np.ndarray]]:
     seeds = np.zeros((hh, ww), bool)
     b = max(1, int(round(params.border_frac * min(hh, ww))))
     seeds[:b], seeds[-b:], seeds[:, :b], seeds[:, -b:] = True, True, True, True
-    return [("border", _flood_labels(c, params, seeds))]
+    return [
+        ("border", _flood_labels(c, params, seeds)),
+        ("border_open", _flood_labels(c, params, seeds, stop_at_edges=False)),
+    ]
 
 
 def _plausible(mask: np.ndarray, inside: np.ndarray | None, params: InitParams) -> bool:
@@ -362,8 +370,6 @@ def grabcut_mask(
             continue
         found = (boundary_contrast(small_mask, c.edges), small_mask, mixtures)
         (plausible if _plausible(small_mask, c.inside, params) else other).append(found)
-        if plausible and c.inside is None:
-            break
     if not plausible and not other:
         return np.zeros((H, W), bool), None
     # the first plausible start, unless a later one follows a clearly stronger edge; with
