@@ -141,6 +141,9 @@ def paced(frames: Iterable[Frame], speed: float = 1.0) -> Iterator[Frame]:
         yield frame
 
 
+JOIN_TIMEOUT_S = 60.0  # bounds a stop's wait on the stage threads (one record's work)
+
+
 def run_live(
     frames: Iterable[Frame],
     process: ProcessStage,
@@ -234,8 +237,12 @@ def run_live(
         q_frames.abandon()  # release a source waiting for room
         q_records.abandon()
         q_frames.close()  # unblock the worker if the log stage ended first
+        # The worker ends after the record it is on; on a loaded machine that can take
+        # seconds. A thread left running in native code (OpenCV, Numba) while the
+        # interpreter shuts down can abort the process (SIGABRT, exit -6, instead of 130
+        # after Ctrl-C/SIGTERM), so wait for it rather than a fixed few seconds.
         for t in threads:
-            t.join(timeout=5.0)
+            t.join(timeout=JOIN_TIMEOUT_S)
         stats.dropped_before_process = q_frames.dropped
         stats.dropped_before_log = q_records.dropped
         stats.max_queue_depth = max(q_frames.max_depth, q_records.max_depth)
