@@ -124,12 +124,14 @@ def _fmt(value, spec: str = ".3f") -> str:
 
 
 def _describe(s: dict, session: Path) -> str:
+    from kerchief.reports.html import fmt_t90
+
     sim, cmp = s.get("sim", {}), s.get("comparison", {})
     lines = [
         f"session {session}: {s['frames_used']}/{s['frames']} frames used",
-        f"  unfolding steady mean {_fmt(s['unfolding_steady_mean'])}, CV {_fmt(s['unfolding_cv'], '.2%') if s['unfolding_cv'] is not None else '—'}, t90 {_fmt(s['t90_s'], '.2f')} s",
+        f"  unfolding steady mean {_fmt(s['unfolding_steady_mean'])}, CV {_fmt(s['unfolding_cv'], '.2%') if s['unfolding_cv'] is not None else '—'}, t90 {fmt_t90(s)}",
         f"  fingertip tracking RMSE {_fmt(s['tracking_rmse_mm'], '.2f')} mm, R² {_fmt(s['tracking_r2'], '.4f')}",
-        f"  simulator: steady mean {_fmt(sim.get('unfolding_steady_mean'))}, t90 {_fmt(sim.get('t90_s'), '.2f')} s; "
+        f"  simulator: steady mean {_fmt(sim.get('unfolding_steady_mean'))}, t90 {fmt_t90(sim)}; "
         f"RMSE vs measured {_fmt(cmp.get('unfolding_rmse'))}, correlation {_fmt(cmp.get('correlation'))}",
     ]
     if s.get("problems"):
