@@ -103,8 +103,13 @@ def test_a_killed_writer_that_is_a_zombie_counts_as_dead(tmp_path):
 
     from kerchief.fileio.atomic import pid_alive, remove_stale_temps
 
+    import psutil
+
     child = subprocess.Popen(["sleep", "0.05"])
-    time.sleep(0.5)  # it has exited; not reaped yet, so it is a zombie
+    deadline = time.monotonic() + 60  # until it has exited, unreaped: a zombie
+    while psutil.Process(child.pid).status() != psutil.STATUS_ZOMBIE:
+        assert time.monotonic() < deadline, "the child did not exit"
+        time.sleep(0.02)
     try:
         assert not pid_alive(child.pid)
         stale = tmp_path / f".metrics.parquet.{child.pid}-abc.tmp.parquet"

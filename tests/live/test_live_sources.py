@@ -260,10 +260,14 @@ def test_ctrl_c_stops_cleanly_and_finishes_the_recording(tmp_path):
            "--save", str(out), "--no-viewer", "--json"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 30.0
-        while not list(tmp_path.glob(".live.rrd.*.tmp.rrd")) and time.monotonic() < deadline:
+        # wait until frames are in the recording (its temp file holds image data), however
+        # long a loaded machine takes, rather than a fixed couple of seconds
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            temps = list(tmp_path.glob(".live.rrd.*.tmp.rrd"))
+            if temps and temps[0].stat().st_size > 200_000:  # several 640x480 frames
+                break
             time.sleep(0.1)
-        time.sleep(2.0)  # some frames logged
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=30)
     finally:
