@@ -101,9 +101,9 @@ def test_a_killed_writer_that_is_a_zombie_counts_as_dead(tmp_path):
     import subprocess
     import time
 
-    from kerchief.fileio.atomic import pid_alive, remove_stale_temps
-
     import psutil
+
+    from kerchief.fileio.atomic import pid_alive, remove_stale_temps
 
     child = subprocess.Popen(["sleep", "0.05"])
     deadline = time.monotonic() + 60  # until it has exited, unreaped: a zombie
