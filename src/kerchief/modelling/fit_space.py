@@ -82,6 +82,6 @@ def parse_param_specs(text: str | Sequence[str], base: SimParams | None = None) 
                     f"--fit-param {name}: the range end {end} is refused: {exc}"
                 ) from None
         if any(s.name == name for s in specs):
-            raise ConfigError(f"--params names {name} twice")
+            raise ConfigError(f"--fit-param names {name} twice")
         specs.append(ParamSpec(name, lo, hi))
     return specs

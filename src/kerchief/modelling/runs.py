@@ -34,7 +34,7 @@ STRATEGY_PREFIX = "strategy."
 BENCH_BATCH = 256
 
 
-def parse_assignments(items: Iterable[str] | None, what: str = "--param") -> dict[str, str]:
+def parse_assignments(items: Iterable[str] | None, what: str = "--sim-param") -> dict[str, str]:
     """``["k=v", ...]`` -> dict; a malformed item is refused by name."""
     out: dict[str, str] = {}
     for item in items or ():
