@@ -3,13 +3,16 @@ draws the unfolding plot, not only "Loading ..." (skips where Chromium is missin
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import subprocess
 import sys
+import time
 
 import cv2
 import numpy as np
 
+from cdp_client import DevToolsPage
 from session_copies import copy_session
 
 # Chromium's software GL: without these a headless Chromium has no WebGL/WebGPU and the
@@ -19,14 +22,34 @@ WIDTH, HEIGHT = 1280, 800
 MEASURED_RGB = (40, 200, 80)  # the measured unfolding series (sinks/rerun_layout.py)
 
 
-def _screenshot(chromium: str, url: str, out) -> np.ndarray:
+@contextlib.contextmanager
+def _browser(chromium: str, url: str, profile):
+    """Headless Chromium with a software GL on ``url``; yields its DevTools page."""
     cmd = [chromium, "--headless=new", "--no-sandbox", "--hide-scrollbars", *SOFTWARE_GL,
-           f"--window-size={WIDTH},{HEIGHT}", "--virtual-time-budget=30000",
-           f"--screenshot={out}", url]  # fmt: skip
-    subprocess.run(cmd, capture_output=True, text=True, timeout=240, check=True)
-    img = cv2.imread(str(out), cv2.IMREAD_COLOR)
-    assert img is not None and img.shape[:2] == (HEIGHT, WIDTH)
-    return img
+           f"--window-size={WIDTH},{HEIGHT}", "--remote-debugging-port=0",
+           f"--user-data-dir={profile}", url]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        port = None
+        for line in proc.stderr:  # "DevTools listening on ws://127.0.0.1:PORT/devtools/..."
+            if "DevTools listening on" in line:
+                port = int(line.split("127.0.0.1:")[1].split("/")[0])
+                break
+        assert port is not None, "Chromium did not open its DevTools port"
+        page = DevToolsPage(port)
+        page.call("Emulation.setDeviceMetricsOverride", width=WIDTH, height=HEIGHT,
+                  deviceScaleFactor=1, mobile=False)  # fmt: skip
+        try:
+            yield page
+        finally:
+            page.close()
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def _series_columns(img: np.ndarray) -> int:
@@ -51,12 +74,20 @@ def test_the_served_viewer_draws_the_unfolding_plot(
         assert line.startswith("web viewer: http://127.0.0.1:"), proc.stderr.read()
         url = line.split()[2]
         pane_w = WIDTH - int(0.66 * WIDTH)
-        columns = 0
-        for attempt in range(3):  # a loaded machine may need another look, not a longer sleep
-            img = _screenshot(requires_chromium, url, tmp_path / f"served-{attempt}.png")
-            columns = _series_columns(img)
-            if columns > pane_w // 4:
-                break
+        columns, png = 0, b""
+        with _browser(requires_chromium, url, tmp_path / "profile") as page:
+            # look until the line is drawn (the viewer loads, then streams the recording),
+            # however long a loaded machine takes: no fixed wait
+            deadline = time.monotonic() + 300
+            while time.monotonic() < deadline:
+                png = page.screenshot_png()
+                img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+                assert img is not None and img.shape[:2] == (HEIGHT, WIDTH)
+                columns = _series_columns(img)
+                if columns > pane_w // 4:
+                    break
+                time.sleep(1.0)
+        (tmp_path / "served.png").write_bytes(png)
         assert columns > pane_w // 4, f"unfolding line in {columns} of {pane_w} columns"
     finally:
         proc.send_signal(signal.SIGTERM)
