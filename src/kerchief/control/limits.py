@@ -71,6 +71,19 @@ class WristLimits:
             )
 
 
+def clip_tendon_box(
+    target: tuple[float, float], travel: float, hits: set[str]
+) -> tuple[float, float]:
+    """Scale a (tendon or motor) target radially so both axes fit ``travel``: the bending
+    plane alpha is kept. Adds ``tendon_travel`` to ``hits`` when it clips."""
+    peak = max(abs(target[0]), abs(target[1]))
+    if peak > travel:
+        hits.add("tendon_travel")
+        s = travel / peak
+        return target[0] * s, target[1] * s
+    return target[0], target[1]
+
+
 class ClampCounters:
     """How many commands each limit clipped, and how many commands were clipped at all."""
 
