@@ -13,7 +13,7 @@ import multiprocessing as mp
 import os
 import queue
 import signal
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import can
@@ -21,6 +21,7 @@ import numpy as np
 
 from kerchief.control.closed_loop import virtual_buses
 from kerchief.control.controller import HierarchicalController
+from kerchief.control.motor_loop import MotorLoop
 from kerchief.control.protocol import ProtocolConfig, WristProtocol
 from kerchief.control.simulated_wrist import SimulatedWrist, WristDynamics
 from kerchief.control.strategies import Strategy
@@ -28,7 +29,10 @@ from kerchief.errors import SafetyStop
 from kerchief.twin.config import TwinCan
 from kerchief.types import WristGeometry
 
-QUEUE_FRAMES = 8  # how far the control process may run ahead of the camera
+QUEUE_FRAMES = 8
+MakeController = Callable[
+    [can.BusABC, WristProtocol, WristGeometry, int], MotorLoop
+]  # how far the control process may run ahead of the camera
 
 
 @dataclass
@@ -67,7 +71,10 @@ def control_packets(
     can_cfg: TwinCan,
     dynamics: WristDynamics | None = None,
     protocol_config: ProtocolConfig | None = None,
+    make_controller: MakeController | None = None,
 ) -> Iterator[ControlPacket]:
+    """``make_controller(bus, protocol, geometry, start_t_ns)``: the controller to run (default:
+    the hierarchical controller on ``strategy``); the caller may steer it between packets."""
     rng_can = np.random.default_rng([seed, 12])
     ctrl_bus, wrist_bus = virtual_buses(2)
     sent: list[can.Message] = []
@@ -76,9 +83,12 @@ def control_packets(
         _TappedBus(wrist_bus, sent), protocol, geometry, dynamics, seed=seed,
         start_t_ns=start_host_ns,
     )  # fmt: skip
-    ctrl = HierarchicalController(
-        strategy, _TappedBus(ctrl_bus, sent), protocol, geometry, start_t_ns=start_host_ns
-    )
+    if make_controller is None:
+        ctrl: MotorLoop = HierarchicalController(
+            strategy, _TappedBus(ctrl_bus, sent), protocol, geometry, start_t_ns=start_host_ns
+        )
+    else:
+        ctrl = make_controller(_TappedBus(ctrl_bus, sent), protocol, geometry, start_host_ns)
     dt_ns = round(1e9 / ctrl.config.rate_hz)
     latency_ns = round(can_cfg.latency_ms * 1e6)
     jitter_ns = can_cfg.jitter_ms * 1e6

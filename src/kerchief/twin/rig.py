@@ -17,11 +17,8 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections import deque
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import can
 import numpy as np
@@ -44,10 +41,13 @@ from kerchief.sim.params import SimParams
 from kerchief.sim.rollout import initial_state, run_kernel
 from kerchief.sim.unfolding import signed_polygon_area
 from kerchief.twin.config import TwinConfig
-from kerchief.twin.control import control_packets, control_packets_in_process
+from kerchief.twin.control import (
+    MakeController,
+    control_packets,
+    control_packets_in_process,
+)
 from kerchief.twin.render import NoiseBank, SceneShader, fan_attributes, fan_triangles, rasterize
 from kerchief.twin.sensor import DepthSensor, Rig, background_image
-from kerchief.twin.truth import TruthWriter
 from kerchief.types import Frame, WristGeometry
 
 MAX_TWIN_DURATION_S = 3600.0
@@ -100,8 +100,11 @@ class TwinRun:
         sim_params: SimParams | None = None,
         strategy_params: dict | None = None,
         protocol_config: ProtocolConfig | None = None,
+        make_controller: MakeController | None = None,
     ) -> None:
         self.protocol_config = protocol_config  # the CAN protocol it speaks (None: default)
+        # another controller than the strategy's (e.g. a policy's follower), run in-process
+        self.make_controller = make_controller
         if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_TWIN_DURATION_S):
             raise ConfigError(
                 f"duration_s must be in (0, {MAX_TWIN_DURATION_S}], got {duration_s!r}"
@@ -201,9 +204,12 @@ class TwinRun:
         rng_clock = np.random.default_rng([self.seed, 11])
         args = (self.strategy, g, self.seed, self.start_host_ns, self.frame_period_ns,
                 self.n_frames, cfg.can, cfg.wrist, self.protocol_config)  # fmt: skip
-        packets = (
-            control_packets_in_process(*args) if cfg.control_process else control_packets(*args)
-        )
+        if self.make_controller is not None:  # steered between frames: same process
+            packets = control_packets(*args, make_controller=self.make_controller)
+        elif cfg.control_process:
+            packets = control_packets_in_process(*args)
+        else:
+            packets = control_packets(*args)
         z0 = g.d_m + g.fingertip_offset_m
         history = np.zeros((0, 3))
         x, v = initial_state(
@@ -321,7 +327,7 @@ def record_twin_session(
     Ctrl-C (KeyboardInterrupt) ends the recording cleanly: everything up to that frame is
     written, ``interrupted`` is set in the result.
     """
-    from kerchief.capture.session_writer import SessionWriter
+    from kerchief.twin.recorder import TwinRecorder
 
     run = TwinRun(
         strategy, duration_s, seed, config, geometry, sim_params, strategy_params, protocol_config
@@ -329,44 +335,19 @@ def record_twin_session(
     cfg = run.config
     wall0 = time.monotonic()
     result = TwinResult(str(out_dir), 0, 0, 0, 0, 0.0, 0.0)
-    # One worker encodes and writes frames (OpenCV releases the GIL) while the next frame
-    # is simulated; a single worker keeps frames.csv in order. At most 4 frames in flight.
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="twin-writer")
-    pending: deque = deque()
-    with (
-        SessionWriter(out_dir, run.manifest(), overwrite=overwrite) as writer,
-        TruthWriter(Path(out_dir), write_masks=cfg.write_masks) as truth,
-    ):
-        truth.write_clock(run.clock_truth())
+    with TwinRecorder(out_dir, run, overwrite=overwrite) as rec:
         try:
             for step in run.steps():
-                while len(pending) >= 4 or (pending and pending[0].done()):
-                    pending.popleft().result()
                 if cfg.realtime:
                     due = wall0 + (step.truth["exposure_t_ns"] - run.start_host_ns) / 1e9
                     time.sleep(max(0.0, due - time.monotonic()))
-                for msg in step.can_messages:
-                    writer.write_can(msg)
-                if step.frame is not None:
-                    pending.append(pool.submit(writer.add_frame, step.frame))
-                    result.frames_written += 1
-                else:
-                    result.frames_dropped += 1
-                truth.write_frame(step.truth, step.mask, step.positions_m)
+                rec.add(step)
                 if progress is not None:
-                    progress(
-                        result.frames_written, writer.can_messages_written, result.frames_dropped
-                    )
+                    progress(rec.frames_written, rec.can_messages_written, rec.frames_dropped)
         except KeyboardInterrupt:
             result.interrupted = True
         finally:
-            pool.shutdown(wait=True)
-            while pending:
-                pending.popleft().result()
-        result.can_messages_written = writer.can_messages_written
-        result.can_messages_dropped = run.can_dropped
-        result.safety_stop = run.safety_stop
-        result.duration_s = (result.frames_written + result.frames_dropped) / cfg.camera.fps
+            rec.drain()
         result.wall_s = time.monotonic() - wall0
-        result.truth = truth.finish(result.to_dict())
+        rec.finish(result)
     return result
