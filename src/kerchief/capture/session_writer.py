@@ -35,6 +35,27 @@ TRUTH_DIR = "truth"
 FRAMES_PER_CHUNK = 1000
 
 
+def color_params(color_format: str, jpeg_quality: int = 90, png_compression: int = 1) -> list:
+    """OpenCV encoder parameters of a session's colour files."""
+    if color_format == "jpg":
+        return [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
+    return [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
+
+
+def encode_color(color: np.ndarray, color_format: str, params: list) -> tuple[bool, np.ndarray]:
+    """An RGB frame as the bytes of its colour file (OpenCV: ok flag, buffer)."""
+    return cv2.imencode("." + color_format, cv2.cvtColor(color, cv2.COLOR_RGB2BGR), params)
+
+
+def as_stored(color: np.ndarray, color_format: str = "jpg") -> np.ndarray:
+    """An RGB frame as a reader decodes it after :class:`SessionWriter` (default settings)
+    stored it: what ``kerchief process`` measures (JPEG is lossy)."""
+    ok, buf = encode_color(color, color_format, color_params(color_format))
+    if not ok:
+        raise DataError("colour encoding failed")
+    return cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
 def frame_paths(index: int, color_format: str) -> tuple[str, str]:
     """Relative file names of one frame's color and depth images."""
     chunk = f"{FRAMES_DIR}/{index // FRAMES_PER_CHUNK:06d}"
@@ -78,11 +99,7 @@ class SessionWriter:
         self.manifest = manifest
         write_manifest(self.root, manifest)
         self.color_format = manifest.camera.color_format
-        self._color_params = (
-            [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
-            if self.color_format == "jpg"
-            else [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
-        )
+        self._color_params = color_params(self.color_format, jpeg_quality, png_compression)
         self._depth_params = [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
         self._index = open(self.root / INDEX_NAME, "w", encoding="utf-8", newline="")  # noqa: SIM115 (closed in close())
         self._index.write(",".join(INDEX_COLUMNS) + "\n")
@@ -122,9 +139,7 @@ class SessionWriter:
         if chunk not in self._made_chunks:
             (self.root / color_rel).parent.mkdir(parents=True, exist_ok=True)
             self._made_chunks.add(chunk)
-        ok_c, color_buf = cv2.imencode(
-            "." + self.color_format, cv2.cvtColor(color, cv2.COLOR_RGB2BGR), self._color_params
-        )
+        ok_c, color_buf = encode_color(color, self.color_format, self._color_params)
         ok_d, depth_buf = cv2.imencode(".png", depth, self._depth_params)
         if not (ok_c and ok_d):
             raise DataError(f"frame {index}: image encoding failed")

@@ -52,6 +52,27 @@ __all__ = ["ControllerConfig", "HierarchicalController"]
 TWO_PI = 2.0 * math.pi
 
 
+def strategy_reference(
+    strategy: Strategy,
+    tau: float,
+    geometry: WristGeometry,
+    beta_max_rad: float,
+    l_start_m: tuple[float, float],
+    approach_s: float,
+) -> tuple[float, float, bool]:
+    """(alpha, beta, clipped) the strategy asks for at strategy time ``tau``; before 0 (the
+    approach) a smooth-step from the tendon displacements ``l_start_m`` to its first pose."""
+    alpha, beta, clipped = joint_commands(strategy, max(tau, 0.0), geometry, beta_max_rad)
+    if tau >= 0:
+        return float(alpha), float(beta), bool(clipped)
+    l_first = tendon_displacements_m(alpha, beta, geometry)
+    s = 1.0 + tau / approach_s
+    s = s * s * (3 - 2 * s)
+    l_r, l_p = ((1 - s) * l_start_m[i] + s * float(l_first[i]) for i in range(2))
+    a, b = joint_angles_from_tendons(l_r, l_p, geometry)
+    return float(a), float(b), bool(clipped)
+
+
 class HierarchicalController(MotorLoop):
     """Drive the wrist on ``bus`` along ``strategy``; call :meth:`step` at ``rate_hz``."""
 
@@ -110,20 +131,13 @@ class HierarchicalController(MotorLoop):
 
     def _reference(self, tau: float, hits: set[str]) -> tuple[float, float]:
         """The high level's (alpha, beta) reference at strategy time ``tau``."""
-        alpha, beta, clipped = joint_commands(
-            self.strategy, max(tau, 0.0), self.geometry, self.limits.beta_max_rad
-        )
-        if bool(clipped):
+        alpha, beta, clipped = strategy_reference(
+            self.strategy, tau, self.geometry, self.limits.beta_max_rad,
+            self._l_start, self.config.approach_s,
+        )  # fmt: skip
+        if clipped:
             hits.add("joint_range")
-        if tau >= 0:
-            return float(alpha), float(beta)
-        # approach: smooth-step from the rest pose to the strategy's first pose, in tendon space
-        l_first = tendon_displacements_m(alpha, beta, self.geometry)
-        s = 1.0 + tau / self.config.approach_s
-        s = s * s * (3 - 2 * s)
-        l_r, l_p = ((1 - s) * self._l_start[i] + s * float(l_first[i]) for i in range(2))
-        a, b = joint_angles_from_tendons(l_r, l_p, self.geometry)
-        return float(a), float(b)
+        return alpha, beta
 
     def _high_level_target(self, t_ns: int, hits: set[str]) -> tuple[float, float]:
         tau = self.strategy_time_s(t_ns)
