@@ -266,9 +266,11 @@ def write_experiment_report(
     success_threshold: float = SUCCESS_THRESHOLD,
     stem: str = "experiment",
     sessions_table: bool = True,
+    title: str = "Experiment report",
 ) -> dict[str, Any]:
     """Write ``<stem>.html`` and ``<stem>_groups.{csv,parquet}`` (and, with ``sessions_table``,
-    ``<stem>_sessions.{csv,parquet}``) into ``out_dir``; returns the paths and the groups."""
+    ``<stem>_sessions.{csv,parquet}``) into ``out_dir``; returns the paths and the groups.
+    ``title``: the page's heading."""
     if not session_dirs:
         raise ConfigError("no sessions given")
     if not 0.0 < success_threshold <= 2.0:
@@ -296,7 +298,7 @@ def write_experiment_report(
         (plot_steady_bars(curves, success_threshold), "Steady-state unfolding: measured (± sd) and simulated"),
     ]  # fmt: skip
     body = (
-        f"<h1>Experiment report</h1><p class='sub'>{len(sessions)} sessions, grouped by {esc(by)}; "
+        f"<h1>{esc(title)}</h1><p class='sub'>{len(sessions)} sessions, grouped by {esc(by)}; "
         f"unfolding ratio = projected / fully unfolded area; t90 from the first command</p>"
         f'<section class="headline" id="headline">{"".join(cards)}</section>'
         f"<h2>Groups</h2>{_group_html(per_session, success_threshold)}"
@@ -305,7 +307,7 @@ def write_experiment_report(
         "<h2>Figures</h2>" + "".join(figure_html(png, cap, cap) for png, cap in figures)
         + f"<h2>Sessions</h2>{_sessions_html(sessions, per_session, out)}"
     )  # fmt: skip
-    html_path = atomic_write_text(out / f"{stem}.html", page("kerchief experiment report", body))
+    html_path = atomic_write_text(out / f"{stem}.html", page("kerchief " + title.lower(), body))
     result: dict[str, Any] = {
         "html": str(html_path),
         "groups_table": _write_table(groups, out / f"{stem}_groups"),

@@ -13,15 +13,26 @@ from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from kerchief.capture.manifest import SessionManifest
+from kerchief.twin.config import TwinConfig
+from kerchief.twin.steps import TwinResult, TwinStep
 from kerchief.twin.truth import TruthWriter
 
-if TYPE_CHECKING:
-    from kerchief.twin.rig import TwinResult, TwinRun, TwinStep
-
 MAX_IN_FLIGHT = 4
+
+
+class Run(Protocol):
+    """What the recorder needs of a :class:`~kerchief.twin.rig.TwinRun`."""
+
+    config: TwinConfig
+    can_dropped: int
+    safety_stop: str | None
+
+    def manifest(self) -> SessionManifest: ...
+
+    def clock_truth(self) -> dict: ...
 
 
 class TwinRecorder:
@@ -30,7 +41,7 @@ class TwinRecorder:
     def __init__(
         self,
         out_dir: str | os.PathLike,
-        run: TwinRun,
+        run: Run,
         *,
         manifest: SessionManifest | None = None,
         overwrite: bool = False,

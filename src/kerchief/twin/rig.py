@@ -18,9 +18,7 @@ import math
 import os
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 
-import can
 import numpy as np
 
 from kerchief.capture.manifest import (
@@ -48,37 +46,10 @@ from kerchief.twin.control import (
 )
 from kerchief.twin.render import NoiseBank, SceneShader, fan_attributes, fan_triangles, rasterize
 from kerchief.twin.sensor import DepthSensor, Rig, background_image
+from kerchief.twin.steps import TwinResult, TwinStep
 from kerchief.types import Frame, WristGeometry
 
 MAX_TWIN_DURATION_S = 3600.0
-
-
-@dataclass
-class TwinStep:
-    """One camera frame of the twin: the frame (None if the camera dropped it) and truth."""
-
-    frame: Frame | None
-    truth: dict
-    mask: np.ndarray
-    can_messages: list[can.Message]
-    positions_m: np.ndarray
-
-
-@dataclass
-class TwinResult:
-    out_dir: str
-    frames_written: int
-    frames_dropped: int
-    can_messages_written: int
-    can_messages_dropped: int
-    duration_s: float
-    wall_s: float
-    safety_stop: str | None = None
-    interrupted: bool = False
-    truth: dict = field(default_factory=dict)
-
-    def to_dict(self) -> dict:
-        return dict(self.__dict__)
 
 
 def _strategy(strategy: str | Strategy, params: dict | None) -> Strategy:
