@@ -101,7 +101,11 @@ class LeRobotPolicy:
 
     @property
     def name(self) -> str:
-        return f"{self.kind}:{self.dir.parent.name if self.dir.name == 'pretrained_model' else self.dir.name}"
+        """``TYPE:RUN``: the policy type and the lerobot-train output folder it came from."""
+        d = self.dir
+        if d.name == "pretrained_model" and d.parent.parent.name == "checkpoints":
+            d = d.parent.parent.parent  # RUN/checkpoints/STEP/pretrained_model
+        return f"{self.kind}:{d.name}"
 
     def _check_features(self, where) -> tuple[int, int]:
         visual = {k: f["shape"] for k, f in self.input_features.items() if f["type"] == "VISUAL"}

@@ -215,6 +215,7 @@ class SpinEnv(gym.Env):
             "measured": measured,
             "truth_unfolding": float(step.truth["unfolding"]),
             "truth_area_m2": float(step.truth["area_m2"]),
+            "truth_beta_rad": float(step.truth["beta_rad"]),
             "state_filled": filled,
             "commands_clipped": int(counters.get("commands_clipped", 0)),
             "clip_counts": {k: int(v) for k, v in counters.items() if k != "commands_clipped"},
