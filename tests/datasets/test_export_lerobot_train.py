@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
@@ -22,48 +20,18 @@ import pytest
 from kerchief.cli import main
 from kerchief.twin.config import TwinCamera, TwinConfig
 from kerchief.twin.rig import record_twin_session
+from lerobot_train import lerobot_train_act, requires_lerobot_train
 
-PYTHON = os.environ.get("KERCHIEF_LEROBOT_PYTHON", "")
-TRAIN = Path(PYTHON).parent / "lerobot-train" if PYTHON else Path("lerobot-train")
 BATCH = 2
 WIDTH, HEIGHT = 160, 120  # small frames keep a CPU step around a second
 
-pytestmark = pytest.mark.skipif(
-    not PYTHON or not TRAIN.exists(),
-    reason=os.environ.get("KERCHIEF_LEROBOT_SKIP")
-    or "KERCHIEF_LEROBOT_PYTHON is unset or its venv has no lerobot-train: run `make "
-    "lerobot-venv` (lerobot[dataset,training]; make test sets it to .venv-lerobot/bin/python)",
-)
+pytestmark = requires_lerobot_train
 STEP_LINE = re.compile(r"\bstep:(\d+)\b.*?\bloss:(\S+)")
 
 
 def train_act(dataset: Path, out: Path, steps: int) -> tuple[list[float], dict]:
     """lerobot-train ACT as a user would (docs/datasets.md); (losses by step, input_features)."""
-    cmd = [
-        str(TRAIN),
-        "--dataset.repo_id=local/kerchief",
-        f"--dataset.root={dataset}",
-        "--policy.type=act",
-        "--policy.pretrained_backbone_weights=null",
-        "--policy.device=cpu",
-        "--policy.push_to_hub=false",
-        f"--steps={steps}",
-        f"--batch_size={BATCH}",
-        "--log_freq=1",
-        "--num_workers=0",
-        "--trackio.enable=false",
-        f"--output_dir={out}",
-    ]
-    env = {
-        **os.environ,
-        "HF_HUB_OFFLINE": "1",
-        "HF_DATASETS_OFFLINE": "1",
-        "HF_HOME": str(out.parent / "hf"),
-    }
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
-    log = proc.stdout + proc.stderr
-    assert proc.returncode == 0, log[-4000:]
-    assert "End of training" in log, log[-4000:]
+    log = lerobot_train_act(dataset, out, steps, BATCH)
     losses = {int(s): float(v) for s, v in STEP_LINE.findall(log)}
     config = out / f"checkpoints/{steps:06d}/pretrained_model/config.json"
     features = json.loads(config.read_text())["input_features"]

@@ -55,7 +55,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--success-threshold", type=float_in(0.0, 2.0, lo_open=True), default=0.9,
                    help="steady unfolding mean that counts as a success (default 0.9)")  # fmt: skip
     p.add_argument("--with-sim", action="store_true",
-                   help="also compare each episode with the simulator when processing (slower)")  # fmt: skip
+                   help="also compare each episode with the simulator (the --sim-params model, if "
+                   "given) when processing; slower (default: off)")  # fmt: skip
     p.add_argument(
         "--lerobot-python", metavar="PYTHON",
         help="the Python with lerobot that runs the policy (default: $KERCHIEF_LEROBOT_PYTHON, "

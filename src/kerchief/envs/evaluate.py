@@ -95,7 +95,8 @@ def evaluate(
     try:
         for i in range(episodes):
             row = run_episode(env, policy, seed + i, out / f"episode_{i:03d}")
-            summary = process_session(row["session"], simulate=simulate, write_report=True)
+            model = {"sim_params": sim_params} if simulate and sim_params is not None else {}
+            summary = process_session(row["session"], simulate=simulate, **model)
             row.update(
                 unfolding_steady_mean=summary.get("unfolding_steady_mean"),
                 t90_s=summary.get("t90_s"),
@@ -165,7 +166,8 @@ def load_policy(spec: str, python: str | None, out: Path, fps: float = 30.0):
 
         return ScriptedSpin.named(spec[len(SCRIPTED_PREFIX) :] or "accel", fps=fps)
     from kerchief.datasets.lerobot_export import DEFAULT_TASK
-    from kerchief.envs.lerobot_policy import LeRobotPolicy
+    from kerchief.envs.lerobot_policy import LeRobotPolicy, lerobot_python, pretrained_dir
 
+    pretrained_dir(spec), lerobot_python(python)  # refused before anything is written
     out.mkdir(parents=True, exist_ok=True)
     return LeRobotPolicy(spec, python, log_path=out / "policy_server.log", task=DEFAULT_TASK)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -45,8 +46,10 @@ def record(
     progress: Progress | None = None,
     rig: tuple[Any, Path | None] | None = None,
     sim_params: dict[str, str] | None = None,
+    twin_size: tuple[int, int] | None = None,
 ) -> dict:
     """Record a session; returns counts. The twin runs paced to the wall clock.
+    ``twin_size``: (width, height) of the twin's colour camera (default its 640x480).
     ``rig``: (a :class:`~kerchief.capture.rig.Rig`, the folder its paths are relative to):
     its geometry, cloth and CAN protocol are used and stored in the session.
     ``sim_params``: NAME -> VALUE strings for the twin's cloth (``--sim-param``; kept in the
@@ -71,6 +74,10 @@ def record(
             parts["sim_params"] = build_params(sim_params, parts.get("sim_params"))
         # control in a child process: with two cores the twin keeps real time
         cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
+        if twin_size is not None:
+            from kerchief.twin.config import TwinCamera
+
+            cfg = replace(cfg, camera=TwinCamera(width=twin_size[0], height=twin_size[1]))
         res = record_twin_session(
             out_dir, strategy, duration_s, seed, cfg, progress=progress, **parts
         )
