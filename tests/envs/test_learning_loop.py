@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 
 import pytest
@@ -66,5 +67,5 @@ def test_a_trained_policy_runs_in_the_env_and_is_measured(
     assert sum(1 for _ in reader.can_messages()) > 1000
     page = out / "evaluation.html"
     probe, shot = open_in_browser(requires_chromium, page, tmp_path / "evaluation.png")
-    assert "Success" in probe["headline"] and "0/1" in probe["headline"]
+    assert re.search(r"success\s+0/1\b", probe["headline"], re.I), probe["headline"]
     assert_figures_rendered(probe, shot, page.read_text(), expected=3)
