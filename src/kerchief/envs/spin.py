@@ -210,7 +210,7 @@ class SpinEnv(gym.Env):
         state, filled = self._state()
         counters = self._ctrl.counters.as_dict() if hasattr(self, "_ctrl") else {}
         info = {
-            "t_s": step.truth["exposure_t_ns"] * 1e-9 - self._run.start_host_ns * 1e-9,
+            "t_s": (int(step.truth["exposure_t_ns"]) - self._run.start_host_ns) * 1e-9,
             "frame_delivered": step.frame is not None,
             "measured": measured,
             "truth_unfolding": float(step.truth["unfolding"]),
