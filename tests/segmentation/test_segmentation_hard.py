@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ccp_samples import PHOTOS, garment
 from cloth_samples import reference
 from hard_scenes import satin_dress, two_objects
 from kerchief.segmentation import ClassicalSegmenter, parse_box
 from kerchief.types import Frame
+from masked_samples import photos
 
 ARTF_BOX = "140,25,425,240"  # the one box the aRTF tiles get (test_segmentation_real.py)
 
@@ -63,18 +63,29 @@ def test_colour_only_tracking_of_a_repeated_real_frame_does_not_drift(index):
     assert min(scores) >= 0.9, (name, scores)
 
 
-def test_garments_on_people_against_their_authors_masks():
-    """21 street-fashion photos (CCP), one box prompt around the garment, scored against
-    the dataset authors' own pixel masks. Garments over garments, hair, bags and hands
-    inside the box make this harder than cloth on a table (docs/segmentation.md); the
-    floor is today's figure, so the set only gets better."""
+# today's figures per source (docs/segmentation.md) as floors: the set only gets better
+AUTHOR_MASK_FLOORS = {  # source -> (mean, min) IoU with one box prompt
+    "ccp": (0.83, 0.62),
+    "cihp": (0.66, 0.52),
+    "fashionpedia": (0.91, 0.91),
+    "viton_pfafn": (0.99, 0.99),
+    "jssegannot": (0.9, 0.9),
+}
+
+
+@pytest.mark.parametrize("source", sorted(AUTHOR_MASK_FLOORS))
+def test_garments_against_their_authors_masks(source):
+    """35 photos from five public sources (street fashion, people, product shots), one box
+    prompt around the garment, scored against the datasets' own masks. Garments over
+    garments, hair, bags and hands inside the box make people harder than cloth on a
+    table (docs/segmentation.md)."""
     scores = {}
-    for photo in PHOTOS:
-        label, rgb, truth, box = garment(photo)
+    for name, rgb, truth, box in photos(source):
         mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], parse_box(box)))
-        scores[f"{photo} {label}"] = iou(mask, truth)
-    values = list(scores.values())
-    assert np.mean(values) >= 0.83 and min(values) >= 0.6, scores
+        scores[name] = iou(mask, truth)
+    mean_floor, min_floor = AUTHOR_MASK_FLOORS[source]
+    assert np.mean(list(scores.values())) >= mean_floor, scores
+    assert min(scores.values()) >= min_floor, scores
 
 
 def test_an_edge_rich_background_does_not_trap_the_edge_stopped_flood():

@@ -1,0 +1,172 @@
+"""Real photos of cloth with masks made by the datasets' own authors, from five public
+sources (tests/data/README.md: repository, commit, licence, sha256 of every file).
+
+The files are never committed: they are looked for, unchanged, in ``shared/data/cloth/
+<source>/`` beside the repository and in ``tests/data/cloth/<source>/`` (sha256-checked; a
+test skips, naming the file, when it is in neither). Each photo gives one garment: the
+largest garment of the photo (its largest connected region, for label maps and polygon
+sets); the prompt is its bounding box grown by 3 % of the picture's longer side. The rule
+was fixed before any segmenter ran on the photos.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import ccp_samples
+
+ROOT = Path(__file__).resolve().parents[1]
+SEARCH_DIRS = (ROOT.parent / "shared" / "data" / "cloth", ROOT / "tests" / "data" / "cloth")
+
+FILES = {  # source -> file -> sha256
+    "cihp": {
+        "0002190.jpg": "6fdd3d736c865f098279cf3c5f09138835f3d40eb59ebf13c1959eb4e43dcae7",
+        "0002190.png": "c0eb3ddbb562023a3bf73d17a90cda7bad254ecb0048728ccdcdf6c4c93b4291",
+        "0005008.jpg": "1e39e929cac2874d653a17c9cfc56f6df062637d790042a424a32253c5aa4f84",
+        "0005008.png": "dbec705eb076374ad99618463c8dedd85d3e4d8e4d467d1b09f0c2d7363349de",
+        "0012008.jpg": "32fb2ff9a9c6ca10f5f054e906614dbf50a1084e9d79b19c387ec9e276c00d65",
+        "0012008.png": "0eacf2b35baeb2b6012e86ff24eeccc1d511a57436d6c62aefacb28917efe354",
+        "0026375.jpg": "69f7db06fb9635cd5357b17741806bb2021c80b2084c189e622b316e48b29531",
+        "0026375.png": "ff477c6585bcc4d4f2b8e92c2d284096270ba9cbeb414f8d7e11defc47677e07",
+        "0032190.jpg": "f0667f6888376c5b272a7b8d8a5c2b578c7c465b8f0b202c0515ab441dbf47f5",
+        "0032190.png": "ee8f4d3a682b1c27f140831acba84e623a50920fbeeebbab205c633e6abb81be",
+    },
+    "fashionpedia": {
+        "000000009813.jpg": "1c4bf58ddf041ffc786109ca0072ac1c1df63119cb8b310966683017579158ba",
+        "000000010223.jpg": "703af25647143757cbba117f0b684abeb0526e3bf5fbde2c87939b20ae9b2e53",
+        "sample.json": "7ac637243cb4e8a00e3feea40983fabddeea2de69a468ff9dcd521932be4355b",
+    },
+    "viton_pfafn": {
+        f"{kind}/{n}.jpg": sha
+        for kind, table in (
+            (
+                "test_clothes",
+                {
+                    "003434_1": "65347e69299bc93f1012391b472ac4b0004b56fb444224a24d4208a99b25e3dc",
+                    "006026_1": "2c4a8e4ec5d3c321a4eaedad3a611267b02c20f1104f61bf8a161572e7f6e561",
+                    "010567_1": "e68386c8047074ee6b55961941a1273782efdd8415b5deaedd34aebc8d0feff2",
+                    "014396_1": "6ce906339b1b239df1df1db57f5ec71c044346c936bb1a42db54314b96b516b9",
+                    "017575_1": "83e35f3183be03d3b1b078f96bfe8c39c978ebb3706c861df699085e136e1d29",
+                    "019119_1": "15ad6ffd43a121a0888db707600042544b209489a88581519aa368c3e88962ed",
+                },
+            ),
+            (
+                "test_edge",
+                {
+                    "003434_1": "c9aef1e9935e949562f42b010296b47f098dc9e5e85cecb2cce79e36dfe8d5b1",
+                    "006026_1": "df0351bf796a4483ff60ac8553b775540134db8708a277abbcfc4f4d8c7b8b87",
+                    "010567_1": "2a2a21c35e0c9e4dd7de9af8a1d7867f26c097135c24ee46af9e9a1068a4613b",
+                    "014396_1": "2f5b49d0429edf0cb889c69010b16d6e0effb117d31e36ac3181a26cdd2b701b",
+                    "017575_1": "f562827c4ccf592ffd7a76bac9d6e96c43b24708ead6a3785fe8961eaa6cae06",
+                    "019119_1": "d7d2ee9bf6ea9d109321091a89667659a3442298aeb0b54804cbc28003eb77db",
+                },
+            ),
+        )
+        for n, sha in table.items()
+    },  # fmt: skip
+    "jssegannot": {
+        "1.jpg": "8fdc234ab060c63a3e06e46b53b04810467d7dc0638be2c35fba924e268d260d",
+        "1.png": "fcefc3f4b7ae51512d5562ceda4c6f4cf13f6c184b1f873dcb04ec9653e0d0ce",
+    },
+}
+CIHP_GARMENTS = (5, 6, 7, 9, 10, 12)  # upper clothes, dress, coat, pants, jumpsuit, skirt
+FASHIONPEDIA_GARMENTS = frozenset(range(13))  # shirt .. cape (parts 28-35 lie inside them)
+JSSEGANNOT_SHIRT = 6  # the demo's label list calls the denim shirt "skirt"
+
+
+def _file(source: str, name: str) -> Path:
+    want = FILES[source][name]
+    for folder in SEARCH_DIRS:
+        path = folder / source / name
+        if path.is_file():
+            digest = hashlib.sha256(path.read_bytes()).hexdigest()
+            if digest != want:
+                pytest.fail(f"{path}: sha256 {digest}, tests/data/README.md says {want}")
+            return path
+    where = " or ".join(str(d / source) for d in SEARCH_DIRS)
+    pytest.skip(f"{source}/{name} (see tests/data/README.md) is in neither {where}")
+
+
+def _rgb(path: Path) -> np.ndarray:
+    return cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+def _largest_region(mask: np.ndarray) -> np.ndarray:
+    n, regions, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8))
+    return regions == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])) if n > 1 else mask > 0
+
+
+def box_around(truth: np.ndarray) -> str:
+    ys, xs = np.nonzero(truth)
+    h, w = truth.shape
+    pad = 0.03 * max(h, w)
+    box = (
+        max(0, xs.min() - pad),
+        max(0, ys.min() - pad),
+        min(w, xs.max() + 1 + pad),
+        min(h, ys.max() + 1 + pad),
+    )
+    return ",".join(str(int(v)) for v in box)
+
+
+def _cihp() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    for name in sorted(n for n in FILES["cihp"] if n.endswith(".jpg")):
+        labels = cv2.imread(str(_file("cihp", name[:-4] + ".png")), cv2.IMREAD_UNCHANGED)
+        largest = max(CIHP_GARMENTS, key=lambda v: np.count_nonzero(labels == v))
+        yield name[:-4], _rgb(_file("cihp", name)), _largest_region(labels == largest)
+
+
+def _fashionpedia() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    data = json.loads(_file("fashionpedia", "sample.json").read_text())
+    for image in sorted(data["images"], key=lambda i: i["file_name"]):
+        anns = [a for a in data["annotations"] if a["image_id"] == image["id"]]
+        ann = max(
+            (a for a in anns if a["category_id"] in FASHIONPEDIA_GARMENTS), key=lambda a: a["area"]
+        )
+        truth = np.zeros((image["height"], image["width"]), np.uint8)
+        polys = [np.round(np.reshape(p, (-1, 2))).astype(np.int32) for p in ann["segmentation"]]
+        cv2.fillPoly(truth, polys, 1)
+        yield image["file_name"][:-4], _rgb(_file("fashionpedia", image["file_name"])), truth > 0
+
+
+def _viton() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    for name in sorted(n for n in FILES["viton_pfafn"] if n.startswith("test_clothes/")):
+        edge = cv2.imread(str(_file("viton_pfafn", name.replace("test_clothes", "test_edge"))), 0)
+        yield name.split("/")[1][:-4], _rgb(_file("viton_pfafn", name)), edge > 127
+
+
+def _jssegannot() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    bgr = cv2.imread(str(_file("jssegannot", "1.png")), cv2.IMREAD_COLOR).astype(np.int64)
+    ids = bgr[..., 2] | (bgr[..., 1] << 8) | (bgr[..., 0] << 16)
+    yield "1", _rgb(_file("jssegannot", "1.jpg")), _largest_region(ids == JSSEGANNOT_SHIRT)
+
+
+def _ccp() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    for photo in ccp_samples.PHOTOS:
+        label, rgb, truth, _ = ccp_samples.garment(photo)
+        yield f"{photo} {label}", rgb, truth
+
+
+SOURCES = {
+    "ccp": _ccp,
+    "cihp": _cihp,
+    "fashionpedia": _fashionpedia,
+    "viton_pfafn": _viton,
+    "jssegannot": _jssegannot,
+}
+
+
+def photos(source: str) -> list[tuple[str, np.ndarray, np.ndarray, str]]:
+    """(name, RGB photo, the authors' mask of its garment, box prompt) of a source."""
+    out = []
+    for name, rgb, truth in SOURCES[source]():
+        assert rgb.shape[:2] == truth.shape and truth.any(), name
+        out.append((name, rgb, truth, box_around(truth)))
+    return out
