@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
@@ -24,63 +22,22 @@ import pytest
 from kerchief.cli import main
 from kerchief.twin.config import TwinCamera, TwinConfig
 from kerchief.twin.rig import record_twin_session
+from lerobot_train import lerobot_train, lerobot_train_act, requires_lerobot_train
 
-PYTHON = os.environ.get("KERCHIEF_LEROBOT_PYTHON", "")
-TRAIN = Path(PYTHON).parent / "lerobot-train" if PYTHON else Path("lerobot-train")
 BATCH = 2
 WIDTH, HEIGHT = 160, 120  # small frames keep a CPU step around a second
 
-pytestmark = pytest.mark.skipif(
-    not PYTHON or not TRAIN.exists(),
-    reason=os.environ.get("KERCHIEF_LEROBOT_SKIP")
-    or "KERCHIEF_LEROBOT_PYTHON is unset or its venv has no lerobot-train: run `make "
-    "lerobot-venv` (lerobot[dataset,training,diffusion]; make test sets it to "
-    ".venv-lerobot/bin/python)",
-)
+pytestmark = requires_lerobot_train
 STEP_LINE = re.compile(r"\bstep:(\d+)\b.*?\bloss:(\S+)")
 
 
 def train_act(dataset: Path, out: Path, steps: int) -> tuple[list[float], dict]:
     """lerobot-train ACT as a user would (docs/datasets.md); (losses by step, input_features)."""
-    return train(dataset, out, steps, ["--policy.type=act"])
-
-
-def train(
-    dataset: Path, out: Path, steps: int, policy: list[str], checkpoint: bool = True
-) -> tuple[list[float], dict]:
-    """lerobot-train with the ``policy`` options; (losses by step, input_features or {})."""
-    cmd = [
-        str(TRAIN),
-        "--dataset.repo_id=local/kerchief",
-        f"--dataset.root={dataset}",
-        *policy,
-        "--policy.pretrained_backbone_weights=null",
-        "--policy.device=cpu",
-        "--policy.push_to_hub=false",
-        f"--steps={steps}",
-        f"--batch_size={BATCH}",
-        "--log_freq=1",
-        "--num_workers=0",
-        "--trackio.enable=false",
-        f"--save_checkpoint={'true' if checkpoint else 'false'}",
-        f"--output_dir={out}",
-    ]
-    env = {
-        **os.environ,
-        "HF_HUB_OFFLINE": "1",
-        "HF_DATASETS_OFFLINE": "1",
-        "HF_HOME": str(out.parent / "hf"),
-    }
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
-    log = proc.stdout + proc.stderr
-    assert proc.returncode == 0, log[-4000:]
-    assert "End of training" in log, log[-4000:]
+    log = lerobot_train_act(dataset, out, steps, BATCH)
     losses = {int(s): float(v) for s, v in STEP_LINE.findall(log)}
-    features = {}
-    if checkpoint:
-        config = out / f"checkpoints/{steps:06d}/pretrained_model/config.json"
-        features = json.loads(config.read_text())["input_features"]
-    shutil.rmtree(out, ignore_errors=True)  # an ACT checkpoint is about 600 MB
+    config = out / f"checkpoints/{steps:06d}/pretrained_model/config.json"
+    features = json.loads(config.read_text())["input_features"]
+    shutil.rmtree(out)  # the checkpoint is about 600 MB
     assert sorted(losses) == list(range(1, steps + 1)), log[-4000:]
     return [losses[k] for k in sorted(losses)], features
 
@@ -137,6 +94,7 @@ def test_diffusion_trains_on_the_default_export(twin, tmp_path, capsys):
     capsys.readouterr()
     small = ["--policy.type=diffusion", "--policy.down_dims=[32,64,128]",
              "--policy.diffusion_step_embed_dim=32"]  # fmt: skip
-    losses, _ = train(tmp_path / "ds", tmp_path / "run", 2, small, checkpoint=False)
-    assert len(losses) == 2 and all(math.isfinite(x) for x in losses), losses
+    log = lerobot_train(tmp_path / "ds", tmp_path / "run", 2, BATCH, small, checkpoint=False)
+    losses = [float(v) for _, v in STEP_LINE.findall(log)]
+    assert len(losses) == 2 and all(math.isfinite(x) for x in losses), log[-4000:]
     print("default export, Diffusion losses:", [round(x, 3) for x in losses])
