@@ -269,3 +269,6 @@ def prefetch(items: Iterable[Frame], depth: int = 8) -> Iterator[Frame]:
             yield item
     finally:
         stop.set()
+        # wait for the decode in hand: a thread left in OpenCV while the interpreter exits
+        # aborts the process ("FATAL: exception not rethrown", SIGABRT) after Ctrl-C/SIGTERM
+        thread.join(timeout=30.0)
