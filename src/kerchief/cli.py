@@ -8,6 +8,7 @@ Subcommands live in :mod:`kerchief.commands`, one module per group; each module 
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import json
 import pkgutil
@@ -20,10 +21,12 @@ from typing import NoReturn
 from kerchief import __version__
 from kerchief.commands import Result
 from kerchief.errors import KerchiefError
+from kerchief.fileio.safe_io import escaped
 from kerchief.jsonable import to_jsonable
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
+_DISK_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
 
 
 class OneLineErrorParser(argparse.ArgumentParser):
@@ -70,8 +73,18 @@ def emit(result: object, as_json: bool) -> None:
 
 
 def _one_line(exc: BaseException) -> str:
-    """The error as one line: a message quoting a library's multi-line text is folded."""
-    return " ".join(str(exc).split())
+    """The error as one line: a message quoting a library's multi-line text is folded, and
+    control characters (a file name carrying escape sequences) are printed escaped."""
+    return escaped(" ".join(str(exc).split()))
+
+
+def _disk_full(exc: OSError) -> str:
+    """One line for a write the file system refused for want of space."""
+    where = f" writing {exc.filename}" if exc.filename else ""
+    return (
+        f"no space left on the device{where} ({exc.strerror or 'ENOSPC'}); earlier outputs "
+        "are kept and nothing half-written was left as complete: free space and rerun"
+    )
 
 
 def _interrupt(signum: int, frame: object) -> None:
@@ -101,6 +114,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except (FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError) as exc:
         print(f"kerchief: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        if exc.errno not in _DISK_FULL and "No space left on device" not in str(exc):
+            raise
+        print(f"kerchief: error: {escaped(_disk_full(exc))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("kerchief: interrupted", file=sys.stderr)

@@ -14,8 +14,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
@@ -36,7 +34,8 @@ from kerchief.control.protocol import (
     WristProtocol,
 )
 from kerchief.errors import ConfigError
-from kerchief.fileio.atomic import atomic_write_json
+from kerchief.fileio.atomic import atomic_write_bytes, atomic_write_json
+from kerchief.fileio.safe_io import confined, escaped, parse_json, parse_toml, read_input
 from kerchief.types import WristGeometry
 
 RIG_DIR = "rig"  # inside a session folder
@@ -158,14 +157,12 @@ def rig_from_dict(data: Any, origin: str) -> Rig:
         raise ConfigError(f"{origin}: {_describe(err)}") from None
 
 
-def _read(path: Path, kind: str, parse: Any, error: type[Exception]) -> Any:
-    """A rig's text, bounded in size, parsed; one-line errors naming the file."""
-    if path.stat().st_size > MAX_RIG_BYTES:
-        raise ConfigError(f"rig file {path} is larger than {MAX_RIG_BYTES} bytes; not a rig")
-    try:
-        return parse(path.read_text(encoding="utf-8"))
-    except (error, UnicodeDecodeError) as exc:
-        raise ConfigError(f"rig file {path} is not valid {kind}: {exc}") from None
+def _read(path: Path, kind: str) -> Any:
+    """A rig's text through the bounded opener (regular file, size and nesting capped),
+    parsed; one-line errors naming the file."""
+    data = read_input(path, "rig file", MAX_RIG_BYTES)
+    origin = f"rig file {escaped(str(path))}"
+    return parse_toml(data, origin) if kind == "TOML" else parse_json(data, origin)
 
 
 def load_rig(path: str | os.PathLike) -> tuple[Rig, Path]:
@@ -176,7 +173,7 @@ def load_rig(path: str | os.PathLike) -> tuple[Rig, Path]:
         raise ConfigError(
             f"rig file {p} does not exist (make one with `kerchief rig init --out {p}`)"
         )
-    rig = rig_from_dict(_read(p, "TOML", tomllib.loads, tomllib.TOMLDecodeError), str(p))
+    rig = rig_from_dict(_read(p, "TOML"), str(p))
     WristProtocol(rig.protocol_config(p.parent))
     return rig, p.parent
 
@@ -217,16 +214,19 @@ def apply_to_manifest(rig: Rig, manifest: SessionManifest) -> SessionManifest:
 
 def store_rig(rig: Rig, base_dir: Path | None, session_dir: str | os.PathLike) -> Path:
     """Write the resolved rig into ``session_dir/rig/`` (its DBC copied in)."""
-    folder = Path(session_dir) / RIG_DIR
+    folder = confined(session_dir, RIG_DIR)
+    target = confined(session_dir, f"{RIG_DIR}/{RIG_JSON}")
     folder.mkdir(parents=True, exist_ok=True)
     data = rig.model_dump()
     if rig.can.dbc:
         source = Path(rig.can.dbc)
         if not source.is_absolute() and base_dir is not None:
             source = base_dir / source
-        shutil.copyfile(source, folder / RIG_DBC)
+        atomic_write_bytes(
+            confined(session_dir, f"{RIG_DIR}/{RIG_DBC}"), read_input(source, "DBC file")
+        )
         data["can"]["dbc"] = RIG_DBC
-    target = folder / RIG_JSON
+    parse_json(json.dumps(data), f"rig of {escaped(str(session_dir))}")  # the reader's bounds
     atomic_write_json(target, data)
     return target
 
@@ -234,11 +234,11 @@ def store_rig(rig: Rig, base_dir: Path | None, session_dir: str | os.PathLike) -
 def session_rig(session_dir: str | os.PathLike) -> Rig | None:
     """The rig a session was recorded with (None if it has none). Only files inside the
     session's ``rig/`` folder are read."""
-    folder = Path(session_dir) / RIG_DIR
-    path = folder / RIG_JSON
-    if not path.is_file():
+    folder = confined(session_dir, RIG_DIR)
+    path = confined(session_dir, f"{RIG_DIR}/{RIG_JSON}")
+    if not (path.exists() or path.is_symlink()):
         return None
-    rig = rig_from_dict(_read(path, "JSON", json.loads, json.JSONDecodeError), str(path))
+    rig = rig_from_dict(_read(path, "JSON"), str(path))
     if rig.can.dbc and Path(rig.can.dbc).name != rig.can.dbc:
         raise ConfigError(f"{path}: can.dbc must name a file inside {folder}, got {rig.can.dbc!r}")
     return rig
@@ -249,6 +249,8 @@ def session_protocol(session_dir: str | os.PathLike) -> WristProtocol | None:
     rig = session_rig(session_dir)
     if rig is None:
         return None
+    if rig.can.dbc:
+        confined(session_dir, f"{RIG_DIR}/{rig.can.dbc}")
     return WristProtocol(rig.protocol_config(Path(session_dir) / RIG_DIR))
 
 

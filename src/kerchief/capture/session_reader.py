@@ -70,6 +70,11 @@ class SessionReader:
 
     @property
     def derived_dir(self) -> Path:
+        """``derived/``, once the guard has checked it is no link out of the session (a
+        process writing there would write into another session)."""
+        outside = self.guard.problem(DERIVED_DIR)
+        if outside:
+            raise SessionError(f"{self.root}: {outside}; refused")
         return self.root / DERIVED_DIR
 
     @property

@@ -147,10 +147,10 @@ def add_rig_options(p: argparse.ArgumentParser) -> None:
 def rig_from_args(args: argparse.Namespace):
     """(rig, folder its paths are relative to) from --rig and the override flags; None when
     none of them is given."""
-    import json
     from pathlib import Path
 
     from kerchief.capture.rig import Rig, load_rig, with_overrides
+    from kerchief.fileio.safe_io import escaped, parse_json, read_input
 
     if args.rig is None and args.unfolded_area_m2 is None and args.protocol is None:
         return None
@@ -158,12 +158,7 @@ def rig_from_args(args: argparse.Namespace):
     fields: dict = {"handkerchief.unfolded_area_m2": args.unfolded_area_m2}
     if args.protocol is not None:
         path = Path(args.protocol)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise ConfigError(
-                f"--protocol {path}: not a readable JSON protocol file ({exc})"
-            ) from None
+        data = parse_json(read_input(path, "protocol"), f"--protocol {escaped(str(path))}")
         if not isinstance(data, dict) or "dbc" not in data or "signals" not in data:
             raise ConfigError(f'--protocol {path}: needs "dbc" and "signals" (see docs/rig.md)')
         dbc = Path(str(data["dbc"]))

@@ -19,7 +19,6 @@ message and signal carry it, on which bus id, and the scale to kerchief's units
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from importlib import resources
@@ -29,6 +28,7 @@ import can
 import cantools
 
 from kerchief.errors import CanProtocolError, ConfigError
+from kerchief.fileio.safe_io import escaped, parse_json, read_input
 
 CANSIMPLE_NODE_SHIFT = 5
 DEFAULT_MOTOR_NODES = (1, 2)
@@ -155,10 +155,9 @@ class ProtocolConfig:
     @classmethod
     def from_json_file(cls, path: str | Path) -> ProtocolConfig:
         p = Path(path)
-        try:
-            data = json.loads(p.read_text())
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"protocol config {p} is not valid JSON: {exc}") from None
+        data = parse_json(read_input(p, "protocol"), f"protocol config {escaped(str(p))}")
+        if not isinstance(data, dict):
+            raise ConfigError(f"protocol config {escaped(str(p))} must hold a JSON object")
         return cls.from_dict(data, base_dir=p.parent)
 
 
@@ -187,11 +186,20 @@ def _load_database(dbc_path: str | None):
         if dbc_path is None:
             text = resources.files("kerchief.control").joinpath("wrist.dbc").read_text()
             return cantools.database.load_string(text, database_format="dbc")
-        return cantools.database.load_file(dbc_path)
-    except FileNotFoundError:
-        raise ConfigError(f"DBC file {dbc_path} does not exist") from None
-    except cantools.database.UnsupportedDatabaseFormatError as exc:
-        raise ConfigError(f"DBC file {dbc_path} cannot be parsed: {exc}") from None
+        # through the bounded opener (no /dev/zero, no FIFO); parsed as DBC whatever the name
+        text = read_input(dbc_path, "DBC file").decode("utf-8", "replace")
+        return cantools.database.load_string(text, database_format=_db_format(dbc_path))
+    except (cantools.database.UnsupportedDatabaseFormatError, ValueError, KeyError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        why = " ".join(str(exc).split())[:300]
+        raise ConfigError(f"DBC file {escaped(str(dbc_path))} cannot be parsed: {why}") from None
+
+
+def _db_format(path: str) -> str:
+    """cantools' format name from the file's extension; DBC when it has none (or another)."""
+    suffix = Path(path).suffix.lower().lstrip(".")
+    return suffix if suffix in ("dbc", "kcd", "sym", "arxml", "cdd") else "dbc"
 
 
 class WristProtocol:

@@ -9,10 +9,15 @@ refused with a reason (a string the caller turns into a counted problem or an er
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 import struct
+import tomllib
 from pathlib import Path, PurePosixPath
+from typing import Any
+
+from kerchief.errors import ConfigError, SessionError
 
 # the largest image kerchief decodes when no expected size is known (a 8K x 8K frame)
 MAX_IMAGE_PIXELS = 8192 * 8192
@@ -121,3 +126,108 @@ def _jpeg_size(data: bytes) -> tuple[int, int] | None:
             return None
         pos += 2 + length
     return None
+
+
+# the largest file of each kind a user may name (a real one is a small fraction of this)
+INPUT_LIMITS: dict[str, int] = {
+    "rig file": 1 << 20,
+    "DBC file": 8 << 20,
+    "calibration": 1 << 20,
+    "sim-params": 4 << 20,
+    "protocol": 1 << 20,
+    "image list": 64 << 20,
+    "mask": 256 << 20,
+    "JSON": 16 << 20,
+}
+# how deep a user's JSON or TOML may nest: the deepest real one has 4 levels
+MAX_NESTING = 32
+
+
+def read_input(path: str | os.PathLike, kind: str, max_bytes: int | None = None) -> bytes:
+    """The bytes of a user-named input file; ConfigError (one line, naming the file) for a
+    missing file, a folder, a device, a FIFO or socket (``/dev/zero``, a named pipe: refused
+    before it is opened) or a file larger than the cap of its ``kind``."""
+    cap = INPUT_LIMITS.get(kind, INPUT_LIMITS["JSON"]) if max_bytes is None else max_bytes
+    shown = escaped(str(path))
+    try:
+        st = os.stat(path)
+    except OSError as err:
+        raise ConfigError(f"{kind} {shown}: cannot be read ({err.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ConfigError(f"{kind} {shown}: not a regular file (a device, FIFO or folder)")
+    if st.st_size > cap:
+        raise ConfigError(
+            f"{kind} {shown}: {st.st_size} bytes, more than the {cap} a {kind} may have"
+        )
+    try:
+        with open(path, "rb") as f:
+            data = f.read(cap + 1)
+    except OSError as err:
+        raise ConfigError(f"{kind} {shown}: cannot be read ({err.strerror})") from None
+    if len(data) > cap:
+        raise ConfigError(f"{kind} {shown}: grew beyond {cap} bytes while read")
+    return data
+
+
+def nesting_problem(obj: Any, max_depth: int = MAX_NESTING) -> str | None:
+    """Why ``obj`` (parsed JSON/TOML) nests too deep, or None; iterative, never recursing."""
+    stack = [(obj, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, (dict, list)):
+            if depth > max_depth:
+                return f"nests deeper than {max_depth} levels"
+            values = item.values() if isinstance(item, dict) else item
+            stack.extend((v, depth + 1) for v in values if isinstance(v, (dict, list)))
+    return None
+
+
+def parse_json(data: bytes | str, origin: str, max_depth: int = MAX_NESTING) -> Any:
+    """JSON text parsed with kerchief's bounds: nesting at most ``max_depth``; NaN and
+    infinities refused (JSON has none); a ConfigError naming ``origin`` otherwise."""
+
+    def no_constant(name: str) -> Any:
+        raise ValueError(f"{name} is not a JSON number")
+
+    try:
+        obj = json.loads(data, parse_constant=no_constant)
+    except RecursionError:
+        raise ConfigError(f"{origin}: nests deeper than {max_depth} levels") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{origin}: not valid JSON ({' '.join(str(exc).split())})") from None
+    problem = nesting_problem(obj, max_depth)
+    if problem:
+        raise ConfigError(f"{origin}: {problem}")
+    return obj
+
+
+def parse_toml(data: bytes | str, origin: str, max_depth: int = MAX_NESTING) -> Any:
+    """TOML text parsed with kerchief's bounds (as :func:`parse_json`)."""
+    try:
+        text = data.decode("utf-8") if isinstance(data, bytes) else data
+        obj = tomllib.loads(text)
+    except RecursionError:
+        raise ConfigError(f"{origin}: nests deeper than {max_depth} levels") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{origin}: not valid TOML ({' '.join(str(exc).split())})") from None
+    problem = nesting_problem(obj, max_depth)
+    if problem:
+        raise ConfigError(f"{origin}: {problem}")
+    return obj
+
+
+def escaped(text: str) -> str:
+    """``text`` safe to print on a terminal: control characters (escape sequences, newlines)
+    written as Python escapes, everything else as it is."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else ascii(c)[1:-1] for c in text)
+
+
+def confined(root: str | os.PathLike, rel: str, what: str = "session") -> Path:
+    """``root / rel`` once the guard has checked it stays inside ``root``; SessionError
+    (naming the path) otherwise. Call it before opening, reading or writing the path."""
+    problem = PathGuard(root).problem(rel)
+    if problem:
+        raise SessionError(f"{escaped(str(root))}: {escaped(problem)}; refused")
+    return Path(root) / rel

@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from kerchief.errors import ConfigError, DataError
+from kerchief.fileio.safe_io import check_regular, confined
 from kerchief.modelling.fit_space import ParamSpec, parse_param_specs
 from kerchief.sim import SampledDrive, SimParams
 from kerchief.stage.options import ProcessOptions
@@ -69,10 +70,19 @@ def load_fit_session(session_dir: str | Path, drive: str = "commanded") -> FitSe
 
     if drive not in DRIVES:
         raise ConfigError(f"drive must be one of {', '.join(DRIVES)}, got {drive!r}")
-    metrics_path = Path(session_dir) / "derived" / "metrics.parquet"
+    metrics_path = confined(session_dir, "derived/metrics.parquet")
     if not metrics_path.exists():
         raise DataError(f"{session_dir}: not processed (no derived/metrics.parquet); run process")
-    table = pd.read_parquet(metrics_path, columns=["t_ns", "unfolding", "flags"])
+    why = check_regular(metrics_path, "derived/metrics.parquet")
+    if why:
+        raise DataError(f"{session_dir}: {why}; run `kerchief process {session_dir}` again")
+    try:
+        table = pd.read_parquet(metrics_path, columns=["t_ns", "unfolding", "flags"])
+    except (OSError, ValueError, KeyError) as exc:
+        why = " ".join(str(exc).split())[:200]
+        raise DataError(
+            f"{session_dir}: unreadable derived/metrics.parquet ({why}); run process again"
+        ) from None
     prepared = prepare_session(session_dir, ProcessOptions(simulate=False))
     path = (commanded_path if drive == "commanded" else measured_path)(prepared)
     if path is None:

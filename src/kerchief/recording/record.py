@@ -21,6 +21,8 @@ from kerchief.capture.manifest import SessionManifest, StrategyModel, write_mani
 from kerchief.capture.session_reader import SessionReader
 from kerchief.capture.session_writer import SessionWriter
 from kerchief.errors import ConfigError, DataError, SessionError
+from kerchief.fileio.safe_io import escaped
+from kerchief.recording.staging import check_new_session_folder, staging_folder
 from kerchief.sources.base import FrameSource
 
 Progress = Callable[[int, int, int], None]
@@ -175,8 +177,7 @@ def import_folder(
     from kerchief.sources.folder import ImageFolderSource
 
     source = ImageFolderSource(src, **(camera or {}))
-    out = record_source(out_dir, source, source_name=f"image folder {src}")
-    return _with_rig(out, out_dir, rig)
+    return _import(source, out_dir, f"image folder {src}", rig)
 
 
 def import_realsense(
@@ -190,8 +191,24 @@ def import_realsense(
     from kerchief.sources.realsense import RealSenseSource
 
     source = RealSenseSource(file=file, max_pair_gap_ms=max_pair_gap_ms)
-    out = record_source(out_dir, source, source_name=f"RealSense {file}")
-    return _with_rig(out, out_dir, rig)
+    return _import(source, out_dir, f"RealSense {file}", rig)
+
+
+def _import(source: FrameSource, out_dir: str | os.PathLike, name: str, rig) -> dict:
+    """An import is built in a staging folder beside ``out_dir`` and renamed into place once
+    complete: a kill, Ctrl-C or full disk leaves no session (and a rerun works)."""
+    target = Path(out_dir)
+    check_new_session_folder(target)
+    with staging_folder(target) as staging:
+        out = record_source(staging, source, source_name=name)
+        if out["interrupted"]:
+            raise KeyboardInterrupt
+        if out["frames"] == 0:
+            problems = "; ".join(out["problems"]) or "no frame could be read"
+            raise DataError(f"{escaped(name)}: no frame imported ({problems}); nothing written")
+        out = _with_rig(out, staging, rig)
+        out["out"] = str(out_dir)
+    return out
 
 
 def import_can(

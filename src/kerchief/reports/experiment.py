@@ -21,6 +21,7 @@ import pandas as pd
 from kerchief.capture.manifest import read_manifest
 from kerchief.errors import ConfigError, DataError
 from kerchief.fileio.atomic import atomic_path, atomic_write_text
+from kerchief.fileio.safe_io import check_regular, confined, parse_json, read_input
 from kerchief.reports.experiment_plots import (
     GroupCurves,
     plot_comparison,
@@ -100,12 +101,16 @@ def load_session(session_dir: str | os.PathLike, group_by: str | None = None) ->
     path = Path(session_dir)
     if not path.is_dir():
         raise ConfigError(f"{path}: no such session folder")
-    derived = path / "derived"
-    summary_path, metrics_path = derived / "summary.json", derived / "metrics.parquet"
+    confined(path, "derived")
+    summary_path = confined(path, "derived/summary.json")
+    metrics_path = confined(path, "derived/metrics.parquet")
     if not summary_path.is_file() or not metrics_path.is_file():
         raise DataError(f"{path}: not processed yet; run `kerchief process {path}` first")
+    why = check_regular(metrics_path, "derived/metrics.parquet")
+    if why:
+        raise DataError(f"{path}: {why}; run `kerchief process {path}` again")
+    summary = parse_json(read_input(summary_path, "JSON"), f"{summary_path}")
     try:
-        summary = json.loads(summary_path.read_text())
         metrics = pd.read_parquet(
             metrics_path, columns=["t_s", "unfolding", "sim_unfolding", "flags"]
         )
@@ -131,7 +136,7 @@ def load_session(session_dir: str | os.PathLike, group_by: str | None = None) ->
         if group_by is None
         else group_value(group_by, manifest.model_dump(mode="json"), summary, path)
     )
-    report = derived / "report" / "report.html"
+    report = confined(path, "derived/report/report.html")
     return Session(
         path, group, manifest.strategy.name, summary, curves, report if report.is_file() else None
     )

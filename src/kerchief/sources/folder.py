@@ -25,7 +25,6 @@ calibration file is JSON::
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import dataclass
@@ -42,8 +41,11 @@ from kerchief.fileio.safe_io import (
     MAX_IMAGE_PIXELS,
     MAX_UNKNOWN_IMAGE_BYTES,
     PathGuard,
+    escaped,
     image_size,
+    parse_json,
     read_bounded,
+    read_input,
 )
 from kerchief.sources.base import FrameSource
 from kerchief.types import Frame
@@ -53,6 +55,7 @@ TUM_DEPTH_SCALE_M = 1.0 / 5000.0
 TUM_FR1 = dict(fx=517.3, fy=516.5, cx=318.6, cy=255.3)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 _PINHOLE = ("fx", "fy", "cx", "cy")
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 
 
 @dataclass(frozen=True)
@@ -96,12 +99,7 @@ def _pinhole(block: object, where: str) -> tuple[float, float, float, float]:
 def load_calibration(path: str | os.PathLike) -> FolderCalibration:
     """A :class:`FolderCalibration` from a JSON file; ConfigError for anything else."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise ConfigError(f"calibration file {path}: {err.strerror or err}") from None
-    except (ValueError, UnicodeDecodeError) as err:
-        raise ConfigError(f"calibration file {path} is not JSON ({err})") from None
+    data = parse_json(read_input(path, "calibration"), f"calibration file {escaped(str(path))}")
     if not isinstance(data, dict):
         raise ConfigError(f"calibration file {path} must hold a JSON object")
     known = {"color", "depth", "depth_scale_m", "depth_to_color", *_PINHOLE}
@@ -137,18 +135,34 @@ def seconds_to_ns(text: str) -> int:
     )
 
 
-def _read_list(root: Path, sub: str, problems: Problems) -> list[tuple[int, str]]:
+def _read_list(root: Path, sub: str, problems: Problems, guard: PathGuard) -> list[tuple[int, str]]:
     listing = root / f"{sub}.txt"
     entries: list[tuple[int, str]] = []
-    if listing.exists():
-        for n, line in enumerate(listing.read_text(encoding="utf-8").splitlines(), start=1):
+    if listing.exists() or listing.is_symlink():
+        refused = guard.problem(listing.name)
+        if refused:
+            raise DataError(f"{escaped(str(root))}: {escaped(refused)}; refused")
+        text = read_input(listing, "image list").decode("utf-8", "replace")
+        for n, line in enumerate(text.splitlines(), start=1):
             if not line.strip() or line.lstrip().startswith("#"):
                 continue
             parts = line.split()
             try:
-                entries.append((seconds_to_ns(parts[0]), parts[1]))
+                t_ns = seconds_to_ns(parts[0])
+                name = parts[1]
             except (ValueError, IndexError):
                 problems.add("malformed_list_line", f"{listing.name} line {n}: {line!r}; skipped")
+                continue
+            if not INT64_MIN <= t_ns <= INT64_MAX:
+                problems.add(
+                    "malformed_list_line", f"{listing.name} line {n}: time beyond int64 ns; skipped"
+                )
+                continue
+            outside = guard.problem(name)
+            if outside:  # refused before anything under that name is opened
+                problems.add("path_outside", f"{listing.name} line {n}: {outside}; skipped")
+                continue
+            entries.append((t_ns, name))
         return entries
     folder = root / sub
     if not folder.is_dir():
@@ -193,8 +207,8 @@ class ImageFolderSource(FrameSource):
         self._depth_size: tuple[int, int] | None = None
 
     def _open(self) -> None:
-        rgb = sorted(_read_list(self.root, "rgb", self.problems))
-        depth = sorted(_read_list(self.root, "depth", self.problems))
+        rgb = sorted(_read_list(self.root, "rgb", self.problems, self._guard))
+        depth = sorted(_read_list(self.root, "depth", self.problems, self._guard))
         if not rgb or not depth:
             raise DataError(f"{self.root}: no color or no depth images found")
         d_t = np.array([t for t, _ in depth], dtype=np.int64)
@@ -212,7 +226,7 @@ class ImageFolderSource(FrameSource):
             raise DataError(f"{self.root}: no color image has a depth image within tolerance")
         # sizes from the headers: every frame must have them (checked before decoding)
         self._size = self._header_size(self._pairs[0][1])
-        self._depth_size = self._header_size(self._pairs[0][2])
+        self._depth_size = self._header_size(self._pairs[0][2], depth=True)
         registered = self._calibration is None or self._calibration.depth is None
         if registered and self._depth_size != self._size:
             (w, h), (dw, dh) = self._size, self._depth_size
@@ -222,13 +236,23 @@ class ImageFolderSource(FrameSource):
                 "depth-to-colour transform in a calibration file (--calibration)"
             )
 
-    def _header_size(self, name: str) -> tuple[int, int]:
+    def _header_size(self, name: str, depth: bool = False) -> tuple[int, int]:
+        shown = escaped(str(self.root / name))
+        refused = self._guard.problem(name)
+        if refused:
+            raise DataError(f"{escaped(str(self.root))}: {escaped(refused)}; refused")
         try:
-            size = image_size(read_bounded(self.root / name, MAX_UNKNOWN_IMAGE_BYTES, "image"))
+            data = read_bounded(self.root / name, MAX_UNKNOWN_IMAGE_BYTES, "image")
         except (OSError, ValueError) as err:
-            raise DataError(f"{self.root / name}: unreadable image ({err})") from None
+            raise DataError(f"{shown}: unreadable image ({err})") from None
+        size = image_size(data)
         if size is None or size[0] * size[1] > MAX_IMAGE_PIXELS or 0 in size:
-            raise DataError(f"{self.root / name}: not a PNG or JPEG of a usable size")
+            raise DataError(f"{shown}: not a PNG or JPEG of a usable size")
+        if depth and not (data.startswith(b"\x89PNG") and data[24:26] == b"\x10\x00"):
+            raise DataError(
+                f"{shown}: depth images must be 16-bit greyscale PNGs (depth in units of "
+                "--depth-scale); this one is not (8-bit or colour depth holds no usable range)"
+            )
         return size
 
     def camera(self) -> CameraModel:

@@ -7,12 +7,12 @@ checked parameter values that :class:`~kerchief.stage.options.ProcessOptions` ca
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 from kerchief.errors import ConfigError
+from kerchief.fileio.safe_io import escaped, parse_json, read_input
 from kerchief.sim import SimParams
 
 
@@ -22,10 +22,8 @@ def sim_model(value: Any) -> dict:
     :class:`SimParams` (unknown names and refused values fail here, by name)."""
     if isinstance(value, (str, Path)):
         source = str(value)
-        try:
-            data = json.loads(Path(value).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise ConfigError(f"--sim-params {value}: not a readable fit.json ({exc})") from None
+        shown = f"--sim-params {escaped(source)}"
+        data = parse_json(read_input(Path(value), "sim-params"), shown)
     elif isinstance(value, dict):
         source, data = value.get("source"), value
     else:
