@@ -15,6 +15,11 @@ class ConfigError(KerchiefError, ValueError):
     """A parameter, manifest field or option is invalid; the message names it."""
 
 
+class OutputBusy(ConfigError):
+    """Another live kerchief process holds the lock on this output: nothing is wrong with
+    the input, it is being written right now."""
+
+
 class DataError(KerchiefError, ValueError):
     """Input data (a frame, a log, an index) is corrupt, truncated or inconsistent."""
 

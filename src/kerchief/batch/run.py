@@ -20,9 +20,10 @@ from typing import Any
 
 import pandas as pd
 
-from kerchief.errors import ConfigError, KerchiefError
+from kerchief.errors import ConfigError, KerchiefError, OutputBusy
 from kerchief.executors.local import WorkerDied, map_processes
 from kerchief.fileio.atomic import atomic_path
+from kerchief.fileio.safe_io import escaped
 from kerchief.processing.resume import (
     SUMMARY_NAME,
     inputs_hash,
@@ -44,7 +45,7 @@ TABLE_COLUMNS = (
 @dataclass
 class SessionOutcome:
     session: str
-    status: str  # "done", "skipped" or "failed"
+    status: str  # "done", "skipped", "busy" (another run holds its lock) or "failed"
     summary: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
 
@@ -76,6 +77,7 @@ class BatchResult:
             "sessions": len(self.outcomes),
             "done": sum(o.status == "done" for o in self.outcomes),
             "skipped": sum(o.status == "skipped" for o in self.outcomes),
+            "busy": sum(o.status == "busy" for o in self.outcomes),
             "failed": [{"session": o.session, "error": o.error} for o in self.failed],
             "results": [
                 {"session": o.session, "status": o.status, "summary": o.summary}
@@ -101,6 +103,8 @@ def _run_one(
             return SessionOutcome(str(path), "skipped", summary)
         summary = process(path, inputs_hash=digest, **options)
         return SessionOutcome(str(path), "done", summary)
+    except OutputBusy as exc:  # another run is processing it now: not a failure of the session
+        return SessionOutcome(str(path), "busy", error=str(exc))
     except KerchiefError as exc:
         return SessionOutcome(str(path), "failed", error=str(exc))
     except Exception as exc:  # noqa: BLE001 - reported per session, the batch goes on
@@ -142,6 +146,33 @@ def _checked_dirs(session_dirs: Sequence[str | os.PathLike]) -> list[str]:
     if len(set(dirs)) != len(dirs):
         raise ConfigError("the same session folder is listed twice")
     return dirs
+
+
+def check_table_target(out_stem: Path) -> None:
+    """Refuse a ``--table`` whose files exist and are not a batch table kerchief wrote (the
+    user's own CSV or parquet is never overwritten); checked before any session is run."""
+    for path in (out_stem.with_suffix(".parquet"), out_stem.with_suffix(".csv")):
+        if not (path.exists() or path.is_symlink()):
+            continue
+        if not _is_batch_table(path):
+            raise ConfigError(
+                f"--table {escaped(str(out_stem))}: {escaped(str(path))} exists and is not a "
+                "kerchief batch table; it is not overwritten (choose another --table)"
+            )
+
+
+def _is_batch_table(path: Path) -> bool:
+    if path.is_symlink() or not path.is_file():
+        return False
+    try:
+        if path.suffix == ".csv":
+            with open(path, "rb") as f:
+                return f.readline(4096).startswith(b"session,status,")
+        import pyarrow.parquet as pq
+
+        return pq.read_schema(path).names[:2] == ["session", "status"]
+    except (OSError, ValueError):
+        return False
 
 
 def write_batch_table(result: BatchResult, out_stem: Path) -> tuple[Path, Path]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,6 +26,7 @@ from kerchief.capture.can_readers import (
 )
 from kerchief.capture.problems import Problems
 from kerchief.errors import ConfigError, DataError
+from kerchief.fileio.safe_io import escaped
 
 CAN_LOG_NAME = "can.blf"
 DEFAULT_FLUSH_INTERVAL_S = 0.5
@@ -167,6 +169,8 @@ class CanReadResult:
     first_t_s: float | None = None
     last_t_s: float | None = None
     problems: Problems = field(default_factory=Problems)
+    duplicates: int = 0  # messages an --append found in the session's log already
+    written: int = 0  # messages in the file written (the merged log with --append)
 
 
 def open_log_reader(path: str | os.PathLike):
@@ -252,35 +256,67 @@ def _describe_problems(problems: Problems) -> str:
 
 
 def import_can_log(
-    log_path: str | os.PathLike, blf_path: str | os.PathLike, *, replace: bool = False
+    log_path: str | os.PathLike,
+    blf_path: str | os.PathLike,
+    *,
+    replace: bool = False,
+    append: bool = False,
 ) -> CanReadResult:
     """Copy any python-can log into a BLF file (written atomically) and count its messages.
 
-    An existing ``blf_path`` holding messages is replaced only by a log that read without
-    a problem, or, with ``replace``, by any log with at least one message; an empty result
-    never replaces anything (DataError, the old file untouched).
+    An existing ``blf_path`` holding messages is never replaced silently: it is refused
+    (DataError, the old file untouched) unless ``replace`` (any log with at least one
+    message replaces it) or ``append`` (both merged by time; a message in both, same time,
+    id and data, is kept once and counted in ``result.duplicates``). An empty result never
+    replaces anything.
     """
     from kerchief.fileio.atomic import atomic_path
 
+    if replace and append:
+        raise ConfigError("--replace and --append exclude each other: choose one")
     log_path, blf_path = Path(log_path), Path(blf_path)
+    shown = escaped(str(log_path))
+    had = _has_messages(blf_path)
+    if had and not (replace or append):
+        raise DataError(
+            f"{escaped(str(blf_path))} already holds a CAN log; pass --replace to replace it "
+            "or --append to merge the two by time (it is left as it was)"
+        )
     result = CanReadResult()
     with atomic_path(blf_path) as tmp:
         writer = can.BLFWriter(tmp, compression_level=1)
         try:
-            for msg in iter_log(log_path, result):
+            messages = iter_log(log_path, result)
+            if append and had:
+                messages = _merged(read_blf(blf_path, CanReadResult()), messages, result)
+            for msg in messages:
                 writer.on_message_received(msg)
+                result.written += 1
         finally:
             writer.stop()
         kept = f"; {blf_path.name} left as it was" if blf_path.exists() else ""
         if result.count == 0:
             why = f" ({_describe_problems(result.problems)})" if result.problems else ""
-            raise DataError(f"{log_path}: no CAN messages could be read{why}{kept}")
-        if result.problems and not replace and _has_messages(blf_path):
-            raise DataError(
-                f"{log_path}: damaged ({_describe_problems(result.problems)}; "
-                f"{result.count} messages readable){kept}; pass --replace to attach it anyway"
-            )
+            raise DataError(f"{shown}: no CAN messages could be read{why}{kept}")
     return result
+
+
+def _merged(old: Iterator[can.Message], new: Iterator[can.Message], result: CanReadResult):
+    """``old`` and ``new`` in time order; a message of ``new`` equal to one of ``old`` (time,
+    id, data) is dropped and counted in ``result.duplicates``."""
+    kept = list(old)
+    seen = {_key(m) for m in kept}
+    for msg in new:
+        if _key(msg) in seen:
+            result.duplicates += 1
+            continue
+        kept.append(msg)
+    kept.sort(key=lambda m: m.timestamp)  # stable: equal times keep their order
+    yield from kept
+
+
+def _key(msg: can.Message) -> tuple:
+    return (round(msg.timestamp, 6), msg.arbitration_id, msg.is_extended_id, bytes(msg.data))
 
 
 def _has_messages(blf_path: Path) -> bool:

@@ -135,6 +135,12 @@ def iter_text_log(path: Path, on_problem: ProblemSink, **reader_kwargs) -> Itera
                         )
                         continue
                     yield msg
+                if not lines.last_complete:  # python-can's readers pass over a cut line
+                    on_problem(
+                        "can_log_truncated",
+                        f"{path.name} line {lines.line_no}: the last line has no line end "
+                        "(the file was cut); what it held may be lost",
+                    )
                 return
             except Exception as err:  # each python-can reader has its own parse errors
                 if lines.replaying or lines.line_no == start_line:

@@ -158,7 +158,7 @@ def rig_from_args(args: argparse.Namespace):
     fields: dict = {"handkerchief.unfolded_area_m2": args.unfolded_area_m2}
     if args.protocol is not None:
         path = Path(args.protocol)
-        data = parse_json(read_input(path, "protocol"), f"--protocol {escaped(str(path))}")
+        data = parse_json(read_input(path, "protocol file"), f"--protocol {escaped(str(path))}")
         if not isinstance(data, dict) or "dbc" not in data or "signals" not in data:
             raise ConfigError(f'--protocol {path}: needs "dbc" and "signals" (see docs/rig.md)')
         dbc = Path(str(data["dbc"]))

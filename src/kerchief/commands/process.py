@@ -59,7 +59,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument(
         "--table",
         default="batch_summary",
-        help="stem of the summary table files (default batch_summary)",
+        help="stem of the summary table files, STEM.parquet and STEM.csv (default "
+        "batch_summary); existing files there that are no kerchief batch table are refused",
     )
     b.add_argument(
         "--executor",
@@ -137,8 +138,8 @@ def _describe(s: dict, session: Path) -> str:
 def run_batch(args: argparse.Namespace) -> Result:
     from tqdm import tqdm
 
+    from kerchief.batch.run import check_table_target, write_batch_table
     from kerchief.batch.run import run_batch as batch
-    from kerchief.batch.run import write_batch_table
     from kerchief.processing.process import process_session
     from kerchief.reports.experiment import write_batch_report
 
@@ -146,6 +147,7 @@ def run_batch(args: argparse.Namespace) -> Result:
         if not Path(d).is_dir():
             raise ConfigError(f"{d}: no such session folder")
     options = options_from_args(args).to_dict()
+    check_table_target(Path(args.table))
 
     def progress(it):
         return tqdm(it, total=len(args.sessions), desc="sessions", unit="session", file=sys.stderr)
@@ -176,7 +178,7 @@ def run_batch(args: argparse.Namespace) -> Result:
             progress=progress if show_progress(args) else None,
         )
     parquet, csv = write_batch_table(result, Path(args.table))
-    ok = [o.session for o in result.outcomes if o.status != "failed"]
+    ok = [o.session for o in result.outcomes if o.status in ("done", "skipped")]
     report = write_batch_report(ok, Path(args.table))
     data = result.to_dict()
     data["table"] = {"parquet": str(parquet), "csv": str(csv)}

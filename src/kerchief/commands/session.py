@@ -64,10 +64,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     c.add_argument("session", help="session folder")
     c.add_argument("logfile", help="CAN log file")
-    c.add_argument(
+    how = c.add_mutually_exclusive_group()
+    how.add_argument(
         "--replace", action="store_true",
-        help="replace the session's readable can.blf even when this log has damaged parts "
-        "(without it such a log is refused and the old one kept)",
+        help="replace the CAN log the session has (default: a session that has one is "
+        "refused and its log kept)",
+    )  # fmt: skip
+    how.add_argument(
+        "--append", action="store_true",
+        help="merge this log into the one the session has, by time; a message in both "
+        "(same time, id and data) is kept once and counted as a duplicate (default: off)",
     )  # fmt: skip
     add_json_flag(c)
     c.set_defaults(func=run_import_can)
@@ -177,8 +183,12 @@ def run_import_realsense(args: argparse.Namespace) -> Result:
 def run_import_can(args: argparse.Namespace) -> Result:
     from kerchief.recording.record import import_can
 
-    out = import_can(args.session, args.logfile, replace=args.replace)
+    out = import_can(args.session, args.logfile, replace=args.replace, append=args.append)
     extra = "".join(f"\n  {p}" for p in out["problems"])
+    if out["appended"]:
+        extra = (
+            f" ({out['duplicates']} already there; {out['can_messages_in_session']} in all){extra}"
+        )
     return Result(out, f"attached {out['can_messages']} CAN messages to {out['session']}{extra}")
 
 

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from kerchief.commands import Result, add_json_flag
 from kerchief.commands._numbers import SEED, duration_s, float_in, int_in
 from kerchief.commands._options import add_quiet_flag, show_progress
 from kerchief.control.strategies import STRATEGIES
 from kerchief.errors import ConfigError
+from kerchief.fileio.safe_io import escaped
 
 
 def _fmt(value: object) -> str:
@@ -104,13 +106,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--out", required=True, metavar="DIR", help="folder for fit.json, report.html")
     p.add_argument(
-        "--holdout", type=int, default=0, metavar="K",
+        "--holdout", type=int_in(0, 100_000), default=0, metavar="K",
         help="leave the last K sessions out of the fit and report their error",
     )  # fmt: skip
-    p.add_argument("--bootstrap", type=int, default=20, help="bootstrap replicates (default 20)")
-    p.add_argument("--generations", type=int, default=40, help="CMA-ES generations at most")
-    p.add_argument("--ensemble", type=int, default=None, help="rollouts per prediction (8)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--bootstrap", type=int_in(0, 1000), default=20,
+        help="bootstrap replicates, 0..1000 (default 20)",
+    )  # fmt: skip
+    p.add_argument(
+        "--generations", type=int_in(1, 10_000), default=40,
+        help="CMA-ES generations at most, 1..10000 (default 40)",
+    )  # fmt: skip
+    p.add_argument(
+        "--ensemble", type=int_in(1, 1000), default=None,
+        help="rollouts per prediction, 1..1000 (default 8)",
+    )  # fmt: skip
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the fit (default 0)")
     p.add_argument(
         "--drive", choices=("commanded", "measured"), default="commanded",
         help="replay the recorded commands (default) or the fingertip path the joint encoders "
@@ -238,6 +249,9 @@ def cmd_fit(args: argparse.Namespace) -> Result:
     clash = sorted({s.name for s in specs} & set(fixed))
     if clash:
         raise ConfigError(f"{clash[0]} is both fitted (--params) and held (--param)")
+    out_dir = Path(args.out)
+    if out_dir.exists() and not out_dir.is_dir():  # found now, not after the whole fit
+        raise ConfigError(f"--out {escaped(args.out)} is a file, not a folder; choose a folder")
     say = None
     if show_progress(args):
         import sys

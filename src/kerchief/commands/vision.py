@@ -80,19 +80,32 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _load_array(path_text: str, what: str) -> np.ndarray:
+    """A mask or depth image through the bounded opener; an image's size is read from its
+    header and refused beyond 8192 x 8192 px before it is decoded."""
+    import io
+
+    from kerchief.fileio.safe_io import MAX_IMAGE_PIXELS, escaped, image_size, read_input
+
     path = Path(path_text)
-    if not path.is_file():
-        raise ConfigError(f"{what} file {path} does not exist")
+    shown = escaped(str(path))
+    data = read_input(path, "image file")
     if path.suffix.lower() == ".npy":
         try:
-            return np.load(path, allow_pickle=False)
-        except (ValueError, OSError) as exc:
-            raise DataError(f"{what} file {path} is not a readable .npy array ({exc})") from exc
+            return np.load(io.BytesIO(data), allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            raise DataError(f"{what} file {shown} is not a readable .npy array ({exc})") from None
     import cv2
 
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    size = image_size(data)
+    if size is not None and (size[0] * size[1] > MAX_IMAGE_PIXELS or 0 in size):
+        w, h = size
+        raise DataError(f"{what} file {shown} declares {w}x{h} px, more than 8192x8192: refused")
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:  # a format whose header we do not read, declaring too many pixels
+        image = None
     if image is None:
-        raise DataError(f"{what} file {path} is not a readable image (PNG, JPEG, ... or .npy)")
+        raise DataError(f"{what} file {shown} is not a readable image (PNG, JPEG, ... or .npy)")
     return image
 
 

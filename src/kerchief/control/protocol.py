@@ -155,7 +155,7 @@ class ProtocolConfig:
     @classmethod
     def from_json_file(cls, path: str | Path) -> ProtocolConfig:
         p = Path(path)
-        data = parse_json(read_input(p, "protocol"), f"protocol config {escaped(str(p))}")
+        data = parse_json(read_input(p, "protocol file"), f"protocol config {escaped(str(p))}")
         if not isinstance(data, dict):
             raise ConfigError(f"protocol config {escaped(str(p))} must hold a JSON object")
         return cls.from_dict(data, base_dir=p.parent)

@@ -12,6 +12,7 @@ lock on its output for its whole run: a second export to the same folder is refu
 from __future__ import annotations
 
 import dataclasses
+import glob
 import json
 import os
 import shutil
@@ -61,7 +62,7 @@ def _clean_leftovers(out: Path) -> None:
                 f"{out}: an interrupted append left the previous dataset in {old}; "
                 f"rename it back to {out} (mv '{old}' '{out}') and run the export again"
             )
-    for stale in out.parent.glob(f".{out.name}.kerchief-staging-*"):
+    for stale in out.parent.glob(f".{glob.escape(out.name)}.kerchief-staging-*"):
         if not pid_alive(_staging_owner(stale)):
             shutil.rmtree(stale, ignore_errors=True)
 

@@ -22,7 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from kerchief.errors import ConfigError
+from kerchief.errors import OutputBusy
 
 _TEMP_NAME = re.compile(r"^\..+\.(\d+)-[^.]+\.tmp")
 # folders a writer builds beside its target (.NAME.PID-staging) or moves aside (.NAME.PID-old)
@@ -144,7 +144,7 @@ def lock_path(target: str | os.PathLike) -> Path:
 def output_lock(target: str | os.PathLike, what: str = "output") -> Iterator[Path]:
     """Hold an exclusive lock on ``target`` (a file beside it) for the block.
 
-    A second writer gets a ConfigError naming the holder's pid instead of racing the first.
+    A second writer gets an OutputBusy (a ConfigError) naming the holder's pid instead of racing the first.
     The lock is the kernel's (``flock``): a killed holder releases it, no stale lock stays.
     """
     path = lock_path(target)
@@ -158,7 +158,7 @@ def output_lock(target: str | os.PathLike, what: str = "output") -> Iterator[Pat
             os.close(fd)
             if err.errno not in (errno.EAGAIN, errno.EACCES):
                 raise
-            raise ConfigError(
+            raise OutputBusy(
                 f"{Path(target)}: another kerchief process (pid {holder}) is writing this "
                 f"{what}; wait for it to finish, or choose another output"
             ) from None

@@ -132,11 +132,11 @@ def _jpeg_size(data: bytes) -> tuple[int, int] | None:
 INPUT_LIMITS: dict[str, int] = {
     "rig file": 1 << 20,
     "DBC file": 8 << 20,
-    "calibration": 1 << 20,
-    "sim-params": 4 << 20,
-    "protocol": 1 << 20,
+    "calibration file": 1 << 20,
+    "sim-params file": 4 << 20,
+    "protocol file": 1 << 20,
     "image list": 64 << 20,
-    "mask": 256 << 20,
+    "image file": 256 << 20,
     "JSON": 16 << 20,
 }
 # how deep a user's JSON or TOML may nest: the deepest real one has 4 levels

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from kerchief.fileio.atomic import atomic_write_text
+from kerchief.fileio.atomic import atomic_path
 from kerchief.modelling.fit import Problem
 from kerchief.reports.html import (
     card,
@@ -36,8 +36,13 @@ def write_fit(
     """DIR/fit.json and DIR/report.html; returns their paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    fit_path = atomic_write_text(out / "fit.json", json.dumps(result, indent=2) + "\n")
-    report = atomic_write_text(out / "report.html", _report(result, problem, before, after))
+    fit_path, report = out / "fit.json", out / "report.html"
+    page = _report(result, problem, before, after)
+    # both renamed into place together: a full disk keeps the old pair, never a new fit.json
+    # beside an old report
+    with atomic_path(fit_path) as fit_tmp, atomic_path(report) as report_tmp:
+        fit_tmp.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+        report_tmp.write_text(page, encoding="utf-8")
     return {"fit": str(fit_path), "report": str(report)}
 
 

@@ -1,7 +1,8 @@
 """What a processed session's outputs depend on, so a rerun can skip an up-to-date session.
 
 Each processed session's ``derived/summary.json`` records the hash of its inputs (manifest,
-frame index, CAN log, stored rig, the frame files' names and sizes) and of the processing
+frame index, CAN log, stored rig; per frame file its name, size and nanosecond mtime, and
+its content while that is cheap) and of the processing
 options; temp files a killed run left behind are removed before a session is processed again.
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +18,10 @@ from kerchief import __version__
 from kerchief.fileio.atomic import remove_stale_temps
 from kerchief.fileio.safe_io import PathGuard, check_regular
 
-HASHED_FILES = ("session.json", "frames.csv", "can.blf", "rig/rig.json")
+HASHED_FILES = ("session.json", "frames.csv", "can.blf", "rig/rig.json", "rig/wrist.dbc")
+FRAMES_DIR = "frames"
+# the frame files of a session are content-hashed up to this total (about 10 s of twin frames)
+CONTENT_HASH_BYTES = 64 << 20
 SUMMARY_NAME = "summary.json"
 
 
@@ -40,12 +45,36 @@ def inputs_hash(session_dir: Path, options: dict[str, Any]) -> str:
             with open(path, "rb") as f:
                 for block in iter(lambda: f.read(1 << 20), b""):
                     h.update(block)
-    frames = session_dir / "frames"
-    if frames.is_dir():
-        for path in sorted(frames.rglob("*")):
-            if path.is_file():
-                h.update(f"{path.relative_to(session_dir)}:{path.stat().st_size}".encode())
+    _hash_frames(h, session_dir, guard)
     return h.hexdigest()
+
+
+def _hash_frames(h: Any, session_dir: Path, guard: PathGuard) -> None:
+    """Each frame file's name, size and nanosecond mtime (what git's index compares), and
+    its content while the session's frames total at most CONTENT_HASH_BYTES (cheap: a
+    short session), so an image changed at the same size is processed again."""
+    if guard.problem(FRAMES_DIR) or not (session_dir / FRAMES_DIR).is_dir():
+        h.update(b"no readable frames folder")
+        return
+    budget = CONTENT_HASH_BYTES
+    for path in sorted((session_dir / FRAMES_DIR).rglob("*")):
+        rel = path.relative_to(session_dir).as_posix()
+        refused = guard.problem(rel)
+        if refused:  # a link out is never followed, not even to stat it
+            h.update(f"{rel}:{refused}".encode())
+            continue
+        try:
+            st = path.stat()
+        except OSError:
+            continue
+        if not stat.S_ISREG(st.st_mode):
+            continue
+        h.update(f"{rel}:{st.st_size}:{st.st_mtime_ns}".encode())
+        if st.st_size <= budget:
+            budget -= st.st_size
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
 
 
 def remove_stale_temp_files(session_dir: Path) -> int:

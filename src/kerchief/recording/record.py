@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from kerchief.capture.can_io import CanCapture, import_can_log, open_bus
+from kerchief.capture.can_io import CAN_LOG_NAME, CanCapture, import_can_log, open_bus
 from kerchief.capture.clock import fit_clock, frame_timing
 from kerchief.capture.manifest import SessionManifest, StrategyModel, write_manifest
 from kerchief.capture.session_reader import SessionReader
@@ -212,21 +212,31 @@ def _import(source: FrameSource, out_dir: str | os.PathLike, name: str, rig) -> 
 
 
 def import_can(
-    session_dir: str | os.PathLike, log_file: str | os.PathLike, *, replace: bool = False
+    session_dir: str | os.PathLike,
+    log_file: str | os.PathLike,
+    *,
+    replace: bool = False,
+    append: bool = False,
 ) -> dict:
-    """Attach a CAN log of any python-can format to a session as ``can.blf``; a readable
-    ``can.blf`` is kept unless the new log reads cleanly (or ``replace``), see
+    """Attach a CAN log of any python-can format to a session as ``can.blf``; a session that
+    has a log already keeps it unless ``replace`` or ``append`` (merge by time), see
     :func:`~kerchief.capture.can_io.import_can_log`."""
     reader = SessionReader(session_dir)  # validates that this is a session
+    outside = reader.guard.problem(CAN_LOG_NAME)
+    if outside:
+        raise SessionError(f"{escaped(str(session_dir))}: {escaped(outside)}; refused")
     had = reader.can_path.exists() and reader.can_path.stat().st_size > 0
-    result = import_can_log(log_file, reader.can_path, replace=replace)
+    result = import_can_log(log_file, reader.can_path, replace=replace, append=append)
     extra = dict(reader.manifest.extra)
     extra["can_import"] = {"file": str(Path(log_file).resolve()), "messages": result.count}
     write_manifest(reader.root, reader.manifest.model_copy(update={"extra": extra}))
     return {
         "session": str(session_dir),
         "can_messages": result.count,
-        "replaced_existing_log": had,
+        "can_messages_in_session": result.written,
+        "duplicates": result.duplicates,
+        "replaced_existing_log": had and replace,
+        "appended": had and append,
         "first_t_s": result.first_t_s,
         "last_t_s": result.last_t_s,
         "problems": result.problems.summary(),

@@ -9,6 +9,7 @@ reports. The group and session tables are written beside the page as CSV and par
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import dataclass
@@ -20,8 +21,8 @@ import pandas as pd
 
 from kerchief.capture.manifest import read_manifest
 from kerchief.errors import ConfigError, DataError
-from kerchief.fileio.atomic import atomic_path, atomic_write_text
-from kerchief.fileio.safe_io import check_regular, confined, parse_json, read_input
+from kerchief.fileio.atomic import atomic_path
+from kerchief.fileio.safe_io import check_regular, confined, escaped, parse_json, read_input
 from kerchief.reports.experiment_plots import (
     GroupCurves,
     plot_comparison,
@@ -253,12 +254,14 @@ def _sessions_html(sessions: list[Session], table_: pd.DataFrame, out_dir: Path)
     return table(header, rows, [False, False] + [True] * 7 + [False])
 
 
-def _write_table(df: pd.DataFrame, stem: Path) -> dict[str, str]:
+def _write_table(df: pd.DataFrame, stem: Path, stack: contextlib.ExitStack) -> dict[str, str]:
+    """Write the table to temp files renamed into place when ``stack`` closes (with the
+    page: a full disk leaves all the old files, never a new page with old tables)."""
     paths = {}
     for ext in ("csv", "parquet"):
         target = stem.with_name(f"{stem.name}.{ext}")
-        with atomic_path(target) as tmp:
-            df.to_csv(tmp, index=False) if ext == "csv" else df.to_parquet(tmp, index=False)
+        tmp = stack.enter_context(atomic_path(target))
+        df.to_csv(tmp, index=False) if ext == "csv" else df.to_parquet(tmp, index=False)
         paths[ext] = str(target)
     return paths
 
@@ -281,8 +284,10 @@ def write_experiment_report(
     names = [str(Path(d).resolve()) for d in session_dirs]
     if len(set(names)) != len(names):
         raise ConfigError("the same session folder is listed twice")
-    sessions = [load_session(d, group_by) for d in session_dirs]
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {escaped(str(out))} is a file, not a folder; choose a folder")
+    sessions = [load_session(d, group_by) for d in session_dirs]
     out.mkdir(parents=True, exist_ok=True)
     per_session = session_table(sessions, success_threshold)
     groups = group_table(per_session, success_threshold)
@@ -310,15 +315,19 @@ def write_experiment_report(
         "<h2>Figures</h2>" + "".join(figure_html(png, cap, cap) for png, cap in figures)
         + f"<h2>Sessions</h2>{_sessions_html(sessions, per_session, out)}"
     )  # fmt: skip
-    html_path = atomic_write_text(out / f"{stem}.html", page("kerchief experiment report", body))
-    result: dict[str, Any] = {
-        "html": str(html_path),
-        "groups_table": _write_table(groups, out / f"{stem}_groups"),
-        "sessions": len(sessions),
-        "groups": groups.to_dict(orient="records"),
-    }
-    if sessions_table:
-        result["sessions_table"] = _write_table(per_session, out / f"{stem}_sessions")
+    html_path = out / f"{stem}.html"
+    with contextlib.ExitStack() as stack:  # every file renamed into place at the end, or none
+        stack.enter_context(atomic_path(html_path)).write_text(
+            page("kerchief experiment report", body), encoding="utf-8"
+        )
+        result: dict[str, Any] = {
+            "html": str(html_path),
+            "groups_table": _write_table(groups, out / f"{stem}_groups", stack),
+            "sessions": len(sessions),
+            "groups": groups.to_dict(orient="records"),
+        }
+        if sessions_table:
+            result["sessions_table"] = _write_table(per_session, out / f"{stem}_sessions", stack)
     return result
 
 

@@ -18,6 +18,7 @@ This module does file I/O on a folder it is given; it knows nothing about sessio
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import shutil
@@ -130,7 +131,7 @@ def _remove_dead_leftovers(target: Path) -> None:
     """Staging and old folders of writers that died (a kill -9) next to ``target``."""
     from kerchief.fileio.atomic import pid_alive
 
-    for leftover in target.parent.glob(f".{target.name}.*-*"):
+    for leftover in target.parent.glob(f".{glob.escape(target.name)}.*-*"):
         pid, _, kind = leftover.name.rsplit(".", 1)[-1].partition("-")
         if kind in ("staging", "old") and pid.isdigit() and not pid_alive(int(pid)):
             shutil.rmtree(leftover, ignore_errors=True)

@@ -99,7 +99,9 @@ def _pinhole(block: object, where: str) -> tuple[float, float, float, float]:
 def load_calibration(path: str | os.PathLike) -> FolderCalibration:
     """A :class:`FolderCalibration` from a JSON file; ConfigError for anything else."""
     path = Path(path)
-    data = parse_json(read_input(path, "calibration"), f"calibration file {escaped(str(path))}")
+    data = parse_json(
+        read_input(path, "calibration file"), f"calibration file {escaped(str(path))}"
+    )
     if not isinstance(data, dict):
         raise ConfigError(f"calibration file {path} must hold a JSON object")
     known = {"color", "depth", "depth_scale_m", "depth_to_color", *_PINHOLE}

@@ -23,7 +23,7 @@ def sim_model(value: Any) -> dict:
     if isinstance(value, (str, Path)):
         source = str(value)
         shown = f"--sim-params {escaped(source)}"
-        data = parse_json(read_input(Path(value), "sim-params"), shown)
+        data = parse_json(read_input(Path(value), "sim-params file"), shown)
     elif isinstance(value, dict):
         source, data = value.get("source"), value
     else:
