@@ -70,7 +70,7 @@ def test_import_of_an_empty_or_random_log_keeps_the_good_one(tmp_path, content):
     good = _good_blf(tmp_path / "can.blf")
     (tmp_path / "bad.asc").write_bytes(content)
     with pytest.raises(DataError, match="no CAN messages could be read.*left as it was"):
-        import_can_log(tmp_path / "bad.asc", tmp_path / "can.blf")
+        import_can_log(tmp_path / "bad.asc", tmp_path / "can.blf", replace=True)
     assert (tmp_path / "can.blf").read_bytes() == good
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.asc", "can.blf"]  # no temp left
 
@@ -95,17 +95,18 @@ def _import(src: Path, dst: Path) -> Path:
     return dst
 
 
-def test_a_damaged_log_replaces_an_existing_one_only_with_replace(tmp_path):
+def test_a_log_replaces_an_existing_one_only_with_replace(tmp_path):
     lines = _write_asc(tmp_path / "w.asc", _messages(30, seed=3))
     at = next(i for i, ln in enumerate(lines) if " Rx " in ln or " Tx " in ln) + 10
     lines.insert(at, "   1.5 1  1F3  Rx d 8 qq 00\n")  # a frame line that does not parse
     (tmp_path / "w.asc").write_text("".join(lines))
     good = _good_blf(tmp_path / "can.blf")
-    with pytest.raises(DataError, match=r"1 can log garbage; 30 messages readable.*--replace"):
+    with pytest.raises(DataError, match=r"already holds a CAN log.*--replace.*--append"):
         import_can_log(tmp_path / "w.asc", tmp_path / "can.blf")
     assert (tmp_path / "can.blf").read_bytes() == good
     result = import_can_log(tmp_path / "w.asc", tmp_path / "can.blf", replace=True)
     assert result.count == 30 and len(list(read_blf(tmp_path / "can.blf"))) == 30
+    assert result.problems.counts["can_log_garbage"] == 1
 
 
 def test_a_frame_with_fewer_bytes_than_its_dlc_is_damaged_not_padded(tmp_path):

@@ -140,5 +140,5 @@ def test_load_calibration_checks_its_keys(tmp_path):
         with pytest.raises(ConfigError, match=needle):
             load_calibration(path)
     path.write_text("{")
-    with pytest.raises(ConfigError, match="not JSON"):
+    with pytest.raises(ConfigError, match="not valid JSON"):
         load_calibration(path)

@@ -337,9 +337,16 @@ def read_blf(path: str | os.PathLike, result: CanReadResult | None = None):
     try:
         messages = iter_log(path, result)
         first = next(messages, None)
-    except DataError as err:
-        result.problems.add("can_log_unreadable", f"{err}; no CAN messages read")
+    except (DataError, OSError) as err:  # OSError: no read permission, an I/O error
+        why = err if isinstance(err, DataError) else f"{Path(path).name}: {err.strerror or err}"
+        result.problems.add("can_log_unreadable", f"{why}; no CAN messages read")
         return
-    if first is not None:
-        yield first
+    if first is None:
+        return
+    yield first
+    try:
         yield from messages
+    except OSError as err:  # an I/O error further in: what was read stays
+        result.problems.add(
+            "can_log_unreadable", f"{Path(path).name}: {err.strerror or err}; rest not read"
+        )

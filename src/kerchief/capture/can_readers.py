@@ -113,6 +113,7 @@ def iter_text_log(path: Path, on_problem: ProblemSink, **reader_kwargs) -> Itera
     with open(path, "rb") as f:
         lines = _Lines(f, path.name, on_problem)
         header: list[str] | None = None  # the lines before the first message
+        handled = -1
         while True:
             reader = cls(lines, **reader_kwargs)
             start_line = lines.line_no
@@ -122,6 +123,7 @@ def iter_text_log(path: Path, on_problem: ProblemSink, **reader_kwargs) -> Itera
                         header = lines.header_before_current()
                         lines.keep_consumed = False
                         lines.consumed = []
+                    handled = lines.line_no  # this line gave a message or a problem
                     if _damaged(msg):
                         kind = (
                             "can_log_truncated"
@@ -135,7 +137,9 @@ def iter_text_log(path: Path, on_problem: ProblemSink, **reader_kwargs) -> Itera
                         )
                         continue
                     yield msg
-                if not lines.last_complete:  # python-can's readers pass over a cut line
+                if not lines.last_complete and handled != lines.line_no:
+                    # a last line without line end that gave nothing: python-can's readers
+                    # pass over a line cut mid-way, which is damage, not an ignorable line
                     on_problem(
                         "can_log_truncated",
                         f"{path.name} line {lines.line_no}: the last line has no line end "

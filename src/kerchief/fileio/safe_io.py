@@ -194,7 +194,8 @@ def parse_json(data: bytes | str, origin: str, max_depth: int = MAX_NESTING) -> 
     except RecursionError:
         raise ConfigError(f"{origin}: nests deeper than {max_depth} levels") from None
     except (ValueError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{origin}: not valid JSON ({' '.join(str(exc).split())})") from None
+        why = " ".join(str(exc).split())
+        raise ConfigError(f"{origin} is not valid JSON ({why})") from None
     problem = nesting_problem(obj, max_depth)
     if problem:
         raise ConfigError(f"{origin}: {problem}")
@@ -209,7 +210,8 @@ def parse_toml(data: bytes | str, origin: str, max_depth: int = MAX_NESTING) -> 
     except RecursionError:
         raise ConfigError(f"{origin}: nests deeper than {max_depth} levels") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{origin}: not valid TOML ({' '.join(str(exc).split())})") from None
+        why = " ".join(str(exc).split())
+        raise ConfigError(f"{origin} is not valid TOML ({why})") from None
     problem = nesting_problem(obj, max_depth)
     if problem:
         raise ConfigError(f"{origin}: {problem}")

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import tempfile
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -90,13 +92,18 @@ def replay_session(
         return iter_frame_records(prepared, options, frames=frames)
 
     stage = slowed(process, extra_delay_s) if extra_delay_s > 0 else process
+    stop = stop or threading.Event()
     frames = prepared.reader.frames(stop=None)
     if max_frames is not None:
         frames = (f for n, f in enumerate(frames) if n < max_frames)
-    return _run(
-        prepared.context, paced(frames, speed), stage, targets, queue_size, on_ready, stop,
-        drop_oldest=speed > 0,
-    )  # fmt: skip
+    interrupted: list[bool] = []
+    with first_signal_stops(stop, interrupted):
+        result = _run(
+            prepared.context, paced(frames, speed), stage, targets, queue_size, on_ready, stop,
+            drop_oldest=speed > 0,
+        )  # fmt: skip
+    result["interrupted"] = bool(interrupted)
+    return result
 
 
 def _run(
@@ -149,6 +156,34 @@ def _run(
             viewer.stop()
         if scratch is not None:
             scratch.cleanup()
+
+
+@contextlib.contextmanager
+def first_signal_stops(
+    stop: threading.Event, interrupted: list[bool], ended: threading.Event | None = None
+) -> Iterator[None]:
+    """First Ctrl-C or SIGTERM: stop the source; what is queued is logged and the recording
+    (``--save``, ``--record``) finished. A second one, or one after the source has ended
+    (``--serve --hold``), raises KeyboardInterrupt: the finishing stops at once, and the
+    sink still renames what it wrote into place (the last complete messages)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def handler(signum, frame) -> None:
+        if interrupted or (ended is not None and ended.is_set()):
+            raise KeyboardInterrupt
+        interrupted.append(True)
+        stop.set()
+
+    for s in previous:
+        signal.signal(s, handler)
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
 
 
 # the wiring for any source: live_sources (camera + CAN, the twin) calls it too

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -242,30 +241,6 @@ def open_device_source(
     return source
 
 
-@contextlib.contextmanager
-def _ctrl_c_sets(stop: threading.Event, interrupted: list[bool], ended: threading.Event):
-    """First Ctrl-C: stop the source; what is queued is logged, the recording finished.
-
-    A second one, or one after the source has ended (``--serve --hold``), raises
-    KeyboardInterrupt as usual."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.getsignal(signal.SIGINT)
-
-    def handler(signum, frame) -> None:
-        if interrupted or ended.is_set():
-            raise KeyboardInterrupt
-        interrupted.append(True)
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 def run_live_sources(
     camera: str,
     can: str | None,
@@ -287,7 +262,7 @@ def run_live_sources(
     the twin and is refused otherwise ("none": a camera without CAN). ``options``: how
     frames are measured (default: process's defaults with ``seed``); ``record_dir``: also
     write the session (every frame the source delivered, and the CAN traffic) there."""
-    from kerchief.live.dashboard import run_dashboard
+    from kerchief.live.dashboard import first_signal_stops, run_dashboard
     from kerchief.recording.record import parse_camera
 
     kind, _ = parse_camera(camera)
@@ -318,7 +293,7 @@ def run_live_sources(
         stage = live_stage(source.context, source.wrist, options or ProcessOptions(seed=seed))
         # the runner keeps its own stop event: ``stop`` ends the source, and what is
         # already queued still reaches the sink
-        with _ctrl_c_sets(stop, interrupted, source.ended):
+        with first_signal_stops(stop, interrupted, source.ended):
             result = run_dashboard(
                 source.context, source.frames, stage, targets, queue_size, on_ready, None
             )

@@ -25,7 +25,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from kerchief.errors import DataError
+from kerchief.errors import ConfigError, DataError
+from kerchief.fileio.atomic import new_file_mode
 from kerchief.metrics.series import mean_and_cv
 from kerchief.sinks import rerun_layout as L
 from kerchief.types import FrameRecord, SessionContext
@@ -63,7 +64,24 @@ def _temp_next_to(target: Path) -> Path:
         prefix=f".{target.name}.{os.getpid()}-", suffix=".tmp.rrd", dir=target.parent
     )
     os.close(fd)
+    os.chmod(name, new_file_mode())  # the saved file gets the umask's permissions, not 0600
     return Path(name)
+
+
+def _check_port_free(bind: str, port: int) -> None:
+    """Refuse a taken port now: Rerun's server thread fails later, at the first flush."""
+    import socket
+
+    family = socket.AF_INET6 if ":" in bind else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server binds
+        try:
+            probe.bind((bind, port))
+        except OSError as err:
+            raise ConfigError(
+                f"cannot serve on {bind}:{port} ({err.strerror}); choose another --grpc-port "
+                "or leave it out (a free port is picked)"
+            ) from None
 
 
 class RerunSink:
@@ -125,11 +143,19 @@ class RerunSink:
             self._tmp = _temp_next_to(self.save_path)
             sinks.append(rr.FileSink(self._tmp))
         if self.serve is not None:
-            server = rr.GrpcServerSink(
-                bind_ip=self.serve[0],
-                port=int(self.serve[1]),
-                server_memory_limit=self.server_memory_limit,
-            )
+            _check_port_free(self.serve[0], int(self.serve[1]))
+            try:
+                server = rr.GrpcServerSink(
+                    bind_ip=self.serve[0],
+                    port=int(self.serve[1]),
+                    server_memory_limit=self.server_memory_limit,
+                )
+            except RuntimeError as err:  # the port is taken (or the address not ours)
+                why = " ".join(str(err).split())[:200]
+                raise ConfigError(
+                    f"cannot serve on {self.serve[0]}:{self.serve[1]} ({why}); choose another "
+                    "--grpc-port or leave it out (a free port is picked)"
+                ) from None
             self.server_uri = server.uri
             sinks.append(server)
         if self.connect_url is not None:
@@ -195,13 +221,16 @@ class RerunSink:
         if self._rec is None:
             return
         rec, self._rec = self._rec, None
-        if self.columns and self._buf:
-            self._send_columns(rec)
-        rec.flush()
-        rec.disconnect()
-        if self._tmp is not None:
-            os.replace(self._tmp, self.save_path)
-            self._tmp = None
+        try:
+            if self.columns and self._buf:
+                self._send_columns(rec)
+            rec.flush()
+            rec.disconnect()
+        finally:  # a second Ctrl-C while finishing cuts the wait, never the file: the .rrd
+            # is a stream of messages a reader reads up to the last complete one
+            if self._tmp is not None:
+                os.replace(self._tmp, self.save_path)
+                self._tmp = None
 
     def abort(self) -> None:
         """Stop without producing a file (after an error the caller does not want recorded)."""

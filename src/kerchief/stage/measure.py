@@ -269,3 +269,6 @@ def prefetch(items: Iterable[Frame], depth: int = 8) -> Iterator[Frame]:
             yield item
     finally:
         stop.set()
+        # joined, not left running: a daemon thread still inside a compiled library when the
+        # interpreter exits (an error on the first frame) aborts the process (exit 134)
+        thread.join(timeout=10.0)
