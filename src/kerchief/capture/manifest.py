@@ -217,8 +217,25 @@ def read_manifest(path: str | os.PathLike) -> SessionManifest:
 
 
 def write_manifest(path: str | os.PathLike, manifest: SessionManifest) -> Path:
-    """Write the manifest atomically (``path`` may be the file or the session folder)."""
+    """Write the manifest atomically (``path`` may be the file or the session folder).
+
+    What is written is first checked with the reader's own rules (size, nesting, the model),
+    so a session is never written that :func:`read_manifest` refuses."""
     path = Path(path)
     if path.is_dir():
         path = path / MANIFEST_NAME
-    return atomic_write_text(path, manifest.model_dump_json(indent=2) + "\n")
+    text = manifest.model_dump_json(indent=2) + "\n"
+    size = len(text.encode("utf-8"))
+    if size > MAX_MANIFEST_BYTES:
+        raise ConfigError(
+            f"{path}: the session manifest would be {size} bytes, more than the "
+            f"{MAX_MANIFEST_BYTES} a reader accepts (a name or note far too long); not written"
+        )
+    try:
+        again = json.loads(text)
+    except RecursionError:
+        raise ConfigError(
+            f"{path}: the session manifest would nest too deep; not written"
+        ) from None
+    manifest_from_dict(again, origin=f"{path} (before writing)")
+    return atomic_write_text(path, text)

@@ -174,8 +174,27 @@ def load_rig(path: str | os.PathLike) -> tuple[Rig, Path]:
             f"rig file {p} does not exist (make one with `kerchief rig init --out {p}`)"
         )
     rig = rig_from_dict(_read(p, "TOML"), str(p))
+    check_storable(rig, str(p))
     WristProtocol(rig.protocol_config(p.parent))
     return rig, p.parent
+
+
+def check_storable(rig: Rig, origin: str) -> None:
+    """Refuse a rig that would make a session kerchief cannot open again: its manifest and
+    ``rig/rig.json`` are checked against the reader's own size limits before any recording
+    (a 600 000-character name passes the model, not the 1 MiB manifest bound)."""
+    from kerchief.capture.manifest import MAX_MANIFEST_BYTES, default_camera
+
+    manifest = apply_to_manifest(rig, SessionManifest(camera=default_camera()))
+    size = len(manifest.model_dump_json(indent=2).encode())
+    stored = len(json.dumps(rig.model_dump(), indent=2).encode())
+    # half the bound: the rest of the manifest (twin settings, imports) needs room too
+    if size > MAX_MANIFEST_BYTES // 2 or stored > MAX_RIG_BYTES:
+        raise ConfigError(
+            f"{escaped(origin)}: a session recorded with this rig would hold a {size}-byte "
+            f"manifest and a {stored}-byte rig.json, more than a session may (name or fields "
+            "far too long); shorten them"
+        )
 
 
 def with_overrides(rig: Rig, **fields: Any) -> Rig:

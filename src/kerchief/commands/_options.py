@@ -149,7 +149,7 @@ def rig_from_args(args: argparse.Namespace):
     none of them is given."""
     from pathlib import Path
 
-    from kerchief.capture.rig import Rig, load_rig, with_overrides
+    from kerchief.capture.rig import Rig, check_storable, load_rig, with_overrides
     from kerchief.fileio.safe_io import escaped, parse_json, read_input
 
     if args.rig is None and args.unfolded_area_m2 is None and args.protocol is None:
@@ -165,6 +165,7 @@ def rig_from_args(args: argparse.Namespace):
         fields["can.dbc"] = str(dbc if dbc.is_absolute() else (path.parent / dbc).resolve())
         fields["can.signals"] = data["signals"]
     rig = with_overrides(rig, **fields)
+    check_storable(rig, "--rig" if args.rig is None else args.rig)
     from kerchief.control.protocol import WristProtocol
 
     WristProtocol(rig.protocol_config(base))  # a bad protocol fails before recording
