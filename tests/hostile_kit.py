@@ -63,7 +63,9 @@ def exit_0_json(code: int, out: str, err: str) -> dict:
     return json.loads(out)
 
 
-def image_folder(root: Path, n: int = 6, w: int = 32, h: int = 24, depth_bits: int = 16) -> Path:
+def image_folder(
+    root: Path, n: int = 6, w: int = 32, h: int = 24, depth_bits: int = 16, noise: bool = False
+) -> Path:
     """A TUM-layout folder (rgb/, depth/, rgb.txt, depth.txt) of ``n`` frames at 30 fps: a
     bright square on a plane 1 m away."""
     (root / "rgb").mkdir(parents=True)
@@ -72,9 +74,11 @@ def image_folder(root: Path, n: int = 6, w: int = 32, h: int = 24, depth_bits: i
     color[h // 4 : 3 * h // 4, w // 4 : 3 * w // 4] = 220
     depth = np.full((h, w), 5000, np.uint16) if depth_bits == 16 else np.full((h, w), 50, np.uint8)
     rgb, dep = ["# colour images\n"], ["# depth images\n"]
+    rng = np.random.default_rng(0)
     for i in range(n):
-        t = f"100.{i * 33333:06d}"
-        cv2.imwrite(str(root / "rgb" / f"{t}.png"), color)
+        t = f"{100 + i / 30:.6f}"
+        c = color ^ rng.integers(0, 32, color.shape, np.uint8) if noise else color
+        cv2.imwrite(str(root / "rgb" / f"{t}.png"), c)
         cv2.imwrite(str(root / "depth" / f"{t}.png"), depth)
         rgb.append(f"{t} rgb/{t}.png\n")
         dep.append(f"{t} depth/{t}.png\n")

@@ -88,3 +88,16 @@ def test_outputs_that_hold_the_inputs_or_the_current_folder_are_refused(
     assert sorted(os.listdir(work)) == [] and session.is_dir()
     with pytest.raises(ConfigError, match="must name a dataset folder"):
         export_lerobot([session], ".")
+
+
+def test_an_out_name_with_glob_characters_removes_only_its_own_staging(session, tmp_path):
+    """``--out 'e/run[1]'`` once removed ``e/.run1.*-staging-*``: the name was a pattern."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    other = tmp_path / f".run1.kerchief-staging-{dead.pid}-9"  # another dataset's leftover
+    own = tmp_path / f".run[1].kerchief-staging-{dead.pid}-9"
+    other.mkdir()
+    own.mkdir()
+    export_lerobot([session], tmp_path / "run[1]")
+    assert other.is_dir() and not own.exists()
+    assert (tmp_path / "run[1]" / "meta" / "info.json").is_file()

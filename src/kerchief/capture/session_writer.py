@@ -41,6 +41,13 @@ def frame_paths(index: int, color_format: str) -> tuple[str, str]:
     return f"{chunk}/{index:06d}_color.{color_format}", f"{chunk}/{index:06d}_depth.png"
 
 
+def _write(path: Path, buf: np.ndarray) -> None:
+    """Write an encoded image; a full disk is OSError ENOSPC (numpy's ``tofile`` says only
+    "N requested and 0 written")."""
+    with open(path, "wb") as f:
+        f.write(buf.tobytes())
+
+
 class SessionWriter:
     """Append frames and CAN messages to a new session folder.
 
@@ -128,8 +135,8 @@ class SessionWriter:
         ok_d, depth_buf = cv2.imencode(".png", depth, self._depth_params)
         if not (ok_c and ok_d):
             raise DataError(f"frame {index}: image encoding failed")
-        color_buf.tofile(self.root / color_rel)
-        depth_buf.tofile(self.root / depth_rel)
+        _write(self.root / color_rel, color_buf)
+        _write(self.root / depth_rel, depth_buf)
         device = int(host_t_ns if device_t_ns is None else device_t_ns)
         self._index.write(f"{index},{device},{int(host_t_ns)},{color_rel},{depth_rel}\n")
         self._index.flush()

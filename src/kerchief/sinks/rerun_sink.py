@@ -225,12 +225,17 @@ class RerunSink:
             if self.columns and self._buf:
                 self._send_columns(rec)
             rec.flush()
-            rec.disconnect()
-        finally:  # a second Ctrl-C while finishing cuts the wait, never the file: the .rrd
-            # is a stream of messages a reader reads up to the last complete one
+            rec.disconnect()  # writes the footer: from here the file is complete
+        except BaseException:
+            # a second Ctrl-C while finishing stops at once: the cut temp file goes, and the
+            # last complete recording at ``save_path`` (if any) stays as it was
             if self._tmp is not None:
-                os.replace(self._tmp, self.save_path)
+                self._tmp.unlink(missing_ok=True)
                 self._tmp = None
+            raise
+        if self._tmp is not None:
+            os.replace(self._tmp, self.save_path)
+            self._tmp = None
 
     def abort(self) -> None:
         """Stop without producing a file (after an error the caller does not want recorded)."""
