@@ -312,7 +312,7 @@ def test_a_recording_that_crashes_the_library_is_one_line(tmp_path, monkeypatch)
     """The child-process probe: a library crash (here a real SIGSEGV the child raises in
     itself, as librealsense does on a forged chunk size) is a one-line error."""
     from kerchief.errors import DataError
-    from kerchief.sources import realsense
+    from kerchief.sources import realsense_probe as realsense
 
     bag = tmp_path / "x.bag"
     bag.write_bytes(b"#ROSBAG V2.0\n" + bytes(np.random.default_rng(0).integers(0, 256, 256)))
