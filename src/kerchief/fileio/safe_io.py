@@ -151,6 +151,8 @@ def read_input(path: str | os.PathLike, kind: str, max_bytes: int | None = None)
     shown = escaped(str(path))
     try:
         st = os.stat(path)
+    except FileNotFoundError:
+        raise ConfigError(f"{kind} {shown} does not exist") from None
     except OSError as err:
         raise ConfigError(f"{kind} {shown}: cannot be read ({err.strerror})") from None
     if not stat.S_ISREG(st.st_mode):
