@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -47,8 +48,10 @@ def record(
     progress: Progress | None = None,
     rig: tuple[Any, Path | None] | None = None,
     sim_params: dict[str, str] | None = None,
+    twin_size: tuple[int, int] | None = None,
 ) -> dict:
     """Record a session; returns counts. The twin runs paced to the wall clock.
+    ``twin_size``: (width, height) of the twin's colour camera (default its 640x480).
     ``rig``: (a :class:`~kerchief.capture.rig.Rig`, the folder its paths are relative to):
     its geometry, cloth and CAN protocol are used and stored in the session.
     ``sim_params``: NAME -> VALUE strings for the twin's cloth (``--sim-param``; kept in the
@@ -73,6 +76,10 @@ def record(
             parts["sim_params"] = build_params(sim_params, parts.get("sim_params"))
         # control in a child process: with two cores the twin keeps real time
         cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
+        if twin_size is not None:
+            from kerchief.twin.config import TwinCamera
+
+            cfg = replace(cfg, camera=TwinCamera(width=twin_size[0], height=twin_size[1]))
         res = record_twin_session(
             out_dir, strategy, duration_s, seed, cfg, progress=progress, **parts
         )
@@ -200,13 +207,72 @@ def _import(source: FrameSource, out_dir: str | os.PathLike, name: str, rig) -> 
     target = Path(out_dir)
     check_new_session_folder(target)
     with staging_folder(target) as staging:
-        out = record_source(staging, source, source_name=name)
-        if out["interrupted"]:
-            raise KeyboardInterrupt
-        if out["frames"] == 0:
-            problems = "; ".join(out["problems"]) or "no frame could be read"
-            raise DataError(f"{escaped(name)}: no frame imported ({problems}); nothing written")
+        out = _with_rig(_staged_frames(source, staging, name), staging, rig)
+        out["out"] = str(out_dir)
+    return out
+
+
+def _staged_frames(source: FrameSource, staging: Path, name: str) -> dict:
+    """The frames of ``source`` into the staging folder; an interrupted or empty import
+    raises (the staging folder is then removed, nothing appears)."""
+    out = record_source(staging, source, source_name=name)
+    if out["interrupted"]:
+        raise KeyboardInterrupt
+    if out["frames"] == 0:
+        problems = "; ".join(out["problems"]) or "no frame could be read"
+        raise DataError(f"{escaped(name)}: no frame imported ({problems}); nothing written")
+    return out
+
+
+def import_rosbag(
+    bag: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    color_topic: str | None = None,
+    depth_topic: str | None = None,
+    max_pair_gap_ms: float | None = None,
+    rig=None,
+) -> dict:
+    """A ROS bag (rosbag2 folder or ROS 1 .bag) as a session: colour/depth pairs, their
+    calibration, and every CAN topic into ``can.blf`` (:mod:`kerchief.sources.rosbag`)."""
+    from kerchief.capture.can_io import CAN_LOG_NAME, CanLogWriter
+    from kerchief.capture.manifest import ClockModel
+    from kerchief.capture.problems import Problems
+    from kerchief.fileio.atomic import atomic_path
+    from kerchief.sources.rosbag import RosbagSource, iter_can
+
+    source = RosbagSource(bag, color_topic, depth_topic, max_pair_gap_ms)
+    target = Path(out_dir)
+    check_new_session_folder(target)
+    with staging_folder(target) as staging:  # complete or not at all, as the other imports
+        out = _staged_frames(source, staging, f"ROS bag {bag}")
+        can_problems, count = Problems(), 0
+        messages = iter_can(bag, can_problems)
+        first = next(messages, None)
+        if first is not None:  # a bag without CAN topics gives a session without can.blf
+            with atomic_path(staging / CAN_LOG_NAME) as tmp, CanLogWriter(tmp) as log:
+                log.write(first)
+                for msg in messages:
+                    log.write(msg)
+                count = log.count
+        reader = SessionReader(staging)
+        extra = dict(reader.manifest.extra)
+        extra["rosbag"] = {
+            "file": str(Path(bag).resolve()),
+            **source.chosen_topics,
+            "distortion": source.distortion,
+        }
+        clock = ClockModel(
+            host_clock="bag receive time of the depth image",
+            camera_clock="header.stamp of the depth image",
+            can_clock="bag receive time of each CAN frame",
+        )
+        write_manifest(
+            reader.root, reader.manifest.model_copy(update={"extra": extra, "clock": clock})
+        )
         out = _with_rig(out, staging, rig)
+        out["can_messages"] = count
+        out["can_unknown"] = _count_can(SessionReader(staging))[1] if count else None
+        out["problems"] = out["problems"] + can_problems.summary()
         out["out"] = str(out_dir)
     return out
 
