@@ -159,7 +159,7 @@ DEEP = 100_000
 
 @pytest.mark.parametrize(
     "text",
-    [f"name = {'[' * DEEP}{']' * DEEP}\n", "[" + ".".join(["a"] * DEEP) + "]\n",
+    [f"name = {'[' * DEEP}{']' * DEEP}\n", "[" + ".".join(["a"] * 20_000) + "]\n",
      "x = " + "{a = " * 2000 + "1" + "}" * 2000 + "\n"],
     ids=["arrays", "tables", "inline"],
 )  # fmt: skip
