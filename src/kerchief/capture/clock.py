@@ -16,6 +16,7 @@ ms the camera clock runs slow ((host rate / device rate - 1) * 1e6).
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -170,3 +171,62 @@ def frame_timing(device_ns: np.ndarray, fps: float | None = None) -> FrameTiming
     steps = np.rint(diffs / period).astype(np.int64)
     gaps = [(int(i), int(s - 1)) for i, s in enumerate(steps) if s >= 2]
     return FrameTiming(period, sum(g[1] for g in gaps), duplicated, gaps)
+
+
+class RunningClock:
+    """The lower envelope fitted causally: each frame's host time from the frames seen so far.
+
+    Live cannot wait for a whole session's frames, so live and process both put a frame on
+    the host clock with :func:`fit_clock`'s envelope rule applied to that frame and the ones
+    before it (the lower hull of (device, host - device) kept incrementally, the edge spanning
+    the mean device time, evaluated at the frame). Fed the same frames in the same order it
+    gives the same integers in both. A frame without a device time, or whose device time does
+    not increase, keeps its arrival time (counted in ``arrival_frames``).
+    """
+
+    def __init__(self) -> None:
+        self._ref: tuple[int, int] | None = None  # (device, host - device) of the first frame
+        self._hull: list[tuple[int, int]] = []
+        self._sum_x = 0
+        self._n = 0
+        self._last_device: int | None = None
+        self.arrival_frames = 0
+
+    def host_ns(self, device_ns: int | None, host_ns: int) -> int:
+        if (
+            device_ns is None
+            or device_ns < 0
+            or (self._last_device is not None and device_ns <= self._last_device)
+        ):
+            self.arrival_frames += 1
+            return int(host_ns)
+        self._last_device = int(device_ns)
+        if self._ref is None:
+            self._ref = (int(device_ns), int(host_ns) - int(device_ns))
+        x = int(device_ns) - self._ref[0]
+        y = int(host_ns) - int(device_ns) - self._ref[1]
+        self._add(x, y)
+        return int(device_ns) + self._ref[1] + int(round(self._line_at(x)))
+
+    def _add(self, x: int, y: int) -> None:
+        hull = self._hull
+        while len(hull) >= 2:  # Andrew's monotone chain, one point at a time (exact ints)
+            (xa, ya), (xb, yb) = hull[-2], hull[-1]
+            if (xb - xa) * (y - ya) - (yb - ya) * (x - xa) <= 0:
+                hull.pop()
+            else:
+                break
+        hull.append((x, y))
+        self._sum_x += x
+        self._n += 1
+
+    def _line_at(self, x: int) -> float:
+        hull = self._hull
+        if len(hull) == 1:
+            return float(hull[0][1])
+        mean_x = self._sum_x / self._n
+        k = bisect.bisect_left([p[0] for p in hull], mean_x)
+        k = min(max(k, 1), len(hull) - 1)
+        (xa, ya), (xb, yb) = hull[k - 1], hull[k]
+        slope = (yb - ya) / (xb - xa)
+        return ya + slope * (x - xa)

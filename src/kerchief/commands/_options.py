@@ -67,6 +67,11 @@ def add_processing_options(p: argparse.ArgumentParser, *, simulate: bool = True)
     g.add_argument(
         "--seed", type=int, default=0, help="seed of the simulator and segmenter (0..2^31-1)"
     )
+    g.add_argument(
+        "--wrist-wait-ms", type=float, default=150.0, metavar="MS",
+        help="how long after a frame's exposure the CAN samples around it may come; live waits "
+        "this long for them, later ones count as never come (row flag wrist_late; default 150)",
+    )  # fmt: skip
     if simulate:
         g.add_argument(
             "--sim-params", metavar="FIT.json",
@@ -97,6 +102,7 @@ def options_from_args(args: argparse.Namespace):
         simulate=not getattr(args, "no_sim", False),
         seed=args.seed,
         sim_params=getattr(args, "sim_params", None),
+        wrist_wait_ms=args.wrist_wait_ms,
     )
 
 

@@ -62,6 +62,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     add_max_pair_gap_flag(p)
     p.add_argument("--save", metavar="OUT.rrd", help="also write the recording to this file")
+    p.add_argument(
+        "--metrics", metavar="OUT.parquet",
+        help="also write the metrics table of the frames measured (process's metrics.parquet "
+        "columns) to this file when the run ends (default: none)",
+    )  # fmt: skip
     p.add_argument("--serve", action="store_true", help="serve the web viewer and the data stream")
     p.add_argument(
         "--bind",
@@ -106,6 +111,7 @@ def run(args: argparse.Namespace) -> Result:
         raise ConfigError(f"--hold must be >= 0 seconds, got {args.hold}")
     targets = ViewerTargets(
         save=args.save,
+        metrics=args.metrics,
         serve=args.serve,
         bind=args.bind or "127.0.0.1",
         grpc_port=args.grpc_port,
@@ -159,7 +165,7 @@ def run(args: argparse.Namespace) -> Result:
     )
     if result.get("interrupted"):
         text += " (stopped by Ctrl-C)"
-    for key in ("saved", "screenshot", "recorded"):
+    for key in ("saved", "metrics", "screenshot", "recorded"):
         if key in result:
             text += f"\n{key}: {result[key]}"
     return Result(result, text)

@@ -249,3 +249,48 @@ def fingertip_tracking(log: WristLog, geometry: WristGeometry | None = None) -> 
         "tracking_rmse_mm": 1e3 * rmse_euclidean(ref, meas),
         "tracking_r2": r2(ref, meas),
     }
+
+
+def row_angles(
+    bus: dict[str, float],
+    geometry: WristGeometry,
+    *,
+    reference: bool,
+    source: str,
+    motor_zero_rev: tuple[float, float] = (0.0, 0.0),
+) -> dict[str, float]:
+    """The derived angles of one row of bus values, as :func:`decode_wrist_log` derives its
+    columns: cmd_alpha / cmd_beta the reference (``reference``: Wrist_Reference frames on
+    the bus) or else the motor commands through the tendon map; meas_alpha / meas_beta from
+    the joint encoders, or from the motors on an ODrive-only bus (``source``)."""
+    l_r = tendon_from_motor_revolutions(bus["motor_cmd_1"] - motor_zero_rev[0], geometry)
+    l_p = tendon_from_motor_revolutions(bus["motor_cmd_2"] - motor_zero_rev[1], geometry)
+    motor_a, motor_b = joint_angles_from_tendons(l_r, l_p, geometry, strict=False)
+    if source == SOURCE_MOTOR_ENCODERS:
+        meas_a, meas_b = motor_joint_angles(
+            bus["motor_pos_1"], bus["motor_pos_2"], geometry, motor_zero_rev
+        )
+    else:
+        meas_a, meas_b = joints_from_encoder_angles(bus["joint_1"], bus["joint_2"])
+    out = {
+        "motor_cmd_alpha": float(motor_a),
+        "motor_cmd_beta": float(motor_b),
+        "meas_alpha": float(meas_a),
+        "meas_beta": float(meas_b),
+        "cmd_alpha": float(bus["cmd_alpha"]) if reference else float(motor_a),
+        "cmd_beta": float(bus["cmd_beta"]) if reference else float(motor_b),
+    }
+    return out
+
+
+def fingertip_columns(signals: dict[str, float], geometry: WristGeometry) -> dict[str, float]:
+    """The metrics table's fingertip columns (base frame, m) and their distance (mm), from
+    the commanded and measured joint angles at a frame."""
+    cmd = fingertip_position_m(signals["cmd_alpha_rad"], signals["cmd_beta_rad"], geometry)
+    meas = fingertip_position_m(signals["meas_alpha_rad"], signals["meas_beta_rad"], geometry)
+    out = {}
+    for k, axis in enumerate("xyz"):
+        out[f"cmd_tip_{axis}_m"] = float(cmd[k])
+        out[f"meas_tip_{axis}_m"] = float(meas[k])
+    out["tracking_error_mm"] = float(1e3 * np.linalg.norm(cmd - meas))
+    return out

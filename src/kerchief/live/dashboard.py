@@ -3,6 +3,8 @@
 The viewer targets, any combination:
 
 - ``save``: a ``.rrd`` file (temp name, renamed when the run ends);
+- ``metrics``: the metrics table of every frame measured (the columns of process's
+  ``metrics.parquet``), written whole when the run ends;
 - ``serve``: a gRPC server in this process plus a web viewer, both on ``bind``
   (127.0.0.1 unless the user asks otherwise);
 - ``screenshot``: after the run, a headless viewer on 127.0.0.1 opens the recording and
@@ -29,6 +31,7 @@ from kerchief.sinks.rerun_sink import RerunSink
 @dataclass(frozen=True)
 class ViewerTargets:
     save: str | None = None
+    metrics: str | None = None  # also write the measured frames' metrics table here
     serve: bool = False
     bind: str = viewers.LOCALHOST
     grpc_port: int | None = None
@@ -41,12 +44,15 @@ class ViewerTargets:
         viewers.check_bind(self.bind)
         if self.save is not None and not str(self.save).endswith(".rrd"):
             raise ConfigError(f"--save {self.save!r}: the file name must end in .rrd")
+        if self.metrics is not None and not str(self.metrics).endswith(".parquet"):
+            raise ConfigError(f"--metrics {self.metrics!r}: the file name must end in .parquet")
         if self.screenshot is not None and not str(self.screenshot).endswith(".png"):
             raise ConfigError(f"--screenshot {self.screenshot!r}: the file name must end in .png")
 
-        if self.spawn is False and self.save is None and not self.serve and not self.screenshot:
+        shown = self.save or self.serve or self.screenshot or self.metrics
+        if self.spawn is False and not shown:
             raise ConfigError(
-                "nothing to show the dashboard on: give --save, --serve or --screenshot"
+                "nothing to show the dashboard on: give --save, --serve, --screenshot or --metrics"
             )
 
     @property
@@ -120,8 +126,10 @@ def _run(
         serve = None
         if targets.serve:
             serve = (targets.bind, targets.grpc_port or viewers.free_port(targets.bind))
-        sink = RerunSink(save, serve=serve, connect_url=connect, columns=False)
-        sink.open(context)
+        sink = None  # only a metrics table asked for: no recording
+        if save is not None or serve is not None or connect is not None:
+            sink = RerunSink(save, serve=serve, connect_url=connect, columns=False)
+            sink.open(context)
         result: dict[str, Any] = {"session": context.session_dir}
         try:
             if serve is not None:
@@ -131,14 +139,19 @@ def _run(
                 result.update(grpc_url=grpc, web_url=web.web_url, bind=targets.bind)
             if on_ready is not None:
                 on_ready(result, started)
+            table = _MetricsTable() if targets.metrics is not None else None
             stats = run_live(
-                frames, stage, sink, queue_size=queue_size, stop=stop, drop_oldest=drop_oldest
-            )
+                frames, stage, sink, queue_size=queue_size, stop=stop, drop_oldest=drop_oldest,
+                on_record=None if table is None else table.write,
+            )  # fmt: skip
             if serve is not None and targets.hold_s > 0:
                 _hold(targets.hold_s, stop)
         finally:
-            sink.close()
+            if sink is not None:
+                sink.close()
         result.update(stats.to_dict())
+        if table is not None:
+            result["metrics"] = table.save(targets.metrics)
         if targets.save is not None:
             result["saved"] = str(Path(targets.save))
         if targets.screenshot is not None:
@@ -149,6 +162,23 @@ def _run(
             viewer.stop()
         if scratch is not None:
             scratch.cleanup()
+
+
+class _MetricsTable:
+    """The measured records as process's metrics table (its sink), written at the end."""
+
+    def __init__(self) -> None:
+        from kerchief.processing.process import MetricsTableSink
+
+        self.sink = MetricsTableSink()
+        self.write = self.sink.write
+
+    def save(self, path: str) -> str:
+        from kerchief.fileio.atomic import atomic_path
+
+        with atomic_path(Path(path)) as tmp:
+            self.sink.table().to_parquet(tmp, index=False)
+        return str(Path(path))
 
 
 # the wiring for any source: live_sources (camera + CAN, the twin) calls it too

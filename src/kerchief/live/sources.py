@@ -1,7 +1,8 @@
 """Live sources for ``kerchief live --camera sim|realsense|bag:PATH --can sim|IFACE:CHANNEL``.
 
-A live source is a frame iterator plus a :class:`~kerchief.live.wrist.LiveWristState`
-that the CAN traffic is pushed into as it arrives:
+A live source is a frame iterator plus the session's
+:class:`~kerchief.stage.timeline.SessionTimeline`, which every frame (onto the clock, as it
+arrives) and the CAN traffic are pushed into:
 
 - ``--camera sim --can sim``: the synthetic twin (:class:`kerchief.twin.rig.TwinRun`)
   run at real speed, paced by each frame's exposure time like ``kerchief record``; each
@@ -10,11 +11,10 @@ that the CAN traffic is pushed into as it arrives:
   recorded speed) through :class:`~kerchief.sources.realsense.RealSenseSource`;
   ``--can IFACE:CHANNEL`` a python-can bus read in a background thread.
 
-The processing stage segments each frame on its own (the classical tracker), measures it
-(pinhole area over the manifest's unfolded area), reads the wrist state at the frame's
-time, advances the simulator on the commands received so far, and yields the same
-:class:`~kerchief.types.FrameRecord` as replay; the live runner and the Rerun
-sink do the rest.
+The processing stage is process's :func:`~kerchief.stage.measure.measure_frames` reading
+the timeline (:mod:`kerchief.live.stage`), and yields the same
+:class:`~kerchief.types.FrameRecord` as process; the live runner and the Rerun sink do
+the rest.
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ from typing import Any
 
 from kerchief.errors import ConfigError, DataError
 from kerchief.live.stage import live_stage
-from kerchief.live.wrist import LiveWristState
 from kerchief.stage.options import ProcessOptions
+from kerchief.stage.timeline import SessionTimeline, session_timeline
 from kerchief.types import Frame, SessionContext
 
 _PACE_SLICE_S = 0.05  # how often a paced wait looks at the stop flag
@@ -39,11 +39,11 @@ _PACE_SLICE_S = 0.05  # how often a paced wait looks at the stop flag
 
 @dataclass
 class LiveSource:
-    """A started source: context for the sink, frames, the wrist state fed from CAN."""
+    """A started source: context for the sink, frames, the timeline they and CAN feed."""
 
     context: SessionContext
     frames: Iterator[Frame]
-    wrist: LiveWristState | None
+    timeline: SessionTimeline | None
     closers: list[Callable[[], None]] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
     ended: threading.Event = field(default_factory=threading.Event)  # frames ran out
@@ -107,20 +107,21 @@ def open_twin_source(
     stop: threading.Event,
     record_dir: str | None = None,
     rig=None,
+    options: ProcessOptions | None = None,
 ) -> LiveSource:
     """The twin at real speed: frames and CAN as they would arrive from the hardware;
     ``rig`` (rig, base folder): the twin built and decoded as the rig describes."""
-    from kerchief.recording.record import twin_rig_parts
+    from kerchief.recording.record import twin_camera, twin_rig_parts
     from kerchief.twin.config import TwinConfig
     from kerchief.twin.rig import TwinRun
 
     parts = twin_rig_parts(rig)
-    cfg = TwinConfig(start_host_ns=None, realtime=True)
+    cfg = TwinConfig(camera=twin_camera(rig), start_host_ns=None, realtime=True)
     run = TwinRun(strategy, duration_s, seed, cfg, parts.get("geometry"),
                   parts.get("sim_params"), None, parts.get("protocol_config"))  # fmt: skip
     manifest, protocol = _rig_parts(rig, run.manifest(), keep_cloth=True)
     writer, manifest = _open_recorder(record_dir, manifest, with_can=True, rig=rig)
-    wrist = LiveWristState(manifest.wrist.to_geometry(), protocol)
+    timeline = session_timeline(manifest, protocol, options or ProcessOptions(seed=seed))
     steps = run.steps()
 
     def frames() -> Iterator[Frame]:
@@ -131,19 +132,21 @@ def open_twin_source(
                     return
                 due = wall0 + (step.truth["exposure_t_ns"] - run.start_host_ns) / 1e9
                 _sleep_until(due, stop)
-                wrist.push_many(step.can_messages)
-                if writer is not None:
-                    for msg in step.can_messages:
+                for msg in step.can_messages:
+                    timeline.push_can(msg)
+                    if writer is not None:
                         writer.write_can(msg)
                 if step.frame is not None:
                     if writer is not None:
                         writer.add_frame(step.frame)
+                    timeline.exposure_of(step.frame)  # onto the clock even if dropped later
                     yield step.frame
         finally:
+            timeline.end_can()
             source.ended.set()
 
     context = SessionContext(record_dir or "live-twin", manifest, float(manifest.camera.fps))
-    source = LiveSource(context, frames(), wrist, info={"camera": "sim", "can": "sim"})
+    source = LiveSource(context, frames(), timeline, info={"camera": "sim", "can": "sim"})
     source.closers += [steps.close, source.frames.close]  # steps.close ends the control child
     if writer is not None:
         source.closers.insert(0, writer.close)  # closed last, after the frames stop
@@ -152,26 +155,29 @@ def open_twin_source(
 
 
 def _bus_reader(
-    bus, wrist: LiveWristState, stop: threading.Event, errors: list, writer=None
+    bus, timeline: SessionTimeline, stop: threading.Event, errors: list, writer=None
 ) -> None:
     import can
 
-    while not stop.is_set():
-        try:
-            msg = bus.recv(timeout=0.05)
-        except can.CanError as err:  # the bus failing ends the wrist feed, not the dashboard
-            errors.append(str(err))
-            return
-        if msg is not None:
-            wrist.push(msg)
-            if writer is not None:
-                writer.write_can(msg)
+    try:
+        while not stop.is_set():
+            try:
+                msg = bus.recv(timeout=0.05)
+            except can.CanError as err:  # the bus failing ends the wrist feed, not the dashboard
+                errors.append(str(err))
+                return
+            if msg is not None:
+                timeline.push_can(msg)
+                if writer is not None:
+                    writer.write_can(msg)
+    finally:
+        timeline.end_can()  # frames waiting for a sample stop waiting
 
 
 def open_device_source(
     camera: str, can_spec: str | None, strategy: str, duration_s: float | None,
     stop: threading.Event, record_dir: str | None = None, max_pair_gap_ms: float | None = None,
-    rig=None,
+    rig=None, options: ProcessOptions | None = None,
 ) -> LiveSource:  # fmt: skip
     """A RealSense camera (or recording) and, if given, a CAN bus read in a thread."""
     from kerchief.capture.can_io import open_bus
@@ -205,18 +211,20 @@ def open_device_source(
             source.info["recorded"] = str(record_dir)
         name = record_dir or f"live-{kind}"
         source.context = SessionContext(name, manifest, float(manifest.camera.fps))
+        source.timeline = session_timeline(manifest, protocol, options or ProcessOptions())
         errors: list[str] = []
         source.info["can_errors"] = errors
         if can_spec is not None:
             bus = open_bus(can_spec)
             source.closers.append(bus.shutdown)
-            source.wrist = LiveWristState(manifest.wrist.to_geometry(), protocol)
             thread = threading.Thread(
-                target=_bus_reader, args=(bus, source.wrist, stop, errors, writer),
+                target=_bus_reader, args=(bus, source.timeline, stop, errors, writer),
                 name="kerchief-live-can", daemon=True,
             )  # fmt: skip
             thread.start()
             source.closers.append(lambda: thread.join(timeout=2.0))
+        else:
+            source.timeline.end_can()  # no bus: nothing to wait for
     except BaseException:
         source.close()
         raise
@@ -231,11 +239,13 @@ def open_device_source(
                     return
                 if writer is not None:
                     writer.add_frame(frame)
+                timeline.exposure_of(frame)  # onto the clock even if dropped later
                 yield frame
         finally:
             source.ended.set()
 
     # a recording carries device time only: replay it at its recorded pace
+    timeline = source.timeline
     raw = frames()
     source.frames = paced(raw, 1.0) if kind == "bag" else raw
     source.closers.append(raw.close)
@@ -305,17 +315,18 @@ def run_live_sources(
         raise ConfigError("--max-pair-gap-ms goes with a RealSense camera or recording")
     stop = stop or threading.Event()
     interrupted: list[bool] = []
+    options = options or ProcessOptions(seed=seed)
     if kind == "sim":
         from kerchief.twin.rig import MAX_TWIN_DURATION_S
 
         twin_s = MAX_TWIN_DURATION_S if duration_s is None else duration_s
-        source = open_twin_source(strategy, twin_s, seed, stop, record_dir, rig=rig)
+        source = open_twin_source(strategy, twin_s, seed, stop, record_dir, rig, options)
     else:
         source = open_device_source(
-            camera, can, strategy, duration_s, stop, record_dir, max_pair_gap_ms, rig=rig
+            camera, can, strategy, duration_s, stop, record_dir, max_pair_gap_ms, rig, options
         )
     try:
-        stage = live_stage(source.context, source.wrist, options or ProcessOptions(seed=seed))
+        stage = live_stage(source.context, source.timeline, options)
         # the runner keeps its own stop event: ``stop`` ends the source, and what is
         # already queued still reaches the sink
         with _ctrl_c_sets(stop, interrupted, source.ended):
@@ -329,9 +340,9 @@ def run_live_sources(
     result["interrupted"] = bool(interrupted)
     if "recorded" in source.info:
         result["recorded"] = source.info["recorded"]
-    if source.wrist is not None:
-        result["can_frames"] = source.wrist.stats.frames
-        result["encoder_rows"] = source.wrist.encoder_rows
+    if source.timeline is not None and can is not None:
+        result["can_frames"] = source.timeline.stats.frames
+        result["encoder_rows"] = source.timeline.encoder_rows
     if source.info.get("can_errors"):
         result["can_error"] = source.info["can_errors"][0]
     return result

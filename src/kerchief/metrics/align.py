@@ -6,6 +6,8 @@ simulator states) take the nearest one within a tolerance.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from kerchief.errors import DataError
@@ -64,3 +66,23 @@ def align_events(event_t_ns: np.ndarray, frame_t_ns: np.ndarray, tolerance_ns: i
     ok = np.abs(es[pick] - ft) <= tolerance_ns
     out[ok] = order[pick[ok]]
     return out
+
+
+def interpolate_pair(
+    t0_ns: int, v0: float, t1_ns: int, v1: float, t_ns: int, *, angle: bool = False
+) -> float:
+    """The value at ``t_ns`` on the line between two samples (t0 <= t <= t1, t0 < t1).
+
+    ``angle``: phase-like values (rad) are unwrapped from the first sample to the second
+    (the short way round) and the result wrapped back to [-pi, pi]. Local, so the value
+    depends only on the two samples: live and batch, fed the same samples, agree exactly.
+    """
+    if t_ns == t0_ns:
+        return math.remainder(v0, 2 * math.pi) if angle else v0
+    if t_ns == t1_ns:
+        return math.remainder(v1, 2 * math.pi) if angle else v1
+    w = (t_ns - t0_ns) / (t1_ns - t0_ns)
+    if angle:
+        step = math.remainder(v1 - v0, 2 * math.pi) if math.isfinite(v1 - v0) else math.nan
+        return math.remainder(v0 + w * step, 2 * math.pi)
+    return v0 + w * (v1 - v0)

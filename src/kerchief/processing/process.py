@@ -123,6 +123,8 @@ def summarise(table: pd.DataFrame, prepared: PreparedSession) -> dict[str, Any]:
             comparison["t90_diff_s"] = summary["t90_s"] - sim_t90
     flagged = table["flags"].str.len() > 0
     problems = list(prepared.reader.problems.summary()) + prepared.wrist_problems
+    if prepared.timeline is not None:
+        problems += prepared.timeline.problems()
     summary.update(
         {
             "frames_flagged": int(flagged.sum()),

@@ -70,7 +70,9 @@ def record(
         if sim_params:
             parts["sim_params"] = build_params(sim_params, parts.get("sim_params"))
         # control in a child process: with two cores the twin keeps real time
-        cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
+        cfg = TwinConfig(
+            camera=twin_camera(rig), start_host_ns=None, realtime=True, control_process=True
+        )
         res = record_twin_session(
             out_dir, strategy, duration_s, seed, cfg, progress=progress, **parts
         )
@@ -113,6 +115,16 @@ def twin_rig_parts(rig: tuple[Any, Path | None] | None) -> dict[str, Any]:
         "sim_params": SimParams(tip_radius_m=r.handkerchief.tip_radius_m),
         "protocol_config": r.protocol_config(base),
     }
+
+
+def twin_camera(rig: tuple[Any, Path | None] | None):
+    """The twin's camera at the rig's colour size and frame rate (the D435 twin's optics)."""
+    from kerchief.twin.config import TwinCamera
+
+    if rig is None:
+        return TwinCamera()
+    cam = rig[0].camera
+    return TwinCamera(width=int(cam.width), height=int(cam.height), fps=float(cam.fps))
 
 
 def _with_rig(result: dict, out_dir: str | os.PathLike, rig) -> dict:

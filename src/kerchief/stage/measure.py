@@ -127,8 +127,9 @@ class FrameContext(Protocol):
     def time_ns(self, frame: Frame) -> int | None:
         """Exposure time on the host clock; None if the frame is not part of the session."""
 
-    def signals(self, frame: Frame, t_ns: int) -> dict[str, float]:
-        """Metrics-table wrist columns at the frame (NaN where unknown)."""
+    def signals(self, frame: Frame, t_ns: int) -> tuple[dict[str, float], list[str]]:
+        """Metrics-table wrist columns at the frame (NaN where unknown) and the row flags
+        that say why a value is missing."""
 
     def simulated(self, frame: Frame, t_ns: int) -> tuple[float, Any, Any] | None:
         """(predicted unfolding, particle positions, contact point) or None."""
@@ -220,7 +221,10 @@ def measure_frames(
             seg_flags=str(getattr(segmenter, "last_flags", "")),
         )
         values.update(t_ns=int(t_ns), t_s=(int(t_ns) - int(origin)) * 1e-9)
-        values.update(context.signals(frame, t_ns))
+        signals, flags = context.signals(frame, t_ns)
+        values.update(signals)
+        if flags:
+            values["flags"] = ";".join([f for f in values["flags"].split(";") if f] + flags)
         record = FrameRecord(frame, values, mask=mask)
         sim = context.simulated(frame, t_ns) if options.simulate else None
         if sim is not None:

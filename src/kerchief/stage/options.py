@@ -47,6 +47,9 @@ class ProcessOptions:
     # the model the sim runs: a `kerchief sim fit` fit.json (path or object), kept as its
     # values (and source) so the resumability hash follows the model itself
     sim_params: Any = None
+    # how long after a frame's exposure the CAN samples that bracket it may come (live
+    # waits this long for them; process treats a later one as never come, so both agree)
+    wrist_wait_ms: float = 150.0
 
     def __post_init__(self) -> None:
         if self.segmenter not in SEGMENTERS:
@@ -61,6 +64,8 @@ class ProcessOptions:
             raise ConfigError(
                 f"--sam2-image-size must be between 64 and 4096, got {self.sam2_image_size}"
             )
+        if not (0 <= self.wrist_wait_ms <= 10_000):
+            raise ConfigError(f"--wrist-wait-ms must be 0..10000 ms, got {self.wrist_wait_ms}")
         # tuples, so the options hash and compare the same however they were given
         object.__setattr__(self, "prompt_points", tuple(self.prompt_points or ()))
         object.__setattr__(self, "prompt_bg_points", tuple(self.prompt_bg_points or ()))

@@ -41,3 +41,10 @@ def sim_model(value: Any) -> dict:
         changes[name] = v
     checked = SimParams().with_(**changes)  # unknown names, wrong types, unstable steps
     return {"source": source, "params": {n: getattr(checked, n) for n in sorted(changes)}}
+
+
+def session_sim_params(manifest: Any, model: dict | None = None) -> SimParams:
+    """The reference scene with the session's cloth size, or a fitted ``model``
+    (:func:`sim_model`'s output) on it: what process, live and ``sim fit`` simulate."""
+    base = SimParams(tip_radius_m=float(manifest.handkerchief.tip_radius_m))
+    return base.with_(**model["params"]) if model else base

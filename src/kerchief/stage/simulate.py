@@ -4,6 +4,7 @@ median is the prediction that process, batch, live and sim fit compare with."""
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -124,3 +125,106 @@ def simulate_recorded(
     if frame_t_ns is not None:
         out["frame_unfolding"] = at_frames(int(np.asarray(t_ns)[0]), frame_t_ns, t_s, unfolding)
     return out
+
+
+class IncrementalSimulator:
+    """The cloth model driven by a timeline's commanded fingertip path, advanced up to each
+    frame as frames come (process and live both: the one per-frame prediction).
+
+    World frame as the twin's and the dashboard's: rotation plane xy, origin at the
+    fingertip's rest position (base z minus D + L). Time zero is the first command. Each
+    advance integrates from the last frame's time to this one's in whole sub-steps on a
+    :class:`~kerchief.sim.drive.SampledDrive` over the commands from the one before the last
+    frame through the first one after this frame. With ``ensemble`` > 1 it runs that many
+    rollouts (seeds :func:`ensemble_seeds`) and predicts their median unfolding, because
+    the model is multistable; the member closest to the median is the one drawn.
+    """
+
+    def __init__(
+        self, timeline: Any, params: SimParams | None = None, *, seed: int = 0,
+        backend: str = "numba", ensemble: int = SIM_ENSEMBLE,
+    ) -> None:  # fmt: skip
+        self.timeline = timeline
+        self.params = params or SimParams()
+        self.seeds = ensemble_seeds(seed, ensemble)
+        self.backend = backend
+        g = timeline.geometry
+        self._z0_m = g.d_m + g.fingertip_offset_m
+        self._xs: list[np.ndarray] = []
+        self._vs: list[np.ndarray] = []
+        self.t_ns: int | None = None  # time of the current state
+        self.t0_ns: int | None = None
+        self.contact_m: np.ndarray | None = None
+        self.history_t_ns: list[int] = []  # per advanced frame: time and member unfolding
+        self.history_members: list[np.ndarray] = []
+
+    def _member_unfolding(self) -> np.ndarray:
+        p = self.params
+        return np.array(
+            [float(particle_unfolding(x, p.basis, p.unfolded_area_m2)) for x in self._xs]
+        )
+
+    @property
+    def positions_m(self) -> np.ndarray | None:
+        if not self._xs:
+            return None
+        u = self._member_unfolding()
+        return self._xs[int(np.argmin(np.abs(u - np.median(u))))].copy()
+
+    def unfolding(self) -> float:
+        if not self._xs:
+            return float("nan")
+        return float(np.median(self._member_unfolding()))
+
+    def final_unfolding(self) -> list[float]:
+        """Every member's mean unfolding over the last second of advanced frames."""
+        if not self.history_t_ns:
+            return []
+        t = np.asarray(self.history_t_ns)
+        last = t >= t[-1] - 1_000_000_000
+        return [float(v) for v in np.asarray(self.history_members)[last].mean(axis=0)]
+
+    def _start(self, plane0: np.ndarray, t0_ns: int) -> None:
+        from kerchief.sim.rollout import initial_state
+
+        self.t0_ns = self.t_ns = int(t0_ns)
+        start = SampledDrive.from_arrays([0.0, 1.0], np.repeat(plane0[None], 2, axis=0))
+        for seed in self.seeds:
+            x, v = initial_state(self.params, start, seed, self.backend)
+            self._xs.append(np.array(x))
+            self._vs.append(np.array(v))
+        self.contact_m = plane0 @ self.params.basis
+
+    def advance_to(self, t_ns: int) -> bool:
+        """Integrate up to ``t_ns``; False while no command has come yet."""
+        from kerchief.sim.drive import sample_drive
+        from kerchief.sim.kernel_numba import pack_params
+        from kerchief.sim.rollout import run_kernel
+
+        since = self.t_ns if self.t_ns is not None else -(2**62)
+        t, tips = self.timeline.commanded_path(since, int(t_ns))
+        if t.size == 0:
+            return False
+        plane = tips.copy()
+        plane[:, 2] -= self._z0_m
+        if t.size == 1:  # one sample: hold it
+            t = np.array([t[0], t[0] + 1], dtype=np.int64)
+            plane = np.repeat(plane, 2, axis=0)
+        if not self._xs:
+            self._start(plane[0], int(t[0]))
+        dt_s = (int(t_ns) - self.t_ns) * 1e-9
+        if dt_s > 0:
+            p = self.params
+            n_sub = max(1, round(dt_s / p.substep_s))
+            h = dt_s / n_sub
+            drive = SampledDrive.from_arrays((t - self.t0_ns) * 1e-9, plane)
+            t_prev_s = (self.t_ns - self.t0_ns) * 1e-9
+            arrays = sample_drive(p, drive, t_prev_s, n_sub, noise=False, substep_s=h)
+            prm = pack_params(p, h)
+            for x, v in zip(self._xs, self._vs, strict=True):
+                run_kernel(p, x, v, arrays, np.array([n_sub]), backend=self.backend, prm=prm)
+            self.t_ns = int(t_ns)
+            self.contact_m = np.asarray(arrays.contact_m[-1], float).copy()
+        self.history_t_ns.append(int(t_ns))
+        self.history_members.append(self._member_unfolding())
+        return True
