@@ -27,7 +27,7 @@ def bench_classical(n: int) -> None:
     pairs = list(scene.frames(n))
     frames = [f for f, _ in pairs]
     start, cpu_start = time.perf_counter(), time.process_time()
-    masks = list(ClassicalSegmenter().segment(frames))
+    masks = [r.mask for r in ClassicalSegmenter().segment(frames)]
     dt, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     worst = min(iou(m, t) for m, (_, t) in zip(masks, pairs, strict=True))
     print(

@@ -23,7 +23,7 @@ from kerchief.control.wrist_log import (
     fingertip_tracking,
 )
 from kerchief.errors import CanProtocolError
-from kerchief.live.wrist import LiveWristState
+from kerchief.stage.timeline import SessionTimeline
 
 # ODrive's own CANSimple DBC, tools/odrive-cansimple.dbc (VERSION "0.5.6") in
 # https://github.com/odriverobotics/ODrive at e2df8e9e74655144819a3734e2e99e1aa44d8bd7 (MIT):
@@ -141,17 +141,21 @@ def test_an_odrive_only_bus_gives_a_motor_derived_wrist_log(rigid_run):
     assert tracking["samples"] > 0 and tracking["tracking_rmse_mm"] < 3.0
 
 
-def test_live_wrist_state_falls_back_to_the_motors_until_an_encoder_frame(rigid_run):
+def test_the_timeline_falls_back_to_the_motors_until_an_encoder_frame(rigid_run):
     msgs = rigid_run.messages
-    live = LiveWristState()
+    timeline = SessionTimeline()
     odrive_only = [m for m in msgs if m.arbitration_id != ENCODER_ID]
-    live.push_many(odrive_only[: len(odrive_only) // 2])
-    assert live.source == SOURCE_MOTOR_ENCODERS and live.encoder_rows == 0
-    t_ns = round(odrive_only[len(odrive_only) // 2 - 1].timestamp * 1e9)
-    got = live.values_at(t_ns)
+    for msg in odrive_only[: len(odrive_only) // 2]:
+        timeline.push_can(msg)
+    assert timeline.encoder_rows == 0
     batch = decode_wrist_log(odrive_only)
-    k = int(np.searchsorted(batch.columns["t_ns"], t_ns, side="right")) - 1
-    assert got["meas_beta_rad"] == pytest.approx(batch.columns["meas_beta"][k], abs=1e-9)
-    live.push_many(msgs)  # joint-encoder frames arrive: the log switches to them for good
-    assert live.source == SOURCE_JOINT_ENCODERS and live.encoder_rows > 0
-    assert np.isfinite(live.columns()["joint_1"]).all()
+    k = len(batch) // 3
+    t_ns = int(batch.columns["t_ns"][k])  # a motor row: the batch decoder's motor angles
+    got, flags = timeline.signals_at(t_ns)
+    assert got["meas_beta_rad"] == pytest.approx(batch.columns["meas_beta"][k], abs=1e-12)
+    assert flags == [] and np.isnan(got["joint_1_rad"])
+    for msg in msgs:  # joint-encoder frames arrive: frames after the first one use them
+        timeline.push_can(msg)
+    assert timeline.encoder_rows > 0
+    t_late = round(msgs[-100].timestamp * 1e9)
+    assert np.isfinite(timeline.signals_at(t_late)[0]["joint_1_rad"])

@@ -1,8 +1,7 @@
-"""``kerchief live --camera ... --can ...``: live sources, incremental wrist decoding and sim.
+"""``kerchief live --camera ... --can ...``: live sources (the timeline itself: tests/stage).
 
 Truth is independent of the code under test: the twin's own ground truth (a second,
-unpaced run with the same seed), the batch CAN decoder, and one batch rollout of the
-simulator on the same commanded path.
+unpaced run with the same seed).
 """
 
 from __future__ import annotations
@@ -25,17 +24,13 @@ import pytest
 from kerchief.cli import main
 from kerchief.control.kinematics import encoder_angles_rad, fingertip_position_m
 from kerchief.control.protocol import WristProtocol
-from kerchief.control.wrist_log import decode_wrist_log
-from kerchief.errors import ConfigError
 from kerchief.live.sources import _bus_reader
-from kerchief.live.stage import OnlineClock
-from kerchief.live.wrist import LiveSimulator, LiveWristState
-from kerchief.sim import SampledDrive, SimParams, rollout
 from kerchief.sinks import rerun_layout as L
 from kerchief.sinks.rerun_session import read_rrd, rrd_column, rrd_scalars
+from kerchief.stage.timeline import SessionTimeline
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.rig import TwinRun
-from kerchief.types import Frame, WristGeometry
+from kerchief.types import WristGeometry
 
 DOCUMENTED = {
     L.CAMERA, L.RGB, L.DEPTH, L.MASK, L.WRIST_END, L.TIP_MEASURED, L.TIP_COMMANDED,
@@ -79,18 +74,20 @@ def test_live_twin_recording_reads_back_with_documented_entities(tmp_path, capsy
     # path, which tracks the command to a few mm) closely at first; later one rollout of
     # the multistable model may settle elsewhere (sub-steps follow the frames processed)
     simulated = rrd_scalars(chunks[L.UNFOLDING_SIMULATED])
-    assert list(simulated.index) == frames and np.isfinite(simulated.to_numpy()).all()
+    # (a frame exposed before the first command, or after the last, has no prediction)
+    assert list(simulated.index) == frames and np.isfinite(simulated.to_numpy()[1:-1]).all()
     early = np.array([truth[i]["exposure_t_ns"] - twin_truth[0].truth["exposure_t_ns"]
                       for i in frames]) < 1.0e9  # fmt: skip
+    early &= np.isfinite(simulated.to_numpy())
     assert early.sum() >= 5
     np.testing.assert_allclose(simulated.to_numpy()[early], true_unfolding[early], atol=0.1)
     sim = rrd_column(chunks[L.CLOTH_SIM], "Points3D:positions")
-    assert len(sim) == len(frames) and len(sim["value"].iloc[0]) == 8
+    assert len(sim) >= len(frames) - 2 and len(sim["value"].iloc[0]) == 8
     error = rrd_scalars(chunks[L.TRACKING_ERROR]).to_numpy()
     # frame times are exposure times (arrival minus the calibrated latency): a frame
     # exposed before the first encoder frame has no wrist state yet, as in process
     known = np.isfinite(error)
-    assert known[1:].all() and 0 < np.median(error[known]) < 10.0  # mm
+    assert known[1:-1].all() and 0 < np.median(error[known]) < 10.0  # mm
     # the measured fingertip from the encoders is the twin's true one; its phase is compared
     # loosely: frame times are arrival-based (the exposure plus the minimum latency, as in
     # the batch clock fit), a few ms after the truth's exposure time at ~4 rev/s
@@ -105,33 +102,6 @@ def test_live_twin_recording_reads_back_with_documented_entities(tmp_path, capsy
         np.testing.assert_allclose(got, true_tip, atol=1e-2)
     latency = rrd_scalars(chunks[L.LATENCY]).to_numpy()
     assert len(latency) == len(frames) and (latency > 0).all()
-
-
-def test_wrist_state_matches_the_batch_decoder(twin_truth):
-    """Pushed message by message, the state at each encoder row is the batch decoder's."""
-    messages = [m for s in twin_truth[:30] for m in s.can_messages]
-    batch = decode_wrist_log(messages)
-    live = LiveWristState(history_rows=4096)
-    columns = ("cmd_alpha", "cmd_beta", "meas_alpha", "meas_beta", "motor_pos_1", "joint_2")
-    checked = 0
-    for msg in messages:
-        live.push(msg)
-        if live.encoder_rows and live.encoder_rows % 40 == 0 and msg.arbitration_id == 0x310:
-            row = live.encoder_rows - 1
-            t = int(batch.columns["t_ns"][row])
-            values = live.values_at(t)
-            for col in columns:
-                np.testing.assert_allclose(values[f"{col}_rad"] if "motor" not in col
-                                           else values[f"{col}_rev"],
-                                           batch.columns[col][row], atol=1e-12, err_msg=col)  # fmt: skip
-            checked += 1
-    assert checked >= 5 and live.encoder_rows == len(batch)
-    assert live.stats.decoded == batch.stats.decoded
-    # between rows: linear interpolation; long after the last row: nothing is known
-    t_last = int(batch.columns["t_ns"][-1])
-    assert math.isfinite(live.values_at(t_last + 50_000_000)["meas_beta_rad"])
-    assert math.isnan(live.values_at(t_last + 200_000_000)["meas_beta_rad"])
-    assert math.isnan(live.values_at(int(batch.columns["t_ns"][0]) - 1)["meas_beta_rad"])
 
 
 def _wrist_messages(t_s: np.ndarray, t0_ns: int) -> list[can.Message]:
@@ -149,46 +119,10 @@ def _wrist_messages(t_s: np.ndarray, t0_ns: int) -> list[can.Message]:
     return out
 
 
-def test_incremental_simulator_equals_one_batch_rollout():
-    """Advanced frame by frame as commands arrive, the cloth follows the same trajectory
-    as one rollout of the whole commanded path."""
-    t0_ns = 1_700_000_000_000_000_000
-    rows_s = np.arange(0, 1.2, 0.002)
-    messages = _wrist_messages(rows_s, t0_ns)
-    live = LiveWristState(history_rows=64)  # bounded: the simulator only needs recent rows
-    params = SimParams()
-    sim = LiveSimulator(live, params, seed=3)
-    frame_s = 0.025  # 30 sub-steps of 1/1200 s
-    got, sent = {}, 0
-    for k in range(int(1.0 / frame_s) + 1):
-        t_frame = k * frame_s
-        while sent < len(messages) and messages[sent].timestamp <= (t0_ns / 1e9 + t_frame + 0.01):
-            live.push(messages[sent])  # CAN arrives a little ahead of the camera frame
-            sent += 1
-        assert sim.advance_to(t0_ns + round(t_frame * 1e9))
-        got[k] = (sim.positions_m, sim.unfolding())
-    batch = decode_wrist_log(messages)
-    tip = fingertip_position_m(batch.columns["cmd_alpha"], batch.columns["cmd_beta"])
-    tip[:, 2] -= WristGeometry().d_m + WristGeometry().fingertip_offset_m
-    drive = SampledDrive.from_arrays(batch.columns["t_ns"], tip, time_unit="ns")
-    ref = rollout(params, drive, 1.0, seed=3, record_hz=1 / frame_s, noise=False)
-    assert len(ref.t_s) == len(got)
-    for k, (pos, unfolding) in got.items():
-        np.testing.assert_allclose(pos, ref.positions_m[k], atol=1e-9)
-        assert unfolding == pytest.approx(ref.unfolding[k], abs=1e-9)
-    assert ref.unfolding[-1] != pytest.approx(ref.unfolding[0], abs=0.01)  # it did move
-
-
-def test_no_prediction_before_the_first_command():
-    sim = LiveSimulator(LiveWristState())
-    assert not sim.advance_to(10**18) and math.isnan(sim.unfolding())
-    assert sim.positions_m is None
-
-
-def test_bus_reader_feeds_the_wrist_state_from_a_python_can_bus():
+def test_bus_reader_feeds_the_timeline_from_a_python_can_bus():
     channel = f"kerchief-live-test-{os.getpid()}"
     messages = _wrist_messages(np.arange(0, 0.2, 0.002), time.time_ns())
-    wrist, stop, errors = LiveWristState(), threading.Event(), []
+    wrist, stop, errors = SessionTimeline(), threading.Event(), []
     with can.Bus(interface="virtual", channel=channel) as rx, \
             can.Bus(interface="virtual", channel=channel) as tx:  # fmt: skip
         reader = threading.Thread(target=_bus_reader, args=(rx, wrist, stop, errors))
@@ -202,23 +136,6 @@ def test_bus_reader_feeds_the_wrist_state_from_a_python_can_bus():
         reader.join(timeout=2.0)
     assert not errors and wrist.encoder_rows == len(messages) // 2
     assert wrist.stats.decoded == len(messages)
-
-
-def test_online_clock_is_the_lower_envelope_of_arrival_delays():
-    clock = OnlineClock()
-    img, depth = np.zeros((2, 2, 3), np.uint8), np.zeros((2, 2), np.uint16)
-    delays = [9, 3, 12, 2, 7]  # ms after exposure
-    times = [
-        clock.host_ns(
-            Frame(i, 10**12 + i * 10**7 + d * 10**6, img, depth, device_t_ns=5 + i * 10**7)
-        )  # fmt: skip
-        for i, d in enumerate(delays)
-    ]
-    # each frame's time uses the smallest delay seen so far
-    best = np.minimum.accumulate(delays)
-    expected = [10**12 + i * 10**7 + b * 10**6 for i, b in enumerate(best)]
-    assert times == expected
-    assert clock.host_ns(Frame(9, 123, img, depth, device_t_ns=None)) == 123
 
 
 @pytest.mark.parametrize(
@@ -309,22 +226,3 @@ def test_realsense_recording_as_a_live_camera(tmp_path, capsys, twin_truth, requ
     np.testing.assert_allclose(measured.to_numpy(), expected, atol=0.15)
     # no CAN: no wrist, no prediction
     assert np.isnan(rrd_scalars(chunks[L.UNFOLDING_SIMULATED]).to_numpy()).all()
-
-
-def test_live_ensemble_predicts_the_median_of_its_members():
-    """ensemble=N runs the seeds the batch pipeline uses and predicts their median."""
-    t0_ns = 1_700_000_000_000_000_000
-    live = LiveWristState()
-    live.push_many(_wrist_messages(np.arange(0, 1.0, 0.002), t0_ns))
-    ens = LiveSimulator(live, seed=1, ensemble=4)
-    members = [LiveSimulator(live, seed=s) for s in (4, 5, 6, 7)]
-    assert ens.seeds == [4, 5, 6, 7]
-    for t_s in (0.2, 0.5, 0.9):
-        t_ns = t0_ns + round(t_s * 1e9)
-        assert ens.advance_to(t_ns) and all(m.advance_to(t_ns) for m in members)
-        values = [m.unfolding() for m in members]
-        assert ens.unfolding() == pytest.approx(float(np.median(values)), abs=1e-12)
-        drawn = ens.positions_m
-        assert any(np.array_equal(drawn, m.positions_m) for m in members)
-    with pytest.raises(ConfigError, match="ensemble"):
-        LiveSimulator(live, ensemble=0)

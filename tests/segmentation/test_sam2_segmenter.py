@@ -66,7 +66,8 @@ def test_real_loader_reads_the_checkpoint(random_checkpoint, seg256):
 
 def test_masks_have_the_frame_shape_and_box_prompt_works(seg128):
     frames = [f for f, _ in SMALL.frames(3)]
-    masks = list(seg128.segment(frames, Prompt(box_xyxy=(40.0, 20.0, 120.0, 100.0))))
+    box = Prompt(box_xyxy=(40.0, 20.0, 120.0, 100.0))
+    masks = [r.mask for r in seg128.segment(frames, box)]
     assert len(masks) == 3
     assert all(m.shape == (120, 160) and m.dtype == bool for m in masks)
 
@@ -143,11 +144,14 @@ def test_automatic_box_and_points_prompt_equals_sam2s_own_path(seg128, tmp_path)
 
 def test_confidence_and_flags_and_the_cuda_switches_on_cpu(seg128):
     masks = []
-    for mask in seg128.segment(f for f, _ in SMALL.frames(3)):
+    frames = [f for f, _ in SMALL.frames(3)]
+    for result, frame in zip(seg128.segment(iter(frames)), frames, strict=True):
+        mask = result.mask
         masks.append(mask)
-        assert 0.0 <= seg128.last_confidence <= 1.0
-        assert seg128.last_flags in ("", "empty", "reprompt")
-        assert (seg128.last_flags == "empty") == (not mask.any())
+        assert result.frame is frame  # each result carries the frame it segmented
+        assert 0.0 <= result.confidence <= 1.0
+        assert result.flags in ("", "empty", "reprompt")
+        assert (result.flags == "empty") == (not mask.any())
     described = seg128.describe()
     assert (described["vos_optimized"], described["bf16"], described["resize_on_device"]) == (
         False, False, False,
@@ -203,7 +207,7 @@ def test_reprompt_when_track_disagrees_with_classical(random_checkpoint, seg128)
         ),
     )
     frames = [f for f, _ in SMALL.frames(14)]
-    masks = list(seg.segment(frames))
+    masks = [r.mask for r in seg.segment(frames)]
     classical = list(ClassicalTracker(seg.config.classical, seg.seed).step(f) for f in frames)
     # random weights never agree with the cloth: it re-prompts every min_gap frames ...
     assert seg.reprompted_frames == [3, 6, 9, 12]

@@ -15,7 +15,7 @@ from kerchief.types import Frame
 
 def run(scene: StarScene, n: int, prompt=None, seed=0):
     pairs = list(scene.frames(n, seed=seed))
-    masks = list(ClassicalSegmenter().segment((f for f, _ in pairs), prompt))
+    masks = [r.mask for r in ClassicalSegmenter().segment((f for f, _ in pairs), prompt)]
     return [iou(m, t) for m, (_, t) in zip(masks, pairs, strict=True)], masks, pairs
 
 
@@ -57,7 +57,7 @@ def test_depth_band_cuts_a_red_object_touching_the_cloth_at_another_depth():
         color[bar] = (185, 35, 40)
         depth[bar] = int(0.4 / scene.depth_scale)
         frames.append((dataclasses.replace(frame, color=color, depth=depth), truth, bar))
-    masks = list(ClassicalSegmenter().segment(f for f, _, _ in frames))
+    masks = [r.mask for r in ClassicalSegmenter().segment(f for f, _, _ in frames)]
     for mask, (_, truth, bar) in list(zip(masks, frames, strict=True))[1:]:
         assert np.count_nonzero(mask & bar) < 0.05 * np.count_nonzero(bar)
         assert iou(mask, truth) > 0.97
@@ -90,7 +90,9 @@ def test_star_polygon_is_two_overlapped_squares():
 
 def test_empty_scene_gives_empty_masks_not_errors():
     blank = Frame(0, 0, np.full((120, 160, 3), 20, np.uint8), np.zeros((120, 160), np.uint16))
-    masks = list(ClassicalSegmenter().segment([blank, dataclasses.replace(blank, index=1)]))
+    masks = [
+        r.mask for r in ClassicalSegmenter().segment([blank, dataclasses.replace(blank, index=1)])
+    ]
     assert [m.any() for m in masks] == [False, False]
 
 

@@ -33,9 +33,9 @@ def first_masks(source: str) -> list[tuple[str, float, float]]:
     out = []
     for name, rgb, truth, care in reference(source):
         seg = ClassicalSegmenter()
-        mask = next(seg.segment([Frame(0, 0, rgb, None)], prompt))
-        assert "init" in seg.last_flags.split(";")
-        out.append((name, iou(mask, truth, care), seg.last_confidence))
+        result = next(seg.segment([Frame(0, 0, rgb, None)], prompt))
+        assert "init" in result.flags.split(";")
+        out.append((name, iou(result.mask, truth, care), result.confidence))
     return out
 
 
@@ -63,7 +63,8 @@ def test_a_prompt_box_on_the_wrong_place_finds_no_cloth_there():
     """The box really steers the search: boxing a bare corner of the floor gives a mask
     that misses the jeans."""
     name, rgb, truth, care = reference("clopema")[0]
-    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], parse_box("0,0,60,60")))
+    box = parse_box("0,0,60,60")
+    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], box)).mask
     assert iou(mask, truth, care) < 0.05
 
 
@@ -73,6 +74,7 @@ def test_the_next_frames_track_with_the_colour_model():
     for source, index in (("clopema", 0), ("folding", 0)):
         name, rgb, truth, care = reference(source)[index]
         seg = ClassicalSegmenter()
-        masks = list(seg.segment([Frame(i, i, rgb, None) for i in range(3)]))
-        assert seg.last_flags == ""
+        results = list(seg.segment([Frame(i, i, rgb, None) for i in range(3)]))
+        masks = [r.mask for r in results]
+        assert results[-1].flags == ""
         assert all(iou(m, truth, care) > 0.9 for m in masks), name

@@ -28,10 +28,10 @@ def run(frames, prompt=None):
     """(masks, confidences, flags) of a frame sequence."""
     seg = ClassicalSegmenter()
     masks, conf, flags = [], [], []
-    for mask in seg.segment(frames, prompt):
-        masks.append(mask)
-        conf.append(seg.last_confidence)
-        flags.append(seg.last_flags)
+    for result in seg.segment(frames, prompt):
+        masks.append(result.mask)
+        conf.append(result.confidence)
+        flags.append(result.flags)
     return masks, conf, flags
 
 
@@ -65,7 +65,7 @@ def test_a_prompt_outside_the_frame_is_a_config_error_naming_the_frame(prompt):
 
 def test_a_box_up_to_the_frame_edge_is_inside():
     frame, truth = SCENE.render(0)
-    (mask,) = list(ClassicalSegmenter().segment([frame], parse_box("0,0,640,480")))
+    (mask,) = [r.mask for r in ClassicalSegmenter().segment([frame], parse_box("0,0,640,480"))]
     assert iou(mask, truth) > 0.98
 
 
@@ -83,7 +83,7 @@ def test_points_choose_between_two_cloths():
     frame = dataclasses.replace(left, color=color, depth=None)
     pos, neg = (320.0 - shift, 240.0), (320.0, 240.0)
     only_left = Prompt(points_xy=(pos, neg), point_labels=(1, 0))
-    (mask,) = list(ClassicalSegmenter().segment([frame], only_left))
+    (mask,) = [r.mask for r in ClassicalSegmenter().segment([frame], only_left)]
     xs = np.nonzero(mask)[1]
     assert mask[240, 320 - shift] and not mask[240, 320]
     assert xs.max() < 320 - 20
@@ -140,7 +140,7 @@ def test_a_sudden_light_change_re_initialises_from_depth():
     assert all(iou(masks[i], pairs[i][1]) > 0.97 for i in range(10, 20))
     # without re-initialisation the old colour model misses the darkened cloth
     config = ClassicalConfig(reinit_gap_frames=100)
-    stale = list(ClassicalSegmenter(config).segment(frames))
+    stale = [r.mask for r in ClassicalSegmenter(config).segment(frames)]
     assert iou(stale[10], pairs[10][1]) < 0.5
 
 

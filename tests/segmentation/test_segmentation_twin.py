@@ -43,7 +43,8 @@ def test_classical_unfolding_within_003_of_twin_truth(twin_session):
     frames = [calibration.registered(f) for f in reader.frames()]
     assert len(frames) > 100
     err_pp, err_med, ious = [], [], []
-    for frame, mask in zip(frames, seg.segment(frames), strict=True):
+    for result in seg.segment(frames):
+        frame, mask = result.frame, result.mask
         row = truth.loc[frame.index]
         camera_truth = row.silhouette_area_m2 / ref
         area = pinhole_area(mask, frame.depth, intr.fx, intr.fy, intr.depth_scale)
@@ -66,4 +67,4 @@ def test_window_around_the_last_mask_gives_the_whole_frame_masks(twin_session):
     full = ClassicalSegmenter(ClassicalConfig(depth_scale=scale, roi=False)).segment(frames)
     windowed = ClassicalSegmenter(ClassicalConfig(depth_scale=scale, roi=True)).segment(frames)
     for a, b in zip(full, windowed, strict=True):
-        assert np.array_equal(a, b)
+        assert a.frame is b.frame and np.array_equal(a.mask, b.mask)

@@ -44,6 +44,9 @@ def live_stage(
     calibration = Calibration.from_manifest(context.manifest)
 
     def stage(frames: Iterator[Frame]) -> Iterator[FrameRecord]:
-        return measure_frames(frames, LiveContext(timeline), calibration, options)
+        # registered frame by frame: reading ahead would take frames from the live queue
+        return measure_frames(
+            frames, LiveContext(timeline), calibration, options, register_workers=0
+        )
 
     return stage

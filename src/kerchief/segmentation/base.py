@@ -6,9 +6,9 @@ streams through in bounded memory. An optional :class:`Prompt` (points and/or a 
 the first frame's pixel coordinates) says which object is the cloth; without one the
 segmenter finds it by itself.
 
-After yielding a mask a segmenter exposes how much it trusts it: ``last_confidence``
-(0..1) and ``last_flags`` (";"-joined words such as ``empty``, ``area_jump``, ``border``,
-``reinit``), for the metrics table.
+Each mask comes as a :class:`Segmentation`: the frame it belongs to, the mask, how much
+the segmenter trusts it (``confidence``, 0..1) and its ``flags`` (";"-joined words such as
+``empty``, ``area_jump``, ``border``, ``reinit``), for the metrics table.
 """
 
 from __future__ import annotations
@@ -149,19 +149,50 @@ def check_frame(frame: Frame) -> tuple[int, int]:
     return color.shape[0], color.shape[1]
 
 
+@dataclass(frozen=True)
+class Segmentation:
+    """One frame's segmentation: the frame, its mask (bool (H, W)), the segmenter's
+    confidence in it (0..1; NaN: no estimate) and its ";"-joined flags."""
+
+    frame: Frame
+    mask: np.ndarray
+    confidence: float = math.nan
+    flags: str = ""
+
+
 class Segmenter(abc.ABC):
-    """Turns a frame stream into a mask stream (bool (H, W), one per frame, same order)."""
+    """Turns a frame stream into a stream of :class:`Segmentation`, one per frame, in order."""
 
     name: str = "segmenter"
-    last_confidence: float = math.nan  # of the mask yielded last (0..1; NaN before any)
-    last_flags: str = ""  # ";"-joined track flags of the mask yielded last
 
     @abc.abstractmethod
     def segment(
         self, frames: Iterable[Frame], prompt: Prompt | None = None
-    ) -> Iterator[np.ndarray]:
-        """Yield one mask per frame as frames arrive; ``prompt`` applies to the first frame."""
+    ) -> Iterator[Segmentation]:
+        """Yield one result per frame as frames arrive; ``prompt`` applies to the first."""
 
     def describe(self) -> dict[str, object]:
         """Parameters worth recording beside the masks (JSON-able)."""
         return {"segmenter": self.name}
+
+
+class GivenMask(Segmenter):
+    """A user's own mask (``kerchief area --session --mask``) as the segmentation of the
+    one frame it was drawn on; a mask of another size is refused."""
+
+    name = "given"
+
+    def __init__(self, mask: np.ndarray) -> None:
+        self.mask = np.asarray(mask, dtype=bool)
+
+    def segment(
+        self, frames: Iterable[Frame], prompt: Prompt | None = None
+    ) -> Iterator[Segmentation]:
+        for frame in frames:
+            h, w = frame.color.shape[:2]
+            if self.mask.shape != (h, w):
+                raise ConfigError(
+                    f"mask is {self.mask.shape[1]}x{self.mask.shape[0]} but the colour image is "
+                    f"{w}x{h}; draw it on the colour frame"
+                )
+            yield Segmentation(frame, self.mask, 1.0, "" if self.mask.any() else "empty")

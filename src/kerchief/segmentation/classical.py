@@ -17,7 +17,7 @@ Track loss: a mask that is empty, whose area jumps by more than ``area_jump`` ti
 median of the last good areas, or that newly sticks to the frame border is "lost"; the
 tracker then goes back to its last good state (colour model, depth reference) and
 re-initialises around the last good mask (at most every ``reinit_gap_frames``). Each step
-leaves ``last_confidence`` (0..1) and ``last_flags`` for the metrics table.
+gives each mask its confidence (0..1) and flags for the metrics table.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from kerchief.errors import ConfigError
-from kerchief.segmentation.base import Prompt, Segmenter, check_frame
+from kerchief.segmentation.base import Prompt, Segmentation, Segmenter, check_frame
 from kerchief.segmentation.colour import ColourModel, MixtureColourModel
 from kerchief.segmentation.init import InitParams, initial_mask
 from kerchief.segmentation.track import LOST, GoodState, check_track, edge_touch
@@ -382,15 +382,14 @@ class ClassicalSegmenter(Segmenter):
 
     def segment(
         self, frames: Iterable[Frame], prompt: Prompt | None = None
-    ) -> Iterator[np.ndarray]:
+    ) -> Iterator[Segmentation]:
         tracker = ClassicalTracker(self.config, self.seed)
         for i, frame in enumerate(frames):
             if i == 0 and prompt is not None:
                 h, w = check_frame(frame)
                 prompt.check_inside(w, h)
             mask = tracker.step(frame, prompt if i == 0 else None)
-            self.last_confidence, self.last_flags = tracker.last_confidence, tracker.last_flags
-            yield mask
+            yield Segmentation(frame, mask, tracker.last_confidence, tracker.last_flags)
 
     def describe(self) -> dict[str, object]:
         from dataclasses import asdict

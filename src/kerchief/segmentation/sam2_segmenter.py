@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from kerchief.errors import ConfigError, MissingDependencyError
-from kerchief.segmentation.base import Prompt, Segmenter, check_frame
+from kerchief.segmentation.base import Prompt, Segmentation, Segmenter, check_frame
 from kerchief.segmentation.classical import ClassicalConfig, ClassicalTracker
 from kerchief.segmentation.sam2_state import LazyFrames, new_inference_state, state_tensor_bytes
 from kerchief.segmentation.synthetic import iou
@@ -208,18 +208,24 @@ class Sam2Segmenter(Segmenter):
 
     def segment(
         self, frames: Iterable[Frame], prompt: Prompt | None = None
-    ) -> Iterator[np.ndarray]:
-        for idx, logits in self.segment_logits(frames, prompt):
+    ) -> Iterator[Segmentation]:
+        current: list[Frame] = []  # segment_logits yields right after reading each frame
+
+        def tap() -> Iterator[Frame]:
+            for frame in frames:
+                current[:] = [frame]
+                yield frame
+
+        for idx, logits in self.segment_logits(tap(), prompt):
+            frame = current[0]
             mask = logits > 0
             # confidence: mean probability SAM-2 gives the pixels it calls cloth
+            confidence = 0.0
             if mask.any():
-                self.last_confidence = float(np.mean(1.0 / (1.0 + np.exp(-logits[mask]))))
-            else:
-                self.last_confidence = 0.0
+                confidence = float(np.mean(1.0 / (1.0 + np.exp(-logits[mask]))))
             reprompted = bool(self.reprompted_frames) and self.reprompted_frames[-1] == idx
             flags = (["reprompt"] if reprompted else []) + ([] if mask.any() else ["empty"])
-            self.last_flags = ";".join(flags)
-            yield mask
+            yield Segmentation(frame, mask, confidence, ";".join(flags))
 
     # -- the streaming loop --------------------------------------------------------------
     def segment_logits(

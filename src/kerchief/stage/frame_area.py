@@ -1,6 +1,8 @@
-"""One session frame measured exactly as ``process`` measures it: a user's mask
-(``kerchief area --session DIR --frame N --mask M.png``) or the segmenter's mask of a cloth
-laid flat (``kerchief rig measure-cloth``), on depth registered to the colour camera."""
+"""One session frame measured by process's own stage: a user's mask (``kerchief area
+--session DIR --frame N --mask M.png``) or the segmenter's mask of a cloth laid flat
+(``kerchief rig measure-cloth``), both through :func:`~kerchief.stage.measure.measure_frames`
+with the session's rig defaults (segmenter, prompts), on depth registered to the colour
+camera as process registers it."""
 
 from __future__ import annotations
 
@@ -10,12 +12,28 @@ from typing import Any
 
 import numpy as np
 
+from kerchief.capture.problems import Problems
 from kerchief.capture.session_reader import SessionReader
 from kerchief.errors import ConfigError, DataError
-from kerchief.metrics.area import pinhole_area
-from kerchief.stage.measure import Calibration
-from kerchief.stage.options import ProcessOptions, make_segmenter
-from kerchief.types import Frame
+from kerchief.segmentation import GivenMask, Segmenter
+from kerchief.stage.measure import REGISTERED, Calibration, measure_frames
+from kerchief.stage.options import ProcessOptions, make_segmenter, with_rig_defaults
+from kerchief.types import Frame, FrameRecord
+
+
+class _OneFrame:
+    """The context of a frame measured on its own: its arrival time, no wrist, no sim."""
+
+    origin_ns = None
+
+    def time_ns(self, frame: Frame) -> int | None:
+        return int(frame.t_ns)
+
+    def signals(self, frame: Frame, t_ns: int) -> tuple[dict[str, float], list[str]]:
+        return {}, []
+
+    def simulated(self, frame: Frame, t_ns: int) -> None:
+        return None
 
 
 def _frame(reader: SessionReader, index: int) -> Frame:
@@ -30,17 +48,45 @@ def _frame(reader: SessionReader, index: int) -> Frame:
     )  # fmt: skip
 
 
-def _area(frame: Frame, mask: np.ndarray, calibration: Calibration, registered: bool) -> dict:
-    k = calibration.measuring
-    if mask.shape != frame.color.shape[:2]:
-        raise ConfigError(
-            f"mask is {mask.shape[1]}x{mask.shape[0]} but the colour image is "
-            f"{frame.color.shape[1]}x{frame.color.shape[0]}; draw it on the colour frame"
-        )
-    r = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale)
-    out: dict[str, Any] = r.as_dict()
-    out.update(frame=int(frame.index), registered=registered, fx=k.fx, fy=k.fy)
-    return out
+def _measure(session_dir, index: int, options: ProcessOptions, segmenter=None) -> dict[str, Any]:
+    """Frame ``index`` through the measuring stage; the area columns of its row."""
+    options = replace(with_rig_defaults(options, session_dir), simulate=False)
+    reader = SessionReader(session_dir)
+    calibration = Calibration.from_manifest(reader.manifest)
+    frame = _frame(reader, index)
+    if segmenter is None:
+        segmenter = make_segmenter(options, 1, calibration.depth.depth_scale)
+    problems = Problems()
+    records: list[FrameRecord] = list(
+        measure_frames(
+            [frame],
+            _OneFrame(),
+            calibration,
+            options,
+            segmenter=segmenter,
+            num_frames=1,
+            problems=problems,
+            register_workers=0,
+        )  # fmt: skip
+    )
+    if not records:
+        raise DataError(f"frame {index}: " + "; ".join(problems.messages[:1]))
+    v, k = records[0].values, calibration.measuring
+    return {
+        "frame": int(index),
+        "mask_px": int(v["mask_px"]),
+        "median_depth_m": float(v["median_depth_m"]),
+        "area_m2_median": float(v["area_m2"]),
+        "area_m2_per_pixel": float(v["area_m2_per_pixel"]),
+        "valid_depth_fraction": float(v["valid_depth_fraction"]),
+        "flags": [f for f in str(v["flags"]).split(";") if f],
+        "seg_confidence": float(v["seg_confidence"]),
+        "registered": REGISTERED in records[0].frame.flags,
+        "fx": k.fx,
+        "fy": k.fy,
+        "session": str(session_dir),
+        "options": options.to_dict(),
+    }
 
 
 def measure_session_frame(
@@ -50,15 +96,8 @@ def measure_session_frame(
     options: ProcessOptions | None = None,
 ) -> dict[str, Any]:
     """The area of ``mask`` (bool, colour-image pixels) on frame ``index`` of a session."""
-    options = options or ProcessOptions()
-    reader = SessionReader(session_dir)
-    calibration = Calibration.from_manifest(reader.manifest)
-    frame = _frame(reader, index)
-    registered = options.register_depth and calibration.needs_registration
-    frame = calibration.registered(frame, options.register_depth)
-    out = _area(frame, np.asarray(mask, bool), calibration, registered)
-    out["session"] = str(session_dir)
-    return out
+    segmenter: Segmenter = GivenMask(np.asarray(mask, bool))
+    return _measure(session_dir, index, options or ProcessOptions(), segmenter)
 
 
 def measure_cloth(
@@ -66,16 +105,9 @@ def measure_cloth(
 ) -> dict[str, Any]:
     """Segment frame ``index`` (the cloth laid flat, facing the camera) and measure it: the
     per-pixel area is the value for the rig file's ``handkerchief.unfolded_area_m2``."""
-    options = replace(options or ProcessOptions(), simulate=False)
-    reader = SessionReader(session_dir)
-    calibration = Calibration.from_manifest(reader.manifest)
-    frame = calibration.registered(_frame(reader, index), options.register_depth)
-    segmenter = make_segmenter(options, 1, calibration.depth.depth_scale)
-    mask = next(iter(segmenter.segment(iter([frame]), options.prompt())))
-    out = _area(frame, mask, calibration, options.register_depth and calibration.needs_registration)
-    out["session"] = str(session_dir)
+    out = _measure(session_dir, index, options or ProcessOptions())
     out["unfolded_area_m2"] = out["area_m2_per_pixel"]
-    if not mask.any():
+    if out["mask_px"] == 0:
         raise DataError(
             f"frame {index}: the segmenter found no cloth; give --prompt-box or --prompt-point"
         )

@@ -25,7 +25,7 @@ import numpy as np
 from kerchief.capture.problems import Problems
 from kerchief.metrics.area import pinhole_area, unfolding_ratio
 from kerchief.metrics.registration import needs_registration, register_depth_to_color
-from kerchief.segmentation import Segmenter
+from kerchief.segmentation import Segmentation, Segmenter
 from kerchief.stage.options import ProcessOptions, make_segmenter
 from kerchief.types import METRICS_COLUMNS, Frame, FrameRecord, Intrinsics
 
@@ -90,29 +90,26 @@ class Calibration:
         return replace(frame, depth=depth, flags=(*frame.flags, REGISTERED))
 
 
-def registered_ahead(
-    frames: Iterable[Frame], calibration: Calibration, options: ProcessOptions, workers: int = 2
+def registered_in_order(
+    frames: Iterable[Frame], calibration: Calibration, enabled: bool, workers: int = 2
 ) -> Iterator[Frame]:
     """``frames`` registered as they are read, in order, by ``workers`` threads (the compiled
     registration releases the GIL, so it runs beside decoding and segmenting on the other
-    cores). A frame of the wrong size is passed on as it is: :func:`measure_frames` names
-    and skips it. At most ``2 * workers`` frames are in flight."""
+    cores); ``workers`` 0 registers each frame as it is asked for (live: no read-ahead).
+    At most ``2 * workers`` frames are in flight."""
     from concurrent.futures import ThreadPoolExecutor
 
-    depth_k = calibration.depth if calibration.needs_registration else calibration.color
-
-    def register(frame: Frame) -> Frame:
-        if _size_problem(frame, calibration.color, depth_k) is None:
-            return calibration.registered(frame, options.register_depth)
-        return frame
-
-    if not (options.register_depth and calibration.needs_registration):
+    if not (enabled and calibration.needs_registration):
         yield from frames
+        return
+    if workers == 0:
+        for frame in frames:
+            yield calibration.registered(frame)
         return
     pending: deque = deque()
     with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="kerchief-register") as pool:
         for frame in frames:
-            pending.append(pool.submit(register, frame))
+            pending.append(pool.submit(calibration.registered, frame))
             if len(pending) >= 2 * workers:
                 yield pending.popleft().result()
         while pending:
@@ -171,6 +168,39 @@ def _size_problem(frame: Frame, k: Intrinsics, depth_k: Intrinsics) -> str | Non
     return None
 
 
+def checked_frames(
+    frames: Iterable[Frame], context: FrameContext, calibration: Calibration,
+    problems: Problems | None,
+) -> Iterator[Frame]:  # fmt: skip
+    """The frames that belong to the context and have the calibration's size (checked
+    once, here); the others are skipped, a wrong size named in ``problems``."""
+    depth_k = calibration.depth if calibration.needs_registration else calibration.color
+    for frame in frames:
+        if context.time_ns(frame) is None:
+            continue
+        registered = REGISTERED in frame.flags
+        problem = _size_problem(
+            frame, calibration.color, calibration.color if registered else depth_k
+        )
+        if problem is not None:
+            if problems is not None:
+                problems.add("frame_size", problem)
+            continue
+        yield frame
+
+
+def frame_row(
+    result: Segmentation, t_ns: int, origin_ns: int, calibration: Calibration,
+    options: ProcessOptions,
+) -> dict[str, Any]:  # fmt: skip
+    """The metrics-table row of one segmented frame, before the context's columns."""
+    values: dict[str, Any] = dict.fromkeys(METRICS_COLUMNS, math.nan)
+    values.update(frame_values(result.frame, result.mask, calibration, options.area_form))
+    values.update(seg_confidence=float(result.confidence), seg_flags=str(result.flags))
+    values.update(t_ns=int(t_ns), t_s=(int(t_ns) - int(origin_ns)) * 1e-9)
+    return values
+
+
 def measure_frames(
     frames: Iterable[Frame],
     context: FrameContext,
@@ -181,51 +211,31 @@ def measure_frames(
     num_frames: int | None = None,
     problems: Problems | None = None,
     on_frame: Callable[[int], None] | None = None,
+    register_workers: int = 2,
 ) -> Iterator[FrameRecord]:
-    """Register, segment and measure ``frames``, yielding one record per frame in order.
+    """Check, register, segment and measure ``frames``, yielding one record per frame in
+    order: :func:`checked_frames` (size checked once) -> :func:`registered_in_order`
+    (registration once per frame, ``register_workers`` threads ahead) -> the segmenter
+    (each result carries its frame) -> area and unfolding -> the context's columns.
 
-    A frame whose size differs from the calibration is skipped and named in ``problems``;
-    so is one outside the context. ``segmenter``: a pre-built one (a Ray actor keeps a
-    loaded model across sessions); default: one from ``options``.
+    ``segmenter``: a pre-built one (a Ray actor keeps a loaded model across sessions);
+    default: one from ``options``.
     """
     if segmenter is None:
         segmenter = make_segmenter(options, num_frames, depth_scale_m=calibration.depth.depth_scale)
-    depth_k = calibration.depth if calibration.needs_registration else calibration.color
-    held: deque[tuple[Frame, int]] = deque()
-
-    def tap() -> Iterator[Frame]:
-        for frame in frames:
-            t_ns = context.time_ns(frame)
-            if t_ns is None:
-                continue
-            registered = REGISTERED in frame.flags
-            problem = _size_problem(
-                frame, calibration.color, calibration.color if registered else depth_k
-            )
-            if problem is not None:
-                if problems is not None:
-                    problems.add("frame_size", problem)
-                continue
-            frame = calibration.registered(frame, options.register_depth)
-            held.append((frame, t_ns))
-            yield frame
-
+    checked = checked_frames(frames, context, calibration, problems)
+    registered = registered_in_order(checked, calibration, options.register_depth, register_workers)
     origin = context.origin_ns
-    for n, mask in enumerate(segmenter.segment(tap(), options.prompt()), start=1):
-        frame, t_ns = held.popleft()
+    for n, result in enumerate(segmenter.segment(registered, options.prompt()), start=1):
+        frame = result.frame
+        t_ns = int(context.time_ns(frame))  # type: ignore[arg-type]  # checked above
         origin = t_ns if origin is None else origin
-        values: dict[str, Any] = dict.fromkeys(METRICS_COLUMNS, math.nan)
-        values.update(frame_values(frame, mask, calibration, options.area_form))
-        values.update(
-            seg_confidence=float(getattr(segmenter, "last_confidence", math.nan)),
-            seg_flags=str(getattr(segmenter, "last_flags", "")),
-        )
-        values.update(t_ns=int(t_ns), t_s=(int(t_ns) - int(origin)) * 1e-9)
+        values = frame_row(result, t_ns, origin, calibration, options)
         signals, flags = context.signals(frame, t_ns)
         values.update(signals)
         if flags:
             values["flags"] = ";".join([f for f in values["flags"].split(";") if f] + flags)
-        record = FrameRecord(frame, values, mask=mask)
+        record = FrameRecord(frame, values, mask=result.mask)
         sim = context.simulated(frame, t_ns) if options.simulate else None
         if sim is not None:
             values["sim_unfolding"], record.sim_positions_m, record.contact_m = sim

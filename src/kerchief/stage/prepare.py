@@ -24,7 +24,7 @@ from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.wrist_log import WristLog, decode_wrist_log
 from kerchief.errors import DataError
 from kerchief.segmentation import Segmenter
-from kerchief.stage.measure import Calibration, measure_frames, prefetch, registered_ahead
+from kerchief.stage.measure import Calibration, measure_frames, prefetch
 from kerchief.stage.options import ProcessOptions
 from kerchief.stage.sim_model import session_sim_params as _sim_params
 from kerchief.stage.timeline import SessionTimeline, replay_can, session_timeline
@@ -195,8 +195,8 @@ def iter_frame_records(
 ) -> Iterator[FrameRecord]:
     """A prepared session's frames (default: all of them, decoded ahead in a thread) through
     the measuring stage, one record per frame."""
-    if frames is None:  # decode and register ahead in a thread
-        frames = prefetch(registered_ahead(prepared.reader.frames(), prepared.calibration, options))
+    if frames is None:  # decode ahead in a thread (the stage registers ahead in two more)
+        frames = prefetch(prepared.reader.frames())
     return measure_frames(
         frames,
         RecordedContext(prepared, options),
