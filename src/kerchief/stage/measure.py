@@ -1,15 +1,16 @@
 """The one measuring stage: frames and their context in, one :class:`FrameRecord` per frame out.
 
-process, batch, ``live --replay`` and every live source run frames through
-:func:`measure_frames`; what differs between them is only where a frame's time and the
-wrist and simulator signals come from (a :class:`FrameContext`: the recorded session's
-whole-signal alignment, or the live state fed from CAN). So the same frame gives the same
-mask, area and unfolding whichever way it arrives.
+process, batch, ``live --replay``, every live source, ``area --session`` and ``rig
+measure-cloth`` run frames through :func:`measure_frames`; what differs between them is
+only how the :class:`FrameContext` is fed: a recorded session replayed into its
+:class:`~kerchief.stage.timeline.SessionTimeline`, or the same timeline fed live from the
+camera and CAN. So the same frame gives the same row whichever way it arrives.
 
-Per frame: depth is registered to the colour camera (unless the session's depth is
-registered already), the segmenter turns the colour frame into a mask, the mask and the
-registered depth give the pinhole area, the area over the cloth's unfolded area gives the
-unfolding ratio; the context adds the aligned wrist signals and the simulator's prediction.
+Per frame: the size is checked (once), depth is registered to the colour camera (once,
+unless the session's depth is registered already), the segmenter turns the colour frame
+into a :class:`~kerchief.segmentation.Segmentation` (mask, confidence, flags), the mask and
+the registered depth give the pinhole area, the area over the cloth's unfolded area gives
+the unfolding ratio; the context adds the wrist signals and the simulator's prediction.
 """
 
 from __future__ import annotations
