@@ -19,20 +19,24 @@ class LiveContext:
     the data show they will not come (nothing within the timeline's ``wait_ns`` of the
     exposure) or, should the source stall, ``wait_ns`` plus :data:`STALL_S` of wall time."""
 
-    def __init__(self, timeline: SessionTimeline) -> None:
+    def __init__(self, timeline: SessionTimeline, *, wait: bool = True) -> None:
         self.origin_ns: int | None = None
         self.timeline = timeline
-        self.wait_s = timeline.wait_ns / 1e9 + STALL_S
+        # wait=False: a caller that feeds the timeline itself between frames (the learning
+        # environment) cannot wait for what it has not pushed yet
+        self.wait_s = timeline.wait_ns / 1e9 + STALL_S if wait else 0.0
 
     def time_ns(self, frame: Frame) -> int | None:
         return self.timeline.exposure_of(frame)
 
     def signals(self, frame: Frame, t_ns: int) -> tuple[dict[str, float], list[str]]:
-        self.timeline.wait_for(t_ns, self.wait_s)
+        if self.wait_s > 0:
+            self.timeline.wait_for(t_ns, self.wait_s)
         return self.timeline.signals_at(t_ns)
 
     def simulated(self, frame: Frame, t_ns: int) -> tuple[float, Any, Any] | None:
-        self.timeline.wait_for(t_ns, self.wait_s)
+        if self.wait_s > 0:
+            self.timeline.wait_for(t_ns, self.wait_s)
         return self.timeline.simulated_at(t_ns)
 
 

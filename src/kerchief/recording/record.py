@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -45,8 +46,10 @@ def record(
     progress: Progress | None = None,
     rig: tuple[Any, Path | None] | None = None,
     sim_params: dict[str, str] | None = None,
+    twin_size: tuple[int, int] | None = None,
 ) -> dict:
     """Record a session; returns counts. The twin runs paced to the wall clock.
+    ``twin_size``: (width, height) of the twin's colour camera (default its 640x480).
     ``rig``: (a :class:`~kerchief.capture.rig.Rig`, the folder its paths are relative to):
     its geometry, cloth and CAN protocol are used and stored in the session.
     ``sim_params``: NAME -> VALUE strings for the twin's cloth (``--sim-param``; kept in the
@@ -73,6 +76,8 @@ def record(
         cfg = TwinConfig(
             camera=twin_camera(rig), start_host_ns=None, realtime=True, control_process=True
         )
+        if twin_size is not None:  # the flag wins over the rig's camera size
+            cfg = replace(cfg, camera=replace(cfg.camera, width=twin_size[0], height=twin_size[1]))
         res = record_twin_session(
             out_dir, strategy, duration_s, seed, cfg, progress=progress, **parts
         )
@@ -204,6 +209,53 @@ def import_realsense(
     source = RealSenseSource(file=file, max_pair_gap_ms=max_pair_gap_ms)
     out = record_source(out_dir, source, source_name=f"RealSense {file}")
     return _with_rig(out, out_dir, rig)
+
+
+def import_rosbag(
+    bag: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    color_topic: str | None = None,
+    depth_topic: str | None = None,
+    max_pair_gap_ms: float | None = None,
+    rig=None,
+) -> dict:
+    """A ROS bag (rosbag2 folder or ROS 1 .bag) as a session: colour/depth pairs, their
+    calibration, and every CAN topic into ``can.blf`` (:mod:`kerchief.sources.rosbag`)."""
+    from kerchief.capture.can_io import CAN_LOG_NAME, CanLogWriter
+    from kerchief.capture.manifest import ClockModel
+    from kerchief.capture.problems import Problems
+    from kerchief.fileio.atomic import atomic_path
+    from kerchief.sources.rosbag import RosbagSource, iter_can
+
+    source = RosbagSource(bag, color_topic, depth_topic, max_pair_gap_ms)
+    out = record_source(out_dir, source, source_name=f"ROS bag {bag}")
+    can_problems, count = Problems(), 0
+    messages = iter_can(bag, can_problems)
+    first = next(messages, None)
+    if first is not None:  # a bag without CAN topics gives a session without can.blf
+        with atomic_path(Path(out_dir) / CAN_LOG_NAME) as tmp, CanLogWriter(tmp) as log:
+            log.write(first)
+            for msg in messages:
+                log.write(msg)
+            count = log.count
+    reader = SessionReader(out_dir)
+    extra = dict(reader.manifest.extra)
+    extra["rosbag"] = {
+        "file": str(Path(bag).resolve()),
+        **source.chosen_topics,
+        "distortion": source.distortion,
+    }
+    clock = ClockModel(
+        host_clock="bag receive time of the depth image",
+        camera_clock="header.stamp of the depth image",
+        can_clock="bag receive time of each CAN frame",
+    )
+    write_manifest(reader.root, reader.manifest.model_copy(update={"extra": extra, "clock": clock}))
+    out = _with_rig(out, out_dir, rig)
+    out["can_messages"] = count
+    out["can_unknown"] = _count_can(SessionReader(out_dir))[1] if count else None
+    out["problems"] = out["problems"] + can_problems.summary()
+    return out
 
 
 def import_can(

@@ -303,6 +303,12 @@ class SessionTimeline:
             self.flag_counts[flag] += 1
         return out, sorted(flags)
 
+    def newest_row_ns(self) -> int | None:
+        """The time of the newest wrist row (encoder rows once there are any)."""
+        with self._cond:
+            rows = self._encoder if self._encoder.t_ns else self._motor
+            return rows.newest_ns
+
     def commanded_path(self, since_ns: int, until_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """(t_ns, fingertip xyz in the base frame) of the commanded samples from the one at
         or before ``since_ns`` through the first one at or after ``until_ns`` (and none
