@@ -43,11 +43,11 @@ from kerchief.control.limits import WristLimits
 from kerchief.datasets.lerobot_format import ACTION_COLUMNS, COLOR_KEY, STATE_COLUMNS, STATE_KEY
 from kerchief.errors import ConfigError
 from kerchief.live.stage import LiveContext
-from kerchief.live.wrist import LiveWristState
 from kerchief.sim import SimParams
 from kerchief.stage.measure import Calibration, measure_frames
 from kerchief.stage.options import ProcessOptions
 from kerchief.stage.sim_model import sim_model
+from kerchief.stage.timeline import SessionTimeline
 from kerchief.twin.config import TwinCamera, TwinConfig
 from kerchief.twin.rig import MAX_TWIN_DURATION_S, TwinResult, TwinRun, TwinStep
 from kerchief.types import Frame, WristGeometry
@@ -137,12 +137,13 @@ class SpinEnv(gym.Env):
         self._steps = run.steps()
         self._k = 0
         self._non_finite = 0
-        self._wrist = LiveWristState(run.geometry)
         calibration = Calibration.from_manifest(self.manifest)
+        self._wrist = SessionTimeline(run.geometry, latency_ns=calibration.latency_ns)
         self._inbox = _Inbox()
-        context = LiveContext(calibration, self._wrist, None)
+        context = LiveContext(self._wrist, wait=False)  # the next CAN comes after the action
         self._records = measure_frames(self._inbox, context, calibration,
-                                       ProcessOptions(simulate=False))  # fmt: skip
+                                       ProcessOptions(simulate=False),
+                                       register_workers=0)  # fmt: skip  # no read-ahead
         self._color_format = self.manifest.camera.color_format
         self._image = np.zeros(self.observation_space[COLOR_KEY].shape, np.uint8)
         self._t_ns = None
@@ -193,7 +194,8 @@ class SpinEnv(gym.Env):
         return m.model_copy(update={"strategy": StrategyModel(name=policy), "extra": extra})
 
     def _observe(self, step: TwinStep) -> tuple[dict, float, dict]:
-        self._wrist.push_many(step.can_messages)
+        for msg in step.can_messages:
+            self._wrist.push_can(msg)
         if self._recorder is not None:
             self._recorder.add(step)
         measured = False
@@ -226,12 +228,12 @@ class SpinEnv(gym.Env):
         return obs, float(self._reward), info
 
     def _state(self) -> tuple[np.ndarray, bool]:
-        values = self._wrist.values_at(self._t_ns) if self._t_ns is not None else {}
+        values = self._wrist.signals_at(self._t_ns)[0] if self._t_ns is not None else {}
         state = np.array([values.get(c, math.nan) for c in STATE_COLUMNS], dtype=np.float64)
         filled = not np.all(np.isfinite(state))
         if filled:  # before the first wrist sample: the newest one, else the rest pose
-            t = self._wrist.columns()["t_ns"]
-            newest = self._wrist.values_at(int(t[-1])) if len(t) else {}
+            t_newest = self._wrist.newest_row_ns()
+            newest = self._wrist.signals_at(t_newest)[0] if t_newest is not None else {}
             held = np.array([newest.get(c, 0.0) for c in STATE_COLUMNS], dtype=np.float64)
             state = np.where(np.isfinite(state), state, np.nan_to_num(held, nan=0.0))
         return state.astype(np.float32), filled
