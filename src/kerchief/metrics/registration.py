@@ -130,15 +130,14 @@ def register_depth_to_color(
     scale = float(depth_k.depth_scale)
     w, h = color_k.width, color_k.height
     if backend == "numba":
-        from kerchief.metrics.registration_kernel import to_units, zbuffer
+        from kerchief.metrics.registration_kernel import register
 
-        zbuf = zbuffer(
+        return register(
             depth, np.array([depth_k.fx, depth_k.fy, depth_k.cx, depth_k.cy], np.float64),
             np.array([color_k.fx, color_k.fy, color_k.cx, color_k.cy], np.float64),
             np.array([w, h], np.int64), r, t, scale, bool(fill_splat_gaps), z_frame == "color",
             _OVERLAP_EPS_PX, MAX_FOOTPRINT_PX,
         )  # fmt: skip
-        return to_units(zbuf, h, w, scale)
     flat = depth.reshape(-1)
     idx = np.flatnonzero(flat > 0)
     out = np.zeros((h, w), dtype=np.uint16)
@@ -148,10 +147,11 @@ def register_depth_to_color(
     # rays through the pixel centres, one value per column and per row
     ray_x = ((np.arange(depth_k.width) - depth_k.cx) / depth_k.fx)[idx % depth_k.width]
     ray_y = ((np.arange(depth_k.height) - depth_k.cy) / depth_k.fy)[idx // depth_k.width]
-    # q = R (z * ray) + t per component, shape (3, N) (faster than an (N,3) @ (3,3))
+    # q = R (z * ray) + t per component, shape (3, N) (faster than an (N,3) @ (3,3)); the
+    # row term is summed first, as the compiled path keeps it per row
     centre = np.empty((3, idx.size))
     for i in range(3):
-        centre[i] = (r[i, 0] * ray_x + r[i, 1] * ray_y + r[i, 2]) * z + t[i]
+        centre[i] = (r[i, 0] * ray_x + (r[i, 1] * ray_y + r[i, 2])) * z + t[i]
     value = centre[2] if z_frame == "color" else z
     if fill_splat_gaps:
         # corners (u -/+ 0.5, v -/+ 0.5) at the same depth: q -/+ z * R (0.5/fx, 0.5/fy, 0)
@@ -193,5 +193,7 @@ def register_depth_to_color(
 def _to_units(zbuf: np.ndarray, h: int, w: int, scale: float) -> np.ndarray:
     out = np.zeros((h, w), dtype=np.uint16)
     hit = np.isfinite(zbuf)
-    out.reshape(-1)[hit] = np.clip(np.rint(zbuf[hit] / scale), 1, _UINT16_MAX).astype(np.uint16)
+    out.reshape(-1)[hit] = np.clip(np.rint(zbuf[hit] * (1.0 / scale)), 1, _UINT16_MAX).astype(
+        np.uint16
+    )
     return out

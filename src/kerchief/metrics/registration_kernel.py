@@ -1,9 +1,21 @@
 """The compiled path of :func:`kerchief.metrics.registration.register_depth_to_color`.
 
-One pass over the depth pixels does what the NumPy reference does with whole-array passes
-(deproject, transform, project the pixel's footprint, z-buffer), without the temporary
-arrays and ``np.minimum.at``'s per-element cost. The arithmetic follows the reference
-operation for operation; tests/test_metrics_registration.py holds the two paths equal.
+Per depth row, two loops:
+
+1. a branch-free loop over the row (selects only, so LLVM packs it into AVX vectors: see
+   ``tests/metrics/test_registration_kernel_vectorises.py``) that turns each pixel into its
+   footprint rectangle in the colour grid and its z in depth units: ``p' = z * (R ray) + t``
+   with ``R ray`` split into a per-column and a per-row table (no division per pixel for the
+   ray), the two footprint corners at the pixel's own depth, two reciprocals;
+2. the splat: a fixed 3x3 masked min (a D435's footprint spans at most 3 colour pixels per
+   axis, so the usual pixel takes no data-dependent branch) into a z-buffer padded by two
+   pixels right and below, wider footprints by the general loop.
+
+The z-buffer holds depth units minus one in uint16 (65535 = nothing): rounding and
+clipping are monotone, so the minimum of rounded values is the rounded minimum the NumPy
+reference computes, and ``+ 1`` with uint16 wrap-around turns "nothing" into 0.
+The arithmetic follows the reference operation for operation;
+tests/metrics/test_metrics_registration.py holds the two paths equal.
 """
 
 from __future__ import annotations
@@ -13,10 +25,118 @@ import math
 import numba
 import numpy as np
 
+_NONE = np.uint16(0xFFFF)  # z-buffer: no surface yet (units - 1 never reaches it)
+_PAD = 2  # the fixed 3x3 splat may reach two pixels past a footprint's first one
 
-# error_model="numpy": no zero-division checks in the loop (inputs are validated before)
+
+# error_model="numpy": no zero-division checks in the loops (inputs are validated before)
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False)
+def _footprints(
+    raw_row: np.ndarray,  # (W_d,) depth units of one row
+    ax0: np.ndarray,  # (W_d,) R[0, 0] * ray_x per column
+    ax1: np.ndarray,
+    ax2: np.ndarray,
+    b: np.ndarray,  # (3,) R[:, 1] * ray_y + R[:, 2] for this row
+    t: np.ndarray,
+    hz: np.ndarray,  # (3,) R (0.5/fx, 0.5/fy, 0): footprint half-diagonal per unit z
+    ck: np.ndarray,
+    w: int,
+    h: int,
+    scale: float,
+    fill: bool,
+    z_colour: bool,
+    eps: float,
+    max_footprint: int,
+    x0s: np.ndarray,  # out (W_d,) int32: first colour column
+    y0s: np.ndarray,  # out: first colour row
+    sxs: np.ndarray,  # out: columns - 1, -1 = nothing to splat
+    sys_: np.ndarray,  # out: rows - 1
+    qs: np.ndarray,  # out (W_d,) uint16: depth units - 1
+) -> None:
+    fxc, fyc, cxc, cyc = ck[0], ck[1], ck[2], ck[3]
+    wmax, hmax = float(w - 1), float(h - 1)
+    inv_scale = 1.0 / scale
+    for u in range(raw_row.shape[0]):
+        raw = raw_row[u]
+        z = raw * scale
+        c0 = (ax0[u] + b[0]) * z + t[0]
+        c1 = (ax1[u] + b[1]) * z + t[1]
+        c2 = (ax2[u] + b[2]) * z + t[2]
+        value = c2 if z_colour else z
+        if fill:
+            lo2, hi2 = c2 - hz[2] * z, c2 + hz[2] * z
+            ok = (raw > 0) & (c2 > 0) & (lo2 > 0) & (hi2 > 0)
+            inv_lo = 1.0 / (lo2 if ok else 1.0)  # a harmless divisor where the pixel is dropped
+            inv_hi = 1.0 / (hi2 if ok else 1.0)
+            ua = (c0 - hz[0] * z) * inv_lo * fxc + cxc
+            va = (c1 - hz[1] * z) * inv_lo * fyc + cyc
+            ub = (c0 + hz[0] * z) * inv_hi * fxc + cxc
+            vb = (c1 + hz[1] * z) * inv_hi * fyc + cyc
+            x0 = math.floor(min(ua, ub) - 0.5 + eps) + 1.0
+            x1 = math.ceil(max(ua, ub) + 0.5 - eps) - 1.0
+            y0 = math.floor(min(va, vb) - 0.5 + eps) + 1.0
+            y1 = math.ceil(max(va, vb) + 0.5 - eps) - 1.0
+        else:
+            ok = (raw > 0) & (c2 > 0)
+            inv = 1.0 / (c2 if ok else 1.0)
+            x0 = math.floor(c0 * inv * fxc + cxc + 0.5)
+            y0 = math.floor(c1 * inv * fyc + cyc + 0.5)
+            x1, y1 = x0, y0
+        # cut to the image; the outer bounds only keep the int32 conversion in range and
+        # change no decision (a cut footprint is empty exactly when it was before)
+        x0, y0 = min(max(x0, 0.0), wmax + 1.0), min(max(y0, 0.0), hmax + 1.0)
+        x1, y1 = max(min(x1, wmax), -1.0), max(min(y1, hmax), -1.0)
+        sx, sy = x1 - x0, y1 - y0
+        ok = ok & (sx >= 0) & (sy >= 0) & (sx < max_footprint) & (sy < max_footprint)
+        q = np.rint((value if ok else scale) * inv_scale)
+        q = min(max(q, 1.0), 65535.0) - 1.0
+        x0s[u] = np.int32(x0)
+        y0s[u] = np.int32(y0)
+        sxs[u] = np.int32(sx) if ok else np.int32(-1)
+        sys_[u] = np.int32(sy)
+        qs[u] = np.uint16(q)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def zbuffer(
+def _splat(
+    zbuf: np.ndarray,  # ((H_c + PAD) * (W_c + PAD),) uint16
+    stride: int,
+    x0s: np.ndarray,
+    y0s: np.ndarray,
+    sxs: np.ndarray,
+    sys_: np.ndarray,
+    qs: np.ndarray,
+) -> None:
+    # unsigned indices: no negative-index wrap-around code in the loop (all are >= 0)
+    ustride = np.uint64(stride)
+    for u in range(x0s.shape[0]):
+        sx, sy = sxs[u], sys_[u]
+        if sx < 0:
+            continue
+        q = qs[u]
+        base = np.uint64(y0s[u]) * ustride + np.uint64(x0s[u])
+        if sx <= 2 and sy <= 2:
+            # min with "nothing" outside the footprint (a no-op) and an unconditional store:
+            # no branch on the (random) depth order
+            q1 = q if sx >= 1 else _NONE
+            q2 = q if sx >= 2 else _NONE
+            for dy in range(3):
+                if dy > sy:
+                    break
+                row = base + np.uint64(dy) * ustride
+                zbuf[row] = min(zbuf[row], q)
+                zbuf[row + np.uint64(1)] = min(zbuf[row + np.uint64(1)], q1)
+                zbuf[row + np.uint64(2)] = min(zbuf[row + np.uint64(2)], q2)
+        else:
+            for dy in range(sy + 1):
+                row = base + np.uint64(dy) * ustride
+                for dx in range(sx + 1):
+                    i = row + np.uint64(dx)
+                    zbuf[i] = min(zbuf[i], q)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def register(
     depth: np.ndarray,  # (H_d, W_d) integer depth units
     dk: np.ndarray,  # depth fx, fy, cx, cy
     ck: np.ndarray,  # colour fx, fy, cx, cy
@@ -29,70 +149,35 @@ def zbuffer(
     eps: float,
     max_footprint: int,
 ) -> np.ndarray:
-    """The nearest surface's z per colour pixel (inf where none), flattened (H_c * W_c)."""
+    """Registered depth, uint16 (H_c, W_c), 0 where no depth pixel lands."""
     w, h = size[0], size[1]
-    zbuf = np.full(h * w, np.inf)
+    hd, wd = depth.shape
+    stride = w + _PAD
+    zbuf = np.full((h + _PAD) * stride, _NONE, dtype=np.uint16)
+    ax = np.empty((3, wd))
+    for u in range(wd):
+        ray_x = (u - dk[2]) / dk[0]
+        for i in range(3):
+            ax[i, u] = r[i, 0] * ray_x
     hx, hy = 0.5 / dk[0], 0.5 / dk[1]
-    h0 = r[0, 0] * hx + r[0, 1] * hy
-    h1 = r[1, 0] * hx + r[1, 1] * hy
-    h2 = r[2, 0] * hx + r[2, 1] * hy
-    fxc, fyc, cxc, cyc = ck[0], ck[1], ck[2], ck[3]
-    for v in range(depth.shape[0]):
+    hz = np.empty(3)
+    b = np.empty(3)
+    for i in range(3):
+        hz[i] = r[i, 0] * hx + r[i, 1] * hy
+    x0s, y0s = np.empty(wd, np.int32), np.empty(wd, np.int32)
+    sxs, sys_ = np.empty(wd, np.int32), np.empty(wd, np.int32)
+    qs = np.empty(wd, np.uint16)
+    for v in range(hd):
         ray_y = (v - dk[3]) / dk[1]
-        # per row: R (ray_x, ray_y, 1) = a * ray_x + b
-        b0 = r[0, 1] * ray_y + r[0, 2]
-        b1 = r[1, 1] * ray_y + r[1, 2]
-        b2 = r[2, 1] * ray_y + r[2, 2]
-        for u in range(depth.shape[1]):
-            raw = depth[v, u]
-            if raw <= 0:
-                continue
-            z = raw * scale
-            ray_x = (u - dk[2]) / dk[0]
-            c0 = (r[0, 0] * ray_x + b0) * z + t[0]
-            c1 = (r[1, 0] * ray_x + b1) * z + t[1]
-            c2 = (r[2, 0] * ray_x + b2) * z + t[2]
-            value = c2 if z_colour else z
-            if fill:
-                lo2, hi2 = c2 - h2 * z, c2 + h2 * z
-                if not (c2 > 0 and lo2 > 0 and hi2 > 0):
-                    continue
-                inv_lo, inv_hi = 1.0 / lo2, 1.0 / hi2
-                ua = (c0 - h0 * z) * inv_lo * fxc + cxc
-                va = (c1 - h1 * z) * inv_lo * fyc + cyc
-                ub = (c0 + h0 * z) * inv_hi * fxc + cxc
-                vb = (c1 + h1 * z) * inv_hi * fyc + cyc
-                x0 = int(math.floor(min(ua, ub) - 0.5 + eps)) + 1
-                x1 = int(math.ceil(max(ua, ub) + 0.5 - eps)) - 1
-                y0 = int(math.floor(min(va, vb) - 0.5 + eps)) + 1
-                y1 = int(math.ceil(max(va, vb) + 0.5 - eps)) - 1
-            else:
-                if not c2 > 0:
-                    continue
-                inv = 1.0 / c2
-                x0 = int(math.floor(c0 * inv * fxc + cxc + 0.5))
-                y0 = int(math.floor(c1 * inv * fyc + cyc + 0.5))
-                x1, y1 = x0, y0
-            x0, y0 = max(x0, 0), max(y0, 0)
-            x1, y1 = min(x1, w - 1), min(y1, h - 1)
-            if x0 > x1 or y0 > y1 or x1 - x0 >= max_footprint or y1 - y0 >= max_footprint:
-                continue
-            for y in range(y0, y1 + 1):
-                row = y * w
-                for x in range(x0, x1 + 1):
-                    if value < zbuf[row + x]:
-                        zbuf[row + x] = value
-    return zbuf
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def to_units(zbuf: np.ndarray, h: int, w: int, scale: float) -> np.ndarray:
-    """z-buffer (metres, inf = none) -> uint16 depth units (0 = none), rounded half to even
-    like ``np.rint``, clipped to 1..65535."""
-    out = np.zeros(h * w, dtype=np.uint16)
-    for i in range(h * w):
-        z = zbuf[i]
-        if z < np.inf:
-            q = np.rint(z / scale)
-            out[i] = 1 if q < 1 else (65535 if q > 65535 else np.uint16(q))
-    return out.reshape(h, w)
+        for i in range(3):
+            b[i] = r[i, 1] * ray_y + r[i, 2]
+        _footprints(
+            depth[v], ax[0], ax[1], ax[2], b, t, hz, ck, w, h, scale, fill, z_colour, eps, max_footprint,
+            x0s, y0s, sxs, sys_, qs,
+        )  # fmt: skip
+        _splat(zbuf, stride, x0s, y0s, sxs, sys_, qs)
+    out = np.empty((h, w), dtype=np.uint16)
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = zbuf[y * stride + x] + np.uint16(1)  # 65535 (nothing) wraps to 0
+    return out
