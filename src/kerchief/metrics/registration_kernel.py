@@ -30,31 +30,35 @@ _PAD = 2  # the fixed 3x3 splat may reach two pixels past a footprint's first on
 
 
 # error_model="numpy": no zero-division checks in the loops (inputs are validated before)
-@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False)
-def _footprints(
-    raw_row: np.ndarray,  # (W_d,) depth units of one row
-    ax0: np.ndarray,  # (W_d,) R[0, 0] * ray_x per column
-    ax1: np.ndarray,
-    ax2: np.ndarray,
-    b: np.ndarray,  # (3,) R[:, 1] * ray_y + R[:, 2] for this row
-    t: np.ndarray,
-    hz: np.ndarray,  # (3,) R (0.5/fx, 0.5/fy, 0): footprint half-diagonal per unit z
-    ck: np.ndarray,
-    w: int,
-    h: int,
-    scale: float,
-    fill: bool,
-    z_colour: bool,
-    eps: float,
-    max_footprint: int,
-    x0s: np.ndarray,  # out (W_d,) int32: first colour column
-    y0s: np.ndarray,  # out: first colour row
-    sxs: np.ndarray,  # out: columns - 1, -1 = nothing to splat
-    sys_: np.ndarray,  # out: rows - 1
-    qs: np.ndarray,  # out (W_d,) uint16: depth units - 1
-) -> None:
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _store(u, x0, y0, x1, y1, ok, value, w, h, inv_scale, max_footprint, x0s, y0s, sxs, sys_, qs):
+    """Cut pixel u's footprint to the image and store it with its z in units - 1."""
+    # the outer bounds only keep the int32 conversion in range and change no decision (a
+    # cut footprint is empty exactly when it was before)
+    x0, y0 = min(max(x0, 0.0), w), min(max(y0, 0.0), h)
+    x1, y1 = max(min(x1, w - 1.0), -1.0), max(min(y1, h - 1.0), -1.0)
+    sx, sy = x1 - x0, y1 - y0
+    ok = ok & (sx >= 0) & (sy >= 0) & (sx < max_footprint) & (sy < max_footprint)
+    q = np.rint((value if ok else 1.0) * inv_scale)
+    q = min(max(q, 1.0), 65535.0) - 1.0
+    x0s[u] = np.int32(x0)
+    y0s[u] = np.int32(y0)
+    sxs[u] = np.int32(sx) if ok else np.int32(-1)
+    sys_[u] = np.int32(sy)
+    qs[u] = np.uint16(q)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _boxes(raw_row, ax0, ax1, ax2, b, t, hz, ck, w, h, scale, z_colour, eps, max_footprint,
+           x0s, y0s, sxs, sys_, qs):  # fmt: skip
+    """Each pixel of a depth row -> the colour pixels its footprint overlaps, and its z.
+
+    raw_row (W_d,) depth units; ax0..2 (W_d,) R[i, 0] * ray_x per column; b (3,)
+    R[:, 1] * ray_y + R[:, 2] for this row; hz (3,) R (0.5/fx, 0.5/fy, 0), the footprint's
+    half-diagonal per unit z. Out, per pixel: first colour column and row (int32), columns
+    and rows - 1 (-1 columns: nothing to splat), z in depth units - 1 (uint16).
+    """
     fxc, fyc, cxc, cyc = ck[0], ck[1], ck[2], ck[3]
-    wmax, hmax = float(w - 1), float(h - 1)
     inv_scale = 1.0 / scale
     for u in range(raw_row.shape[0]):
         raw = raw_row[u]
@@ -62,39 +66,42 @@ def _footprints(
         c0 = (ax0[u] + b[0]) * z + t[0]
         c1 = (ax1[u] + b[1]) * z + t[1]
         c2 = (ax2[u] + b[2]) * z + t[2]
+        lo2, hi2 = c2 - hz[2] * z, c2 + hz[2] * z
+        ok = (raw > 0) & (c2 > 0) & (lo2 > 0) & (hi2 > 0)
+        inv_lo = 1.0 / (lo2 if ok else 1.0)  # a harmless divisor where the pixel is dropped
+        inv_hi = 1.0 / (hi2 if ok else 1.0)
+        ua = (c0 - hz[0] * z) * inv_lo * fxc + cxc
+        va = (c1 - hz[1] * z) * inv_lo * fyc + cyc
+        ub = (c0 + hz[0] * z) * inv_hi * fxc + cxc
+        vb = (c1 + hz[1] * z) * inv_hi * fyc + cyc
+        x0 = math.floor(min(ua, ub) - 0.5 + eps) + 1.0
+        x1 = math.ceil(max(ua, ub) + 0.5 - eps) - 1.0
+        y0 = math.floor(min(va, vb) - 0.5 + eps) + 1.0
+        y1 = math.ceil(max(va, vb) + 0.5 - eps) - 1.0
         value = c2 if z_colour else z
-        if fill:
-            lo2, hi2 = c2 - hz[2] * z, c2 + hz[2] * z
-            ok = (raw > 0) & (c2 > 0) & (lo2 > 0) & (hi2 > 0)
-            inv_lo = 1.0 / (lo2 if ok else 1.0)  # a harmless divisor where the pixel is dropped
-            inv_hi = 1.0 / (hi2 if ok else 1.0)
-            ua = (c0 - hz[0] * z) * inv_lo * fxc + cxc
-            va = (c1 - hz[1] * z) * inv_lo * fyc + cyc
-            ub = (c0 + hz[0] * z) * inv_hi * fxc + cxc
-            vb = (c1 + hz[1] * z) * inv_hi * fyc + cyc
-            x0 = math.floor(min(ua, ub) - 0.5 + eps) + 1.0
-            x1 = math.ceil(max(ua, ub) + 0.5 - eps) - 1.0
-            y0 = math.floor(min(va, vb) - 0.5 + eps) + 1.0
-            y1 = math.ceil(max(va, vb) + 0.5 - eps) - 1.0
-        else:
-            ok = (raw > 0) & (c2 > 0)
-            inv = 1.0 / (c2 if ok else 1.0)
-            x0 = math.floor(c0 * inv * fxc + cxc + 0.5)
-            y0 = math.floor(c1 * inv * fyc + cyc + 0.5)
-            x1, y1 = x0, y0
-        # cut to the image; the outer bounds only keep the int32 conversion in range and
-        # change no decision (a cut footprint is empty exactly when it was before)
-        x0, y0 = min(max(x0, 0.0), wmax + 1.0), min(max(y0, 0.0), hmax + 1.0)
-        x1, y1 = max(min(x1, wmax), -1.0), max(min(y1, hmax), -1.0)
-        sx, sy = x1 - x0, y1 - y0
-        ok = ok & (sx >= 0) & (sy >= 0) & (sx < max_footprint) & (sy < max_footprint)
-        q = np.rint((value if ok else scale) * inv_scale)
-        q = min(max(q, 1.0), 65535.0) - 1.0
-        x0s[u] = np.int32(x0)
-        y0s[u] = np.int32(y0)
-        sxs[u] = np.int32(sx) if ok else np.int32(-1)
-        sys_[u] = np.int32(sy)
-        qs[u] = np.uint16(q)
+        _store(u, x0, y0, x1, y1, ok, value, w, h, inv_scale, max_footprint, x0s, y0s, sxs,
+               sys_, qs)  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _centres(raw_row, ax0, ax1, ax2, b, t, ck, w, h, scale, z_colour, max_footprint,
+             x0s, y0s, sxs, sys_, qs):  # fmt: skip
+    """As :func:`_boxes`, each pixel's centre alone (``fill_splat_gaps=False``)."""
+    fxc, fyc, cxc, cyc = ck[0], ck[1], ck[2], ck[3]
+    inv_scale = 1.0 / scale
+    for u in range(raw_row.shape[0]):
+        raw = raw_row[u]
+        z = raw * scale
+        c0 = (ax0[u] + b[0]) * z + t[0]
+        c1 = (ax1[u] + b[1]) * z + t[1]
+        c2 = (ax2[u] + b[2]) * z + t[2]
+        ok = (raw > 0) & (c2 > 0)
+        inv = 1.0 / (c2 if ok else 1.0)
+        x0 = math.floor(c0 * inv * fxc + cxc + 0.5)
+        y0 = math.floor(c1 * inv * fyc + cyc + 0.5)
+        value = c2 if z_colour else z
+        _store(u, x0, y0, x0, y0, ok, value, w, h, inv_scale, max_footprint, x0s, y0s, sxs,
+               sys_, qs)  # fmt: skip
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -171,10 +178,12 @@ def register(
         ray_y = (v - dk[3]) / dk[1]
         for i in range(3):
             b[i] = r[i, 1] * ray_y + r[i, 2]
-        _footprints(
-            depth[v], ax[0], ax[1], ax[2], b, t, hz, ck, w, h, scale, fill, z_colour, eps, max_footprint,
-            x0s, y0s, sxs, sys_, qs,
-        )  # fmt: skip
+        if fill:
+            _boxes(depth[v], ax[0], ax[1], ax[2], b, t, hz, ck, w, h, scale, z_colour, eps,
+                   max_footprint, x0s, y0s, sxs, sys_, qs)  # fmt: skip
+        else:
+            _centres(depth[v], ax[0], ax[1], ax[2], b, t, ck, w, h, scale, z_colour,
+                     max_footprint, x0s, y0s, sxs, sys_, qs)  # fmt: skip
         _splat(zbuf, stride, x0s, y0s, sxs, sys_, qs)
     out = np.empty((h, w), dtype=np.uint16)
     for y in range(h):

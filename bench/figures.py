@@ -1,0 +1,51 @@
+"""The one bench output: each bench script records its headline figures here, and
+``bench/run_all.py`` writes them, with the load average, to ``out/bench/results.json``.
+
+A figure a bench could not measure (a library or a data file absent) is recorded as ``None``
+with the reason under ``<key>_skipped``; docs/performance.md says what each key means.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+# the keys results.json always carries (None where not measured), issue 23
+KEYS = ("registration_ms", "rs_align_ms", "decode_fps", "segment_measure_ratio", "whole_ratio",
+        "rss_ratio", "rollout_10s_ms", "batch_rollout_ms_per_core", "floquet_ms", "live_p95_ms",
+        "live_dropped", "sim_fit_s", "load_avg")  # fmt: skip
+FIGURES: dict[str, Any] = {}
+
+
+def record(**figures: Any) -> None:
+    """Keep ``figures`` (flat: numbers, strings or None) for results.json."""
+    FIGURES.update(figures)
+
+
+def skipped(reason: str, *keys: str) -> None:
+    """``keys`` could not be measured: None, and the reason beside each."""
+    for key in keys:
+        FIGURES[key] = None
+        FIGURES[f"{key}_skipped"] = reason
+
+
+def load_avg() -> float:
+    """The 1-minute load average now (timings on a shared box move with it)."""
+    return float(os.getloadavg()[0])
+
+
+def write(path: Path, merge: bool = False) -> Path:
+    """results.json: every key in :data:`KEYS` (None if no bench recorded it), then the rest;
+    ``merge`` (a partial run) keeps what the file held for figures not measured now."""
+    import json
+
+    from kerchief.fileio.atomic import atomic_write_json
+
+    old = json.loads(path.read_text()) if merge and path.is_file() else {}
+    out = {key: old.get(key) for key in KEYS}
+    out.update(old)
+    out.update(FIGURES)
+    out["load_avg"] = load_avg()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write_json(path, out)
