@@ -8,9 +8,11 @@ processing stage is artificially slowed by --slow-ms per frame.
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 from pathlib import Path
 
+import figures
 from kerchief.live.dashboard import ViewerTargets, replay_session
 from kerchief.twin.rig import record_twin_session
 
@@ -24,6 +26,7 @@ def main() -> None:
         session = Path(tmp) / "twin"
         record_twin_session(session, "accel", duration_s=args.duration_s, seed=0)
         rows = []
+        load = os.getloadavg()[0]
         for label, delay in (
             ("real time", 0.0),
             (f"+{args.slow_ms:.0f} ms/frame", args.slow_ms / 1e3),
@@ -31,6 +34,10 @@ def main() -> None:
             targets = ViewerTargets(save=str(Path(tmp) / "live.rrd"))
             r = replay_session(session, targets, speed=1.0, extra_delay_s=delay)
             rows.append((label, r))
+            if delay == 0.0:  # `kerchief live --replay` at --speed 1, registration on
+                figures.record(live_p95_ms=r["latency_ms_p95"], live_p50_ms=r["latency_ms_p50"],
+                               live_dropped=r["dropped_frames"], live_frames=r["frames_in"],
+                               live_load_avg=max(load, os.getloadavg()[0]))  # fmt: skip
         print(
             f"replay of a {args.duration_s:.0f} s twin session (640x480, 30 fps), classical segmenter, --save"
         )
@@ -44,7 +51,8 @@ def main() -> None:
                 f"{r['max_queue_depth']:>10}"
             )
         print(
-            "target: p95 frame-to-log latency <= 33 ms at real time, second half not above the first"
+            "target: p95 exposure-to-logged latency <= 40 ms and 0 dropped at real time "
+            f"(idle two-core machine), second half not above the first; load average {load:.1f}"
         )
 
 

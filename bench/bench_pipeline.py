@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import figures
 
 MEMORY_PROBE = """
 import json, resource, sys
@@ -91,7 +94,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--short-s", type=float, default=10.0, help="short session length (300 frames)")
     ap.add_argument("--long-s", type=float, default=100.0, help="long session length (3000 frames)")
-    args = ap.parse_args()
+    args, _ = ap.parse_known_args()
     from kerchief.twin.rig import record_twin_session
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -99,13 +102,19 @@ def main() -> None:
         t0 = time.perf_counter()
         record_twin_session(short, "accel", duration_s=args.short_s, seed=0)
         print(f"recorded {args.short_s:.0f} s twin session in {time.perf_counter() - t0:.1f} s")
+        load = os.getloadavg()[0]
         decode = decode_only_fps(short)
         stage, whole = pipeline_fps(short)
+        load = max(load, os.getloadavg()[0])
+        figures.record(decode_fps=decode, segment_measure_fps=stage, whole_fps=whole,
+                       segment_measure_ratio=stage / decode, whole_ratio=whole / decode,
+                       pipeline_load_avg=load)  # fmt: skip
         print(f"decode only           : {decode:7.1f} frames/s (640x480 JPEG + 16-bit PNG)")
         print(
             f"segment + measure     : {stage:7.1f} frames/s  ratio {stage / decode:.2f} (target >= 0.7)"
         )
         print(f"whole process_session : {whole:7.1f} frames/s  ratio {whole / decode:.2f}")
+        print(f"load average          : {load:.1f}")
         reg = registration_ms()
         print(
             f"depth registration    : {reg['numba']:7.1f} ms/frame compiled, {reg['numpy']:.1f} ms "
@@ -115,6 +124,7 @@ def main() -> None:
         record_twin_session(long, "accel", duration_s=args.long_s, seed=0)
         print(f"recorded {args.long_s:.0f} s twin session in {time.perf_counter() - t0:.1f} s")
         rss_short, rss_long = peak_rss_mb(short), peak_rss_mb(long)
+        figures.record(rss_short_mb=rss_short, rss_long_mb=rss_long, rss_ratio=rss_long / rss_short)
         print(
             f"peak RSS: {rss_short:.0f} MB ({args.short_s * 30:.0f} frames), "
             f"{rss_long:.0f} MB ({args.long_s * 30:.0f} frames), ratio {rss_long / rss_short:.2f} "

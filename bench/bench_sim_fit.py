@@ -5,17 +5,23 @@ session, fits, and prints what was recovered: values against the truth, bootstra
 intervals, RMSE before/after, the held-out session's error. Cases: (gamma, k_c) with the
 measured fingertip path and a measurement gain (the test's setting, more sessions, larger
 ensemble); the same from the recorded commands; (gamma, k_s) to show how little the
-unfolding says about k_s. Usage: python bench/bench_sim_fit.py [--sessions 5] [--duration-s 3]
+unfolding says about k_s. First, the calibration time (issue 23): `kerchief sim fit` of three
+8 s twin sessions with one parameter (gamma), its wall time and rollouts per second.
+Usage: python bench/bench_sim_fit.py [--sessions 5] [--duration-s 3] [--fit-time-only]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
+import figures
 from kerchief.modelling.fit import fit_sessions, parse_param_specs
 from kerchief.processing.process import process_session
 from kerchief.sim import SimParams
@@ -47,15 +53,43 @@ def record(root: Path, truth: dict, n: int, duration_s: float) -> list[str]:
     return dirs
 
 
+def fit_time(root: Path, n: int = 3, duration_s: float = 8.0) -> dict:
+    """Wall time and rollouts/s of the `kerchief sim fit` CLI on n twin sessions, 1 parameter."""
+    dirs = record(root, {"gamma_per_s": 2.0}, n, duration_s)
+    cmd = [sys.executable, "-m", "kerchief", "sim", "fit", *dirs, "--params", "gamma_per_s",
+           "--out", str(root / "fit"), "--json"]  # fmt: skip
+    t0, load = time.perf_counter(), os.getloadavg()[0]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    wall_s = time.perf_counter() - t0
+    fit = json.loads(out.stdout)
+    # every evaluation is one ensemble per fitted session; "before" and "after" score all
+    rollouts = fit["ensemble"] * (fit["evaluations"] * n + 2 * n)
+    return {"sim_fit_s": wall_s, "sim_fit_rollouts": rollouts,
+            "sim_fit_rollouts_per_s": rollouts / wall_s,
+            "sim_fit_load_avg": max(load, os.getloadavg()[0])}  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sessions", type=int, default=5)
     ap.add_argument("--duration-s", type=float, default=3.0)
     ap.add_argument("--ensemble", type=int, default=8)
     ap.add_argument("--bootstrap", type=int, default=20)
-    args = ap.parse_args()
+    ap.add_argument("--fit-time-only", action="store_true", help="only the calibration time")
+    args, _ = ap.parse_known_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
+        timing = fit_time(Path(tmp) / "timing")
+        figures.record(**timing)
+        print(
+            f"sim fit, 3 x 8 s twin sessions, gamma_per_s: {timing['sim_fit_s']:.1f} s wall, "
+            f"{timing['sim_fit_rollouts']} rollouts of 8 s, "
+            f"{timing['sim_fit_rollouts_per_s']:.1f} rollouts/s; load average "
+            f"{timing['sim_fit_load_avg']:.1f}",
+            flush=True,
+        )
+        if args.fit_time_only:
+            return
         recorded: dict[str, list[str]] = {}
         for label, truth, params, drive, gain in CASES:
             key = json.dumps(truth, sort_keys=True)

@@ -359,6 +359,7 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
         "seed": seed,
         "drive": drive,
         "optimizer": f"CMA-ES (cmaes), {generations} generations max, {evals} evaluations",
+        "evaluations": evals,  # candidates scored, each one ensemble per fitted session
         "bootstrap": {"replicates": bootstrap, "distinct_resamples": len(refits), "values": {}},
         "executor": executor,
     }
