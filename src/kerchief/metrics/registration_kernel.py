@@ -30,13 +30,14 @@ _PAD = 2  # the fixed 3x3 splat may reach two pixels past a footprint's first on
 
 
 # error_model="numpy": no zero-division checks in the loops (inputs are validated before)
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _store(u, x0, y0, x1, y1, ok, value, w, h, inv_scale, max_footprint, x0s, y0s, sxs, sys_, qs):
     """Cut pixel u's footprint to the image and store it with its z in units - 1."""
     # the outer bounds only keep the int32 conversion in range and change no decision (a
     # cut footprint is empty exactly when it was before)
-    x0, y0 = min(max(x0, 0.0), w), min(max(y0, 0.0), h)
-    x1, y1 = max(min(x1, w - 1.0), -1.0), max(min(y1, h - 1.0), -1.0)
+    wf, hf = float(w), float(h)
+    x0, y0 = min(max(x0, 0.0), wf), min(max(y0, 0.0), hf)
+    x1, y1 = max(min(x1, wf - 1.0), -1.0), max(min(y1, hf - 1.0), -1.0)
     sx, sy = x1 - x0, y1 - y0
     ok = ok & (sx >= 0) & (sy >= 0) & (sx < max_footprint) & (sy < max_footprint)
     q = np.rint((value if ok else 1.0) * inv_scale)

@@ -1,0 +1,64 @@
+"""Where a frame's time goes: per-stage CPU time of the measuring stage on a D435 twin session.
+
+Runs each stage of ``measure_frames`` one after the other on one thread (decode, depth
+registration, classical segmentation, per-frame measurement) and reports each one's median
+thread CPU time per frame: the stages' own cost, whatever else the box runs. (Not a bench
+of its own: run_all only runs bench_*.py; docs/performance.md quotes it.)
+Usage: python bench/profile_stages.py [--duration-s 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--duration-s", type=float, default=3.0, help="twin session length (3)")
+    args = ap.parse_args()
+    from kerchief.segmentation.classical import ClassicalConfig, ClassicalTracker
+    from kerchief.stage.measure import frame_values
+    from kerchief.stage.options import ProcessOptions
+    from kerchief.stage.prepare import prepare_session
+    from kerchief.twin.rig import record_twin_session
+
+    with tempfile.TemporaryDirectory() as tmp:
+        session = Path(tmp) / "twin"
+        record_twin_session(session, "accel", duration_s=args.duration_s, seed=0)
+        options = ProcessOptions()
+        prepared = prepare_session(session, options)
+        cal = prepared.calibration
+        tracker = ClassicalTracker(ClassicalConfig(depth_scale=cal.depth.depth_scale), 0)
+        stages: dict[str, list[float]] = {"decode": [], "register": [], "segment": [],
+                                          "measure": []}  # fmt: skip
+        frames = iter(prepared.reader.frames())
+        load = os.getloadavg()[0]
+        while True:
+            c0 = time.thread_time()
+            frame = next(frames, None)
+            if frame is None:
+                break
+            c1 = time.thread_time()
+            frame = cal.registered(frame, options.register_depth)
+            c2 = time.thread_time()
+            mask = tracker.step(frame, options.prompt() if not stages["decode"] else None)
+            c3 = time.thread_time()
+            frame_values(frame, mask, cal, options.area_form)
+            c4 = time.thread_time()
+            for name, dt in zip(stages, (c1 - c0, c2 - c1, c3 - c2, c4 - c3), strict=True):
+                stages[name].append(dt * 1e3)
+        n = len(stages["decode"])
+        print(f"{n} frames 640x480 (D435 twin, registration on), median CPU ms per frame:")
+        for name, ms in stages.items():
+            print(f"  {name:9s} {statistics.median(ms):6.2f}")
+        total = sum(statistics.median(ms) for ms in stages.values())
+        print(f"  {'sum':9s} {total:6.2f}   load average {max(load, os.getloadavg()[0]):.1f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,46 @@
+"""The registration's per-row footprint pass compiles to packed vector code (x86 with AVX).
+
+Its loop is written branch-free (selects only) so LLVM can pack it; a branch slipped into it
+would silently turn it scalar and double the registration's cost. Read from the machine
+code Numba generates for this CPU, so it skips where there are no AVX registers to look for.
+"""
+
+from __future__ import annotations
+
+import platform
+import re
+
+import numba
+import numpy as np
+import pytest
+
+from kerchief.metrics import registration_kernel as rk
+
+
+def _cpu_has_avx() -> bool:
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            return " avx" in f.read()
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(
+    platform.machine() not in ("x86_64", "AMD64") or not _cpu_has_avx(),
+    reason="needs an x86-64 CPU with AVX (packed ymm/zmm registers) to inspect",
+)
+def test_the_footprint_pass_is_packed_vector_code():
+    boxes = numba.njit(nogil=True, error_model="numpy")(rk._boxes.py_func)  # uncached: asm
+    n = 64
+    i32 = [np.zeros(n, np.int32) for _ in range(4)]
+    ax = np.linspace(-0.5, 0.5, n)
+    boxes(np.full(n, 1000, np.uint16), ax, ax * 0.0, ax * 0.01, np.array([0.0, 0.1, 1.0]),
+          np.array([0.015, 0.0, 0.0]), np.array([1e-3, 1e-3, 1e-5]),
+          np.array([613.0, 613.0, 320.0, 240.0]), 640, 480, 0.001, True, 1e-6, 16,
+          *i32, np.zeros(n, np.uint16))  # fmt: skip
+    asm = next(iter(boxes.inspect_asm().values()))
+    packed = re.findall(r"^\s*v(div|mul|add|sub|min|max|rndscale|round)pd\s.*%[yz]mm", asm, re.M)
+    # the two reciprocals and the floor/ceil of the footprint corners, 4 or 8 lanes at once
+    assert any(op == "div" for op in packed), "the reciprocals are not packed"
+    assert any(op in ("rndscale", "round") for op in packed), "floor/ceil are not packed"
+    assert len(packed) >= 20, f"only {len(packed)} packed double ops in the footprint pass"
