@@ -1,11 +1,13 @@
 """Run every benchmark script in bench/ (files named bench_*.py), print their output, and
 write their headline figures to out/bench/results.json (bench/figures.py).
 
-Usage: python bench/run_all.py [WORD ...]  (only scripts whose name contains a WORD)
+Usage: python bench/run_all.py [WORD ...]  (only scripts whose name contains a WORD; their
+figures are merged into the file's). Env KERCHIEF_BENCH_RESULTS: another path for the file.
 """
 
 from __future__ import annotations
 
+import os
 import runpy
 import sys
 from pathlib import Path
@@ -13,7 +15,7 @@ from pathlib import Path
 import figures
 
 here = Path(__file__).resolve().parent
-RESULTS = here.parent / "out" / "bench" / "results.json"
+RESULTS = Path(os.environ.get("KERCHIEF_BENCH_RESULTS", here.parent / "out/bench/results.json"))
 scripts = sorted(here.glob("bench_*.py"))
 if not scripts:
     print("no benchmarks yet")
