@@ -56,10 +56,12 @@ def record(root: Path, truth: dict, n: int, duration_s: float) -> list[str]:
 def fit_time(root: Path, n: int = 3, duration_s: float = 8.0) -> dict:
     """Wall time and rollouts/s of the `kerchief sim fit` CLI on n twin sessions, 1 parameter."""
     dirs = record(root, {"gamma_per_s": 2.0}, n, duration_s)
-    cmd = [sys.executable, "-m", "kerchief", "sim", "fit", *dirs, "--params", "gamma_per_s",
+    cmd = [sys.executable, "-m", "kerchief.cli", "sim", "fit", *dirs, "--params", "gamma_per_s",
            "--out", str(root / "fit"), "--json"]  # fmt: skip
     t0, load = time.perf_counter(), os.getloadavg()[0]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"kerchief sim fit failed ({out.returncode}): {out.stderr.strip()}")
     wall_s = time.perf_counter() - t0
     fit = json.loads(out.stdout)
     # every evaluation is one ensemble per fitted session; "before" and "after" score all
