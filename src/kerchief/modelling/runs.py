@@ -298,6 +298,9 @@ def bench(repeats: int = 5) -> dict:
     t_p, x_p = float(res.poincare_t_s[-1]), res.poincare_states[-1]
     floquet_analysis(params, drive, x_p, t_p, drive.period_s)
     floquet_ms = _best_ms(lambda: floquet_analysis(params, drive, x_p, t_p, drive.period_s), 3)
+    c0 = time.process_time()  # all threads: what Floquet costs however busy the box is
+    floquet_analysis(params, drive, x_p, t_p, drive.period_s)
+    floquet_cpu_ms = (time.process_time() - c0) * 1e3
     return {
         "rollout_10s_ms": numba_ms,
         "numpy_reference_10s_ms": numpy_ms,
@@ -308,12 +311,14 @@ def bench(repeats: int = 5) -> dict:
         "batch_rollout_ms_per_core": batch_cpu_s / BENCH_BATCH * 1e3,
         "batch_threads": threads(),
         "floquet_ms": floquet_ms,
+        "floquet_cpu_ms": floquet_cpu_ms,
         "notes": (
             "rollout: 12000 sub-steps from the settled drape (settling excluded); "
             "rollout_10s_full: one noisy 10 s rollout with drive sampling and settling, the "
             "per-rollout work of batch256 (256 noisy 10 s rollouts, settling and noise "
             "inside the batch); batch_rollout_ms_per_core: the batch's CPU time (all its "
             "threads) per rollout; batch256_per_rollout_ms: its wall time per rollout; floquet: Newton on "
-            "P(X)=X from the state at the last Poincare sample of a 20 s ramp."
+            "P(X)=X from the state at the last Poincare sample of a 20 s ramp (best of 3, wall); "
+            "floquet_cpu_ms: one such solve's CPU time over all threads."
         ),
     }
