@@ -8,8 +8,9 @@ Per depth row, two loops:
    with ``R ray`` split into a per-column and a per-row table (no division per pixel for the
    ray), the two footprint corners at the pixel's own depth, two reciprocals;
 2. the splat: a fixed 3x3 masked min (a D435's footprint spans at most 3 colour pixels per
-   axis, so the usual pixel takes no data-dependent branch) into a z-buffer padded by two
-   pixels right and below, wider footprints by the general loop.
+   axis, so the usual pixel takes no data-dependent branch) into the z-buffer, which becomes
+   the result; wider footprints, and those whose 3x3 block would cross the image's right or
+   bottom edge, by the general loop.
 
 The z-buffer holds depth units minus one in uint16 (65535 = nothing): rounding and
 clipping are monotone, so the minimum of rounded values is the rounded minimum the NumPy
@@ -26,7 +27,6 @@ import numba
 import numpy as np
 
 _NONE = np.uint16(0xFFFF)  # z-buffer: no surface yet (units - 1 never reaches it)
-_PAD = 2  # the fixed 3x3 splat may reach two pixels past a footprint's first one
 
 
 # error_model="numpy": no zero-division checks in the loops (inputs are validated before)
@@ -107,8 +107,9 @@ def _centres(raw_row, ax0, ax1, ax2, b, t, ck, w, h, scale, z_colour, max_footpr
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _splat(
-    zbuf: np.ndarray,  # ((H_c + PAD) * (W_c + PAD),) uint16
-    stride: int,
+    zbuf: np.ndarray,  # (H_c * W_c,) uint16
+    w: int,
+    h: int,
     x0s: np.ndarray,
     y0s: np.ndarray,
     sxs: np.ndarray,
@@ -116,15 +117,15 @@ def _splat(
     qs: np.ndarray,
 ) -> None:
     # unsigned indices: no negative-index wrap-around code in the loop (all are >= 0)
-    ustride = np.uint64(stride)
+    ustride = np.uint64(w)
     for u in range(x0s.shape[0]):
         sx, sy = sxs[u], sys_[u]
         if sx < 0:
             continue
         q = qs[u]
         base = np.uint64(y0s[u]) * ustride + np.uint64(x0s[u])
-        if sx <= 2 and sy <= 2:
-            # min with "nothing" outside the footprint (a no-op) and an unconditional store:
+        if sx <= 2 and sy <= 2 and x0s[u] + 2 < w and y0s[u] + 2 < h:
+            # the 3x3 block lies inside the image: min with "nothing" outside the footprint (a no-op) and an unconditional store:
             # no branch on the (random) depth order
             q1 = q if sx >= 1 else _NONE
             q2 = q if sx >= 2 else _NONE
@@ -160,8 +161,7 @@ def register(
     """Registered depth, uint16 (H_c, W_c), 0 where no depth pixel lands."""
     w, h = size[0], size[1]
     hd, wd = depth.shape
-    stride = w + _PAD
-    zbuf = np.full((h + _PAD) * stride, _NONE, dtype=np.uint16)
+    zbuf = np.full(h * w, _NONE, dtype=np.uint16)
     ax = np.empty((3, wd))
     for u in range(wd):
         ray_x = (u - dk[2]) / dk[0]
@@ -185,9 +185,7 @@ def register(
         else:
             _centres(depth[v], ax[0], ax[1], ax[2], b, t, ck, w, h, scale, z_colour,
                      max_footprint, x0s, y0s, sxs, sys_, qs)  # fmt: skip
-        _splat(zbuf, stride, x0s, y0s, sxs, sys_, qs)
-    out = np.empty((h, w), dtype=np.uint16)
-    for y in range(h):
-        for x in range(w):
-            out[y, x] = zbuf[y * stride + x] + np.uint16(1)  # 65535 (nothing) wraps to 0
-    return out
+        _splat(zbuf, w, h, x0s, y0s, sxs, sys_, qs)
+    for i in range(h * w):
+        zbuf[i] += np.uint16(1)  # 65535 (nothing) wraps to 0
+    return zbuf.reshape(h, w)
