@@ -44,7 +44,7 @@ def first_frameset(rs, path: Path):
     profile.get_device().as_playback().set_real_time(False)
     try:
         while True:
-            ok, frames = pipe.try_wait_for_frames(2000)
+            ok, frames = pipe.try_wait_for_frames(10000)  # generous: a loaded box
             if not ok:
                 raise SystemExit(f"no frameset with depth and colour in {path}")
             if frames.get_depth_frame() and frames.get_color_frame():
