@@ -1,8 +1,9 @@
 """Pipeline benchmark: processing frames/s beside decode-only frames/s of the same session, in
 one run, and peak memory of a 3000-frame session over a 300-frame one.
 
-Targets (issue 6): ratio >= 0.7 and >= 100 frames/s at 640x480; memory ratio <= 1.2.
-Usage: python bench/bench_pipeline.py [--long-s 100] [--short-s 10]
+Targets (issue 23): segment+measure >= 0.85 and whole process_session >= 0.75 of decode-only
+at 640x480 (registration on); memory ratio <= 1.2. The ratios are medians of alternating
+rounds. Usage: python bench/bench_pipeline.py [--long-s 100] [--short-s 10] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -94,6 +96,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--short-s", type=float, default=10.0, help="short session length (300 frames)")
     ap.add_argument("--long-s", type=float, default=100.0, help="long session length (3000 frames)")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating timing rounds (3)")
     args, _ = ap.parse_known_args()
     from kerchief.twin.rig import record_twin_session
 
@@ -103,17 +106,27 @@ def main() -> None:
         record_twin_session(short, "accel", duration_s=args.short_s, seed=0)
         print(f"recorded {args.short_s:.0f} s twin session in {time.perf_counter() - t0:.1f} s")
         load = os.getloadavg()[0]
-        decode = decode_only_fps(short)
-        stage, whole = pipeline_fps(short)
+        rounds = []  # decode-only and the pipeline alternate, so load drifts hit both alike
+        for _ in range(args.rounds):
+            decode = decode_only_fps(short)
+            stage, whole = pipeline_fps(short)
+            rounds.append((decode, stage, whole, stage / decode, whole / decode))
         load = max(load, os.getloadavg()[0])
+        decode, stage, whole, stage_ratio, whole_ratio = (
+            statistics.median(col) for col in zip(*rounds, strict=True)
+        )
         figures.record(decode_fps=decode, segment_measure_fps=stage, whole_fps=whole,
-                       segment_measure_ratio=stage / decode, whole_ratio=whole / decode,
+                       segment_measure_ratio=stage_ratio, whole_ratio=whole_ratio,
                        pipeline_load_avg=load)  # fmt: skip
+        each = ", ".join(f"{r[3]:.2f}/{r[4]:.2f}" for r in rounds)
+        print(f"medians of {args.rounds} alternating rounds (stage/whole ratio per round: {each})")
         print(f"decode only           : {decode:7.1f} frames/s (640x480 JPEG + 16-bit PNG)")
         print(
-            f"segment + measure     : {stage:7.1f} frames/s  ratio {stage / decode:.2f} (target >= 0.7)"
+            f"segment + measure     : {stage:7.1f} frames/s  ratio {stage_ratio:.2f} (target >= 0.85)"
         )
-        print(f"whole process_session : {whole:7.1f} frames/s  ratio {whole / decode:.2f}")
+        print(
+            f"whole process_session : {whole:7.1f} frames/s  ratio {whole_ratio:.2f} (target >= 0.75)"
+        )
         print(f"load average          : {load:.1f}")
         reg = registration_ms()
         print(
