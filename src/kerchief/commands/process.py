@@ -64,7 +64,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="STEM",
         help="path stem of the summary table (STEM.parquet, STEM.csv) and of the report page "
-        "beside it (STEM.html); default: batch_summary in the sessions' common parent folder",
+        "beside it (STEM.html); default: batch_summary in the sessions' common parent folder; "
+        "existing files there that are no kerchief batch table are refused",
     )
     b.add_argument(
         "--executor",
@@ -153,8 +154,8 @@ def _default_table(sessions: list[str]) -> Path:
 def run_batch(args: argparse.Namespace) -> Result:
     from tqdm import tqdm
 
+    from kerchief.batch.run import check_table_target, write_batch_table
     from kerchief.batch.run import run_batch as batch
-    from kerchief.batch.run import write_batch_table
     from kerchief.processing.process import process_session
     from kerchief.reports.experiment import write_batch_report
 
@@ -162,6 +163,7 @@ def run_batch(args: argparse.Namespace) -> Result:
         if not Path(d).is_dir():
             raise ConfigError(f"{d}: no such session folder")
     options = options_from_args(args).to_dict()
+    check_table_target(Path(args.table))
 
     def progress(it):
         return tqdm(it, total=len(args.sessions), desc="sessions", unit="session", file=sys.stderr)
@@ -193,7 +195,7 @@ def run_batch(args: argparse.Namespace) -> Result:
         )
     stem = Path(args.table) if args.table is not None else _default_table(args.sessions)
     parquet, csv = write_batch_table(result, stem)
-    ok = [o.session for o in result.outcomes if o.status != "failed"]
+    ok = [o.session for o in result.outcomes if o.status in ("done", "skipped")]
     report = write_batch_report(ok, stem)
     data = result.to_dict()
     data["table"] = {"parquet": str(parquet), "csv": str(csv)}

@@ -130,6 +130,8 @@ def summarise(
             comparison["t90_diff_s"] = summary["t90_s"] - sim_t90.t_s
     flagged = table["flags"].str.len() > 0
     problems = list(prepared.reader.problems.summary()) + prepared.wrist_problems
+    if prepared.timeline is not None:
+        problems += prepared.timeline.problems()
     summary.update(
         {
             "frames_flagged": int(flagged.sum()),
