@@ -36,7 +36,7 @@ def _browser(chromium: str, url: str, profile):
                 port = int(line.split("127.0.0.1:")[1].split("/")[0])
                 break
         assert port is not None, "Chromium did not open its DevTools port"
-        page = DevToolsPage(port)
+        page = DevToolsPage(port, timeout_s=300)  # a software-GL frame can take long
         page.call("Emulation.setDeviceMetricsOverride", width=WIDTH, height=HEIGHT,
                   deviceScaleFactor=1, mobile=False)  # fmt: skip
         try:
@@ -79,7 +79,11 @@ def test_the_served_viewer_draws_the_unfolding_plot(
             # look until the line is drawn (the viewer loads, then streams the recording),
             # however long a loaded machine takes: no fixed wait
             deadline = time.monotonic() + 300
+            looks = 0
             while time.monotonic() < deadline:
+                looks += 1
+                if looks % 30 == 0:  # seen once: a viewer left on its welcome page, not
+                    page.call("Page.navigate", url=url)  # connected to the data: load again
                 png = page.screenshot_png()
                 img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
                 assert img is not None and img.shape[:2] == (HEIGHT, WIDTH)

@@ -163,7 +163,8 @@ def run_batch(args: argparse.Namespace) -> Result:
         if not Path(d).is_dir():
             raise ConfigError(f"{d}: no such session folder")
     options = options_from_args(args).to_dict()
-    check_table_target(Path(args.table))
+    stem = Path(args.table) if args.table is not None else _default_table(args.sessions)
+    check_table_target(stem)
 
     def progress(it):
         return tqdm(it, total=len(args.sessions), desc="sessions", unit="session", file=sys.stderr)
@@ -193,7 +194,6 @@ def run_batch(args: argparse.Namespace) -> Result:
             resume=args.resume,
             progress=progress if show_progress(args) else None,
         )
-    stem = Path(args.table) if args.table is not None else _default_table(args.sessions)
     parquet, csv = write_batch_table(result, stem)
     ok = [o.session for o in result.outcomes if o.status in ("done", "skipped")]
     report = write_batch_report(ok, stem)
