@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kerchief.capture.rig import Rig, load_rig, session_protocol
+from kerchief.capture.rig import Rig, session_protocol
 from kerchief.cli import main
 
 DATA = Path(__file__).parents[1] / "data" / "rig"
@@ -31,8 +31,8 @@ def test_template_is_the_default_rig_and_checks(tmp_path, capsys):
     path = tmp_path / "rig.toml"
     assert main(["rig", "init", "--out", str(path)]) == 0
     capsys.readouterr()
-    rig, base = load_rig(path)
-    assert rig == Rig() and base == tmp_path
+    rig = Rig.load(path)
+    assert rig == Rig() and rig.base_dir == tmp_path
     code, data, _ = _cli(capsys, "rig", "check", str(path))
     assert code == 0 and data["wrist"]["d_m"] == pytest.approx(0.063)
     assert main(["rig", "init", "--out", str(path)]) == 2  # never replaced silently
@@ -60,7 +60,7 @@ def test_bad_rig_files_name_the_field(tmp_path, capsys, text, needle):
 def test_session_rig_reads_only_inside_the_session(tmp_path):
     rig_dir = tmp_path / "s" / "rig"
     rig_dir.mkdir(parents=True)
-    data = Rig().model_dump()
+    data = Rig().resolved()
     data["can"]["dbc"] = "../../outside.dbc"
     data["can"]["signals"] = {"joint_1": {"message": "A", "signal": "B"}}
     (rig_dir / "rig.json").write_text(json.dumps(data))

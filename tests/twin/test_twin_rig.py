@@ -29,7 +29,7 @@ from kerchief.twin.render import (
     rasterize,
 )
 from kerchief.twin.rig import record_twin_session
-from kerchief.twin.sensor import Rig
+from kerchief.twin.sensor import SensorPair
 from kerchief.twin.truth import read_truth
 
 # D435 units at 640x480 as rs-enumerate-devices lists them (librealsense #7300: colour fx
@@ -146,7 +146,7 @@ def _render_star(fold_m: float, scene: TwinScene) -> tuple[np.ndarray, np.ndarra
     th = np.arange(8) * np.pi / 4
     x = np.stack([0.2 * np.cos(th), 0.2 * np.sin(th), fold_m * (-1.0) ** np.arange(8)], 1)
     tris = fan_triangles(np.zeros(3), x, np.array([0.0, 0.0, 0.8]))
-    k = Rig(TwinCamera(width=320, height=240)).color
+    k = SensorPair(TwinCamera(width=320, height=240)).color
     material = x[:, :2]
     attrs = fan_attributes(tris, material, scene.light_dir, scene.ambient, scene.pattern != "none")
     _, tri, attr_img = rasterize(tris, k, attrs)

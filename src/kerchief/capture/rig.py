@@ -6,7 +6,10 @@ stores the resolved rig in ``rig/rig.json`` (the DBC copied beside it as ``rig/w
 and its geometry and cloth in ``session.json``, so ``process``, ``batch``, ``info`` and the
 exports decode and measure the session the same way on any machine, with no flag.
 
-Unknown fields are refused and every error names its field (``wrist.d_m: ...``).
+One run loads a rig once (:meth:`Rig.load`, :meth:`Rig.of_session`): the DBC is parsed
+then, the limits and control rate checked as the controller checks them. Unknown fields
+and wrong types (``fps = "30"``) are refused, and every error names the file and the field
+(``my_rig.toml: wrist.d_m: ...``).
 """
 
 from __future__ import annotations
@@ -14,19 +17,21 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError, field_validator
 
 from kerchief.capture.manifest import (
-    REFERENCE_UNFOLDED_AREA_M2,
     HandkerchiefModel,
     SessionManifest,
     WristGeometryModel,
 )
+from kerchief.control.controller import ControllerConfig
+from kerchief.control.limits import MAX_VEL_FF_REV_S, WristLimits
 from kerchief.control.protocol import (
     DEFAULT_ENCODER_FRAME_ID,
     DEFAULT_MOTOR_NODES,
@@ -37,6 +42,7 @@ from kerchief.control.protocol import (
 )
 from kerchief.errors import ConfigError
 from kerchief.fileio.atomic import atomic_write_json
+from kerchief.sim.params import SimParams
 from kerchief.types import WristGeometry
 
 RIG_DIR = "rig"  # inside a session folder
@@ -47,7 +53,8 @@ _DEFAULT_GEOMETRY = WristGeometry()
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: a TOML string is not a number (``fps = "30"`` is refused), nor a bool an int
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class RigCamera(_Strict):
@@ -72,7 +79,8 @@ class RigCan(_Strict):
     channel: str = "can0"
     bitrate: int = Field(default=1_000_000, gt=0, le=10_000_000)
     dbc: str = ""  # empty: kerchief's wrist.dbc; a path is relative to the rig file
-    motor_nodes: tuple[int, int] = DEFAULT_MOTOR_NODES
+    # a TOML/JSON list of two ids (strict on the ids, not on list vs tuple)
+    motor_nodes: tuple[StrictInt, StrictInt] = Field(default=DEFAULT_MOTOR_NODES, strict=False)
     encoder_frame_id: int = Field(default=DEFAULT_ENCODER_FRAME_ID, ge=0, le=0x7FF)
     reference_frame_id: int = Field(default=DEFAULT_REFERENCE_FRAME_ID, ge=0, le=0x7FF)
     signals: dict[str, SignalModel] = Field(default_factory=dict)  # role -> signal (own DBC)
@@ -92,9 +100,10 @@ class RigWrist(_Strict):
     theta_deg: float = Field(default=45.0, ge=-180, le=180, allow_inf_nan=False)
     spool_radius_m: float = Field(default=_DEFAULT_GEOMETRY.spool_radius_m, gt=0, le=1)
     fingertip_offset_m: float = Field(default=_DEFAULT_GEOMETRY.fingertip_offset_m, ge=0, le=2)
+    # the controller's limits (control/limits.py checks them again, with the geometry)
     beta_max_deg: float = Field(default=60.0, gt=0, lt=90, allow_inf_nan=False)
     tendon_travel_m: float = Field(default=0.020, gt=0, le=0.5, allow_inf_nan=False)
-    motor_velocity_rev_s: float = Field(default=20.0, gt=0, le=1000, allow_inf_nan=False)
+    motor_velocity_rev_s: float = Field(default=20.0, gt=0, le=MAX_VEL_FF_REV_S)
     motor_accel_rev_s2: float = Field(default=1000.0, gt=0, le=1e5, allow_inf_nan=False)
     controller_hz: float = Field(default=500.0, ge=1, le=10_000, allow_inf_nan=False)
 
@@ -108,7 +117,9 @@ class RigWrist(_Strict):
 class RigHandkerchief(_Strict):
     shape: str = "octagonal_star"
     tip_radius_m: float = Field(default=0.275, gt=0, le=5, allow_inf_nan=False)
-    unfolded_area_m2: float = Field(default=REFERENCE_UNFOLDED_AREA_M2, gt=0, le=25)
+    # None: the star's own area for tip_radius_m (the particle model's octagon); a measured
+    # value (`rig measure-cloth`) replaces it
+    unfolded_area_m2: float | None = Field(default=None, gt=0, le=25, allow_inf_nan=False)
 
 
 class RigSegmentation(_Strict):
@@ -118,7 +129,9 @@ class RigSegmentation(_Strict):
     prompt_bg_points: list[str] = Field(default_factory=list)  # "x,y" not on the cloth
 
 
-class Rig(_Strict):
+class RigFields(_Strict):
+    """What a rig file says, validated field by field (:class:`Rig` is the loaded rig)."""
+
     name: str = "kerchief reference rig (the paper's)"
     camera: RigCamera = Field(default_factory=RigCamera)
     can: RigCan = Field(default_factory=RigCan)
@@ -127,21 +140,263 @@ class Rig(_Strict):
     segmentation: RigSegmentation = Field(default_factory=RigSegmentation)
     overrides: dict[str, Any] = Field(default_factory=dict)  # what flags changed, recorded
 
-    def protocol_config(self, base_dir: Path | None) -> ProtocolConfig:
-        """The CAN protocol: CANSimple on the rig's node ids, or its own DBC + signal map."""
-        if not self.can.dbc and not self.can.signals:
-            return ProtocolConfig.cansimple(
-                self.can.motor_nodes, self.can.encoder_frame_id, self.can.reference_frame_id
+
+def star_area_m2(tip_radius_m: float) -> float:
+    """The unfolded area of the particle model's star of this tip radius."""
+    return SimParams(tip_radius_m=tip_radius_m).unfolded_area_m2
+
+
+def _protocol_field(message: str) -> str:
+    """The rig field a protocol error is about."""
+    if message.startswith("DBC file"):
+        return "can.dbc"
+    match = re.search(r"role '([a-z_0-9]+)'", message)
+    return f"can.signals.{match.group(1)}" if match else "can.signals"
+
+
+def _limit_field(message: str) -> str:
+    """The rig field a limit error is about (WristLimits names it first: ``limit NAME``)."""
+    match = re.match(r"limit ([a-z_0-9]+)", message)
+    return f"wrist.{match.group(1)}" if match else "wrist"
+
+
+class Rig:
+    """A loaded rig: its fields, the folder its paths are relative to, and what is built
+    from them once — the CAN protocol (the DBC parsed here, once per run), the wrist
+    geometry, the controller's limits and rate, the cloth's unfolded area. Building it runs
+    every check the twin and the controller run, so a rig that loads is one they accept;
+    each error names the file (``origin``) and the field."""
+
+    def __init__(
+        self,
+        fields: RigFields | None = None,
+        base_dir: Path | None = None,
+        origin: str = "the default rig",
+    ) -> None:
+        self.fields = fields or RigFields()
+        self.base_dir = base_dir
+        self.origin = origin
+        f = self.fields
+        try:
+            self._protocol_config = self._build_protocol_config()
+            self._protocol = WristProtocol(self._protocol_config)
+        except ConfigError as exc:
+            raise ConfigError(f"{origin}: {_protocol_field(str(exc))}: {exc}") from None
+        self._geometry = f.wrist.geometry_model().to_geometry()
+        w = f.wrist
+        try:
+            self._limits = WristLimits(
+                w.beta_max_deg, w.tendon_travel_m, w.motor_velocity_rev_s, w.motor_accel_rev_s2
             )
-        if not (self.can.dbc and self.can.signals):
+            self._limits.check_against(self._geometry)
+        except ConfigError as exc:
+            raise ConfigError(f"{origin}: {_limit_field(str(exc))}: {exc}") from None
+        self._controller = ControllerConfig(rate_hz=w.controller_hz)
+        area = f.handkerchief.unfolded_area_m2
+        self._area_m2 = star_area_m2(f.handkerchief.tip_radius_m) if area is None else area
+
+    # -- loading -----------------------------------------------------------------------------
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Rig:
+        """Read and validate a rig file (TOML)."""
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(
+                f"rig file {p} does not exist (make one with `kerchief rig init --out {p}`)"
+            )
+        data = _read(p, "TOML", tomllib.loads, tomllib.TOMLDecodeError)
+        return cls(fields_from_dict(data, str(p)), p.parent, str(p))
+
+    @classmethod
+    def of_session(cls, session_dir: str | os.PathLike) -> Rig | None:
+        """The rig a session was recorded with (None if it has none). Only files inside the
+        session's ``rig/`` folder are read."""
+        folder = Path(session_dir) / RIG_DIR
+        path = folder / RIG_JSON
+        if not path.is_file():
+            return None
+        data = _read(path, "JSON", json.loads, json.JSONDecodeError)
+        fields = fields_from_dict(data, str(path))
+        if fields.can.dbc and Path(fields.can.dbc).name != fields.can.dbc:
+            raise ConfigError(
+                f"{path}: can.dbc must name a file inside {folder}, got {fields.can.dbc!r}"
+            )
+        return cls(fields, folder, str(path))
+
+    def with_overrides(self, **dotted: Any) -> Rig:
+        """This rig with single fields replaced (``handkerchief.unfolded_area_m2=0.05``),
+        each recorded in ``overrides``; None values are left alone."""
+        data = self.fields.model_dump()
+        done = dict(self.fields.overrides)
+        for name, value in dotted.items():
+            if value is None:
+                continue
+            section, _, field = name.partition(".")
+            if (
+                section not in data
+                or not isinstance(data[section], dict)
+                or field not in data[section]
+            ):
+                raise ConfigError(f"no rig field {name!r}")
+            data[section][field] = value
+            done[name] = value
+        data["overrides"] = done
+        return Rig(fields_from_dict(data, f"{self.origin} with overrides"), self.base_dir,
+                   f"{self.origin} with overrides")  # fmt: skip
+
+    # -- the fields ----------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self.fields.name
+
+    @property
+    def camera(self) -> RigCamera:
+        return self.fields.camera
+
+    @property
+    def can(self) -> RigCan:
+        return self.fields.can
+
+    @property
+    def wrist(self) -> RigWrist:
+        return self.fields.wrist
+
+    @property
+    def handkerchief(self) -> RigHandkerchief:
+        return self.fields.handkerchief
+
+    @property
+    def segmentation(self) -> RigSegmentation:
+        return self.fields.segmentation
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Rig) and other.fields == self.fields
+
+    __hash__ = None  # type: ignore[assignment]
+
+    # -- what is built from them ---------------------------------------------------------------
+    def protocol(self) -> WristProtocol:
+        """The CAN protocol: CANSimple on the rig's node ids, or its own DBC + signal map."""
+        return self._protocol
+
+    def geometry(self) -> WristGeometry:
+        return self._geometry
+
+    def limits(self) -> WristLimits:
+        """The controller's four command limits (bend, tendon travel, motor speed, accel)."""
+        return self._limits
+
+    def controller_config(self) -> ControllerConfig:
+        """The controller's settings: the rig's control rate, kerchief's gains."""
+        return self._controller
+
+    def unfolded_area_m2(self) -> float:
+        """The cloth's unfolded area: the rig's measured value, else the star's own."""
+        return self._area_m2
+
+    def sim_params(self) -> SimParams:
+        """The cloth model of the rig's handkerchief (its tip radius)."""
+        return SimParams(tip_radius_m=self.fields.handkerchief.tip_radius_m)
+
+    def bus_spec(self) -> str:
+        """``interface:channel``, the default of ``--can`` with a real camera."""
+        return f"{self.can.interface}:{self.can.channel}"
+
+    def bus_options(self) -> dict[str, Any]:
+        """Keywords for python-can's ``Bus``: the rig's bitrate (interfaces that set their
+        bitrate in the OS, like socketcan, ignore it)."""
+        return {"bitrate": self.can.bitrate}
+
+    def _build_protocol_config(self) -> ProtocolConfig:
+        can = self.fields.can
+        if not can.dbc and not can.signals:
+            return ProtocolConfig.cansimple(
+                can.motor_nodes, can.encoder_frame_id, can.reference_frame_id
+            )
+        if not (can.dbc and can.signals):
             raise ConfigError(
                 "can.dbc and can.signals go together: an own DBC needs its signal map"
             )
-        data = {
-            "dbc": self.can.dbc,
-            "signals": {r: s.model_dump() for r, s in self.can.signals.items()},
-        }
-        return ProtocolConfig.from_dict(data, base_dir=base_dir)
+        data = {"dbc": can.dbc, "signals": {r: s.model_dump() for r, s in can.signals.items()}}
+        return ProtocolConfig.from_dict(data, base_dir=self.base_dir)
+
+    def dbc_path(self) -> Path | None:
+        """The rig's own DBC file (None: kerchief's)."""
+        return (
+            None if self._protocol_config.dbc_path is None else Path(self._protocol_config.dbc_path)
+        )
+
+    # -- sessions ------------------------------------------------------------------------------
+    def resolved(self) -> dict[str, Any]:
+        """The fields as stored in a session: derived values filled in (computed once)."""
+        data = self.fields.model_dump()
+        data["handkerchief"]["unfolded_area_m2"] = self._area_m2
+        return data
+
+    def apply_to_manifest(self, manifest: SessionManifest) -> SessionManifest:
+        """The manifest with the rig's wrist geometry, cloth and camera identity."""
+        camera = manifest.camera.model_copy(update={
+            "model": self.camera.model, "serial": self.camera.serial or manifest.camera.serial,
+        })  # fmt: skip
+        cloth = HandkerchiefModel(
+            shape=self.handkerchief.shape,
+            tip_radius_m=self.handkerchief.tip_radius_m,
+            unfolded_area_m2=self._area_m2,
+        )
+        extra = {**manifest.extra, "rig": {"name": self.name, "file": f"{RIG_DIR}/{RIG_JSON}"}}
+        return manifest.model_copy(
+            update={"camera": camera, "wrist": self.wrist.geometry_model(), "handkerchief": cloth,
+                    "extra": extra}
+        )  # fmt: skip
+
+    def store(self, session_dir: str | os.PathLike) -> Path:
+        """Write the resolved rig into ``session_dir/rig/`` (its DBC copied in)."""
+        folder = Path(session_dir) / RIG_DIR
+        folder.mkdir(parents=True, exist_ok=True)
+        data = self.resolved()
+        dbc = self.dbc_path()
+        if dbc is not None:
+            shutil.copyfile(dbc, folder / RIG_DBC)
+            data["can"]["dbc"] = RIG_DBC
+        target = folder / RIG_JSON
+        atomic_write_json(target, data)
+        return target
+
+    def attach(
+        self, session_dir: str | os.PathLike, *, keep_shape: bool = False
+    ) -> SessionManifest:
+        """Store the rig in a written session and put its geometry and cloth in the manifest.
+        ``keep_shape``: the session's own cloth description stays (the twin's, whose area
+        is the rig's, see :meth:`check_twin`)."""
+        from kerchief.capture.manifest import read_manifest, write_manifest
+
+        manifest = read_manifest(session_dir)
+        updated = self.apply_to_manifest(manifest)
+        if keep_shape:
+            updated = updated.model_copy(update={"handkerchief": manifest.handkerchief})
+        self.store(session_dir)
+        write_manifest(session_dir, updated)
+        return updated
+
+    def check_twin(self, twin_area_m2: float) -> None:
+        """The synthetic twin renders the star of the rig's tip radius: an unfolded area
+        that differs from the star's cannot be honoured, so it is refused."""
+        given = self.fields.handkerchief.unfolded_area_m2
+        if given is not None and not math.isclose(given, twin_area_m2, rel_tol=1e-9):
+            where = (
+                "--unfolded-area-m2" if "handkerchief.unfolded_area_m2" in self.fields.overrides
+                else f"{self.origin}: handkerchief.unfolded_area_m2"
+            )  # fmt: skip
+            raise ConfigError(
+                f"{where} = {given:g} m^2, but the twin's cloth of tip radius "
+                f"{self.handkerchief.tip_radius_m:g} m has {twin_area_m2:.5f} m^2: with "
+                "--camera sim set handkerchief.tip_radius_m instead and leave the area out"
+            )
+        if self.camera.exposure_us:
+            raise ConfigError(
+                f"{self.origin}: camera.exposure_us: the twin has no exposure model; "
+                "set it to 0 (auto) with --camera sim"
+            )
 
 
 def _describe(err: ValidationError) -> str:
@@ -151,9 +406,9 @@ def _describe(err: ValidationError) -> str:
     return f"{loc}: {first['msg']}{more}"
 
 
-def rig_from_dict(data: Any, origin: str) -> Rig:
+def fields_from_dict(data: Any, origin: str) -> RigFields:
     try:
-        return Rig.model_validate(data)
+        return RigFields.model_validate(data)
     except ValidationError as err:
         raise ConfigError(f"{origin}: {_describe(err)}") from None
 
@@ -168,108 +423,14 @@ def _read(path: Path, kind: str, parse: Any, error: type[Exception]) -> Any:
         raise ConfigError(f"rig file {path} is not valid {kind}: {exc}") from None
 
 
-def load_rig(path: str | os.PathLike) -> tuple[Rig, Path]:
-    """Read and validate a rig file (TOML); returns the rig and the folder its paths are
-    relative to. Its protocol is built once here, so a bad DBC or signal map fails now."""
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(
-            f"rig file {p} does not exist (make one with `kerchief rig init --out {p}`)"
-        )
-    rig = rig_from_dict(_read(p, "TOML", tomllib.loads, tomllib.TOMLDecodeError), str(p))
-    WristProtocol(rig.protocol_config(p.parent))
-    return rig, p.parent
-
-
-def with_overrides(rig: Rig, **fields: Any) -> Rig:
-    """``rig`` with single fields replaced (``handkerchief.unfolded_area_m2=0.05``), each
-    recorded in ``overrides``; None values are left alone."""
-    data = rig.model_dump()
-    done = dict(rig.overrides)
-    for dotted, value in fields.items():
-        if value is None:
-            continue
-        section, _, name = dotted.partition(".")
-        if section not in data or not isinstance(data[section], dict) or name not in data[section]:
-            raise ConfigError(f"no rig field {dotted!r}")
-        data[section][name] = value
-        done[dotted] = value
-    data["overrides"] = done
-    return rig_from_dict(data, "rig with overrides")
-
-
-def apply_to_manifest(rig: Rig, manifest: SessionManifest) -> SessionManifest:
-    """The manifest with the rig's wrist geometry, cloth and camera identity."""
-    camera = manifest.camera.model_copy(
-        update={"model": rig.camera.model, "serial": rig.camera.serial or manifest.camera.serial}
-    )
-    cloth = HandkerchiefModel(
-        shape=rig.handkerchief.shape,
-        tip_radius_m=rig.handkerchief.tip_radius_m,
-        unfolded_area_m2=rig.handkerchief.unfolded_area_m2,
-    )
-    extra = {**manifest.extra, "rig": {"name": rig.name, "file": f"{RIG_DIR}/{RIG_JSON}"}}
-    return manifest.model_copy(
-        update={"camera": camera, "wrist": rig.wrist.geometry_model(), "handkerchief": cloth,
-                "extra": extra}
-    )  # fmt: skip
-
-
-def store_rig(rig: Rig, base_dir: Path | None, session_dir: str | os.PathLike) -> Path:
-    """Write the resolved rig into ``session_dir/rig/`` (its DBC copied in)."""
-    folder = Path(session_dir) / RIG_DIR
-    folder.mkdir(parents=True, exist_ok=True)
-    data = rig.model_dump()
-    if rig.can.dbc:
-        source = Path(rig.can.dbc)
-        if not source.is_absolute() and base_dir is not None:
-            source = base_dir / source
-        shutil.copyfile(source, folder / RIG_DBC)
-        data["can"]["dbc"] = RIG_DBC
-    target = folder / RIG_JSON
-    atomic_write_json(target, data)
-    return target
-
-
-def session_rig(session_dir: str | os.PathLike) -> Rig | None:
-    """The rig a session was recorded with (None if it has none). Only files inside the
-    session's ``rig/`` folder are read."""
-    folder = Path(session_dir) / RIG_DIR
-    path = folder / RIG_JSON
-    if not path.is_file():
-        return None
-    rig = rig_from_dict(_read(path, "JSON", json.loads, json.JSONDecodeError), str(path))
-    if rig.can.dbc and Path(rig.can.dbc).name != rig.can.dbc:
-        raise ConfigError(f"{path}: can.dbc must name a file inside {folder}, got {rig.can.dbc!r}")
-    return rig
-
-
 def session_protocol(session_dir: str | os.PathLike) -> WristProtocol | None:
     """The wrist protocol a session's CAN log is decoded with (None: kerchief's default)."""
-    rig = session_rig(session_dir)
-    if rig is None:
-        return None
-    return WristProtocol(rig.protocol_config(Path(session_dir) / RIG_DIR))
+    rig = Rig.of_session(session_dir)
+    return None if rig is None else rig.protocol()
 
 
 def rig_summary(rig: Rig) -> dict[str, Any]:
     """What ``kerchief rig check`` prints: the resolved fields and the protocol's frames."""
-    out = rig.model_dump()
+    out = rig.resolved()
     out["wrist"]["theta_rad"] = math.radians(rig.wrist.theta_deg)
     return out
-
-
-def attach_rig(
-    session_dir: str | os.PathLike, rig: Rig, base_dir: Path | None, *, keep_cloth: bool = False
-) -> SessionManifest:
-    """Store ``rig`` in a written session and put its geometry and cloth in the manifest.
-    ``keep_cloth``: the session's own cloth stays (the twin's, whose area is exact)."""
-    from kerchief.capture.manifest import read_manifest, write_manifest
-
-    manifest = read_manifest(session_dir)
-    updated = apply_to_manifest(rig, manifest)
-    if keep_cloth:
-        updated = updated.model_copy(update={"handkerchief": manifest.handkerchief})
-    store_rig(rig, base_dir, session_dir)
-    write_manifest(session_dir, updated)
-    return updated

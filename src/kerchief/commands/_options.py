@@ -145,16 +145,16 @@ def add_rig_options(p: argparse.ArgumentParser) -> None:
 
 
 def rig_from_args(args: argparse.Namespace):
-    """(rig, folder its paths are relative to) from --rig and the override flags; None when
-    none of them is given."""
+    """The loaded :class:`~kerchief.capture.rig.Rig` --rig and the override flags describe
+    (parsed once: the DBC read, the limits checked); None when none of them is given."""
     import json
     from pathlib import Path
 
-    from kerchief.capture.rig import Rig, load_rig, with_overrides
+    from kerchief.capture.rig import Rig
 
     if args.rig is None and args.unfolded_area_m2 is None and args.protocol is None:
         return None
-    rig, base = load_rig(args.rig) if args.rig is not None else (Rig(), None)
+    rig = Rig.load(args.rig) if args.rig is not None else Rig()
     fields: dict = {"handkerchief.unfolded_area_m2": args.unfolded_area_m2}
     if args.protocol is not None:
         path = Path(args.protocol)
@@ -169,8 +169,6 @@ def rig_from_args(args: argparse.Namespace):
         dbc = Path(str(data["dbc"]))
         fields["can.dbc"] = str(dbc if dbc.is_absolute() else (path.parent / dbc).resolve())
         fields["can.signals"] = data["signals"]
-    rig = with_overrides(rig, **fields)
-    from kerchief.control.protocol import WristProtocol
-
-    WristProtocol(rig.protocol_config(base))  # a bad protocol fails before recording
-    return rig, base
+    if all(v is None for v in fields.values()):
+        return rig
+    return rig.with_overrides(**fields)  # a bad protocol fails here, before recording

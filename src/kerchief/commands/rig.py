@@ -63,9 +63,9 @@ def run_init(args: argparse.Namespace) -> Result | None:
 
 
 def run_check(args: argparse.Namespace) -> Result:
-    from kerchief.capture.rig import load_rig, rig_summary
+    from kerchief.capture.rig import Rig, rig_summary
 
-    rig, _ = load_rig(args.file)
+    rig = Rig.load(args.file)  # every check the twin and the controller run
     data = rig_summary(rig)
     w, h = rig.wrist, rig.handkerchief
     protocol = f"own DBC {rig.can.dbc}" if rig.can.dbc else (
@@ -77,7 +77,10 @@ def run_check(args: argparse.Namespace) -> Result:
         f"  CAN {rig.can.interface}:{rig.can.channel} at {rig.can.bitrate} bit/s, {protocol}",
         f"  wrist D {w.d_m * 1e3:g} mm, w {w.w_m * 1e3:g} mm, theta {w.theta_deg:g} deg, "
         f"spool {w.spool_radius_m * 1e3:g} mm, fingertip {w.fingertip_offset_m * 1e3:g} mm",
-        f"  cloth {h.shape}, unfolded {h.unfolded_area_m2:.4f} m^2",
+        f"  limits beta {w.beta_max_deg:g} deg, tendon {w.tendon_travel_m * 1e3:g} mm, motor "
+        f"{w.motor_velocity_rev_s:g} rev/s, {w.motor_accel_rev_s2:g} rev/s^2; control {w.controller_hz:g} Hz",
+        f"  cloth {h.shape}, tip radius {h.tip_radius_m:g} m, unfolded {rig.unfolded_area_m2():.4f} m^2"
+        + ("" if h.unfolded_area_m2 is not None else " (the star's, from the tip radius)"),
     ])  # fmt: skip
     return Result(data, text)
 

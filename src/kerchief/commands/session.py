@@ -97,11 +97,7 @@ def run_record(args: argparse.Namespace) -> Result:
     sim_params = parse_assignments(args.sim_param, "--sim-param")
     can = args.can
     if can is None:
-        can = (
-            "sim"
-            if args.camera == "sim" or rig is None
-            else f"{rig[0].can.interface}:{rig[0].can.channel}"
-        )
+        can = "sim" if args.camera == "sim" or rig is None else rig.bus_spec()
     out = record(
         args.out, args.camera, can, args.strategy, args.duration_s, args.seed,
         progress=_progress(args.quiet), rig=rig, sim_params=sim_params,

@@ -49,6 +49,7 @@ from kerchief.errors import ConfigError, SafetyStop
 from kerchief.types import WristGeometry
 
 TWO_PI = 2.0 * math.pi
+SATURATION_NAMES = ("beta_correction", "alpha_correction", "tendon_integral")
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,8 @@ class HierarchicalController:
             for z in zero
         ]
         self.counters = ClampCounters()
+        # control cycles a bounded correction spent at its bound (it could not correct more)
+        self.saturated = dict.fromkeys(SATURATION_NAMES, 0)
         self.mode = "waiting"  # -> "high" -> "low" (and back) ; "stopped"
         self.commands_sent = 0
         self.encoder_frames = 0
@@ -254,6 +257,14 @@ class HierarchicalController:
         elif (t_ns - self._t0_ns) / 1e9 > self.config.startup_timeout_s:
             self.stop(t_ns, f"no encoder frames within {self.config.startup_timeout_s} s of start")
 
+    def limit_counts(self) -> dict:
+        """How often each limit clipped a command and each correction sat at its bound."""
+        return {
+            "cycles": self.cycles,
+            "clamps": self.counters.as_dict(),
+            "saturated_cycles": dict(self.saturated),
+        }
+
     def strategy_time_s(self, t_ns: int) -> float:
         """Strategy time: controller time since the first command minus the approach."""
         return (t_ns - self._t_start_ns) / 1e9 - self.config.approach_s
@@ -285,12 +296,14 @@ class HierarchicalController:
             cap_b = math.radians(cfg.beta_correction_max_deg)
             self._beta_corr += cfg.polar_gain_per_s * (beta_ref - b_meas) * dt
             self._beta_corr = min(max(self._beta_corr, -cap_b), cap_b)
+            self.saturated["beta_correction"] += abs(self._beta_corr) >= cap_b
             if b_meas > math.radians(1.0) and beta_ref > math.radians(1.0):  # alpha is defined
                 err = float(wrap_angle_rad(alpha_ref - a_meas))
                 cap_a = cfg.alpha_correction_max_rad
                 self._alpha_corr = min(
                     max(self._alpha_corr + cfg.polar_gain_per_s * err * dt, -cap_a), cap_a
                 )
+                self.saturated["alpha_correction"] += abs(self._alpha_corr) >= cap_a
         beta_cmd = beta_ref + self._beta_corr
         if beta_cmd > self.limits.beta_max_rad:
             beta_cmd = self.limits.beta_max_rad
@@ -305,6 +318,7 @@ class HierarchicalController:
             err = float(l_want[i]) - float(l_meas[i])
             self._integral[i] = min(max(self._integral[i] + k * err * dt, -cap), cap)
             target.append(float(l_ref[i]) + self._integral[i])
+        self.saturated["tendon_integral"] += max(abs(v) for v in self._integral) >= cap > 0
         return target[0], target[1]
 
     def _low_level_target(self, t_ns: int) -> tuple[float, float]:

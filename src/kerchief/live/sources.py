@@ -20,7 +20,6 @@ sink do the rest.
 from __future__ import annotations
 
 import contextlib
-import math
 import signal
 import threading
 import time
@@ -28,6 +27,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+from kerchief.checks import check_duration_s
 from kerchief.errors import ConfigError, DataError
 from kerchief.live.stage import live_stage
 from kerchief.live.wrist import LiveWristState
@@ -76,14 +76,13 @@ def _open_recorder(record_dir: str | None, manifest: Any, with_can: bool, rig=No
     session holds exactly the pixels the live stage measured; the rig stored beside."""
     if record_dir is None:
         return None, manifest
-    from kerchief.capture.rig import store_rig
     from kerchief.capture.session_writer import SessionWriter
 
     camera = manifest.camera.model_copy(update={"color_format": "png"})
     manifest = manifest.model_copy(update={"camera": camera})
     writer = SessionWriter(record_dir, manifest, with_can=with_can)
     if rig is not None:
-        store_rig(rig[0], rig[1], record_dir)
+        rig.store(record_dir)
     return writer, writer.manifest
 
 
@@ -91,13 +90,10 @@ def _rig_parts(rig, manifest: Any, keep_cloth: bool) -> tuple[Any, Any]:
     """(manifest with the rig's geometry and cloth, the rig's wrist protocol or None)."""
     if rig is None:
         return manifest, None
-    from kerchief.capture.rig import apply_to_manifest
-    from kerchief.control.protocol import WristProtocol
-
-    updated = apply_to_manifest(rig[0], manifest)
-    if keep_cloth:  # the twin's own cloth, whose area is exact
+    updated = rig.apply_to_manifest(manifest)
+    if keep_cloth:  # the twin's own cloth description (its area is the rig's)
         updated = updated.model_copy(update={"handkerchief": manifest.handkerchief})
-    return updated, WristProtocol(rig[0].protocol_config(rig[1]))
+    return updated, rig.protocol()
 
 
 def open_twin_source(
@@ -109,15 +105,13 @@ def open_twin_source(
     rig=None,
 ) -> LiveSource:
     """The twin at real speed: frames and CAN as they would arrive from the hardware;
-    ``rig`` (rig, base folder): the twin built and decoded as the rig describes."""
-    from kerchief.recording.record import twin_rig_parts
+    ``rig`` (a loaded :class:`~kerchief.capture.rig.Rig`): the twin built and decoded as
+    the rig describes."""
     from kerchief.twin.config import TwinConfig
     from kerchief.twin.rig import TwinRun
 
-    parts = twin_rig_parts(rig)
     cfg = TwinConfig(start_host_ns=None, realtime=True)
-    run = TwinRun(strategy, duration_s, seed, cfg, parts.get("geometry"),
-                  parts.get("sim_params"), None, parts.get("protocol_config"))  # fmt: skip
+    run = TwinRun(strategy, duration_s, seed, cfg, rig=rig)
     manifest, protocol = _rig_parts(rig, run.manifest(), keep_cloth=True)
     writer, manifest = _open_recorder(record_dir, manifest, with_can=True, rig=rig)
     wrist = LiveWristState(manifest.wrist.to_geometry(), protocol)
@@ -208,7 +202,7 @@ def open_device_source(
         errors: list[str] = []
         source.info["can_errors"] = errors
         if can_spec is not None:
-            bus = open_bus(can_spec)
+            bus = open_bus(can_spec, **(rig.bus_options() if rig is not None else {}))
             source.closers.append(bus.shutdown)
             source.wrist = LiveWristState(manifest.wrist.to_geometry(), protocol)
             thread = threading.Thread(
@@ -294,8 +288,7 @@ def run_live_sources(
     if can is None and kind != "sim":
         raise ConfigError(f"--camera {camera} needs --can INTERFACE:CHANNEL (or --can none)")
     can = parse_can("sim" if can is None else can)
-    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
-        raise ConfigError(f"--duration-s must be a positive number of seconds, got {duration_s}")
+    check_duration_s(duration_s)
     if (kind == "sim") != (can == "sim"):
         raise ConfigError(
             "--camera sim and --can sim go together (the twin simulates both); a real camera "

@@ -1,7 +1,7 @@
 """What a processed session's outputs depend on, so a rerun can skip an up-to-date session.
 
 Each processed session's ``derived/summary.json`` records the hash of its inputs (manifest,
-frame index, CAN log, stored rig, the frame files' names and sizes) and of the processing
+frame index, CAN log, stored rig and its DBC, the frame files' names and sizes) and of the processing
 options; temp files a killed run left behind are removed before a session is processed again.
 """
 
@@ -16,7 +16,7 @@ from kerchief import __version__
 from kerchief.fileio.atomic import remove_stale_temps
 from kerchief.fileio.safe_io import PathGuard, check_regular
 
-HASHED_FILES = ("session.json", "frames.csv", "can.blf", "rig/rig.json")
+HASHED_FILES = ("session.json", "frames.csv", "can.blf", "rig/rig.json", "rig/wrist.dbc")
 SUMMARY_NAME = "summary.json"
 
 

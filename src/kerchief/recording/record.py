@@ -8,18 +8,20 @@ Ctrl-C: the frames and CAN traffic so far are on disk and the session opens.
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from kerchief.capture.can_io import CanCapture, import_can_log, open_bus
 from kerchief.capture.clock import fit_clock, frame_timing
 from kerchief.capture.manifest import SessionManifest, StrategyModel, write_manifest
+from kerchief.capture.rig import Rig, session_protocol
 from kerchief.capture.session_reader import SessionReader
 from kerchief.capture.session_writer import SessionWriter
+from kerchief.checks import check_duration_s
 from kerchief.errors import ConfigError, DataError, SessionError
 from kerchief.sources.base import FrameSource
 
@@ -43,17 +45,16 @@ def record(
     duration_s: float = 10.0,
     seed: int = 0,
     progress: Progress | None = None,
-    rig: tuple[Any, Path | None] | None = None,
+    rig: Rig | None = None,
     sim_params: dict[str, str] | None = None,
 ) -> dict:
     """Record a session; returns counts. The twin runs paced to the wall clock.
-    ``rig``: (a :class:`~kerchief.capture.rig.Rig`, the folder its paths are relative to):
-    its geometry, cloth and CAN protocol are used and stored in the session.
-    ``sim_params``: NAME -> VALUE strings for the twin's cloth (``--sim-param``; kept in the
-    manifest's twin settings)."""
+    ``rig``: its geometry, cloth, CAN protocol, limits and camera settings are used and it
+    is stored in the session. ``sim_params``: NAME -> VALUE strings for the twin's cloth
+    (``--sim-param``; kept in the manifest's twin settings). A record that fails (not one
+    interrupted by Ctrl-C) leaves no session behind."""
     kind, path = parse_camera(camera)
-    if not (duration_s > 0):
-        raise ConfigError(f"--duration-s must be > 0, got {duration_s}")
+    check_duration_s(duration_s)
     if (kind == "sim") != (can == "sim"):
         raise ConfigError(
             "--camera sim and --can sim go together (the twin simulates both); "
@@ -61,39 +62,59 @@ def record(
         )
     if sim_params and kind != "sim":
         raise ConfigError("--sim-param sets the synthetic twin's cloth: it needs --camera sim")
-    if kind == "sim":
-        from kerchief.sim.params import build_params
-        from kerchief.twin.config import TwinConfig
-        from kerchief.twin.rig import record_twin_session
+    fresh = not Path(out_dir).exists() or (
+        Path(out_dir).is_dir() and not any(Path(out_dir).iterdir())
+    )
+    try:
+        if kind == "sim":
+            return _record_twin(out_dir, strategy, duration_s, seed, progress, rig, sim_params)
+        return _record_device(out_dir, kind, path, can, strategy, duration_s, progress, rig)
+    except BaseException:
+        if fresh and Path(out_dir).is_dir():  # only what this record made is removed
+            shutil.rmtree(out_dir, ignore_errors=True)
+        raise
 
-        parts = twin_rig_parts(rig)
-        if sim_params:
-            parts["sim_params"] = build_params(sim_params, parts.get("sim_params"))
-        # control in a child process: with two cores the twin keeps real time
-        cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
-        res = record_twin_session(
-            out_dir, strategy, duration_s, seed, cfg, progress=progress, **parts
-        )
-        if rig is not None:
-            from kerchief.capture.rig import attach_rig
 
-            attach_rig(out_dir, rig[0], rig[1], keep_cloth=True)
-        return {
-            "out": str(out_dir),
-            "frames": res.frames_written,
-            "can_messages": res.can_messages_written,
-            "dropped_frames": res.frames_dropped,
-            "interrupted": res.interrupted,
-            "safety_stop": res.safety_stop,
-        }
+def _record_twin(out_dir, strategy, duration_s, seed, progress, rig, sim_params) -> dict:
+    from kerchief.sim.params import build_params
+    from kerchief.twin.config import TwinConfig
+    from kerchief.twin.rig import record_twin_session
+
+    params = None
+    if sim_params:
+        params = build_params(sim_params, rig.sim_params() if rig is not None else None)
+    # control in a child process: with two cores the twin keeps real time
+    cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
+    res = record_twin_session(
+        out_dir, strategy, duration_s, seed, cfg, sim_params=params, rig=rig, progress=progress
+    )
+    if rig is not None:
+        rig.attach(out_dir, keep_shape=True)
+    return {
+        "out": str(out_dir),
+        "frames": res.frames_written,
+        "can_messages": res.can_messages_written,
+        "dropped_frames": res.frames_dropped,
+        "interrupted": res.interrupted,
+        "safety_stop": res.safety_stop,
+        "controller": res.controller,
+    }
+
+
+def _record_device(out_dir, kind, path, can, strategy, duration_s, progress, rig) -> dict:
     from kerchief.sources.realsense import RealSenseSource
 
-    cam = rig[0].camera if rig is not None else None
-    live_camera = {} if cam is None else {
-        "serial": cam.serial or None, "width": cam.width, "height": cam.height, "fps": int(cam.fps)
-    }  # fmt: skip
-    source = RealSenseSource(file=path) if kind == "bag" else RealSenseSource(**live_camera)
-    bus = open_bus(can)
+    if kind == "bag":
+        source = RealSenseSource(file=path)
+    elif rig is None:
+        source = RealSenseSource()
+    else:
+        c = rig.camera
+        source = RealSenseSource(
+            serial=c.serial or None, width=c.width, height=c.height, fps=int(c.fps),
+            depth_units_m=c.depth_units_m, exposure_us=c.exposure_us or None,
+        )  # fmt: skip
+    bus = open_bus(can, **(rig.bus_options() if rig is not None else {}))
     try:
         out = record_source(out_dir, source, bus, strategy, duration_s, progress)
     finally:
@@ -101,26 +122,10 @@ def record(
     return _with_rig(out, out_dir, rig)
 
 
-def twin_rig_parts(rig: tuple[Any, Path | None] | None) -> dict[str, Any]:
-    """The twin built as the rig describes it: geometry, cloth tip radius, CAN protocol."""
-    if rig is None:
-        return {}
-    from kerchief.sim import SimParams
-
-    r, base = rig
-    return {
-        "geometry": r.wrist.geometry_model().to_geometry(),
-        "sim_params": SimParams(tip_radius_m=r.handkerchief.tip_radius_m),
-        "protocol_config": r.protocol_config(base),
-    }
-
-
-def _with_rig(result: dict, out_dir: str | os.PathLike, rig) -> dict:
+def _with_rig(result: dict, out_dir: str | os.PathLike, rig: Rig | None) -> dict:
     if rig is not None:
-        from kerchief.capture.rig import attach_rig
-
-        attach_rig(out_dir, rig[0], rig[1])
-        result["rig"] = rig[0].name
+        rig.attach(out_dir)
+        result["rig"] = rig.name
     return result
 
 
@@ -169,7 +174,10 @@ def record_source(
 
 
 def import_folder(
-    src: str | os.PathLike, out_dir: str | os.PathLike, rig=None, camera: dict | None = None
+    src: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    rig: Rig | None = None,
+    camera: dict | None = None,
 ) -> dict:
     """``camera``: ImageFolderSource keywords (``calibration`` or ``depth_scale_m``)."""
     from kerchief.sources.folder import ImageFolderSource
@@ -183,7 +191,7 @@ def import_realsense(
     file: str | os.PathLike,
     out_dir: str | os.PathLike,
     max_pair_gap_ms: float | None = None,
-    rig=None,
+    rig: Rig | None = None,
 ) -> dict:
     """A RealSense recording as a session; colour and depth pair within ``max_pair_gap_ms``
     (default: half the slower stream's period). No pair at all: DataError, nothing written."""
@@ -265,7 +273,6 @@ def _count_can(reader: SessionReader) -> tuple[int, int | None]:
     if not reader.can_path.exists():
         return 0, None
     try:
-        from kerchief.capture.rig import session_protocol
         from kerchief.control.protocol import WristProtocol
 
         known = (session_protocol(reader.root) or WristProtocol()).known_frame_ids

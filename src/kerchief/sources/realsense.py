@@ -83,7 +83,11 @@ class RealSenseSource(FrameSource):
         depth_width: int | None = None,
         depth_height: int | None = None,
         depth_fps: int | None = None,
+        depth_units_m: float | None = None,
+        exposure_us: float | None = None,
     ) -> None:
+        """``depth_units_m``, ``exposure_us`` (a live camera; None: the device's own, auto
+        exposure): set on the depth and colour sensors before streaming starts."""
         super().__init__()
         # the user's path is checked before the optional package: a typo is the first thing to say
         self.file = None if file is None else Path(file)
@@ -98,6 +102,9 @@ class RealSenseSource(FrameSource):
         self.depth_size = (depth_width or width, depth_height or height)
         self.depth_fps = depth_fps or fps
         self.max_pair_gap_ms = max_pair_gap_ms
+        if self.file is not None and (depth_units_m is not None or exposure_us is not None):
+            raise ConfigError(f"{self.file}: depth units and exposure are a live camera's settings")
+        self.depth_units_m, self.exposure_us = depth_units_m, exposure_us
         self.problems = Problems()
         self.tolerance_ms = float("nan")
         self._camera: CameraModel | None = None
@@ -123,11 +130,23 @@ class RealSenseSource(FrameSource):
         cfg.enable_stream(rs.stream.depth, dw, dh, rs.format.z16, self.depth_fps)
         cfg.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
         try:
+            self._set_options(cfg.resolve(rs.pipeline_wrapper(self._pipe)).get_device())
             profile = self._pipe.start(cfg)
         except RuntimeError as err:
             raise DataError(f"cannot start a live RealSense camera: {err}") from None
         self._device = profile.get_device()
         self._describe(profile.get_stream(rs.stream.depth), profile.get_stream(rs.stream.color))
+
+    def _set_options(self, device) -> None:
+        """The rig's depth units and colour exposure, on the sensors before they stream."""
+        rs = self.rs
+        if self.depth_units_m is not None:
+            device.first_depth_sensor().set_option(rs.option.depth_units, self.depth_units_m)
+        if self.exposure_us is not None:
+            color = device.first_color_sensor()
+            color.set_option(rs.option.enable_auto_exposure, 0)
+            # the D4xx colour sensor counts exposure in 100 us (librealsense issue #8243)
+            color.set_option(rs.option.exposure, max(1.0, round(self.exposure_us / 100.0)))
 
     def _open_file(self) -> None:
         # Not through rs.pipeline: it starts playback in real time and set_real_time(False)

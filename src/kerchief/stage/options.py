@@ -121,9 +121,9 @@ def make_segmenter(
 def with_rig_defaults(options: ProcessOptions, session_dir: Any) -> ProcessOptions:
     """``options`` with the session's rig segmentation defaults (segmenter, prompts) filled
     in where the options leave them at kerchief's defaults: a flag that was given wins."""
-    from kerchief.capture.rig import session_rig
+    from kerchief.capture.rig import Rig
 
-    rig = session_rig(session_dir)
+    rig = Rig.of_session(session_dir)
     if rig is None:
         return options
     seg, base = rig.segmentation, ProcessOptions()

@@ -1,6 +1,6 @@
 """The twin's control side: controller + simulated wrist on a virtual CAN bus, per frame.
 
-:func:`control_packets` runs the 500 Hz loop up to just past each camera frame's time and
+:func:`control_packets` runs the control loop (the rig's rate, 500 Hz by default) up to just past each camera frame's time and
 yields the joint angles at every tick plus the CAN traffic as the capture saw it
 (latency, jitter, drops applied). :func:`control_packets_in_process` runs the very same
 generator in a child process, so on a multi-core machine control and rendering overlap;
@@ -20,11 +20,12 @@ import can
 import numpy as np
 
 from kerchief.control.closed_loop import virtual_buses
-from kerchief.control.controller import HierarchicalController
-from kerchief.control.protocol import ProtocolConfig, WristProtocol
+from kerchief.control.controller import ControllerConfig, HierarchicalController
+from kerchief.control.limits import WristLimits
+from kerchief.control.protocol import WristProtocol
 from kerchief.control.simulated_wrist import SimulatedWrist, WristDynamics
 from kerchief.control.strategies import Strategy
-from kerchief.errors import SafetyStop
+from kerchief.errors import KerchiefError, SafetyStop
 from kerchief.twin.config import TwinCan
 from kerchief.types import WristGeometry
 
@@ -37,6 +38,7 @@ class ControlPacket:
     messages: list[can.Message]
     can_dropped: int
     safety_stop: str | None
+    controller: dict  # the controller's limit counts so far (HierarchicalController.limit_counts)
 
 
 class _TappedBus:
@@ -66,19 +68,23 @@ def control_packets(
     n_frames: int,
     can_cfg: TwinCan,
     dynamics: WristDynamics | None = None,
-    protocol_config: ProtocolConfig | None = None,
+    protocol: WristProtocol | None = None,
+    limits: WristLimits | None = None,
+    controller: ControllerConfig | None = None,
 ) -> Iterator[ControlPacket]:
+    """``protocol``, ``limits``, ``controller``: the rig's (None: kerchief's defaults)."""
     rng_can = np.random.default_rng([seed, 12])
     ctrl_bus, wrist_bus = virtual_buses(2)
     sent: list[can.Message] = []
-    protocol = WristProtocol(protocol_config)  # the rig's protocol (None: kerchief's default)
+    protocol = protocol or WristProtocol()
     wrist = SimulatedWrist(
         _TappedBus(wrist_bus, sent), protocol, geometry, dynamics, seed=seed,
         start_t_ns=start_host_ns,
     )  # fmt: skip
     ctrl = HierarchicalController(
-        strategy, _TappedBus(ctrl_bus, sent), protocol, geometry, start_t_ns=start_host_ns
-    )
+        strategy, _TappedBus(ctrl_bus, sent), protocol, geometry, limits, controller,
+        start_t_ns=start_host_ns,
+    )  # fmt: skip
     dt_ns = round(1e9 / ctrl.config.rate_hz)
     latency_ns = round(can_cfg.latency_ms * 1e6)
     jitter_ns = can_cfg.jitter_ms * 1e6
@@ -108,7 +114,9 @@ def control_packets(
                 sent.clear()
                 ticks.append((tick / 1e9, *wrist.joint_angles_rad()))
                 tick += dt_ns
-            yield ControlPacket(np.array(ticks).reshape(-1, 3), msgs, dropped, stop)
+            yield ControlPacket(
+                np.array(ticks).reshape(-1, 3), msgs, dropped, stop, ctrl.limit_counts()
+            )
     finally:
         ctrl_bus.shutdown()
         wrist_bus.shutdown()
@@ -133,6 +141,8 @@ def _worker(q, args, parent_pid: int) -> None:
             if not _put(q, packet, parent_pid):
                 return
         _put(q, None, parent_pid)
+    except KerchiefError as exc:  # the user's error: the parent raises it as it is
+        _put(q, exc, parent_pid)
     except BaseException as exc:  # report, don't hang the parent
         _put(
             q, RuntimeError(f"twin control process failed: {type(exc).__name__}: {exc}"), parent_pid

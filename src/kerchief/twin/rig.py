@@ -20,7 +20,7 @@ import time
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import can
@@ -34,8 +34,8 @@ from kerchief.capture.manifest import (
     StrategyModel,
     WristGeometryModel,
 )
+from kerchief.capture.rig import Rig
 from kerchief.control.kinematics import fingertip_position_m
-from kerchief.control.protocol import ProtocolConfig
 from kerchief.control.strategies import Strategy, make_strategy
 from kerchief.errors import ConfigError
 from kerchief.sim.drive import SampledDrive, sample_drive
@@ -46,7 +46,7 @@ from kerchief.sim.unfolding import signed_polygon_area
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.control import control_packets, control_packets_in_process
 from kerchief.twin.render import NoiseBank, SceneShader, fan_attributes, fan_triangles, rasterize
-from kerchief.twin.sensor import DepthSensor, Rig, background_image
+from kerchief.twin.sensor import DepthSensor, SensorPair, background_image
 from kerchief.twin.truth import TruthWriter
 from kerchief.types import Frame, WristGeometry
 
@@ -75,6 +75,7 @@ class TwinResult:
     wall_s: float
     safety_stop: str | None = None
     interrupted: bool = False
+    controller: dict = field(default_factory=dict)  # limit clamps and saturated cycles
     truth: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
@@ -99,9 +100,12 @@ class TwinRun:
         geometry: WristGeometry | None = None,
         sim_params: SimParams | None = None,
         strategy_params: dict | None = None,
-        protocol_config: ProtocolConfig | None = None,
+        rig: Rig | None = None,
     ) -> None:
-        self.protocol_config = protocol_config  # the CAN protocol it speaks (None: default)
+        """``rig``: the twin built as the rig describes it — its wrist geometry, cloth tip
+        radius, CAN protocol, controller limits and rate, depth units (``geometry`` and
+        ``sim_params``, when given, win)."""
+        self.loaded_rig = rig
         if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_TWIN_DURATION_S):
             raise ConfigError(
                 f"duration_s must be in (0, {MAX_TWIN_DURATION_S}], got {duration_s!r}"
@@ -110,14 +114,18 @@ class TwinRun:
         self.duration_s = float(duration_s)
         self.seed = int(seed)
         self.config = config or TwinConfig()
-        self.geometry = geometry or WristGeometry()
-        self.params = sim_params or SimParams()
+        self.geometry = geometry or (rig.geometry() if rig else WristGeometry())
+        self.params = sim_params or (rig.sim_params() if rig else SimParams())
+        if rig is not None:
+            rig.check_twin(self.params.unfolded_area_m2)
+            camera = replace(self.config.camera, depth_scale_m=rig.camera.depth_units_m)
+            self.config = replace(self.config, camera=camera)
         cam = self.config.camera
-        self.rig = Rig(cam)
+        self.sensors = SensorPair(cam)
         self.camera = CameraModel(
             model="kerchief synthetic twin (D435-like rig)", serial=f"twin-seed-{self.seed}",
-            fps=cam.fps, color=self.rig.color, depth=self.rig.depth,
-            depth_scale_m=cam.depth_scale_m, depth_to_color=self.rig.extrinsics,
+            fps=cam.fps, color=self.sensors.color, depth=self.sensors.depth,
+            depth_scale_m=cam.depth_scale_m, depth_to_color=self.sensors.extrinsics,
             depth_registered=False, color_format=cam.color_format,
             latency_ms=self.config.clock.latency_min_ms,
         )  # fmt: skip
@@ -128,6 +136,7 @@ class TwinRun:
         self.n_frames = max(1, int(self.duration_s * cam.fps + 1e-9))
         self.safety_stop: str | None = None
         self.can_dropped = 0
+        self.controller_counts: dict = {}  # the controller's limit clamps and saturations
 
     def manifest(self) -> SessionManifest:
         g = self.geometry
@@ -199,8 +208,10 @@ class TwinRun:
     def steps(self) -> Iterator[TwinStep]:
         cfg, p, g = self.config, self.params, self.geometry
         rng_clock = np.random.default_rng([self.seed, 11])
+        r = self.loaded_rig
         args = (self.strategy, g, self.seed, self.start_host_ns, self.frame_period_ns,
-                self.n_frames, cfg.can, cfg.wrist, self.protocol_config)  # fmt: skip
+                self.n_frames, cfg.can, cfg.wrist, r and r.protocol(), r and r.limits(),
+                r and r.controller_config())  # fmt: skip
         packets = (
             control_packets_in_process(*args) if cfg.control_process else control_packets(*args)
         )
@@ -218,7 +229,7 @@ class TwinRun:
         scene = cfg.scene
         self._shader = SceneShader(scene, background_image(scene, k_cam, self.seed), self._noise,
                                    cfg.camera.color_noise_sigma)  # fmt: skip
-        self.depth_sensor = DepthSensor(self.rig, cfg.camera, scene, self.seed)
+        self.depth_sensor = DepthSensor(self.sensors, cfg.camera, scene, self.seed)
         # the depth sensor exposes this many sub-steps before the colour camera
         n_early = min(n_sub - 1, round(cfg.camera.depth_offset_ms * 1e-3 / h))
         x_depth, contact_depth = x.copy(), None
@@ -228,6 +239,7 @@ class TwinRun:
             t_k = k * self.frame_period_ns
             self.can_dropped += packet.can_dropped
             self.safety_stop = packet.safety_stop
+            self.controller_counts = packet.controller
             history = np.vstack([history[-48:], packet.ticks])  # > one frame of ticks
             tips = fingertip_position_m(history[:, 1], history[:, 2], g)
             tips[:, 2] -= z0
@@ -311,7 +323,7 @@ def record_twin_session(
     strategy_params: dict | None = None,
     geometry: WristGeometry | None = None,
     sim_params: SimParams | None = None,
-    protocol_config: ProtocolConfig | None = None,
+    rig: Rig | None = None,
     progress=None,
     overwrite: bool = False,
 ) -> TwinResult:
@@ -321,11 +333,10 @@ def record_twin_session(
     Ctrl-C (KeyboardInterrupt) ends the recording cleanly: everything up to that frame is
     written, ``interrupted`` is set in the result.
     """
+    from kerchief.capture.manifest import write_manifest
     from kerchief.capture.session_writer import SessionWriter
 
-    run = TwinRun(
-        strategy, duration_s, seed, config, geometry, sim_params, strategy_params, protocol_config
-    )
+    run = TwinRun(strategy, duration_s, seed, config, geometry, sim_params, strategy_params, rig)
     cfg = run.config
     wall0 = time.monotonic()
     result = TwinResult(str(out_dir), 0, 0, 0, 0, 0.0, 0.0)
@@ -366,6 +377,10 @@ def record_twin_session(
         result.can_messages_written = writer.can_messages_written
         result.can_messages_dropped = run.can_dropped
         result.safety_stop = run.safety_stop
+        result.controller = run.controller_counts
+        extra = {**writer.manifest.extra, "controller": run.controller_counts}
+        writer.manifest = writer.manifest.model_copy(update={"extra": extra})
+        write_manifest(writer.root, writer.manifest)
         result.duration_s = (result.frames_written + result.frames_dropped) / cfg.camera.fps
         result.wall_s = time.monotonic() - wall0
         result.truth = truth.finish(result.to_dict())

@@ -45,7 +45,7 @@ def rotation_xyz(deg: tuple[float, float, float]) -> np.ndarray:
     return rz @ ry @ rx
 
 
-class Rig:
+class SensorPair:
     """Intrinsics of both sensors and the depth-to-colour transform of a :class:`TwinCamera`."""
 
     def __init__(self, cam: TwinCamera) -> None:
@@ -160,11 +160,11 @@ class DepthSensor:
     IR shadow. The static background's noisy depth is pre-drawn a few times; each frame
     redraws only the window around the cloth and its shadow."""
 
-    def __init__(self, rig: Rig, cam: TwinCamera, scene: TwinScene, seed: int) -> None:
-        self.rig, self.cam = rig, cam
-        k = rig.depth
+    def __init__(self, sensors: SensorPair, cam: TwinCamera, scene: TwinScene, seed: int) -> None:
+        self.sensors, self.cam = sensors, cam
+        k = sensors.depth
         self.bank = NoiseBank(k.height, k.width, seed + 7)
-        self.background_m = rig.background_depth_m(scene.background_distance_m)
+        self.background_m = sensors.background_depth_m(scene.background_distance_m)
         finite = self.background_m[np.isfinite(self.background_m)]
         self.background_mean_m = float(finite.mean()) if finite.size else math.inf
         self.copies = [
@@ -180,9 +180,9 @@ class DepthSensor:
         ]
 
     def __call__(self, tris_color: np.ndarray) -> np.ndarray:
-        cam, bank, fx = self.cam, self.bank, self.rig.depth.fx
+        cam, bank, fx = self.cam, self.bank, self.sensors.depth.fx
         out = self.copies[int(bank.rng.integers(len(self.copies)))].copy()
-        cloth_z, cloth_id = rasterize(self.rig.to_depth_frame(tris_color), self.rig.depth)
+        cloth_z, cloth_id = rasterize(self.sensors.to_depth_frame(tris_color), self.sensors.depth)
         cloth = cloth_id >= 0
         if not cloth.any():
             return out
