@@ -132,3 +132,122 @@ def test_the_rigs_segmentation_defaults_apply_unless_a_flag_says_otherwise(
                               "--prompt-point", "320,240")  # fmt: skip
     assert code == 0 and summary["options"]["prompt_box"] is None
     assert summary["options"]["prompt_points"] == ["320,240"]
+
+
+def _rig_file(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "my_rig.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        ('[camera]\nfps = "30"\n', "camera.fps"),  # strict: a string is not a number
+        ("[can]\nbitrate = true\n", "can.bitrate"),
+        # what the controller would refuse mid-record is refused by `rig check`
+        ("[wrist]\nw_m = 0.030\n", "wrist.tendon_travel_m"),
+        ("[wrist]\nmotor_velocity_rev_s = 40.0\n", "wrist.motor_velocity_rev_s"),
+        ("[can]\ndbc = 'my_wirst.dbc'\n[can.signals.joint_1]\nmessage = 'A'\nsignal = 'B'\n",
+         "can.dbc: DBC file"),  # fmt: skip
+    ],
+)
+def test_rig_check_runs_every_check_and_names_file_and_field(tmp_path, capsys, text, needle):
+    path = _rig_file(tmp_path, text)
+    code, _, err = _cli(capsys, "rig", "check", str(path))
+    assert code == 2 and needle in err and str(path) in err, err
+    assert len(err.strip().splitlines()) == 1, err
+
+
+def test_a_wrong_signal_names_the_rig_file_and_role(tmp_path, capsys):
+    text = (DATA / "other_rig.toml").read_text().replace('signal = "Angle_B"', 'signal = "Nope"')
+    path = _rig_file(tmp_path, text)
+    shutil.copy(DATA / "other_wrist.dbc", tmp_path / "other_wrist.dbc")
+    code, _, err = _cli(capsys, "rig", "check", str(path))
+    assert code == 2 and f"{path}: can.signals.joint_2:" in err and "'Nope'" in err, err
+
+
+def test_the_unfolded_area_is_derived_once_from_the_tip_radius(tmp_path, capsys):
+    path = _rig_file(tmp_path, "[handkerchief]\ntip_radius_m = 0.25\n")
+    code, data, _ = _cli(capsys, "rig", "check", str(path))
+    # the star's area scales with the square of its tip radius; the paper's cloth (tip
+    # radius 0.275 m) has its 8 centroids at 0.1565 m, an octagon of 2 sqrt(2) r^2
+    expected = 2 * np.sqrt(2) * 0.1565**2 * (0.25 / 0.275) ** 2
+    assert code == 0, data
+    assert data["handkerchief"]["unfolded_area_m2"] == pytest.approx(expected, rel=2e-3)
+    rig = Rig.load(path)
+    session = tmp_path / "s"
+    session.mkdir()
+    from kerchief.capture.manifest import write_manifest
+    from kerchief.twin.rig import TwinRun
+
+    write_manifest(session, TwinRun().manifest())
+    manifest = rig.attach(session)
+    stored = json.loads((session / "rig" / "rig.json").read_text())
+    assert manifest.handkerchief.unfolded_area_m2 == stored["handkerchief"]["unfolded_area_m2"]
+
+
+@pytest.mark.parametrize(
+    "rig_text,flags,needle",
+    [
+        ("[wrist]\nw_m = 0.030\n", [], "wrist.tendon_travel_m"),
+        ("", ["--unfolded-area-m2", "0.08"], "--unfolded-area-m2"),
+        ("[handkerchief]\nunfolded_area_m2 = 0.05\n", [], "handkerchief.unfolded_area_m2"),
+        ("[camera]\nexposure_us = 5000\n", [], "camera.exposure_us"),
+    ],
+)
+def test_a_record_the_twin_cannot_honour_is_one_line_and_leaves_no_session(
+    tmp_path, capsys, rig_text, flags, needle
+):
+    path = _rig_file(tmp_path, rig_text)
+    out = tmp_path / "session"
+    argv = ["record", "--camera", "sim", "--rig", str(path), "--duration-s", "1",
+            "--out", str(out), "--quiet", *flags]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+
+
+def test_the_twin_runs_with_the_rigs_limits_and_control_rate(tmp_path, capsys, monkeypatch):
+    import cantools
+
+    from kerchief.capture.session_reader import SessionReader
+
+    parsed = []
+    load_file = cantools.database.load_file
+    monkeypatch.setattr(
+        cantools.database, "load_file", lambda *a, **k: parsed.append(a) or load_file(*a, **k)
+    )
+    text = (DATA / "other_rig.toml").read_text().replace(
+        "fingertip_offset_m = 0.140", "fingertip_offset_m = 0.140\ntendon_travel_m = 0.004\n"
+        "controller_hz = 250"
+    )
+    path = _rig_file(tmp_path, text)
+    shutil.copy(DATA / "other_wrist.dbc", tmp_path / "other_wrist.dbc")
+    out = tmp_path / "session"
+    code, data, err = _cli(capsys, "record", "--camera", "sim", "--rig", str(path),
+                           "--duration-s", "1", "--out", str(out), "--quiet")  # fmt: skip
+    assert code == 0, err
+    assert len(parsed) == 1  # the DBC is parsed once per record
+    counts = data["controller"]
+    assert counts["clamps"]["tendon_travel"] > 0  # 4 mm of travel clips a 0.22 m spin
+    rig = Rig.load(path)
+    cmd_id = rig.protocol().frame_id("motor_cmd_1")
+    reader = SessionReader(out)
+    t = [m.timestamp for m in reader.can_messages() if m.arbitration_id == cmd_id]
+    rate_hz = (len(t) - 1) / (t[-1] - t[0])
+    assert rate_hz == pytest.approx(250, rel=0.02)
+    stored = json.loads((out / "session.json").read_text())
+    assert stored["extra"]["controller"] == counts
+
+
+def test_the_stored_dbc_enters_the_resume_hash(rig_session, tmp_path):
+    from kerchief.processing.resume import inputs_hash
+
+    session = tmp_path / "s"
+    shutil.copytree(rig_session, session, ignore=shutil.ignore_patterns("derived"))
+    before = inputs_hash(session, {})
+    with open(session / "rig" / "wrist.dbc", "a") as f:
+        f.write("\n")
+    assert inputs_hash(session, {}) != before

@@ -209,6 +209,9 @@ def _process_locked(
     summary["options"] = opts.to_dict()
     summary["kerchief_version"] = __version__
     summary["inputs_hash"] = inputs_hash
+    controller = prepared.reader.manifest.extra.get("controller")
+    if controller:  # the twin's controller: how often each limit clipped its commands
+        summary["controller"] = controller
     # Swap the new outputs in. The completion marker goes first: a kill from here on leaves
     # no summary.json (so `batch --resume` processes the session again), never one whose
     # hash vouches for outputs that are half old, half new.

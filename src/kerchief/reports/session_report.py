@@ -104,6 +104,10 @@ def headline_cards(summary: dict) -> str:
     r2 = fmt_num(summary.get("tracking_r2"), ".4f")
     samples = summary.get("tracking_samples")
     tracking_note = f"R² {r2}" + (f" · {samples} encoder samples" if samples else "")
+    controller = summary.get("controller") or {}
+    if controller.get("cycles"):  # why tracking is poor: the limits clipped the commands
+        clipped = (controller.get("clamps") or {}).get("commands_clipped", 0)
+        tracking_note += f" · {100 * clipped / controller['cycles']:.1f} % of commands clipped"
     agreement = (
         f"RMSE {fmt_num(cmp.get('unfolding_rmse'), '.3f')} · "
         f"r {fmt_num(cmp.get('correlation'), '.3f')} · "
@@ -224,7 +228,23 @@ def _problems(problems: list) -> str:
     return f'<div class="problems"><b>{len(problems)} problem(s)</b><ul>{items}</ul></div>'
 
 
-SECTIONS = ("clock", "frame_timing", "sim", "comparison", "options", "problems")
+SECTIONS = ("clock", "frame_timing", "sim", "comparison", "options", "problems", "controller")
+
+
+def _controller_section(controller: dict | None) -> str:
+    """The wrist controller's limit clamps and saturated corrections (the twin's record)."""
+    if not controller:
+        return "<p>not recorded (the twin records its controller's counts)</p>"
+    cycles = controller.get("cycles") or 0
+    rows = [("control cycles", cycles)]
+    for group, label in (
+        ("clamps", "commands clipped by"),
+        ("saturated_cycles", "cycles at bound"),
+    ):
+        for name, count in (controller.get(group) or {}).items():
+            share = f" ({100 * count / cycles:.1f} %)" if cycles else ""
+            rows.append((f"{label} {name}", f"{count}{share}"))
+    return _kv(rows)
 
 
 def details_html(summary: dict) -> str:
@@ -237,6 +257,10 @@ def details_html(summary: dict) -> str:
         ("Simulator and comparison", _sim_section(sim, cmp)),
         ("Clock fit (camera → host)", _clock_section(summary.get("clock"))),
         ("Frame timing", _timing_section(summary.get("frame_timing"))),
+        (
+            "Wrist controller: limit clamps and saturation",
+            _controller_section(summary.get("controller")),
+        ),
         ("Processing options", _kv([(k, _value(v)) for k, v in options.items()])),
         ("All summary values", _kv(rest)),
         ("summary.json", f"<pre>{esc(json.dumps(summary, indent=2))}</pre>"),
