@@ -7,97 +7,94 @@ once here, so a flag means the same thing (and is checked the same way) everywhe
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
 
 from kerchief.errors import ConfigError
 
 
-def add_processing_options(p: argparse.ArgumentParser, *, simulate: bool = True) -> None:
-    """The measuring options (``simulate``: also --no-sim, for commands that run the sim)."""
-    g = p.add_argument_group("measuring options (the same for process, batch, segment, live)")
-    g.add_argument(
-        "--segmenter",
-        choices=("classical", "sam2"),
-        default="classical",
+@dataclass(frozen=True)
+class MeasuringFlag:
+    """One measuring flag and the :class:`~kerchief.stage.options.ProcessOptions` field it
+    sets: ``to_option`` turns the parsed value into the field's value."""
+
+    option: str
+    flag: str
+    kwargs: dict
+    to_option: Callable[[Any], Any] = field(default=lambda v: v)
+    sim_only: bool = False  # only on commands that run the simulator
+
+    @property
+    def dest(self) -> str:
+        return self.flag.lstrip("-").replace("-", "_")
+
+
+_SAM2 = "with --segmenter sam2: "
+MEASURING_FLAGS = (
+    MeasuringFlag("segmenter", "--segmenter", dict(
+        choices=("classical", "sam2"), default="classical",
         help="classical (colour + depth, no weights; default) or sam2 (needs kerchief[sam2] "
-        "and a checkpoint)",
-    )
-    g.add_argument(
-        "--sam2-checkpoint", metavar="PT",
-        help="with --segmenter sam2: path of a SAM-2 checkpoint (.pt), e.g. sam2.1_hiera_tiny.pt",
-    )  # fmt: skip
-    g.add_argument(
-        "--sam2-config", metavar="NAME",
-        help="with --segmenter sam2: config name inside the sam2 package "
-        "(default configs/sam2.1/sam2.1_hiera_t.yaml)",
-    )  # fmt: skip
-    g.add_argument(
-        "--sam2-image-size", type=int, metavar="PX",
-        help="with --segmenter sam2: input size, a multiple of 32 (1024 as released; 256 on CPU)",
-    )  # fmt: skip
-    g.add_argument(
-        "--sam2-device", default="auto", metavar="DEV",
-        help="with --segmenter sam2: auto, cpu or cuda[:N] (does not change the masks)",
-    )  # fmt: skip
-    g.add_argument(
-        "--prompt-box", metavar="X0,Y0,X1,Y1",
-        help="first-frame box around the cloth, in colour-image pixels",
-    )  # fmt: skip
-    g.add_argument(
-        "--prompt-point", action="append", default=[], metavar="X,Y",
-        help="first-frame point on the cloth, in pixels (repeatable)",
-    )  # fmt: skip
-    g.add_argument(
-        "--prompt-bg-point", action="append", default=[], metavar="X,Y",
-        help="first-frame point NOT on the cloth, in pixels (repeatable)",
-    )  # fmt: skip
-    g.add_argument(
-        "--area-form",
-        choices=("median", "per_pixel"),
-        default="per_pixel",
+        "and a checkpoint)")),
+    MeasuringFlag("sam2_checkpoint", "--sam2-checkpoint", dict(
+        metavar="PT", help=_SAM2 + "path of a SAM-2 checkpoint (.pt), e.g. sam2.1_hiera_tiny.pt")),
+    MeasuringFlag("sam2_config", "--sam2-config", dict(
+        metavar="NAME", help=_SAM2 + "config name inside the sam2 package "
+        "(default configs/sam2.1/sam2.1_hiera_t.yaml)")),
+    MeasuringFlag("sam2_image_size", "--sam2-image-size", dict(
+        type=int, metavar="PX",
+        help=_SAM2 + "input size, a multiple of 32 (default 1024 as released; 256 on CPU)")),
+    MeasuringFlag("sam2_device", "--sam2-device", dict(
+        metavar="DEV", help=_SAM2 + "auto, cpu or cuda[:N] (default auto; does not change "
+        "the masks)")),
+    MeasuringFlag("prompt_box", "--prompt-box", dict(
+        metavar="X0,Y0,X1,Y1", help="first-frame box around the cloth, in colour-image pixels")),
+    MeasuringFlag("prompt_points", "--prompt-point", dict(
+        action="append", default=[], metavar="X,Y",
+        help="first-frame point on the cloth, in pixels (repeatable)"), tuple),
+    MeasuringFlag("prompt_bg_points", "--prompt-bg-point", dict(
+        action="append", default=[], metavar="X,Y",
+        help="first-frame point NOT on the cloth, in pixels (repeatable)"), tuple),
+    MeasuringFlag("area_form", "--area-form", dict(
+        choices=("median", "per_pixel"), default="per_pixel",
         help="area behind the unfolding ratio: per_pixel (sum Z_i^2/(fx fy), default) or the "
-        "paper's median form N_px (Z/fx)(Z/fy); both areas are always in metrics.parquet",
-    )
-    g.add_argument(
-        "--no-register-depth", action="store_true",
+        "paper's median form N_px (Z/fx)(Z/fy); both areas are always in metrics.parquet")),
+    MeasuringFlag("register_depth", "--no-register-depth", dict(
+        action="store_true",
         help="measure raw depth on colour pixels instead of registering depth to the colour "
-        "camera first (wrong on a D435; only to see what registration is worth)",
-    )  # fmt: skip
-    if simulate:
-        g.add_argument("--no-sim", action="store_true", help="skip the simulator comparison")
-    g.add_argument(
-        "--seed", type=int, default=0, help="seed of the simulator and segmenter (0..2^31-1)"
-    )
-    if simulate:
-        g.add_argument(
-            "--sim-params", metavar="FIT.json",
-            help="compare against a fitted model (`kerchief sim fit`'s fit.json) instead of "
-            "the reference scene",
-        )  # fmt: skip
+        "camera first (wrong on a D435; only to see what registration is worth)"),
+        lambda v: not v),
+    MeasuringFlag("simulate", "--no-sim", dict(
+        action="store_true", help="skip the simulator comparison"), lambda v: not v, True),
+    MeasuringFlag("seed", "--seed", dict(
+        type=int, default=0, help="seed of the simulator and segmenter (0..2^31-1, default 0)")),
+    MeasuringFlag("sim_params", "--sim-params", dict(
+        metavar="FIT.json", help="compare against a fitted model (`kerchief sim fit`'s "
+        "fit.json) instead of the reference scene"), sim_only=True),
+)  # fmt: skip
+
+
+def add_processing_options(p: argparse.ArgumentParser, *, simulate: bool = True) -> None:
+    """The measuring options, one flag per ProcessOptions field (``simulate``: also the
+    simulator's, for commands that run it)."""
+    g = p.add_argument_group("measuring options (the same for process, batch, segment, live)")
+    for f in MEASURING_FLAGS:
+        if simulate or not f.sim_only:
+            g.add_argument(f.flag, **f.kwargs)
 
 
 def options_from_args(args: argparse.Namespace):
-    """The :class:`~kerchief.stage.options.ProcessOptions` the parsed flags describe."""
+    """The :class:`~kerchief.stage.options.ProcessOptions` the parsed flags describe; a
+    field whose flag the command lacks keeps its default."""
     from kerchief.stage.options import ProcessOptions
 
-    sam2_flags = [f for f in ("sam2_checkpoint", "sam2_config", "sam2_image_size")
-                  if getattr(args, f, None) is not None]  # fmt: skip
+    sam2_flags = [f.flag for f in MEASURING_FLAGS
+                  if f.option.startswith("sam2_") and getattr(args, f.dest, None) is not None]  # fmt: skip
     if args.segmenter != "sam2" and sam2_flags:
-        flag = "--" + sam2_flags[0].replace("_", "-")
-        raise ConfigError(f"{flag} is only used with --segmenter sam2")
-    return ProcessOptions(
-        segmenter=args.segmenter,
-        sam2_checkpoint=args.sam2_checkpoint,
-        sam2_config=args.sam2_config,
-        sam2_image_size=args.sam2_image_size,
-        prompt_box=args.prompt_box,
-        prompt_points=tuple(args.prompt_point),
-        prompt_bg_points=tuple(args.prompt_bg_point),
-        area_form=args.area_form,
-        register_depth=not args.no_register_depth,
-        simulate=not getattr(args, "no_sim", False),
-        seed=args.seed,
-        sim_params=getattr(args, "sim_params", None),
-    )
+        raise ConfigError(f"{sam2_flags[0]} is only used with --segmenter sam2")
+    values = {f.option: f.to_option(getattr(args, f.dest)) for f in MEASURING_FLAGS
+              if hasattr(args, f.dest)}  # fmt: skip
+    return ProcessOptions(**{k: v for k, v in values.items() if v is not None})
 
 
 def add_quiet_flag(p: argparse.ArgumentParser) -> None:
