@@ -6,7 +6,7 @@ import can
 import pytest
 
 from kerchief.capture.can_io import (
-    CanCapture,
+    BusReader,
     CanLogWriter,
     CanReadResult,
     import_can_log,
@@ -102,7 +102,7 @@ def test_writer_flushes_so_an_unclosed_file_is_readable(tmp_path):
 def test_capture_from_a_virtual_bus(tmp_path):
     rx = open_bus("virtual:kerchief_test_capture")
     tx = can.Bus(interface="virtual", channel="kerchief_test_capture")
-    cap = CanCapture(rx, CanLogWriter(tmp_path / "cap.blf")).start()
+    cap = BusReader(rx, CanLogWriter(tmp_path / "cap.blf")).start()
     for i in range(20):
         tx.send(can.Message(arbitration_id=0x100 + i, data=[i]))
     deadline = time.monotonic() + 2.0

@@ -148,8 +148,10 @@ def _rig_file(tmp_path: Path, text: str) -> Path:
         # what the controller would refuse mid-record is refused by `rig check`
         ("[wrist]\nw_m = 0.030\n", "wrist.tendon_travel_m"),
         ("[wrist]\nmotor_velocity_rev_s = 40.0\n", "wrist.motor_velocity_rev_s"),
-        ("[can]\ndbc = 'my_wirst.dbc'\n[can.signals.joint_1]\nmessage = 'A'\nsignal = 'B'\n",
-         "can.dbc: DBC file"),  # fmt: skip
+        (
+            "[can]\ndbc = 'my_wirst.dbc'\n[can.signals.joint_1]\nmessage = 'A'\nsignal = 'B'\n",
+            "can.dbc: DBC file",
+        ),  # fmt: skip
     ],
 )
 def test_rig_check_runs_every_check_and_names_file_and_field(tmp_path, capsys, text, needle):
@@ -219,9 +221,13 @@ def test_the_twin_runs_with_the_rigs_limits_and_control_rate(tmp_path, capsys, m
     monkeypatch.setattr(
         cantools.database, "load_file", lambda *a, **k: parsed.append(a) or load_file(*a, **k)
     )
-    text = (DATA / "other_rig.toml").read_text().replace(
-        "fingertip_offset_m = 0.140", "fingertip_offset_m = 0.140\ntendon_travel_m = 0.004\n"
-        "controller_hz = 250"
+    text = (
+        (DATA / "other_rig.toml")
+        .read_text()
+        .replace(
+            "fingertip_offset_m = 0.140",
+            "fingertip_offset_m = 0.140\ntendon_travel_m = 0.004\ncontroller_hz = 250",
+        )
     )
     path = _rig_file(tmp_path, text)
     shutil.copy(DATA / "other_wrist.dbc", tmp_path / "other_wrist.dbc")

@@ -2,10 +2,9 @@ import cv2
 import numpy as np
 import pytest
 
-from kerchief.capture.manifest import IntrinsicsModel, SessionManifest, default_camera
-from kerchief.capture.session_writer import SessionWriter
+from kerchief.capture.manifest import IntrinsicsModel
 from kerchief.errors import DataError, MissingDependencyError, SessionError
-from kerchief.sources import ImageFolderSource, SessionReplaySource
+from kerchief.sources import ImageFolderSource
 from kerchief.sources.folder import seconds_to_ns
 
 W, H = 32, 24
@@ -70,17 +69,13 @@ def test_folder_skips_a_corrupt_image(tmp_path):
         assert src.problems.counts["corrupt_frame"] == 1
 
 
-def test_session_replay_source(tmp_path):
-    m = SessionManifest(camera=default_camera(W, H, color_format="png"))
-    with SessionWriter(tmp_path, m, with_can=False) as w:
-        for i in range(3):
-            w.write_frame(np.full((H, W, 3), i, np.uint8), np.full((H, W), i, np.uint16), i + 1)
-    src = SessionReplaySource(tmp_path)
+def test_a_source_reads_only_when_open(tmp_path):
+    _tum_folder(tmp_path)
+    src = ImageFolderSource(tmp_path)
     with pytest.raises(SessionError, match="not open"):
         src.read()
     with src:
-        assert src.camera() == m.camera
-        assert [f.t_ns for f in src] == [1, 2, 3]
+        assert len(list(src)) == 4
         assert src.read_latest() is None
 
 

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from kerchief.errors import ConfigError
-from kerchief.live.runner import DropOldestQueue, paced, run_live, slowed
+from kerchief.live.runner import DropOldestQueue, run_live, slowed
+from kerchief.pacing import paced
 from kerchief.types import Frame, FrameRecord
 
 

@@ -12,7 +12,7 @@ from kerchief.errors import DataError, SessionError
 from kerchief.metrics.series import mean_and_cv
 from kerchief.processing.process import process_session
 from kerchief.sinks import rerun_layout as L
-from kerchief.sinks.rerun_session import read_rrd, rrd_column, rrd_scalars, write_session_rrd
+from kerchief.sinks.rerun_session import read_rrd, rrd_column, rrd_scalars
 from kerchief.sinks.rerun_sink import RerunSink, RunningCV
 from session_copies import copy_session
 
@@ -72,15 +72,6 @@ def test_pinhole_is_the_manifests_colour_intrinsics(processed):
     np.testing.assert_allclose(m, [[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1]], rtol=1e-6)
 
 
-def test_write_session_rrd_from_files_sends_columns(processed, tmp_path):
-    table = pd.read_parquet(processed / "derived" / "metrics.parquet")
-    out = write_session_rrd(processed, out=tmp_path / "files.rrd")
-    chunks = _check_recording(out, table)
-    # columns: the whole series arrives in one chunk, not one chunk per frame
-    assert len([c for c in chunks[L.UNFOLDING_MEASURED] if not c.is_static]) == 1
-    assert not list(tmp_path.glob(".*.tmp*"))
-
-
 def test_running_cv_is_the_cv_of_the_trailing_window():
     cv = RunningCV(window_s=0.1)
     values = [1.0, 2.0, 3.0, math.nan, 5.0, 6.0]
@@ -115,9 +106,3 @@ def test_bad_inputs_have_clear_messages(tmp_path, processed):
         read_rrd(cut)
     with pytest.raises(SessionError, match="no such recording"):
         read_rrd(tmp_path / "missing.rrd")
-    empty = tmp_path / "s"
-    import shutil
-
-    shutil.copytree(processed, empty, ignore=shutil.ignore_patterns("derived"))
-    with pytest.raises(SessionError, match="run 'kerchief process' first"):
-        write_session_rrd(empty)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -124,17 +125,27 @@ def open_bus(spec: str, **kwargs) -> can.BusABC:
         raise ConfigError(f"cannot open CAN bus {spec!r}: {err}") from None
 
 
-class CanCapture:
-    """Receive from a bus in a background thread into a :class:`CanLogWriter`."""
+class BusReader:
+    """The one bus-reader thread (python-can's Notifier, for one consumer): receives from
+    ``bus`` and hands each message to ``on_message`` and/or ``writer`` (a
+    :class:`CanLogWriter`, flushed while the bus is quiet, so the on-disk log stays at most
+    one interval behind). A bus error ends reading, not the caller: it is kept in ``error``."""
 
-    def __init__(self, bus: can.BusABC, writer: CanLogWriter) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        writer: CanLogWriter | None = None,
+        on_message: Callable[[can.Message], None] | None = None,
+        name: str = "kerchief-can-reader",
+    ) -> None:
         self.bus = bus
         self.writer = writer
+        self.on_message = on_message
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="can-capture", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self.error: str | None = None
 
-    def start(self) -> CanCapture:
+    def start(self) -> BusReader:
         self._thread.start()
         return self
 
@@ -142,23 +153,26 @@ class CanCapture:
         while not self._stop.is_set():
             try:
                 msg = self.bus.recv(timeout=0.05)
-            except can.CanError as err:  # a bus error ends capture but not the recording
+            except can.CanError as err:
                 self.error = str(err)
                 return
             if msg is not None:
-                self.writer.write(msg)
-            else:
-                # quiet bus: still keep the on-disk log at most one interval behind
+                if self.on_message is not None:
+                    self.on_message(msg)
+                if self.writer is not None:
+                    self.writer.write(msg)
+            elif self.writer is not None:
                 self.writer.flush()
 
     @property
     def count(self) -> int:
-        return self.writer.count
+        return 0 if self.writer is None else self.writer.count
 
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
-        self.writer.flush()
+        if self.writer is not None:
+            self.writer.flush()
 
 
 @dataclass

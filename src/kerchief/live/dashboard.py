@@ -21,7 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from kerchief.errors import ConfigError
-from kerchief.live.runner import paced, run_live, slowed
+from kerchief.live.runner import run_live, slowed
+from kerchief.pacing import paced
 from kerchief.sinks import rerun_viewer as viewers
 from kerchief.sinks.rerun_sink import RerunSink
 

@@ -120,22 +120,6 @@ class LiveStats:
         }
 
 
-def paced(frames: Iterable[Frame], speed: float = 1.0) -> Iterator[Frame]:
-    """Yield frames at their recorded pace (``t_ns``), ``speed`` times faster; 0 = no pacing."""
-    if not (speed >= 0):
-        raise ConfigError(f"--speed must be >= 0 (0: as fast as possible), got {speed}")
-    start: tuple[int, float] | None = None
-    for frame in frames:
-        if speed > 0:
-            if start is None:
-                start = (frame.t_ns, time.monotonic())
-            due = start[1] + (frame.t_ns - start[0]) / 1e9 / speed
-            delay = due - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-        yield frame
-
-
 def run_live(
     frames: Iterable[Frame],
     process: ProcessStage,

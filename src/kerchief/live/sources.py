@@ -31,10 +31,9 @@ from kerchief.checks import check_duration_s
 from kerchief.errors import ConfigError, DataError
 from kerchief.live.stage import live_stage
 from kerchief.live.wrist import LiveWristState
+from kerchief.pacing import Pacer
 from kerchief.stage.options import ProcessOptions
 from kerchief.types import Frame, SessionContext
-
-_PACE_SLICE_S = 0.05  # how often a paced wait looks at the stop flag
 
 
 @dataclass
@@ -64,11 +63,6 @@ def parse_can(spec: str | None) -> str | None:
         return spec
     parse_interface(spec)
     return spec
-
-
-def _sleep_until(due_monotonic_s: float, stop: threading.Event) -> None:
-    while (left := due_monotonic_s - time.monotonic()) > 0 and not stop.is_set():
-        stop.wait(min(left, _PACE_SLICE_S))
 
 
 def _open_recorder(record_dir: str | None, manifest: Any, with_can: bool, rig=None):
@@ -118,13 +112,12 @@ def open_twin_source(
     steps = run.steps()
 
     def frames() -> Iterator[Frame]:
-        wall0 = time.monotonic()
+        pacer = Pacer(1.0, stop)  # real time; a set stop ends the wait
         try:
             for step in steps:
                 if stop.is_set():
                     return
-                due = wall0 + (step.truth["exposure_t_ns"] - run.start_host_ns) / 1e9
-                _sleep_until(due, stop)
+                pacer.wait(step.truth["exposure_t_ns"])
                 wrist.push_many(step.can_messages)
                 if writer is not None:
                     for msg in step.can_messages:
@@ -145,33 +138,16 @@ def open_twin_source(
     return source
 
 
-def _bus_reader(
-    bus, wrist: LiveWristState, stop: threading.Event, errors: list, writer=None
-) -> None:
-    import can
-
-    while not stop.is_set():
-        try:
-            msg = bus.recv(timeout=0.05)
-        except can.CanError as err:  # the bus failing ends the wrist feed, not the dashboard
-            errors.append(str(err))
-            return
-        if msg is not None:
-            wrist.push(msg)
-            if writer is not None:
-                writer.write_can(msg)
-
-
 def open_device_source(
     camera: str, can_spec: str | None, strategy: str, duration_s: float | None,
     stop: threading.Event, record_dir: str | None = None, max_pair_gap_ms: float | None = None,
     rig=None,
 ) -> LiveSource:  # fmt: skip
     """A RealSense camera (or recording) and, if given, a CAN bus read in a thread."""
-    from kerchief.capture.can_io import open_bus
+    from kerchief.capture.can_io import BusReader, open_bus
     from kerchief.capture.manifest import SessionManifest, StrategyModel
     from kerchief.control.strategies import make_strategy
-    from kerchief.live.runner import paced
+    from kerchief.pacing import paced
     from kerchief.recording.record import parse_camera
     from kerchief.sources.realsense import RealSenseSource
 
@@ -199,18 +175,20 @@ def open_device_source(
             source.info["recorded"] = str(record_dir)
         name = record_dir or f"live-{kind}"
         source.context = SessionContext(name, manifest, float(manifest.camera.fps))
-        errors: list[str] = []
-        source.info["can_errors"] = errors
         if can_spec is not None:
             bus = open_bus(can_spec, **(rig.bus_options() if rig is not None else {}))
             source.closers.append(bus.shutdown)
-            source.wrist = LiveWristState(manifest.wrist.to_geometry(), protocol)
-            thread = threading.Thread(
-                target=_bus_reader, args=(bus, source.wrist, stop, errors, writer),
-                name="kerchief-live-can", daemon=True,
-            )  # fmt: skip
-            thread.start()
-            source.closers.append(lambda: thread.join(timeout=2.0))
+            wrist = source.wrist = LiveWristState(manifest.wrist.to_geometry(), protocol)
+
+            def on_message(msg) -> None:
+                wrist.push(msg)
+                if writer is not None:
+                    writer.write_can(msg)
+
+            # the bus failing ends the wrist feed, not the dashboard (its error is reported)
+            reader = BusReader(bus, on_message=on_message, name="kerchief-live-can").start()
+            source.info["can_reader"] = reader
+            source.closers.append(reader.stop)
     except BaseException:
         source.close()
         raise
@@ -325,6 +303,7 @@ def run_live_sources(
     if source.wrist is not None:
         result["can_frames"] = source.wrist.stats.frames
         result["encoder_rows"] = source.wrist.encoder_rows
-    if source.info.get("can_errors"):
-        result["can_error"] = source.info["can_errors"][0]
+    reader = source.info.get("can_reader")
+    if reader is not None and reader.error is not None:
+        result["can_error"] = reader.error
     return result

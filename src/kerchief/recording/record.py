@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kerchief.capture.can_io import CanCapture, import_can_log, open_bus
+from kerchief.capture.can_io import BusReader, import_can_log, open_bus
 from kerchief.capture.clock import fit_clock, frame_timing
 from kerchief.capture.manifest import SessionManifest, StrategyModel, write_manifest
 from kerchief.capture.rig import Rig, session_protocol
@@ -146,7 +146,7 @@ def record_source(
             source=source_name, camera=source.camera(), strategy=StrategyModel(name=strategy)
         )
         with SessionWriter(out_dir, manifest, with_can=bus is not None) as writer:
-            capture = CanCapture(bus, writer.can_log).start() if bus is not None else None
+            capture = BusReader(bus, writer.can_log).start() if bus is not None else None
             t_end = None if duration_s is None else time.monotonic() + duration_s
             try:
                 while t_end is None or time.monotonic() < t_end:

@@ -2,6 +2,5 @@
 
 from kerchief.sources.base import FrameSource
 from kerchief.sources.folder import ImageFolderSource
-from kerchief.sources.replay import SessionReplaySource
 
-__all__ = ["FrameSource", "ImageFolderSource", "SessionReplaySource"]
+__all__ = ["FrameSource", "ImageFolderSource"]

@@ -38,6 +38,7 @@ from kerchief.capture.rig import Rig
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.strategies import Strategy, make_strategy
 from kerchief.errors import ConfigError
+from kerchief.pacing import Pacer
 from kerchief.sim.drive import SampledDrive, sample_drive
 from kerchief.sim.kernel_numba import pack_params
 from kerchief.sim.params import SimParams
@@ -343,6 +344,7 @@ def record_twin_session(
     # One worker encodes and writes frames (OpenCV releases the GIL) while the next frame
     # is simulated; a single worker keeps frames.csv in order. At most 4 frames in flight.
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="twin-writer")
+    pacer = Pacer(1.0 if cfg.realtime else 0.0)
     pending: deque = deque()
     with (
         SessionWriter(out_dir, run.manifest(), overwrite=overwrite) as writer,
@@ -353,9 +355,7 @@ def record_twin_session(
             for step in run.steps():
                 while len(pending) >= 4 or (pending and pending[0].done()):
                     pending.popleft().result()
-                if cfg.realtime:
-                    due = wall0 + (step.truth["exposure_t_ns"] - run.start_host_ns) / 1e9
-                    time.sleep(max(0.0, due - time.monotonic()))
+                pacer.wait(step.truth["exposure_t_ns"])
                 for msg in step.can_messages:
                     writer.write_can(msg)
                 if step.frame is not None:
