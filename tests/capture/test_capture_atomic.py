@@ -113,3 +113,19 @@ def test_a_killed_writer_that_is_a_zombie_counts_as_dead(tmp_path):
     finally:
         child.wait()
     assert pid_alive(os.getpid())
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o002])
+def test_a_rerun_recording_gets_the_umask_mode_not_0600(tmp_path, umask):
+    from kerchief.sinks.rerun_sink import RerunSink
+    from kerchief.twin.rig import TwinRun
+    from kerchief.types import SessionContext
+
+    old = os.umask(umask)
+    try:
+        sink = RerunSink(tmp_path / "x.rrd")
+        sink.open(SessionContext("s", TwinRun().manifest(), 30.0))
+        sink.close()
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "x.rrd").stat().st_mode) == 0o666 & ~umask

@@ -65,13 +65,11 @@ def pid_alive(pid: int) -> bool:
     return stat.rsplit(")", 1)[-1].split()[:1] != ["Z"]
 
 
-@contextlib.contextmanager
-def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temp path next to ``target``; on success it is renamed onto ``target``.
-
-    Use it for writers that want a path (pyarrow, cv2, rerun): write to the yielded path,
-    and the rename happens when the block exits without an exception.
-    """
+def temp_path_next_to(target: str | os.PathLike) -> Path:
+    """A new, empty temp file beside ``target`` (``.NAME.PID-RANDOM.tmp.EXT``) with the
+    permissions a new file gets here; the caller renames it onto ``target`` (``os.replace``)
+    when complete, or deletes it. For writers that keep a file open across calls (the Rerun
+    sink); a block that writes at once uses :func:`atomic_path`."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(
@@ -80,7 +78,23 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        os.chmod(tmp, new_file_mode())
+        os.chmod(tmp, new_file_mode())  # not mkstemp's private 0600
+    except OSError:
+        tmp.unlink()
+        raise
+    return tmp
+
+
+@contextlib.contextmanager
+def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temp path next to ``target``; on success it is renamed onto ``target``.
+
+    Use it for writers that want a path (pyarrow, cv2, rerun): write to the yielded path,
+    and the rename happens when the block exits without an exception.
+    """
+    target = Path(target)
+    tmp = temp_path_next_to(target)
+    try:
         yield tmp
         os.replace(tmp, target)
     finally:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import time
 from collections import deque
 from pathlib import Path
@@ -26,6 +25,7 @@ import cv2
 import numpy as np
 
 from kerchief.errors import DataError
+from kerchief.fileio.atomic import temp_path_next_to
 from kerchief.metrics.series import mean_and_cv
 from kerchief.sinks import rerun_layout as L
 from kerchief.types import FrameRecord, SessionContext
@@ -55,15 +55,6 @@ class RunningCV:
 
 def _finite(*values: float) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
-
-
-def _temp_next_to(target: Path) -> Path:
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(
-        prefix=f".{target.name}.{os.getpid()}-", suffix=".tmp.rrd", dir=target.parent
-    )
-    os.close(fd)
-    return Path(name)
 
 
 class RerunSink:
@@ -122,7 +113,7 @@ class RerunSink:
         )
         sinks: list[Any] = []
         if self.save_path is not None:
-            self._tmp = _temp_next_to(self.save_path)
+            self._tmp = temp_path_next_to(self.save_path)
             sinks.append(rr.FileSink(self._tmp))
         if self.serve is not None:
             server = rr.GrpcServerSink(
