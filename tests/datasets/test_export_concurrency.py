@@ -42,7 +42,7 @@ def other_export(tmp_path):
 
 
 def test_a_second_export_to_the_same_output_is_refused(session, tmp_path, other_export, capsys):
-    staging = tmp_path / f".ds.kerchief-staging-{other_export.pid}-1"
+    staging = tmp_path / f".ds.{other_export.pid}-staging"
     (staging / "data").mkdir(parents=True)  # the first export's work in progress
     code = main(["export", "lerobot", str(session), "--out", str(tmp_path / "ds")])
     err = capsys.readouterr().err.strip()
@@ -59,8 +59,8 @@ def test_a_live_exports_staging_is_kept_a_dead_ones_removed(session, tmp_path):
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     try:
-        live_staging = tmp_path / f".ds.kerchief-staging-{sleeper.pid}-7"
-        dead_staging = tmp_path / f".ds.kerchief-staging-{dead.pid}-8"
+        live_staging = tmp_path / f".ds.{sleeper.pid}-staging"
+        dead_staging = tmp_path / f".ds.{dead.pid}-staging"
         live_staging.mkdir()
         dead_staging.mkdir()
         summary = export_lerobot([session], tmp_path / "ds")

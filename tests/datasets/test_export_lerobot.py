@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -238,7 +240,9 @@ def test_interrupted_swap_is_reported(sessions, tmp_path):
     a, _, _ = sessions
     ds = tmp_path / "ds"
     export_lerobot([a], ds)
-    ds.rename(tmp_path / ".ds.kerchief-old")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])  # the killed export's pid
+    dead.wait()
+    ds.rename(tmp_path / f".ds.{dead.pid}-old")  # killed between the swap's two renames
     with pytest.raises(ConfigError, match="rename it back"):
         export_lerobot([a], ds, append=True)
 

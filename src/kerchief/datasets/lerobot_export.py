@@ -15,7 +15,6 @@ import dataclasses
 import json
 import os
 import shutil
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -30,40 +29,28 @@ from kerchief.datasets.session_input import SessionInput, open_session
 from kerchief.datasets.signals import check_missing_mode, read_signals
 from kerchief.datasets.stats import Stats, aggregate, from_json, to_json
 from kerchief.errors import ConfigError
-from kerchief.fileio.atomic import atomic_path, atomic_write_json, output_lock, pid_alive
+from kerchief.fileio.atomic import (
+    atomic_path,
+    atomic_write_json,
+    dir_leftovers,
+    output_lock,
+    staging_dir,
+    swap_dir,
+)
 
 DEFAULT_TASK = "spin the handkerchief until it is unfolded"
-
-
-def _staging(out: Path) -> Path:
-    return out.parent / f".{out.name}.kerchief-staging-{os.getpid()}-{time.time_ns()}"
-
-
-def _old(out: Path) -> Path:
-    return out.parent / f".{out.name}.kerchief-old"
-
-
-def _staging_owner(path: Path) -> int:
-    """The pid in a staging folder's name (0 if there is none)."""
-    parts = path.name.rsplit("-", 2)
-    return int(parts[1]) if len(parts) == 3 and parts[1].isdigit() else 0
 
 
 def _clean_leftovers(out: Path) -> None:
     """Remove what a killed export left. Runs under the output lock; a staging folder whose
     process still lives (an export of another kerchief without the lock) is never touched."""
-    old = _old(out)
-    if old.exists():
-        if out.exists():  # the swap finished; only the deletion of the old copy did not
-            shutil.rmtree(old, ignore_errors=True)
-        else:
+    for leftover, kind in dir_leftovers(out):
+        if kind == "old" and not out.exists():  # killed between the swap's two renames
             raise ConfigError(
-                f"{out}: an interrupted append left the previous dataset in {old}; "
-                f"rename it back to {out} (mv '{old}' '{out}') and run the export again"
+                f"{out}: an interrupted append left the previous dataset in {leftover}; "
+                f"rename it back to {out} (mv '{leftover}' '{out}') and run the export again"
             )
-    for stale in out.parent.glob(f".{out.name}.kerchief-staging-*"):
-        if not pid_alive(_staging_owner(stale)):
-            shutil.rmtree(stale, ignore_errors=True)
+        shutil.rmtree(leftover, ignore_errors=True)
 
 
 def _check_out(out: Path, sessions: Sequence[str | os.PathLike]) -> Path:
@@ -222,14 +209,15 @@ def _export(sessions, out, task, depth, codec, crf, append, on_frame, missing) -
         features = fmt.build_features(h, w, fps, depth_mode, color_codec, missing_mode)
     _check_sessions(inputs, features, fps, depth_mode, color_codec, out, missing_mode)
 
-    staging = _staging(out)
+    staging = staging_dir(out)
+    shutil.rmtree(staging, ignore_errors=True)
     try:
         if existing is not None:
             _link_tree(out, staging)
         else:
             staging.mkdir(parents=True)
         summary = _write_all(staging, inputs, features, fps, color_codec, task, existing, on_frame)
-        _swap(staging, out, existing is not None)
+        swap_dir(staging, out)  # replaces an empty folder the user made for it too
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
@@ -329,15 +317,3 @@ def _write_all(root, inputs, features, fps, color_codec, task, existing, on_fram
         "missing": fmt.missing_mode_of(features),
         "codec": color_codec.codec,
     }
-
-
-def _swap(staging: Path, out: Path, replacing: bool) -> None:
-    if not replacing:
-        if out.exists():
-            out.rmdir()  # an empty folder the user made for it
-        os.replace(staging, out)
-        return
-    old = _old(out)
-    os.replace(out, old)
-    os.replace(staging, out)
-    shutil.rmtree(old, ignore_errors=True)

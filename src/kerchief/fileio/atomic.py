@@ -1,5 +1,6 @@
-"""Atomic file writes (temp file in the same folder + rename) for everything in ``derived/``,
-stale temp-file cleanup, and an exclusive lock on an output.
+"""Atomic writes of files (temp file in the same folder + rename) and of folders (staging
+folder + swap), stale temp cleanup, and an exclusive lock on an output: the one scheme for
+everything kerchief writes.
 
 A reader never sees a half-written file: either the old content or the new one. The temp
 file sits in the target's folder so the final ``os.replace`` never crosses a file system;
@@ -13,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import glob
 import json
 import os
 import re
@@ -117,6 +119,39 @@ def atomic_write_text(target: str | os.PathLike, text: str) -> Path:
 
 def atomic_write_json(target: str | os.PathLike, obj: Any, indent: int = 2) -> Path:
     return atomic_write_text(target, json.dumps(obj, indent=indent, sort_keys=False) + "\n")
+
+
+def staging_dir(target: str | os.PathLike) -> Path:
+    """The folder a writer builds ``target``'s new content in, beside it:
+    ``.NAME.PID-staging`` (its path only; :func:`swap_dir` puts it in place when complete)."""
+    target = Path(os.path.abspath(target))
+    return target.parent / f".{target.name}.{os.getpid()}-staging"
+
+
+def swap_dir(staging: str | os.PathLike, target: str | os.PathLike) -> None:
+    """Put the complete folder ``staging`` in ``target``'s place. The old content is moved
+    aside first (``.NAME.PID-old``) and deleted after, so a kill between the two renames
+    leaves it whole there (:func:`dir_leftovers` finds it)."""
+    target = Path(os.path.abspath(target))
+    old = target.parent / f".{target.name}.{os.getpid()}-old"
+    if target.exists():
+        os.replace(target, old)
+    os.replace(staging, target)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def dir_leftovers(target: str | os.PathLike) -> list[tuple[Path, str]]:
+    """(folder, "staging" | "old") that writers who died (a kill -9) left beside ``target``;
+    a live writer's are not listed."""
+    target = Path(os.path.abspath(target))
+    out = []
+    for path in sorted(target.parent.glob(f".{glob.escape(target.name)}.*-*")):
+        m = _TEMP_DIR.match(path.name)
+        if m is None or path.name != f".{target.name}.{m.group(1)}-{m.group(2)}":
+            continue
+        if path.is_dir() and not path.is_symlink() and not pid_alive(int(m.group(1))):
+            out.append((path, m.group(2)))
+    return out
 
 
 def remove_stale_temps(

@@ -27,7 +27,13 @@ from pathlib import Path
 import numpy as np
 
 from kerchief.errors import DataError
-from kerchief.fileio.atomic import atomic_path, atomic_write_text
+from kerchief.fileio.atomic import (
+    atomic_path,
+    atomic_write_text,
+    dir_leftovers,
+    staging_dir,
+    swap_dir,
+)
 
 MANIFEST = "masks.json"
 FORMAT = "kerchief-masks"
@@ -54,8 +60,9 @@ class MaskWriter:
         if self.target.exists() and not self.target.is_dir():
             raise DataError(f"{self.target}: exists and is not a folder")
         self.target.parent.mkdir(parents=True, exist_ok=True)
-        _remove_dead_leftovers(self.target)
-        self.folder = self.target.parent / f".{self.target.name}.{os.getpid()}-staging"
+        for leftover, _ in dir_leftovers(self.target):  # a killed writer's; masks are redone
+            shutil.rmtree(leftover, ignore_errors=True)
+        self.folder = staging_dir(self.target)
         shutil.rmtree(self.folder, ignore_errors=True)
         self.folder.mkdir()
         self._done = False
@@ -112,28 +119,14 @@ class MaskWriter:
             return
         self._flush()
         self._write_manifest(complete=True)
-        old = self.target.parent / f".{self.target.name}.{os.getpid()}-old"
-        if self.target.exists():
-            os.replace(self.target, old)
-        os.replace(self.folder, self.target)
+        swap_dir(self.folder, self.target)
         self._done = True
-        shutil.rmtree(old, ignore_errors=True)
 
     def abort(self) -> None:
         """Discard the masks written so far; the old folder stays as it was."""
         if not self._done:
             self._done = True
             shutil.rmtree(self.folder, ignore_errors=True)
-
-
-def _remove_dead_leftovers(target: Path) -> None:
-    """Staging and old folders of writers that died (a kill -9) next to ``target``."""
-    from kerchief.fileio.atomic import pid_alive
-
-    for leftover in target.parent.glob(f".{target.name}.*-*"):
-        pid, _, kind = leftover.name.rsplit(".", 1)[-1].partition("-")
-        if kind in ("staging", "old") and pid.isdigit() and not pid_alive(int(pid)):
-            shutil.rmtree(leftover, ignore_errors=True)
 
 
 def read_mask_manifest(folder: str | os.PathLike) -> dict:
