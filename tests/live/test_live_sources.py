@@ -13,7 +13,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -22,12 +21,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from kerchief.capture.can_io import BusReader
 from kerchief.cli import main
 from kerchief.control.kinematics import encoder_angles_rad, fingertip_position_m
 from kerchief.control.protocol import WristProtocol
 from kerchief.control.wrist_log import decode_wrist_log
 from kerchief.errors import ConfigError
-from kerchief.live.sources import _bus_reader
 from kerchief.live.stage import OnlineClock
 from kerchief.live.wrist import LiveSimulator, LiveWristState
 from kerchief.sim import SampledDrive, SimParams, rollout
@@ -188,19 +187,17 @@ def test_no_prediction_before_the_first_command():
 def test_bus_reader_feeds_the_wrist_state_from_a_python_can_bus():
     channel = f"kerchief-live-test-{os.getpid()}"
     messages = _wrist_messages(np.arange(0, 0.2, 0.002), time.time_ns())
-    wrist, stop, errors = LiveWristState(), threading.Event(), []
+    wrist = LiveWristState()
     with can.Bus(interface="virtual", channel=channel) as rx, \
             can.Bus(interface="virtual", channel=channel) as tx:  # fmt: skip
-        reader = threading.Thread(target=_bus_reader, args=(rx, wrist, stop, errors))
-        reader.start()
+        reader = BusReader(rx, on_message=wrist.push).start()
         for msg in messages:
             tx.send(msg)
         deadline = time.monotonic() + 5.0
         while wrist.encoder_rows < len(messages) // 2 and time.monotonic() < deadline:
             time.sleep(0.01)
-        stop.set()
-        reader.join(timeout=2.0)
-    assert not errors and wrist.encoder_rows == len(messages) // 2
+        reader.stop()
+    assert reader.error is None and wrist.encoder_rows == len(messages) // 2
     assert wrist.stats.decoded == len(messages)
 
 

@@ -55,8 +55,26 @@ def float_in(
 
 
 def duration_s(max_s: float) -> Callable[[str], float]:
-    """Seconds: finite, > 0 and at most ``max_s``."""
-    return float_in(0.0, max_s, lo_open=True)
+    """``--duration-s``: seconds, finite, > 0 and at most ``max_s`` — the rule of
+    :func:`kerchief.checks.check_duration_s`, which API calls meet too."""
+    from kerchief.checks import check_duration_s
+    from kerchief.errors import ConfigError
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+            check_duration_s(value, max_s)
+        except ValueError as exc:  # ConfigError is one
+            message = str(exc) if isinstance(exc, ConfigError) else f"got {text!r}"
+            raise argparse.ArgumentTypeError(
+                message.removeprefix("--duration-s ")
+                if "--duration-s" in message
+                else f"must be a number of seconds, {message}"
+            ) from None
+        return value
+
+    parse.__name__ = "seconds"
+    return parse
 
 
 SEED = int_in(0, MAX_SEED)

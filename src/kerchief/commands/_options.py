@@ -97,6 +97,12 @@ def options_from_args(args: argparse.Namespace):
     return ProcessOptions(**{k: v for k, v in values.items() if v is not None})
 
 
+def check_address(args: argparse.Namespace) -> None:
+    """``--address`` (a Ray cluster) only goes with ``--executor ray``."""
+    if getattr(args, "address", None) is not None and args.executor != "ray":
+        raise ConfigError("--address needs --executor ray")
+
+
 def add_quiet_flag(p: argparse.ArgumentParser) -> None:
     """``--quiet``: no progress on stderr (``--json`` implies it). The one way, everywhere."""
     p.add_argument(

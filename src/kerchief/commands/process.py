@@ -11,6 +11,7 @@ from kerchief.commands._numbers import int_in
 from kerchief.commands._options import (
     add_processing_options,
     add_quiet_flag,
+    check_address,
     options_from_args,
     show_progress,
 )
@@ -150,8 +151,7 @@ def run_batch(args: argparse.Namespace) -> Result:
     def progress(it):
         return tqdm(it, total=len(args.sessions), desc="sessions", unit="session", file=sys.stderr)
 
-    if args.address is not None and args.executor != "ray":
-        raise ConfigError("--address needs --executor ray")
+    check_address(args)
     if args.executor == "ray":
         from kerchief.batch.ray_tasks import run_batch_ray
 

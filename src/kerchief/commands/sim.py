@@ -6,7 +6,7 @@ import argparse
 
 from kerchief.commands import Result, add_json_flag
 from kerchief.commands._numbers import SEED, duration_s, float_in, int_in
-from kerchief.commands._options import add_quiet_flag, show_progress
+from kerchief.commands._options import add_quiet_flag, check_address, show_progress
 from kerchief.control.strategies import STRATEGIES
 from kerchief.errors import ConfigError
 
@@ -132,15 +132,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_fit)
 
 
-def _check_duration(value: float) -> None:
-    if not value > 0:
-        raise ConfigError(f"--duration-s must be > 0, got {value}")
-
-
 def cmd_run(args: argparse.Namespace) -> Result:
     from kerchief.modelling.runs import build_params, parse_assignments, run_strategy
 
-    _check_duration(args.duration_s)
     params = build_params(parse_assignments(args.param))
     out = run_strategy(
         args.strategy,
@@ -161,7 +155,6 @@ def cmd_run(args: argparse.Namespace) -> Result:
 def cmd_strategies(args: argparse.Namespace) -> Result:
     from kerchief.modelling.runs import build_params, compare_strategies, parse_assignments
 
-    _check_duration(args.duration_s)
     if args.seeds < 0:
         raise ConfigError(f"--seeds must be >= 0, got {args.seeds}")
     out = compare_strategies(
@@ -183,9 +176,7 @@ def cmd_strategies(args: argparse.Namespace) -> Result:
 def cmd_sweep(args: argparse.Namespace) -> Result:
     from kerchief.modelling.runs import build_params, parse_assignments, sweep
 
-    _check_duration(args.duration_s)
-    if args.address is not None and args.executor != "ray":
-        raise ConfigError("--address needs --executor ray")
+    check_address(args)
     grid = {
         k: [s for s in v.split(",") if s] for k, v in parse_assignments(args.grid, "--grid").items()
     }
@@ -226,8 +217,7 @@ def cmd_fit(args: argparse.Namespace) -> Result:
     from kerchief.modelling.runs import build_params, parse_assignments
     from kerchief.stage.simulate import SIM_ENSEMBLE
 
-    if args.address is not None and args.executor != "ray":
-        raise ConfigError("--address needs --executor ray")
+    check_address(args)
     ensemble = SIM_ENSEMBLE if args.ensemble is None else args.ensemble
     if ensemble < 1:
         raise ConfigError(f"--ensemble must be >= 1, got {args.ensemble}")

@@ -23,6 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from kerchief.capture.problems import Problems
+from kerchief.concurrency import ordered_map
 from kerchief.metrics.area import pinhole_area, unfolding_ratio
 from kerchief.metrics.registration import needs_registration, register_depth_to_color
 from kerchief.segmentation import Segmenter
@@ -97,8 +98,6 @@ def registered_ahead(
     registration releases the GIL, so it runs beside decoding and segmenting on the other
     cores). A frame of the wrong size is passed on as it is: :func:`measure_frames` names
     and skips it. At most ``2 * workers`` frames are in flight."""
-    from concurrent.futures import ThreadPoolExecutor
-
     depth_k = calibration.depth if calibration.needs_registration else calibration.color
 
     def register(frame: Frame) -> Frame:
@@ -109,14 +108,7 @@ def registered_ahead(
     if not (options.register_depth and calibration.needs_registration):
         yield from frames
         return
-    pending: deque = deque()
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="kerchief-register") as pool:
-        for frame in frames:
-            pending.append(pool.submit(register, frame))
-            if len(pending) >= 2 * workers:
-                yield pending.popleft().result()
-        while pending:
-            yield pending.popleft().result()
+    yield from ordered_map(register, frames, workers, name="kerchief-register")
 
 
 class FrameContext(Protocol):

@@ -17,9 +17,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections import deque
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -35,6 +33,7 @@ from kerchief.capture.manifest import (
     WristGeometryModel,
 )
 from kerchief.capture.rig import Rig
+from kerchief.concurrency import ordered_map
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.strategies import Strategy, make_strategy
 from kerchief.errors import ConfigError
@@ -341,25 +340,19 @@ def record_twin_session(
     cfg = run.config
     wall0 = time.monotonic()
     result = TwinResult(str(out_dir), 0, 0, 0, 0, 0.0, 0.0)
-    # One worker encodes and writes frames (OpenCV releases the GIL) while the next frame
-    # is simulated; a single worker keeps frames.csv in order. At most 4 frames in flight.
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="twin-writer")
     pacer = Pacer(1.0 if cfg.realtime else 0.0)
-    pending: deque = deque()
     with (
         SessionWriter(out_dir, run.manifest(), overwrite=overwrite) as writer,
         TruthWriter(Path(out_dir), write_masks=cfg.write_masks) as truth,
     ):
         truth.write_clock(run.clock_truth())
-        try:
+
+        def frames() -> Iterator[Frame]:
             for step in run.steps():
-                while len(pending) >= 4 or (pending and pending[0].done()):
-                    pending.popleft().result()
                 pacer.wait(step.truth["exposure_t_ns"])
                 for msg in step.can_messages:
                     writer.write_can(msg)
                 if step.frame is not None:
-                    pending.append(pool.submit(writer.add_frame, step.frame))
                     result.frames_written += 1
                 else:
                     result.frames_dropped += 1
@@ -368,12 +361,16 @@ def record_twin_session(
                     progress(
                         result.frames_written, writer.can_messages_written, result.frames_dropped
                     )
+                if step.frame is not None:
+                    yield step.frame
+
+        # One worker encodes and writes frames (OpenCV releases the GIL) while the next frame
+        # is simulated; a single worker keeps frames.csv in order. At most 4 frames in flight.
+        try:
+            for _ in ordered_map(writer.add_frame, frames(), 1, ahead=4, name="twin-writer"):
+                pass
         except KeyboardInterrupt:
             result.interrupted = True
-        finally:
-            pool.shutdown(wait=True)
-            while pending:
-                pending.popleft().result()
         result.can_messages_written = writer.can_messages_written
         result.can_messages_dropped = run.can_dropped
         result.safety_stop = run.safety_stop
