@@ -18,7 +18,8 @@ from pathlib import Path
 import cv2
 
 from kerchief.segmentation import ClassicalSegmenter
-from kerchief.segmentation.synthetic import StarScene, iou
+from kerchief.segmentation.evaluate import iou
+from kerchief.segmentation.synthetic import StarScene
 
 
 def bench_classical(n: int) -> None:

@@ -55,9 +55,6 @@ class Intrinsics:
         if not (math.isfinite(self.depth_scale) and self.depth_scale > 0):
             raise ConfigError(f"depth_scale must be positive, got {self.depth_scale}")
 
-    def as_matrix(self) -> np.ndarray:
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
 
 @dataclass
 class Frame:

@@ -11,7 +11,8 @@ import pytest
 
 from kerchief.cli import main
 from kerchief.errors import DataError
-from kerchief.segmentation.synthetic import StarScene, iou
+from kerchief.segmentation.evaluate import iou
+from kerchief.segmentation.synthetic import StarScene
 from kerchief.sinks.mask_store import (
     MaskWriter,
     iter_masks,

@@ -19,6 +19,7 @@ pytest.importorskip("sam2")
 
 from kerchief.errors import ConfigError, MissingDependencyError  # noqa: E402
 from kerchief.segmentation import ClassicalTracker, Prompt  # noqa: E402
+from kerchief.segmentation.evaluate import iou  # noqa: E402
 from kerchief.segmentation.sam2_segmenter import (  # noqa: E402
     DEFAULT_CONFIG,
     RepromptPolicy,
@@ -26,7 +27,7 @@ from kerchief.segmentation.sam2_segmenter import (  # noqa: E402
     Sam2Segmenter,
     state_tensor_bytes,
 )
-from kerchief.segmentation.synthetic import StarScene, iou  # noqa: E402
+from kerchief.segmentation.synthetic import StarScene  # noqa: E402
 
 NO_REPROMPT = RepromptPolicy(enabled=False)
 SMALL = StarScene(width=160, height=120, tip_px=40, depth_m=0.8)

@@ -9,7 +9,8 @@ import pytest
 
 from kerchief.errors import ConfigError
 from kerchief.segmentation import ClassicalSegmenter, Prompt, parse_box
-from kerchief.segmentation.synthetic import StarScene, iou, star_polygon
+from kerchief.segmentation.evaluate import iou
+from kerchief.segmentation.synthetic import StarScene, star_polygon
 from kerchief.types import Frame
 
 

@@ -17,7 +17,8 @@ from kerchief.segmentation import (
     parse_point,
 )
 from kerchief.segmentation.colour import ColourModel
-from kerchief.segmentation.synthetic import BACKGROUND_RGB, StarScene, iou
+from kerchief.segmentation.evaluate import iou
+from kerchief.segmentation.synthetic import BACKGROUND_RGB, StarScene
 from kerchief.segmentation.track import check_track, edge_touch
 from kerchief.types import Frame
 

@@ -17,7 +17,7 @@ import pytest
 from kerchief.capture.session_reader import SessionReader
 from kerchief.metrics import pinhole_area, unfolding_ratio
 from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter
-from kerchief.segmentation.synthetic import iou
+from kerchief.segmentation.evaluate import iou
 from kerchief.stage.measure import Calibration
 from kerchief.twin.config import TwinCamera, TwinConfig
 from kerchief.twin.rig import record_twin_session

@@ -19,7 +19,7 @@ import numpy as np
 from kerchief.capture.can_io import CAN_LOG_NAME, CanReadResult, read_blf
 from kerchief.capture.manifest import MANIFEST_NAME, SessionManifest, read_manifest
 from kerchief.capture.problems import Problems
-from kerchief.capture.session_writer import DERIVED_DIR, INDEX_COLUMNS, INDEX_NAME, TRUTH_DIR
+from kerchief.capture.session_writer import DERIVED_DIR, INDEX_COLUMNS, INDEX_NAME
 from kerchief.errors import SessionError
 from kerchief.fileio.safe_io import (
     MAX_IMAGE_PIXELS,
@@ -71,10 +71,6 @@ class SessionReader:
     @property
     def derived_dir(self) -> Path:
         return self.root / DERIVED_DIR
-
-    @property
-    def truth_dir(self) -> Path:
-        return self.root / TRUTH_DIR
 
     @property
     def can_path(self) -> Path:

@@ -12,14 +12,13 @@ some CANSimple clients send (the ODrive reads only its first 4 bytes). Any other
 is a wrong-length frame.
 
 A wrist with other motors keeps the code: write a DBC and a :class:`ProtocolConfig`
-(``ProtocolConfig.from_dict`` / ``from_json_file``) saying, for each *role* below, which
+(``ProtocolConfig.from_dict``; a rig file's ``can.dbc`` and ``can.signals``) saying, for each *role* below, which
 message and signal carry it, on which bus id, and the scale to kerchief's units
 (motor positions in revolutions, velocities in rev/s, joint angles in radians).
 """
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from importlib import resources
@@ -151,15 +150,6 @@ class ProtocolConfig:
                 float(ref.get("scale", 1.0)),
             )
         return cls(dbc, signals)
-
-    @classmethod
-    def from_json_file(cls, path: str | Path) -> ProtocolConfig:
-        p = Path(path)
-        try:
-            data = json.loads(p.read_text())
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"protocol config {p} is not valid JSON: {exc}") from None
-        return cls.from_dict(data, base_dir=p.parent)
 
 
 @dataclass

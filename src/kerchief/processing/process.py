@@ -30,9 +30,9 @@ from kerchief.jsonable import to_jsonable
 from kerchief.metrics.series import detect_steady_state, time_to_stay_above
 from kerchief.segmentation import Segmenter
 from kerchief.sinks.mask_store import MaskWriter
+from kerchief.sinks.metrics_table import MetricsTableSink
 from kerchief.stage.options import ProcessOptions, with_rig_defaults
 from kerchief.stage.prepare import PreparedSession, iter_frame_records, prepare_session
-from kerchief.types import METRICS_COLUMNS, FrameRecord
 
 STEADY_WINDOW_S = 1.0
 STEADY_TOLERANCE = 0.02
@@ -133,23 +133,6 @@ def summarise(table: pd.DataFrame, prepared: PreparedSession) -> dict[str, Any]:
         }
     )
     return summary
-
-
-class MetricsTableSink:
-    """Collects per-frame rows (small: one dict per frame) and writes the parquet at close."""
-
-    def __init__(self) -> None:
-        self.rows: list[dict[str, Any]] = []
-
-    def write(self, record: FrameRecord) -> None:
-        self.rows.append(record.values)
-
-    def table(self) -> pd.DataFrame:
-        table = pd.DataFrame(self.rows, columns=list(METRICS_COLUMNS))
-        for name in ("frame_index", "t_ns", "device_t_ns", "mask_px"):
-            table[name] = table[name].astype("int64")
-        table["flags"] = table["flags"].astype(str)
-        return table
 
 
 def process_session(

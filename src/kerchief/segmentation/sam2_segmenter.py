@@ -37,8 +37,8 @@ import numpy as np
 from kerchief.errors import ConfigError, MissingDependencyError
 from kerchief.segmentation.base import Prompt, Segmenter, check_frame
 from kerchief.segmentation.classical import ClassicalConfig, ClassicalTracker
+from kerchief.segmentation.evaluate import iou
 from kerchief.segmentation.sam2_state import LazyFrames, new_inference_state, state_tensor_bytes
-from kerchief.segmentation.synthetic import iou
 from kerchief.types import Frame
 
 DEFAULT_CONFIG = "configs/sam2.1/sam2.1_hiera_t.yaml"

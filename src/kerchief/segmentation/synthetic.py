@@ -92,9 +92,3 @@ class StarScene:
     def frames(self, n: int, seed: int = 0) -> Iterator[tuple[Frame, np.ndarray]]:
         for i in range(n):
             yield self.render(i, seed)
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    """Intersection over union of two boolean masks (1.0 when both are empty)."""
-    union = np.count_nonzero(a | b)
-    return 1.0 if union == 0 else np.count_nonzero(a & b) / union

@@ -80,12 +80,6 @@ class ProcessOptions:
             return None
         return Prompt(points_xy=tuple(points), point_labels=tuple(labels), box_xyxy=box)
 
-    def hashed(self) -> dict[str, Any]:
-        """The fields a session's outputs depend on (what the resumability hash covers)."""
-        out = self.to_dict()
-        del out["sam2_device"]
-        return out
-
     def to_dict(self) -> dict[str, Any]:
         out = dict(self.__dict__)
         out["prompt_points"] = list(self.prompt_points)

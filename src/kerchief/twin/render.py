@@ -110,17 +110,6 @@ def fan_attributes(
     return out
 
 
-def triangle_shading(tris_cam: np.ndarray) -> np.ndarray:
-    """Lambert factor per triangle for a light at the camera: |cos(normal, view)|."""
-    a, b, c = tris_cam[:, 0], tris_cam[:, 1], tris_cam[:, 2]
-    n = np.cross(b - a, c - a)
-    centre = (a + b + c) / 3.0
-    norm = np.linalg.norm(n, axis=1) * np.linalg.norm(centre, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos = np.abs(np.sum(n * centre, axis=1)) / norm
-    return np.nan_to_num(cos, nan=0.0)
-
-
 class NoiseBank:
     """Pre-drawn noise larger than a frame; each frame takes a randomly shifted window.
 
