@@ -22,7 +22,7 @@ from kerchief.capture.session_reader import SessionReader
 from kerchief.recording.record import session_info
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.render import fan_attributes, fan_triangles, rasterize
-from kerchief.twin.rig import TwinRun, record_twin_session
+from kerchief.twin.run import TwinRun, record_twin_session
 
 DURATION_S = 5.0
 

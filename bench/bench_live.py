@@ -12,7 +12,7 @@ import tempfile
 from pathlib import Path
 
 from kerchief.live.dashboard import ViewerTargets, replay_session
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 
 def main() -> None:

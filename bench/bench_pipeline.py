@@ -92,7 +92,7 @@ def main() -> None:
     ap.add_argument("--short-s", type=float, default=10.0, help="short session length (300 frames)")
     ap.add_argument("--long-s", type=float, default=100.0, help="long session length (3000 frames)")
     args = ap.parse_args()
-    from kerchief.twin.rig import record_twin_session
+    from kerchief.twin.run import record_twin_session
 
     with tempfile.TemporaryDirectory() as tmp:
         short, long = Path(tmp) / "short", Path(tmp) / "long"

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from kerchief.batch.run import run_batch
 from kerchief.processing.process import process_session
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 OPTIONS = {"simulate": False, "seed": 0}
 

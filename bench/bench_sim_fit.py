@@ -20,7 +20,7 @@ from kerchief.modelling.fit import fit_sessions, parse_param_specs
 from kerchief.processing.process import process_session
 from kerchief.sim import SimParams
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 VARIANTS = [{}, {"tk_s": 3.0, "vt_rev_s": 3.0}, {"rt_m": 0.04, "tk_s": 1.5},
             {"vt_rev_s": 3.5}, {"rt_m": 0.045, "tk_s": 2.5}, {"v0_rev_s": 1.5}]  # fmt: skip

@@ -101,7 +101,7 @@ def small_twin_session(tmp_path_factory):
     tests that only read a session; a test that writes into one copies it first
     (``session_copies.copy_session``)."""
     from kerchief.twin.config import TwinCamera, TwinConfig
-    from kerchief.twin.rig import record_twin_session
+    from kerchief.twin.run import record_twin_session
 
     root = tmp_path_factory.mktemp("shared-twin") / "small"
     cfg = TwinConfig(camera=TwinCamera(width=160, height=120))

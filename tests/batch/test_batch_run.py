@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from kerchief.cli import main
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 
 @pytest.fixture(scope="module")

@@ -118,7 +118,7 @@ def test_a_killed_writer_that_is_a_zombie_counts_as_dead(tmp_path):
 @pytest.mark.parametrize("umask", [0o022, 0o002])
 def test_a_rerun_recording_gets_the_umask_mode_not_0600(tmp_path, umask):
     from kerchief.sinks.rerun_sink import RerunSink
-    from kerchief.twin.rig import TwinRun
+    from kerchief.twin.run import TwinRun
     from kerchief.types import SessionContext
 
     old = os.umask(umask)

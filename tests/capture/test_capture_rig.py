@@ -181,7 +181,7 @@ def test_the_unfolded_area_is_derived_once_from_the_tip_radius(tmp_path, capsys)
     session = tmp_path / "s"
     session.mkdir()
     from kerchief.capture.manifest import write_manifest
-    from kerchief.twin.rig import TwinRun
+    from kerchief.twin.run import TwinRun
 
     write_manifest(session, TwinRun().manifest())
     manifest = rig.attach(session)

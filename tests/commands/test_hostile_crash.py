@@ -29,7 +29,7 @@ from kerchief.capture.session_reader import SessionReader
 from kerchief.datasets.demo_session import write_demo_session
 from kerchief.sinks.mask_store import iter_masks, read_mask_manifest
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 RNG = np.random.default_rng(15)
 KERCHIEF = [sys.executable, "-m", "kerchief.cli"]

@@ -16,7 +16,7 @@ from kerchief.cli import main
 from kerchief.errors import DataError
 from kerchief.segmentation.evaluate import evaluate_masks, reference_masks
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 
 def cli(capsys, *argv):

@@ -14,7 +14,7 @@ from kerchief.capture.manifest import SessionManifest, default_camera
 from kerchief.capture.session_writer import SessionWriter
 from kerchief.cli import main
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 from kerchief.twin.truth import read_truth
 
 DATA = Path(__file__).parents[1] / "data" / "can"

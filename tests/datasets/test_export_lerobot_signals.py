@@ -21,7 +21,7 @@ from kerchief.datasets.lerobot_export import export_lerobot
 from kerchief.datasets.video import decode_video
 from kerchief.errors import ConfigError, DataError
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 STATE = [
     "joint_1_rad",

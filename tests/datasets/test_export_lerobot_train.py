@@ -21,7 +21,7 @@ import pytest
 
 from kerchief.cli import main
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 PYTHON = os.environ.get("KERCHIEF_LEROBOT_PYTHON", "")
 TRAIN = Path(PYTHON).parent / "lerobot-train" if PYTHON else Path("lerobot-train")

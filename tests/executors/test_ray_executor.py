@@ -22,7 +22,7 @@ from kerchief.batch.run import run_batch
 from kerchief.cli import main
 from kerchief.errors import MissingDependencyError
 from kerchief.processing.process import process_session
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 # The simulator comparison is left out to keep the module quick on two shared cores: it is
 # the same deterministic code whichever process runs it.

@@ -33,7 +33,7 @@ from kerchief.sim import SampledDrive, SimParams, rollout
 from kerchief.sinks import rerun_layout as L
 from kerchief.sinks.rerun_session import read_rrd, rrd_column, rrd_scalars
 from kerchief.twin.config import TwinConfig
-from kerchief.twin.rig import TwinRun
+from kerchief.twin.run import TwinRun
 from kerchief.types import Frame, WristGeometry
 
 DOCUMENTED = {

@@ -23,7 +23,7 @@ from kerchief.processing.process import process_session
 from kerchief.sim import SimParams
 from kerchief.stage.sim_model import sim_model
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import TwinRun, record_twin_session
+from kerchief.twin.run import TwinRun, record_twin_session
 
 TRUE = {"gamma_per_s": 2.0, "k_compression_n_m": 20.0}
 VARIANTS = [{}, {"tk_s": 3.0, "vt_rev_s": 3.0}, {"rt_m": 0.04, "tk_s": 1.5}]  # accel ramps

@@ -19,7 +19,7 @@ from kerchief.processing.process import (
     STEADY_WINDOW_S,
     process_session,
 )
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 from kerchief.twin.truth import read_truth
 from kerchief.types import METRICS_COLUMNS
 

@@ -23,7 +23,7 @@ from PIL import Image
 from kerchief.cli import main
 from kerchief.processing.process import process_session
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 WIDTH = 1200
 # Runs in the page after load: per image its decoded size and how much of it is not white

@@ -20,7 +20,7 @@ from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter
 from kerchief.segmentation.evaluate import iou
 from kerchief.stage.measure import Calibration
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 from kerchief.twin.truth import read_truth
 
 

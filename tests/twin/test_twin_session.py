@@ -8,7 +8,7 @@ from kerchief.capture.session_reader import SessionReader
 from kerchief.errors import ConfigError
 from kerchief.stage.measure import Calibration
 from kerchief.twin.config import TwinCamera, TwinClock, TwinConfig
-from kerchief.twin.rig import TwinRun, record_twin_session
+from kerchief.twin.run import TwinRun, record_twin_session
 from kerchief.twin.truth import read_truth
 
 

@@ -3,7 +3,7 @@
 A live source is a frame iterator plus a :class:`~kerchief.live.wrist.LiveWristState`
 that the CAN traffic is pushed into as it arrives:
 
-- ``--camera sim --can sim``: the synthetic twin (:class:`kerchief.twin.rig.TwinRun`)
+- ``--camera sim --can sim``: the synthetic twin (:class:`kerchief.twin.run.TwinRun`)
   run at real speed, paced by each frame's exposure time like ``kerchief record``; each
   frame's CAN messages are pushed just before the frame is handed on.
 - ``--camera realsense`` (first camera attached) or ``bag:PATH`` (a recording, paced at its
@@ -102,7 +102,7 @@ def open_twin_source(
     ``rig`` (a loaded :class:`~kerchief.capture.rig.Rig`): the twin built and decoded as
     the rig describes."""
     from kerchief.twin.config import TwinConfig
-    from kerchief.twin.rig import TwinRun
+    from kerchief.twin.run import TwinRun
 
     cfg = TwinConfig(start_host_ns=None, realtime=True)
     run = TwinRun(strategy, duration_s, seed, cfg, rig=rig)
@@ -277,7 +277,7 @@ def run_live_sources(
     stop = stop or threading.Event()
     interrupted: list[bool] = []
     if kind == "sim":
-        from kerchief.twin.rig import MAX_TWIN_DURATION_S
+        from kerchief.twin.run import MAX_TWIN_DURATION_S
 
         twin_s = MAX_TWIN_DURATION_S if duration_s is None else duration_s
         source = open_twin_source(strategy, twin_s, seed, stop, record_dir, rig=rig)

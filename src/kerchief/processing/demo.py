@@ -11,7 +11,7 @@ from kerchief.errors import ConfigError
 from kerchief.processing.process import process_session
 from kerchief.processing.resume import inputs_hash
 from kerchief.stage.options import ProcessOptions
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 
 def run_demo(

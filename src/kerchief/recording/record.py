@@ -78,7 +78,7 @@ def record(
 def _record_twin(out_dir, strategy, duration_s, seed, progress, rig, sim_params) -> dict:
     from kerchief.sim.params import build_params
     from kerchief.twin.config import TwinConfig
-    from kerchief.twin.rig import record_twin_session
+    from kerchief.twin.run import record_twin_session
 
     params = None
     if sim_params:

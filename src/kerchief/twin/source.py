@@ -13,7 +13,7 @@ class TwinSource(FrameSource):
         self, strategy="accel", duration_s: float = 3.0, seed: int = 0, config=None
     ) -> None:
         super().__init__()
-        from kerchief.twin.rig import TwinRun
+        from kerchief.twin.run import TwinRun
 
         self.run = TwinRun(strategy, duration_s, seed, config)
         self.last_step = None

@@ -28,7 +28,7 @@ from kerchief.twin.render import (
     noisy_depth,
     rasterize,
 )
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 from kerchief.twin.sensor import SensorPair
 from kerchief.twin.truth import read_truth
 

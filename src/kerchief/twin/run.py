@@ -1,6 +1,6 @@
 """The synthetic twin: controller + simulated wrist + cloth simulator + camera, in lockstep.
 
-Every control cycle (500 Hz) the simulated wrist integrates and answers on a python-can
+Every control cycle (the rig's rate, 500 Hz by default) the simulated wrist integrates and answers on a python-can
 virtual bus and the controller (issue 2's :mod:`kerchief.control`) sends its commands; a
 tap on the bus records the traffic, with capture latency, jitter and drops. Every camera
 frame the cloth (:mod:`kerchief.sim`) is advanced over the frame interval, driven by the
