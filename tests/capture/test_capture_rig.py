@@ -246,6 +246,20 @@ def test_the_twin_runs_with_the_rigs_limits_and_control_rate(tmp_path, capsys, m
     assert rate_hz == pytest.approx(250, rel=0.02)
     stored = json.loads((out / "session.json").read_text())
     assert stored["extra"]["controller"] == counts
+    from kerchief.reports.session_report import details_html
+
+    page = details_html({"controller": counts})  # what the report shows of them
+    clipped = counts["clamps"]["tendon_travel"]
+    assert "commands clipped by tendon_travel" in page and f"<td>{clipped} (" in page
+
+
+def test_a_sim_param_that_contradicts_the_rigs_cloth_is_refused(tmp_path, capsys):
+    path = _rig_file(tmp_path, "[handkerchief]\ntip_radius_m = 0.25\n")
+    out = tmp_path / "session"
+    code = main(["record", "--camera", "sim", "--rig", str(path), "--duration-s", "1",
+                 "--out", str(out), "--quiet", "--sim-param", "tip_radius_m=0.2"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "handkerchief.tip_radius_m" in err and not out.exists(), err
 
 
 def test_the_stored_dbc_enters_the_resume_hash(rig_session, tmp_path):

@@ -378,25 +378,42 @@ class Rig:
         write_manifest(session_dir, updated)
         return updated
 
-    def check_twin(self, twin_area_m2: float) -> None:
-        """The synthetic twin renders the star of the rig's tip radius: an unfolded area
-        that differs from the star's cannot be honoured, so it is refused."""
-        given = self.fields.handkerchief.unfolded_area_m2
+    def check_twin(self, params: SimParams) -> None:
+        """The synthetic twin renders the star of the rig's tip radius: a cloth other than
+        that (another tip radius, or an unfolded area other than the star's) cannot be
+        honoured, nor a fixed exposure; each is refused, naming its field."""
+        tip = self.handkerchief.tip_radius_m
+        if not math.isclose(params.tip_radius_m, tip, rel_tol=1e-12):
+            raise ConfigError(
+                f"--sim-param tip_radius_m={params.tip_radius_m:g} contradicts {self.origin}: "
+                f"handkerchief.tip_radius_m = {tip:g}; set it in the rig file"
+            )
+        given, twin_area_m2 = self.fields.handkerchief.unfolded_area_m2, params.unfolded_area_m2
         if given is not None and not math.isclose(given, twin_area_m2, rel_tol=1e-9):
             where = (
                 "--unfolded-area-m2" if "handkerchief.unfolded_area_m2" in self.fields.overrides
                 else f"{self.origin}: handkerchief.unfolded_area_m2"
             )  # fmt: skip
             raise ConfigError(
-                f"{where} = {given:g} m^2, but the twin's cloth of tip radius "
-                f"{self.handkerchief.tip_radius_m:g} m has {twin_area_m2:.5f} m^2: with "
-                "--camera sim set handkerchief.tip_radius_m instead and leave the area out"
+                f"{where} = {given:g} m^2, but the twin's cloth of tip radius {tip:g} m has "
+                f"{twin_area_m2:.5f} m^2: with --camera sim set handkerchief.tip_radius_m "
+                "instead and leave the area out"
             )
         if self.camera.exposure_us:
             raise ConfigError(
                 f"{self.origin}: camera.exposure_us: the twin has no exposure model; "
                 "set it to 0 (auto) with --camera sim"
             )
+
+    def camera_options(self) -> dict[str, Any]:
+        """Keywords for a live :class:`~kerchief.sources.realsense.RealSenseSource`: which
+        camera, its stream size and rate, depth units and exposure (None: auto)."""
+        c = self.camera
+        return {
+            "serial": c.serial or None, "width": c.width, "height": c.height,
+            "fps": round(c.fps), "depth_units_m": c.depth_units_m,
+            "exposure_us": c.exposure_us or None,
+        }  # fmt: skip
 
 
 def _describe(err: ValidationError) -> str:

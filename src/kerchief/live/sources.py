@@ -153,7 +153,8 @@ def open_device_source(
 
     kind, path = parse_camera(camera)
     make_strategy(strategy)  # an unknown name fails here, before any device is opened
-    camera_source = RealSenseSource(file=path, max_pair_gap_ms=max_pair_gap_ms)
+    camera_options = rig.camera_options() if rig is not None and kind == "realsense" else {}
+    camera_source = RealSenseSource(file=path, max_pair_gap_ms=max_pair_gap_ms, **camera_options)
     if kind == "realsense" and len(camera_source.rs.context().query_devices()) == 0:
         # asked first: librealsense's pipeline waits ~15 s before it says the same
         raise DataError("no RealSense camera is attached (connect one, or use --camera sim)")

@@ -106,14 +106,8 @@ def _record_device(out_dir, kind, path, can, strategy, duration_s, progress, rig
 
     if kind == "bag":
         source = RealSenseSource(file=path)
-    elif rig is None:
-        source = RealSenseSource()
     else:
-        c = rig.camera
-        source = RealSenseSource(
-            serial=c.serial or None, width=c.width, height=c.height, fps=int(c.fps),
-            depth_units_m=c.depth_units_m, exposure_us=c.exposure_us or None,
-        )  # fmt: skip
+        source = RealSenseSource(**(rig.camera_options() if rig is not None else {}))
     bus = open_bus(can, **(rig.bus_options() if rig is not None else {}))
     try:
         out = record_source(out_dir, source, bus, strategy, duration_s, progress)

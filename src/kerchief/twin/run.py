@@ -117,7 +117,7 @@ class TwinRun:
         self.geometry = geometry or (rig.geometry() if rig else WristGeometry())
         self.params = sim_params or (rig.sim_params() if rig else SimParams())
         if rig is not None:
-            rig.check_twin(self.params.unfolded_area_m2)
+            rig.check_twin(self.params)
             camera = replace(self.config.camera, depth_scale_m=rig.camera.depth_units_m)
             self.config = replace(self.config, camera=camera)
         cam = self.config.camera
