@@ -1,12 +1,13 @@
 """The commented rig-file template ``kerchief rig init`` prints: the paper's rig as defaults.
 
-The values are formatted from :class:`kerchief.capture.rig.RigFields`' defaults, so the
+The values are formatted from :class:`kerchief.capture.rig_fields.RigFields`' defaults, so the
 template and the code cannot disagree (a test reads the template back).
 """
 
 from __future__ import annotations
 
-from kerchief.capture.rig import Rig, star_area_m2
+from kerchief.capture.rig import Rig
+from kerchief.capture.rig_fields import star_area_m2
 
 
 def rig_template() -> str:
