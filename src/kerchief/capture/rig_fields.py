@@ -37,7 +37,7 @@ class RigCamera(_Strict):
     width: int = Field(default=640, gt=0, le=8192)
     height: int = Field(default=480, gt=0, le=8192)
     fps: float = Field(default=30.0, gt=0, le=1000, allow_inf_nan=False)
-    depth_units_m: float = Field(default=0.001, gt=0, le=0.1, allow_inf_nan=False)
+    depth_units_m: float = Field(default=0.001, ge=1e-6, le=0.1, allow_inf_nan=False)
     exposure_us: float = Field(default=0.0, ge=0, le=1e6, allow_inf_nan=False)  # 0: auto
 
 
