@@ -34,9 +34,10 @@ class _Strict(BaseModel):
 class RigCamera(_Strict):
     model: str = "Intel RealSense D435"
     serial: str = ""  # empty: the first camera attached
-    width: int = Field(default=640, gt=0, le=8192)
-    height: int = Field(default=480, gt=0, le=8192)
-    fps: float = Field(default=30.0, gt=0, le=1000, allow_inf_nan=False)
+    # bounded as the twin takes them (a D435 streams at most 1920x1080, 90 fps colour)
+    width: int = Field(default=640, ge=16, le=4096)
+    height: int = Field(default=480, ge=16, le=4096)
+    fps: float = Field(default=30.0, ge=1, le=240, allow_inf_nan=False)
     depth_units_m: float = Field(default=0.001, ge=1e-6, le=0.1, allow_inf_nan=False)
     exposure_us: float = Field(default=0.0, ge=0, le=1e6, allow_inf_nan=False)  # 0: auto
 

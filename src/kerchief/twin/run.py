@@ -103,8 +103,8 @@ class TwinRun:
         rig: Rig | None = None,
     ) -> None:
         """``rig``: the twin built as the rig describes it — its wrist geometry, cloth tip
-        radius, CAN protocol, controller limits and rate, depth units (``geometry`` and
-        ``sim_params``, when given, win)."""
+        radius, CAN protocol, controller limits and rate, colour size, frame rate and depth
+        units (``geometry`` and ``sim_params``, when given, win)."""
         self.loaded_rig = rig
         if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_TWIN_DURATION_S):
             raise ConfigError(
@@ -118,7 +118,9 @@ class TwinRun:
         self.params = sim_params or (rig.sim_params() if rig else SimParams())
         if rig is not None:
             rig.check_twin(self.params)
-            camera = replace(self.config.camera, depth_scale_m=rig.camera.depth_units_m)
+            c = rig.camera  # the rig's colour size, rate and depth units (the D435's optics)
+            camera = replace(self.config.camera, width=c.width, height=c.height, fps=c.fps,
+                             depth_scale_m=c.depth_units_m)  # fmt: skip
             self.config = replace(self.config, camera=camera)
         cam = self.config.camera
         self.sensors = SensorPair(cam)
