@@ -67,7 +67,7 @@ def main() -> None:
         t0 = time.perf_counter()
         for _ in range(50):
             attrs = fan_attributes(tris, p.material_xy_m, sc.light_dir, sc.ambient)
-            _, tri, attr_img = rasterize(tris, run.rig.color, attrs)
+            _, tri, attr_img = rasterize(tris, run.sensors.color, attrs)
             run._shader(tri, attr_img)
         color_ms = (time.perf_counter() - t0) / 50 * 1e3
         t0 = time.perf_counter()

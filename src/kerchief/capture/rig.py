@@ -34,8 +34,8 @@ from kerchief.capture.rig_fields import (
     fields_from_dict,
     star_area_m2,
 )
-from kerchief.control.controller import ControllerConfig
 from kerchief.control.limits import WristLimits
+from kerchief.control.motor_loop import ControllerConfig
 from kerchief.control.protocol import ProtocolConfig, WristProtocol
 from kerchief.errors import ConfigError
 from kerchief.fileio.atomic import atomic_write_json

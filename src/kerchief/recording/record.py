@@ -11,6 +11,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -47,12 +48,14 @@ def record(
     progress: Progress | None = None,
     rig: Rig | None = None,
     sim_params: dict[str, str] | None = None,
+    twin_size: tuple[int, int] | None = None,
 ) -> dict:
     """Record a session; returns counts. The twin runs paced to the wall clock.
     ``rig``: its geometry, cloth, CAN protocol, limits and camera settings are used and it
-    is stored in the session. ``sim_params``: NAME -> VALUE strings for the twin's cloth
-    (``--sim-param``; kept in the manifest's twin settings). A record that fails (not one
-    interrupted by Ctrl-C) leaves no session behind."""
+    is stored in the session. ``twin_size``: (width, height) of the twin's colour camera
+    (default its 640x480; with a rig, its camera.width/height). ``sim_params``: NAME -> VALUE
+    strings for the twin's cloth (``--sim-param``; kept in the manifest's twin settings). A
+    record that fails (not one interrupted by Ctrl-C) leaves no session behind."""
     kind, path = parse_camera(camera)
     check_duration_s(duration_s)
     if (kind == "sim") != (can == "sim"):
@@ -67,7 +70,9 @@ def record(
     )
     try:
         if kind == "sim":
-            return _record_twin(out_dir, strategy, duration_s, seed, progress, rig, sim_params)
+            return _record_twin(
+                out_dir, strategy, duration_s, seed, progress, rig, sim_params, twin_size
+            )
         return _record_device(out_dir, kind, path, can, strategy, duration_s, progress, rig)
     except BaseException:
         if fresh and Path(out_dir).is_dir():  # only what this record made is removed
@@ -75,7 +80,7 @@ def record(
         raise
 
 
-def _record_twin(out_dir, strategy, duration_s, seed, progress, rig, sim_params) -> dict:
+def _record_twin(out_dir, strategy, duration_s, seed, progress, rig, sim_params, twin_size) -> dict:
     from kerchief.sim.params import build_params
     from kerchief.twin.config import TwinConfig
     from kerchief.twin.run import record_twin_session
@@ -85,6 +90,15 @@ def _record_twin(out_dir, strategy, duration_s, seed, progress, rig, sim_params)
         params = build_params(sim_params, rig.sim_params() if rig is not None else None)
     # control in a child process: with two cores the twin keeps real time
     cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
+    if twin_size is not None:
+        if rig is not None:  # the rig's camera size is the twin's: one of the two says it
+            raise ConfigError(
+                "--twin-size and --rig both set the twin's image size: set camera.width and "
+                "camera.height in the rig file instead"
+            )
+        from kerchief.twin.config import TwinCamera
+
+        cfg = replace(cfg, camera=TwinCamera(width=twin_size[0], height=twin_size[1]))
     res = record_twin_session(
         out_dir, strategy, duration_s, seed, cfg, sim_params=params, rig=rig, progress=progress
     )
@@ -194,6 +208,53 @@ def import_realsense(
     source = RealSenseSource(file=file, max_pair_gap_ms=max_pair_gap_ms)
     out = record_source(out_dir, source, source_name=f"RealSense {file}")
     return _with_rig(out, out_dir, rig)
+
+
+def import_rosbag(
+    bag: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    color_topic: str | None = None,
+    depth_topic: str | None = None,
+    max_pair_gap_ms: float | None = None,
+    rig=None,
+) -> dict:
+    """A ROS bag (rosbag2 folder or ROS 1 .bag) as a session: colour/depth pairs, their
+    calibration, and every CAN topic into ``can.blf`` (:mod:`kerchief.sources.rosbag`)."""
+    from kerchief.capture.can_io import CAN_LOG_NAME, CanLogWriter
+    from kerchief.capture.manifest import ClockModel
+    from kerchief.capture.problems import Problems
+    from kerchief.fileio.atomic import atomic_path
+    from kerchief.sources.rosbag import RosbagSource, iter_can
+
+    source = RosbagSource(bag, color_topic, depth_topic, max_pair_gap_ms)
+    out = record_source(out_dir, source, source_name=f"ROS bag {bag}")
+    can_problems, count = Problems(), 0
+    messages = iter_can(bag, can_problems)
+    first = next(messages, None)
+    if first is not None:  # a bag without CAN topics gives a session without can.blf
+        with atomic_path(Path(out_dir) / CAN_LOG_NAME) as tmp, CanLogWriter(tmp) as log:
+            log.write(first)
+            for msg in messages:
+                log.write(msg)
+            count = log.count
+    reader = SessionReader(out_dir)
+    extra = dict(reader.manifest.extra)
+    extra["rosbag"] = {
+        "file": str(Path(bag).resolve()),
+        **source.chosen_topics,
+        "distortion": source.distortion,
+    }
+    clock = ClockModel(
+        host_clock="bag receive time of the depth image",
+        camera_clock="header.stamp of the depth image",
+        can_clock="bag receive time of each CAN frame",
+    )
+    write_manifest(reader.root, reader.manifest.model_copy(update={"extra": extra, "clock": clock}))
+    out = _with_rig(out, out_dir, rig)
+    out["can_messages"] = count
+    out["can_unknown"] = _count_can(SessionReader(out_dir))[1] if count else None
+    out["problems"] = out["problems"] + can_problems.summary()
+    return out
 
 
 def import_can(

@@ -64,6 +64,13 @@ def _format_name(profile) -> str:
     return str(profile.format()).rsplit(".", 1)[-1]
 
 
+def _check_recording_path(path: Path) -> None:
+    if not path.exists():
+        raise DataError(f"{path}: RealSense recording not found")
+    if path.suffix.lower() not in (".bag", ".db3"):
+        raise ConfigError(f"{path}: RealSense recordings are .bag or .db3 files")
+
+
 class RealSenseSource(FrameSource):
     """``RealSenseSource()`` for the first live camera, ``RealSenseSource(file=...)`` to play back.
 
@@ -83,18 +90,22 @@ class RealSenseSource(FrameSource):
         depth_width: int | None = None,
         depth_height: int | None = None,
         depth_fps: int | None = None,
+        playback: str | os.PathLike | None = None,
         depth_units_m: float | None = None,
         exposure_us: float | None = None,
     ) -> None:
         """``depth_units_m``, ``exposure_us`` (a live camera; None: the device's own, auto
         exposure): set on the depth and colour sensors before streaming starts."""
         super().__init__()
+        if playback is not None and file is not None:
+            raise ConfigError("give a recording as file (imports) or playback (live), not both")
+        self.playback = None if playback is None else Path(playback)
+        if self.playback is not None:
+            _check_recording_path(self.playback)
         # the user's path is checked before the optional package: a typo is the first thing to say
         self.file = None if file is None else Path(file)
-        if self.file is not None and not self.file.exists():
-            raise DataError(f"{self.file}: RealSense recording not found")
-        if self.file is not None and self.file.suffix.lower() not in (".bag", ".db3"):
-            raise ConfigError(f"{self.file}: RealSense recordings are .bag or .db3 files")
+        if self.file is not None:
+            _check_recording_path(self.file)
         if max_pair_gap_ms is not None:
             pair_tolerance_ms(1.0, 1.0, max_pair_gap_ms)  # checks it before any device opens
         self.rs = import_pyrealsense2()
@@ -102,8 +113,9 @@ class RealSenseSource(FrameSource):
         self.depth_size = (depth_width or width, depth_height or height)
         self.depth_fps = depth_fps or fps
         self.max_pair_gap_ms = max_pair_gap_ms
-        if self.file is not None and (depth_units_m is not None or exposure_us is not None):
-            raise ConfigError(f"{self.file}: depth units and exposure are a live camera's settings")
+        recording = self.file if self.file is not None else self.playback
+        if recording is not None and (depth_units_m is not None or exposure_us is not None):
+            raise ConfigError(f"{recording}: depth units and exposure are a live camera's settings")
         self.depth_units_m, self.exposure_us = depth_units_m, exposure_us
         self.problems = Problems()
         self.tolerance_ms = float("nan")
@@ -113,6 +125,9 @@ class RealSenseSource(FrameSource):
         self._pairer: StreamPairer | None = None
         self._first: Frame | None = None
         self._ended = False
+        # live: depth frames the camera numbered but no caller got (librealsense queue
+        # overflow, a frameset skipped, or drained by read_latest)
+        self.dropped_frames = 0
 
     def _open(self) -> None:
         if self.file is not None:
@@ -124,17 +139,35 @@ class RealSenseSource(FrameSource):
         rs = self.rs
         self._pipe = rs.pipeline()
         cfg = rs.config()
-        if self.serial:
-            cfg.enable_device(self.serial)
-        dw, dh = self.depth_size
-        cfg.enable_stream(rs.stream.depth, dw, dh, rs.format.z16, self.depth_fps)
-        cfg.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
+        if self.playback is not None:
+            # a recording played as the device: the streams it holds, in real time, frames
+            # dropped when the reader falls behind exactly as with a camera
+            cfg.enable_device_from_file(str(self.playback), repeat_playback=False)
+            cfg.enable_stream(rs.stream.depth)
+            cfg.enable_stream(rs.stream.color)
+        else:
+            if self.serial:
+                cfg.enable_device(self.serial)
+            dw, dh = self.depth_size
+            cfg.enable_stream(rs.stream.depth, dw, dh, rs.format.z16, self.depth_fps)
+            cfg.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
+        what = (
+            f"RealSense recording {self.playback}" if self.playback else "a live RealSense camera"
+        )
         try:
-            self._set_options(cfg.resolve(rs.pipeline_wrapper(self._pipe)).get_device())
+            if self.depth_units_m is not None or self.exposure_us is not None:
+                self._set_options(cfg.resolve(rs.pipeline_wrapper(self._pipe)).get_device())
             profile = self._pipe.start(cfg)
         except RuntimeError as err:
-            raise DataError(f"cannot start a live RealSense camera: {err}") from None
+            raise DataError(f"cannot start {what}: {err}") from None
         self._device = profile.get_device()
+        self._paused = False
+        if self.playback is not None:
+            # held until the first read: frames the file plays while the caller is still
+            # setting up would be lost before anyone could read them
+            self._device.as_playback().set_real_time(True)
+            self._device.as_playback().pause()
+            self._paused = True
         self._describe(profile.get_stream(rs.stream.depth), profile.get_stream(rs.stream.color))
 
     def _set_options(self, device) -> None:
@@ -317,6 +350,12 @@ class RealSenseSource(FrameSource):
                 f"(tolerance {self.tolerance_ms:.1f} ms); skipped",
             )
             return None
+        last = self._last_depth_number
+        if last is not None and number > last + 1:
+            self.dropped_frames += number - last - 1
+            self.problems.add(
+                "dropped_frame", f"camera: depth frames {last + 1}..{number - 1} never arrived"
+            )
         self._last_depth_number = number
         return self._frame(
             np.asanyarray(c.get_data()), np.asanyarray(d.get_data()), d.get_timestamp(),
@@ -329,12 +368,13 @@ class RealSenseSource(FrameSource):
                 first, self._first = self._first, None
                 return first
             return self._read_file()
+        self._resume()
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
             ms = 5000 if deadline is None else max(1, int((deadline - time.monotonic()) * 1000))
             ok, frames = self._pipe.try_wait_for_frames(ms)
             if not ok:
-                return None  # no frame in time
+                return None  # no frame in time (a played-back recording: its end)
             frame = self._pair(frames)
             if frame is not None:
                 return frame
@@ -343,10 +383,21 @@ class RealSenseSource(FrameSource):
         self._require_open()
         if self.file is not None:
             return self.read(timeout_s)
+        self._resume()
         newest = None
         while frames := self._pipe.poll_for_frames():  # drain the queue, keep the newest pair
-            newest = self._pair(frames) or newest
+            pair = self._pair(frames)
+            if pair is not None and newest is not None:
+                self.dropped_frames += 1
+                self.problems.add("dropped_frame", f"camera: frame at {newest.device_t_ns} ns "
+                                  "replaced by a newer one before it was read")  # fmt: skip
+            newest = pair or newest
         return newest if newest is not None else self.read(timeout_s)
+
+    def _resume(self) -> None:
+        if self._paused:
+            self._paused = False
+            self._device.as_playback().resume()
 
     def _close(self) -> None:
         if self.file is None:

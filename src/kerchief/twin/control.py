@@ -1,6 +1,6 @@
 """The twin's control side: controller + simulated wrist on a virtual CAN bus, per frame.
 
-:func:`control_packets` runs the control loop (the rig's rate, 500 Hz by default) up to just past each camera frame's time and
+:func:`control_packets` runs the 500 Hz loop up to just past each camera frame's time and
 yields the joint angles at every tick plus the CAN traffic as the capture saw it
 (latency, jitter, drops applied). :func:`control_packets_in_process` runs the very same
 generator in a child process, so on a multi-core machine control and rendering overlap;
@@ -13,15 +13,16 @@ import multiprocessing as mp
 import os
 import queue
 import signal
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import can
 import numpy as np
 
 from kerchief.control.closed_loop import virtual_buses
-from kerchief.control.controller import ControllerConfig, HierarchicalController
+from kerchief.control.controller import HierarchicalController
 from kerchief.control.limits import WristLimits
+from kerchief.control.motor_loop import ControllerConfig, MotorLoop
 from kerchief.control.protocol import WristProtocol
 from kerchief.control.simulated_wrist import SimulatedWrist, WristDynamics
 from kerchief.control.strategies import Strategy
@@ -29,7 +30,10 @@ from kerchief.errors import KerchiefError, SafetyStop
 from kerchief.twin.config import TwinCan
 from kerchief.types import WristGeometry
 
-QUEUE_FRAMES = 8  # how far the control process may run ahead of the camera
+QUEUE_FRAMES = 8
+MakeController = Callable[
+    [can.BusABC, WristProtocol, WristGeometry, int], MotorLoop
+]  # how far the control process may run ahead of the camera
 
 
 @dataclass
@@ -38,7 +42,7 @@ class ControlPacket:
     messages: list[can.Message]
     can_dropped: int
     safety_stop: str | None
-    controller: dict  # the controller's limit counts so far (HierarchicalController.limit_counts)
+    controller: dict  # the controller's limit counts so far (MotorLoop.limit_counts)
 
 
 class _TappedBus:
@@ -71,8 +75,11 @@ def control_packets(
     protocol: WristProtocol | None = None,
     limits: WristLimits | None = None,
     controller: ControllerConfig | None = None,
+    make_controller: MakeController | None = None,
 ) -> Iterator[ControlPacket]:
-    """``protocol``, ``limits``, ``controller``: the rig's (None: kerchief's defaults)."""
+    """``protocol``, ``limits``, ``controller``: the rig's (None: kerchief's defaults).
+    ``make_controller(bus, protocol, geometry, start_t_ns)``: the controller to run (default:
+    the hierarchical controller on ``strategy``); the caller may steer it between packets."""
     rng_can = np.random.default_rng([seed, 12])
     ctrl_bus, wrist_bus = virtual_buses(2)
     sent: list[can.Message] = []
@@ -81,10 +88,13 @@ def control_packets(
         _TappedBus(wrist_bus, sent), protocol, geometry, dynamics, seed=seed,
         start_t_ns=start_host_ns,
     )  # fmt: skip
-    ctrl = HierarchicalController(
-        strategy, _TappedBus(ctrl_bus, sent), protocol, geometry, limits, controller,
-        start_t_ns=start_host_ns,
-    )  # fmt: skip
+    if make_controller is None:
+        ctrl: MotorLoop = HierarchicalController(
+            strategy, _TappedBus(ctrl_bus, sent), protocol, geometry, limits, controller,
+            start_t_ns=start_host_ns,
+        )  # fmt: skip
+    else:
+        ctrl = make_controller(_TappedBus(ctrl_bus, sent), protocol, geometry, start_host_ns)
     dt_ns = round(1e9 / ctrl.config.rate_hz)
     latency_ns = round(can_cfg.latency_ms * 1e6)
     jitter_ns = can_cfg.jitter_ms * 1e6

@@ -18,10 +18,8 @@ import math
 import os
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field, replace
-from pathlib import Path
+from dataclasses import replace
 
-import can
 import numpy as np
 
 from kerchief.capture.manifest import (
@@ -33,7 +31,6 @@ from kerchief.capture.manifest import (
     WristGeometryModel,
 )
 from kerchief.capture.rig import Rig
-from kerchief.concurrency import ordered_map
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.strategies import Strategy, make_strategy
 from kerchief.errors import ConfigError
@@ -44,42 +41,17 @@ from kerchief.sim.params import SimParams
 from kerchief.sim.rollout import initial_state, run_kernel
 from kerchief.sim.unfolding import signed_polygon_area
 from kerchief.twin.config import TwinConfig
-from kerchief.twin.control import control_packets, control_packets_in_process
+from kerchief.twin.control import (
+    MakeController,
+    control_packets,
+    control_packets_in_process,
+)
 from kerchief.twin.render import NoiseBank, SceneShader, fan_attributes, fan_triangles, rasterize
 from kerchief.twin.sensor import DepthSensor, SensorPair, background_image
-from kerchief.twin.truth import TruthWriter
+from kerchief.twin.steps import TwinResult, TwinStep
 from kerchief.types import Frame, WristGeometry
 
 MAX_TWIN_DURATION_S = 3600.0
-
-
-@dataclass
-class TwinStep:
-    """One camera frame of the twin: the frame (None if the camera dropped it) and truth."""
-
-    frame: Frame | None
-    truth: dict
-    mask: np.ndarray
-    can_messages: list[can.Message]
-    positions_m: np.ndarray
-
-
-@dataclass
-class TwinResult:
-    out_dir: str
-    frames_written: int
-    frames_dropped: int
-    can_messages_written: int
-    can_messages_dropped: int
-    duration_s: float
-    wall_s: float
-    safety_stop: str | None = None
-    interrupted: bool = False
-    controller: dict = field(default_factory=dict)  # limit clamps and saturated cycles
-    truth: dict = field(default_factory=dict)
-
-    def to_dict(self) -> dict:
-        return dict(self.__dict__)
 
 
 def _strategy(strategy: str | Strategy, params: dict | None) -> Strategy:
@@ -101,11 +73,14 @@ class TwinRun:
         sim_params: SimParams | None = None,
         strategy_params: dict | None = None,
         rig: Rig | None = None,
+        make_controller: MakeController | None = None,
     ) -> None:
         """``rig``: the twin built as the rig describes it — its wrist geometry, cloth tip
         radius, CAN protocol, controller limits and rate, colour size, frame rate and depth
         units (``geometry`` and ``sim_params``, when given, win)."""
         self.loaded_rig = rig
+        # another controller than the strategy's (e.g. a policy's follower), run in-process
+        self.make_controller = make_controller
         if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_TWIN_DURATION_S):
             raise ConfigError(
                 f"duration_s must be in (0, {MAX_TWIN_DURATION_S}], got {duration_s!r}"
@@ -214,9 +189,12 @@ class TwinRun:
         args = (self.strategy, g, self.seed, self.start_host_ns, self.frame_period_ns,
                 self.n_frames, cfg.can, cfg.wrist, r and r.protocol(), r and r.limits(),
                 r and r.controller_config())  # fmt: skip
-        packets = (
-            control_packets_in_process(*args) if cfg.control_process else control_packets(*args)
-        )
+        if self.make_controller is not None:  # steered between frames: same process
+            packets = control_packets(*args, make_controller=self.make_controller)
+        elif cfg.control_process:
+            packets = control_packets_in_process(*args)
+        else:
+            packets = control_packets(*args)
         z0 = g.d_m + g.fingertip_offset_m
         history = np.zeros((0, 3))
         x, v = initial_state(
@@ -335,52 +313,24 @@ def record_twin_session(
     Ctrl-C (KeyboardInterrupt) ends the recording cleanly: everything up to that frame is
     written, ``interrupted`` is set in the result.
     """
-    from kerchief.capture.manifest import write_manifest
-    from kerchief.capture.session_writer import SessionWriter
+    from kerchief.twin.recorder import TwinRecorder
 
     run = TwinRun(strategy, duration_s, seed, config, geometry, sim_params, strategy_params, rig)
     cfg = run.config
     wall0 = time.monotonic()
-    result = TwinResult(str(out_dir), 0, 0, 0, 0, 0.0, 0.0)
     pacer = Pacer(1.0 if cfg.realtime else 0.0)
-    with (
-        SessionWriter(out_dir, run.manifest(), overwrite=overwrite) as writer,
-        TruthWriter(Path(out_dir), write_masks=cfg.write_masks) as truth,
-    ):
-        truth.write_clock(run.clock_truth())
-
-        def frames() -> Iterator[Frame]:
+    result = TwinResult(str(out_dir), 0, 0, 0, 0, 0.0, 0.0)
+    with TwinRecorder(out_dir, run, overwrite=overwrite) as rec:
+        try:
             for step in run.steps():
                 pacer.wait(step.truth["exposure_t_ns"])
-                for msg in step.can_messages:
-                    writer.write_can(msg)
-                if step.frame is not None:
-                    result.frames_written += 1
-                else:
-                    result.frames_dropped += 1
-                truth.write_frame(step.truth, step.mask, step.positions_m)
+                rec.add(step)
                 if progress is not None:
-                    progress(
-                        result.frames_written, writer.can_messages_written, result.frames_dropped
-                    )
-                if step.frame is not None:
-                    yield step.frame
-
-        # One worker encodes and writes frames (OpenCV releases the GIL) while the next frame
-        # is simulated; a single worker keeps frames.csv in order. At most 4 frames in flight.
-        try:
-            for _ in ordered_map(writer.add_frame, frames(), 1, ahead=4, name="twin-writer"):
-                pass
+                    progress(rec.frames_written, rec.can_messages_written, rec.frames_dropped)
         except KeyboardInterrupt:
             result.interrupted = True
-        result.can_messages_written = writer.can_messages_written
-        result.can_messages_dropped = run.can_dropped
-        result.safety_stop = run.safety_stop
-        result.controller = run.controller_counts
-        extra = {**writer.manifest.extra, "controller": run.controller_counts}
-        writer.manifest = writer.manifest.model_copy(update={"extra": extra})
-        write_manifest(writer.root, writer.manifest)
-        result.duration_s = (result.frames_written + result.frames_dropped) / cfg.camera.fps
+        finally:
+            rec.drain()
         result.wall_s = time.monotonic() - wall0
-        result.truth = truth.finish(result.to_dict())
+        rec.finish(result)
     return result
