@@ -54,6 +54,7 @@ def _values(tmp_path) -> dict[str, tuple[list[str], object]]:
         "--no-register-depth": ([], False),
         "--no-sim": ([], False),
         "--seed": (["7"], 7),
+        "--wrist-wait-ms": (["40"], 40.0),
         "--sim-params": ([str(fit)], {"source": str(fit), "params": {"k_tension_n_m": 55.0}}),
     }
 

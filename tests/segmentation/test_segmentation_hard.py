@@ -33,20 +33,20 @@ def test_a_box_prompt_keeps_a_soft_shaded_pale_dress_whole(seed):
     the flood stops at edges."""
     rgb, truth, box = satin_dress(seed=seed)
     prompt = parse_box(box)
-    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], prompt))
+    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], prompt)).mask
     assert iou(mask, truth) >= 0.95
     x0, y0, x1, y1 = (int(v) for v in prompt.box_xyxy)
     outside = np.ones_like(mask)
     outside[y0:y1, x0:x1] = False
     assert not (mask & outside).any()  # nothing outside the box is cloth
     # without a prompt the edge-stopped border flood finds it too
-    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)]))
+    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)])).mask
     assert iou(mask, truth) >= 0.95
 
 
 def test_without_a_prompt_the_centred_object_wins_over_one_the_border_cuts():
     rgb, truth = two_objects()
-    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)]))
+    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)])).mask
     assert iou(mask, truth) >= 0.95
 
 
@@ -58,7 +58,7 @@ def test_colour_only_tracking_of_a_repeated_real_frame_does_not_drift(index):
     name, rgb, truth, care = reference("artf")[index]
     seg = ClassicalSegmenter()
     frames = [Frame(i, i, rgb, None) for i in range(4)]
-    masks = list(seg.segment(frames, parse_box(ARTF_BOX)))
+    masks = [r.mask for r in seg.segment(frames, parse_box(ARTF_BOX))]
     scores = [iou(m, truth, care) for m in masks]
     assert min(scores) >= 0.9, (name, scores)
 
@@ -81,7 +81,7 @@ def test_garments_against_their_authors_masks(source):
     table (docs/segmentation.md)."""
     scores = {}
     for name, rgb, truth, box in photos(source):
-        mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], parse_box(box)))
+        mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], parse_box(box))).mask
         scores[name] = iou(mask, truth)
     mean_floor, min_floor = AUTHOR_MASK_FLOORS[source]
     assert np.mean(list(scores.values())) >= mean_floor, scores
@@ -92,5 +92,5 @@ def test_an_edge_rich_background_does_not_trap_the_edge_stopped_flood():
     """The sunlit table's spots are edges too: the flood stopped at them would leave the
     table as cloth; the unstopped start is taken when it follows a far stronger edge."""
     name, rgb, truth, care = reference("artf")[2]  # navy shorts on a sunlit table
-    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)]))
+    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)])).mask
     assert iou(mask, truth, care) >= 0.95, name

@@ -18,8 +18,6 @@ import json
 import math
 import os
 import re
-import shutil
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +36,8 @@ from kerchief.control.limits import WristLimits
 from kerchief.control.motor_loop import ControllerConfig
 from kerchief.control.protocol import ProtocolConfig, WristProtocol
 from kerchief.errors import ConfigError
-from kerchief.fileio.atomic import atomic_write_json
+from kerchief.fileio.atomic import atomic_write_bytes, atomic_write_json
+from kerchief.fileio.safe_io import confined, escaped, parse_json, parse_toml, read_input
 from kerchief.sim.params import SimParams
 from kerchief.types import WristGeometry
 
@@ -106,24 +105,43 @@ class Rig:
             raise ConfigError(
                 f"rig file {p} does not exist (make one with `kerchief rig init --out {p}`)"
             )
-        data = _read(p, "TOML", tomllib.loads, tomllib.TOMLDecodeError)
-        return cls(fields_from_dict(data, str(p)), p.parent, str(p))
+        rig = cls(fields_from_dict(_read(p, "TOML"), str(p)), p.parent, str(p))
+        rig.check_storable()
+        return rig
 
     @classmethod
     def of_session(cls, session_dir: str | os.PathLike) -> Rig | None:
         """The rig a session was recorded with (None if it has none). Only files inside the
         session's ``rig/`` folder are read."""
-        folder = Path(session_dir) / RIG_DIR
-        path = folder / RIG_JSON
-        if not path.is_file():
+        folder = confined(session_dir, RIG_DIR)
+        path = confined(session_dir, f"{RIG_DIR}/{RIG_JSON}")
+        if not (path.exists() or path.is_symlink()):
             return None
-        data = _read(path, "JSON", json.loads, json.JSONDecodeError)
-        fields = fields_from_dict(data, str(path))
+        fields = fields_from_dict(_read(path, "JSON"), str(path))
         if fields.can.dbc and Path(fields.can.dbc).name != fields.can.dbc:
             raise ConfigError(
                 f"{path}: can.dbc must name a file inside {folder}, got {fields.can.dbc!r}"
             )
-        return cls(fields, folder, str(path))
+        if fields.can.dbc:
+            confined(session_dir, f"{RIG_DIR}/{fields.can.dbc}")
+        return cls(fields, Path(session_dir) / RIG_DIR, str(path))
+
+    def check_storable(self) -> None:
+        """Refuse a rig that would make a session kerchief cannot open again: its manifest
+        and ``rig/rig.json`` are checked against the reader's own size limits before any
+        recording (a 600 000-character name passes the model, not the 1 MiB manifest bound)."""
+        from kerchief.capture.manifest import MAX_MANIFEST_BYTES, default_camera
+
+        manifest = self.apply_to_manifest(SessionManifest(camera=default_camera()))
+        size = len(manifest.model_dump_json(indent=2).encode())
+        stored = len(json.dumps(self.resolved(), indent=2).encode())
+        # half the bound: the rest of the manifest (twin settings, imports) needs room too
+        if size > MAX_MANIFEST_BYTES // 2 or stored > MAX_RIG_BYTES:
+            raise ConfigError(
+                f"{escaped(self.origin)}: a session recorded with this rig would hold a "
+                f"{size}-byte manifest and a {stored}-byte rig.json, more than a session may "
+                "(name or fields far too long); shorten them"
+            )
 
     def with_overrides(self, **dotted: Any) -> Rig:
         """This rig with single fields replaced (``handkerchief.unfolded_area_m2=0.05``),
@@ -253,14 +271,17 @@ class Rig:
 
     def store(self, session_dir: str | os.PathLike) -> Path:
         """Write the resolved rig into ``session_dir/rig/`` (its DBC copied in)."""
-        folder = Path(session_dir) / RIG_DIR
+        folder = confined(session_dir, RIG_DIR)
+        target = confined(session_dir, f"{RIG_DIR}/{RIG_JSON}")
         folder.mkdir(parents=True, exist_ok=True)
         data = self.resolved()
         dbc = self.dbc_path()
         if dbc is not None:
-            shutil.copyfile(dbc, folder / RIG_DBC)
+            atomic_write_bytes(
+                confined(session_dir, f"{RIG_DIR}/{RIG_DBC}"), read_input(dbc, "DBC file")
+            )
             data["can"]["dbc"] = RIG_DBC
-        target = folder / RIG_JSON
+        parse_json(json.dumps(data), f"rig of {escaped(str(session_dir))}")  # the reader's bounds
         atomic_write_json(target, data)
         return target
 
@@ -318,14 +339,12 @@ class Rig:
         }  # fmt: skip
 
 
-def _read(path: Path, kind: str, parse: Any, error: type[Exception]) -> Any:
-    """A rig's text, bounded in size, parsed; one-line errors naming the file."""
-    if path.stat().st_size > MAX_RIG_BYTES:
-        raise ConfigError(f"rig file {path} is larger than {MAX_RIG_BYTES} bytes; not a rig")
-    try:
-        return parse(path.read_text(encoding="utf-8"))
-    except (error, UnicodeDecodeError) as exc:
-        raise ConfigError(f"rig file {path} is not valid {kind}: {exc}") from None
+def _read(path: Path, kind: str) -> Any:
+    """A rig's text through the bounded opener (regular file, size and nesting capped),
+    parsed; one-line errors naming the file."""
+    data = read_input(path, "rig file", MAX_RIG_BYTES)
+    origin = f"rig file {escaped(str(path))}"
+    return parse_toml(data, origin) if kind == "TOML" else parse_json(data, origin)
 
 
 def session_protocol(session_dir: str | os.PathLike) -> WristProtocol | None:

@@ -68,6 +68,10 @@ MEASURING_FLAGS = (
         action="store_true", help="skip the simulator comparison"), lambda v: not v, True),
     MeasuringFlag("seed", "--seed", dict(
         type=int, default=0, help="seed of the simulator and segmenter (0..2^31-1, default 0)")),
+    MeasuringFlag("wrist_wait_ms", "--wrist-wait-ms", dict(
+        type=float, default=150.0, metavar="MS",
+        help="how long after a frame's exposure the CAN samples around it may come; live waits "
+        "this long for them, later ones count as never come (row flag wrist_late; default 150)")),
     MeasuringFlag("sim_params", "--sim-params", dict(
         metavar="FIT.json", help="compare against a fitted model (`kerchief sim fit`'s "
         "fit.json) instead of the reference scene"), sim_only=True),
@@ -150,10 +154,10 @@ def add_rig_options(p: argparse.ArgumentParser) -> None:
 def rig_from_args(args: argparse.Namespace):
     """The loaded :class:`~kerchief.capture.rig.Rig` --rig and the override flags describe
     (parsed once: the DBC read, the limits checked); None when none of them is given."""
-    import json
     from pathlib import Path
 
     from kerchief.capture.rig import Rig
+    from kerchief.fileio.safe_io import escaped, parse_json, read_input
 
     if args.rig is None and args.unfolded_area_m2 is None and args.protocol is None:
         return None
@@ -161,12 +165,7 @@ def rig_from_args(args: argparse.Namespace):
     fields: dict = {"handkerchief.unfolded_area_m2": args.unfolded_area_m2}
     if args.protocol is not None:
         path = Path(args.protocol)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise ConfigError(
-                f"--protocol {path}: not a readable JSON protocol file ({exc})"
-            ) from None
+        data = parse_json(read_input(path, "protocol file"), f"--protocol {escaped(str(path))}")
         if not isinstance(data, dict) or "dbc" not in data or "signals" not in data:
             raise ConfigError(f'--protocol {path}: needs "dbc" and "signals" (see docs/rig.md)')
         dbc = Path(str(data["dbc"]))
@@ -174,4 +173,6 @@ def rig_from_args(args: argparse.Namespace):
         fields["can.signals"] = data["signals"]
     if all(v is None for v in fields.values()):
         return rig
-    return rig.with_overrides(**fields)  # a bad protocol fails here, before recording
+    rig = rig.with_overrides(**fields)  # a bad protocol fails here, before recording
+    rig.check_storable()
+    return rig

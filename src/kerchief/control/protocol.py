@@ -28,6 +28,7 @@ import can
 import cantools
 
 from kerchief.errors import CanProtocolError, ConfigError
+from kerchief.fileio.safe_io import escaped, read_input
 
 CANSIMPLE_NODE_SHIFT = 5
 DEFAULT_MOTOR_NODES = (1, 2)
@@ -177,11 +178,20 @@ def _load_database(dbc_path: str | None):
         if dbc_path is None:
             text = resources.files("kerchief.control").joinpath("wrist.dbc").read_text()
             return cantools.database.load_string(text, database_format="dbc")
-        return cantools.database.load_file(dbc_path)
-    except FileNotFoundError:
-        raise ConfigError(f"DBC file {dbc_path} does not exist") from None
-    except cantools.database.UnsupportedDatabaseFormatError as exc:
-        raise ConfigError(f"DBC file {dbc_path} cannot be parsed: {exc}") from None
+        # through the bounded opener (no /dev/zero, no FIFO); parsed as DBC whatever the name
+        text = read_input(dbc_path, "DBC file").decode("utf-8", "replace")
+        return cantools.database.load_string(text, database_format=_db_format(dbc_path))
+    except (cantools.database.UnsupportedDatabaseFormatError, ValueError, KeyError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        why = " ".join(str(exc).split())[:300]
+        raise ConfigError(f"DBC file {escaped(str(dbc_path))} cannot be parsed: {why}") from None
+
+
+def _db_format(path: str) -> str:
+    """cantools' format name from the file's extension; DBC when it has none (or another)."""
+    suffix = Path(path).suffix.lower().lstrip(".")
+    return suffix if suffix in ("dbc", "kcd", "sym", "arxml", "cdd") else "dbc"
 
 
 class WristProtocol:

@@ -1,7 +1,8 @@
 """Live sources for ``kerchief live --camera sim|realsense|bag:PATH --can sim|IFACE:CHANNEL``.
 
-A live source is a frame iterator plus a :class:`~kerchief.live.wrist.LiveWristState`
-that the CAN traffic is pushed into as it arrives:
+A live source is a frame iterator plus the session's
+:class:`~kerchief.stage.timeline.SessionTimeline`, which every frame (onto the clock, as it
+arrives) and the CAN traffic are pushed into:
 
 - ``--camera sim --can sim``: the synthetic twin (:class:`kerchief.twin.run.TwinRun`)
   run at real speed, paced by each frame's exposure time like ``kerchief record``; each
@@ -10,17 +11,15 @@ that the CAN traffic is pushed into as it arrives:
   recorded speed) through :class:`~kerchief.sources.realsense.RealSenseSource`;
   ``--can IFACE:CHANNEL`` a python-can bus read in a background thread.
 
-The processing stage segments each frame on its own (the classical tracker), measures it
-(pinhole area over the manifest's unfolded area), reads the wrist state at the frame's
-time, advances the simulator on the commands received so far, and yields the same
-:class:`~kerchief.types.FrameRecord` as replay; the live runner and the Rerun
-sink do the rest.
+The processing stage is process's :func:`~kerchief.stage.measure.measure_frames` reading
+the timeline (:mod:`kerchief.live.stage`), and yields the same
+:class:`~kerchief.types.FrameRecord` as process; the live runner and the Rerun sink do
+the rest.
 """
 
 from __future__ import annotations
 
 import contextlib
-import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -30,19 +29,19 @@ from typing import Any
 from kerchief.checks import check_duration_s
 from kerchief.errors import ConfigError, DataError
 from kerchief.live.stage import live_stage
-from kerchief.live.wrist import LiveWristState
 from kerchief.pacing import Pacer
 from kerchief.stage.options import ProcessOptions
+from kerchief.stage.timeline import SessionTimeline, session_timeline
 from kerchief.types import Frame, SessionContext
 
 
 @dataclass
 class LiveSource:
-    """A started source: context for the sink, frames, the wrist state fed from CAN."""
+    """A started source: context for the sink, frames, the timeline they and CAN feed."""
 
     context: SessionContext
     frames: Iterator[Frame]
-    wrist: LiveWristState | None
+    timeline: SessionTimeline | None
     closers: list[Callable[[], None]] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
     ended: threading.Event = field(default_factory=threading.Event)  # frames ran out
@@ -97,6 +96,7 @@ def open_twin_source(
     stop: threading.Event,
     record_dir: str | None = None,
     rig=None,
+    options: ProcessOptions | None = None,
 ) -> LiveSource:
     """The twin at real speed: frames and CAN as they would arrive from the hardware;
     ``rig`` (a loaded :class:`~kerchief.capture.rig.Rig`): the twin built and decoded as
@@ -108,7 +108,7 @@ def open_twin_source(
     run = TwinRun(strategy, duration_s, seed, cfg, rig=rig)
     manifest, protocol = _rig_parts(rig, run.manifest(), keep_cloth=True)
     writer, manifest = _open_recorder(record_dir, manifest, with_can=True, rig=rig)
-    wrist = LiveWristState(manifest.wrist.to_geometry(), protocol)
+    timeline = session_timeline(manifest, protocol, options or ProcessOptions(seed=seed))
     steps = run.steps()
 
     def frames() -> Iterator[Frame]:
@@ -118,19 +118,21 @@ def open_twin_source(
                 if stop.is_set():
                     return
                 pacer.wait(step.truth["exposure_t_ns"])
-                wrist.push_many(step.can_messages)
-                if writer is not None:
-                    for msg in step.can_messages:
+                for msg in step.can_messages:
+                    timeline.push_can(msg)
+                    if writer is not None:
                         writer.write_can(msg)
                 if step.frame is not None:
                     if writer is not None:
                         writer.add_frame(step.frame)
+                    timeline.exposure_of(step.frame)  # onto the clock even if dropped later
                     yield step.frame
         finally:
+            timeline.end_can()
             source.ended.set()
 
     context = SessionContext(record_dir or "live-twin", manifest, float(manifest.camera.fps))
-    source = LiveSource(context, frames(), wrist, info={"camera": "sim", "can": "sim"})
+    source = LiveSource(context, frames(), timeline, info={"camera": "sim", "can": "sim"})
     source.closers += [steps.close, source.frames.close]  # steps.close ends the control child
     if writer is not None:
         source.closers.insert(0, writer.close)  # closed last, after the frames stop
@@ -141,7 +143,7 @@ def open_twin_source(
 def open_device_source(
     camera: str, can_spec: str | None, strategy: str, duration_s: float | None,
     stop: threading.Event, record_dir: str | None = None, max_pair_gap_ms: float | None = None,
-    rig=None, playback: str | None = None,
+    rig=None, playback: str | None = None, options: ProcessOptions | None = None,
 ) -> LiveSource:  # fmt: skip
     """A RealSense camera (or recording) and, if given, a CAN bus read in a thread.
     ``playback``: with ``realsense``, a recording played as the camera (real time, drops
@@ -184,20 +186,25 @@ def open_device_source(
             source.info["recorded"] = str(record_dir)
         name = record_dir or f"live-{kind}"
         source.context = SessionContext(name, manifest, float(manifest.camera.fps))
+        source.timeline = session_timeline(manifest, protocol, options or ProcessOptions())
         if can_spec is not None:
             bus = open_bus(can_spec, **(rig.bus_options() if rig is not None else {}))
             source.closers.append(bus.shutdown)
-            wrist = source.wrist = LiveWristState(manifest.wrist.to_geometry(), protocol)
+            timeline = source.timeline
 
             def on_message(msg) -> None:
-                wrist.push(msg)
+                timeline.push_can(msg)
                 if writer is not None:
                     writer.write_can(msg)
 
-            # the bus failing ends the wrist feed, not the dashboard (its error is reported)
-            reader = BusReader(bus, on_message=on_message, name="kerchief-live-can").start()
+            # the bus failing ends the wrist feed, not the dashboard (its error is reported);
+            # when reading ends, frames waiting for a sample stop waiting
+            reader = BusReader(bus, on_message=on_message, on_end=timeline.end_can,
+                               name="kerchief-live-can").start()  # fmt: skip
             source.info["can_reader"] = reader
             source.closers.append(reader.stop)
+        else:
+            source.timeline.end_can()  # no bus: nothing to wait for
     except BaseException:
         source.close()
         raise
@@ -212,39 +219,17 @@ def open_device_source(
                     return
                 if writer is not None:
                     writer.add_frame(frame)
+                timeline.exposure_of(frame)  # onto the clock even if dropped later
                 yield frame
         finally:
             source.ended.set()
 
     # a recording carries device time only: replay it at its recorded pace
+    timeline = source.timeline
     raw = frames()
     source.frames = paced(raw, 1.0) if kind == "bag" else raw
     source.closers.append(raw.close)
     return source
-
-
-@contextlib.contextmanager
-def _ctrl_c_sets(stop: threading.Event, interrupted: list[bool], ended: threading.Event):
-    """First Ctrl-C: stop the source; what is queued is logged, the recording finished.
-
-    A second one, or one after the source has ended (``--serve --hold``), raises
-    KeyboardInterrupt as usual."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.getsignal(signal.SIGINT)
-
-    def handler(signum, frame) -> None:
-        if interrupted or ended.is_set():
-            raise KeyboardInterrupt
-        interrupted.append(True)
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def run_live_sources(
@@ -269,7 +254,7 @@ def run_live_sources(
     the twin and is refused otherwise ("none": a camera without CAN). ``options``: how
     frames are measured (default: process's defaults with ``seed``); ``record_dir``: also
     write the session (every frame the source delivered, and the CAN traffic) there."""
-    from kerchief.live.dashboard import run_dashboard
+    from kerchief.live.dashboard import first_signal_stops, run_dashboard
     from kerchief.recording.record import parse_camera
 
     kind, _ = parse_camera(camera)
@@ -288,11 +273,12 @@ def run_live_sources(
         raise ConfigError("--max-pair-gap-ms goes with a RealSense camera or recording")
     stop = stop or threading.Event()
     interrupted: list[bool] = []
+    options = options or ProcessOptions(seed=seed)
     if kind == "sim":
         from kerchief.twin.run import MAX_TWIN_DURATION_S
 
         twin_s = MAX_TWIN_DURATION_S if duration_s is None else duration_s
-        source = open_twin_source(strategy, twin_s, seed, stop, record_dir, rig=rig)
+        source = open_twin_source(strategy, twin_s, seed, stop, record_dir, rig, options)
     else:
         source = open_device_source(
             camera,
@@ -304,12 +290,13 @@ def run_live_sources(
             max_pair_gap_ms,
             rig=rig,
             playback=playback,
+            options=options,
         )
     try:
-        stage = live_stage(source.context, source.wrist, options or ProcessOptions(seed=seed))
+        stage = live_stage(source.context, source.timeline, options)
         # the runner keeps its own stop event: ``stop`` ends the source, and what is
         # already queued still reaches the sink
-        with _ctrl_c_sets(stop, interrupted, source.ended):
+        with first_signal_stops(stop, interrupted, source.ended):
             result = run_dashboard(
                 source.context, source.frames, stage, targets, queue_size, on_ready, None
             )
@@ -320,9 +307,9 @@ def run_live_sources(
     result["interrupted"] = bool(interrupted)
     if "recorded" in source.info:
         result["recorded"] = source.info["recorded"]
-    if source.wrist is not None:
-        result["can_frames"] = source.wrist.stats.frames
-        result["encoder_rows"] = source.wrist.encoder_rows
+    if source.timeline is not None and can is not None:
+        result["can_frames"] = source.timeline.stats.frames
+        result["encoder_rows"] = source.timeline.encoder_rows
     if "camera_source" in source.info:  # frames the camera gave that never reached the stage
         result["camera_dropped_frames"] = source.info["camera_source"].dropped_frames
     reader = source.info.get("can_reader")

@@ -9,6 +9,7 @@ reports. The group and session tables are written beside the page as CSV and par
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import dataclass
@@ -20,7 +21,8 @@ import pandas as pd
 
 from kerchief.capture.manifest import read_manifest
 from kerchief.errors import ConfigError, DataError
-from kerchief.fileio.atomic import atomic_path, atomic_write_text
+from kerchief.fileio.atomic import atomic_path
+from kerchief.fileio.safe_io import check_regular, confined, escaped, parse_json, read_input
 from kerchief.reports.experiment_plots import (
     GroupCurves,
     plot_comparison,
@@ -100,12 +102,16 @@ def load_session(session_dir: str | os.PathLike, group_by: str | None = None) ->
     path = Path(session_dir)
     if not path.is_dir():
         raise ConfigError(f"{path}: no such session folder")
-    derived = path / "derived"
-    summary_path, metrics_path = derived / "summary.json", derived / "metrics.parquet"
+    confined(path, "derived")
+    summary_path = confined(path, "derived/summary.json")
+    metrics_path = confined(path, "derived/metrics.parquet")
     if not summary_path.is_file() or not metrics_path.is_file():
         raise DataError(f"{path}: not processed yet; run `kerchief process {path}` first")
+    why = check_regular(metrics_path, "derived/metrics.parquet")
+    if why:
+        raise DataError(f"{path}: {why}; run `kerchief process {path}` again")
+    summary = parse_json(read_input(summary_path, "JSON"), f"{summary_path}")
     try:
-        summary = json.loads(summary_path.read_text())
         metrics = pd.read_parquet(
             metrics_path, columns=["t_s", "unfolding", "sim_unfolding", "flags"]
         )
@@ -131,7 +137,7 @@ def load_session(session_dir: str | os.PathLike, group_by: str | None = None) ->
         if group_by is None
         else group_value(group_by, manifest.model_dump(mode="json"), summary, path)
     )
-    report = derived / "report" / "report.html"
+    report = confined(path, "derived/report/report.html")
     return Session(
         path, group, manifest.strategy.name, summary, curves, report if report.is_file() else None
     )
@@ -248,12 +254,14 @@ def _sessions_html(sessions: list[Session], table_: pd.DataFrame, out_dir: Path)
     return table(header, rows, [False, False] + [True] * 7 + [False])
 
 
-def _write_table(df: pd.DataFrame, stem: Path) -> dict[str, str]:
+def _write_table(df: pd.DataFrame, stem: Path, stack: contextlib.ExitStack) -> dict[str, str]:
+    """Write the table to temp files renamed into place when ``stack`` closes (with the
+    page: a full disk leaves all the old files, never a new page with old tables)."""
     paths = {}
     for ext in ("csv", "parquet"):
         target = stem.with_name(f"{stem.name}.{ext}")
-        with atomic_path(target) as tmp:
-            df.to_csv(tmp, index=False) if ext == "csv" else df.to_parquet(tmp, index=False)
+        tmp = stack.enter_context(atomic_path(target))
+        df.to_csv(tmp, index=False) if ext == "csv" else df.to_parquet(tmp, index=False)
         paths[ext] = str(target)
     return paths
 
@@ -278,8 +286,10 @@ def write_experiment_report(
     names = [str(Path(d).resolve()) for d in session_dirs]
     if len(set(names)) != len(names):
         raise ConfigError("the same session folder is listed twice")
-    sessions = [load_session(d, group_by) for d in session_dirs]
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {escaped(str(out))} is a file, not a folder; choose a folder")
+    sessions = [load_session(d, group_by) for d in session_dirs]
     out.mkdir(parents=True, exist_ok=True)
     per_session = session_table(sessions, success_threshold)
     groups = group_table(per_session, success_threshold)
@@ -307,15 +317,19 @@ def write_experiment_report(
         "<h2>Figures</h2>" + "".join(figure_html(png, cap, cap) for png, cap in figures)
         + f"<h2>Sessions</h2>{_sessions_html(sessions, per_session, out)}"
     )  # fmt: skip
-    html_path = atomic_write_text(out / f"{stem}.html", page("kerchief " + title.lower(), body))
-    result: dict[str, Any] = {
-        "html": str(html_path),
-        "groups_table": _write_table(groups, out / f"{stem}_groups"),
-        "sessions": len(sessions),
-        "groups": groups.to_dict(orient="records"),
-    }
-    if sessions_table:
-        result["sessions_table"] = _write_table(per_session, out / f"{stem}_sessions")
+    html_path = out / f"{stem}.html"
+    with contextlib.ExitStack() as stack:  # every file renamed into place at the end, or none
+        stack.enter_context(atomic_path(html_path)).write_text(
+            page("kerchief " + title.lower(), body), encoding="utf-8"
+        )
+        result: dict[str, Any] = {
+            "html": str(html_path),
+            "groups_table": _write_table(groups, out / f"{stem}_groups", stack),
+            "sessions": len(sessions),
+            "groups": groups.to_dict(orient="records"),
+        }
+        if sessions_table:
+            result["sessions_table"] = _write_table(per_session, out / f"{stem}_sessions", stack)
     return result
 
 

@@ -24,7 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from kerchief.errors import DataError
+from kerchief.errors import ConfigError, DataError
 from kerchief.fileio.atomic import temp_path_next_to
 from kerchief.metrics.series import mean_and_cv
 from kerchief.sinks import rerun_layout as L
@@ -55,6 +55,22 @@ class RunningCV:
 
 def _finite(*values: float) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+
+
+def _check_port_free(bind: str, port: int) -> None:
+    """Refuse a taken port now: Rerun's server thread fails later, at the first flush."""
+    import socket
+
+    family = socket.AF_INET6 if ":" in bind else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server binds
+        try:
+            probe.bind((bind, port))
+        except OSError as err:
+            raise ConfigError(
+                f"cannot serve on {bind}:{port} ({err.strerror}); choose another --grpc-port "
+                "or leave it out (a free port is picked)"
+            ) from None
 
 
 class RerunSink:
@@ -116,11 +132,19 @@ class RerunSink:
             self._tmp = temp_path_next_to(self.save_path)
             sinks.append(rr.FileSink(self._tmp))
         if self.serve is not None:
-            server = rr.GrpcServerSink(
-                bind_ip=self.serve[0],
-                port=int(self.serve[1]),
-                server_memory_limit=self.server_memory_limit,
-            )
+            _check_port_free(self.serve[0], int(self.serve[1]))
+            try:
+                server = rr.GrpcServerSink(
+                    bind_ip=self.serve[0],
+                    port=int(self.serve[1]),
+                    server_memory_limit=self.server_memory_limit,
+                )
+            except RuntimeError as err:  # the port is taken (or the address not ours)
+                why = " ".join(str(err).split())[:200]
+                raise ConfigError(
+                    f"cannot serve on {self.serve[0]}:{self.serve[1]} ({why}); choose another "
+                    "--grpc-port or leave it out (a free port is picked)"
+                ) from None
             self.server_uri = server.uri
             sinks.append(server)
         if self.connect_url is not None:
@@ -186,10 +210,18 @@ class RerunSink:
         if self._rec is None:
             return
         rec, self._rec = self._rec, None
-        if self.columns and self._buf:
-            self._send_columns(rec)
-        rec.flush()
-        rec.disconnect()
+        try:
+            if self.columns and self._buf:
+                self._send_columns(rec)
+            rec.flush()
+            rec.disconnect()  # writes the footer: from here the file is complete
+        except BaseException:
+            # a second Ctrl-C while finishing stops at once: the cut temp file goes, and the
+            # last complete recording at ``save_path`` (if any) stays as it was
+            if self._tmp is not None:
+                self._tmp.unlink(missing_ok=True)
+                self._tmp = None
+            raise
         if self._tmp is not None:
             os.replace(self._tmp, self.save_path)
             self._tmp = None

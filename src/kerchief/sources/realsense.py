@@ -35,6 +35,7 @@ import numpy as np
 from kerchief.capture.manifest import CameraModel, ExtrinsicsModel, IntrinsicsModel
 from kerchief.capture.problems import Problems
 from kerchief.errors import ConfigError, DataError, MissingDependencyError
+from kerchief.fileio.safe_io import check_regular, escaped
 from kerchief.sources.base import FrameSource
 from kerchief.sources.color_formats import (
     BYTES_PER_PIXEL,
@@ -69,6 +70,9 @@ def _check_recording_path(path: Path) -> None:
         raise DataError(f"{path}: RealSense recording not found")
     if path.suffix.lower() not in (".bag", ".db3"):
         raise ConfigError(f"{path}: RealSense recordings are .bag or .db3 files")
+    why = check_regular(path, "RealSense recording")
+    if why:  # a FIFO would block librealsense forever, /dev/zero fill memory
+        raise DataError(f"{escaped(str(path))}: {why}")
 
 
 class RealSenseSource(FrameSource):
@@ -109,6 +113,10 @@ class RealSenseSource(FrameSource):
         if max_pair_gap_ms is not None:
             pair_tolerance_ms(1.0, 1.0, max_pair_gap_ms)  # checks it before any device opens
         self.rs = import_pyrealsense2()
+        if self.file is not None or self.playback is not None:
+            from kerchief.sources.realsense_probe import probe_recording
+
+            probe_recording(self.file or self.playback)
         self.serial, self.width, self.height, self.fps = serial, width, height, fps
         self.depth_size = (depth_width or width, depth_height or height)
         self.depth_fps = depth_fps or fps
