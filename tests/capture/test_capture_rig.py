@@ -212,15 +212,15 @@ def test_a_record_the_twin_cannot_honour_is_one_line_and_leaves_no_session(
 
 
 def test_the_twin_runs_with_the_rigs_limits_and_control_rate(tmp_path, capsys, monkeypatch):
-    import cantools
-
     from kerchief.capture.session_reader import SessionReader
+    from kerchief.control import protocol as protocol_module
 
-    parsed = []
-    load_file = cantools.database.load_file
+    parsed = []  # every parse of a DBC file (kerchief's own built-in one is not a file)
+    load = protocol_module._load_database
     monkeypatch.setattr(
-        cantools.database, "load_file", lambda *a, **k: parsed.append(a) or load_file(*a, **k)
-    )
+        protocol_module, "_load_database",
+        lambda path: (parsed.append(path) if path is not None else None) or load(path),
+    )  # fmt: skip
     text = (
         (DATA / "other_rig.toml")
         .read_text()
