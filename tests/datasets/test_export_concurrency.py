@@ -94,8 +94,8 @@ def test_an_out_name_with_glob_characters_removes_only_its_own_staging(session, 
     """``--out 'e/run[1]'`` once removed ``e/.run1.*-staging-*``: the name was a pattern."""
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    other = tmp_path / f".run1.kerchief-staging-{dead.pid}-9"  # another dataset's leftover
-    own = tmp_path / f".run[1].kerchief-staging-{dead.pid}-9"
+    other = tmp_path / f".run1.{dead.pid}-staging"  # another dataset's leftover
+    own = tmp_path / f".run[1].{dead.pid}-staging"
     other.mkdir()
     own.mkdir()
     export_lerobot([session], tmp_path / "run[1]")
