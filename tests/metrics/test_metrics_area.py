@@ -73,6 +73,31 @@ def test_tilted_plane_median_form_drifts_per_pixel_does_not():
     assert all(p < 0.6 * m for p, m in zip(pixel_err[1:], median_err[1:], strict=True))
 
 
+def test_projected_form_is_exact_on_a_tilted_plane_and_a_cone():
+    """The per-pixel form measures the area projected square to the axis: on a plane at any
+    tilt (within 0.5 %, where Z^2 alone is off by up to 2.5 %) and on a cone hanging like a
+    spinning cloth (rim 4 cm below its apex), where Z^2 alone is off by about 1 %."""
+    radius_m, z0_m = 0.2, 0.6
+    for tilt_deg in (20, 40, 65):
+        tilt = math.radians(tilt_deg)
+        mask, depth = render_tilted_disc(radius_m, z0_m, tilt)
+        truth = math.pi * radius_m**2 * math.cos(tilt)
+        r = pinhole_area(mask, depth, FX, FY, cx=W / 2, cy=H / 2)
+        assert r.area_m2_per_pixel == pytest.approx(truth, rel=0.005), tilt_deg
+    u, v = np.meshgrid(np.arange(W) + 0.0, np.arange(H) + 0.0)
+    a, b = (u - W / 2) / FX, (v - H / 2) / FY
+    rr = np.hypot(a, b)
+    for slope in (0.2, -0.2):  # Z = z0 + slope * R with R = Z * rr on the ray
+        z = z0_m / (1.0 - slope * rr)
+        mask = z * rr <= radius_m
+        depth = np.where(mask, z, 0.0).astype(np.float32)
+        truth = math.pi * radius_m**2
+        r = pinhole_area(mask, depth, FX, FY, cx=W / 2, cy=H / 2)
+        plain = float(np.sum(depth[mask].astype(float) ** 2)) / (FX * FY)
+        assert abs(plain / truth - 1.0) > 0.01  # the uncorrected patch sum is biased
+        assert r.area_m2_per_pixel == pytest.approx(truth, rel=0.004), slope
+
+
 def test_invalid_depth_excluded_and_counted():
     mask, depth = render_tilted_disc(0.1, 1.0, 0.0)
     rng = np.random.default_rng(3)

@@ -46,9 +46,10 @@ def sessions(tmp_path_factory):
 @pytest.fixture(scope="module")
 def fitted(sessions, tmp_path_factory):
     out = tmp_path_factory.mktemp("fit-out")
+    # the defaults: measured drive (the twin logs encoders), the gain as a nuisance parameter
     argv = ["sim", "fit", *sessions, "--params", "gamma_per_s,k_compression_n_m", "--out",
-            str(out), "--ensemble", "4", "--bootstrap", "16", "--generations", "20", "--gain",
-            "--drive", "measured", "--json"]  # fmt: skip
+            str(out), "--ensemble", "4", "--bootstrap", "16", "--generations", "20",
+            "--json"]  # fmt: skip
     return argv, out
 
 
@@ -64,9 +65,18 @@ def test_fit_recovers_the_twin_cloth(fitted, capsys):
         assert p["interval"][0] <= truth <= p["interval"][1], (name, p)
     assert result["objective_before"] >= 2.0 * result["objective_after"]
     assert len(result["sessions"]) == 3
+    # fit.json says what was fitted: drive, nuisance gain, identifiability, version
+    assert result["drive"] == "measured" and result["drive_requested"] == "auto"
+    assert all(s["drive"] == "measured" for s in result["sessions"])
+    gain = result["nuisance"]["measurement_gain"]
+    assert gain == result["measurement_gain"] and abs(gain["value"] - 1.0) < 0.05
+    assert set(result["identifiability"]) == set(TRUE)
+    assert all(p["resamples"] == 16 for p in result["params"].values())
+    assert result["kerchief_version"]
     assert all(s["rmse_after"] < s["rmse_before"] for s in result["sessions"])
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") == 3  # one figure per session
+    assert "16 (" in html and "joint bootstrap" in html  # the resamples behind each interval
 
     # process --sim-params: the session compared against the fitted model, and it says so
     model = sim_model(out / "fit.json")
@@ -74,6 +84,26 @@ def test_fit_recovers_the_twin_cloth(fitted, capsys):
                               sim_params=str(out / "fit.json"))  # fmt: skip
     assert summary["sim"]["model"] == model
     assert model["params"]["gamma_per_s"] == result["params"]["gamma_per_s"]["value"]
+
+
+def test_a_parameter_the_unfolding_barely_sees_is_reported_not_identified(sessions, tmp_path,
+                                                                         capsys):  # fmt: skip
+    """gamma + k_s: k_s barely moves the unfolding; the fit must say so (its interval the
+    searched range) and no interval may exclude the truth (gamma 2, k_s the default)."""
+    truth = {"gamma_per_s": 2.0, "k_tension_n_m": SimParams().k_tension_n_m}
+    argv = ["sim", "fit", *sessions, "--params", "gamma_per_s,k_tension_n_m", "--out",
+            str(tmp_path), "--ensemble", "4", "--bootstrap", "8", "--generations", "12",
+            "--param", "k_compression_n_m=20", "--json"]  # fmt: skip
+    assert main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    for name, value in truth.items():
+        p = result["params"][name]
+        assert p["interval"][0] <= value <= p["interval"][1], (name, p)
+    assert abs(result["params"]["gamma_per_s"]["value"] / 2.0 - 1) < 0.10
+    ks = result["identifiability"]["k_tension_n_m"]
+    assert not ks["identified"] and ks["reasons"]
+    assert result["params"]["k_tension_n_m"]["interval"] == [200.0, 3000.0]
+    assert result["identifiability"]["gamma_per_s"]["profile_rmse_rise"] > 1.0
 
 
 def test_process_records_which_model_ran(sessions, tmp_path):

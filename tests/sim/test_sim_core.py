@@ -51,6 +51,46 @@ def test_shoelace_on_known_polygons():
     assert signed_polygon_area(bowtie) == pytest.approx(0.0)
 
 
+def _raster_union(ring: np.ndarray, apex: np.ndarray, px_per_unit: float = 800.0) -> float:
+    """The fan's union drawn by OpenCV at 1/16 px and counted (an independent area)."""
+    import cv2
+
+    lo = np.minimum(ring.min(0), apex) - 0.05
+    size = np.ceil((np.maximum(ring.max(0), apex) - lo) * px_per_unit).astype(int) + 4
+    img = np.zeros((size[1], size[0]), np.uint8)
+    for i in range(len(ring)):
+        tri = np.array([apex, ring[i], ring[(i + 1) % len(ring)]])
+        cv2.fillPoly(img, [np.round((tri - lo) * px_per_unit * 16).astype(np.int32)], 1, shift=4)
+    return img.sum() / px_per_unit**2
+
+
+def test_unfolding_is_the_union_of_the_fan_not_a_signed_area():
+    from kerchief.sim.unfolding import fan_union_area
+
+    rng = np.random.default_rng(5)
+    for _ in range(5):  # random, self-crossing fans
+        ring, apex = rng.normal(size=(8, 2)), rng.normal(size=2) * 0.3
+        union, overlap = fan_union_area(ring, apex)
+        assert union == pytest.approx(_raster_union(ring, apex), rel=0.01)
+        p, q = ring - apex, np.roll(ring, -1, 0) - apex
+        tri = 0.5 * np.abs(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0])
+        assert overlap == pytest.approx(tri.sum() - union, abs=1e-12)
+    # a cloth folded over itself: half the octagon turned back over the other half covers
+    # the same half twice, the signed area of the outline cancels to about 0
+    k = np.arange(8) * 2 * math.pi / 8
+    ring = np.stack([np.cos(k), np.abs(np.sin(k))], 1)
+    union, overlap = fan_union_area(ring, np.zeros(2))
+    half = 0.5 * abs(float(signed_polygon_area(np.stack([np.cos(k), np.sin(k)], 1))))
+    assert union == pytest.approx(half, rel=1e-9) and overlap == pytest.approx(half, rel=0.05)
+    assert abs(float(signed_polygon_area(ring))) < 0.5 * half
+    # batches broadcast; an unfolded star-shaped fan is its polygon's area
+    batch = rng.normal(size=(3, 4, 8, 2))
+    got, _ = fan_union_area(batch, np.zeros((3, 4, 2)))
+    assert got[2, 1] == pytest.approx(fan_union_area(batch[2, 1], np.zeros(2))[0])
+    octagon = np.stack([np.cos(k), np.sin(k)], 1)
+    assert fan_union_area(octagon, np.zeros(2))[0] == pytest.approx(2 * math.sqrt(2))
+
+
 def test_projection_uses_the_rotation_plane():
     p = SimParams(spin_axis=(1.0, 0.0, 0.0), plane_x=(0.0, 1.0, 0.0))
     pts = np.zeros((8, 3))

@@ -40,6 +40,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="new session folder")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     add_rig_options(p)
+    p.add_argument(
+        "--camera-size", metavar="WxH",
+        help="colour mode, e.g. 848x480 (overrides the rig's camera.width/height; default: "
+        "the rig's, else 640x480); the twin renders its colour and depth at this size",
+    )  # fmt: skip
     add_json_flag(p)
     p.set_defaults(func=run_record)
 
@@ -89,11 +94,25 @@ def _progress(quiet: bool):
     return show
 
 
+def _with_camera_size(rig, size: str | None):
+    """``rig`` with ``--camera-size WxH`` as camera.width/height overrides (a default rig
+    when there is none)."""
+    if size is None:
+        return rig
+    from kerchief.capture.rig import Rig, with_overrides
+
+    w, sep, h = size.lower().partition("x")
+    if not (sep and w.isdigit() and h.isdigit() and int(w) > 0 and int(h) > 0):
+        raise ConfigError(f"--camera-size {size!r}: give WIDTHxHEIGHT, e.g. 848x480")
+    base, folder = rig if rig is not None else (Rig(), None)
+    return with_overrides(base, **{"camera.width": int(w), "camera.height": int(h)}), folder
+
+
 def run_record(args: argparse.Namespace) -> Result:
     from kerchief.modelling.runs import parse_assignments
     from kerchief.recording.record import record
 
-    rig = rig_from_args(args)
+    rig = _with_camera_size(rig_from_args(args), args.camera_size)
     sim_params = parse_assignments(args.sim_param, "--sim-param")
     can = args.can
     if can is None:

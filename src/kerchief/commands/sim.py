@@ -107,19 +107,26 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--holdout", type=int, default=0, metavar="K",
         help="leave the last K sessions out of the fit and report their error",
     )  # fmt: skip
-    p.add_argument("--bootstrap", type=int, default=20, help="bootstrap replicates (default 20)")
+    p.add_argument(
+        "--bootstrap", type=int, default=20,
+        help="joint bootstrap replicates over sessions, each refitting every parameter and the "
+        "gain (default 20); progress shows the time left",
+    )  # fmt: skip
     p.add_argument("--generations", type=int, default=40, help="CMA-ES generations at most")
     p.add_argument("--ensemble", type=int, default=None, help="rollouts per prediction (8)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
-        "--drive", choices=("commanded", "measured"), default="commanded",
-        help="replay the recorded commands (default) or the fingertip path the joint encoders "
-        "measured (the path the cloth followed: calibrates the cloth apart from the tracking)",
+        "--drive", choices=("auto", "measured", "commanded"), default="auto",
+        help="the fingertip path replayed: measured (what the joint encoders read: the path the "
+        "cloth followed, apart from the wrist's tracking error), commanded (the recorded "
+        "commands) or auto (default: measured whenever the log has encoder readings, else "
+        "commanded; fit.json says which)",
     )  # fmt: skip
     p.add_argument(
-        "--gain", action="store_true",
-        help="also fit a measurement gain (measured ~ g x simulated): the error of the cloth's "
-        "unfolded reference area and of the camera's area",
+        "--gain", action=argparse.BooleanOptionalAction, default=True,
+        help="fit a measurement gain (measured ~ g x simulated) as a nuisance parameter: the "
+        "error of the cloth's unfolded reference area and of the camera's area (default: on; "
+        "--no-gain holds g = 1)",
     )  # fmt: skip
     p.add_argument(
         "--param", action="append", metavar="NAME=VALUE",
@@ -256,11 +263,16 @@ def cmd_fit(args: argparse.Namespace) -> Result:
         f"{name} = {p['value']:.4g}  [{p['interval'][0]:.4g}, {p['interval'][1]:.4g}]"
         for name, p in result["params"].items()
     ]
+    for name, c in result["identifiability"].items():
+        if not c["identified"]:
+            lines.append(f"{name}: not identified ({', '.join(c['reasons'])}); interval = range")
     if result["measurement_gain"]:
         g = result["measurement_gain"]
         lines.append(
-            f"measurement gain = {g['value']:.4g}  [{g['interval'][0]:.4g}, {g['interval'][1]:.4g}]"
+            f"measurement gain (nuisance) = {g['value']:.4g}  "
+            f"[{g['interval'][0]:.4g}, {g['interval'][1]:.4g}]"
         )
+    lines.append(f"drive: {result['drive']}; intervals from {args.bootstrap} resamples")
     lines.append(
         f"RMSE {result['objective_before']:.4f} -> {result['objective_after']:.4f} "
         f"over {sum(s['role'] == 'fit' for s in result['sessions'])} sessions"

@@ -5,11 +5,17 @@ Two forms are computed side by side:
 * the paper's *median form* ``A = N_px * (Z/fx) * (Z/fy)`` with ``Z`` the median valid
   depth inside the mask: robust to depth noise, but it assumes the cloth is a
   fronto-parallel plane, so it drifts when the cloth is tilted or curved;
-* the *per-pixel form* ``sum_i Z_i**2 / (fx * fy)`` over mask pixels with valid depth:
-  each pixel contributes the patch it sees at its own depth. Pixels without depth
-  (holes: NaN, zero, or negative) would otherwise shrink the cloth, so the sum is
-  scaled by ``N_px / N_valid`` (mean of ``Z_i**2`` over valid pixels times ``N_px``);
-  with full depth coverage it equals the plain sum.
+* the *per-pixel form*: each pixel contributes the patch it covers on the plane square
+  to the camera axis (the paper's projected area), ``Z_i (Z_i + r_i . grad Z) / (fx fy)``
+  with ``r_i`` the pixel's offset from the principal point and ``grad Z`` the cloth's
+  depth gradient (of its smoothed inverse depth, see :func:`_projected_z2`). ``Z_i**2 / (fx fy)`` alone is
+  the patch at the pixel's own depth: on a cloth whose rim sits above or below its middle
+  (a cone, as a spinning cloth hangs) perspective makes that ~1 % too large or small; the
+  gradient term (from the Jacobian of the back-projection (u, v) -> (X, Y)) removes it
+  (docs/area-accuracy.md). Pixels without depth (holes: NaN, zero, or
+  negative) would otherwise shrink the cloth, so the sum is scaled by ``N_px / N_valid``
+  (the mean over valid pixels times ``N_px``); flying pixels (depth off the cloth's
+  surface, mixed with the background's) count as holes in this form.
 
 Invalid depth is excluded from both and counted in ``valid_depth_fraction``. An empty
 mask, or one without any valid depth, gives NaN areas with a flag, never a division by zero.
@@ -86,14 +92,72 @@ def _check_mask(mask: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     return mask.astype(bool, copy=False)
 
 
+# fewer valid depth pixels than this: no depth-gradient fit, the plain Z^2 patch
+MIN_FIT_PX = 50
+GRADIENT_SIGMA_PX = 2.0  # smoothing of the inverse depth before its gradient
+FLYING_REL = 0.015  # depth this far (relative) from the cloth's surface fit is not the cloth's
+
+
+def _projected_z2(
+    z: np.ndarray, rows: np.ndarray, cols: np.ndarray, cx: float, cy: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(per valid pixel ``Z (Z + du dZ/du + dv dZ/dv)`` in m^2 times fx fy, the pixels whose
+    depth is the cloth's): the pixel's patch on the plane square to the axis, (du, dv) its
+    offset from the principal point.
+
+    Depth far from a quadratic fit of the inverse depth 1/Z (beyond 3 robust sigmas, at
+    least ``FLYING_REL`` of the depth) is not the cloth's: a flying pixel on the silhouette
+    mixes in the background behind, and its Z^2 would count it several times over; it is
+    treated as a hole. The gradient is taken on 1/Z (linear in the pixel on any plane),
+    smoothed by a normalised Gaussian (``GRADIENT_SIGMA_PX``) and differentiated: a pixel's
+    own depth noise does not enter its gradient, so noise averages out of the sum.
+    ``dZ = -Z^2 d(1/Z)``."""
+    import cv2
+
+    everyone = np.ones(z.size, bool)
+    if z.size < MIN_FIT_PX:
+        return z * z, everyone
+    inv = 1.0 / z
+    du, dv = cols - cx, rows - cy
+    design = np.stack([np.ones_like(du), du, dv, du * du, du * dv, dv * dv], axis=1)
+    coef, *_ = np.linalg.lstsq(design, inv, rcond=None)
+    res = inv - design @ coef
+    sigma = max(1.4826 * float(np.median(np.abs(res))), FLYING_REL / 3 * float(np.median(inv)))
+    keep = np.abs(res) <= 3.0 * sigma
+    if keep.sum() < MIN_FIT_PX:
+        return z * z, everyone
+    r0, c0 = int(rows.min()) - 3, int(cols.min()) - 3
+    rr, cc = (rows - r0).astype(np.intp), (cols - c0).astype(np.intp)
+    shape = (int(rr.max()) + 4, int(cc.max()) + 4)
+    val, wt = np.zeros(shape, np.float64), np.zeros(shape, np.float64)
+    val[rr[keep], cc[keep]] = inv[keep]
+    wt[rr[keep], cc[keep]] = 1.0
+    k = int(2 * round(3 * GRADIENT_SIGMA_PX) + 1)
+    sv = cv2.GaussianBlur(val, (k, k), GRADIENT_SIGMA_PX)
+    sw = cv2.GaussianBlur(wt, (k, k), GRADIENT_SIGMA_PX)
+    smooth = np.where(sw > 1e-6, sv / np.maximum(sw, 1e-6), 0.0)
+    gv, gu = np.gradient(smooth)
+    # a neighbour without support (outside the cloth) gives no gradient: no correction there
+    support = sw > 0.05
+    ok = support[rr, cc] & support[np.minimum(rr + 1, shape[0] - 1), cc] & support[
+        np.maximum(rr - 1, 0), cc] & support[rr, np.minimum(cc + 1, shape[1] - 1)] & support[
+        rr, np.maximum(cc - 1, 0)]  # fmt: skip
+    radial_w = np.where(ok, du * gu[rr, cc] + dv * gv[rr, cc], 0.0)
+    return z * z * (1.0 - z * radial_w), keep
+
+
 def pinhole_area(
     mask: np.ndarray,
     depth: np.ndarray,
     fx: float,
     fy: float,
     depth_scale: float = 0.001,
+    *,
+    cx: float | None = None,
+    cy: float | None = None,
 ) -> AreaResult:
-    """Area of the surface under ``mask`` seen at ``depth`` by a pinhole camera (fx, fy px).
+    """Area of the surface under ``mask`` seen at ``depth`` by a pinhole camera (fx, fy px;
+    principal point cx, cy px, default the image centre).
 
     ``depth`` is aligned with the mask (same shape): uint16 units times ``depth_scale``
     or float metres.
@@ -111,7 +175,8 @@ def pinhole_area(
         return AreaResult(0, 0, nan, nan, nan, nan, (FLAG_EMPTY_MASK,))
     # convert only the pixels under the mask (the same rules as depth_to_m, a third the work)
     z = depth_to_m(depth[mask][None, :], depth_scale)[0]
-    z = z[np.isfinite(z)]
+    ok = np.isfinite(z)
+    z = z[ok]
     valid_px = int(z.size)
     fraction = valid_px / mask_px
     if valid_px == 0:
@@ -119,7 +184,12 @@ def pinhole_area(
     z64 = z.astype(np.float64)
     median_m = float(np.median(z64))
     area_median = mask_px * (median_m / fx) * (median_m / fy)
-    area_per_pixel = mask_px * float(np.mean(z64 * z64)) / (fx * fy)
+    h, w = mask.shape
+    rows, cols = np.nonzero(mask)
+    cx = (w - 1) / 2.0 if cx is None else cx
+    cy = (h - 1) / 2.0 if cy is None else cy
+    patch, cloth = _projected_z2(z64, rows[ok].astype(float), cols[ok].astype(float), cx, cy)
+    area_per_pixel = mask_px * float(np.mean(patch[cloth])) / (fx * fy)
     flags = (FLAG_LOW_VALID_DEPTH,) if fraction < LOW_VALID_DEPTH_FRACTION else ()
     return AreaResult(mask_px, valid_px, median_m, area_median, area_per_pixel, fraction, flags)
 

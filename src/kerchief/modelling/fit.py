@@ -34,7 +34,7 @@ __all__ = ["ParamSpec", "Problem", "fit_sessions", "load_fit_session", "parse_pa
 
 GENERATIONS = 40
 BOOTSTRAP = 20
-BOOT_SIGMA = 0.08  # start step of a bootstrap refit, in scaled coordinates
+BOOT_SIGMA = 0.15  # start step of a bootstrap refit, in scaled coordinates: room to move
 UNUSABLE_FLAGS = ("empty_mask", "no_valid_depth")  # as pipeline.process: no usable area
 
 
@@ -48,18 +48,21 @@ class FitSession:
     frame_t_ns: np.ndarray
     measured: np.ndarray
     base: SimParams
+    drive_kind: str = "commanded"  # the path replayed: "commanded" or "measured"
 
     @property
     def name(self) -> str:
         return Path(self.path).name
 
 
-DRIVES = ("commanded", "measured")
+DRIVES = ("auto", "commanded", "measured")
 
 
-def load_fit_session(session_dir: str | Path, drive: str = "commanded") -> FitSession:
-    """derived/metrics.parquet + the recorded commands, decoded as ``process`` decodes them
-    (``drive="measured"``: the fingertip path the joint encoders measured instead)."""
+def load_fit_session(session_dir: str | Path, drive: str = "auto") -> FitSession:
+    """derived/metrics.parquet + the fingertip path to replay: ``measured`` the path the
+    joint encoders measured (the path the cloth followed), ``commanded`` the recorded
+    commands, ``auto`` the measured path whenever the log has encoder readings, else the
+    commands (the session's ``drive_kind`` says which)."""
     from kerchief.stage.prepare import (
         commanded_path,
         measured_path,
@@ -74,7 +77,14 @@ def load_fit_session(session_dir: str | Path, drive: str = "commanded") -> FitSe
         raise DataError(f"{session_dir}: not processed (no derived/metrics.parquet); run process")
     table = pd.read_parquet(metrics_path, columns=["t_ns", "unfolding", "flags"])
     prepared = prepare_session(session_dir, ProcessOptions(simulate=False))
-    path = (commanded_path if drive == "commanded" else measured_path)(prepared)
+    kind = drive
+    if drive == "auto":
+        path = measured_path(prepared)
+        kind = "measured" if path is not None else "commanded"
+    if kind == "commanded":
+        path = commanded_path(prepared)
+    elif drive == "measured":
+        path = measured_path(prepared)
     if path is None:
         raise DataError(f"{session_dir}: no {drive} fingertip path to replay (`kerchief info`)")
     flags = table["flags"].astype(str)
@@ -92,6 +102,7 @@ def load_fit_session(session_dir: str | Path, drive: str = "commanded") -> FitSe
         frame_t_ns=frame_t[inside],
         measured=measured[usable.to_numpy()][inside],
         base=session_sim_params(prepared),
+        drive_kind=kind,
     )
 
 
@@ -228,6 +239,7 @@ def cma_search(
     generations: int,
     seed: int,
     fit_gain: bool = False,
+    on_generation: Callable[[], None] | None = None,
 ) -> tuple[np.ndarray, float, float, int]:
     """CMA-ES over scaled coordinates in [0, 1]^d -> (best values, objective, gain, evaluations).
 
@@ -249,6 +261,8 @@ def cma_search(
         if obj[k] < best_f:
             best_u, best_f, best_g = us[k], float(obj[k]), float(gain[k])
         opt.tell(list(zip(us, obj.tolist(), strict=True)))
+        if on_generation is not None:
+            on_generation()
         if opt.should_stop():
             break
     values = np.array([s.value(u) for s, u in zip(specs, best_u, strict=True)])
@@ -270,8 +284,8 @@ def fit_sessions(
     generations: int = GENERATIONS,
     ensemble: int = SIM_ENSEMBLE,
     seed: int = 0,
-    fit_gain: bool = False,
-    drive: str = "commanded",
+    fit_gain: bool = True,
+    drive: str = "auto",
     executor: str = "local",
     address: str | None = None,
     progress: Callable[[str], None] | None = None,
@@ -279,9 +293,11 @@ def fit_sessions(
     """The fit -> (fit.json object, problem over all sessions, predictions before, after).
 
     ``fit_gain``: also fit one measurement gain g (measured ~ g x simulated; the error of
-    the unfolded reference area and of the camera's area), in closed form per candidate.
-    The reference scene ("before") is scored with g = 1; "after" predictions include g.
-    ``drive``: replay the recorded commands (default) or the measured fingertip path.
+    the unfolded reference area and of the camera's area), in closed form per candidate: a
+    nuisance parameter, on by default, refitted in every bootstrap replicate. The
+    reference scene ("before") is scored with g = 1; "after" predictions include g.
+    ``drive``: ``auto`` (default: the measured fingertip path where the log has joint
+    encoders, else the commands), ``measured`` or ``commanded``.
     """
     if executor not in ("local", "ray"):
         raise ConfigError(f"executor must be 'local' or 'ray', got {executor!r}")
@@ -304,38 +320,59 @@ def fit_sessions(
 
 def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, seed,
          fit_gain, drive, executor, address, progress):  # fmt: skip
+    from kerchief import __version__
+    from kerchief.modelling.fit_checks import eta_say, identifiability, profile_points
+
     sessions = tuple(load_fit_session(d, drive) for d in session_dirs)
     problem = Problem(sessions, tuple(specs), tuple(sorted((fixed or {}).items())), seed, ensemble)
     n_fit = len(sessions) - holdout
     train = Problem(sessions[:n_fit], problem.specs, problem.fixed, seed, ensemble)
     evaluate = ray_evaluator(train, address) if executor == "ray" else local_evaluator(train)
-    say = progress or (lambda text: None)
+    boot_gens = max(4, generations // 4)
+    total = generations + bootstrap * boot_gens + 1  # generations at most, + the profile
+    step = eta_say(progress or (lambda text: None), total)
+    done = [0]
+
+    def tick(label: str) -> Callable[[], None]:
+        def on_generation() -> None:
+            done[0] += 1
+            step(done[0], label)
+
+        return on_generation
+
     base = sessions[0].base.with_(**dict(problem.fixed))
     start = np.array([min(max(s.scaled(float(getattr(base, s.name))), 0.05), 0.95) for s in specs])
-    say("fit")
-    value, _, gain, evals = cma_search(
+    step(0, "fit")
+    value, best_obj, gain, evals = cma_search(
         specs, evaluate, np.ones(n_fit), start=start, sigma=0.3, generations=generations,
-        seed=seed, fit_gain=fit_gain,
+        seed=seed, fit_gain=fit_gain, on_generation=tick("fit"),
     )  # fmt: skip
     u_best = np.array([s.scaled(v) for s, v in zip(specs, value, strict=True)])
     rng = np.random.default_rng(seed)
     boots = []
     refits: dict[tuple[int, ...], list[float]] = {}  # few sessions: resamples repeat
     for r in range(bootstrap):
-        say(f"bootstrap {r + 1}/{bootstrap}")
         counts = np.bincount(rng.integers(0, n_fit, n_fit), minlength=n_fit)
         key = tuple(int(c) for c in counts)
         if key not in refits:
             v, _, g, e = cma_search(
-                specs, evaluate, counts, start=u_best, sigma=BOOT_SIGMA,
-                generations=max(4, generations // 4), seed=seed + 1 + r, fit_gain=fit_gain,
+                specs, evaluate, counts, start=u_best, sigma=BOOT_SIGMA, generations=boot_gens,
+                seed=seed + 1 + r, fit_gain=fit_gain,
+                on_generation=tick(f"bootstrap {r + 1}/{bootstrap}"),
             )  # fmt: skip
             refits[key] = [*v, g]
             evals += e
+        else:  # a repeated resample costs nothing: its share of the estimate goes too
+            done[0] += boot_gens
         boots.append(refits[key])
     boots_arr = np.array(boots).reshape(len(boots), len(specs) + 1)
+    # the profile: each parameter over its range, the others at the optimum, gain re-solved
+    prof_obj, _ = objective(evaluate(profile_points(specs, value)), np.ones(n_fit), fit_gain)
+    step(total, "profile")
+    profile = np.sqrt(prof_obj).reshape(len(specs), -1)
     before = session_mse(problem.session_stats(None))
     after = session_mse(problem.session_stats(value), gain)
+    kinds = sorted({s.drive_kind for s in sessions})
     result = {
         "params": {},
         "objective_before": rmse(before[:n_fit]),
@@ -346,6 +383,7 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
             {
                 "session": s.path,
                 "role": "fit" if k < n_fit else "holdout",
+                "drive": s.drive_kind,
                 "frames": int(s.measured.size),
                 "rmse_before": math.sqrt(before[k]),
                 "rmse_after": math.sqrt(after[k]),
@@ -354,32 +392,57 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
         ],
         "holdout": None,
         "measurement_gain": None,
+        "nuisance": {},
+        "identifiability": {},
         "fixed": dict(problem.fixed),
         "ensemble": ensemble,
         "seed": seed,
-        "drive": drive,
+        "drive": kinds[0] if len(kinds) == 1 else "mixed",
+        "drive_requested": drive,
+        "drive_note": "measured: the fingertip path the joint encoders measured; commanded: "
+        "the recorded commands (sessions without encoder readings)",
         "optimizer": f"CMA-ES (cmaes), {generations} generations max, {evals} evaluations",
-        "bootstrap": {"replicates": bootstrap, "distinct_resamples": len(refits), "values": {}},
+        "bootstrap": {"replicates": bootstrap, "distinct_resamples": len(refits), "values": {},
+                      "kind": "joint: every replicate refits all parameters and the gain"},
         "executor": executor,
-    }
+        "kerchief_version": __version__,
+    }  # fmt: skip
     names = [s.name for s in specs] + ["measurement_gain"]
+    intervals = []
     for j, (name, v) in enumerate(zip(names, [*value, gain], strict=True)):
         col = boots_arr[:, j] if bootstrap else np.array([v])
         lo, hi = np.percentile(col, [2.5, 97.5]) if col.size > 1 else (v, v)
-        entry = {"value": float(v), "interval": [float(min(lo, v)), float(max(hi, v))]}
+        entry = {"value": float(v), "interval": [float(min(lo, v)), float(max(hi, v))],
+                 "resamples": bootstrap, "distinct_resamples": len(refits)}  # fmt: skip
         if j < len(specs):
+            intervals.append(entry["interval"])
             result["params"][name] = {**entry, "range": [specs[j].lo, specs[j].hi]}
         elif fit_gain:
             result["measurement_gain"] = entry
+            result["nuisance"]["measurement_gain"] = entry
         if j < len(specs) or fit_gain:
             result["bootstrap"]["values"][name] = [float(x) for x in col] if bootstrap else []
+    checks = identifiability(
+        specs, value, intervals, boots_arr[:, : len(specs)], profile, math.sqrt(best_obj)
+    )
+    for spec in specs:
+        c = checks[spec.name]
+        result["identifiability"][spec.name] = c
+        p = result["params"][spec.name]
+        p["identified"] = c["identified"]
+        if not c["identified"]:  # the sessions cannot narrow it: the whole searched range
+            p["bootstrap_interval"] = p["interval"]
+            p["interval"] = [spec.lo, spec.hi]
     if holdout:
         result["holdout"] = {
             "sessions": holdout,
             "rmse_before": rmse(before[n_fit:]),
             "rmse_after": rmse(after[n_fit:]),
+            "per_session": [
+                {"session": s.path, "rmse_after": math.sqrt(after[n_fit + k])}
+                for k, s in enumerate(sessions[n_fit:])
+            ],
         }
-    say("predictions")
     preds_before = problem.predictions(None)
     preds_after = [gain * p for p in problem.predictions(value)]
     return result, problem, preds_before, preds_after

@@ -54,13 +54,27 @@ def _report(result: dict, problem: Problem, before, after) -> str:
             card("held-out RMSE", fmt_num(h["rmse_after"]), f"before {fmt_num(h['rmse_before'])}")
         )
     parts.append("</div><h2>Parameters</h2>")
+    ident = result.get("identifiability", {})
     rows = [
         (name, fmt_num(p["value"], ".4g"), f"{fmt_num(p['interval'][0], '.4g')} – "
-         f"{fmt_num(p['interval'][1], '.4g')}", f"{p['range'][0]:g} – {p['range'][1]:g}")
+         f"{fmt_num(p['interval'][1], '.4g')}", _resamples(p),
+         _identified(ident.get(name)), f"{p['range'][0]:g} – {p['range'][1]:g}")
         for name, p in result["params"].items()
     ]  # fmt: skip
-    parts.append(table(["field", "value", "interval (bootstrap 95 %)", "searched"], rows))
-    parts.append(f"<p class='sub'>{esc(result['objective'])}; {esc(result['optimizer'])}.</p>")
+    g = result.get("measurement_gain")
+    if g:
+        rows.append(("measurement gain (nuisance)", fmt_num(g["value"], ".4g"),
+                     f"{fmt_num(g['interval'][0], '.4g')} – {fmt_num(g['interval'][1], '.4g')}",
+                     _resamples(g), "", ""))  # fmt: skip
+    head = ["field", "value", "interval (joint bootstrap 95 %)", "resamples", "identified",
+            "searched"]  # fmt: skip
+    parts.append(table(head, rows))
+    parts.append(
+        f"<p class='sub'>drive replayed: {esc(result.get('drive', ''))}; a parameter not "
+        "identified (interval at a bound, flat profile or strongly correlated) gets its whole "
+        f"searched range; {esc(result['objective'])}; {esc(result['optimizer'])}; kerchief "
+        f"{esc(result.get('kerchief_version', ''))}.</p>"
+    )
     parts.append("<h2>Sessions</h2>")
     srows = [
         (s["session"], s["role"], s["frames"], fmt_num(s["rmse_before"]), fmt_num(s["rmse_after"]))
@@ -87,6 +101,17 @@ def _report(result: dict, problem: Problem, before, after) -> str:
         )
         plt.close(fig)
     return page("kerchief sim fit", "".join(parts))
+
+
+def _resamples(entry: dict) -> str:
+    n, distinct = entry.get("resamples", 0), entry.get("distinct_resamples", 0)
+    return f"{n} ({distinct} distinct)" if n else "none"
+
+
+def _identified(check: dict | None) -> str:
+    if check is None:
+        return ""
+    return "yes" if check["identified"] else "no: " + ", ".join(check["reasons"])
 
 
 def fitted_params(fit: Any, base: SimParams) -> SimParams:

@@ -70,7 +70,9 @@ def record(
         if sim_params:
             parts["sim_params"] = build_params(sim_params, parts.get("sim_params"))
         # control in a child process: with two cores the twin keeps real time
-        cfg = TwinConfig(start_host_ns=None, realtime=True, control_process=True)
+        cfg = TwinConfig(
+            camera=twin_camera(rig), start_host_ns=None, realtime=True, control_process=True
+        )
         res = record_twin_session(
             out_dir, strategy, duration_s, seed, cfg, progress=progress, **parts
         )
@@ -99,6 +101,19 @@ def record(
     finally:
         bus.shutdown()
     return _with_rig(out, out_dir, rig)
+
+
+def twin_camera(rig: tuple[Any, Path | None] | None):
+    """The twin's camera at the rig's colour mode (size, rate, depth units); its depth
+    sensor at the matching depth mode (the same size). No rig: the twin's default."""
+    from kerchief.twin.config import TwinCamera
+
+    if rig is None:
+        return TwinCamera()
+    cam = rig[0].camera
+    return TwinCamera(
+        width=cam.width, height=cam.height, fps=cam.fps, depth_scale_m=cam.depth_units_m
+    )
 
 
 def twin_rig_parts(rig: tuple[Any, Path | None] | None) -> dict[str, Any]:

@@ -194,7 +194,9 @@ def rollout(
         positions_m=pos,
         velocities_m_s=out_v[where_rec],
         contact_m=arrays.contact_m[rec],
-        unfolding=particle_unfolding(pos, params.basis, params.unfolded_area_m2),
+        unfolding=particle_unfolding(
+            pos, params.basis, params.unfolded_area_m2, arrays.contact_m[rec]
+        ),
         poincare_t_s=pidx * h,
         poincare_states=np.concatenate(
             [

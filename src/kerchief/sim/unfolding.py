@@ -1,8 +1,22 @@
-"""Unfolding: shoelace area of the particles projected on the rotation plane / unfolded area."""
+"""Unfolding: the area of the cloth's projection on the rotation plane / the unfolded area.
+
+The cloth is the particle model's fan: 8 triangles (apex, particle i, particle i + 1), the
+apex being the fingertip contact (the twin renders exactly this fan). Its projection is
+the *union* of the projected triangles, so a cloth that folds over itself counts each
+covered point once, as a camera sees it — not the signed shoelace area of the 8 particles,
+which cancels where the outline crosses itself. Every triangle holds the apex, so the union
+is star-shaped about it: between consecutive "breakpoint" angles (the particles' directions
+and the crossings of any two edges' lines) one edge is the farthest, and the union is the
+sum of exact triangles under those edges. ``overlap`` is the area covered twice or more
+(sum of the triangles' areas minus the union): a folded frame.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+
+# a frame is folded when this fraction of the unfolded area is covered more than once
+FOLDED_OVERLAP_FRACTION = 0.01
 
 
 def signed_polygon_area(xy: np.ndarray) -> np.ndarray:
@@ -12,10 +26,76 @@ def signed_polygon_area(xy: np.ndarray) -> np.ndarray:
     return 0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def fan_union_area(ring_xy: np.ndarray, apex_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(union area, overlap area) of the triangles (apex, ring i, ring i + 1);
+    ``ring_xy`` (..., n, 2), ``apex_xy`` (..., 2), any units (areas in their square)."""
+    p = np.asarray(ring_xy, dtype=float) - np.asarray(apex_xy, dtype=float)[..., None, :]
+    q = np.roll(p, -1, axis=-2)
+    e = q - p  # edge i: p_i -> p_{i+1}
+    tri2 = _cross(p, q)  # twice the signed triangle areas
+    n = p.shape[-2]
+    # breakpoints: particle directions and the crossings of every two edges' lines
+    i, j = np.triu_indices(n, 1)
+    den = _cross(e[..., i, :], e[..., j, :])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = _cross(p[..., j, :] - p[..., i, :], e[..., j, :]) / den
+    cross_pt = p[..., i, :] + s[..., None] * e[..., i, :]
+    ang = np.concatenate(
+        [np.arctan2(p[..., 1], p[..., 0]), np.arctan2(cross_pt[..., 1], cross_pt[..., 0])], -1
+    )
+    ang = np.where(np.isfinite(ang), ang, np.arctan2(p[..., :1, 1], p[..., :1, 0]))
+    ang = np.sort(ang, axis=-1)
+    a0 = ang
+    a1 = np.concatenate([ang[..., 1:], ang[..., :1] + 2 * np.pi], -1)
+    mid = 0.5 * (a0 + a1)
+    d = np.stack([np.cos(mid), np.sin(mid)], -1)[..., :, None, :]  # (..., k, 1, 2)
+    pe, qe, ee = p[..., None, :, :], q[..., None, :, :], e[..., None, :, :]
+    t2 = tri2[..., None, :]
+    # the direction lies inside triangle i's sector (strictly, the same side as its edges)
+    inside = (_cross(pe, d) * t2 > 0) & (_cross(d, qe) * t2 > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_mid = np.where(inside, _cross(pe, ee) / _cross(d, ee), 0.0)
+    best = np.argmax(r_mid, axis=-1)[..., None]  # (..., k, 1): the farthest edge per interval
+    covered = np.take_along_axis(r_mid, best, -1)[..., 0] > 0
+    pb = np.take_along_axis(p[..., None, :, :], best[..., None], -2)[..., 0, :]
+    eb = np.take_along_axis(e[..., None, :, :], best[..., None], -2)[..., 0, :]
+    num = _cross(pb, eb)
+
+    def radius(phi: np.ndarray) -> np.ndarray:
+        u = np.stack([np.cos(phi), np.sin(phi)], -1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return num / _cross(u, eb)
+
+    piece = 0.5 * radius(a0) * radius(a1) * np.sin(a1 - a0)
+    union = np.sum(np.where(covered & np.isfinite(piece), piece, 0.0), axis=-1)
+    overlap = np.maximum(0.5 * np.sum(np.abs(tri2), axis=-1) - union, 0.0)
+    return union, overlap
+
+
+def plane_fan(
+    positions_m: np.ndarray, basis: np.ndarray, contact_m: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(ring, apex) of (..., 8, 3) world positions projected on the plane (rows e1, e2 of
+    ``basis``); the apex is the contact (..., 3), or the particles' centroid without one."""
+    b = np.asarray(basis)[:2].T
+    ring = np.asarray(positions_m, dtype=float) @ b
+    apex = ring.mean(axis=-2) if contact_m is None else np.asarray(contact_m, dtype=float) @ b
+    return ring, apex
+
+
 def particle_unfolding(
-    positions_m: np.ndarray, basis: np.ndarray, unfolded_area_m2: float
+    positions_m: np.ndarray,
+    basis: np.ndarray,
+    unfolded_area_m2: float,
+    contact_m: np.ndarray | None = None,
 ) -> np.ndarray:
-    """|shoelace area| of (..., 8, 3) world positions projected on the plane (rows e1, e2 of
-    ``basis``) over the fully unfolded area. A flipped cloth counts like an upright one."""
-    plane_xy = np.asarray(positions_m, dtype=float) @ np.asarray(basis)[:2].T
-    return np.abs(signed_polygon_area(plane_xy)) / unfolded_area_m2
+    """Area of the union of the cloth fan's projection on the plane over the fully unfolded
+    area (see the module). ``contact_m`` (..., 3): the fan's apex (None: the particles'
+    centroid, the same area while the cloth is not folded). A flipped cloth counts like an
+    upright one."""
+    union, _ = fan_union_area(*plane_fan(positions_m, basis, contact_m))
+    return union / unfolded_area_m2

@@ -37,7 +37,7 @@ def _area(frame: Frame, mask: np.ndarray, calibration: Calibration, registered: 
             f"mask is {mask.shape[1]}x{mask.shape[0]} but the colour image is "
             f"{frame.color.shape[1]}x{frame.color.shape[0]}; draw it on the colour frame"
         )
-    r = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale)
+    r = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale, cx=k.cx, cy=k.cy)
     out: dict[str, Any] = r.as_dict()
     out.update(frame=int(frame.index), registered=registered, fx=k.fx, fy=k.fy)
     return out

@@ -139,7 +139,7 @@ def frame_values(
 ) -> dict[str, Any]:
     """The measurement of one frame whose depth is registered: mask, area, unfolding."""
     k = calibration.measuring
-    area = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale)
+    area = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale, cx=k.cx, cy=k.cy)
     chosen = area.area_m2_median if area_form == "median" else area.area_m2_per_pixel
     return {
         "frame_index": int(frame.index),

@@ -14,6 +14,7 @@ from kerchief.sim import (
     rollout,
 )
 from kerchief.sim.batch import rollout_lanes
+from kerchief.sim.drive import sample_drive
 from kerchief.sim.rollout import n_substeps_for, record_indices
 from kerchief.sim.unfolding import particle_unfolding
 
@@ -67,7 +68,9 @@ def predict_recorded(
         keep = rec <= n_j
         x = out_x[j * len(seeds) : (j + 1) * len(seeds), keep]
         t_s = rec[keep] * p0.substep_s
-        members = particle_unfolding(x, p.basis, p.unfolded_area_m2)
+        # the fan's apex: the contact the drive puts the cloth at (as the twin renders it)
+        contact = sample_drive(p, drives[j], 0.0, n_j, noise=False).contact_m[rec[keep]]
+        members = particle_unfolding(x, p.basis, p.unfolded_area_m2, contact)
         last = t_s >= t_s[-1] - 1.0 + 1e-12
         out.append(
             {

@@ -42,7 +42,7 @@ from kerchief.sim.drive import SampledDrive, sample_drive
 from kerchief.sim.kernel_numba import pack_params
 from kerchief.sim.params import SimParams
 from kerchief.sim.rollout import initial_state, run_kernel
-from kerchief.sim.unfolding import signed_polygon_area
+from kerchief.sim.unfolding import FOLDED_OVERLAP_FRACTION, fan_union_area, plane_fan
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.control import control_packets, control_packets_in_process
 from kerchief.twin.render import NoiseBank, SceneShader, fan_attributes, fan_triangles, rasterize
@@ -263,8 +263,8 @@ class TwinRun:
         depth_m, tri_id, attr_img = rasterize(tris, k_cam, attrs)
         mask = tri_id >= 0
         zs = depth_m[mask].astype(np.float64)
-        plane_xy = x @ p.basis[:2].T
-        area = abs(float(signed_polygon_area(plane_xy)))
+        union, overlap = fan_union_area(*plane_fan(x, p.basis, contact))  # what is rendered
+        area, overlap = float(union), float(overlap)
         clk = cfg.clock
         delay = rng.exponential(clk.jitter_mean_ms * 1e6) if clk.jitter_mean_ms > 0 else 0.0
         if rng.random() < clk.late_fraction:
@@ -289,6 +289,8 @@ class TwinRun:
             "host_t_ns": arrival if not dropped else -1,
             "area_m2": area,
             "unfolding": area / p.unfolded_area_m2,
+            "overlap_m2": overlap,
+            "folded": int(overlap > FOLDED_OVERLAP_FRACTION * p.unfolded_area_m2),
             "silhouette_px": int(mask.sum()),
             "silhouette_area_m2": float(np.sum(zs * zs) / (k_cam.fx * k_cam.fy)),
             "median_depth_m": float(np.median(zs)) if zs.size else float("nan"),

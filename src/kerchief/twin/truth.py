@@ -25,6 +25,8 @@ TRUTH_COLUMNS = (
     "host_t_ns",
     "area_m2",
     "unfolding",
+    "overlap_m2",
+    "folded",
     "silhouette_px",
     "silhouette_area_m2",
     "median_depth_m",
