@@ -25,6 +25,9 @@ from kerchief.twin.rig import record_twin_session
 VARIANTS = [{}, {"tk_s": 3.0, "vt_rev_s": 3.0}, {"rt_m": 0.04, "tk_s": 1.5},
             {"vt_rev_s": 3.5}, {"rt_m": 0.045, "tk_s": 2.5}, {"v0_rev_s": 1.5}]  # fmt: skip
 CASES = [
+    ("gamma+k_c, the defaults (auto drive: measured; nuisance gain)",
+     {"gamma_per_s": 2.0, "k_compression_n_m": 20.0}, "gamma_per_s,k_compression_n_m", "auto",
+     True),
     ("gamma+k_c, measured drive, gain", {"gamma_per_s": 2.0, "k_compression_n_m": 20.0},
      "gamma_per_s,k_compression_n_m", "measured", True),
     ("gamma+k_c, commanded drive, gain", {"gamma_per_s": 2.0, "k_compression_n_m": 20.0},

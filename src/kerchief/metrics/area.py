@@ -14,8 +14,8 @@ Two forms are computed side by side:
   gradient term (from the Jacobian of the back-projection (u, v) -> (X, Y)) removes it
   (docs/area-accuracy.md). Pixels without depth (holes: NaN, zero, or
   negative) would otherwise shrink the cloth, so the sum is scaled by ``N_px / N_valid``
-  (the mean over valid pixels times ``N_px``); flying pixels (depth off the cloth's
-  surface, mixed with the background's) count as holes in this form.
+  (the mean over valid pixels times ``N_px``); a flying pixel (depth off the cloth's
+  surface, mixed with the background's) takes the cloth's depth around it in this form.
 
 Invalid depth is excluded from both and counted in ``valid_depth_fraction``. An empty
 mask, or one without any valid depth, gives NaN areas with a flag, never a division by zero.
@@ -100,23 +100,21 @@ FLYING_REL = 0.015  # depth this far (relative) from the cloth's surface fit is 
 
 def _projected_z2(
     z: np.ndarray, rows: np.ndarray, cols: np.ndarray, cx: float, cy: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """(per valid pixel ``Z (Z + du dZ/du + dv dZ/dv)`` in m^2 times fx fy, the pixels whose
-    depth is the cloth's): the pixel's patch on the plane square to the axis, (du, dv) its
-    offset from the principal point.
+) -> np.ndarray:
+    """Per valid pixel ``Z (Z + du dZ/du + dv dZ/dv)`` in m^2 times fx fy: the pixel's patch
+    on the plane square to the axis, (du, dv) its offset from the principal point.
 
     Depth far from a quadratic fit of the inverse depth 1/Z (beyond 3 robust sigmas, at
     least ``FLYING_REL`` of the depth) is not the cloth's: a flying pixel on the silhouette
-    mixes in the background behind, and its Z^2 would count it several times over; it is
-    treated as a hole. The gradient is taken on 1/Z (linear in the pixel on any plane),
+    mixes in the background behind, and its Z^2 would count it several times over; it takes
+    the smoothed depth of the cloth around it instead. The gradient is taken on 1/Z (linear in the pixel on any plane),
     smoothed by a normalised Gaussian (``GRADIENT_SIGMA_PX``) and differentiated: a pixel's
     own depth noise does not enter its gradient, so noise averages out of the sum.
     ``dZ = -Z^2 d(1/Z)``."""
     import cv2
 
-    everyone = np.ones(z.size, bool)
     if z.size < MIN_FIT_PX:
-        return z * z, everyone
+        return z * z
     inv = 1.0 / z
     du, dv = cols - cx, rows - cy
     design = np.stack([np.ones_like(du), du, dv, du * du, du * dv, dv * dv], axis=1)
@@ -125,7 +123,7 @@ def _projected_z2(
     sigma = max(1.4826 * float(np.median(np.abs(res))), FLYING_REL / 3 * float(np.median(inv)))
     keep = np.abs(res) <= 3.0 * sigma
     if keep.sum() < MIN_FIT_PX:
-        return z * z, everyone
+        return z * z
     r0, c0 = int(rows.min()) - 3, int(cols.min()) - 3
     rr, cc = (rows - r0).astype(np.intp), (cols - c0).astype(np.intp)
     shape = (int(rr.max()) + 4, int(cc.max()) + 4)
@@ -143,7 +141,11 @@ def _projected_z2(
         np.maximum(rr - 1, 0), cc] & support[rr, np.minimum(cc + 1, shape[1] - 1)] & support[
         rr, np.maximum(cc - 1, 0)]  # fmt: skip
     radial_w = np.where(ok, du * gu[rr, cc] + dv * gv[rr, cc], 0.0)
-    return z * z * (1.0 - z * radial_w), keep
+    # a flying pixel takes the cloth's depth around it (dropping it would drop depth-
+    # selectively: the fit's misfit is not random in depth)
+    local = np.where(sw[rr, cc] > 0.05, smooth[rr, cc], design @ coef)
+    z = np.where(keep, z, 1.0 / np.maximum(local, 1e-6))
+    return z * z * (1.0 - z * radial_w)
 
 
 def pinhole_area(
@@ -155,9 +157,15 @@ def pinhole_area(
     *,
     cx: float | None = None,
     cy: float | None = None,
+    coverage: np.ndarray | None = None,
 ) -> AreaResult:
     """Area of the surface under ``mask`` seen at ``depth`` by a pinhole camera (fx, fy px;
     principal point cx, cy px, default the image centre).
+
+    ``coverage`` (H, W) in [0, 1]: how much of each pixel the cloth covers (soft mask
+    edges, :func:`kerchief.segmentation.soft_edge.edge_coverage`); the per-pixel form then
+    counts ``sum(coverage)`` pixels of the mask's mean patch instead of ``N_px`` (the median
+    form stays the paper's, on the binary mask).
 
     ``depth`` is aligned with the mask (same shape): uint16 units times ``depth_scale``
     or float metres.
@@ -188,8 +196,14 @@ def pinhole_area(
     rows, cols = np.nonzero(mask)
     cx = (w - 1) / 2.0 if cx is None else cx
     cy = (h - 1) / 2.0 if cy is None else cy
-    patch, cloth = _projected_z2(z64, rows[ok].astype(float), cols[ok].astype(float), cx, cy)
-    area_per_pixel = mask_px * float(np.mean(patch[cloth])) / (fx * fy)
+    patch = _projected_z2(z64, rows[ok].astype(float), cols[ok].astype(float), cx, cy)
+    n_px = float(mask_px)
+    if coverage is not None:
+        coverage = np.asarray(coverage, dtype=np.float64)
+        if coverage.shape != mask.shape:
+            raise DataError(f"coverage shape {coverage.shape} does not match mask {mask.shape}")
+        n_px = float(np.sum(np.clip(coverage, 0.0, 1.0)))
+    area_per_pixel = n_px * float(np.mean(patch)) / (fx * fy)
     flags = (FLAG_LOW_VALID_DEPTH,) if fraction < LOW_VALID_DEPTH_FRACTION else ()
     return AreaResult(mask_px, valid_px, median_m, area_median, area_per_pixel, fraction, flags)
 

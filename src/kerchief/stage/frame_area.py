@@ -13,6 +13,7 @@ import numpy as np
 from kerchief.capture.session_reader import SessionReader
 from kerchief.errors import ConfigError, DataError
 from kerchief.metrics.area import pinhole_area
+from kerchief.segmentation.soft_edge import edge_coverage
 from kerchief.stage.measure import Calibration
 from kerchief.stage.options import ProcessOptions, make_segmenter
 from kerchief.types import Frame
@@ -37,7 +38,8 @@ def _area(frame: Frame, mask: np.ndarray, calibration: Calibration, registered: 
             f"mask is {mask.shape[1]}x{mask.shape[0]} but the colour image is "
             f"{frame.color.shape[1]}x{frame.color.shape[0]}; draw it on the colour frame"
         )
-    r = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale, cx=k.cx, cy=k.cy)
+    r = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale, cx=k.cx, cy=k.cy,
+                     coverage=edge_coverage(frame.color, mask))  # fmt: skip
     out: dict[str, Any] = r.as_dict()
     out.update(frame=int(frame.index), registered=registered, fx=k.fx, fy=k.fy)
     return out

@@ -26,6 +26,7 @@ from kerchief.capture.problems import Problems
 from kerchief.metrics.area import pinhole_area, unfolding_ratio
 from kerchief.metrics.registration import needs_registration, register_depth_to_color
 from kerchief.segmentation import Segmenter
+from kerchief.segmentation.soft_edge import edge_coverage
 from kerchief.stage.options import ProcessOptions, make_segmenter
 from kerchief.types import METRICS_COLUMNS, Frame, FrameRecord, Intrinsics
 
@@ -139,7 +140,8 @@ def frame_values(
 ) -> dict[str, Any]:
     """The measurement of one frame whose depth is registered: mask, area, unfolding."""
     k = calibration.measuring
-    area = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale, cx=k.cx, cy=k.cy)
+    area = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale, cx=k.cx, cy=k.cy,
+                        coverage=edge_coverage(frame.color, mask))  # fmt: skip
     chosen = area.area_m2_median if area_form == "median" else area.area_m2_per_pixel
     return {
         "frame_index": int(frame.index),

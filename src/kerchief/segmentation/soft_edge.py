@@ -1,0 +1,66 @@
+"""How much of each silhouette pixel the cloth covers: soft mask edges from colour.
+
+A binary mask decides every boundary pixel all or nothing; a camera's boundary pixels mix
+the cloth's and the background's colours (the pixel's own footprint, lens blur, JPEG's
+half-resolution chroma). Counted all or nothing, the boundary's share of the area — a few
+per cent at 320x240, a fraction of that at 1280x720 — depends on where the segmenter puts
+its threshold, so the bias depends on the resolution. Here each pixel in a band of
+``BAND_PX`` either side of the mask's edge gets the fraction ``alpha`` of the cloth's
+colour it holds, ``c = alpha f + (1 - alpha) b``, with ``f`` and ``b`` the local cloth and
+background colours (normalised Gaussian means over the sure cloth and sure background
+nearby); pixels away from the edge keep 0 or 1, and so does a band pixel where cloth and
+background look alike (no contrast to read a fraction from).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+BAND_PX = 2  # soft band either side of the binary edge
+SURE_PX = 3  # sure cloth / background: this far inside / outside the edge
+COLOUR_SIGMA_PX = 4.0  # reach of the local colour means
+MIN_CONTRAST = 20.0  # |f - b| (8-bit RGB) below which a fraction cannot be read
+
+
+def _local_mean(img: np.ndarray, where: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    w = where.astype(np.float32)
+    num = cv2.GaussianBlur(img * w[..., None], (k, k), COLOUR_SIGMA_PX)
+    den = cv2.GaussianBlur(w, (k, k), COLOUR_SIGMA_PX)
+    return num / np.maximum(den, 1e-6)[..., None], den
+
+
+def edge_coverage(color: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """float32 (H, W) coverage in [0, 1]: the mask's 0/1 away from its edge, the colour
+    fraction of the cloth in a band around it (see the module)."""
+    mask = np.asarray(mask, bool)
+    out = mask.astype(np.float32)
+    if not mask.any() or color is None or color.ndim != 3:
+        return out
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    g = BAND_PX + SURE_PX + int(3 * COLOUR_SIGMA_PX) + 2
+    h, w = mask.shape
+    box = (slice(max(rows[0] - g, 0), min(rows[-1] + 1 + g, h)),
+           slice(max(cols[0] - g, 0), min(cols[-1] + 1 + g, w)))  # fmt: skip
+    m8 = mask[box].astype(np.uint8)
+    img = color[box].astype(np.float32)
+
+    def grow(px: int) -> np.ndarray:
+        return cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2))
+
+    def shrink(px: int) -> np.ndarray:
+        return cv2.erode(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2))
+
+    band = (grow(BAND_PX) > 0) & ~(shrink(BAND_PX) > 0)
+    sure_fg = shrink(BAND_PX + SURE_PX) > 0
+    sure_bg = ~(grow(BAND_PX + SURE_PX) > 0)
+    k = int(2 * round(3 * COLOUR_SIGMA_PX) + 1)
+    f, f_w = _local_mean(img, sure_fg, k)
+    b, b_w = _local_mean(img, sure_bg, k)
+    d = f - b
+    d2 = np.sum(d * d, axis=-1)
+    readable = band & (f_w > 1e-3) & (b_w > 1e-3) & (d2 > MIN_CONTRAST**2)
+    alpha = np.sum((img - b) * d, axis=-1) / np.maximum(d2, 1e-6)
+    sub = out[box]
+    sub[readable] = np.clip(alpha[readable], 0.0, 1.0)
+    return out

@@ -1,0 +1,58 @@
+"""Soft mask edges against an analytic truth: a disc drawn with exact pixel coverage."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from kerchief.segmentation.soft_edge import edge_coverage
+
+
+def _disc(radius_px: float, size: int = 160, noise: float = 3.0, seed: int = 0):
+    """Colour image of a red disc on a textured beige background, each pixel mixing the two
+    by the fraction the disc covers (16 x 16 supersampled), plus Gaussian noise."""
+    ss = 16
+    y, x = np.mgrid[0 : size * ss, 0 : size * ss]
+    c = size / 2 + 0.3
+    inside = np.hypot((x + 0.5) / ss - c, (y + 0.5) / ss - c) <= radius_px
+    cover = inside.reshape(size, ss, size, ss).mean(axis=(1, 3))
+    rng = np.random.default_rng(seed)
+    tex = cv2.GaussianBlur(rng.standard_normal((size, size)).astype(np.float32), (0, 0), 4)
+    bg = np.array([150, 140, 125], np.float32) * (1 + 0.5 * tex / tex.std() * 0.1)[..., None]
+    fg = np.array([200, 28, 36], np.float32)
+    img = cover[..., None] * fg + (1 - cover[..., None]) * bg
+    img += rng.normal(0, noise, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8), cover
+
+
+@pytest.mark.parametrize("radius_px", [12.0, 30.0, 60.0])
+@pytest.mark.parametrize("shift", [-1, 0, 1])  # the segmenter's edge a pixel in or out
+def test_coverage_counts_the_disc_whatever_the_binary_edge(radius_px, shift):
+    img, cover = _disc(radius_px)
+    truth = math.pi * radius_px**2
+    mask = cover > 0.5
+    k = np.ones((3, 3), np.uint8)
+    if shift < 0:
+        mask = cv2.erode(mask.astype(np.uint8), k).astype(bool)
+    elif shift > 0:
+        mask = cv2.dilate(mask.astype(np.uint8), k).astype(bool)
+    binary_err = mask.sum() / truth - 1
+    soft = edge_coverage(img, mask)
+    soft_err = soft.sum() / truth - 1
+    assert abs(soft_err) < 0.005 + 0.2 / radius_px, (binary_err, soft_err)
+    if shift:  # a one-pixel edge error costs 2/r of the area, the soft count removes it
+        assert abs(soft_err) < 0.35 * abs(binary_err)
+    assert soft.min() >= 0.0 and soft.max() <= 1.0
+    assert (soft[~cv2.dilate(mask.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)]
+            == 0).all()  # fmt: skip
+
+
+def test_no_contrast_keeps_the_binary_mask():
+    img = np.full((60, 60, 3), 128, np.uint8)
+    mask = np.zeros((60, 60), bool)
+    mask[20:40, 20:40] = True
+    np.testing.assert_array_equal(edge_coverage(img, mask), mask.astype(np.float32))
+    assert edge_coverage(img, np.zeros((60, 60), bool)).sum() == 0
