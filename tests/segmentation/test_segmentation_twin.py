@@ -17,6 +17,7 @@ import pytest
 from kerchief.capture.session_reader import SessionReader
 from kerchief.metrics import pinhole_area, unfolding_ratio
 from kerchief.segmentation import ClassicalConfig, ClassicalSegmenter
+from kerchief.segmentation.soft_edge import edge_coverage
 from kerchief.segmentation.synthetic import iou
 from kerchief.stage.measure import Calibration
 from kerchief.twin.config import TwinCamera, TwinConfig
@@ -45,8 +46,9 @@ def test_classical_unfolding_within_003_of_twin_truth(twin_session):
     err_pp, err_med, ious = [], [], []
     for frame, mask in zip(frames, seg.segment(frames), strict=True):
         row = truth.loc[frame.index]
-        camera_truth = row.silhouette_area_m2 / ref
-        area = pinhole_area(mask, frame.depth, intr.fx, intr.fy, intr.depth_scale)
+        camera_truth = row.unfolding  # the projected cloth's area over the unfolded one
+        area = pinhole_area(mask, frame.depth, intr.fx, intr.fy, intr.depth_scale,
+                            cx=intr.cx, cy=intr.cy, coverage=edge_coverage(frame.color, mask))  # fmt: skip
         err_pp.append(abs(unfolding_ratio(area.area_m2_per_pixel, ref) - camera_truth))
         err_med.append(abs(unfolding_ratio(area.area_m2_median, ref) - camera_truth))
         silhouette = cv2.imread(str(twin_session / "truth" / "masks" / f"{frame.index:06d}.png"), 0)

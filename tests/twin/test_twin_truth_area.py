@@ -61,3 +61,20 @@ def test_a_folded_cloth_is_flagged_and_measured_as_its_union(folded):
     p = SimParams()
     signed = np.abs(signed_polygon_area(pos @ p.basis[:2].T)) / p.unfolded_area_m2
     assert np.nanmedian(np.abs(m["unfolding"].to_numpy() - signed)[fold]) > 0.03
+
+
+def test_the_twin_records_at_the_rigs_camera_size(tmp_path, capsys):
+    from kerchief.capture.rig import Rig, with_overrides
+    from kerchief.cli import main
+    from kerchief.recording.record import twin_camera
+    from kerchief.twin.rig import TwinRun
+
+    rig = with_overrides(Rig(), **{"camera.width": 848, "camera.height": 480, "camera.fps": 15.0})
+    cam = twin_camera((rig, None))
+    assert (cam.width, cam.height, cam.fps, cam.depth_size) == (848, 480, 15.0, (848, 480))
+    manifest = TwinRun("accel", 0.2, config=TwinConfig(camera=cam)).manifest()
+    assert (manifest.camera.color.width, manifest.camera.depth.height) == (848, 480)
+    for bad in ("848", "0x480", "wide"):
+        argv = ["record", "--camera-size", bad, "--duration-s", "0.1", "--out", str(tmp_path / "s")]
+        assert main(argv) == 2
+        assert "WIDTHxHEIGHT" in capsys.readouterr().err
