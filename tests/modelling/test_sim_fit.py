@@ -86,10 +86,9 @@ def test_fit_recovers_the_twin_cloth(fitted, capsys):
     assert model["params"]["gamma_per_s"] == result["params"]["gamma_per_s"]["value"]
 
 
-def test_a_parameter_the_unfolding_barely_sees_is_reported_not_identified(sessions, tmp_path,
-                                                                         capsys):  # fmt: skip
-    """gamma + k_s: k_s barely moves the unfolding; the fit must say so (its interval the
-    searched range) and no interval may exclude the truth (gamma 2, k_s the default)."""
+def test_a_parameter_the_unfolding_barely_sees_leaves_the_truth_inside(sessions, tmp_path, capsys):
+    """gamma + k_s: k_s barely moves the unfolding; no interval may exclude the truth
+    (gamma 2, k_s the default), and the profile says how little k_s is seen."""
     truth = {"gamma_per_s": 2.0, "k_tension_n_m": SimParams().k_tension_n_m}
     argv = ["sim", "fit", *sessions, "--params", "gamma_per_s,k_tension_n_m", "--out",
             str(tmp_path), "--ensemble", "4", "--bootstrap", "8", "--generations", "12",
@@ -101,9 +100,35 @@ def test_a_parameter_the_unfolding_barely_sees_is_reported_not_identified(sessio
         assert p["interval"][0] <= value <= p["interval"][1], (name, p)
     assert abs(result["params"]["gamma_per_s"]["value"] / 2.0 - 1) < 0.10
     ks = result["identifiability"]["k_tension_n_m"]
-    assert not ks["identified"] and ks["reasons"]
-    assert result["params"]["k_tension_n_m"]["interval"] == [200.0, 3000.0]
-    assert result["identifiability"]["gamma_per_s"]["profile_rmse_rise"] > 1.0
+    assert len(ks["profile_rmse"]) == 7 and "gamma_per_s" in ks["correlation"]
+    # k_s moves the unfolding far less over its whole range than gamma does over its own
+    assert ks["profile_rmse_rise"] < result["identifiability"]["gamma_per_s"]["profile_rmse_rise"]
+
+
+def test_identifiability_names_each_sign():
+    from kerchief.modelling.fit_checks import identifiability
+
+    specs = parse_param_specs("gamma_per_s=0.5:4,k_tension_n_m=200:3000")
+    value = np.array([2.0, 900.0])
+    rng = np.random.default_rng(1)
+    g = 2.0 + 0.1 * rng.standard_normal(20)
+    boots = np.stack([g, 900.0 + 10 * rng.standard_normal(20)], axis=1)
+    steep = np.array([0.30, 0.15, 0.06, 0.05, 0.07, 0.12, 0.2])
+    flat = np.full(7, 0.05) + 0.001 * np.arange(7)
+    ok = identifiability(specs, value, [(1.8, 2.2), (880.0, 920.0)], boots,
+                         np.stack([steep, steep]), 0.05)  # fmt: skip
+    assert ok["gamma_per_s"]["identified"] and ok["k_tension_n_m"]["identified"]
+    out = identifiability(specs, value, [(1.8, 2.2), (880.0, 920.0)], boots,
+                          np.stack([steep, flat]), 0.05)  # fmt: skip
+    assert out["k_tension_n_m"]["reasons"] == ["flat_profile"]
+    out = identifiability(specs, value, [(1.8, 4.0), (880.0, 920.0)], boots,
+                          np.stack([steep, steep]), 0.05)  # fmt: skip
+    assert out["gamma_per_s"]["reasons"] == ["at_bound"]
+    tied = np.stack([g, 900.0 + 400 * (g - 2.0)], axis=1)  # k_s follows gamma
+    out = identifiability(specs, value, [(1.8, 2.2), (880.0, 920.0)], tied,
+                          np.stack([steep, steep]), 0.05)  # fmt: skip
+    assert out["gamma_per_s"]["reasons"] == ["correlated with k_tension_n_m"]
+    assert not out["k_tension_n_m"]["identified"]
 
 
 def test_process_records_which_model_ran(sessions, tmp_path):

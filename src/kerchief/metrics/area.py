@@ -148,6 +148,34 @@ def _projected_z2(
     return z * z * (1.0 - z * radial_w)
 
 
+def _covered_patches(
+    coverage: np.ndarray, rows: np.ndarray, cols: np.ndarray, patch: np.ndarray
+) -> float:
+    """sum(coverage x patch): each pixel's covered fraction times its patch; a pixel with no
+    patch of its own (outside the mask, or a hole) takes the patch the cloth has around it
+    (a normalised Gaussian of the mask's patches), else the mask's mean patch. A rim the
+    binary mask missed lies where the cloth is farthest or nearest: the mask's mean would
+    not do for it."""
+    import cv2
+
+    cov = np.clip(coverage, 0.0, 1.0)
+    on = cov > 0
+    rr, cc = np.nonzero(on)
+    r0, c0 = max(int(min(rr.min(), rows.min())) - 8, 0), max(int(min(cc.min(), cols.min())) - 8, 0)
+    r1 = min(int(max(rr.max(), rows.max())) + 9, cov.shape[0])
+    c1 = min(int(max(cc.max(), cols.max())) + 9, cov.shape[1])
+    val = np.zeros((r1 - r0, c1 - c0))
+    has = np.zeros_like(val)
+    val[rows - r0, cols - c0] = patch
+    has[rows - r0, cols - c0] = 1.0
+    k = int(2 * round(3 * GRADIENT_SIGMA_PX) + 1)
+    sv = cv2.GaussianBlur(val, (k, k), GRADIENT_SIGMA_PX)
+    sw = cv2.GaussianBlur(has, (k, k), GRADIENT_SIGMA_PX)
+    around = np.where(sw > 1e-3, sv / np.maximum(sw, 1e-3), float(np.mean(patch)))
+    own = np.where(has > 0, val, around)
+    return float(np.sum(cov[r0:r1, c0:c1] * own))
+
+
 def pinhole_area(
     mask: np.ndarray,
     depth: np.ndarray,
@@ -164,8 +192,9 @@ def pinhole_area(
 
     ``coverage`` (H, W) in [0, 1]: how much of each pixel the cloth covers (soft mask
     edges, :func:`kerchief.segmentation.soft_edge.edge_coverage`); the per-pixel form then
-    counts ``sum(coverage)`` pixels of the mask's mean patch instead of ``N_px`` (the median
-    form stays the paper's, on the binary mask).
+    sums each pixel's covered fraction times its patch (pixels without depth of their own:
+    the cloth's patch around them), instead of ``N_px`` mask pixels of the mean patch (the
+    median form stays the paper's, on the binary mask).
 
     ``depth`` is aligned with the mask (same shape): uint16 units times ``depth_scale``
     or float metres.
@@ -197,13 +226,14 @@ def pinhole_area(
     cx = (w - 1) / 2.0 if cx is None else cx
     cy = (h - 1) / 2.0 if cy is None else cy
     patch = _projected_z2(z64, rows[ok].astype(float), cols[ok].astype(float), cx, cy)
-    n_px = float(mask_px)
-    if coverage is not None:
+    if coverage is None:
+        area_per_pixel = mask_px * float(np.mean(patch)) / (fx * fy)
+    else:
         coverage = np.asarray(coverage, dtype=np.float64)
         if coverage.shape != mask.shape:
             raise DataError(f"coverage shape {coverage.shape} does not match mask {mask.shape}")
-        n_px = float(np.sum(np.clip(coverage, 0.0, 1.0)))
-    area_per_pixel = n_px * float(np.mean(patch)) / (fx * fy)
+        weighted = _covered_patches(coverage, rows[ok], cols[ok], patch)
+        area_per_pixel = weighted / (fx * fy)
     flags = (FLAG_LOW_VALID_DEPTH,) if fraction < LOW_VALID_DEPTH_FRACTION else ()
     return AreaResult(mask_px, valid_px, median_m, area_median, area_per_pixel, fraction, flags)
 

@@ -412,7 +412,10 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
     for j, (name, v) in enumerate(zip(names, [*value, gain], strict=True)):
         col = boots_arr[:, j] if bootstrap else np.array([v])
         lo, hi = np.percentile(col, [2.5, 97.5]) if col.size > 1 else (v, v)
-        entry = {"value": float(v), "interval": [float(min(lo, v)), float(max(hi, v))],
+        # few sessions give few distinct resamples, and refits from the optimum lean to one
+        # side: the interval is symmetric about the value, as wide as the farther percentile
+        half = max(float(v - lo), float(hi - v), 0.0)
+        entry = {"value": float(v), "interval": [float(v - half), float(v + half)],
                  "resamples": bootstrap, "distinct_resamples": len(refits)}  # fmt: skip
         if j < len(specs):
             intervals.append(entry["interval"])
