@@ -114,7 +114,7 @@ def test_identifiability_names_each_sign():
     g = 2.0 + 0.1 * rng.standard_normal(20)
     boots = np.stack([g, 900.0 + 10 * rng.standard_normal(20)], axis=1)
     steep = np.array([0.30, 0.15, 0.06, 0.05, 0.07, 0.12, 0.2])
-    flat = np.full(7, 0.05) + 0.001 * np.arange(7)
+    flat = np.full(7, 0.05) + 0.0003 * np.arange(7)  # 3.6 % rise over the whole range
     ok = identifiability(specs, value, [(1.8, 2.2), (880.0, 920.0)], boots,
                          np.stack([steep, steep]), 0.05)  # fmt: skip
     assert ok["gamma_per_s"]["identified"] and ok["k_tension_n_m"]["identified"]

@@ -415,7 +415,11 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
         # few sessions give few distinct resamples, and refits from the optimum lean to one
         # side: the interval is symmetric about the value, as wide as the farther percentile
         half = max(float(v - lo), float(hi - v), 0.0)
-        entry = {"value": float(v), "interval": [float(v - half), float(v + half)],
+        # inside the searched range (a parameter's) or >= 0 (the gain): reaching an end of
+        # the range is then what the identifiability check reports
+        bounds = (specs[j].lo, specs[j].hi) if j < len(specs) else (0.0, math.inf)
+        ends = [max(float(v - half), bounds[0]), min(float(v + half), bounds[1])]
+        entry = {"value": float(v), "interval": ends,
                  "resamples": bootstrap, "distinct_resamples": len(refits)}  # fmt: skip
         if j < len(specs):
             intervals.append(entry["interval"])
