@@ -67,6 +67,11 @@ def add_processing_options(p: argparse.ArgumentParser, *, simulate: bool = True)
     g.add_argument(
         "--seed", type=int, default=0, help="seed of the simulator and segmenter (0..2^31-1)"
     )
+    g.add_argument(
+        "--wrist-wait-ms", type=float, default=150.0, metavar="MS",
+        help="how long after a frame's exposure the CAN samples around it may come; live waits "
+        "this long for them, later ones count as never come (row flag wrist_late; default 150)",
+    )  # fmt: skip
     if simulate:
         g.add_argument(
             "--sim-params", metavar="FIT.json",
@@ -97,6 +102,7 @@ def options_from_args(args: argparse.Namespace):
         simulate=not getattr(args, "no_sim", False),
         seed=args.seed,
         sim_params=getattr(args, "sim_params", None),
+        wrist_wait_ms=args.wrist_wait_ms,
     )
 
 
@@ -147,10 +153,10 @@ def add_rig_options(p: argparse.ArgumentParser) -> None:
 def rig_from_args(args: argparse.Namespace):
     """(rig, folder its paths are relative to) from --rig and the override flags; None when
     none of them is given."""
-    import json
     from pathlib import Path
 
-    from kerchief.capture.rig import Rig, load_rig, with_overrides
+    from kerchief.capture.rig import Rig, check_storable, load_rig, with_overrides
+    from kerchief.fileio.safe_io import escaped, parse_json, read_input
 
     if args.rig is None and args.unfolded_area_m2 is None and args.protocol is None:
         return None
@@ -158,18 +164,14 @@ def rig_from_args(args: argparse.Namespace):
     fields: dict = {"handkerchief.unfolded_area_m2": args.unfolded_area_m2}
     if args.protocol is not None:
         path = Path(args.protocol)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise ConfigError(
-                f"--protocol {path}: not a readable JSON protocol file ({exc})"
-            ) from None
+        data = parse_json(read_input(path, "protocol file"), f"--protocol {escaped(str(path))}")
         if not isinstance(data, dict) or "dbc" not in data or "signals" not in data:
             raise ConfigError(f'--protocol {path}: needs "dbc" and "signals" (see docs/rig.md)')
         dbc = Path(str(data["dbc"]))
         fields["can.dbc"] = str(dbc if dbc.is_absolute() else (path.parent / dbc).resolve())
         fields["can.signals"] = data["signals"]
     rig = with_overrides(rig, **fields)
+    check_storable(rig, "--rig" if args.rig is None else args.rig)
     from kerchief.control.protocol import WristProtocol
 
     WristProtocol(rig.protocol_config(base))  # a bad protocol fails before recording

@@ -16,12 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from kerchief.capture.can_io import CanCapture, import_can_log, open_bus
+from kerchief.capture.can_io import CAN_LOG_NAME, CanCapture, import_can_log, open_bus
 from kerchief.capture.clock import fit_clock, frame_timing
 from kerchief.capture.manifest import SessionManifest, StrategyModel, write_manifest
 from kerchief.capture.session_reader import SessionReader
 from kerchief.capture.session_writer import SessionWriter
 from kerchief.errors import ConfigError, DataError, SessionError
+from kerchief.fileio.safe_io import escaped
+from kerchief.recording.staging import check_new_session_folder, staging_folder
 from kerchief.sources.base import FrameSource
 
 Progress = Callable[[int, int, int], None]
@@ -76,7 +78,7 @@ def record(
         cfg = TwinConfig(
             camera=twin_camera(rig), start_host_ns=None, realtime=True, control_process=True
         )
-        if twin_size is not None:  # a caller's size wins over the rig's
+        if twin_size is not None:  # the flag wins over the rig's camera size
             cfg = replace(cfg, camera=replace(cfg.camera, width=twin_size[0], height=twin_size[1]))
         res = record_twin_session(
             out_dir, strategy, duration_s, seed, cfg, progress=progress, **parts
@@ -195,8 +197,7 @@ def import_folder(
     from kerchief.sources.folder import ImageFolderSource
 
     source = ImageFolderSource(src, **(camera or {}))
-    out = record_source(out_dir, source, source_name=f"image folder {src}")
-    return _with_rig(out, out_dir, rig)
+    return _import(source, out_dir, f"image folder {src}", rig)
 
 
 def import_realsense(
@@ -210,8 +211,30 @@ def import_realsense(
     from kerchief.sources.realsense import RealSenseSource
 
     source = RealSenseSource(file=file, max_pair_gap_ms=max_pair_gap_ms)
-    out = record_source(out_dir, source, source_name=f"RealSense {file}")
-    return _with_rig(out, out_dir, rig)
+    return _import(source, out_dir, f"RealSense {file}", rig)
+
+
+def _import(source: FrameSource, out_dir: str | os.PathLike, name: str, rig) -> dict:
+    """An import is built in a staging folder beside ``out_dir`` and renamed into place once
+    complete: a kill, Ctrl-C or full disk leaves no session (and a rerun works)."""
+    target = Path(out_dir)
+    check_new_session_folder(target)
+    with staging_folder(target) as staging:
+        out = _with_rig(_staged_frames(source, staging, name), staging, rig)
+        out["out"] = str(out_dir)
+    return out
+
+
+def _staged_frames(source: FrameSource, staging: Path, name: str) -> dict:
+    """The frames of ``source`` into the staging folder; an interrupted or empty import
+    raises (the staging folder is then removed, nothing appears)."""
+    out = record_source(staging, source, source_name=name)
+    if out["interrupted"]:
+        raise KeyboardInterrupt
+    if out["frames"] == 0:
+        problems = "; ".join(out["problems"]) or "no frame could be read"
+        raise DataError(f"{escaped(name)}: no frame imported ({problems}); nothing written")
+    return out
 
 
 def import_rosbag(
@@ -231,52 +254,68 @@ def import_rosbag(
     from kerchief.sources.rosbag import RosbagSource, iter_can
 
     source = RosbagSource(bag, color_topic, depth_topic, max_pair_gap_ms)
-    out = record_source(out_dir, source, source_name=f"ROS bag {bag}")
-    can_problems, count = Problems(), 0
-    messages = iter_can(bag, can_problems)
-    first = next(messages, None)
-    if first is not None:  # a bag without CAN topics gives a session without can.blf
-        with atomic_path(Path(out_dir) / CAN_LOG_NAME) as tmp, CanLogWriter(tmp) as log:
-            log.write(first)
-            for msg in messages:
-                log.write(msg)
-            count = log.count
-    reader = SessionReader(out_dir)
-    extra = dict(reader.manifest.extra)
-    extra["rosbag"] = {
-        "file": str(Path(bag).resolve()),
-        **source.chosen_topics,
-        "distortion": source.distortion,
-    }
-    clock = ClockModel(
-        host_clock="bag receive time of the depth image",
-        camera_clock="header.stamp of the depth image",
-        can_clock="bag receive time of each CAN frame",
-    )
-    write_manifest(reader.root, reader.manifest.model_copy(update={"extra": extra, "clock": clock}))
-    out = _with_rig(out, out_dir, rig)
-    out["can_messages"] = count
-    out["can_unknown"] = _count_can(SessionReader(out_dir))[1] if count else None
-    out["problems"] = out["problems"] + can_problems.summary()
+    target = Path(out_dir)
+    check_new_session_folder(target)
+    with staging_folder(target) as staging:  # complete or not at all, as the other imports
+        out = _staged_frames(source, staging, f"ROS bag {bag}")
+        can_problems, count = Problems(), 0
+        messages = iter_can(bag, can_problems)
+        first = next(messages, None)
+        if first is not None:  # a bag without CAN topics gives a session without can.blf
+            with atomic_path(staging / CAN_LOG_NAME) as tmp, CanLogWriter(tmp) as log:
+                log.write(first)
+                for msg in messages:
+                    log.write(msg)
+                count = log.count
+        reader = SessionReader(staging)
+        extra = dict(reader.manifest.extra)
+        extra["rosbag"] = {
+            "file": str(Path(bag).resolve()),
+            **source.chosen_topics,
+            "distortion": source.distortion,
+        }
+        clock = ClockModel(
+            host_clock="bag receive time of the depth image",
+            camera_clock="header.stamp of the depth image",
+            can_clock="bag receive time of each CAN frame",
+        )
+        write_manifest(
+            reader.root, reader.manifest.model_copy(update={"extra": extra, "clock": clock})
+        )
+        out = _with_rig(out, staging, rig)
+        out["can_messages"] = count
+        out["can_unknown"] = _count_can(SessionReader(staging))[1] if count else None
+        out["problems"] = out["problems"] + can_problems.summary()
+        out["out"] = str(out_dir)
     return out
 
 
 def import_can(
-    session_dir: str | os.PathLike, log_file: str | os.PathLike, *, replace: bool = False
+    session_dir: str | os.PathLike,
+    log_file: str | os.PathLike,
+    *,
+    replace: bool = False,
+    append: bool = False,
 ) -> dict:
-    """Attach a CAN log of any python-can format to a session as ``can.blf``; a readable
-    ``can.blf`` is kept unless the new log reads cleanly (or ``replace``), see
+    """Attach a CAN log of any python-can format to a session as ``can.blf``; a session that
+    has a log already keeps it unless ``replace`` or ``append`` (merge by time), see
     :func:`~kerchief.capture.can_io.import_can_log`."""
     reader = SessionReader(session_dir)  # validates that this is a session
+    outside = reader.guard.problem(CAN_LOG_NAME)
+    if outside:
+        raise SessionError(f"{escaped(str(session_dir))}: {escaped(outside)}; refused")
     had = reader.can_path.exists() and reader.can_path.stat().st_size > 0
-    result = import_can_log(log_file, reader.can_path, replace=replace)
+    result = import_can_log(log_file, reader.can_path, replace=replace, append=append)
     extra = dict(reader.manifest.extra)
     extra["can_import"] = {"file": str(Path(log_file).resolve()), "messages": result.count}
     write_manifest(reader.root, reader.manifest.model_copy(update={"extra": extra}))
     return {
         "session": str(session_dir),
         "can_messages": result.count,
-        "replaced_existing_log": had,
+        "can_messages_in_session": result.written,
+        "duplicates": result.duplicates,
+        "replaced_existing_log": had and replace,
+        "appended": had and append,
         "first_t_s": result.first_t_s,
         "last_t_s": result.last_t_s,
         "problems": result.problems.summary(),
