@@ -46,9 +46,10 @@ def sessions(tmp_path_factory):
 @pytest.fixture(scope="module")
 def fitted(sessions, tmp_path_factory):
     out = tmp_path_factory.mktemp("fit-out")
+    # the defaults: measured drive (the twin logs encoders), the gain as a nuisance parameter
     argv = ["sim", "fit", *sessions, "--params", "gamma_per_s,k_compression_n_m", "--out",
-            str(out), "--ensemble", "4", "--bootstrap", "16", "--generations", "20", "--gain",
-            "--drive", "measured", "--json"]  # fmt: skip
+            str(out), "--ensemble", "4", "--bootstrap", "16", "--generations", "20",
+            "--json"]  # fmt: skip
     return argv, out
 
 
@@ -64,9 +65,18 @@ def test_fit_recovers_the_twin_cloth(fitted, capsys):
         assert p["interval"][0] <= truth <= p["interval"][1], (name, p)
     assert result["objective_before"] >= 2.0 * result["objective_after"]
     assert len(result["sessions"]) == 3
+    # fit.json says what was fitted: drive, nuisance gain, identifiability, version
+    assert result["drive"] == "measured" and result["drive_requested"] == "auto"
+    assert all(s["drive"] == "measured" for s in result["sessions"])
+    gain = result["nuisance"]["measurement_gain"]
+    assert gain == result["measurement_gain"] and abs(gain["value"] - 1.0) < 0.05
+    assert set(result["identifiability"]) == set(TRUE)
+    assert all(p["resamples"] == 16 for p in result["params"].values())
+    assert result["kerchief_version"]
     assert all(s["rmse_after"] < s["rmse_before"] for s in result["sessions"])
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") == 3  # one figure per session
+    assert "16 (" in html and "joint bootstrap" in html  # the resamples behind each interval
 
     # process --sim-params: the session compared against the fitted model, and it says so
     model = sim_model(out / "fit.json")
@@ -74,6 +84,51 @@ def test_fit_recovers_the_twin_cloth(fitted, capsys):
                               sim_params=str(out / "fit.json"))  # fmt: skip
     assert summary["sim"]["model"] == model
     assert model["params"]["gamma_per_s"] == result["params"]["gamma_per_s"]["value"]
+
+
+def test_a_parameter_the_unfolding_barely_sees_leaves_the_truth_inside(sessions, tmp_path, capsys):
+    """gamma + k_s: k_s barely moves the unfolding; no interval may exclude the truth
+    (gamma 2, k_s the default), and the profile says how little k_s is seen."""
+    truth = {"gamma_per_s": 2.0, "k_tension_n_m": SimParams().k_tension_n_m}
+    argv = ["sim", "fit", *sessions, "--params", "gamma_per_s,k_tension_n_m", "--out",
+            str(tmp_path), "--ensemble", "4", "--bootstrap", "8", "--generations", "12",
+            "--param", "k_compression_n_m=20", "--json"]  # fmt: skip
+    assert main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    for name, value in truth.items():
+        p = result["params"][name]
+        assert p["interval"][0] <= value <= p["interval"][1], (name, p)
+    assert abs(result["params"]["gamma_per_s"]["value"] / 2.0 - 1) < 0.10
+    ks = result["identifiability"]["k_tension_n_m"]
+    assert len(ks["profile_rmse"]) == 7 and "gamma_per_s" in ks["correlation"]
+    # k_s moves the unfolding far less over its whole range than gamma does over its own
+    assert ks["profile_rmse_rise"] < result["identifiability"]["gamma_per_s"]["profile_rmse_rise"]
+
+
+def test_identifiability_names_each_sign():
+    from kerchief.modelling.fit_checks import identifiability
+
+    specs = parse_param_specs("gamma_per_s=0.5:4,k_tension_n_m=200:3000")
+    value = np.array([2.0, 900.0])
+    rng = np.random.default_rng(1)
+    g = 2.0 + 0.1 * rng.standard_normal(20)
+    boots = np.stack([g, 900.0 + 10 * rng.standard_normal(20)], axis=1)
+    steep = np.array([0.30, 0.15, 0.06, 0.05, 0.07, 0.12, 0.2])
+    flat = np.full(7, 0.05) + 0.0003 * np.arange(7)  # 3.6 % rise over the whole range
+    ok = identifiability(specs, value, [(1.8, 2.2), (880.0, 920.0)], boots,
+                         np.stack([steep, steep]), 0.05)  # fmt: skip
+    assert ok["gamma_per_s"]["identified"] and ok["k_tension_n_m"]["identified"]
+    out = identifiability(specs, value, [(1.8, 2.2), (880.0, 920.0)], boots,
+                          np.stack([steep, flat]), 0.05)  # fmt: skip
+    assert out["k_tension_n_m"]["reasons"] == ["flat_profile"]
+    out = identifiability(specs, value, [(1.8, 4.0), (880.0, 920.0)], boots,
+                          np.stack([steep, steep]), 0.05)  # fmt: skip
+    assert out["gamma_per_s"]["reasons"] == ["at_bound"]
+    tied = np.stack([g, 900.0 + 400 * (g - 2.0)], axis=1)  # k_s follows gamma
+    out = identifiability(specs, value, [(1.8, 2.2), (880.0, 920.0)], tied,
+                          np.stack([steep, steep]), 0.05)  # fmt: skip
+    assert out["gamma_per_s"]["reasons"] == ["correlated with k_tension_n_m"]
+    assert not out["k_tension_n_m"]["identified"]
 
 
 def test_process_records_which_model_ran(sessions, tmp_path):
