@@ -14,7 +14,7 @@ from pathlib import Path
 
 import figures
 from kerchief.live.dashboard import ViewerTargets, replay_session
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 
 def main() -> None:

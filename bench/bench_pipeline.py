@@ -98,7 +98,7 @@ def main() -> None:
     ap.add_argument("--long-s", type=float, default=100.0, help="long session length (3000 frames)")
     ap.add_argument("--rounds", type=int, default=3, help="alternating timing rounds (3)")
     args, _ = ap.parse_known_args()
-    from kerchief.twin.rig import record_twin_session
+    from kerchief.twin.run import record_twin_session
 
     with tempfile.TemporaryDirectory() as tmp:
         short, long = Path(tmp) / "short", Path(tmp) / "long"

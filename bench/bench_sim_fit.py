@@ -26,11 +26,14 @@ from kerchief.modelling.fit import fit_sessions, parse_param_specs
 from kerchief.processing.process import process_session
 from kerchief.sim import SimParams
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 VARIANTS = [{}, {"tk_s": 3.0, "vt_rev_s": 3.0}, {"rt_m": 0.04, "tk_s": 1.5},
             {"vt_rev_s": 3.5}, {"rt_m": 0.045, "tk_s": 2.5}, {"v0_rev_s": 1.5}]  # fmt: skip
 CASES = [
+    ("gamma+k_c, the defaults (auto drive: measured; nuisance gain)",
+     {"gamma_per_s": 2.0, "k_compression_n_m": 20.0}, "gamma_per_s,k_compression_n_m", "auto",
+     True),
     ("gamma+k_c, measured drive, gain", {"gamma_per_s": 2.0, "k_compression_n_m": 20.0},
      "gamma_per_s,k_compression_n_m", "measured", True),
     ("gamma+k_c, commanded drive, gain", {"gamma_per_s": 2.0, "k_compression_n_m": 20.0},
@@ -56,7 +59,7 @@ def record(root: Path, truth: dict, n: int, duration_s: float) -> list[str]:
 def fit_time(root: Path, n: int = 3, duration_s: float = 8.0) -> dict:
     """Wall time and rollouts/s of the `kerchief sim fit` CLI on n twin sessions, 1 parameter."""
     dirs = record(root, {"gamma_per_s": 2.0}, n, duration_s)
-    cmd = [sys.executable, "-m", "kerchief.cli", "sim", "fit", *dirs, "--params", "gamma_per_s",
+    cmd = [sys.executable, "-m", "kerchief.cli", "sim", "fit", *dirs, "--fit-param", "gamma_per_s",
            "--out", str(root / "fit"), "--json"]  # fmt: skip
     t0, load = time.perf_counter(), os.getloadavg()[0]
     out = subprocess.run(cmd, capture_output=True, text=True)

@@ -25,7 +25,7 @@ def main() -> None:
     from kerchief.stage.measure import frame_values
     from kerchief.stage.options import ProcessOptions
     from kerchief.stage.prepare import prepare_session
-    from kerchief.twin.rig import record_twin_session
+    from kerchief.twin.run import record_twin_session
 
     with tempfile.TemporaryDirectory() as tmp:
         session = Path(tmp) / "twin"

@@ -253,10 +253,9 @@ def processed(session, place):
     s = copy_session(session, place[0] / "processed")
     code, _, err, _ = run(["process", str(s), "--no-report", "--json"])
     assert code == 0, err
-    from kerchief.capture.rig import load_rig, store_rig
+    from kerchief.capture.rig import Rig
 
-    rig, base = load_rig(RIG_DATA / "other_rig.toml")
-    store_rig(rig, base, s)
+    Rig.load(RIG_DATA / "other_rig.toml").store(s)
     return s
 
 

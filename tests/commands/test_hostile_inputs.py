@@ -137,10 +137,11 @@ def test_derived_files_linked_out_are_not_read_by_report(twin, tmp_path, outside
 @pytest.mark.parametrize("rel", ["rig", "rig/rig.json", "rig/wrist.dbc"])
 def test_a_stored_rig_linked_out_is_not_opened_by_info(twin, tmp_path, outside, rel):
     s = copy_session(twin, tmp_path / "s")
-    from kerchief.capture.rig import load_rig, store_rig
+    from kerchief.capture.rig import Rig
 
-    rig, base = load_rig(RIG_DATA / "other_rig.toml")
-    store_rig(rig, base, s)  # rig/rig.json and rig/wrist.dbc, as record --rig stores them
+    Rig.load(RIG_DATA / "other_rig.toml").store(
+        s
+    )  # rig/rig.json and rig/wrist.dbc, as record --rig stores them
     target = outside / Path(rel).name
     src = s / rel
     shutil.copytree(src, target) if src.is_dir() else shutil.copy(src, target)
@@ -250,7 +251,7 @@ def test_area_of_a_40000_square_mask_is_one_line(tmp_path):
     "extra", [["--seed", "-1"], ["--ensemble", "1000000000"], ["--bootstrap", "1000000000"]]
 )
 def test_sim_fit_numbers_are_checked_while_parsing(tmp_path, extra):
-    argv = ["sim", "fit", str(tmp_path), "--params", "gamma_per_s", "--out", str(tmp_path / "f")]
+    argv = ["sim", "fit", str(tmp_path), "--fit-param", "gamma_per_s", "--out", str(tmp_path / "f")]
     one_line(*run([*argv, *extra])[:3:2])
 
 
@@ -259,7 +260,7 @@ def test_an_out_that_is_a_file_is_refused_before_any_work(tmp_path, twin, comman
     (tmp_path / "taken").write_text("mine")
     argv = command.split() + [str(twin), "--out", str(tmp_path / "taken")]
     if command == "sim fit":
-        argv += ["--params", "gamma_per_s"]
+        argv += ["--fit-param", "gamma_per_s"]
     assert "is a file" in one_line(*run(argv)[:3:2])
     assert (tmp_path / "taken").read_text() == "mine"
 

@@ -21,7 +21,7 @@ import pytest
 
 from kerchief.cli import main
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 from lerobot_train import lerobot_train, lerobot_train_act, requires_lerobot_train
 
 BATCH = 2

@@ -17,7 +17,7 @@ from kerchief.capture.session_reader import SessionReader
 from kerchief.cli import main
 from kerchief.processing.process import process_session
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 from lerobot_train import PYTHON, lerobot_train_act, requires_lerobot_train
 
 pytestmark = requires_lerobot_train

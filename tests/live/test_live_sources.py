@@ -21,15 +21,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from kerchief.capture.can_io import BusReader
 from kerchief.cli import main
 from kerchief.control.kinematics import encoder_angles_rad, fingertip_position_m
 from kerchief.control.protocol import WristProtocol
-from kerchief.live.sources import _bus_reader
 from kerchief.sinks import rerun_layout as L
 from kerchief.sinks.rerun_session import read_rrd, rrd_column, rrd_scalars
 from kerchief.stage.timeline import SessionTimeline
 from kerchief.twin.config import TwinConfig
-from kerchief.twin.rig import TwinRun
+from kerchief.twin.run import TwinRun
 from kerchief.types import WristGeometry
 
 DOCUMENTED = {
@@ -122,19 +122,18 @@ def _wrist_messages(t_s: np.ndarray, t0_ns: int) -> list[can.Message]:
 def test_bus_reader_feeds_the_timeline_from_a_python_can_bus():
     channel = f"kerchief-live-test-{os.getpid()}"
     messages = _wrist_messages(np.arange(0, 0.2, 0.002), time.time_ns())
-    wrist, stop, errors = SessionTimeline(), threading.Event(), []
+    wrist, ended = SessionTimeline(), threading.Event()
     with can.Bus(interface="virtual", channel=channel) as rx, \
             can.Bus(interface="virtual", channel=channel) as tx:  # fmt: skip
-        reader = threading.Thread(target=_bus_reader, args=(rx, wrist, stop, errors))
-        reader.start()
+        reader = BusReader(rx, on_message=wrist.push_can, on_end=ended.set).start()
         for msg in messages:
             tx.send(msg)
         deadline = time.monotonic() + 5.0
         while wrist.encoder_rows < len(messages) // 2 and time.monotonic() < deadline:
             time.sleep(0.01)
-        stop.set()
-        reader.join(timeout=2.0)
-    assert not errors and wrist.encoder_rows == len(messages) // 2
+        reader.stop()
+    assert reader.error is None and wrist.encoder_rows == len(messages) // 2
+    assert ended.is_set()  # the end of reading reaches the timeline
     assert wrist.stats.decoded == len(messages)
 
 

@@ -23,7 +23,7 @@ from browser_pages import assert_figures_rendered, image_problem, inked, open_in
 from kerchief.cli import main
 from kerchief.processing.process import process_session
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 
 
 def pct(x: float | None, digits: int = 1) -> str:

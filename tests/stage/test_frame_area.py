@@ -14,7 +14,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kerchief.capture.rig import Rig, RigSegmentation, attach_rig
+from kerchief.capture.rig import Rig
+from kerchief.capture.rig_fields import RigFields, RigSegmentation
 from kerchief.cli import main
 from kerchief.sinks.mask_store import iter_masks
 from session_copies import copy_session
@@ -44,8 +45,8 @@ def prompted_session(small_twin_session, tmp_path_factory):
     ys, xs = np.nonzero(mask)
     box = f"{max(xs.min() - 6, 0)},{max(ys.min() - 6, 0)},{xs.max() + 7},{ys.max() + 7}"
     session = copy_session(small_twin_session, root / "prompted")
-    rig = Rig(segmentation=RigSegmentation(segmenter="classical", prompt_box=box))
-    attach_rig(session, rig, None, keep_cloth=True)
+    rig = Rig(RigFields(segmentation=RigSegmentation(segmenter="classical", prompt_box=box)))
+    rig.attach(session, keep_shape=True)
     assert main(["process", str(session), "--no-report", "--no-sim", "--json"]) == 0
     return session, box
 

@@ -24,7 +24,7 @@ from kerchief.sim import SampledDrive, SimParams, rollout
 from kerchief.stage.simulate import IncrementalSimulator
 from kerchief.stage.timeline import WRIST_GAP, WRIST_LATE, SessionTimeline, replay_can
 from kerchief.twin.config import TwinConfig
-from kerchief.twin.rig import TwinRun
+from kerchief.twin.run import TwinRun
 from kerchief.types import WristGeometry
 
 T0_NS = 1_700_000_000_000_000_000

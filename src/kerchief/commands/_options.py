@@ -7,108 +7,107 @@ once here, so a flag means the same thing (and is checked the same way) everywhe
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
 
 from kerchief.errors import ConfigError
 from kerchief.metrics.series import T90_MIN_HOLD_S
 
 
-def add_processing_options(p: argparse.ArgumentParser, *, simulate: bool = True) -> None:
-    """The measuring options (``simulate``: also --no-sim, for commands that run the sim)."""
-    g = p.add_argument_group("measuring options (the same for process, batch, segment, live)")
-    g.add_argument(
-        "--segmenter",
-        choices=("classical", "sam2"),
-        default="classical",
+@dataclass(frozen=True)
+class MeasuringFlag:
+    """One measuring flag and the :class:`~kerchief.stage.options.ProcessOptions` field it
+    sets: ``to_option`` turns the parsed value into the field's value."""
+
+    option: str
+    flag: str
+    kwargs: dict
+    to_option: Callable[[Any], Any] = field(default=lambda v: v)
+    sim_only: bool = False  # only on commands that run the simulator
+
+    @property
+    def dest(self) -> str:
+        return self.flag.lstrip("-").replace("-", "_")
+
+
+_SAM2 = "with --segmenter sam2: "
+MEASURING_FLAGS = (
+    MeasuringFlag("segmenter", "--segmenter", dict(
+        choices=("classical", "sam2"), default="classical",
         help="classical (colour + depth, no weights; default) or sam2 (needs kerchief[sam2] "
-        "and a checkpoint)",
-    )
-    g.add_argument(
-        "--sam2-checkpoint", metavar="PT",
-        help="with --segmenter sam2: path of a SAM-2 checkpoint (.pt), e.g. sam2.1_hiera_tiny.pt",
-    )  # fmt: skip
-    g.add_argument(
-        "--sam2-config", metavar="NAME",
-        help="with --segmenter sam2: config name inside the sam2 package "
-        "(default configs/sam2.1/sam2.1_hiera_t.yaml)",
-    )  # fmt: skip
-    g.add_argument(
-        "--sam2-image-size", type=int, metavar="PX",
-        help="with --segmenter sam2: input size, a multiple of 32 (1024 as released; 256 on CPU)",
-    )  # fmt: skip
-    g.add_argument(
-        "--sam2-device", default="auto", metavar="DEV",
-        help="with --segmenter sam2: auto, cpu or cuda[:N] (default auto; does not change the masks)",
-    )  # fmt: skip
-    g.add_argument(
-        "--prompt-box", metavar="X0,Y0,X1,Y1",
-        help="first-frame box around the cloth, in colour-image pixels",
-    )  # fmt: skip
-    g.add_argument(
-        "--prompt-point", action="append", default=[], metavar="X,Y",
-        help="first-frame point on the cloth, in pixels (repeatable)",
-    )  # fmt: skip
-    g.add_argument(
-        "--prompt-bg-point", action="append", default=[], metavar="X,Y",
-        help="first-frame point NOT on the cloth, in pixels (repeatable)",
-    )  # fmt: skip
-    g.add_argument(
-        "--area-form",
-        choices=("median", "per_pixel"),
-        default="per_pixel",
+        "and a checkpoint)")),
+    MeasuringFlag("sam2_checkpoint", "--sam2-checkpoint", dict(
+        metavar="PT", help=_SAM2 + "path of a SAM-2 checkpoint (.pt), e.g. sam2.1_hiera_tiny.pt")),
+    MeasuringFlag("sam2_config", "--sam2-config", dict(
+        metavar="NAME", help=_SAM2 + "config name inside the sam2 package "
+        "(default configs/sam2.1/sam2.1_hiera_t.yaml)")),
+    MeasuringFlag("sam2_image_size", "--sam2-image-size", dict(
+        type=int, metavar="PX",
+        help=_SAM2 + "input size, a multiple of 32 (default 1024 as released; 256 on CPU)")),
+    MeasuringFlag("sam2_device", "--sam2-device", dict(
+        metavar="DEV", help=_SAM2 + "auto, cpu or cuda[:N] (default auto; does not change "
+        "the masks)")),
+    MeasuringFlag("prompt_box", "--prompt-box", dict(
+        metavar="X0,Y0,X1,Y1", help="first-frame box around the cloth, in colour-image pixels")),
+    MeasuringFlag("prompt_points", "--prompt-point", dict(
+        action="append", default=[], metavar="X,Y",
+        help="first-frame point on the cloth, in pixels (repeatable)"), tuple),
+    MeasuringFlag("prompt_bg_points", "--prompt-bg-point", dict(
+        action="append", default=[], metavar="X,Y",
+        help="first-frame point NOT on the cloth, in pixels (repeatable)"), tuple),
+    MeasuringFlag("area_form", "--area-form", dict(
+        choices=("median", "per_pixel"), default="per_pixel",
         help="area behind the unfolding ratio: per_pixel (sum Z_i^2/(fx fy), default) or the "
-        "paper's median form N_px (Z/fx)(Z/fy); both areas are always in metrics.parquet",
-    )
-    g.add_argument(
-        "--no-register-depth", action="store_true",
+        "paper's median form N_px (Z/fx)(Z/fy); both areas are always in metrics.parquet")),
+    MeasuringFlag("register_depth", "--no-register-depth", dict(
+        action="store_true",
         help="measure raw depth on colour pixels instead of registering depth to the colour "
-        "camera first (wrong on a D435; only to see what registration is worth)",
-    )  # fmt: skip
-    if simulate:
-        g.add_argument("--no-sim", action="store_true", help="skip the simulator comparison")
-    g.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="seed of the simulator and segmenter, 0..2^31-1 (default 0)",
-    )
-    g.add_argument(
-        "--wrist-wait-ms", type=float, default=150.0, metavar="MS",
+        "camera first (wrong on a D435; only to see what registration is worth)"),
+        lambda v: not v),
+    MeasuringFlag("simulate", "--no-sim", dict(
+        action="store_true", help="skip the simulator comparison"), lambda v: not v, True),
+    MeasuringFlag("seed", "--seed", dict(
+        type=int, default=0, help="seed of the simulator and segmenter (0..2^31-1, default 0)")),
+    MeasuringFlag("wrist_wait_ms", "--wrist-wait-ms", dict(
+        type=float, default=150.0, metavar="MS",
         help="how long after a frame's exposure the CAN samples around it may come; live waits "
-        "this long for them, later ones count as never come (row flag wrist_late; default 150)",
-    )  # fmt: skip
-    if simulate:
-        g.add_argument(
-            "--sim-params", metavar="FIT.json",
-            help="compare against a fitted model (`kerchief sim fit`'s fit.json) instead of "
-            "the reference scene",
-        )  # fmt: skip
+        "this long for them, later ones count as never come (row flag wrist_late; default 150)")),
+    MeasuringFlag("sim_params", "--sim-params", dict(
+        metavar="FIT.json", help="compare against a fitted model (`kerchief sim fit`'s "
+        "fit.json) instead of the reference scene"), sim_only=True),
+)  # fmt: skip
+
+
+def add_processing_options(p: argparse.ArgumentParser, *, simulate: bool = True) -> None:
+    """The measuring options, one flag per ProcessOptions field (``simulate``: also the
+    simulator's, for commands that run it)."""
+    g = p.add_argument_group("measuring options (the same for process, batch, segment, live)")
+    for f in MEASURING_FLAGS:
+        if simulate or not f.sim_only:
+            g.add_argument(f.flag, **f.kwargs)
 
 
 def options_from_args(args: argparse.Namespace):
-    """The :class:`~kerchief.stage.options.ProcessOptions` the parsed flags describe."""
+    """The :class:`~kerchief.stage.options.ProcessOptions` the parsed flags describe; a
+    field whose flag the command lacks keeps its default."""
     from kerchief.stage.options import ProcessOptions
 
-    sam2_flags = [f for f in ("sam2_checkpoint", "sam2_config", "sam2_image_size")
-                  if getattr(args, f, None) is not None]  # fmt: skip
+    sam2_flags = [f.flag for f in MEASURING_FLAGS
+                  if f.option.startswith("sam2_") and getattr(args, f.dest, None) is not None]  # fmt: skip
     if args.segmenter != "sam2" and sam2_flags:
-        flag = "--" + sam2_flags[0].replace("_", "-")
-        raise ConfigError(f"{flag} is only used with --segmenter sam2")
-    return ProcessOptions(
-        segmenter=args.segmenter,
-        sam2_checkpoint=args.sam2_checkpoint,
-        sam2_config=args.sam2_config,
-        sam2_image_size=args.sam2_image_size,
-        prompt_box=args.prompt_box,
-        prompt_points=tuple(args.prompt_point),
-        prompt_bg_points=tuple(args.prompt_bg_point),
-        area_form=args.area_form,
-        register_depth=not args.no_register_depth,
-        simulate=not getattr(args, "no_sim", False),
-        seed=args.seed,
-        sim_params=getattr(args, "sim_params", None),
-        t90_min_hold_s=getattr(args, "t90_min_hold_s", T90_MIN_HOLD_S),
-        wrist_wait_ms=args.wrist_wait_ms,
-    )
+        raise ConfigError(f"{sam2_flags[0]} is only used with --segmenter sam2")
+    values = {f.option: f.to_option(getattr(args, f.dest)) for f in MEASURING_FLAGS
+              if hasattr(args, f.dest)}  # fmt: skip
+    if hasattr(args, "t90_min_hold_s"):  # process and batch: the commands with a summary
+        values["t90_min_hold_s"] = args.t90_min_hold_s
+    return ProcessOptions(**{k: v for k, v in values.items() if v is not None})
+
+
+def check_address(args: argparse.Namespace) -> None:
+    """``--address`` (a Ray cluster) only goes with ``--executor ray``."""
+    if getattr(args, "address", None) is not None and args.executor != "ray":
+        raise ConfigError("--address needs --executor ray")
 
 
 def add_t90_flag(p: argparse.ArgumentParser) -> None:
@@ -165,16 +164,16 @@ def add_rig_options(p: argparse.ArgumentParser) -> None:
 
 
 def rig_from_args(args: argparse.Namespace):
-    """(rig, folder its paths are relative to) from --rig and the override flags; None when
-    none of them is given."""
+    """The loaded :class:`~kerchief.capture.rig.Rig` --rig and the override flags describe
+    (parsed once: the DBC read, the limits checked); None when none of them is given."""
     from pathlib import Path
 
-    from kerchief.capture.rig import Rig, check_storable, load_rig, with_overrides
+    from kerchief.capture.rig import Rig
     from kerchief.fileio.safe_io import escaped, parse_json, read_input
 
     if args.rig is None and args.unfolded_area_m2 is None and args.protocol is None:
         return None
-    rig, base = load_rig(args.rig) if args.rig is not None else (Rig(), None)
+    rig = Rig.load(args.rig) if args.rig is not None else Rig()
     fields: dict = {"handkerchief.unfolded_area_m2": args.unfolded_area_m2}
     if args.protocol is not None:
         path = Path(args.protocol)
@@ -184,9 +183,8 @@ def rig_from_args(args: argparse.Namespace):
         dbc = Path(str(data["dbc"]))
         fields["can.dbc"] = str(dbc if dbc.is_absolute() else (path.parent / dbc).resolve())
         fields["can.signals"] = data["signals"]
-    rig = with_overrides(rig, **fields)
-    check_storable(rig, "--rig" if args.rig is None else args.rig)
-    from kerchief.control.protocol import WristProtocol
-
-    WristProtocol(rig.protocol_config(base))  # a bad protocol fails before recording
-    return rig, base
+    if all(v is None for v in fields.values()):
+        return rig
+    rig = rig.with_overrides(**fields)  # a bad protocol fails here, before recording
+    rig.check_storable()
+    return rig

@@ -13,7 +13,7 @@ from kerchief.commands import (
     add_strategy_flags,
 )
 from kerchief.commands._numbers import SEED, duration_s, float_in, int_in
-from kerchief.commands._options import add_quiet_flag, show_progress
+from kerchief.commands._options import add_quiet_flag, check_address, show_progress
 from kerchief.errors import ConfigError
 from kerchief.fileio.safe_io import escaped
 
@@ -141,7 +141,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument(
         "--bootstrap", type=int_in(0, 1000), default=20,
-        help="bootstrap replicates, 0..1000 (default 20)",
+        help="joint bootstrap replicates over sessions, each refitting every parameter and the "
+        "gain, 0..1000 (default 20); progress shows the time left",
     )  # fmt: skip
     p.add_argument(
         "--generations", type=int_in(1, 10_000), default=40,
@@ -153,14 +154,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--seed", type=SEED, default=0, help="seed of the fit (default 0)")
     p.add_argument(
-        "--drive", choices=("commanded", "measured"), default="commanded",
-        help="replay the recorded commands (default) or the fingertip path the joint encoders "
-        "measured (the path the cloth followed: calibrates the cloth apart from the tracking)",
+        "--drive", choices=("auto", "measured", "commanded"), default="auto",
+        help="the fingertip path replayed: measured (what the joint encoders read: the path the "
+        "cloth followed, apart from the wrist's tracking error), commanded (the recorded "
+        "commands) or auto (default: measured whenever the log has encoder readings, else "
+        "commanded; fit.json says which)",
     )  # fmt: skip
     p.add_argument(
-        "--gain", action="store_true",
-        help="also fit a measurement gain (measured ~ g x simulated): the error of the cloth's "
-        "unfolded reference area and of the camera's area",
+        "--gain", action=argparse.BooleanOptionalAction, default=True,
+        help="fit a measurement gain (measured ~ g x simulated) as a nuisance parameter: the "
+        "error of the cloth's unfolded reference area and of the camera's area (default: on; "
+        "--no-gain holds g = 1)",
     )  # fmt: skip
     add_sim_param_flag(
         p, help="hold a sim parameter at this value during the fit, repeatable "
@@ -178,15 +182,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_fit)
 
 
-def _check_duration(value: float) -> None:
-    if not value > 0:
-        raise ConfigError(f"--duration-s must be > 0, got {value}")
-
-
 def cmd_run(args: argparse.Namespace) -> Result:
     from kerchief.modelling.runs import build_params, parse_assignments, run_strategy
 
-    _check_duration(args.duration_s)
     params = build_params(parse_assignments(args.sim_param, "--sim-param"))
     out = run_strategy(
         args.strategy,
@@ -207,7 +205,6 @@ def cmd_run(args: argparse.Namespace) -> Result:
 def cmd_strategies(args: argparse.Namespace) -> Result:
     from kerchief.modelling.runs import build_params, compare_strategies, parse_assignments
 
-    _check_duration(args.duration_s)
     if args.seeds < 0:
         raise ConfigError(f"--seeds must be >= 0, got {args.seeds}")
     out = compare_strategies(
@@ -231,9 +228,7 @@ def cmd_strategies(args: argparse.Namespace) -> Result:
 def cmd_sweep(args: argparse.Namespace) -> Result:
     from kerchief.modelling.runs import build_params, parse_assignments, sweep
 
-    _check_duration(args.duration_s)
-    if args.address is not None and args.executor != "ray":
-        raise ConfigError("--address needs --executor ray")
+    check_address(args)
     grid = {
         k: [s for s in v.split(",") if s] for k, v in parse_assignments(args.grid, "--grid").items()
     }
@@ -274,8 +269,7 @@ def cmd_fit(args: argparse.Namespace) -> Result:
     from kerchief.modelling.runs import build_params, parse_assignments
     from kerchief.stage.simulate import SIM_ENSEMBLE
 
-    if args.address is not None and args.executor != "ray":
-        raise ConfigError("--address needs --executor ray")
+    check_address(args)
     ensemble = SIM_ENSEMBLE if args.ensemble is None else args.ensemble
     if ensemble < 1:
         raise ConfigError(f"--ensemble must be >= 1, got {args.ensemble}")
@@ -307,11 +301,16 @@ def cmd_fit(args: argparse.Namespace) -> Result:
         f"{name} = {p['value']:.4g}  [{p['interval'][0]:.4g}, {p['interval'][1]:.4g}]"
         for name, p in result["params"].items()
     ]
+    for name, c in result["identifiability"].items():
+        if not c["identified"]:
+            lines.append(f"{name}: not identified ({', '.join(c['reasons'])}); interval = range")
     if result["measurement_gain"]:
         g = result["measurement_gain"]
         lines.append(
-            f"measurement gain = {g['value']:.4g}  [{g['interval'][0]:.4g}, {g['interval'][1]:.4g}]"
+            f"measurement gain (nuisance) = {g['value']:.4g}  "
+            f"[{g['interval'][0]:.4g}, {g['interval'][1]:.4g}]"
         )
+    lines.append(f"drive: {result['drive']}; intervals from {args.bootstrap} resamples")
     lines.append(
         f"RMSE {result['objective_before']:.4f} -> {result['objective_after']:.4f} "
         f"over {sum(s['role'] == 'fit' for s in result['sessions'])} sessions"

@@ -50,6 +50,7 @@ from kerchief.types import WristGeometry
 __all__ = ["ControllerConfig", "HierarchicalController"]
 
 TWO_PI = 2.0 * math.pi
+SATURATION_NAMES = ("beta_correction", "alpha_correction", "tendon_integral")
 
 
 def strategy_reference(
@@ -95,6 +96,8 @@ class HierarchicalController(MotorLoop):
         self.switched_at_s: float | None = None
         self.fallbacks = 0
         self._integral = [0.0, 0.0]
+        # control cycles a bounded correction spent at its bound (it could not correct more)
+        self.saturated = dict.fromkeys(SATURATION_NAMES, 0)
         self._beta_corr = 0.0
         self._alpha_corr = 0.0
         self._ref_seq = 0
@@ -125,6 +128,10 @@ class HierarchicalController(MotorLoop):
         else:
             self._window.append(float(fingertip_radius_m(self._meas[1], self.geometry)))
 
+    def limit_counts(self) -> dict:
+        """How often each limit clipped a command and each correction sat at its bound."""
+        return {**super().limit_counts(), "saturated_cycles": dict(self.saturated)}
+
     def strategy_time_s(self, t_ns: int) -> float:
         """Strategy time: controller time since the first command minus the approach."""
         return (t_ns - self._t_start_ns) / 1e9 - self.config.approach_s
@@ -149,12 +156,14 @@ class HierarchicalController(MotorLoop):
             cap_b = math.radians(cfg.beta_correction_max_deg)
             self._beta_corr += cfg.polar_gain_per_s * (beta_ref - b_meas) * dt
             self._beta_corr = min(max(self._beta_corr, -cap_b), cap_b)
+            self.saturated["beta_correction"] += abs(self._beta_corr) >= cap_b
             if b_meas > math.radians(1.0) and beta_ref > math.radians(1.0):  # alpha is defined
                 err = float(wrap_angle_rad(alpha_ref - a_meas))
                 cap_a = cfg.alpha_correction_max_rad
                 self._alpha_corr = min(
                     max(self._alpha_corr + cfg.polar_gain_per_s * err * dt, -cap_a), cap_a
                 )
+                self.saturated["alpha_correction"] += abs(self._alpha_corr) >= cap_a
         beta_cmd = beta_ref + self._beta_corr
         if beta_cmd > self.limits.beta_max_rad:
             beta_cmd = self.limits.beta_max_rad
@@ -169,6 +178,7 @@ class HierarchicalController(MotorLoop):
             err = float(l_want[i]) - float(l_meas[i])
             self._integral[i] = min(max(self._integral[i] + k * err * dt, -cap), cap)
             target.append(float(l_ref[i]) + self._integral[i])
+        self.saturated["tendon_integral"] += max(abs(v) for v in self._integral) >= cap > 0
         return target[0], target[1]
 
     def _low_level_target(self, t_ns: int) -> tuple[float, float]:

@@ -117,6 +117,10 @@ class MotorLoop:
         self._l_start = (0.0, 0.0)
 
     # -- bus ----------------------------------------------------------------------------------
+    def limit_counts(self) -> dict:
+        """How often each limit clipped a command, over how many control cycles."""
+        return {"cycles": self.cycles, "clamps": self.counters.as_dict()}
+
     def _read_bus(self, t_ns: int) -> None:
         while True:
             msg = self.bus.recv(timeout=0)

@@ -12,7 +12,7 @@ some CANSimple clients send (the ODrive reads only its first 4 bytes). Any other
 is a wrong-length frame.
 
 A wrist with other motors keeps the code: write a DBC and a :class:`ProtocolConfig`
-(``ProtocolConfig.from_dict`` / ``from_json_file``) saying, for each *role* below, which
+(``ProtocolConfig.from_dict``; a rig file's ``can.dbc`` and ``can.signals``) saying, for each *role* below, which
 message and signal carry it, on which bus id, and the scale to kerchief's units
 (motor positions in revolutions, velocities in rev/s, joint angles in radians).
 """
@@ -28,7 +28,7 @@ import can
 import cantools
 
 from kerchief.errors import CanProtocolError, ConfigError
-from kerchief.fileio.safe_io import escaped, parse_json, read_input
+from kerchief.fileio.safe_io import escaped, read_input
 
 CANSIMPLE_NODE_SHIFT = 5
 DEFAULT_MOTOR_NODES = (1, 2)
@@ -151,14 +151,6 @@ class ProtocolConfig:
                 float(ref.get("scale", 1.0)),
             )
         return cls(dbc, signals)
-
-    @classmethod
-    def from_json_file(cls, path: str | Path) -> ProtocolConfig:
-        p = Path(path)
-        data = parse_json(read_input(p, "protocol file"), f"protocol config {escaped(str(p))}")
-        if not isinstance(data, dict):
-            raise ConfigError(f"protocol config {escaped(str(p))} must hold a JSON object")
-        return cls.from_dict(data, base_dir=p.parent)
 
 
 @dataclass

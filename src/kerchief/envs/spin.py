@@ -49,7 +49,7 @@ from kerchief.stage.options import ProcessOptions
 from kerchief.stage.sim_model import sim_model
 from kerchief.stage.timeline import SessionTimeline
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import MAX_TWIN_DURATION_S, TwinResult, TwinRun, TwinStep
+from kerchief.twin.run import MAX_TWIN_DURATION_S, TwinResult, TwinRun, TwinStep
 from kerchief.types import Frame, WristGeometry
 
 ENV_ID = "kerchief/Spin-v0"

@@ -4,7 +4,7 @@ A live source is a frame iterator plus the session's
 :class:`~kerchief.stage.timeline.SessionTimeline`, which every frame (onto the clock, as it
 arrives) and the CAN traffic are pushed into:
 
-- ``--camera sim --can sim``: the synthetic twin (:class:`kerchief.twin.rig.TwinRun`)
+- ``--camera sim --can sim``: the synthetic twin (:class:`kerchief.twin.run.TwinRun`)
   run at real speed, paced by each frame's exposure time like ``kerchief record``; each
   frame's CAN messages are pushed just before the frame is handed on.
 - ``--camera realsense`` (first camera attached) or ``bag:PATH`` (a recording, paced at its
@@ -20,20 +20,19 @@ the rest.
 from __future__ import annotations
 
 import contextlib
-import math
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+from kerchief.checks import check_duration_s
 from kerchief.errors import ConfigError, DataError
 from kerchief.live.stage import live_stage
+from kerchief.pacing import Pacer
 from kerchief.stage.options import ProcessOptions
 from kerchief.stage.timeline import SessionTimeline, session_timeline
 from kerchief.types import Frame, SessionContext
-
-_PACE_SLICE_S = 0.05  # how often a paced wait looks at the stop flag
 
 
 @dataclass
@@ -65,24 +64,18 @@ def parse_can(spec: str | None) -> str | None:
     return spec
 
 
-def _sleep_until(due_monotonic_s: float, stop: threading.Event) -> None:
-    while (left := due_monotonic_s - time.monotonic()) > 0 and not stop.is_set():
-        stop.wait(min(left, _PACE_SLICE_S))
-
-
 def _open_recorder(record_dir: str | None, manifest: Any, with_can: bool, rig=None):
     """A session writer for ``--record``: colour stored losslessly (PNG), so the recorded
     session holds exactly the pixels the live stage measured; the rig stored beside."""
     if record_dir is None:
         return None, manifest
-    from kerchief.capture.rig import store_rig
     from kerchief.capture.session_writer import SessionWriter
 
     camera = manifest.camera.model_copy(update={"color_format": "png"})
     manifest = manifest.model_copy(update={"camera": camera})
     writer = SessionWriter(record_dir, manifest, with_can=with_can)
     if rig is not None:
-        store_rig(rig[0], rig[1], record_dir)
+        rig.store(record_dir)
     return writer, writer.manifest
 
 
@@ -90,13 +83,10 @@ def _rig_parts(rig, manifest: Any, keep_cloth: bool) -> tuple[Any, Any]:
     """(manifest with the rig's geometry and cloth, the rig's wrist protocol or None)."""
     if rig is None:
         return manifest, None
-    from kerchief.capture.rig import apply_to_manifest
-    from kerchief.control.protocol import WristProtocol
-
-    updated = apply_to_manifest(rig[0], manifest)
-    if keep_cloth:  # the twin's own cloth, whose area is exact
+    updated = rig.apply_to_manifest(manifest)
+    if keep_cloth:  # the twin's own cloth description (its area is the rig's)
         updated = updated.model_copy(update={"handkerchief": manifest.handkerchief})
-    return updated, WristProtocol(rig[0].protocol_config(rig[1]))
+    return updated, rig.protocol()
 
 
 def open_twin_source(
@@ -109,28 +99,25 @@ def open_twin_source(
     options: ProcessOptions | None = None,
 ) -> LiveSource:
     """The twin at real speed: frames and CAN as they would arrive from the hardware;
-    ``rig`` (rig, base folder): the twin built and decoded as the rig describes."""
-    from kerchief.recording.record import twin_camera, twin_rig_parts
+    ``rig`` (a loaded :class:`~kerchief.capture.rig.Rig`): the twin built and decoded as
+    the rig describes."""
     from kerchief.twin.config import TwinConfig
-    from kerchief.twin.rig import TwinRun
+    from kerchief.twin.run import TwinRun
 
-    parts = twin_rig_parts(rig)
-    cfg = TwinConfig(camera=twin_camera(rig), start_host_ns=None, realtime=True)
-    run = TwinRun(strategy, duration_s, seed, cfg, parts.get("geometry"),
-                  parts.get("sim_params"), None, parts.get("protocol_config"))  # fmt: skip
+    cfg = TwinConfig(start_host_ns=None, realtime=True)
+    run = TwinRun(strategy, duration_s, seed, cfg, rig=rig)
     manifest, protocol = _rig_parts(rig, run.manifest(), keep_cloth=True)
     writer, manifest = _open_recorder(record_dir, manifest, with_can=True, rig=rig)
     timeline = session_timeline(manifest, protocol, options or ProcessOptions(seed=seed))
     steps = run.steps()
 
     def frames() -> Iterator[Frame]:
-        wall0 = time.monotonic()
+        pacer = Pacer(1.0, stop)  # real time; a set stop ends the wait
         try:
             for step in steps:
                 if stop.is_set():
                     return
-                due = wall0 + (step.truth["exposure_t_ns"] - run.start_host_ns) / 1e9
-                _sleep_until(due, stop)
+                pacer.wait(step.truth["exposure_t_ns"])
                 for msg in step.can_messages:
                     timeline.push_can(msg)
                     if writer is not None:
@@ -153,26 +140,6 @@ def open_twin_source(
     return source
 
 
-def _bus_reader(
-    bus, timeline: SessionTimeline, stop: threading.Event, errors: list, writer=None
-) -> None:
-    import can
-
-    try:
-        while not stop.is_set():
-            try:
-                msg = bus.recv(timeout=0.05)
-            except can.CanError as err:  # the bus failing ends the wrist feed, not the dashboard
-                errors.append(str(err))
-                return
-            if msg is not None:
-                timeline.push_can(msg)
-                if writer is not None:
-                    writer.write_can(msg)
-    finally:
-        timeline.end_can()  # frames waiting for a sample stop waiting
-
-
 def open_device_source(
     camera: str, can_spec: str | None, strategy: str, duration_s: float | None,
     stop: threading.Event, record_dir: str | None = None, max_pair_gap_ms: float | None = None,
@@ -181,10 +148,10 @@ def open_device_source(
     """A RealSense camera (or recording) and, if given, a CAN bus read in a thread.
     ``playback``: with ``realsense``, a recording played as the camera (real time, drops
     counted as for a camera)."""
-    from kerchief.capture.can_io import open_bus
+    from kerchief.capture.can_io import BusReader, open_bus
     from kerchief.capture.manifest import SessionManifest, StrategyModel
     from kerchief.control.strategies import make_strategy
-    from kerchief.live.runner import paced
+    from kerchief.pacing import paced
     from kerchief.recording.record import parse_camera
     from kerchief.sources.realsense import RealSenseSource
 
@@ -192,12 +159,12 @@ def open_device_source(
     make_strategy(strategy)  # an unknown name fails here, before any device is opened
     if playback is not None and kind != "realsense":
         raise ConfigError("--playback FILE goes with --camera realsense")
-    camera_source = RealSenseSource(file=path, max_pair_gap_ms=max_pair_gap_ms, playback=playback)
-    if (
-        kind == "realsense"
-        and playback is None
-        and len(camera_source.rs.context().query_devices()) == 0
-    ):
+    live_camera = kind == "realsense" and playback is None
+    camera_options = rig.camera_options() if rig is not None and live_camera else {}
+    camera_source = RealSenseSource(
+        file=path, max_pair_gap_ms=max_pair_gap_ms, playback=playback, **camera_options
+    )
+    if live_camera and len(camera_source.rs.context().query_devices()) == 0:
         # asked first: librealsense's pipeline waits ~15 s before it says the same
         raise DataError("no RealSense camera is attached (connect one, or use --camera sim)")
     camera_source.open()  # no camera attached / unreadable file: DataError, one line
@@ -220,17 +187,22 @@ def open_device_source(
         name = record_dir or f"live-{kind}"
         source.context = SessionContext(name, manifest, float(manifest.camera.fps))
         source.timeline = session_timeline(manifest, protocol, options or ProcessOptions())
-        errors: list[str] = []
-        source.info["can_errors"] = errors
         if can_spec is not None:
-            bus = open_bus(can_spec)
+            bus = open_bus(can_spec, **(rig.bus_options() if rig is not None else {}))
             source.closers.append(bus.shutdown)
-            thread = threading.Thread(
-                target=_bus_reader, args=(bus, source.timeline, stop, errors, writer),
-                name="kerchief-live-can", daemon=True,
-            )  # fmt: skip
-            thread.start()
-            source.closers.append(lambda: thread.join(timeout=2.0))
+            timeline = source.timeline
+
+            def on_message(msg) -> None:
+                timeline.push_can(msg)
+                if writer is not None:
+                    writer.write_can(msg)
+
+            # the bus failing ends the wrist feed, not the dashboard (its error is reported);
+            # when reading ends, frames waiting for a sample stop waiting
+            reader = BusReader(bus, on_message=on_message, on_end=timeline.end_can,
+                               name="kerchief-live-can").start()  # fmt: skip
+            source.info["can_reader"] = reader
+            source.closers.append(reader.stop)
         else:
             source.timeline.end_can()  # no bus: nothing to wait for
     except BaseException:
@@ -289,8 +261,7 @@ def run_live_sources(
     if can is None and kind != "sim":
         raise ConfigError(f"--camera {camera} needs --can INTERFACE:CHANNEL (or --can none)")
     can = parse_can("sim" if can is None else can)
-    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
-        raise ConfigError(f"--duration-s must be a positive number of seconds, got {duration_s}")
+    check_duration_s(duration_s)
     if (kind == "sim") != (can == "sim"):
         raise ConfigError(
             "--camera sim and --can sim go together (the twin simulates both); a real camera "
@@ -304,7 +275,7 @@ def run_live_sources(
     interrupted: list[bool] = []
     options = options or ProcessOptions(seed=seed)
     if kind == "sim":
-        from kerchief.twin.rig import MAX_TWIN_DURATION_S
+        from kerchief.twin.run import MAX_TWIN_DURATION_S
 
         twin_s = MAX_TWIN_DURATION_S if duration_s is None else duration_s
         source = open_twin_source(strategy, twin_s, seed, stop, record_dir, rig, options)
@@ -341,6 +312,7 @@ def run_live_sources(
         result["encoder_rows"] = source.timeline.encoder_rows
     if "camera_source" in source.info:  # frames the camera gave that never reached the stage
         result["camera_dropped_frames"] = source.info["camera_source"].dropped_frames
-    if source.info.get("can_errors"):
-        result["can_error"] = source.info["can_errors"][0]
+    reader = source.info.get("can_reader")
+    if reader is not None and reader.error is not None:
+        result["can_error"] = reader.error
     return result

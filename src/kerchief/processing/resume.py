@@ -1,8 +1,8 @@
 """What a processed session's outputs depend on, so a rerun can skip an up-to-date session.
 
 Each processed session's ``derived/summary.json`` records the hash of its inputs (manifest,
-frame index, CAN log, stored rig; per frame file its name, size and nanosecond mtime, and
-its content while that is cheap) and of the processing
+frame index, CAN log, stored rig and its DBC; per frame file its name, size and
+nanosecond mtime, and its content while that is cheap) and of the processing
 options; temp files a killed run left behind are removed before a session is processed again.
 """
 

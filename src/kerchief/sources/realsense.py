@@ -95,7 +95,11 @@ class RealSenseSource(FrameSource):
         depth_height: int | None = None,
         depth_fps: int | None = None,
         playback: str | os.PathLike | None = None,
+        depth_units_m: float | None = None,
+        exposure_us: float | None = None,
     ) -> None:
+        """``depth_units_m``, ``exposure_us`` (a live camera; None: the device's own, auto
+        exposure): set on the depth and colour sensors before streaming starts."""
         super().__init__()
         if playback is not None and file is not None:
             raise ConfigError("give a recording as file (imports) or playback (live), not both")
@@ -117,6 +121,10 @@ class RealSenseSource(FrameSource):
         self.depth_size = (depth_width or width, depth_height or height)
         self.depth_fps = depth_fps or fps
         self.max_pair_gap_ms = max_pair_gap_ms
+        recording = self.file if self.file is not None else self.playback
+        if recording is not None and (depth_units_m is not None or exposure_us is not None):
+            raise ConfigError(f"{recording}: depth units and exposure are a live camera's settings")
+        self.depth_units_m, self.exposure_us = depth_units_m, exposure_us
         self.problems = Problems()
         self.tolerance_ms = float("nan")
         self._camera: CameraModel | None = None
@@ -155,6 +163,8 @@ class RealSenseSource(FrameSource):
             f"RealSense recording {self.playback}" if self.playback else "a live RealSense camera"
         )
         try:
+            if self.depth_units_m is not None or self.exposure_us is not None:
+                self._set_options(cfg.resolve(rs.pipeline_wrapper(self._pipe)).get_device())
             profile = self._pipe.start(cfg)
         except RuntimeError as err:
             raise DataError(f"cannot start {what}: {err}") from None
@@ -167,6 +177,17 @@ class RealSenseSource(FrameSource):
             self._device.as_playback().pause()
             self._paused = True
         self._describe(profile.get_stream(rs.stream.depth), profile.get_stream(rs.stream.color))
+
+    def _set_options(self, device) -> None:
+        """The rig's depth units and colour exposure, on the sensors before they stream."""
+        rs = self.rs
+        if self.depth_units_m is not None:
+            device.first_depth_sensor().set_option(rs.option.depth_units, self.depth_units_m)
+        if self.exposure_us is not None:
+            color = device.first_color_sensor()
+            color.set_option(rs.option.enable_auto_exposure, 0)
+            # the D4xx colour sensor counts exposure in 100 us (librealsense issue #8243)
+            color.set_option(rs.option.exposure, max(1.0, round(self.exposure_us / 100.0)))
 
     def _open_file(self) -> None:
         # Not through rs.pipeline: it starts playback in real time and set_real_time(False)

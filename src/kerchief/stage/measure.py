@@ -16,7 +16,6 @@ the unfolding ratio; the context adds the wrist signals and the simulator's pred
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
@@ -24,9 +23,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from kerchief.capture.problems import Problems
+from kerchief.concurrency import ordered_map
 from kerchief.metrics.area import pinhole_area, unfolding_ratio
 from kerchief.metrics.registration import needs_registration, register_depth_to_color
 from kerchief.segmentation import Segmentation, Segmenter
+from kerchief.segmentation.soft_edge import edge_coverage
 from kerchief.stage.options import ProcessOptions, make_segmenter
 from kerchief.types import METRICS_COLUMNS, Frame, FrameRecord, Intrinsics
 
@@ -98,8 +99,6 @@ def registered_in_order(
     registration releases the GIL, so it runs beside decoding and segmenting on the other
     cores); ``workers`` 0 registers each frame as it is asked for (live: no read-ahead).
     At most ``2 * workers`` frames are in flight."""
-    from concurrent.futures import ThreadPoolExecutor
-
     if not (enabled and calibration.needs_registration):
         yield from frames
         return
@@ -107,14 +106,7 @@ def registered_in_order(
         for frame in frames:
             yield calibration.registered(frame)
         return
-    pending: deque = deque()
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="kerchief-register") as pool:
-        for frame in frames:
-            pending.append(pool.submit(calibration.registered, frame))
-            if len(pending) >= 2 * workers:
-                yield pending.popleft().result()
-        while pending:
-            yield pending.popleft().result()
+    yield from ordered_map(calibration.registered, frames, workers, name="kerchief-register")
 
 
 class FrameContext(Protocol):
@@ -138,7 +130,8 @@ def frame_values(
 ) -> dict[str, Any]:
     """The measurement of one frame whose depth is registered: mask, area, unfolding."""
     k = calibration.measuring
-    area = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale)
+    area = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale, cx=k.cx, cy=k.cy,
+                        coverage=edge_coverage(frame.color, mask))  # fmt: skip
     chosen = area.area_m2_median if area_form == "median" else area.area_m2_per_pixel
     return {
         "frame_index": int(frame.index),

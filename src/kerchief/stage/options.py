@@ -93,12 +93,6 @@ class ProcessOptions:
             return None
         return Prompt(points_xy=tuple(points), point_labels=tuple(labels), box_xyxy=box)
 
-    def hashed(self) -> dict[str, Any]:
-        """The fields a session's outputs depend on (what the resumability hash covers)."""
-        out = self.to_dict()
-        del out["sam2_device"]
-        return out
-
     def to_dict(self) -> dict[str, Any]:
         out = dict(self.__dict__)
         out["prompt_points"] = list(self.prompt_points)
@@ -134,9 +128,9 @@ def make_segmenter(
 def with_rig_defaults(options: ProcessOptions, session_dir: Any) -> ProcessOptions:
     """``options`` with the session's rig segmentation defaults (segmenter, prompts) filled
     in where the options leave them at kerchief's defaults: a flag that was given wins."""
-    from kerchief.capture.rig import session_rig
+    from kerchief.capture.rig import Rig
 
-    rig = session_rig(session_dir)
+    rig = Rig.of_session(session_dir)
     if rig is None:
         return options
     seg, base = rig.segmentation, ProcessOptions()

@@ -21,11 +21,12 @@ import numpy as np
 
 from kerchief.control.closed_loop import virtual_buses
 from kerchief.control.controller import HierarchicalController
-from kerchief.control.motor_loop import MotorLoop
-from kerchief.control.protocol import ProtocolConfig, WristProtocol
+from kerchief.control.limits import WristLimits
+from kerchief.control.motor_loop import ControllerConfig, MotorLoop
+from kerchief.control.protocol import WristProtocol
 from kerchief.control.simulated_wrist import SimulatedWrist, WristDynamics
 from kerchief.control.strategies import Strategy
-from kerchief.errors import SafetyStop
+from kerchief.errors import KerchiefError, SafetyStop
 from kerchief.twin.config import TwinCan
 from kerchief.types import WristGeometry
 
@@ -41,6 +42,7 @@ class ControlPacket:
     messages: list[can.Message]
     can_dropped: int
     safety_stop: str | None
+    controller: dict  # the controller's limit counts so far (MotorLoop.limit_counts)
 
 
 class _TappedBus:
@@ -70,23 +72,27 @@ def control_packets(
     n_frames: int,
     can_cfg: TwinCan,
     dynamics: WristDynamics | None = None,
-    protocol_config: ProtocolConfig | None = None,
+    protocol: WristProtocol | None = None,
+    limits: WristLimits | None = None,
+    controller: ControllerConfig | None = None,
     make_controller: MakeController | None = None,
 ) -> Iterator[ControlPacket]:
-    """``make_controller(bus, protocol, geometry, start_t_ns)``: the controller to run (default:
+    """``protocol``, ``limits``, ``controller``: the rig's (None: kerchief's defaults).
+    ``make_controller(bus, protocol, geometry, start_t_ns)``: the controller to run (default:
     the hierarchical controller on ``strategy``); the caller may steer it between packets."""
     rng_can = np.random.default_rng([seed, 12])
     ctrl_bus, wrist_bus = virtual_buses(2)
     sent: list[can.Message] = []
-    protocol = WristProtocol(protocol_config)  # the rig's protocol (None: kerchief's default)
+    protocol = protocol or WristProtocol()
     wrist = SimulatedWrist(
         _TappedBus(wrist_bus, sent), protocol, geometry, dynamics, seed=seed,
         start_t_ns=start_host_ns,
     )  # fmt: skip
     if make_controller is None:
         ctrl: MotorLoop = HierarchicalController(
-            strategy, _TappedBus(ctrl_bus, sent), protocol, geometry, start_t_ns=start_host_ns
-        )
+            strategy, _TappedBus(ctrl_bus, sent), protocol, geometry, limits, controller,
+            start_t_ns=start_host_ns,
+        )  # fmt: skip
     else:
         ctrl = make_controller(_TappedBus(ctrl_bus, sent), protocol, geometry, start_host_ns)
     dt_ns = round(1e9 / ctrl.config.rate_hz)
@@ -118,7 +124,9 @@ def control_packets(
                 sent.clear()
                 ticks.append((tick / 1e9, *wrist.joint_angles_rad()))
                 tick += dt_ns
-            yield ControlPacket(np.array(ticks).reshape(-1, 3), msgs, dropped, stop)
+            yield ControlPacket(
+                np.array(ticks).reshape(-1, 3), msgs, dropped, stop, ctrl.limit_counts()
+            )
     finally:
         ctrl_bus.shutdown()
         wrist_bus.shutdown()
@@ -143,6 +151,8 @@ def _worker(q, args, parent_pid: int) -> None:
             if not _put(q, packet, parent_pid):
                 return
         _put(q, None, parent_pid)
+    except KerchiefError as exc:  # the user's error: the parent raises it as it is
+        _put(q, exc, parent_pid)
     except BaseException as exc:  # report, don't hang the parent
         _put(
             q, RuntimeError(f"twin control process failed: {type(exc).__name__}: {exc}"), parent_pid

@@ -15,7 +15,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Protocol
 
-from kerchief.capture.manifest import SessionManifest
+from kerchief.capture.manifest import SessionManifest, write_manifest
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.steps import TwinResult, TwinStep
 from kerchief.twin.truth import TruthWriter
@@ -24,11 +24,12 @@ MAX_IN_FLIGHT = 4
 
 
 class Run(Protocol):
-    """What the recorder needs of a :class:`~kerchief.twin.rig.TwinRun`."""
+    """What the recorder needs of a :class:`~kerchief.twin.run.TwinRun`."""
 
     config: TwinConfig
     can_dropped: int
     safety_stop: str | None
+    controller_counts: dict  # the controller's limit clamps and saturated cycles
 
     def manifest(self) -> SessionManifest: ...
 
@@ -103,6 +104,11 @@ class TwinRecorder:
         result.can_messages_written = self.writer.can_messages_written
         result.can_messages_dropped = self.run.can_dropped
         result.safety_stop = self.run.safety_stop
+        result.controller = self.run.controller_counts
+        if result.controller:  # in the manifest too, so `process` and the report show them
+            extra = {**self.writer.manifest.extra, "controller": result.controller}
+            self.writer.manifest = self.writer.manifest.model_copy(update={"extra": extra})
+            write_manifest(self.writer.root, self.writer.manifest)
         result.duration_s = (self.frames_written + self.frames_dropped) / self.run.config.camera.fps
         result.truth = self.truth.finish(result.to_dict())
         return result.truth

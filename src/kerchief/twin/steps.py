@@ -32,6 +32,7 @@ class TwinResult:
     wall_s: float
     safety_stop: str | None = None
     interrupted: bool = False
+    controller: dict = field(default_factory=dict)  # limit clamps and saturated cycles
     truth: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:

@@ -1,6 +1,6 @@
 """The synthetic twin: controller + simulated wrist + cloth simulator + camera, in lockstep.
 
-Every control cycle (500 Hz) the simulated wrist integrates and answers on a python-can
+Every control cycle (the rig's rate, 500 Hz by default) the simulated wrist integrates and answers on a python-can
 virtual bus and the controller (issue 2's :mod:`kerchief.control`) sends its commands; a
 tap on the bus records the traffic, with capture latency, jitter and drops. Every camera
 frame the cloth (:mod:`kerchief.sim`) is advanced over the frame interval, driven by the
@@ -18,6 +18,7 @@ import math
 import os
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 
 import numpy as np
 
@@ -29,15 +30,16 @@ from kerchief.capture.manifest import (
     StrategyModel,
     WristGeometryModel,
 )
+from kerchief.capture.rig import Rig
 from kerchief.control.kinematics import fingertip_position_m
-from kerchief.control.protocol import ProtocolConfig
 from kerchief.control.strategies import Strategy, make_strategy
 from kerchief.errors import ConfigError
+from kerchief.pacing import Pacer
 from kerchief.sim.drive import SampledDrive, sample_drive
 from kerchief.sim.kernel_numba import pack_params
 from kerchief.sim.params import SimParams
 from kerchief.sim.rollout import initial_state, run_kernel
-from kerchief.sim.unfolding import signed_polygon_area
+from kerchief.sim.unfolding import FOLDED_OVERLAP_FRACTION, fan_union_area, plane_fan
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.control import (
     MakeController,
@@ -45,7 +47,7 @@ from kerchief.twin.control import (
     control_packets_in_process,
 )
 from kerchief.twin.render import NoiseBank, SceneShader, fan_attributes, fan_triangles, rasterize
-from kerchief.twin.sensor import DepthSensor, Rig, background_image
+from kerchief.twin.sensor import DepthSensor, SensorPair, background_image
 from kerchief.twin.steps import TwinResult, TwinStep
 from kerchief.types import Frame, WristGeometry
 
@@ -70,10 +72,13 @@ class TwinRun:
         geometry: WristGeometry | None = None,
         sim_params: SimParams | None = None,
         strategy_params: dict | None = None,
-        protocol_config: ProtocolConfig | None = None,
+        rig: Rig | None = None,
         make_controller: MakeController | None = None,
     ) -> None:
-        self.protocol_config = protocol_config  # the CAN protocol it speaks (None: default)
+        """``rig``: the twin built as the rig describes it — its wrist geometry, cloth tip
+        radius, CAN protocol, controller limits and rate, colour size, frame rate and depth
+        units (``geometry`` and ``sim_params``, when given, win)."""
+        self.loaded_rig = rig
         # another controller than the strategy's (e.g. a policy's follower), run in-process
         self.make_controller = make_controller
         if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_TWIN_DURATION_S):
@@ -84,14 +89,20 @@ class TwinRun:
         self.duration_s = float(duration_s)
         self.seed = int(seed)
         self.config = config or TwinConfig()
-        self.geometry = geometry or WristGeometry()
-        self.params = sim_params or SimParams()
+        self.geometry = geometry or (rig.geometry() if rig else WristGeometry())
+        self.params = sim_params or (rig.sim_params() if rig else SimParams())
+        if rig is not None:
+            rig.check_twin(self.params)
+            c = rig.camera  # the rig's colour size, rate and depth units (the D435's optics)
+            camera = replace(self.config.camera, width=c.width, height=c.height, fps=c.fps,
+                             depth_scale_m=c.depth_units_m)  # fmt: skip
+            self.config = replace(self.config, camera=camera)
         cam = self.config.camera
-        self.rig = Rig(cam)
+        self.sensors = SensorPair(cam)
         self.camera = CameraModel(
             model="kerchief synthetic twin (D435-like rig)", serial=f"twin-seed-{self.seed}",
-            fps=cam.fps, color=self.rig.color, depth=self.rig.depth,
-            depth_scale_m=cam.depth_scale_m, depth_to_color=self.rig.extrinsics,
+            fps=cam.fps, color=self.sensors.color, depth=self.sensors.depth,
+            depth_scale_m=cam.depth_scale_m, depth_to_color=self.sensors.extrinsics,
             depth_registered=False, color_format=cam.color_format,
             latency_ms=self.config.clock.latency_min_ms,
         )  # fmt: skip
@@ -102,6 +113,7 @@ class TwinRun:
         self.n_frames = max(1, int(self.duration_s * cam.fps + 1e-9))
         self.safety_stop: str | None = None
         self.can_dropped = 0
+        self.controller_counts: dict = {}  # the controller's limit clamps and saturations
 
     def manifest(self) -> SessionManifest:
         g = self.geometry
@@ -173,8 +185,10 @@ class TwinRun:
     def steps(self) -> Iterator[TwinStep]:
         cfg, p, g = self.config, self.params, self.geometry
         rng_clock = np.random.default_rng([self.seed, 11])
+        r = self.loaded_rig
         args = (self.strategy, g, self.seed, self.start_host_ns, self.frame_period_ns,
-                self.n_frames, cfg.can, cfg.wrist, self.protocol_config)  # fmt: skip
+                self.n_frames, cfg.can, cfg.wrist, r and r.protocol(), r and r.limits(),
+                r and r.controller_config())  # fmt: skip
         if self.make_controller is not None:  # steered between frames: same process
             packets = control_packets(*args, make_controller=self.make_controller)
         elif cfg.control_process:
@@ -195,7 +209,7 @@ class TwinRun:
         scene = cfg.scene
         self._shader = SceneShader(scene, background_image(scene, k_cam, self.seed), self._noise,
                                    cfg.camera.color_noise_sigma)  # fmt: skip
-        self.depth_sensor = DepthSensor(self.rig, cfg.camera, scene, self.seed)
+        self.depth_sensor = DepthSensor(self.sensors, cfg.camera, scene, self.seed)
         # the depth sensor exposes this many sub-steps before the colour camera
         n_early = min(n_sub - 1, round(cfg.camera.depth_offset_ms * 1e-3 / h))
         x_depth, contact_depth = x.copy(), None
@@ -205,6 +219,7 @@ class TwinRun:
             t_k = k * self.frame_period_ns
             self.can_dropped += packet.can_dropped
             self.safety_stop = packet.safety_stop
+            self.controller_counts = packet.controller
             history = np.vstack([history[-48:], packet.ticks])  # > one frame of ticks
             tips = fingertip_position_m(history[:, 1], history[:, 2], g)
             tips[:, 2] -= z0
@@ -240,8 +255,8 @@ class TwinRun:
         depth_m, tri_id, attr_img = rasterize(tris, k_cam, attrs)
         mask = tri_id >= 0
         zs = depth_m[mask].astype(np.float64)
-        plane_xy = x @ p.basis[:2].T
-        area = abs(float(signed_polygon_area(plane_xy)))
+        union, overlap = fan_union_area(*plane_fan(x, p.basis, contact))  # what is rendered
+        area, overlap = float(union), float(overlap)
         clk = cfg.clock
         delay = rng.exponential(clk.jitter_mean_ms * 1e6) if clk.jitter_mean_ms > 0 else 0.0
         if rng.random() < clk.late_fraction:
@@ -266,6 +281,8 @@ class TwinRun:
             "host_t_ns": arrival if not dropped else -1,
             "area_m2": area,
             "unfolding": area / p.unfolded_area_m2,
+            "overlap_m2": overlap,
+            "folded": int(overlap > FOLDED_OVERLAP_FRACTION * p.unfolded_area_m2),
             "silhouette_px": int(mask.sum()),
             "silhouette_area_m2": float(np.sum(zs * zs) / (k_cam.fx * k_cam.fy)),
             "median_depth_m": float(np.median(zs)) if zs.size else float("nan"),
@@ -288,7 +305,7 @@ def record_twin_session(
     strategy_params: dict | None = None,
     geometry: WristGeometry | None = None,
     sim_params: SimParams | None = None,
-    protocol_config: ProtocolConfig | None = None,
+    rig: Rig | None = None,
     progress=None,
     overwrite: bool = False,
 ) -> TwinResult:
@@ -300,18 +317,15 @@ def record_twin_session(
     """
     from kerchief.twin.recorder import TwinRecorder
 
-    run = TwinRun(
-        strategy, duration_s, seed, config, geometry, sim_params, strategy_params, protocol_config
-    )
+    run = TwinRun(strategy, duration_s, seed, config, geometry, sim_params, strategy_params, rig)
     cfg = run.config
     wall0 = time.monotonic()
+    pacer = Pacer(1.0 if cfg.realtime else 0.0)
     result = TwinResult(str(out_dir), 0, 0, 0, 0, 0.0, 0.0)
     with TwinRecorder(out_dir, run, overwrite=overwrite) as rec:
         try:
             for step in run.steps():
-                if cfg.realtime:
-                    due = wall0 + (step.truth["exposure_t_ns"] - run.start_host_ns) / 1e9
-                    time.sleep(max(0.0, due - time.monotonic()))
+                pacer.wait(step.truth["exposure_t_ns"])
                 rec.add(step)
                 if progress is not None:
                     progress(rec.frames_written, rec.can_messages_written, rec.frames_dropped)
