@@ -9,11 +9,11 @@ import shutil
 
 import pytest
 
-from kerchief.capture.rig import Rig, RigWrist, attach_rig
+from kerchief.capture.rig import Rig
 from kerchief.cli import main
 from kerchief.processing.process import process_session
 from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.rig import record_twin_session
+from kerchief.twin.run import record_twin_session
 from session_copies import copy_session
 
 
@@ -31,7 +31,7 @@ def sessions(small_twin_session, tmp_path_factory):
     other = root / "other"
     shutil.copytree(good, other)  # its metrics stay: export reads them, not the rig
     spool = Rig().wrist.spool_radius_m * 1.5
-    attach_rig(other, Rig(wrist=RigWrist(spool_radius_m=spool)), None)
+    Rig().with_overrides(**{"wrist.spool_radius_m": spool}).attach(other)
     return good, short, other
 
 

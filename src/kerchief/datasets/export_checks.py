@@ -15,7 +15,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from kerchief.capture.rig import RIG_DIR, Rig, session_rig
+from kerchief.capture.rig import RIG_DIR, Rig
 from kerchief.datasets import lerobot_format as fmt
 from kerchief.datasets.session_input import SessionInput
 from kerchief.errors import ConfigError
@@ -32,8 +32,8 @@ RIG_FIELDS = (
 def rig_identity(session_dir: str | os.PathLike) -> dict[str, Any]:
     """The :data:`RIG_FIELDS` of the rig a session was recorded with (kerchief's default rig
     for a session without one); the DBC by name and content hash."""
-    rig = session_rig(session_dir) or Rig()
-    dump = json.loads(rig.model_dump_json())
+    rig = Rig.of_session(session_dir) or Rig()
+    dump = json.loads(rig.fields.model_dump_json())
     out: dict[str, Any] = {}
     for field in RIG_FIELDS:
         group, name = field.split(".")
