@@ -67,7 +67,7 @@ def _fill(disk: Path, leave_bytes: int) -> None:
 def test_import_on_a_full_disk_is_one_line_and_leaves_nothing(tmp_path, small_disk):
     src = image_folder(tmp_path / "src", n=30, w=64, h=48, noise=True)  # about 200 kB
     _fill(small_disk, 48 * 1024)
-    code, _, err, _ = run(["import", "folder", str(src), "--out", str(small_disk / "s")])
+    code, _, err, _ = run(["import", "folder", str(src), "--out", str(small_disk / "s"), "-q"])
     assert "no space left" in one_line(code, err)
     assert sorted(p.name for p in small_disk.iterdir()) == ["filler"]  # no session, no staging
     (small_disk / "filler").unlink()
