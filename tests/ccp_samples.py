@@ -12,19 +12,14 @@ rule was fixed before any segmenter ran on them.
 
 from __future__ import annotations
 
-import hashlib
 from functools import cache
 from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-SEARCH_DIRS = (
-    ROOT.parent / "shared" / "data" / "cloth" / "ccp",
-    ROOT / "tests" / "data" / "cloth" / "ccp",
-)
+from public_files import public_file
+
 LABELS_SHA256 = "fac89afde57ba333106173018c09a087d0466affc149bfde72c6cde3eeaa55bc"
 PHOTOS = {  # photo id -> (sha256 of photos/ID.jpg, of annotations/pixel-level/ID.mat)
     "0002": (
@@ -136,15 +131,7 @@ GARMENTS = frozenset(
 
 
 def _file(name: str, sha256: str) -> Path:
-    for folder in SEARCH_DIRS:
-        path = folder / name
-        if path.is_file():
-            digest = hashlib.sha256(path.read_bytes()).hexdigest()
-            if digest != sha256:
-                pytest.fail(f"{path}: sha256 {digest}, tests/data/README.md says {sha256}")
-            return path
-    where = " or ".join(str(d) for d in SEARCH_DIRS)
-    pytest.skip(f"CCP file {name} (see tests/data/README.md) is in neither {where}")
+    return public_file(f"cloth/ccp/{name}", sha256, "CCP file")
 
 
 @cache

@@ -11,19 +11,15 @@ was fixed before any segmenter ran on the photos.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
 
 import ccp_samples
-
-ROOT = Path(__file__).resolve().parents[1]
-SEARCH_DIRS = (ROOT.parent / "shared" / "data" / "cloth", ROOT / "tests" / "data" / "cloth")
+from public_files import public_file
 
 FILES = {  # source -> file -> sha256
     "cihp": {
@@ -82,16 +78,7 @@ JSSEGANNOT_SHIRT = 6  # the demo's label list calls the denim shirt "skirt"
 
 
 def _file(source: str, name: str) -> Path:
-    want = FILES[source][name]
-    for folder in SEARCH_DIRS:
-        path = folder / source / name
-        if path.is_file():
-            digest = hashlib.sha256(path.read_bytes()).hexdigest()
-            if digest != want:
-                pytest.fail(f"{path}: sha256 {digest}, tests/data/README.md says {want}")
-            return path
-    where = " or ".join(str(d / source) for d in SEARCH_DIRS)
-    pytest.skip(f"{source}/{name} (see tests/data/README.md) is in neither {where}")
+    return public_file(f"cloth/{source}/{name}", FILES[source][name], "photo or mask")
 
 
 def _rgb(path: Path) -> np.ndarray:
