@@ -16,6 +16,7 @@ import numpy as np
 from kerchief.cli import main
 
 _AUDIT: dict = {"outside": None, "opened": []}
+WATCHED = ("/dev/zero", "/dev/random", "/etc/passwd")  # never a session's or a rig's file
 
 
 def _audit(event: str, args: tuple) -> None:
@@ -26,10 +27,7 @@ def _audit(event: str, args: tuple) -> None:
         return
     with contextlib.suppress(TypeError, ValueError, OSError):
         real = os.path.realpath(os.fsdecode(path))
-        if any(real.startswith(o) for o in _AUDIT["outside"]) or real in (
-            "/dev/zero",
-            "/etc/passwd",
-        ):
+        if any(real.startswith(o) for o in _AUDIT["outside"]) or real in WATCHED:
             _AUDIT["opened"].append(real)
 
 
@@ -38,7 +36,7 @@ sys.addaudithook(_audit)
 
 def run(argv: list[str], *outside: Path) -> tuple[int, str, str, list[str]]:
     """``kerchief ARGV`` in-process: (exit code, stdout, stderr, files opened in ``outside``
-    folders or /dev/zero, /etc/passwd, symlinks resolved)."""
+    folders or :data:`WATCHED`, symlinks resolved)."""
     out, err = io.StringIO(), io.StringIO()
     _AUDIT["outside"] = [os.path.realpath(o) + os.sep for o in outside]
     _AUDIT["opened"] = []

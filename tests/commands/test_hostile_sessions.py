@@ -18,7 +18,6 @@ import json
 import os
 import shutil
 import signal
-import sys
 import tempfile
 from collections import Counter
 from pathlib import Path
@@ -30,28 +29,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from hostile_kit import run
 from kerchief.capture.can_io import CanLogWriter, read_blf
 from kerchief.cli import main
 from session_copies import copy_session
 
 SCALE = float(os.environ.get("KERCHIEF_FUZZ_EXAMPLES", "1"))
 TALLY: dict[str, Counter] = {}
-_AUDIT = {"outside": None, "opened": []}
-
-
-def _audit(event: str, args: tuple) -> None:
-    if event != "open" or _AUDIT["outside"] is None:
-        return
-    path = args[0]
-    if isinstance(path, int):
-        return
-    with contextlib.suppress(TypeError, ValueError, OSError):
-        real = os.path.realpath(os.fsdecode(path))
-        if real.startswith(_AUDIT["outside"]) or real in ("/dev/zero", "/dev/random"):
-            _AUDIT["opened"].append(real)
-
-
-sys.addaudithook(_audit)
 
 
 @pytest.fixture(scope="session")
@@ -241,19 +225,15 @@ def _run_damaged(base, damages, argv_for) -> tuple[int, str, str]:
         shutil.copytree(session, s, symlinks=True)
         for fn, *args in damages:
             fn(s, outside, *args)
-        out, err = io.StringIO(), io.StringIO()
-        _AUDIT["outside"], _AUDIT["opened"] = str(outside) + os.sep, []
         previous = signal.signal(signal.SIGALRM, _hung)
         signal.alarm(COMMAND_TIMEOUT_S)  # a read that never ends fails the test, not the suite
         try:
-            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-                code = main(argv_for(s, Path(work)))
+            code, out, err, opened = run(argv_for(s, Path(work)), outside)
         finally:
             signal.alarm(0)
             signal.signal(signal.SIGALRM, previous)
-            _AUDIT["outside"] = None
-        assert not _AUDIT["opened"], f"read outside the session: {_AUDIT['opened']}"
-        return code, out.getvalue(), err.getvalue()
+        assert not opened, f"read outside the session: {opened}"
+        return code, out, err
 
 
 def _check_promise(command: str, code: int, out: str, err: str, damages) -> None:
