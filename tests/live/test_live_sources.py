@@ -7,7 +7,6 @@ unpaced run with the same seed).
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
@@ -23,14 +22,14 @@ import pytest
 
 from kerchief.capture.can_io import BusReader
 from kerchief.cli import main
-from kerchief.control.kinematics import encoder_angles_rad, fingertip_position_m
-from kerchief.control.protocol import WristProtocol
+from kerchief.control.kinematics import fingertip_position_m
 from kerchief.sinks import rerun_layout as L
 from kerchief.sinks.rerun_session import read_rrd, rrd_column, rrd_scalars
 from kerchief.stage.timeline import SessionTimeline
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.run import TwinRun
 from kerchief.types import WristGeometry
+from spin_messages import wrist_messages
 
 DOCUMENTED = {
     L.CAMERA, L.RGB, L.DEPTH, L.MASK, L.WRIST_END, L.TIP_MEASURED, L.TIP_COMMANDED,
@@ -104,24 +103,9 @@ def test_live_twin_recording_reads_back_with_documented_entities(tmp_path, capsy
     assert len(latency) == len(frames) and (latency > 0).all()
 
 
-def _wrist_messages(t_s: np.ndarray, t0_ns: int) -> list[can.Message]:
-    """Commands and encoders of a ramped spin, as the controller and wrist send them."""
-    proto = WristProtocol()
-    out = []
-    for t in t_s:
-        alpha = 2 * math.pi * (1.0 * t + 1.5 * t * t)
-        beta = math.radians(3.0 + 9.0 * min(t, 1.0))
-        stamp = (t0_ns + round(t * 1e9)) / 1e9
-        out.append(proto.encode({"cmd_alpha": math.remainder(alpha, 2 * math.pi),
-                                 "cmd_beta": beta}, stamp))  # fmt: skip
-        q1, q2 = encoder_angles_rad(alpha, beta)
-        out.append(proto.encode({"joint_1": float(q1), "joint_2": float(q2)}, stamp))
-    return out
-
-
 def test_bus_reader_feeds_the_timeline_from_a_python_can_bus():
     channel = f"kerchief-live-test-{os.getpid()}"
-    messages = _wrist_messages(np.arange(0, 0.2, 0.002), time.time_ns())
+    messages = wrist_messages(np.arange(0, 0.2, 0.002), time.time_ns())
     wrist, ended = SessionTimeline(), threading.Event()
     with can.Bus(interface="virtual", channel=channel) as rx, \
             can.Bus(interface="virtual", channel=channel) as tx:  # fmt: skip

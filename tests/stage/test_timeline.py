@@ -11,13 +11,11 @@ import math
 import threading
 import time
 
-import can
 import numpy as np
 import pytest
 
 from kerchief.capture.clock import RunningClock, fit_clock
-from kerchief.control.kinematics import encoder_angles_rad, fingertip_position_m
-from kerchief.control.protocol import WristProtocol
+from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.wrist_log import decode_wrist_log, reference_at
 from kerchief.errors import ConfigError
 from kerchief.sim import SampledDrive, SimParams, rollout
@@ -26,6 +24,7 @@ from kerchief.stage.timeline import WRIST_GAP, WRIST_LATE, SessionTimeline, repl
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.run import TwinRun
 from kerchief.types import WristGeometry
+from spin_messages import wrist_messages
 
 T0_NS = 1_700_000_000_000_000_000
 
@@ -34,21 +33,6 @@ T0_NS = 1_700_000_000_000_000_000
 def twin_messages():
     steps = TwinRun("accel", 1.0, 0, TwinConfig()).steps()
     return [m for s in steps for m in s.can_messages]
-
-
-def _wrist_messages(t_s: np.ndarray, t0_ns: int = T0_NS) -> list[can.Message]:
-    """Commands and encoders of a ramped spin, as the controller and wrist send them."""
-    proto = WristProtocol()
-    out = []
-    for t in t_s:
-        alpha = 2 * math.pi * (1.0 * t + 1.5 * t * t)
-        beta = math.radians(3.0 + 9.0 * min(t, 1.0))
-        stamp = (t0_ns + round(t * 1e9)) / 1e9
-        out.append(proto.encode({"cmd_alpha": math.remainder(alpha, 2 * math.pi),
-                                 "cmd_beta": beta}, stamp))  # fmt: skip
-        q1, q2 = encoder_angles_rad(alpha, beta)
-        out.append(proto.encode({"joint_1": float(q1), "joint_2": float(q2)}, stamp))
-    return out
 
 
 def _angle_close(a, b, atol=1e-9):
@@ -94,7 +78,7 @@ def test_rows_and_interpolation_match_the_batch_decoder(twin_messages):
 def test_a_gap_in_the_log_is_not_bridged():
     rows = np.concatenate([np.arange(0, 0.1, 0.002), np.arange(0.35, 0.5, 0.002)])
     timeline = SessionTimeline()
-    for msg in _wrist_messages(rows):
+    for msg in wrist_messages(rows, T0_NS):
         timeline.push_can(msg)
     # the next row within the wait, but the two rows too far apart
     values, flags = timeline.signals_at(T0_NS + 300_000_000)
@@ -132,7 +116,7 @@ def test_replaying_a_log_gives_what_pushing_it_live_gives(twin_messages):
 
 def test_live_waits_for_the_later_sample_and_gives_up_when_time_moves_on():
     timeline = SessionTimeline(wait_ns=50_000_000)
-    messages = _wrist_messages(np.arange(0, 0.1, 0.002))
+    messages = wrist_messages(np.arange(0, 0.1, 0.002), T0_NS)
     for msg in messages[:20]:
         timeline.push_can(msg)
     t = T0_NS + 30_000_000  # after the rows pushed so far
@@ -154,7 +138,7 @@ def test_live_waits_for_the_later_sample_and_gives_up_when_time_moves_on():
 def test_incremental_simulator_equals_one_batch_rollout():
     """Advanced frame by frame as commands arrive, the cloth follows the same trajectory
     as one rollout of the whole commanded path."""
-    messages = _wrist_messages(np.arange(0, 1.2, 0.002))
+    messages = wrist_messages(np.arange(0, 1.2, 0.002), T0_NS)
     timeline = SessionTimeline(retention_ns=50_000_000)  # the simulator needs recent rows only
     params = SimParams()
     sim = IncrementalSimulator(timeline, params, seed=3, ensemble=1)
@@ -188,7 +172,7 @@ def test_no_prediction_before_the_first_command():
 def test_ensemble_predicts_the_median_of_its_members():
     """ensemble=N runs the seeds the batch pipeline uses and predicts their median."""
     timeline = SessionTimeline()
-    for msg in _wrist_messages(np.arange(0, 1.0, 0.002)):
+    for msg in wrist_messages(np.arange(0, 1.0, 0.002), T0_NS):
         timeline.push_can(msg)
     ens = IncrementalSimulator(timeline, seed=1, ensemble=4)
     members = [IncrementalSimulator(timeline, seed=s, ensemble=1) for s in (4, 5, 6, 7)]
