@@ -11,18 +11,17 @@ drew them) holds the reference outlines at that size.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from functools import cache
 from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
+
+from public_files import public_file
 
 ROOT = Path(__file__).resolve().parents[1]
 POLYGONS = ROOT / "tests" / "data" / "cloth"
-SEARCH_DIRS = (ROOT.parent / "shared" / "data" / "cloth", POLYGONS)
 
 FILES = {  # source -> file name -> sha256 of the file as its repository holds it
     "clopema": {
@@ -52,16 +51,7 @@ SOURCES = tuple(FRAMES)
 
 @cache
 def _verified(source: str, name: str) -> Path:
-    want = FILES[source][name]
-    for folder in SEARCH_DIRS:
-        path = folder / source / name
-        if path.is_file():
-            digest = hashlib.sha256(path.read_bytes()).hexdigest()
-            if digest != want:
-                pytest.fail(f"{path}: sha256 {digest}, tests/data/README.md says {want}")
-            return path
-    where = " or ".join(str(d / source) for d in SEARCH_DIRS)
-    pytest.skip(f"real photograph {source}/{name} (see tests/data/README.md) is in neither {where}")
+    return public_file(f"cloth/{source}/{name}", FILES[source][name], "real photograph")
 
 
 def frame_bgr(source: str, frame: str) -> np.ndarray:

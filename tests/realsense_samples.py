@@ -8,14 +8,11 @@ skips, naming the file and where it was looked for, when it is in neither.
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-SEARCH_DIRS = (ROOT / "tests" / "data" / "realsense", ROOT.parent / "shared" / "data" / "realsense")
+from public_files import public_file
 
 # librealsense's unit-test recording: one Intel RealSense D435, depth and colour 640x480 at
 # 6 fps, 2 depth frames and 1 colour frame (tests/data/README.md).
@@ -45,12 +42,4 @@ def d435_rotation() -> np.ndarray:
 
 def real_recording(name: str, sha256: str) -> Path:
     """Path of a real recording, or a skip that says where it was looked for."""
-    for folder in SEARCH_DIRS:
-        path = folder / name
-        if path.is_file():
-            digest = hashlib.sha256(path.read_bytes()).hexdigest()
-            if digest != sha256:
-                pytest.fail(f"{path}: sha256 {digest}, tests/data/README.md says {sha256}")
-            return path
-    where = " or ".join(str(d) for d in SEARCH_DIRS)
-    pytest.skip(f"real recording {name} (see tests/data/README.md) is in neither {where}")
+    return public_file(f"realsense/{name}", sha256, "real recording")
