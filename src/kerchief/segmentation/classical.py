@@ -34,7 +34,7 @@ from kerchief.errors import ConfigError
 from kerchief.segmentation.base import Prompt, Segmentation, Segmenter, check_frame
 from kerchief.segmentation.colour import ColourModel, MixtureColourModel
 from kerchief.segmentation.init import InitParams, initial_mask
-from kerchief.segmentation.track import LOST, GoodState, check_track, edge_touch
+from kerchief.segmentation.track import LOST, GoodState, check_track, edge_touch, hold_drift
 from kerchief.types import Frame
 
 
@@ -152,10 +152,8 @@ class ClassicalTracker:
         h, w = mask.shape
         cy, cx = ys.mean(), xs.mean()
         reach = math.hypot(max(ys.max() - cy, cy - ys.min()), max(xs.max() - cx, cx - xs.min()))
-        half = 1.25 * reach + 10.0 + 2 * self.config.morph_px + 4
+        y0, y1, x0, x1 = self._reach_window(cx, cy, reach, h, w)
         window = np.zeros_like(mask)
-        y0, y1 = max(0, int(cy - half)), min(h, int(math.ceil(cy + half)) + 1)
-        x0, x1 = max(0, int(cx - half)), min(w, int(math.ceil(cx + half)) + 1)
         window[y0:y1, x0:x1] = True
         margin = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (15, 15))
         return window & ~cv2.dilate(mask.astype(np.uint8), margin).astype(bool)
@@ -279,16 +277,23 @@ class ClassicalTracker:
         self.colour.learn(frame.color, cloth, background, self.seed + self.frames_seen, keep)
         self.frames_learnt += 1
 
+    def _reach_window(
+        self, cx: float, cy: float, reach: float, h: int, w: int
+    ) -> tuple[int, int, int, int]:
+        """(y0, y1, x0, x1) the tracker classifies around a mask of centroid (cx, cy) and
+        ``reach``: regions kept lie within 1.25 reach + 10 px (see _pick_region), plus the
+        morphology's reach so the cleaned mask inside is what the whole frame gives."""
+        half = 1.25 * reach + 10.0 + 2 * self.config.morph_px + 4
+        y0, y1 = max(0, int(cy - half)), min(h, int(math.ceil(cy + half)) + 1)
+        x0, x1 = max(0, int(cx - half)), min(w, int(math.ceil(cx + half)) + 1)
+        return y0, y1, x0, x1
+
     def _window(self, h: int, w: int) -> tuple[int, int, int, int] | None:
         """(y0, y1, x0, x1) around the last mask, or None for the whole frame."""
         if not self.config.roi or self.prev is None or self._prev_reach is None:
             return None
         cx, cy = self._prev_centroid
-        # regions kept lie within 1.25 reach + 10 px (see _pick_region), plus the
-        # morphology's reach so the cleaned mask inside is what the whole frame gives
-        half = 1.25 * self._prev_reach + 10.0 + 2 * self.config.morph_px + 4
-        y0, y1 = max(0, int(cy - half)), min(h, int(math.ceil(cy + half)) + 1)
-        x0, x1 = max(0, int(cx - half)), min(w, int(math.ceil(cx + half)) + 1)
+        y0, y1, x0, x1 = self._reach_window(cx, cy, self._prev_reach, h, w)
         if y1 <= y0 or x1 <= x0 or (y1 - y0) * (x1 - x0) > 0.6 * h * w:
             return None  # not worth it
         return y0, y1, x0, x1
@@ -352,24 +357,13 @@ class ClassicalTracker:
         return self._finish(mask, confidence, flags)
 
     def _hold_drift(self, mask: np.ndarray) -> tuple[np.ndarray, bool]:
-        """On colour alone (no depth band to stop it), a mask that grows past
-        ``drift_growth`` times the recent good area has run into cloth-coloured background:
-        keep only what continues the last good mask, at most within ``drift_px`` of it.
-        Returns (mask, whether it was held)."""
+        """:func:`~kerchief.segmentation.track.hold_drift` on colour alone (with depth the
+        depth band stops a mask running into the background)."""
+        if self.depth_ref is not None or self._good is None or not len(self._areas):
+            return mask, False
         cfg = self.config
-        good = self._good
-        if self.depth_ref is not None or good is None or not len(self._areas) or not mask.any():
-            return mask, False
         reference = float(np.median(self._areas))
-        if np.count_nonzero(mask) <= cfg.drift_growth * reference:
-            return mask, False
-        n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
-        touching = np.unique(labels[good.mask & mask])
-        held = np.isin(labels, touching[touching > 0])
-        if np.count_nonzero(held) > cfg.drift_growth * reference:
-            k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.drift_px + 1,) * 2)
-            held &= cv2.dilate(good.mask.astype(np.uint8), k).astype(bool)
-        return held, True
+        return hold_drift(mask, self._good.mask, reference, cfg.drift_growth, cfg.drift_px)
 
     def _reinitialise(
         self, frame: Frame, good: GoodState, lost_mask: np.ndarray, lost_flags: list[str]

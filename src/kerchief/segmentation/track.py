@@ -5,7 +5,8 @@ cloth region), ``area_jump`` (its area beyond ``area_jump`` times the median of 
 good areas, either way) and ``border`` (it now touches more than ``border_touch`` of the
 frame's edge while the last good mask touched at most half that). The confidence falls
 linearly with the logarithm of the area ratio (0 at ``area_jump``) and with how much more
-of the edge the mask touches than before (0 at ``border_touch`` more).
+of the edge the mask touches than before (0 at ``border_touch`` more). :func:`hold_drift`
+holds a colour-only mask that grows into cloth-coloured background.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
+import cv2
 import numpy as np
 
 from kerchief.segmentation.colour import ColourModel
@@ -73,3 +75,21 @@ def check_track(
     if touch > limits.border_touch and good_touch <= limits.border_touch / 2:
         flags.append("border")
     return flags, confidence
+
+
+def hold_drift(
+    mask: np.ndarray, good_mask: np.ndarray, reference_px: float, growth: float, reach_px: int
+) -> tuple[np.ndarray, bool]:
+    """(mask, whether it was held): a mask grown past ``growth`` times the recent good area
+    ``reference_px`` has run into cloth-coloured background; only the regions that continue
+    the last good mask are kept, and if that is still too large, only what lies within
+    ``reach_px`` of it."""
+    if not mask.any() or np.count_nonzero(mask) <= growth * reference_px:
+        return mask, False
+    _, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    touching = np.unique(labels[good_mask & mask])
+    held = np.isin(labels, touching[touching > 0])
+    if np.count_nonzero(held) > growth * reference_px:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach_px + 1,) * 2)
+        held &= cv2.dilate(good_mask.astype(np.uint8), k).astype(bool)
+    return held, True
