@@ -12,13 +12,8 @@ import pytest
 
 from kerchief.cli import main
 from kerchief.errors import ConfigError
-from kerchief.modelling.fit import (
-    Problem,
-    best_gain,
-    load_fit_session,
-    parse_param_specs,
-    session_mse,
-)
+from kerchief.modelling.fit import Problem, load_fit_session, parse_param_specs
+from kerchief.modelling.fit_search import best_gain, session_mse
 from kerchief.processing.process import process_session
 from kerchief.sim import SimParams
 from kerchief.stage.sim_model import sim_model

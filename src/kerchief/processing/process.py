@@ -28,6 +28,7 @@ from kerchief.fileio.atomic import (
 )
 from kerchief.jsonable import to_jsonable
 from kerchief.metrics.series import T90_MIN_HOLD_S, StayAbove, detect_steady_state, stay_above
+from kerchief.processing.twin_truth import truth_summary
 from kerchief.segmentation import Segmenter
 from kerchief.sinks.mask_store import MaskWriter
 from kerchief.sinks.metrics_table import MetricsTableSink
@@ -37,6 +38,7 @@ from kerchief.stage.prepare import PreparedSession, iter_frame_records, prepare_
 STEADY_WINDOW_S = 1.0
 STEADY_TOLERANCE = 0.02
 STEADY_MIN_DURATION_S = 2.0
+STEADY = (STEADY_WINDOW_S, STEADY_TOLERANCE, STEADY_MIN_DURATION_S)
 # A frame flagged with one of these has no usable area.
 UNUSABLE_FLAGS = ("empty_mask", "no_valid_depth")
 
@@ -45,9 +47,7 @@ def _steady(t_ns: np.ndarray, values: np.ndarray) -> dict[str, Any]:
     ok = np.isfinite(values)
     if ok.sum() < 2:
         return {"found": False, "mean": math.nan, "cv": math.nan, "window_ns": None}
-    s = detect_steady_state(
-        t_ns[ok], values[ok], STEADY_WINDOW_S, STEADY_TOLERANCE, STEADY_MIN_DURATION_S
-    )
+    s = detect_steady_state(t_ns[ok], values[ok], *STEADY)
     window = (s.start_t_ns, s.end_t_ns) if s.found else None
     return {"found": s.found, "mean": s.mean, "cv": s.cv, "window_ns": window}
 
@@ -128,6 +128,9 @@ def summarise(
             comparison["steady_mean_diff"] = summary["unfolding_steady_mean"] - sim_steady["mean"]
         if summary["t90_s"] is not None and math.isfinite(sim_t90.t_s):
             comparison["t90_diff_s"] = summary["t90_s"] - sim_t90.t_s
+    truth = truth_summary(prepared.reader.root, table, measured, STEADY)
+    if truth is not None:  # a twin session: its truth beside the measurement, folds included
+        summary["truth"] = truth
     flagged = table["flags"].str.len() > 0
     problems = list(prepared.reader.problems.summary()) + prepared.wrist_problems
     if prepared.timeline is not None:

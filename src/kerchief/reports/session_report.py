@@ -144,6 +144,14 @@ def headline_cards(summary: dict) -> str:
             frames_note,
         ),
     ]
+    truth = summary.get("truth") or {}
+    if "folded_frames" in truth:  # a twin session: the truth says when the cloth folded
+        folded, window = truth["folded_frames"], truth.get("folded_window_s")
+        note = (f"{window[0]:.1f}–{window[1]:.1f} s · " if window else "") + (
+            f"|measured − truth| median {fmt_num(truth.get('median_abs_unfolding_error'), '.4f')}"
+        )
+        cards.append(card("Folded frames (twin truth)",
+                          f"{folded} / {truth.get('frames', '—')}", note))  # fmt: skip
     return f'<section class="headline" id="headline">{"".join(cards)}</section>'
 
 
@@ -226,6 +234,24 @@ def _sim_section(sim: dict, cmp: dict) -> str:
     return out
 
 
+def _truth_section(truth: dict | None) -> str:
+    """The twin's truth beside the measurement (processing.twin_truth)."""
+    if "problem" in truth:
+        return f"<p>{esc(truth['problem'])}</p>"
+    window = truth.get("folded_window_s")
+    rows = [
+        ("frames compared", truth.get("frames")),
+        ("folded frames (the cloth covers > 1 % of its area twice)",
+         f"{truth.get('folded_frames')} ({fmt_pct(truth.get('folded_fraction'), 1)})"),
+        ("first / last folded frame", f"{window[0]:.2f} / {window[1]:.2f} s" if window else "—"),
+        ("truth steady mean (same detector)", fmt_pct(truth.get("unfolding_steady_mean"))),
+        ("|measured − truth| median", fmt_num(truth.get("median_abs_unfolding_error"), ".4f")),
+        ("… on folded frames", fmt_num(truth.get("median_abs_unfolding_error_folded"), ".4f")),
+        ("measured fold signal", truth.get("measured_fold_signal", "—")),
+    ]  # fmt: skip
+    return _kv(rows)
+
+
 def _value(v: Any) -> Any:
     if isinstance(v, list):
         return ", ".join(str(x) for x in v) if v else "—"
@@ -241,7 +267,8 @@ def _problems(problems: list) -> str:
     return f'<div class="problems"><b>{len(problems)} problem(s)</b><ul>{items}</ul></div>'
 
 
-SECTIONS = ("clock", "frame_timing", "sim", "comparison", "options", "problems", "controller")
+SECTIONS = ("clock", "frame_timing", "sim", "comparison", "options", "problems", "controller",
+            "truth")  # fmt: skip
 
 
 def _controller_section(controller: dict | None) -> str:
@@ -278,6 +305,9 @@ def details_html(summary: dict) -> str:
         ("All summary values", _kv(rest)),
         ("summary.json", f"<pre>{esc(json.dumps(summary, indent=2))}</pre>"),
     ]
+    if summary.get("truth"):  # a twin session
+        parts.insert(1, ("Twin truth: folds and the measurement's error",
+                         _truth_section(summary["truth"])))  # fmt: skip
     return "".join(f"<details><summary>{esc(t)}</summary>{b}</details>" for t, b in parts)
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from kerchief.errors import ConfigError
 from kerchief.segmentation.base import Prompt, Segmentation, Segmenter, check_frame
 from kerchief.segmentation.colour import ColourModel, MixtureColourModel
+from kerchief.segmentation.depth_band import depth_band, gate
 from kerchief.segmentation.init import InitParams, initial_mask
 from kerchief.segmentation.track import LOST, GoodState, check_track, edge_touch, hold_drift
 from kerchief.types import Frame
@@ -48,6 +49,9 @@ class ClassicalConfig:
     depth_band_m: float = 0.3  # half width of the depth band around the cloth's median depth
     depth_scale: float = 0.001  # metres per unit of integer depth
     morph_px: int = 5  # opening/closing kernel diameter
+    # behind the depth band, yet kept within this share of the cloth's reach of the band's
+    # pixels: the leading edge that depth, exposed at another time, lags (depth_band.py)
+    depth_lead_fraction: float = 0.06
     min_region_px: int = 64  # smaller regions are never the cloth
     # classify only a window around the last mask (its reach, as region keeping uses);
     # a mask touching the window's edge is redone on the whole frame
@@ -69,6 +73,10 @@ class ClassicalConfig:
             raise ConfigError("depth_band_m and depth_scale must be positive")
         if self.adapt_every < 0 or not 0 < self.adapt_keep <= 1:
             raise ConfigError("adapt_every must be >= 0 and adapt_keep in (0, 1]")
+        if not 0 <= self.depth_lead_fraction <= 0.5:
+            raise ConfigError(
+                f"depth_lead_fraction must be in [0, 0.5], got {self.depth_lead_fraction}"
+            )
         if self.morph_px < 1:
             raise ConfigError(f"morph_px must be >= 1, got {self.morph_px}")
         if not self.area_jump > 1 or not 0 < self.border_touch <= 1:
@@ -170,10 +178,8 @@ class ClassicalTracker:
         x0, x1 = max(0, xs.min() - mx), min(w, xs.max() + mx + 1)
         win = (slice(y0, y1), slice(x0, x1))
         cloth = self.colour.classify(np.ascontiguousarray(frame.color[win])) > 0
-        ok = self._depth_ok(None if frame.depth is None else frame.depth[win])
-        if ok is not None:
-            cloth &= ok
-        cloth = self._clean(cloth) > 0
+        cloth = self._clean(self._gate(cloth, None if frame.depth is None else frame.depth[win]))
+        cloth = cloth > 0
         m = mask[win]
         union = np.count_nonzero(cloth | m)
         return float(np.count_nonzero(cloth & m) / union) if union else 0.0
@@ -237,19 +243,16 @@ class ClassicalTracker:
             self._next_shape = (float(c[0]), float(c[1]), float(reach))
         return keep[labels]
 
-    def _depth_ok(self, depth: np.ndarray | None) -> np.ndarray | None:
-        """Pixels inside the depth band or without depth; None when there is no reference."""
-        if depth is None or self.depth_ref is None:
-            return None
-        if np.issubdtype(depth.dtype, np.integer):
-            band = self.config.depth_band_m / self.config.depth_scale
-            lo, hi = self.depth_ref - band, self.depth_ref + band
-            inside = cv2.inRange(depth, max(1.0, lo), hi) > 0
-            return inside | (depth == 0)
-        d = depth.astype(np.float32, copy=False)
-        band = self.config.depth_band_m
-        inside = cv2.inRange(d, self.depth_ref - band, self.depth_ref + band) > 0
-        return inside | ~(d > 0)  # NaN and non-positive depth mean "no depth"
+    def _depth_ok(self, depth: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """(inside the depth band or without depth, behind it); None without a reference."""
+        cfg = self.config
+        return depth_band(depth, self.depth_ref, cfg.depth_band_m, cfg.depth_scale)
+
+    def _gate(self, cloth: np.ndarray, depth: np.ndarray | None) -> np.ndarray:
+        """Cloth-coloured pixels the depth band allows, the leading edge included
+        (:mod:`kerchief.segmentation.depth_band`)."""
+        band = self._depth_ok(depth)
+        return gate(cloth, band, self._prev_reach, self.config.depth_lead_fraction)
 
     def _update_depth_ref(self, mask: np.ndarray, depth: np.ndarray | None) -> None:
         if depth is None or not mask.any():
@@ -306,10 +309,7 @@ class ClassicalTracker:
             color = np.ascontiguousarray(frame.color[y0:y1, x0:x1])
             depth = None if frame.depth is None else frame.depth[y0:y1, x0:x1]
             prev_win = prev[y0:y1, x0:x1]
-            candidates = self.colour.classify(color)
-            ok = self._depth_ok(depth)
-            if ok is not None:
-                candidates &= ok
+            candidates = self._gate(self.colour.classify(color), depth)
             part = self._pick_region(self._clean(candidates), prev_win, (x0, y0))
             inner_edges = (
                 (y0 > 0 and part[0].any())
@@ -322,10 +322,7 @@ class ClassicalTracker:
                 mask[y0:y1, x0:x1] = part
                 return mask
             self._next_shape = None  # the window cut the cloth: the whole frame decides
-        candidates = self.colour.classify(frame.color)
-        ok = self._depth_ok(frame.depth)
-        if ok is not None:
-            candidates &= ok
+        candidates = self._gate(self.colour.classify(frame.color), frame.depth)
         return self._pick_region(self._clean(candidates), prev)
 
     def step(self, frame: Frame, prompt: Prompt | None = None) -> np.ndarray:
