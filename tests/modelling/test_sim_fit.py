@@ -124,6 +124,12 @@ def test_identifiability_names_each_sign():
                           np.stack([steep, steep]), 0.05)  # fmt: skip
     assert out["gamma_per_s"]["reasons"] == ["correlated with k_tension_n_m"]
     assert not out["k_tension_n_m"]["identified"]
+    # three resamples of three sessions: two distinct replicates bound nothing, and two
+    # points always correlate perfectly
+    out = identifiability(specs, value, [(1.8, 2.2), (880.0, 920.0)], tied[[0, 1, 0]],
+                          np.stack([steep, steep]), 0.05)  # fmt: skip
+    assert out["gamma_per_s"]["reasons"] == ["few_resamples"]
+    assert out["gamma_per_s"]["correlation"] == {}
 
 
 def test_process_records_which_model_ran(sessions, tmp_path):

@@ -141,12 +141,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument(
         "--bootstrap", type=int_in(0, 1000), default=20,
-        help="joint bootstrap replicates over sessions, each refitting every parameter and the "
-        "gain, 0..1000 (default 20); progress shows the time left",
+        help="joint bootstrap replicates over sessions, each re-solving every parameter and "
+        "the gain on the candidates the fit scored (no new rollouts), 0..1000 (default 20)",
     )  # fmt: skip
     p.add_argument(
         "--generations", type=int_in(1, 10_000), default=40,
-        help="CMA-ES generations at most, 1..10000 (default 40)",
+        help="CMA-ES generations at most, 1..10000 (default 40; the search stops earlier once "
+        "a generation's candidates agree to 0.1 %% of each range); progress shows the time left",
     )  # fmt: skip
     p.add_argument(
         "--ensemble", type=int_in(1, 1000), default=None,

@@ -10,6 +10,10 @@ Three signs that a parameter is not identified, each reported by name in fit.jso
   (|Pearson r| of the scaled values above ``STRONG_CORRELATION``), so only a combination
   of the two is determined.
 
+- ``few_resamples``: fewer than ``MIN_DISTINCT_RESAMPLES`` distinct bootstrap replicates
+  (e.g. ``--bootstrap 3``): too few to bound the parameter, or to correlate it with another
+  (two points always correlate perfectly).
+
 A parameter with any sign gets its whole searched range as its interval: the sessions
 cannot narrow it, and the other parameters' intervals come from the joint bootstrap (every
 replicate refits all of them and the gain), so they carry its freedom.
@@ -28,6 +32,7 @@ FLAT_RMSE_RISE = 0.05  # relative rise of the RMSE over the range below which it
 STRONG_CORRELATION = 0.9
 BOUND_MARGIN = 0.02  # scaled distance from a range end that counts as "at the bound"
 PROFILE_POINTS = 7
+MIN_DISTINCT_RESAMPLES = 5
 
 
 def profile_points(specs: Sequence[ParamSpec], value: np.ndarray) -> list[np.ndarray]:
@@ -53,6 +58,8 @@ def identifiability(
     """Per parameter {identified, reasons, profile_rmse_rise, correlation}; ``boots``
     (replicates, params) bootstrap values, ``profile_rmse`` (params, PROFILE_POINTS)."""
     scaled = np.array([[s.scaled(v) for s, v in zip(specs, row, strict=True)] for row in boots])
+    scaled = scaled.reshape(len(boots), len(specs))
+    distinct = len(np.unique(scaled, axis=0)) if len(scaled) else 0
     out = {}
     for j, spec in enumerate(specs):
         reasons = []
@@ -64,9 +71,11 @@ def identifiability(
         rise = float(finite.max() / best_rmse - 1.0) if finite.size and best_rmse > 0 else math.inf
         if rise < FLAT_RMSE_RISE:
             reasons.append("flat_profile")
+        if distinct < MIN_DISTINCT_RESAMPLES:
+            reasons.append("few_resamples")
         corr = {}
         for k, other in enumerate(specs):
-            if k == j or scaled.shape[0] < 3:
+            if k == j or distinct < MIN_DISTINCT_RESAMPLES:
                 continue
             a, b = scaled[:, j], scaled[:, k]
             if a.std() > 0 and b.std() > 0:
