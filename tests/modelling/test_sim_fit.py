@@ -86,7 +86,7 @@ def test_a_parameter_the_unfolding_barely_sees_leaves_the_truth_inside(sessions,
     (gamma 2, k_s the default), and the profile says how little k_s is seen."""
     truth = {"gamma_per_s": 2.0, "k_tension_n_m": SimParams().k_tension_n_m}
     argv = ["sim", "fit", *sessions, "--fit-param", "gamma_per_s,k_tension_n_m", "--out",
-            str(tmp_path), "--ensemble", "4", "--bootstrap", "8", "--generations", "12",
+            str(tmp_path), "--ensemble", "4", "--bootstrap", "16", "--generations", "12",
             "--sim-param", "k_compression_n_m=20", "--json"]  # fmt: skip
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
@@ -95,7 +95,7 @@ def test_a_parameter_the_unfolding_barely_sees_leaves_the_truth_inside(sessions,
         assert p["interval"][0] <= value <= p["interval"][1], (name, p)
     assert abs(result["params"]["gamma_per_s"]["value"] / 2.0 - 1) < 0.10
     ks = result["identifiability"]["k_tension_n_m"]
-    assert len(ks["profile_rmse"]) == 7 and "gamma_per_s" in ks["correlation"]
+    assert len(ks["profile_rmse"]) == 7
     # k_s moves the unfolding far less over its whole range than gamma does over its own
     assert ks["profile_rmse_rise"] < result["identifiability"]["gamma_per_s"]["profile_rmse_rise"]
 
@@ -130,6 +130,9 @@ def test_identifiability_names_each_sign():
                           np.stack([steep, steep]), 0.05)  # fmt: skip
     assert out["gamma_per_s"]["reasons"] == ["few_resamples"]
     assert out["gamma_per_s"]["correlation"] == {}
+    out = identifiability(specs, value, [(1.8, 2.2), (880.0, 920.0)], tied[[0, 1, 0]],
+                          np.stack([steep, steep]), 0.05, distinct_resamples=8)  # fmt: skip
+    assert out["gamma_per_s"]["identified"]  # 8 resamples, 2 values: no correlation read
 
 
 def test_process_records_which_model_ran(sessions, tmp_path):

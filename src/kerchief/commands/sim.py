@@ -141,8 +141,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument(
         "--bootstrap", type=int_in(0, 1000), default=20,
-        help="joint bootstrap replicates over sessions, each re-solving every parameter and "
-        "the gain on the candidates the fit scored (no new rollouts), 0..1000 (default 20)",
+        help="joint bootstrap replicates over sessions, each refitting every parameter and the "
+        "gain, 0..1000 (default 20; identical resamples are refitted once)",
     )  # fmt: skip
     p.add_argument(
         "--generations", type=int_in(1, 10_000), default=40,

@@ -26,7 +26,6 @@ import pandas as pd
 from kerchief.errors import ConfigError, DataError
 from kerchief.fileio.safe_io import check_regular, confined
 from kerchief.modelling.fit_search import (
-    ScoredCandidates,
     cma_search,
     local_evaluator,
     objective,
@@ -43,6 +42,7 @@ __all__ = ["ParamSpec", "Problem", "fit_sessions", "load_fit_session", "parse_pa
 
 GENERATIONS = 40
 BOOTSTRAP = 20
+BOOT_SIGMA = 0.15  # start step of a bootstrap refit, in scaled coordinates: room to move
 UNUSABLE_FLAGS = ("empty_mask", "no_valid_depth")  # as pipeline.process: no usable area
 
 
@@ -243,28 +243,52 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
     n_fit = len(sessions) - holdout
     train = Problem(sessions[:n_fit], problem.specs, problem.fixed, seed, ensemble)
     evaluate = ray_evaluator(train, address) if executor == "ray" else local_evaluator(train)
-    total = generations + 1  # generations at most, + the profile
+    boot_gens = max(4, generations // 4)
+    rng = np.random.default_rng(seed)
+    resamples = [np.bincount(rng.integers(0, n_fit, n_fit), minlength=n_fit)
+                 for _ in range(bootstrap)]  # fmt: skip
+    distinct = len({tuple(int(c) for c in counts) for counts in resamples})
+    # generations at most, the distinct resamples' refits (a repeated one costs nothing), the
+    # profile
+    total = generations + distinct * boot_gens + 1
     step = eta_say(progress or (lambda text: None), total)
     done = [0]
 
-    def on_generation() -> None:
-        done[0] += 1
-        step(done[0], "fit")
+    def tick(label: str) -> Callable[[], None]:
+        def on_generation() -> None:
+            done[0] += 1
+            step(done[0], label)
 
-    scored = ScoredCandidates(evaluate)
+        return on_generation
+
     base = sessions[0].base.with_(**dict(problem.fixed))
     start = np.array([min(max(s.scaled(float(getattr(base, s.name))), 0.05), 0.95) for s in specs])
     step(0, "fit")
     value, best_obj, gain, evals = cma_search(
-        specs, scored, np.ones(n_fit), start=start, sigma=0.3, generations=generations,
-        seed=seed, fit_gain=fit_gain, on_generation=on_generation,
+        specs, evaluate, np.ones(n_fit), start=start, sigma=0.3, generations=generations,
+        seed=seed, fit_gain=fit_gain, on_generation=tick("fit"),
     )  # fmt: skip
+    done[0] = generations  # a search that converged early: the estimate moves on
+    u_best = np.array([s.scaled(v) for s, v in zip(specs, value, strict=True)])
+    boots = []
+    refits: dict[tuple[int, ...], list[float]] = {}  # few sessions: resamples repeat
+    for r, counts in enumerate(resamples):
+        key = tuple(int(c) for c in counts)
+        if key not in refits:
+            v, _, g, e = cma_search(
+                specs, evaluate, counts, start=u_best, sigma=BOOT_SIGMA, generations=boot_gens,
+                seed=seed + 1 + r, fit_gain=fit_gain,
+                on_generation=tick(f"bootstrap {r + 1}/{bootstrap}"),
+            )  # fmt: skip
+            refits[key] = [*v, g]
+            evals += e
+            done[0] = generations + len(refits) * boot_gens
+        boots.append(refits[key])
+    boots_arr = np.array(boots).reshape(len(boots), len(specs) + 1)
     # the profile: each parameter over its range, the others at the optimum, gain re-solved
-    prof_obj, _ = objective(scored(profile_points(specs, value)), np.ones(n_fit), fit_gain)
+    prof_obj, _ = objective(evaluate(profile_points(specs, value)), np.ones(n_fit), fit_gain)
     step(total, "profile")
     profile = np.sqrt(prof_obj).reshape(len(specs), -1)
-    refits = scored.bootstrap(bootstrap, n_fit, seed, fit_gain)
-    boots_arr = np.array(refits.replicates).reshape(bootstrap, len(specs) + 1)
     before = session_mse(problem.session_stats(None))
     after = session_mse(problem.session_stats(value), gain)
     kinds = sorted({s.drive_kind for s in sessions})
@@ -298,10 +322,8 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
         "the recorded commands (sessions without encoder readings)",
         "optimizer": f"CMA-ES (cmaes), {generations} generations max, {evals} evaluations",
         "evaluations": evals,  # candidates scored, each one ensemble per fitted session
-        "bootstrap": {"replicates": bootstrap, "distinct_resamples": refits.distinct, "values": {},
-                      "candidates": len(scored.values),
-                      "kind": "joint: each replicate's optimum of all parameters and the gain "
-                              "among every candidate the fit scored (no new rollouts)"},
+        "bootstrap": {"replicates": bootstrap, "distinct_resamples": len(refits), "values": {},
+                      "kind": "joint: every replicate refits all parameters and the gain"},
         "executor": executor,
         "kerchief_version": __version__,
     }  # fmt: skip
@@ -318,7 +340,7 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
         bounds = (specs[j].lo, specs[j].hi) if j < len(specs) else (0.0, math.inf)
         ends = [max(float(v - half), bounds[0]), min(float(v + half), bounds[1])]
         entry = {"value": float(v), "interval": ends,
-                 "resamples": bootstrap, "distinct_resamples": refits.distinct}  # fmt: skip
+                 "resamples": bootstrap, "distinct_resamples": len(refits)}  # fmt: skip
         if j < len(specs):
             intervals.append(entry["interval"])
             result["params"][name] = {**entry, "range": [specs[j].lo, specs[j].hi]}
@@ -328,7 +350,13 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
         if j < len(specs) or fit_gain:
             result["bootstrap"]["values"][name] = [float(x) for x in col] if bootstrap else []
     checks = identifiability(
-        specs, value, intervals, boots_arr[:, : len(specs)], profile, math.sqrt(best_obj)
+        specs,
+        value,
+        intervals,
+        boots_arr[:, : len(specs)],
+        profile,
+        math.sqrt(best_obj),
+        len(refits),
     )
     for spec in specs:
         c = checks[spec.name]

@@ -54,12 +54,16 @@ def identifiability(
     boots: np.ndarray,
     profile_rmse: np.ndarray,
     best_rmse: float,
+    distinct_resamples: int | None = None,
 ) -> dict[str, dict]:
     """Per parameter {identified, reasons, profile_rmse_rise, correlation}; ``boots``
-    (replicates, params) bootstrap values, ``profile_rmse`` (params, PROFILE_POINTS)."""
+    (replicates, params) bootstrap values, ``profile_rmse`` (params, PROFILE_POINTS);
+    ``distinct_resamples`` (default: the distinct rows of ``boots``) the resamples behind
+    them. A correlation needs 3 distinct replicate values at least."""
     scaled = np.array([[s.scaled(v) for s, v in zip(specs, row, strict=True)] for row in boots])
     scaled = scaled.reshape(len(boots), len(specs))
-    distinct = len(np.unique(scaled, axis=0)) if len(scaled) else 0
+    points = len(np.unique(scaled, axis=0)) if len(scaled) else 0
+    distinct = points if distinct_resamples is None else distinct_resamples
     out = {}
     for j, spec in enumerate(specs):
         reasons = []
@@ -75,7 +79,7 @@ def identifiability(
             reasons.append("few_resamples")
         corr = {}
         for k, other in enumerate(specs):
-            if k == j or distinct < MIN_DISTINCT_RESAMPLES:
+            if k == j or points < 3:
                 continue
             a, b = scaled[:, j], scaled[:, k]
             if a.std() > 0 and b.std() > 0:

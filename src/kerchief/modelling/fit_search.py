@@ -4,7 +4,7 @@ A candidate's rollouts give per-session error statistics ``[frames, sum m^2, sum
 sum p^2]`` (m measured, p predicted); from them the objective (the session-weighted mean
 of each session's mean squared error) and the measurement gain (closed-form least
 squares, a nuisance parameter) follow without another rollout, so a bootstrap replicate
-(sessions reweighted) and the gain cost nothing extra. An ``Evaluate`` turns a generation
+(sessions reweighted) re-weights the same statistics, and the gain costs no rollout. An ``Evaluate`` turns a generation
 of candidates into those statistics: here in one batch of rollouts, or one Ray task per
 candidate. What is evaluated (sessions, drives, the model) is ``fit.Problem``'s.
 """
@@ -14,7 +14,6 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -90,51 +89,6 @@ def ray_evaluator(problem: Problem, address: str | None) -> Evaluate:
         return np.stack(rows)
 
     return evaluate
-
-
-@dataclass
-class Bootstrap:
-    """Replicates' optima, one row [*values, gain] per replicate; ``distinct`` resamples."""
-
-    replicates: list[list[float]]
-    distinct: int
-
-
-class ScoredCandidates:
-    """An :data:`Evaluate` that keeps every candidate it scored and its per-session
-    statistics: a bootstrap replicate (sessions resampled, so only their weights change)
-    is then re-solved on them without a new rollout."""
-
-    def __init__(self, evaluate: Evaluate) -> None:
-        self.evaluate = evaluate
-        self.values: list[np.ndarray] = []
-        self.stats: list[np.ndarray] = []
-
-    def __call__(self, cands: list[np.ndarray]) -> np.ndarray:
-        stats = self.evaluate(cands)
-        self.values.extend(np.asarray(c, dtype=float) for c in cands)
-        self.stats.extend(stats)
-        return stats
-
-    def best(self, weights: np.ndarray, fit_gain: bool) -> list[float]:
-        """[*values, gain] of the scored candidate with the least weighted objective."""
-        obj, gain = objective(np.stack(self.stats), weights, fit_gain)
-        k = int(np.argmin(np.where(np.isfinite(obj), obj, np.inf)))
-        return [*self.values[k], float(gain[k])]
-
-    def bootstrap(self, replicates: int, sessions: int, seed: int, fit_gain: bool) -> Bootstrap:
-        """Resample the sessions with replacement ``replicates`` times; each replicate's
-        optimum of every parameter and the gain jointly (identical resamples solved once)."""
-        rng = np.random.default_rng(seed)
-        solved: dict[tuple[int, ...], list[float]] = {}
-        rows = []
-        for _ in range(replicates):
-            counts = np.bincount(rng.integers(0, sessions, sessions), minlength=sessions)
-            key = tuple(int(c) for c in counts)
-            if key not in solved:
-                solved[key] = self.best(counts.astype(float), fit_gain)
-            rows.append(solved[key])
-        return Bootstrap(rows, len(solved))
 
 
 def cma_search(
