@@ -9,10 +9,16 @@ is star-shaped about it: between consecutive "breakpoint" angles (the particles'
 and the crossings of any two edges' lines) one edge is the farthest, and the union is the
 sum of exact triangles under those edges. ``overlap`` is the area covered twice or more
 (sum of the triangles' areas minus the union): a folded frame.
+
+:func:`fan_union_area` takes a compiled shortcut for the usual, unfolded frame: when every
+triangle turns the same way about the apex and the ring winds round it exactly once, the
+triangles tile their union, which is then the sum of their areas (overlap 0). Only the
+frames it cannot certify go through :func:`fan_union_area_numpy`, the reference.
 """
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 # a frame is folded when this fraction of the unfolded area is covered more than once
@@ -30,9 +36,62 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
+@nb.njit(cache=True, error_model="numpy")
+def _tiled_fans(ring, apex, area):
+    """Per fan k of ``ring`` (N, n, 2), ``apex`` (N, 2): whether its triangles tile their
+    union (all of one orientation, winding number 1), and then the union area in ``area``."""
+    m = ring.shape[0]
+    n = ring.shape[1]
+    ok = np.zeros(m, np.bool_)
+    for k in range(m):
+        ax, ay = apex[k, 0], apex[k, 1]
+        pos = 0
+        neg = 0
+        ups = 0
+        downs = 0
+        tri = 0.0
+        for i in range(n):
+            j = i + 1 if i + 1 < n else 0
+            px, py = ring[k, i, 0] - ax, ring[k, i, 1] - ay
+            qx, qy = ring[k, j, 0] - ax, ring[k, j, 1] - ay
+            c = px * qy - py * qx
+            tri += c
+            pos += c > 0.0
+            neg += c < 0.0
+            # an edge turning one way crosses the line y = 0 only on the ray x > 0 when it
+            # goes up (counter-clockwise) or down (clockwise): those crossings count windings
+            ups += (py < 0.0) & (qy >= 0.0)
+            downs += (py >= 0.0) & (qy < 0.0)
+        if pos == n and ups == 1:
+            ok[k] = True
+            area[k] = 0.5 * tri
+        elif neg == n and downs == 1:
+            ok[k] = True
+            area[k] = -0.5 * tri
+    return ok
+
+
 def fan_union_area(ring_xy: np.ndarray, apex_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(union area, overlap area) of the triangles (apex, ring i, ring i + 1);
     ``ring_xy`` (..., n, 2), ``apex_xy`` (..., 2), any units (areas in their square)."""
+    ring = np.asarray(ring_xy, dtype=float)
+    apex = np.broadcast_to(np.asarray(apex_xy, dtype=float), (*ring.shape[:-2], 2))
+    shape = ring.shape[:-2]
+    flat_ring = np.ascontiguousarray(ring.reshape(-1, *ring.shape[-2:]))
+    flat_apex = np.ascontiguousarray(apex.reshape(-1, 2))
+    union = np.empty(flat_ring.shape[0])
+    ok = _tiled_fans(flat_ring, flat_apex, union)
+    overlap = np.zeros_like(union)
+    rest = ~ok
+    if rest.any():
+        union[rest], overlap[rest] = fan_union_area_numpy(flat_ring[rest], flat_apex[rest])
+    return union.reshape(shape), overlap.reshape(shape)
+
+
+def fan_union_area_numpy(
+    ring_xy: np.ndarray, apex_xy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The reference of :func:`fan_union_area`: the breakpoint construction for any fan."""
     p = np.asarray(ring_xy, dtype=float) - np.asarray(apex_xy, dtype=float)[..., None, :]
     q = np.roll(p, -1, axis=-2)
     e = q - p  # edge i: p_i -> p_{i+1}

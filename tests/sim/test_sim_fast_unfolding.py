@@ -1,0 +1,47 @@
+"""The compiled shortcut of the fan's union area against the NumPy breakpoint reference."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from kerchief.control.strategies import make_strategy
+from kerchief.sim import SimParams, rollout
+from kerchief.sim.unfolding import _tiled_fans, fan_union_area, fan_union_area_numpy, plane_fan
+
+
+def _octagons(rng: np.random.Generator, m: int, wobble: float) -> np.ndarray:
+    k = np.arange(8) * 2 * math.pi / 8 + rng.uniform(-wobble, wobble, (m, 8))
+    r = rng.uniform(0.5, 1.5, (m, 8))
+    return np.stack([r * np.cos(k), r * np.sin(k)], -1)
+
+
+def test_the_shortcut_equals_the_reference_on_unfolded_flipped_and_folded_fans():
+    rng = np.random.default_rng(1)
+    upright = _octagons(rng, 400, 0.3)
+    fans = np.concatenate([
+        upright,
+        upright[:, ::-1],  # the same cloth flipped: clockwise
+        _octagons(rng, 400, 2.0),  # sectors out of order: folded over
+        rng.normal(size=(400, 8, 2)),  # anything, apex possibly outside
+    ])  # fmt: skip
+    apex = rng.normal(scale=0.3, size=(fans.shape[0], 2))
+    union, overlap = fan_union_area(fans, apex)
+    ref_union, ref_overlap = fan_union_area_numpy(fans, apex)
+    np.testing.assert_allclose(union, ref_union, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(overlap, ref_overlap, rtol=0, atol=1e-12)
+    # the shortcut takes the unfolded and flipped fans and refuses the folded ones
+    ok = _tiled_fans(fans, apex, np.empty(fans.shape[0]))
+    assert ok[:800].mean() > 0.9
+    assert not ok[800:1200][ref_overlap[800:1200] > 1e-9].any()
+
+
+def test_the_shortcut_equals_the_reference_along_a_simulated_spin():
+    p = SimParams(noise=True)
+    res = rollout(p, make_strategy("accel"), 6.0, seed=2, record_hz=60.0)
+    ring, apex = plane_fan(res.positions_m, p.basis)
+    union, overlap = fan_union_area(ring, apex)
+    ref_union, ref_overlap = fan_union_area_numpy(ring, apex)
+    np.testing.assert_allclose(union, ref_union, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(overlap, ref_overlap, rtol=0, atol=1e-15)
