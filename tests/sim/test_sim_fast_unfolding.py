@@ -1,4 +1,5 @@
-"""The compiled shortcut of the fan's union area against the NumPy breakpoint reference."""
+"""The compiled fan union area (its shortcut for tiling fans and its breakpoint
+construction for the others) against the NumPy reference."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 
 from kerchief.control.strategies import make_strategy
 from kerchief.sim import SimParams, rollout
-from kerchief.sim.unfolding import _tiled_fans, fan_union_area, fan_union_area_numpy, plane_fan
+from kerchief.sim.unfolding import _tiled, fan_union_area, fan_union_area_numpy, plane_fan
 
 
 def _octagons(rng: np.random.Generator, m: int, wobble: float) -> np.ndarray:
@@ -32,7 +33,7 @@ def test_the_shortcut_equals_the_reference_on_unfolded_flipped_and_folded_fans()
     np.testing.assert_allclose(union, ref_union, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(overlap, ref_overlap, rtol=0, atol=1e-12)
     # the shortcut takes the unfolded and flipped fans and refuses the folded ones
-    ok = _tiled_fans(fans, apex, np.empty(fans.shape[0]))
+    ok = np.array([_tiled(f - a, np.empty(1)) for f, a in zip(fans, apex, strict=True)])
     assert ok[:800].mean() > 0.9
     assert not ok[800:1200][ref_overlap[800:1200] > 1e-9].any()
 

@@ -289,11 +289,15 @@ def bench(repeats: int = 5) -> dict:
     noisy = params.with_(noise=True)
     # The same work per rollout as one batch member: noisy drive sampling, settling, recording.
     full_ms = _best_ms(lambda: rollout(noisy, drive, 10.0, seed=10**6, record_hz=30.0), 1)
-    rollout_batch(noisy, drive, 1.0, range(2))  # compile the batched kernels
+    for precision in ("float64", "float32"):  # compile the batched kernels
+        rollout_batch(noisy, drive, 1.0, range(2), precision=precision)
     # CPU time of every thread of this process: one core's time, however busy the box is
     t0, c0 = time.perf_counter(), time.process_time()
     rollout_batch(noisy, drive, 10.0, range(BENCH_BATCH))
     batch_s, batch_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    c0 = time.process_time()
+    rollout_batch(noisy, drive, 10.0, range(BENCH_BATCH), precision="float32")
+    batch32_cpu_s = time.process_time() - c0
     res = rollout(params, drive, 20.0, record_hz=10.0)
     t_p, x_p = float(res.poincare_t_s[-1]), res.poincare_states[-1]
     floquet_analysis(params, drive, x_p, t_p, drive.period_s)
@@ -309,6 +313,7 @@ def bench(repeats: int = 5) -> dict:
         "batch256_s": batch_s,
         "batch256_per_rollout_ms": batch_s / BENCH_BATCH * 1e3,
         "batch_rollout_ms_per_core": batch_cpu_s / BENCH_BATCH * 1e3,
+        "batch_rollout_ms_per_core_float32": batch32_cpu_s / BENCH_BATCH * 1e3,
         "batch_threads": threads(),
         "floquet_ms": floquet_ms,
         "floquet_cpu_ms": floquet_cpu_ms,
@@ -317,7 +322,8 @@ def bench(repeats: int = 5) -> dict:
             "rollout_10s_full: one noisy 10 s rollout with drive sampling and settling, the "
             "per-rollout work of batch256 (256 noisy 10 s rollouts, settling and noise "
             "inside the batch); batch_rollout_ms_per_core: the batch's CPU time (all its "
-            "threads) per rollout; batch256_per_rollout_ms: its wall time per rollout; floquet: Newton on "
+            "threads) per rollout (float32: the same batch with precision='float32'); "
+            "batch256_per_rollout_ms: its wall time per rollout; floquet: Newton on "
             "P(X)=X from the state at the last Poincare sample of a 20 s ramp (best of 3, wall); "
             "floquet_cpu_ms: one such solve's CPU time over all threads."
         ),

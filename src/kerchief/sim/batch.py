@@ -19,14 +19,25 @@ import numpy as np
 
 from kerchief.errors import ConfigError
 from kerchief.sim.drive import (
-    damping_noise,
+    damping_rng,
+    damping_sigma,
     jitter_seed,
-    ou_draws,
+    ou_coefficients,
     plane_positions,
     sample_drive,
 )
 from kerchief.sim.kernel_numba import collision_pairs, integrate_many, pack_params
-from kerchief.sim.kernel_soa import L_C, L_KC, L_KS, L_MASS, L_XI, N_LANE, fill_contact, soa_many
+from kerchief.sim.kernel_soa import (
+    L_C,
+    L_KC,
+    L_KS,
+    L_MASS,
+    L_XI,
+    N_LANE,
+    fill_contact,
+    lane_draws,
+    soa_many,
+)
 from kerchief.sim.params import N_PARTICLES, SimParams
 from kerchief.sim.rollout import (
     SETTLE_GAMMA_PER_S,
@@ -40,7 +51,8 @@ from kerchief.sim.rollout import (
 from kerchief.sim.unfolding import particle_unfolding
 
 CHUNK = 32  # rollouts per per-rollout kernel call (collisions): bounds the drives' memory
-LANES = 32  # rollouts side by side in one SoA chunk
+LANES = 64  # rollouts side by side in one SoA chunk (wider chunks measured cheaper per lane)
+VECTOR = 8  # chunk widths are multiples of this: a remainder of lanes runs scalar
 GROUP_LANES = 128  # rollouts per SoA call: bounds the memory of the per-lane drives
 # fields every lane of one SoA call must share
 STRUCTURAL = ("substep_s", "bending_springs", "rest_follow", "initial_state", "settle_s",
@@ -91,17 +103,21 @@ def _lane_matrix(params: Sequence[SimParams], settle: bool) -> np.ndarray:
 
 def _chunking(b_n: int) -> tuple[int, int]:
     """(lanes per chunk, chunks) for b_n rollouts: chunks of at most LANES, as many as a
-    multiple of the threads when there is enough work, evenly filled (little padding)."""
+    multiple of the threads when there is enough work, evenly filled, each a whole number
+    of VECTOR lanes (a 25-lane chunk ran its last lanes scalar: 2x the cost per lane)."""
     n_chunks = -(-b_n // LANES)
     t = threads()
     if b_n >= 8 * t and n_chunks % t:
         n_chunks += t - n_chunks % t
     w = -(-b_n // n_chunks)
+    if b_n >= VECTOR:
+        w = -(-w // VECTOR) * VECTOR
     return w, -(-b_n // w)
 
 
-def _run_group(params, drives, seeds, n, rec_idx, noisy):
-    """One SoA call over len(params) lanes -> x, v at rec_idx, shapes (B, n_rec, 8, 3)."""
+def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
+    """One SoA call over len(params) lanes -> x, v at rec_idx, shapes (B, n_rec, 8, 3);
+    ``dt``: the kernel's float dtype (the drive, noise and results stay float64)."""
     b_n = len(params)
     p0 = params[0]
     h = p0.substep_s
@@ -129,44 +145,42 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy):
     rest = np.empty((lanes, p0.springs[2].size))
     mat = np.empty((lanes, N_PARTICLES, 2))
     for b, (p, d, s) in enumerate(zip(params, drives, seeds, strict=True)):
-        if noisy:
-            jit0[b], _, ou_a[b], ou_kick[b] = ou_draws(
-                n + 1, h, p.contact_jitter_m, p.contact_jitter_tau_s, jitter_seed(s),
-                out=jit_noise[b],
-            )  # fmt: skip
-            damping_noise(p, s, n, h, out=xi_rand[b])
+        if noisy:  # drawn compiled, the same numbers as drive.ou_draws / damping_noise
+            ou_a[b], ou_kick[b] = ou_coefficients(h, p.contact_jitter_m, p.contact_jitter_tau_s)
+            lane_draws(np.random.default_rng(jitter_seed(s)), damping_rng(s), p.contact_jitter_m,
+                       *damping_sigma(p, h), jit0[b], jit_noise[b], xi_rand[b])  # fmt: skip
         x[b] = flat_state(p, d, s)[0]
         rest[b] = p.springs[2]
         mat[b] = p.material_xy_m
 
     def chunked(a):  # (B, ...) -> (C, ..., W): lanes last and contiguous
         a = a.reshape(n_chunks, w, *a.shape[1:])
-        return np.ascontiguousarray(np.moveaxis(a, 1, -1))
+        return np.ascontiguousarray(np.moveaxis(a, 1, -1), dtype=dt)
 
-    contact = np.empty((n_chunks, n + 1, 3, w))
+    contact = np.empty((n_chunks, n + 1, 3, w), dt)
     fill_contact(np.stack(planes), drive_of, jit0, jit_noise, ou_a, ou_kick, p0.basis, contact)
     e = chunked(rest_by_drive[drive_of])
-    xi_c = chunked(xi_rand) if noisy else np.ones((n_chunks, n, w))
+    xi_c = chunked(xi_rand) if noisy else np.ones((n_chunks, n, w), dt)
     si, sj, _ = p0.springs
-    grav = p0.gravity_vec_m_s2
+    grav, h = p0.gravity_vec_m_s2.astype(dt), dt.type(h)
     rest_c, mat_c = chunked(rest), chunked(mat)
-    xc, vc = chunked(x), np.zeros((n_chunks, N_PARTICLES, 3, w))
+    xc, vc = chunked(x), np.zeros((n_chunks, N_PARTICLES, 3, w), dt)
     n_settle = int(round(p0.settle_s / h)) if p0.initial_state == "drape" else 0
     if n_settle > 0:  # hang still with the contact held at its first, noise-free position
         held = np.ascontiguousarray(
             chunked(np.stack(planes)[drive_of][:, :1] @ p0.basis)
         )  # (C, 1, 3, W)
-        out = np.zeros((n_chunks, 1, N_PARTICLES, 3, w))
-        soa_many(xc, vc, held, np.ascontiguousarray(e[:, :1]), np.ones((n_chunks, n_settle, w)),
+        out = np.zeros((n_chunks, 1, N_PARTICLES, 3, w), dt)
+        soa_many(xc, vc, held, np.ascontiguousarray(e[:, :1]), np.ones((n_chunks, n_settle, w), dt),
                  True, chunked(_lane_matrix(params, True).T), grav, si, sj, rest_c, mat_c, h,
                  np.zeros(0, np.int64), out, out)  # fmt: skip
-    out_x = np.zeros((n_chunks, rec_idx.size, N_PARTICLES, 3, w))
+    out_x = np.zeros((n_chunks, rec_idx.size, N_PARTICLES, 3, w), dt)
     out_v = np.zeros_like(out_x)
     soa_many(xc, vc, contact, e, xi_c, False, chunked(_lane_matrix(params, False).T), grav,
              si, sj, rest_c, mat_c, h, rec_idx, out_x, out_v)  # fmt: skip
 
     def lanes_first(a):  # (C, r, 8, 3, W) -> (C W, r, 8, 3)
-        return np.moveaxis(a, 4, 1).reshape(lanes, *a.shape[1:4])[:b_n]
+        return np.moveaxis(a, 4, 1).reshape(lanes, *a.shape[1:4])[:b_n].astype(float)
 
     return lanes_first(out_x), lanes_first(out_v)
 
@@ -212,24 +226,30 @@ def rollout_lanes(
     rec_idx: np.ndarray,
     *,
     noise: bool | None = None,
+    precision: str = "float64",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Lane b: ``params[b]`` on ``drives[b]`` from the seeded start of ``seeds[b]`` over
     ``n_substeps``; positions and velocities at sub-steps ``rec_idx``, (B, n_rec, 8, 3) each.
 
     Drives shorter than ``n_substeps`` hold their last sample (records beyond their end are
     the cloth spinning on at that contact). ``noise`` None: the parameters' own switch.
+    ``precision``: the kernel's arithmetic, "float64" (equal to the NumPy reference) or
+    "float32" (16 lanes a vector; its error is bounded in tests/sim/test_sim_precision.py).
     """
     if not (len(params) == len(drives) == len(seeds) > 0):
         raise ConfigError("rollout_lanes needs as many drives and seeds as parameter sets (> 0)")
+    dt = _precision(precision)
     _check_lanes(params)
     noisy = params[0].noise if noise is None else bool(noise)
     rec_idx = np.ascontiguousarray(rec_idx, dtype=np.int64)
     if params[0].collisions:
+        if dt != np.float64:
+            raise ConfigError("collisions run in float64 only; use precision='float64'")
         return _collision_lanes(params, drives, seeds, n_substeps, rec_idx, noisy)
     xs, vs = [], []
     for lo in range(0, len(params), GROUP_LANES):
         sl = slice(lo, lo + GROUP_LANES)
-        x, v = _run_group(params[sl], drives[sl], seeds[sl], n_substeps, rec_idx, noisy)
+        x, v = _run_group(params[sl], drives[sl], seeds[sl], n_substeps, rec_idx, noisy, dt)
         xs.append(x)
         vs.append(v)
     return np.concatenate(xs), np.concatenate(vs)
@@ -259,15 +279,18 @@ def rollout_batch(
     *,
     record_hz: float = 30.0,
     noise: bool | None = None,
+    precision: str = "float64",
 ) -> RolloutBatch:
-    """``len(seeds)`` rollouts of one drive; each seed fixes its start jitter and its noise."""
+    """``len(seeds)`` rollouts of one drive; each seed fixes its start jitter and its noise
+    (``precision``: the kernel's, see :func:`rollout_lanes`)."""
     seeds = np.asarray(list(seeds), dtype=np.int64)
     n = n_substeps_for(params, duration_s)
     rec = record_indices(params, n, record_hz)
     pidx, period = poincare_indices(drive, params, n)
     all_idx = np.union1d(rec, pidx)
     b = seeds.size
-    out_x, out_v = rollout_lanes([params] * b, [drive] * b, seeds, n, all_idx, noise=noise)
+    out_x, out_v = rollout_lanes([params] * b, [drive] * b, seeds, n, all_idx, noise=noise,
+                                 precision=precision)  # fmt: skip
     where_rec = np.searchsorted(all_idx, rec)
     where_p = np.searchsorted(all_idx, pidx)
     states = np.concatenate(
@@ -286,6 +309,15 @@ def rollout_batch(
         poincare_states=states,
         period_s=period,
     )
+
+
+PRECISIONS = ("float64", "float32")
+
+
+def _precision(name: str) -> np.dtype:
+    if name not in PRECISIONS:
+        raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {name!r}")
+    return np.dtype(name)
 
 
 def threads() -> int:

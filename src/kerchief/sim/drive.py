@@ -119,11 +119,27 @@ def ou_draws(
     """The seeded draws of an OU jitter: start state (3,), unit normals (n, 3) (into ``out``
     when given), a and kick."""
     rng = np.random.default_rng(seed)
-    a = math.exp(-substep_s / tau_s)
-    kick = sigma_m * math.sqrt(1.0 - a * a)
+    a, kick = ou_coefficients(substep_s, sigma_m, tau_s)
     state = sigma_m * rng.standard_normal(3)
     noise = rng.standard_normal((n, 3), out=out)
     return state, noise, a, kick
+
+
+def ou_coefficients(substep_s: float, sigma_m: float, tau_s: float) -> tuple[float, float]:
+    """(a, kick) of the OU recursion s_{k+1} = a s_k + kick N(0, 1), stationary std sigma."""
+    a = math.exp(-substep_s / tau_s)
+    return a, sigma_m * math.sqrt(1.0 - a * a)
+
+
+def damping_rng(seed: int) -> np.random.Generator:
+    """The generator of one seed's stochastic damping draws."""
+    return np.random.default_rng([seed, 1])
+
+
+def damping_sigma(params: SimParams, substep_s: float) -> tuple[float, float]:
+    """(sigma of log xi_rand per sub-step, the cap on xi_rand so xi xi_rand <= 1)."""
+    return (params.damping_noise_per_sqrt_s * math.sqrt(substep_s),
+            1.0 / params.velocity_factor(substep_s))  # fmt: skip
 
 
 def ou_jitter(n: int, substep_s: float, sigma_m: float, tau_s: float, seed: int) -> np.ndarray:
@@ -140,12 +156,11 @@ def damping_noise(
 ) -> np.ndarray:
     """The stochastic damping factor xi_rand (n,) (into ``out`` when given), capped so
     xi xi_rand never amplifies."""
-    rng = np.random.default_rng([seed, 1])
-    sig = params.damping_noise_per_sqrt_s * math.sqrt(substep_s)
-    xi_rand = rng.standard_normal(n_substeps, out=out)
+    sig, cap = damping_sigma(params, substep_s)
+    xi_rand = damping_rng(seed).standard_normal(n_substeps, out=out)
     xi_rand *= sig
     np.exp(xi_rand, out=xi_rand)
-    return np.minimum(xi_rand, 1.0 / params.velocity_factor(substep_s), out=xi_rand)
+    return np.minimum(xi_rand, cap, out=xi_rand)
 
 
 def drive_noise(

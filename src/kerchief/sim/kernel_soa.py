@@ -6,7 +6,9 @@ into SIMD code. The physics and the order of every floating-point operation are 
 :func:`kerchief.sim.kernel_numba.integrate_one` without collisions (gravity + springs +
 tethers -> v += h f / m -> v *= xi xi_rand -> x += h v), so results equal the NumPy
 reference to rounding (divisions are taken once per spring as a reciprocal, and h / m once per
-lane: a few ulp per step, far inside the 1e-9 m tested). Per-lane parameters (mass, k_s, k_c, c, xi, rest lengths, material
+lane: a few ulp per step, far inside the 1e-9 m tested). The same code runs float32 lanes
+when every array and ``h`` are float32 (``precision="float32"`` in :mod:`kerchief.sim.batch`;
+its error against float64 is bounded in tests/sim/test_sim_precision.py). Per-lane parameters (mass, k_s, k_c, c, xi, rest lengths, material
 layout) let one call run different parameter sets; ``held`` keeps the contact at row 0 (the
 drape settling).
 """
@@ -36,19 +38,21 @@ def soa_steps(x, v, contact, e, xi_rand, held, lane, grav, si, sj, rest, mat, h,
     npart = x.shape[0]
     w_n = x.shape[2]
     ns = si.shape[0]
-    f = np.empty((npart, 3, w_n))
-    dv = np.empty((3, w_n))
-    hm = np.empty(w_n)
+    dt = x.dtype  # float64, or float32 lanes (twice as many per vector): one precision
+    one = np.ones(1, dt)[0]
+    f = np.empty((npart, 3, w_n), dt)
+    dv = np.empty((3, w_n), dt)
+    hm = np.empty(w_n, dt)
     ks = lane[L_KS]
     kc = lane[L_KC]
     c = lane[L_C]
     xi = lane[L_XI]
-    mg = np.empty((3, w_n))
+    mg = np.empty((3, w_n), dt)
     for w in range(w_n):
         hm[w] = h / lane[L_MASS, w]
         for j in range(3):
             mg[j, w] = lane[L_MASS, w] * grav[j]
-    inv_h = 1.0 / h
+    inv_h = one / h
     nrec = rec_idx.shape[0]
     r = 0
     for k in range(n + 1):
@@ -76,7 +80,7 @@ def soa_steps(x, v, contact, e, xi_rand, held, lane, grav, si, sj, rest, mat, h,
                 dx1 = xb[1, w] - xa[1, w]
                 dx2 = xb[2, w] - xa[2, w]
                 ln = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
-                inv = 1.0 / ln
+                inv = one / ln
                 u0, u1, u2 = dx0 * inv, dx1 * inv, dx2 * inv
                 kk = ks[w] if ln > rs[w] else kc[w]
                 rv = (
@@ -103,7 +107,7 @@ def soa_steps(x, v, contact, e, xi_rand, held, lane, grav, si, sj, rest, mat, h,
                 ln = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2)
                 ex = ek[w] - mi[0, w]
                 rl = math.sqrt(ex * ex + mi[1, w] * mi[1, w])
-                inv = 1.0 / ln
+                inv = one / ln
                 u0, u1, u2 = dx0 * inv, dx1 * inv, dx2 * inv
                 kk = ks[w] if ln > rl else kc[w]
                 rv = (
@@ -131,6 +135,20 @@ def soa_many(x, v, contact, e, xi_rand, held, lane, grav, si, sj, rest, mat, h, 
     for ci in nb.prange(x.shape[0]):
         soa_steps(x[ci], v[ci], contact[ci], e[ci], xi_rand[ci], held, lane[ci], grav, si, sj,
                   rest[ci], mat[ci], h, rec_idx, out_x[ci], out_v[ci])  # fmt: skip
+
+
+@nb.njit(cache=True, error_model="numpy")
+def lane_draws(jit_rng, damp_rng, sigma_m, damp_sigma, damp_cap, jit0, jit_noise, xi_rand):
+    """One lane's noise, compiled, in the order and with the arithmetic of the NumPy draws
+    (``drive.ou_draws`` from ``jit_rng``, ``drive.damping_noise`` from ``damp_rng``): the OU
+    start jit0 (3,), its unit normals jit_noise (n+1, 3), the damping factors xi_rand (n,)."""
+    for j in range(3):
+        jit0[j] = sigma_m * jit_rng.standard_normal()
+    for k in range(jit_noise.shape[0]):
+        for j in range(3):
+            jit_noise[k, j] = jit_rng.standard_normal()
+    for k in range(xi_rand.shape[0]):
+        xi_rand[k] = min(math.exp(damp_rng.standard_normal() * damp_sigma), damp_cap)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")

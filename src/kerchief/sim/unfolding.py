@@ -10,13 +10,15 @@ and the crossings of any two edges' lines) one edge is the farthest, and the uni
 sum of exact triangles under those edges. ``overlap`` is the area covered twice or more
 (sum of the triangles' areas minus the union): a folded frame.
 
-:func:`fan_union_area` takes a compiled shortcut for the usual, unfolded frame: when every
-triangle turns the same way about the apex and the ring winds round it exactly once, the
-triangles tile their union, which is then the sum of their areas (overlap 0). Only the
-frames it cannot certify go through :func:`fan_union_area_numpy`, the reference.
+:func:`fan_union_area` is compiled, with a shortcut for the usual, unfolded frame: when
+every triangle turns the same way about the apex and the ring winds round it exactly once,
+the triangles tile their union, which is then the sum of their areas (overlap 0); other
+frames take the breakpoint construction. :func:`fan_union_area_numpy` is its reference.
 """
 
 from __future__ import annotations
+
+import math
 
 import numba as nb
 import numpy as np
@@ -37,60 +39,118 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _tiled_fans(ring, apex, area):
-    """Per fan k of ``ring`` (N, n, 2), ``apex`` (N, 2): whether its triangles tile their
-    union (all of one orientation, winding number 1), and then the union area in ``area``."""
-    m = ring.shape[0]
-    n = ring.shape[1]
-    ok = np.zeros(m, np.bool_)
+def _tiled(p, area):
+    """Whether the fan p (n, 2) about the origin tiles its union (all triangles of one
+    orientation, winding number 1); then its union area goes to area[0]."""
+    n = p.shape[0]
+    pos = neg = ups = downs = 0
+    tri = 0.0
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        c = p[i, 0] * p[j, 1] - p[i, 1] * p[j, 0]
+        tri += c
+        pos += c > 0.0
+        neg += c < 0.0
+        # an edge turning one way crosses the line y = 0 only on the ray x > 0 when it
+        # goes up (counter-clockwise) or down (clockwise): those crossings count windings
+        ups += (p[i, 1] < 0.0) & (p[j, 1] >= 0.0)
+        downs += (p[i, 1] >= 0.0) & (p[j, 1] < 0.0)
+    if pos == n and ups == 1:
+        area[0] = 0.5 * tri
+        return True
+    if neg == n and downs == 1:
+        area[0] = -0.5 * tri
+        return True
+    return False
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _breakpoint_union(p, ang):
+    """The union area of any fan p (n, 2) about the origin: the NumPy reference's
+    construction, step for step (``ang``: scratch of n + n (n - 1) / 2 angles)."""
+    n = p.shape[0]
+    m = 0
+    for i in range(n):
+        ang[m] = math.atan2(p[i, 1], p[i, 0])
+        m += 1
+    for i in range(n):
+        ip = i + 1 if i + 1 < n else 0
+        ex_i, ey_i = p[ip, 0] - p[i, 0], p[ip, 1] - p[i, 1]
+        for j in range(i + 1, n):
+            jp = j + 1 if j + 1 < n else 0
+            ex_j, ey_j = p[jp, 0] - p[j, 0], p[jp, 1] - p[j, 1]
+            den = ex_i * ey_j - ey_i * ex_j
+            s = ((p[j, 0] - p[i, 0]) * ey_j - (p[j, 1] - p[i, 1]) * ex_j) / den
+            a = math.atan2(p[i, 1] + s * ey_i, p[i, 0] + s * ex_i)
+            ang[m] = a if math.isfinite(a) else ang[0]
+            m += 1
+    ang.sort()
+    union = 0.0
     for k in range(m):
-        ax, ay = apex[k, 0], apex[k, 1]
-        pos = 0
-        neg = 0
-        ups = 0
-        downs = 0
+        a0 = ang[k]
+        a1 = ang[k + 1] if k + 1 < m else ang[0] + 2 * np.pi
+        mid = 0.5 * (a0 + a1)
+        dx, dy = math.cos(mid), math.sin(mid)
+        best, r_best = -1, 0.0
+        for i in range(n):
+            ip = i + 1 if i + 1 < n else 0
+            px, py, qx, qy = p[i, 0], p[i, 1], p[ip, 0], p[ip, 1]
+            ex, ey = qx - px, qy - py
+            t2 = px * qy - py * qx
+            inside = ((px * dy - py * dx) * t2 > 0) & ((dx * qy - dy * qx) * t2 > 0)
+            r = (px * ey - py * ex) / (dx * ey - dy * ex) if inside else 0.0
+            if best < 0 or r > r_best or (math.isnan(r) and not math.isnan(r_best)):
+                best, r_best = i, r  # np.argmax: the first maximum, a NaN counting as one
+        if not r_best > 0:
+            continue
+        bp = best + 1 if best + 1 < n else 0
+        px, py = p[best, 0], p[best, 1]
+        ex, ey = p[bp, 0] - px, p[bp, 1] - py
+        num = px * ey - py * ex
+        r0 = num / (math.cos(a0) * ey - math.sin(a0) * ex)
+        r1 = num / (math.cos(a1) * ey - math.sin(a1) * ex)
+        piece = 0.5 * r0 * r1 * math.sin(a1 - a0)
+        if math.isfinite(piece):
+            union += piece
+    return union
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _fan_areas(ring, apex, union, overlap):
+    """(union, overlap) of every fan k of ``ring`` (N, n, 2) about ``apex`` (N, 2)."""
+    n = ring.shape[1]
+    p = np.empty((n, 2))
+    ang = np.empty(n + n * (n - 1) // 2)
+    area = np.empty(1)
+    for k in range(ring.shape[0]):
         tri = 0.0
         for i in range(n):
-            j = i + 1 if i + 1 < n else 0
-            px, py = ring[k, i, 0] - ax, ring[k, i, 1] - ay
-            qx, qy = ring[k, j, 0] - ax, ring[k, j, 1] - ay
-            c = px * qy - py * qx
-            tri += c
-            pos += c > 0.0
-            neg += c < 0.0
-            # an edge turning one way crosses the line y = 0 only on the ray x > 0 when it
-            # goes up (counter-clockwise) or down (clockwise): those crossings count windings
-            ups += (py < 0.0) & (qy >= 0.0)
-            downs += (py >= 0.0) & (qy < 0.0)
-        if pos == n and ups == 1:
-            ok[k] = True
-            area[k] = 0.5 * tri
-        elif neg == n and downs == 1:
-            ok[k] = True
-            area[k] = -0.5 * tri
-    return ok
+            p[i, 0] = ring[k, i, 0] - apex[k, 0]
+            p[i, 1] = ring[k, i, 1] - apex[k, 1]
+        if _tiled(p, area):
+            union[k], overlap[k] = area[0], 0.0
+            continue
+        for i in range(n):
+            ip = i + 1 if i + 1 < n else 0
+            tri += abs(p[i, 0] * p[ip, 1] - p[i, 1] * p[ip, 0])
+        union[k] = _breakpoint_union(p, ang)
+        overlap[k] = max(0.5 * tri - union[k], 0.0)
 
 
 def fan_union_area(ring_xy: np.ndarray, apex_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(union area, overlap area) of the triangles (apex, ring i, ring i + 1);
     ``ring_xy`` (..., n, 2), ``apex_xy`` (..., 2), any units (areas in their square)."""
     ring = np.asarray(ring_xy, dtype=float)
-    apex = np.broadcast_to(np.asarray(apex_xy, dtype=float), (*ring.shape[:-2], 2))
     shape = ring.shape[:-2]
+    apex = np.broadcast_to(np.asarray(apex_xy, dtype=float), (*shape, 2))
     flat_ring = np.ascontiguousarray(ring.reshape(-1, *ring.shape[-2:]))
-    flat_apex = np.ascontiguousarray(apex.reshape(-1, 2))
     union = np.empty(flat_ring.shape[0])
-    ok = _tiled_fans(flat_ring, flat_apex, union)
-    overlap = np.zeros_like(union)
-    rest = ~ok
-    if rest.any():
-        union[rest], overlap[rest] = fan_union_area_numpy(flat_ring[rest], flat_apex[rest])
+    overlap = np.empty_like(union)
+    _fan_areas(flat_ring, np.ascontiguousarray(apex.reshape(-1, 2)), union, overlap)
     return union.reshape(shape), overlap.reshape(shape)
 
 
-def fan_union_area_numpy(
-    ring_xy: np.ndarray, apex_xy: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def fan_union_area_numpy(ring_xy: np.ndarray, apex_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The reference of :func:`fan_union_area`: the breakpoint construction for any fan."""
     p = np.asarray(ring_xy, dtype=float) - np.asarray(apex_xy, dtype=float)[..., None, :]
     q = np.roll(p, -1, axis=-2)

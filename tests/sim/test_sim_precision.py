@@ -1,0 +1,69 @@
+"""float32 lanes of the SoA batch: an option whose error against float64 is bounded here,
+and the kernel's machine code is packed vector arithmetic in both precisions."""
+
+from __future__ import annotations
+
+import platform
+import re
+
+import numba
+import numpy as np
+import pytest
+
+from kerchief.control.strategies import make_strategy
+from kerchief.errors import ConfigError
+from kerchief.sim import SimParams
+from kerchief.sim import kernel_soa as ks
+from kerchief.sim.batch import rollout_batch, rollout_lanes
+
+
+def test_float32_stays_within_its_bound_of_float64_without_noise():
+    # measured: 3e-3 at most (the spin-up at 4 s), 8e-6 on the final unfolding (16 seeds,
+    # 10 s); with noise, single rollouts part during the spin-up (up to 0.4), which is
+    # why the fit keeps float64
+    p, drive = SimParams(), make_strategy("accel")
+    a = rollout_batch(p, drive, 6.0, range(4))
+    b = rollout_batch(p, drive, 6.0, range(4), precision="float32")
+    err = np.abs(a.unfolding - b.unfolding)
+    assert err.max() < 1e-2
+    assert 0 < np.abs(a.final_unfolding() - b.final_unfolding()).max() < 1e-3
+    # float32 really ran: its error is far above float64's rounding
+    assert err.max() > 1e-7
+
+
+def test_an_unknown_precision_is_refused():
+    with pytest.raises(ConfigError, match="precision"):
+        rollout_lanes([SimParams()], [make_strategy("accel")], [0], 10, np.arange(3),
+                      precision="float16")  # fmt: skip
+
+
+def _cpu_has_avx() -> bool:
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            return " avx" in f.read()
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(
+    platform.machine() not in ("x86_64", "AMD64") or not _cpu_has_avx(),
+    reason="needs an x86-64 CPU with AVX (packed ymm/zmm registers) to inspect",
+)
+@pytest.mark.parametrize("dtype, suffix", [(np.float64, "pd"), (np.float32, "ps")])
+def test_the_soa_kernel_is_packed_vector_code(dtype, suffix):
+    steps = numba.njit(error_model="numpy")(ks.soa_steps.py_func)  # uncached: asm
+    w, n = 16, 4
+    z = lambda *s: np.zeros((*s, w), dtype)  # noqa: E731
+    lane = np.ones((ks.N_LANE, w), dtype)
+    x = np.random.default_rng(0).normal(size=(8, 3, w)).astype(dtype)
+    si, sj = np.array([0, 1], np.int64), np.array([1, 2], np.int64)
+    steps(x, z(8, 3), z(n + 1, 3), z(n + 1), np.ones((n, w), dtype), False, lane,
+          np.array([0, 0, -9.8], dtype), si, sj, np.ones((2, w), dtype), z(8, 2),
+          dtype(1e-3), np.array([n], np.int64), z(1, 8, 3), z(1, 8, 3))  # fmt: skip
+    asm = next(iter(steps.inspect_asm().values()))
+    packed = re.findall(rf"^\s*v(sqrt|div|mul|add|sub|fmadd\w*)({suffix})\s.*%[yz]mm", asm, re.M)
+    ops = {op for op, _ in packed}
+    # the spring and tether lengths and their reciprocals, 4 to 16 lanes at once
+    assert "sqrt" in ops, "the square roots are not packed"
+    assert "div" in ops, "the reciprocals are not packed"
+    assert len(packed) >= 40, f"only {len(packed)} packed {suffix} ops in the SoA kernel"
