@@ -149,7 +149,7 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
             ou_a[b], ou_kick[b] = ou_coefficients(h, p.contact_jitter_m, p.contact_jitter_tau_s)
             lane_draws(np.random.default_rng(jitter_seed(s)), damping_rng(s), p.contact_jitter_m,
                        *damping_sigma(p, h), jit0[b], jit_noise[b], xi_rand[b])  # fmt: skip
-        x[b] = flat_state(p, d, s)[0]
+        x[b] = flat_state(p, d, s, planes[index[id(d)]][0])[0]
         rest[b] = p.springs[2]
         mat[b] = p.material_xy_m
 
@@ -198,19 +198,22 @@ def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np
         a = a.reshape(n_chunks, w, *a.shape[1:])
         return np.ascontiguousarray(np.moveaxis(a, 1, -1))
 
-    one = lambda a: np.repeat(np.asarray(a)[None], b_n, axis=0)  # noqa: E731
+    def one(a):  # the same array in every lane: broadcast, then one contiguous copy
+        a = np.asarray(a, dtype=float)[None, ..., None]
+        return np.ascontiguousarray(np.broadcast_to(a, (n_chunks, *a.shape[1:-1], w)))
+
     pk = pack_params(params, arrays.substep_s)
-    lane = np.empty((b_n, N_LANE))
-    lane[:, L_MASS], lane[:, L_KS], lane[:, L_KC] = pk[0], pk[1], pk[2]
-    lane[:, L_C], lane[:, L_XI] = pk[3], pk[7]
+    vals = np.empty(N_LANE)
+    vals[L_MASS], vals[L_KS], vals[L_KC], vals[L_C], vals[L_XI] = pk[0], pk[1], pk[2], pk[3], pk[7]
+    lane = one(vals)
     xc, vc = chunked(x), chunked(v)
     out_x = np.zeros((n_chunks, 1, N_PARTICLES, 3, w))
     out_v = np.zeros_like(out_x)
     si, sj, rest = params.springs
-    soa_many(xc, vc, chunked(one(arrays.contact_m)), chunked(one(arrays.rest_radius_m)),
-             chunked(one(arrays.xi_rand)), False, chunked(lane), params.gravity_vec_m_s2, si,
-             sj, chunked(one(rest)), chunked(one(params.material_xy_m)), arrays.substep_s,
-             np.array([n], np.int64), out_x, out_v)  # fmt: skip
+    soa_many(xc, vc, one(arrays.contact_m), one(arrays.rest_radius_m), one(arrays.xi_rand),
+             False, lane, params.gravity_vec_m_s2, si, sj, one(rest),
+             one(params.material_xy_m), arrays.substep_s, np.array([n], np.int64), out_x,
+             out_v)  # fmt: skip
 
     def lanes_first(a):
         return np.moveaxis(a[:, 0], 3, 1).reshape(lanes, -1)[:b_n]

@@ -49,9 +49,12 @@ def run_kernel(
     return out_x, out_v
 
 
-def flat_state(params: SimParams, drive: object, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """The flat start: material layout shifted so the contact sits at material point e."""
-    p0 = plane_positions(drive, np.array([0.0]))[0]
+def flat_state(
+    params: SimParams, drive: object, seed: int, plane0_m: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The flat start: material layout shifted so the contact sits at material point e
+    (``plane0_m``: the drive's plane position at t = 0 when the caller has it)."""
+    p0 = plane_positions(drive, np.array([0.0]))[0] if plane0_m is None else plane0_m
     e0 = {"radius": math.hypot(p0[0], p0[1]), "initial": math.hypot(p0[0], p0[1])}.get(
         params.rest_follow, 0.0
     )
