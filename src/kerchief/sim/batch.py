@@ -162,10 +162,10 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     e = chunked(rest_by_drive[drive_of])
     xi_c = chunked(xi_rand) if noisy else np.ones((n_chunks, n, w), dt)
     si, sj, _ = p0.springs
+    n_settle = int(round(p0.settle_s / h)) if p0.initial_state == "drape" else 0
     grav, h = p0.gravity_vec_m_s2.astype(dt), dt.type(h)
     rest_c, mat_c = chunked(rest), chunked(mat)
     xc, vc = chunked(x), np.zeros((n_chunks, N_PARTICLES, 3, w), dt)
-    n_settle = int(round(p0.settle_s / h)) if p0.initial_state == "drape" else 0
     if n_settle > 0:  # hang still with the contact held at its first, noise-free position
         held = np.ascontiguousarray(
             chunked(np.stack(planes)[drive_of][:, :1] @ p0.basis)
@@ -180,7 +180,7 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
              si, sj, rest_c, mat_c, h, rec_idx, out_x, out_v)  # fmt: skip
 
     def lanes_first(a):  # (C, r, 8, 3, W) -> (C W, r, 8, 3)
-        return np.moveaxis(a, 4, 1).reshape(lanes, *a.shape[1:4])[:b_n].astype(float)
+        return np.moveaxis(a, 4, 1).reshape(lanes, *a.shape[1:4])[:b_n].astype(float, copy=False)
 
     return lanes_first(out_x), lanes_first(out_v)
 
