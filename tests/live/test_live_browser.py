@@ -11,7 +11,6 @@ import time
 
 import cv2
 import numpy as np
-import pytest
 
 from cdp_client import DevToolsPage
 from session_copies import copy_session
@@ -63,10 +62,6 @@ def _series_columns(img: np.ndarray) -> int:
     return int(near.any(axis=0).sum())
 
 
-@pytest.mark.skip(
-    reason="after merging main at 1754810 the served viewer stays on rerun's welcome page in "
-    "headless Chromium (not connected to the data stream); passed before that merge; open"
-)
 def test_the_served_viewer_draws_the_unfolding_plot(
     small_twin_session, tmp_path, requires_chromium
 ):
@@ -84,11 +79,7 @@ def test_the_served_viewer_draws_the_unfolding_plot(
             # look until the line is drawn (the viewer loads, then streams the recording),
             # however long a loaded machine takes: no fixed wait
             deadline = time.monotonic() + 300
-            looks = 0
             while time.monotonic() < deadline:
-                looks += 1
-                if looks % 30 == 0:  # seen once: a viewer left on its welcome page, not
-                    page.call("Page.navigate", url=url)  # connected to the data: load again
                 try:
                     png = page.screenshot_png()
                 except RuntimeError:  # the page is (re)loading: look again

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -99,3 +100,13 @@ def test_pacing_follows_the_recorded_clock_and_rejects_bad_speed():
     with pytest.raises(ConfigError, match="queue size"):
         DropOldestQueue(0)
     assert math.isnan(run_live([], _measure, ListSink()).to_dict()["latency_ms_p95"])
+
+
+def test_the_callers_stop_is_read_never_set():
+    """``live --serve --hold`` waits on the stop event it gave the runner after the source
+    ends: the runner ending its own threads must leave it unset."""
+    stop = threading.Event()
+    stats = run_live(_frames(5), _measure, ListSink(), stop=stop, drop_oldest=False)
+    assert stats.frames_logged == 5 and not stop.is_set()
+    stop.set()  # a set stop ends the source before its first frame
+    assert run_live(_frames(5), _measure, ListSink(), stop=stop).frames_in == 0

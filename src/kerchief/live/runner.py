@@ -143,9 +143,15 @@ def run_live(
     ``sink`` must already be open; it is written from the calling thread only.
     ``drop_oldest``: a real-time source drops the oldest frame when a stage falls behind
     (counted); False applies back-pressure instead, so every frame is processed.
+    ``stop`` is only read: the runner ends its stage threads with its own event, so a
+    caller that waits on ``stop`` afterwards (``live --serve --hold``) still waits.
     """
     stats = LiveStats()
-    stop = stop or threading.Event()
+    halt = threading.Event()  # the stage threads end when it or the caller's stop is set
+
+    def stopping() -> bool:
+        return halt.is_set() or (stop is not None and stop.is_set())
+
     q_frames = DropOldestQueue(queue_size, drop_oldest)
     q_records = DropOldestQueue(queue_size, drop_oldest)
     received: dict[int, int] = {}
@@ -158,7 +164,7 @@ def run_live(
         previous: int | None = None
         try:
             for frame in frames:
-                if stop.is_set():
+                if stopping():
                     break
                 with lock:
                     received[frame.index] = time.monotonic_ns()
@@ -177,11 +183,11 @@ def run_live(
         try:
             for record in process(iter(q_frames)):
                 q_records.put(record)
-                if stop.is_set():
+                if stopping():
                     break
         except BaseException as exc:
             errors.append(exc)
-            stop.set()
+            halt.set()
         finally:
             q_records.close()
 
@@ -213,11 +219,8 @@ def run_live(
             stats.frames_logged += 1
             if on_record is not None:
                 on_record(record)
-    except BaseException:
-        stop.set()
-        raise
     finally:
-        stop.set()
+        halt.set()
         q_frames.abandon()  # release a source waiting for room
         q_records.abandon()
         q_frames.close()  # unblock the worker if the log stage ended first
