@@ -35,6 +35,9 @@ def test_scripted_accel_evaluates_as_the_recorder_records(tmp_path, capsys):
     )
     assert result["unfolding_steady_mean"]["mean"] == episode["unfolding_steady_mean"]
     assert result["success_rate"] == float(episode["unfolding_steady_mean"] >= 0.9)
+    # t90 as process reports it: a time, or null with the reason; the group counts it
+    assert (episode["t90_s"] is None) == (episode["t90_reason"] is not None), episode
+    assert result["t90_s"]["n"] + result["t90_s"]["not_reached"] == 1
     # the episode is a session like the recording: same frames, CAN, manifest strategy
     manifest = json.loads((out / "episode_000/session.json").read_text())
     assert manifest["strategy"]["name"] == "scripted-accel"

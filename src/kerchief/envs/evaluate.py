@@ -22,6 +22,7 @@ from kerchief.envs.spin import SpinEnv
 from kerchief.errors import ConfigError
 from kerchief.fileio.atomic import atomic_write_json
 from kerchief.jsonable import to_jsonable
+from kerchief.reports.html import fmt_reached, fmt_t90, mean_sd
 
 SCRIPTED_PREFIX = "scripted:"
 MAX_EPISODES = 10_000
@@ -100,6 +101,7 @@ def evaluate(
             row.update(
                 unfolding_steady_mean=summary.get("unfolding_steady_mean"),
                 t90_s=summary.get("t90_s"),
+                t90_reason=summary.get("t90_reason"),  # why it is null: not reached
                 tracking_rmse_mm=summary.get("tracking_rmse_mm"),
             )
             rows.append(row)
@@ -111,14 +113,16 @@ def evaluate(
         [r["session"] for r in rows], out, success_threshold=success_threshold,
         stem="evaluation", title=f"Evaluation of {policy.name}",
     )  # fmt: skip
-    steady = np.array([r["unfolding_steady_mean"] or math.nan for r in rows], dtype=float)
+    steady = _values(rows, "unfolding_steady_mean")
+    t90 = _mean_sd(_values(rows, "t90_s"))  # of the t90s reached; the others counted
+    t90["not_reached"] = len(rows) - t90["n"]
     result = {
         "policy": policy.name,
         "episodes": rows,
         "success_threshold": success_threshold,
         "success_rate": float(np.mean(np.nan_to_num(steady, nan=-1.0) >= success_threshold)),
         "unfolding_steady_mean": _mean_sd(steady),
-        "t90_s": _mean_sd(np.array([r["t90_s"] or math.nan for r in rows], dtype=float)),
+        "t90_s": t90,
         "html": page["html"],
         "sessions_table": page.get("sessions_table"),
     }
@@ -127,30 +131,30 @@ def evaluate(
     return result
 
 
+def _values(rows: list[dict], key: str) -> np.ndarray:
+    """A column of the episode rows, None (not reached, no steady state) as NaN."""
+    return np.array([math.nan if r[key] is None else r[key] for r in rows], dtype=float)
+
+
 def _mean_sd(values: np.ndarray) -> dict[str, float | int | None]:
-    ok = values[np.isfinite(values)]
-    return {
-        "mean": float(ok.mean()) if ok.size else None,
-        "sd": float(ok.std(ddof=1)) if ok.size > 1 else None,
-        "n": int(ok.size),
-    }
+    mean, sd, n = mean_sd(values)
+    return {"mean": mean, "sd": sd, "n": n}
 
 
 def describe(result: dict[str, Any]) -> str:
-    s, t = result["unfolding_steady_mean"], result["t90_s"]
+    s = result["unfolding_steady_mean"]
     steady = "no steady state" if s["mean"] is None else f"{100 * s['mean']:.1f}%"
     if s["sd"] is not None:
         steady += f" ± {100 * s['sd']:.1f}"
     lines = [
         f"{result['policy']}: {len(result['episodes'])} episodes, success "
         f"{result['success_rate']:.0%} (steady mean ≥ {result['success_threshold']:.0%}), "
-        f"steady unfolding {steady}, t90 "
-        + ("never" if t["mean"] is None else f"{t['mean']:.2f} s (n={t['n']})"),
+        f"steady unfolding {steady}, t90 {fmt_reached(r['t90_s'] for r in result['episodes'])}",
     ]
     lines += [
         f"  episode {i}: seed {r['seed']}, return {r['return']:.1f}, steady "
         + ("none" if r["unfolding_steady_mean"] is None else f"{r['unfolding_steady_mean']:.3f}")
-        + f", clipped commands {r['commands_clipped']}"
+        + f", t90 {fmt_t90(r)}, clipped commands {r['commands_clipped']}"
         for i, r in enumerate(result["episodes"])
     ]
     lines.append(f"page: {result['html']}")

@@ -38,6 +38,7 @@ from kerchief.reports.html import (
     figure_html,
     finite,
     fmt_mean_sd,
+    fmt_reached,
     fmt_num,
     fmt_pct,
     fmt_pp,
@@ -233,20 +234,11 @@ def _group_html(sessions: pd.DataFrame, threshold: float) -> str:
         rows.append(
             [name, len(g)]
             + [fmt_mean_sd(g[c], **GROUPED[c]) for c in ("unfolding_steady_mean", "unfolding_cv")]
-            + [_t90_cell(g)]
+            + [fmt_reached(g["t90_s"], **GROUPED["t90_s"])]
             + [f"{ok}/{len(g)} ({ok / len(g):.0%})"]
             + [fmt_mean_sd(g[c], **GROUPED[c]) for c in ("tracking_rmse_mm", "sim_unfolding_steady_mean", "steady_mean_diff")]
         )  # fmt: skip
     return table(header, rows, [False] + [True] * 8)
-
-
-def _t90_cell(g: pd.DataFrame) -> str:
-    """Mean ± sd of the t90s reached, and how many reached it: a t90 not reached (null) is
-    counted, never averaged in."""
-    reached = int(g["t90_s"].notna().sum())
-    if reached == 0:
-        return f"not reached (0/{len(g)})"
-    return f"{fmt_mean_sd(g['t90_s'], **GROUPED['t90_s'])} ({reached}/{len(g)} reached)"
 
 
 def _sessions_html(sessions: list[Session], table_: pd.DataFrame, out_dir: Path) -> str:

@@ -115,6 +115,17 @@ def fmt_mean_sd(
     return f"{mean * scale:{spec}} ± {sd * scale:{spec.replace('+', '')}}{tail}"
 
 
+def fmt_reached(values: Iterable[Any], spec: str = ".2f", unit: str = "s") -> str:
+    """A censored time (t90) over a group: mean ± sd of the times reached and how many of
+    all reached it, "3.20 ± 0.10 s (2/3 reached)" or "not reached (0/2)"; a time not
+    reached (None or NaN) is counted, never averaged in."""
+    values = list(values)
+    reached = mean_sd(values)[2]
+    if reached == 0:
+        return f"not reached (0/{len(values)})"
+    return f"{fmt_mean_sd(values, spec, unit)} ({reached}/{len(values)} reached)"
+
+
 def fmt_duration_ns(ns: Any) -> str:
     x = finite(ns)
     if x is None:
