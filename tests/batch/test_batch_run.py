@@ -44,6 +44,11 @@ def _partials(sessions: list[Path]) -> list[Path]:
     return [p for s in sessions for p in (s / "derived").rglob(".*.tmp*")]
 
 
+def _staging(sessions: list[Path]) -> list[Path]:
+    """Output folders being built (``.masks.PID-staging``, fileio.atomic.staging_dir)."""
+    return [p for s in sessions for p in (s / "derived").glob(".*-staging")]
+
+
 def test_broken_session_is_reported_and_resume_redoes_nothing(
     template, tmp_path, capsys, monkeypatch
 ):
@@ -99,13 +104,12 @@ def test_batch_killed_with_sigkill_resumes_to_completion(template, tmp_path, cap
     proc = subprocess.Popen(
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
     )
-    deadline = time.monotonic() + 60
-    # kill once work is under way in some session's derived/ (masks are written as frames go)
-    while time.monotonic() < deadline:
-        if any((s / "derived" / "masks").exists() for s in sessions):
-            break
-        time.sleep(0.05)
-    time.sleep(0.5)
+    deadline = time.monotonic() + 120
+    # kill while a session's masks are half written (their staging folder exists), however
+    # long a loaded machine takes to get there, so the resume meets a partial output
+    while time.monotonic() < deadline and not _staging(sessions):
+        assert proc.poll() is None, "the batch ended before it could be killed"
+        time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     complete_before = sum((s / "derived" / "summary.json").exists() for s in sessions)
@@ -116,7 +120,7 @@ def test_batch_killed_with_sigkill_resumes_to_completion(template, tmp_path, cap
     out = json.loads(capsys.readouterr().out)
     assert out["done"] + out["skipped"] == len(sessions)
     assert out["skipped"] == complete_before
-    assert _partials(sessions) == []
+    assert _partials(sessions) == [] and _staging(sessions) == []
     for s in sessions:
         summary = json.loads((s / "derived" / "summary.json").read_text())
         assert summary["inputs_hash"]

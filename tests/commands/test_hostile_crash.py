@@ -125,14 +125,16 @@ def test_batch_survives_a_killed_worker(twin, tmp_path):
     try:
         victim = None
         deadline = time.monotonic() + 120
+        # a worker, once a session is under way (its masks' staging folder exists),
+        # however long a loaded machine takes to get there
         while victim is None and proc.poll() is None and time.monotonic() < deadline:
             workers = [c for c in psutil.Process(proc.pid).children(recursive=True)
                        if "--multiprocessing-fork" in c.cmdline()]  # fmt: skip
-            if workers:
-                time.sleep(1.0)  # let it start on a session
+            started = [p for s in sessions for p in (s / "derived").glob(".masks.*-staging")]
+            if workers and started:
                 victim = workers[0]
             else:
-                time.sleep(0.05)
+                time.sleep(0.02)
         assert victim is not None, "the batch ended before a worker was seen"
         victim.send_signal(signal.SIGKILL)  # what the OOM killer does
         out, err = proc.communicate(timeout=300)

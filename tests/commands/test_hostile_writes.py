@@ -232,10 +232,13 @@ def test_sigterm_during_live_replay_finishes_the_rrd_with_umask_permissions(proc
     me = os.getpid()
 
     def term_when_started() -> None:
+        # once frames are in the recording (each 160x120 frame's raw depth alone is 38 kB),
+        # however long a loaded machine takes to get there
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not list(tmp_path.glob(".live.rrd.*")):
+        while time.monotonic() < deadline and not any(
+            t.stat().st_size > 100_000 for t in tmp_path.glob(".live.rrd.*")
+        ):
             time.sleep(0.02)
-        time.sleep(0.5)
         os.kill(me, signal.SIGTERM)
 
     killer = threading.Thread(target=term_when_started, daemon=True)
