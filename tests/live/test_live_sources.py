@@ -47,8 +47,10 @@ def twin_truth():
 
 def test_live_twin_recording_reads_back_with_documented_entities(tmp_path, capsys, twin_truth):
     out = tmp_path / "live.rrd"
-    argv = ["live", "--camera", "sim", "--can", "sim", "--strategy", "accel",
-            "--duration-s", "2", "--save", str(out), "--no-viewer", "--json"]  # fmt: skip
+    # room for all 2 s of frames: on a loaded machine the stage falls behind yet logs every
+    # frame the twin delivered (dropping to keep up is test_live_runner's subject)
+    argv = ["live", "--camera", "sim", "--can", "sim", "--strategy", "accel", "--queue-size",
+            "64", "--duration-s", "2", "--save", str(out), "--no-viewer", "--json"]  # fmt: skip
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["saved"] == str(out) and not result["interrupted"]
