@@ -7,7 +7,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from kerchief.reports.experiment import Session, _group_html, group_table, session_table
+from kerchief.reports.experiment import (
+    Session,
+    _group_html,
+    describe,
+    group_table,
+    session_table,
+)
 from kerchief.reports.session_report import headline_cards
 
 CENSORED = "reached 90% at 9.73 s but the recording ended 0.27 s later (needs a 1 s hold)"
@@ -41,3 +47,9 @@ def test_group_t90_is_averaged_over_sessions_that_reached_it_and_counts_the_rest
     html = _group_html(table, 0.9)
     assert "not reached (0/2)" in html and "(2/3 reached)" in html
     assert "9.7" not in html  # the censored crossing time is never averaged in
+    # 3.0 and 5.0: mean 4.00, sd (n-1) 1.41; the command's text says the same
+    assert "4.00 ± 1.41 s (2/3 reached)" in html
+    text = describe({"sessions": 5, "groups": groups.reset_index().to_dict(orient="records"),
+                     "html": "r.html", "groups_table": {"csv": "g.csv"}})  # fmt: skip
+    assert "inject: n=2" in text and "t90 not reached (0/2)" in text, text
+    assert "t90 4.00 ± 1.41 s (2/3 reached)" in text, text

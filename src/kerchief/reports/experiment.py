@@ -42,6 +42,7 @@ from kerchief.reports.html import (
     fmt_pct,
     fmt_pp,
     fmt_reached,
+    fmt_reached_stats,
     fmt_t90,
     mean_sd,
     page,
@@ -349,6 +350,7 @@ def describe(result: dict[str, Any]) -> str:
         lines.append(
             f"  {g['group']}: n={g['n']}, steady mean {steady}"
             + (f" ± {100 * sd:.1f}" if sd is not None else "")
+            + f", t90 {fmt_reached_stats(g['t90_s_mean'], g['t90_s_sd'], g['t90_s_n'], g['n'])}"
             + f", success {g['successes']}/{g['n']}, tracking RMSE "
             f"{fmt_num(g['tracking_rmse_mm_mean'], '.2f', 'mm')}, simulated "
             f"{fmt_pct(g['sim_unfolding_steady_mean_mean'])}"

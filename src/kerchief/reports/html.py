@@ -120,10 +120,19 @@ def fmt_reached(values: Iterable[Any], spec: str = ".2f", unit: str = "s") -> st
     all reached it, "3.20 ± 0.10 s (2/3 reached)" or "not reached (0/2)"; a time not
     reached (None or NaN) is counted, never averaged in."""
     values = list(values)
-    reached = mean_sd(values)[2]
-    if reached == 0:
-        return f"not reached (0/{len(values)})"
-    return f"{fmt_mean_sd(values, spec, unit)} ({reached}/{len(values)} reached)"
+    return fmt_reached_stats(*mean_sd(values), len(values), spec, unit)
+
+
+def fmt_reached_stats(
+    mean: Any, sd: Any, reached: int, total: int, spec: str = ".2f", unit: str = "s"
+) -> str:
+    """:func:`fmt_reached` from a group's figures already computed (mean and sd of the
+    ``reached`` times out of ``total``)."""
+    mean, sd = finite(mean), finite(sd)
+    if not reached or mean is None:
+        return f"not reached (0/{total})"
+    spread = f" ± {sd:{spec}}" if sd is not None else ""
+    return f"{mean:{spec}}{spread} {unit} ({int(reached)}/{int(total)} reached)"
 
 
 def fmt_duration_ns(ns: Any) -> str:
