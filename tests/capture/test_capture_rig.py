@@ -251,6 +251,9 @@ def test_the_twin_runs_with_the_rigs_limits_and_control_rate(tmp_path, capsys, m
     page = details_html({"controller": counts})  # what the report shows of them
     clipped = counts["clamps"]["tendon_travel"]
     assert "commands clipped by tendon_travel" in page and f"<td>{clipped} (" in page
+    total = counts["clamps"]["commands_clipped"]
+    assert f"commands clipped by any limit</td><td>{total} (" in page
+    assert "clipped by commands_clipped" not in page
 
 
 def test_a_sim_param_that_contradicts_the_rigs_cloth_is_refused(tmp_path, capsys):

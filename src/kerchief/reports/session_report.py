@@ -256,7 +256,9 @@ def _controller_section(controller: dict | None) -> str:
     ):
         for name, count in (controller.get(group) or {}).items():
             share = f" ({100 * count / cycles:.1f} %)" if cycles else ""
-            rows.append((f"{label} {name}", f"{count}{share}"))
+            # the clamps' total beside the count per limit (a command can hit several)
+            field = "commands clipped by any limit" if name == "commands_clipped" else None
+            rows.append((field or f"{label} {name}", f"{count}{share}"))
     return _kv(rows)
 
 
