@@ -53,6 +53,7 @@ def test_a_short_session_is_refused_for_its_real_reason_and_skip_bad_exports_the
     assert code == 2 and "\n" not in err and not (tmp_path / "ds").exists()
     assert f"its {messages} CAN messages decode" in err and "too short" in err
     assert "record with CAN" not in err
+    assert err.endswith("(--skip-bad leaves it out and exports the others)")  # the way on
     code, out, _ = _run(capsys, "export", "lerobot", str(good), str(short), "--out",
                         str(tmp_path / "ds"), "--json", "--skip-bad")  # fmt: skip
     assert code == 0
@@ -71,6 +72,7 @@ def test_append_from_another_rig_is_refused_with_the_difference(sessions, tmp_pa
     code, _, err = _run(capsys, "export", "lerobot", str(other), "--out", str(ds), "--append")
     assert code == 2 and "\n" not in err
     assert "another rig" in err and "wrist.spool_radius_m" in err
+    assert "--skip-bad" not in err  # the only session given: nothing else to export
     assert (ds / "meta/info.json").read_bytes() == info_before  # nothing was added
     # the same rig appends; skip-bad with only the other rig's session leaves nothing to do
     assert _run(capsys, "export", "lerobot", str(good), "--out", str(ds), "--append")[0] == 0

@@ -183,9 +183,14 @@ def export_lerobot(
         return _export(sessions, out, task, depth, codec, crf, append, on_frame, missing, skip_bad)
 
 
-def _refused(skipped: list[dict[str, str]], skip_bad: bool, session, exc: Exception) -> None:
-    """Note a refused session under --skip-bad, or refuse the export as before."""
+def _refused(
+    skipped: list[dict[str, str]], skip_bad: bool, session, exc: Exception, several: bool
+) -> None:
+    """Note a refused session under --skip-bad, or refuse the export (naming --skip-bad
+    where other sessions could still be exported)."""
     if not skip_bad:
+        if several:
+            raise type(exc)(f"{exc} (--skip-bad leaves it out and exports the others)") from None
         raise exc
     skipped.append({"session": str(session), "reason": " ".join(str(exc).split())})
 
@@ -196,7 +201,7 @@ def _open_all(sessions, skip_bad: bool, skipped: list) -> list[SessionInput]:
         try:
             opened.append(open_session(path))
         except (ConfigError, DataError) as exc:
-            _refused(skipped, skip_bad, path, exc)
+            _refused(skipped, skip_bad, path, exc, several=len(sessions) > 1)
     return opened
 
 
@@ -246,7 +251,7 @@ def _export(sessions, out, task, depth, codec, crf, append, on_frame, missing, s
             check_same_rig(s, rig, out)
             checked.append(s)
         except (ConfigError, DataError) as exc:
-            _refused(skipped, skip_bad, s.path, exc)
+            _refused(skipped, skip_bad, s.path, exc, several=len(inputs) > 1)
     if not checked:
         raise ConfigError(f"no session can be exported; the first refused: {skipped[0]['reason']}")
     inputs = checked
