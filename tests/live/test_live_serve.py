@@ -76,3 +76,38 @@ def test_headless_screenshot_is_not_blank(session, tmp_path, requires_vulkan):
     empty_score = viewers.colourful_fraction(blank)
     score = viewers.colourful_fraction(out)
     assert score > 0.01 and score > 5 * empty_score, (score, empty_score)
+
+
+def test_serve_holds_after_the_replay_until_stopped(session, tmp_path):
+    """``--serve --hold``: once the replay has ended the data stream and the web viewer stay
+    up for the browser, until the stop (Ctrl-C) comes."""
+    import threading
+    import time
+
+    ready, stop, seen = threading.Event(), threading.Event(), {}
+
+    def on_ready(info, started):
+        seen.update(info=info, web=started[0])
+        ready.set()
+
+    targets = ViewerTargets(serve=True, hold_s=float("inf"))
+    replay = threading.Thread(
+        target=lambda: seen.update(result=replay_session(
+            session, targets, speed=0, max_frames=3, on_ready=on_ready, stop=stop)),
+    )  # fmt: skip
+    replay.start()
+    try:
+        assert ready.wait(120), "the servers did not start"
+        deadline = time.monotonic() + 120  # the replay's stage threads end with the replay
+        while any(t.name.startswith("kerchief-live-") for t in threading.enumerate()):
+            assert time.monotonic() < deadline and replay.is_alive(), "the replay did not end"
+            time.sleep(0.05)
+        replay.join(timeout=1.0)
+        assert replay.is_alive(), "stopped serving when the replay ended"
+        grpc_port = int(seen["info"]["grpc_url"].rsplit(":", 1)[1].split("/")[0])
+        assert ("127.0.0.1", grpc_port) in viewers.listening_addresses()
+        assert viewers.listening_addresses(seen["web"].pid)  # the web viewer still serves
+    finally:
+        stop.set()
+        replay.join(timeout=60)
+    assert not replay.is_alive() and seen["result"]["frames_logged"] == 3
