@@ -1,0 +1,287 @@
+"""Starting hypotheses of the colour initialisation (GrabCut) and the choice among them.
+
+Each start is a labelling for GrabCut: with a box, the box itself ("box": outside certain
+background, inside probable cloth), the same with skin-coloured pixels as probable
+background ("box_skin": faces, arms and legs inside a box around a garment on a person), and
+a flood inward from the box edge stopped at edges ("box_flood"); without a box, the
+edge-stopped flood from the frame border ("border") and the unstopped one ("border_open").
+Every start runs GrabCut's first ``probe_iterations``; :func:`settle` chooses one by
+plausibility and boundary contrast, none of it looking at a reference, and runs the rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from kerchief.segmentation.base import Prompt
+from kerchief.segmentation.init_params import InitParams
+from kerchief.segmentation.regions import (
+    boundary_contrast,
+    edge_strength,
+    flood_background,
+    pick_component,
+)
+
+_K = 5  # Gaussian components per class in OpenCV's GrabCut model (65 doubles)
+
+
+def scaled_points(points: list[tuple[int, int]], ox: int, oy: int, s: float) -> list:
+    return [(int((x - ox) * s), int((y - oy) * s)) for x, y in points]
+
+
+@dataclass
+class Crop:
+    """The frame (or box crop) GrabCut runs on, scaled to ``InitParams.side_px``."""
+
+    color: np.ndarray  # the crop at full resolution
+    small: np.ndarray  # the crop scaled by ``s``
+    origin: tuple[int, int]  # (x, y) of the crop in the frame
+    s: float
+    inside: np.ndarray | None  # the prompt box in ``small`` (bool), None without a box
+    lab: np.ndarray  # ``small`` median-filtered, in CIELAB
+    edges: np.ndarray  # edge strength of ``lab``
+    skin: np.ndarray  # skin-coloured pixels of ``small``
+
+
+def crop(color: np.ndarray, box, params: InitParams) -> Crop:
+    H, W = color.shape[:2]
+    ox, oy, cx1, cy1 = 0, 0, W, H
+    if box is not None:
+        bx0, by0, bx1, by1 = box
+        pad = params.box_pad * max(bx1 - bx0, by1 - by0)
+        ox, oy = max(0, int(bx0 - pad)), max(0, int(by0 - pad))
+        cx1, cy1 = min(W, int(np.ceil(bx1 + pad))), min(H, int(np.ceil(by1 + pad)))
+    crop = np.ascontiguousarray(color[oy:cy1, ox:cx1])
+    h, w = crop.shape[:2]
+    s = min(1.0, params.side_px / max(h, w))
+    size = (max(8, int(round(w * s))), max(8, int(round(h * s))))
+    small = cv2.resize(crop, size, interpolation=cv2.INTER_AREA)
+    inside = None
+    if box is not None:
+        hh, ww = small.shape[:2]
+        x0, y0 = int((box[0] - ox) * s), int((box[1] - oy) * s)
+        x1, y1 = int(np.ceil((box[2] - ox) * s)), int(np.ceil((box[3] - oy) * s))
+        inside = np.zeros((hh, ww), bool)
+        inside[max(0, y0) : y1, max(0, x0) : x1] = True
+        if inside.all():  # the box is the whole frame: its border is the background
+            inside = None
+    lab = cv2.cvtColor(cv2.medianBlur(small, 5), cv2.COLOR_RGB2LAB)
+    return Crop(crop, small, (ox, oy), s, inside, lab, edge_strength(lab), skin_pixels(small))
+
+
+def _flood_labels(
+    c: Crop, params: InitParams, seeds: np.ndarray, stop_at_edges: bool = True
+) -> np.ndarray:
+    """GrabCut labels: ``seeds`` certain background, what the edge-stopped flood from them
+    reaches probable background, the rest probable cloth (smaller steps when the flood
+    leaves no solid core: it leaked through a weak spot of the cloth's edge)."""
+    hh, ww = seeds.shape
+    free = np.count_nonzero(~seeds)
+    core_px = max(3.0, params.core_frac * min(hh, ww))
+    barrier = c.edges > params.edge_levels if stop_at_edges else None
+    for step in (params.flood_step, params.flood_step / 2, params.flood_step / 4):
+        flooded = flood_background(c.lab, seeds, step, barrier)
+        inside = cv2.distanceTransform((~flooded).astype(np.uint8), cv2.DIST_L2, 3)
+        if np.count_nonzero(inside > core_px) >= params.min_core_frac * free:
+            break
+    gc = np.where(flooded, cv2.GC_PR_BGD, cv2.GC_PR_FGD).astype(np.uint8)
+    gc[seeds] = cv2.GC_BGD
+    return gc
+
+
+def hypotheses(c: Crop, params: InitParams) -> list[tuple[str, np.ndarray]]:
+    """Starting labels to try, in order. With a box, the box is the hard constraint: outside
+    is background, inside starts as probable cloth ("box"); the alternative floods inward
+    from the box's edge, stopped at edges ("box_flood"). Without one, the background is what
+    the flood reaches from the frame's border, stopped at edges ("border") or not
+    ("border_open": a textured background is full of edges)."""
+    hh, ww = c.small.shape[:2]
+    if c.inside is not None:
+        box_gc = np.where(c.inside, cv2.GC_PR_FGD, cv2.GC_BGD).astype(np.uint8)
+        starts = [("box", box_gc)]
+        skin_gc = _skin_hint(c, box_gc, params)
+        if skin_gc is not None:
+            starts.append(("box_skin", skin_gc))
+        return [*starts, ("box_flood", _flood_labels(c, params, ~c.inside))]
+    seeds = np.zeros((hh, ww), bool)
+    b = max(1, int(round(params.border_frac * min(hh, ww))))
+    seeds[:b], seeds[-b:], seeds[:, :b], seeds[:, -b:] = True, True, True, True
+    return [
+        ("border", _flood_labels(c, params, seeds)),
+        ("border_open", _flood_labels(c, params, seeds, stop_at_edges=False)),
+    ]
+
+
+def skin_pixels(rgb: np.ndarray) -> np.ndarray:
+    """Skin-coloured pixels (bool) of an RGB image: Chai and Ngan's chrominance range
+    (Cr 133-173, Cb 77-127) and Kovac, Peer and Solina's RGB rule, specks opened away."""
+    ycc = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb)
+    cr, cb = ycc[..., 1], ycc[..., 2]
+    skin = (cr >= 133) & (cr <= 173) & (cb >= 77) & (cb <= 127)
+    # and Kovac et al.'s RGB rule: chrominance alone takes gold and beige for skin
+    r, g, b = (rgb[..., i].astype(np.int16) for i in range(3))
+    spread = rgb.max(axis=2).astype(np.int16) - rgb.min(axis=2)
+    skin &= (r > 95) & (g > 40) & (b > 20) & (spread > 15) & (r - g > 15) & (r > b)
+    skin = skin.astype(np.uint8)
+    return cv2.morphologyEx(skin, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+
+
+def _skin_hint(c: Crop, box_gc: np.ndarray, params: InitParams) -> np.ndarray | None:
+    """The box start with skin-coloured pixels (faces, arms, legs) as probable background,
+    or None when the box holds little skin or so much that the garment is skin-coloured."""
+    assert c.inside is not None
+    skin = c.skin & c.inside
+    share = np.count_nonzero(skin) / np.count_nonzero(c.inside)
+    if not 0.01 <= share <= params.max_skin_share:
+        return None
+    gc = box_gc.copy()
+    gc[skin] = cv2.GC_PR_BGD
+    return gc
+
+
+def _skin_only_dropped(c: Crop, plain: np.ndarray, hinted: np.ndarray, params: InitParams) -> bool:
+    """The skin hint's mask may replace the plain box start's only when what it leaves out
+    is mostly skin-coloured and a minor part of the plain mask (not a beige garment)."""
+    dropped = plain & ~hinted
+    n = np.count_nonzero(dropped)
+    if n > params.max_skin_drop * np.count_nonzero(plain):
+        return False
+    return n == 0 or np.count_nonzero(dropped & c.skin) >= params.min_skin_dropped * n
+
+
+def _plausible(mask: np.ndarray, inside: np.ndarray | None, params: InitParams) -> bool:
+    """A box prompt's mask covers a fair part of the box and reaches most of its sides."""
+    if inside is None or not mask.any():
+        return bool(mask.any())
+    ys, xs = np.nonzero(inside)
+    by0, by1, bx0, bx1 = ys.min(), ys.max(), xs.min(), xs.max()
+    if np.count_nonzero(mask & inside) < params.min_box_cover * inside.sum():
+        return False
+    my, mx = np.nonzero(mask)
+    reach_y, reach_x = params.side_reach * (by1 - by0 + 1), params.side_reach * (bx1 - bx0 + 1)
+    sides = sum(
+        int(gap <= reach)
+        for gap, reach in (
+            (my.min() - by0, reach_y),
+            (by1 - my.max(), reach_y),
+            (mx.min() - bx0, reach_x),
+            (bx1 - mx.max(), reach_x),
+        )
+    )
+    return sides >= params.min_box_sides
+
+
+@dataclass
+class Start:
+    """One starting hypothesis after GrabCut's first iterations."""
+
+    name: str
+    gc: np.ndarray  # GrabCut's labels so far (small crop)
+    models: tuple[np.ndarray, np.ndarray]  # (cloth, background) mixtures so far
+    mask: np.ndarray  # the cloth region they give (small crop)
+    contrast: float  # mean edge strength along its outline
+    plausible: bool
+
+
+def _seeded(c: Crop, gc: np.ndarray, prompt: Prompt | None) -> np.ndarray:
+    """``gc`` with the prompt's points drawn in as certain cloth / background."""
+    hh, ww = gc.shape
+    gc = gc.copy()
+    ox, oy = c.origin
+    radius = max(2, int(round(0.015 * min(hh, ww))))
+    for x, y in scaled_points(prompt.negative_points, ox, oy, c.s) if prompt else []:
+        cv2.circle(gc, (x, y), radius, cv2.GC_BGD, -1)
+    for x, y in scaled_points(prompt.positive_points, ox, oy, c.s) if prompt else []:
+        cv2.circle(gc, (x, y), radius, cv2.GC_FGD, -1)
+    return gc
+
+
+def _cloth_region(c: Crop, gc: np.ndarray, prompt: Prompt | None, min_px: int) -> np.ndarray:
+    ox, oy = c.origin
+    pos = scaled_points(prompt.positive_points if prompt is not None else [], ox, oy, c.s)
+    fg = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
+    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    return pick_component(fg, pos, max(1, int(min_px * c.s * c.s)), centred=True)
+
+
+def probe(
+    c: Crop,
+    name: str,
+    gc: np.ndarray,
+    prompt: Prompt | None,
+    params: InitParams,
+    min_px: int,
+    seed: int,
+) -> Start | None:
+    """The first ``probe_iterations`` of GrabCut from labels ``gc`` on the small crop."""
+    gc = _seeded(c, gc, prompt)
+    fg_seed = (gc == cv2.GC_PR_FGD) | (gc == cv2.GC_FGD)
+    if np.count_nonzero(fg_seed) < 16 or np.count_nonzero(~fg_seed) < 16:
+        return None
+    bgm, fgm = np.zeros((1, 13 * _K)), np.zeros((1, 13 * _K))
+    cv2.setRNGSeed(seed)  # GrabCut's k-means start draws from OpenCV's global generator
+    iterations = max(1, min(params.probe_iterations, params.iterations))
+    try:
+        cv2.grabCut(c.small, gc, None, bgm, fgm, iterations, cv2.GC_INIT_WITH_MASK)
+    except cv2.error:  # a degenerate colour set (one colour only): nothing to separate
+        return None
+    mask = _cloth_region(c, gc, prompt, min_px)
+    if not mask.any():
+        return None
+    contrast = boundary_contrast(mask, c.edges)
+    return Start(name, gc, (fgm, bgm), mask, contrast, _plausible(mask, c.inside, params))
+
+
+def finish(c: Crop, start: Start, prompt: Prompt | None, params: InitParams, min_px: int):
+    """The chosen start's remaining GrabCut iterations: (mask on the small crop, mixtures)."""
+    rest = params.iterations - max(1, min(params.probe_iterations, params.iterations))
+    fgm, bgm = (m.copy() for m in start.models)
+    if rest <= 0:
+        return start.mask, (fgm, bgm)
+    gc = start.gc.copy()
+    try:
+        cv2.grabCut(c.small, gc, None, bgm, fgm, rest, cv2.GC_EVAL)
+    except cv2.error:
+        return start.mask, start.models
+    mask = _cloth_region(c, gc, prompt, min_px)
+    return (mask, (fgm, bgm)) if mask.any() else (start.mask, start.models)
+
+
+def choose(c: Crop, starts: list[Start], params: InitParams) -> Start:
+    """The first plausible start, unless a later one follows a clearly stronger edge; with
+    none plausible (a loose box), the one with the strongest edge. The skin-hinted box
+    start stands in for the plain one when it only leaves out skin."""
+    by_name = {s.name: s for s in starts}
+    hinted, plain = by_name.get("box_skin"), by_name.get("box")
+    if hinted is not None:
+        starts = [s for s in starts if s is not hinted]
+        if (
+            plain is not None
+            and hinted.plausible
+            and _skin_only_dropped(c, plain.mask, hinted.mask, params)
+        ):
+            starts = [hinted if s is plain else s for s in starts]
+    plausible = [s for s in starts if s.plausible]
+    if not plausible:
+        return max(starts, key=lambda s: s.contrast)
+    best = plausible[0]
+    for s in plausible[1:]:
+        if s.contrast > params.contrast_margin * best.contrast:
+            best = s
+    return best
+
+
+def settle(
+    c: Crop, starts: list[Start], prompt: Prompt | None, params: InitParams, min_px: int
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """The chosen start after all its iterations: (mask on the small crop, mixtures)."""
+    chosen = choose(c, starts, params)
+    fg, mixtures = finish(c, chosen, prompt, params, min_px)
+    plain = next((s for s in starts if s.name == "box"), None)
+    if chosen.name == "box_skin" and plain and not _skin_only_dropped(c, plain.mask, fg, params):
+        # the hint's later iterations went on into the garment: the plain start after all
+        fg, mixtures = finish(c, plain, prompt, params, min_px)
+    return fg, mixtures
