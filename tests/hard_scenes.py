@@ -74,3 +74,39 @@ def two_objects(w: int = 640, h: int = 480, seed: int = 1):
     rgb[other > 0] = (40, 60, 170)  # a blue box cut by the border
     rgb = np.clip(rgb + rng.normal(0, 2, rgb.shape), 0, 255).astype(np.uint8)
     return cv2.GaussianBlur(rgb, (3, 3), 0), truth
+
+
+SKIN_RGB = (224, 172, 140)  # a light skin tone, inside both published skin rules
+NAVY_RGB = (40, 55, 110)
+BEIGE_RGB = (205, 170, 135)  # a camel coat: skin-coloured to a pixel rule
+
+
+def dress_on_a_figure(garment_rgb=NAVY_RGB, w: int = 480, h: int = 640, seed: int = 0):
+    """(RGB frame, truth mask of the dress, box prompt around it): a figure on a grey
+    street whose bare arms hang against the dress and whose neck and legs leave it at the
+    top and bottom, all inside the box a user draws around the dress (the CCP photos)."""
+    rng = np.random.default_rng(seed)
+    rgb = np.empty((h, w, 3), np.float32)
+    yy = np.mgrid[0:h, 0:w][0].astype(np.float32)
+    rgb[:] = (128, 126, 122)
+    rgb += (yy / h - 0.5)[..., None] * 20  # light falling off down the street
+    cx = w // 2
+    skin = np.zeros((h, w), np.uint8)
+    cv2.ellipse(skin, (cx, 95), (38, 50), 0, 0, 360, 1, -1)  # head
+    cv2.rectangle(skin, (cx - 14, 130), (cx + 14, 175), 1, -1)  # neck
+    cv2.rectangle(skin, (cx - 100, 185), (cx - 60, 430), 1, -1)  # arms against the dress
+    cv2.rectangle(skin, (cx + 60, 185), (cx + 100, 430), 1, -1)
+    cv2.rectangle(skin, (cx - 50, 460), (cx - 22, 610), 1, -1)  # legs out of its hem
+    cv2.rectangle(skin, (cx + 22, 460), (cx + 50, 610), 1, -1)
+    dress = np.zeros((h, w), np.uint8)
+    pts = np.array([[cx - 60, 165], [cx + 60, 165], [cx + 88, 480], [cx - 88, 480]], np.int32)
+    cv2.fillPoly(dress, [pts], 1)
+    truth = dress > 0
+    shade = 1 + 0.08 * np.sin(np.mgrid[0:h, 0:w][1] / 9.0)  # folds
+    rgb[skin > 0] = SKIN_RGB
+    rgb[truth] = np.array(garment_rgb, np.float32)[None, :] * shade[truth][:, None]
+    rgb = np.clip(rgb + rng.normal(0, 2.5, rgb.shape), 0, 255).astype(np.uint8)
+    ys, xs = np.nonzero(truth)
+    pad = 0.03 * max(w, h)
+    box = (xs.min() - pad, ys.min() - pad, xs.max() + 1 + pad, ys.max() + 1 + pad)
+    return cv2.GaussianBlur(rgb, (3, 3), 0), truth, ",".join(str(int(v)) for v in box)

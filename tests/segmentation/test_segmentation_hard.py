@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from cloth_samples import reference
-from hard_scenes import satin_dress, two_objects
+from hard_scenes import BEIGE_RGB, NAVY_RGB, dress_on_a_figure, satin_dress, two_objects
 from kerchief.segmentation import ClassicalSegmenter, parse_box
 from kerchief.types import Frame
 from masked_samples import photos
@@ -44,6 +44,24 @@ def test_a_box_prompt_keeps_a_soft_shaded_pale_dress_whole(seed):
     assert iou(mask, truth) >= 0.95
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_box_around_a_dress_on_a_figure_leaves_out_the_arms_and_legs(seed):
+    """Bare arms against the dress and legs out of its hem lie inside the box and touch
+    the dress: the plain box start returned them with it (IoU 0.77); the skin-hinted
+    start leaves them out."""
+    rgb, truth, box = dress_on_a_figure(NAVY_RGB, seed=seed)
+    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], parse_box(box))).mask
+    assert iou(mask, truth) >= 0.95
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_skin_coloured_garment_is_not_taken_for_skin(seed):
+    """A camel dress is skin-coloured to a pixel rule: the hint must not cut it away."""
+    rgb, truth, box = dress_on_a_figure(BEIGE_RGB, seed=seed)
+    mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], parse_box(box))).mask
+    assert np.count_nonzero(mask & truth) >= 0.97 * np.count_nonzero(truth)
+
+
 def test_without_a_prompt_the_centred_object_wins_over_one_the_border_cuts():
     rgb, truth = two_objects()
     mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)])).mask
@@ -65,9 +83,9 @@ def test_colour_only_tracking_of_a_repeated_real_frame_does_not_drift(index):
 
 # today's figures per source (docs/segmentation.md) as floors: the set only gets better
 AUTHOR_MASK_FLOORS = {  # source -> (mean, min) IoU with one box prompt
-    "ccp": (0.83, 0.62),
-    "cihp": (0.66, 0.52),
-    "fashionpedia": (0.91, 0.91),
+    "ccp": (0.845, 0.65),
+    "cihp": (0.685, 0.52),
+    "fashionpedia": (0.94, 0.91),
     "viton_pfafn": (0.99, 0.99),
     "jssegannot": (0.9, 0.9),
 }
