@@ -18,9 +18,11 @@ Two ways, neither hinging on one colour threshold:
   prompt points
   as certain cloth/background, then settles each pixel with colour models (two 5-component
   Gaussian mixtures) and a smoothness term. It runs on the frame scaled to
-  ``init_side_px`` (GrabCut costs ~40 ms per 256 px frame and iteration here, seconds at
+  ``side_px`` (GrabCut costs ~40 ms per 256 px frame and iteration here, seconds at
   640 px); the pixels near the up-scaled boundary are then decided again at full
-  resolution by the same two mixtures.
+  resolution by the same two mixtures. The starting labellings ("hypotheses": the box,
+  the box with skin as probable background, floods) and the choice among them are in
+  :mod:`kerchief.segmentation.starts`.
 
 A box prompt (or, on re-initialisation, a box around the last good mask) crops the frame
 to the box plus a margin: the background models then learn only what surrounds the cloth,
