@@ -117,9 +117,8 @@ def _projected_z2(
         return z * z
     inv = 1.0 / z
     du, dv = cols - cx, rows - cy
-    design = np.stack([np.ones_like(du), du, dv, du * du, du * dv, dv * dv], axis=1)
-    coef, *_ = np.linalg.lstsq(design, inv, rcond=None)
-    res = inv - design @ coef
+    fit = _quadratic_fit(inv, du, dv)
+    res = inv - fit
     sigma = max(1.4826 * float(np.median(np.abs(res))), FLYING_REL / 3 * float(np.median(inv)))
     keep = np.abs(res) <= 3.0 * sigma
     if keep.sum() < MIN_FIT_PX:
@@ -127,25 +126,43 @@ def _projected_z2(
     r0, c0 = int(rows.min()) - 3, int(cols.min()) - 3
     rr, cc = (rows - r0).astype(np.intp), (cols - c0).astype(np.intp)
     shape = (int(rr.max()) + 4, int(cc.max()) + 4)
-    val, wt = np.zeros(shape, np.float64), np.zeros(shape, np.float64)
-    val[rr[keep], cc[keep]] = inv[keep]
-    wt[rr[keep], cc[keep]] = 1.0
+    # value and weight as the two channels of one image: one blur call for both
+    grid = np.zeros((*shape, 2), np.float64)
+    grid[rr[keep], cc[keep]] = np.stack([inv[keep], np.ones(int(keep.sum()))], axis=1)
     k = int(2 * round(3 * GRADIENT_SIGMA_PX) + 1)
-    sv = cv2.GaussianBlur(val, (k, k), GRADIENT_SIGMA_PX)
-    sw = cv2.GaussianBlur(wt, (k, k), GRADIENT_SIGMA_PX)
+    blurred = cv2.GaussianBlur(grid, (k, k), GRADIENT_SIGMA_PX)
+    sv, sw = blurred[..., 0], blurred[..., 1]
     smooth = np.where(sw > 1e-6, sv / np.maximum(sw, 1e-6), 0.0)
-    gv, gu = np.gradient(smooth)
+    # central differences at the points (np.gradient's interior; every point is 3 px from
+    # the grid's edge)
+    gu = (smooth[rr, cc + 1] - smooth[rr, cc - 1]) / 2.0
+    gv = (smooth[rr + 1, cc] - smooth[rr - 1, cc]) / 2.0
     # a neighbour without support (outside the cloth) gives no gradient: no correction there
-    support = sw > 0.05
-    ok = support[rr, cc] & support[np.minimum(rr + 1, shape[0] - 1), cc] & support[
-        np.maximum(rr - 1, 0), cc] & support[rr, np.minimum(cc + 1, shape[1] - 1)] & support[
-        rr, np.maximum(cc - 1, 0)]  # fmt: skip
-    radial_w = np.where(ok, du * gu[rr, cc] + dv * gv[rr, cc], 0.0)
+    support = (sw > 0.05).view(np.uint8)
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    ok = cv2.erode(support, cross)[rr, cc] > 0
+    radial_w = np.where(ok, du * gu + dv * gv, 0.0)
     # a flying pixel takes the cloth's depth around it (dropping it would drop depth-
     # selectively: the fit's misfit is not random in depth)
-    local = np.where(sw[rr, cc] > 0.05, smooth[rr, cc], design @ coef)
+    local = np.where(sw[rr, cc] > 0.05, smooth[rr, cc], fit)
     z = np.where(keep, z, 1.0 / np.maximum(local, 1e-6))
     return z * z * (1.0 - z * radial_w)
+
+
+def _quadratic_fit(y: np.ndarray, du: np.ndarray, dv: np.ndarray) -> np.ndarray:
+    """Least-squares fit of ``y`` by 1, u, v, u^2, uv, v^2, evaluated at the points: the
+    normal equations in coordinates scaled to about [-1, 1] (well conditioned), a 6x6
+    solve instead of an SVD of the N x 6 design."""
+    s = max(float(np.max(np.abs(du))), float(np.max(np.abs(dv))), 1.0)
+    u, v = du / s, dv / s
+    design = np.empty((u.size, 6))
+    design[:, 0] = 1.0
+    design[:, 1], design[:, 2] = u, v
+    np.multiply(u, u, out=design[:, 3])
+    np.multiply(u, v, out=design[:, 4])
+    np.multiply(v, v, out=design[:, 5])
+    coef = np.linalg.lstsq(design.T @ design, design.T @ y, rcond=None)[0]
+    return design @ coef
 
 
 def _covered_patches(
@@ -158,22 +175,21 @@ def _covered_patches(
     not do for it."""
     import cv2
 
-    cov = np.clip(coverage, 0.0, 1.0)
-    on = cov > 0
-    rr, cc = np.nonzero(on)
+    rr, cc = np.nonzero(coverage > 0)
     r0, c0 = max(int(min(rr.min(), rows.min())) - 8, 0), max(int(min(cc.min(), cols.min())) - 8, 0)
-    r1 = min(int(max(rr.max(), rows.max())) + 9, cov.shape[0])
-    c1 = min(int(max(cc.max(), cols.max())) + 9, cov.shape[1])
-    val = np.zeros((r1 - r0, c1 - c0))
-    has = np.zeros_like(val)
-    val[rows - r0, cols - c0] = patch
-    has[rows - r0, cols - c0] = 1.0
+    r1 = min(int(max(rr.max(), rows.max())) + 9, coverage.shape[0])
+    c1 = min(int(max(cc.max(), cols.max())) + 9, coverage.shape[1])
+    # only the box around the cloth is read: outside it coverage is 0
+    cov = np.clip(np.asarray(coverage[r0:r1, c0:c1], dtype=np.float64), 0.0, 1.0)
+    grid = np.zeros((r1 - r0, c1 - c0, 2))  # patch and "has a patch": one blur for both
+    grid[rows - r0, cols - c0] = np.stack([patch, np.ones(patch.size)], axis=1)
     k = int(2 * round(3 * GRADIENT_SIGMA_PX) + 1)
-    sv = cv2.GaussianBlur(val, (k, k), GRADIENT_SIGMA_PX)
-    sw = cv2.GaussianBlur(has, (k, k), GRADIENT_SIGMA_PX)
+    blurred = cv2.GaussianBlur(grid, (k, k), GRADIENT_SIGMA_PX)
+    sv, sw = blurred[..., 0], blurred[..., 1]
+    val, has = grid[..., 0], grid[..., 1]
     around = np.where(sw > 1e-3, sv / np.maximum(sw, 1e-3), float(np.mean(patch)))
     own = np.where(has > 0, val, around)
-    return float(np.sum(cov[r0:r1, c0:c1] * own))
+    return float(np.sum(cov * own))
 
 
 def pinhole_area(
@@ -229,7 +245,7 @@ def pinhole_area(
     if coverage is None:
         area_per_pixel = mask_px * float(np.mean(patch)) / (fx * fy)
     else:
-        coverage = np.asarray(coverage, dtype=np.float64)
+        coverage = np.asarray(coverage)
         if coverage.shape != mask.shape:
             raise DataError(f"coverage shape {coverage.shape} does not match mask {mask.shape}")
         weighted = _covered_patches(coverage, rows[ok], cols[ok], patch)

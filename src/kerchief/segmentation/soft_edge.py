@@ -23,11 +23,14 @@ COLOUR_SIGMA_PX = 4.0  # reach of the local colour means
 MIN_CONTRAST = 20.0  # |f - b| (8-bit RGB) below which a fraction cannot be read
 
 
-def _local_mean(img: np.ndarray, where: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+def _local_mean(img: np.ndarray, where: np.ndarray, k: int) -> np.ndarray:
+    """Blurred ``img * where`` (3 channels) and blurred ``where`` as one 4-channel image:
+    one blur call for the colour sum and its weight."""
     w = where.astype(np.float32)
-    num = cv2.GaussianBlur(img * w[..., None], (k, k), COLOUR_SIGMA_PX)
-    den = cv2.GaussianBlur(w, (k, k), COLOUR_SIGMA_PX)
-    return num / np.maximum(den, 1e-6)[..., None], den
+    stack = np.empty((*where.shape, 4), np.float32)
+    np.multiply(img, w[..., None], out=stack[..., :3])
+    stack[..., 3] = w
+    return cv2.GaussianBlur(stack, (k, k), COLOUR_SIGMA_PX)
 
 
 def edge_coverage(color: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -55,12 +58,17 @@ def edge_coverage(color: np.ndarray, mask: np.ndarray) -> np.ndarray:
     sure_fg = shrink(BAND_PX + SURE_PX) > 0
     sure_bg = ~(grow(BAND_PX + SURE_PX) > 0)
     k = int(2 * round(3 * COLOUR_SIGMA_PX) + 1)
-    f, f_w = _local_mean(img, sure_fg, k)
-    b, b_w = _local_mean(img, sure_bg, k)
+    fg, bg = _local_mean(img, sure_fg, k), _local_mean(img, sure_bg, k)
+    # the fraction is read in the band only: gather the band's pixels first
+    at = np.nonzero(band)
+    fg, bg, px = fg[at], bg[at], img[at]
+    f_w, b_w = fg[:, 3], bg[:, 3]
+    f = fg[:, :3] / np.maximum(f_w, 1e-6)[:, None]
+    b = bg[:, :3] / np.maximum(b_w, 1e-6)[:, None]
     d = f - b
     d2 = np.sum(d * d, axis=-1)
-    readable = band & (f_w > 1e-3) & (b_w > 1e-3) & (d2 > MIN_CONTRAST**2)
-    alpha = np.sum((img - b) * d, axis=-1) / np.maximum(d2, 1e-6)
+    readable = (f_w > 1e-3) & (b_w > 1e-3) & (d2 > MIN_CONTRAST**2)
+    alpha = np.sum((px - b) * d, axis=-1) / np.maximum(d2, 1e-6)
     sub = out[box]
-    sub[readable] = np.clip(alpha[readable], 0.0, 1.0)
+    sub[at[0][readable], at[1][readable]] = np.clip(alpha[readable], 0.0, 1.0)
     return out
