@@ -160,12 +160,15 @@ class IncrementalSimulator:
         self.contact_m: np.ndarray | None = None
         self.history_t_ns: list[int] = []  # per advanced frame: time and member unfolding
         self.history_members: list[np.ndarray] = []
+        self._unfolding_cache: np.ndarray | None = None  # of the current state
 
     def _member_unfolding(self) -> np.ndarray:
-        p = self.params
-        return np.array(
-            [float(particle_unfolding(x, p.basis, p.unfolded_area_m2)) for x in self._xs]
-        )
+        # once per state, all members in one call: a frame asks for it three times
+        if self._unfolding_cache is None:
+            p = self.params
+            u = particle_unfolding(np.stack(self._xs), p.basis, p.unfolded_area_m2)
+            self._unfolding_cache = np.asarray(u, dtype=float)
+        return self._unfolding_cache
 
     @property
     def positions_m(self) -> np.ndarray | None:
@@ -196,6 +199,7 @@ class IncrementalSimulator:
             x, v = initial_state(self.params, start, seed, self.backend)
             self._xs.append(np.array(x))
             self._vs.append(np.array(v))
+        self._unfolding_cache = None
         self.contact_m = plane0 @ self.params.basis
 
     def advance_to(self, t_ns: int) -> bool:
@@ -226,6 +230,7 @@ class IncrementalSimulator:
             prm = pack_params(p, h)
             for x, v in zip(self._xs, self._vs, strict=True):
                 run_kernel(p, x, v, arrays, np.array([n_sub]), backend=self.backend, prm=prm)
+            self._unfolding_cache = None
             self.t_ns = int(t_ns)
             self.contact_m = np.asarray(arrays.contact_m[-1], float).copy()
         self.history_t_ns.append(int(t_ns))
