@@ -1,8 +1,9 @@
 """Where a frame's time goes: per-stage CPU time of the measuring stage on a D435 twin session.
 
 Runs each stage of ``measure_frames`` one after the other on one thread (decode, depth
-registration, classical segmentation, per-frame measurement) and reports each one's median
-thread CPU time per frame: the stages' own cost, whatever else the box runs. (Not a bench
+registration, classical segmentation, per-frame measurement with soft edges, the wrist
+signals from the replayed CAN log, the incremental simulator's ensemble) and reports each
+one's median thread CPU time per frame: the stages' own cost, whatever else the box runs. (Not a bench
 of its own: run_all only runs bench_*.py; docs/performance.md quotes it.)
 Usage: python bench/profile_stages.py [--duration-s 3]
 """
@@ -24,7 +25,7 @@ def main() -> None:
     from kerchief.segmentation.classical import ClassicalConfig, ClassicalTracker
     from kerchief.stage.measure import frame_values
     from kerchief.stage.options import ProcessOptions
-    from kerchief.stage.prepare import prepare_session
+    from kerchief.stage.prepare import RecordedContext, prepare_session
     from kerchief.twin.run import record_twin_session
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -32,10 +33,11 @@ def main() -> None:
         record_twin_session(session, "accel", duration_s=args.duration_s, seed=0)
         options = ProcessOptions()
         prepared = prepare_session(session, options)
+        context = RecordedContext(prepared, options)
         cal = prepared.calibration
         tracker = ClassicalTracker(ClassicalConfig(depth_scale=cal.depth.depth_scale), 0)
         stages: dict[str, list[float]] = {"decode": [], "register": [], "segment": [],
-                                          "measure": []}  # fmt: skip
+                                          "measure": [], "signals": [], "simulate": []}  # fmt: skip
         frames = iter(prepared.reader.frames())
         load = os.getloadavg()[0]
         while True:
@@ -50,8 +52,15 @@ def main() -> None:
             c3 = time.thread_time()
             frame_values(frame, mask, cal, options.area_form)
             c4 = time.thread_time()
-            for name, dt in zip(stages, (c1 - c0, c2 - c1, c3 - c2, c4 - c3), strict=True):
-                stages[name].append(dt * 1e3)
+            t_ns = context.time_ns(frame)
+            context.signals(frame, t_ns)
+            c5 = time.thread_time()
+            if options.simulate:
+                context.simulated(frame, t_ns)
+            c6 = time.thread_time()
+            ticks = (c0, c1, c2, c3, c4, c5, c6)
+            for name, a, b in zip(stages, ticks, ticks[1:], strict=False):
+                stages[name].append((b - a) * 1e3)
         n = len(stages["decode"])
         print(f"{n} frames 640x480 (D435 twin, registration on), median CPU ms per frame:")
         for name, ms in stages.items():

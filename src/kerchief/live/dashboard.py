@@ -96,7 +96,9 @@ def replay_session(
     prepared = prepare_session(session_dir, options)
 
     def process(frames):
-        return iter_frame_records(prepared, options, frames=frames)
+        # paced: each frame as it comes (a read-ahead would wait for the next frames)
+        workers = 0 if speed > 0 else 2
+        return iter_frame_records(prepared, options, frames=frames, register_workers=workers)
 
     stage = slowed(process, extra_delay_s) if extra_delay_s > 0 else process
     stop = stop or threading.Event()

@@ -126,25 +126,29 @@ def _projected_z2(
     r0, c0 = int(rows.min()) - 3, int(cols.min()) - 3
     rr, cc = (rows - r0).astype(np.intp), (cols - c0).astype(np.intp)
     shape = (int(rr.max()) + 4, int(cc.max()) + 4)
+    at = rr * shape[1] + cc  # flat indices into the grid: 1-D gathers, not 2-D ones
     # value and weight as the two channels of one image: one blur call for both
     grid = np.zeros((*shape, 2), np.float64)
-    grid[rr[keep], cc[keep]] = np.stack([inv[keep], np.ones(int(keep.sum()))], axis=1)
+    flat = grid.reshape(-1, 2)
+    kept = at[keep]
+    flat[kept, 0] = inv[keep]
+    flat[kept, 1] = 1.0
     k = int(2 * round(3 * GRADIENT_SIGMA_PX) + 1)
     blurred = cv2.GaussianBlur(grid, (k, k), GRADIENT_SIGMA_PX)
     sv, sw = blurred[..., 0], blurred[..., 1]
-    smooth = np.where(sw > 1e-6, sv / np.maximum(sw, 1e-6), 0.0)
+    smooth = np.where(sw > 1e-6, sv / np.maximum(sw, 1e-6), 0.0).ravel()
     # central differences at the points (np.gradient's interior; every point is 3 px from
     # the grid's edge)
-    gu = (smooth[rr, cc + 1] - smooth[rr, cc - 1]) / 2.0
-    gv = (smooth[rr + 1, cc] - smooth[rr - 1, cc]) / 2.0
+    gu = (smooth.take(at + 1) - smooth.take(at - 1)) / 2.0
+    gv = (smooth.take(at + shape[1]) - smooth.take(at - shape[1])) / 2.0
     # a neighbour without support (outside the cloth) gives no gradient: no correction there
     support = (sw > 0.05).view(np.uint8)
     cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
-    ok = cv2.erode(support, cross)[rr, cc] > 0
+    ok = cv2.erode(support, cross).ravel().take(at) > 0
     radial_w = np.where(ok, du * gu + dv * gv, 0.0)
     # a flying pixel takes the cloth's depth around it (dropping it would drop depth-
     # selectively: the fit's misfit is not random in depth)
-    local = np.where(sw[rr, cc] > 0.05, smooth[rr, cc], fit)
+    local = np.where(support.ravel().take(at) > 0, smooth.take(at), fit)
     z = np.where(keep, z, 1.0 / np.maximum(local, 1e-6))
     return z * z * (1.0 - z * radial_w)
 
@@ -155,14 +159,14 @@ def _quadratic_fit(y: np.ndarray, du: np.ndarray, dv: np.ndarray) -> np.ndarray:
     solve instead of an SVD of the N x 6 design."""
     s = max(float(np.max(np.abs(du))), float(np.max(np.abs(dv))), 1.0)
     u, v = du / s, dv / s
-    design = np.empty((u.size, 6))
-    design[:, 0] = 1.0
-    design[:, 1], design[:, 2] = u, v
-    np.multiply(u, u, out=design[:, 3])
-    np.multiply(u, v, out=design[:, 4])
-    np.multiply(v, v, out=design[:, 5])
-    coef = np.linalg.lstsq(design.T @ design, design.T @ y, rcond=None)[0]
-    return design @ coef
+    design = np.empty((6, u.size))  # one monomial a row: contiguous writes
+    design[0] = 1.0
+    design[1], design[2] = u, v
+    np.multiply(u, u, out=design[3])
+    np.multiply(u, v, out=design[4])
+    np.multiply(v, v, out=design[5])
+    coef = np.linalg.lstsq(design @ design.T, design @ y, rcond=None)[0]
+    return coef @ design
 
 
 def _covered_patches(
@@ -175,14 +179,18 @@ def _covered_patches(
     not do for it."""
     import cv2
 
-    rr, cc = np.nonzero(coverage > 0)
-    r0, c0 = max(int(min(rr.min(), rows.min())) - 8, 0), max(int(min(cc.min(), cols.min())) - 8, 0)
-    r1 = min(int(max(rr.max(), rows.max())) + 9, coverage.shape[0])
-    c1 = min(int(max(cc.max(), cols.max())) + 9, coverage.shape[1])
+    on = coverage > 0
+    rr, cc = np.flatnonzero(on.any(axis=1)), np.flatnonzero(on.any(axis=0))  # its box
+    r0, c0 = max(int(min(rr[0], rows.min())) - 8, 0), max(int(min(cc[0], cols.min())) - 8, 0)
+    r1 = min(int(max(rr[-1], rows.max())) + 9, coverage.shape[0])
+    c1 = min(int(max(cc[-1], cols.max())) + 9, coverage.shape[1])
     # only the box around the cloth is read: outside it coverage is 0
     cov = np.clip(np.asarray(coverage[r0:r1, c0:c1], dtype=np.float64), 0.0, 1.0)
     grid = np.zeros((r1 - r0, c1 - c0, 2))  # patch and "has a patch": one blur for both
-    grid[rows - r0, cols - c0] = np.stack([patch, np.ones(patch.size)], axis=1)
+    at = (rows - r0) * (c1 - c0) + (cols - c0)
+    flat = grid.reshape(-1, 2)
+    flat[at, 0] = patch
+    flat[at, 1] = 1.0
     k = int(2 * round(3 * GRADIENT_SIGMA_PX) + 1)
     blurred = cv2.GaussianBlur(grid, (k, k), GRADIENT_SIGMA_PX)
     sv, sw = blurred[..., 0], blurred[..., 1]

@@ -192,9 +192,12 @@ def iter_frame_records(
     frames: Iterable[Frame] | None = None,
     on_frame: Callable[[int], None] | None = None,
     segmenter: Segmenter | None = None,
+    register_workers: int = 2,
 ) -> Iterator[FrameRecord]:
     """A prepared session's frames (default: all of them, decoded ahead in a thread) through
-    the measuring stage, one record per frame."""
+    the measuring stage, one record per frame. ``register_workers`` 0: no read-ahead (a
+    paced replay: reading ahead from its queue would hold each frame back until the next
+    ones arrive)."""
     if frames is None:  # decode ahead in a thread (the stage registers ahead in two more)
         frames = prefetch(prepared.reader.frames())
     return measure_frames(
@@ -206,4 +209,5 @@ def iter_frame_records(
         num_frames=len(prepared.frame_index),
         problems=prepared.reader.problems,
         on_frame=on_frame,
+        register_workers=register_workers,
     )
