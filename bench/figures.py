@@ -16,6 +16,13 @@ KEYS = ("registration_ms", "rs_align_ms", "decode_fps", "segment_measure_ratio",
         "rss_ratio", "rollout_10s_ms", "batch_rollout_ms_per_core", "floquet_ms", "live_p95_ms",
         "live_dropped", "sim_fit_s", "load_avg")  # fmt: skip
 FIGURES: dict[str, Any] = {}
+# the bench that measures each key: named in the reason when a key is left unmeasured
+SOURCE = {"registration_ms": "bench_registration", "rs_align_ms": "bench_registration",
+          "decode_fps": "bench_pipeline", "segment_measure_ratio": "bench_pipeline",
+          "whole_ratio": "bench_pipeline", "rss_ratio": "bench_pipeline",
+          "rollout_10s_ms": "bench_sim", "batch_rollout_ms_per_core": "bench_sim",
+          "floquet_ms": "bench_sim", "live_p95_ms": "bench_live", "live_dropped": "bench_live",
+          "sim_fit_s": "bench_sim_fit"}  # fmt: skip
 
 
 def record(**figures: Any) -> None:
@@ -47,5 +54,8 @@ def write(path: Path, merge: bool = False) -> Path:
     out.update(old)
     out.update(FIGURES)
     out["load_avg"] = load_avg()
+    for key, bench in SOURCE.items():  # null always comes with its reason
+        if out.get(key) is None and not out.get(f"{key}_skipped"):
+            out[f"{key}_skipped"] = f"not measured: {bench} did not run or did not finish"
     path.parent.mkdir(parents=True, exist_ok=True)
     return atomic_write_json(path, out)

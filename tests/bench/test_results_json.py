@@ -38,6 +38,9 @@ def test_results_json_has_every_key_and_merges(tmp_path):
     data = json.loads(figures.write(out).read_text())
     assert set(KEYS) <= set(data)
     assert data["registration_ms"] == 3.5 and data["decode_fps"] is None
+    # every null carries its reason, naming the bench that measures it
+    assert "bench_pipeline" in data["decode_fps_skipped"]
+    assert all(data[f"{k}_skipped"] for k in KEYS if k != "load_avg" and data[k] is None)
     assert data["live_p95_ms"] is None and data["live_p95_ms_skipped"] == "no pyrealsense2"
     assert isinstance(data["load_avg"], float)
     figures.FIGURES.clear()

@@ -194,7 +194,12 @@ class ClassicalTracker:
         reach (a spinning cloth turns tens of degrees per frame, so a thin fold may not
         overlap its last position, but it stays around the spin axis); without ``prev``
         the region holding a seed point, else the largest one."""
-        n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask_u8, connectivity=8)
+        # 16-bit labels where they cannot overflow (an 8-connected mask has at most one
+        # component per 2x2 block): half the labelling time of 32-bit ones
+        ltype = cv2.CV_16U if mask_u8.size <= 4 * 65535 else cv2.CV_32S
+        n, labels, stats, centroids = cv2.connectedComponentsWithStats(
+            mask_u8, connectivity=8, ltype=ltype
+        )
         if n <= 1:
             return np.zeros(mask_u8.shape, bool)
         if offset != (0, 0):  # a window of the frame: statistics in frame coordinates
@@ -294,7 +299,7 @@ class ClassicalTracker:
             return None
         cx, cy = self._prev_centroid
         y0, y1, x0, x1 = self._reach_window(cx, cy, self._prev_reach, h, w)
-        if y1 <= y0 or x1 <= x0 or (y1 - y0) * (x1 - x0) > 0.6 * h * w:
+        if y1 <= y0 or x1 <= x0 or (y1 - y0) * (x1 - x0) > 0.85 * h * w:
             return None  # not worth it
         return y0, y1, x0, x1
 
