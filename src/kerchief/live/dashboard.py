@@ -29,6 +29,7 @@ from kerchief.live.runner import run_live, slowed
 from kerchief.pacing import paced
 from kerchief.sinks import rerun_viewer as viewers
 from kerchief.sinks.rerun_sink import RerunSink
+from kerchief.types import Frame
 
 
 @dataclass(frozen=True)
@@ -95,10 +96,18 @@ def replay_session(
     options = with_rig_defaults(options or ProcessOptions(), session_dir)
     prepared = prepare_session(session_dir, options)
 
+    first_measured = threading.Event()
+
+    def taken(frames):
+        for frame in frames:
+            yield frame
+            # back here when the stage asks for the next frame: the last one is done
+            first_measured.set()
+
     def process(frames):
         # paced: each frame as it comes (a read-ahead would wait for the next frames)
         workers = 0 if speed > 0 else 2
-        return iter_frame_records(prepared, options, frames=frames, register_workers=workers)
+        return iter_frame_records(prepared, options, frames=taken(frames), register_workers=workers)
 
     stage = slowed(process, extra_delay_s) if extra_delay_s > 0 else process
     stop = stop or threading.Event()
@@ -108,11 +117,31 @@ def replay_session(
     interrupted: list[bool] = []
     with first_signal_stops(stop, interrupted):
         result = _run(
-            prepared.context, paced(frames, speed), stage, targets, queue_size, on_ready, stop,
-            drop_oldest=speed > 0,
+            prepared.context, paced_after_first(frames, speed, first_measured, stop), stage,
+            targets, queue_size, on_ready, stop, drop_oldest=speed > 0,
         )  # fmt: skip
     result["interrupted"] = bool(interrupted)
     return result
+
+
+def paced_after_first(
+    frames: Iterator[Frame], speed: float, first_measured: threading.Event,
+    stop: threading.Event,
+) -> Iterator[Frame]:  # fmt: skip
+    """The first frame at once, the rest at ``speed`` times their recorded pace from when
+    the stage is done with the first one: the one-off start (compiled kernels loaded, the segmenter's
+    first-frame initialisation, a second or more) is not a backlog of the replay's pace,
+    so it does not drop the frames behind it. A live camera cannot wait: there they drop."""
+    it = iter(frames)
+    first = next(it, None)
+    if first is None:
+        return
+    yield first
+    if speed > 0:
+        while not first_measured.wait(0.1):
+            if stop.is_set():
+                return
+    yield from paced(it, speed)
 
 
 def _run(
