@@ -86,6 +86,7 @@ def replay_session(
     processed; at a real-time pace a stage that falls behind drops the oldest frame, as it
     would live, and the drops are counted.
     """
+    from kerchief.capture.problems import Problems
     from kerchief.stage.options import ProcessOptions, with_rig_defaults
     from kerchief.stage.prepare import iter_frame_records, prepare_session
 
@@ -104,10 +105,22 @@ def replay_session(
             # back here when the stage asks for the next frame: the last one is done
             first_measured.set()
 
+    reader = prepared.reader
+    # the sink logs the session's own JPEG, not a re-encoding of its decoded pixels (the
+    # index's problems are the reader's to count, once)
+    rows = reader.index_rows(Problems())
+    colour_files = {row.index: str(reader.root / row.color_file) for row in rows}
+
     def process(frames):
         # paced: each frame as it comes (a read-ahead would wait for the next frames)
         workers = 0 if speed > 0 else 2
-        return iter_frame_records(prepared, options, frames=taken(frames), register_workers=workers)
+        records = iter_frame_records(
+            prepared, options, frames=taken(frames), register_workers=workers
+        )
+        for record in records:
+            if record.frame.index in colour_files:
+                record.extras["color_file"] = colour_files[record.frame.index]
+            yield record
 
     stage = slowed(process, extra_delay_s) if extra_delay_s > 0 else process
     stop = stop or threading.Event()
