@@ -184,12 +184,12 @@ def checked_frames(
 
 
 def frame_row(
-    result: Segmentation, t_ns: int, origin_ns: int, calibration: Calibration,
-    options: ProcessOptions,
+    result: Segmentation, measured: dict[str, Any], t_ns: int, origin_ns: int,
 ) -> dict[str, Any]:  # fmt: skip
-    """The metrics-table row of one segmented frame, before the context's columns."""
+    """The metrics-table row of one segmented frame (``measured``: its
+    :func:`frame_values`), before the context's columns."""
     values: dict[str, Any] = dict.fromkeys(METRICS_COLUMNS, math.nan)
-    values.update(frame_values(result.frame, result.mask, calibration, options.area_form))
+    values.update(measured)
     values.update(seg_confidence=float(result.confidence), seg_flags=str(result.flags))
     values.update(t_ns=int(t_ns), t_s=(int(t_ns) - int(origin_ns)) * 1e-9)
     return values
@@ -210,7 +210,9 @@ def measure_frames(
     """Check, register, segment and measure ``frames``, yielding one record per frame in
     order: :func:`checked_frames` (size checked once) -> :func:`registered_in_order`
     (registration once per frame, ``register_workers`` threads ahead) -> the segmenter
-    (each result carries its frame) -> area and unfolding -> the context's columns.
+    (each result carries its frame) -> area and unfolding (in a thread, one frame behind
+    the segmenter, unless ``register_workers`` is 0: live, no read-ahead) -> the context's
+    columns.
 
     ``segmenter``: a pre-built one (a Ray actor keeps a loaded model across sessions);
     default: one from ``options``.
@@ -220,11 +222,23 @@ def measure_frames(
     checked = checked_frames(frames, context, calibration, problems)
     registered = registered_in_order(checked, calibration, options.register_depth, register_workers)
     origin = context.origin_ns
-    for n, result in enumerate(segmenter.segment(registered, options.prompt()), start=1):
+    segmented = segmenter.segment(registered, options.prompt())
+
+    def measured(result: Segmentation) -> tuple[Segmentation, dict[str, Any]]:
+        return result, frame_values(result.frame, result.mask, calibration, options.area_form)
+
+    # with read-ahead, frame n is measured in a thread (NumPy and OpenCV release the GIL)
+    # while frame n + 1 is segmented: the stage's two largest costs on two cores
+    pairs = (
+        map(measured, segmented)
+        if register_workers == 0
+        else ordered_map(measured, segmented, 1, ahead=2, name="kerchief-measure")
+    )
+    for n, (result, area_values) in enumerate(pairs, start=1):
         frame = result.frame
         t_ns = int(context.time_ns(frame))  # type: ignore[arg-type]  # checked above
         origin = t_ns if origin is None else origin
-        values = frame_row(result, t_ns, origin, calibration, options)
+        values = frame_row(result, area_values, t_ns, origin)
         signals, flags = context.signals(frame, t_ns)
         values.update(signals)
         if flags:
