@@ -99,3 +99,27 @@ def test_pacing_follows_the_recorded_clock_and_rejects_bad_speed():
     with pytest.raises(ConfigError, match="queue size"):
         DropOldestQueue(0)
     assert math.isnan(run_live([], _measure, ListSink()).to_dict()["latency_ms_p95"])
+
+
+def test_a_replay_paces_from_when_the_stage_is_done_with_the_first_frame():
+    """The one-off start (the first frame's initialisation) holds the replay's clock: the
+    frames behind it are not released (and so not dropped) until the stage is done with it,
+    then follow at their recorded pace."""
+    import threading
+
+    from kerchief.live.dashboard import paced_after_first
+
+    frames = _frames(4, period_ns=10_000_000)  # 100 fps
+    first_done, stop = threading.Event(), threading.Event()
+    out: list[tuple[int, float]] = []
+    gen = paced_after_first(iter(frames), 1.0, first_done, stop)
+    reader = threading.Thread(target=lambda: out.extend((f.index, time.monotonic()) for f in gen))
+    reader.start()
+    time.sleep(0.3)
+    assert [i for i, _ in out] == [0]  # the rest wait for the stage
+    released = time.monotonic()
+    first_done.set()
+    reader.join(5.0)
+    assert [i for i, _ in out] == [0, 1, 2, 3]
+    assert all(t >= released for _, t in out[1:])
+    assert out[3][1] - out[1][1] >= 0.02 - 1e-3  # frames 1..3 keep their 10 ms spacing

@@ -176,3 +176,17 @@ def test_shoelace_area_matches_known_polygons():
     assert shoelace_area(octagon) == pytest.approx(2 * math.sqrt(2) * r_c**2)
     batch = np.stack([square, 2 * square])
     np.testing.assert_allclose(shoelace_area(batch), [4.0, 16.0])
+
+
+def test_quadratic_fit_matches_the_svd_least_squares_of_the_design():
+    """The normal-equation fit in scaled coordinates is the least-squares fit NumPy's SVD
+    solver gives on the raw design (an independent solver), on a noisy curved surface."""
+    from kerchief.metrics.area import _quadratic_fit
+
+    rng = np.random.default_rng(3)
+    du, dv = rng.uniform(-300, 300, 20_000), rng.uniform(-220, 220, 20_000)
+    y = 0.7 + 1e-4 * du - 2e-4 * dv + 3e-7 * du * du - 1e-7 * du * dv + 2e-7 * dv * dv
+    y = y + rng.normal(0, 1e-3, y.size)
+    design = np.stack([np.ones_like(du), du, dv, du * du, du * dv, dv * dv], axis=1)
+    want = design @ np.linalg.lstsq(design, y, rcond=None)[0]
+    assert np.max(np.abs(_quadratic_fit(y, du, dv) - want)) < 1e-12
