@@ -59,8 +59,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--speed",
         type=float_in(0.0, 1000.0),
         default=1.0,
-        help="replay speed (default 1 = real time, dropping frames a stage cannot keep up "
-        "with, as live; 0 = as fast as possible, every frame processed)",
+        help="replay speed (default 1 = real time from when the first frame is measured, "
+        "dropping frames a stage cannot keep up with, as live; 0 = as fast as possible, "
+        "every frame processed)",
     )
     p.add_argument(
         "--record", metavar="DIR",
