@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
@@ -210,9 +211,9 @@ def measure_frames(
     """Check, register, segment and measure ``frames``, yielding one record per frame in
     order: :func:`checked_frames` (size checked once) -> :func:`registered_in_order`
     (registration once per frame, ``register_workers`` threads ahead) -> the segmenter
-    (each result carries its frame) -> area and unfolding (in a thread, one frame behind
-    the segmenter, unless ``register_workers`` is 0: live, no read-ahead) -> the context's
-    columns.
+    (each result carries its frame) -> area and unfolding (in a thread: one frame behind
+    the segmenter, or with ``register_workers`` 0 (live, no read-ahead) beside the
+    context's columns) -> the context's columns.
 
     ``segmenter``: a pre-built one (a Ray actor keeps a loaded model across sessions);
     default: one from ``options``.
@@ -224,32 +225,47 @@ def measure_frames(
     origin = context.origin_ns
     segmented = segmenter.segment(registered, options.prompt())
 
-    def measured(result: Segmentation) -> tuple[Segmentation, dict[str, Any]]:
-        return result, frame_values(result.frame, result.mask, calibration, options.area_form)
+    def area_of(result: Segmentation) -> dict[str, Any]:
+        return frame_values(result.frame, result.mask, calibration, options.area_form)
 
-    # with read-ahead, frame n is measured in a thread (NumPy and OpenCV release the GIL)
-    # while frame n + 1 is segmented: the stage's two largest costs on two cores
-    pairs = (
-        map(measured, segmented)
-        if register_workers == 0
-        else ordered_map(measured, segmented, 1, ahead=2, name="kerchief-measure")
-    )
-    for n, (result, area_values) in enumerate(pairs, start=1):
+    for n, (result, area_values) in enumerate(_measured(segmented, area_of, register_workers), 1):
         frame = result.frame
         t_ns = int(context.time_ns(frame))  # type: ignore[arg-type]  # checked above
         origin = t_ns if origin is None else origin
-        values = frame_row(result, area_values, t_ns, origin)
+        # the context's columns while the area may still be computed in its thread
         signals, flags = context.signals(frame, t_ns)
+        sim = context.simulated(frame, t_ns) if options.simulate else None
+        values = frame_row(result, area_values(), t_ns, origin)
         values.update(signals)
         if flags:
             values["flags"] = ";".join([f for f in values["flags"].split(";") if f] + flags)
         record = FrameRecord(frame, values, mask=result.mask)
-        sim = context.simulated(frame, t_ns) if options.simulate else None
         if sim is not None:
             values["sim_unfolding"], record.sim_positions_m, record.contact_m = sim
         if on_frame is not None:
             on_frame(n)
         yield record
+
+
+def _measured(
+    segmented: Iterable[Segmentation], area_of: Callable[[Segmentation], dict[str, Any]],
+    read_ahead: int,
+) -> Iterator[tuple[Segmentation, Callable[[], dict[str, Any]]]]:  # fmt: skip
+    """Each result with a call giving its area values, computed in a thread (NumPy and
+    OpenCV release the GIL): with ``read_ahead``, frame n's while frame n + 1 is segmented
+    (throughput); without (live), the frame's own while the caller reads its wrist signals
+    and simulator prediction (latency)."""
+    if read_ahead:
+
+        def pair(result: Segmentation) -> tuple[Segmentation, dict[str, Any]]:
+            return result, area_of(result)
+
+        for result, values in ordered_map(pair, segmented, 1, ahead=2, name="kerchief-measure"):
+            yield result, (lambda v=values: v)
+        return
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kerchief-measure") as pool:
+        for result in segmented:
+            yield result, pool.submit(area_of, result).result
 
 
 def prefetch(items: Iterable[Frame], depth: int = 8) -> Iterator[Frame]:
