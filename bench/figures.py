@@ -54,8 +54,10 @@ def write(path: Path, merge: bool = False) -> Path:
     out.update(old)
     out.update(FIGURES)
     out["load_avg"] = load_avg()
-    for key, bench in SOURCE.items():  # null always comes with its reason
-        if out.get(key) is None and not out.get(f"{key}_skipped"):
+    for key, bench in SOURCE.items():  # null always comes with its reason, a value never
+        if out.get(key) is not None:
+            out.pop(f"{key}_skipped", None)
+        elif not out.get(f"{key}_skipped"):
             out[f"{key}_skipped"] = f"not measured: {bench} did not run or did not finish"
     path.parent.mkdir(parents=True, exist_ok=True)
     return atomic_write_json(path, out)

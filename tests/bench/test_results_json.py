@@ -47,6 +47,7 @@ def test_results_json_has_every_key_and_merges(tmp_path):
     figures.record(decode_fps=120.0)
     merged = json.loads(figures.write(out, merge=True).read_text())
     assert merged["registration_ms"] == 3.5 and merged["decode_fps"] == 120.0
+    assert "decode_fps_skipped" not in merged  # measured now: the old reason goes
     figures.FIGURES.clear()
 
 
