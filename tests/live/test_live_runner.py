@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -123,3 +124,13 @@ def test_a_replay_paces_from_when_the_stage_is_done_with_the_first_frame():
     assert [i for i, _ in out] == [0, 1, 2, 3]
     assert all(t >= released for _, t in out[1:])
     assert out[3][1] - out[1][1] >= 0.02 - 1e-3  # frames 1..3 keep their 10 ms spacing
+
+
+def test_the_callers_stop_is_read_never_set():
+    """``live --serve --hold`` waits on the stop event it gave the runner after the source
+    ends: the runner ending its own threads must leave it unset."""
+    stop = threading.Event()
+    stats = run_live(_frames(5), _measure, ListSink(), stop=stop, drop_oldest=False)
+    assert stats.frames_logged == 5 and not stop.is_set()
+    stop.set()  # a set stop ends the source before its first frame
+    assert run_live(_frames(5), _measure, ListSink(), stop=stop).frames_in == 0
