@@ -1,4 +1,4 @@
-"""Real photos of cloth with masks made by the datasets' own authors, from five public
+"""Real photos of cloth with masks made by the datasets' own authors, from seven public
 sources (tests/data/README.md: repository, commit, licence, sha256 of every file).
 
 The files are never committed: they are looked for, unchanged, in ``shared/data/cloth/
@@ -12,6 +12,7 @@ was fixed before any segmenter ran on the photos.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,6 +20,7 @@ import cv2
 import numpy as np
 
 import ccp_samples
+import cloth_samples
 from public_files import public_file
 
 FILES = {  # source -> file -> sha256
@@ -71,7 +73,18 @@ FILES = {  # source -> file -> sha256
         "1.jpg": "8fdc234ab060c63a3e06e46b53b04810467d7dc0638be2c35fba924e268d260d",
         "1.png": "fcefc3f4b7ae51512d5562ceda4c6f4cf13f6c184b1f873dcb04ec9653e0d0ce",
     },
+    "clopema_annot": {  # the photos are cloth_samples' clopema files
+        "cloA00023.yaml": "cb9b809b3bf9f87159dbdcbd907d0d188da92f5b0ec41b0ae1a20035ad1dd6ae",
+        "cloA01158.yaml": "a3cc15120c17c37d246eb748797dd349c9af4b212710a553f34f19eeab1e9502",
+        "cloA02321.yaml": "0eacdc241f1754206e19ed286309dab2f123efc12e6002df6389d11df3544941",
+    },
+    "vitonhd": {
+        "cloth/00010_00.jpg": "33c965c06f46566adc7fb507f87329ce45a8346ac9ef601c897fd6297ae01c94",
+        "cloth-mask/00010_00.jpg": "64f08a8f780e30c9347b171b791b3421fc9415e972d31aca6eec02e4308dbae4",
+    },
 }
+# which sources show cloth without a person (the project's domain) and which people
+CLOTH_ONLY = frozenset({"viton_pfafn", "clopema_annot", "vitonhd"})
 CIHP_GARMENTS = (5, 6, 7, 9, 10, 12)  # upper clothes, dress, coat, pants, jumpsuit, skirt
 FASHIONPEDIA_GARMENTS = frozenset(range(13))  # shirt .. cape (parts 28-35 lie inside them)
 JSSEGANNOT_SHIRT = 6  # the demo's label list calls the denim shirt "skirt"
@@ -135,6 +148,37 @@ def _jssegannot() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
     yield "1", _rgb(_file("jssegannot", "1.jpg")), _largest_region(ids == JSSEGANNOT_SHIRT)
 
 
+def _poly_c(text: str) -> np.ndarray:
+    """The ``poly_c`` vertex list of a CloPeMa annotation (YAML, one ``- [x, y]`` a line)."""
+    block = text.split("poly_c:", 1)[1]
+    end = re.search(r"^[a-z_]+:", block, re.MULTILINE)  # the next key ends the list
+    block = block[: end.start()] if end else block
+    rows = re.findall(r"^- \[([-0-9.e]+), ([-0-9.e]+)\]", block, re.MULTILINE)
+    return np.round(np.array(rows, float)).astype(np.int32)
+
+
+def _clopema_annot() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    """The CloPeMa authors' garment polygons (landmark to landmark, clicked for model fitting)
+    of the garments lying flat or wrinkled; a folded garment's polygon is the folded model
+    (fold lines inside, parts drawn over each other), not its outline, so it is left out."""
+    for name in sorted(FILES["clopema_annot"]):
+        text = _file("clopema_annot", name).read_text()
+        if re.search(r"^shape: (\S+)$", text, re.MULTILINE).group(1) == "folded":
+            continue
+        photo = re.search(r"^path_c: (\S+)$", text, re.MULTILINE).group(1)
+        path = public_file(f"cloth/clopema/{photo}", cloth_samples.FILES["clopema"][photo], "photo")
+        rgb = _rgb(path)
+        truth = np.zeros(rgb.shape[:2], np.uint8)
+        cv2.fillPoly(truth, [_poly_c(text)], 1)
+        yield photo[:-4], rgb, truth > 0
+
+
+def _vitonhd() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    for name in sorted(n for n in FILES["vitonhd"] if n.startswith("cloth/")):
+        mask = cv2.imread(str(_file("vitonhd", name.replace("cloth/", "cloth-mask/"))), 0)
+        yield name.split("/")[1][:-4], _rgb(_file("vitonhd", name)), mask > 127
+
+
 def _ccp() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
     for photo in ccp_samples.PHOTOS:
         label, rgb, truth, _ = ccp_samples.garment(photo)
@@ -147,6 +191,8 @@ SOURCES = {
     "fashionpedia": _fashionpedia,
     "viton_pfafn": _viton,
     "jssegannot": _jssegannot,
+    "clopema_annot": _clopema_annot,
+    "vitonhd": _vitonhd,
 }
 
 

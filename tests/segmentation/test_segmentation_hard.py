@@ -88,20 +88,42 @@ AUTHOR_MASK_FLOORS = {  # source -> (mean, min) IoU with one box prompt
     "fashionpedia": (0.94, 0.91),
     "viton_pfafn": (0.99, 0.99),
     "jssegannot": (0.9, 0.9),
+    # cloth without a person: the CloPeMa authors' landmark polygons cut straight from
+    # landmark to landmark (0.896 / 0.925 of our own traced outline), which caps the IoU
+    "clopema_annot": (0.9, 0.89),
+    "vitonhd": (0.99, 0.99),
+}
+# the same photos without a prompt (docs/segmentation.md), where a figure is worth a floor
+NO_PROMPT_FLOORS = {
+    "clopema_annot": (0.9, 0.89),
+    "viton_pfafn": (0.99, 0.99),
+    "vitonhd": (0.99, 0.99),
 }
 
 
 @pytest.mark.parametrize("source", sorted(AUTHOR_MASK_FLOORS))
 def test_garments_against_their_authors_masks(source):
-    """35 photos from five public sources (street fashion, people, product shots), one box
-    prompt around the garment, scored against the datasets' own masks. Garments over
-    garments, hair, bags and hands inside the box make people harder than cloth on a
-    table (docs/segmentation.md)."""
+    """38 photos from seven public sources (street fashion, people, product shots, garments
+    on a floor), one box prompt around the garment, scored against the datasets' own
+    masks. Garments over garments, hair, bags and hands inside the box make people harder
+    than cloth on a table (docs/segmentation.md)."""
     scores = {}
     for name, rgb, truth, box in photos(source):
         mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], parse_box(box))).mask
         scores[name] = iou(mask, truth)
     mean_floor, min_floor = AUTHOR_MASK_FLOORS[source]
+    assert np.mean(list(scores.values())) >= mean_floor, scores
+    assert min(scores.values()) >= min_floor, scores
+
+
+@pytest.mark.parametrize("source", sorted(NO_PROMPT_FLOORS))
+def test_cloth_without_a_person_against_its_authors_masks_without_a_prompt(source):
+    """Garments lying on a floor and a product photo: the centred cloth is the salient
+    object, so no prompt is needed (people are not: the person wins, not one garment)."""
+    scores = {}
+    for name, rgb, truth, _ in photos(source):
+        scores[name] = iou(next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)])).mask, truth)
+    mean_floor, min_floor = NO_PROMPT_FLOORS[source]
     assert np.mean(list(scores.values())) >= mean_floor, scores
     assert min(scores.values()) >= min_floor, scores
 
