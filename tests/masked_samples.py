@@ -1,4 +1,4 @@
-"""Real photos of cloth with masks made by the datasets' own authors, from seven public
+"""Real photos of cloth with masks made by the datasets' own authors, from eight public
 sources (tests/data/README.md: repository, commit, licence, sha256 of every file).
 
 The files are never committed: they are looked for, unchanged, in ``shared/data/cloth/
@@ -15,6 +15,7 @@ import json
 import re
 from collections.abc import Iterator
 from pathlib import Path
+from xml.etree import ElementTree
 
 import cv2
 import numpy as np
@@ -78,13 +79,28 @@ FILES = {  # source -> file -> sha256
         "cloA01158.yaml": "a3cc15120c17c37d246eb748797dd349c9af4b212710a553f34f19eeab1e9502",
         "cloA02321.yaml": "0eacdc241f1754206e19ed286309dab2f123efc12e6002df6389d11df3544941",
     },
+    "artf_annot": {  # the photo is cloth_samples' aRTF mosaic
+        "tshirts-test.xml": "1d4fa9ce295412d56006a654327861a93974a0e15ff4d0773dda98521c17d6eb",
+        "towels-test.xml": "aa7029e669129b7880b33cf8bf014c768b50c71711ff09c281107ca488c74fc4",
+        "fiftyone-tshirts-sample.png": (
+            "bebc226689b8a94974bdafb2e9594c0687697f169e3c43f949e904752b3a550b"
+        ),
+    },
     "vitonhd": {
         "cloth/00010_00.jpg": "33c965c06f46566adc7fb507f87329ce45a8346ac9ef601c897fd6297ae01c94",
         "cloth-mask/00010_00.jpg": "64f08a8f780e30c9347b171b791b3421fc9415e972d31aca6eec02e4308dbae4",
     },
 }
 # which sources show cloth without a person (the project's domain) and which people
-CLOTH_ONLY = frozenset({"viton_pfafn", "clopema_annot", "vitonhd"})
+CLOTH_ONLY = frozenset({"viton_pfafn", "clopema_annot", "artf_annot", "vitonhd"})
+# aRTF mosaic tile -> (CVAT file, the dataset frame it shows): found by the keypoint dots
+# drawn on the tile, 0.7-2.8 px from that frame's keypoints scaled to the tile, the next
+# frame >= 10 px off (the shorts tile matches no frame of these files: left out)
+ARTF_TILES = {
+    "examples_tl": ("tshirts-test.xml", "test/location_4/tshirts/2023-04-24_14-51-30_rgb_zed.png"),
+    "examples_tr": ("towels-test.xml", "test/location_7/towels/2023-04-25_14-49-43_rgb_zed.png"),
+    "examples_br": ("tshirts-test.xml", "test/location_6/tshirts/2023-04-24_13-02-22_rgb_zed.png"),
+}
 CIHP_GARMENTS = (5, 6, 7, 9, 10, 12)  # upper clothes, dress, coat, pants, jumpsuit, skirt
 FASHIONPEDIA_GARMENTS = frozenset(range(13))  # shirt .. cape (parts 28-35 lie inside them)
 JSSEGANNOT_SHIRT = 6  # the demo's label list calls the denim shirt "skirt"
@@ -173,6 +189,103 @@ def _clopema_annot() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
         yield photo[:-4], rgb, truth > 0
 
 
+# the README's FiftyOne grid of T-shirt test frames (a screenshot: 3 px gaps, the outer
+# tiles cropped): its tile columns and rows, and per tile the frame it shows and the scale
+# and offset that map that frame's mask bounding box onto the box drawn on the tile; found
+# by fitting every tshirts-test/train frame's box at the grid's one scale and keeping the one
+# whose keypoints land on the drawn dots (the 29 frames are consecutive captures; r4c5's box
+# could not be read off the tile: left out)
+GRID_X = ((0, 259), (262, 525), (527, 790), (793, 1056), (1058, 1321), (1324, 1584))
+GRID_Y = ((0, 145), (148, 296), (298, 446), (449, 597), (600, 741))
+GRID_TILES = {  # tile -> (location, capture time, scale, x offset px, y offset px)
+    "r0c0": ("location_2", "2023-04-24_12-12-37", 0.1197, -5.3, -3.9),
+    "r0c1": ("location_2", "2023-04-24_12-12-50", 0.1198, -1.3, -4.0),
+    "r0c2": ("location_2", "2023-04-24_12-13-18", 0.1193, -0.8, -3.5),
+    "r0c3": ("location_2", "2023-04-24_12-13-35", 0.1201, -1.0, -4.3),
+    "r0c4": ("location_3", "2023-04-24_17-01-21", 0.1195, -0.5, -3.9),
+    "r0c5": ("location_3", "2023-04-24_17-01-37", 0.1198, -1.4, -4.0),
+    "r1c0": ("location_3", "2023-04-24_17-02-31", 0.1188, -4.4, -0.2),
+    "r1c1": ("location_3", "2023-04-24_17-02-43", 0.1191, -0.4, -0.5),
+    "r1c2": ("location_3", "2023-04-24_17-03-06", 0.1198, -1.0, -0.7),
+    "r1c3": ("location_3", "2023-04-24_17-03-17", 0.1200, -1.6, -1.0),
+    "r1c4": ("location_3", "2023-04-24_17-03-36", 0.1192, -0.3, -0.9),
+    "r1c5": ("location_3", "2023-04-24_17-03-48", 0.1196, -1.6, -0.4),
+    "r2c0": ("location_3", "2023-04-24_17-04-03", 0.1202, -5.6, -1.3),
+    "r2c1": ("location_3", "2023-04-24_17-04-18", 0.1200, -1.3, -0.6),
+    "r2c2": ("location_3", "2023-04-24_17-04-38", 0.1197, -1.1, -0.8),
+    "r2c3": ("location_3", "2023-04-24_17-04-49", 0.1196, -0.8, -1.2),
+    "r2c4": ("location_3", "2023-04-24_17-05-14", 0.1200, -1.5, -1.2),
+    "r2c5": ("location_3", "2023-04-24_17-05-26", 0.1201, -1.7, -1.5),
+    "r3c0": ("location_3", "2023-04-24_17-05-51", 0.1199, -5.5, -1.3),
+    "r3c1": ("location_3", "2023-04-24_17-06-04", 0.1198, -1.3, -1.2),
+    "r3c2": ("location_3", "2023-04-24_17-06-21", 0.1206, -2.0, -1.6),
+    "r3c3": ("location_3", "2023-04-24_17-06-34", 0.1196, -1.5, -0.6),
+    "r3c4": ("location_3", "2023-04-24_17-06-57", 0.1193, -0.9, -0.4),
+    "r3c5": ("location_3", "2023-04-24_17-07-06", 0.1198, -1.6, -0.5),
+    "r4c0": ("location_3", "2023-04-24_17-07-34", 0.1197, -5.0, -0.9),
+    "r4c1": ("location_3", "2023-04-24_17-07-50", 0.1203, -1.6, -1.5),
+    "r4c2": ("location_3", "2023-04-24_17-08-09", 0.1192, -0.7, -0.4),
+    "r4c3": ("location_3", "2023-04-24_17-08-57", 0.1197, -1.6, -0.6),
+    "r4c4": ("location_3", "2023-04-24_17-09-13", 0.1195, -0.8, -1.2),
+}
+
+
+def _cvat_images(name: str) -> dict[str, ElementTree.Element]:
+    root = ElementTree.parse(_file("artf_annot", name)).getroot()
+    return {i.get("name"): i for i in root.iter("image")}
+
+
+def _polygons(image: ElementTree.Element, scale: np.ndarray, offset: np.ndarray) -> list:
+    out = []
+    for poly in image.iter("polygon"):
+        xy = np.array([v.split(",") for v in poly.get("points").split(";")], float)
+        out.append(np.round(xy * scale + offset).astype(np.int32))
+    return out
+
+
+def _artf_grid() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    grid = _rgb(_file("artf_annot", "fiftyone-tshirts-sample.png"))
+    images = _cvat_images("tshirts-test.xml")
+    for tile, (location, stamp, scale, dx, dy) in GRID_TILES.items():
+        (x0, x1), (y0, y1) = GRID_X[int(tile[3])], GRID_Y[int(tile[1])]
+        rgb = np.ascontiguousarray(grid[y0:y1, x0:x1])
+        image = images[f"test/{location}/tshirts/{stamp}_rgb_zed.png"]
+        truth = np.zeros(rgb.shape[:2], np.uint8)
+        cv2.fillPoly(truth, _polygons(image, np.array([scale, scale]), np.array([dx, dy])), 1)
+        yield f"grid_{tile}", rgb, truth > 0
+
+
+def _grid_care(name: str, shape_hw: tuple[int, int]) -> np.ndarray:
+    """Off the keypoint dots and the box FiftyOne drew over a grid tile."""
+    location, stamp, scale, dx, dy = GRID_TILES[name[5:]]
+    image = _cvat_images("tshirts-test.xml")[f"test/{location}/tshirts/{stamp}_rgb_zed.png"]
+    out = np.ones(shape_hw, np.uint8)
+    offset = np.array([dx, dy])
+    for point in image.iter("points"):
+        x, y = np.array(point.get("points").split(","), float) * scale + offset
+        cv2.circle(out, (round(x), round(y)), 6, 0, -1)
+    xy = np.vstack(_polygons(image, np.array([scale, scale]), offset))
+    cv2.rectangle(out, tuple(xy.min(0)), tuple(xy.max(0)), 0, 3)
+    return out > 0
+
+
+def _artf_annot() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
+    """The aRTF authors' cloth polygons (CVAT, semi-automatic, checked by hand), scaled from
+    the 2208x1242 frame to its 512x256 tile of the README mosaic (resized whole)."""
+    for tile, (xml_name, frame) in ARTF_TILES.items():
+        root = ElementTree.parse(_file("artf_annot", xml_name)).getroot()
+        image = next(i for i in root.iter("image") if i.get("name") == frame)
+        rgb = cloth_samples.frame_bgr("artf", tile)[..., ::-1].copy()
+        h, w = rgb.shape[:2]
+        scale = np.array([w / int(image.get("width")), h / int(image.get("height"))])
+        truth = np.zeros((h, w), np.uint8)
+        for poly in image.iter("polygon"):
+            xy = np.array([v.split(",") for v in poly.get("points").split(";")], float)
+            cv2.fillPoly(truth, [np.round((xy + 0.5) * scale - 0.5).astype(np.int32)], 1)
+        yield tile, rgb, truth > 0
+    yield from _artf_grid()
+
+
 def _vitonhd() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
     for name in sorted(n for n in FILES["vitonhd"] if n.startswith("cloth/")):
         mask = cv2.imread(str(_file("vitonhd", name.replace("cloth/", "cloth-mask/"))), 0)
@@ -192,8 +305,23 @@ SOURCES = {
     "viton_pfafn": _viton,
     "jssegannot": _jssegannot,
     "clopema_annot": _clopema_annot,
+    "artf_annot": _artf_annot,
     "vitonhd": _vitonhd,
 }
+
+
+def care(source: str, name: str, shape_hw: tuple[int, int]) -> np.ndarray | None:
+    """Pixels to score, or None for all: the aRTF tiles' coloured keypoint dots, drawn on
+    the picture (neither cloth nor background), are left out as in test_segmentation_real."""
+    if source != "artf_annot":
+        return None
+    if name.startswith("grid_"):
+        return _grid_care(name, shape_hw)
+    circles = json.loads((cloth_samples.POLYGONS / "artf" / "polygons.json").read_text())
+    out = np.ones(shape_hw, np.uint8)
+    for x, y, r in circles[name]["ignore_circles_xyr"]:
+        cv2.circle(out, (x, y), r, 0, -1)
+    return out > 0
 
 
 def photos(source: str) -> list[tuple[str, np.ndarray, np.ndarray, str]]:

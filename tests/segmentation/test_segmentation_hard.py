@@ -16,7 +16,7 @@ from cloth_samples import reference
 from hard_scenes import BEIGE_RGB, NAVY_RGB, dress_on_a_figure, satin_dress, two_objects
 from kerchief.segmentation import ClassicalSegmenter, parse_box
 from kerchief.types import Frame
-from masked_samples import photos
+from masked_samples import care, photos
 
 ARTF_BOX = "140,25,425,240"  # the one box the aRTF tiles get (test_segmentation_real.py)
 
@@ -91,10 +91,14 @@ AUTHOR_MASK_FLOORS = {  # source -> (mean, min) IoU with one box prompt
     # cloth without a person: the CloPeMa authors' landmark polygons cut straight from
     # landmark to landmark (0.896 / 0.925 of our own traced outline), which caps the IoU
     "clopema_annot": (0.9, 0.89),
+    # the aRTF authors' polygons on the README's mosaic and FiftyOne grid (dots left out);
+    # on the grid's 263x148 tiles a box around a pale or blue shirt keeps the pale table
+    "artf_annot": (0.91, 0.63),
     "vitonhd": (0.99, 0.99),
 }
 # the same photos without a prompt (docs/segmentation.md), where a figure is worth a floor
 NO_PROMPT_FLOORS = {
+    "artf_annot": (0.79, 0.0),  # a table filling the tile is the salient object (0.000)
     "clopema_annot": (0.9, 0.89),
     "viton_pfafn": (0.99, 0.99),
     "vitonhd": (0.99, 0.99),
@@ -103,14 +107,14 @@ NO_PROMPT_FLOORS = {
 
 @pytest.mark.parametrize("source", sorted(AUTHOR_MASK_FLOORS))
 def test_garments_against_their_authors_masks(source):
-    """38 photos from seven public sources (street fashion, people, product shots, garments
+    """70 photos from eight public sources (street fashion, people, product shots, garments
     on a floor), one box prompt around the garment, scored against the datasets' own
     masks. Garments over garments, hair, bags and hands inside the box make people harder
     than cloth on a table (docs/segmentation.md)."""
     scores = {}
     for name, rgb, truth, box in photos(source):
         mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)], parse_box(box))).mask
-        scores[name] = iou(mask, truth)
+        scores[name] = iou(mask, truth, care(source, name, truth.shape))
     mean_floor, min_floor = AUTHOR_MASK_FLOORS[source]
     assert np.mean(list(scores.values())) >= mean_floor, scores
     assert min(scores.values()) >= min_floor, scores
@@ -122,7 +126,8 @@ def test_cloth_without_a_person_against_its_authors_masks_without_a_prompt(sourc
     object, so no prompt is needed (people are not: the person wins, not one garment)."""
     scores = {}
     for name, rgb, truth, _ in photos(source):
-        scores[name] = iou(next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)])).mask, truth)
+        mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)])).mask
+        scores[name] = iou(mask, truth, care(source, name, truth.shape))
     mean_floor, min_floor = NO_PROMPT_FLOORS[source]
     assert np.mean(list(scores.values())) >= mean_floor, scores
     assert min(scores.values()) >= min_floor, scores
