@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
@@ -184,12 +185,12 @@ def checked_frames(
 
 
 def frame_row(
-    result: Segmentation, t_ns: int, origin_ns: int, calibration: Calibration,
-    options: ProcessOptions,
+    result: Segmentation, measured: dict[str, Any], t_ns: int, origin_ns: int,
 ) -> dict[str, Any]:  # fmt: skip
-    """The metrics-table row of one segmented frame, before the context's columns."""
+    """The metrics-table row of one segmented frame (``measured``: its
+    :func:`frame_values`), before the context's columns."""
     values: dict[str, Any] = dict.fromkeys(METRICS_COLUMNS, math.nan)
-    values.update(frame_values(result.frame, result.mask, calibration, options.area_form))
+    values.update(measured)
     values.update(seg_confidence=float(result.confidence), seg_flags=str(result.flags))
     values.update(t_ns=int(t_ns), t_s=(int(t_ns) - int(origin_ns)) * 1e-9)
     return values
@@ -210,7 +211,9 @@ def measure_frames(
     """Check, register, segment and measure ``frames``, yielding one record per frame in
     order: :func:`checked_frames` (size checked once) -> :func:`registered_in_order`
     (registration once per frame, ``register_workers`` threads ahead) -> the segmenter
-    (each result carries its frame) -> area and unfolding -> the context's columns.
+    (each result carries its frame) -> area and unfolding (in a thread: one frame behind
+    the segmenter, or with ``register_workers`` 0 (live, no read-ahead) beside the
+    context's columns) -> the context's columns.
 
     ``segmenter``: a pre-built one (a Ray actor keeps a loaded model across sessions);
     default: one from ``options``.
@@ -220,22 +223,49 @@ def measure_frames(
     checked = checked_frames(frames, context, calibration, problems)
     registered = registered_in_order(checked, calibration, options.register_depth, register_workers)
     origin = context.origin_ns
-    for n, result in enumerate(segmenter.segment(registered, options.prompt()), start=1):
+    segmented = segmenter.segment(registered, options.prompt())
+
+    def area_of(result: Segmentation) -> dict[str, Any]:
+        return frame_values(result.frame, result.mask, calibration, options.area_form)
+
+    for n, (result, area_values) in enumerate(_measured(segmented, area_of, register_workers), 1):
         frame = result.frame
         t_ns = int(context.time_ns(frame))  # type: ignore[arg-type]  # checked above
         origin = t_ns if origin is None else origin
-        values = frame_row(result, t_ns, origin, calibration, options)
+        # the context's columns while the area may still be computed in its thread
         signals, flags = context.signals(frame, t_ns)
+        sim = context.simulated(frame, t_ns) if options.simulate else None
+        values = frame_row(result, area_values(), t_ns, origin)
         values.update(signals)
         if flags:
             values["flags"] = ";".join([f for f in values["flags"].split(";") if f] + flags)
         record = FrameRecord(frame, values, mask=result.mask)
-        sim = context.simulated(frame, t_ns) if options.simulate else None
         if sim is not None:
             values["sim_unfolding"], record.sim_positions_m, record.contact_m = sim
         if on_frame is not None:
             on_frame(n)
         yield record
+
+
+def _measured(
+    segmented: Iterable[Segmentation], area_of: Callable[[Segmentation], dict[str, Any]],
+    read_ahead: int,
+) -> Iterator[tuple[Segmentation, Callable[[], dict[str, Any]]]]:  # fmt: skip
+    """Each result with a call giving its area values, computed in a thread (NumPy and
+    OpenCV release the GIL): with ``read_ahead``, frame n's while frame n + 1 is segmented
+    (throughput); without (live), the frame's own while the caller reads its wrist signals
+    and simulator prediction (latency)."""
+    if read_ahead:
+
+        def pair(result: Segmentation) -> tuple[Segmentation, dict[str, Any]]:
+            return result, area_of(result)
+
+        for result, values in ordered_map(pair, segmented, 1, ahead=2, name="kerchief-measure"):
+            yield result, (lambda v=values: v)
+        return
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kerchief-measure") as pool:
+        for result in segmented:
+            yield result, pool.submit(area_of, result).result
 
 
 def prefetch(items: Iterable[Frame], depth: int = 8) -> Iterator[Frame]:
