@@ -12,7 +12,13 @@ import pytest
 
 from kerchief.cli import main
 from kerchief.errors import ConfigError
-from kerchief.modelling.fit import Problem, load_fit_session, parse_param_specs
+from kerchief.modelling.fit import (
+    FitSession,
+    Problem,
+    load_fit_session,
+    nearest_member,
+    parse_param_specs,
+)
 from kerchief.modelling.fit_search import best_gain, session_mse
 from kerchief.processing.process import process_session
 from kerchief.sim import SimParams
@@ -79,6 +85,29 @@ def test_fit_recovers_the_twin_cloth(fitted, capsys):
                               sim_params=str(out / "fit.json"))  # fmt: skip
     assert summary["sim"]["model"] == model
     assert model["params"]["gamma_per_s"] == result["params"]["gamma_per_s"]["value"]
+
+
+def test_the_defaults_recover_gamma(sessions, tmp_path, capsys):
+    """The CLI defaults (ensemble, bootstrap, generations, drive, gain): gamma within 10 %
+    of the twin's, the truth inside the interval."""
+    argv = ["sim", "fit", *sessions, "--fit-param", "gamma_per_s=0.3:4", "--out", str(tmp_path),
+            "--sim-param", "k_compression_n_m=20", "--json"]  # fmt: skip
+    assert main(argv) == 0
+    p = json.loads(capsys.readouterr().out)["params"]["gamma_per_s"]
+    assert abs(p["value"] / 2.0 - 1) < 0.10, p
+    assert p["interval"][0] <= 2.0 <= p["interval"][1], p
+
+
+def test_the_prediction_is_the_member_nearest_the_measurement():
+    """A split ensemble: the session is compared with the member on its attractor, not
+    with the per-time median (which lies between the two)."""
+    t_ns = np.arange(5, dtype=np.int64) * 10**9
+    fs = FitSession("s", None, 0, t_ns, np.array([0.2, 0.5, 0.9, 0.9, 0.9]), SimParams())
+    t_s = np.arange(5.0)
+    late = np.array([0.2, 0.3, 0.4, 0.8, 0.9])
+    members = np.array([late, late, [0.2, 0.5, 0.9, 0.9, 0.9], late + 0.01])
+    pred = {"t_s": t_s, "members": members, "unfolding": np.median(members, axis=0)}
+    np.testing.assert_array_equal(nearest_member(fs, pred), members[2])
 
 
 def test_a_parameter_the_unfolding_barely_sees_leaves_the_truth_inside(sessions, tmp_path, capsys):

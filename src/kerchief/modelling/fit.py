@@ -2,8 +2,9 @@
 
 Each session is replayed on its own recorded commands through the pipeline's replay
 (:func:`kerchief.stage.prepare.commanded_path` -> :func:`kerchief.stage.simulate.
-predict_recorded`, the seeded ensemble median), compared on its usable frames (finite
-unfolding, no unusable flag). The objective is the mean over sessions of each session's mean
+predict_recorded`, a seeded ensemble), compared on its usable frames (finite
+unfolding, no unusable flag) with the ensemble member nearest the measurement
+(:func:`nearest_member`: the model is multistable, and a recorded cloth took one attractor). The objective is the mean over sessions of each session's mean
 squared error (every session weighs the same); it is reported as its root (an RMSE).
 CMA-ES (the ``cmaes`` package, :mod:`kerchief.modelling.fit_search`) searches the chosen
 fields in [0, 1]-scaled coordinates (logarithmic for positive ranges); a whole generation
@@ -43,6 +44,7 @@ __all__ = ["ParamSpec", "Problem", "fit_sessions", "load_fit_session", "parse_pa
 GENERATIONS = 40
 BOOTSTRAP = 20
 BOOT_SIGMA = 0.15  # start step of a bootstrap refit, in scaled coordinates: room to move
+BOOT_MIN_GENERATIONS = 3  # a warm-started refit's least budget
 UNUSABLE_FLAGS = ("empty_mask", "no_valid_depth")  # as pipeline.process: no usable area
 
 
@@ -139,7 +141,8 @@ class Problem:
         return session.base.with_(**changes)
 
     def predictions(self, values: Sequence[float] | None) -> list[np.ndarray]:
-        """Per session, the ensemble median at its usable frames (``None``: fixed only)."""
+        """Per session, the ensemble member nearest its measurement, at its usable frames
+        (``None``: fixed only)."""
         return self.predictions_many([values])[0]
 
     def predictions_many(self, cands: Sequence[Sequence[float] | None]) -> list[list[np.ndarray]]:
@@ -155,7 +158,7 @@ class Problem:
         n = len(self.sessions)
         return [
             [
-                at_frames(s.t0_ns, s.frame_t_ns, p["t_s"], p["unfolding"])
+                nearest_member(s, p)
                 for s, p in zip(self.sessions, preds[c * n : (c + 1) * n], strict=True)
             ]
             for c in range(len(cands))
@@ -187,6 +190,21 @@ class Problem:
                     m, q = s.measured[ok], p[ok]
                     out[c, k] = (ok.sum(), m @ m, m @ q, q @ q)
         return out
+
+
+def nearest_member(session: FitSession, pred: dict) -> np.ndarray:
+    """The ensemble member whose series lies nearest (least mean squared error) the
+    session's measured unfolding, at its frames. The model is multistable: members take
+    different attractors (one unfolds at once, another a second later), and a recorded cloth
+    took one of them, as the twin's truth is one rollout. The per-time median of a split
+    ensemble is no rollout's series, and favours parameters where the members agree."""
+    series = np.array(
+        [at_frames(session.t0_ns, session.frame_t_ns, pred["t_s"], m) for m in pred["members"]]
+    )
+    ok = np.isfinite(series)
+    err = np.where(ok, (series - session.measured) ** 2, 0.0).sum(axis=1)
+    mse = np.where(ok.any(axis=1), err / np.maximum(ok.sum(axis=1), 1), np.inf)
+    return series[int(np.argmin(mse))]
 
 
 def fit_sessions(
@@ -243,11 +261,13 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
     n_fit = len(sessions) - holdout
     train = Problem(sessions[:n_fit], problem.specs, problem.fixed, seed, ensemble)
     evaluate = ray_evaluator(train, address) if executor == "ray" else local_evaluator(train)
-    boot_gens = max(4, generations // 4)
     rng = np.random.default_rng(seed)
     resamples = [np.bincount(rng.integers(0, n_fit, n_fit), minlength=n_fit)
                  for _ in range(bootstrap)]  # fmt: skip
     distinct = len({tuple(int(c) for c in counts) for counts in resamples})
+    # the refits start at the optimum: together they get about the fit's own budget, so the
+    # bootstrap costs about as much as the fit (not `distinct` fits)
+    boot_gens = max(BOOT_MIN_GENERATIONS, generations // max(distinct, 1))
     # generations at most, the distinct resamples' refits (a repeated one costs nothing), the
     # profile
     total = generations + distinct * boot_gens + 1
@@ -297,7 +317,8 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
         "objective_before": rmse(before[:n_fit]),
         "objective_after": rmse(after[:n_fit]),
         "objective": "sqrt(mean over fitted sessions of each session's mean squared unfolding "
-        "error on its usable frames); the prediction is the seeded ensemble's per-time median",
+        "error on its usable frames); the prediction is the seeded ensemble's member nearest the "
+        "session's measurement (the model is multistable: one rollout per attractor)",
         "sessions": [
             {
                 "session": s.path,

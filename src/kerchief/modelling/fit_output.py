@@ -100,7 +100,7 @@ def _report(result: dict, problem: Problem, before, after) -> str:
             figure_html(
                 png_bytes(fig),
                 f"unfolding of {s.name}",
-                f"{s.name} ({role}): measured unfolding and the ensemble median of the sim "
+                f"{s.name} ({role}): measured unfolding and the nearest ensemble member of the sim "
                 "replayed on the session's recorded commands, before and after the fit",
             )
         )

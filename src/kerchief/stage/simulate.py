@@ -51,9 +51,9 @@ def predict_recorded(
     record_hz: float = 120.0,
 ) -> list[dict]:
     """The ensemble prediction of case j = (``drives[j]``, ``params[j]``), all cases side by
-    side in one batch: per case ``t_s``, the per-time median ``unfolding`` and every member's
-    ``final_unfolding`` (mean over the last second). The one replay of recorded commands
-    (process, live and ``sim fit`` use it)."""
+    side in one batch: per case ``t_s``, the per-time median ``unfolding``, every member's
+    series ``members`` (ensemble, times) and ``final_unfolding`` (mean over the last second).
+    The one replay of recorded commands (process, live and ``sim fit`` use it)."""
     if len(drives) != len(params) or not drives:
         raise ConfigError("predict_recorded needs one parameter set per drive (and > 0)")
     seeds = ensemble_seeds(seed, ensemble)
@@ -77,6 +77,7 @@ def predict_recorded(
             {
                 "t_s": t_s,
                 "unfolding": np.median(members, axis=0),
+                "members": members,
                 "final_unfolding": [float(v) for v in members[:, last].mean(axis=1)],
             }
         )
