@@ -1,5 +1,5 @@
 """float32 lanes of the SoA batch: an option whose error against float64 is bounded here,
-and the kernel's machine code is packed vector arithmetic in both precisions."""
+and the generated kernel's machine code is packed vector arithmetic in both precisions."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from kerchief.control.strategies import make_strategy
 from kerchief.errors import ConfigError
 from kerchief.sim import SimParams
 from kerchief.sim import kernel_soa as ks
-from kerchief.sim.batch import rollout_batch, rollout_lanes
+from kerchief.sim.batch import FUSED_LANES, rollout_batch, rollout_lanes
+from kerchief.sim.kernel_fused import fused_kernels
 
 
 def test_float32_stays_within_its_bound_of_float64_without_noise():
@@ -50,20 +51,23 @@ def _cpu_has_avx() -> bool:
     reason="needs an x86-64 CPU with AVX (packed ymm/zmm registers) to inspect",
 )
 @pytest.mark.parametrize("dtype, suffix", [(np.float64, "pd"), (np.float32, "ps")])
-def test_the_soa_kernel_is_packed_vector_code(dtype, suffix):
-    steps = numba.njit(error_model="numpy")(ks.soa_steps.py_func)  # uncached: asm
-    w, n = 16, 4
+def test_the_generated_kernel_is_packed_vector_code(dtype, suffix):
+    p = SimParams()
+    si, sj, rest = p.springs
+    w = FUSED_LANES[np.dtype(dtype)]
+    fused = fused_kernels(si, sj, 8, w)[0]
+    steps = numba.njit(error_model="numpy", boundscheck=False)(fused.py_func)  # uncached: asm
+    n = 4
     z = lambda *s: np.zeros((*s, w), dtype)  # noqa: E731
     lane = np.ones((ks.N_LANE, w), dtype)
     x = np.random.default_rng(0).normal(size=(8, 3, w)).astype(dtype)
-    si, sj = np.array([0, 1], np.int64), np.array([1, 2], np.int64)
     steps(x, z(8, 3), z(n + 1, 3), z(n + 1), np.ones((n, w), dtype), False, lane,
-          np.array([0, 0, -9.8], dtype), si, sj, np.ones((2, w), dtype), z(8, 2),
+          np.array([0, 0, -9.8], dtype), np.ones((si.size, w), dtype), z(8, 2),
           dtype(1e-3), np.array([n], np.int64), z(1, 8, 3), z(1, 8, 3))  # fmt: skip
     asm = next(iter(steps.inspect_asm().values()))
     packed = re.findall(rf"^\s*v(sqrt|div|mul|add|sub|fmadd\w*)({suffix})\s.*%[yz]mm", asm, re.M)
     ops = {op for op, _ in packed}
-    # the spring and tether lengths and their reciprocals, 4 to 16 lanes at once
+    # every spring's and tether's length and reciprocal, for several lanes at once
     assert "sqrt" in ops, "the square roots are not packed"
     assert "div" in ops, "the reciprocals are not packed"
-    assert len(packed) >= 40, f"only {len(packed)} packed {suffix} ops in the SoA kernel"
+    assert len(packed) >= 400, f"only {len(packed)} packed {suffix} ops in the fused kernel"

@@ -1,8 +1,9 @@
 """Many rollouts at once (noise seeds, parameter sets, drives) through the SoA Numba kernel.
 
 :func:`rollout_lanes` is the general form: lane b runs ``params[b]`` on ``drives[b]`` with
-``seeds[b]``, settling and noise included, in chunks of :data:`LANES` rollouts laid side by
-side (:mod:`kerchief.sim.kernel_soa`), chunks in parallel. Lanes share the structural
+``seeds[b]``, settling and noise included, in chunks of :data:`FUSED_LANES` rollouts laid
+side by side (the kernel generated for the spring topology, :mod:`kerchief.sim.kernel_fused`;
+noise and contact from :mod:`kerchief.sim.kernel_soa`), chunks in parallel. Lanes share the structural
 fields (sub-step, topology, tether rule, start, frame, gravity); physical constants (mass,
 k_s, k_c, c, gamma, tip radius, noise levels) may differ per lane. Collisions run through the
 per-rollout kernel (``integrate_many``).
@@ -26,6 +27,7 @@ from kerchief.sim.drive import (
     plane_positions,
     sample_drive,
 )
+from kerchief.sim.kernel_fused import fused_kernels
 from kerchief.sim.kernel_numba import collision_pairs, integrate_many, pack_params
 from kerchief.sim.kernel_soa import (
     L_C,
@@ -36,7 +38,6 @@ from kerchief.sim.kernel_soa import (
     N_LANE,
     fill_contact,
     lane_draws,
-    soa_many,
 )
 from kerchief.sim.params import N_PARTICLES, SimParams
 from kerchief.sim.rollout import (
@@ -51,8 +52,9 @@ from kerchief.sim.rollout import (
 from kerchief.sim.unfolding import particle_unfolding
 
 CHUNK = 32  # rollouts per per-rollout kernel call (collisions): bounds the drives' memory
-LANES = 64  # rollouts side by side in one SoA chunk (wider chunks measured cheaper per lane)
-VECTOR = 8  # chunk widths are multiples of this: a remainder of lanes runs scalar
+# rollouts side by side in one chunk, a literal of the generated kernel: 16 float64 lanes ran
+# 55-60 ns per lane-sub-step (64 the same); 8 is under LLVM's smallest vectorised trip count
+FUSED_LANES = {np.dtype(np.float64): 16, np.dtype(np.float32): 32}
 GROUP_LANES = 128  # rollouts per SoA call: bounds the memory of the per-lane drives
 # fields every lane of one SoA call must share
 STRUCTURAL = ("substep_s", "bending_springs", "rest_follow", "initial_state", "settle_s",
@@ -101,18 +103,16 @@ def _lane_matrix(params: Sequence[SimParams], settle: bool) -> np.ndarray:
     return lane
 
 
-def _chunking(b_n: int) -> tuple[int, int]:
-    """(lanes per chunk, chunks) for b_n rollouts: chunks of at most LANES, as many as a
-    multiple of the threads when there is enough work, evenly filled, each a whole number
-    of VECTOR lanes (a 25-lane chunk ran its last lanes scalar: 2x the cost per lane)."""
-    n_chunks = -(-b_n // LANES)
-    t = threads()
-    if b_n >= 8 * t and n_chunks % t:
-        n_chunks += t - n_chunks % t
-    w = -(-b_n // n_chunks)
-    if b_n >= VECTOR:
-        w = -(-w // VECTOR) * VECTOR
+def _chunking(b_n: int, dt: np.dtype) -> tuple[int, int]:
+    """(lanes per chunk, chunks) for b_n rollouts: the generated kernel's fixed width."""
+    w = FUSED_LANES[np.dtype(dt)]
     return w, -(-b_n // w)
+
+
+def _kernel(params: SimParams, dt: np.dtype):
+    """The parallel chunk kernel generated for these parameters' springs and dtype's width."""
+    si, sj, _ = params.springs
+    return fused_kernels(si, sj, N_PARTICLES, FUSED_LANES[np.dtype(dt)])[1]
 
 
 def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
@@ -121,7 +121,8 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     b_n = len(params)
     p0 = params[0]
     h = p0.substep_s
-    w, n_chunks = _chunking(b_n)
+    w, n_chunks = _chunking(b_n, dt)
+    many = _kernel(p0, dt)
     pad = n_chunks * w - b_n  # pad with copies of lane 0 (results dropped)
     params = list(params) + [params[0]] * pad
     drives = list(drives) + [drives[0]] * pad
@@ -161,7 +162,6 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     fill_contact(np.stack(planes), drive_of, jit0, jit_noise, ou_a, ou_kick, p0.basis, contact)
     e = chunked(rest_by_drive[drive_of])
     xi_c = chunked(xi_rand) if noisy else np.ones((n_chunks, n, w), dt)
-    si, sj, _ = p0.springs
     n_settle = int(round(p0.settle_s / h)) if p0.initial_state == "drape" else 0
     grav, h = p0.gravity_vec_m_s2.astype(dt), dt.type(h)
     rest_c, mat_c = chunked(rest), chunked(mat)
@@ -171,13 +171,13 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
             chunked(np.stack(planes)[drive_of][:, :1] @ p0.basis)
         )  # (C, 1, 3, W)
         out = np.zeros((n_chunks, 1, N_PARTICLES, 3, w), dt)
-        soa_many(xc, vc, held, np.ascontiguousarray(e[:, :1]), np.ones((n_chunks, n_settle, w), dt),
-                 True, chunked(_lane_matrix(params, True).T), grav, si, sj, rest_c, mat_c, h,
-                 np.zeros(0, np.int64), out, out)  # fmt: skip
+        many(xc, vc, held, np.ascontiguousarray(e[:, :1]), np.ones((n_chunks, n_settle, w), dt),
+             True, chunked(_lane_matrix(params, True).T), grav, rest_c, mat_c, h,
+             np.zeros(0, np.int64), out, out)  # fmt: skip
     out_x = np.zeros((n_chunks, rec_idx.size, N_PARTICLES, 3, w), dt)
     out_v = np.zeros_like(out_x)
-    soa_many(xc, vc, contact, e, xi_c, False, chunked(_lane_matrix(params, False).T), grav,
-             si, sj, rest_c, mat_c, h, rec_idx, out_x, out_v)  # fmt: skip
+    many(xc, vc, contact, e, xi_c, False, chunked(_lane_matrix(params, False).T), grav,
+         rest_c, mat_c, h, rec_idx, out_x, out_v)  # fmt: skip
 
     def lanes_first(a):  # (C, r, 8, 3, W) -> (C W, r, 8, 3)
         return np.moveaxis(a, 4, 1).reshape(lanes, *a.shape[1:4])[:b_n].astype(float, copy=False)
@@ -189,7 +189,7 @@ def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np
     """States (B, 48) after ``arrays.n_substeps`` of one noise-free sampled drive from B
     starting states x, v (B, 8, 3): the period map's batch, through the SoA kernel."""
     b_n = x.shape[0]
-    w, n_chunks = _chunking(b_n)
+    w, n_chunks = _chunking(b_n, np.float64)
     lanes = n_chunks * w
     n = arrays.n_substeps
 
@@ -209,9 +209,10 @@ def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np
     xc, vc = chunked(x), chunked(v)
     out_x = np.zeros((n_chunks, 1, N_PARTICLES, 3, w))
     out_v = np.zeros_like(out_x)
-    si, sj, rest = params.springs
-    soa_many(xc, vc, one(arrays.contact_m), one(arrays.rest_radius_m), one(arrays.xi_rand),
-             False, lane, params.gravity_vec_m_s2, si, sj, one(rest),
+    rest = params.springs[2]
+    _kernel(params, np.float64)(
+             xc, vc, one(arrays.contact_m), one(arrays.rest_radius_m), one(arrays.xi_rand),
+             False, lane, params.gravity_vec_m_s2, one(rest),
              one(params.material_xy_m), arrays.substep_s, np.array([n], np.int64), out_x,
              out_v)  # fmt: skip
 
