@@ -36,8 +36,7 @@ from kerchief.sim.kernel_soa import (
     L_MASS,
     L_XI,
     N_LANE,
-    fill_contact,
-    lane_draws,
+    lane_contact,
 )
 from kerchief.sim.params import N_PARTICLES, SimParams
 from kerchief.sim.rollout import (
@@ -137,20 +136,26 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
             planes.append(plane_positions(d, h * np.arange(n + 1)))
             rests.append(arr.rest_radius_m)
     drive_of = np.array([index[id(d)] for d in drives], np.int64)
-    rest_by_drive = np.stack(rests)
-    jit0 = np.zeros((lanes, 3))
-    ou_a, ou_kick = np.zeros(lanes), np.zeros(lanes)
-    jit_noise = np.empty((lanes if noisy else 0, n + 1, 3))
-    xi_rand = np.empty((lanes, n)) if noisy else None
     x = np.empty((lanes, N_PARTICLES, 3))
     rest = np.empty((lanes, p0.springs[2].size))
     mat = np.empty((lanes, N_PARTICLES, 2))
+    # per-sub-step arrays written once, in place, in the chunked layout (C, ..., W)
+    contact = np.empty((n_chunks, n + 1, 3, w), dt)
+    e = np.empty((n_chunks, n + 1, w), dt)
+    xi_c = np.empty((n_chunks, n, w), dt) if noisy else np.ones((n_chunks, n, w), dt)
+    unused_rng = np.random.default_rng(0)  # the noise-free lanes draw nothing
     for b, (p, d, s) in enumerate(zip(params, drives, seeds, strict=True)):
-        if noisy:  # drawn compiled, the same numbers as drive.ou_draws / damping_noise
-            ou_a[b], ou_kick[b] = ou_coefficients(h, p.contact_jitter_m, p.contact_jitter_tau_s)
-            lane_draws(np.random.default_rng(jitter_seed(s)), damping_rng(s), p.contact_jitter_m,
-                       *damping_sigma(p, h), jit0[b], jit_noise[b], xi_rand[b])  # fmt: skip
-        x[b] = flat_state(p, d, s, planes[index[id(d)]][0])[0]
+        ci, wi = divmod(b, w)
+        g = index[id(d)]
+        jit = ou_coefficients(h, p.contact_jitter_m, p.contact_jitter_tau_s) if noisy else (0.0, 0.0)
+        rngs = (
+            (np.random.default_rng(jitter_seed(s)), damping_rng(s)) if noisy else (unused_rng,) * 2
+        )
+        damp = damping_sigma(p, h) if noisy else (0.0, 1.0)
+        lane_contact(planes[g], p0.basis, noisy, *rngs, p.contact_jitter_m, *jit, *damp,
+                     contact[ci, :, :, wi], xi_c[ci, :, wi])  # fmt: skip
+        e[ci, :, wi] = rests[g]
+        x[b] = flat_state(p, d, s, planes[g][0])[0]
         rest[b] = p.springs[2]
         mat[b] = p.material_xy_m
 
@@ -158,10 +163,6 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
         a = a.reshape(n_chunks, w, *a.shape[1:])
         return np.ascontiguousarray(np.moveaxis(a, 1, -1), dtype=dt)
 
-    contact = np.empty((n_chunks, n + 1, 3, w), dt)
-    fill_contact(np.stack(planes), drive_of, jit0, jit_noise, ou_a, ou_kick, p0.basis, contact)
-    e = chunked(rest_by_drive[drive_of])
-    xi_c = chunked(xi_rand) if noisy else np.ones((n_chunks, n, w), dt)
     n_settle = int(round(p0.settle_s / h)) if p0.initial_state == "drape" else 0
     grav, h = p0.gravity_vec_m_s2.astype(dt), dt.type(h)
     rest_c, mat_c = chunked(rest), chunked(mat)

@@ -19,42 +19,30 @@ N_LANE = 5
 
 
 @nb.njit(cache=True, error_model="numpy")
-def lane_draws(jit_rng, damp_rng, sigma_m, damp_sigma, damp_cap, jit0, jit_noise, xi_rand):
-    """One lane's noise, compiled, in the order and with the arithmetic of the NumPy draws
-    (``drive.ou_draws`` from ``jit_rng``, ``drive.damping_noise`` from ``damp_rng``): the OU
-    start jit0 (3,), its unit normals jit_noise (n+1, 3), the damping factors xi_rand (n,)."""
-    for j in range(3):
-        jit0[j] = sigma_m * jit_rng.standard_normal()
-    for k in range(jit_noise.shape[0]):
-        for j in range(3):
-            jit_noise[k, j] = jit_rng.standard_normal()
-    for k in range(xi_rand.shape[0]):
-        xi_rand[k] = min(math.exp(damp_rng.standard_normal() * damp_sigma), damp_cap)
+def lane_contact(plane, basis, noisy, jit_rng, damp_rng, sigma_m, ou_a, ou_kick, damp_sigma,
+                 damp_cap, contact, xi_rand):  # fmt: skip
+    """One lane's world contact positions ``contact`` (n+1, 3) and, when ``noisy``, its
+    damping factors ``xi_rand`` (n,), written where they lie (views into the chunked arrays).
 
-
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def fill_contact(plane, drive_of, jit0, jit_noise, ou_a, ou_kick, basis, out):
-    """Per-lane world contact positions in the chunked layout ``out`` (C, n+1, 3, W).
-
-    plane: (D, n+1, 3) noise-free rotation-plane positions of the distinct drives; lane b
-    reads ``plane[drive_of[b]]`` plus, when ``jit_noise`` has lanes, the OU jitter s_0 =
-    jit0[b], s_{k+1} = a s_k + kick noise[k] (the recursion of ``drive.ou_jitter``).
+    plane: (n+1, 3) the drive's noise-free rotation-plane positions. Noisy: the OU jitter of
+    ``drive.ou_jitter`` added, s_0 = sigma_m N, s_{k+1} = a s_k + kick N, its normals drawn
+    from ``jit_rng`` in the order of ``drive.ou_draws`` (s_0's three, then three a sample)
+    and the damping of ``drive.damping_noise`` from ``damp_rng``: the NumPy reference's
+    numbers, with no (n+1, 3) array of normals in between.
     """
-    n1 = plane.shape[1]
-    w_n = out.shape[3]
-    noisy = jit_noise.shape[0] > 0
-    for b in nb.prange(drive_of.shape[0]):
-        ci, w = b // w_n, b % w_n
-        g = drive_of[b]
-        s0, s1, s2 = jit0[b, 0], jit0[b, 1], jit0[b, 2]
-        a, kick = ou_a[b], ou_kick[b]
-        for k in range(n1):
-            p0 = plane[g, k, 0] + s0
-            p1 = plane[g, k, 1] + s1
-            p2 = plane[g, k, 2] + s2
-            for j in range(3):
-                out[ci, k, j, w] = p0 * basis[0, j] + p1 * basis[1, j] + p2 * basis[2, j]
-            if noisy:
-                s0 = a * s0 + kick * jit_noise[b, k, 0]
-                s1 = a * s1 + kick * jit_noise[b, k, 1]
-                s2 = a * s2 + kick * jit_noise[b, k, 2]
+    s0 = s1 = s2 = 0.0
+    if noisy:
+        s0 = sigma_m * jit_rng.standard_normal()
+        s1 = sigma_m * jit_rng.standard_normal()
+        s2 = sigma_m * jit_rng.standard_normal()
+    for k in range(plane.shape[0]):
+        p0, p1, p2 = plane[k, 0] + s0, plane[k, 1] + s1, plane[k, 2] + s2
+        for j in range(3):
+            contact[k, j] = p0 * basis[0, j] + p1 * basis[1, j] + p2 * basis[2, j]
+        if noisy:
+            s0 = ou_a * s0 + ou_kick * jit_rng.standard_normal()
+            s1 = ou_a * s1 + ou_kick * jit_rng.standard_normal()
+            s2 = ou_a * s2 + ou_kick * jit_rng.standard_normal()
+    if noisy:
+        for k in range(xi_rand.shape[0]):
+            xi_rand[k] = min(math.exp(damp_rng.standard_normal() * damp_sigma), damp_cap)
