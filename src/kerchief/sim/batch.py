@@ -36,7 +36,7 @@ from kerchief.sim.kernel_soa import (
     L_MASS,
     L_XI,
     N_LANE,
-    lane_contact,
+    chunk_contact,
 )
 from kerchief.sim.params import N_PARTICLES, SimParams
 from kerchief.sim.rollout import (
@@ -143,21 +143,25 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     contact = np.empty((n_chunks, n + 1, 3, w), dt)
     e = np.empty((n_chunks, n + 1, w), dt)
     xi_c = np.empty((n_chunks, n, w), dt) if noisy else np.ones((n_chunks, n, w), dt)
-    unused_rng = np.random.default_rng(0)  # the noise-free lanes draw nothing
+    coef = np.zeros((5, lanes))  # sigma_m, OU a, OU kick, damping sigma, damping cap
+    jit_rngs = [np.random.default_rng(0)] * lanes  # the noise-free lanes draw nothing
+    damp_rngs = list(jit_rngs)
     for b, (p, d, s) in enumerate(zip(params, drives, seeds, strict=True)):
-        ci, wi = divmod(b, w)
         g = index[id(d)]
-        jit = ou_coefficients(h, p.contact_jitter_m, p.contact_jitter_tau_s) if noisy else (0.0, 0.0)
-        rngs = (
-            (np.random.default_rng(jitter_seed(s)), damping_rng(s)) if noisy else (unused_rng,) * 2
-        )
-        damp = damping_sigma(p, h) if noisy else (0.0, 1.0)
-        lane_contact(planes[g], p0.basis, noisy, *rngs, p.contact_jitter_m, *jit, *damp,
-                     contact[ci, :, :, wi], xi_c[ci, :, wi])  # fmt: skip
-        e[ci, :, wi] = rests[g]
+        if noisy:
+            coef[0, b] = p.contact_jitter_m
+            coef[1:3, b] = ou_coefficients(h, p.contact_jitter_m, p.contact_jitter_tau_s)
+            coef[3:, b] = damping_sigma(p, h)
+            jit_rngs[b], damp_rngs[b] = np.random.default_rng(jitter_seed(s)), damping_rng(s)
+        e[b // w, :, b % w] = rests[g]
         x[b] = flat_state(p, d, s, planes[g][0])[0]
         rest[b] = p.springs[2]
         mat[b] = p.material_xy_m
+    plane_stack = np.stack(planes)
+    for ci in range(n_chunks):
+        sl = slice(ci * w, (ci + 1) * w)
+        chunk_contact(plane_stack, drive_of[sl], p0.basis, noisy, tuple(jit_rngs[sl]),
+                      tuple(damp_rngs[sl]), *coef[:, sl], contact[ci], xi_c[ci])  # fmt: skip
 
     def chunked(a):  # (B, ...) -> (C, ..., W): lanes last and contiguous
         a = a.reshape(n_chunks, w, *a.shape[1:])
