@@ -153,15 +153,14 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
             coef[1:3, b] = ou_coefficients(h, p.contact_jitter_m, p.contact_jitter_tau_s)
             coef[3:, b] = damping_sigma(p, h)
             jit_rngs[b], damp_rngs[b] = np.random.default_rng(jitter_seed(s)), damping_rng(s)
-        e[b // w, :, b % w] = rests[g]
         x[b] = flat_state(p, d, s, planes[g][0])[0]
         rest[b] = p.springs[2]
         mat[b] = p.material_xy_m
-    plane_stack = np.stack(planes)
+    plane_stack, rest_stack = np.stack(planes), np.stack(rests)
     for ci in range(n_chunks):
         sl = slice(ci * w, (ci + 1) * w)
-        chunk_contact(plane_stack, drive_of[sl], p0.basis, noisy, tuple(jit_rngs[sl]),
-                      tuple(damp_rngs[sl]), *coef[:, sl], contact[ci], xi_c[ci])  # fmt: skip
+        chunk_contact(plane_stack, rest_stack, drive_of[sl], p0.basis, noisy, tuple(jit_rngs[sl]),
+                      tuple(damp_rngs[sl]), *coef[:, sl], contact[ci], e[ci], xi_c[ci])  # fmt: skip
 
     def chunked(a):  # (B, ...) -> (C, ..., W): lanes last and contiguous
         a = a.reshape(n_chunks, w, *a.shape[1:])
@@ -172,22 +171,21 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     rest_c, mat_c = chunked(rest), chunked(mat)
     xc, vc = chunked(x), np.zeros((n_chunks, N_PARTICLES, 3, w), dt)
     if n_settle > 0:  # hang still with the contact held at its first, noise-free position
-        held = np.ascontiguousarray(
-            chunked(np.stack(planes)[drive_of][:, :1] @ p0.basis)
-        )  # (C, 1, 3, W)
-        out = np.zeros((n_chunks, 1, N_PARTICLES, 3, w), dt)
+        held = np.ascontiguousarray(chunked(plane_stack[drive_of, :1] @ p0.basis))  # (C, 1, 3, W)
+        out = np.zeros((n_chunks, w, 1, N_PARTICLES, 3))
         many(xc, vc, held, np.ascontiguousarray(e[:, :1]), np.ones((n_chunks, n_settle, w), dt),
              True, chunked(_lane_matrix(params, True).T), grav, rest_c, mat_c, h,
              np.zeros(0, np.int64), out, out)  # fmt: skip
-    out_x = np.zeros((n_chunks, rec_idx.size, N_PARTICLES, 3, w), dt)
-    out_v = np.zeros_like(out_x)
+    # recorded lanes first, float64, by the kernel itself: no transposing copy afterwards
+    out_x = np.empty((n_chunks, w, rec_idx.size, N_PARTICLES, 3))
+    out_v = np.empty_like(out_x)
     many(xc, vc, contact, e, xi_c, False, chunked(_lane_matrix(params, False).T), grav,
          rest_c, mat_c, h, rec_idx, out_x, out_v)  # fmt: skip
 
-    def lanes_first(a):  # (C, r, 8, 3, W) -> (C W, r, 8, 3)
-        return np.moveaxis(a, 4, 1).reshape(lanes, *a.shape[1:4])[:b_n].astype(float, copy=False)
+    def lanes(a):  # (C, W, r, 8, 3) -> (C W, r, 8, 3), the padding lanes dropped: views
+        return a.reshape(-1, *a.shape[2:])[:b_n]
 
-    return lanes_first(out_x), lanes_first(out_v)
+    return lanes(out_x), lanes(out_v)
 
 
 def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -212,8 +210,8 @@ def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np
     vals[L_MASS], vals[L_KS], vals[L_KC], vals[L_C], vals[L_XI] = pk[0], pk[1], pk[2], pk[3], pk[7]
     lane = one(vals)
     xc, vc = chunked(x), chunked(v)
-    out_x = np.zeros((n_chunks, 1, N_PARTICLES, 3, w))
-    out_v = np.zeros_like(out_x)
+    out_x = np.empty((n_chunks, w, 1, N_PARTICLES, 3))
+    out_v = np.empty_like(out_x)
     rest = params.springs[2]
     _kernel(params, np.float64)(
              xc, vc, one(arrays.contact_m), one(arrays.rest_radius_m), one(arrays.xi_rand),
@@ -221,10 +219,7 @@ def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np
              one(params.material_xy_m), arrays.substep_s, np.array([n], np.int64), out_x,
              out_v)  # fmt: skip
 
-    def lanes_first(a):
-        return np.moveaxis(a[:, 0], 3, 1).reshape(lanes, -1)[:b_n]
-
-    return np.concatenate([lanes_first(out_x), lanes_first(out_v)], axis=1)
+    return np.concatenate([out_x.reshape(lanes, -1)[:b_n], out_v.reshape(lanes, -1)[:b_n]], axis=1)
 
 
 def rollout_lanes(
@@ -261,6 +256,8 @@ def rollout_lanes(
         x, v = _run_group(params[sl], drives[sl], seeds[sl], n_substeps, rec_idx, noisy, dt)
         xs.append(x)
         vs.append(v)
+    if len(xs) == 1:  # one group: its arrays as they are, no copy
+        return xs[0], vs[0]
     return np.concatenate(xs), np.concatenate(vs)
 
 

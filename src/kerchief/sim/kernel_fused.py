@@ -52,9 +52,12 @@ def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, h, rec_i
     nrec = rec_idx.shape[0]
     r = 0
     for k in range(n + 1):
-        while r < nrec and rec_idx[r] == k:
-            out_x[r] = x
-            out_v[r] = v
+        while r < nrec and rec_idx[r] == k:  # out_x, out_v: (W, n_rec, 8, 3), lanes first
+            for i in range(x.shape[0]):
+                for j in range(3):
+                    for w in range(w_n):
+                        out_x[w, r, i, j] = x[i, j, w]
+                        out_v[w, r, i, j] = v[i, j, w]
             r += 1
         if k == n:
             break

@@ -23,12 +23,14 @@ BLOCK = 64  # sub-steps a lane fills before the next lane: the block's rows stay
 
 
 @nb.njit(cache=True, error_model="numpy")
-def chunk_contact(planes, drive_of, basis, noisy, jit_rngs, damp_rngs, sigma_m, ou_a, ou_kick,
-                  damp_sigma, damp_cap, contact, xi_rand):  # fmt: skip
-    """One chunk's world contact positions ``contact`` (n+1, 3, W) and, when ``noisy``, its
-    damping factors ``xi_rand`` (n, W), filled in blocks of :data:`BLOCK` sub-steps.
+def chunk_contact(planes, rests, drive_of, basis, noisy, jit_rngs, damp_rngs, sigma_m, ou_a,
+                  ou_kick, damp_sigma, damp_cap, contact, e, xi_rand):  # fmt: skip
+    """One chunk's world contact positions ``contact`` (n+1, 3, W), tether rest radii ``e``
+    (n+1, W) and, when ``noisy``, its damping factors ``xi_rand`` (n, W), filled in blocks of
+    :data:`BLOCK` sub-steps.
 
-    Lane w rides ``planes[drive_of[w]]`` (noise-free rotation-plane positions, (n+1, 3))
+    Lane w rides drive ``drive_of[w]``: ``planes[.]`` (noise-free rotation-plane positions,
+    (n+1, 3)) and ``rests[.]`` (the rest radius, (n+1,))
     plus, when noisy, the OU jitter of ``drive.ou_jitter``, s_0 = sigma_m N, s_{k+1} =
     a s_k + kick N, its normals drawn from ``jit_rngs[w]`` in the order of ``drive.ou_draws``
     (s_0's three, then three a sample), and the damping of ``drive.damping_noise`` from
@@ -44,9 +46,11 @@ def chunk_contact(planes, drive_of, basis, noisy, jit_rngs, damp_rngs, sigma_m, 
     for k0 in range(0, n1, BLOCK):
         k1 = min(k0 + BLOCK, n1)
         for w in range(w_n):
-            plane, rng, a, kick = planes[drive_of[w]], jit_rngs[w], ou_a[w], ou_kick[w]
+            g, rng, a, kick = drive_of[w], jit_rngs[w], ou_a[w], ou_kick[w]
+            plane, rest = planes[g], rests[g]
             s0, s1, s2 = s[0, w], s[1, w], s[2, w]
             for k in range(k0, k1):
+                e[k, w] = rest[k]
                 p0, p1, p2 = plane[k, 0] + s0, plane[k, 1] + s1, plane[k, 2] + s2
                 for j in range(3):
                     contact[k, j, w] = p0 * basis[0, j] + p1 * basis[1, j] + p2 * basis[2, j]
