@@ -57,3 +57,17 @@ def test_period_map_batch_matches_the_reference_map():
     fast = period_map(p, drive, float(res.poincare_t_s[-1]), drive.period_s)(states)
     ref = period_map(p, drive, float(res.poincare_t_s[-1]), drive.period_s, backend="numpy")(states)
     np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-9)
+
+
+def test_a_second_topology_gets_its_own_generated_kernel():
+    # without bending springs the generated lane loop has 8 springs, not 16
+    p = SimParams(bending_springs=False, settle_s=0.2, noise=True)
+    drive = make_strategy("accel")
+    n = 400
+    rec = record_indices(p, n, 60.0)
+    out_x, _ = rollout_lanes([p, p], [drive, drive], [5, 6], n, rec)
+    for b, s in enumerate([5, 6]):
+        ref = rollout(p, drive, n * p.substep_s, seed=s, record_hz=60.0, backend="numpy")
+        np.testing.assert_allclose(out_x[b], ref.positions_m, rtol=0, atol=1e-9)
+    with_bending = rollout_lanes([p.with_(bending_springs=True)], [drive], [5], n, rec)[0]
+    assert np.abs(with_bending[0] - out_x[0]).max() > 1e-4

@@ -21,6 +21,7 @@ import hashlib
 import importlib.util
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -140,6 +141,15 @@ def kernel_dir() -> Path:
 _LOADED: dict[str, object] = {}
 
 
+def _written(path: Path, src: str) -> Path:
+    """``path`` holding ``src`` (rewritten only when it differs: Numba's cache is keyed on
+    the file's time stamp)."""
+    if not path.exists() or path.read_text(encoding="utf-8") != src:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, src)
+    return path
+
+
 def fused_kernels(si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int):
     """(fused_steps, fused_many) for this topology and chunk width, generated and imported
     once per process."""
@@ -147,10 +157,11 @@ def fused_kernels(si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int):
     tag = hashlib.sha256(src.encode()).hexdigest()[:16]
     if tag not in _LOADED:
         name = f"kerchief_fused_{tag}"
-        path = kernel_dir() / f"{name}.py"
-        if not path.exists() or path.read_text(encoding="utf-8") != src:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(path, src)
+        try:
+            path = _written(kernel_dir() / f"{name}.py", src)
+        except OSError:  # no writable home: a per-user temporary folder
+            tmp = Path(tempfile.gettempdir()) / f"kerchief-sim-kernels-{os.getuid()}"
+            path = _written(tmp / f"{name}.py", src)
         spec = importlib.util.spec_from_file_location(name, path)
         mod = importlib.util.module_from_spec(spec)
         sys.modules[name] = mod
