@@ -19,7 +19,7 @@ from kerchief.modelling.fit import (
     nearest_member,
     parse_param_specs,
 )
-from kerchief.modelling.fit_search import best_gain, session_mse
+from kerchief.modelling.fit_search import best_gain, cma_search, session_mse
 from kerchief.processing.process import process_session
 from kerchief.sim import SimParams
 from kerchief.stage.sim_model import sim_model
@@ -266,3 +266,19 @@ def test_fit_refuses_an_unprocessed_session(tmp_path, capsys):
     argv = ["sim", "fit", str(tmp_path), "--fit-param", "gamma_per_s", "--out", str(tmp_path / "o")]
     assert main(argv) == 2
     assert "not processed" in capsys.readouterr().err
+
+
+def test_the_search_never_ends_worse_than_its_start():
+    """A rough objective (members switching attractor): the start is scored, so a search
+    whose every candidate is worse returns the start."""
+    specs = parse_param_specs("gamma_per_s=0.5:4")
+    start_u = np.array([0.4])
+    start = specs[0].value(0.4)
+
+    def evaluate(cands):  # one session, m = 1 on 10 frames; exact only at the start
+        return np.array([[[10.0, 10.0, 10.0, 10.0] if c[0] == start else [10.0, 10.0, 0, 0]]
+                         for c in cands])  # fmt: skip
+
+    value, best, _, evals = cma_search(specs, evaluate, np.ones(1), start=start_u, sigma=0.3,
+                                       generations=3, seed=0)  # fmt: skip
+    assert value[0] == start and best == 0.0 and evals > 1

@@ -297,7 +297,7 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
         if key not in refits:
             v, _, g, e = cma_search(
                 specs, evaluate, counts, start=u_best, sigma=BOOT_SIGMA, generations=boot_gens,
-                seed=seed + 1 + r, fit_gain=fit_gain,
+                seed=seed + 1 + r, fit_gain=fit_gain, score_start=False,
                 on_generation=tick(f"bootstrap {r + 1}/{bootstrap}"),
             )  # fmt: skip
             refits[key] = [*v, g]

@@ -101,11 +101,14 @@ def cma_search(
     generations: int,
     seed: int,
     fit_gain: bool = False,
+    score_start: bool = True,
     on_generation: Callable[[], None] | None = None,
 ) -> tuple[np.ndarray, float, float, int]:
     """CMA-ES over scaled coordinates in [0, 1]^d -> (best values, objective, gain, evaluations).
 
     The objective is the weighted mean of the per-session MSEs (weights: session counts).
+    ``score_start``: the start is scored first, so the result is never worse than the
+    start (off for a bootstrap refit warm-started at the optimum: it would never move).
     The search ends after ``generations``, or once a generation's candidates all lie within
     ``CONVERGED_U`` of each other.
     """
@@ -115,6 +118,13 @@ def cma_search(
     bounds = np.tile([0.0, 1.0], (d, 1))
     opt = CMA(mean=np.clip(start, 0.0, 1.0), sigma=sigma, bounds=bounds, seed=seed)
     best_u, best_f, best_g, evals = np.clip(start, 0.0, 1.0), math.inf, 1.0, 0
+    if score_start:  # a rough objective (members switching attractor): the search may end
+        # worse than where it began, and then the start is the better answer
+        v0 = np.array([s.value(u) for s, u in zip(specs, best_u, strict=True)])
+        f0, g0 = objective(evaluate([v0]), weights, fit_gain)
+        if np.isfinite(f0[0]):
+            best_f, best_g = float(f0[0]), float(g0[0])
+        evals = 1
     for _ in range(generations):
         us = [opt.ask() for _ in range(opt.population_size)]
         vals = [np.array([s.value(u_k) for s, u_k in zip(specs, u, strict=True)]) for u in us]
