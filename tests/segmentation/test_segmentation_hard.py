@@ -92,8 +92,10 @@ AUTHOR_MASK_FLOORS = {  # source -> (mean, min) IoU with one box prompt
     # landmark to landmark (0.896 / 0.925 of our own traced outline), which caps the IoU
     "clopema_annot": (0.9, 0.89),
     # the aRTF authors' polygons on the README's mosaic and FiftyOne grid (dots left out);
-    # on the grid's 263x148 tiles a box around a pale or blue shirt keeps the pale table
-    "artf_annot": (0.91, 0.63),
+    # on the grid's 263x148 tiles a box around a pale or blue shirt kept the pale table
+    # (0.907 / 0.633) until a mask filling the box in the table's colours was implausible;
+    # the pale shirt with a blue print (r2c0) still loses its body to the table (0.635)
+    "artf_annot": (0.95, 0.63),
     "vitonhd": (0.99, 0.99),
 }
 # the same photos without a prompt (docs/segmentation.md), where a figure is worth a floor

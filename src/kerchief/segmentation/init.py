@@ -38,7 +38,15 @@ from kerchief.segmentation.base import Prompt
 from kerchief.segmentation.colour import mixture_log_density
 from kerchief.segmentation.init_params import InitParams
 from kerchief.segmentation.regions import fill_holes, pick_component
-from kerchief.segmentation.starts import crop, hypotheses, probe, scaled_points, settle
+from kerchief.segmentation.starts import (
+    FALLBACKS,
+    Start,
+    crop,
+    hypotheses,
+    probe,
+    scaled_points,
+    settle,
+)
 from kerchief.types import Frame
 
 __all__ = ["InitParams", "depth_foreground", "depth_metres", "grabcut_mask", "initial_mask"]
@@ -107,10 +115,13 @@ def grabcut_mask(
     (:func:`kerchief.segmentation.starts.settle`)."""
     H, W = color.shape[:2]
     c = crop(color, box, params)
-    starts = [
-        probe(c, name, gc, prompt, params, min_px, seed) for name, gc in hypotheses(c, params)
-    ]
-    starts = [s for s in starts if s is not None]
+    starts: list[Start] = []
+    for name, gc in hypotheses(c, params):
+        if name in FALLBACKS and any(s.plausible for s in starts):
+            continue  # a fallback runs only when no earlier start is plausible
+        start = probe(c, name, gc, prompt, params, min_px, seed)
+        if start is not None:
+            starts.append(start)
     if not starts:
         return np.zeros((H, W), bool), None
     fg, mixtures = settle(c, starts, prompt, params, min_px)

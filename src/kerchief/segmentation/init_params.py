@@ -24,5 +24,8 @@ class InitParams:
     max_skin_share: float = 0.3  # more skin-coloured box than this: the garment is skin-coloured
     min_skin_dropped: float = 0.5  # the skin hint may only drop what is mostly skin-coloured
     max_skin_drop: float = 0.4  # ... and at most this share of the plain box start's mask
+    surround_quantile: float = 0.1  # "like the surroundings": as likely as 90 % of them
+    full_box_cover: float = 0.72  # a mask covering this much of its box ...
+    max_surround_share: float = 0.2  # ... may be at most this much like the surroundings
     min_valid_depth: float = 0.2  # depth is used when at least this fraction of pixels has it
     morph_px: int = 5

@@ -3,7 +3,9 @@
 Each start is a labelling for GrabCut: with a box, the box itself ("box": outside certain
 background, inside probable cloth), the same with skin-coloured pixels as probable
 background ("box_skin": faces, arms and legs inside a box around a garment on a person), and
-a flood inward from the box edge stopped at edges ("box_flood"); without a box, the
+a flood inward from the box edge stopped at edges ("box_flood"), and, only when none of
+those is plausible, the box with what is coloured like its surroundings as probable
+background ("box_surround": a box holding more table than cloth); without a box, the
 edge-stopped flood from the frame border ("border") and the unstopped one ("border_open").
 Every start runs GrabCut's first ``probe_iterations``; :func:`settle` chooses one by
 plausibility and boundary contrast, none of it looking at a reference, and runs the rest.
@@ -17,6 +19,7 @@ import cv2
 import numpy as np
 
 from kerchief.segmentation.base import Prompt
+from kerchief.segmentation.colour import fit_mixture, mixture_log_density
 from kerchief.segmentation.init_params import InitParams
 from kerchief.segmentation.regions import (
     boundary_contrast,
@@ -25,6 +28,8 @@ from kerchief.segmentation.regions import (
     pick_component,
 )
 
+# starts probed only when no earlier one is plausible (GrabCut's probe is the cost)
+FALLBACKS = frozenset({"box_surround"})
 _K = 5  # Gaussian components per class in OpenCV's GrabCut model (65 doubles)
 
 
@@ -44,6 +49,8 @@ class Crop:
     lab: np.ndarray  # ``small`` median-filtered, in CIELAB
     edges: np.ndarray  # edge strength of ``lab``
     skin: np.ndarray  # skin-coloured pixels of ``small``
+    # pixels of ``small`` coloured like the box's surroundings, None without a box
+    surround: np.ndarray | None = None
 
 
 def crop(color: np.ndarray, box, params: InitParams) -> Crop:
@@ -69,7 +76,22 @@ def crop(color: np.ndarray, box, params: InitParams) -> Crop:
         if inside.all():  # the box is the whole frame: its border is the background
             inside = None
     lab = cv2.cvtColor(cv2.medianBlur(small, 5), cv2.COLOR_RGB2LAB)
-    return Crop(crop, small, (ox, oy), s, inside, lab, edge_strength(lab), skin_pixels(small))
+    out = Crop(crop, small, (ox, oy), s, inside, lab, edge_strength(lab), skin_pixels(small))
+    out.surround = None if inside is None else _like_surroundings(small, inside, params)
+    return out
+
+
+def _like_surroundings(small: np.ndarray, inside: np.ndarray, params: InitParams):
+    """Pixels as likely under a colour mixture of what lies outside the box as most of
+    those outside pixels are (all but the ``surround_quantile`` least likely): where the
+    box holds table, not cloth. None when too little lies outside."""
+    outside = small[~inside].astype(np.float64)
+    model = fit_mixture(outside, _K, 0)
+    if model is None:
+        return None
+    level = np.percentile(mixture_log_density(outside, model), 100 * params.surround_quantile)
+    density = mixture_log_density(small.reshape(-1, 3).astype(np.float64), model)
+    return (density >= level).reshape(inside.shape) & inside
 
 
 def _flood_labels(
@@ -95,7 +117,8 @@ def _flood_labels(
 def hypotheses(c: Crop, params: InitParams) -> list[tuple[str, np.ndarray]]:
     """Starting labels to try, in order. With a box, the box is the hard constraint: outside
     is background, inside starts as probable cloth ("box"); the alternative floods inward
-    from the box's edge, stopped at edges ("box_flood"). Without one, the background is what
+    from the box's edge, stopped at edges ("box_flood"); the fallback "box_surround" starts
+    what is coloured like the box's surroundings as background. Without one, the background is what
     the flood reaches from the frame's border, stopped at edges ("border") or not
     ("border_open": a textured background is full of edges)."""
     hh, ww = c.small.shape[:2]
@@ -105,7 +128,12 @@ def hypotheses(c: Crop, params: InitParams) -> list[tuple[str, np.ndarray]]:
         skin_gc = _skin_hint(c, box_gc, params)
         if skin_gc is not None:
             starts.append(("box_skin", skin_gc))
-        return [*starts, ("box_flood", _flood_labels(c, params, ~c.inside))]
+        starts.append(("box_flood", _flood_labels(c, params, ~c.inside)))
+        if c.surround is not None and c.surround.any():
+            ring_gc = box_gc.copy()
+            ring_gc[c.surround] = cv2.GC_PR_BGD
+            starts.append(("box_surround", ring_gc))
+        return starts
     seeds = np.zeros((hh, ww), bool)
     b = max(1, int(round(params.border_frac * min(hh, ww))))
     seeds[:b], seeds[-b:], seeds[:, :b], seeds[:, -b:] = True, True, True, True
@@ -152,14 +180,25 @@ def _skin_only_dropped(c: Crop, plain: np.ndarray, hinted: np.ndarray, params: I
     return n == 0 or np.count_nonzero(dropped & c.skin) >= params.min_skin_dropped * n
 
 
-def _plausible(mask: np.ndarray, inside: np.ndarray | None, params: InitParams) -> bool:
-    """A box prompt's mask covers a fair part of the box and reaches most of its sides."""
+def _plausible(mask: np.ndarray, c: Crop, params: InitParams) -> bool:
+    """A box prompt's mask covers a fair part of the box and reaches most of its sides; a
+    mask that fills nearly the whole box (``full_box_cover``) with more than
+    ``max_surround_share`` of it coloured like the box's surroundings is not plausible
+    either: GrabCut kept the table the box holds (its cloth model learnt the table too)."""
+    inside = c.inside
     if inside is None or not mask.any():
         return bool(mask.any())
+    cover = np.count_nonzero(mask & inside)
+    if cover < params.min_box_cover * inside.sum():
+        return False
+    if (
+        c.surround is not None
+        and cover >= params.full_box_cover * inside.sum()
+        and np.count_nonzero(mask & c.surround) > params.max_surround_share * cover
+    ):
+        return False  # nearly the whole box, much of it coloured like what surrounds it
     ys, xs = np.nonzero(inside)
     by0, by1, bx0, bx1 = ys.min(), ys.max(), xs.min(), xs.max()
-    if np.count_nonzero(mask & inside) < params.min_box_cover * inside.sum():
-        return False
     my, mx = np.nonzero(mask)
     reach_y, reach_x = params.side_reach * (by1 - by0 + 1), params.side_reach * (bx1 - bx0 + 1)
     sides = sum(
@@ -232,7 +271,7 @@ def probe(
     if not mask.any():
         return None
     contrast = boundary_contrast(mask, c.edges)
-    return Start(name, gc, (fgm, bgm), mask, contrast, _plausible(mask, c.inside, params))
+    return Start(name, gc, (fgm, bgm), mask, contrast, _plausible(mask, c, params))
 
 
 def finish(c: Crop, start: Start, prompt: Prompt | None, params: InitParams, min_px: int):
