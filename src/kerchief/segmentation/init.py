@@ -39,13 +39,12 @@ from kerchief.segmentation.colour import mixture_log_density
 from kerchief.segmentation.init_params import InitParams
 from kerchief.segmentation.regions import fill_holes, pick_component
 from kerchief.segmentation.starts import (
-    FALLBACKS,
-    Start,
     crop,
     hypotheses,
     probe,
     scaled_points,
     settle,
+    surround_start,
 )
 from kerchief.types import Frame
 
@@ -115,13 +114,14 @@ def grabcut_mask(
     (:func:`kerchief.segmentation.starts.settle`)."""
     H, W = color.shape[:2]
     c = crop(color, box, params)
-    starts: list[Start] = []
-    for name, gc in hypotheses(c, params):
-        if name in FALLBACKS and any(s.plausible for s in starts):
-            continue  # a fallback runs only when no earlier start is plausible
-        start = probe(c, name, gc, prompt, params, min_px, seed)
-        if start is not None:
-            starts.append(start)
+    starts = [
+        probe(c, name, gc, prompt, params, min_px, seed) for name, gc in hypotheses(c, params)
+    ]
+    starts = [s for s in starts if s is not None]
+    fallback = None if any(s.plausible for s in starts) else surround_start(c)
+    if fallback is not None:  # probed only when needed: GrabCut is the cost
+        starts.append(probe(c, *fallback, prompt, params, min_px, seed))
+        starts = [s for s in starts if s is not None]
     if not starts:
         return np.zeros((H, W), bool), None
     fg, mixtures = settle(c, starts, prompt, params, min_px)

@@ -28,8 +28,6 @@ from kerchief.segmentation.regions import (
     pick_component,
 )
 
-# starts probed only when no earlier one is plausible (GrabCut's probe is the cost)
-FALLBACKS = frozenset({"box_surround"})
 _K = 5  # Gaussian components per class in OpenCV's GrabCut model (65 doubles)
 
 
@@ -49,8 +47,17 @@ class Crop:
     lab: np.ndarray  # ``small`` median-filtered, in CIELAB
     edges: np.ndarray  # edge strength of ``lab``
     skin: np.ndarray  # skin-coloured pixels of ``small``
-    # pixels of ``small`` coloured like the box's surroundings, None without a box
-    surround: np.ndarray | None = None
+    params: InitParams
+    _surround: np.ndarray | None = None
+
+    def surround(self) -> np.ndarray | None:
+        """Pixels of ``small`` in the box coloured like its surroundings (computed on
+        first use: most first frames never ask), None without a box."""
+        if self.inside is None:
+            return None
+        if self._surround is None:
+            self._surround = _like_surroundings(self.small, self.inside, self.params)
+        return self._surround
 
 
 def crop(color: np.ndarray, box, params: InitParams) -> Crop:
@@ -76,22 +83,22 @@ def crop(color: np.ndarray, box, params: InitParams) -> Crop:
         if inside.all():  # the box is the whole frame: its border is the background
             inside = None
     lab = cv2.cvtColor(cv2.medianBlur(small, 5), cv2.COLOR_RGB2LAB)
-    out = Crop(crop, small, (ox, oy), s, inside, lab, edge_strength(lab), skin_pixels(small))
-    out.surround = None if inside is None else _like_surroundings(small, inside, params)
-    return out
+    edges = edge_strength(lab)
+    return Crop(crop, small, (ox, oy), s, inside, lab, edges, skin_pixels(small), params)
 
 
-def _like_surroundings(small: np.ndarray, inside: np.ndarray, params: InitParams):
-    """Pixels as likely under a colour mixture of what lies outside the box as most of
-    those outside pixels are (all but the ``surround_quantile`` least likely): where the
-    box holds table, not cloth. None when too little lies outside."""
+def _like_surroundings(small: np.ndarray, inside: np.ndarray, params: InitParams) -> np.ndarray:
+    """Pixels in the box as likely under a colour mixture of what lies outside it as most
+    of those outside pixels are (all but the ``surround_quantile`` least likely): where
+    the box holds table, not cloth. None of them when too little lies outside."""
     outside = small[~inside].astype(np.float64)
     model = fit_mixture(outside, _K, 0)
+    out = np.zeros(inside.shape, bool)
     if model is None:
-        return None
+        return out
     level = np.percentile(mixture_log_density(outside, model), 100 * params.surround_quantile)
-    density = mixture_log_density(small.reshape(-1, 3).astype(np.float64), model)
-    return (density >= level).reshape(inside.shape) & inside
+    out[inside] = mixture_log_density(small[inside].astype(np.float64), model) >= level
+    return out
 
 
 def _flood_labels(
@@ -117,8 +124,8 @@ def _flood_labels(
 def hypotheses(c: Crop, params: InitParams) -> list[tuple[str, np.ndarray]]:
     """Starting labels to try, in order. With a box, the box is the hard constraint: outside
     is background, inside starts as probable cloth ("box"); the alternative floods inward
-    from the box's edge, stopped at edges ("box_flood"); the fallback "box_surround" starts
-    what is coloured like the box's surroundings as background. Without one, the background is what
+    from the box's edge, stopped at edges ("box_flood"); :func:`surround_start` is the
+    fallback. Without one, the background is what
     the flood reaches from the frame's border, stopped at edges ("border") or not
     ("border_open": a textured background is full of edges)."""
     hh, ww = c.small.shape[:2]
@@ -128,12 +135,7 @@ def hypotheses(c: Crop, params: InitParams) -> list[tuple[str, np.ndarray]]:
         skin_gc = _skin_hint(c, box_gc, params)
         if skin_gc is not None:
             starts.append(("box_skin", skin_gc))
-        starts.append(("box_flood", _flood_labels(c, params, ~c.inside)))
-        if c.surround is not None and c.surround.any():
-            ring_gc = box_gc.copy()
-            ring_gc[c.surround] = cv2.GC_PR_BGD
-            starts.append(("box_surround", ring_gc))
-        return starts
+        return [*starts, ("box_flood", _flood_labels(c, params, ~c.inside))]
     seeds = np.zeros((hh, ww), bool)
     b = max(1, int(round(params.border_frac * min(hh, ww))))
     seeds[:b], seeds[-b:], seeds[:, :b], seeds[:, -b:] = True, True, True, True
@@ -155,6 +157,18 @@ def skin_pixels(rgb: np.ndarray) -> np.ndarray:
     skin &= (r > 95) & (g > 40) & (b > 20) & (spread > 15) & (r - g > 15) & (r > b)
     skin = skin.astype(np.uint8)
     return cv2.morphologyEx(skin, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+
+
+def surround_start(c: Crop) -> tuple[str, np.ndarray] | None:
+    """The fallback when no start is plausible: the box start with what is coloured like
+    the box's surroundings as probable background ("box_surround"; a box holding more
+    table than cloth), or None without a box or such pixels."""
+    like = c.surround()
+    if like is None or not like.any():
+        return None
+    gc = np.where(c.inside, cv2.GC_PR_FGD, cv2.GC_BGD).astype(np.uint8)
+    gc[like] = cv2.GC_PR_BGD
+    return "box_surround", gc
 
 
 def _skin_hint(c: Crop, box_gc: np.ndarray, params: InitParams) -> np.ndarray | None:
@@ -191,10 +205,8 @@ def _plausible(mask: np.ndarray, c: Crop, params: InitParams) -> bool:
     cover = np.count_nonzero(mask & inside)
     if cover < params.min_box_cover * inside.sum():
         return False
-    if (
-        c.surround is not None
-        and cover >= params.full_box_cover * inside.sum()
-        and np.count_nonzero(mask & c.surround) > params.max_surround_share * cover
+    if cover >= params.full_box_cover * inside.sum() and (
+        np.count_nonzero(mask & c.surround()) > params.max_surround_share * cover
     ):
         return False  # nearly the whole box, much of it coloured like what surrounds it
     ys, xs = np.nonzero(inside)
