@@ -56,3 +56,16 @@ def test_no_contrast_keeps_the_binary_mask():
     mask[20:40, 20:40] = True
     np.testing.assert_array_equal(edge_coverage(img, mask), mask.astype(np.float32))
     assert edge_coverage(img, np.zeros((60, 60), bool)).sum() == 0
+
+
+@pytest.mark.parametrize("radius_px", [12.0, 60.0])
+def test_compiled_path_equals_the_reference(radius_px):
+    """The compiled band fractions and the NumPy reference give the same float32 image,
+    also where the disc is cut by the image's edge (reflected borders)."""
+    disc, cover = _disc(radius_px)
+    cut = (np.roll(disc, (70, -70), axis=(0, 1)), np.roll(cover > 0.5, (70, -70), axis=(0, 1)))
+    for img, mask in ((disc, cover > 0.5), cut):
+        assert mask.any()
+        ref = edge_coverage(img, mask, backend="numpy")
+        np.testing.assert_array_equal(edge_coverage(img, mask), ref)
+        assert ((ref > 0) & (ref < 1)).sum() > 10

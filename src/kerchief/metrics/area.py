@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -210,6 +211,7 @@ def pinhole_area(
     cx: float | None = None,
     cy: float | None = None,
     coverage: np.ndarray | None = None,
+    backend: Literal["numba", "numpy"] = "numba",
 ) -> AreaResult:
     """Area of the surface under ``mask`` seen at ``depth`` by a pinhole camera (fx, fy px;
     principal point cx, cy px, default the image centre).
@@ -221,8 +223,11 @@ def pinhole_area(
     median form stays the paper's, on the binary mask).
 
     ``depth`` is aligned with the mask (same shape): uint16 units times ``depth_scale``
-    or float metres.
+    or float metres. ``backend``: the compiled path (:mod:`kerchief.metrics.area_kernel`,
+    the default) or the NumPy reference it is tested against.
     """
+    if backend not in ("numba", "numpy"):
+        raise DataError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     for name, f in (("fx", fx), ("fy", fy)):
         if not (math.isfinite(f) and f > 0):
             raise DataError(f"{name} must be a positive finite number of pixels, got {f}")
@@ -230,6 +235,15 @@ def pinhole_area(
     if depth.ndim != 2:
         raise DataError(f"depth must be a 2-D image, got shape {depth.shape}")
     mask = _check_mask(mask, depth.shape)
+    if coverage is not None:
+        coverage = np.asarray(coverage)
+        if coverage.shape != mask.shape:
+            raise DataError(f"coverage shape {coverage.shape} does not match mask {mask.shape}")
+    h, w = mask.shape
+    cx = (w - 1) / 2.0 if cx is None else cx
+    cy = (h - 1) / 2.0 if cy is None else cy
+    if backend == "numba":
+        return _pinhole_area_numba(mask, depth, fx, fy, depth_scale, cx, cy, coverage)
     mask_px = int(np.count_nonzero(mask))
     nan = float("nan")
     if mask_px == 0:
@@ -245,19 +259,38 @@ def pinhole_area(
     z64 = z.astype(np.float64)
     median_m = float(np.median(z64))
     area_median = mask_px * (median_m / fx) * (median_m / fy)
-    h, w = mask.shape
     rows, cols = np.nonzero(mask)
-    cx = (w - 1) / 2.0 if cx is None else cx
-    cy = (h - 1) / 2.0 if cy is None else cy
     patch = _projected_z2(z64, rows[ok].astype(float), cols[ok].astype(float), cx, cy)
     if coverage is None:
         area_per_pixel = mask_px * float(np.mean(patch)) / (fx * fy)
     else:
-        coverage = np.asarray(coverage)
-        if coverage.shape != mask.shape:
-            raise DataError(f"coverage shape {coverage.shape} does not match mask {mask.shape}")
         weighted = _covered_patches(coverage, rows[ok], cols[ok], patch)
         area_per_pixel = weighted / (fx * fy)
+    flags = (FLAG_LOW_VALID_DEPTH,) if fraction < LOW_VALID_DEPTH_FRACTION else ()
+    return AreaResult(mask_px, valid_px, median_m, area_median, area_per_pixel, fraction, flags)
+
+
+def _pinhole_area_numba(mask, depth, fx, fy, depth_scale, cx, cy, coverage) -> AreaResult:
+    """pinhole_area's figures by the compiled path (the same flags and NaNs)."""
+    from kerchief.metrics.area_kernel import per_pixel
+
+    if np.issubdtype(depth.dtype, np.integer) or depth.dtype == np.bool_:
+        if not (math.isfinite(depth_scale) and depth_scale > 0):
+            raise DataError(f"depth_scale must be positive, got {depth_scale}")
+    elif not np.issubdtype(depth.dtype, np.floating):
+        raise DataError(f"depth must be integer or float, got dtype {depth.dtype}")
+    mask_px, valid_px, median_m, mean_patch, weighted = per_pixel(
+        mask, depth, depth_scale, cx, cy, coverage,
+        min_fit=MIN_FIT_PX, flying_rel=FLYING_REL, sigma_px=GRADIENT_SIGMA_PX,
+    )  # fmt: skip
+    nan = float("nan")
+    if mask_px == 0:
+        return AreaResult(0, 0, nan, nan, nan, nan, (FLAG_EMPTY_MASK,))
+    if valid_px == 0:
+        return AreaResult(mask_px, 0, nan, nan, nan, 0.0, (FLAG_NO_VALID_DEPTH,))
+    fraction = valid_px / mask_px
+    area_median = mask_px * (median_m / fx) * (median_m / fy)
+    area_per_pixel = (mask_px * mean_patch if weighted is None else weighted) / (fx * fy)
     flags = (FLAG_LOW_VALID_DEPTH,) if fraction < LOW_VALID_DEPTH_FRACTION else ()
     return AreaResult(mask_px, valid_px, median_m, area_median, area_per_pixel, fraction, flags)
 

@@ -14,6 +14,8 @@ background look alike (no contrast to read a fraction from).
 
 from __future__ import annotations
 
+from typing import Literal
+
 import cv2
 import numpy as np
 
@@ -25,17 +27,24 @@ MIN_CONTRAST = 20.0  # |f - b| (8-bit RGB) below which a fraction cannot be read
 
 def _local_mean(img: np.ndarray, where: np.ndarray, k: int) -> np.ndarray:
     """Blurred ``img * where`` (3 channels) and blurred ``where`` as one 4-channel image:
-    one blur call for the colour sum and its weight."""
-    w = where.astype(np.float32)
-    stack = np.empty((*where.shape, 4), np.float32)
+    one blur call for the colour sum and its weight (float64: the compiled path's sums
+    agree with it to rounding)."""
+    w = where.astype(np.float64)
+    stack = np.empty((*where.shape, 4), np.float64)
     np.multiply(img, w[..., None], out=stack[..., :3])
     stack[..., 3] = w
     return cv2.GaussianBlur(stack, (k, k), COLOUR_SIGMA_PX)
 
 
-def edge_coverage(color: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def edge_coverage(
+    color: np.ndarray, mask: np.ndarray, backend: Literal["numba", "numpy"] = "numba"
+) -> np.ndarray:
     """float32 (H, W) coverage in [0, 1]: the mask's 0/1 away from its edge, the colour
-    fraction of the cloth in a band around it (see the module)."""
+    fraction of the cloth in a band around it (see the module). ``backend``: the compiled
+    path (:mod:`kerchief.segmentation.soft_edge_kernel`, the default) or the NumPy
+    reference it is tested against."""
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     mask = np.asarray(mask, bool)
     out = mask.astype(np.float32)
     if not mask.any() or color is None or color.ndim != 3:
@@ -46,7 +55,7 @@ def edge_coverage(color: np.ndarray, mask: np.ndarray) -> np.ndarray:
     box = (slice(max(rows[0] - g, 0), min(rows[-1] + 1 + g, h)),
            slice(max(cols[0] - g, 0), min(cols[-1] + 1 + g, w)))  # fmt: skip
     m8 = mask[box].astype(np.uint8)
-    img = color[box].astype(np.float32)
+    img = color[box] if color.dtype == np.uint8 else color[box].astype(np.float32)
 
     def grow(px: int) -> np.ndarray:
         return cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2))
@@ -58,6 +67,16 @@ def edge_coverage(color: np.ndarray, mask: np.ndarray) -> np.ndarray:
     sure_fg = shrink(BAND_PX + SURE_PX) > 0
     sure_bg = ~(grow(BAND_PX + SURE_PX) > 0)
     k = int(2 * round(3 * COLOUR_SIGMA_PX) + 1)
+    if backend == "numba":
+        from kerchief.segmentation.soft_edge_kernel import band_fractions
+
+        taps = cv2.getGaussianKernel(k, COLOUR_SIGMA_PX, cv2.CV_64F).ravel().copy()
+        acc = np.empty((8, m8.shape[1]))
+        as8 = np.uint8
+        band_fractions(img, band.view(as8), sure_fg.view(as8), sure_bg.view(as8), taps,
+                       MIN_CONTRAST, out[box], acc)  # fmt: skip
+        return out
+    img = img.astype(np.float32)
     fg, bg = _local_mean(img, sure_fg, k), _local_mean(img, sure_bg, k)
     # the fraction is read in the band only: gather the band's pixels first
     at = np.nonzero(band)

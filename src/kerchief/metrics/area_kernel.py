@@ -1,0 +1,393 @@
+"""The compiled path of :func:`kerchief.metrics.area.pinhole_area` (per-pixel form).
+
+The NumPy reference (``backend="numpy"``) makes ~40 passes over the mask's pixels and
+blurs two grids with OpenCV; here the same arithmetic runs in a few compiled loops over
+the mask's bounding box only, into buffers a thread keeps between frames:
+
+1. one pass over the mask's box: each mask pixel's depth converted as ``depth_to_m``
+   converts it, the valid ones' (row, col, z) stored in raster order (the order of
+   ``np.nonzero``), the 27 sums of the quadratic fit's normal equations in a second,
+   contiguous pass (the 6x6 solve stays NumPy's ``lstsq``, as in the reference);
+2. the fit's residuals, their median and the inverse depth's (from the depth's two middle
+   values: 1/z is monotone), the kept pixels scattered into the (value, weight) grid, its
+   separable Gaussian (OpenCV's kernel and its reflect-101 border), the gradient and each
+   pixel's patch;
+3. the covered patches: only pixels whose coverage is > 0 are visited; one without a patch
+   of its own takes the normalised Gaussian of the patches around it, computed at that
+   pixel alone (13 x 13, the reference's separable order) instead of over the whole box.
+
+tests/metrics/test_area_kernel.py holds it equal to the reference (1e-9 relative).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import cv2
+import numba
+import numpy as np
+
+# monomials 1, u, v, u^2, uv, v^2: where fit_sums keeps the sum of the product of two
+# (20: the count)
+_NORMAL_AT = np.array([[20, 0, 1, 2, 3, 4], [0, 2, 3, 5, 6, 7], [1, 3, 4, 6, 7, 8],
+                       [2, 5, 6, 9, 10, 11], [3, 6, 7, 10, 11, 12], [4, 7, 8, 11, 12, 13]])  # fmt: skip
+_LOCAL = threading.local()
+
+
+def _buffer(name: str, size: int, dtype) -> np.ndarray:
+    """A thread's grow-only scratch array of at least ``size`` items (no per-frame allocation
+    once the largest frame has been seen)."""
+    buf = getattr(_LOCAL, name, None)
+    if buf is None or buf.size < size:
+        buf = np.empty(max(size, 1), dtype)
+        setattr(_LOCAL, name, buf)
+    return buf
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _select(a, n, k):
+    """In-place quickselect: afterwards a[k] is the k-th smallest of a[:n], a[:k] <= a[k]."""
+    lo, hi = 0, n - 1
+    while hi > lo:
+        mid = (lo + hi) // 2  # median of three as the pivot
+        if a[mid] < a[lo]:
+            a[mid], a[lo] = a[lo], a[mid]
+        if a[hi] < a[lo]:
+            a[hi], a[lo] = a[lo], a[hi]
+        if a[hi] < a[mid]:
+            a[hi], a[mid] = a[mid], a[hi]
+        pivot = a[mid]
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return a[k]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _middle(a, n):
+    """The two middle values (lower, upper) of a[:n] (equal when n is odd); reorders a."""
+    k = n // 2
+    hi = _select(a, n, k)
+    if n % 2 == 1:
+        return hi, hi
+    lo = a[0]
+    for i in range(1, k):
+        lo = max(lo, a[i])
+    return lo, hi
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts):
+    """Mask pixels of the box [r0, r1) x [c0, c1) with valid depth -> pts[0..2, :n] (row,
+    col, z in m, float64 of the float32 ``depth_to_m`` gives). Returns (mask_px, n)."""
+    mask_px, n = 0, 0
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            if mask[r, c]:
+                mask_px += 1
+                v = np.float32(depth[r, c])
+                if scaled:
+                    v = v * scale32
+                if np.isfinite(v) and v > 0:
+                    pts[0, n] = r
+                    pts[1, n] = c
+                    pts[2, n] = np.float64(v)
+                    n += 1
+    return mask_px, n
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def fit_sums(pts, n, cx, cy, s, inv, normal, rhs):
+    """inv[:n] = 1/z; the normal equations of the quadratic fit of 1/z in (u, v) / s (the
+    20 distinct sums of monomial products, 6 of 1/z times a monomial)."""
+    acc = np.zeros(21)
+    for i in range(n):
+        z = pts[2, i]
+        y = 1.0 / z
+        inv[i] = y
+        u = (pts[1, i] - cx) / s
+        v = (pts[0, i] - cy) / s
+        uu, uv, vv = u * u, u * v, v * v
+        acc[0] += u
+        acc[1] += v
+        acc[2] += uu
+        acc[3] += uv
+        acc[4] += vv
+        acc[5] += uu * u
+        acc[6] += uu * v
+        acc[7] += u * vv
+        acc[8] += vv * v
+        acc[9] += uu * uu
+        acc[10] += uu * uv
+        acc[11] += uu * vv
+        acc[12] += uv * vv
+        acc[13] += vv * vv
+        acc[14] += y
+        acc[15] += y * u
+        acc[16] += y * v
+        acc[17] += y * uu
+        acc[18] += y * uv
+        acc[19] += y * vv
+    acc[20] = n
+    for i in range(6):
+        for j in range(6):
+            normal[i, j] = acc[_NORMAL_AT[i, j]]
+        rhs[i] = acc[14 + i]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _blur_rows(src, dst, ch, g):
+    """dst = src (h, w * ch) filtered along each row by g (odd length), reflect-101 at the
+    ends: one tap at a time over the whole row (contiguous, so it packs), then the few
+    pixels whose taps reach past an end again, reflected."""
+    h, wc = src.shape
+    w = wc // ch
+    k = g.size // 2
+    for r in range(h):
+        s, d = src[r], dst[r]
+        for j in range(wc):
+            d[j] = 0.0
+        for t in range(g.size):
+            gt, off = g[t], (t - k) * ch
+            lo, hi = max(0, -off), min(wc, wc - off)
+            dv, sv = d[lo:hi], s[lo + off : hi + off]
+            for j in range(hi - lo):
+                dv[j] += gt * sv[j]
+        for e in range(2 * k):
+            c = e if e < k else w - 2 * k + e
+            if c < 0 or c >= w or (e >= k and c < k):
+                continue
+            for q in range(ch):
+                acc = 0.0
+                for t in range(g.size):
+                    p = c + t - k
+                    while p < 0 or p >= w:
+                        p = -p if p < 0 else 2 * w - 2 - p
+                    acc += g[t] * s[p * ch + q]
+                d[c * ch + q] = acc
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _blur_cols(src, dst, g):
+    """dst = src (h, w * ch) filtered along each column by g, reflect-101: whole rows at a
+    time (contiguous, so the inner loop packs)."""
+    h, wc = src.shape
+    k = g.size // 2
+    for r in range(h):
+        d = dst[r]
+        for j in range(wc):
+            d[j] = 0.0
+        for t in range(g.size):
+            p = r + t - k
+            while p < 0 or p >= h:
+                p = -p if p < 0 else 2 * h - 2 - p
+            s, gt = src[p], g[t]
+            for j in range(wc):
+                d[j] += gt * s[j]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp):
+    """Each valid pixel's projected patch (``_projected_z2``) into patch[:n]; 1 if the fit
+    ran, 0 for the plain Z^2. ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px."""
+    for i in range(n):
+        patch[i] = pts[2, i] * pts[2, i]
+    if n < min_fit:
+        return 0
+    a0, a1, a2, a3, a4, a5 = (
+        fit_coef[0],
+        fit_coef[1],
+        fit_coef[2],
+        fit_coef[3],
+        fit_coef[4],
+        fit_coef[5],
+    )
+    for i in range(n):  # |residual|, kept aside: the fit is needed again below
+        u = (pts[1, i] - cx) / s
+        v = (pts[0, i] - cy) / s
+        fit = a0 + a1 * u + a2 * v + a3 * (u * u) + a4 * (u * v) + a5 * (v * v)
+        work[i] = abs(inv[i] - fit)
+    lo, hi = _middle(work, n)
+    med_res = hi if lo == hi else (lo + hi) / 2.0
+    for i in range(n):
+        work[i] = pts[2, i]
+    zlo, zhi = _middle(work, n)  # 1/z reverses the order: its middle values are 1/z's
+    med_inv = 1.0 / zhi if n % 2 == 1 else (1.0 / zhi + 1.0 / zlo) / 2.0
+    sigma = max(1.4826 * med_res, flying_rel / 3 * med_inv)
+    rmin, rmax, cmin, cmax = pts[0, 0], pts[0, n - 1], pts[1, 0], pts[1, 0]
+    kept = 0
+    for i in range(n):
+        cmin = min(cmin, pts[1, i])
+        cmax = max(cmax, pts[1, i])
+    gr0, gc0 = int(rmin) - 3, int(cmin) - 3
+    gh, gw = int(rmax) - gr0 + 4, int(cmax) - gc0 + 4
+    for j in range(gh * gw * 2):
+        grid[j] = 0.0
+    for i in range(n):
+        u = (pts[1, i] - cx) / s
+        v = (pts[0, i] - cy) / s
+        fit = a0 + a1 * u + a2 * v + a3 * (u * u) + a4 * (u * v) + a5 * (v * v)
+        work[i] = fit
+        keep[i] = abs(inv[i] - fit) <= 3.0 * sigma
+        if keep[i]:
+            at = ((int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0) * 2
+            grid[at] = inv[i]
+            grid[at + 1] = 1.0
+            kept += 1
+    if kept < min_fit:
+        return 0
+    g2, t2 = grid[: gh * gw * 2].reshape(gh, gw * 2), tmp[: gh * gw * 2].reshape(gh, gw * 2)
+    _blur_rows(g2, t2, 2, g)
+    _blur_cols(t2, g2, g)
+    for i in range(n):
+        at = (int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0
+        sup = grid[2 * at + 1] > 0.05
+        ok = sup
+        for q in (at - 1, at + 1, at - gw, at + gw):
+            ok = ok and grid[2 * q + 1] > 0.05
+        radial = 0.0
+        if ok:
+            gu = (_smooth(grid, at + 1) - _smooth(grid, at - 1)) / 2.0
+            gv = (_smooth(grid, at + gw) - _smooth(grid, at - gw)) / 2.0
+            radial = (pts[1, i] - cx) * gu + (pts[0, i] - cy) * gv
+        z = pts[2, i]
+        if not keep[i]:  # a flying pixel: the cloth's depth around it
+            local = _smooth(grid, at) if sup else work[i]
+            z = 1.0 / max(local, 1e-6)
+        patch[i] = z * z * (1.0 - z * radial)
+    return 1
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _smooth(grid, at):
+    sw = grid[2 * at + 1]
+    return grid[2 * at] / max(sw, 1e-6) if sw > 1e-6 else 0.0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def covered(coverage, pts, n, patch, mean_patch, g, grid):
+    """sum(coverage x patch) as ``_covered_patches``: the coverage's box (> 0) with the
+    valid pixels', 8 px more, cut to the image; a pixel with coverage but no patch takes
+    the normalised Gaussian of the patches around it (else ``mean_patch``)."""
+    h, w = coverage.shape
+    r0, r1, c0, c1 = h, -1, w, -1
+    for r in range(h):
+        for c in range(w):
+            if coverage[r, c] > 0:
+                r0, r1, c0, c1 = min(r0, r), max(r1, r), min(c0, c), max(c1, c)
+    r0, r1 = min(r0, int(pts[0, 0])), max(r1, int(pts[0, n - 1]))
+    for i in range(n):
+        c0, c1 = min(c0, int(pts[1, i])), max(c1, int(pts[1, i]))
+    r0, c0 = max(r0 - 8, 0), max(c0 - 8, 0)
+    r1, c1 = min(r1 + 9, h), min(c1 + 9, w)
+    bh, bw = r1 - r0, c1 - c0
+    for j in range(bh * bw * 2):
+        grid[j] = 0.0
+    for i in range(n):
+        at = ((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2
+        grid[at] = patch[i]
+        grid[at + 1] = 1.0
+    k = g.size // 2
+    total = 0.0
+    for r in range(bh):
+        for c in range(bw):
+            cov = min(max(np.float64(coverage[r0 + r, c0 + c]), 0.0), 1.0)
+            if not cov > 0:
+                continue
+            at = (r * bw + c) * 2
+            own = grid[at]
+            if grid[at + 1] == 0:
+                sv, sw = 0.0, 0.0
+                for a in range(g.size):
+                    p = r + a - k
+                    while p < 0 or p >= bh:
+                        p = -p if p < 0 else 2 * bh - 2 - p
+                    hv, hw_ = 0.0, 0.0
+                    for b in range(g.size):
+                        q = c + b - k
+                        while q < 0 or q >= bw:
+                            q = -q if q < 0 else 2 * bw - 2 - q
+                        hv += g[b] * grid[(p * bw + q) * 2]
+                        hw_ += g[b] * grid[(p * bw + q) * 2 + 1]
+                    sv += g[a] * hv
+                    sw += g[a] * hw_
+                own = sv / max(sw, 1e-3) if sw > 1e-3 else mean_patch
+            total += cov * own
+    return total
+
+
+def gaussian_taps(sigma_px: float) -> np.ndarray:
+    """OpenCV's own kernel for ``GaussianBlur(.., (k, k), sigma)``, k = 2 round(3 sigma) + 1."""
+    k = int(2 * round(3 * sigma_px) + 1)
+    return cv2.getGaussianKernel(k, sigma_px, cv2.CV_64F).ravel().copy()
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def bbox(mask):
+    """(r0, r1, c0, c1), half-open, of the nonzero pixels; r0 == r1 when there are none."""
+    h, w = mask.shape
+    r0, r1, c0, c1 = h, 0, w, 0
+    for r in range(h):
+        lo, hi = w, -1
+        for c in range(w):  # branch-free: selects only
+            on = mask[r, c] != 0
+            lo = min(lo, c) if on else lo
+            hi = c if on else hi
+        if hi >= 0:
+            r0, r1, c0, c1 = min(r0, r), r + 1, min(c0, lo), max(c1, hi + 1)
+    return (r0, r1, c0, c1) if r1 > 0 else (0, 0, 0, 0)
+
+
+def per_pixel(mask, depth, depth_scale, cx, cy, coverage, *, min_fit, flying_rel, sigma_px):
+    """(mask_px, valid_px, median z in m, mean patch, sum(coverage x patch) or None), the
+    patches in m^2 times fx fy; the reference's figures (``pinhole_area``'s numpy path)."""
+    if depth.dtype == np.bool_:
+        depth = depth.view(np.uint8)
+    scaled = bool(np.issubdtype(depth.dtype, np.integer))
+    r0, r1, c0, c1 = bbox(mask.view(np.uint8))
+    box_px = (r1 - r0) * (c1 - c0)
+    pts = _buffer("pts", 3 * box_px, np.float64)[: 3 * box_px].reshape(3, box_px)
+    mask_px, n = gather(mask, depth, scaled, np.float32(depth_scale), r0, r1, c0, c1, pts)
+    if n == 0:
+        return mask_px, 0, float("nan"), float("nan"), None
+    inv, work = _buffer("inv", n, np.float64), _buffer("work", n, np.float64)
+    work[:n] = pts[2, :n]
+    zlo, zhi = _middle(work, n)
+    median_m = float(zhi if n % 2 == 1 else (zlo + zhi) / 2.0)
+    patch = _buffer("patch", n, np.float64)
+    g = gaussian_taps(sigma_px)
+    if n >= min_fit:
+        rows, cols = pts[0, :n], pts[1, :n]  # the valid pixels' extremes, as the reference
+        du = max(abs(float(cols.min()) - cx), abs(float(cols.max()) - cx))
+        dv = max(abs(float(rows[0]) - cy), abs(float(rows[-1]) - cy))
+        s = max(du, dv, 1.0)
+        normal, rhs = np.empty((6, 6)), np.empty(6)
+        fit_sums(pts, n, cx, cy, s, inv, normal, rhs)
+        coef = np.linalg.lstsq(normal, rhs, rcond=None)[0]
+        gh, gw = int(rows[-1] - rows[0]) + 7, int(cols.max() - cols.min()) + 7
+        grid = _buffer("grid", 2 * gh * gw, np.float64)
+        tmp = _buffer("tmp", 2 * gh * gw, np.float64)
+        keep = _buffer("keep", n, np.bool_)
+        patches(pts, n, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp)
+    else:
+        np.multiply(pts[2, :n], pts[2, :n], out=patch[:n])
+    mean_patch = float(np.mean(patch[:n]))
+    if coverage is None:
+        return mask_px, n, median_m, mean_patch, None
+    h, w = mask.shape
+    grid = _buffer("cgrid", 2 * h * w, np.float64)
+    weighted = covered(coverage, pts, n, patch, mean_patch, g, grid)
+    return mask_px, n, median_m, mean_patch, float(weighted)
