@@ -113,34 +113,37 @@ def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts):
 def fit_sums(pts, n, cx, cy, s, inv, normal, rhs):
     """inv[:n] = 1/z; the normal equations of the quadratic fit of 1/z in (u, v) / s (the
     20 distinct sums of monomial products, 6 of 1/z times a monomial)."""
-    acc = np.zeros(21)
+    # scalar accumulators (registers), not an array: the loop packs
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = 0.0
+    y0 = y1 = y2 = y3 = y4 = y5 = 0.0
     for i in range(n):
-        z = pts[2, i]
-        y = 1.0 / z
+        y = 1.0 / pts[2, i]
         inv[i] = y
         u = (pts[1, i] - cx) / s
         v = (pts[0, i] - cy) / s
         uu, uv, vv = u * u, u * v, v * v
-        acc[0] += u
-        acc[1] += v
-        acc[2] += uu
-        acc[3] += uv
-        acc[4] += vv
-        acc[5] += uu * u
-        acc[6] += uu * v
-        acc[7] += u * vv
-        acc[8] += vv * v
-        acc[9] += uu * uu
-        acc[10] += uu * uv
-        acc[11] += uu * vv
-        acc[12] += uv * vv
-        acc[13] += vv * vv
-        acc[14] += y
-        acc[15] += y * u
-        acc[16] += y * v
-        acc[17] += y * uu
-        acc[18] += y * uv
-        acc[19] += y * vv
+        s0 += u
+        s1 += v
+        s2 += uu
+        s3 += uv
+        s4 += vv
+        s5 += uu * u
+        s6 += uu * v
+        s7 += u * vv
+        s8 += vv * v
+        s9 += uu * uu
+        s10 += uu * uv
+        s11 += uu * vv
+        s12 += uv * vv
+        s13 += vv * vv
+        y0 += y
+        y1 += y * u
+        y2 += y * v
+        y3 += y * uu
+        y4 += y * uv
+        y5 += y * vv
+    acc = np.array((s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
+                    y0, y1, y2, y3, y4, y5, 0.0))  # fmt: skip
     acc[20] = n
     for i in range(6):
         for j in range(6):
@@ -283,11 +286,10 @@ def covered(coverage, pts, n, patch, mean_patch, g, grid):
     valid pixels', 8 px more, cut to the image; a pixel with coverage but no patch takes
     the normalised Gaussian of the patches around it (else ``mean_patch``)."""
     h, w = coverage.shape
-    r0, r1, c0, c1 = h, -1, w, -1
-    for r in range(h):
-        for c in range(w):
-            if coverage[r, c] > 0:
-                r0, r1, c0, c1 = min(r0, r), max(r1, r), min(c0, c), max(c1, c)
+    r0, r1, c0, c1 = bbox(coverage)
+    if r1 == 0:  # no coverage: the valid pixels' box alone
+        r0, r1, c0, c1 = h, 0, w, 0
+    r1, c1 = r1 - 1, c1 - 1
     r0, r1 = min(r0, int(pts[0, 0])), max(r1, int(pts[0, n - 1]))
     for i in range(n):
         c0, c1 = min(c0, int(pts[1, i])), max(c1, int(pts[1, i]))
@@ -336,18 +338,25 @@ def gaussian_taps(sigma_px: float) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def bbox(mask):
-    """(r0, r1, c0, c1), half-open, of the nonzero pixels; r0 == r1 when there are none."""
-    h, w = mask.shape
+def bbox(image):
+    """(r0, r1, c0, c1), half-open, of the pixels > 0; (0, 0, 0, 0) when there are none.
+    Each row is first reduced to "any" (a loop that packs), and only rows with a pixel are
+    searched for their first and last one."""
+    h, w = image.shape
     r0, r1, c0, c1 = h, 0, w, 0
     for r in range(h):
-        lo, hi = w, -1
-        for c in range(w):  # branch-free: selects only
-            on = mask[r, c] != 0
-            lo = min(lo, c) if on else lo
-            hi = c if on else hi
-        if hi >= 0:
-            r0, r1, c0, c1 = min(r0, r), r + 1, min(c0, lo), max(c1, hi + 1)
+        row = image[r]
+        on = False
+        for c in range(w):
+            on |= row[c] > 0
+        if not on:
+            continue
+        lo, hi = 0, w - 1
+        while not row[lo] > 0:
+            lo += 1
+        while not row[hi] > 0:
+            hi -= 1
+        r0, r1, c0, c1 = min(r0, r), r + 1, min(c0, lo), max(c1, hi + 1)
     return (r0, r1, c0, c1) if r1 > 0 else (0, 0, 0, 0)
 
 

@@ -19,6 +19,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from kerchief.metrics.area_kernel import bbox
+
 BAND_PX = 2  # soft band either side of the binary edge
 SURE_PX = 3  # sure cloth / background: this far inside / outside the edge
 COLOUR_SIGMA_PX = 4.0  # reach of the local colour means
@@ -46,15 +48,26 @@ def edge_coverage(
     if backend not in ("numba", "numpy"):
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     mask = np.asarray(mask, bool)
-    out = mask.astype(np.float32)
-    if not mask.any() or color is None or color.ndim != 3:
-        return out
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if color is None or color.ndim != 3:
+        return mask.astype(np.float32)
+    if backend == "numba":  # one compiled scan for the box, not two NumPy reductions
+        r0, r1, c0, c1 = bbox(mask.view(np.uint8))
+    elif mask.any():
+        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    else:
+        r0 = r1 = 0
+    if r1 == r0:
+        return mask.astype(np.float32)
     g = BAND_PX + SURE_PX + int(3 * COLOUR_SIGMA_PX) + 2
     h, w = mask.shape
-    box = (slice(max(rows[0] - g, 0), min(rows[-1] + 1 + g, h)),
-           slice(max(cols[0] - g, 0), min(cols[-1] + 1 + g, w)))  # fmt: skip
+    box = (slice(max(r0 - g, 0), min(r1 + g, h)), slice(max(c0 - g, 0), min(c1 + g, w)))
     m8 = mask[box].astype(np.uint8)
+    if backend == "numba":  # zero outside the box: only the box is written
+        out = np.zeros(mask.shape, np.float32)
+        out[box] = m8
+    else:
+        out = mask.astype(np.float32)
     img = color[box] if color.dtype == np.uint8 else color[box].astype(np.float32)
 
     def grow(px: int) -> np.ndarray:
@@ -73,7 +86,8 @@ def edge_coverage(
         taps = cv2.getGaussianKernel(k, COLOUR_SIGMA_PX, cv2.CV_64F).ravel().copy()
         acc = np.empty((8, m8.shape[1]))
         as8 = np.uint8
-        band_fractions(img, band.view(as8), sure_fg.view(as8), sure_bg.view(as8), taps,
+        planes = np.ascontiguousarray(np.moveaxis(img, -1, 0))  # unit-stride channels
+        band_fractions(img, planes, band.view(as8), sure_fg.view(as8), sure_bg.view(as8), taps,
                        MIN_CONTRAST, out[box], acc)  # fmt: skip
         return out
     img = img.astype(np.float32)

@@ -16,10 +16,10 @@ import numpy as np
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _vertical(img, fg, bg, r, a, b, g, acc):
+def _vertical(planes, fg, bg, r, a, b, g, acc):
     """acc[:, c] for c in [a, b): the 8 channel sums (cloth r, g, b, weight; background r,
-    g, b, weight) of column c blurred vertically at row r."""
-    h = img.shape[0]
+    g, b, weight) of column c blurred vertically at row r; planes (3, h, w) the colour."""
+    h = fg.shape[0]
     k = g.size // 2
     for q in range(8):
         row = acc[q]
@@ -30,30 +30,25 @@ def _vertical(img, fg, bg, r, a, b, g, acc):
         while p < 0 or p >= h:
             p = -p if p < 0 else 2 * h - 2 - p
         gt = g[t]
-        # one view per channel and the run's slice: unit-stride loops that pack
-        i0, i1, i2 = img[p, a:b, 0], img[p, a:b, 1], img[p, a:b, 2]
-        fp, bp = fg[p, a:b], bg[p, a:b]
-        s0, s1, s2, s3 = acc[0, a:b], acc[1, a:b], acc[2, a:b], acc[3, a:b]
-        s4, s5, s6, s7 = acc[4, a:b], acc[5, a:b], acc[6, a:b], acc[7, a:b]
-        for c in range(b - a):
-            wf, wb = gt * fp[c], gt * bp[c]
-            x0, x1, x2 = np.float64(i0[c]), np.float64(i1[c]), np.float64(i2[c])
-            s0[c] += wf * x0
-            s1[c] += wf * x1
-            s2[c] += wf * x2
-            s3[c] += wf
-            s4[c] += wb * x0
-            s5[c] += wb * x1
-            s6[c] += wb * x2
-            s7[c] += wb
+        # one small loop per channel (three unit-stride streams each): LLVM packs it; one
+        # loop for all eight streams would need more overlap checks than it will emit
+        for q in range(2):
+            w = fg[p, a:b] if q == 0 else bg[p, a:b]
+            for ch in range(3):
+                x, out = planes[ch, p, a:b], acc[4 * q + ch, a:b]
+                for c in range(b - a):
+                    out[c] += (gt * w[c]) * np.float64(x[c])
+            out = acc[4 * q + 3, a:b]
+            for c in range(b - a):
+                out[c] += gt * w[c]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def band_fractions(img, band, fg, bg, g, min_contrast, out, acc):
+def band_fractions(img, planes, band, fg, bg, g, min_contrast, out, acc):
     """out[r, c] = the cloth's colour fraction at each band pixel where it can be read
     (both means defined, contrast above ``min_contrast``), clipped to [0, 1] (float32);
-    other pixels are left as they are. img (h, w, 3) the box's colour; band, fg, bg (h, w)
-    0/1; acc (8, w) scratch."""
+    other pixels are left as they are. img (h, w, 3) the box's colour, planes (3, h, w) the
+    same channel by channel; band, fg, bg (h, w) 0/1; acc (8, w) scratch."""
     h, w = band.shape
     k = g.size // 2
     sums = np.empty(8)
@@ -69,23 +64,31 @@ def band_fractions(img, band, fg, bg, g, min_contrast, out, acc):
                 elif lo <= b:
                     b = hi
                 else:
-                    _vertical(img, fg, bg, r, a, b, g, acc)
+                    _vertical(planes, fg, bg, r, a, b, g, acc)
                     a, b = lo, hi
             elif c == w and a >= 0:
-                _vertical(img, fg, bg, r, a, b, g, acc)
+                _vertical(planes, fg, bg, r, a, b, g, acc)
         if a < 0:
             continue
         for c in range(w):
             if not br[c]:
                 continue
-            for q in range(8):
-                sums[q] = 0.0
+            h0 = h1 = h2 = h3 = h4 = h5 = h6 = h7 = 0.0  # registers, not memory
             for t in range(g.size):
                 p = c + t - k
                 while p < 0 or p >= w:
                     p = -p if p < 0 else 2 * w - 2 - p
-                for q in range(8):
-                    sums[q] += g[t] * acc[q, p]
+                gt = g[t]
+                h0 += gt * acc[0, p]
+                h1 += gt * acc[1, p]
+                h2 += gt * acc[2, p]
+                h3 += gt * acc[3, p]
+                h4 += gt * acc[4, p]
+                h5 += gt * acc[5, p]
+                h6 += gt * acc[6, p]
+                h7 += gt * acc[7, p]
+            sums[0], sums[1], sums[2], sums[3] = h0, h1, h2, h3
+            sums[4], sums[5], sums[6], sums[7] = h4, h5, h6, h7
             f_w, b_w = sums[3], sums[7]
             fs, bs = max(f_w, 1e-6), max(b_w, 1e-6)
             d2, num = 0.0, 0.0
