@@ -163,12 +163,26 @@ def _blur_rows(src, dst, ch, g):
         s, d = src[r], dst[r]
         for j in range(wc):
             d[j] = 0.0
-        for t in range(g.size):
+        # four taps a pass (one load and store of the output per four taps); the ends
+        # of the row, where a tap falls outside, are redone below
+        t = 0
+        while t + 4 <= g.size:
+            g0, g1, g2, g3 = g[t], g[t + 1], g[t + 2], g[t + 3]
+            o0 = (t - k) * ch
+            lo, hi = max(0, -o0), min(wc, wc - o0 - 3 * ch)
+            dv = d[lo:hi]
+            v0, v1 = s[lo + o0 : hi + o0], s[lo + o0 + ch : hi + o0 + ch]
+            v2, v3 = s[lo + o0 + 2 * ch : hi + o0 + 2 * ch], s[lo + o0 + 3 * ch : hi + o0 + 3 * ch]
+            for j in range(hi - lo):
+                dv[j] += g0 * v0[j] + g1 * v1[j] + g2 * v2[j] + g3 * v3[j]
+            t += 4
+        while t < g.size:
             gt, off = g[t], (t - k) * ch
             lo, hi = max(0, -off), min(wc, wc - off)
             dv, sv = d[lo:hi], s[lo + off : hi + off]
             for j in range(hi - lo):
                 dv[j] += gt * sv[j]
+            t += 1
         for e in range(2 * k):
             c = e if e < k else w - 2 * k + e
             if c < 0 or c >= w or (e >= k and c < k):
@@ -193,35 +207,49 @@ def _blur_cols(src, dst, g):
         d = dst[r]
         for j in range(wc):
             d[j] = 0.0
-        for t in range(g.size):
-            p = r + t - k
-            while p < 0 or p >= h:
-                p = -p if p < 0 else 2 * h - 2 - p
-            s, gt = src[p], g[t]
-            for j in range(wc):
-                d[j] += gt * s[j]
+        t = 0
+        while t < g.size:  # four taps (rows) a pass, as in _blur_rows
+            m = min(4, g.size - t)
+            v0, v1, v2, v3 = src[_reflect(r + t - k, h)], src[0], src[0], src[0]
+            g0, g1, g2, g3 = g[t], 0.0, 0.0, 0.0
+            if m > 1:
+                v1, g1 = src[_reflect(r + t + 1 - k, h)], g[t + 1]
+            if m > 2:
+                v2, g2 = src[_reflect(r + t + 2 - k, h)], g[t + 2]
+            if m > 3:
+                v3, g3 = src[_reflect(r + t + 3 - k, h)], g[t + 3]
+            if m == 4:
+                for j in range(wc):
+                    d[j] += g0 * v0[j] + g1 * v1[j] + g2 * v2[j] + g3 * v3[j]
+            else:
+                for j in range(wc):
+                    d[j] += g0 * v0[j] + g1 * v1[j] + g2 * v2[j]
+            t += m
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _reflect(p, n):
+    """OpenCV's BORDER_REFLECT_101 index."""
+    while p < 0 or p >= n:
+        p = -p if p < 0 else 2 * n - 2 - p
+    return p
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp):
     """Each valid pixel's projected patch (``_projected_z2``) into patch[:n]; 1 if the fit
-    ran, 0 for the plain Z^2. ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px."""
-    for i in range(n):
-        patch[i] = pts[2, i] * pts[2, i]
+    ran, 0 for the plain Z^2. ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px.
+    Until the patches are written, patch[i] holds the fit at pixel i."""
     if n < min_fit:
+        _plain(pts, n, patch)
         return 0
-    a0, a1, a2, a3, a4, a5 = (
-        fit_coef[0],
-        fit_coef[1],
-        fit_coef[2],
-        fit_coef[3],
-        fit_coef[4],
-        fit_coef[5],
-    )
-    for i in range(n):  # |residual|, kept aside: the fit is needed again below
+    a0, a1, a2 = fit_coef[0], fit_coef[1], fit_coef[2]
+    a3, a4, a5 = fit_coef[3], fit_coef[4], fit_coef[5]
+    for i in range(n):  # the fit into patch (until the patches replace it), |residual|
         u = (pts[1, i] - cx) / s
         v = (pts[0, i] - cy) / s
         fit = a0 + a1 * u + a2 * v + a3 * (u * u) + a4 * (u * v) + a5 * (v * v)
+        patch[i] = fit
         work[i] = abs(inv[i] - fit)
     lo, hi = _middle(work, n)
     med_res = hi if lo == hi else (lo + hi) / 2.0
@@ -231,7 +259,6 @@ def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, wor
     med_inv = 1.0 / zhi if n % 2 == 1 else (1.0 / zhi + 1.0 / zlo) / 2.0
     sigma = max(1.4826 * med_res, flying_rel / 3 * med_inv)
     rmin, rmax, cmin, cmax = pts[0, 0], pts[0, n - 1], pts[1, 0], pts[1, 0]
-    kept = 0
     for i in range(n):
         cmin = min(cmin, pts[1, i])
         cmax = max(cmax, pts[1, i])
@@ -239,18 +266,16 @@ def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, wor
     gh, gw = int(rmax) - gr0 + 4, int(cmax) - gc0 + 4
     for j in range(gh * gw * 2):
         grid[j] = 0.0
+    kept, limit = 0, 3.0 * sigma
     for i in range(n):
-        u = (pts[1, i] - cx) / s
-        v = (pts[0, i] - cy) / s
-        fit = a0 + a1 * u + a2 * v + a3 * (u * u) + a4 * (u * v) + a5 * (v * v)
-        work[i] = fit
-        keep[i] = abs(inv[i] - fit) <= 3.0 * sigma
+        keep[i] = abs(inv[i] - patch[i]) <= limit
         if keep[i]:
             at = ((int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0) * 2
             grid[at] = inv[i]
             grid[at + 1] = 1.0
             kept += 1
     if kept < min_fit:
+        _plain(pts, n, patch)
         return 0
     g2, t2 = grid[: gh * gw * 2].reshape(gh, gw * 2), tmp[: gh * gw * 2].reshape(gh, gw * 2)
     _blur_rows(g2, t2, 2, g)
@@ -268,10 +293,17 @@ def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, wor
             radial = (pts[1, i] - cx) * gu + (pts[0, i] - cy) * gv
         z = pts[2, i]
         if not keep[i]:  # a flying pixel: the cloth's depth around it
-            local = _smooth(grid, at) if sup else work[i]
+            local = _smooth(grid, at) if sup else patch[i]
             z = 1.0 / max(local, 1e-6)
         patch[i] = z * z * (1.0 - z * radial)
     return 1
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _plain(pts, n, patch):
+    """The patch at the pixel's own depth, Z^2 (too few pixels for the fit)."""
+    for i in range(n):
+        patch[i] = pts[2, i] * pts[2, i]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
