@@ -44,3 +44,29 @@ def test_the_footprint_pass_is_packed_vector_code():
     assert any(op == "div" for op in packed), "the reciprocals are not packed"
     assert any(op in ("rndscale", "round") for op in packed), "floor/ceil are not packed"
     assert len(packed) >= 20, f"only {len(packed)} packed double ops in the footprint pass"
+
+
+@pytest.mark.skipif(
+    platform.machine() not in ("x86_64", "AMD64") or not _cpu_has_avx(),
+    reason="needs an x86-64 CPU with AVX (packed ymm/zmm registers) to inspect",
+)
+def test_the_measuring_passes_blur_in_packed_vector_code():
+    """The area's grid Gaussian (both passes) and the soft edge's column sums: a slice or
+    index change that made their row loops scalar would cost the measuring pass ~2x."""
+    from kerchief.metrics import area_kernel as ak
+    from kerchief.segmentation import soft_edge_kernel as sk
+
+    def packed_ops(py_func, *args) -> int:
+        fn = numba.njit(nogil=True, error_model="numpy")(py_func)  # uncached: asm
+        fn(*args)
+        asm = next(iter(fn.inspect_asm().values()))
+        return len(re.findall(r"^\s*v(fmadd\w*|mul|add)pd\s.*%[yz]mm", asm, re.M))
+
+    g, grid = ak.gaussian_taps(2.0), np.zeros((20, 40))
+    assert packed_ops(ak._blur_rows.py_func, grid, grid.copy(), 2, g) >= 8
+    assert packed_ops(ak._blur_cols.py_func, grid, grid.copy(), g) >= 8
+    planes, w = np.zeros((3, 30, 30), np.uint8), np.zeros((30, 30), np.uint8)
+    acc = np.zeros((8, 30))
+    assert (
+        packed_ops(sk._vertical.py_func, planes, w, w, 10, 2, 20, ak.gaussian_taps(4.0), acc) >= 8
+    )
