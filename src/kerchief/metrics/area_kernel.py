@@ -21,6 +21,7 @@ tests/metrics/test_area_kernel.py holds it equal to the reference (1e-9 relative
 
 from __future__ import annotations
 
+import functools
 import threading
 
 import cv2
@@ -109,7 +110,8 @@ def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts):
     return mask_px, n
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+# reassoc: the 20 sums may be reordered (packed lanes); they agree with the reference to 1e-13
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc"})
 def fit_sums(pts, n, cx, cy, s, inv, normal, rhs):
     """inv[:n] = 1/z; the normal equations of the quadratic fit of 1/z in (u, v) / s (the
     20 distinct sums of monomial products, 6 of 1/z times a monomial)."""
@@ -363,10 +365,14 @@ def covered(coverage, pts, n, patch, mean_patch, g, grid):
     return total
 
 
+@functools.cache
 def gaussian_taps(sigma_px: float) -> np.ndarray:
-    """OpenCV's own kernel for ``GaussianBlur(.., (k, k), sigma)``, k = 2 round(3 sigma) + 1."""
+    """OpenCV's own kernel for ``GaussianBlur(.., (k, k), sigma)``, k = 2 round(3 sigma) + 1
+    (read-only: one array per sigma, shared)."""
     k = int(2 * round(3 * sigma_px) + 1)
-    return cv2.getGaussianKernel(k, sigma_px, cv2.CV_64F).ravel().copy()
+    taps = cv2.getGaussianKernel(k, sigma_px, cv2.CV_64F).ravel().copy()
+    taps.flags.writeable = False
+    return taps
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
