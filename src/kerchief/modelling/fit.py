@@ -5,16 +5,15 @@ Each session is replayed on its own recorded commands through the pipeline's rep
 predict_recorded`, the seeded ensemble median), compared on its usable frames (finite
 unfolding, no unusable flag). The objective is the mean over sessions of each session's mean
 squared error (every session weighs the same); it is reported as its root (an RMSE).
-CMA-ES (the ``cmaes`` package) searches the chosen fields in [0, 1]-scaled coordinates
-(logarithmic for positive ranges); a whole generation is one batch of rollouts (or one Ray
-task per candidate). Intervals: a bootstrap over sessions, each replicate refitted from the
+CMA-ES (the ``cmaes`` package, :mod:`kerchief.modelling.fit_search`) searches the chosen
+fields in [0, 1]-scaled coordinates (logarithmic for positive ranges); a whole generation
+is one batch of rollouts (or one Ray task per candidate). Intervals: a bootstrap over sessions, each replicate refitted from the
 optimum. ``holdout`` sessions are left out of the fit and only scored.
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -26,6 +25,14 @@ import pandas as pd
 
 from kerchief.errors import ConfigError, DataError
 from kerchief.fileio.safe_io import check_regular, confined
+from kerchief.modelling.fit_search import (
+    cma_search,
+    local_evaluator,
+    objective,
+    ray_evaluator,
+    rmse,
+    session_mse,
+)
 from kerchief.modelling.fit_space import ParamSpec, parse_param_specs
 from kerchief.sim import SampledDrive, SimParams
 from kerchief.stage.options import ProcessOptions
@@ -182,108 +189,6 @@ class Problem:
         return out
 
 
-def best_gain(stats: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Least-squares measurement gain g (measured ~ g x predicted) per candidate, for the
-    session-weighted objective; stats (..., sessions, 4)."""
-    w = np.asarray(weights, dtype=float) / stats[..., 0]
-    return np.sum(w * stats[..., 2], axis=-1) / np.sum(w * stats[..., 3], axis=-1)
-
-
-def session_mse(stats: np.ndarray, gain: np.ndarray | float = 1.0) -> np.ndarray:
-    """Mean squared error per session of measured vs gain x predicted; stats (..., S, 4)."""
-    g = np.asarray(gain, dtype=float)[..., None]
-    n, mm, mp, pp = np.moveaxis(stats, -1, 0)
-    return np.maximum(mm - 2.0 * g * mp + g * g * pp, 0.0) / n
-
-
-def objective(
-    stats: np.ndarray, weights: np.ndarray, fit_gain: bool
-) -> tuple[np.ndarray, np.ndarray]:
-    """(session-weighted mean MSE, gain) per candidate; inf where a session has no error."""
-    gain = best_gain(stats, weights) if fit_gain else np.ones(stats.shape[:-2])
-    w = np.asarray(weights, dtype=float)
-    obj = session_mse(stats, gain) @ (w / w.sum())
-    return np.where(np.isfinite(obj), obj, np.inf), gain
-
-
-def candidate_stats(problem: Problem, item: tuple[int, tuple[float, ...]]) -> np.ndarray:
-    """One candidate's per-session statistics (what a Ray task runs)."""
-    return problem.session_stats(item[1])
-
-
-Evaluate = Callable[[list[np.ndarray]], np.ndarray]  # candidates -> (n, sessions, 4) stats
-
-
-def local_evaluator(problem: Problem) -> Evaluate:
-    """A whole generation in one batch of rollouts (lanes are independent: the same numbers
-    as one candidate at a time)."""
-    return lambda cands: problem.session_stats_many(cands)
-
-
-def ray_evaluator(problem: Problem, address: str | None) -> Evaluate:
-    """One Ray task per candidate (kerchief.executors.ray_executor.map_tasks)."""
-    from kerchief.executors.local import WorkerDied
-    from kerchief.executors.ray_executor import map_tasks
-
-    work = functools.partial(candidate_stats, problem)
-
-    def evaluate(cands: list[np.ndarray]) -> np.ndarray:
-        rows: list[Any] = [None] * len(cands)
-        items = [(k, tuple(float(v) for v in c)) for k, c in enumerate(cands)]
-        for item, stats in map_tasks(work, items, address=address):
-            if isinstance(stats, WorkerDied):
-                raise ConfigError(f"fit candidate {item[1]}: {stats.describe()}")
-            rows[item[0]] = stats
-        return np.stack(rows)
-
-    return evaluate
-
-
-def cma_search(
-    specs: Sequence[ParamSpec],
-    evaluate: Evaluate,
-    weights: np.ndarray,
-    *,
-    start: np.ndarray,
-    sigma: float,
-    generations: int,
-    seed: int,
-    fit_gain: bool = False,
-    on_generation: Callable[[], None] | None = None,
-) -> tuple[np.ndarray, float, float, int]:
-    """CMA-ES over scaled coordinates in [0, 1]^d -> (best values, objective, gain, evaluations).
-
-    The objective is the weighted mean of the per-session MSEs (weights: session counts).
-    """
-    from cmaes import CMA
-
-    d = len(specs)
-    bounds = np.tile([0.0, 1.0], (d, 1))
-    opt = CMA(mean=np.clip(start, 0.0, 1.0), sigma=sigma, bounds=bounds, seed=seed)
-    best_u, best_f, best_g, evals = np.clip(start, 0.0, 1.0), math.inf, 1.0, 0
-    for _ in range(generations):
-        us = [opt.ask() for _ in range(opt.population_size)]
-        vals = [np.array([s.value(u_k) for s, u_k in zip(specs, u, strict=True)]) for u in us]
-        obj, gain = objective(evaluate(vals), weights, fit_gain)
-        obj = np.where(np.isfinite(obj), obj, 1e6)
-        evals += len(us)
-        k = int(np.argmin(obj))
-        if obj[k] < best_f:
-            best_u, best_f, best_g = us[k], float(obj[k]), float(gain[k])
-        opt.tell(list(zip(us, obj.tolist(), strict=True)))
-        if on_generation is not None:
-            on_generation()
-        if opt.should_stop():
-            break
-    values = np.array([s.value(u) for s, u in zip(specs, best_u, strict=True)])
-    return values, best_f, best_g, evals
-
-
-def rmse(mse: np.ndarray, weights: np.ndarray | None = None) -> float:
-    w = np.ones_like(mse) if weights is None else np.asarray(weights, dtype=float)
-    return float(math.sqrt(np.sum(w * mse) / np.sum(w)))
-
-
 def fit_sessions(
     session_dirs: Sequence[str | Path],
     specs: Sequence[ParamSpec],
@@ -339,7 +244,13 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
     train = Problem(sessions[:n_fit], problem.specs, problem.fixed, seed, ensemble)
     evaluate = ray_evaluator(train, address) if executor == "ray" else local_evaluator(train)
     boot_gens = max(4, generations // 4)
-    total = generations + bootstrap * boot_gens + 1  # generations at most, + the profile
+    rng = np.random.default_rng(seed)
+    resamples = [np.bincount(rng.integers(0, n_fit, n_fit), minlength=n_fit)
+                 for _ in range(bootstrap)]  # fmt: skip
+    distinct = len({tuple(int(c) for c in counts) for counts in resamples})
+    # generations at most, the distinct resamples' refits (a repeated one costs nothing), the
+    # profile
+    total = generations + distinct * boot_gens + 1
     step = eta_say(progress or (lambda text: None), total)
     done = [0]
 
@@ -357,12 +268,11 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
         specs, evaluate, np.ones(n_fit), start=start, sigma=0.3, generations=generations,
         seed=seed, fit_gain=fit_gain, on_generation=tick("fit"),
     )  # fmt: skip
+    done[0] = generations  # a search that converged early: the estimate moves on
     u_best = np.array([s.scaled(v) for s, v in zip(specs, value, strict=True)])
-    rng = np.random.default_rng(seed)
     boots = []
     refits: dict[tuple[int, ...], list[float]] = {}  # few sessions: resamples repeat
-    for r in range(bootstrap):
-        counts = np.bincount(rng.integers(0, n_fit, n_fit), minlength=n_fit)
+    for r, counts in enumerate(resamples):
         key = tuple(int(c) for c in counts)
         if key not in refits:
             v, _, g, e = cma_search(
@@ -372,8 +282,7 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
             )  # fmt: skip
             refits[key] = [*v, g]
             evals += e
-        else:  # a repeated resample costs nothing: its share of the estimate goes too
-            done[0] += boot_gens
+            done[0] = generations + len(refits) * boot_gens
         boots.append(refits[key])
     boots_arr = np.array(boots).reshape(len(boots), len(specs) + 1)
     # the profile: each parameter over its range, the others at the optimum, gain re-solved
@@ -441,7 +350,13 @@ def _fit(session_dirs, specs, fixed, holdout, bootstrap, generations, ensemble, 
         if j < len(specs) or fit_gain:
             result["bootstrap"]["values"][name] = [float(x) for x in col] if bootstrap else []
     checks = identifiability(
-        specs, value, intervals, boots_arr[:, : len(specs)], profile, math.sqrt(best_obj)
+        specs,
+        value,
+        intervals,
+        boots_arr[:, : len(specs)],
+        profile,
+        math.sqrt(best_obj),
+        len(refits),
     )
     for spec in specs:
         c = checks[spec.name]
