@@ -3,7 +3,9 @@
 Each start is a labelling for GrabCut: with a box, the box itself ("box": outside certain
 background, inside probable cloth), the same with skin-coloured pixels as probable
 background ("box_skin": faces, arms and legs inside a box around a garment on a person), and
-a flood inward from the box edge stopped at edges ("box_flood"); without a box, the
+a flood inward from the box edge stopped at edges ("box_flood"), and, only when none of
+those is plausible, the box with what is coloured like its surroundings as probable
+background ("box_surround": a box holding more table than cloth); without a box, the
 edge-stopped flood from the frame border ("border") and the unstopped one ("border_open").
 Every start runs GrabCut's first ``probe_iterations``; :func:`settle` chooses one by
 plausibility and boundary contrast, none of it looking at a reference, and runs the rest.
@@ -17,6 +19,7 @@ import cv2
 import numpy as np
 
 from kerchief.segmentation.base import Prompt
+from kerchief.segmentation.colour import fit_mixture, mixture_log_density
 from kerchief.segmentation.init_params import InitParams
 from kerchief.segmentation.regions import (
     boundary_contrast,
@@ -44,6 +47,17 @@ class Crop:
     lab: np.ndarray  # ``small`` median-filtered, in CIELAB
     edges: np.ndarray  # edge strength of ``lab``
     skin: np.ndarray  # skin-coloured pixels of ``small``
+    params: InitParams
+    _surround: np.ndarray | None = None
+
+    def surround(self) -> np.ndarray | None:
+        """Pixels of ``small`` in the box coloured like its surroundings (computed on
+        first use: most first frames never ask), None without a box."""
+        if self.inside is None:
+            return None
+        if self._surround is None:
+            self._surround = _like_surroundings(self.small, self.inside, self.params)
+        return self._surround
 
 
 def crop(color: np.ndarray, box, params: InitParams) -> Crop:
@@ -69,7 +83,22 @@ def crop(color: np.ndarray, box, params: InitParams) -> Crop:
         if inside.all():  # the box is the whole frame: its border is the background
             inside = None
     lab = cv2.cvtColor(cv2.medianBlur(small, 5), cv2.COLOR_RGB2LAB)
-    return Crop(crop, small, (ox, oy), s, inside, lab, edge_strength(lab), skin_pixels(small))
+    edges = edge_strength(lab)
+    return Crop(crop, small, (ox, oy), s, inside, lab, edges, skin_pixels(small), params)
+
+
+def _like_surroundings(small: np.ndarray, inside: np.ndarray, params: InitParams) -> np.ndarray:
+    """Pixels in the box as likely under a colour mixture of what lies outside it as most
+    of those outside pixels are (all but the ``surround_quantile`` least likely): where
+    the box holds table, not cloth. None of them when too little lies outside."""
+    outside = small[~inside].astype(np.float64)
+    model = fit_mixture(outside, _K, 0)
+    out = np.zeros(inside.shape, bool)
+    if model is None:
+        return out
+    level = np.percentile(mixture_log_density(outside, model), 100 * params.surround_quantile)
+    out[inside] = mixture_log_density(small[inside].astype(np.float64), model) >= level
+    return out
 
 
 def _flood_labels(
@@ -95,7 +124,8 @@ def _flood_labels(
 def hypotheses(c: Crop, params: InitParams) -> list[tuple[str, np.ndarray]]:
     """Starting labels to try, in order. With a box, the box is the hard constraint: outside
     is background, inside starts as probable cloth ("box"); the alternative floods inward
-    from the box's edge, stopped at edges ("box_flood"). Without one, the background is what
+    from the box's edge, stopped at edges ("box_flood"); :func:`surround_start` is the
+    fallback. Without one, the background is what
     the flood reaches from the frame's border, stopped at edges ("border") or not
     ("border_open": a textured background is full of edges)."""
     hh, ww = c.small.shape[:2]
@@ -129,6 +159,18 @@ def skin_pixels(rgb: np.ndarray) -> np.ndarray:
     return cv2.morphologyEx(skin, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
 
 
+def surround_start(c: Crop) -> tuple[str, np.ndarray] | None:
+    """The fallback when no start is plausible: the box start with what is coloured like
+    the box's surroundings as probable background ("box_surround"; a box holding more
+    table than cloth), or None without a box or such pixels."""
+    like = c.surround()
+    if like is None or not like.any():
+        return None
+    gc = np.where(c.inside, cv2.GC_PR_FGD, cv2.GC_BGD).astype(np.uint8)
+    gc[like] = cv2.GC_PR_BGD
+    return "box_surround", gc
+
+
 def _skin_hint(c: Crop, box_gc: np.ndarray, params: InitParams) -> np.ndarray | None:
     """The box start with skin-coloured pixels (faces, arms, legs) as probable background,
     or None when the box holds little skin or so much that the garment is skin-coloured."""
@@ -152,14 +194,23 @@ def _skin_only_dropped(c: Crop, plain: np.ndarray, hinted: np.ndarray, params: I
     return n == 0 or np.count_nonzero(dropped & c.skin) >= params.min_skin_dropped * n
 
 
-def _plausible(mask: np.ndarray, inside: np.ndarray | None, params: InitParams) -> bool:
-    """A box prompt's mask covers a fair part of the box and reaches most of its sides."""
+def _plausible(mask: np.ndarray, c: Crop, params: InitParams) -> bool:
+    """A box prompt's mask covers a fair part of the box and reaches most of its sides; a
+    mask that fills nearly the whole box (``full_box_cover``) with more than
+    ``max_surround_share`` of it coloured like the box's surroundings is not plausible
+    either: GrabCut kept the table the box holds (its cloth model learnt the table too)."""
+    inside = c.inside
     if inside is None or not mask.any():
         return bool(mask.any())
+    cover = np.count_nonzero(mask & inside)
+    if cover < params.min_box_cover * inside.sum():
+        return False
+    if cover >= params.full_box_cover * inside.sum() and (
+        np.count_nonzero(mask & c.surround()) > params.max_surround_share * cover
+    ):
+        return False  # nearly the whole box, much of it coloured like what surrounds it
     ys, xs = np.nonzero(inside)
     by0, by1, bx0, bx1 = ys.min(), ys.max(), xs.min(), xs.max()
-    if np.count_nonzero(mask & inside) < params.min_box_cover * inside.sum():
-        return False
     my, mx = np.nonzero(mask)
     reach_y, reach_x = params.side_reach * (by1 - by0 + 1), params.side_reach * (bx1 - bx0 + 1)
     sides = sum(
@@ -232,7 +283,7 @@ def probe(
     if not mask.any():
         return None
     contrast = boundary_contrast(mask, c.edges)
-    return Start(name, gc, (fgm, bgm), mask, contrast, _plausible(mask, c.inside, params))
+    return Start(name, gc, (fgm, bgm), mask, contrast, _plausible(mask, c, params))
 
 
 def finish(c: Crop, start: Start, prompt: Prompt | None, params: InitParams, min_px: int):
