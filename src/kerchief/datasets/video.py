@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import av
@@ -26,6 +28,25 @@ from kerchief.datasets.lerobot_format import (
 from kerchief.errors import ConfigError
 
 DEPTH_QMAX = 4095  # 12-bit codes
+
+
+@contextmanager
+def _scheduling_kept() -> Iterator[None]:
+    """Undo a scheduling change the encoder makes to the calling thread.
+
+    SVT-AV1 run as root switches the thread that starts it to SCHED_FIFO priority 99; left so,
+    any busy loop in that thread (or its children, which inherit it) starves the machine, and a
+    thread waiting on a normal-priority one never runs on a small machine.
+    """
+    if not hasattr(os, "sched_getscheduler"):
+        yield
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        if (os.sched_getscheduler(0), os.sched_getparam(0)) != (policy, param):
+            os.sched_setscheduler(0, policy, param)
 
 
 def quantize_depth_mm(depth_mm: np.ndarray) -> np.ndarray:
@@ -81,7 +102,8 @@ class VideoStreamWriter:
         if threads is not None and codec.encoder == "libx264":
             opts["threads"] = str(threads)
         self._container = av.open(str(self.path), "w")
-        self._stream = self._container.add_stream(codec.encoder, rate=self.fps, options=opts)
+        with _scheduling_kept():
+            self._stream = self._container.add_stream(codec.encoder, rate=self.fps, options=opts)
         self._stream.width = self.width
         self._stream.height = self.height
         self._stream.pix_fmt = codec.pix_fmt
@@ -90,7 +112,9 @@ class VideoStreamWriter:
 
     def _encode(self, frame: av.VideoFrame) -> None:
         frame.pts = self.frames  # codec time base is 1/fps: pts i <=> i / fps seconds
-        for packet in self._stream.encode(frame):
+        with _scheduling_kept():
+            packets = self._stream.encode(frame)
+        for packet in packets:
             self._container.mux(packet)
         self.frames += 1
 
@@ -112,16 +136,18 @@ class VideoStreamWriter:
     def close(self) -> float:
         if not self._closed:
             self._closed = True
-            for packet in self._stream.encode():
-                self._container.mux(packet)
-            self._container.close()
+            with _scheduling_kept():
+                for packet in self._stream.encode():
+                    self._container.mux(packet)
+                self._container.close()
         return self.frames / self.fps
 
     def abort(self) -> None:
         if not self._closed:
             self._closed = True
             try:
-                self._container.close()
+                with _scheduling_kept():
+                    self._container.close()
             finally:
                 self.path.unlink(missing_ok=True)
 
