@@ -7,28 +7,16 @@ code Numba generates for this CPU, so it skips where there are no AVX registers 
 
 from __future__ import annotations
 
-import platform
 import re
 
 import numba
 import numpy as np
-import pytest
 
 from kerchief.metrics import registration_kernel as rk
+from machine_code import needs_avx
 
 
-def _cpu_has_avx() -> bool:
-    try:
-        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
-            return " avx" in f.read()
-    except OSError:
-        return False
-
-
-@pytest.mark.skipif(
-    platform.machine() not in ("x86_64", "AMD64") or not _cpu_has_avx(),
-    reason="needs an x86-64 CPU with AVX (packed ymm/zmm registers) to inspect",
-)
+@needs_avx
 def test_the_footprint_pass_is_packed_vector_code():
     boxes = numba.njit(nogil=True, error_model="numpy")(rk._boxes.py_func)  # uncached: asm
     n = 64
@@ -46,10 +34,7 @@ def test_the_footprint_pass_is_packed_vector_code():
     assert len(packed) >= 20, f"only {len(packed)} packed double ops in the footprint pass"
 
 
-@pytest.mark.skipif(
-    platform.machine() not in ("x86_64", "AMD64") or not _cpu_has_avx(),
-    reason="needs an x86-64 CPU with AVX (packed ymm/zmm registers) to inspect",
-)
+@needs_avx
 def test_the_measuring_passes_blur_in_packed_vector_code():
     """The area's grid Gaussian (both passes) and the soft edge's column sums: a slice or
     index change that made their row loops scalar would cost the measuring pass ~2x."""

@@ -3,7 +3,6 @@ and the generated kernel's machine code is packed vector arithmetic in both prec
 
 from __future__ import annotations
 
-import platform
 import re
 
 import numba
@@ -16,6 +15,7 @@ from kerchief.sim import SimParams
 from kerchief.sim import kernel_soa as ks
 from kerchief.sim.batch import FUSED_LANES, rollout_batch, rollout_lanes
 from kerchief.sim.kernel_fused import fused_kernels
+from machine_code import needs_avx
 
 
 def test_float32_stays_within_its_bound_of_float64_without_noise():
@@ -38,18 +38,7 @@ def test_an_unknown_precision_is_refused():
                       precision="float16")  # fmt: skip
 
 
-def _cpu_has_avx() -> bool:
-    try:
-        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
-            return " avx" in f.read()
-    except OSError:
-        return False
-
-
-@pytest.mark.skipif(
-    platform.machine() not in ("x86_64", "AMD64") or not _cpu_has_avx(),
-    reason="needs an x86-64 CPU with AVX (packed ymm/zmm registers) to inspect",
-)
+@needs_avx
 @pytest.mark.parametrize("dtype, suffix", [(np.float64, "pd"), (np.float32, "ps")])
 def test_the_generated_kernel_is_packed_vector_code(dtype, suffix):
     p = SimParams()
