@@ -248,16 +248,12 @@ class ClassicalTracker:
             self._next_shape = (float(c[0]), float(c[1]), float(reach))
         return keep[labels]
 
-    def _depth_ok(self, depth: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
-        """(inside the depth band or without depth, behind it); None without a reference."""
-        cfg = self.config
-        return depth_band(depth, self.depth_ref, cfg.depth_band_m, cfg.depth_scale)
-
     def _gate(self, cloth: np.ndarray, depth: np.ndarray | None) -> np.ndarray:
         """Cloth-coloured pixels the depth band allows, the leading edge included
         (:mod:`kerchief.segmentation.depth_band`)."""
-        band = self._depth_ok(depth)
-        return gate(cloth, band, self._prev_reach, self.config.depth_lead_fraction)
+        cfg = self.config
+        band = depth_band(depth, self.depth_ref, cfg.depth_band_m, cfg.depth_scale)
+        return gate(cloth, band, self._prev_reach, cfg.depth_lead_fraction)
 
     def _update_depth_ref(self, mask: np.ndarray, depth: np.ndarray | None) -> None:
         if depth is None or not mask.any():
