@@ -252,17 +252,18 @@ def fingertip_tracking(log: WristLog, geometry: WristGeometry | None = None) -> 
 
 
 def row_angles(
-    bus: dict[str, float],
+    bus: dict[str, np.ndarray],
     geometry: WristGeometry,
     *,
-    reference: bool,
+    reference,
     source: str,
     motor_zero_rev: tuple[float, float] = (0.0, 0.0),
-) -> dict[str, float]:
-    """The derived angles of one row of bus values, as :func:`decode_wrist_log` derives its
-    columns: cmd_alpha / cmd_beta the reference (``reference``: Wrist_Reference frames on
-    the bus) or else the motor commands through the tendon map; meas_alpha / meas_beta from
-    the joint encoders, or from the motors on an ODrive-only bus (``source``)."""
+) -> dict[str, np.ndarray]:
+    """The derived angles of rows of bus values (arrays, one entry per row), as
+    :func:`decode_wrist_log` derives its columns: cmd_alpha / cmd_beta the reference where
+    ``reference`` (Wrist_Reference frames on the bus by then; per row or one bool) or else
+    the motor commands through the tendon map; meas_alpha / meas_beta from the joint
+    encoders, or from the motors on an ODrive-only bus (``source``)."""
     l_r = tendon_from_motor_revolutions(bus["motor_cmd_1"] - motor_zero_rev[0], geometry)
     l_p = tendon_from_motor_revolutions(bus["motor_cmd_2"] - motor_zero_rev[1], geometry)
     motor_a, motor_b = joint_angles_from_tendons(l_r, l_p, geometry, strict=False)
@@ -272,15 +273,14 @@ def row_angles(
         )
     else:
         meas_a, meas_b = joints_from_encoder_angles(bus["joint_1"], bus["joint_2"])
-    out = {
-        "motor_cmd_alpha": float(motor_a),
-        "motor_cmd_beta": float(motor_b),
-        "meas_alpha": float(meas_a),
-        "meas_beta": float(meas_b),
-        "cmd_alpha": float(bus["cmd_alpha"]) if reference else float(motor_a),
-        "cmd_beta": float(bus["cmd_beta"]) if reference else float(motor_b),
+    return {
+        "motor_cmd_alpha": motor_a,
+        "motor_cmd_beta": motor_b,
+        "meas_alpha": meas_a,
+        "meas_beta": meas_b,
+        "cmd_alpha": np.where(reference, np.asarray(bus["cmd_alpha"], float), motor_a),
+        "cmd_beta": np.where(reference, np.asarray(bus["cmd_beta"], float), motor_b),
     }
-    return out
 
 
 def fingertip_columns(signals: dict[str, float], geometry: WristGeometry) -> dict[str, float]:

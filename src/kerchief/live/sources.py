@@ -118,9 +118,9 @@ def open_twin_source(
                 if stop.is_set():
                     return
                 pacer.wait(step.truth["exposure_t_ns"])
-                for msg in step.can_messages:
-                    timeline.push_can(msg)
-                    if writer is not None:
+                timeline.push_batch(step.can_messages)  # a control step's frames at once
+                if writer is not None:
+                    for msg in step.can_messages:
                         writer.write_can(msg)
                 if step.frame is not None:
                     if writer is not None:

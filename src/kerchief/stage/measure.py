@@ -221,6 +221,7 @@ def measure_frames(
     if segmenter is None:
         segmenter = make_segmenter(options, num_frames, depth_scale_m=calibration.depth.depth_scale)
     checked = checked_frames(frames, context, calibration, problems)
+    checked, context_of = _with_context(checked, context, options.simulate, register_workers)
     registered = registered_in_order(checked, calibration, options.register_depth, register_workers)
     origin = context.origin_ns
     segmented = segmenter.segment(registered, options.prompt())
@@ -230,11 +231,9 @@ def measure_frames(
 
     for n, (result, area_values) in enumerate(_measured(segmented, area_of, register_workers), 1):
         frame = result.frame
-        t_ns = int(context.time_ns(frame))  # type: ignore[arg-type]  # checked above
-        origin = t_ns if origin is None else origin
         # the context's columns while the area may still be computed in its thread
-        signals, flags = context.signals(frame, t_ns)
-        sim = context.simulated(frame, t_ns) if options.simulate else None
+        t_ns, signals, flags, sim = context_of(frame)
+        origin = t_ns if origin is None else origin
         values = frame_row(result, area_values(), t_ns, origin)
         values.update(signals)
         if flags:
@@ -245,6 +244,40 @@ def measure_frames(
         if on_frame is not None:
             on_frame(n)
         yield record
+
+
+ContextValues = tuple[int, dict[str, float], list[str], Any]  # t_ns, signals, flags, sim
+
+
+def _context_values(context: FrameContext, frame: Frame, simulate: bool) -> ContextValues:
+    t_ns = int(context.time_ns(frame))  # type: ignore[arg-type]  # checked_frames kept it
+    signals, flags = context.signals(frame, t_ns)
+    return t_ns, signals, flags, context.simulated(frame, t_ns) if simulate else None
+
+
+def _with_context(
+    frames: Iterator[Frame], context: FrameContext, simulate: bool, read_ahead: int
+) -> tuple[Iterator[Frame], Callable[[Frame], ContextValues]]:
+    """``frames`` and a call giving a frame's context values (time, wrist signals and flags,
+    simulator prediction). With ``read_ahead`` (a recorded session: the context needs only
+    the frame's time) they are computed in a thread of their own as frames pass, in frame
+    order, so the wrist replay and the simulator run beside registration and segmentation
+    instead of after them on the calling thread; without (live), on the caller when asked,
+    after the segmenter (the context may wait there for the frame's CAN samples)."""
+    if not read_ahead:
+        return frames, lambda frame: _context_values(context, frame, simulate)
+    ready: dict[int, ContextValues] = {}
+
+    def with_values(frame: Frame) -> tuple[Frame, ContextValues]:
+        return frame, _context_values(context, frame, simulate)
+
+    def passed() -> Iterator[Frame]:
+        # one worker: the context sees the frames one by one, in order, as before
+        for frame, values in ordered_map(with_values, frames, 1, ahead=4, name="kerchief-context"):
+            ready[frame.index] = values
+            yield frame
+
+    return passed(), lambda frame: ready.pop(frame.index)
 
 
 def _measured(

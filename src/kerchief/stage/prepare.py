@@ -27,7 +27,7 @@ from kerchief.segmentation import Segmenter
 from kerchief.stage.measure import Calibration, measure_frames, prefetch
 from kerchief.stage.options import ProcessOptions
 from kerchief.stage.sim_model import session_sim_params as _sim_params
-from kerchief.stage.timeline import SessionTimeline, replay_can, session_timeline
+from kerchief.stage.timeline import SessionTimeline, session_timeline
 from kerchief.types import Frame, FrameRecord, Intrinsics, SessionContext, WristGeometry
 
 
@@ -161,7 +161,10 @@ class RecordedContext:
 
     def __init__(self, prepared: PreparedSession, options: ProcessOptions) -> None:
         self.prepared = prepared
-        timeline = session_timeline(prepared.context.manifest, prepared.protocol, options)
+        # all of it is pushed at once: no history is let go behind the newest frame
+        timeline = session_timeline(
+            prepared.context.manifest, prepared.protocol, options, retention_ns=None
+        )
         prepared.timeline = self.timeline = timeline
         # every frame of the session onto the clock, in order, as live saw them arrive
         stamps = zip(prepared.frame_index, prepared.device_t_ns, prepared.host_t_ns, strict=True)
@@ -172,7 +175,14 @@ class RecordedContext:
             timeline.end_can()
             self._pull = lambda t_ns: None
         else:
-            self._pull = replay_can(timeline, iter(prepared.reader.can_messages()))
+            self._pull = self._push_log
+
+    def _push_log(self, t_ns: int) -> None:
+        """The whole log in one batch, when the first frame asks (the context's thread):
+        its rows are those a frame-by-frame replay gives, every frame's values the same."""
+        self._pull = lambda t_ns: None
+        self.timeline.push_batch(self.prepared.reader.can_messages())
+        self.timeline.end_can()
 
     def time_ns(self, frame: Frame) -> int | None:
         return self.times.get(frame.index)

@@ -27,7 +27,7 @@ import bisect
 import math
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,11 +35,11 @@ import can
 import numpy as np
 
 from kerchief.capture.clock import RunningClock
+from kerchief.control.bulk_decode import CanColumns, decode_columns
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.protocol import DecodeStats, WristProtocol
 from kerchief.control.wrist_log import (
     BUS_COLUMNS,
-    MAX_TIMESTAMP_S,
     SOURCE_JOINT_ENCODERS,
     SOURCE_MOTOR_ENCODERS,
     fingertip_columns,
@@ -47,6 +47,7 @@ from kerchief.control.wrist_log import (
 )
 from kerchief.errors import ConfigError
 from kerchief.metrics.align import interpolate_pair
+from kerchief.stage import can_rows
 from kerchief.types import Frame, WristGeometry
 
 MAX_SIGNAL_GAP_NS = 100_000_000  # a longer gap in the wrist log is not bridged
@@ -91,6 +92,17 @@ class _Series:
         self.values.append(values)
         self.first_ns = t_ns if self.first_ns is None else self.first_ns
         return True
+
+    def extend(self, t_ns: np.ndarray, values: np.ndarray, keep: np.ndarray) -> int:
+        """Append the samples ``keep`` marks (``keep``: :func:`can_rows.increasing`), count
+        the others dropped; returns how many were kept."""
+        kept = int(keep.sum())
+        self.dropped += len(keep) - kept
+        if kept:
+            self.t_ns.extend(t_ns[keep].tolist())
+            self.values.extend(map(tuple, values[keep].tolist()))
+            self.first_ns = self.t_ns[0] if self.first_ns is None else self.first_ns
+        return kept
 
     def trim(self, retention_ns: int | None) -> None:
         if retention_ns is None or len(self.t_ns) < 1024:
@@ -156,8 +168,14 @@ class SessionTimeline:
     # -- feeding -------------------------------------------------------------------------
 
     def push_can(self, msg: can.Message) -> None:
+        self.push_batch((msg,))
+
+    def push_batch(self, messages: Iterable[can.Message]) -> None:
+        """Feed frames in arrival order: one from a bus reader, the frames of a control
+        step, or a whole recorded log at once; the same rows whichever way it is cut."""
+        cols = decode_columns(self.protocol, messages, self.stats)
         with self._cond:
-            self._push(msg)
+            self._push_columns(cols)
             self._cond.notify_all()
 
     def end_can(self) -> None:
@@ -166,43 +184,69 @@ class SessionTimeline:
             self._ended = True
             self._cond.notify_all()
 
-    def _push(self, msg: can.Message) -> None:
-        values = self.protocol.decode(msg, self.stats)
-        if values is None:
+    def _push_columns(self, cols: CanColumns) -> None:
+        self.bad_timestamps += cols.bad_timestamps
+        if len(cols) == 0:
             return
-        if not math.isfinite(msg.timestamp) or abs(msg.timestamp) > MAX_TIMESTAMP_S:
-            self.bad_timestamps += 1
-            return
-        t_ns = round(msg.timestamp * 1e9)
-        self._newest_msg_ns = (
-            t_ns if self._newest_msg_ns is None else max(self._newest_msg_ns, t_ns)
-        )
-        for role, value in values.items():
-            if role in self._current:
-                self._current[role] = value
-        if "cmd_alpha" in values and "cmd_beta" in values:
-            self._reference.append(t_ns, (values["cmd_alpha"], values["cmd_beta"]))
-            self._reference.trim(self.retention_ns)
-        if "joint_1" in values:
-            self.encoder_rows += self._add_row(self._encoder, t_ns, SOURCE_JOINT_ENCODERS)
-        elif {"motor_pos_1", "motor_pos_2"} & values.keys():
-            self._fresh.update(r for r in ("motor_pos_1", "motor_pos_2") if r in values)
-            if len(self._fresh) == 2:  # a row once both motors have reported anew
-                self._fresh.clear()
-                self._add_row(self._motor, t_ns, SOURCE_MOTOR_ENCODERS)
+        t = cols.t_ns
+        newest = int(t.max())
+        self._newest_msg_ns = newest if self._newest_msg_ns is None else max(self._newest_msg_ns, newest)
+        bus = can_rows.forward_filled(cols, self._current, BUS_COLUMNS)
+        ref = self._reference
+        is_ref = np.flatnonzero(can_rows.carried(cols, "cmd_alpha") & can_rows.carried(cols, "cmd_beta"))
+        had_reference = ref.first_ns is not None
+        keep = can_rows.increasing(t[is_ref], ref.newest_ns)
+        ab = np.column_stack([cols.values["cmd_alpha"][is_ref], cols.values["cmd_beta"][is_ref]]) if is_ref.size else np.zeros((0, 2))
+        ref.extend(t[is_ref], ab, keep)
+        ref.trim(self.retention_ns)
+        first_ref = can_rows.first_true(keep)
+        # Wrist_Reference seen by each frame (a frame's own reference comes before its row)
+        seen = np.full(len(t), had_reference)
+        if first_ref is not None:
+            seen[int(is_ref[first_ref]) :] = True
+        encoder = can_rows.carried(cols, "joint_1")
+        enc_at = np.flatnonzero(encoder)
+        enc_before = self._encoder.first_ns
+        enc_keep = self._add_rows(self._encoder, bus, seen, t, enc_at, SOURCE_JOINT_ENCODERS)
+        self.encoder_rows += int(enc_keep[0].sum())
+        motor_at = can_rows.motor_pair_rows(cols, self._fresh, encoder)
+        motor_keep = self._add_rows(self._motor, bus, seen, t, motor_at, SOURCE_MOTOR_ENCODERS)
+        if self.drive_t0_ns is None:
+            self.drive_t0_ns = self._first_commanded(t, enc_at, enc_keep, motor_at, motor_keep, enc_before)
 
-    def _add_row(self, series: _Series, t_ns: int, source: str) -> bool:
-        reference = self._reference.first_ns is not None
-        angles = row_angles(self._current, self.geometry, reference=reference, source=source,
+    def _add_rows(self, series: _Series, bus, seen, t, at, source: str):
+        """Rows at frames ``at``: (kept, commanded) masks."""
+        values = {c: bus[c][at] for c in BUS_COLUMNS}
+        angles = row_angles(values, self.geometry, reference=seen[at], source=source,
                             motor_zero_rev=self.motor_zero_rev)  # fmt: skip
-        row = {**self._current, **angles}
-        if series.append(t_ns, tuple(row[s] for s in _ROW_SIGNALS)):
-            series.trim(self.retention_ns)
-            commanded = math.isfinite(row["cmd_alpha"]) and math.isfinite(row["cmd_beta"])
-            if self.drive_t0_ns is None and commanded and source == self._source_at(t_ns):
-                self.drive_t0_ns = t_ns
-            return True
-        return False
+        values.update(angles)
+        table = np.column_stack([values[s] for s in _ROW_SIGNALS]) if at.size else np.zeros((0, len(_ROW_SIGNALS)))
+        keep = can_rows.increasing(t[at], series.newest_ns)
+        series.extend(t[at], table, keep)
+        series.trim(self.retention_ns)
+        commanded = np.isfinite(values["cmd_alpha"]) & np.isfinite(values["cmd_beta"])
+        return keep, commanded
+
+    @staticmethod
+    def _first_commanded(t, enc_at, enc_keep, motor_at, motor_keep, enc_first_ns) -> int | None:
+        """The first kept, commanded row whose series is the one read at its time (motor rows
+        only until the first encoder row, at or before them): time zero of t90."""
+        best: tuple[int, int] | None = None  # (frame position, time)
+        hit = can_rows.first_true(enc_keep[0] & enc_keep[1])
+        if hit is not None:
+            best = (int(enc_at[hit]), int(t[enc_at[hit]]))
+        first_enc = can_rows.first_true(enc_keep[0])
+        for k in np.flatnonzero(motor_keep[0] & motor_keep[1]).tolist():
+            i = int(motor_at[k])
+            if best is not None and best[0] < i:
+                break
+            e = enc_first_ns
+            if e is None and first_enc is not None and int(enc_at[first_enc]) < i:
+                e = int(t[enc_at[first_enc]])
+            if e is None or e > int(t[i]):
+                best = (i, int(t[i]))
+                break
+        return None if best is None else best[1]
 
     def frame_time_ns(self, index: int, device_t_ns: int | None, host_t_ns: int) -> int:
         """A frame's exposure on the host clock (each frame put on the clock once, in the

@@ -1,0 +1,146 @@
+"""Many CAN frames decoded at once: per bus id, NumPy over the payload bytes with the DBC's
+signal layout as cantools reads it (start bit, width, sign, IEEE float, scale and offset).
+
+:meth:`kerchief.control.protocol.WristProtocol.decode` decodes one frame through cantools;
+:func:`decode_columns` gives the same numbers for a whole batch (a recorded log, or the
+frames that arrived since the last push) as columns: one row per kept frame, one column per
+role (NaN where the frame does not carry it). It skips and counts what ``decode`` skips and
+counts (remote and error frames, unknown ids, wrong lengths, damaged timestamps). A message
+with a big-endian signal or more than 8 bytes is decoded frame by frame through cantools.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from kerchief.control.protocol import DecodeStats, WristProtocol
+from kerchief.control.wrist_log import MAX_TIMESTAMP_S
+
+
+@dataclass
+class CanColumns:
+    """Decoded frames in arrival order: host ns, bus id, and per role its value and whether
+    the frame carries it."""
+
+    t_ns: np.ndarray  # int64
+    frame_id: np.ndarray  # int64
+    values: dict[str, np.ndarray] = field(default_factory=dict)  # role -> float64, NaN absent
+    carried: dict[str, np.ndarray] = field(default_factory=dict)  # role -> bool
+    bad_timestamps: int = 0  # decoded frames dropped for a non-finite or out-of-range time
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+def _raw_frames(messages: Iterable[can.Message]):
+    """The frames as arrays (one pass over python-can's messages)."""
+    ts, ids, dlc, n, bad, data = [], [], [], [], [], []
+    for m in messages:
+        ts.append(m.timestamp)
+        ids.append(m.arbitration_id)
+        dlc.append(m.dlc)
+        n.append(len(m.data))
+        bad.append(m.is_error_frame or m.is_remote_frame)
+        data.append(bytes(m.data))
+    return (np.array(ts, dtype=float), np.array(ids, dtype=np.int64),
+            np.array(dlc, dtype=np.int64), np.array(n, dtype=np.int64),
+            np.array(bad, dtype=bool), data)  # fmt: skip
+
+
+def _payload_u64(data: list[bytes], rows: np.ndarray) -> np.ndarray:
+    """The selected payloads (each <= 8 bytes, zero-padded) as little-endian uint64."""
+    buf = b"".join(data[i].ljust(8, b"\0") for i in rows)
+    return np.frombuffer(buf, dtype="<u8").copy() if buf else np.zeros(0, np.uint64)
+
+
+def _signal_values(word: np.ndarray, sig) -> np.ndarray:
+    """One little-endian signal of every frame, scaled as cantools scales it."""
+    width = int(sig.length)
+    raw = (word >> np.uint64(sig.start)) & np.uint64((1 << width) - 1 if width < 64 else ~0)
+    if sig.is_float:  # IEEE single or double, as struct unpacks it
+        raw = raw.astype(np.uint32).view("<f4") if width == 32 else raw.view("<f8")
+        value = raw.astype(float)
+    elif sig.is_signed:
+        signed = raw.astype(np.int64)
+        if width < 64:
+            signed = np.where(signed >= 1 << (width - 1), signed - (1 << width), signed)
+        value = signed
+    else:
+        value = raw
+    scale, offset = sig.conversion.scale, sig.conversion.offset
+    if scale == 1 and offset == 0:  # cantools' identity: the raw value itself
+        return value.astype(float)
+    if isinstance(scale, int) and isinstance(offset, int) and not sig.is_float:
+        return (value.astype(np.int64) * scale + offset).astype(float)  # exact integers
+    return value.astype(float) * scale + offset  # Python's int * float: float(raw) * scale
+
+
+def decode_columns(
+    protocol: WristProtocol, messages: Iterable[can.Message], stats: DecodeStats | None = None
+) -> CanColumns:
+    """Every frame of ``messages`` that ``protocol.decode`` would decode, as columns, the
+    same numbers; the skipped ones counted in ``stats`` as ``decode`` counts them."""
+    stats = stats if stats is not None else DecodeStats()
+    ts, ids, dlc, n, bad, data = _raw_frames(messages)
+    stats.frames += len(ts)
+    stats.remote_or_error += int(bad.sum())
+    keep = np.zeros(len(ts), dtype=bool)
+    by_row: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
+    for fid in np.unique(ids[~bad]).tolist():
+        rows = np.flatnonzero((ids == fid) & ~bad)
+        spec = protocol._by_id.get(fid)
+        if spec is None:
+            stats.unknown_ids[fid] = stats.unknown_ids.get(fid, 0) + len(rows)
+            continue
+        length = spec.message.length
+        short = (n[rows] != length) & (dlc[rows] == n[rows]) & (spec.min_length <= n[rows])
+        short &= n[rows] < length
+        ok = ((n[rows] == length) & (dlc[rows] == n[rows])) | short
+        if not ok.all():
+            stats.wrong_length[fid] = stats.wrong_length.get(fid, 0) + int((~ok).sum())
+        rows = rows[ok]
+        if rows.size == 0:
+            continue
+        stats.decoded += len(rows)
+        keep[rows] = True
+        by_row.append((rows, _spec_values(spec, data, rows)))
+    kept = np.flatnonzero(keep)
+    t_s = ts[kept]
+    good = np.isfinite(t_s) & (np.abs(t_s) <= MAX_TIMESTAMP_S)
+    # ns rounded half to even, as Python's round() of the same product
+    t_ns = np.rint(t_s[good] * 1e9).astype(np.int64)
+    where = np.full(len(ts), -1, dtype=np.int64)
+    where[kept[good]] = np.arange(int(good.sum()))
+    out = CanColumns(t_ns, ids[kept[good]], bad_timestamps=int((~good).sum()))
+    for rows, values in by_row:
+        dest = where[rows]
+        take = dest >= 0
+        for role, v in values.items():
+            if role not in out.values:
+                out.values[role] = np.full(len(t_ns), math.nan)
+                out.carried[role] = np.zeros(len(t_ns), dtype=bool)
+            out.values[role][dest[take]] = v[take]
+            out.carried[role][dest[take]] = True
+    return out
+
+
+def _spec_values(spec, data: list[bytes], rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Role values of the frames ``rows`` of one bus id."""
+    signals = {s.name: s for s in spec.message.signals}
+    fast = spec.message.length <= 8 and all(
+        signals[name].byte_order == "little_endian" for _, name, _ in spec.roles
+    )
+    if fast:
+        word = _payload_u64(data, rows)
+        return {role: _signal_values(word, signals[name]) * scale
+                for role, name, scale in spec.roles}  # fmt: skip
+    length = spec.message.length
+    decoded = [spec.message.decode(data[i].ljust(length, b"\0"), decode_choices=False,
+                                   scaling=True) for i in rows]  # fmt: skip
+    return {role: np.array([float(d[name]) for d in decoded], dtype=float) * scale
+            for role, name, scale in spec.roles}  # fmt: skip
