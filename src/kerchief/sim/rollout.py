@@ -34,11 +34,14 @@ def run_kernel(
     *,
     backend: str = "numba",
     prm: np.ndarray | None = None,
+    pairs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Integrate (x, v) in place through ``arrays``; returns states at ``rec_idx`` sub-steps."""
+    """Integrate (x, v) in place through ``arrays``; returns states at ``rec_idx`` sub-steps.
+    ``prm`` and ``pairs`` (:func:`collision_pairs` of ``params``): given by a caller that
+    advances often in short steps (building the pairs is a Python loop)."""
     _check_backend(backend)
     si, sj, rest = params.springs
-    pp, pa, pb = collision_pairs(params)
+    pp, pa, pb = collision_pairs(params) if pairs is None else pairs
     prm = pack_params(params, arrays.substep_s) if prm is None else prm
     rec_idx = np.ascontiguousarray(rec_idx, dtype=np.int64)
     out_x = np.zeros((rec_idx.size, N_PARTICLES, 3))

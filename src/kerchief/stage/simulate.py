@@ -16,6 +16,7 @@ from kerchief.sim import (
 )
 from kerchief.sim.batch import rollout_lanes
 from kerchief.sim.drive import sample_drive
+from kerchief.sim.kernel_numba import collision_pairs
 from kerchief.sim.rollout import n_substeps_for, record_indices
 from kerchief.sim.unfolding import particle_unfolding
 
@@ -162,6 +163,7 @@ class IncrementalSimulator:
         self.history_t_ns: list[int] = []  # per advanced frame: time and member unfolding
         self.history_members: list[np.ndarray] = []
         self._unfolding_cache: np.ndarray | None = None  # of the current state
+        self._pairs = collision_pairs(self.params)  # once, not per member and frame
 
     def _member_unfolding(self) -> np.ndarray:
         # once per state, all members in one call: a frame asks for it three times
@@ -229,8 +231,9 @@ class IncrementalSimulator:
             t_prev_s = (self.t_ns - self.t0_ns) * 1e-9
             arrays = sample_drive(p, drive, t_prev_s, n_sub, noise=False, substep_s=h)
             prm = pack_params(p, h)
+            rec = np.array([n_sub])
             for x, v in zip(self._xs, self._vs, strict=True):
-                run_kernel(p, x, v, arrays, np.array([n_sub]), backend=self.backend, prm=prm)
+                run_kernel(p, x, v, arrays, rec, backend=self.backend, prm=prm, pairs=self._pairs)
             self._unfolding_cache = None
             self.t_ns = int(t_ns)
             self.contact_m = np.asarray(arrays.contact_m[-1], float).copy()
