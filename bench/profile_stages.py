@@ -67,6 +67,9 @@ def main() -> None:
             print(f"  {name:9s} {statistics.median(ms):6.2f}")
         total = sum(statistics.median(ms) for ms in stages.values())
         print(f"  {'sum':9s} {total:6.2f}   load average {max(load, os.getloadavg()[0]):.1f}")
+        # a recorded session's CAN log is pushed to the timeline at once, on the first frame
+        first = stages["signals"][0]
+        print(f"  signals on the first frame {first:.1f} ms ({first / n:.2f} ms a frame over {n})")
 
 
 if __name__ == "__main__":

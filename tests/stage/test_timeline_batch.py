@@ -12,9 +12,9 @@ import pytest
 
 from kerchief.control.bulk_decode import decode_columns
 from kerchief.control.protocol import DecodeStats, WristProtocol
+from kerchief.sim import SimParams
 from kerchief.stage.simulate import IncrementalSimulator
 from kerchief.stage.timeline import SessionTimeline
-from kerchief.sim import SimParams
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.run import TwinRun
 

@@ -19,7 +19,9 @@ import can
 import numpy as np
 
 from kerchief.control.protocol import DecodeStats, WristProtocol
-from kerchief.control.wrist_log import MAX_TIMESTAMP_S
+
+# |timestamp| beyond this (year ~2286) does not fit int64 ns: such a frame is damaged
+MAX_TIMESTAMP_S = 9.2e9
 
 
 @dataclass
@@ -35,6 +37,13 @@ class CanColumns:
 
     def __len__(self) -> int:
         return len(self.t_ns)
+
+    def take(self, rows: np.ndarray) -> CanColumns:
+        """The frames ``rows`` (e.g. a time order), the same columns."""
+        return CanColumns(self.t_ns[rows], self.frame_id[rows],
+                          {r: v[rows] for r, v in self.values.items()},
+                          {r: c[rows] for r, c in self.carried.items()},
+                          self.bad_timestamps)  # fmt: skip
 
 
 def _raw_frames(messages: Iterable[can.Message]):

@@ -21,7 +21,6 @@ and backlash are invisible to it), joint_1 / joint_2 NaN, and ``WristLog.source`
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +28,8 @@ from pathlib import Path
 import can
 import numpy as np
 
+from kerchief.control import can_rows
+from kerchief.control.bulk_decode import decode_columns
 from kerchief.control.kinematics import (
     fingertip_position_m,
     joint_angles_from_tendons,
@@ -53,8 +54,6 @@ EXTRA_COLUMNS: tuple[str, ...] = (
 LOG_COLUMNS = WRIST_LOG_COLUMNS + EXTRA_COLUMNS
 SOURCE_JOINT_ENCODERS = "joint_encoders"
 SOURCE_MOTOR_ENCODERS = "motor_encoders"  # no joint encoders on the bus: motor-derived angles
-# |timestamp| beyond this (year ~2286) does not fit int64 ns: such a frame is damaged
-MAX_TIMESTAMP_S = 9.2e9
 # Columns read straight off the bus (the rest are derived after decoding).
 BUS_COLUMNS = (
     "cmd_alpha",
@@ -101,52 +100,39 @@ def decode_wrist_log(
     proto = protocol or WristProtocol()
     g = geometry or WristGeometry()
     stats = DecodeStats()
-    decoded: list[tuple[int, dict[str, float]]] = []
-    backwards = bad_time = 0
-    for msg in messages:
-        values = proto.decode(msg, stats)
-        if values is None:
-            continue
-        if not math.isfinite(msg.timestamp) or abs(msg.timestamp) > MAX_TIMESTAMP_S:
-            bad_time += 1
-            continue
-        t_ns = round(msg.timestamp * 1e9)
-        if decoded and t_ns < decoded[-1][0]:
-            backwards += 1
-        decoded.append((t_ns, values))
+    cols = decode_columns(proto, messages, stats)  # the frames kept, in file order
+    backwards = int(np.count_nonzero(np.diff(cols.t_ns) < 0))
     if backwards:  # "latest value before a frame" means by time, not by file position
-        decoded.sort(key=lambda item: item[0])
+        cols = cols.take(np.argsort(cols.t_ns, kind="stable"))
     current = dict.fromkeys(BUS_COLUMNS, np.nan)
-    t_rows: list[int] = []
-    value_rows: list[tuple[float, ...]] = []
-    ref_rows: list[tuple[int, float, float]] = []
-    motor_t: list[int] = []  # rows at motor-estimate frames, used when no encoder frame came
-    motor_rows: list[tuple[float, ...]] = []
-    saw_encoder = False
-    fresh: set[str] = set()  # motors whose estimate came since the last motor row
-    for t_ns, values in decoded:
-        for role, value in values.items():
-            if role in current:
-                current[role] = value
-        if "cmd_alpha" in values and "cmd_beta" in values:
-            ref_rows.append((t_ns, values["cmd_alpha"], values["cmd_beta"]))
-        saw_encoder = saw_encoder or "joint_1" in values
-        if rows == "all" or "joint_1" in values:
-            t_rows.append(t_ns)
-            value_rows.append(tuple(current[c] for c in BUS_COLUMNS))
-        elif not saw_encoder and ("motor_pos_1" in values or "motor_pos_2" in values):
-            fresh.update(r for r in ("motor_pos_1", "motor_pos_2") if r in values)
-            if len(fresh) == 2:  # a row once both motors have reported anew
-                motor_t.append(t_ns)
-                motor_rows.append(tuple(current[c] for c in BUS_COLUMNS))
-                fresh.clear()
+    bus = can_rows.forward_filled(cols, current, BUS_COLUMNS)
+    is_ref = can_rows.carried(cols, "cmd_alpha") & can_rows.carried(cols, "cmd_beta")
+    encoder = can_rows.carried(cols, "joint_1")
+    saw = np.logical_or.accumulate(encoder) if len(cols) else encoder
+    at = np.arange(len(cols)) if rows == "all" else np.flatnonzero(encoder)
+    # rows at motor-estimate frames, used when no encoder frame came
+    motor_at = (
+        np.zeros(0, np.int64) if rows == "all" else can_rows.motor_pair_rows(cols, set(), saw)
+    )
+    saw_encoder = bool(saw.any())
     source = SOURCE_JOINT_ENCODERS
-    if not saw_encoder and (motor_t or (rows == "all" and np.isfinite(current["motor_pos_1"]))):
+    if not saw_encoder and (
+        motor_at.size or (rows == "all" and np.isfinite(current["motor_pos_1"]))
+    ):
         source = SOURCE_MOTOR_ENCODERS
         if rows == "encoder":
-            t_rows, value_rows = motor_t, motor_rows
-    table = np.array(value_rows, dtype=float).reshape(len(value_rows), len(BUS_COLUMNS))
-    cols: dict[str, np.ndarray] = {"t_ns": np.array(t_rows, dtype=np.int64)}
+            at = motor_at
+    t_rows = cols.t_ns[at]
+    value_rows = np.column_stack([bus[c][at] for c in BUS_COLUMNS]) if len(cols) else []
+    ref_t = cols.t_ns[is_ref]
+    ref_ab = (
+        np.column_stack([cols.values[r][is_ref] for r in ("cmd_alpha", "cmd_beta")])
+        if is_ref.any()
+        else np.zeros((0, 2))
+    )
+    bad_time = cols.bad_timestamps
+    table = np.asarray(value_rows, dtype=float).reshape(len(t_rows), len(BUS_COLUMNS))
+    cols = {"t_ns": np.asarray(t_rows, dtype=np.int64)}
     for i, name in enumerate(BUS_COLUMNS):
         cols[name] = table[:, i]
     l_r = tendon_from_motor_revolutions(cols["motor_cmd_1"] - motor_zero_rev[0], g)
@@ -165,12 +151,14 @@ def decode_wrist_log(
             cols["motor_pos_1"], cols["motor_pos_2"], g, motor_zero_rev
         )
     reference = None
-    if len(ref_rows) >= 2:
-        ref_t = np.array([r[0] for r in ref_rows], dtype=np.int64)
-        ref = np.array([r[1:] for r in ref_rows], dtype=float)
+    if len(ref_t) >= 2:
         last = np.append(np.diff(ref_t) > 0, True)  # of equal times the last frame counts
         if last.sum() >= 2:
-            reference = {"t_ns": ref_t[last], "cmd_alpha": ref[last, 0], "cmd_beta": ref[last, 1]}
+            reference = {
+                "t_ns": ref_t[last],
+                "cmd_alpha": ref_ab[last, 0],
+                "cmd_beta": ref_ab[last, 1],
+            }
     log = WristLog({name: cols[name] for name in LOG_COLUMNS}, stats, reference)
     log.reordered, log.bad_timestamps = backwards, bad_time
     log.source = source

@@ -35,6 +35,7 @@ import can
 import numpy as np
 
 from kerchief.capture.clock import RunningClock
+from kerchief.control import can_rows
 from kerchief.control.bulk_decode import CanColumns, decode_columns
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.protocol import DecodeStats, WristProtocol
@@ -47,7 +48,6 @@ from kerchief.control.wrist_log import (
 )
 from kerchief.errors import ConfigError
 from kerchief.metrics.align import interpolate_pair
-from kerchief.stage import can_rows
 from kerchief.types import Frame, WristGeometry
 
 MAX_SIGNAL_GAP_NS = 100_000_000  # a longer gap in the wrist log is not bridged
@@ -190,13 +190,21 @@ class SessionTimeline:
             return
         t = cols.t_ns
         newest = int(t.max())
-        self._newest_msg_ns = newest if self._newest_msg_ns is None else max(self._newest_msg_ns, newest)
+        self._newest_msg_ns = (
+            newest if self._newest_msg_ns is None else max(self._newest_msg_ns, newest)
+        )
         bus = can_rows.forward_filled(cols, self._current, BUS_COLUMNS)
         ref = self._reference
-        is_ref = np.flatnonzero(can_rows.carried(cols, "cmd_alpha") & can_rows.carried(cols, "cmd_beta"))
+        is_ref = np.flatnonzero(
+            can_rows.carried(cols, "cmd_alpha") & can_rows.carried(cols, "cmd_beta")
+        )
         had_reference = ref.first_ns is not None
         keep = can_rows.increasing(t[is_ref], ref.newest_ns)
-        ab = np.column_stack([cols.values["cmd_alpha"][is_ref], cols.values["cmd_beta"][is_ref]]) if is_ref.size else np.zeros((0, 2))
+        ab = (
+            np.column_stack([cols.values["cmd_alpha"][is_ref], cols.values["cmd_beta"][is_ref]])
+            if is_ref.size
+            else np.zeros((0, 2))
+        )
         ref.extend(t[is_ref], ab, keep)
         ref.trim(self.retention_ns)
         first_ref = can_rows.first_true(keep)
@@ -212,7 +220,9 @@ class SessionTimeline:
         motor_at = can_rows.motor_pair_rows(cols, self._fresh, encoder)
         motor_keep = self._add_rows(self._motor, bus, seen, t, motor_at, SOURCE_MOTOR_ENCODERS)
         if self.drive_t0_ns is None:
-            self.drive_t0_ns = self._first_commanded(t, enc_at, enc_keep, motor_at, motor_keep, enc_before)
+            self.drive_t0_ns = self._first_commanded(
+                t, enc_at, enc_keep, motor_at, motor_keep, enc_before
+            )
 
     def _add_rows(self, series: _Series, bus, seen, t, at, source: str):
         """Rows at frames ``at``: (kept, commanded) masks."""
@@ -220,7 +230,11 @@ class SessionTimeline:
         angles = row_angles(values, self.geometry, reference=seen[at], source=source,
                             motor_zero_rev=self.motor_zero_rev)  # fmt: skip
         values.update(angles)
-        table = np.column_stack([values[s] for s in _ROW_SIGNALS]) if at.size else np.zeros((0, len(_ROW_SIGNALS)))
+        table = (
+            np.column_stack([values[s] for s in _ROW_SIGNALS])
+            if at.size
+            else np.zeros((0, len(_ROW_SIGNALS)))
+        )
         keep = can_rows.increasing(t[at], series.newest_ns)
         series.extend(t[at], table, keep)
         series.trim(self.retention_ns)
