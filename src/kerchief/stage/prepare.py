@@ -27,8 +27,12 @@ from kerchief.segmentation import Segmenter
 from kerchief.stage.measure import Calibration, measure_frames, prefetch
 from kerchief.stage.options import ProcessOptions
 from kerchief.stage.sim_model import session_sim_params as _sim_params
-from kerchief.stage.timeline import SessionTimeline, session_timeline
+from kerchief.stage.timeline import SessionTimeline, replay_can, session_timeline
 from kerchief.types import Frame, FrameRecord, Intrinsics, SessionContext, WristGeometry
+
+# CAN messages a recorded session's replay decodes at once (~0.25 s of the twin's log: the
+# bulk decoder's fixed cost spread thin, little read ahead, a few ms a push)
+REPLAY_CHUNK = 512
 
 
 @dataclass
@@ -161,10 +165,7 @@ class RecordedContext:
 
     def __init__(self, prepared: PreparedSession, options: ProcessOptions) -> None:
         self.prepared = prepared
-        # all of it is pushed at once: no history is let go behind the newest frame
-        timeline = session_timeline(
-            prepared.context.manifest, prepared.protocol, options, retention_ns=None
-        )
+        timeline = session_timeline(prepared.context.manifest, prepared.protocol, options)
         prepared.timeline = self.timeline = timeline
         # every frame of the session onto the clock, in order, as live saw them arrive
         stamps = zip(prepared.frame_index, prepared.device_t_ns, prepared.host_t_ns, strict=True)
@@ -175,14 +176,8 @@ class RecordedContext:
             timeline.end_can()
             self._pull = lambda t_ns: None
         else:
-            self._pull = self._push_log
-
-    def _push_log(self, t_ns: int) -> None:
-        """The whole log in one batch, when the first frame asks (the context's thread):
-        its rows are those a frame-by-frame replay gives, every frame's values the same."""
-        self._pull = lambda t_ns: None
-        self.timeline.push_batch(self.prepared.reader.can_messages())
-        self.timeline.end_can()
+            messages = iter(prepared.reader.can_messages())
+            self._pull = replay_can(timeline, messages, chunk=REPLAY_CHUNK)
 
     def time_ns(self, frame: Frame) -> int | None:
         return self.times.get(frame.index)

@@ -24,6 +24,7 @@ from the same object with the same rules, so the same frame gives the same numbe
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 import threading
 import time
@@ -410,18 +411,19 @@ class SessionTimeline:
         return out
 
 
-def replay_can(timeline: SessionTimeline, messages: Iterator[can.Message]):
-    """A puller for a recorded log: ``pull(t_ns)`` feeds messages (in file order) until the
-    timeline is ready for a frame at ``t_ns`` or the log ends: only as far as the frame needs,
-    as live would have it."""
+def replay_can(timeline: SessionTimeline, messages: Iterator[can.Message], chunk: int = 1):
+    """A puller for a recorded log: ``pull(t_ns)`` feeds messages (in file order, ``chunk``
+    at a time) until the timeline is ready for a frame at ``t_ns`` or the log ends: only as
+    far as the frame needs, as live would have it (a chunk reads ahead at most ``chunk``
+    messages; every cut of the log gives the same rows)."""
 
     def pull(t_ns: int) -> None:
         while not timeline.ready_for(t_ns):
-            msg = next(messages, None)
-            if msg is None:
+            batch = list(itertools.islice(messages, chunk))
+            if not batch:
                 timeline.end_can()
                 return
-            timeline.push_can(msg)
+            timeline.push_batch(batch)
 
     return pull
 
