@@ -25,6 +25,9 @@ import numpy as np
 
 # a frame is folded when this fraction of the unfolded area is covered more than once
 FOLDED_OVERLAP_FRACTION = 0.01
+# a crossing this far (in edge lengths) beyond an edge's ends still counts: a breakpoint
+# too many only splits an interval, one too few could miss where the farthest edge changes
+CROSS_SLACK = 1e-9
 
 
 def signed_polygon_area(xy: np.ndarray) -> np.ndarray:
@@ -67,7 +70,9 @@ def _tiled(p, area):
 @nb.njit(cache=True, error_model="numpy")
 def _breakpoint_union(p, ang):
     """The union area of any fan p (n, 2) about the origin: the NumPy reference's
-    construction, step for step (``ang``: scratch of n + n (n - 1) / 2 angles)."""
+    construction, with the breakpoints of the edges that cross each other (the reference
+    takes every two edges' lines: a superset, the same area; ``ang``: scratch of
+    n + n (n - 1) / 2 angles)."""
     n = p.shape[0]
     m = 0
     for i in range(n):
@@ -81,16 +86,24 @@ def _breakpoint_union(p, ang):
             ex_j, ey_j = p[jp, 0] - p[j, 0], p[jp, 1] - p[j, 1]
             den = ex_i * ey_j - ey_i * ex_j
             s = ((p[j, 0] - p[i, 0]) * ey_j - (p[j, 1] - p[i, 1]) * ex_j) / den
-            a = math.atan2(p[i, 1] + s * ey_i, p[i, 0] + s * ex_i)
-            ang[m] = a if math.isfinite(a) else ang[0]
-            m += 1
-    ang.sort()
+            t = ((p[j, 0] - p[i, 0]) * ey_i - (p[j, 1] - p[i, 1]) * ex_i) / den
+            # only where the two edges themselves cross can the farthest edge change
+            # (elsewhere a line crossing only splits an interval): a NaN fails both tests
+            if -CROSS_SLACK <= s <= 1.0 + CROSS_SLACK and -CROSS_SLACK <= t <= 1.0 + CROSS_SLACK:
+                ang[m] = math.atan2(p[i, 1] + s * ey_i, p[i, 0] + s * ex_i)
+                m += 1
+    srt = np.sort(ang[:m])
+    cs, sn = np.cos(srt), np.sin(srt)  # each breakpoint's direction, once
     union = 0.0
     for k in range(m):
-        a0 = ang[k]
-        a1 = ang[k + 1] if k + 1 < m else ang[0] + 2 * np.pi
-        mid = 0.5 * (a0 + a1)
-        dx, dy = math.cos(mid), math.sin(mid)
+        k1 = k + 1 if k + 1 < m else 0
+        a0, c0, s0, c1, s1 = srt[k], cs[k], sn[k], cs[k1], sn[k1]
+        a1 = srt[k1] if k + 1 < m else srt[0] + 2 * np.pi
+        if a1 - a0 < 3.0:  # the bisector, unnormalised (only signs and ratios of r matter)
+            dx, dy = c0 + c1, s0 + s1
+        else:  # near or past a half turn the sum of the two directions is no bisector
+            mid = 0.5 * (a0 + a1)
+            dx, dy = math.cos(mid), math.sin(mid)
         best, r_best = -1, 0.0
         for i in range(n):
             ip = i + 1 if i + 1 < n else 0
@@ -107,8 +120,8 @@ def _breakpoint_union(p, ang):
         px, py = p[best, 0], p[best, 1]
         ex, ey = p[bp, 0] - px, p[bp, 1] - py
         num = px * ey - py * ex
-        r0 = num / (math.cos(a0) * ey - math.sin(a0) * ex)
-        r1 = num / (math.cos(a1) * ey - math.sin(a1) * ex)
+        r0 = num / (c0 * ey - s0 * ex)
+        r1 = num / (c1 * ey - s1 * ex)
         piece = 0.5 * r0 * r1 * math.sin(a1 - a0)
         if math.isfinite(piece):
             union += piece
