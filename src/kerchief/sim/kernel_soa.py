@@ -19,7 +19,7 @@ L_MASS, L_KS, L_KC, L_C, L_XI = range(5)
 N_LANE = 5
 
 
-BLOCK = 64  # sub-steps a lane fills before the next lane: the block's rows stay in L1
+BLOCK = 64  # sub-steps per block: a lane draws its normals for these, then all lanes advance
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -35,31 +35,48 @@ def chunk_contact(planes, rests, drive_of, basis, noisy, jit_rngs, damp_rngs, si
     a s_k + kick N, its normals drawn from ``jit_rngs[w]`` in the order of ``drive.ou_draws``
     (s_0's three, then three a sample), and the damping of ``drive.damping_noise`` from
     ``damp_rngs[w]``: the NumPy reference's numbers, with no array of normals in between.
+    Per block, each lane draws its normals (its own stream, in order) into a small buffer;
+    the recursion, the basis product and the damping's exp then run with the lane index
+    innermost, the layout of ``contact``.
     """
     n1 = contact.shape[0]
     w_n = contact.shape[2]
     s = np.zeros((3, w_n))
+    nz = np.empty((BLOCK, 3, w_n))  # float64 whatever the chunk's dtype: the reference's
+    nd = np.empty((BLOCK, w_n))
+    b00, b01, b02 = basis[0, 0], basis[0, 1], basis[0, 2]
+    b10, b11, b12 = basis[1, 0], basis[1, 1], basis[1, 2]
+    b20, b21, b22 = basis[2, 0], basis[2, 1], basis[2, 2]
     if noisy:
         for w in range(w_n):
             for j in range(3):
                 s[j, w] = sigma_m[w] * jit_rngs[w].standard_normal()
     for k0 in range(0, n1, BLOCK):
         k1 = min(k0 + BLOCK, n1)
-        for w in range(w_n):
-            g, rng, a, kick = drive_of[w], jit_rngs[w], ou_a[w], ou_kick[w]
-            plane, rest = planes[g], rests[g]
-            s0, s1, s2 = s[0, w], s[1, w], s[2, w]
-            for k in range(k0, k1):
-                e[k, w] = rest[k]
-                p0, p1, p2 = plane[k, 0] + s0, plane[k, 1] + s1, plane[k, 2] + s2
-                for j in range(3):
-                    contact[k, j, w] = p0 * basis[0, j] + p1 * basis[1, j] + p2 * basis[2, j]
-                if noisy:
-                    s0 = a * s0 + kick * rng.standard_normal()
-                    s1 = a * s1 + kick * rng.standard_normal()
-                    s2 = a * s2 + kick * rng.standard_normal()
-            s[0, w], s[1, w], s[2, w] = s0, s1, s2
+        kd = min(k1, n1 - 1)  # n damping factors for n + 1 contact rows
+        if noisy:
+            for w in range(w_n):
+                rng, drng = jit_rngs[w], damp_rngs[w]
+                for k in range(k1 - k0):
+                    nz[k, 0, w] = rng.standard_normal()
+                    nz[k, 1, w] = rng.standard_normal()
+                    nz[k, 2, w] = rng.standard_normal()
+                for k in range(kd - k0):
+                    nd[k, w] = drng.standard_normal()
+        for k in range(k0, k1):
+            for w in range(w_n):
+                g = drive_of[w]
+                e[k, w] = rests[g, k]
+                p0 = planes[g, k, 0] + s[0, w]
+                p1 = planes[g, k, 1] + s[1, w]
+                p2 = planes[g, k, 2] + s[2, w]
+                contact[k, 0, w] = p0 * b00 + p1 * b10 + p2 * b20
+                contact[k, 1, w] = p0 * b01 + p1 * b11 + p2 * b21
+                contact[k, 2, w] = p0 * b02 + p1 * b12 + p2 * b22
             if noisy:
-                drng, ds, cap = damp_rngs[w], damp_sigma[w], damp_cap[w]
-                for k in range(k0, min(k1, n1 - 1)):
-                    xi_rand[k, w] = min(math.exp(drng.standard_normal() * ds), cap)
+                for j in range(3):
+                    for w in range(w_n):
+                        s[j, w] = ou_a[w] * s[j, w] + ou_kick[w] * nz[k - k0, j, w]
+                if k < kd:
+                    for w in range(w_n):
+                        xi_rand[k, w] = min(math.exp(nd[k - k0, w] * damp_sigma[w]), damp_cap[w])
