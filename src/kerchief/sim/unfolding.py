@@ -129,6 +129,20 @@ def _breakpoint_union(p, ang):
 
 
 @nb.njit(cache=True, error_model="numpy")
+def _fan_area(p, ang, area):
+    """(union, overlap) of the fan p (n, 2) about the origin (``ang``, ``area``: scratch)."""
+    if _tiled(p, area):
+        return area[0], 0.0
+    n = p.shape[0]
+    tri = 0.0
+    for i in range(n):
+        ip = i + 1 if i + 1 < n else 0
+        tri += abs(p[i, 0] * p[ip, 1] - p[i, 1] * p[ip, 0])
+    union = _breakpoint_union(p, ang)
+    return union, max(0.5 * tri - union, 0.0)
+
+
+@nb.njit(cache=True, error_model="numpy")
 def _fan_areas(ring, apex, union, overlap):
     """(union, overlap) of every fan k of ``ring`` (N, n, 2) about ``apex`` (N, 2)."""
     n = ring.shape[1]
@@ -136,18 +150,40 @@ def _fan_areas(ring, apex, union, overlap):
     ang = np.empty(n + n * (n - 1) // 2)
     area = np.empty(1)
     for k in range(ring.shape[0]):
-        tri = 0.0
         for i in range(n):
             p[i, 0] = ring[k, i, 0] - apex[k, 0]
             p[i, 1] = ring[k, i, 1] - apex[k, 1]
-        if _tiled(p, area):
-            union[k], overlap[k] = area[0], 0.0
-            continue
+        union[k], overlap[k] = _fan_area(p, ang, area)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _projected_unions(pos, b, contact, union):
+    """The union area of every fan k of world positions ``pos`` (N, n, 3) projected with
+    ``b`` (3, 2), about the projected ``contact`` (N, 3), or the ring's centroid when
+    ``contact`` has no rows: plane_fan and fan_union_area in one pass, no arrays between."""
+    n = pos.shape[1]
+    ring = np.empty((n, 2))
+    p = np.empty((n, 2))
+    ang = np.empty(n + n * (n - 1) // 2)
+    area = np.empty(1)
+    for k in range(pos.shape[0]):
+        cx = cy = 0.0
         for i in range(n):
-            ip = i + 1 if i + 1 < n else 0
-            tri += abs(p[i, 0] * p[ip, 1] - p[i, 1] * p[ip, 0])
-        union[k] = _breakpoint_union(p, ang)
-        overlap[k] = max(0.5 * tri - union[k], 0.0)
+            for j in range(2):
+                ring[i, j] = (
+                    pos[k, i, 0] * b[0, j] + pos[k, i, 1] * b[1, j] + pos[k, i, 2] * b[2, j]
+                )
+            cx += ring[i, 0]
+            cy += ring[i, 1]
+        if contact.shape[0] > 0:
+            cx = contact[k, 0] * b[0, 0] + contact[k, 1] * b[1, 0] + contact[k, 2] * b[2, 0]
+            cy = contact[k, 0] * b[0, 1] + contact[k, 1] * b[1, 1] + contact[k, 2] * b[2, 1]
+        else:
+            cx, cy = cx / n, cy / n
+        for i in range(n):
+            p[i, 0] = ring[i, 0] - cx
+            p[i, 1] = ring[i, 1] - cy
+        union[k] = _fan_area(p, ang, area)[0]
 
 
 def fan_union_area(ring_xy: np.ndarray, apex_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -229,5 +265,15 @@ def particle_unfolding(
     area (see the module). ``contact_m`` (..., 3): the fan's apex (None: the particles'
     centroid, the same area while the cloth is not folded). A flipped cloth counts like an
     upright one."""
-    union, _ = fan_union_area(*plane_fan(positions_m, basis, contact_m))
-    return union / unfolded_area_m2
+    pos = np.asarray(positions_m, dtype=float)
+    shape = pos.shape[:-2]
+    flat = np.ascontiguousarray(pos.reshape(-1, *pos.shape[-2:]))
+    if contact_m is None:
+        contact = np.zeros((0, 3))
+    else:
+        contact = np.broadcast_to(np.asarray(contact_m, dtype=float), (*shape, 3))
+        contact = np.ascontiguousarray(contact.reshape(-1, 3))
+    union = np.empty(flat.shape[0])
+    _projected_unions(flat, np.ascontiguousarray(np.asarray(basis, dtype=float)[:2].T), contact,
+                      union)  # fmt: skip
+    return union.reshape(shape) / unfolded_area_m2
