@@ -39,6 +39,7 @@ from kerchief.sim.kernel_soa import (
     chunk_contact,
 )
 from kerchief.sim.params import N_PARTICLES, SimParams
+from kerchief.sim.pcg64 import pcg64_state
 from kerchief.sim.rollout import (
     SETTLE_GAMMA_PER_S,
     SETTLE_MIN_DAMPING,
@@ -144,23 +145,24 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     e = np.empty((n_chunks, n + 1, w), dt)
     xi_c = np.empty((n_chunks, n, w), dt) if noisy else np.ones((n_chunks, n, w), dt)
     coef = np.zeros((5, lanes))  # sigma_m, OU a, OU kick, damping sigma, damping cap
-    jit_rngs = [np.random.default_rng(0)] * lanes  # the noise-free lanes draw nothing
-    damp_rngs = list(jit_rngs)
+    jit_st = np.zeros((lanes, 4), np.uint64)  # PCG64 states; the noise-free lanes draw nothing
+    damp_st = np.zeros_like(jit_st)
     for b, (p, d, s) in enumerate(zip(params, drives, seeds, strict=True)):
         g = index[id(d)]
         if noisy:
             coef[0, b] = p.contact_jitter_m
             coef[1:3, b] = ou_coefficients(h, p.contact_jitter_m, p.contact_jitter_tau_s)
             coef[3:, b] = damping_sigma(p, h)
-            jit_rngs[b], damp_rngs[b] = np.random.default_rng(jitter_seed(s)), damping_rng(s)
+            jit_st[b] = pcg64_state(np.random.default_rng(jitter_seed(s)))
+            damp_st[b] = pcg64_state(damping_rng(s))
         x[b] = flat_state(p, d, s, planes[g][0])[0]
         rest[b] = p.springs[2]
         mat[b] = p.material_xy_m
     plane_stack, rest_stack = np.stack(planes), np.stack(rests)
     for ci in range(n_chunks):
         sl = slice(ci * w, (ci + 1) * w)
-        chunk_contact(plane_stack, rest_stack, drive_of[sl], p0.basis, noisy, tuple(jit_rngs[sl]),
-                      tuple(damp_rngs[sl]), *coef[:, sl], contact[ci], e[ci], xi_c[ci])  # fmt: skip
+        chunk_contact(plane_stack, rest_stack, drive_of[sl], p0.basis, noisy, jit_st[sl],
+                      damp_st[sl], *coef[:, sl], contact[ci], e[ci], xi_c[ci])  # fmt: skip
 
     def chunked(a):  # (B, ...) -> (C, ..., W): lanes last and contiguous
         a = a.reshape(n_chunks, w, *a.shape[1:])

@@ -4,7 +4,7 @@ Every state array ends in the rollout axis (x, v: (8, 3, W); contact: (n+1, 3, W
 sub-step itself is generated per spring topology in :mod:`kerchief.sim.kernel_fused` (the
 physics and operation order of :func:`kerchief.sim.kernel_numba.integrate_one` without
 collisions). Here: the rows of the per-lane parameter matrix, the compiled noise draws (the
-NumPy reference's numbers) and the contact fill in the chunked layout.
+NumPy reference's numbers, :mod:`kerchief.sim.pcg64`) and the contact fill in the chunked layout.
 """
 
 from __future__ import annotations
@@ -13,6 +13,8 @@ import math
 
 import numba as nb
 import numpy as np
+
+from kerchief.sim.pcg64 import standard_normal
 
 # rows of the per-lane parameter matrix (NL, W)
 L_MASS, L_KS, L_KC, L_C, L_XI = range(5)
@@ -23,7 +25,7 @@ BLOCK = 64  # sub-steps per block: a lane draws its normals for these, then all 
 
 
 @nb.njit(cache=True, error_model="numpy")
-def chunk_contact(planes, rests, drive_of, basis, noisy, jit_rngs, damp_rngs, sigma_m, ou_a,
+def chunk_contact(planes, rests, drive_of, basis, noisy, jit_st, damp_st, sigma_m, ou_a,
                   ou_kick, damp_sigma, damp_cap, contact, e, xi_rand):  # fmt: skip
     """One chunk's world contact positions ``contact`` (n+1, 3, W), tether rest radii ``e``
     (n+1, W) and, when ``noisy``, its damping factors ``xi_rand`` (n, W), filled in blocks of
@@ -32,9 +34,10 @@ def chunk_contact(planes, rests, drive_of, basis, noisy, jit_rngs, damp_rngs, si
     Lane w rides drive ``drive_of[w]``: ``planes[.]`` (noise-free rotation-plane positions,
     (n+1, 3)) and ``rests[.]`` (the rest radius, (n+1,))
     plus, when noisy, the OU jitter of ``drive.ou_jitter``, s_0 = sigma_m N, s_{k+1} =
-    a s_k + kick N, its normals drawn from ``jit_rngs[w]`` in the order of ``drive.ou_draws``
-    (s_0's three, then three a sample), and the damping of ``drive.damping_noise`` from
-    ``damp_rngs[w]``: the NumPy reference's numbers, with no array of normals in between.
+    a s_k + kick N, its normals drawn from PCG64 state ``jit_st[w]`` in the order of
+    ``drive.ou_draws`` (s_0's three, then three a sample), and the damping of
+    ``drive.damping_noise`` from ``damp_st[w]`` (:mod:`kerchief.sim.pcg64`, states advanced
+    in place): the NumPy reference's numbers, with no array of normals in between.
     Per block, each lane draws its normals (its own stream, in order) into a small buffer;
     the recursion, the basis product and the damping's exp then run with the lane index
     innermost, the layout of ``contact``.
@@ -50,19 +53,18 @@ def chunk_contact(planes, rests, drive_of, basis, noisy, jit_rngs, damp_rngs, si
     if noisy:
         for w in range(w_n):
             for j in range(3):
-                s[j, w] = sigma_m[w] * jit_rngs[w].standard_normal()
+                s[j, w] = sigma_m[w] * standard_normal(jit_st, w)
     for k0 in range(0, n1, BLOCK):
         k1 = min(k0 + BLOCK, n1)
         kd = min(k1, n1 - 1)  # n damping factors for n + 1 contact rows
         if noisy:
             for w in range(w_n):
-                rng, drng = jit_rngs[w], damp_rngs[w]
                 for k in range(k1 - k0):
-                    nz[k, 0, w] = rng.standard_normal()
-                    nz[k, 1, w] = rng.standard_normal()
-                    nz[k, 2, w] = rng.standard_normal()
+                    nz[k, 0, w] = standard_normal(jit_st, w)
+                    nz[k, 1, w] = standard_normal(jit_st, w)
+                    nz[k, 2, w] = standard_normal(jit_st, w)
                 for k in range(kd - k0):
-                    nd[k, w] = drng.standard_normal()
+                    nd[k, w] = standard_normal(damp_st, w)
         for k in range(k0, k1):
             for w in range(w_n):
                 g = drive_of[w]
