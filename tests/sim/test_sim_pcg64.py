@@ -8,15 +8,15 @@ import pytest
 
 from kerchief.errors import ConfigError
 from kerchief.sim.drive import damping_rng
-from kerchief.sim.pcg64 import pcg64_state, standard_normal, ziggurat_nor_r
+from kerchief.sim.pcg64 import fill_normals, pcg64_state, ziggurat_nor_r
 
 
 @nb.njit
 def _draw(st, n):
     out = np.empty((st.shape[0], n))
     for w in range(st.shape[0]):
-        for i in range(n):
-            out[w, i] = standard_normal(st, w)
+        fill_normals(st, w, out[w, :1])  # in pieces: the state carries over
+        fill_normals(st, w, out[w, 1:])
     return out
 
 

@@ -159,10 +159,14 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
         rest[b] = p.springs[2]
         mat[b] = p.material_xy_m
     plane_stack, rest_stack = np.stack(planes), np.stack(rests)
+    log_xi = np.empty((n, w))  # one chunk's damping logarithms, float64 like the reference's
     for ci in range(n_chunks):
         sl = slice(ci * w, (ci + 1) * w)
         chunk_contact(plane_stack, rest_stack, drive_of[sl], p0.basis, noisy, jit_st[sl],
-                      damp_st[sl], *coef[:, sl], contact[ci], e[ci], xi_c[ci])  # fmt: skip
+                      damp_st[sl], *coef[:4, sl], contact[ci], e[ci], log_xi)  # fmt: skip
+        if noisy:  # NumPy's vectorised exp, as drive.damping_noise takes it
+            np.exp(log_xi, out=log_xi)
+            np.minimum(log_xi, coef[4, sl], out=xi_c[ci], casting="same_kind")
 
     def chunked(a):  # (B, ...) -> (C, ..., W): lanes last and contiguous
         a = a.reshape(n_chunks, w, *a.shape[1:])

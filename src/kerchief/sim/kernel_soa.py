@@ -9,12 +9,10 @@ NumPy reference's numbers, :mod:`kerchief.sim.pcg64`) and the contact fill in th
 
 from __future__ import annotations
 
-import math
-
 import numba as nb
 import numpy as np
 
-from kerchief.sim.pcg64 import standard_normal
+from kerchief.sim.pcg64 import fill_normals
 
 # rows of the per-lane parameter matrix (NL, W)
 L_MASS, L_KS, L_KC, L_C, L_XI = range(5)
@@ -26,10 +24,11 @@ BLOCK = 64  # sub-steps per block: a lane draws its normals for these, then all 
 
 @nb.njit(cache=True, error_model="numpy")
 def chunk_contact(planes, rests, drive_of, basis, noisy, jit_st, damp_st, sigma_m, ou_a,
-                  ou_kick, damp_sigma, damp_cap, contact, e, xi_rand):  # fmt: skip
+                  ou_kick, damp_sigma, contact, e, log_xi):  # fmt: skip
     """One chunk's world contact positions ``contact`` (n+1, 3, W), tether rest radii ``e``
-    (n+1, W) and, when ``noisy``, its damping factors ``xi_rand`` (n, W), filled in blocks of
-    :data:`BLOCK` sub-steps.
+    (n+1, W) and, when ``noisy``, the logarithms of its damping factors ``log_xi`` (n, W,
+    float64), filled in blocks of :data:`BLOCK` sub-steps; the caller takes their exp and
+    cap with NumPy's own vectorised exp, the reference's (``drive.damping_noise``).
 
     Lane w rides drive ``drive_of[w]``: ``planes[.]`` (noise-free rotation-plane positions,
     (n+1, 3)) and ``rests[.]`` (the rest radius, (n+1,))
@@ -39,32 +38,38 @@ def chunk_contact(planes, rests, drive_of, basis, noisy, jit_st, damp_st, sigma_
     ``drive.damping_noise`` from ``damp_st[w]`` (:mod:`kerchief.sim.pcg64`, states advanced
     in place): the NumPy reference's numbers, with no array of normals in between.
     Per block, each lane draws its normals (its own stream, in order) into a small buffer;
-    the recursion, the basis product and the damping's exp then run with the lane index
-    innermost, the layout of ``contact``.
+    the recursion and the basis product then run with the lane index innermost, the layout
+    of ``contact``.
     """
     n1 = contact.shape[0]
     w_n = contact.shape[2]
     s = np.zeros((3, w_n))
     nz = np.empty((BLOCK, 3, w_n))  # float64 whatever the chunk's dtype: the reference's
     nd = np.empty((BLOCK, w_n))
+    buf = np.empty(3 * BLOCK)  # one lane's draws for a block, in its stream's order
     b00, b01, b02 = basis[0, 0], basis[0, 1], basis[0, 2]
     b10, b11, b12 = basis[1, 0], basis[1, 1], basis[1, 2]
     b20, b21, b22 = basis[2, 0], basis[2, 1], basis[2, 2]
     if noisy:
         for w in range(w_n):
+            fill_normals(jit_st, w, buf[:3])
             for j in range(3):
-                s[j, w] = sigma_m[w] * standard_normal(jit_st, w)
+                s[j, w] = sigma_m[w] * buf[j]
     for k0 in range(0, n1, BLOCK):
         k1 = min(k0 + BLOCK, n1)
         kd = min(k1, n1 - 1)  # n damping factors for n + 1 contact rows
         if noisy:
             for w in range(w_n):
+                fill_normals(jit_st, w, buf[: 3 * (k1 - k0)])
                 for k in range(k1 - k0):
-                    nz[k, 0, w] = standard_normal(jit_st, w)
-                    nz[k, 1, w] = standard_normal(jit_st, w)
-                    nz[k, 2, w] = standard_normal(jit_st, w)
+                    nz[k, 0, w], nz[k, 1, w], nz[k, 2, w] = (
+                        buf[3 * k],
+                        buf[3 * k + 1],
+                        buf[3 * k + 2],
+                    )
+                fill_normals(damp_st, w, buf[: kd - k0])
                 for k in range(kd - k0):
-                    nd[k, w] = standard_normal(damp_st, w)
+                    nd[k, w] = buf[k]
         for k in range(k0, k1):
             for w in range(w_n):
                 g = drive_of[w]
@@ -81,4 +86,4 @@ def chunk_contact(planes, rests, drive_of, basis, noisy, jit_st, damp_st, sigma_
                         s[j, w] = ou_a[w] * s[j, w] + ou_kick[w] * nz[k - k0, j, w]
                 if k < kd:
                     for w in range(w_n):
-                        xi_rand[k, w] = min(math.exp(nd[k - k0, w] * damp_sigma[w]), damp_cap[w])
+                        log_xi[k, w] = nd[k - k0, w] * damp_sigma[w]

@@ -57,40 +57,39 @@ def _step(typingctx, hi, lo, inc_hi, inc_lo):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _unit(st, w):
-    """NumPy's next_double from state row ``w`` of ``st``."""
-    hi, lo, r = _step(st[w, 0], st[w, 1], st[w, 2], st[w, 3])
+def fill_normals(st, w, out):
+    """Fill ``out`` with standard normals from state row ``w`` of ``st`` (W, 4), advanced in
+    place: what ``Generator.standard_normal(out.size)`` gives for that PCG64 state. The
+    state stays in registers for the whole fill."""
+    hi, lo, ihi, ilo = st[w, 0], st[w, 1], st[w, 2], st[w, 3]
+    for i in range(out.shape[0]):
+        while True:
+            hi, lo, r = _step(hi, lo, ihi, ilo)
+            idx = r & np.uint64(0xFF)
+            r >>= np.uint64(8)
+            rabs = (r >> np.uint64(1)) & np.uint64(0x000FFFFFFFFFFFFF)
+            x = rabs * wi_double[idx]
+            if r & np.uint64(1):
+                x = -x
+            if rabs < ki_double[idx]:
+                break  # ~99 % of draws
+            if idx == 0:  # the tail beyond r
+                while True:
+                    hi, lo, u1 = _step(hi, lo, ihi, ilo)
+                    hi, lo, u2 = _step(hi, lo, ihi, ilo)
+                    xx = -ziggurat_nor_inv_r * np.log1p(-((u1 >> np.uint64(11)) * _TO_UNIT))
+                    yy = -np.log1p(-((u2 >> np.uint64(11)) * _TO_UNIT))
+                    if yy + yy > xx * xx:
+                        tail = ziggurat_nor_r + xx
+                        x = -tail if (rabs >> np.uint64(8)) & np.uint64(1) else tail
+                        break
+                break
+            hi, lo, u = _step(hi, lo, ihi, ilo)  # the wedge
+            f0, f1 = fi_double[idx - 1], fi_double[idx]
+            if (f0 - f1) * ((u >> np.uint64(11)) * _TO_UNIT) + f1 < np.exp(-0.5 * x * x):
+                break
+        out[i] = x
     st[w, 0], st[w, 1] = hi, lo
-    return (r >> np.uint64(11)) * _TO_UNIT
-
-
-@nb.njit(cache=True, error_model="numpy")
-def standard_normal(st, w):
-    """One standard normal from state row ``w`` of ``st`` (W, 4), advanced in place: what
-    ``Generator.standard_normal()`` returns for that PCG64 state."""
-    while True:
-        hi, lo, r = _step(st[w, 0], st[w, 1], st[w, 2], st[w, 3])
-        st[w, 0], st[w, 1] = hi, lo
-        idx = r & np.uint64(0xFF)
-        r >>= np.uint64(8)
-        rabs = (r >> np.uint64(1)) & np.uint64(0x000FFFFFFFFFFFFF)
-        x = rabs * wi_double[idx]
-        if r & np.uint64(1):
-            x = -x
-        if rabs < ki_double[idx]:
-            return x  # ~99 % of draws
-        if idx == 0:  # the tail beyond r
-            while True:
-                xx = -ziggurat_nor_inv_r * np.log1p(-_unit(st, w))
-                yy = -np.log1p(-_unit(st, w))
-                if yy + yy > xx * xx:
-                    if (rabs >> np.uint64(8)) & np.uint64(1):
-                        return -(ziggurat_nor_r + xx)
-                    return ziggurat_nor_r + xx
-        elif (fi_double[idx - 1] - fi_double[idx]) * _unit(st, w) + fi_double[idx] < np.exp(
-            -0.5 * x * x
-        ):
-            return x
 
 
 def pcg64_state(rng: np.random.Generator) -> np.ndarray:
