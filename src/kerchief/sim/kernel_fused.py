@@ -22,6 +22,7 @@ import importlib.util
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -139,14 +140,34 @@ def kernel_dir() -> Path:
 
 
 _LOADED: dict[str, object] = {}
+KEEP_KERNELS = 16  # generated kernels kept in the cache folder, the most recently used
+
+
+def prune_kernels(folder: Path, keep: int = KEEP_KERNELS) -> list[str]:
+    """Delete all but the ``keep`` most recently used generated kernels in ``folder`` (a
+    kernel's access time is set whenever a process loads it) with Numba's cache files of
+    them; returns the names deleted. A process that still runs one has it imported."""
+    kernels = sorted(folder.glob("kerchief_fused_*.py"), key=lambda f: f.stat().st_atime,
+                     reverse=True)  # fmt: skip
+    gone = []
+    for old in kernels[keep:]:
+        for f in [old, *(folder / "__pycache__").glob(f"{old.stem}.*")]:
+            f.unlink(missing_ok=True)  # another process may have pruned it first
+        gone.append(old.stem)
+    return gone
 
 
 def _written(path: Path, src: str) -> Path:
     """``path`` holding ``src`` (rewritten only when it differs: Numba's cache is keyed on
-    the file's time stamp)."""
+    the file's time stamp); a new kernel prunes the folder's stale ones, a reused one has
+    its access time refreshed for that."""
     if not path.exists() or path.read_text(encoding="utf-8") != src:
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(path, src)
+        prune_kernels(path.parent)
+    else:
+        st = path.stat()
+        os.utime(path, ns=(time.time_ns(), st.st_mtime_ns))  # mtime: Numba's cache key
     return path
 
 
