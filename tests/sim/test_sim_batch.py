@@ -71,3 +71,22 @@ def test_a_second_topology_gets_its_own_generated_kernel():
         np.testing.assert_allclose(out_x[b], ref.positions_m, rtol=0, atol=1e-9)
     with_bending = rollout_lanes([p.with_(bending_springs=True)], [drive], [5], n, rec)[0]
     assert np.abs(with_bending[0] - out_x[0]).max() > 1e-4
+
+
+def test_a_settled_lane_is_settled_once_and_reused_bit_for_bit():
+    from kerchief.sim import batch
+
+    p = SimParams(noise=True, settle_s=0.3)
+    drive = make_strategy("accel")
+    n, rec = 300, np.arange(0, 301, 50)
+    batch.clear_settled()
+    alone = rollout_lanes([p], [drive], [4], n, rec)[0]
+    # gamma and the noise levels are not read while hanging still: one settling for both
+    batch.clear_settled()
+    lanes = [p.with_(gamma_per_s=3.0), p, p.with_(k_compression_n_m=30.0)]
+    both = rollout_lanes(lanes, [drive] * 3, [4, 4, 4], n, rec)[0]
+    assert len(batch._SETTLED) == 2  # k_c hangs differently
+    np.testing.assert_array_equal(both[1], alone[0])
+    again = rollout_lanes(lanes, [drive] * 3, [4, 4, 4], n, rec)[0]  # all from the cache
+    np.testing.assert_array_equal(again, both)
+    assert np.abs(both[0] - both[1]).max() > 1e-6  # gamma still acts after the settling

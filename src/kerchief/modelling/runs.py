@@ -23,7 +23,7 @@ from kerchief.sim import (
     rollout,
     rollout_batch,
 )
-from kerchief.sim.batch import threads
+from kerchief.sim.batch import clear_settled, threads
 from kerchief.sim.params import build_params
 
 PERIODIC_RESIDUAL = 1e-8  # |P(X) - X| below this counts as a periodic orbit
@@ -291,10 +291,13 @@ def bench(repeats: int = 5) -> dict:
     full_ms = _best_ms(lambda: rollout(noisy, drive, 10.0, seed=10**6, record_hz=30.0), 1)
     for precision in ("float64", "float32"):  # compile the batched kernels
         rollout_batch(noisy, drive, 1.0, range(2), precision=precision)
-    # CPU time of every thread of this process: one core's time, however busy the box is
+    # CPU time of every thread of this process: one core's time, however busy the box is;
+    # every lane settles (no settled state kept from the warm-up above)
+    clear_settled()
     t0, c0 = time.perf_counter(), time.process_time()
     rollout_batch(noisy, drive, 10.0, range(BENCH_BATCH))
     batch_s, batch_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    clear_settled()
     c0 = time.process_time()
     rollout_batch(noisy, drive, 10.0, range(BENCH_BATCH), precision="float32")
     batch32_cpu_s = time.process_time() - c0

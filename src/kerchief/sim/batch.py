@@ -12,8 +12,9 @@ per-rollout kernel (``integrate_many``).
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numba as nb
 import numpy as np
@@ -82,6 +83,8 @@ class RolloutBatch:
 def _check_lanes(params: Sequence[SimParams]) -> None:
     first = params[0]
     for p in params[1:]:
+        if p is first:  # the usual batch: one parameter set in every lane
+            continue
         for name in STRUCTURAL:
             if getattr(p, name) != getattr(first, name):
                 raise ConfigError(
@@ -175,13 +178,11 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     n_settle = int(round(p0.settle_s / h)) if p0.initial_state == "drape" else 0
     grav, h = p0.gravity_vec_m_s2.astype(dt), dt.type(h)
     rest_c, mat_c = chunked(rest), chunked(mat)
-    xc, vc = chunked(x), np.zeros((n_chunks, N_PARTICLES, 3, w), dt)
+    v = np.zeros_like(x)
     if n_settle > 0:  # hang still with the contact held at its first, noise-free position
-        held = np.ascontiguousarray(chunked(plane_stack[drive_of, :1] @ p0.basis))  # (C, 1, 3, W)
-        out = np.zeros((n_chunks, w, 1, N_PARTICLES, 3))
-        many(xc, vc, held, np.ascontiguousarray(e[:, :1]), np.ones((n_chunks, n_settle, w), dt),
-             True, chunked(_lane_matrix(params, True).T), grav, rest_c, mat_c, h,
-             np.zeros(0, np.int64), out, out)  # fmt: skip
+        x, v = _settled(params, seeds, x, rest, mat, plane_stack[drive_of, 0],
+                        rest_stack[drive_of, 0], n_settle, grav, h, many)  # fmt: skip
+    xc, vc = chunked(x), chunked(v)
     # recorded lanes first, float64, by the kernel itself: no transposing copy afterwards
     out_x = np.empty((n_chunks, w, rec_idx.size, N_PARTICLES, 3))
     out_v = np.empty_like(out_x)
@@ -192,6 +193,70 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
         return a.reshape(-1, *a.shape[2:])[:b_n]
 
     return lanes(out_x), lanes(out_v)
+
+
+SETTLE_CACHE = 4096  # settled lane states kept: the fit's evaluations reuse their seeds
+_SETTLED: OrderedDict[tuple, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+# fields the settling does not read: lanes that differ only in these hang the same
+_NOT_SETTLING = ("gamma_per_s", "xi_per_substep", "damping_mode", "noise",
+                 "damping_noise_per_sqrt_s", "contact_jitter_m", "contact_jitter_tau_s",
+                 "restitution", "momentum_loss")  # fmt: skip
+_DEFAULTS = {f.name: f.default for f in fields(SimParams) if f.name in _NOT_SETTLING}
+
+
+def _settle_key(p: SimParams) -> SimParams:
+    c = max(p.spring_damping_n_s_m, SETTLE_MIN_DAMPING)  # the settling's damping
+    return replace(p, spring_damping_n_s_m=c, **_DEFAULTS)
+
+
+def _settled(params, seeds, x, rest, mat, plane0, e0, n_settle, grav, h, many):
+    """States (x, v), (B, 8, 3) in the kernel's dtype, of lanes hung still for ``n_settle``
+    sub-steps from their flat starts ``x`` with the contact held at ``plane0`` (rest radius
+    ``e0``). A lane's settling is a function of its settling fields, start and seed, so each
+    distinct one runs once, side by side with the others, and is kept (:data:`SETTLE_CACHE`
+    lanes, least recently used dropped): bit for bit what the settling gives."""
+    dt = np.dtype(grav.dtype)
+    memo: dict[int, SimParams] = {}
+    keys = []
+    for b, (p, s) in enumerate(zip(params, seeds, strict=True)):
+        if id(p) not in memo:
+            memo[id(p)] = _settle_key(p)
+        keys.append((dt.str, memo[id(p)], tuple(plane0[b]), float(e0[b]), int(s)))
+    got = {k: _SETTLED[k] for k in keys if k in _SETTLED}
+    first = {}
+    for b, k in enumerate(keys):
+        if k not in got:
+            first.setdefault(k, b)
+    if first:
+        sub = list(first.values())
+        w, n_chunks = _chunking(len(sub), dt)
+        sub += [sub[0]] * (n_chunks * w - len(sub))
+
+        def chunked(a):  # (B, ...) -> (C, ..., W) for the lanes to settle
+            a = a[sub].reshape(n_chunks, w, *a.shape[1:])
+            return np.ascontiguousarray(np.moveaxis(a, 1, -1), dtype=dt)
+
+        xc, vc = chunked(x), np.zeros((n_chunks, N_PARTICLES, 3, w), dt)
+        held = chunked((plane0 @ params[0].basis)[:, None])  # (C, 1, 3, W)
+        out = np.zeros((n_chunks, w, 1, N_PARTICLES, 3))
+        many(xc, vc, held, chunked(e0[:, None]), np.ones((n_chunks, n_settle, w), dt), True,
+             chunked(_lane_matrix(params, True).T), grav, chunked(rest), chunked(mat), h,
+             np.zeros(0, np.int64), out, out)  # fmt: skip
+        xs = np.moveaxis(xc, -1, 1).reshape(-1, N_PARTICLES, 3)
+        vs = np.moveaxis(vc, -1, 1).reshape(-1, N_PARTICLES, 3)
+        for i, k in enumerate(first):
+            got[k] = (xs[i].copy(), vs[i].copy())
+    for k in keys:  # most recently used last
+        _SETTLED[k] = got[k]
+        _SETTLED.move_to_end(k)
+    while len(_SETTLED) > SETTLE_CACHE:
+        _SETTLED.popitem(last=False)
+    return np.stack([got[k][0] for k in keys]), np.stack([got[k][1] for k in keys])
+
+
+def clear_settled() -> None:
+    """Forget every settled lane state (a bench timing the settling itself)."""
+    _SETTLED.clear()
 
 
 def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np.ndarray:
