@@ -90,3 +90,16 @@ def test_a_settled_lane_is_settled_once_and_reused_bit_for_bit():
     again = rollout_lanes(lanes, [drive] * 3, [4, 4, 4], n, rec)[0]  # all from the cache
     np.testing.assert_array_equal(again, both)
     assert np.abs(both[0] - both[1]).max() > 1e-6  # gamma still acts after the settling
+
+
+def test_the_shared_tether_table_gives_the_per_lane_square_roots_bit_for_bit():
+    from kerchief.sim import batch
+
+    p = SimParams(noise=True, settle_s=0.2)
+    drive = make_strategy("accel")
+    n, rec = 400, np.arange(0, 401, 40)
+    shared = rollout_lanes([p, p], [drive] * 2, [1, 2], n, rec)[0]  # one table for all lanes
+    # another tip radius in the batch: every lane takes its own square roots (settling too)
+    batch.clear_settled()
+    own = rollout_lanes([p, p.with_(tip_radius_m=0.25), p], [drive] * 3, [1, 1, 2], n, rec)[0]
+    np.testing.assert_array_equal(own[[0, 2]], shared)

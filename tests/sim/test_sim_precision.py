@@ -39,12 +39,14 @@ def test_an_unknown_precision_is_refused():
 
 
 @needs_avx
-@pytest.mark.parametrize("dtype, suffix", [(np.float64, "pd"), (np.float32, "ps")])
-def test_the_generated_kernel_is_packed_vector_code(dtype, suffix):
+@pytest.mark.parametrize("dtype, suffix, shared_rest",
+                         [(np.float64, "pd", False), (np.float32, "ps", False),
+                          (np.float64, "pd", True)])  # fmt: skip
+def test_the_generated_kernel_is_packed_vector_code(dtype, suffix, shared_rest):
     p = SimParams()
     si, sj, rest = p.springs
     w = FUSED_LANES[np.dtype(dtype)]
-    fused = fused_kernels(si, sj, 8, w)[0]
+    fused = fused_kernels(si, sj, 8, w, shared_rest)[0]
     steps = numba.njit(error_model="numpy", boundscheck=False)(fused.py_func)  # uncached: asm
     n = 4
     z = lambda *s: np.zeros((*s, w), dtype)  # noqa: E731
@@ -52,11 +54,16 @@ def test_the_generated_kernel_is_packed_vector_code(dtype, suffix):
     x = np.random.default_rng(0).normal(size=(8, 3, w)).astype(dtype)
     steps(x, z(8, 3), z(n + 1, 3), z(n + 1), np.ones((n, w), dtype), False, lane,
           np.array([0, 0, -9.8], dtype), np.ones((si.size, w), dtype), z(8, 2),
-          dtype(1e-3), np.array([n], np.int64), np.zeros((w, 1, 8, 3)), np.zeros((w, 1, 8, 3)))  # fmt: skip
+          np.ones((n + 1, 8), dtype), dtype(1e-3), np.array([n], np.int64),
+          np.zeros((w, 1, 8, 3)), np.zeros((w, 1, 8, 3)))  # fmt: skip
     asm = next(iter(steps.inspect_asm().values()))
     packed = re.findall(rf"^\s*v(sqrt|div|mul|add|sub|fmadd\w*)({suffix})\s.*%[yz]mm", asm, re.M)
-    ops = {op for op, _ in packed}
+    ops = [op for op, _ in packed]
     # every spring's and tether's length and reciprocal, for several lanes at once
     assert "sqrt" in ops, "the square roots are not packed"
     assert "div" in ops, "the reciprocals are not packed"
     assert len(packed) >= 400, f"only {len(packed)} packed {suffix} ops in the fused kernel"
+    # per vector of lanes: a length for each of the 16 springs and 8 tethers, and the
+    # tethers' 8 rest lengths unless every lane shares them (read from the table)
+    n_sqrt = 24 if shared_rest else 32
+    assert ops.count("sqrt") % n_sqrt == 0 and ops.count("sqrt") > 0, ops.count("sqrt")

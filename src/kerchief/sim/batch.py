@@ -112,10 +112,31 @@ def _chunking(b_n: int, dt: np.dtype) -> tuple[int, int]:
     return w, -(-b_n // w)
 
 
-def _kernel(params: SimParams, dt: np.dtype):
-    """The parallel chunk kernel generated for these parameters' springs and dtype's width."""
+def _kernel(params: SimParams, dt: np.dtype, shared_rest: bool):
+    """The parallel chunk kernel generated for these parameters' springs and dtype's width
+    (``shared_rest``: the tethers' rest lengths from one table, see ``tether_rest``)."""
     si, sj, _ = params.springs
-    return fused_kernels(si, sj, N_PARTICLES, FUSED_LANES[np.dtype(dt)])[1]
+    return fused_kernels(si, sj, N_PARTICLES, FUSED_LANES[np.dtype(dt)], shared_rest)[1]
+
+
+def tether_rest(e: np.ndarray, mat: np.ndarray, dt: np.dtype) -> np.ndarray:
+    """Tether rest lengths (len(e), 8) of material points ``mat`` (8, 2) with the contact at
+    material point (e, 0): the kernel's own sqrt((e - m_x)^2 + m_y^2), in its dtype."""
+    e, mat = np.asarray(e, dt)[:, None], np.asarray(mat, dt)
+    ex = e - mat[:, 0]
+    return np.ascontiguousarray(np.sqrt(ex * ex + mat[:, 1] * mat[:, 1]))
+
+
+def _rest_table(e_lanes: np.ndarray, mat: np.ndarray, dt: np.dtype) -> np.ndarray | None:
+    """One tether table for every lane when they all share the rest radii ``e_lanes`` (B, m)
+    and material ``mat`` (B, 8, 2), else None."""
+    if (e_lanes == e_lanes[0]).all() and (mat == mat[0]).all():
+        return tether_rest(e_lanes[0], mat[0], dt)
+    return None
+
+
+def _no_table(dt: np.dtype) -> np.ndarray:
+    return np.zeros((0, N_PARTICLES), dt)
 
 
 def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
@@ -125,7 +146,6 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     p0 = params[0]
     h = p0.substep_s
     w, n_chunks = _chunking(b_n, dt)
-    many = _kernel(p0, dt)
     pad = n_chunks * w - b_n  # pad with copies of lane 0 (results dropped)
     params = list(params) + [params[0]] * pad
     drives = list(drives) + [drives[0]] * pad
@@ -181,13 +201,16 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     v = np.zeros_like(x)
     if n_settle > 0:  # hang still with the contact held at its first, noise-free position
         x, v = _settled(params, seeds, x, rest, mat, plane_stack[drive_of, 0],
-                        rest_stack[drive_of, 0], n_settle, grav, h, many)  # fmt: skip
+                        rest_stack[drive_of, 0], n_settle, grav, h)  # fmt: skip
     xc, vc = chunked(x), chunked(v)
     # recorded lanes first, float64, by the kernel itself: no transposing copy afterwards
     out_x = np.empty((n_chunks, w, rec_idx.size, N_PARTICLES, 3))
     out_v = np.empty_like(out_x)
+    table = _rest_table(rest_stack[np.unique(drive_of)], mat, dt)
+    many = _kernel(p0, dt, table is not None)
     many(xc, vc, contact, e, xi_c, False, chunked(_lane_matrix(params, False).T), grav,
-         rest_c, mat_c, h, rec_idx, out_x, out_v)  # fmt: skip
+         rest_c, mat_c, _no_table(dt) if table is None else table, h, rec_idx, out_x,
+         out_v)  # fmt: skip
 
     def lanes(a):  # (C, W, r, 8, 3) -> (C W, r, 8, 3), the padding lanes dropped: views
         return a.reshape(-1, *a.shape[2:])[:b_n]
@@ -209,7 +232,7 @@ def _settle_key(p: SimParams) -> SimParams:
     return replace(p, spring_damping_n_s_m=c, **_DEFAULTS)
 
 
-def _settled(params, seeds, x, rest, mat, plane0, e0, n_settle, grav, h, many):
+def _settled(params, seeds, x, rest, mat, plane0, e0, n_settle, grav, h):
     """States (x, v), (B, 8, 3) in the kernel's dtype, of lanes hung still for ``n_settle``
     sub-steps from their flat starts ``x`` with the contact held at ``plane0`` (rest radius
     ``e0``). A lane's settling is a function of its settling fields, start and seed, so each
@@ -239,9 +262,12 @@ def _settled(params, seeds, x, rest, mat, plane0, e0, n_settle, grav, h, many):
         xc, vc = chunked(x), np.zeros((n_chunks, N_PARTICLES, 3, w), dt)
         held = chunked((plane0 @ params[0].basis)[:, None])  # (C, 1, 3, W)
         out = np.zeros((n_chunks, w, 1, N_PARTICLES, 3))
+        table = _rest_table(e0[sub][:, None], mat[sub], dt)  # the held contact: one row
+        many = _kernel(params[0], dt, table is not None)
         many(xc, vc, held, chunked(e0[:, None]), np.ones((n_chunks, n_settle, w), dt), True,
-             chunked(_lane_matrix(params, True).T), grav, chunked(rest), chunked(mat), h,
-             np.zeros(0, np.int64), out, out)  # fmt: skip
+             chunked(_lane_matrix(params, True).T), grav, chunked(rest), chunked(mat),
+             _no_table(dt) if table is None else table, h, np.zeros(0, np.int64), out,
+             out)  # fmt: skip
         xs = np.moveaxis(xc, -1, 1).reshape(-1, N_PARTICLES, 3)
         vs = np.moveaxis(vc, -1, 1).reshape(-1, N_PARTICLES, 3)
         for i, k in enumerate(first):
@@ -284,11 +310,12 @@ def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np
     out_x = np.empty((n_chunks, w, 1, N_PARTICLES, 3))
     out_v = np.empty_like(out_x)
     rest = params.springs[2]
-    _kernel(params, np.float64)(
+    table = tether_rest(arrays.rest_radius_m, params.material_xy_m, np.dtype(np.float64))
+    _kernel(params, np.float64, True)(
              xc, vc, one(arrays.contact_m), one(arrays.rest_radius_m), one(arrays.xi_rand),
              False, lane, params.gravity_vec_m_s2, one(rest),
-             one(params.material_xy_m), arrays.substep_s, np.array([n], np.int64), out_x,
-             out_v)  # fmt: skip
+             one(params.material_xy_m), table, arrays.substep_s, np.array([n], np.int64),
+             out_x, out_v)  # fmt: skip
 
     return np.concatenate([out_x.reshape(lanes, -1)[:b_n], out_v.reshape(lanes, -1)[:b_n]], axis=1)
 

@@ -10,7 +10,10 @@ compression choice is a select). The physics and the order of every operation ar
 tethers -> v += h f / m -> v *= xi xi_rand -> x += h v; a spring's division taken once as a
 reciprocal, h / m once per lane), equal to the NumPy reference to a few ulp per step.
 ``held`` keeps the contact at row 0 (the drape settling); float32 arrays and ``h`` run the
-same source in float32. The source is written once per topology to a cache folder
+same source in float32. ``shared_rest``: every lane rides the same drive with the same
+material, so tether i's rest length sqrt((e - m_x)^2 + m_y^2) at sub-step k is one number,
+read from ``rl_tab`` (n+1 or 1 rows, 8) instead of 8 square roots a lane-sub-step (32 -> 24;
+the other variant ignores ``rl_tab``). The source is written once per topology to a cache folder
 (``KERCHIEF_KERNEL_DIR``, else ``~/.cache/kerchief/sim-kernels``) so Numba's ``cache=True``
 keeps its machine code between processes.
 """
@@ -38,12 +41,12 @@ import numpy as np
 
 
 @nb.njit(cache=True, fastmath=False, boundscheck=False, error_model="numpy")
-def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, h, rec_idx, out_x,
-                out_v):
+def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, h, rec_idx,
+                out_x, out_v):
     n = xi_rand.shape[0]
     w_n = x.shape[2]
     xf, vf, cf, ef, rf = x.reshape(-1), v.reshape(-1), contact.reshape(-1), e.reshape(-1), xi_rand.reshape(-1)
-    restf, matf, lanef = rest.reshape(-1), mat.reshape(-1), lane.reshape(-1)
+    restf, matf, lanef, rlf = rest.reshape(-1), mat.reshape(-1), lane.reshape(-1), rl_tab.reshape(-1)
     dt = x.dtype
     one = np.ones(1, dt)[0]
     hm = np.empty(w_n, dt)
@@ -66,18 +69,18 @@ def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, h, rec_i
         k0 = 0 if held else k
         k1 = 0 if held else k + 1
         o0, o1 = k0 * {C3}, k1 * {C3}
-        oe, ox = k0 * {L}, k * {L}
+        oe, ox, orl = k0 * {L}, k * {L}, k0 * {NP}
         for w in range({L}):
 '''
 
 _MANY = """
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def fused_many(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, h, rec_idx, out_x,
-               out_v):
+def fused_many(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, h, rec_idx,
+               out_x, out_v):
     for ci in nb.prange(x.shape[0]):
         fused_steps(x[ci], v[ci], contact[ci], e[ci], xi_rand[ci], held, lane[ci], grav,
-                    rest[ci], mat[ci], h, rec_idx, out_x[ci], out_v[ci])
+                    rest[ci], mat[ci], rl_tab, h, rec_idx, out_x[ci], out_v[ci])
 """
 
 
@@ -96,10 +99,13 @@ def _axial(a: str, b: str, va: str, vb: str, rl: str) -> list[str]:
     ]
 
 
-def fused_source(si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int) -> str:
+def fused_source(
+    si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int, shared_rest: bool = False
+) -> str:
     """The module source of ``fused_steps`` / ``fused_many`` for springs (si[s], sj[s]) and
     chunks of exactly ``lanes`` lanes: every array is read through a flat view with literal
-    offsets, so LLVM sees the lanes' addresses as one base plus constants (no alias checks)."""
+    offsets, so LLVM sees the lanes' addresses as one base plus constants (no alias checks);
+    ``shared_rest``: the tethers' rest lengths come from ``rl_tab`` (see the module)."""
     ind = " " * 12
     L = lanes
     body: list[str] = []
@@ -118,10 +124,14 @@ def fused_source(si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int) -
     body += [f"c{j} = cf[o0 + {j * L} + w]" for j in range(3)]
     body += [f"cv{j} = (cf[o1 + {j * L} + w] - cf[o0 + {j * L} + w]) * inv_h" for j in range(3)]
     body.append(f"damp = lanef[{L_XI * L} + w] * rf[ox + w]")
-    body.append("ek = ef[oe + w]")
+    if not shared_rest:
+        body.append("ek = ef[oe + w]")
     for i in range(n_particles):
-        m0, m1 = f"matf[{(2 * i) * L} + w]", f"matf[{(2 * i + 1) * L} + w]"
-        body += [f"ex = ek - {m0}", f"rl = math.sqrt(ex * ex + {m1} * {m1})"]
+        if shared_rest:  # every lane's rest length of tether i at this sub-step: one load
+            body.append(f"rl = rlf[orl + {i}]")
+        else:
+            m0, m1 = f"matf[{(2 * i) * L} + w]", f"matf[{(2 * i + 1) * L} + w]"
+            body += [f"ex = ek - {m0}", f"rl = math.sqrt(ex * ex + {m1} * {m1})"]
         body += _axial(f"x{i}_", "c", f"v{i}_", "cv", "rl")
         body += [f"f{i}_{j} += fs * u{j}" for j in range(3)]
     for i in range(n_particles):
@@ -129,7 +139,7 @@ def fused_source(si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int) -
             q = (i * 3 + j) * L
             body.append(f"vv = (v{i}_{j} + hm[w] * f{i}_{j}) * damp")
             body += [f"vf[{q} + w] = vv", f"xf[{q} + w] = x{i}_{j} + h * vv"]
-    head = _HEAD.format(mass=L_MASS, C3=3 * L, L=L)
+    head = _HEAD.format(mass=L_MASS, C3=3 * L, L=L, NP=n_particles)
     return head + "".join(f"{ind}{line}\n" for line in body) + _MANY
 
 
@@ -171,10 +181,12 @@ def _written(path: Path, src: str) -> Path:
     return path
 
 
-def fused_kernels(si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int):
+def fused_kernels(
+    si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int, shared_rest: bool = False
+):
     """(fused_steps, fused_many) for this topology and chunk width, generated and imported
     once per process."""
-    src = fused_source(si, sj, n_particles, lanes)
+    src = fused_source(si, sj, n_particles, lanes, shared_rest)
     tag = hashlib.sha256(src.encode()).hexdigest()[:16]
     if tag not in _LOADED:
         name = f"kerchief_fused_{tag}"
