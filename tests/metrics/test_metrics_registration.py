@@ -40,11 +40,18 @@ def _rot_y(deg: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize("fill", [True, False])
-def test_same_camera_is_the_identity(fill):
+@pytest.mark.parametrize(
+    "k, top",
+    [
+        (_k(), 4000),
+        # float32 corners: 1280 px wide, an off-grid centre and the whole uint16 range
+        (_k(w=1280, h=720, fx=1203.0, fy=1203.0, cx=639.87, cy=359.29), 65535),
+    ],
+)
+def test_same_camera_is_the_identity(fill, k, top):
     rng = np.random.default_rng(3)
-    depth = rng.integers(300, 4000, size=(240, 320)).astype(np.uint16)
+    depth = rng.integers(300, top, size=(k.height, k.width)).astype(np.uint16)
     depth[rng.random(depth.shape) < 0.2] = 0  # holes stay holes
-    k = _k()
     assert not needs_registration(k, k, I3, ZERO)
     out = register_depth_to_color(depth, k, k, I3, ZERO, fill_splat_gaps=fill)
     np.testing.assert_array_equal(out, depth)
@@ -272,11 +279,13 @@ def test_agrees_with_rs_align_on_a_real_d435_recording(requires_pyrealsense2):
 
 @pytest.mark.parametrize("fill", [True, False])
 @pytest.mark.parametrize("z_frame", ["color", "depth"])
-def test_compiled_path_equals_the_numpy_reference(fill, z_frame):
+@pytest.mark.parametrize("color_f", [(613.2, 613.0), (1641.0, 1093.0)])
+def test_compiled_path_equals_the_numpy_reference(fill, z_frame, color_f):
     """The default (Numba, one pass) and the NumPy reference give the same image, on a
-    D435-like pair of cameras and a scene with steps, holes and grazing depth."""
+    D435-like pair of cameras and a scene with steps, holes and grazing depth; and with a
+    long colour lens, whose 3-5 pixel wide footprints take the kernel's other splat paths."""
     dk = Intrinsics(640, 480, 390.4, 390.4, 320.5, 238.7, 0.001)
-    ck = Intrinsics(640, 480, 613.2, 613.0, 323.1, 240.9, 0.001)
+    ck = Intrinsics(640, 480, *color_f, 323.1, 240.9, 0.001)
     rng = np.random.default_rng(7)
     depth = (1480 + rng.normal(0, 20, (480, 640))).astype(np.uint16)
     depth[100:200, 150:300] = 600  # a near box: occlusion and a shadow band

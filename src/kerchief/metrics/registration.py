@@ -32,11 +32,15 @@ value stored is ``q_z`` (colour frame) where ``rs.align`` stores the depth senso
 unchanged (``z_frame="depth"`` does the same); the two differ by ``(R[2] . p + t_z) - z``,
 about 1.3 % of the lateral offset on a D435 (0.74 deg rotation about y).
 
-Pinhole model only (no lens distortion), as ``kerchief.types.Intrinsics`` has none.
+Both paths compute in float32 (as ``rs.align`` does), from per-column and per-row tables of
+the rays through the footprint corners (:func:`ray_tables`). Pinhole model only (no lens
+distortion), as ``kerchief.types.Intrinsics`` has none.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import Literal
 
 import numpy as np
@@ -48,8 +52,10 @@ from kerchief.types import Intrinsics
 # camera's image plane) are skipped rather than smeared across the image.
 MAX_FOOTPRINT_PX = 16
 _UINT16_MAX = np.iinfo(np.uint16).max
-# An overlap thinner than this (a footprint edge on a pixel edge, up to rounding) is none.
-_OVERLAP_EPS_PX = 1e-6
+# An overlap thinner than this (a footprint edge on a pixel edge, up to rounding) is none:
+# 4 float32 ulps at 1000 px, above the rounding of a corner's few float32 operations (equal
+# cameras still map one to one at 1920x1080), and small enough to leave rs.align's rounding
+_OVERLAP_EPS_PX = 2.5e-4
 
 
 def _check_extrinsics(rotation: np.ndarray, translation_m: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -89,10 +95,53 @@ def needs_registration(
     return bool(np.max(np.abs(t)) > translation_tol_m)
 
 
-def _uv(q: np.ndarray, k: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel coordinates of points ``q`` (3, N) in a camera with intrinsics ``k``."""
-    inv = 1.0 / q[2]  # one reciprocal, as the compiled path computes it
-    return q[0] * inv * k.fx + k.cx, q[1] * inv * k.fy + k.cy
+def ray_tables(
+    depth_k: Intrinsics,
+    color_k: Intrinsics,
+    rotation: np.ndarray,
+    translation_m: np.ndarray,
+    fill_splat_gaps: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The per-column and per-row terms of every depth pixel's point in the colour camera.
+
+    A depth pixel ``(u, v)`` of ``raw`` units has colour-frame point ``(col[:, u] + row[v])
+    * raw + t``, in units scaled so that its x/z and y/z are colour pixels from ``(cx, cy)``
+    (``R``'s column 0 times the ray's x per column; column 1 times its y plus column 2 per
+    row; each component times ``(fx, fy, 1)`` of the colour camera, ``t`` over the depth
+    scale). With ``fill_splat_gaps`` the tables hold the footprint corners ``u - 1/2`` (W + 1
+    columns, H + 1 rows: pixel u's far corner is column u + 1), else the centres. Computed in
+    float64 and rounded to float32 once, for both paths. The last array: what turns a
+    corner's x/z, y/z into the first and last colour pixel its footprint reaches (``cx +
+    1/2 + eps``, ``cx - 1/2 - eps``, the same for y; for centres ``cx + 1/2``, ``cy + 1/2``,
+    the nearest pixel by ``floor``).
+    """
+    r, t = _check_extrinsics(rotation, translation_m)
+    half = 0.5 if fill_splat_gaps else 0.0
+    extra = 1 if fill_splat_gaps else 0
+    ray_x = (np.arange(depth_k.width + extra) - half - depth_k.cx) / depth_k.fx
+    ray_y = (np.arange(depth_k.height + extra) - half - depth_k.cy) / depth_k.fy
+    f = np.array([color_k.fx, color_k.fy, 1.0])
+    col = (f * r[:, 0])[:, None] * ray_x
+    row = (f * r[:, 1]) * ray_y[:, None] + f * r[:, 2]
+    shift = f * t / depth_k.depth_scale
+    if fill_splat_gaps:
+        eps = _OVERLAP_EPS_PX
+        k = [color_k.cx + 0.5 + eps, color_k.cx - 0.5 - eps]
+        k += [color_k.cy + 0.5 + eps, color_k.cy - 0.5 - eps]
+    else:
+        k = [color_k.cx + 0.5, color_k.cy + 0.5]
+    f32 = np.float32
+    return col.astype(f32), np.ascontiguousarray(row, f32), shift.astype(f32), np.array(k, f32)
+
+
+@functools.lru_cache(maxsize=8)
+def _tables(depth_k, color_k, r_bytes, t_bytes, fill) -> tuple[np.ndarray, ...]:
+    """:func:`ray_tables` once per calibration (they cost ~50 us a frame), read-only."""
+    r = np.frombuffer(r_bytes).reshape(3, 3)
+    tables = ray_tables(depth_k, color_k, r, np.frombuffer(t_bytes), fill)
+    for table in tables:
+        table.flags.writeable = False
+    return tables
 
 
 def register_depth_to_color(
@@ -127,51 +176,48 @@ def register_depth_to_color(
     if backend not in ("numba", "numpy"):
         raise DataError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     r, t = _check_extrinsics(rotation, translation_m)
-    scale = float(depth_k.depth_scale)
+    col, row, t32, k = _tables(depth_k, color_k, r.tobytes(), t.tobytes(), bool(fill_splat_gaps))
     w, h = color_k.width, color_k.height
     if backend == "numba":
         from kerchief.metrics.registration_kernel import register
 
-        return register(
-            depth, np.array([depth_k.fx, depth_k.fy, depth_k.cx, depth_k.cy], np.float64),
-            np.array([color_k.fx, color_k.fy, color_k.cx, color_k.cy], np.float64),
-            np.array([w, h], np.int64), r, t, scale, bool(fill_splat_gaps), z_frame == "color",
-            _OVERLAP_EPS_PX, MAX_FOOTPRINT_PX,
-        )  # fmt: skip
+        # splat order: pixels this far apart have footprints 4 colour pixels apart (the
+        # kernel's 64-bit min-stores then never wait on a partly overlapping store)
+        stride = min(8, math.ceil(4.0 * depth_k.fx / color_k.fx))
+        return register(depth, col, row, t32, k, w, h, bool(fill_splat_gaps),
+                        z_frame == "color", MAX_FOOTPRINT_PX, stride)  # fmt: skip
+    return _reference(depth, col, row, t32, k, w, h, fill_splat_gaps, z_frame == "color")
+
+
+def _reference(depth, col, row, t, k, w, h, fill, z_colour) -> np.ndarray:
+    """The NumPy reference of the compiled path: the same float32 operations, in order."""
     flat = depth.reshape(-1)
     idx = np.flatnonzero(flat > 0)
     out = np.zeros((h, w), dtype=np.uint16)
     if idx.size == 0:
         return out
-    z = flat[idx].astype(np.float64) * scale
-    # rays through the pixel centres, one value per column and per row
-    ray_x = ((np.arange(depth_k.width) - depth_k.cx) / depth_k.fx)[idx % depth_k.width]
-    ray_y = ((np.arange(depth_k.height) - depth_k.cy) / depth_k.fy)[idx // depth_k.width]
-    # q = R (z * ray) + t per component, shape (3, N) (faster than an (N,3) @ (3,3)); the
-    # row term is summed first, as the compiled path keeps it per row
-    centre = np.empty((3, idx.size))
-    for i in range(3):
-        centre[i] = (r[i, 0] * ray_x + (r[i, 1] * ray_y + r[i, 2])) * z + t[i]
-    value = centre[2] if z_frame == "color" else z
-    if fill_splat_gaps:
-        # corners (u -/+ 0.5, v -/+ 0.5) at the same depth: q -/+ z * R (0.5/fx, 0.5/fy, 0)
-        half = r[:, 0] * (0.5 / depth_k.fx) + r[:, 1] * (0.5 / depth_k.fy)
-        step = half[:, None] * z
-        lo, hi = centre - step, centre + step
-        ok = (centre[2] > 0) & (lo[2] > 0) & (hi[2] > 0)
-        lo, hi, value = lo[:, ok], hi[:, ok], value[ok]
-        ua, va = _uv(lo, color_k)
-        ub, vb = _uv(hi, color_k)
-        # colour pixels whose square [x - 0.5, x + 0.5] overlaps the footprint box
-        x0 = np.floor(np.minimum(ua, ub) - 0.5 + _OVERLAP_EPS_PX) + 1
-        x1 = np.ceil(np.maximum(ua, ub) + 0.5 - _OVERLAP_EPS_PX) - 1
-        y0 = np.floor(np.minimum(va, vb) - 0.5 + _OVERLAP_EPS_PX) + 1
-        y1 = np.ceil(np.maximum(va, vb) + 0.5 - _OVERLAP_EPS_PX) - 1
+    z = flat[idx].astype(np.float32)
+    u, v = idx % depth.shape[1], idx // depth.shape[1]
+    if fill:
+        # the footprint's corners (u - 1/2, v - 1/2) and (u + 1/2, v + 1/2) at the pixel's z
+        a = [(col[i, u] + row[v, i]) * z + t[i] for i in range(3)]
+        b = [(col[i, u + 1] + row[v + 1, i]) * z + t[i] for i in range(3)]
+        ok = (a[2] > 0) & (b[2] > 0)
+        value = (a[2] + b[2]) * np.float32(0.5) if z_colour else z
+        inv_a, inv_b = np.float32(1) / a[2][ok], np.float32(1) / b[2][ok]
+        ua, va = a[0][ok] * inv_a, a[1][ok] * inv_a
+        ub, vb = b[0][ok] * inv_b, b[1][ok] * inv_b
+        # colour pixels whose square [x - 1/2, x + 1/2] overlaps the footprint box
+        x0, x1 = np.floor(np.minimum(ua, ub) + k[0]), np.ceil(np.maximum(ua, ub) + k[1])
+        y0, y1 = np.floor(np.minimum(va, vb) + k[2]), np.ceil(np.maximum(va, vb) + k[3])
     else:
-        ok = centre[2] > 0
-        uc, vc = _uv(centre[:, ok], color_k)
-        x0, y0 = np.floor(uc + 0.5), np.floor(vc + 0.5)
-        x1, y1, value = x0, y0, value[ok]
+        c = [(col[i, u] + row[v, i]) * z + t[i] for i in range(3)]
+        ok = c[2] > 0
+        value = c[2] if z_colour else z
+        inv = np.float32(1) / c[2][ok]
+        x0 = x1 = np.floor(c[0][ok] * inv + k[0])
+        y0 = y1 = np.floor(c[1][ok] * inv + k[1])
+    value = value[ok]
     # cut footprints to the image; drop what falls outside or is absurdly wide
     x0, y0 = np.maximum(x0, 0), np.maximum(y0, 0)
     x1, y1 = np.minimum(x1, w - 1), np.minimum(y1, h - 1)
@@ -181,19 +227,11 @@ def register_depth_to_color(
     x0i, y0i = x0[keep].astype(np.int64), y0[keep].astype(np.int64)
     span_x = (x1[keep] - x0[keep]).astype(np.int64)
     span_y = (y1[keep] - y0[keep]).astype(np.int64)
-    value = value[keep]
-    zbuf = np.full(h * w, np.inf)
+    units = np.clip(np.rint(value[keep]), 1, _UINT16_MAX).astype(np.int32)
+    zbuf = np.full(h * w, _UINT16_MAX + 1, np.int32)  # nothing yet
     for dy in range(int(span_y.max()) + 1):
         for dx in range(int(span_x.max()) + 1):
             m = (span_x >= dx) & (span_y >= dy)
-            np.minimum.at(zbuf, (y0i[m] + dy) * w + (x0i[m] + dx), value[m])
-    return _to_units(zbuf, h, w, scale)
-
-
-def _to_units(zbuf: np.ndarray, h: int, w: int, scale: float) -> np.ndarray:
-    out = np.zeros((h, w), dtype=np.uint16)
-    hit = np.isfinite(zbuf)
-    out.reshape(-1)[hit] = np.clip(np.rint(zbuf[hit] * (1.0 / scale)), 1, _UINT16_MAX).astype(
-        np.uint16
-    )
+            np.minimum.at(zbuf, (y0i[m] + dy) * w + (x0i[m] + dx), units[m])
+    out.reshape(-1)[:] = np.where(zbuf > _UINT16_MAX, 0, zbuf)
     return out
