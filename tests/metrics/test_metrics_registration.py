@@ -295,3 +295,34 @@ def test_compiled_path_equals_the_numpy_reference(fill, z_frame, color_f):
     ref = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame, backend="numpy")
     fast = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame)
     np.testing.assert_array_equal(fast, ref)
+
+
+def _rotation(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues: the rotation by |rotvec| radians about rotvec."""
+    angle = float(np.linalg.norm(rotvec))
+    kx, ky, kz = rotvec / angle
+    k = np.array([[0, -kz, ky], [kz, 0, -kx], [-ky, kx, 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_compiled_path_equals_the_numpy_reference_on_random_cameras(seed):
+    """Random sizes, focal lengths, centres, depth scales, rotations (~17 deg) and baselines
+    (~0.2 m, points behind the colour camera included): every path of the kernel (both
+    splats, cut and dropped footprints, both z frames) stays equal to the reference."""
+    rng = np.random.default_rng(seed)
+    wd, hd, wc, hc = (int(n) for n in rng.integers(30, 200, 4))
+    scale = float(rng.choice([0.001, 0.00025, 0.0001]))
+    dk = Intrinsics(wd, hd, *rng.uniform(30, 400, 2), *rng.uniform(0, 1, 2) * [wd, hd], scale)
+    ck = Intrinsics(wc, hc, *rng.uniform(30, 900, 2), *rng.uniform(0, 1, 2) * [wc, hc], scale)
+    r, t = _rotation(rng.normal(0, 0.3, 3)), rng.normal(0, 0.2, 3)
+    if seed % 3 == 0:  # the whole uint16 range
+        depth = rng.integers(0, 65536, (hd, wd)).astype(np.uint16)
+    else:  # 0.2-5 m
+        depth = (rng.uniform(0.2, 5.0, (hd, wd)) / scale).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.1] = 0
+    for fill in (True, False):
+        for z_frame in ("color", "depth"):
+            ref = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame, backend="numpy")
+            fast = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame)
+            np.testing.assert_array_equal(fast, ref, err_msg=f"{fill=} {z_frame=}")
