@@ -67,9 +67,10 @@ def main() -> None:
             print(f"  {name:9s} {statistics.median(ms):6.2f}")
         total = sum(statistics.median(ms) for ms in stages.values())
         print(f"  {'sum':9s} {total:6.2f}   load average {max(load, os.getloadavg()[0]):.1f}")
-        # a recorded session's CAN log is pushed to the timeline at once, on the first frame
-        first = stages["signals"][0]
-        print(f"  signals on the first frame {first:.1f} ms ({first / n:.2f} ms a frame over {n})")
+        # the CAN log is decoded a chunk at a time, on the frames that need the next chunk:
+        # the mean carries that cost, the median does not
+        mean = statistics.mean(stages["signals"][1:])
+        print(f"  signals mean {mean:.2f} ms a frame (frames 2..{n}; chunks of the log included)")
 
 
 if __name__ == "__main__":
