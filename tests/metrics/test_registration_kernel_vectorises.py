@@ -38,7 +38,7 @@ def test_the_footprint_pass_is_packed_vector_code():
 def test_the_measuring_passes_blur_in_packed_vector_code():
     """The area's grid Gaussian (both passes) and the soft edge's column sums: a slice or
     index change that made their row loops scalar would cost the measuring pass ~2x."""
-    from kerchief.metrics import area_kernel as ak
+    from kerchief.metrics import gauss_kernel as ak
     from kerchief.segmentation import soft_edge_kernel as sk
 
     def packed_ops(py_func, *args) -> int:
@@ -48,8 +48,8 @@ def test_the_measuring_passes_blur_in_packed_vector_code():
         return len(re.findall(r"^\s*v(fmadd\w*|mul|add)pd\s.*%[yz]mm", asm, re.M))
 
     g, grid = ak.gaussian_taps(2.0), np.zeros((20, 40))
-    assert packed_ops(ak._blur_rows.py_func, grid, grid.copy(), 2, g) >= 8
-    assert packed_ops(ak._blur_cols.py_func, grid, grid.copy(), g) >= 8
+    assert packed_ops(ak.blur_rows.py_func, grid, grid.copy(), 2, g) >= 8
+    assert packed_ops(ak.blur_cols.py_func, grid, grid.copy(), g) >= 8
     planes, w = np.zeros((3, 30, 30), np.uint8), np.zeros((30, 30), np.uint8)
     acc = np.zeros((8, 30))
     assert (

@@ -21,73 +21,16 @@ tests/metrics/test_area_kernel.py holds it equal to the reference (1e-9 relative
 
 from __future__ import annotations
 
-import functools
-import threading
-
-import cv2
 import numba
 import numpy as np
+
+from kerchief.metrics.gauss_kernel import blur_cols, blur_rows, gaussian_taps
+from kerchief.metrics.kernel_common import bbox, middle, thread_buffer
 
 # monomials 1, u, v, u^2, uv, v^2: where fit_sums keeps the sum of the product of two
 # (20: the count)
 _NORMAL_AT = np.array([[20, 0, 1, 2, 3, 4], [0, 2, 3, 5, 6, 7], [1, 3, 4, 6, 7, 8],
                        [2, 5, 6, 9, 10, 11], [3, 6, 7, 10, 11, 12], [4, 7, 8, 11, 12, 13]])  # fmt: skip
-_LOCAL = threading.local()
-
-
-def _buffer(name: str, size: int, dtype) -> np.ndarray:
-    """A thread's grow-only scratch array of at least ``size`` items (no per-frame allocation
-    once the largest frame has been seen)."""
-    buf = getattr(_LOCAL, name, None)
-    if buf is None or buf.size < size:
-        buf = np.empty(max(size, 1), dtype)
-        setattr(_LOCAL, name, buf)
-    return buf
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _select(a, n, k):
-    """In-place quickselect: afterwards a[k] is the k-th smallest of a[:n], a[:k] <= a[k]."""
-    lo, hi = 0, n - 1
-    while hi > lo:
-        mid = (lo + hi) // 2  # median of three as the pivot
-        if a[mid] < a[lo]:
-            a[mid], a[lo] = a[lo], a[mid]
-        if a[hi] < a[lo]:
-            a[hi], a[lo] = a[lo], a[hi]
-        if a[hi] < a[mid]:
-            a[hi], a[mid] = a[mid], a[hi]
-        pivot = a[mid]
-        i, j = lo, hi
-        while i <= j:
-            while a[i] < pivot:
-                i += 1
-            while a[j] > pivot:
-                j -= 1
-            if i <= j:
-                a[i], a[j] = a[j], a[i]
-                i += 1
-                j -= 1
-        if k <= j:
-            hi = j
-        elif k >= i:
-            lo = i
-        else:
-            break
-    return a[k]
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _middle(a, n):
-    """The two middle values (lower, upper) of a[:n] (equal when n is odd); reorders a."""
-    k = n // 2
-    hi = _select(a, n, k)
-    if n % 2 == 1:
-        return hi, hi
-    lo = a[0]
-    for i in range(1, k):
-        lo = max(lo, a[i])
-    return lo, hi
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -154,90 +97,6 @@ def fit_sums(pts, n, cx, cy, s, inv, normal, rhs):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _blur_rows(src, dst, ch, g):
-    """dst = src (h, w * ch) filtered along each row by g (odd length), reflect-101 at the
-    ends: one tap at a time over the whole row (contiguous, so it packs), then the few
-    pixels whose taps reach past an end again, reflected."""
-    h, wc = src.shape
-    w = wc // ch
-    k = g.size // 2
-    for r in range(h):
-        s, d = src[r], dst[r]
-        for j in range(wc):
-            d[j] = 0.0
-        # four taps a pass (one load and store of the output per four taps); the ends
-        # of the row, where a tap falls outside, are redone below
-        t = 0
-        while t + 4 <= g.size:
-            g0, g1, g2, g3 = g[t], g[t + 1], g[t + 2], g[t + 3]
-            o0 = (t - k) * ch
-            lo, hi = max(0, -o0), min(wc, wc - o0 - 3 * ch)
-            dv = d[lo:hi]
-            v0, v1 = s[lo + o0 : hi + o0], s[lo + o0 + ch : hi + o0 + ch]
-            v2, v3 = s[lo + o0 + 2 * ch : hi + o0 + 2 * ch], s[lo + o0 + 3 * ch : hi + o0 + 3 * ch]
-            for j in range(hi - lo):
-                dv[j] += g0 * v0[j] + g1 * v1[j] + g2 * v2[j] + g3 * v3[j]
-            t += 4
-        while t < g.size:
-            gt, off = g[t], (t - k) * ch
-            lo, hi = max(0, -off), min(wc, wc - off)
-            dv, sv = d[lo:hi], s[lo + off : hi + off]
-            for j in range(hi - lo):
-                dv[j] += gt * sv[j]
-            t += 1
-        for e in range(2 * k):
-            c = e if e < k else w - 2 * k + e
-            if c < 0 or c >= w or (e >= k and c < k):
-                continue
-            for q in range(ch):
-                acc = 0.0
-                for t in range(g.size):
-                    p = c + t - k
-                    while p < 0 or p >= w:
-                        p = -p if p < 0 else 2 * w - 2 - p
-                    acc += g[t] * s[p * ch + q]
-                d[c * ch + q] = acc
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _blur_cols(src, dst, g):
-    """dst = src (h, w * ch) filtered along each column by g, reflect-101: whole rows at a
-    time (contiguous, so the inner loop packs)."""
-    h, wc = src.shape
-    k = g.size // 2
-    for r in range(h):
-        d = dst[r]
-        for j in range(wc):
-            d[j] = 0.0
-        t = 0
-        while t < g.size:  # four taps (rows) a pass, as in _blur_rows
-            m = min(4, g.size - t)
-            v0, v1, v2, v3 = src[_reflect(r + t - k, h)], src[0], src[0], src[0]
-            g0, g1, g2, g3 = g[t], 0.0, 0.0, 0.0
-            if m > 1:
-                v1, g1 = src[_reflect(r + t + 1 - k, h)], g[t + 1]
-            if m > 2:
-                v2, g2 = src[_reflect(r + t + 2 - k, h)], g[t + 2]
-            if m > 3:
-                v3, g3 = src[_reflect(r + t + 3 - k, h)], g[t + 3]
-            if m == 4:
-                for j in range(wc):
-                    d[j] += g0 * v0[j] + g1 * v1[j] + g2 * v2[j] + g3 * v3[j]
-            else:
-                for j in range(wc):
-                    d[j] += g0 * v0[j] + g1 * v1[j] + g2 * v2[j]
-            t += m
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _reflect(p, n):
-    """OpenCV's BORDER_REFLECT_101 index."""
-    while p < 0 or p >= n:
-        p = -p if p < 0 else 2 * n - 2 - p
-    return p
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
 def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp):
     """Each valid pixel's projected patch (``_projected_z2``) into patch[:n]; 1 if the fit
     ran, 0 for the plain Z^2. ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px.
@@ -253,11 +112,11 @@ def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, wor
         fit = a0 + a1 * u + a2 * v + a3 * (u * u) + a4 * (u * v) + a5 * (v * v)
         patch[i] = fit
         work[i] = abs(inv[i] - fit)
-    lo, hi = _middle(work, n)
+    lo, hi = middle(work, n)
     med_res = hi if lo == hi else (lo + hi) / 2.0
     for i in range(n):
         work[i] = pts[2, i]
-    zlo, zhi = _middle(work, n)  # 1/z reverses the order: its middle values are 1/z's
+    zlo, zhi = middle(work, n)  # 1/z reverses the order: its middle values are 1/z's
     med_inv = 1.0 / zhi if n % 2 == 1 else (1.0 / zhi + 1.0 / zlo) / 2.0
     sigma = max(1.4826 * med_res, flying_rel / 3 * med_inv)
     rmin, rmax, cmin, cmax = pts[0, 0], pts[0, n - 1], pts[1, 0], pts[1, 0]
@@ -280,8 +139,8 @@ def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, wor
         _plain(pts, n, patch)
         return 0
     g2, t2 = grid[: gh * gw * 2].reshape(gh, gw * 2), tmp[: gh * gw * 2].reshape(gh, gw * 2)
-    _blur_rows(g2, t2, 2, g)
-    _blur_cols(t2, g2, g)
+    blur_rows(g2, t2, 2, g)
+    blur_cols(t2, g2, g)
     for i in range(n):
         at = (int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0
         sup = grid[2 * at + 1] > 0.05
@@ -365,39 +224,6 @@ def covered(coverage, pts, n, patch, mean_patch, g, grid):
     return total
 
 
-@functools.cache
-def gaussian_taps(sigma_px: float) -> np.ndarray:
-    """OpenCV's own kernel for ``GaussianBlur(.., (k, k), sigma)``, k = 2 round(3 sigma) + 1
-    (read-only: one array per sigma, shared)."""
-    k = int(2 * round(3 * sigma_px) + 1)
-    taps = cv2.getGaussianKernel(k, sigma_px, cv2.CV_64F).ravel().copy()
-    taps.flags.writeable = False
-    return taps
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def bbox(image):
-    """(r0, r1, c0, c1), half-open, of the pixels > 0; (0, 0, 0, 0) when there are none.
-    Each row is first reduced to "any" (a loop that packs), and only rows with a pixel are
-    searched for their first and last one."""
-    h, w = image.shape
-    r0, r1, c0, c1 = h, 0, w, 0
-    for r in range(h):
-        row = image[r]
-        on = False
-        for c in range(w):
-            on |= row[c] > 0
-        if not on:
-            continue
-        lo, hi = 0, w - 1
-        while not row[lo] > 0:
-            lo += 1
-        while not row[hi] > 0:
-            hi -= 1
-        r0, r1, c0, c1 = min(r0, r), r + 1, min(c0, lo), max(c1, hi + 1)
-    return (r0, r1, c0, c1) if r1 > 0 else (0, 0, 0, 0)
-
-
 def per_pixel(mask, depth, depth_scale, cx, cy, coverage, *, min_fit, flying_rel, sigma_px):
     """(mask_px, valid_px, median z in m, mean patch, sum(coverage x patch) or None), the
     patches in m^2 times fx fy; the reference's figures (``pinhole_area``'s numpy path)."""
@@ -406,15 +232,15 @@ def per_pixel(mask, depth, depth_scale, cx, cy, coverage, *, min_fit, flying_rel
     scaled = bool(np.issubdtype(depth.dtype, np.integer))
     r0, r1, c0, c1 = bbox(mask.view(np.uint8))
     box_px = (r1 - r0) * (c1 - c0)
-    pts = _buffer("pts", 3 * box_px, np.float64)[: 3 * box_px].reshape(3, box_px)
+    pts = thread_buffer("pts", 3 * box_px, np.float64)[: 3 * box_px].reshape(3, box_px)
     mask_px, n = gather(mask, depth, scaled, np.float32(depth_scale), r0, r1, c0, c1, pts)
     if n == 0:
         return mask_px, 0, float("nan"), float("nan"), None
-    inv, work = _buffer("inv", n, np.float64), _buffer("work", n, np.float64)
+    inv, work = thread_buffer("inv", n, np.float64), thread_buffer("work", n, np.float64)
     work[:n] = pts[2, :n]
-    zlo, zhi = _middle(work, n)
+    zlo, zhi = middle(work, n)
     median_m = float(zhi if n % 2 == 1 else (zlo + zhi) / 2.0)
-    patch = _buffer("patch", n, np.float64)
+    patch = thread_buffer("patch", n, np.float64)
     g = gaussian_taps(sigma_px)
     if n >= min_fit:
         rows, cols = pts[0, :n], pts[1, :n]  # the valid pixels' extremes, as the reference
@@ -425,9 +251,9 @@ def per_pixel(mask, depth, depth_scale, cx, cy, coverage, *, min_fit, flying_rel
         fit_sums(pts, n, cx, cy, s, inv, normal, rhs)
         coef = np.linalg.lstsq(normal, rhs, rcond=None)[0]
         gh, gw = int(rows[-1] - rows[0]) + 7, int(cols.max() - cols.min()) + 7
-        grid = _buffer("grid", 2 * gh * gw, np.float64)
-        tmp = _buffer("tmp", 2 * gh * gw, np.float64)
-        keep = _buffer("keep", n, np.bool_)
+        grid = thread_buffer("grid", 2 * gh * gw, np.float64)
+        tmp = thread_buffer("tmp", 2 * gh * gw, np.float64)
+        keep = thread_buffer("keep", n, np.bool_)
         patches(pts, n, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp)
     else:
         np.multiply(pts[2, :n], pts[2, :n], out=patch[:n])
@@ -435,6 +261,6 @@ def per_pixel(mask, depth, depth_scale, cx, cy, coverage, *, min_fit, flying_rel
     if coverage is None:
         return mask_px, n, median_m, mean_patch, None
     h, w = mask.shape
-    grid = _buffer("cgrid", 2 * h * w, np.float64)
+    grid = thread_buffer("cgrid", 2 * h * w, np.float64)
     weighted = covered(coverage, pts, n, patch, mean_patch, g, grid)
     return mask_px, n, median_m, mean_patch, float(weighted)

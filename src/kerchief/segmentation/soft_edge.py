@@ -19,7 +19,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from kerchief.metrics.area_kernel import bbox
+from kerchief.metrics.kernel_common import bbox
 
 BAND_PX = 2  # soft band either side of the binary edge
 SURE_PX = 3  # sure cloth / background: this far inside / outside the edge
