@@ -25,87 +25,41 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from kerchief.errors import ConfigError
 from kerchief.segmentation.base import Prompt, Segmentation, Segmenter, check_frame
+from kerchief.segmentation.classical_config import ClassicalConfig
 from kerchief.segmentation.colour import ColourModel, MixtureColourModel
-from kerchief.segmentation.depth_band import depth_band, gate
-from kerchief.segmentation.init import InitParams, initial_mask
+from kerchief.segmentation.frame_pass import Backend, FramePass
+from kerchief.segmentation.init import initial_mask
 from kerchief.segmentation.track import LOST, GoodState, check_track, edge_touch, hold_drift
 from kerchief.types import Frame
-
-
-@dataclass(frozen=True)
-class ClassicalConfig:
-    """Tuning of :class:`ClassicalSegmenter` (defaults suit a cloth seen from 0.3-3 m)."""
-
-    learn_frames: int = 5  # colour statistics accumulate over this many first frames
-    adapt_every: int = 10  # then follow slow lighting changes every N frames (0: never)
-    adapt_keep: float = 0.7  # weight left to the old statistics at each adaptation
-    depth_band_m: float = 0.3  # half width of the depth band around the cloth's median depth
-    depth_scale: float = 0.001  # metres per unit of integer depth
-    morph_px: int = 5  # opening/closing kernel diameter
-    # behind the depth band, yet kept within this share of the cloth's reach of the band's
-    # pixels: the leading edge that depth, exposed at another time, lags (depth_band.py)
-    depth_lead_fraction: float = 0.06
-    min_region_px: int = 64  # smaller regions are never the cloth
-    # classify only a window around the last mask (its reach, as region keeping uses);
-    # a mask touching the window's edge is redone on the whole frame
-    roi: bool = True
-    init: InitParams = field(default_factory=InitParams)
-    area_jump: float = 3.0  # lost: area beyond this factor of the recent median, either way
-    border_touch: float = 0.1  # lost: newly touching this fraction of the frame's edge
-    reinit_gap_frames: int = 5  # at most one re-initialisation per this many frames
-    area_history: int = 5  # good frames whose median area is the reference
-    # colour-only drift: a mask beyond this factor of the reference area is held to what
-    # continues the last good mask, and to at most drift_px beyond it
-    drift_growth: float = 1.4
-    drift_px: int = 12
-
-    def __post_init__(self) -> None:
-        if self.learn_frames < 1:
-            raise ConfigError(f"learn_frames must be >= 1, got {self.learn_frames}")
-        if not self.depth_band_m > 0 or not self.depth_scale > 0:
-            raise ConfigError("depth_band_m and depth_scale must be positive")
-        if self.adapt_every < 0 or not 0 < self.adapt_keep <= 1:
-            raise ConfigError("adapt_every must be >= 0 and adapt_keep in (0, 1]")
-        if not 0 <= self.depth_lead_fraction <= 0.5:
-            raise ConfigError(
-                f"depth_lead_fraction must be in [0, 0.5], got {self.depth_lead_fraction}"
-            )
-        if self.morph_px < 1:
-            raise ConfigError(f"morph_px must be >= 1, got {self.morph_px}")
-        if not self.area_jump > 1 or not 0 < self.border_touch <= 1:
-            raise ConfigError("area_jump must be > 1 and border_touch in (0, 1]")
-        if not self.drift_growth > 1 or self.drift_px < 0:
-            raise ConfigError("drift_growth must be > 1 and drift_px >= 0")
-        if self.reinit_gap_frames < 1 or self.area_history < 1:
-            raise ConfigError("reinit_gap_frames and area_history must be >= 1")
 
 
 class ClassicalTracker:
     """Frame-by-frame state of the classical segmenter (also used by SAM-2 for prompts)."""
 
-    def __init__(self, config: ClassicalConfig | None = None, seed: int = 0) -> None:
+    def __init__(
+        self, config: ClassicalConfig | None = None, seed: int = 0, backend: Backend = "numba"
+    ) -> None:
         self.config = config or ClassicalConfig()
         self.seed = seed
+        # the per-frame pass: compiled, or the NumPy/OpenCV reference (the same masks)
+        self._pass = FramePass(self.config.morph_px, self.config.min_region_px, backend)
         self.colour: ColourModel | MixtureColourModel = ColourModel()
         self.prev: np.ndarray | None = None
         self.depth_ref: float | None = None  # in the frame's depth units
         self.frames_learnt = 0
         self.frames_seen = 0
-        k = self.config.morph_px
-        self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
         self._seed_points: list[tuple[int, int]] = []
         self._prev_centroid: tuple[float, float] = (0.0, 0.0)
         self._prev_reach: float | None = None
         self._next_shape: tuple[float, float, float] | None = None
         self._areas: deque[int] = deque(maxlen=self.config.area_history)
         self._good: GoodState | None = None
+        self._last_window: tuple[int, int, int, int] | None = None
         self._last_init = -(10**9)  # frame count of the last (re-)initialisation attempt
         self.last_confidence = math.nan
         self.last_flags = ""
@@ -177,91 +131,48 @@ class ClassicalTracker:
         y0, y1 = max(0, ys.min() - my), min(h, ys.max() + my + 1)
         x0, x1 = max(0, xs.min() - mx), min(w, xs.max() + mx + 1)
         win = (slice(y0, y1), slice(x0, x1))
-        cloth = self.colour.classify(np.ascontiguousarray(frame.color[win])) > 0
-        cloth = self._clean(self._gate(cloth, None if frame.depth is None else frame.depth[win]))
-        cloth = cloth > 0
+        depth = None if frame.depth is None else frame.depth[win]
+        cloth = self._clean(self._candidates(np.ascontiguousarray(frame.color[win]), depth)) > 0
         m = mask[win]
         union = np.count_nonzero(cloth | m)
         return float(np.count_nonzero(cloth & m) / union) if union else 0.0
 
     # -- per frame ----------------------------------------------------------------------
     def _clean(self, mask: np.ndarray) -> np.ndarray:
-        # closing first: pinholes (pixels whose noise crossed the colour boundary) would
-        # otherwise grow into gaps under the opening
-        m = mask.astype(np.uint8)
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, self._kernel)
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
-        return m
+        return self._pass.clean(mask)
 
     def _pick_region(
-        self, mask_u8: np.ndarray, prev: np.ndarray | None, offset: tuple[int, int] = (0, 0)
+        self,
+        mask_u8: np.ndarray,
+        prev: np.ndarray | None,
+        offset: tuple[int, int] = (0, 0),
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Keep the regions of the cloth: those overlapping ``prev`` or lying within its
-        reach (a spinning cloth turns tens of degrees per frame, so a thin fold may not
-        overlap its last position, but it stays around the spin axis); without ``prev``
-        the region holding a seed point, else the largest one."""
-        # 16-bit labels where they cannot overflow (an 8-connected mask has at most one
-        # component per 2x2 block): half the labelling time of 32-bit ones
-        ltype = cv2.CV_16U if mask_u8.size <= 4 * 65535 else cv2.CV_32S
-        n, labels, stats, centroids = cv2.connectedComponentsWithStats(
-            mask_u8, connectivity=8, ltype=ltype
-        )
-        if n <= 1:
-            return np.zeros(mask_u8.shape, bool)
-        if offset != (0, 0):  # a window of the frame: statistics in frame coordinates
-            centroids = centroids + np.array(offset, dtype=np.float64)
-            stats = stats.copy()
-            stats[:, cv2.CC_STAT_LEFT] += offset[0]
-            stats[:, cv2.CC_STAT_TOP] += offset[1]
-        areas = stats[1:, cv2.CC_STAT_AREA].astype(np.int64)
-        big = areas >= self.config.min_region_px
-        keep = np.zeros(n, bool)
+        """Keep the regions of the cloth (:func:`~kerchief.segmentation.frame_pass.choose`);
+        their centroid and reach become the next frame's on :meth:`_accept_shape`."""
+        prev_shape = None
         if prev is not None and self._prev_reach is not None:
-            # overlap counted on every other row and column: 4x cheaper, and the reach
-            # test below catches regions a sparse count might miss
-            overlap = np.bincount(labels[::2, ::2][prev[::2, ::2]], minlength=n)[1:]
-            cx, cy = self._prev_centroid
-            dist = np.hypot(centroids[1:, 0] - cx, centroids[1:, 1] - cy)
-            keep[1:] = big & ((overlap > 0) | (dist <= 1.25 * self._prev_reach + 10.0))
-            if overlap.max() > 0:
-                keep[1 + int(np.argmax(overlap))] = True
-        if not keep.any() and self._seed_points:
-            for x, y in self._seed_points:
-                if 0 <= y < labels.shape[0] and 0 <= x < labels.shape[1] and labels[y, x] > 0:
-                    keep[labels[y, x]] = True
-        if not keep.any():
-            best = int(np.argmax(areas))
-            if big[best]:
-                keep[1 + best] = True
-        if keep.any():
-            # centroid and reach (farthest bounding-box corner) of what is kept, for the
-            # next frame, from the component statistics instead of the pixels
-            k = np.flatnonzero(keep[1:])
-            w = areas[k].astype(np.float64)
-            c = (centroids[1 + k] * w[:, None]).sum(axis=0) / w.sum()
-            x0, y0 = stats[1 + k, cv2.CC_STAT_LEFT], stats[1 + k, cv2.CC_STAT_TOP]
-            x1 = x0 + stats[1 + k, cv2.CC_STAT_WIDTH]
-            y1 = y0 + stats[1 + k, cv2.CC_STAT_HEIGHT]
-            corners_x = np.concatenate([x0, x1]) - c[0]
-            corners_y = np.concatenate([y0, y1]) - c[1]
-            reach = np.sqrt(np.max(corners_x**2) + np.max(corners_y**2))
-            self._next_shape = (float(c[0]), float(c[1]), float(reach))
-        return keep[labels]
+            prev_shape = (*self._prev_centroid, self._prev_reach)
+        mask, shape = self._pass.pick(mask_u8, prev, prev_shape, self._seed_points, offset, out)
+        if shape is not None:
+            self._next_shape = shape
+        return mask
 
-    def _gate(self, cloth: np.ndarray, depth: np.ndarray | None) -> np.ndarray:
+    def _candidates(self, color: np.ndarray, depth: np.ndarray | None) -> np.ndarray:
         """Cloth-coloured pixels the depth band allows, the leading edge included
         (:mod:`kerchief.segmentation.depth_band`)."""
         cfg = self.config
-        band = depth_band(depth, self.depth_ref, cfg.depth_band_m, cfg.depth_scale)
-        return gate(cloth, band, self._prev_reach, cfg.depth_lead_fraction)
+        assert self.colour.lut is not None
+        band = (cfg.depth_band_m, cfg.depth_scale, cfg.depth_lead_fraction)
+        return self._pass.candidates(color, depth, self.colour.lut, self.depth_ref, band,
+                                     self._prev_reach)  # fmt: skip
 
-    def _update_depth_ref(self, mask: np.ndarray, depth: np.ndarray | None) -> None:
+    def _update_depth_ref(self, mask: np.ndarray, depth: np.ndarray | None, box=None) -> None:
         if depth is None or not mask.any():
             return
-        z = depth[mask]
-        z = z[z > 0] if np.issubdtype(z.dtype, np.integer) else z[np.isfinite(z) & (z > 0)]
-        if z.size:
-            self.depth_ref = float(np.median(z))
+        ref = self._pass.median_depth(mask, depth, box)
+        if ref is not None:
+            self.depth_ref = ref
 
     def _learn(self, frame: Frame, mask: np.ndarray) -> None:
         cfg = self.config
@@ -305,13 +216,16 @@ class ClassicalTracker:
     def _classify(self, frame: Frame, prev: np.ndarray | None) -> np.ndarray:
         h, w = frame.color.shape[:2]
         win = self._window(h, w) if prev is not None else None
+        self._last_window = None
         if win is not None:
             y0, y1, x0, x1 = win
             color = np.ascontiguousarray(frame.color[y0:y1, x0:x1])
             depth = None if frame.depth is None else frame.depth[y0:y1, x0:x1]
             prev_win = prev[y0:y1, x0:x1]
-            candidates = self._gate(self.colour.classify(color), depth)
-            part = self._pick_region(self._clean(candidates), prev_win, (x0, y0))
+            candidates = self._candidates(color, depth)
+            mask = np.zeros((h, w), bool)
+            part = mask[y0:y1, x0:x1]  # the kept regions are written into the frame's mask
+            self._pick_region(self._clean(candidates), prev_win, (x0, y0), part)
             inner_edges = (
                 (y0 > 0 and part[0].any())
                 or (y1 < h and part[-1].any())
@@ -319,11 +233,10 @@ class ClassicalTracker:
                 or (x1 < w and part[:, -1].any())
             )
             if not inner_edges:
-                mask = np.zeros((h, w), bool)
-                mask[y0:y1, x0:x1] = part
+                self._last_window = win  # where the mask's pixels lie
                 return mask
             self._next_shape = None  # the window cut the cloth: the whole frame decides
-        candidates = self._gate(self.colour.classify(frame.color), frame.depth)
+        candidates = self._candidates(np.ascontiguousarray(frame.color), frame.depth)
         return self._pick_region(self._clean(candidates), prev)
 
     def step(self, frame: Frame, prompt: Prompt | None = None) -> np.ndarray:
@@ -347,7 +260,7 @@ class ClassicalTracker:
             self._learn(frame, mask)
         else:
             self.frames_seen += 1
-        self._update_depth_ref(mask, frame.depth)
+        self._update_depth_ref(mask, frame.depth, None if drift else self._last_window)
         lost = bool(LOST & set(flags))
         good = self._good
         if lost and good is not None and self.frames_seen - self._last_init > cfg.reinit_gap_frames:

@@ -1,0 +1,271 @@
+"""The classical tracker's per-frame pass over its window: cloth-coloured pixels the depth
+band allows, closing and opening, and the regions that continue the last mask.
+
+Two backends give the same masks bit for bit: ``"numba"`` (the default,
+:mod:`kerchief.segmentation.track_kernel`) and ``"numpy"``, the NumPy/OpenCV reference it
+is tested against (tests/segmentation/test_track_kernel.py).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from kerchief.metrics.kernel_common import middle, thread_buffer
+from kerchief.segmentation import track_kernel as tk
+from kerchief.segmentation.depth_band import depth_band, gate
+
+Backend = Literal["numba", "numpy"]
+Shape = tuple[float, float, float]  # centroid x, y and reach (pixels)
+
+
+@dataclass(frozen=True)
+class Regions:
+    """8-connected regions of a cleaned mask in OpenCV's label order (label i + 1 is row
+    i), in frame coordinates; ``overlap``: pixels on even rows and columns of the window
+    that the previous mask also holds (None without one)."""
+
+    areas: np.ndarray  # int64
+    left: np.ndarray
+    top: np.ndarray
+    width: np.ndarray
+    height: np.ndarray
+    centroids: np.ndarray  # (n, 2) float64, x and y
+    overlap: np.ndarray | None
+
+
+def choose(
+    regions: Regions,
+    prev_shape: Shape | None,
+    label_at,
+    seeds: list[tuple[int, int]],
+    min_region_px: int,
+) -> tuple[np.ndarray, Shape | None]:
+    """(keep per label, background first; the kept regions' centroid and reach or None):
+    those overlapping the previous mask or lying within its reach (a spinning cloth turns
+    tens of degrees per frame, so a thin fold may not overlap its last position, but it
+    stays around the spin axis); without one the region holding a seed point, else the
+    largest. ``label_at(y, x)`` is the label at a window pixel (None outside)."""
+    areas = regions.areas
+    n = areas.size + 1
+    big = areas >= min_region_px
+    keep = np.zeros(n, bool)
+    if regions.overlap is not None and prev_shape is not None:
+        overlap = regions.overlap
+        cx, cy, reach = prev_shape
+        dist = np.hypot(regions.centroids[:, 0] - cx, regions.centroids[:, 1] - cy)
+        keep[1:] = big & ((overlap > 0) | (dist <= 1.25 * reach + 10.0))
+        if overlap.max() > 0:
+            keep[1 + int(np.argmax(overlap))] = True
+    if not keep.any():
+        for x, y in seeds:
+            lab = label_at(y, x)
+            if lab:
+                keep[lab] = True
+    if not keep.any():
+        best = int(np.argmax(areas))
+        if big[best]:
+            keep[1 + best] = True
+    if not keep.any():
+        return keep, None
+    # centroid and reach (farthest bounding-box corner) of what is kept, for the next
+    # frame, from the region statistics instead of the pixels
+    k = np.flatnonzero(keep[1:])
+    w = areas[k].astype(np.float64)
+    c = (regions.centroids[k] * w[:, None]).sum(axis=0) / w.sum()
+    x0, y0 = regions.left[k], regions.top[k]
+    x1, y1 = x0 + regions.width[k], y0 + regions.height[k]
+    corners_x = np.concatenate([x0, x1]) - c[0]
+    corners_y = np.concatenate([y0, y1]) - c[1]
+    reach = np.sqrt(np.max(corners_x**2) + np.max(corners_y**2))
+    return keep, (float(c[0]), float(c[1]), float(reach))
+
+
+class FramePass:
+    """Per-frame classification, cleaning and region picking of the classical tracker."""
+
+    def __init__(self, morph_px: int, min_region_px: int, backend: Backend = "numba") -> None:
+        if backend not in ("numba", "numpy"):
+            raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
+        self.backend = backend
+        self.min_region_px = min_region_px
+        self.kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (morph_px, morph_px))
+        ys, xs = np.nonzero(self.kernel)  # each row of an ellipse is one span of columns
+        anchor = morph_px // 2
+        rows = np.unique(ys)
+        spans = [(xs[ys == r].min() - anchor, xs[ys == r].max() - anchor) for r in rows]
+        distinct = sorted(set(spans))
+        self._element = (
+            (rows - anchor).astype(np.int64),
+            np.array([distinct.index(sp) for sp in spans], np.int64),
+            np.array([lo for lo, _ in distinct], np.int64),
+            np.array([hi for _, hi in distinct], np.int64),
+        )
+
+    # -- candidates: colour and depth band ----------------------------------------------
+    def candidates(
+        self,
+        color: np.ndarray,
+        depth: np.ndarray | None,
+        lut: np.ndarray,
+        depth_ref: float | None,
+        band: tuple[float, float, float],
+        reach_px: float | None,
+    ) -> np.ndarray:
+        """Cloth-coloured pixels (uint8 0/1 or bool) the depth band allows, the leading
+        edge behind it included (:mod:`kerchief.segmentation.depth_band`); ``band`` =
+        (half width in m, metres per depth unit, leading-edge share of the reach)."""
+        band_m, depth_scale, lead_fraction = band
+        if self.backend == "numpy":
+            from kerchief.segmentation.colour import lut_index
+
+            cloth = lut[lut_index(color)]
+            inside = depth_band(depth, depth_ref, band_m, depth_scale)
+            return gate(cloth, inside, reach_px, lead_fraction)
+        h, w = color.shape[:2]
+        out = np.empty((h, w), np.uint8)
+        has_depth = depth is not None and depth_ref is not None
+        lo = hi = behind = 0.0
+        float_depth = False
+        if has_depth:
+            lo, hi, behind, float_depth = _band_limits(depth.dtype, depth_ref, band_m, depth_scale)
+        lead_px = 0.0 if reach_px is None else lead_fraction * reach_px
+        lead = math.ceil(lead_px) if lead_px >= 1.0 else 0
+        prefix = thread_buffer("prefix", h * (w + 1), np.int32)[: h * (w + 1)].reshape(h, w + 1)
+        lag = thread_buffer("lag", h * w, np.int64)
+        depth_arr = depth if has_depth else np.zeros((1, 1), np.uint16)
+        if float_depth and depth_arr.dtype != np.float32:  # the reference compares float32
+            depth_arr = depth_arr.astype(np.float32)
+        tk.candidates(color, lut, depth_arr, has_depth, float_depth, lo, hi, behind, lead,
+                      out, prefix, lag)  # fmt: skip
+        return out
+
+    # -- cleaning -----------------------------------------------------------------------
+    def clean(self, mask: np.ndarray) -> np.ndarray:
+        """Closing then opening by the ellipse (uint8 0/1): closing first, so pinholes
+        (pixels whose noise crossed the colour boundary) do not grow into gaps."""
+        m = mask.astype(np.uint8, copy=False)
+        if self.backend == "numpy":
+            m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, self.kernel)
+            return cv2.morphologyEx(m, cv2.MORPH_OPEN, self.kernel)
+        h, w = m.shape
+        nw = (w + 63) // 64
+        a = np.zeros((h, nw * 8), np.uint8)  # bit-packed rows, 64 pixels a word
+        a[:, : (w + 7) // 8] = np.packbits(m, axis=1, bitorder="little")
+        a, b = a.view(np.uint64), np.empty((h, nw), np.uint64)
+        rows = thread_buffer("rows", self._element[2].size * h * nw, np.uint64)
+        rows = rows[: self._element[2].size * h * nw].reshape(-1, h, nw)
+        for erosion, src, dst in ((False, a, b), (True, b, a), (True, a, b), (False, b, a)):
+            tk.morph_bits(src, w, *self._element, erosion, rows, dst)  # close, then open
+        return np.unpackbits(a.view(np.uint8), axis=1, count=w, bitorder="little")
+
+    # -- regions ------------------------------------------------------------------------
+    def pick(
+        self,
+        mask_u8: np.ndarray,
+        prev: np.ndarray | None,
+        prev_shape: Shape | None,
+        seeds: list[tuple[int, int]],
+        offset: tuple[int, int] = (0, 0),
+        out: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, Shape | None]:
+        """(the kept regions as a bool mask of ``mask_u8``'s size, their shape or None)
+        (:func:`choose`); ``offset`` (x, y) of the window in the frame; ``out``: the
+        (zeroed) bool array to write the mask into, e.g. the window of a frame's mask."""
+        out = np.zeros(mask_u8.shape, bool) if out is None else out
+        if self.backend == "numpy":
+            return self._pick_numpy(mask_u8, prev, prev_shape, seeds, offset, out)
+        h, w = mask_u8.shape
+        most = h * (w // 2 + 1)
+        runs = thread_buffer("runs", 4 * most, np.int32)[: 4 * most].reshape(most, 4)
+        parent = thread_buffer("parent", most + 1, np.int32)
+        has_prev = prev is not None and prev_shape is not None
+        prev_arr = prev if has_prev else np.zeros((1, 1), bool)
+        nr, n, stats, first, overlap = tk.label(mask_u8, prev_arr, has_prev, runs, parent)
+        if n == 0:
+            return out, None
+        order = np.argsort(first, kind="stable")  # OpenCV's numbering: first 2x2 block
+        rank = np.empty(n + 1, np.int64)
+        rank[0] = 0
+        rank[1 + order] = np.arange(1, n + 1)
+        st = stats[order]
+        areas = st[:, 0]
+        centroids = np.stack([st[:, 5] / areas, st[:, 6] / areas], axis=1)
+        if offset != (0, 0):
+            centroids = centroids + np.array(offset, dtype=np.float64)
+        regions = Regions(areas, st[:, 1] + offset[0], st[:, 2] + offset[1],
+                          st[:, 3] - st[:, 1] + 1, st[:, 4] - st[:, 2] + 1, centroids,
+                          overlap[order] if has_prev else None)  # fmt: skip
+        found = runs[:nr]
+
+        def label_at(y: int, x: int) -> int:
+            hit = (found[:, 0] == y) & (found[:, 1] <= x) & (x < found[:, 2])
+            return int(rank[found[hit, 3][0]]) if hit.any() else 0
+
+        keep, shape = choose(regions, prev_shape, label_at, seeds, self.min_region_px)
+        tk.paint(runs, nr, keep[rank], out)
+        return out, shape
+
+    def _pick_numpy(self, mask_u8, prev, prev_shape, seeds, offset, out):
+        # 16-bit labels where they cannot overflow (an 8-connected mask has at most one
+        # component per 2x2 block): half the labelling time of 32-bit ones
+        ltype = cv2.CV_16U if mask_u8.size <= 4 * 65535 else cv2.CV_32S
+        n, labels, stats, centroids = cv2.connectedComponentsWithStats(
+            mask_u8, connectivity=8, ltype=ltype
+        )
+        if n <= 1:
+            return out, None
+        if offset != (0, 0):  # a window of the frame: statistics in frame coordinates
+            centroids = centroids + np.array(offset, dtype=np.float64)
+            stats = stats.copy()
+            stats[:, cv2.CC_STAT_LEFT] += offset[0]
+            stats[:, cv2.CC_STAT_TOP] += offset[1]
+        overlap = None
+        if prev is not None and prev_shape is not None:
+            # overlap counted on every other row and column: 4x cheaper, and the reach
+            # test catches regions a sparse count might miss
+            overlap = np.bincount(labels[::2, ::2][prev[::2, ::2]], minlength=n)[1:]
+        s = stats[1:]
+        regions = Regions(s[:, cv2.CC_STAT_AREA].astype(np.int64), s[:, cv2.CC_STAT_LEFT],
+                          s[:, cv2.CC_STAT_TOP], s[:, cv2.CC_STAT_WIDTH],
+                          s[:, cv2.CC_STAT_HEIGHT], centroids[1:], overlap)  # fmt: skip
+        h, w = labels.shape
+
+        def label_at(y: int, x: int) -> int:
+            return int(labels[y, x]) if 0 <= y < h and 0 <= x < w else 0
+
+        keep, shape = choose(regions, prev_shape, label_at, seeds, self.min_region_px)
+        out[...] = keep[labels]
+        return out, shape
+
+    # -- the cloth's depth --------------------------------------------------------------
+    def median_depth(self, mask: np.ndarray, depth: np.ndarray, box=None) -> float | None:
+        """Median of the mask's positive (finite) depths, None if it has none; ``box``
+        (y0, y1, x0, x1): where the mask's pixels lie, if known."""
+        if self.backend == "numba" and np.issubdtype(depth.dtype, np.integer):
+            h, w = mask.shape
+            y0, y1, x0, x1 = box if box is not None else (0, h, 0, w)
+            buf = thread_buffer("depths", (y1 - y0) * (x1 - x0), np.float64)
+            n = tk.positive_depths(depth, mask, y0, y1, x0, x1, buf)
+            if n == 0:
+                return None
+            lo, hi = middle(buf, n)
+            return float(hi if n % 2 else (lo + hi) / 2.0)
+        z = depth[mask]
+        z = z[z > 0] if np.issubdtype(z.dtype, np.integer) else z[np.isfinite(z) & (z > 0)]
+        return float(np.median(z)) if z.size else None
+
+
+def _band_limits(dtype, ref: float, band_m: float, depth_scale: float):
+    """(lo, hi, behind, float depth) such that lo <= d <= hi is what ``cv2.inRange`` keeps
+    and d > behind what the reference's comparison calls behind, for depth d as float64."""
+    if np.issubdtype(dtype, np.integer):  # inRange rounds the bounds (half to even)
+        band = band_m / depth_scale
+        return float(round(max(1.0, ref - band))), float(round(ref + band)), ref + band, False
+    f32 = np.float32  # float32 depth: the bounds and the comparison in float32
+    lo, hi, behind = f32(ref - band_m), f32(ref + band_m), f32(ref + band_m)
+    return float(lo), float(hi), float(behind), True

@@ -1,0 +1,255 @@
+"""The compiled path of the classical tracker's per-frame pass (:mod:`.frame_pass`).
+
+The reference is NumPy and OpenCV: the colour table looked up through a uint16 index
+image, the depth band by ``cv2.inRange``, the leading edge by a whole-window Euclidean
+distance transform, closing and opening by ``cv2.morphologyEx``, the regions by
+``cv2.connectedComponentsWithStats``. Here, over the tracking window:
+
+* :func:`candidates`: one pass for colour and band (table cell, band test, both in
+  registers); the leading edge from per-row distances to the nearest band pixel, read
+  only at the pixels behind the band (a pixel is within L of a band pixel iff some row
+  r + dy, |dy| <= L, has one within isqrt(L^2 - dy^2) columns, the exact Euclidean test
+  the precise distance transform makes, read from per-row prefix counts);
+* :func:`morph_bits`: dilation and erosion on bit-packed rows (64 pixels a word): an
+  elliptic structuring element as one column span per row offset, each distinct span's
+  OR / AND of shifted words once per row, then one word-wise OR / AND per row offset;
+  OpenCV's default border (outside counts as background for dilation, cloth for erosion);
+* :func:`label`: each row's runs, joined (union-find) with the runs of the row above
+  they touch, then each region's statistics from its runs and its first 2x2 block, the
+  order OpenCV's block-based labelling numbers regions in; :func:`paint` fills the kept
+  regions' runs.
+
+tests/segmentation/test_track_kernel.py holds each equal to its reference, and the
+tracker's masks equal bit for bit (twin frames, real cloth frames and photographs).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+@numba.njit(**_JIT)
+def candidates(color, lut, depth, has_depth, float_depth, lo, hi, behind, lead, out, prefix, lag):
+    """out (h, w) uint8 = cloth-coloured (``lut`` at cell r>>3, g>>3, b>>3) and inside
+    the band [lo, hi] or without depth; with ``lead`` >= 1 also the cloth-coloured pixels
+    behind the band (depth > ``behind``) within ``lead`` px of one inside. Scratch:
+    ``prefix`` (h, w + 1) int32, ``lag`` (h w) int64. Returns the number of pixels set."""
+    h, w = out.shape
+    n_sure, n_lag = 0, 0
+    count = has_depth and lead >= 1  # per-row prefix counts of the band's pixels
+    for r in range(h):
+        row, pre = out[r], prefix[r]
+        run = 0
+        pre[0] = 0
+        for c in range(w):
+            cell = ((np.int32(color[r, c, 0]) >> 3) << 10) | ((np.int32(color[r, c, 1]) >> 3) << 5)
+            v = 0
+            if lut[cell | (np.int32(color[r, c, 2]) >> 3)]:
+                if has_depth:
+                    d = np.float64(depth[r, c])
+                    if (not d > 0 if float_depth else d == 0) or (lo <= d <= hi):
+                        v = 1
+                    elif d > behind:
+                        lag[n_lag] = r * w + c  # behind the band: kept only near it
+                        n_lag += 1
+                else:
+                    v = 1
+            row[c] = v
+            run += v
+            if count:
+                pre[c + 1] = run
+        n_sure += run
+    if n_lag == 0 or not count or n_sure == 0:
+        return n_sure
+    # within lead of a band pixel: some row r + dy (|dy| <= lead) has one within
+    # isqrt(lead^2 - dy^2) columns (the exact Euclidean test); read from the prefix counts
+    spans = np.empty(lead + 1, np.int64)
+    for dy in range(lead + 1):  # isqrt(lead^2 - dy^2), exactly
+        left, s = lead * lead - dy * dy, np.int64(np.sqrt(np.float64(lead * lead - dy * dy)))
+        while s * s > left:
+            s -= 1
+        while (s + 1) * (s + 1) <= left:
+            s += 1
+        spans[dy] = s
+    kept = 0
+    for i in range(n_lag):
+        r, c = lag[i] // w, lag[i] % w
+        for dy in range(-min(lead, r), min(lead, h - 1 - r) + 1):
+            s = spans[abs(dy)]
+            pre = prefix[r + dy]
+            if pre[min(w, c + s + 1)] > pre[max(0, c - s)]:
+                out[r, c] = 1
+                kept += 1
+                break
+    return n_sure + kept
+
+
+@numba.njit(**_JIT)
+def morph_bits(src, w, dys, span_at, span_lo, span_hi, erosion, rows, out):
+    """Dilation (``erosion`` False) or erosion of a bit-packed 0/1 image (h, nw) uint64,
+    bit b of word i = pixel 64 i + b of a row ``w`` pixels wide, by the structuring
+    element whose row t is offset ``dys[t]`` from the anchor and covers the column offsets
+    span_lo[s]..span_hi[s] (s = span_at[t]), as OpenCV's: out(r, c) = max (min) of
+    src(r + dy, c + dx) over the element, outside the image 0 (1). ``rows`` (n spans, h,
+    nw) scratch: each row's span-wide OR (AND) once, then a few whole-row ORs (ANDs)."""
+    h, nw = src.shape
+    ones = ~np.uint64(0)
+    fill = ones if erosion else np.uint64(0)
+    tail = np.uint64(w % 64)
+    if tail:  # bits past the row's end: the border's value
+        keep = (np.uint64(1) << tail) - np.uint64(1)
+        for r in range(h):
+            src[r, nw - 1] = (src[r, nw - 1] | ~keep) if erosion else (src[r, nw - 1] & keep)
+    for q in range(span_lo.size):
+        for r in range(h):
+            row, acc = src[r], rows[q, r]
+            for i in range(nw):
+                acc[i] = row[i]
+            for dx in range(span_lo[q], span_hi[q] + 1):
+                if dx == 0:
+                    continue
+                for i in range(nw):
+                    v = _shifted(row, i, dx, nw, fill)
+                    acc[i] = (acc[i] & v) if erosion else (acc[i] | v)
+    for r in range(h):
+        o = out[r]
+        for i in range(nw):
+            o[i] = fill
+        for t in range(dys.size):
+            p = r + dys[t]
+            if p < 0 or p >= h:
+                continue
+            a = rows[span_at[t], p]
+            if erosion:
+                for i in range(nw):
+                    o[i] &= a[i]
+            else:
+                for i in range(nw):
+                    o[i] |= a[i]
+
+
+@numba.njit(**_JIT, inline="always")
+def _shifted(row, i, dx, nw, fill):
+    """Word i of ``row`` with pixel c taking pixel c + dx (0 < |dx| < 64); past the row's
+    words, ``fill``."""
+    if dx > 0:
+        b = np.uint64(dx)
+        nxt = row[i + 1] if i + 1 < nw else fill
+        return (row[i] >> b) | (nxt << (np.uint64(64) - b))
+    b = np.uint64(-dx)
+    before = row[i - 1] if i > 0 else fill
+    return (row[i] << b) | (before >> (np.uint64(64) - b))
+
+
+@numba.njit(**_JIT)
+def _find(parent, x):
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@numba.njit(**_JIT)
+def _join(parent, a, b):
+    """Merge the sets of a and b (the smaller root stays the root); returns the root."""
+    a, b = _find(parent, a), _find(parent, b)
+    if a < b:
+        parent[b] = a
+        return a
+    parent[a] = b
+    return b
+
+
+@numba.njit(**_JIT)
+def label(mask, prev, has_prev, runs, parent):
+    """8-connected regions of ``mask`` (h, w) uint8, from its runs: runs (>= h (w // 2 + 1),
+    4) int32 scratch gets (row, start, end, label) of each run, parent (as many + 1)
+    int32. Returns (n runs, n regions, stats (n, 7) int64: area, left, top, right, bottom,
+    sum x, sum y; first 2x2 block (n,) int64; overlap (n,) int64: pixels at even (row,
+    col) also in ``prev``); regions numbered 1.. in raster order of their first pixel, the
+    runs' labels final."""
+    h, w = mask.shape
+    nr, nxt = 0, 1
+    parent[0] = 0
+    prev_lo = prev_hi = 0
+    for r in range(h):
+        row = mask[r]
+        cur_lo, j, c = nr, prev_lo, 0
+        while c < w:
+            while c < w and row[c] == 0:
+                c += 1
+            if c == w:
+                break
+            s = c
+            while c < w and row[c] != 0:
+                c += 1
+            # runs of the row above that touch [s, c) with 8-connectivity: ps <= c, pe >= s
+            while j < prev_hi and runs[j, 2] < s:
+                j += 1
+            lab, k = 0, j
+            while k < prev_hi and runs[k, 1] <= c:
+                lab = runs[k, 3] if lab == 0 else _join(parent, lab, runs[k, 3])
+                k += 1
+            if lab == 0:
+                parent[nxt] = nxt
+                lab = nxt
+                nxt += 1
+            runs[nr, 0], runs[nr, 1], runs[nr, 2], runs[nr, 3] = r, s, c, lab
+            nr += 1
+        prev_lo, prev_hi = cur_lo, nr
+    final = np.zeros(nxt, np.int32)
+    n = 0
+    for i in range(1, nxt):  # roots are the smallest label of their set: raster order
+        if parent[i] == i:
+            n += 1
+            final[i] = n
+        else:
+            final[i] = final[_find(parent, i)]
+    stats = np.zeros((n, 7), np.int64)
+    stats[:, 1], stats[:, 2] = w, h
+    first = np.full(n, np.iinfo(np.int64).max, np.int64)
+    overlap = np.zeros(n, np.int64)
+    nbw = (w + 1) // 2
+    for i in range(nr):
+        r, s, e = runs[i, 0], runs[i, 1], runs[i, 2]
+        lab = final[runs[i, 3]]
+        runs[i, 3] = lab
+        st = stats[lab - 1]
+        st[0] += e - s
+        st[1], st[2] = min(st[1], s), min(st[2], r)
+        st[3], st[4] = max(st[3], e - 1), max(st[4], r)
+        st[5] += (s + e - 1) * (e - s) // 2
+        st[6] += r * (e - s)
+        first[lab - 1] = min(first[lab - 1], (r // 2) * nbw + s // 2)
+        if has_prev and r % 2 == 0:
+            cnt = 0
+            for c in range(s + (s & 1), e, 2):
+                cnt += prev[r, c]
+            overlap[lab - 1] += cnt
+    return nr, n, stats, first, overlap
+
+
+@numba.njit(**_JIT)
+def paint(runs, nr, keep, out):
+    """out[row, start:end] = True for each run whose label ``keep`` holds (out zeroed)."""
+    for i in range(nr):
+        if keep[runs[i, 3]]:
+            r = runs[i, 0]
+            for c in range(runs[i, 1], runs[i, 2]):
+                out[r, c] = True
+
+
+@numba.njit(**_JIT)
+def positive_depths(depth, mask, r0, r1, c0, c1, buf):
+    """buf[:n] = depth at the pixels of ``mask`` in rows [r0, r1), columns [c0, c1) whose
+    (integer) depth is > 0, in raster order. Returns n."""
+    n = 0
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            if mask[r, c] and depth[r, c] > 0:
+                buf[n] = depth[r, c]
+                n += 1
+    return n

@@ -1,0 +1,179 @@
+"""The classical tracker's compiled per-frame pass equals its NumPy/OpenCV reference.
+
+Each compiled piece against what it replaces (``cv2.inRange`` and the precise distance
+transform, ``cv2.morphologyEx``, ``cv2.connectedComponentsWithStats`` with its region
+numbering, ``np.median``), then whole tracks, frame by frame and bit for bit: the star
+scene (depth, a distractor behind the band), a twin session, librealsense's real D435
+frame and real cloth photographs tracked on colour alone (skipped when absent).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from cloth_samples import reference
+from kerchief.segmentation import parse_box
+from kerchief.segmentation.classical import ClassicalConfig, ClassicalTracker
+from kerchief.segmentation.frame_pass import FramePass
+from kerchief.segmentation.synthetic import StarScene
+from kerchief.types import Frame
+
+FAST, REF = FramePass(5, 64, "numba"), FramePass(5, 64, "numpy")
+
+
+def _blobs(rng, h, w, density):
+    """A random 0/1 image with blobs of several sizes (speckle, holes, thin parts)."""
+    noise = rng.random((h, w)).astype(np.float32)
+    k = int(rng.integers(1, 4)) * 2 + 1
+    return (cv2.GaussianBlur(noise, (k, k), 0) < density).astype(np.uint8)
+
+
+@pytest.mark.parametrize("morph_px", [1, 2, 3, 4, 5, 6, 7, 9])
+def test_closing_and_opening_equal_opencv(morph_px):
+    rng = np.random.default_rng(morph_px)
+    fast, ref = FramePass(morph_px, 64, "numba"), FramePass(morph_px, 64, "numpy")
+    # widths around the 64-pixel words, heights down to one row
+    for h, w in [(1, 1), (3, 63), (7, 64), (20, 65), (31, 128), (64, 129), (240, 317)]:
+        for density in (0.2, 0.5, 0.8):
+            m = _blobs(rng, h, w, density)
+            assert np.array_equal(fast.clean(m), ref.clean(m)), (h, w, density)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_region_picking_equals_opencv_labels(seed):
+    """The same regions kept, the same centroid and reach, including the ties that only
+    OpenCV's region numbering breaks (many equal squares: the "largest" is the first)."""
+    rng = np.random.default_rng(seed)
+    h, w = int(rng.integers(40, 200)), int(rng.integers(40, 300))
+    for density in (0.3, 0.5, 0.7):
+        m = _blobs(rng, h, w, density)
+        prev = _blobs(rng, h, w, 0.5).astype(bool)
+        offset = (int(rng.integers(0, 50)), int(rng.integers(0, 50)))
+        reach = float(rng.uniform(5, 80))
+        shape = (float(rng.uniform(0, w)) + offset[0], float(rng.uniform(0, h)) + offset[1], reach)
+        seeds = [(int(rng.integers(0, w)), int(rng.integers(0, h)))]
+        for args in (
+            (prev, shape, [], offset),
+            (None, None, seeds, (0, 0)),
+            (None, None, [], offset),
+        ):
+            a, sa = FAST.pick(m, *args)
+            b, sb = REF.pick(m, *args)
+            assert np.array_equal(a, b) and sa == sb, (density, args[1:])
+    squares = np.zeros((60, 90), np.uint8)
+    for y, x in rng.integers(0, 27, (12, 2)) * [2, 3]:
+        squares[y : y + 3, x : x + 3] = 1
+    a, sa = FAST.pick(squares, None, None, [])
+    b, sb = REF.pick(squares, None, None, [])
+    assert np.array_equal(a, b) and sa == sb
+
+
+def test_the_depth_band_equals_inrange_for_every_16_bit_depth():
+    """Every uint16 value against the reference's bounds (inRange rounds them half to
+    even) and its "behind" comparison, at references that put the bounds on .5."""
+    depth = np.arange(65536, dtype=np.uint16).reshape(256, 256)
+    color = np.full((256, 256, 3), 200, np.uint8)
+    lut = np.ones(32768, bool)
+    for ref_units, band_m in [(1000.0, 0.3), (700.5, 0.1005), (2.0, 0.3), (65000.0, 0.7)]:
+        band = (band_m, 0.001, 0.0)
+        a = FAST.candidates(color, depth, lut, ref_units, band, None)
+        b = REF.candidates(color, depth, lut, ref_units, band, None)
+        assert np.array_equal(a > 0, b > 0), ref_units
+
+
+def test_float_depth_bands_equal_the_reference_at_the_bounds():
+    ref, band_m = 0.9, 0.3
+    edges = [np.float32(ref - band_m), np.float32(ref + band_m), np.float32(0.0)]
+    vals = np.concatenate([[np.nextafter(e, e - 1), e, np.nextafter(e, e + 1)] for e in edges])
+    vals = np.concatenate([vals, [np.nan, -1.0, 0.9, 2.0, np.inf]]).astype(np.float32)
+    depth = np.tile(vals, (4, 1))
+    color = np.full((*depth.shape, 3), 200, np.uint8)
+    for d in (depth, depth.astype(np.float64)):
+        a = FAST.candidates(color, d, np.ones(32768, bool), ref, (band_m, 0.001, 0.0), None)
+        b = REF.candidates(color, d, np.ones(32768, bool), ref, (band_m, 0.001, 0.0), None)
+        assert np.array_equal(a > 0, b > 0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_leading_edge_equals_the_distance_transform(seed):
+    """Cloth-coloured pixels behind the band near / far from the band's pixels: kept
+    exactly where the precise Euclidean distance transform is <= ceil(lead)."""
+    rng = np.random.default_rng(seed)
+    h, w = 120, 160
+    inside = _blobs(rng, h, w, 0.3).astype(bool)
+    depth = np.where(inside, 1000, 1500).astype(np.uint16)
+    depth[rng.random((h, w)) < 0.05] = 0
+    color = np.where(_blobs(rng, h, w, 0.7)[..., None] > 0, 200, 10).astype(np.uint8)
+    color = np.repeat(color, 3, axis=2)
+    lut = np.zeros(32768, bool)
+    lut[(25 << 10) | (25 << 5) | 25] = True
+    for reach in (None, 10.0, 50.0, 120.0, 400.0):
+        a = FAST.candidates(color, depth, lut, 1000.0, (0.3, 0.001, 0.06), reach)
+        b = REF.candidates(color, depth, lut, 1000.0, (0.3, 0.001, 0.06), reach)
+        assert np.array_equal(a > 0, b > 0), reach
+
+
+def test_the_median_depth_equals_numpy():
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 7, 1000, 1001):
+        depth = rng.integers(0, 3, (40, 50)).astype(np.uint16) * rng.integers(1, 4000, (40, 50))
+        mask = np.zeros((40, 50), bool)
+        mask.flat[rng.choice(2000, n, replace=False)] = True
+        assert FAST.median_depth(mask, depth.astype(np.uint16)) == REF.median_depth(
+            mask, depth.astype(np.uint16)
+        )
+
+
+def _same_tracks(frames, config, prompt=None):
+    fast, ref = ClassicalTracker(config, 0, "numba"), ClassicalTracker(config, 0, "numpy")
+    for i, frame in enumerate(frames):
+        a = fast.step(frame, prompt if i == 0 else None)
+        b = ref.step(frame, prompt if i == 0 else None)
+        assert np.array_equal(a, b), f"frame {i}: {np.count_nonzero(a != b)} pixels differ"
+        assert (fast.last_flags, fast.last_confidence) == (ref.last_flags, ref.last_confidence)
+        assert fast.depth_ref == ref.depth_ref
+    return i + 1
+
+
+def test_star_scene_tracks_are_equal():
+    """Depth band, holes, a cloth-coloured distractor behind the band, spin and scale."""
+    assert _same_tracks([f for f, _ in StarScene().frames(40)], ClassicalConfig()) == 40
+
+
+def test_twin_session_tracks_are_equal(small_twin_session):
+    from kerchief.stage.options import ProcessOptions
+    from kerchief.stage.prepare import prepare_session
+
+    options = ProcessOptions()
+    prepared = prepare_session(small_twin_session, options)
+    cal = prepared.calibration
+    frames = [cal.registered(f, options.register_depth) for f in prepared.reader.frames()]
+    _same_tracks(frames, ClassicalConfig(depth_scale=cal.depth.depth_scale))
+
+
+def test_real_d435_frame_tracks_are_equal():
+    """librealsense's real recording, moved a few pixels a frame (holes, flying pixels)."""
+    from conftest import pyrealsense2_problem
+    from kerchief.sources.realsense import RealSenseSource
+    from realsense_samples import D435_BAG, D435_BAG_SHA256, real_recording
+
+    if pyrealsense2_problem():
+        pytest.skip(pyrealsense2_problem())
+    with RealSenseSource(file=real_recording(D435_BAG, D435_BAG_SHA256), max_pair_gap_ms=150) as s:
+        frame = next(iter(s))
+    frames = [
+        Frame(i, i, np.roll(frame.color, 3 * i, axis=1), np.roll(frame.depth, 3 * i, axis=1))
+        for i in range(8)
+    ]
+    _same_tracks(frames, ClassicalConfig(depth_scale=0.001))
+
+
+@pytest.mark.parametrize("index", range(4))
+def test_real_photographs_tracked_on_colour_alone_are_equal(index):
+    """aRTF's real photographs (colour only: GrabCut's mixtures, the drift hold), each
+    shifted a few pixels a frame."""
+    _, rgb, _, _ = reference("artf")[index]
+    frames = [Frame(i, i, np.roll(rgb, 4 * i, axis=0), None) for i in range(5)]
+    _same_tracks(frames, ClassicalConfig(), parse_box("140,25,425,240"))
