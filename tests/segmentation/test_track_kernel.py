@@ -19,6 +19,7 @@ from kerchief.segmentation.classical import ClassicalConfig, ClassicalTracker
 from kerchief.segmentation.frame_pass import FramePass
 from kerchief.segmentation.synthetic import StarScene
 from kerchief.types import Frame
+from machine_code import needs_avx
 
 FAST, REF = FramePass(5, 64, "numba"), FramePass(5, 64, "numpy")
 
@@ -177,3 +178,36 @@ def test_real_photographs_tracked_on_colour_alone_are_equal(index):
     _, rgb, _, _ = reference("artf")[index]
     frames = [Frame(i, i, np.roll(rgb, 4 * i, axis=0), None) for i in range(5)]
     _same_tracks(frames, ClassicalConfig(), parse_box("140,25,425,240"))
+
+
+def test_the_colour_grid_distances_equal_einsum():
+    """The compiled Mahalanobis distances are the same numbers NumPy's einsum gives (the
+    colour tables, built from them, stay what they were)."""
+    from kerchief.segmentation.colour import _GRID
+    from kerchief.segmentation.track_kernel import mahalanobis
+
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        a = rng.normal(size=(3, 3))
+        cov = a @ a.T * rng.uniform(10, 3000) + np.eye(3) * 16
+        mean, inv = rng.uniform(0, 255, 3), np.linalg.inv(cov)
+        d = _GRID - mean
+        assert np.array_equal(mahalanobis(_GRID, mean, inv), np.einsum("ij,jk,ik->i", d, inv, d))
+
+
+@needs_avx
+def test_the_bit_packed_morphology_is_packed_vector_code():
+    """The word-wise OR / AND and shifts of the bit-packed rows: 64 pixels a word, and
+    several words a vector instruction."""
+    import re
+
+    import numba
+
+    from kerchief.segmentation import track_kernel as tk
+
+    fn = numba.njit(nogil=True, error_model="numpy")(tk.morph_bits.py_func)  # uncached: asm
+    src = np.zeros((10, 8), np.uint64)
+    fn(src, 500, *FAST._element, False, np.zeros((2, 10, 8), np.uint64), src.copy())
+    asm = next(iter(fn.inspect_asm().values()))
+    packed = re.findall(r"^\s*vp(or|and|srlv?q|sllv?q)\w*\s.*%[yz]mm", asm, re.M)
+    assert len(packed) >= 8, f"only {len(packed)} packed integer ops in the morphology"

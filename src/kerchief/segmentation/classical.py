@@ -59,7 +59,7 @@ class ClassicalTracker:
         self._next_shape: tuple[float, float, float] | None = None
         self._areas: deque[int] = deque(maxlen=self.config.area_history)
         self._good: GoodState | None = None
-        self._last_window: tuple[int, int, int, int] | None = None
+        self._mask_box: tuple[int, int, int, int] | None = None  # the last mask lies in it
         self._last_init = -(10**9)  # frame count of the last (re-)initialisation attempt
         self.last_confidence = math.nan
         self.last_flags = ""
@@ -216,7 +216,7 @@ class ClassicalTracker:
     def _classify(self, frame: Frame, prev: np.ndarray | None) -> np.ndarray:
         h, w = frame.color.shape[:2]
         win = self._window(h, w) if prev is not None else None
-        self._last_window = None
+        self._mask_box = None
         if win is not None:
             y0, y1, x0, x1 = win
             color = np.ascontiguousarray(frame.color[y0:y1, x0:x1])
@@ -233,11 +233,13 @@ class ClassicalTracker:
                 or (x1 < w and part[:, -1].any())
             )
             if not inner_edges:
-                self._last_window = win  # where the mask's pixels lie
+                self._mask_box = self._pass.kept_box  # where the mask's pixels lie
                 return mask
             self._next_shape = None  # the window cut the cloth: the whole frame decides
         candidates = self._candidates(np.ascontiguousarray(frame.color), frame.depth)
-        return self._pick_region(self._clean(candidates), prev)
+        mask = self._pick_region(self._clean(candidates), prev)
+        self._mask_box = self._pass.kept_box
+        return mask
 
     def step(self, frame: Frame, prompt: Prompt | None = None) -> np.ndarray:
         """Mask of one frame; the first call (or any call before a model exists)
@@ -260,7 +262,7 @@ class ClassicalTracker:
             self._learn(frame, mask)
         else:
             self.frames_seen += 1
-        self._update_depth_ref(mask, frame.depth, None if drift else self._last_window)
+        self._update_depth_ref(mask, frame.depth, self._mask_box)  # held masks lie inside
         lost = bool(LOST & set(flags))
         good = self._good
         if lost and good is not None and self.frames_seen - self._last_init > cfg.reinit_gap_frames:

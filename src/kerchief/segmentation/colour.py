@@ -11,6 +11,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from kerchief.segmentation.track_kernel import mahalanobis
+
 _BINS = 32  # per channel: 32^3 colour cells, each 8 levels wide
 _MAX_SAMPLES = 20_000  # pixels per class and frame used to fit a colour model
 _LLR_THRESHOLD = 0.0  # log-likelihood ratio above which a colour is cloth (equal priors)
@@ -46,9 +48,7 @@ class _Gaussian:
 
 
 def _log_density(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    inv = np.linalg.inv(cov)
-    d = x - mean
-    maha = np.einsum("ij,jk,ik->i", d, inv, d)
+    maha = mahalanobis(x, np.asarray(mean, np.float64), np.linalg.inv(cov))
     return -0.5 * (maha + np.log(np.linalg.det(cov)))
 
 
@@ -57,10 +57,14 @@ _GRID = (
 ) * (256 / _BINS)
 
 
-def _subsample(pixels: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    if pixels.shape[0] > _MAX_SAMPLES:
-        pixels = pixels[rng.choice(pixels.shape[0], _MAX_SAMPLES, replace=False)]
-    return pixels
+def _samples(color: np.ndarray, where: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``color[where]``, at most _MAX_SAMPLES of its rows drawn without replacement: the
+    same rows in the same order, but only the drawn pixels are gathered (a frame's
+    background is ~10x more pixels than are kept)."""
+    at = np.flatnonzero(where)
+    if at.size > _MAX_SAMPLES:
+        at = at[rng.choice(at.size, _MAX_SAMPLES, replace=False)]
+    return color.reshape(-1, 3)[at]
 
 
 class ColourModel:
@@ -83,13 +87,12 @@ class ColourModel:
         """Add the pixels of ``cloth``/``background`` to the statistics (after scaling the
         old ones by ``keep``: < 1 forgets slowly) and rebuild the LUT."""
         rng = np.random.default_rng(seed)
-        fg, bg = color[cloth], color[background]
-        if fg.shape[0] < 16 or bg.shape[0] < 16:
+        if np.count_nonzero(cloth) < 16 or np.count_nonzero(background) < 16:
             return
         self.cloth.decay(keep)
         self.background.decay(keep)
-        self.cloth.add(_subsample(fg, rng))
-        self.background.add(_subsample(bg, rng))
+        self.cloth.add(_samples(color, cloth, rng))
+        self.background.add(_samples(color, background, rng))
         mean_f, cov_f = self.cloth.mean_cov(self.shading_spread)
         mean_b, cov_b = self.background.mean_cov()
         # One covariance for both classes (the average, not count-weighted): the boundary
@@ -138,8 +141,7 @@ def mixture_log_density(x: np.ndarray, model: np.ndarray, floor: float = 0.0) ->
     for j in range(k):
         if weights[j] <= 0:
             continue
-        d = x - means[j]
-        maha = np.einsum("ij,jk,ik->i", d, np.linalg.inv(covs[j]), d)
+        maha = mahalanobis(x, means[j], np.linalg.inv(covs[j]))
         out = np.logaddexp(out, np.log(weights[j]) - 0.5 * (maha + np.log(np.linalg.det(covs[j]))))
     return out
 
@@ -195,8 +197,8 @@ class MixtureColourModel:
         if keep >= 1.0:
             return
         rng = np.random.default_rng(seed)
-        fg = fit_mixture(_subsample(color[cloth], rng)[:5000], self.components, seed)
-        bg = fit_mixture(_subsample(color[background], rng)[:5000], self.components, seed + 1)
+        fg = fit_mixture(_samples(color, cloth, rng)[:5000], self.components, seed)
+        bg = fit_mixture(_samples(color, background, rng)[:5000], self.components, seed + 1)
         if fg is None or bg is None:
             return
         self.log_cloth = keep * self.log_cloth + (1 - keep) * mixture_log_density(
@@ -212,7 +214,7 @@ class MixtureColourModel:
         saw only the box's surroundings, the tracker classifies a wider window, so the
         background is the union of both (the larger of the two densities)."""
         rng = np.random.default_rng(seed)
-        bg = fit_mixture(_subsample(color[background], rng)[:5000], self.components, seed)
+        bg = fit_mixture(_samples(color, background, rng)[:5000], self.components, seed)
         if bg is None:
             return
         self.log_background = np.maximum(

@@ -15,7 +15,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from kerchief.metrics.kernel_common import middle, thread_buffer
+from kerchief.metrics.kernel_common import thread_buffer
 from kerchief.segmentation import track_kernel as tk
 from kerchief.segmentation.depth_band import depth_band, gate
 
@@ -92,6 +92,8 @@ class FramePass:
         if backend not in ("numba", "numpy"):
             raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
         self.backend = backend
+        # (y0, y1, x0, x1) in the frame of the regions the last pick kept, None if none
+        self.kept_box: tuple[int, int, int, int] | None = None
         self.min_region_px = min_region_px
         self.kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (morph_px, morph_px))
         ys, xs = np.nonzero(self.kernel)  # each row of an ellipse is one span of columns
@@ -177,6 +179,7 @@ class FramePass:
         (:func:`choose`); ``offset`` (x, y) of the window in the frame; ``out``: the
         (zeroed) bool array to write the mask into, e.g. the window of a frame's mask."""
         out = np.zeros(mask_u8.shape, bool) if out is None else out
+        self.kept_box = None
         if self.backend == "numpy":
             return self._pick_numpy(mask_u8, prev, prev_shape, seeds, offset, out)
         h, w = mask_u8.shape
@@ -208,6 +211,7 @@ class FramePass:
 
         keep, shape = choose(regions, prev_shape, label_at, seeds, self.min_region_px)
         tk.paint(runs, nr, keep[rank], out)
+        self.kept_box = _box(regions, keep)
         return out, shape
 
     def _pick_numpy(self, mask_u8, prev, prev_shape, seeds, offset, out):
@@ -240,24 +244,33 @@ class FramePass:
 
         keep, shape = choose(regions, prev_shape, label_at, seeds, self.min_region_px)
         out[...] = keep[labels]
+        self.kept_box = _box(regions, keep)
         return out, shape
 
     # -- the cloth's depth --------------------------------------------------------------
     def median_depth(self, mask: np.ndarray, depth: np.ndarray, box=None) -> float | None:
         """Median of the mask's positive (finite) depths, None if it has none; ``box``
         (y0, y1, x0, x1): where the mask's pixels lie, if known."""
-        if self.backend == "numba" and np.issubdtype(depth.dtype, np.integer):
+        if self.backend == "numba" and depth.dtype == np.uint16:
             h, w = mask.shape
             y0, y1, x0, x1 = box if box is not None else (0, h, 0, w)
-            buf = thread_buffer("depths", (y1 - y0) * (x1 - x0), np.float64)
-            n = tk.positive_depths(depth, mask, y0, y1, x0, x1, buf)
+            counts = thread_buffer("depth_counts", 65536, np.int64)
+            n, lo, hi = tk.median_depth(depth, mask, y0, y1, x0, x1, counts)
             if n == 0:
                 return None
-            lo, hi = middle(buf, n)
             return float(hi if n % 2 else (lo + hi) / 2.0)
         z = depth[mask]
         z = z[z > 0] if np.issubdtype(z.dtype, np.integer) else z[np.isfinite(z) & (z > 0)]
         return float(np.median(z)) if z.size else None
+
+
+def _box(regions: Regions, keep: np.ndarray) -> tuple[int, int, int, int] | None:
+    k = np.flatnonzero(keep[1:])
+    if not k.size:
+        return None
+    y0, x0 = int(regions.top[k].min()), int(regions.left[k].min())
+    y1 = int((regions.top[k] + regions.height[k]).max())
+    return y0, y1, x0, int((regions.left[k] + regions.width[k]).max())
 
 
 def _band_limits(dtype, ref: float, band_m: float, depth_scale: float):

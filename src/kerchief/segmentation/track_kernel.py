@@ -39,11 +39,8 @@ def candidates(color, lut, depth, has_depth, float_depth, lo, hi, behind, lead, 
     ``prefix`` (h, w + 1) int32, ``lag`` (h w) int64. Returns the number of pixels set."""
     h, w = out.shape
     n_sure, n_lag = 0, 0
-    count = has_depth and lead >= 1  # per-row prefix counts of the band's pixels
     for r in range(h):
-        row, pre = out[r], prefix[r]
-        run = 0
-        pre[0] = 0
+        row = out[r]
         for c in range(w):
             cell = ((np.int32(color[r, c, 0]) >> 3) << 10) | ((np.int32(color[r, c, 1]) >> 3) << 5)
             v = 0
@@ -58,14 +55,14 @@ def candidates(color, lut, depth, has_depth, float_depth, lo, hi, behind, lead, 
                 else:
                     v = 1
             row[c] = v
-            run += v
-            if count:
-                pre[c + 1] = run
-        n_sure += run
-    if n_lag == 0 or not count or n_sure == 0:
+            n_sure += v
+    if n_lag == 0 or lead < 1 or n_sure == 0:
         return n_sure
-    # within lead of a band pixel: some row r + dy (|dy| <= lead) has one within
-    # isqrt(lead^2 - dy^2) columns (the exact Euclidean test); read from the prefix counts
+    for r in range(h):  # per-row prefix counts of the band's pixels
+        row, pre = out[r], prefix[r]
+        pre[0] = 0
+        for c in range(w):
+            pre[c + 1] = pre[c] + row[c]
     spans = np.empty(lead + 1, np.int64)
     for dy in range(lead + 1):  # isqrt(lead^2 - dy^2), exactly
         left, s = lead * lead - dy * dy, np.int64(np.sqrt(np.float64(lead * lead - dy * dy)))
@@ -243,13 +240,43 @@ def paint(runs, nr, keep, out):
 
 
 @numba.njit(**_JIT)
-def positive_depths(depth, mask, r0, r1, c0, c1, buf):
-    """buf[:n] = depth at the pixels of ``mask`` in rows [r0, r1), columns [c0, c1) whose
-    (integer) depth is > 0, in raster order. Returns n."""
+def median_depth(depth, mask, r0, r1, c0, c1, counts):
+    """(n, lower and upper middle value) of the uint16 depths > 0 at the pixels of ``mask``
+    in rows [r0, r1), columns [c0, c1), by counting: ``counts`` (65536,) int64 scratch."""
+    counts[:] = 0
     n = 0
     for r in range(r0, r1):
         for c in range(c0, c1):
-            if mask[r, c] and depth[r, c] > 0:
-                buf[n] = depth[r, c]
-                n += 1
-    return n
+            d = depth[r, c]
+            on = mask[r, c] & (d > 0)
+            counts[d] += on
+            n += on
+    if n == 0:
+        return 0, 0.0, 0.0
+    lo_k, hi_k = (n - 1) // 2, n // 2  # 0-based ranks of the two middle values
+    lo = hi = -1
+    seen = 0
+    for v in range(1, counts.size):
+        seen += counts[v]
+        if lo < 0 and seen > lo_k:
+            lo = v
+        if seen > hi_k:
+            hi = v
+            break
+    return n, np.float64(lo), np.float64(hi)
+
+
+@numba.njit(**_JIT)
+def mahalanobis(x, mean, inv):
+    """(x_i - mean)^T inv (x_i - mean) for each row of x (n, 3) float64: the sum in the
+    order ``np.einsum("ij,jk,ik->i", d, inv, d)`` makes it, so the same numbers (test),
+    ~15x faster on the 32^3 colour grid."""
+    out = np.empty(x.shape[0])
+    for i in range(x.shape[0]):
+        acc = 0.0
+        for j in range(3):
+            dj = x[i, j] - mean[j]
+            for k in range(3):
+                acc += dj * inv[j, k] * (x[i, k] - mean[k])
+        out[i] = acc
+    return out
