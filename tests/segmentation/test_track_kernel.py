@@ -42,6 +42,21 @@ def test_closing_and_opening_equal_opencv(morph_px):
             assert np.array_equal(fast.clean(m), ref.clean(m)), (h, w, density)
 
 
+@pytest.mark.parametrize("size", [3, 5, 11, 13])
+def test_bit_packed_dilation_and_erosion_equal_opencv(size):
+    """The soft edge's band and sure masks (5 and 11 px ellipses) and other sizes."""
+    from kerchief.segmentation import bitmorph
+
+    rng = np.random.default_rng(size)
+    element = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    for h, w in [(2, 5), (17, 64), (50, 191), (260, 257)]:
+        m = _blobs(rng, h, w, 0.5)
+        words = bitmorph.pack(m)
+        for erosion, ref in ((False, cv2.dilate(m, element)), (True, cv2.erode(m, element))):
+            got = bitmorph.unpack(bitmorph.morph(words, w, bitmorph.ellipse(size), erosion), w)
+            assert np.array_equal(got, ref), (h, w, erosion)
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_region_picking_equals_opencv_labels(seed):
     """The same regions kept, the same centroid and reach, including the ties that only
@@ -203,9 +218,9 @@ def test_the_bit_packed_morphology_is_packed_vector_code():
 
     import numba
 
-    from kerchief.segmentation import track_kernel as tk
+    from kerchief.segmentation import bitmorph
 
-    fn = numba.njit(nogil=True, error_model="numpy")(tk.morph_bits.py_func)  # uncached: asm
+    fn = numba.njit(nogil=True, error_model="numpy")(bitmorph.morph_bits.py_func)  # uncached
     src = np.zeros((10, 8), np.uint64)
     fn(src, 500, *FAST._element, False, np.zeros((2, 10, 8), np.uint64), src.copy())
     asm = next(iter(fn.inspect_asm().values()))

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from kerchief.metrics.kernel_common import thread_buffer
+from kerchief.segmentation import bitmorph
 from kerchief.segmentation import track_kernel as tk
 from kerchief.segmentation.depth_band import depth_band, gate
 
@@ -96,17 +97,7 @@ class FramePass:
         self.kept_box: tuple[int, int, int, int] | None = None
         self.min_region_px = min_region_px
         self.kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (morph_px, morph_px))
-        ys, xs = np.nonzero(self.kernel)  # each row of an ellipse is one span of columns
-        anchor = morph_px // 2
-        rows = np.unique(ys)
-        spans = [(xs[ys == r].min() - anchor, xs[ys == r].max() - anchor) for r in rows]
-        distinct = sorted(set(spans))
-        self._element = (
-            (rows - anchor).astype(np.int64),
-            np.array([distinct.index(sp) for sp in spans], np.int64),
-            np.array([lo for lo, _ in distinct], np.int64),
-            np.array([hi for _, hi in distinct], np.int64),
-        )
+        self._element = bitmorph.ellipse(morph_px)
 
     # -- candidates: colour and depth band ----------------------------------------------
     def candidates(
@@ -154,16 +145,11 @@ class FramePass:
         if self.backend == "numpy":
             m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, self.kernel)
             return cv2.morphologyEx(m, cv2.MORPH_OPEN, self.kernel)
-        h, w = m.shape
-        nw = (w + 63) // 64
-        a = np.zeros((h, nw * 8), np.uint8)  # bit-packed rows, 64 pixels a word
-        a[:, : (w + 7) // 8] = np.packbits(m, axis=1, bitorder="little")
-        a, b = a.view(np.uint64), np.empty((h, nw), np.uint64)
-        rows = thread_buffer("rows", self._element[2].size * h * nw, np.uint64)
-        rows = rows[: self._element[2].size * h * nw].reshape(-1, h, nw)
-        for erosion, src, dst in ((False, a, b), (True, b, a), (True, a, b), (False, b, a)):
-            tk.morph_bits(src, w, *self._element, erosion, rows, dst)  # close, then open
-        return np.unpackbits(a.view(np.uint8), axis=1, count=w, bitorder="little")
+        w, el = m.shape[1], self._element
+        words = bitmorph.pack(m)
+        for erosion in (False, True, True, False):  # closing, then opening
+            words = bitmorph.morph(words, w, el, erosion)
+        return bitmorph.unpack(words, w)
 
     # -- regions ------------------------------------------------------------------------
     def pick(

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from kerchief.metrics.kernel_common import bbox
+from kerchief.segmentation import bitmorph
 
 BAND_PX = 2  # soft band either side of the binary edge
 SURE_PX = 3  # sure cloth / background: this far inside / outside the edge
@@ -36,6 +37,18 @@ def _local_mean(img: np.ndarray, where: np.ndarray, k: int) -> np.ndarray:
     np.multiply(img, w[..., None], out=stack[..., :3])
     stack[..., 3] = w
     return cv2.GaussianBlur(stack, (k, k), COLOUR_SIGMA_PX)
+
+
+def _band_masks(m8: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(band, sure cloth, sure background) as 0/1 uint8, what the reference's OpenCV
+    dilations and erosions give, on bit-packed rows (:mod:`.bitmorph`)."""
+    w = m8.shape[1]
+    words = bitmorph.pack(m8)
+    near, far = bitmorph.ellipse(2 * BAND_PX + 1), bitmorph.ellipse(2 * (BAND_PX + SURE_PX) + 1)
+    band = bitmorph.morph(words, w, near, False) & ~bitmorph.morph(words, w, near, True)
+    sure_fg = bitmorph.morph(words, w, far, True)
+    sure_bg = ~bitmorph.morph(words, w, far, False)
+    return bitmorph.unpack(band, w), bitmorph.unpack(sure_fg, w), bitmorph.unpack(sure_bg, w)
 
 
 def edge_coverage(
@@ -70,25 +83,27 @@ def edge_coverage(
         out = mask.astype(np.float32)
     img = color[box] if color.dtype == np.uint8 else color[box].astype(np.float32)
 
-    def grow(px: int) -> np.ndarray:
-        return cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2))
+    if backend == "numba":  # the four masks from one bit-packed copy of the box
+        band, sure_fg, sure_bg = _band_masks(m8)
+    else:
 
-    def shrink(px: int) -> np.ndarray:
-        return cv2.erode(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2))
+        def grow(px: int) -> np.ndarray:
+            return cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2))
 
-    band = (grow(BAND_PX) > 0) & ~(shrink(BAND_PX) > 0)
-    sure_fg = shrink(BAND_PX + SURE_PX) > 0
-    sure_bg = ~(grow(BAND_PX + SURE_PX) > 0)
+        def shrink(px: int) -> np.ndarray:
+            return cv2.erode(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2))
+
+        band = (grow(BAND_PX) > 0) & ~(shrink(BAND_PX) > 0)
+        sure_fg = shrink(BAND_PX + SURE_PX) > 0
+        sure_bg = ~(grow(BAND_PX + SURE_PX) > 0)
     k = int(2 * round(3 * COLOUR_SIGMA_PX) + 1)
     if backend == "numba":
         from kerchief.segmentation.soft_edge_kernel import band_fractions
 
         taps = cv2.getGaussianKernel(k, COLOUR_SIGMA_PX, cv2.CV_64F).ravel().copy()
         acc = np.empty((8, m8.shape[1]))
-        as8 = np.uint8
         planes = np.ascontiguousarray(np.moveaxis(img, -1, 0))  # unit-stride channels
-        band_fractions(img, planes, band.view(as8), sure_fg.view(as8), sure_bg.view(as8), taps,
-                       MIN_CONTRAST, out[box], acc)  # fmt: skip
+        band_fractions(img, planes, band, sure_fg, sure_bg, taps, MIN_CONTRAST, out[box], acc)
         return out
     img = img.astype(np.float32)
     fg, bg = _local_mean(img, sure_fg, k), _local_mean(img, sure_bg, k)

@@ -5,8 +5,9 @@ each) to read the local means at the band's pixels only. Here they are computed 
 pixels alone, separably: per box row, the vertical pass runs over the runs of columns
 within the kernel's reach of a band pixel of that row (contiguous, so it packs), the
 horizontal pass at the band pixels themselves; OpenCV's kernel and reflect-101 border,
-float64 like the reference. The masks (band, sure cloth, sure background) are OpenCV's
-morphology, as in the reference. tests/segmentation/test_soft_edge.py holds the two equal.
+float64 like the reference. The masks (band, sure cloth, sure background) come from
+bit-packed morphology (:mod:`kerchief.segmentation.bitmorph`), OpenCV's bit for bit.
+tests/segmentation/test_soft_edge.py holds the two equal.
 """
 
 from __future__ import annotations

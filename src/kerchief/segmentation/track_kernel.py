@@ -10,10 +10,7 @@ distance transform, closing and opening by ``cv2.morphologyEx``, the regions by
   only at the pixels behind the band (a pixel is within L of a band pixel iff some row
   r + dy, |dy| <= L, has one within isqrt(L^2 - dy^2) columns, the exact Euclidean test
   the precise distance transform makes, read from per-row prefix counts);
-* :func:`morph_bits`: dilation and erosion on bit-packed rows (64 pixels a word): an
-  elliptic structuring element as one column span per row offset, each distinct span's
-  OR / AND of shifted words once per row, then one word-wise OR / AND per row offset;
-  OpenCV's default border (outside counts as background for dilation, cloth for erosion);
+* closing and opening on bit-packed rows (:mod:`kerchief.segmentation.bitmorph`);
 * :func:`label`: each row's runs, joined (union-find) with the runs of the row above
   they touch, then each region's statistics from its runs and its first 2x2 block, the
   order OpenCV's block-based labelling numbers regions in; :func:`paint` fills the kept
@@ -82,63 +79,6 @@ def candidates(color, lut, depth, has_depth, float_depth, lo, hi, behind, lead, 
                 kept += 1
                 break
     return n_sure + kept
-
-
-@numba.njit(**_JIT)
-def morph_bits(src, w, dys, span_at, span_lo, span_hi, erosion, rows, out):
-    """Dilation (``erosion`` False) or erosion of a bit-packed 0/1 image (h, nw) uint64,
-    bit b of word i = pixel 64 i + b of a row ``w`` pixels wide, by the structuring
-    element whose row t is offset ``dys[t]`` from the anchor and covers the column offsets
-    span_lo[s]..span_hi[s] (s = span_at[t]), as OpenCV's: out(r, c) = max (min) of
-    src(r + dy, c + dx) over the element, outside the image 0 (1). ``rows`` (n spans, h,
-    nw) scratch: each row's span-wide OR (AND) once, then a few whole-row ORs (ANDs)."""
-    h, nw = src.shape
-    ones = ~np.uint64(0)
-    fill = ones if erosion else np.uint64(0)
-    tail = np.uint64(w % 64)
-    if tail:  # bits past the row's end: the border's value
-        keep = (np.uint64(1) << tail) - np.uint64(1)
-        for r in range(h):
-            src[r, nw - 1] = (src[r, nw - 1] | ~keep) if erosion else (src[r, nw - 1] & keep)
-    for q in range(span_lo.size):
-        for r in range(h):
-            row, acc = src[r], rows[q, r]
-            for i in range(nw):
-                acc[i] = row[i]
-            for dx in range(span_lo[q], span_hi[q] + 1):
-                if dx == 0:
-                    continue
-                for i in range(nw):
-                    v = _shifted(row, i, dx, nw, fill)
-                    acc[i] = (acc[i] & v) if erosion else (acc[i] | v)
-    for r in range(h):
-        o = out[r]
-        for i in range(nw):
-            o[i] = fill
-        for t in range(dys.size):
-            p = r + dys[t]
-            if p < 0 or p >= h:
-                continue
-            a = rows[span_at[t], p]
-            if erosion:
-                for i in range(nw):
-                    o[i] &= a[i]
-            else:
-                for i in range(nw):
-                    o[i] |= a[i]
-
-
-@numba.njit(**_JIT, inline="always")
-def _shifted(row, i, dx, nw, fill):
-    """Word i of ``row`` with pixel c taking pixel c + dx (0 < |dx| < 64); past the row's
-    words, ``fill``."""
-    if dx > 0:
-        b = np.uint64(dx)
-        nxt = row[i + 1] if i + 1 < nw else fill
-        return (row[i] >> b) | (nxt << (np.uint64(64) - b))
-    b = np.uint64(-dx)
-    before = row[i - 1] if i > 0 else fill
-    return (row[i] << b) | (before >> (np.uint64(64) - b))
 
 
 @numba.njit(**_JIT)
