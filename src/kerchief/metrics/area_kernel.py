@@ -177,7 +177,8 @@ def _smooth(grid, at):
 def covered(coverage, pts, n, patch, mean_patch, g, grid):
     """sum(coverage x patch) as ``_covered_patches``: the coverage's box (> 0) with the
     valid pixels', 8 px more, cut to the image; a pixel with coverage but no patch takes
-    the normalised Gaussian of the patches around it (else ``mean_patch``)."""
+    the normalised Gaussian of the patches around it (else ``mean_patch``). ``grid``
+    (>= 2 h w) must be all zeros, and is left so."""
     h, w = coverage.shape
     r0, r1, c0, c1 = bbox(coverage)
     if r1 == 0:  # no coverage: the valid pixels' box alone
@@ -189,8 +190,8 @@ def covered(coverage, pts, n, patch, mean_patch, g, grid):
     r0, c0 = max(r0 - 8, 0), max(c0 - 8, 0)
     r1, c1 = min(r1 + 9, h), min(c1 + 9, w)
     bh, bw = r1 - r0, c1 - c0
-    for j in range(bh * bw * 2):
-        grid[j] = 0.0
+    # grid is all zeros on entry (allocated so, and cleared below): writing the patches
+    # and clearing them after costs 2n stores, not the box's 2 bh bw (a 1.2 MB fill)
     for i in range(n):
         at = ((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2
         grid[at] = patch[i]
@@ -221,6 +222,10 @@ def covered(coverage, pts, n, patch, mean_patch, g, grid):
                     sw += g[a] * hw_
                 own = sv / max(sw, 1e-3) if sw > 1e-3 else mean_patch
             total += cov * own
+    for i in range(n):
+        at = ((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2
+        grid[at] = 0.0
+        grid[at + 1] = 0.0
     return total
 
 
@@ -261,6 +266,6 @@ def per_pixel(mask, depth, depth_scale, cx, cy, coverage, *, min_fit, flying_rel
     if coverage is None:
         return mask_px, n, median_m, mean_patch, None
     h, w = mask.shape
-    grid = thread_buffer("cgrid", 2 * h * w, np.float64)
+    grid = thread_buffer("cgrid", 2 * h * w, np.float64, zero=True)  # covered keeps it zero
     weighted = covered(coverage, pts, n, patch, mean_patch, g, grid)
     return mask_px, n, median_m, mean_patch, float(weighted)

@@ -11,12 +11,13 @@ import numpy as np
 _LOCAL = threading.local()
 
 
-def thread_buffer(name: str, size: int, dtype) -> np.ndarray:
+def thread_buffer(name: str, size: int, dtype, zero: bool = False) -> np.ndarray:
     """A thread's grow-only scratch array of at least ``size`` items (no per-frame allocation
-    once the largest frame has been seen)."""
+    once the largest frame has been seen); ``zero``: allocated zeroed, for a user that
+    keeps it zero between its calls (it clears what it wrote)."""
     buf = getattr(_LOCAL, name, None)
     if buf is None or buf.size < size:
-        buf = np.empty(max(size, 1), dtype)
+        buf = (np.zeros if zero else np.empty)(max(size, 1), dtype)
         setattr(_LOCAL, name, buf)
     return buf
 
