@@ -48,8 +48,9 @@ def test_the_measuring_passes_blur_in_packed_vector_code():
         return len(re.findall(r"^\s*v(fmadd\w*|mul|add)pd\s.*%[yz]mm", asm, re.M))
 
     g, grid = ak.gaussian_taps(2.0), np.zeros((20, 40))
-    assert packed_ops(ak.blur_rows.py_func, grid, grid.copy(), 2, g) >= 8
-    assert packed_ops(ak.blur_cols.py_func, grid, grid.copy(), g) >= 8
+    lo, hi = np.zeros(20, np.int64), np.full(20, 20, np.int64)
+    assert packed_ops(ak.blur_rows.py_func, grid, grid.copy(), 2, g, lo, hi) >= 8
+    assert packed_ops(ak.blur_cols.py_func, grid, grid.copy(), 2, g, lo, hi) >= 8
     planes, w = np.zeros((3, 30, 30), np.uint8), np.zeros((30, 30), np.uint8)
     acc = np.zeros((8, 30))
     assert (

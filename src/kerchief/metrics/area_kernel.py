@@ -139,8 +139,20 @@ def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, wor
         _plain(pts, n, patch)
         return 0
     g2, t2 = grid[: gh * gw * 2].reshape(gh, gw * 2), tmp[: gh * gw * 2].reshape(gh, gw * 2)
-    blur_rows(g2, t2, 2, g)
-    blur_cols(t2, g2, g)
+    # the Gaussian only where the cloth is: each grid row's valid pixels span [lo, hi)
+    # (its input is 0 elsewhere); read below at valid pixels and their 4 neighbours only
+    lo, hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
+    for i in range(n):
+        gr, gc = int(pts[0, i]) - gr0, int(pts[1, i]) - gc0
+        lo[gr], hi[gr] = min(lo[gr], gc), max(hi[gr], gc + 1)
+    need_lo, need_hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
+    for r in range(gh):
+        for q in range(max(0, r - 1), min(gh, r + 2)):
+            if lo[q] < hi[q]:
+                need_lo[r] = min(need_lo[r], max(0, lo[q] - 1))
+                need_hi[r] = max(need_hi[r], min(gw, hi[q] + 1))
+    blur_rows(g2, t2, 2, g, lo, hi)
+    blur_cols(t2, g2, 2, g, need_lo, need_hi)
     for i in range(n):
         at = (int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0
         sup = grid[2 * at + 1] > 0.05

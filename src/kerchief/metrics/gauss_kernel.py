@@ -23,10 +23,12 @@ def gaussian_taps(sigma_px: float) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def blur_rows(src, dst, ch, g):
+def blur_rows(src, dst, ch, g, lo_px, hi_px):
     """dst = src (h, w * ch) filtered along each row by g (odd length), reflect-101 at the
-    ends: one tap at a time over the whole row (contiguous, so it packs), then the few
-    pixels whose taps reach past an end again, reflected."""
+    ends: one tap at a time over the row (contiguous, so it packs), then the few pixels
+    whose taps reach past an end again, reflected. src's row r is zero outside pixels
+    [lo_px[r], hi_px[r]) (empty: lo >= hi), so dst is computed only within the taps' reach
+    of them and is exactly 0 elsewhere (each computed element as over the whole row)."""
     h, wc = src.shape
     w = wc // ch
     k = g.size // 2
@@ -34,13 +36,16 @@ def blur_rows(src, dst, ch, g):
         s, d = src[r], dst[r]
         for j in range(wc):
             d[j] = 0.0
+        if lo_px[r] >= hi_px[r]:
+            continue
+        a, b = max(0, lo_px[r] - k) * ch, min(w, hi_px[r] + k) * ch
         # four taps a pass (one load and store of the output per four taps); the ends
         # of the row, where a tap falls outside, are redone below
         t = 0
         while t + 4 <= g.size:
             g0, g1, g2, g3 = g[t], g[t + 1], g[t + 2], g[t + 3]
             o0 = (t - k) * ch
-            lo, hi = max(0, -o0), min(wc, wc - o0 - 3 * ch)
+            lo, hi = max(a, -o0), min(b, wc - o0 - 3 * ch)
             dv = d[lo:hi]
             v0, v1 = s[lo + o0 : hi + o0], s[lo + o0 + ch : hi + o0 + ch]
             v2, v3 = s[lo + o0 + 2 * ch : hi + o0 + 2 * ch], s[lo + o0 + 3 * ch : hi + o0 + 3 * ch]
@@ -49,7 +54,7 @@ def blur_rows(src, dst, ch, g):
             t += 4
         while t < g.size:
             gt, off = g[t], (t - k) * ch
-            lo, hi = max(0, -off), min(wc, wc - off)
+            lo, hi = max(a, -off), min(b, wc - off)
             dv, sv = d[lo:hi], s[lo + off : hi + off]
             for j in range(hi - lo):
                 dv[j] += gt * sv[j]
@@ -69,17 +74,22 @@ def blur_rows(src, dst, ch, g):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def blur_cols(src, dst, g):
+def blur_cols(src, dst, ch, g, lo_px, hi_px):
     """dst = src (h, w * ch) filtered along each column by g, reflect-101: whole rows at a
-    time (contiguous, so the inner loop packs)."""
+    time (contiguous, so the inner loop packs), in row r only at pixels [lo_px[r],
+    hi_px[r]) (the rest 0: where the caller reads nothing)."""
     h, wc = src.shape
     k = g.size // 2
     for r in range(h):
         d = dst[r]
         for j in range(wc):
             d[j] = 0.0
+        a, b = lo_px[r] * ch, hi_px[r] * ch
+        if a >= b:
+            continue
+        dv = d[a:b]
         t = 0
-        while t < g.size:  # four taps (rows) a pass, as in _blur_rows
+        while t < g.size:  # four taps (rows) a pass, as in blur_rows
             m = min(4, g.size - t)
             v0, v1, v2, v3 = src[reflect(r + t - k, h)], src[0], src[0], src[0]
             g0, g1, g2, g3 = g[t], 0.0, 0.0, 0.0
@@ -89,12 +99,13 @@ def blur_cols(src, dst, g):
                 v2, g2 = src[reflect(r + t + 2 - k, h)], g[t + 2]
             if m > 3:
                 v3, g3 = src[reflect(r + t + 3 - k, h)], g[t + 3]
+            v0, v1, v2, v3 = v0[a:b], v1[a:b], v2[a:b], v3[a:b]
             if m == 4:
-                for j in range(wc):
-                    d[j] += g0 * v0[j] + g1 * v1[j] + g2 * v2[j] + g3 * v3[j]
+                for j in range(b - a):
+                    dv[j] += g0 * v0[j] + g1 * v1[j] + g2 * v2[j] + g3 * v3[j]
             else:
-                for j in range(wc):
-                    d[j] += g0 * v0[j] + g1 * v1[j] + g2 * v2[j]
+                for j in range(b - a):
+                    dv[j] += g0 * v0[j] + g1 * v1[j] + g2 * v2[j]
             t += m
 
 
