@@ -1,6 +1,7 @@
 """Segmentation speed, printed side by side in one run (not a timed test).
 
-* classical segmenter, frames/s at 640x480 on one thread (OpenCV threads set to 1);
+* classical segmenter, frames/s at 640x480 on one thread (OpenCV threads set to 1), and
+  its thread CPU ms a frame after the first (``classical_ms_per_frame`` in results.json);
 * SAM-2.1 tiny (random weights: speed does not depend on them) seconds per tracked frame
   at image sizes 256 and 1024 on CPU, once its 7-frame memory bank is full;
 * the same on CUDA, as frames/s, when a GPU is visible.
@@ -16,26 +17,43 @@ import time
 from pathlib import Path
 
 import cv2
+import numpy as np
 
+import figures
 from kerchief.segmentation import ClassicalSegmenter
 from kerchief.segmentation.evaluate import iou
 from kerchief.segmentation.synthetic import StarScene
 
 
 def bench_classical(n: int) -> None:
+    """Frames/s of the whole sequence, and thread CPU ms per frame after the first: the
+    first frame is the initialisation and, once per process, the compiled kernels' load
+    from Numba's cache (reported apart, in s)."""
     cv2.setNumThreads(1)
     scene = StarScene()
     pairs = list(scene.frames(n))
     frames = [f for f, _ in pairs]
+    load = figures.load_avg()
     start, cpu_start = time.perf_counter(), time.process_time()
-    masks = [r.mask for r in ClassicalSegmenter().segment(frames)]
+    masks, ticks = [], [time.thread_time()]
+    for result in ClassicalSegmenter().segment(frames):
+        masks.append(result.mask)
+        ticks.append(time.thread_time())
     dt, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     worst = min(iou(m, t) for m, (_, t) in zip(masks, pairs, strict=True))
+    per_frame = np.diff(ticks) * 1e3
+    steady_ms, median_ms = float(per_frame[1:].mean()), float(np.median(per_frame[1:]))
+    load = max(load, figures.load_avg())
     print(
         f"classical  640x480  1 thread : {n / dt:7.1f} frames/s  "
         f"({1000 * dt / n:.2f} ms/frame wall, {n / cpu:.1f} frames/s of CPU time; "
-        f"worst IoU {worst:.3f}, {n} frames)"
+        f"worst IoU {worst:.3f}, {n} frames)\n"
+        f"           after the first frame: {steady_ms:.2f} ms CPU a frame (median "
+        f"{median_ms:.2f}); first frame {per_frame[0] / 1e3:.2f} s; load average {load:.1f}"
     )
+    figures.record(classical_ms_per_frame=steady_ms, classical_median_ms=median_ms,
+                   classical_first_frame_s=float(per_frame[0] / 1e3),
+                   classical_worst_iou=float(worst), segmentation_load_avg=load)  # fmt: skip
 
 
 def bench_sam2(n: int, sizes: list[int]) -> None:

@@ -122,7 +122,7 @@ class FramePass:
         h, w = color.shape[:2]
         out = np.empty((h, w), np.uint8)
         has_depth = depth is not None and depth_ref is not None
-        lo = hi = behind = 0.0
+        lo = hi = behind = 0
         float_depth = False
         if has_depth:
             lo, hi, behind, float_depth = _band_limits(depth.dtype, depth_ref, band_m, depth_scale)
@@ -131,6 +131,8 @@ class FramePass:
         prefix = thread_buffer("prefix", h * (w + 1), np.int32)[: h * (w + 1)].reshape(h, w + 1)
         lag = thread_buffer("lag", h * w, np.int64)
         depth_arr = depth if has_depth else np.zeros((1, 1), np.uint16)
+        if not float_depth:  # one compiled version: integer limits for integer depth
+            lo, hi, behind = int(lo), int(hi), int(behind)
         if float_depth and depth_arr.dtype != np.float32:  # the reference compares float32
             depth_arr = depth_arr.astype(np.float32)
         tk.candidates(color, lut, depth_arr, has_depth, float_depth, lo, hi, behind, lead,
@@ -261,10 +263,12 @@ def _box(regions: Regions, keep: np.ndarray) -> tuple[int, int, int, int] | None
 
 def _band_limits(dtype, ref: float, band_m: float, depth_scale: float):
     """(lo, hi, behind, float depth) such that lo <= d <= hi is what ``cv2.inRange`` keeps
-    and d > behind what the reference's comparison calls behind, for depth d as float64."""
-    if np.issubdtype(dtype, np.integer):  # inRange rounds the bounds (half to even)
+    and d > behind what the reference's comparison calls behind: integers for integer
+    depth (inRange rounds its bounds half to even; d > x is d > floor(x)), float32 values
+    (as float) for float depth."""
+    if np.issubdtype(dtype, np.integer):
         band = band_m / depth_scale
-        return float(round(max(1.0, ref - band))), float(round(ref + band)), ref + band, False
+        return round(max(1.0, ref - band)), round(ref + band), math.floor(ref + band), False
     f32 = np.float32  # float32 depth: the bounds and the comparison in float32
     lo, hi, behind = f32(ref - band_m), f32(ref + band_m), f32(ref + band_m)
     return float(lo), float(hi), float(behind), True

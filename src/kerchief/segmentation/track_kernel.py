@@ -43,7 +43,7 @@ def candidates(color, lut, depth, has_depth, float_depth, lo, hi, behind, lead, 
             v = 0
             if lut[cell | (np.int32(color[r, c, 2]) >> 3)]:
                 if has_depth:
-                    d = np.float64(depth[r, c])
+                    d = depth[r, c]  # integer depth against integer limits: no conversion
                     if (not d > 0 if float_depth else d == 0) or (lo <= d <= hi):
                         v = 1
                     elif d > behind:
