@@ -40,11 +40,18 @@ def _rot_y(deg: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize("fill", [True, False])
-def test_same_camera_is_the_identity(fill):
+@pytest.mark.parametrize(
+    "k, top",
+    [
+        (_k(), 4000),
+        # float32 corners: 1280 px wide, an off-grid centre and the whole uint16 range
+        (_k(w=1280, h=720, fx=1203.0, fy=1203.0, cx=639.87, cy=359.29), 65535),
+    ],
+)
+def test_same_camera_is_the_identity(fill, k, top):
     rng = np.random.default_rng(3)
-    depth = rng.integers(300, 4000, size=(240, 320)).astype(np.uint16)
+    depth = rng.integers(300, top, size=(k.height, k.width)).astype(np.uint16)
     depth[rng.random(depth.shape) < 0.2] = 0  # holes stay holes
-    k = _k()
     assert not needs_registration(k, k, I3, ZERO)
     out = register_depth_to_color(depth, k, k, I3, ZERO, fill_splat_gaps=fill)
     np.testing.assert_array_equal(out, depth)
@@ -272,11 +279,13 @@ def test_agrees_with_rs_align_on_a_real_d435_recording(requires_pyrealsense2):
 
 @pytest.mark.parametrize("fill", [True, False])
 @pytest.mark.parametrize("z_frame", ["color", "depth"])
-def test_compiled_path_equals_the_numpy_reference(fill, z_frame):
+@pytest.mark.parametrize("color_f", [(613.2, 613.0), (1641.0, 1093.0)])
+def test_compiled_path_equals_the_numpy_reference(fill, z_frame, color_f):
     """The default (Numba, one pass) and the NumPy reference give the same image, on a
-    D435-like pair of cameras and a scene with steps, holes and grazing depth."""
+    D435-like pair of cameras and a scene with steps, holes and grazing depth; and with a
+    long colour lens, whose 3-5 pixel wide footprints take the kernel's other splat paths."""
     dk = Intrinsics(640, 480, 390.4, 390.4, 320.5, 238.7, 0.001)
-    ck = Intrinsics(640, 480, 613.2, 613.0, 323.1, 240.9, 0.001)
+    ck = Intrinsics(640, 480, *color_f, 323.1, 240.9, 0.001)
     rng = np.random.default_rng(7)
     depth = (1480 + rng.normal(0, 20, (480, 640))).astype(np.uint16)
     depth[100:200, 150:300] = 600  # a near box: occlusion and a shadow band
@@ -286,3 +295,34 @@ def test_compiled_path_equals_the_numpy_reference(fill, z_frame):
     ref = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame, backend="numpy")
     fast = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame)
     np.testing.assert_array_equal(fast, ref)
+
+
+def _rotation(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues: the rotation by |rotvec| radians about rotvec."""
+    angle = float(np.linalg.norm(rotvec))
+    kx, ky, kz = rotvec / angle
+    k = np.array([[0, -kz, ky], [kz, 0, -kx], [-ky, kx, 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_compiled_path_equals_the_numpy_reference_on_random_cameras(seed):
+    """Random sizes, focal lengths, centres, depth scales, rotations (~17 deg) and baselines
+    (~0.2 m, points behind the colour camera included): every path of the kernel (both
+    splats, cut and dropped footprints, both z frames) stays equal to the reference."""
+    rng = np.random.default_rng(seed)
+    wd, hd, wc, hc = (int(n) for n in rng.integers(30, 200, 4))
+    scale = float(rng.choice([0.001, 0.00025, 0.0001]))
+    dk = Intrinsics(wd, hd, *rng.uniform(30, 400, 2), *rng.uniform(0, 1, 2) * [wd, hd], scale)
+    ck = Intrinsics(wc, hc, *rng.uniform(30, 900, 2), *rng.uniform(0, 1, 2) * [wc, hc], scale)
+    r, t = _rotation(rng.normal(0, 0.3, 3)), rng.normal(0, 0.2, 3)
+    if seed % 3 == 0:  # the whole uint16 range
+        depth = rng.integers(0, 65536, (hd, wd)).astype(np.uint16)
+    else:  # 0.2-5 m
+        depth = (rng.uniform(0.2, 5.0, (hd, wd)) / scale).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.1] = 0
+    for fill in (True, False):
+        for z_frame in ("color", "depth"):
+            ref = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame, backend="numpy")
+            fast = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame)
+            np.testing.assert_array_equal(fast, ref, err_msg=f"{fill=} {z_frame=}")
