@@ -12,8 +12,9 @@ per-rollout kernel (``integrate_many``).
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numba as nb
 import numpy as np
@@ -39,6 +40,7 @@ from kerchief.sim.kernel_soa import (
     chunk_contact,
 )
 from kerchief.sim.params import N_PARTICLES, SimParams
+from kerchief.sim.pcg64 import pcg64_state
 from kerchief.sim.rollout import (
     SETTLE_GAMMA_PER_S,
     SETTLE_MIN_DAMPING,
@@ -81,6 +83,8 @@ class RolloutBatch:
 def _check_lanes(params: Sequence[SimParams]) -> None:
     first = params[0]
     for p in params[1:]:
+        if p is first:  # the usual batch: one parameter set in every lane
+            continue
         for name in STRUCTURAL:
             if getattr(p, name) != getattr(first, name):
                 raise ConfigError(
@@ -108,10 +112,31 @@ def _chunking(b_n: int, dt: np.dtype) -> tuple[int, int]:
     return w, -(-b_n // w)
 
 
-def _kernel(params: SimParams, dt: np.dtype):
-    """The parallel chunk kernel generated for these parameters' springs and dtype's width."""
+def _kernel(params: SimParams, dt: np.dtype, shared_rest: bool):
+    """The parallel chunk kernel generated for these parameters' springs and dtype's width
+    (``shared_rest``: the tethers' rest lengths from one table, see ``tether_rest``)."""
     si, sj, _ = params.springs
-    return fused_kernels(si, sj, N_PARTICLES, FUSED_LANES[np.dtype(dt)])[1]
+    return fused_kernels(si, sj, N_PARTICLES, FUSED_LANES[np.dtype(dt)], shared_rest)[1]
+
+
+def tether_rest(e: np.ndarray, mat: np.ndarray, dt: np.dtype) -> np.ndarray:
+    """Tether rest lengths (len(e), 8) of material points ``mat`` (8, 2) with the contact at
+    material point (e, 0): the kernel's own sqrt((e - m_x)^2 + m_y^2), in its dtype."""
+    e, mat = np.asarray(e, dt)[:, None], np.asarray(mat, dt)
+    ex = e - mat[:, 0]
+    return np.ascontiguousarray(np.sqrt(ex * ex + mat[:, 1] * mat[:, 1]))
+
+
+def _rest_table(e_lanes: np.ndarray, mat: np.ndarray, dt: np.dtype) -> np.ndarray | None:
+    """One tether table for every lane when they all share the rest radii ``e_lanes`` (B, m)
+    and material ``mat`` (B, 8, 2), else None."""
+    if (e_lanes == e_lanes[0]).all() and (mat == mat[0]).all():
+        return tether_rest(e_lanes[0], mat[0], dt)
+    return None
+
+
+def _no_table(dt: np.dtype) -> np.ndarray:
+    return np.zeros((0, N_PARTICLES), dt)
 
 
 def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
@@ -121,7 +146,6 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     p0 = params[0]
     h = p0.substep_s
     w, n_chunks = _chunking(b_n, dt)
-    many = _kernel(p0, dt)
     pad = n_chunks * w - b_n  # pad with copies of lane 0 (results dropped)
     params = list(params) + [params[0]] * pad
     drives = list(drives) + [drives[0]] * pad
@@ -144,23 +168,28 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     e = np.empty((n_chunks, n + 1, w), dt)
     xi_c = np.empty((n_chunks, n, w), dt) if noisy else np.ones((n_chunks, n, w), dt)
     coef = np.zeros((5, lanes))  # sigma_m, OU a, OU kick, damping sigma, damping cap
-    jit_rngs = [np.random.default_rng(0)] * lanes  # the noise-free lanes draw nothing
-    damp_rngs = list(jit_rngs)
+    jit_st = np.zeros((lanes, 4), np.uint64)  # PCG64 states; the noise-free lanes draw nothing
+    damp_st = np.zeros_like(jit_st)
     for b, (p, d, s) in enumerate(zip(params, drives, seeds, strict=True)):
         g = index[id(d)]
         if noisy:
             coef[0, b] = p.contact_jitter_m
             coef[1:3, b] = ou_coefficients(h, p.contact_jitter_m, p.contact_jitter_tau_s)
             coef[3:, b] = damping_sigma(p, h)
-            jit_rngs[b], damp_rngs[b] = np.random.default_rng(jitter_seed(s)), damping_rng(s)
+            jit_st[b] = pcg64_state(np.random.default_rng(jitter_seed(s)))
+            damp_st[b] = pcg64_state(damping_rng(s))
         x[b] = flat_state(p, d, s, planes[g][0])[0]
         rest[b] = p.springs[2]
         mat[b] = p.material_xy_m
     plane_stack, rest_stack = np.stack(planes), np.stack(rests)
+    log_xi = np.empty((n, w))  # one chunk's damping logarithms, float64 like the reference's
     for ci in range(n_chunks):
         sl = slice(ci * w, (ci + 1) * w)
-        chunk_contact(plane_stack, rest_stack, drive_of[sl], p0.basis, noisy, tuple(jit_rngs[sl]),
-                      tuple(damp_rngs[sl]), *coef[:, sl], contact[ci], e[ci], xi_c[ci])  # fmt: skip
+        chunk_contact(plane_stack, rest_stack, drive_of[sl], p0.basis, noisy, jit_st[sl],
+                      damp_st[sl], *coef[:4, sl], contact[ci], e[ci], log_xi)  # fmt: skip
+        if noisy:  # NumPy's vectorised exp, as drive.damping_noise takes it
+            np.exp(log_xi, out=log_xi)
+            np.minimum(log_xi, coef[4, sl], out=xi_c[ci], casting="same_kind")
 
     def chunked(a):  # (B, ...) -> (C, ..., W): lanes last and contiguous
         a = a.reshape(n_chunks, w, *a.shape[1:])
@@ -169,23 +198,91 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     n_settle = int(round(p0.settle_s / h)) if p0.initial_state == "drape" else 0
     grav, h = p0.gravity_vec_m_s2.astype(dt), dt.type(h)
     rest_c, mat_c = chunked(rest), chunked(mat)
-    xc, vc = chunked(x), np.zeros((n_chunks, N_PARTICLES, 3, w), dt)
+    v = np.zeros_like(x)
     if n_settle > 0:  # hang still with the contact held at its first, noise-free position
-        held = np.ascontiguousarray(chunked(plane_stack[drive_of, :1] @ p0.basis))  # (C, 1, 3, W)
-        out = np.zeros((n_chunks, w, 1, N_PARTICLES, 3))
-        many(xc, vc, held, np.ascontiguousarray(e[:, :1]), np.ones((n_chunks, n_settle, w), dt),
-             True, chunked(_lane_matrix(params, True).T), grav, rest_c, mat_c, h,
-             np.zeros(0, np.int64), out, out)  # fmt: skip
+        x, v = _settled(params, seeds, x, rest, mat, plane_stack[drive_of, 0],
+                        rest_stack[drive_of, 0], n_settle, grav, h)  # fmt: skip
+    xc, vc = chunked(x), chunked(v)
     # recorded lanes first, float64, by the kernel itself: no transposing copy afterwards
     out_x = np.empty((n_chunks, w, rec_idx.size, N_PARTICLES, 3))
     out_v = np.empty_like(out_x)
+    table = _rest_table(rest_stack[np.unique(drive_of)], mat, dt)
+    many = _kernel(p0, dt, table is not None)
     many(xc, vc, contact, e, xi_c, False, chunked(_lane_matrix(params, False).T), grav,
-         rest_c, mat_c, h, rec_idx, out_x, out_v)  # fmt: skip
+         rest_c, mat_c, _no_table(dt) if table is None else table, h, rec_idx, out_x,
+         out_v)  # fmt: skip
 
     def lanes(a):  # (C, W, r, 8, 3) -> (C W, r, 8, 3), the padding lanes dropped: views
         return a.reshape(-1, *a.shape[2:])[:b_n]
 
     return lanes(out_x), lanes(out_v)
+
+
+SETTLE_CACHE = 4096  # settled lane states kept: the fit's evaluations reuse their seeds
+_SETTLED: OrderedDict[tuple, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+# fields the settling does not read: lanes that differ only in these hang the same
+_NOT_SETTLING = ("gamma_per_s", "xi_per_substep", "damping_mode", "noise",
+                 "damping_noise_per_sqrt_s", "contact_jitter_m", "contact_jitter_tau_s",
+                 "restitution", "momentum_loss")  # fmt: skip
+_DEFAULTS = {f.name: f.default for f in fields(SimParams) if f.name in _NOT_SETTLING}
+
+
+def _settle_key(p: SimParams) -> SimParams:
+    c = max(p.spring_damping_n_s_m, SETTLE_MIN_DAMPING)  # the settling's damping
+    return replace(p, spring_damping_n_s_m=c, **_DEFAULTS)
+
+
+def _settled(params, seeds, x, rest, mat, plane0, e0, n_settle, grav, h):
+    """States (x, v), (B, 8, 3) in the kernel's dtype, of lanes hung still for ``n_settle``
+    sub-steps from their flat starts ``x`` with the contact held at ``plane0`` (rest radius
+    ``e0``). A lane's settling is a function of its settling fields, start and seed, so each
+    distinct one runs once, side by side with the others, and is kept (:data:`SETTLE_CACHE`
+    lanes, least recently used dropped): bit for bit what the settling gives."""
+    dt = np.dtype(grav.dtype)
+    memo: dict[int, SimParams] = {}
+    keys = []
+    for b, (p, s) in enumerate(zip(params, seeds, strict=True)):
+        if id(p) not in memo:
+            memo[id(p)] = _settle_key(p)
+        keys.append((dt.str, memo[id(p)], tuple(plane0[b]), float(e0[b]), int(s)))
+    got = {k: _SETTLED[k] for k in keys if k in _SETTLED}
+    first = {}
+    for b, k in enumerate(keys):
+        if k not in got:
+            first.setdefault(k, b)
+    if first:
+        sub = list(first.values())
+        w, n_chunks = _chunking(len(sub), dt)
+        sub += [sub[0]] * (n_chunks * w - len(sub))
+
+        def chunked(a):  # (B, ...) -> (C, ..., W) for the lanes to settle
+            a = a[sub].reshape(n_chunks, w, *a.shape[1:])
+            return np.ascontiguousarray(np.moveaxis(a, 1, -1), dtype=dt)
+
+        xc, vc = chunked(x), np.zeros((n_chunks, N_PARTICLES, 3, w), dt)
+        held = chunked((plane0 @ params[0].basis)[:, None])  # (C, 1, 3, W)
+        out = np.zeros((n_chunks, w, 1, N_PARTICLES, 3))
+        table = _rest_table(e0[sub][:, None], mat[sub], dt)  # the held contact: one row
+        many = _kernel(params[0], dt, table is not None)
+        many(xc, vc, held, chunked(e0[:, None]), np.ones((n_chunks, n_settle, w), dt), True,
+             chunked(_lane_matrix(params, True).T), grav, chunked(rest), chunked(mat),
+             _no_table(dt) if table is None else table, h, np.zeros(0, np.int64), out,
+             out)  # fmt: skip
+        xs = np.moveaxis(xc, -1, 1).reshape(-1, N_PARTICLES, 3)
+        vs = np.moveaxis(vc, -1, 1).reshape(-1, N_PARTICLES, 3)
+        for i, k in enumerate(first):
+            got[k] = (xs[i].copy(), vs[i].copy())
+    for k in keys:  # most recently used last
+        _SETTLED[k] = got[k]
+        _SETTLED.move_to_end(k)
+    while len(_SETTLED) > SETTLE_CACHE:
+        _SETTLED.popitem(last=False)
+    return np.stack([got[k][0] for k in keys]), np.stack([got[k][1] for k in keys])
+
+
+def clear_settled() -> None:
+    """Forget every settled lane state (a bench timing the settling itself)."""
+    _SETTLED.clear()
 
 
 def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -213,11 +310,12 @@ def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np
     out_x = np.empty((n_chunks, w, 1, N_PARTICLES, 3))
     out_v = np.empty_like(out_x)
     rest = params.springs[2]
-    _kernel(params, np.float64)(
+    table = tether_rest(arrays.rest_radius_m, params.material_xy_m, np.dtype(np.float64))
+    _kernel(params, np.float64, True)(
              xc, vc, one(arrays.contact_m), one(arrays.rest_radius_m), one(arrays.xi_rand),
              False, lane, params.gravity_vec_m_s2, one(rest),
-             one(params.material_xy_m), arrays.substep_s, np.array([n], np.int64), out_x,
-             out_v)  # fmt: skip
+             one(params.material_xy_m), table, arrays.substep_s, np.array([n], np.int64),
+             out_x, out_v)  # fmt: skip
 
     return np.concatenate([out_x.reshape(lanes, -1)[:b_n], out_v.reshape(lanes, -1)[:b_n]], axis=1)
 
