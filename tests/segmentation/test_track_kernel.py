@@ -226,3 +226,16 @@ def test_the_bit_packed_morphology_is_packed_vector_code():
     asm = next(iter(fn.inspect_asm().values()))
     packed = re.findall(r"^\s*vp(or|and|srlv?q|sllv?q)\w*\s.*%[yz]mm", asm, re.M)
     assert len(packed) >= 8, f"only {len(packed)} packed integer ops in the morphology"
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_a_seed_in_frame_pixels_picks_its_region_in_a_window(backend):
+    """Analytic: a window at (x 40, y 30) of the frame holds a large region and a small one;
+    with no previous mask the seed, given in frame pixels, picks the small one."""
+    fp = FramePass(morph_px=3, min_region_px=20, backend=backend)
+    win = np.zeros((60, 80), np.uint8)
+    win[5:45, 5:45] = 1  # large
+    win[10:20, 60:75] = 1  # small, window pixels x 60..74, y 10..19
+    mask, shape = fp.pick(win, None, None, [(40 + 66, 30 + 14)], offset=(40, 30))
+    assert mask[14, 66] and not mask[20, 20]
+    assert shape is not None and abs(shape[0] - (40 + 67)) < 1 and abs(shape[1] - (30 + 14.5)) < 1

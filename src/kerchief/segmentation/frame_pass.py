@@ -168,6 +168,8 @@ class FramePass:
         (zeroed) bool array to write the mask into, e.g. the window of a frame's mask."""
         out = np.zeros(mask_u8.shape, bool) if out is None else out
         self.kept_box = None
+        # seeds are frame pixels; the labels are the window's
+        seeds = [(x - offset[0], y - offset[1]) for x, y in seeds]
         if self.backend == "numpy":
             return self._pick_numpy(mask_u8, prev, prev_shape, seeds, offset, out)
         h, w = mask_u8.shape
