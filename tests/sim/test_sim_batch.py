@@ -3,6 +3,8 @@ seeds, settling and noise inside the batch, and the period map built on it."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,7 @@ from kerchief.errors import ConfigError
 from kerchief.sim import SampledDrive, SimParams, rollout
 from kerchief.sim.analysis import period_map
 from kerchief.sim.batch import rollout_lanes
-from kerchief.sim.rollout import record_indices
+from kerchief.sim.rollout import flat_starts, record_indices
 
 
 @pytest.mark.parametrize("noise", [False, True])
@@ -103,3 +105,23 @@ def test_the_shared_tether_table_gives_the_per_lane_square_roots_bit_for_bit():
     batch.clear_settled()
     own = rollout_lanes([p, p.with_(tip_radius_m=0.25), p], [drive] * 3, [1, 1, 2], n, rec)[0]
     np.testing.assert_array_equal(own[[0, 2]], shared)
+
+
+@pytest.mark.parametrize("rest_follow", ["radius", "initial", "center"])
+def test_flat_starts_are_the_seeded_generators_jitter_bit_for_bit(rest_follow):
+    """Each lane's flat start as written with one Generator per seed (the former code)."""
+    rng = np.random.default_rng(0)
+    p = SimParams(rest_follow=rest_follow, initial_jitter_m=0.004)
+    seeds = np.array([0, 5, 2**33 + 1, 77, 10**9])
+    plane0 = rng.normal(0.0, 0.05, (seeds.size, 3))
+    mat = p.material_xy_m * rng.uniform(0.8, 1.2, (seeds.size, 1, 1))
+    jitter = rng.uniform(0.0, 0.01, seeds.size)
+    got = flat_starts(p, mat, jitter, plane0, seeds)
+    for b, s in enumerate(seeds.tolist()):
+        p0 = plane0[b]
+        e0 = 0.0 if rest_follow == "center" else math.hypot(p0[0], p0[1])
+        plane = np.zeros((8, 3))
+        plane[:, :2] = mat[b] + np.array([p0[0] - e0, p0[1]])
+        plane[:, 2] = p0[2]
+        plane += jitter[b] * np.random.default_rng(s).standard_normal((8, 3))
+        np.testing.assert_array_equal(got[b], plane @ p.basis)

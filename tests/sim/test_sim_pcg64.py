@@ -8,7 +8,7 @@ import pytest
 
 from kerchief.errors import ConfigError
 from kerchief.sim.drive import damping_rng
-from kerchief.sim.pcg64 import fill_normals, pcg64_state, ziggurat_nor_r
+from kerchief.sim.pcg64 import fill_normals, normals_rows, pcg64_state, seed_states, ziggurat_nor_r
 
 
 @nb.njit
@@ -36,3 +36,29 @@ def test_the_inline_normals_are_numpys_stream_and_leave_its_state():
 def test_only_a_pcg64_state_is_taken():
     with pytest.raises(ConfigError, match="PCG64"):
         pcg64_state(np.random.Generator(np.random.MT19937(0)))
+
+
+# one-word, two-word (2^32 and beyond) and boundary seeds, then a run of small ones
+SEEDS = np.array([0, 1, 7, 2**31, 2**32 - 1, 2**32, 2**32 + 5, 2**40 + 3, 2**62, 10**6]
+                 + list(range(2, 600)), np.int64)  # fmt: skip
+
+
+@pytest.mark.parametrize(("offset", "tag"), [(0, None), (7919, None), (0, 1), (3, 2)])
+def test_inline_seeding_is_numpys_seed_sequence_and_pcg64_seeding(offset, tag):
+    got = seed_states(SEEDS, offset, tag)
+    for s, row in zip(SEEDS.tolist(), got, strict=True):
+        entropy = s + offset if tag is None else [s + offset, tag]
+        np.testing.assert_array_equal(row, pcg64_state(np.random.default_rng(entropy)))
+
+
+def test_normals_from_seeded_rows_are_each_seeds_stream():
+    got = normals_rows(seed_states(SEEDS[:40]), 24)
+    for s, row in zip(SEEDS[:40].tolist(), got, strict=True):
+        np.testing.assert_array_equal(row, np.random.default_rng(s).standard_normal(24))
+
+
+def test_negative_seeds_are_refused():
+    with pytest.raises(ConfigError, match="non-negative"):
+        seed_states(np.array([3, -1]))
+    with pytest.raises(ValueError):  # NumPy refuses them as well
+        np.random.default_rng(-1)

@@ -21,9 +21,9 @@ import numpy as np
 
 from kerchief.errors import ConfigError
 from kerchief.sim.drive import (
-    damping_rng,
+    DAMPING_SEED_TAG,
+    JITTER_SEED_OFFSET,
     damping_sigma,
-    jitter_seed,
     ou_coefficients,
     plane_positions,
     sample_drive,
@@ -40,11 +40,11 @@ from kerchief.sim.kernel_soa import (
     chunk_contact,
 )
 from kerchief.sim.params import N_PARTICLES, SimParams
-from kerchief.sim.pcg64 import pcg64_state
+from kerchief.sim.pcg64 import seed_states
 from kerchief.sim.rollout import (
     SETTLE_GAMMA_PER_S,
     SETTLE_MIN_DAMPING,
-    flat_state,
+    flat_starts,
     initial_state,
     n_substeps_for,
     poincare_indices,
@@ -160,7 +160,6 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
             planes.append(plane_positions(d, h * np.arange(n + 1)))
             rests.append(arr.rest_radius_m)
     drive_of = np.array([index[id(d)] for d in drives], np.int64)
-    x = np.empty((lanes, N_PARTICLES, 3))
     rest = np.empty((lanes, p0.springs[2].size))
     mat = np.empty((lanes, N_PARTICLES, 2))
     # per-sub-step arrays written once, in place, in the chunked layout (C, ..., W)
@@ -168,19 +167,20 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     e = np.empty((n_chunks, n + 1, w), dt)
     xi_c = np.empty((n_chunks, n, w), dt) if noisy else np.ones((n_chunks, n, w), dt)
     coef = np.zeros((5, lanes))  # sigma_m, OU a, OU kick, damping sigma, damping cap
-    jit_st = np.zeros((lanes, 4), np.uint64)  # PCG64 states; the noise-free lanes draw nothing
-    damp_st = np.zeros_like(jit_st)
-    for b, (p, d, s) in enumerate(zip(params, drives, seeds, strict=True)):
-        g = index[id(d)]
+    jitter = np.empty(lanes)
+    for b, p in enumerate(params):
         if noisy:
             coef[0, b] = p.contact_jitter_m
             coef[1:3, b] = ou_coefficients(h, p.contact_jitter_m, p.contact_jitter_tau_s)
             coef[3:, b] = damping_sigma(p, h)
-            jit_st[b] = pcg64_state(np.random.default_rng(jitter_seed(s)))
-            damp_st[b] = pcg64_state(damping_rng(s))
-        x[b] = flat_state(p, d, s, planes[g][0])[0]
         rest[b] = p.springs[2]
         mat[b] = p.material_xy_m
+        jitter[b] = p.initial_jitter_m
+    # PCG64 states of the seeds' generators, seeded inline; the noise-free lanes draw nothing
+    seed_arr = np.array(seeds, np.int64)
+    jit_st = seed_states(seed_arr, JITTER_SEED_OFFSET)
+    damp_st = seed_states(seed_arr, tag=DAMPING_SEED_TAG)
+    x = flat_starts(p0, mat, jitter, np.stack([planes[g][0] for g in drive_of]), seed_arr)
     plane_stack, rest_stack = np.stack(planes), np.stack(rests)
     log_xi = np.empty((n, w))  # one chunk's damping logarithms, float64 like the reference's
     for ci in range(n_chunks):

@@ -131,9 +131,13 @@ def ou_coefficients(substep_s: float, sigma_m: float, tau_s: float) -> tuple[flo
     return a, sigma_m * math.sqrt(1.0 - a * a)
 
 
+DAMPING_SEED_TAG = 1  # a seed's damping draws: default_rng([seed, 1])
+JITTER_SEED_OFFSET = 7919  # a seed's contact jitter: default_rng(seed + 7919)
+
+
 def damping_rng(seed: int) -> np.random.Generator:
     """The generator of one seed's stochastic damping draws."""
-    return np.random.default_rng([seed, 1])
+    return np.random.default_rng([seed, DAMPING_SEED_TAG])
 
 
 def damping_sigma(params: SimParams, substep_s: float) -> tuple[float, float]:
@@ -175,7 +179,7 @@ def drive_noise(
 
 
 def jitter_seed(seed: int) -> int:
-    return int(seed) + 7919
+    return int(seed) + JITTER_SEED_OFFSET
 
 
 def sample_drive(

@@ -92,6 +92,84 @@ def fill_normals(st, w, out):
     st[w, 0], st[w, 1] = hi, lo
 
 
+# NumPy's SeedSequence hash (numpy/random/bit_generator.pyx), 32-bit words, pool of 4
+_INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
+_MIX_L, _MIX_R, _M32 = 0xCA01F9DD, 0x4973F715, 0xFFFFFFFF
+
+
+@nb.njit(cache=True)
+def _seeded_row(words, n_words, out):
+    """``out`` (4,) uint64: the PCG64 state row that ``np.random.PCG64(SeedSequence(e))``
+    starts from, for the entropy e whose uint32 words are ``words[:n_words]`` (n_words <= 4)."""
+    m32 = np.uint64(_M32)
+    hc = np.uint64(_INIT_A)
+    pool = np.empty(4, np.uint64)
+
+    def hashmix(value, hc):
+        value ^= hc
+        hc = (hc * np.uint64(_MULT_A)) & m32
+        value = (value * hc) & m32
+        return value ^ (value >> np.uint64(16)), hc
+
+    for i in range(4):
+        pool[i], hc = hashmix(words[i] if i < n_words else np.uint64(0), hc)
+    for i_src in range(4):
+        for i_dst in range(4):
+            if i_src != i_dst:
+                hm, hc = hashmix(pool[i_src], hc)
+                r = (np.uint64(_MIX_L) * pool[i_dst] - np.uint64(_MIX_R) * hm) & m32
+                pool[i_dst] = r ^ (r >> np.uint64(16))
+    hb = np.uint64(_INIT_B)
+    val = np.zeros(4, np.uint64)  # generate_state(4, uint64): 8 words, little-endian pairs
+    for i in range(8):
+        d = pool[i % 4] ^ hb
+        hb = (hb * np.uint64(_MULT_B)) & m32
+        d = (d * hb) & m32
+        val[i // 2] |= (d ^ (d >> np.uint64(16))) << np.uint64(32 * (i % 2))
+    # pcg_setseq_128_srandom_r: inc = seq << 1 | 1, step from 0, add the state, step
+    ihi = (val[2] << np.uint64(1)) | (val[3] >> np.uint64(63))
+    ilo = (val[3] << np.uint64(1)) | np.uint64(1)
+    lo = ilo + val[1]
+    hi = ihi + val[0] + (np.uint64(1) if lo < ilo else np.uint64(0))
+    hi, lo, _ = _step(hi, lo, ihi, ilo)
+    out[0], out[1], out[2], out[3] = hi, lo, ihi, ilo
+
+
+@nb.njit(cache=True)
+def seeded_states(seeds, offset, tag):
+    """PCG64 state rows (B, 4) of ``np.random.default_rng(seed + offset)`` for every seed
+    (``tag`` < 0), or of ``default_rng([seed + offset, tag])``: seeds + offset in [0, 2^64)."""
+    out = np.empty((seeds.shape[0], 4), np.uint64)
+    words = np.empty(4, np.uint64)
+    for b in range(seeds.shape[0]):
+        s = np.uint64(seeds[b]) + np.uint64(offset)
+        words[0], n = s & np.uint64(_M32), 1
+        if s >> np.uint64(32):
+            words[1], n = s >> np.uint64(32), 2
+        if tag >= 0:
+            words[n], n = np.uint64(tag), n + 1
+        _seeded_row(words, n, out[b])
+    return out
+
+
+def seed_states(seeds: np.ndarray, offset: int = 0, tag: int | None = None) -> np.ndarray:
+    """The PCG64 state rows (B, 4) of ``default_rng(seed + offset)`` (``tag``: of
+    ``default_rng([seed + offset, tag])``) for int seeds, without a generator per seed."""
+    seeds = np.asarray(seeds, np.int64)
+    if seeds.size and (seeds.min() + offset < 0 or (tag is not None and tag < 0)):
+        raise ConfigError(f"seeds must be non-negative integers, got {seeds.min() + offset}")
+    return seeded_states(seeds, offset, -1 if tag is None else tag)
+
+
+@nb.njit(cache=True)
+def normals_rows(st, n):
+    """(B, n) standard normals, row b drawn from state row b of ``st`` (advanced in place)."""
+    out = np.empty((st.shape[0], n))
+    for b in range(st.shape[0]):
+        fill_normals(st, b, out[b])
+    return out
+
+
 def pcg64_state(rng: np.random.Generator) -> np.ndarray:
     """The uint64 row (state high, low, increment high, low) of a PCG64 generator."""
     if not isinstance(rng.bit_generator, np.random.PCG64):

@@ -13,6 +13,7 @@ from kerchief.sim.drive import DriveArrays, plane_positions, sample_drive
 from kerchief.sim.kernel_numba import collision_pairs, integrate_one, pack_params
 from kerchief.sim.kernel_numpy import integrate_one_numpy
 from kerchief.sim.params import N_PARTICLES, SimParams
+from kerchief.sim.pcg64 import normals_rows, seed_states
 from kerchief.sim.unfolding import particle_unfolding
 
 BACKENDS = ("numba", "numpy")
@@ -55,15 +56,27 @@ def flat_state(
     """The flat start: material layout shifted so the contact sits at material point e
     (``plane0_m``: the drive's plane position at t = 0 when the caller has it)."""
     p0 = plane_positions(drive, np.array([0.0]))[0] if plane0_m is None else plane0_m
-    e0 = {"radius": math.hypot(p0[0], p0[1]), "initial": math.hypot(p0[0], p0[1])}.get(
-        params.rest_follow, 0.0
-    )
-    plane = np.zeros((N_PARTICLES, 3))
-    plane[:, :2] = params.material_xy_m + np.array([p0[0] - e0, p0[1]])
-    plane[:, 2] = p0[2]
-    rng = np.random.default_rng(seed)
-    plane += params.initial_jitter_m * rng.standard_normal(plane.shape)
-    return plane @ params.basis, np.zeros((N_PARTICLES, 3))
+    x = flat_starts(params, params.material_xy_m[None], np.array([params.initial_jitter_m]),
+                    np.asarray(p0, float)[None], np.array([seed]))  # fmt: skip
+    return x[0], np.zeros((N_PARTICLES, 3))
+
+
+def flat_starts(
+    params: SimParams, mat: np.ndarray, jitter_m: np.ndarray, plane0_m: np.ndarray, seeds
+) -> np.ndarray:
+    """Flat start positions (B, 8, 3) of B lanes sharing ``params``' rest rule and basis:
+    lane b's material ``mat[b]`` (8, 2) shifted so the contact at ``plane0_m[b]`` sits at
+    material point e, jittered by ``jitter_m[b]`` times the 24 normals that
+    ``default_rng(seeds[b]).standard_normal((8, 3))`` draws (drawn inline, no generators)."""
+    p0 = plane0_m
+    hyp = [math.hypot(a, b) for a, b in p0[:, :2].tolist()]  # Python's hypot, as ever
+    e0 = np.array(hyp) if params.rest_follow in ("radius", "initial") else np.zeros(len(p0))
+    plane = np.empty((len(p0), N_PARTICLES, 3))
+    plane[:, :, :2] = mat + np.stack([p0[:, 0] - e0, p0[:, 1]], axis=1)[:, None]
+    plane[:, :, 2] = p0[:, 2:3]
+    normals = normals_rows(seed_states(seeds), 3 * N_PARTICLES)
+    plane += jitter_m[:, None, None] * normals.reshape(plane.shape)
+    return plane @ params.basis
 
 
 @lru_cache(maxsize=256)
