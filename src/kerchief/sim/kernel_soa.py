@@ -37,53 +37,63 @@ def chunk_contact(planes, rests, drive_of, basis, noisy, jit_st, damp_st, sigma_
     ``drive.ou_draws`` (s_0's three, then three a sample), and the damping of
     ``drive.damping_noise`` from ``damp_st[w]`` (:mod:`kerchief.sim.pcg64`, states advanced
     in place): the NumPy reference's numbers, with no array of normals in between.
-    Per block, each lane draws its normals (its own stream, in order) into a small buffer;
-    the recursion and the basis product then run with the lane index innermost, the layout
-    of ``contact``.
+    Per block, each lane draws its normals (its own stream, in order) into a small buffer
+    and runs its OU recursion and damping logarithms straight from it, its jitter kept per
+    sub-step of the block; the basis product then runs with the lane index innermost, the
+    layout of ``contact``, the drive's row read once when every lane rides one drive.
     """
     n1 = contact.shape[0]
     w_n = contact.shape[2]
-    s = np.zeros((3, w_n))
-    nz = np.empty((BLOCK, 3, w_n))  # float64 whatever the chunk's dtype: the reference's
-    nd = np.empty((BLOCK, w_n))
+    s = np.zeros((3, w_n))  # each lane's jitter at the block's first sub-step
+    sj = np.zeros((BLOCK, 3, w_n))  # float64 whatever the chunk's dtype: the reference's
     buf = np.empty(3 * BLOCK)  # one lane's draws for a block, in its stream's order
     b00, b01, b02 = basis[0, 0], basis[0, 1], basis[0, 2]
     b10, b11, b12 = basis[1, 0], basis[1, 1], basis[1, 2]
     b20, b21, b22 = basis[2, 0], basis[2, 1], basis[2, 2]
+    g0 = drive_of[0]
+    one_drive = True
+    for w in range(w_n):
+        one_drive &= drive_of[w] == g0
     if noisy:
         for w in range(w_n):
             fill_normals(jit_st, w, buf[:3])
             for j in range(3):
                 s[j, w] = sigma_m[w] * buf[j]
     for k0 in range(0, n1, BLOCK):
-        k1 = min(k0 + BLOCK, n1)
-        kd = min(k1, n1 - 1)  # n damping factors for n + 1 contact rows
+        m = min(k0 + BLOCK, n1) - k0
+        m_d = min(m, n1 - 1 - k0)  # n damping factors for n + 1 contact rows
         if noisy:
             for w in range(w_n):
-                fill_normals(jit_st, w, buf[: 3 * (k1 - k0)])
-                for k in range(k1 - k0):
-                    nz[k, 0, w], nz[k, 1, w], nz[k, 2, w] = (
-                        buf[3 * k],
-                        buf[3 * k + 1],
-                        buf[3 * k + 2],
-                    )
-                fill_normals(damp_st, w, buf[: kd - k0])
-                for k in range(kd - k0):
-                    nd[k, w] = buf[k]
-        for k in range(k0, k1):
-            for w in range(w_n):
-                g = drive_of[w]
-                e[k, w] = rests[g, k]
-                p0 = planes[g, k, 0] + s[0, w]
-                p1 = planes[g, k, 1] + s[1, w]
-                p2 = planes[g, k, 2] + s[2, w]
-                contact[k, 0, w] = p0 * b00 + p1 * b10 + p2 * b20
-                contact[k, 1, w] = p0 * b01 + p1 * b11 + p2 * b21
-                contact[k, 2, w] = p0 * b02 + p1 * b12 + p2 * b22
-            if noisy:
-                for j in range(3):
-                    for w in range(w_n):
-                        s[j, w] = ou_a[w] * s[j, w] + ou_kick[w] * nz[k - k0, j, w]
-                if k < kd:
-                    for w in range(w_n):
-                        log_xi[k, w] = nd[k - k0, w] * damp_sigma[w]
+                fill_normals(jit_st, w, buf[: 3 * m])
+                a, kick = ou_a[w], ou_kick[w]
+                s0, s1, s2 = s[0, w], s[1, w], s[2, w]
+                for k in range(m):
+                    sj[k, 0, w], sj[k, 1, w], sj[k, 2, w] = s0, s1, s2
+                    s0 = a * s0 + kick * buf[3 * k]
+                    s1 = a * s1 + kick * buf[3 * k + 1]
+                    s2 = a * s2 + kick * buf[3 * k + 2]
+                s[0, w], s[1, w], s[2, w] = s0, s1, s2
+                fill_normals(damp_st, w, buf[:m_d])
+                sigma = damp_sigma[w]
+                for k in range(m_d):
+                    log_xi[k0 + k, w] = buf[k] * sigma
+        for i in range(m):
+            k = k0 + i
+            if one_drive:  # the drive's row once for all lanes: the lane loop vectorises
+                r, q0, q1, q2 = rests[g0, k], planes[g0, k, 0], planes[g0, k, 1], planes[g0, k, 2]
+                for w in range(w_n):
+                    e[k, w] = r
+                    p0, p1, p2 = q0 + sj[i, 0, w], q1 + sj[i, 1, w], q2 + sj[i, 2, w]
+                    contact[k, 0, w] = p0 * b00 + p1 * b10 + p2 * b20
+                    contact[k, 1, w] = p0 * b01 + p1 * b11 + p2 * b21
+                    contact[k, 2, w] = p0 * b02 + p1 * b12 + p2 * b22
+            else:
+                for w in range(w_n):
+                    g = drive_of[w]
+                    e[k, w] = rests[g, k]
+                    p0 = planes[g, k, 0] + sj[i, 0, w]
+                    p1 = planes[g, k, 1] + sj[i, 1, w]
+                    p2 = planes[g, k, 2] + sj[i, 2, w]
+                    contact[k, 0, w] = p0 * b00 + p1 * b10 + p2 * b20
+                    contact[k, 1, w] = p0 * b01 + p1 * b11 + p2 * b21
+                    contact[k, 2, w] = p0 * b02 + p1 * b12 + p2 * b22
