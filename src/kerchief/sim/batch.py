@@ -37,7 +37,8 @@ from kerchief.sim.kernel_soa import (
     L_MASS,
     L_XI,
     N_LANE,
-    chunk_contact,
+    damping_logs,
+    jitter_start,
 )
 from kerchief.sim.params import N_PARTICLES, SimParams
 from kerchief.sim.pcg64 import seed_states
@@ -112,11 +113,13 @@ def _chunking(b_n: int, dt: np.dtype) -> tuple[int, int]:
     return w, -(-b_n // w)
 
 
-def _kernel(params: SimParams, dt: np.dtype, shared_rest: bool):
+def _kernel(params: SimParams, dt: np.dtype, shared_rest: bool, filled: bool = False):
     """The parallel chunk kernel generated for these parameters' springs and dtype's width
-    (``shared_rest``: the tethers' rest lengths from one table, see ``tether_rest``)."""
+    (``shared_rest``: the tethers' rest lengths from one table, see ``tether_rest``;
+    ``filled``: the one that fills the contact itself, block by block)."""
     si, sj, _ = params.springs
-    return fused_kernels(si, sj, N_PARTICLES, FUSED_LANES[np.dtype(dt)], shared_rest)[1]
+    kernels = fused_kernels(si, sj, N_PARTICLES, FUSED_LANES[np.dtype(dt)], shared_rest)
+    return kernels[2 if filled else 1]
 
 
 def tether_rest(e: np.ndarray, mat: np.ndarray, dt: np.dtype) -> np.ndarray:
@@ -162,9 +165,7 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     drive_of = np.array([index[id(d)] for d in drives], np.int64)
     rest = np.empty((lanes, p0.springs[2].size))
     mat = np.empty((lanes, N_PARTICLES, 2))
-    # per-sub-step arrays written once, in place, in the chunked layout (C, ..., W)
-    contact = np.empty((n_chunks, n + 1, 3, w), dt)
-    e = np.empty((n_chunks, n + 1, w), dt)
+    # the damping factors in the chunked layout (C, n, W); the contact is filled in the kernel
     xi_c = np.empty((n_chunks, n, w), dt) if noisy else np.ones((n_chunks, n, w), dt)
     coef = np.zeros((5, lanes))  # sigma_m, OU a, OU kick, damping sigma, damping cap
     jitter = np.empty(lanes)
@@ -182,13 +183,14 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     damp_st = seed_states(seed_arr, tag=DAMPING_SEED_TAG)
     x = flat_starts(p0, mat, jitter, np.stack([planes[g][0] for g in drive_of]), seed_arr)
     plane_stack, rest_stack = np.stack(planes), np.stack(rests)
-    log_xi = np.empty((n, w))  # one chunk's damping logarithms, float64 like the reference's
-    for ci in range(n_chunks):
-        sl = slice(ci * w, (ci + 1) * w)
-        chunk_contact(plane_stack, rest_stack, drive_of[sl], p0.basis, noisy, jit_st[sl],
-                      damp_st[sl], *coef[:4, sl], contact[ci], e[ci], log_xi)  # fmt: skip
-        if noisy:  # NumPy's vectorised exp, as drive.damping_noise takes it
-            np.exp(log_xi, out=log_xi)
+    s0 = np.zeros((n_chunks, 3, w))  # each lane's OU jitter at sub-step 0
+    if noisy:
+        log_xi = np.empty((n, w))  # one chunk's damping logarithms, float64 like the reference's
+        for ci in range(n_chunks):
+            sl = slice(ci * w, (ci + 1) * w)
+            jitter_start(jit_st[sl], coef[0, sl], s0[ci])
+            damping_logs(damp_st[sl], coef[3, sl], log_xi)
+            np.exp(log_xi, out=log_xi)  # NumPy's vectorised exp, as drive.damping_noise takes it
             np.minimum(log_xi, coef[4, sl], out=xi_c[ci], casting="same_kind")
 
     def chunked(a):  # (B, ...) -> (C, ..., W): lanes last and contiguous
@@ -207,10 +209,15 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
     out_x = np.empty((n_chunks, w, rec_idx.size, N_PARTICLES, 3))
     out_v = np.empty_like(out_x)
     table = _rest_table(rest_stack[np.unique(drive_of)], mat, dt)
-    many = _kernel(p0, dt, table is not None)
-    many(xc, vc, contact, e, xi_c, False, chunked(_lane_matrix(params, False).T), grav,
-         rest_c, mat_c, _no_table(dt) if table is None else table, h, rec_idx, out_x,
-         out_v)  # fmt: skip
+    filled = _kernel(p0, dt, table is not None, filled=True)
+
+    def by_chunk(a):  # (..., B) -> (C, W) rows
+        return np.ascontiguousarray(a.reshape(n_chunks, w, *a.shape[1:]))
+
+    filled(xc, vc, plane_stack, rest_stack, by_chunk(drive_of), p0.basis, noisy,
+           by_chunk(jit_st), by_chunk(coef[1]), by_chunk(coef[2]), s0, xi_c,
+           chunked(_lane_matrix(params, False).T), grav, rest_c, mat_c,
+           _no_table(dt) if table is None else table, h, rec_idx, out_x, out_v)  # fmt: skip
 
     def lanes(a):  # (C, W, r, 8, 3) -> (C W, r, 8, 3), the padding lanes dropped: views
         return a.reshape(-1, *a.shape[2:])[:b_n]

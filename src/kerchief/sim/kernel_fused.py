@@ -26,6 +26,7 @@ import os
 import sys
 import tempfile
 import time
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -39,11 +40,15 @@ import math
 import numba as nb
 import numpy as np
 
+from kerchief.sim.kernel_soa import BLOCK, fill_rows
+
+# the fill's source (Numba's cache does not see a called module change): {fill}
 
 @nb.njit(cache=True, fastmath=False, boundscheck=False, error_model="numpy")
 def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, h, rec_idx,
-                out_x, out_v):
-    n = xi_rand.shape[0]
+                out_x, out_v, kb, k_lo, k_hi, r):
+    # sub-steps k_lo .. k_hi - 1 (records up to k_hi), contact and e rows from row kb;
+    # returns the next record's index
     w_n = x.shape[2]
     xf, vf, cf, ef, rf = x.reshape(-1), v.reshape(-1), contact.reshape(-1), e.reshape(-1), xi_rand.reshape(-1)
     restf, matf, lanef, rlf = rest.reshape(-1), mat.reshape(-1), lane.reshape(-1), rl_tab.reshape(-1)
@@ -55,8 +60,7 @@ def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, 
     g0, g1, g2 = grav[0], grav[1], grav[2]
     inv_h = one / h
     nrec = rec_idx.shape[0]
-    r = 0
-    for k in range(n + 1):
+    for k in range(k_lo, k_hi + 1):
         while r < nrec and rec_idx[r] == k:  # out_x, out_v: (W, n_rec, 8, 3), lanes first
             for i in range(x.shape[0]):
                 for j in range(3):
@@ -64,23 +68,52 @@ def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, 
                         out_x[w, r, i, j] = x[i, j, w]
                         out_v[w, r, i, j] = v[i, j, w]
             r += 1
-        if k == n:
+        if k == k_hi:
             break
-        k0 = 0 if held else k
-        k1 = 0 if held else k + 1
+        k0 = 0 if held else k - kb
+        k1 = 0 if held else k - kb + 1
         o0, o1 = k0 * {C3}, k1 * {C3}
-        oe, ox, orl = k0 * {L}, k * {L}, k0 * {NP}
+        oe, ox, orl = k0 * {L}, k * {L}, (0 if held else k) * {NP}
         for w in range({L}):
 '''
 
 _MANY = """
+    return r
+
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def fused_many(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, h, rec_idx,
                out_x, out_v):
     for ci in nb.prange(x.shape[0]):
         fused_steps(x[ci], v[ci], contact[ci], e[ci], xi_rand[ci], held, lane[ci], grav,
-                    rest[ci], mat[ci], rl_tab, h, rec_idx, out_x[ci], out_v[ci])
+                    rest[ci], mat[ci], rl_tab, h, rec_idx, out_x[ci], out_v[ci], 0, 0,
+                    xi_rand.shape[1], 0)
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def fused_filled(x, v, planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_kick, s,
+                 xi_rand, lane, grav, rest, mat, rl_tab, h, rec_idx, out_x, out_v):
+    # the contact filled block by block beside the steps (kernel_soa.fill_rows): its rows
+    # stay in the cache; s (C, 3, W): each lane's jitter at sub-step 0
+    n, w_n = xi_rand.shape[1], x.shape[-1]
+    for ci in nb.prange(x.shape[0]):
+        contact = np.empty((BLOCK + 1, 3, w_n), x.dtype)
+        e = np.empty((BLOCK + 1, w_n), x.dtype)
+        sj = np.empty((BLOCK, 3, w_n))
+        buf = np.empty(3 * BLOCK)
+        sc = s[ci].copy()
+        args = (planes, rests, drive_of[ci], basis, noisy, jit_st[ci], ou_a[ci], ou_kick[ci], sc)
+        fill_rows(*args, 0, contact[:1], e[:1], sj, buf)
+        k_lo, r = 0, 0
+        while k_lo < n:
+            m = min(BLOCK, n - k_lo)
+            fill_rows(*args, k_lo + 1, contact[1 : m + 1], e[1 : m + 1], sj, buf)
+            r = fused_steps(x[ci], v[ci], contact, e, xi_rand[ci], False, lane[ci], grav,
+                            rest[ci], mat[ci], rl_tab, h, rec_idx, out_x[ci], out_v[ci],
+                            k_lo, k_lo, k_lo + m, r)
+            contact[0] = contact[m]
+            e[0] = e[m]
+            k_lo += m
 """
 
 
@@ -139,8 +172,18 @@ def fused_source(
             q = (i * 3 + j) * L
             body.append(f"vv = (v{i}_{j} + hm[w] * f{i}_{j}) * damp")
             body += [f"vf[{q} + w] = vv", f"xf[{q} + w] = x{i}_{j} + h * vv"]
-    head = _HEAD.format(mass=L_MASS, C3=3 * L, L=L, NP=n_particles)
+    head = _HEAD.format(mass=L_MASS, C3=3 * L, L=L, NP=n_particles, fill=_fill_hash())
     return head + "".join(f"{ind}{line}\n" for line in body) + _MANY
+
+
+@lru_cache(maxsize=1)
+def _fill_hash() -> str:
+    """A digest of the fill's and the normals' sources, written into the generated module so
+    a changed fill gives a new kernel file (Numba's cache keys on the caller's file only)."""
+    from kerchief.sim import kernel_soa, pcg64
+
+    text = "".join(Path(m.__file__).read_text(encoding="utf-8") for m in (kernel_soa, pcg64))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def kernel_dir() -> Path:
@@ -184,7 +227,7 @@ def _written(path: Path, src: str) -> Path:
 def fused_kernels(
     si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int, shared_rest: bool = False
 ):
-    """(fused_steps, fused_many) for this topology and chunk width, generated and imported
+    """(fused_steps, fused_many, fused_filled) for this topology and chunk width, generated and imported
     once per process."""
     src = fused_source(si, sj, n_particles, lanes, shared_rest)
     tag = hashlib.sha256(src.encode()).hexdigest()[:16]
@@ -201,4 +244,4 @@ def fused_kernels(
         spec.loader.exec_module(mod)
         _LOADED[tag] = mod
     mod = _LOADED[tag]
-    return mod.fused_steps, mod.fused_many
+    return mod.fused_steps, mod.fused_many, mod.fused_filled

@@ -27,8 +27,9 @@ def chunk_contact(planes, rests, drive_of, basis, noisy, jit_st, damp_st, sigma_
                   ou_kick, damp_sigma, contact, e, log_xi):  # fmt: skip
     """One chunk's world contact positions ``contact`` (n+1, 3, W), tether rest radii ``e``
     (n+1, W) and, when ``noisy``, the logarithms of its damping factors ``log_xi`` (n, W,
-    float64), filled in blocks of :data:`BLOCK` sub-steps; the caller takes their exp and
-    cap with NumPy's own vectorised exp, the reference's (``drive.damping_noise``).
+    float64), whole; the caller takes their exp and cap with NumPy's own vectorised exp, the
+    reference's (``drive.damping_noise``). The batch kernel runs the same pieces block by
+    block (:func:`fill_rows`), its contact rows never leaving the cache.
 
     Lane w rides drive ``drive_of[w]``: ``planes[.]`` (noise-free rotation-plane positions,
     (n+1, 3)) and ``rests[.]`` (the rest radius, (n+1,))
@@ -37,16 +38,54 @@ def chunk_contact(planes, rests, drive_of, basis, noisy, jit_st, damp_st, sigma_
     ``drive.ou_draws`` (s_0's three, then three a sample), and the damping of
     ``drive.damping_noise`` from ``damp_st[w]`` (:mod:`kerchief.sim.pcg64`, states advanced
     in place): the NumPy reference's numbers, with no array of normals in between.
-    Per block, each lane draws its normals (its own stream, in order) into a small buffer
-    and runs its OU recursion and damping logarithms straight from it, its jitter kept per
-    sub-step of the block; the basis product then runs with the lane index innermost, the
-    layout of ``contact``, the drive's row read once when every lane rides one drive.
     """
-    n1 = contact.shape[0]
-    w_n = contact.shape[2]
-    s = np.zeros((3, w_n))  # each lane's jitter at the block's first sub-step
-    sj = np.zeros((BLOCK, 3, w_n))  # float64 whatever the chunk's dtype: the reference's
-    buf = np.empty(3 * BLOCK)  # one lane's draws for a block, in its stream's order
+    n1, w_n = contact.shape[0], contact.shape[2]
+    s = np.zeros((3, w_n))
+    sj = np.zeros((BLOCK, 3, w_n))
+    buf = np.empty(3 * BLOCK)
+    if noisy:
+        jitter_start(jit_st, sigma_m, s)
+        damping_logs(damp_st, damp_sigma, log_xi)
+    for k0 in range(0, n1, BLOCK):
+        k1 = min(k0 + BLOCK, n1)
+        fill_rows(planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_kick, s, k0,
+                  contact[k0:k1], e[k0:k1], sj, buf)  # fmt: skip
+
+
+@nb.njit(cache=True, error_model="numpy")
+def jitter_start(jit_st, sigma_m, s):
+    """Each lane's OU jitter at sub-step 0, s_0 = sigma_m N, into ``s`` (3, W)."""
+    buf = np.empty(3)
+    for w in range(s.shape[1]):
+        fill_normals(jit_st, w, buf)
+        for j in range(3):
+            s[j, w] = sigma_m[w] * buf[j]
+
+
+@nb.njit(cache=True, error_model="numpy")
+def damping_logs(damp_st, damp_sigma, log_xi):
+    """The logarithms of every lane's damping factors, sigma N, into ``log_xi`` (n, W)."""
+    n, w_n = log_xi.shape
+    buf = np.empty(BLOCK)
+    for w in range(w_n):
+        sigma = damp_sigma[w]
+        for k0 in range(0, n, BLOCK):
+            m = min(BLOCK, n - k0)
+            fill_normals(damp_st, w, buf[:m])
+            for k in range(m):
+                log_xi[k0 + k, w] = buf[k] * sigma
+
+
+@nb.njit(cache=True, error_model="numpy")
+def fill_rows(planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_kick, s, k_lo, contact,
+              e, sj, buf):  # fmt: skip
+    """Contact rows ``contact`` (m, 3, W) and rest radii ``e`` (m, W) of sub-steps k_lo ..
+    k_lo + m - 1 (m <= :data:`BLOCK`), the jitter ``s`` (3, W) carried from k_lo to
+    k_lo + m. Each lane draws its block of normals (its own stream, in order) into ``buf``
+    and runs its OU recursion straight from it, its jitter kept per sub-step in ``sj``; the
+    basis product then runs with the lane index innermost, the layout of ``contact``, the
+    drive's row read once when every lane rides one drive."""
+    m, w_n = contact.shape[0], contact.shape[2]
     b00, b01, b02 = basis[0, 0], basis[0, 1], basis[0, 2]
     b10, b11, b12 = basis[1, 0], basis[1, 1], basis[1, 2]
     b20, b21, b22 = basis[2, 0], basis[2, 1], basis[2, 2]
@@ -56,44 +95,34 @@ def chunk_contact(planes, rests, drive_of, basis, noisy, jit_st, damp_st, sigma_
         one_drive &= drive_of[w] == g0
     if noisy:
         for w in range(w_n):
-            fill_normals(jit_st, w, buf[:3])
-            for j in range(3):
-                s[j, w] = sigma_m[w] * buf[j]
-    for k0 in range(0, n1, BLOCK):
-        m = min(k0 + BLOCK, n1) - k0
-        m_d = min(m, n1 - 1 - k0)  # n damping factors for n + 1 contact rows
-        if noisy:
+            fill_normals(jit_st, w, buf[: 3 * m])
+            a, kick = ou_a[w], ou_kick[w]
+            s0, s1, s2 = s[0, w], s[1, w], s[2, w]
+            for k in range(m):
+                sj[k, 0, w], sj[k, 1, w], sj[k, 2, w] = s0, s1, s2
+                s0 = a * s0 + kick * buf[3 * k]
+                s1 = a * s1 + kick * buf[3 * k + 1]
+                s2 = a * s2 + kick * buf[3 * k + 2]
+            s[0, w], s[1, w], s[2, w] = s0, s1, s2
+    else:
+        sj[:] = 0.0
+    for i in range(m):
+        k = k_lo + i
+        if one_drive:  # the drive's row once for all lanes: the lane loop vectorises
+            r, q0, q1, q2 = rests[g0, k], planes[g0, k, 0], planes[g0, k, 1], planes[g0, k, 2]
             for w in range(w_n):
-                fill_normals(jit_st, w, buf[: 3 * m])
-                a, kick = ou_a[w], ou_kick[w]
-                s0, s1, s2 = s[0, w], s[1, w], s[2, w]
-                for k in range(m):
-                    sj[k, 0, w], sj[k, 1, w], sj[k, 2, w] = s0, s1, s2
-                    s0 = a * s0 + kick * buf[3 * k]
-                    s1 = a * s1 + kick * buf[3 * k + 1]
-                    s2 = a * s2 + kick * buf[3 * k + 2]
-                s[0, w], s[1, w], s[2, w] = s0, s1, s2
-                fill_normals(damp_st, w, buf[:m_d])
-                sigma = damp_sigma[w]
-                for k in range(m_d):
-                    log_xi[k0 + k, w] = buf[k] * sigma
-        for i in range(m):
-            k = k0 + i
-            if one_drive:  # the drive's row once for all lanes: the lane loop vectorises
-                r, q0, q1, q2 = rests[g0, k], planes[g0, k, 0], planes[g0, k, 1], planes[g0, k, 2]
-                for w in range(w_n):
-                    e[k, w] = r
-                    p0, p1, p2 = q0 + sj[i, 0, w], q1 + sj[i, 1, w], q2 + sj[i, 2, w]
-                    contact[k, 0, w] = p0 * b00 + p1 * b10 + p2 * b20
-                    contact[k, 1, w] = p0 * b01 + p1 * b11 + p2 * b21
-                    contact[k, 2, w] = p0 * b02 + p1 * b12 + p2 * b22
-            else:
-                for w in range(w_n):
-                    g = drive_of[w]
-                    e[k, w] = rests[g, k]
-                    p0 = planes[g, k, 0] + sj[i, 0, w]
-                    p1 = planes[g, k, 1] + sj[i, 1, w]
-                    p2 = planes[g, k, 2] + sj[i, 2, w]
-                    contact[k, 0, w] = p0 * b00 + p1 * b10 + p2 * b20
-                    contact[k, 1, w] = p0 * b01 + p1 * b11 + p2 * b21
-                    contact[k, 2, w] = p0 * b02 + p1 * b12 + p2 * b22
+                e[i, w] = r
+                p0, p1, p2 = q0 + sj[i, 0, w], q1 + sj[i, 1, w], q2 + sj[i, 2, w]
+                contact[i, 0, w] = p0 * b00 + p1 * b10 + p2 * b20
+                contact[i, 1, w] = p0 * b01 + p1 * b11 + p2 * b21
+                contact[i, 2, w] = p0 * b02 + p1 * b12 + p2 * b22
+        else:
+            for w in range(w_n):
+                g = drive_of[w]
+                e[i, w] = rests[g, k]
+                p0 = planes[g, k, 0] + sj[i, 0, w]
+                p1 = planes[g, k, 1] + sj[i, 1, w]
+                p2 = planes[g, k, 2] + sj[i, 2, w]
+                contact[i, 0, w] = p0 * b00 + p1 * b10 + p2 * b20
+                contact[i, 1, w] = p0 * b01 + p1 * b11 + p2 * b21
+                contact[i, 2, w] = p0 * b02 + p1 * b12 + p2 * b22
