@@ -142,8 +142,9 @@ def _no_table(dt: np.dtype) -> np.ndarray:
     return np.zeros((0, N_PARTICLES), dt)
 
 
-def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
-    """One SoA call over len(params) lanes -> x, v at rec_idx, shapes (B, n_rec, 8, 3);
+def _run_group(params, drives, seeds, n, rec_idx, noisy, dt, out_x, out_v):
+    """One SoA call over len(params) lanes: x, v at rec_idx into ``out_x``, ``out_v``
+    (B padded to whole chunks, n_rec, 8, 3; the padding lanes' rows are scratch);
     ``dt``: the kernel's float dtype (the drive, noise and results stay float64)."""
     b_n = len(params)
     p0 = params[0]
@@ -206,8 +207,7 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
                         rest_stack[drive_of, 0], n_settle, grav, h)  # fmt: skip
     xc, vc = chunked(x), chunked(v)
     # recorded lanes first, float64, by the kernel itself: no transposing copy afterwards
-    out_x = np.empty((n_chunks, w, rec_idx.size, N_PARTICLES, 3))
-    out_v = np.empty_like(out_x)
+    out_x, out_v = (a.reshape(n_chunks, w, *a.shape[1:]) for a in (out_x, out_v))
     table = _rest_table(rest_stack[np.unique(drive_of)], mat, dt)
     filled = _kernel(p0, dt, table is not None, filled=True)
 
@@ -219,11 +219,6 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
            chunked(_lane_matrix(params, False).T), grav, rest_c, mat_c,
            _no_table(dt) if table is None else table, h, rec_idx, out_x, out_v)  # fmt: skip
 
-    def lanes(a):  # (C, W, r, 8, 3) -> (C W, r, 8, 3), the padding lanes dropped: views
-        return a.reshape(-1, *a.shape[2:])[:b_n]
-
-    return lanes(out_x), lanes(out_v)
-
 
 SETTLE_CACHE = 4096  # settled lane states kept: the fit's evaluations reuse their seeds
 _SETTLED: OrderedDict[tuple, tuple[np.ndarray, np.ndarray]] = OrderedDict()
@@ -234,9 +229,25 @@ _NOT_SETTLING = ("gamma_per_s", "xi_per_substep", "damping_mode", "noise",
 _DEFAULTS = {f.name: f.default for f in fields(SimParams) if f.name in _NOT_SETTLING}
 
 
-def _settle_key(p: SimParams) -> SimParams:
+class _Hashed:
+    """A settling's parameters with their hash taken once (a frozen dataclass hashes every
+    field on every lookup, and each lane's key is looked up several times)."""
+
+    __slots__ = ("params", "_hash")
+
+    def __init__(self, params: SimParams) -> None:
+        self.params, self._hash = params, hash(params)
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Hashed) and self.params == other.params
+
+
+def _settle_key(p: SimParams) -> _Hashed:
     c = max(p.spring_damping_n_s_m, SETTLE_MIN_DAMPING)  # the settling's damping
-    return replace(p, spring_damping_n_s_m=c, **_DEFAULTS)
+    return _Hashed(replace(p, spring_damping_n_s_m=c, **_DEFAULTS))
 
 
 def _settled(params, seeds, x, rest, mat, plane0, e0, n_settle, grav, h):
@@ -246,12 +257,13 @@ def _settled(params, seeds, x, rest, mat, plane0, e0, n_settle, grav, h):
     distinct one runs once, side by side with the others, and is kept (:data:`SETTLE_CACHE`
     lanes, least recently used dropped): bit for bit what the settling gives."""
     dt = np.dtype(grav.dtype)
-    memo: dict[int, SimParams] = {}
+    memo: dict[int, _Hashed] = {}
     keys = []
+    rows, e0s = plane0.tolist(), e0.tolist()
     for b, (p, s) in enumerate(zip(params, seeds, strict=True)):
         if id(p) not in memo:
             memo[id(p)] = _settle_key(p)
-        keys.append((dt.str, memo[id(p)], tuple(plane0[b]), float(e0[b]), int(s)))
+        keys.append((dt.str, memo[id(p)], tuple(rows[b]), e0s[b], int(s)))
     got = {k: _SETTLED[k] for k in keys if k in _SETTLED}
     first = {}
     for b, k in enumerate(keys):
@@ -355,15 +367,16 @@ def rollout_lanes(
         if dt != np.float64:
             raise ConfigError("collisions run in float64 only; use precision='float64'")
         return _collision_lanes(params, drives, seeds, n_substeps, rec_idx, noisy)
-    xs, vs = [], []
-    for lo in range(0, len(params), GROUP_LANES):
+    # every group's kernel records straight into one array (no concatenation afterwards)
+    b_n, w = len(params), FUSED_LANES[dt]
+    out_x = np.empty((-(-b_n // w) * w, rec_idx.size, N_PARTICLES, 3))
+    out_v = np.empty_like(out_x)
+    for lo in range(0, b_n, GROUP_LANES):  # GROUP_LANES: whole chunks of either width
         sl = slice(lo, lo + GROUP_LANES)
-        x, v = _run_group(params[sl], drives[sl], seeds[sl], n_substeps, rec_idx, noisy, dt)
-        xs.append(x)
-        vs.append(v)
-    if len(xs) == 1:  # one group: its arrays as they are, no copy
-        return xs[0], vs[0]
-    return np.concatenate(xs), np.concatenate(vs)
+        hi = lo + -(-len(params[sl]) // w) * w
+        _run_group(params[sl], drives[sl], seeds[sl], n_substeps, rec_idx, noisy, dt,
+                   out_x[lo:hi], out_v[lo:hi])  # fmt: skip
+    return out_x[:b_n], out_v[:b_n]
 
 
 def _collision_lanes(params, drives, seeds, n, rec_idx, noisy):
