@@ -94,8 +94,10 @@ AUTHOR_MASK_FLOORS = {  # source -> (mean, min) IoU with one box prompt
     # the aRTF authors' polygons on the README's mosaic and FiftyOne grid (dots left out);
     # on the grid's 263x148 tiles a box around a pale or blue shirt kept the pale table
     # (0.907 / 0.633) until a mask filling the box in the table's colours was implausible;
-    # the pale shirt with a blue print (r2c0) still loses its body to the table (0.635)
-    "artf_annot": (0.95, 0.63),
+    # the pale shirt with a blue print (r2c0) lost its body to a flood through breaks in
+    # its faint outline (0.635) until the sealed flood (0.925); the rectangles drawn on
+    # r2c2 and r4c3 keep a flood sealed everywhere from the table (0.895, 0.715)
+    "artf_annot": (0.96, 0.89),
     "vitonhd": (0.99, 0.99),
 }
 # the same photos without a prompt (docs/segmentation.md), where a figure is worth a floor
@@ -141,3 +143,36 @@ def test_an_edge_rich_background_does_not_trap_the_edge_stopped_flood():
     name, rgb, truth, care = reference("artf")[2]  # navy shorts on a sunlit table
     mask = next(ClassicalSegmenter().segment([Frame(0, 0, rgb, None)])).mask
     assert iou(mask, truth, care) >= 0.95, name
+
+
+@pytest.mark.parametrize("gap_px", [1, 2])
+def test_the_sealed_flood_does_not_slip_through_a_break_in_an_outline(gap_px):
+    """An outline (edge strength above the stop) with a break of one or two pixels: the
+    plain flood from the box edge runs through the break and takes the whole cloth for
+    background; the sealed flood closes the break and leaves the cloth inside (the pale
+    shirt on a pale table, aRTF grid r2c0, failed this way)."""
+    from dataclasses import replace
+
+    from kerchief.segmentation.init import InitParams
+    from kerchief.segmentation.starts import crop, flood_labels
+
+    params = InitParams()
+    c = crop(np.full((100, 100, 3), 128, np.uint8), (10, 10, 90, 90), params)
+    ox, oy = c.origin
+    edges = np.zeros(c.edges.shape, np.float32)
+    x0, y0, x1, y1 = 30 - ox, 30 - oy, 70 - ox, 70 - oy  # a square cloth's outline, 2 px
+    edges[y0 : y1 + 1, x0 : x1 + 1] = 50.0
+    edges[y0 + 2 : y1 - 1, x0 + 2 : x1 - 1] = 0.0
+    mid = (x0 + x1) // 2
+    edges[y0 : y0 + 2, mid : mid + gap_px] = 0.0  # the break
+    c = replace(c, edges=edges)
+    square = np.zeros(edges.shape, bool)
+    square[y0 : y1 + 1, x0 : x1 + 1] = True
+    cloth = np.zeros(edges.shape, bool)
+    cloth[y0 + 2 : y1 - 1, x0 + 2 : x1 - 1] = True
+    seeds = ~c.inside
+    plain = flood_labels(c, params, seeds) == 3  # cv2.GC_PR_FGD
+    sealed = flood_labels(c, params, seeds, seal_px=params.seal_px) == 3
+    assert not (plain & cloth).any()  # the plain flood ran through the break
+    assert (sealed & cloth).sum() == cloth.sum()  # the sealed one left the cloth whole
+    assert not (sealed & ~square).any()  # ... and flooded the rest

@@ -38,14 +38,7 @@ from kerchief.segmentation.base import Prompt
 from kerchief.segmentation.colour import mixture_log_density
 from kerchief.segmentation.init_params import InitParams
 from kerchief.segmentation.regions import fill_holes, pick_component
-from kerchief.segmentation.starts import (
-    crop,
-    hypotheses,
-    probe,
-    scaled_points,
-    settle,
-    surround_start,
-)
+from kerchief.segmentation.starts import crop, probe_all, scaled_points, settle
 from kerchief.types import Frame
 
 __all__ = ["InitParams", "depth_foreground", "depth_metres", "grabcut_mask", "initial_mask"]
@@ -114,14 +107,7 @@ def grabcut_mask(
     (:func:`kerchief.segmentation.starts.settle`)."""
     H, W = color.shape[:2]
     c = crop(color, box, params)
-    starts = [
-        probe(c, name, gc, prompt, params, min_px, seed) for name, gc in hypotheses(c, params)
-    ]
-    starts = [s for s in starts if s is not None]
-    fallback = None if any(s.plausible for s in starts) else surround_start(c)
-    if fallback is not None:  # probed only when needed: GrabCut is the cost
-        starts.append(probe(c, *fallback, prompt, params, min_px, seed))
-        starts = [s for s in starts if s is not None]
+    starts = probe_all(c, prompt, params, min_px, seed)
     if not starts:
         return np.zeros((H, W), bool), None
     fg, mixtures = settle(c, starts, prompt, params, min_px)

@@ -20,6 +20,10 @@ class InitParams:
     min_box_cover: float = 0.15  # a box prompt's mask covers at least this share of the box
     side_reach: float = 0.15  # ... and comes this close (share of the box) to its sides
     min_box_sides: int = 3  # ... on at least this many of the four sides
+    seal_px: int = 3  # the sealed flood closes gaps in the edges up to this wide
+    min_seal_gain: float = 0.05  # ... and is tried when it leaves this much more of the box
+    max_sealed_surround: float = 0.5  # ... standing in for the flood only when what it adds
+    #   is at most this much coloured like the surroundings (cloth, not table behind a line)
     contrast_margin: float = 1.5  # a later hypothesis wins only with this much more contrast
     max_skin_share: float = 0.3  # more skin-coloured box than this: the garment is skin-coloured
     min_skin_dropped: float = 0.5  # the skin hint may only drop what is mostly skin-coloured

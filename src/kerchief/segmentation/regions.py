@@ -1,6 +1,6 @@
 """Mask and edge helpers of the classical initialisation: picking the cloth's region,
-filling holes, edge strength, the edge-stopped flood and how well an outline follows an
-edge."""
+filling holes, edge strength, the edge-stopped flood, how well an outline follows an
+edge, and skin-coloured pixels."""
 
 from __future__ import annotations
 
@@ -114,3 +114,17 @@ def boundary_contrast(mask: np.ndarray, edges: np.ndarray) -> float:
         cv2.erode(m8, np.ones((3, 3), np.uint8)) > 0
     )
     return float(edges[ring].mean()) if ring.any() else 0.0
+
+
+def skin_pixels(rgb: np.ndarray) -> np.ndarray:
+    """Skin-coloured pixels (bool) of an RGB image: Chai and Ngan's chrominance range
+    (Cr 133-173, Cb 77-127) and Kovac, Peer and Solina's RGB rule, specks opened away."""
+    ycc = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb)
+    cr, cb = ycc[..., 1], ycc[..., 2]
+    skin = (cr >= 133) & (cr <= 173) & (cb >= 77) & (cb <= 127)
+    # and Kovac et al.'s RGB rule: chrominance alone takes gold and beige for skin
+    r, g, b = (rgb[..., i].astype(np.int16) for i in range(3))
+    spread = rgb.max(axis=2).astype(np.int16) - rgb.min(axis=2)
+    skin &= (r > 95) & (g > 40) & (b > 20) & (spread > 15) & (r - g > 15) & (r > b)
+    skin = skin.astype(np.uint8)
+    return cv2.morphologyEx(skin, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0

@@ -3,11 +3,13 @@
 Each start is a labelling for GrabCut: with a box, the box itself ("box": outside certain
 background, inside probable cloth), the same with skin-coloured pixels as probable
 background ("box_skin": faces, arms and legs inside a box around a garment on a person), and
-a flood inward from the box edge stopped at edges ("box_flood"), and, only when none of
-those is plausible, the box with what is coloured like its surroundings as probable
-background ("box_surround": a box holding more table than cloth); without a box, the
-edge-stopped flood from the frame border ("border") and the unstopped one ("border_open").
-Every start runs GrabCut's first ``probe_iterations``; :func:`settle` chooses one by
+a flood inward from the box edge stopped at edges ("box_flood"); only when the flood would
+be chosen or nothing is plausible, the same flood with the edges' small gaps closed
+("box_flood_sealed": a faint outline with breaks), and only when still nothing is
+plausible, the box with what is coloured like its surroundings as probable background
+("box_surround": a box holding more table than cloth); without a box, the edge-stopped
+flood from the frame border ("border") and the unstopped one ("border_open"). Every start
+runs GrabCut's first ``probe_iterations`` (:func:`probe_all`); :func:`settle` chooses one by
 plausibility and boundary contrast, none of it looking at a reference, and runs the rest.
 """
 
@@ -26,6 +28,7 @@ from kerchief.segmentation.regions import (
     edge_strength,
     flood_background,
     pick_component,
+    skin_pixels,
 )
 
 _K = 5  # Gaussian components per class in OpenCV's GrabCut model (65 doubles)
@@ -101,16 +104,21 @@ def _like_surroundings(small: np.ndarray, inside: np.ndarray, params: InitParams
     return out
 
 
-def _flood_labels(
-    c: Crop, params: InitParams, seeds: np.ndarray, stop_at_edges: bool = True
+def flood_labels(
+    c: Crop, params: InitParams, seeds: np.ndarray, stop_at_edges: bool = True, seal_px: int = 0
 ) -> np.ndarray:
     """GrabCut labels: ``seeds`` certain background, what the edge-stopped flood from them
     reaches probable background, the rest probable cloth (smaller steps when the flood
-    leaves no solid core: it leaked through a weak spot of the cloth's edge)."""
+    leaves no solid core: it leaked through a weak spot of the cloth's edge). ``seal_px``:
+    gaps in the edges up to this wide are closed first (the flood cannot slip through a
+    break in a faint outline)."""
     hh, ww = seeds.shape
     free = np.count_nonzero(~seeds)
     core_px = max(3.0, params.core_frac * min(hh, ww))
     barrier = c.edges > params.edge_levels if stop_at_edges else None
+    if barrier is not None and seal_px > 1:
+        kernel = np.ones((seal_px, seal_px), np.uint8)
+        barrier = cv2.morphologyEx(barrier.astype(np.uint8), cv2.MORPH_CLOSE, kernel) > 0
     for step in (params.flood_step, params.flood_step / 2, params.flood_step / 4):
         flooded = flood_background(c.lab, seeds, step, barrier)
         inside = cv2.distanceTransform((~flooded).astype(np.uint8), cv2.DIST_L2, 3)
@@ -124,8 +132,9 @@ def _flood_labels(
 def hypotheses(c: Crop, params: InitParams) -> list[tuple[str, np.ndarray]]:
     """Starting labels to try, in order. With a box, the box is the hard constraint: outside
     is background, inside starts as probable cloth ("box"); the alternative floods inward
-    from the box's edge, stopped at edges ("box_flood"); :func:`surround_start` is the
-    fallback. Without one, the background is what
+    from the box's edge, stopped at edges ("box_flood"); :func:`sealed_start` and
+    :func:`surround_start` are offered later (:func:`probe_all`). Without one, the
+    background is what
     the flood reaches from the frame's border, stopped at edges ("border") or not
     ("border_open": a textured background is full of edges)."""
     hh, ww = c.small.shape[:2]
@@ -135,28 +144,14 @@ def hypotheses(c: Crop, params: InitParams) -> list[tuple[str, np.ndarray]]:
         skin_gc = _skin_hint(c, box_gc, params)
         if skin_gc is not None:
             starts.append(("box_skin", skin_gc))
-        return [*starts, ("box_flood", _flood_labels(c, params, ~c.inside))]
+        return [*starts, ("box_flood", flood_labels(c, params, ~c.inside))]
     seeds = np.zeros((hh, ww), bool)
     b = max(1, int(round(params.border_frac * min(hh, ww))))
     seeds[:b], seeds[-b:], seeds[:, :b], seeds[:, -b:] = True, True, True, True
     return [
-        ("border", _flood_labels(c, params, seeds)),
-        ("border_open", _flood_labels(c, params, seeds, stop_at_edges=False)),
+        ("border", flood_labels(c, params, seeds)),
+        ("border_open", flood_labels(c, params, seeds, stop_at_edges=False)),
     ]
-
-
-def skin_pixels(rgb: np.ndarray) -> np.ndarray:
-    """Skin-coloured pixels (bool) of an RGB image: Chai and Ngan's chrominance range
-    (Cr 133-173, Cb 77-127) and Kovac, Peer and Solina's RGB rule, specks opened away."""
-    ycc = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb)
-    cr, cb = ycc[..., 1], ycc[..., 2]
-    skin = (cr >= 133) & (cr <= 173) & (cb >= 77) & (cb <= 127)
-    # and Kovac et al.'s RGB rule: chrominance alone takes gold and beige for skin
-    r, g, b = (rgb[..., i].astype(np.int16) for i in range(3))
-    spread = rgb.max(axis=2).astype(np.int16) - rgb.min(axis=2)
-    skin &= (r > 95) & (g > 40) & (b > 20) & (spread > 15) & (r - g > 15) & (r > b)
-    skin = skin.astype(np.uint8)
-    return cv2.morphologyEx(skin, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
 
 
 def surround_start(c: Crop) -> tuple[str, np.ndarray] | None:
@@ -301,20 +296,38 @@ def finish(c: Crop, start: Start, prompt: Prompt | None, params: InitParams, min
     return (mask, (fgm, bgm)) if mask.any() else (start.mask, start.models)
 
 
+def _stand_in(starts: list[Start], plain: str, hint: str, ok) -> list[Start]:
+    """``starts`` without the ``hint`` start, which takes the ``plain`` one's place when it
+    is plausible and ``ok(plain mask, hint mask)`` says it changed only what it may."""
+    by_name = {s.name: s for s in starts}
+    hinted, base = by_name.get(hint), by_name.get(plain)
+    if hinted is None:
+        return starts
+    starts = [s for s in starts if s is not hinted]
+    if base is not None and hinted.plausible and ok(base.mask, hinted.mask):
+        starts = [hinted if s is base else s for s in starts]
+    return starts
+
+
+def _sealed_adds_cloth(c: Crop, flood: np.ndarray, sealed: np.ndarray, params: InitParams) -> bool:
+    """The sealed flood may stand in for the plain one when what it adds to the mask is
+    mostly unlike the box's surroundings: cloth the flood reached through a gap in its
+    faint outline, not table closed off behind a line drawn or lying across it."""
+    added = sealed & ~flood
+    n = np.count_nonzero(added)
+    like = c.surround()
+    return n == 0 or np.count_nonzero(added & like) <= params.max_sealed_surround * n
+
+
 def choose(c: Crop, starts: list[Start], params: InitParams) -> Start:
     """The first plausible start, unless a later one follows a clearly stronger edge; with
     none plausible (a loose box), the one with the strongest edge. The skin-hinted box
-    start stands in for the plain one when it only leaves out skin."""
-    by_name = {s.name: s for s in starts}
-    hinted, plain = by_name.get("box_skin"), by_name.get("box")
-    if hinted is not None:
-        starts = [s for s in starts if s is not hinted]
-        if (
-            plain is not None
-            and hinted.plausible
-            and _skin_only_dropped(c, plain.mask, hinted.mask, params)
-        ):
-            starts = [hinted if s is plain else s for s in starts]
+    start stands in for the plain one when it only leaves out skin, the sealed flood for
+    the plain flood when it only adds cloth."""
+    starts = _stand_in(starts, "box", "box_skin", lambda a, b: _skin_only_dropped(c, a, b, params))
+    starts = _stand_in(
+        starts, "box_flood", "box_flood_sealed", lambda a, b: _sealed_adds_cloth(c, a, b, params)
+    )
     plausible = [s for s in starts if s.plausible]
     if not plausible:
         return max(starts, key=lambda s: s.contrast)
@@ -323,6 +336,47 @@ def choose(c: Crop, starts: list[Start], params: InitParams) -> Start:
         if s.contrast > params.contrast_margin * best.contrast:
             best = s
     return best
+
+
+def sealed_start(
+    c: Crop, flood_gc: np.ndarray, params: InitParams
+) -> tuple[str, np.ndarray] | None:
+    """The flood from the box edge with the edges' gaps up to ``seal_px`` closed
+    ("box_flood_sealed"), when it leaves at least ``min_seal_gain`` more of the box to the
+    cloth than the plain flood's labels ``flood_gc`` do; else None."""
+    assert c.inside is not None
+    sealed_gc = flood_labels(c, params, ~c.inside, seal_px=params.seal_px)
+    gain = np.count_nonzero(sealed_gc == cv2.GC_PR_FGD) - np.count_nonzero(
+        flood_gc == cv2.GC_PR_FGD
+    )
+    if gain <= params.min_seal_gain * np.count_nonzero(c.inside):
+        return None
+    return "box_flood_sealed", sealed_gc
+
+
+def probe_all(
+    c: Crop, prompt: Prompt | None, params: InitParams, min_px: int, seed: int
+) -> list[Start]:
+    """Every start of :func:`hypotheses` that gave a mask after its probe. GrabCut is the
+    cost, so two more are offered only when they can matter: :func:`sealed_start` when the
+    plain flood would be chosen or nothing is plausible, then :func:`surround_start` when
+    still nothing is plausible."""
+    todo = hypotheses(c, params)
+
+    def run(name: str, gc: np.ndarray) -> list[Start]:
+        start = probe(c, name, gc, prompt, params, min_px, seed)
+        return [] if start is None else [start]
+
+    starts = [s for name, gc in todo for s in run(name, gc)]
+    flood_gc = dict(todo).get("box_flood")
+    if flood_gc is not None and (
+        not any(s.plausible for s in starts) or choose(c, starts, params).name == "box_flood"
+    ):
+        sealed = sealed_start(c, flood_gc, params)
+        starts += run(*sealed) if sealed is not None else []
+    fallback = None if any(s.plausible for s in starts) else surround_start(c)
+    starts += run(*fallback) if fallback is not None else []
+    return starts
 
 
 def settle(
