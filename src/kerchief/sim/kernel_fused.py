@@ -182,8 +182,9 @@ def _fill_hash() -> str:
     a changed fill gives a new kernel file (Numba's cache keys on the caller's file only)."""
     from kerchief.sim import kernel_soa, pcg64
 
-    text = "".join(Path(m.__file__).read_text(encoding="utf-8") for m in (kernel_soa, pcg64))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    # bytes, so a sourceless (.pyc-only) install hashes its compiled modules instead
+    data = b"".join(Path(m.__file__).read_bytes() for m in (kernel_soa, pcg64))
+    return hashlib.sha256(data).hexdigest()[:16]
 
 
 def kernel_dir() -> Path:
