@@ -21,9 +21,9 @@ import numpy as np
 
 from kerchief.errors import ConfigError
 from kerchief.sim.drive import (
-    damping_rng,
+    DAMPING_SEED_TAG,
+    JITTER_SEED_OFFSET,
     damping_sigma,
-    jitter_seed,
     ou_coefficients,
     plane_positions,
     sample_drive,
@@ -37,14 +37,15 @@ from kerchief.sim.kernel_soa import (
     L_MASS,
     L_XI,
     N_LANE,
-    chunk_contact,
+    damping_logs,
+    jitter_start,
 )
 from kerchief.sim.params import N_PARTICLES, SimParams
-from kerchief.sim.pcg64 import pcg64_state
+from kerchief.sim.pcg64 import seed_states
 from kerchief.sim.rollout import (
     SETTLE_GAMMA_PER_S,
     SETTLE_MIN_DAMPING,
-    flat_state,
+    flat_starts,
     initial_state,
     n_substeps_for,
     poincare_indices,
@@ -112,11 +113,13 @@ def _chunking(b_n: int, dt: np.dtype) -> tuple[int, int]:
     return w, -(-b_n // w)
 
 
-def _kernel(params: SimParams, dt: np.dtype, shared_rest: bool):
+def _kernel(params: SimParams, dt: np.dtype, shared_rest: bool, filled: bool = False):
     """The parallel chunk kernel generated for these parameters' springs and dtype's width
-    (``shared_rest``: the tethers' rest lengths from one table, see ``tether_rest``)."""
+    (``shared_rest``: the tethers' rest lengths from one table, see ``tether_rest``;
+    ``filled``: the one that fills the contact itself, block by block)."""
     si, sj, _ = params.springs
-    return fused_kernels(si, sj, N_PARTICLES, FUSED_LANES[np.dtype(dt)], shared_rest)[1]
+    kernels = fused_kernels(si, sj, N_PARTICLES, FUSED_LANES[np.dtype(dt)], shared_rest)
+    return kernels[2 if filled else 1]
 
 
 def tether_rest(e: np.ndarray, mat: np.ndarray, dt: np.dtype) -> np.ndarray:
@@ -139,8 +142,9 @@ def _no_table(dt: np.dtype) -> np.ndarray:
     return np.zeros((0, N_PARTICLES), dt)
 
 
-def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
-    """One SoA call over len(params) lanes -> x, v at rec_idx, shapes (B, n_rec, 8, 3);
+def _run_group(params, drives, seeds, n, rec_idx, noisy, dt, out_x, out_v):
+    """One SoA call over len(params) lanes: x, v at rec_idx into ``out_x``, ``out_v``
+    (B padded to whole chunks, n_rec, 8, 3; the padding lanes' rows are scratch);
     ``dt``: the kernel's float dtype (the drive, noise and results stay float64)."""
     b_n = len(params)
     p0 = params[0]
@@ -160,35 +164,34 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
             planes.append(plane_positions(d, h * np.arange(n + 1)))
             rests.append(arr.rest_radius_m)
     drive_of = np.array([index[id(d)] for d in drives], np.int64)
-    x = np.empty((lanes, N_PARTICLES, 3))
     rest = np.empty((lanes, p0.springs[2].size))
     mat = np.empty((lanes, N_PARTICLES, 2))
-    # per-sub-step arrays written once, in place, in the chunked layout (C, ..., W)
-    contact = np.empty((n_chunks, n + 1, 3, w), dt)
-    e = np.empty((n_chunks, n + 1, w), dt)
+    # the damping factors in the chunked layout (C, n, W); the contact is filled in the kernel
     xi_c = np.empty((n_chunks, n, w), dt) if noisy else np.ones((n_chunks, n, w), dt)
     coef = np.zeros((5, lanes))  # sigma_m, OU a, OU kick, damping sigma, damping cap
-    jit_st = np.zeros((lanes, 4), np.uint64)  # PCG64 states; the noise-free lanes draw nothing
-    damp_st = np.zeros_like(jit_st)
-    for b, (p, d, s) in enumerate(zip(params, drives, seeds, strict=True)):
-        g = index[id(d)]
+    jitter = np.empty(lanes)
+    for b, p in enumerate(params):
         if noisy:
             coef[0, b] = p.contact_jitter_m
             coef[1:3, b] = ou_coefficients(h, p.contact_jitter_m, p.contact_jitter_tau_s)
             coef[3:, b] = damping_sigma(p, h)
-            jit_st[b] = pcg64_state(np.random.default_rng(jitter_seed(s)))
-            damp_st[b] = pcg64_state(damping_rng(s))
-        x[b] = flat_state(p, d, s, planes[g][0])[0]
         rest[b] = p.springs[2]
         mat[b] = p.material_xy_m
+        jitter[b] = p.initial_jitter_m
+    # PCG64 states of the seeds' generators, seeded inline; the noise-free lanes draw nothing
+    seed_arr = np.array(seeds, np.int64)
+    jit_st = seed_states(seed_arr, JITTER_SEED_OFFSET)
+    damp_st = seed_states(seed_arr, tag=DAMPING_SEED_TAG)
+    x = flat_starts(p0, mat, jitter, np.stack([planes[g][0] for g in drive_of]), seed_arr)
     plane_stack, rest_stack = np.stack(planes), np.stack(rests)
-    log_xi = np.empty((n, w))  # one chunk's damping logarithms, float64 like the reference's
-    for ci in range(n_chunks):
-        sl = slice(ci * w, (ci + 1) * w)
-        chunk_contact(plane_stack, rest_stack, drive_of[sl], p0.basis, noisy, jit_st[sl],
-                      damp_st[sl], *coef[:4, sl], contact[ci], e[ci], log_xi)  # fmt: skip
-        if noisy:  # NumPy's vectorised exp, as drive.damping_noise takes it
-            np.exp(log_xi, out=log_xi)
+    s0 = np.zeros((n_chunks, 3, w))  # each lane's OU jitter at sub-step 0
+    if noisy:
+        log_xi = np.empty((n, w))  # one chunk's damping logarithms, float64 like the reference's
+        for ci in range(n_chunks):
+            sl = slice(ci * w, (ci + 1) * w)
+            jitter_start(jit_st[sl], coef[0, sl], s0[ci])
+            damping_logs(damp_st[sl], coef[3, sl], log_xi)
+            np.exp(log_xi, out=log_xi)  # NumPy's vectorised exp, as drive.damping_noise takes it
             np.minimum(log_xi, coef[4, sl], out=xi_c[ci], casting="same_kind")
 
     def chunked(a):  # (B, ...) -> (C, ..., W): lanes last and contiguous
@@ -204,18 +207,17 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt):
                         rest_stack[drive_of, 0], n_settle, grav, h)  # fmt: skip
     xc, vc = chunked(x), chunked(v)
     # recorded lanes first, float64, by the kernel itself: no transposing copy afterwards
-    out_x = np.empty((n_chunks, w, rec_idx.size, N_PARTICLES, 3))
-    out_v = np.empty_like(out_x)
+    out_x, out_v = (a.reshape(n_chunks, w, *a.shape[1:]) for a in (out_x, out_v))
     table = _rest_table(rest_stack[np.unique(drive_of)], mat, dt)
-    many = _kernel(p0, dt, table is not None)
-    many(xc, vc, contact, e, xi_c, False, chunked(_lane_matrix(params, False).T), grav,
-         rest_c, mat_c, _no_table(dt) if table is None else table, h, rec_idx, out_x,
-         out_v)  # fmt: skip
+    filled = _kernel(p0, dt, table is not None, filled=True)
 
-    def lanes(a):  # (C, W, r, 8, 3) -> (C W, r, 8, 3), the padding lanes dropped: views
-        return a.reshape(-1, *a.shape[2:])[:b_n]
+    def by_chunk(a):  # (..., B) -> (C, W) rows
+        return np.ascontiguousarray(a.reshape(n_chunks, w, *a.shape[1:]))
 
-    return lanes(out_x), lanes(out_v)
+    filled(xc, vc, plane_stack, rest_stack, by_chunk(drive_of), p0.basis, noisy,
+           by_chunk(jit_st), by_chunk(coef[1]), by_chunk(coef[2]), s0, xi_c,
+           chunked(_lane_matrix(params, False).T), grav, rest_c, mat_c,
+           _no_table(dt) if table is None else table, h, rec_idx, out_x, out_v)  # fmt: skip
 
 
 SETTLE_CACHE = 4096  # settled lane states kept: the fit's evaluations reuse their seeds
@@ -227,9 +229,25 @@ _NOT_SETTLING = ("gamma_per_s", "xi_per_substep", "damping_mode", "noise",
 _DEFAULTS = {f.name: f.default for f in fields(SimParams) if f.name in _NOT_SETTLING}
 
 
-def _settle_key(p: SimParams) -> SimParams:
+class _Hashed:
+    """A settling's parameters with their hash taken once (a frozen dataclass hashes every
+    field on every lookup, and each lane's key is looked up several times)."""
+
+    __slots__ = ("params", "_hash")
+
+    def __init__(self, params: SimParams) -> None:
+        self.params, self._hash = params, hash(params)
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Hashed) and self.params == other.params
+
+
+def _settle_key(p: SimParams) -> _Hashed:
     c = max(p.spring_damping_n_s_m, SETTLE_MIN_DAMPING)  # the settling's damping
-    return replace(p, spring_damping_n_s_m=c, **_DEFAULTS)
+    return _Hashed(replace(p, spring_damping_n_s_m=c, **_DEFAULTS))
 
 
 def _settled(params, seeds, x, rest, mat, plane0, e0, n_settle, grav, h):
@@ -239,12 +257,13 @@ def _settled(params, seeds, x, rest, mat, plane0, e0, n_settle, grav, h):
     distinct one runs once, side by side with the others, and is kept (:data:`SETTLE_CACHE`
     lanes, least recently used dropped): bit for bit what the settling gives."""
     dt = np.dtype(grav.dtype)
-    memo: dict[int, SimParams] = {}
+    memo: dict[int, _Hashed] = {}
     keys = []
+    rows, e0s = plane0.tolist(), e0.tolist()
     for b, (p, s) in enumerate(zip(params, seeds, strict=True)):
         if id(p) not in memo:
             memo[id(p)] = _settle_key(p)
-        keys.append((dt.str, memo[id(p)], tuple(plane0[b]), float(e0[b]), int(s)))
+        keys.append((dt.str, memo[id(p)], tuple(rows[b]), e0s[b], int(s)))
     got = {k: _SETTLED[k] for k in keys if k in _SETTLED}
     first = {}
     for b, k in enumerate(keys):
@@ -348,15 +367,16 @@ def rollout_lanes(
         if dt != np.float64:
             raise ConfigError("collisions run in float64 only; use precision='float64'")
         return _collision_lanes(params, drives, seeds, n_substeps, rec_idx, noisy)
-    xs, vs = [], []
-    for lo in range(0, len(params), GROUP_LANES):
+    # every group's kernel records straight into one array (no concatenation afterwards)
+    b_n, w = len(params), FUSED_LANES[dt]
+    out_x = np.empty((-(-b_n // w) * w, rec_idx.size, N_PARTICLES, 3))
+    out_v = np.empty_like(out_x)
+    for lo in range(0, b_n, GROUP_LANES):  # GROUP_LANES: whole chunks of either width
         sl = slice(lo, lo + GROUP_LANES)
-        x, v = _run_group(params[sl], drives[sl], seeds[sl], n_substeps, rec_idx, noisy, dt)
-        xs.append(x)
-        vs.append(v)
-    if len(xs) == 1:  # one group: its arrays as they are, no copy
-        return xs[0], vs[0]
-    return np.concatenate(xs), np.concatenate(vs)
+        hi = lo + -(-len(params[sl]) // w) * w
+        _run_group(params[sl], drives[sl], seeds[sl], n_substeps, rec_idx, noisy, dt,
+                   out_x[lo:hi], out_v[lo:hi])  # fmt: skip
+    return out_x[:b_n], out_v[:b_n]
 
 
 def _collision_lanes(params, drives, seeds, n, rec_idx, noisy):
