@@ -5,10 +5,14 @@ A frame-by-frame feed keeps the latest value of every bus signal, appends a refe
 sample at each ``Wrist_Reference`` frame, a row at each joint-encoder frame (and, before
 any, one per pair of fresh motor estimates), and drops a sample whose time does not
 exceed its series' newest. Over a batch the same is: the latest values a forward fill,
-"does not exceed the newest" a comparison with the running maximum.
+"does not exceed the newest" a comparison with the running maximum. :class:`Series` holds
+one of the timeline's series (encoder rows, motor rows, reference samples).
 """
 
 from __future__ import annotations
+
+import bisect
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -77,3 +81,65 @@ def first_true(mask: np.ndarray) -> int | None:
     """Index of the first True, or None."""
     hit = np.flatnonzero(mask)
     return int(hit[0]) if hit.size else None
+
+
+def first_commanded(t, enc_at, enc_keep, motor_at, motor_keep, enc_first_ns) -> int | None:
+    """The first kept, commanded row whose series is the one read at its time (motor rows
+    only until the first encoder row, at or before them): time zero of t90."""
+    best: tuple[int, int] | None = None  # (frame position, time)
+    hit = first_true(enc_keep[0] & enc_keep[1])
+    if hit is not None:
+        best = (int(enc_at[hit]), int(t[enc_at[hit]]))
+    first_enc = first_true(enc_keep[0])
+    for k in np.flatnonzero(motor_keep[0] & motor_keep[1]).tolist():
+        i = int(motor_at[k])
+        if best is not None and best[0] < i:
+            break
+        e = enc_first_ns
+        if e is None and first_enc is not None and int(enc_at[first_enc]) < i:
+            e = int(t[enc_at[first_enc]])
+        if e is None or e > int(t[i]):
+            best = (i, int(t[i]))
+            break
+    return None if best is None else best[1]
+
+
+@dataclass
+class Series:
+    """Strictly increasing sample times and one value tuple per sample (bounded history)."""
+
+    t_ns: list[int] = field(default_factory=list)
+    values: list[tuple[float, ...]] = field(default_factory=list)
+    first_ns: int | None = None
+    dropped: int = 0  # samples whose time did not increase
+
+    def extend(self, t_ns: np.ndarray, values: np.ndarray, keep: np.ndarray) -> int:
+        """Append the samples ``keep`` marks (``keep``: :func:`increasing`), count
+        the others dropped; returns how many were kept."""
+        kept = int(keep.sum())
+        self.dropped += len(keep) - kept
+        if kept:
+            self.t_ns.extend(t_ns[keep].tolist())
+            self.values.extend(map(tuple, values[keep].tolist()))
+            self.first_ns = self.t_ns[0] if self.first_ns is None else self.first_ns
+        return kept
+
+    def trim(self, retention_ns: int | None) -> None:
+        if retention_ns is None or len(self.t_ns) < 1024:
+            return
+        k = bisect.bisect_left(self.t_ns, self.t_ns[-1] - retention_ns)
+        if k > len(self.t_ns) // 2:  # in chunks: amortised O(1) per sample
+            del self.t_ns[:k], self.values[:k]
+
+    @property
+    def newest_ns(self) -> int | None:
+        return self.t_ns[-1] if self.t_ns else None
+
+    def bracket(self, t_ns: int) -> tuple[int, int] | None:
+        """(index before or at t, first index at or after t); None outside the series."""
+        k = bisect.bisect_left(self.t_ns, t_ns)
+        if k == len(self.t_ns) or (k == 0 and self.t_ns[0] != t_ns):
+            return None
+        if self.t_ns[k] == t_ns:
+            return k, k
+        return k - 1, k

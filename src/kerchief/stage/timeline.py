@@ -29,7 +29,6 @@ import math
 import threading
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
 from typing import Any
 
 import can
@@ -76,56 +75,6 @@ _ANGLES = ("cmd_alpha", "meas_alpha")  # phase-like: interpolated the short way 
 _ROW_SIGNALS = tuple(dict.fromkeys(SIGNAL_COLUMNS.values()))
 
 
-@dataclass
-class _Series:
-    """Strictly increasing sample times and one value tuple per sample (bounded history)."""
-
-    t_ns: list[int] = field(default_factory=list)
-    values: list[tuple[float, ...]] = field(default_factory=list)
-    first_ns: int | None = None
-    dropped: int = 0  # samples whose time did not increase
-
-    def append(self, t_ns: int, values: tuple[float, ...]) -> bool:
-        if self.t_ns and t_ns <= self.t_ns[-1]:
-            self.dropped += 1
-            return False
-        self.t_ns.append(t_ns)
-        self.values.append(values)
-        self.first_ns = t_ns if self.first_ns is None else self.first_ns
-        return True
-
-    def extend(self, t_ns: np.ndarray, values: np.ndarray, keep: np.ndarray) -> int:
-        """Append the samples ``keep`` marks (``keep``: :func:`can_rows.increasing`), count
-        the others dropped; returns how many were kept."""
-        kept = int(keep.sum())
-        self.dropped += len(keep) - kept
-        if kept:
-            self.t_ns.extend(t_ns[keep].tolist())
-            self.values.extend(map(tuple, values[keep].tolist()))
-            self.first_ns = self.t_ns[0] if self.first_ns is None else self.first_ns
-        return kept
-
-    def trim(self, retention_ns: int | None) -> None:
-        if retention_ns is None or len(self.t_ns) < 1024:
-            return
-        k = bisect.bisect_left(self.t_ns, self.t_ns[-1] - retention_ns)
-        if k > len(self.t_ns) // 2:  # in chunks: amortised O(1) per sample
-            del self.t_ns[:k], self.values[:k]
-
-    @property
-    def newest_ns(self) -> int | None:
-        return self.t_ns[-1] if self.t_ns else None
-
-    def bracket(self, t_ns: int) -> tuple[int, int] | None:
-        """(index before or at t, first index at or after t); None outside the series."""
-        k = bisect.bisect_left(self.t_ns, t_ns)
-        if k == len(self.t_ns) or (k == 0 and self.t_ns[0] != t_ns):
-            return None
-        if self.t_ns[k] == t_ns:
-            return k, k
-        return k - 1, k
-
-
 class SessionTimeline:
     """Thread-safe: ``push_can`` from the CAN reader, ``frame_time_ns`` from the source,
     ``signals_at`` / ``simulated_at`` from the measuring stage."""
@@ -153,9 +102,9 @@ class SessionTimeline:
         self.clock = RunningClock()
         self.sim: Any = None  # an IncrementalSimulator reading this timeline, if any
         self._current = dict.fromkeys(BUS_COLUMNS, math.nan)
-        self._encoder = _Series()  # rows at joint-encoder frames
-        self._motor = _Series()  # rows once both motor estimates came anew
-        self._reference = _Series()  # Wrist_Reference frames: (cmd_alpha, cmd_beta)
+        self._encoder = can_rows.Series()  # rows at joint-encoder frames
+        self._motor = can_rows.Series()  # rows once both motor estimates came anew
+        self._reference = can_rows.Series()  # Wrist_Reference frames: (cmd_alpha, cmd_beta)
         self._fresh: set[str] = set()
         self._newest_msg_ns: int | None = None
         self._exposures: dict[int, int] = {}
@@ -221,11 +170,11 @@ class SessionTimeline:
         motor_at = can_rows.motor_pair_rows(cols, self._fresh, encoder)
         motor_keep = self._add_rows(self._motor, bus, seen, t, motor_at, SOURCE_MOTOR_ENCODERS)
         if self.drive_t0_ns is None:
-            self.drive_t0_ns = self._first_commanded(
+            self.drive_t0_ns = can_rows.first_commanded(
                 t, enc_at, enc_keep, motor_at, motor_keep, enc_before
             )
 
-    def _add_rows(self, series: _Series, bus, seen, t, at, source: str):
+    def _add_rows(self, series: can_rows.Series, bus, seen, t, at, source: str):
         """Rows at frames ``at``: (kept, commanded) masks."""
         values = {c: bus[c][at] for c in BUS_COLUMNS}
         angles = row_angles(values, self.geometry, reference=seen[at], source=source,
@@ -241,27 +190,6 @@ class SessionTimeline:
         series.trim(self.retention_ns)
         commanded = np.isfinite(values["cmd_alpha"]) & np.isfinite(values["cmd_beta"])
         return keep, commanded
-
-    @staticmethod
-    def _first_commanded(t, enc_at, enc_keep, motor_at, motor_keep, enc_first_ns) -> int | None:
-        """The first kept, commanded row whose series is the one read at its time (motor rows
-        only until the first encoder row, at or before them): time zero of t90."""
-        best: tuple[int, int] | None = None  # (frame position, time)
-        hit = can_rows.first_true(enc_keep[0] & enc_keep[1])
-        if hit is not None:
-            best = (int(enc_at[hit]), int(t[enc_at[hit]]))
-        first_enc = can_rows.first_true(enc_keep[0])
-        for k in np.flatnonzero(motor_keep[0] & motor_keep[1]).tolist():
-            i = int(motor_at[k])
-            if best is not None and best[0] < i:
-                break
-            e = enc_first_ns
-            if e is None and first_enc is not None and int(enc_at[first_enc]) < i:
-                e = int(t[enc_at[first_enc]])
-            if e is None or e > int(t[i]):
-                best = (i, int(t[i]))
-                break
-        return None if best is None else best[1]
 
     def frame_time_ns(self, index: int, device_t_ns: int | None, host_t_ns: int) -> int:
         """A frame's exposure on the host clock (each frame put on the clock once, in the
@@ -325,10 +253,10 @@ class SessionTimeline:
             else (SOURCE_MOTOR_ENCODERS)
         )
 
-    def _rows_for(self, t_ns: int) -> _Series:
+    def _rows_for(self, t_ns: int) -> can_rows.Series:
         return self._encoder if self._source_at(t_ns) == SOURCE_JOINT_ENCODERS else self._motor
 
-    def _at(self, series: _Series, t_ns: int, names: tuple[str, ...], flags: set[str]):
+    def _at(self, series: can_rows.Series, t_ns: int, names: tuple[str, ...], flags: set[str]):
         """Each of ``names`` at ``t_ns`` from ``series`` (NaN, and why in ``flags``)."""
         nan = dict.fromkeys(names, math.nan)
         if series.newest_ns is None or t_ns < series.t_ns[0]:
