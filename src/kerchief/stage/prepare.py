@@ -30,9 +30,12 @@ from kerchief.stage.sim_model import session_sim_params as _sim_params
 from kerchief.stage.timeline import SessionTimeline, replay_can, session_timeline
 from kerchief.types import Frame, FrameRecord, Intrinsics, SessionContext, WristGeometry
 
-# CAN messages a recorded session's replay decodes at once (~0.25 s of the twin's log: the
-# bulk decoder's fixed cost spread thin, little read ahead, a few ms a push)
+# CAN messages a recorded session's replay decodes at once: with read-ahead (process) ~0.25 s
+# of the twin's log, the bulk decoder's fixed cost spread thin (~6 ms a push, in the context's
+# thread); a paced replay (live --replay) about one frame's worth, so no frame's latency
+# carries a large push
 REPLAY_CHUNK = 512
+PACED_REPLAY_CHUNK = 96
 
 
 @dataclass
@@ -163,7 +166,9 @@ class RecordedContext:
     """A recorded session replayed into its timeline: per-frame time, wrist signals and
     simulator prediction, as live computes them from the same messages."""
 
-    def __init__(self, prepared: PreparedSession, options: ProcessOptions) -> None:
+    def __init__(
+        self, prepared: PreparedSession, options: ProcessOptions, chunk: int = REPLAY_CHUNK
+    ) -> None:
         self.prepared = prepared
         timeline = session_timeline(prepared.context.manifest, prepared.protocol, options)
         prepared.timeline = self.timeline = timeline
@@ -177,7 +182,7 @@ class RecordedContext:
             self._pull = lambda t_ns: None
         else:
             messages = iter(prepared.reader.can_messages())
-            self._pull = replay_can(timeline, messages, chunk=REPLAY_CHUNK)
+            self._pull = replay_can(timeline, messages, chunk=chunk)
 
     def time_ns(self, frame: Frame) -> int | None:
         return self.times.get(frame.index)
@@ -207,7 +212,9 @@ def iter_frame_records(
         frames = prefetch(prepared.reader.frames())
     return measure_frames(
         frames,
-        RecordedContext(prepared, options),
+        RecordedContext(
+            prepared, options, REPLAY_CHUNK if register_workers else PACED_REPLAY_CHUNK
+        ),
         prepared.calibration,
         options,
         segmenter=segmenter,
