@@ -88,7 +88,8 @@ class ClassicalTracker:
         # a depth start with the two Gaussians (the depth band does the rest)
         self.colour = ColourModel() if mixtures is None else MixtureColourModel(*mixtures)
         if mixtures is not None:
-            self.colour.add_background(frame.color, self._surroundings(rough), self.seed)
+            self.colour.add_background(frame.color, self._surroundings(rough), self.seed,
+                                       self._pass.backend)  # fmt: skip
         self.frames_learnt = 0
         self.prev = None
         self._prev_reach = None
@@ -185,11 +186,9 @@ class ClassicalTracker:
             return
         if np.count_nonzero(mask) < 4 * cfg.min_region_px:
             return  # too little cloth to learn from
-        m8 = mask.astype(np.uint8)
-        wide = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))
-        cloth = cv2.erode(m8, wide).astype(bool)  # boundary pixels mix both colours
-        background = ~cv2.dilate(m8, wide).astype(bool)
-        self.colour.learn(frame.color, cloth, background, self.seed + self.frames_seen, keep)
+        cloth, background = self._pass.learning_split(mask)
+        self.colour.learn(frame.color, cloth, background, self.seed + self.frames_seen, keep,
+                          self._pass.backend)  # fmt: skip
         self.frames_learnt += 1
 
     def _reach_window(

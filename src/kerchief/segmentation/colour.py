@@ -11,10 +11,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from kerchief.segmentation import track_kernel as tk
 from kerchief.segmentation.track_kernel import mahalanobis
 
 _BINS = 32  # per channel: 32^3 colour cells, each 8 levels wide
-_MAX_SAMPLES = 20_000  # pixels per class and frame used to fit a colour model
+_MAX_SAMPLES = 20_000  # pixels per class and frame a colour model's Gaussian counts
+_FIT_SAMPLES = 5_000  # pixels per class a mixture is fitted to by k-means
 _LLR_THRESHOLD = 0.0  # log-likelihood ratio above which a colour is cloth (equal priors)
 
 
@@ -31,11 +33,17 @@ class _Gaussian:
         self.s *= keep
         self.ss *= keep
 
-    def add(self, rgb: np.ndarray) -> None:
-        x = rgb.reshape(-1, 3).astype(np.float64)
-        self.n += x.shape[0]
-        self.s += x.sum(axis=0)
-        self.ss += x.T @ x
+    def add(self, sums: np.ndarray) -> None:
+        """Add a class's integer sums (count, r g b, rr rg rb gg gb bb; :func:`class_sums`)
+        as at most _MAX_SAMPLES pixels: the sums scaled to that count are what a draw of
+        _MAX_SAMPLES of its pixels gives on average, without the draw's noise."""
+        n = int(sums[0])
+        if n == 0:
+            return
+        scale = min(1.0, _MAX_SAMPLES / n)
+        self.n += min(n, _MAX_SAMPLES)
+        self.s += sums[1:4] * scale
+        self.ss += sums[_UPPER] * scale
 
     def mean_cov(self, shading_spread: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Mean and covariance; ``shading_spread`` widens the covariance along the mean
@@ -47,24 +55,65 @@ class _Gaussian:
         return mean, cov + shading_spread**2 * np.outer(mean, mean)
 
 
-def _log_density(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    maha = mahalanobis(x, np.asarray(mean, np.float64), np.linalg.inv(cov))
-    return -0.5 * (maha + np.log(np.linalg.det(cov)))
+_CENTRES = (np.arange(_BINS) + 0.5) * (256 / _BINS)  # a cell's colour along each channel
+_GRID = np.stack(np.meshgrid(*[_CENTRES] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
-_GRID = (
-    np.stack(np.meshgrid(*[np.arange(_BINS)] * 3, indexing="ij"), axis=-1).reshape(-1, 3) + 0.5
-) * (256 / _BINS)
+def _linear_table(mean_f: np.ndarray, mean_b: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """The 32^3 table of log N(x; mean_f, cov) - log N(x; mean_b, cov) > threshold at the
+    cells' colours x: with one covariance the quadratic terms cancel, leaving x . v - o,
+    v = C^-1 (mean_f - mean_b), o = (mean_f^T C^-1 mean_f - mean_b^T C^-1 mean_b) / 2,
+    a sum of one term per channel (three 32-vectors added across the grid). Flat, cell
+    (r >> 3) * 1024 + (g >> 3) * 32 + (b >> 3)."""
+    inv = np.linalg.inv(cov)
+    v = inv @ (mean_f - mean_b)
+    offset = 0.5 * (mean_f @ inv @ mean_f - mean_b @ inv @ mean_b)
+    r, g, b = (_CENTRES * v[i] for i in range(3))
+    llr = r[:, None, None] + g[None, :, None] + (b - offset)[None, None, :]
+    return llr.ravel() > _LLR_THRESHOLD
 
 
-def _samples(color: np.ndarray, where: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """``color[where]``, at most _MAX_SAMPLES of its rows drawn without replacement: the
-    same rows in the same order, but only the drawn pixels are gathered (a frame's
-    background is ~10x more pixels than are kept)."""
-    at = np.flatnonzero(where)
-    if at.size > _MAX_SAMPLES:
-        at = at[rng.choice(at.size, _MAX_SAMPLES, replace=False)]
-    return color.reshape(-1, 3)[at]
+# the (3, 3) second moments of a class from its six sums rr rg rb gg gb bb
+_UPPER = np.array([[4, 5, 6], [5, 7, 8], [6, 8, 9]])
+
+
+def class_sums(
+    color: np.ndarray, cloth: np.ndarray, background: np.ndarray, backend: str = "numba"
+) -> np.ndarray:
+    """(2, 10) int64: the count, the sums of r, g, b and of rr, rg, rb, gg, gb, bb of the
+    ``cloth`` pixels (row 0) and of the ``background`` pixels (row 1; disjoint masks).
+    Integers, so both backends give the same numbers (``"numpy"``, the reference)."""
+    out = np.zeros((2, 10), np.int64)
+    if backend == "numba":
+        step = tk.CLASS_SUMS_MAX_WIDTH
+        for c0 in range(0, color.shape[1], step):  # one piece for any camera's frame
+            piece = np.s_[:, c0 : c0 + step]
+            planes = cv2.split(np.ascontiguousarray(color[piece]))
+            for row, where in zip(out, (cloth, background), strict=True):
+                tk.class_sums(*planes, np.ascontiguousarray(where[piece]).view(np.uint8), row)
+        return out
+    for row, where in zip(out, (cloth, background), strict=True):
+        x = color[where].astype(np.int64)
+        row[0], row[1:4] = x.shape[0], x.sum(axis=0)
+        row[4:] = (x.T @ x)[np.triu_indices(3)]
+    return out
+
+
+def class_sample(
+    color: np.ndarray, where: np.ndarray, n: int, rng: np.random.Generator, backend: str = "numba"
+) -> np.ndarray:
+    """(m, 3) colours of m = min(n, pixels) of ``where``'s pixels spread evenly over them
+    in raster order from a random start (a systematic sample: every k-th pixel, k =
+    pixels / n, as representative as a random draw and one pass to gather)."""
+    count = int(np.count_nonzero(where))
+    if count <= n:
+        return color[where]
+    ranks = (np.arange(n, dtype=np.int64) * count) // n + int(rng.integers(count // n))
+    if backend == "numba":
+        out = np.empty((n, 3), np.uint8)
+        tk.gather_ranks(color, where, ranks, out)
+        return out
+    return color[where][ranks]
 
 
 class ColourModel:
@@ -83,16 +132,18 @@ class ColourModel:
         background: np.ndarray,
         seed: int,
         keep: float = 1.0,
+        backend: str = "numba",
     ) -> None:
         """Add the pixels of ``cloth``/``background`` to the statistics (after scaling the
-        old ones by ``keep``: < 1 forgets slowly) and rebuild the LUT."""
-        rng = np.random.default_rng(seed)
-        if np.count_nonzero(cloth) < 16 or np.count_nonzero(background) < 16:
+        old ones by ``keep``: < 1 forgets slowly) and rebuild the LUT; ``seed`` is unused
+        (the statistics are sums, not a draw)."""
+        sums = class_sums(color, cloth, background, backend)
+        if sums[0, 0] < 16 or sums[1, 0] < 16:
             return
         self.cloth.decay(keep)
         self.background.decay(keep)
-        self.cloth.add(_samples(color, cloth, rng))
-        self.background.add(_samples(color, background, rng))
+        self.cloth.add(sums[0])
+        self.background.add(sums[1])
         mean_f, cov_f = self.cloth.mean_cov(self.shading_spread)
         mean_b, cov_b = self.background.mean_cov()
         # One covariance for both classes (the average, not count-weighted): the boundary
@@ -100,8 +151,7 @@ class ColourModel:
         # dark background would lose every odd pixel near the cloth's edge (JPEG ringing,
         # chroma bleeding) to the broader cloth model.
         pooled = 0.5 * (cov_f + cov_b)
-        llr = _log_density(_GRID, mean_f, pooled) - _log_density(_GRID, mean_b, pooled)
-        self.lut = llr > _LLR_THRESHOLD  # flat, cell (r >> 3) * 1024 + (g >> 3) * 32 + (b >> 3)
+        self.lut = _linear_table(mean_f, mean_b, pooled)
 
     def snapshot(self) -> ColourModel:
         """An independent copy (the table is shared: ``learn`` replaces it, never edits it)."""
@@ -193,12 +243,15 @@ class MixtureColourModel:
         background: np.ndarray,
         seed: int,
         keep: float = 1.0,
+        backend: str = "numba",
     ) -> None:
         if keep >= 1.0:
             return
         rng = np.random.default_rng(seed)
-        fg = fit_mixture(_samples(color, cloth, rng)[:5000], self.components, seed)
-        bg = fit_mixture(_samples(color, background, rng)[:5000], self.components, seed + 1)
+        fg = fit_mixture(class_sample(color, cloth, _FIT_SAMPLES, rng, backend), self.components, seed)
+        bg = fit_mixture(
+            class_sample(color, background, _FIT_SAMPLES, rng, backend), self.components, seed + 1
+        )
         if fg is None or bg is None:
             return
         self.log_cloth = keep * self.log_cloth + (1 - keep) * mixture_log_density(
@@ -209,12 +262,15 @@ class MixtureColourModel:
         )
         self.lut = self.log_cloth - self.log_background > _LLR_THRESHOLD
 
-    def add_background(self, color: np.ndarray, background: np.ndarray, seed: int) -> None:
+    def add_background(
+        self, color: np.ndarray, background: np.ndarray, seed: int, backend: str = "numba"
+    ) -> None:
         """Widen the background class with a mixture fitted to ``background`` pixels: GrabCut
         saw only the box's surroundings, the tracker classifies a wider window, so the
         background is the union of both (the larger of the two densities)."""
         rng = np.random.default_rng(seed)
-        bg = fit_mixture(_samples(color, background, rng)[:5000], self.components, seed)
+        bg = fit_mixture(class_sample(color, background, _FIT_SAMPLES, rng, backend),
+                         self.components, seed)  # fmt: skip
         if bg is None:
             return
         self.log_background = np.maximum(

@@ -21,6 +21,7 @@ from kerchief.segmentation import track_kernel as tk
 from kerchief.segmentation.depth_band import depth_band, gate
 
 Backend = Literal["numba", "numpy"]
+_LEARN_PX = 9  # colours are learnt this far inside / outside a mask: its boundary mixes both
 Shape = tuple[float, float, float]  # centroid x, y and reach (pixels)
 
 
@@ -98,6 +99,21 @@ class FramePass:
         self.min_region_px = min_region_px
         self.kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (morph_px, morph_px))
         self._element = bitmorph.ellipse(morph_px)
+        self._learn_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (_LEARN_PX, _LEARN_PX))
+
+    # -- colour learning ----------------------------------------------------------------
+    def learning_split(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(cloth, background) bool: the pixels a colour model learns from, the mask eroded
+        and what lies outside it dilated, by a ``_LEARN_PX`` ellipse (OpenCV's borders)."""
+        m = mask.astype(np.uint8, copy=False)
+        if self.backend == "numpy":
+            cloth = cv2.erode(m, self._learn_kernel).astype(bool)
+            return cloth, ~cv2.dilate(m, self._learn_kernel).astype(bool)
+        w, el = m.shape[1], bitmorph.ellipse(_LEARN_PX)
+        words = bitmorph.pack(m)
+        cloth = bitmorph.unpack(bitmorph.morph(words, w, el, True), w).view(bool)
+        near = bitmorph.unpack(bitmorph.morph(words, w, el, False), w).view(bool)
+        return cloth, ~near
 
     # -- candidates: colour and depth band ----------------------------------------------
     def candidates(

@@ -220,3 +220,53 @@ def mahalanobis(x, mean, inv):
                 acc += dj * inv[j, k] * (x[i, k] - mean[k])
         out[i] = acc
     return out
+
+
+CLASS_SUMS_MAX_WIDTH = 32768  # int32 sums of a row this wide cannot overflow (255^2 a pixel)
+
+
+@numba.njit(**_JIT)
+def class_sums(red, green, blue, where, out):
+    """out (10,) int64 += the count of ``where``'s pixels (uint8 0/1) and the sums of
+    their r, g, b and rr, rg, rb, gg, gb, bb (``red``, ``green``, ``blue``: the colour's
+    planes, at most CLASS_SUMS_MAX_WIDTH wide). Integers, so exact in any order; a row's
+    in int32, branch-free, which LLVM packs into vector code."""
+    h, w = where.shape
+    for r in range(h):
+        m_row, r_row, g_row, b_row = where[r], red[r], green[r], blue[r]
+        n = x1 = y1 = z1 = xx = xy = xz = yy = yz = zz = np.int32(0)
+        for c in range(w):
+            m = np.int32(m_row[c])
+            x, y, z = np.int32(r_row[c]) * m, np.int32(g_row[c]) * m, np.int32(b_row[c]) * m
+            n, x1, y1, z1 = n + m, x1 + x, y1 + y, z1 + z
+            xx, xy, xz = xx + x * x, xy + x * y, xz + x * z
+            yy, yz, zz = yy + y * y, yz + y * z, zz + z * z
+        out[0] += n
+        out[1] += x1
+        out[2] += y1
+        out[3] += z1
+        out[4] += xx
+        out[5] += xy
+        out[6] += xz
+        out[7] += yy
+        out[8] += yz
+        out[9] += zz
+
+
+@numba.njit(**_JIT)
+def gather_ranks(color, where, ranks, out):
+    """out[i] (n, 3) = the colour of pixel number ``ranks[i]`` (ascending) among the set
+    pixels of ``where`` in raster order: what ``color[where][ranks]`` gives, without the
+    whole class gathered."""
+    h, w = where.shape
+    i, seen = 0, 0
+    n = ranks.size
+    for r in range(h):
+        for c in range(w):
+            if where[r, c]:
+                while i < n and ranks[i] == seen:
+                    out[i, 0], out[i, 1], out[i, 2] = color[r, c, 0], color[r, c, 1], color[r, c, 2]
+                    i += 1
+                if i == n:
+                    return
+                seen += 1
