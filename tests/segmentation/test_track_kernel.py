@@ -189,9 +189,9 @@ def test_real_d435_frame_tracks_are_equal():
 @pytest.mark.parametrize("index", range(4))
 def test_real_photographs_tracked_on_colour_alone_are_equal(index):
     """aRTF's real photographs (colour only: GrabCut's mixtures, the drift hold), each
-    shifted a few pixels a frame."""
+    shifted a few pixels a frame, past the 10th frame (the mixtures' first refit)."""
     _, rgb, _, _ = reference("artf")[index]
-    frames = [Frame(i, i, np.roll(rgb, 4 * i, axis=0), None) for i in range(5)]
+    frames = [Frame(i, i, np.roll(rgb, 2 * i, axis=0), None) for i in range(12)]
     _same_tracks(frames, ClassicalConfig(), parse_box("140,25,425,240"))
 
 

@@ -248,7 +248,9 @@ class MixtureColourModel:
         if keep >= 1.0:
             return
         rng = np.random.default_rng(seed)
-        fg = fit_mixture(class_sample(color, cloth, _FIT_SAMPLES, rng, backend), self.components, seed)
+        fg = fit_mixture(
+            class_sample(color, cloth, _FIT_SAMPLES, rng, backend), self.components, seed
+        )
         bg = fit_mixture(
             class_sample(color, background, _FIT_SAMPLES, rng, backend), self.components, seed + 1
         )
