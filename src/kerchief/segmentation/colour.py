@@ -81,7 +81,7 @@ def class_sums(
     color: np.ndarray, cloth: np.ndarray, background: np.ndarray, backend: str = "numba"
 ) -> np.ndarray:
     """(2, 10) int64: the count, the sums of r, g, b and of rr, rg, rb, gg, gb, bb of the
-    ``cloth`` pixels (row 0) and of the ``background`` pixels (row 1; disjoint masks).
+    ``cloth`` pixels (row 0) and of the ``background`` pixels (row 1; disjoint bool masks).
     Integers, so both backends give the same numbers (``"numpy"``, the reference)."""
     out = np.zeros((2, 10), np.int64)
     if backend == "numba":
