@@ -117,6 +117,32 @@ def test_capture_from_a_virtual_bus(tmp_path):
     ]
 
 
+def test_a_batching_reader_hands_over_every_message_in_order_in_few_calls(tmp_path):
+    """A virtual bus: 200 messages sent at once reach ``on_batch`` and the log in order,
+    in batches (not one call per message), each at most ``max_batch`` long."""
+    rx = open_bus("virtual:kerchief_test_batches")
+    tx = can.Bus(interface="virtual", channel="kerchief_test_batches")
+    batches: list[list[int]] = []
+    cap = BusReader(rx, CanLogWriter(tmp_path / "cap.blf"), batch_s=0.05, max_batch=64,
+                    on_batch=lambda msgs: batches.append([m.arbitration_id for m in msgs]))  # fmt: skip
+    cap.start()
+    for i in range(200):
+        tx.send(can.Message(arbitration_id=0x100 + i, data=[i % 256]))
+    deadline = time.monotonic() + 5.0
+    while cap.count < 200 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    cap.stop()
+    cap.writer.close()
+    tx.shutdown()
+    rx.shutdown()
+    sent = [0x100 + i for i in range(200)]
+    assert [i for b in batches for i in b] == sent
+    assert [m.arbitration_id for m in read_blf(tmp_path / "cap.blf")] == sent
+    assert len(batches) < 50 and max(len(b) for b in batches) <= 64
+    with pytest.raises(ValueError, match="not both"):
+        BusReader(rx, on_message=print, on_batch=print)
+
+
 def test_bad_interface_strings():
     assert parse_interface("udp_multicast:ff15:7079::1") == ("udp_multicast", "ff15:7079::1")
     with pytest.raises(ConfigError, match="INTERFACE:CHANNEL"):

@@ -130,7 +130,12 @@ class BusReader:
     """The one bus-reader thread (python-can's Notifier, for one consumer): receives from
     ``bus`` and hands each message to ``on_message`` and/or ``writer`` (a
     :class:`CanLogWriter`, flushed while the bus is quiet, so the on-disk log stays at most
-    one interval behind). A bus error ends reading, not the caller: it is kept in ``error``."""
+    one interval behind). A bus error ends reading, not the caller: it is kept in ``error``.
+
+    ``on_batch`` instead takes everything received within ``batch_s`` of a batch's first
+    message (at most ``max_batch`` of them) in one call: a consumer with a fixed cost per
+    call (the timeline's column decode, ~0.5 ms) then pays it ~1/``batch_s`` times a second,
+    not once per message (an ODrive bus carries ~2 000 a second)."""
 
     def __init__(
         self,
@@ -139,10 +144,18 @@ class BusReader:
         on_message: Callable[[can.Message], None] | None = None,
         on_end: Callable[[], None] | None = None,
         name: str = "kerchief-can-reader",
+        on_batch: Callable[[list[can.Message]], None] | None = None,
+        batch_s: float = 0.005,
+        max_batch: int = 256,
     ) -> None:
+        if on_batch is not None and on_message is not None:
+            raise ValueError("BusReader takes on_message or on_batch, not both")
         self.bus = bus
         self.writer = writer
         self.on_message = on_message
+        self.on_batch = on_batch
+        self.batch_s = batch_s
+        self.max_batch = max_batch
         self.on_end = on_end  # called once when reading ends (stopped or the bus failed)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
@@ -160,16 +173,39 @@ class BusReader:
                 except can.CanError as err:
                     self.error = str(err)
                     return
-                if msg is not None:
-                    if self.on_message is not None:
-                        self.on_message(msg)
+                if msg is None:
                     if self.writer is not None:
-                        self.writer.write(msg)
-                elif self.writer is not None:
-                    self.writer.flush()
+                        self.writer.flush()
+                    continue
+                batch = [msg] if self.on_batch is None else self._gather(msg)
+                for m in batch:
+                    if self.on_message is not None:
+                        self.on_message(m)
+                    if self.writer is not None:
+                        self.writer.write(m)
+                if self.on_batch is not None:
+                    self.on_batch(batch)
         finally:
             if self.on_end is not None:
                 self.on_end()
+
+    def _gather(self, first: can.Message) -> list[can.Message]:
+        """``first`` and what arrives within ``batch_s`` of it (a bus error after ``first``
+        ends the batch; the next ``recv`` reports it)."""
+        batch = [first]
+        deadline = time.monotonic() + self.batch_s
+        while len(batch) < self.max_batch and not self._stop.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            try:
+                msg = self.bus.recv(timeout=left)
+            except can.CanError:
+                break
+            if msg is None:
+                break
+            batch.append(msg)
+        return batch
 
     @property
     def count(self) -> int:

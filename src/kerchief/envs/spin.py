@@ -194,8 +194,7 @@ class SpinEnv(gym.Env):
         return m.model_copy(update={"strategy": StrategyModel(name=policy), "extra": extra})
 
     def _observe(self, step: TwinStep) -> tuple[dict, float, dict]:
-        for msg in step.can_messages:
-            self._wrist.push_can(msg)
+        self._wrist.push_batch(step.can_messages)  # a control step's frames at once
         if self._recorder is not None:
             self._recorder.add(step)
         measured = False

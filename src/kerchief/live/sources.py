@@ -192,14 +192,16 @@ def open_device_source(
             source.closers.append(bus.shutdown)
             timeline = source.timeline
 
-            def on_message(msg) -> None:
-                timeline.push_can(msg)
+            def on_batch(msgs) -> None:
+                timeline.push_batch(msgs)
                 if writer is not None:
-                    writer.write_can(msg)
+                    for msg in msgs:
+                        writer.write_can(msg)
 
             # the bus failing ends the wrist feed, not the dashboard (its error is reported);
-            # when reading ends, frames waiting for a sample stop waiting
-            reader = BusReader(bus, on_message=on_message, on_end=timeline.end_can,
+            # when reading ends, frames waiting for a sample stop waiting; messages reach the
+            # timeline in batches of at most 5 ms (one decode per batch, not per message)
+            reader = BusReader(bus, on_batch=on_batch, on_end=timeline.end_can,
                                name="kerchief-live-can").start()  # fmt: skip
             source.info["can_reader"] = reader
             source.closers.append(reader.stop)
