@@ -159,8 +159,20 @@ def test_bad_inputs_are_data_errors():
 # --- against librealsense's rs.align --------------------------------------------------
 
 
-def _rs_align(rs, path):
-    """(raw depth, rs.align depth in the colour grid) for each frameset of a recording."""
+def _rs_align(rs, path, tries=3):
+    """(raw depth, rs.align depth in the colour grid) for each frameset of a recording.
+
+    Playback starts in real time until ``set_real_time(False)`` lands, and librealsense's
+    syncer then pairs frames by arrival: on a loaded machine a 6 fps recording can play
+    through with no depth+colour set, so an empty playback is retried."""
+    for _ in range(tries):
+        out = _rs_align_once(rs, path)
+        if out:
+            break
+    return out
+
+
+def _rs_align_once(rs, path):
     pipe, cfg = rs.pipeline(), rs.config()
     cfg.enable_device_from_file(str(path), repeat_playback=False)
     profile = pipe.start(cfg)
