@@ -139,8 +139,6 @@ def test_a_batching_reader_hands_over_every_message_in_order_in_few_calls(tmp_pa
     assert [i for b in batches for i in b] == sent
     assert [m.arbitration_id for m in read_blf(tmp_path / "cap.blf")] == sent
     assert len(batches) < 50 and max(len(b) for b in batches) <= 64
-    with pytest.raises(ValueError, match="not both"):
-        BusReader(rx, on_message=print, on_batch=print)
 
 
 def test_bad_interface_strings():

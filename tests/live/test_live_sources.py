@@ -111,7 +111,7 @@ def test_bus_reader_feeds_the_timeline_from_a_python_can_bus():
     wrist, ended = SessionTimeline(), threading.Event()
     with can.Bus(interface="virtual", channel=channel) as rx, \
             can.Bus(interface="virtual", channel=channel) as tx:  # fmt: skip
-        reader = BusReader(rx, on_message=wrist.push_can, on_end=ended.set).start()
+        reader = BusReader(rx, on_batch=wrist.push_batch, on_end=ended.set).start()
         for msg in messages:
             tx.send(msg)
         deadline = time.monotonic() + 5.0

@@ -128,11 +128,11 @@ def open_bus(spec: str, **kwargs) -> can.BusABC:
 
 class BusReader:
     """The one bus-reader thread (python-can's Notifier, for one consumer): receives from
-    ``bus`` and hands each message to ``on_message`` and/or ``writer`` (a
+    ``bus`` and hands the messages to ``on_batch`` and/or ``writer`` (a
     :class:`CanLogWriter`, flushed while the bus is quiet, so the on-disk log stays at most
     one interval behind). A bus error ends reading, not the caller: it is kept in ``error``.
 
-    ``on_batch`` instead takes everything received within ``batch_s`` of a batch's first
+    ``on_batch`` takes everything received within ``batch_s`` of a batch's first
     message (at most ``max_batch`` of them) in one call: a consumer with a fixed cost per
     call (the timeline's column decode, ~0.5 ms) then pays it ~1/``batch_s`` times a second,
     not once per message (an ODrive bus carries ~2 000 a second)."""
@@ -141,18 +141,14 @@ class BusReader:
         self,
         bus: can.BusABC,
         writer: CanLogWriter | None = None,
-        on_message: Callable[[can.Message], None] | None = None,
         on_end: Callable[[], None] | None = None,
         name: str = "kerchief-can-reader",
         on_batch: Callable[[list[can.Message]], None] | None = None,
         batch_s: float = 0.005,
         max_batch: int = 256,
     ) -> None:
-        if on_batch is not None and on_message is not None:
-            raise ValueError("BusReader takes on_message or on_batch, not both")
         self.bus = bus
         self.writer = writer
-        self.on_message = on_message
         self.on_batch = on_batch
         self.batch_s = batch_s
         self.max_batch = max_batch
@@ -178,10 +174,8 @@ class BusReader:
                         self.writer.flush()
                     continue
                 batch = [msg] if self.on_batch is None else self._gather(msg)
-                for m in batch:
-                    if self.on_message is not None:
-                        self.on_message(m)
-                    if self.writer is not None:
+                if self.writer is not None:
+                    for m in batch:
                         self.writer.write(m)
                 if self.on_batch is not None:
                     self.on_batch(batch)
