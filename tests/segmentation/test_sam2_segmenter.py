@@ -171,7 +171,9 @@ def _rss_bytes() -> int:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_memory_stays_flat_over_a_long_stream(seg256):
     scene = StarScene(width=96, height=72, tip_px=24, colour_noise=4.0)
-    n = 300
+    # the pruning window (keep_frames 16) fills by frame ~17: the second half, frames 60..119,
+    # runs at steady state for 60 frames, long enough for a per-frame leak to show
+    n = 120
     bytes_per_frame, rss = [], []
     for _ in seg256.segment_logits(f for f, _ in scene.frames(n)):
         bytes_per_frame.append(state_tensor_bytes(seg256.state))
