@@ -70,6 +70,27 @@ def morph(words: np.ndarray, w: int, element: Element, erosion: bool) -> np.ndar
     return out
 
 
+def close_open(words: np.ndarray, w: int, element: Element) -> np.ndarray:
+    """Closing then opening of packed ``words`` by ``element`` in one compiled call; the
+    result is a thread's scratch array, valid until the next call (``words``' bits past
+    the row's end are overwritten)."""
+    h, nw = words.shape
+    n = element[2].size * h * nw
+    rows = thread_buffer("morph_rows", n, np.uint64)[:n].reshape(-1, h, nw)
+    a = thread_buffer("morph_a", h * nw, np.uint64)[: h * nw].reshape(h, nw)
+    b = thread_buffer("morph_b", h * nw, np.uint64)[: h * nw].reshape(h, nw)
+    _close_open_bits(words, w, *element, rows, a, b)
+    return b
+
+
+@numba.njit(**_JIT)
+def _close_open_bits(src, w, dys, span_at, span_lo, span_hi, rows, a, b):
+    morph_bits(src, w, dys, span_at, span_lo, span_hi, False, rows, a)  # closing
+    morph_bits(a, w, dys, span_at, span_lo, span_hi, True, rows, b)
+    morph_bits(b, w, dys, span_at, span_lo, span_hi, True, rows, a)  # opening
+    morph_bits(a, w, dys, span_at, span_lo, span_hi, False, rows, b)
+
+
 @numba.njit(**_JIT)
 def morph_bits(src, w, dys, span_at, span_lo, span_hi, erosion, rows, out):
     """Dilation (``erosion`` False) or erosion of a bit-packed 0/1 image (h, nw) uint64,

@@ -34,7 +34,14 @@ from kerchief.segmentation.classical_config import ClassicalConfig
 from kerchief.segmentation.colour import ColourModel, MixtureColourModel
 from kerchief.segmentation.frame_pass import Backend, FramePass
 from kerchief.segmentation.init import initial_mask
-from kerchief.segmentation.track import LOST, GoodState, check_track, edge_touch, hold_drift
+from kerchief.segmentation.track import (
+    LOST,
+    GoodState,
+    check_track,
+    edge_touch,
+    hold_drift,
+    median_area,
+)
 from kerchief.types import Frame
 
 
@@ -60,6 +67,7 @@ class ClassicalTracker:
         self._areas: deque[int] = deque(maxlen=self.config.area_history)
         self._good: GoodState | None = None
         self._mask_box: tuple[int, int, int, int] | None = None  # the last mask lies in it
+        self._mask_area: int | None = None  # the last classified mask's pixel count
         self._last_init = -(10**9)  # frame count of the last (re-)initialisation attempt
         self.last_confidence = math.nan
         self.last_flags = ""
@@ -216,15 +224,12 @@ class ClassicalTracker:
         h, w = frame.color.shape[:2]
         win = self._window(h, w) if prev is not None else None
         self._mask_box = None
+        mask = np.zeros((h, w), bool)
+        self._mask_area = None
         if win is not None:
             y0, y1, x0, x1 = win
-            color = np.ascontiguousarray(frame.color[y0:y1, x0:x1])
-            depth = None if frame.depth is None else frame.depth[y0:y1, x0:x1]
-            prev_win = prev[y0:y1, x0:x1]
-            candidates = self._candidates(color, depth)
-            mask = np.zeros((h, w), bool)
             part = mask[y0:y1, x0:x1]  # the kept regions are written into the frame's mask
-            self._pick_region(self._clean(candidates), prev_win, (x0, y0), part)
+            self._pass_window(frame, win, prev, part)
             inner_edges = (
                 (y0 > 0 and part[0].any())
                 or (y1 < h and part[-1].any())
@@ -233,12 +238,31 @@ class ClassicalTracker:
             )
             if not inner_edges:
                 self._mask_box = self._pass.kept_box  # where the mask's pixels lie
+                self._mask_area = self._pass.kept_area
                 return mask
             self._next_shape = None  # the window cut the cloth: the whole frame decides
-        candidates = self._candidates(np.ascontiguousarray(frame.color), frame.depth)
-        mask = self._pick_region(self._clean(candidates), prev)
-        self._mask_box = self._pass.kept_box
+            part[...] = False
+        self._pass_window(frame, (0, h, 0, w), prev, mask)
+        self._mask_box, self._mask_area = self._pass.kept_box, self._pass.kept_area
         return mask
+
+    def _pass_window(
+        self, frame: Frame, win: tuple[int, int, int, int], prev: np.ndarray | None, out
+    ) -> None:
+        """The per-frame pass over ``win`` of the frame (:meth:`FramePass.window`), its
+        regions written into ``out``; the kept regions' shape becomes the next frame's on
+        :meth:`_accept_shape`."""
+        cfg = self.config
+        assert self.colour.lut is not None
+        prev_shape = None
+        if prev is not None and self._prev_reach is not None:
+            prev_shape = (*self._prev_centroid, self._prev_reach)
+        band = (cfg.depth_band_m, cfg.depth_scale, cfg.depth_lead_fraction)
+        _, shape = self._pass.window(frame.color, frame.depth, win, self.colour.lut,
+                                     self.depth_ref, band, self._prev_reach, prev, prev_shape,
+                                     self._seed_points, out)  # fmt: skip
+        if shape is not None:
+            self._next_shape = shape
 
     def step(self, frame: Frame, prompt: Prompt | None = None) -> np.ndarray:
         """Mask of one frame; the first call (or any call before a model exists)
@@ -254,19 +278,25 @@ class ClassicalTracker:
             return self._finish(mask, confidence, flags)
         mask = self._classify(frame, self.prev)
         mask, drift = self._hold_drift(mask)
-        flags, confidence = self._check(mask)
+        area = None if drift else self._mask_area  # the pass counted what it kept
+        flags, confidence = self._check(mask, area)
         if drift:
             flags, confidence = [*flags, "drift"], confidence * 0.5
         if not LOST & set(flags) and not drift:  # learn only from what is trusted
             self._learn(frame, mask)
         else:
             self.frames_seen += 1
-        self._update_depth_ref(mask, frame.depth, self._mask_box)  # held masks lie inside
+        if not drift and self._pass.depth_counted:  # the pass's median of what it kept
+            if area and self._pass.kept_depth is not None:
+                self.depth_ref = self._pass.kept_depth
+        else:
+            self._update_depth_ref(mask, frame.depth, self._mask_box)  # held masks lie inside
         lost = bool(LOST & set(flags))
         good = self._good
         if lost and good is not None and self.frames_seen - self._last_init > cfg.reinit_gap_frames:
             mask, confidence, flags = self._reinitialise(frame, good, mask, flags)
-        return self._finish(mask, confidence, flags)
+            area = None
+        return self._finish(mask, confidence, flags, area)
 
     def _hold_drift(self, mask: np.ndarray) -> tuple[np.ndarray, bool]:
         """:func:`~kerchief.segmentation.track.hold_drift` on colour alone (with depth the
@@ -274,7 +304,7 @@ class ClassicalTracker:
         if self.depth_ref is not None or self._good is None or not len(self._areas):
             return mask, False
         cfg = self.config
-        reference = float(np.median(self._areas))
+        reference = median_area(self._areas)
         return hold_drift(mask, self._good.mask, reference, cfg.drift_growth, cfg.drift_px)
 
     def _reinitialise(
@@ -300,16 +330,20 @@ class ClassicalTracker:
         self._next_shape = None
         return lost_mask, 0.0, [*lost_flags, "reinit_failed"]
 
-    def _check(self, mask: np.ndarray) -> tuple[list[str], float]:
+    def _check(self, mask: np.ndarray, area: int | None = None) -> tuple[list[str], float]:
         before = self._good.touch if self._good is not None else 0.0
-        return check_track(mask, self._areas, before, self.config)
+        return check_track(mask, self._areas, before, self.config, area)
 
-    def _finish(self, mask: np.ndarray, confidence: float, flags: list[str]) -> np.ndarray:
-        if mask.any():
+    def _finish(
+        self, mask: np.ndarray, confidence: float, flags: list[str], area: int | None = None
+    ) -> np.ndarray:
+        """Accept ``mask`` (``area``: its pixel count, if known) as the frame's."""
+        area = int(np.count_nonzero(mask)) if area is None else area
+        if area:
             self.prev = mask
             self._accept_shape()
-        if mask.any() and not {"empty", "area_jump", "border", "reinit_failed"} & set(flags):
-            self._areas.append(int(np.count_nonzero(mask)))
+        if area and not {"empty", "area_jump", "border", "reinit_failed"} & set(flags):
+            self._areas.append(area)
             if self._prev_reach is not None:
                 shape = (*self._prev_centroid, self._prev_reach)
                 self._good = GoodState(

@@ -21,6 +21,7 @@ from kerchief.segmentation import track_kernel as tk
 from kerchief.segmentation.depth_band import depth_band, gate
 
 Backend = Literal["numba", "numpy"]
+_NO_DEPTH = np.zeros((1, 1), np.uint16)
 _LEARN_PX = 9  # colours are learnt this far inside / outside a mask: its boundary mixes both
 Shape = tuple[float, float, float]  # centroid x, y and reach (pixels)
 
@@ -94,8 +95,13 @@ class FramePass:
         if backend not in ("numba", "numpy"):
             raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
         self.backend = backend
-        # (y0, y1, x0, x1) in the frame of the regions the last pick kept, None if none
+        # (y0, y1, x0, x1) in the frame of the regions the last pick kept, None if none,
+        # and their pixel count
         self.kept_box: tuple[int, int, int, int] | None = None
+        self.kept_area = 0
+        # their median depth, where the pass counted it (depth_counted)
+        self.kept_depth: float | None = None
+        self.depth_counted = False
         self.min_region_px = min_region_px
         self.kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (morph_px, morph_px))
         self._element = bitmorph.ellipse(morph_px)
@@ -136,7 +142,18 @@ class FramePass:
             inside = depth_band(depth, depth_ref, band_m, depth_scale)
             return gate(cloth, inside, reach_px, lead_fraction)
         h, w = color.shape[:2]
-        out = np.empty((h, w), np.uint8)
+        words = self._candidate_words(color, depth, (0, h, 0, w), lut, depth_ref, band, reach_px)
+        return bitmorph.unpack(words, w)
+
+    def _candidate_words(self, color, depth, win, lut, depth_ref, band, reach_px) -> np.ndarray:
+        """:meth:`candidates` of the window (y0, y1, x0, x1) of the frame's ``color`` and
+        ``depth``, packed (:mod:`~kerchief.segmentation.bitmorph`'s layout): the frame is
+        read in place, no copy of the window."""
+        band_m, depth_scale, lead_fraction = band
+        y0, y1, x0, x1 = win
+        h, w = y1 - y0, x1 - x0
+        nw = (w + 63) // 64
+        words = thread_buffer("candidate_words", h * nw, np.uint64)[: h * nw].reshape(h, nw)
         has_depth = depth is not None and depth_ref is not None
         lo = hi = behind = 0
         float_depth = False
@@ -144,16 +161,49 @@ class FramePass:
             lo, hi, behind, float_depth = _band_limits(depth.dtype, depth_ref, band_m, depth_scale)
         lead_px = 0.0 if reach_px is None else lead_fraction * reach_px
         lead = math.ceil(lead_px) if lead_px >= 1.0 else 0
-        prefix = thread_buffer("prefix", h * (w + 1), np.int32)[: h * (w + 1)].reshape(h, w + 1)
         lag = thread_buffer("lag", h * w, np.int64)
-        depth_arr = depth if has_depth else np.zeros((1, 1), np.uint16)
+        depth_arr, dy0, dx0 = (depth, y0, x0) if has_depth else (np.zeros((1, 1), np.uint16), 0, 0)
         if not float_depth:  # one compiled version: integer limits for integer depth
             lo, hi, behind = int(lo), int(hi), int(behind)
-        if float_depth and depth_arr.dtype != np.float32:  # the reference compares float32
-            depth_arr = depth_arr.astype(np.float32)
-        tk.candidates(color, lut, depth_arr, has_depth, float_depth, lo, hi, behind, lead,
-                      out, prefix, lag)  # fmt: skip
-        return out
+        elif depth_arr.dtype != np.float32:  # the reference compares float32
+            depth_arr, dy0, dx0 = depth_arr[y0:y1, x0:x1].astype(np.float32), 0, 0
+        color, depth_arr = np.ascontiguousarray(color), np.ascontiguousarray(depth_arr)
+        tk.candidate_words(color, y0, x0, lut, depth_arr, dy0, dx0, has_depth, float_depth,
+                           lo, hi, behind, lead, w, words, lag)  # fmt: skip
+        return words
+
+    def window(
+        self,
+        color: np.ndarray,
+        depth: np.ndarray | None,
+        win: tuple[int, int, int, int],
+        lut: np.ndarray,
+        depth_ref: float | None,
+        band: tuple[float, float, float],
+        reach_px: float | None,
+        prev: np.ndarray | None,
+        prev_shape: Shape | None,
+        seeds: list[tuple[int, int]],
+        out: np.ndarray,
+    ) -> tuple[np.ndarray, Shape | None]:
+        """The whole pass over the window (y0, y1, x0, x1) of a frame: :meth:`candidates`,
+        :meth:`clean` and :meth:`pick` (``prev``: the previous frame's mask, whole), the
+        kept regions written into ``out`` (the window's zeroed bool array). The compiled
+        backend reads the frame in place and keeps the window packed throughout."""
+        y0, y1, x0, x1 = win
+        if self.backend == "numpy":
+            c = np.ascontiguousarray(color[y0:y1, x0:x1])
+            d = None if depth is None else depth[y0:y1, x0:x1]
+            cleaned = self.clean(self.candidates(c, d, lut, depth_ref, band, reach_px))
+            p = None if prev is None else prev[y0:y1, x0:x1]
+            return self.pick(cleaned, p, prev_shape, seeds, (x0, y0), out)
+        words = self._candidate_words(color, depth, win, lut, depth_ref, band, reach_px)
+        words = bitmorph.close_open(words, x1 - x0, self._element)
+        self.kept_box, self.kept_area, self.depth_counted = None, 0, False
+        seeds = [(x - x0, y - y0) for x, y in seeds]
+        counted = depth if depth is not None and depth.dtype == np.uint16 else None
+        return self._pick_words(words, x1 - x0, prev, (y0, x0), (x0, y0), prev_shape, seeds,
+                                out, counted)  # fmt: skip
 
     # -- cleaning -----------------------------------------------------------------------
     def clean(self, mask: np.ndarray) -> np.ndarray:
@@ -163,11 +213,8 @@ class FramePass:
         if self.backend == "numpy":
             m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, self.kernel)
             return cv2.morphologyEx(m, cv2.MORPH_OPEN, self.kernel)
-        w, el = m.shape[1], self._element
-        words = bitmorph.pack(m)
-        for erosion in (False, True, True, False):  # closing, then opening
-            words = bitmorph.morph(words, w, el, erosion)
-        return bitmorph.unpack(words, w)
+        w = m.shape[1]
+        return bitmorph.unpack(bitmorph.close_open(bitmorph.pack(m), w, self._element), w)
 
     # -- regions ------------------------------------------------------------------------
     def pick(
@@ -183,20 +230,55 @@ class FramePass:
         (:func:`choose`); ``offset`` (x, y) of the window in the frame; ``out``: the
         (zeroed) bool array to write the mask into, e.g. the window of a frame's mask."""
         out = np.zeros(mask_u8.shape, bool) if out is None else out
-        self.kept_box = None
+        self.kept_box, self.kept_area, self.depth_counted = None, 0, False
         # seeds are frame pixels; the labels are the window's
         seeds = [(x - offset[0], y - offset[1]) for x, y in seeds]
         if self.backend == "numpy":
             return self._pick_numpy(mask_u8, prev, prev_shape, seeds, offset, out)
-        h, w = mask_u8.shape
+        words = bitmorph.pack(mask_u8.astype(np.uint8, copy=False))
+        return self._pick_words(words, mask_u8.shape[1], prev, (0, 0), offset, prev_shape,
+                                seeds, out)  # fmt: skip
+
+    def _pick_words(self, words, w, prev, prev_at, offset, prev_shape, seeds, out, depth=None):
+        """:meth:`pick` of a packed mask whose window lies at ``offset`` (x, y) in the
+        frame; ``prev``'s window at ``prev_at`` (row, column); ``seeds`` in window pixels;
+        with the frame's uint16 ``depth``, the kept pixels' median depth goes to
+        ``kept_depth`` as it is painted (:meth:`median_depth`'s value)."""
+        h = words.shape[0]
         most = h * (w // 2 + 1)
         runs = thread_buffer("runs", 4 * most, np.int32)[: 4 * most].reshape(most, 4)
         parent = thread_buffer("parent", most + 1, np.int32)
         has_prev = prev is not None and prev_shape is not None
         prev_arr = prev if has_prev else np.zeros((1, 1), bool)
-        nr, n, stats, first, overlap = tk.label(mask_u8, prev_arr, has_prev, runs, parent)
+        py0, px0 = prev_at if has_prev else (0, 0)
+        nr, n, stats, first, overlap = tk.label(words, w, prev_arr, py0, px0, has_prev, runs,
+                                                parent)  # fmt: skip
         if n == 0:
             return out, None
+        has_depth = depth is not None
+        counts = thread_buffer("paint_counts", 4 * 65536, np.int64, zero=True)
+        counts = counts[: 4 * 65536].reshape(4, 65536)
+        shape_arr = np.array(prev_shape if has_prev else (0.0, 0.0, 0.0))
+        seeds_arr = np.array(seeds, np.int64).reshape(-1, 2)
+        status, area, y0, y1, x0, x1, cx, cy, reach, k, lo, hi = tk.choose_paint(
+            runs, nr, stats, first, overlap, has_prev, shape_arr, seeds_arr, offset[0],
+            offset[1], self.min_region_px, out, depth if has_depth else _NO_DEPTH, has_depth,
+            counts)  # fmt: skip
+        if status == 0:
+            return out, None
+        if status == 1:
+            self.kept_box, self.kept_area = (y0, y1, x0, x1), area
+            if has_depth:
+                self.kept_depth, self.depth_counted = _middle_value(k, lo, hi), True
+            return out, (cx, cy, reach)
+        return self._pick_many(runs, nr, stats, first, overlap, has_prev, prev_shape, seeds,
+                               offset, out, depth)  # fmt: skip
+
+    def _pick_many(self, runs, nr, stats, first, overlap, has_prev, prev_shape, seeds, offset,
+                   out, depth):  # fmt: skip
+        """:meth:`_pick_words`' regions chosen by :func:`choose` (several regions kept: their
+        centroid summed in NumPy's order)."""
+        n = stats.shape[0]
         order = np.argsort(first, kind="stable")  # OpenCV's numbering: first 2x2 block
         rank = np.empty(n + 1, np.int64)
         rank[0] = 0
@@ -216,8 +298,15 @@ class FramePass:
             return int(rank[found[hit, 3][0]]) if hit.any() else 0
 
         keep, shape = choose(regions, prev_shape, label_at, seeds, self.min_region_px)
-        tk.paint(runs, nr, keep[rank], out)
-        self.kept_box = _box(regions, keep)
+        if depth is None:
+            tk.paint(runs, nr, keep[rank], out)
+        else:
+            counts = thread_buffer("paint_counts", 4 * 65536, np.int64, zero=True)
+            counts = counts[: 4 * 65536].reshape(4, 65536)
+            k, lo, hi = tk.paint_depth(runs, nr, keep[rank], out, depth, offset[1], offset[0],
+                                       counts)  # fmt: skip
+            self.kept_depth, self.depth_counted = _middle_value(k, lo, hi), True
+        self.kept_box, self.kept_area = _kept(regions, keep)
         return out, shape
 
     def _pick_numpy(self, mask_u8, prev, prev_shape, seeds, offset, out):
@@ -250,7 +339,7 @@ class FramePass:
 
         keep, shape = choose(regions, prev_shape, label_at, seeds, self.min_region_px)
         out[...] = keep[labels]
-        self.kept_box = _box(regions, keep)
+        self.kept_box, self.kept_area = _kept(regions, keep)
         return out, shape
 
     # -- the cloth's depth --------------------------------------------------------------
@@ -260,23 +349,29 @@ class FramePass:
         if self.backend == "numba" and depth.dtype == np.uint16:
             h, w = mask.shape
             y0, y1, x0, x1 = box if box is not None else (0, h, 0, w)
-            counts = thread_buffer("depth_counts", 65536, np.int64)
-            n, lo, hi = tk.median_depth(depth, mask, y0, y1, x0, x1, counts)
-            if n == 0:
-                return None
-            return float(hi if n % 2 else (lo + hi) / 2.0)
+            counts = thread_buffer("depth_counts", 65536, np.int64, zero=True)
+            return _middle_value(*tk.median_depth(depth, mask, y0, y1, x0, x1, counts))
         z = depth[mask]
         z = z[z > 0] if np.issubdtype(z.dtype, np.integer) else z[np.isfinite(z) & (z > 0)]
         return float(np.median(z)) if z.size else None
 
 
-def _box(regions: Regions, keep: np.ndarray) -> tuple[int, int, int, int] | None:
+def _middle_value(n: int, lo: float, hi: float) -> float | None:
+    """The median of n values from the two middle ones (None for none)."""
+    if n == 0:
+        return None
+    return float(hi if n % 2 else (lo + hi) / 2.0)
+
+
+def _kept(regions: Regions, keep: np.ndarray) -> tuple[tuple[int, int, int, int] | None, int]:
+    """(y0, y1, x0, x1) around the kept regions or None, and their pixel count."""
     k = np.flatnonzero(keep[1:])
     if not k.size:
-        return None
+        return None, 0
     y0, x0 = int(regions.top[k].min()), int(regions.left[k].min())
     y1 = int((regions.top[k] + regions.height[k]).max())
-    return y0, y1, x0, int((regions.left[k] + regions.width[k]).max())
+    box = y0, y1, x0, int((regions.left[k] + regions.width[k]).max())
+    return box, int(regions.areas[k].sum())
 
 
 def _band_limits(dtype, ref: float, band_m: float, depth_scale: float):

@@ -53,18 +53,30 @@ def edge_touch(mask: np.ndarray) -> float:
     return n / (2 * (h + w) - 4)
 
 
+def median_area(areas: Sequence[int]) -> float:
+    """``float(np.median(areas))`` of a few integer areas, without NumPy's overhead."""
+    s = sorted(areas)
+    m = len(s) // 2
+    return float(s[m]) if len(s) % 2 else (s[m - 1] + s[m]) / 2.0
+
+
 def check_track(
-    mask: np.ndarray, good_areas: Sequence[int], good_touch: float, limits: TrackLimits
+    mask: np.ndarray,
+    good_areas: Sequence[int],
+    good_touch: float,
+    limits: TrackLimits,
+    area: int | None = None,
 ) -> tuple[list[str], float]:
     """(flags, confidence in 0..1) of ``mask`` given the recent good areas and how much of
-    the frame's edge the last good mask touched (module docstring)."""
-    area = int(np.count_nonzero(mask))
+    the frame's edge the last good mask touched (module docstring); ``area``: the mask's
+    pixel count, if known."""
+    area = int(np.count_nonzero(mask)) if area is None else area
     if area < limits.min_region_px:
         return ["empty"], 0.0
     flags: list[str] = []
     confidence = 1.0
     if len(good_areas):
-        spread = abs(math.log(area / float(np.median(good_areas)))) / math.log(limits.area_jump)
+        spread = abs(math.log(area / median_area(good_areas))) / math.log(limits.area_jump)
         confidence *= max(0.0, 1.0 - spread)
         if spread > 1.0:
             flags.append("area_jump")
