@@ -239,3 +239,34 @@ def test_a_seed_in_frame_pixels_picks_its_region_in_a_window(backend):
     mask, shape = fp.pick(win, None, None, [(40 + 66, 30 + 14)], offset=(40, 30))
     assert mask[14, 66] and not mask[20, 20]
     assert shape is not None and abs(shape[0] - (40 + 67)) < 1 and abs(shape[1] - (30 + 14.5)) < 1
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_window_pass_reads_the_frame_in_place_as_the_reference_crops_it(seed):
+    """The compiled pass over a window of the frame (read in place, packed throughout,
+    regions chosen and painted in one call with their median depth) against the
+    reference's copy of the window: the same mask, shape, kept box, area and depth."""
+    rng = np.random.default_rng(seed)
+    h, w = 150, 230
+    inside = _blobs(rng, h, w, 0.4).astype(bool)
+    depth = np.where(inside, rng.integers(950, 1050, (h, w)), 1500).astype(np.uint16)
+    depth[rng.random((h, w)) < 0.05] = 0
+    color = np.repeat(np.where(_blobs(rng, h, w, 0.6)[..., None] > 0, 200, 10), 3, axis=2)
+    lut = np.zeros(32768, bool)
+    lut[(25 << 10) | (25 << 5) | 25] = True
+    prev = _blobs(rng, h, w, 0.5).astype(bool)
+    y0, x0 = int(rng.integers(0, 40)), int(rng.integers(0, 60))
+    win = (y0, y0 + int(rng.integers(60, h - y0)), x0, x0 + int(rng.integers(63, w - x0)))
+    shape = (float(rng.uniform(x0, win[3])), float(rng.uniform(y0, win[1])), 60.0)
+    for prev_arg, shape_arg, seeds in ((prev, shape, []), (None, None, [(x0 + 5, y0 + 5)])):
+        got = []
+        for fp in (FAST, REF):
+            out = np.zeros((win[1] - win[0], win[3] - win[2]), bool)
+            _, s = fp.window(color.astype(np.uint8), depth, win, lut, 1000.0,
+                             (0.3, 0.001, 0.06), 80.0, prev_arg, shape_arg, seeds, out)  # fmt: skip
+            depth_ref = fp.kept_depth if fp.depth_counted else fp.median_depth(
+                np.pad(out, ((win[0], h - win[1]), (win[2], w - win[3]))), depth)
+            got.append((out, s, fp.kept_box, fp.kept_area, depth_ref))
+        (a, sa, ba, na, da), (b, sb, bb, nb, db) = got
+        assert np.array_equal(a, b) and (sa, ba, na, da) == (sb, bb, nb, db)
+        assert na == np.count_nonzero(a)

@@ -2,7 +2,8 @@
 band allows, closing and opening, and the regions that continue the last mask.
 
 Two backends give the same masks bit for bit: ``"numba"`` (the default,
-:mod:`kerchief.segmentation.track_kernel`) and ``"numpy"``, the NumPy/OpenCV reference it
+:mod:`kerchief.segmentation.track_kernel`, :mod:`~kerchief.segmentation.region_kernel`)
+and ``"numpy"``, the NumPy/OpenCV reference it
 is tested against (tests/segmentation/test_track_kernel.py).
 """
 
@@ -17,6 +18,7 @@ import numpy as np
 
 from kerchief.metrics.kernel_common import thread_buffer
 from kerchief.segmentation import bitmorph
+from kerchief.segmentation import region_kernel as rk
 from kerchief.segmentation import track_kernel as tk
 from kerchief.segmentation.depth_band import depth_band, gate
 
@@ -251,7 +253,7 @@ class FramePass:
         has_prev = prev is not None and prev_shape is not None
         prev_arr = prev if has_prev else np.zeros((1, 1), bool)
         py0, px0 = prev_at if has_prev else (0, 0)
-        nr, n, stats, first, overlap = tk.label(words, w, prev_arr, py0, px0, has_prev, runs,
+        nr, n, stats, first, overlap = rk.label(words, w, prev_arr, py0, px0, has_prev, runs,
                                                 parent)  # fmt: skip
         if n == 0:
             return out, None
@@ -260,7 +262,7 @@ class FramePass:
         counts = counts[: 4 * 65536].reshape(4, 65536)
         shape_arr = np.array(prev_shape if has_prev else (0.0, 0.0, 0.0))
         seeds_arr = np.array(seeds, np.int64).reshape(-1, 2)
-        status, area, y0, y1, x0, x1, cx, cy, reach, k, lo, hi = tk.choose_paint(
+        status, area, y0, y1, x0, x1, cx, cy, reach, k, lo, hi = rk.choose_paint(
             runs, nr, stats, first, overlap, has_prev, shape_arr, seeds_arr, offset[0],
             offset[1], self.min_region_px, out, depth if has_depth else _NO_DEPTH, has_depth,
             counts)  # fmt: skip
@@ -299,11 +301,11 @@ class FramePass:
 
         keep, shape = choose(regions, prev_shape, label_at, seeds, self.min_region_px)
         if depth is None:
-            tk.paint(runs, nr, keep[rank], out)
+            rk.paint(runs, nr, keep[rank], out)
         else:
             counts = thread_buffer("paint_counts", 4 * 65536, np.int64, zero=True)
             counts = counts[: 4 * 65536].reshape(4, 65536)
-            k, lo, hi = tk.paint_depth(runs, nr, keep[rank], out, depth, offset[1], offset[0],
+            k, lo, hi = rk.paint_depth(runs, nr, keep[rank], out, depth, offset[1], offset[0],
                                        counts)  # fmt: skip
             self.kept_depth, self.depth_counted = _middle_value(k, lo, hi), True
         self.kept_box, self.kept_area = _kept(regions, keep)
@@ -350,7 +352,7 @@ class FramePass:
             h, w = mask.shape
             y0, y1, x0, x1 = box if box is not None else (0, h, 0, w)
             counts = thread_buffer("depth_counts", 65536, np.int64, zero=True)
-            return _middle_value(*tk.median_depth(depth, mask, y0, y1, x0, x1, counts))
+            return _middle_value(*rk.median_depth(depth, mask, y0, y1, x0, x1, counts))
         z = depth[mask]
         z = z[z > 0] if np.issubdtype(z.dtype, np.integer) else z[np.isfinite(z) & (z > 0)]
         return float(np.median(z)) if z.size else None

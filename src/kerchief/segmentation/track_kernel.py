@@ -5,16 +5,16 @@ image, the depth band by ``cv2.inRange``, the leading edge by a whole-window Euc
 distance transform, closing and opening by ``cv2.morphologyEx``, the regions by
 ``cv2.connectedComponentsWithStats``. Here, over the tracking window:
 
-* :func:`candidates`: one pass for colour and band (table cell, band test, both in
-  registers); the leading edge from per-row distances to the nearest band pixel, read
-  only at the pixels behind the band (a pixel is within L of a band pixel iff some row
-  r + dy, |dy| <= L, has one within isqrt(L^2 - dy^2) columns, the exact Euclidean test
-  the precise distance transform makes, read from per-row prefix counts);
+* :func:`candidate_words`: one pass for colour and band over the window of the frame, read
+  in place (table cell, band test, both in registers), written as bit-packed words
+  (:mod:`kerchief.segmentation.bitmorph`'s layout: the closing, opening and labelling
+  work on them, no byte image in between); the leading edge only at the pixels behind
+  the band: a pixel is within L of a band pixel iff some row r + dy, |dy| <= L, has one
+  within isqrt(L^2 - dy^2) columns (the exact Euclidean test the precise distance
+  transform makes), read from the band's words;
 * closing and opening on bit-packed rows (:mod:`kerchief.segmentation.bitmorph`);
-* :func:`label`: each row's runs, joined (union-find) with the runs of the row above
-  they touch, then each region's statistics from its runs and its first 2x2 block, the
-  order OpenCV's block-based labelling numbers regions in; :func:`paint` fills the kept
-  regions' runs.
+* the regions, from the words' runs: :mod:`kerchief.segmentation.region_kernel`;
+* the colour learning's class sums and sample, and the mixtures' grid distances.
 
 tests/segmentation/test_track_kernel.py holds each equal to its reference, and the
 tracker's masks equal bit for bit (twin frames, real cloth frames and photographs).
@@ -28,7 +28,7 @@ import numpy as np
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
-_ONES = np.uint64(0xFFFFFFFFFFFFFFFF)
+ALL_ONES = np.uint64(0xFFFFFFFFFFFFFFFF)  # a word of 64 set pixels
 
 
 @numba.njit(**_JIT)
@@ -94,8 +94,8 @@ def candidate_words(color, cy0, cx0, lut, depth, dy0, dx0, has_depth, float_dept
 def _any_bit(row, a, b):
     """Whether any bit of columns a..b (inclusive) of a packed row is set."""
     ia, ib = a >> 6, b >> 6
-    lo_mask = _ONES << np.uint64(a & 63)
-    hi_mask = _ONES >> np.uint64(63 - (b & 63))
+    lo_mask = ALL_ONES << np.uint64(a & 63)
+    hi_mask = ALL_ONES >> np.uint64(63 - (b & 63))
     if ia == ib:
         return (row[ia] & lo_mask & hi_mask) != 0
     if row[ia] & lo_mask or row[ib] & hi_mask:
@@ -104,298 +104,6 @@ def _any_bit(row, a, b):
         if row[i]:
             return True
     return False
-
-
-@numba.njit(**_JIT, inline="always")
-def _trailing_zeros(v):
-    """Trailing zero bits of a nonzero uint64 (the popcount of the bits below its lowest
-    set bit, SWAR)."""
-    x = (v & (~v + np.uint64(1))) - np.uint64(1)
-    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
-    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
-    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
-    return np.int64((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
-
-
-@numba.njit(**_JIT, inline="always")
-def _next_bit(row, c, w, value):
-    """The first column >= c of a packed row whose bit is ``value`` (w if none)."""
-    nw = row.size
-    i = c >> 6
-    if i >= nw:
-        return w
-    flip = np.uint64(0) if value else _ONES
-    v = (row[i] ^ flip) & (_ONES << np.uint64(c & 63))
-    while v == 0:
-        i += 1
-        if i == nw:
-            return w
-        v = row[i] ^ flip
-    return min(w, 64 * i + _trailing_zeros(v))
-
-
-@numba.njit(**_JIT)
-def _find(parent, x):
-    while parent[x] != x:
-        parent[x] = parent[parent[x]]
-        x = parent[x]
-    return x
-
-
-@numba.njit(**_JIT)
-def _join(parent, a, b):
-    """Merge the sets of a and b (the smaller root stays the root); returns the root."""
-    a, b = _find(parent, a), _find(parent, b)
-    if a < b:
-        parent[b] = a
-        return a
-    parent[a] = b
-    return b
-
-
-@numba.njit(**_JIT)
-def label(words, w, prev, py0, px0, has_prev, runs, parent):
-    """8-connected regions of the packed 0/1 image ``words`` (h, ceil(w / 64)) uint64 (bits
-    past ``w`` ignored), from its runs: runs (>= h (w // 2 + 1),
-    4) int32 scratch gets (row, start, end, label) of each run, parent (as many + 1)
-    int32. Returns (n runs, n regions, stats (n, 7) int64: area, left, top, right, bottom,
-    sum x, sum y; first 2x2 block (n,) int64; overlap (n,) int64: pixels at even (row,
-    col) also in ``prev``, whose window is at row py0, column px0); regions numbered 1.. in raster order of their first pixel, the
-    runs' labels final."""
-    h = words.shape[0]
-    nr, nxt = 0, 1
-    parent[0] = 0
-    prev_lo = prev_hi = 0
-    for r in range(h):
-        row = words[r]
-        cur_lo, j, c = nr, prev_lo, 0
-        while c < w:
-            s = _next_bit(row, c, w, True)
-            if s == w:
-                break
-            c = _next_bit(row, s, w, False)
-            # runs of the row above that touch [s, c) with 8-connectivity: ps <= c, pe >= s
-            while j < prev_hi and runs[j, 2] < s:
-                j += 1
-            lab, k = 0, j
-            while k < prev_hi and runs[k, 1] <= c:
-                lab = runs[k, 3] if lab == 0 else _join(parent, lab, runs[k, 3])
-                k += 1
-            if lab == 0:
-                parent[nxt] = nxt
-                lab = nxt
-                nxt += 1
-            runs[nr, 0], runs[nr, 1], runs[nr, 2], runs[nr, 3] = r, s, c, lab
-            nr += 1
-        prev_lo, prev_hi = cur_lo, nr
-    final = np.zeros(nxt, np.int32)
-    n = 0
-    for i in range(1, nxt):  # roots are the smallest label of their set: raster order
-        if parent[i] == i:
-            n += 1
-            final[i] = n
-        else:
-            final[i] = final[_find(parent, i)]
-    stats = np.zeros((n, 7), np.int64)
-    stats[:, 1], stats[:, 2] = w, h
-    first = np.full(n, np.iinfo(np.int64).max, np.int64)
-    overlap = np.zeros(n, np.int64)
-    nbw = (w + 1) // 2
-    for i in range(nr):
-        r, s, e = runs[i, 0], runs[i, 1], runs[i, 2]
-        lab = final[runs[i, 3]]
-        runs[i, 3] = lab
-        st = stats[lab - 1]
-        st[0] += e - s
-        st[1], st[2] = min(st[1], s), min(st[2], r)
-        st[3], st[4] = max(st[3], e - 1), max(st[4], r)
-        st[5] += (s + e - 1) * (e - s) // 2
-        st[6] += r * (e - s)
-        first[lab - 1] = min(first[lab - 1], (r // 2) * nbw + s // 2)
-        if has_prev and r % 2 == 0:
-            cnt, prow = 0, prev[py0 + r]
-            for c in range(s + (s & 1), e, 2):
-                cnt += prow[px0 + c]
-            overlap[lab - 1] += cnt
-    return nr, n, stats, first, overlap
-
-
-MANY_KEPT = 3  # NumPy sums 3 or more rows in another order: the caller sums them itself
-
-
-@numba.njit(**_JIT)
-def choose_paint(runs, nr, stats, first, overlap, has_prev, shape, seeds, ox, oy,
-                 min_region_px, out, depth, has_depth, counts):  # fmt: skip
-    """:func:`~kerchief.segmentation.frame_pass.choose` and :func:`paint` (or
-    :func:`paint_depth`) of :func:`label`'s regions in one call, the same numbers: the
-    regions ordered by their first 2x2 block (OpenCV's numbering), ``shape`` (cx, cy,
-    reach) the previous mask's (used with ``has_prev``), ``seeds`` (k, 2) window x, y,
-    (ox, oy) the window's place in the frame. Returns (status, kept area, y0, y1, x0, x1,
-    cx, cy, reach, depth count, lower and upper middle depth): status 0 nothing kept, 1
-    painted, 2 at least MANY_KEPT regions kept: nothing painted, the caller decides."""
-    n = stats.shape[0]
-    order = np.argsort(first, kind="mergesort")  # stable
-    rank = np.zeros(n + 1, np.int64)
-    for i in range(n):
-        rank[1 + order[i]] = i + 1
-    keep = np.zeros(n + 1, np.bool_)  # by rank (OpenCV's label)
-    cxs, cys = np.empty(n), np.empty(n)
-    for i in range(n):
-        st = stats[order[i]]
-        cxs[i] = st[5] / st[0] + ox
-        cys[i] = st[6] / st[0] + oy
-    if has_prev:
-        cx, cy, reach = shape[0], shape[1], shape[2]
-        best, best_i = 0, -1
-        for i in range(n):
-            st = stats[order[i]]
-            ov = overlap[order[i]]
-            near = np.hypot(cxs[i] - cx, cys[i] - cy) <= 1.25 * reach + 10.0
-            keep[i + 1] = st[0] >= min_region_px and (ov > 0 or near)
-            if ov > best:
-                best, best_i = ov, i
-        if best_i >= 0:
-            keep[best_i + 1] = True
-    if not keep.any():
-        for j in range(seeds.shape[0]):
-            x, y = seeds[j, 0], seeds[j, 1]
-            for i in range(nr):
-                if runs[i, 0] == y and runs[i, 1] <= x < runs[i, 2]:
-                    keep[rank[runs[i, 3]]] = True
-                    break
-    if not keep.any():
-        big_i, big_a = 0, -1
-        for i in range(n):
-            a = stats[order[i], 0]
-            if a > big_a:
-                big_i, big_a = i, a
-        if big_a >= min_region_px:
-            keep[big_i + 1] = True
-    m = 0
-    for i in range(1, n + 1):
-        m += keep[i]
-    if m == 0:
-        return 0, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0.0, 0.0
-    if m >= MANY_KEPT:
-        return 2, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0.0, 0.0
-    area, wsum, sx, sy = 0, 0.0, 0.0, 0.0
-    y0, x0, y1, x1 = 1 << 62, 1 << 62, -(1 << 62), -(1 << 62)
-    for i in range(n):  # in label order, as NumPy sums a few rows
-        if keep[i + 1]:
-            st = stats[order[i]]
-            wi = np.float64(st[0])
-            sx += cxs[i] * wi
-            sy += cys[i] * wi
-            wsum += wi
-            area += st[0]
-            y0, x0 = min(y0, st[2] + oy), min(x0, st[1] + ox)
-            y1, x1 = max(y1, st[4] + 1 + oy), max(x1, st[3] + 1 + ox)
-    c0, c1 = sx / wsum, sy / wsum
-    mx, my = 0.0, 0.0
-    for i in range(n):
-        if keep[i + 1]:
-            st = stats[order[i]]
-            for xx in (st[1] + ox, st[3] + 1 + ox):
-                d = xx - c0
-                mx = max(mx, d * d)
-            for yy in (st[2] + oy, st[4] + 1 + oy):
-                d = yy - c1
-                my = max(my, d * d)
-    reach_out = np.sqrt(mx + my)
-    byrun = np.zeros(n + 1, np.bool_)  # keep by the runs' labels
-    for lab in range(1, n + 1):
-        byrun[lab] = keep[rank[lab]]
-    k, lo, hi = 0, 0.0, 0.0
-    if has_depth:
-        k, lo, hi = paint_depth(runs, nr, byrun, out, depth, oy, ox, counts)
-    else:
-        paint(runs, nr, byrun, out)
-    return 1, area, y0, y1, x0, x1, c0, c1, reach_out, k, lo, hi
-
-
-@numba.njit(**_JIT)
-def paint(runs, nr, keep, out):
-    """out[row, start:end] = True for each run whose label ``keep`` holds (out zeroed)."""
-    for i in range(nr):
-        if keep[runs[i, 3]]:
-            r = runs[i, 0]
-            for c in range(runs[i, 1], runs[i, 2]):
-                out[r, c] = True
-
-
-@numba.njit(**_JIT)
-def paint_depth(runs, nr, keep, out, depth, r0, c0, counts):
-    """:func:`paint`, and (n, lower and upper middle value) of the uint16 depths > 0 of
-    the painted pixels, the window's run (row, column) at depth[r0 + row, c0 + column]
-    (what :func:`median_depth` gives of the painted mask, without another pass).
-    ``counts`` (4, 65536) int64 zero, left zero: four histograms in turn, so neighbours
-    of equal depth do not wait on each other's increment."""
-    n, lo_d, hi_d = 0, 65535, 1
-    for i in range(nr):
-        if keep[runs[i, 3]]:
-            r = runs[i, 0]
-            o_row, d_row = out[r], depth[r0 + r]
-            for c in range(runs[i, 1], runs[i, 2]):
-                o_row[c] = True
-                d = np.int64(d_row[c0 + c])
-                counts[c & 3, d] += 1
-                if d > 0:
-                    lo_d, hi_d = min(lo_d, d), max(hi_d, d)
-    for q in range(1, 4):
-        for v in range(lo_d, hi_d + 1):
-            counts[0, v] += counts[q, v]
-            counts[q, v] = 0
-        counts[q, 0] = 0
-    for v in range(lo_d, hi_d + 1):
-        n += counts[0, v]
-    if n == 0:
-        lo_d = hi_d = 1
-    return _middle(counts[0], n, lo_d, hi_d)
-
-
-@numba.njit(**_JIT)
-def median_depth(depth, mask, r0, r1, c0, c1, counts):
-    """(n, lower and upper middle value) of the uint16 depths > 0 at the pixels of ``mask``
-    in rows [r0, r1), columns [c0, c1), by counting: ``counts`` (65536,) int64 scratch,
-    zero on entry and left zero (only the bins between the least and the largest depth
-    counted are touched)."""
-    n, lo_d, hi_d = 0, 65536, 0
-    cur, k = 0, 0  # a run of equal depths is counted at once: neighbours share a depth
-    for r in range(r0, r1):
-        m_row, d_row = mask[r], depth[r]
-        for c in range(c0, c1):
-            if m_row[c]:
-                d = np.int64(d_row[c])
-                if d > 0:
-                    if d != cur:
-                        counts[cur] += k
-                        cur, k = d, 0
-                        lo_d, hi_d = min(lo_d, d), max(hi_d, d)
-                    k += 1
-                    n += 1
-    counts[cur] += k
-    return _middle(counts, n, lo_d, hi_d)
-
-
-@numba.njit(**_JIT)
-def _middle(counts, n, lo_d, hi_d):
-    """(n, lower and upper middle value) of n depths counted in counts[lo_d..hi_d]
-    (counts[0] holds nothing); the counts are zeroed again."""
-    counts[0] = 0
-    if n == 0:
-        return 0, 0.0, 0.0
-    lo_k, hi_k = (n - 1) // 2, n // 2  # 0-based ranks of the two middle values
-    lo = hi = -1
-    seen = 0
-    for v in range(lo_d, hi_d + 1):
-        seen += counts[v]
-        if lo < 0 and seen > lo_k:
-            lo = v
-        if seen > hi_k:
-            hi = v
-            break
-    counts[lo_d : hi_d + 1] = 0
-    return n, np.float64(lo), np.float64(hi)
 
 
 @numba.njit(**_JIT)
