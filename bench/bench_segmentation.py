@@ -2,6 +2,9 @@
 
 * classical segmenter, frames/s at 640x480 on one thread (OpenCV threads set to 1), and
   its thread CPU ms a frame after the first (``classical_ms_per_frame`` in results.json);
+* its per-frame step on a registered 10 s D435 twin session (``classical_twin_median_ms``,
+  issue 23's ≤ 1.5 ms) and a colour-only first frame (GrabCut; the star scene without its
+  depth, ``classical_colour_first_frame_ms``, issue 23's ≤ 150 ms);
 * SAM-2.1 tiny (random weights: speed does not depend on them) seconds per tracked frame
   at image sizes 256 and 1024 on CPU, once its 7-frame memory bank is full;
 * the same on CUDA, as frames/s, when a GPU is visible.
@@ -54,6 +57,52 @@ def bench_classical(n: int) -> None:
     figures.record(classical_ms_per_frame=steady_ms, classical_median_ms=median_ms,
                    classical_first_frame_s=float(per_frame[0] / 1e3),
                    classical_worst_iou=float(worst), segmentation_load_avg=load)  # fmt: skip
+
+
+def bench_twin_and_first_frame(duration_s: float) -> None:
+    """Thread CPU of ``ClassicalTracker.step`` on a registered D435 twin session (median
+    after the first frame; the kernels loaded by a first pass), and of a colour-only first
+    frame (the star scene's first frame without depth: the GrabCut initialisation), the
+    median of 5."""
+    from kerchief.segmentation.classical import ClassicalConfig, ClassicalTracker
+    from kerchief.stage.options import ProcessOptions
+    from kerchief.stage.prepare import prepare_session
+    from kerchief.twin.run import record_twin_session
+    from kerchief.types import Frame
+
+    cv2.setNumThreads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        session = Path(tmp) / "twin"
+        record_twin_session(session, "accel", duration_s=duration_s, seed=0)
+        options = ProcessOptions()
+        prepared = prepare_session(session, options)
+        cal = prepared.calibration
+        frames = [cal.registered(f, options.register_depth) for f in prepared.reader.frames()]
+    config = ClassicalConfig(depth_scale=cal.depth.depth_scale)
+    load = figures.load_avg()
+    for _ in range(2):  # the first pass loads the compiled kernels
+        tracker, steps = ClassicalTracker(config, 0), []
+        for frame in frames:
+            t0 = time.thread_time()
+            tracker.step(frame)
+            steps.append(time.thread_time() - t0)
+    step_ms = np.array(steps) * 1e3
+    colour = next(iter(StarScene().frames(1)))[0]
+    colour = Frame(colour.index, colour.t_ns, colour.color, None)
+    first = []
+    for _ in range(5):
+        t0 = time.thread_time()
+        ClassicalTracker(ClassicalConfig(), 0).step(colour)
+        first.append((time.thread_time() - t0) * 1e3)
+    load = max(load, figures.load_avg())
+    median_ms, first_ms = float(np.median(step_ms[1:])), float(np.median(first))
+    print(
+        f"classical  twin {len(frames)} frames: step {median_ms:.2f} ms CPU median "
+        f"(mean {step_ms[1:].mean():.2f}; depth start {step_ms[0]:.1f} ms); colour-only "
+        f"first frame {first_ms:.0f} ms (median of 5); load average {load:.1f}"
+    )
+    figures.record(classical_twin_median_ms=median_ms, classical_colour_first_frame_ms=first_ms,
+                   classical_twin_load_avg=load)  # fmt: skip
 
 
 def bench_sam2(n: int, sizes: list[int]) -> None:
@@ -115,8 +164,10 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=200, help="classical frames")
     parser.add_argument("--sam2-frames", type=int, default=10, help="tracked SAM-2 frames per size")
     parser.add_argument("--sizes", default="256,1024", help="SAM-2 image sizes")
+    parser.add_argument("--twin-s", type=float, default=10.0, help="twin session length, s")
     args, _ = parser.parse_known_args()
     bench_classical(args.frames)
+    bench_twin_and_first_frame(args.twin_s)
     if args.sam2_frames > 0:
         bench_sam2(args.sam2_frames, [int(s) for s in args.sizes.split(",")])
 
