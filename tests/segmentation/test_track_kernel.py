@@ -264,8 +264,14 @@ def test_the_window_pass_reads_the_frame_in_place_as_the_reference_crops_it(seed
             out = np.zeros((win[1] - win[0], win[3] - win[2]), bool)
             _, s = fp.window(color.astype(np.uint8), depth, win, lut, 1000.0,
                              (0.3, 0.001, 0.06), 80.0, prev_arg, shape_arg, seeds, out)  # fmt: skip
-            depth_ref = fp.kept_depth if fp.depth_counted else fp.median_depth(
-                np.pad(out, ((win[0], h - win[1]), (win[2], w - win[3]))), depth)
+            depth_ref = (
+                fp.kept_depth
+                if fp.depth_counted
+                else fp.median_depth(
+                    np.pad(out, ((win[0], h - win[1]), (win[2], w - win[3]))), depth
+                )
+            )
+            assert fp.depth_counted == (fp is FAST and out.any())  # counted as painted
             got.append((out, s, fp.kept_box, fp.kept_area, depth_ref))
         (a, sa, ba, na, da), (b, sb, bb, nb, db) = got
         assert np.array_equal(a, b) and (sa, ba, na, da) == (sb, bb, nb, db)
