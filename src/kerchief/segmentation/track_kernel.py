@@ -5,16 +5,16 @@ image, the depth band by ``cv2.inRange``, the leading edge by a whole-window Euc
 distance transform, closing and opening by ``cv2.morphologyEx``, the regions by
 ``cv2.connectedComponentsWithStats``. Here, over the tracking window:
 
-* :func:`candidates`: one pass for colour and band (table cell, band test, both in
-  registers); the leading edge from per-row distances to the nearest band pixel, read
-  only at the pixels behind the band (a pixel is within L of a band pixel iff some row
-  r + dy, |dy| <= L, has one within isqrt(L^2 - dy^2) columns, the exact Euclidean test
-  the precise distance transform makes, read from per-row prefix counts);
+* :func:`candidate_words`: one pass for colour and band over the window of the frame, read
+  in place (table cell, band test, both in registers), written as bit-packed words
+  (:mod:`kerchief.segmentation.bitmorph`'s layout: the closing, opening and labelling
+  work on them, no byte image in between); the leading edge only at the pixels behind
+  the band: a pixel is within L of a band pixel iff some row r + dy, |dy| <= L, has one
+  within isqrt(L^2 - dy^2) columns (the exact Euclidean test the precise distance
+  transform makes), read from the band's words;
 * closing and opening on bit-packed rows (:mod:`kerchief.segmentation.bitmorph`);
-* :func:`label`: each row's runs, joined (union-find) with the runs of the row above
-  they touch, then each region's statistics from its runs and its first 2x2 block, the
-  order OpenCV's block-based labelling numbers regions in; :func:`paint` fills the kept
-  regions' runs.
+* the regions, from the words' runs: :mod:`kerchief.segmentation.region_kernel`;
+* the colour learning's class sums and sample, and the mixtures' grid distances.
 
 tests/segmentation/test_track_kernel.py holds each equal to its reference, and the
 tracker's masks equal bit for bit (twin frames, real cloth frames and photographs).
@@ -28,38 +28,45 @@ import numpy as np
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
+ALL_ONES = np.uint64(0xFFFFFFFFFFFFFFFF)  # a word of 64 set pixels
+
+
 @numba.njit(**_JIT)
-def candidates(color, lut, depth, has_depth, float_depth, lo, hi, behind, lead, out, prefix, lag):
-    """out (h, w) uint8 = cloth-coloured (``lut`` at cell r>>3, g>>3, b>>3) and inside
-    the band [lo, hi] or without depth; with ``lead`` >= 1 also the cloth-coloured pixels
-    behind the band (depth > ``behind``) within ``lead`` px of one inside. Scratch:
-    ``prefix`` (h, w + 1) int32, ``lag`` (h w) int64. Returns the number of pixels set."""
-    h, w = out.shape
+def candidate_words(color, cy0, cx0, lut, depth, dy0, dx0, has_depth, float_depth, lo, hi,
+                    behind, lead, w, words, lag):  # fmt: skip
+    """words (h, ceil(w / 64)) uint64, bit b of word i = window pixel (r, 64 i + b): the
+    window of ``color`` at (row cy0, column cx0) (``depth``'s at (dy0, dx0)) cloth-coloured
+    (``lut`` at cell r>>3, g>>3, b>>3) and inside the band [lo, hi] or without depth; with
+    ``lead`` >= 1 also the cloth-coloured pixels behind the band (depth > ``behind``) within
+    ``lead`` px of one inside. Bits past ``w`` are 0. Scratch: ``lag`` (h w) int64. Returns
+    the number of pixels set."""
+    h, nw = words.shape
     n_sure, n_lag = 0, 0
     for r in range(h):
-        row = out[r]
-        for c in range(w):
-            cell = ((np.int32(color[r, c, 0]) >> 3) << 10) | ((np.int32(color[r, c, 1]) >> 3) << 5)
-            v = 0
-            if lut[cell | (np.int32(color[r, c, 2]) >> 3)]:
-                if has_depth:
-                    d = depth[r, c]  # integer depth against integer limits: no conversion
-                    if (not d > 0 if float_depth else d == 0) or (lo <= d <= hi):
+        crow = color[cy0 + r]
+        drow = depth[dy0 + r] if has_depth else depth[0]
+        for i in range(nw):
+            word = np.uint64(0)
+            c0 = 64 * i
+            for c in range(c0, min(w, c0 + 64)):
+                px = cx0 + c
+                cell = ((np.int32(crow[px, 0]) >> 3) << 10) | ((np.int32(crow[px, 1]) >> 3) << 5)
+                v = 0
+                if lut[cell | (np.int32(crow[px, 2]) >> 3)]:
+                    if has_depth:
+                        d = drow[dx0 + c]  # integer depth against integer limits
+                        if (not d > 0 if float_depth else d == 0) or (lo <= d <= hi):
+                            v = 1
+                        elif d > behind:
+                            lag[n_lag] = r * w + c  # behind the band: kept only near it
+                            n_lag += 1
+                    else:
                         v = 1
-                    elif d > behind:
-                        lag[n_lag] = r * w + c  # behind the band: kept only near it
-                        n_lag += 1
-                else:
-                    v = 1
-            row[c] = v
-            n_sure += v
+                word |= np.uint64(v) << np.uint64(c - c0)
+                n_sure += v
+            words[r, i] = word
     if n_lag == 0 or lead < 1 or n_sure == 0:
         return n_sure
-    for r in range(h):  # per-row prefix counts of the band's pixels
-        row, pre = out[r], prefix[r]
-        pre[0] = 0
-        for c in range(w):
-            pre[c + 1] = pre[c] + row[c]
     spans = np.empty(lead + 1, np.int64)
     for dy in range(lead + 1):  # isqrt(lead^2 - dy^2), exactly
         left, s = lead * lead - dy * dy, np.int64(np.sqrt(np.float64(lead * lead - dy * dy)))
@@ -69,141 +76,34 @@ def candidates(color, lut, depth, has_depth, float_depth, lo, hi, behind, lead, 
             s += 1
         spans[dy] = s
     kept = 0
-    for i in range(n_lag):
+    for i in range(n_lag):  # against the band's pixels only: the kept ones are set after
         r, c = lag[i] // w, lag[i] % w
         for dy in range(-min(lead, r), min(lead, h - 1 - r) + 1):
             s = spans[abs(dy)]
-            pre = prefix[r + dy]
-            if pre[min(w, c + s + 1)] > pre[max(0, c - s)]:
-                out[r, c] = 1
+            if _any_bit(words[r + dy], max(0, c - s), min(w - 1, c + s)):
+                lag[kept] = lag[i]
                 kept += 1
                 break
+    for i in range(kept):
+        r, c = lag[i] // w, lag[i] % w
+        words[r, c >> 6] |= np.uint64(1) << np.uint64(c & 63)
     return n_sure + kept
 
 
-@numba.njit(**_JIT)
-def _find(parent, x):
-    while parent[x] != x:
-        parent[x] = parent[parent[x]]
-        x = parent[x]
-    return x
-
-
-@numba.njit(**_JIT)
-def _join(parent, a, b):
-    """Merge the sets of a and b (the smaller root stays the root); returns the root."""
-    a, b = _find(parent, a), _find(parent, b)
-    if a < b:
-        parent[b] = a
-        return a
-    parent[a] = b
-    return b
-
-
-@numba.njit(**_JIT)
-def label(mask, prev, has_prev, runs, parent):
-    """8-connected regions of ``mask`` (h, w) uint8, from its runs: runs (>= h (w // 2 + 1),
-    4) int32 scratch gets (row, start, end, label) of each run, parent (as many + 1)
-    int32. Returns (n runs, n regions, stats (n, 7) int64: area, left, top, right, bottom,
-    sum x, sum y; first 2x2 block (n,) int64; overlap (n,) int64: pixels at even (row,
-    col) also in ``prev``); regions numbered 1.. in raster order of their first pixel, the
-    runs' labels final."""
-    h, w = mask.shape
-    nr, nxt = 0, 1
-    parent[0] = 0
-    prev_lo = prev_hi = 0
-    for r in range(h):
-        row = mask[r]
-        cur_lo, j, c = nr, prev_lo, 0
-        while c < w:
-            while c < w and row[c] == 0:
-                c += 1
-            if c == w:
-                break
-            s = c
-            while c < w and row[c] != 0:
-                c += 1
-            # runs of the row above that touch [s, c) with 8-connectivity: ps <= c, pe >= s
-            while j < prev_hi and runs[j, 2] < s:
-                j += 1
-            lab, k = 0, j
-            while k < prev_hi and runs[k, 1] <= c:
-                lab = runs[k, 3] if lab == 0 else _join(parent, lab, runs[k, 3])
-                k += 1
-            if lab == 0:
-                parent[nxt] = nxt
-                lab = nxt
-                nxt += 1
-            runs[nr, 0], runs[nr, 1], runs[nr, 2], runs[nr, 3] = r, s, c, lab
-            nr += 1
-        prev_lo, prev_hi = cur_lo, nr
-    final = np.zeros(nxt, np.int32)
-    n = 0
-    for i in range(1, nxt):  # roots are the smallest label of their set: raster order
-        if parent[i] == i:
-            n += 1
-            final[i] = n
-        else:
-            final[i] = final[_find(parent, i)]
-    stats = np.zeros((n, 7), np.int64)
-    stats[:, 1], stats[:, 2] = w, h
-    first = np.full(n, np.iinfo(np.int64).max, np.int64)
-    overlap = np.zeros(n, np.int64)
-    nbw = (w + 1) // 2
-    for i in range(nr):
-        r, s, e = runs[i, 0], runs[i, 1], runs[i, 2]
-        lab = final[runs[i, 3]]
-        runs[i, 3] = lab
-        st = stats[lab - 1]
-        st[0] += e - s
-        st[1], st[2] = min(st[1], s), min(st[2], r)
-        st[3], st[4] = max(st[3], e - 1), max(st[4], r)
-        st[5] += (s + e - 1) * (e - s) // 2
-        st[6] += r * (e - s)
-        first[lab - 1] = min(first[lab - 1], (r // 2) * nbw + s // 2)
-        if has_prev and r % 2 == 0:
-            cnt = 0
-            for c in range(s + (s & 1), e, 2):
-                cnt += prev[r, c]
-            overlap[lab - 1] += cnt
-    return nr, n, stats, first, overlap
-
-
-@numba.njit(**_JIT)
-def paint(runs, nr, keep, out):
-    """out[row, start:end] = True for each run whose label ``keep`` holds (out zeroed)."""
-    for i in range(nr):
-        if keep[runs[i, 3]]:
-            r = runs[i, 0]
-            for c in range(runs[i, 1], runs[i, 2]):
-                out[r, c] = True
-
-
-@numba.njit(**_JIT)
-def median_depth(depth, mask, r0, r1, c0, c1, counts):
-    """(n, lower and upper middle value) of the uint16 depths > 0 at the pixels of ``mask``
-    in rows [r0, r1), columns [c0, c1), by counting: ``counts`` (65536,) int64 scratch."""
-    counts[:] = 0
-    n = 0
-    for r in range(r0, r1):
-        for c in range(c0, c1):
-            d = depth[r, c]
-            on = mask[r, c] & (d > 0)
-            counts[d] += on
-            n += on
-    if n == 0:
-        return 0, 0.0, 0.0
-    lo_k, hi_k = (n - 1) // 2, n // 2  # 0-based ranks of the two middle values
-    lo = hi = -1
-    seen = 0
-    for v in range(1, counts.size):
-        seen += counts[v]
-        if lo < 0 and seen > lo_k:
-            lo = v
-        if seen > hi_k:
-            hi = v
-            break
-    return n, np.float64(lo), np.float64(hi)
+@numba.njit(**_JIT, inline="always")
+def _any_bit(row, a, b):
+    """Whether any bit of columns a..b (inclusive) of a packed row is set."""
+    ia, ib = a >> 6, b >> 6
+    lo_mask = ALL_ONES << np.uint64(a & 63)
+    hi_mask = ALL_ONES >> np.uint64(63 - (b & 63))
+    if ia == ib:
+        return (row[ia] & lo_mask & hi_mask) != 0
+    if row[ia] & lo_mask or row[ib] & hi_mask:
+        return True
+    for i in range(ia + 1, ib):  # noqa: SIM110 (no generators in compiled code)
+        if row[i]:
+            return True
+    return False
 
 
 @numba.njit(**_JIT)
