@@ -15,21 +15,21 @@ import pandas as pd
 import pytest
 
 from kerchief.cli import main
-from kerchief.twin.run import record_twin_session
 
 
 @pytest.fixture(scope="module")
-def template(tmp_path_factory) -> Path:
-    session = tmp_path_factory.mktemp("batch") / "template"
-    record_twin_session(session, "accel", duration_s=2.0, seed=5)
-    return session
+def template(small_twin_session) -> Path:
+    """The run's shared small twin session (conftest, recorded once): what is checked here
+    (isolation, resume, a kill mid-masks) does not depend on a session's length or frame
+    size. Only copied (``_copies``), never written."""
+    return small_twin_session
 
 
 def _copies(template: Path, root: Path, n: int) -> list[Path]:
     out = []
     for k in range(n):
         dst = root / f"s{k}"
-        shutil.copytree(template, dst)
+        shutil.copytree(template, dst, ignore=shutil.ignore_patterns("derived"))
         out.append(dst)
     return out
 

@@ -20,12 +20,11 @@ from pathlib import Path
 import pytest
 
 from kerchief.cli import main
-from kerchief.twin.config import TwinCamera, TwinConfig
-from kerchief.twin.run import record_twin_session
 from lerobot_train import lerobot_train, lerobot_train_act, requires_lerobot_train
+from session_copies import copy_session
 
 BATCH = 2
-WIDTH, HEIGHT = 160, 120  # small frames keep a CPU step around a second
+WIDTH, HEIGHT = 160, 120  # conftest's small_twin_session: small frames keep a CPU step ~1 s
 
 pytestmark = requires_lerobot_train
 STEP_LINE = re.compile(r"\bstep:(\d+)\b.*?\bloss:(\S+)")
@@ -43,12 +42,11 @@ def train_act(dataset: Path, out: Path, steps: int) -> tuple[list[float], dict]:
 
 
 @pytest.fixture(scope="module")
-def twin(tmp_path_factory):
-    """A 1 s twin session: its first camera frame comes before the first CAN sample."""
-    path = tmp_path_factory.mktemp("twin") / "session"
-    config = TwinConfig(camera=TwinCamera(width=WIDTH, height=HEIGHT))
-    record_twin_session(path, "accel", duration_s=1.0, seed=0, config=config)
-    return path
+def twin(small_twin_session, tmp_path_factory):
+    """A private copy (export processes it first, into ``derived/``) of the run's shared 1 s
+    twin session, recorded once for the whole suite: its first camera frame comes before the
+    first CAN sample."""
+    return copy_session(small_twin_session, tmp_path_factory.mktemp("twin") / "session")
 
 
 def export(twin: Path, out: Path, *options: str) -> dict:
@@ -58,15 +56,22 @@ def export(twin: Path, out: Path, *options: str) -> dict:
     return info
 
 
+@pytest.fixture(scope="module")
+def default_export(twin, tmp_path_factory) -> tuple[Path, dict]:
+    """The default export, made once for the ACT and the Diffusion test: lerobot-train only
+    reads it (its outputs go to ``--output_dir`` and HF_HOME, both outside it)."""
+    ds = tmp_path_factory.mktemp("default") / "ds"
+    return ds, export(twin, ds)
+
+
 def visual(features: dict) -> dict:
     return {k: f["shape"] for k, f in features.items() if f["type"] == "VISUAL"}
 
 
-def test_act_trains_on_the_default_export(twin, tmp_path, capsys):
-    info = export(twin, tmp_path / "ds")
-    capsys.readouterr()
+def test_act_trains_on_the_default_export(default_export, tmp_path):
+    ds, info = default_export
     steps = math.ceil(info["total_frames"] / BATCH)  # one epoch: every frame once
-    losses, features = train_act(tmp_path / "ds", tmp_path / "run", steps)
+    losses, features = train_act(ds, tmp_path / "run", steps)
     assert all(math.isfinite(x) for x in losses), losses
     assert visual(features) == {"observation.images.color": [3, HEIGHT, WIDTH]}
     assert features["observation.state"]["shape"] == [6]
@@ -86,15 +91,14 @@ def test_act_trains_with_depth_as_a_second_camera(twin, tmp_path, capsys):
     print("--depth rgb export, ACT losses:", [round(x, 3) for x in losses])
 
 
-def test_diffusion_trains_on_the_default_export(twin, tmp_path, capsys):
+def test_diffusion_trains_on_the_default_export(default_export, tmp_path):
     """The Diffusion policy as docs/datasets.md gives it, with a small U-Net (the default one
     has 263 M parameters: minutes per CPU step): it needs diffusers (the venv's diffusion
     extra) and, without downloads, no pretrained backbone."""
-    export(twin, tmp_path / "ds")
-    capsys.readouterr()
+    ds, _ = default_export
     small = ["--policy.type=diffusion", "--policy.down_dims=[32,64,128]",
              "--policy.diffusion_step_embed_dim=32"]  # fmt: skip
-    log = lerobot_train(tmp_path / "ds", tmp_path / "run", 2, BATCH, small, checkpoint=False)
+    log = lerobot_train(ds, tmp_path / "run", 2, BATCH, small, checkpoint=False)
     losses = [float(v) for _, v in STEP_LINE.findall(log)]
     assert len(losses) == 2 and all(math.isfinite(x) for x in losses), log[-4000:]
     print("default export, Diffusion losses:", [round(x, 3) for x in losses])

@@ -22,7 +22,6 @@ from kerchief.batch.run import run_batch
 from kerchief.cli import main
 from kerchief.errors import MissingDependencyError
 from kerchief.processing.process import process_session
-from kerchief.twin.run import record_twin_session
 
 # The simulator comparison is left out to keep the module quick on two shared cores: it is
 # the same deterministic code whichever process runs it.
@@ -46,11 +45,12 @@ def ray_cluster():
 
 
 @pytest.fixture(scope="module")
-def sessions(tmp_path_factory):
+def sessions(small_twin_session, tmp_path_factory):
+    """Four copies of the run's shared small twin session (conftest, recorded once): the
+    local/Ray equality and the mid-session kill hold whatever a session's length or size."""
     root = tmp_path_factory.mktemp("ray_batch")
-    record_twin_session(root / "s0", "accel", duration_s=2.0, seed=0)
-    for n in ("s1", "s2", "s3"):  # identical inputs are fine: each is processed on its own
-        shutil.copytree(root / "s0", root / n)
+    for n in ("s0", "s1", "s2", "s3"):  # identical inputs are fine: each is processed on its own
+        shutil.copytree(small_twin_session, root / n, ignore=shutil.ignore_patterns("derived"))
     return [root / n for n in ("s0", "s1", "s2", "s3")]
 
 
