@@ -28,6 +28,8 @@ from kerchief.capture.can_io import CanReadResult, read_blf
 from kerchief.capture.session_reader import SessionReader
 from kerchief.datasets.demo_session import write_demo_session
 from kerchief.sinks.mask_store import iter_masks, read_mask_manifest
+from kerchief.twin.config import TwinCamera, TwinConfig
+from kerchief.twin.run import record_twin_session
 
 RNG = np.random.default_rng(15)
 KERCHIEF = [sys.executable, "-m", "kerchief.cli"]
@@ -61,12 +63,11 @@ def _timed(*argv: str) -> float:
 
 
 @pytest.fixture(scope="module")
-def twin(small_twin_session, tmp_path_factory):
-    """The run's shared 160x120 twin session (conftest, recorded once), without outputs. Its
-    1 s (30 frames) is enough: kill times are drawn over the measured run, so they still
-    fall anywhere from start-up through the per-frame work to the final renames."""
-    session = tmp_path_factory.mktemp("crash") / "twin"
-    shutil.copytree(small_twin_session, session, ignore=shutil.ignore_patterns("derived"))
+def twin(tmp_path_factory):
+    root = tmp_path_factory.mktemp("crash")
+    session = root / "twin"
+    cfg = TwinConfig(camera=TwinCamera(width=160, height=120))
+    record_twin_session(session, "accel", duration_s=2.0, seed=7, config=cfg)
     return session
 
 
