@@ -20,11 +20,12 @@ from pathlib import Path
 import pytest
 
 from kerchief.cli import main
+from kerchief.twin.config import TwinCamera, TwinConfig
+from kerchief.twin.run import record_twin_session
 from lerobot_train import lerobot_train, lerobot_train_act, requires_lerobot_train
-from session_copies import copy_session
 
 BATCH = 2
-WIDTH, HEIGHT = 160, 120  # conftest's small_twin_session: small frames keep a CPU step ~1 s
+WIDTH, HEIGHT = 160, 120  # small frames keep a CPU step around a second
 
 pytestmark = requires_lerobot_train
 STEP_LINE = re.compile(r"\bstep:(\d+)\b.*?\bloss:(\S+)")
@@ -42,11 +43,12 @@ def train_act(dataset: Path, out: Path, steps: int) -> tuple[list[float], dict]:
 
 
 @pytest.fixture(scope="module")
-def twin(small_twin_session, tmp_path_factory):
-    """A private copy (export processes it first, into ``derived/``) of the run's shared 1 s
-    twin session, recorded once for the whole suite: its first camera frame comes before the
-    first CAN sample."""
-    return copy_session(small_twin_session, tmp_path_factory.mktemp("twin") / "session")
+def twin(tmp_path_factory):
+    """A 1 s twin session: its first camera frame comes before the first CAN sample."""
+    path = tmp_path_factory.mktemp("twin") / "session"
+    config = TwinConfig(camera=TwinCamera(width=WIDTH, height=HEIGHT))
+    record_twin_session(path, "accel", duration_s=1.0, seed=0, config=config)
+    return path
 
 
 def export(twin: Path, out: Path, *options: str) -> dict:
