@@ -58,22 +58,15 @@ def export(twin: Path, out: Path, *options: str) -> dict:
     return info
 
 
-@pytest.fixture(scope="module")
-def default_export(twin, tmp_path_factory) -> tuple[Path, dict]:
-    """The default export, made once for the ACT and the Diffusion test: lerobot-train only
-    reads it (its outputs go to ``--output_dir`` and HF_HOME, both outside it)."""
-    ds = tmp_path_factory.mktemp("default") / "ds"
-    return ds, export(twin, ds)
-
-
 def visual(features: dict) -> dict:
     return {k: f["shape"] for k, f in features.items() if f["type"] == "VISUAL"}
 
 
-def test_act_trains_on_the_default_export(default_export, tmp_path):
-    ds, info = default_export
+def test_act_trains_on_the_default_export(twin, tmp_path, capsys):
+    info = export(twin, tmp_path / "ds")
+    capsys.readouterr()
     steps = math.ceil(info["total_frames"] / BATCH)  # one epoch: every frame once
-    losses, features = train_act(ds, tmp_path / "run", steps)
+    losses, features = train_act(tmp_path / "ds", tmp_path / "run", steps)
     assert all(math.isfinite(x) for x in losses), losses
     assert visual(features) == {"observation.images.color": [3, HEIGHT, WIDTH]}
     assert features["observation.state"]["shape"] == [6]
@@ -93,14 +86,15 @@ def test_act_trains_with_depth_as_a_second_camera(twin, tmp_path, capsys):
     print("--depth rgb export, ACT losses:", [round(x, 3) for x in losses])
 
 
-def test_diffusion_trains_on_the_default_export(default_export, tmp_path):
+def test_diffusion_trains_on_the_default_export(twin, tmp_path, capsys):
     """The Diffusion policy as docs/datasets.md gives it, with a small U-Net (the default one
     has 263 M parameters: minutes per CPU step): it needs diffusers (the venv's diffusion
     extra) and, without downloads, no pretrained backbone."""
-    ds, _ = default_export
+    export(twin, tmp_path / "ds")
+    capsys.readouterr()
     small = ["--policy.type=diffusion", "--policy.down_dims=[32,64,128]",
              "--policy.diffusion_step_embed_dim=32"]  # fmt: skip
-    log = lerobot_train(ds, tmp_path / "run", 2, BATCH, small, checkpoint=False)
+    log = lerobot_train(tmp_path / "ds", tmp_path / "run", 2, BATCH, small, checkpoint=False)
     losses = [float(v) for _, v in STEP_LINE.findall(log)]
     assert len(losses) == 2 and all(math.isfinite(x) for x in losses), log[-4000:]
     print("default export, Diffusion losses:", [round(x, 3) for x in losses])
