@@ -212,6 +212,8 @@ def pinhole_area(
     cy: float | None = None,
     coverage: np.ndarray | None = None,
     backend: Literal["numba", "numpy"] = "numba",
+    mask_box: tuple[int, int, int, int] | None = None,
+    coverage_box: tuple[int, int, int, int] | None = None,
 ) -> AreaResult:
     """Area of the surface under ``mask`` seen at ``depth`` by a pinhole camera (fx, fy px;
     principal point cx, cy px, default the image centre).
@@ -225,6 +227,12 @@ def pinhole_area(
     ``depth`` is aligned with the mask (same shape): uint16 units times ``depth_scale``
     or float metres. ``backend``: the compiled path (:mod:`kerchief.metrics.area_kernel`,
     the default) or the NumPy reference it is tested against.
+
+    ``mask_box`` (r0, r1, c0, c1, half-open): the mask's bounding box
+    (:func:`kerchief.metrics.kernel_common.bbox`), ``coverage_box``: a box outside which
+    ``coverage`` is 0 (:func:`kerchief.segmentation.soft_edge.edge_coverage_boxed` gives
+    both): a caller that has them spares the compiled path its scans for them (the
+    reference finds its own).
     """
     if backend not in ("numba", "numpy"):
         raise DataError(f"backend must be 'numba' or 'numpy', got {backend!r}")
@@ -243,7 +251,8 @@ def pinhole_area(
     cx = (w - 1) / 2.0 if cx is None else cx
     cy = (h - 1) / 2.0 if cy is None else cy
     if backend == "numba":
-        return _pinhole_area_numba(mask, depth, fx, fy, depth_scale, cx, cy, coverage)
+        boxes = (mask_box, None if coverage is None else coverage_box)
+        return _pinhole_area_numba(mask, depth, fx, fy, depth_scale, cx, cy, coverage, boxes)
     mask_px = int(np.count_nonzero(mask))
     nan = float("nan")
     if mask_px == 0:
@@ -270,7 +279,7 @@ def pinhole_area(
     return AreaResult(mask_px, valid_px, median_m, area_median, area_per_pixel, fraction, flags)
 
 
-def _pinhole_area_numba(mask, depth, fx, fy, depth_scale, cx, cy, coverage) -> AreaResult:
+def _pinhole_area_numba(mask, depth, fx, fy, depth_scale, cx, cy, coverage, boxes) -> AreaResult:
     """pinhole_area's figures by the compiled path (the same flags and NaNs)."""
     from kerchief.metrics.area_kernel import per_pixel
 
@@ -282,6 +291,7 @@ def _pinhole_area_numba(mask, depth, fx, fy, depth_scale, cx, cy, coverage) -> A
     mask_px, valid_px, median_m, mean_patch, weighted = per_pixel(
         mask, depth, depth_scale, cx, cy, coverage,
         min_fit=MIN_FIT_PX, flying_rel=FLYING_REL, sigma_px=GRADIENT_SIGMA_PX,
+        mask_box=boxes[0], coverage_box=boxes[1],
     )  # fmt: skip
     nan = float("nan")
     if mask_px == 0:

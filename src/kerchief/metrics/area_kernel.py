@@ -97,9 +97,11 @@ def fit_sums(pts, n, cx, cy, s, inv, normal, rhs):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp):
+def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp,
+            zlo, zhi):
     """Each valid pixel's projected patch (``_projected_z2``) into patch[:n]; 1 if the fit
-    ran, 0 for the plain Z^2. ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px.
+    ran, 0 for the plain Z^2. ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px;
+    zlo, zhi the two middle depths (the median's, found once by the caller).
     Until the patches are written, patch[i] holds the fit at pixel i."""
     if n < min_fit:
         _plain(pts, n, patch)
@@ -114,9 +116,7 @@ def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, wor
         work[i] = abs(inv[i] - fit)
     lo, hi = middle(work, n)
     med_res = hi if lo == hi else (lo + hi) / 2.0
-    for i in range(n):
-        work[i] = pts[2, i]
-    zlo, zhi = middle(work, n)  # 1/z reverses the order: its middle values are 1/z's
+    # 1/z reverses the order: the depth's middle values are 1/z's
     med_inv = 1.0 / zhi if n % 2 == 1 else (1.0 / zhi + 1.0 / zlo) / 2.0
     sigma = max(1.4826 * med_res, flying_rel / 3 * med_inv)
     rmin, rmax, cmin, cmax = pts[0, 0], pts[0, n - 1], pts[1, 0], pts[1, 0]
@@ -186,15 +186,19 @@ def _smooth(grid, at):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def covered(coverage, pts, n, patch, mean_patch, g, grid):
+def covered(coverage, search, pts, n, patch, mean_patch, g, grid):
     """sum(coverage x patch) as ``_covered_patches``: the coverage's box (> 0) with the
     valid pixels', 8 px more, cut to the image; a pixel with coverage but no patch takes
-    the normalised Gaussian of the patches around it (else ``mean_patch``). ``grid``
-    (>= 2 h w) must be all zeros, and is left so."""
+    the normalised Gaussian of the patches around it (else ``mean_patch``). ``search``
+    (r0, r1, c0, c1): where coverage may be > 0 (0 outside it; the whole image will do).
+    ``grid`` (>= 2 h w) must be all zeros, and is left so."""
     h, w = coverage.shape
-    r0, r1, c0, c1 = bbox(coverage)
+    s0, s1, t0, t1 = search
+    r0, r1, c0, c1 = bbox(coverage[s0:s1, t0:t1])
     if r1 == 0:  # no coverage: the valid pixels' box alone
         r0, r1, c0, c1 = h, 0, w, 0
+    else:
+        r0, r1, c0, c1 = r0 + s0, r1 + s0, c0 + t0, c1 + t0
     r1, c1 = r1 - 1, c1 - 1
     r0, r1 = min(r0, int(pts[0, 0])), max(r1, int(pts[0, n - 1]))
     for i in range(n):
@@ -211,27 +215,18 @@ def covered(coverage, pts, n, patch, mean_patch, g, grid):
     k = g.size // 2
     total = 0.0
     for r in range(bh):
+        crow = coverage[r0 + r, c0:c1]
         for c in range(bw):
-            cov = min(max(np.float64(coverage[r0 + r, c0 + c]), 0.0), 1.0)
+            cov = min(max(np.float64(crow[c]), 0.0), 1.0)
             if not cov > 0:
                 continue
             at = (r * bw + c) * 2
             own = grid[at]
             if grid[at + 1] == 0:
-                sv, sw = 0.0, 0.0
-                for a in range(g.size):
-                    p = r + a - k
-                    while p < 0 or p >= bh:
-                        p = -p if p < 0 else 2 * bh - 2 - p
-                    hv, hw_ = 0.0, 0.0
-                    for b in range(g.size):
-                        q = c + b - k
-                        while q < 0 or q >= bw:
-                            q = -q if q < 0 else 2 * bw - 2 - q
-                        hv += g[b] * grid[(p * bw + q) * 2]
-                        hw_ += g[b] * grid[(p * bw + q) * 2 + 1]
-                    sv += g[a] * hv
-                    sw += g[a] * hw_
+                if k <= r < bh - k and k <= c < bw - k:  # every tap inside: no reflection
+                    sv, sw = _around_inside(grid, bw, r, c, g)
+                else:
+                    sv, sw = _around_reflected(grid, bh, bw, r, c, g)
                 own = sv / max(sw, 1e-3) if sw > 1e-3 else mean_patch
             total += cov * own
     for i in range(n):
@@ -241,13 +236,55 @@ def covered(coverage, pts, n, patch, mean_patch, g, grid):
     return total
 
 
-def per_pixel(mask, depth, depth_scale, cx, cy, coverage, *, min_fit, flying_rel, sigma_px):
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _around_inside(grid, bw, r, c, g):
+    """The separable Gaussian's (value, weight) sums at (r, c), every tap inside the grid:
+    each row's 13 taps read as one contiguous run of (value, weight) pairs."""
+    k = g.size // 2
+    sv, sw = 0.0, 0.0
+    for a in range(g.size):
+        row = grid[((r + a - k) * bw + c - k) * 2 : ((r + a - k) * bw + c + k + 1) * 2]
+        hv, hw_ = 0.0, 0.0
+        for b in range(g.size):
+            hv += g[b] * row[2 * b]
+            hw_ += g[b] * row[2 * b + 1]
+        sv += g[a] * hv
+        sw += g[a] * hw_
+    return sv, sw
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _around_reflected(grid, bh, bw, r, c, g):
+    """As :func:`_around_inside`, reflect-101 at the grid's edges (the image's)."""
+    k = g.size // 2
+    sv, sw = 0.0, 0.0
+    for a in range(g.size):
+        p = r + a - k
+        while p < 0 or p >= bh:
+            p = -p if p < 0 else 2 * bh - 2 - p
+        hv, hw_ = 0.0, 0.0
+        for b in range(g.size):
+            q = c + b - k
+            while q < 0 or q >= bw:
+                q = -q if q < 0 else 2 * bw - 2 - q
+            hv += g[b] * grid[(p * bw + q) * 2]
+            hw_ += g[b] * grid[(p * bw + q) * 2 + 1]
+        sv += g[a] * hv
+        sw += g[a] * hw_
+    return sv, sw
+
+
+def per_pixel(
+    mask, depth, depth_scale, cx, cy, coverage, *, min_fit, flying_rel, sigma_px,
+    mask_box=None, coverage_box=None,
+):  # fmt: skip
     """(mask_px, valid_px, median z in m, mean patch, sum(coverage x patch) or None), the
-    patches in m^2 times fx fy; the reference's figures (``pinhole_area``'s numpy path)."""
+    patches in m^2 times fx fy; the reference's figures (``pinhole_area``'s numpy path).
+    ``mask_box``: the mask's bbox when known; ``coverage_box``: where coverage may be > 0."""
     if depth.dtype == np.bool_:
         depth = depth.view(np.uint8)
     scaled = bool(np.issubdtype(depth.dtype, np.integer))
-    r0, r1, c0, c1 = bbox(mask.view(np.uint8))
+    r0, r1, c0, c1 = bbox(mask.view(np.uint8)) if mask_box is None else mask_box
     box_px = (r1 - r0) * (c1 - c0)
     pts = thread_buffer("pts", 3 * box_px, np.float64)[: 3 * box_px].reshape(3, box_px)
     mask_px, n = gather(mask, depth, scaled, np.float32(depth_scale), r0, r1, c0, c1, pts)
@@ -271,7 +308,8 @@ def per_pixel(mask, depth, depth_scale, cx, cy, coverage, *, min_fit, flying_rel
         grid = thread_buffer("grid", 2 * gh * gw, np.float64)
         tmp = thread_buffer("tmp", 2 * gh * gw, np.float64)
         keep = thread_buffer("keep", n, np.bool_)
-        patches(pts, n, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp)
+        patches(pts, n, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp,
+                zlo, zhi)
     else:
         np.multiply(pts[2, :n], pts[2, :n], out=patch[:n])
     mean_patch = float(np.mean(patch[:n]))
@@ -279,5 +317,6 @@ def per_pixel(mask, depth, depth_scale, cx, cy, coverage, *, min_fit, flying_rel
         return mask_px, n, median_m, mean_patch, None
     h, w = mask.shape
     grid = thread_buffer("cgrid", 2 * h * w, np.float64, zero=True)  # covered keeps it zero
-    weighted = covered(coverage, pts, n, patch, mean_patch, g, grid)
+    search = (0, h, 0, w) if coverage_box is None else tuple(int(v) for v in coverage_box)
+    weighted = covered(coverage, search, pts, n, patch, mean_patch, g, grid)
     return mask_px, n, median_m, mean_patch, float(weighted)

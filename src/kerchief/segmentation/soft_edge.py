@@ -51,6 +51,9 @@ def _band_masks(m8: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return bitmorph.unpack(band, w), bitmorph.unpack(sure_fg, w), bitmorph.unpack(sure_bg, w)
 
 
+Box = tuple[int, int, int, int]  # rows r0:r1, columns c0:c1 (half-open)
+
+
 def edge_coverage(
     color: np.ndarray, mask: np.ndarray, backend: Literal["numba", "numpy"] = "numba"
 ) -> np.ndarray:
@@ -60,51 +63,71 @@ def edge_coverage(
     reference it is tested against."""
     if backend not in ("numba", "numpy"):
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
+    if backend == "numba":
+        return edge_coverage_boxed(color, mask)[0]
     mask = np.asarray(mask, bool)
-    if color is None or color.ndim != 3:
+    if color is None or color.ndim != 3 or not mask.any():
         return mask.astype(np.float32)
-    if backend == "numba":  # one compiled scan for the box, not two NumPy reductions
-        r0, r1, c0, c1 = bbox(mask.view(np.uint8))
-    elif mask.any():
-        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-        r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
-    else:
-        r0 = r1 = 0
-    if r1 == r0:
-        return mask.astype(np.float32)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    box = _reach(mask.shape, (rows[0], rows[-1] + 1, cols[0], cols[-1] + 1))
+    return _coverage_numpy(color, mask, box)
+
+
+def _reach(shape: tuple[int, ...], mask_box: Box) -> tuple[slice, slice]:
+    """The mask's box grown by what the band, sure masks and colour means reach, cut to
+    the image: outside it the coverage is the mask's 0."""
     g = BAND_PX + SURE_PX + int(3 * COLOUR_SIGMA_PX) + 2
-    h, w = mask.shape
-    box = (slice(max(r0 - g, 0), min(r1 + g, h)), slice(max(c0 - g, 0), min(c1 + g, w)))
+    (h, w), (r0, r1, c0, c1) = shape, mask_box
+    return slice(max(r0 - g, 0), min(r1 + g, h)), slice(max(c0 - g, 0), min(c1 + g, w))
+
+
+def edge_coverage_boxed(
+    color: np.ndarray, mask: np.ndarray, mask_box: Box | None = None
+) -> tuple[np.ndarray, Box]:
+    """:func:`edge_coverage` by the compiled path, with the box (r0, r1, c0, c1) outside
+    which it is 0: the area reads the coverage there only. ``mask_box``: the mask's own
+    box (:func:`kerchief.metrics.kernel_common.bbox` of it) when the caller has it."""
+    mask = np.asarray(mask, bool)
+    if mask_box is None:
+        mask_box = bbox(mask.view(np.uint8))
+    if color is None or color.ndim != 3 or mask_box[1] == mask_box[0]:
+        return mask.astype(np.float32), tuple(int(v) for v in mask_box)  # type: ignore[return-value]
+    box = _reach(mask.shape, mask_box)
     m8 = mask[box].astype(np.uint8)
-    if backend == "numba":  # zero outside the box: only the box is written
-        out = np.zeros(mask.shape, np.float32)
-        out[box] = m8
-    else:
-        out = mask.astype(np.float32)
+    out = np.zeros(mask.shape, np.float32)  # zero outside the box: only the box is written
+    sub = out[box]
+    sub[...] = m8
+    img = color[box] if color.dtype == np.uint8 else color[box].astype(np.float32)
+    band, sure_fg, sure_bg = _band_masks(m8)  # the four masks from one bit-packed copy
+    from kerchief.metrics.gauss_kernel import gaussian_taps
+    from kerchief.metrics.kernel_common import thread_buffer
+    from kerchief.segmentation.soft_edge_kernel import CHANNELS, band_fractions
+
+    bh, bw = m8.shape
+    size = bh * bw * CHANNELS
+    planes = thread_buffer(f"soft_edge_{img.dtype}", size, img.dtype)[:size]
+    acc = thread_buffer("soft_edge_acc", 2 * bw * CHANNELS, np.float64)
+    band_fractions(img, band, sure_fg, sure_bg, gaussian_taps(COLOUR_SIGMA_PX), MIN_CONTRAST,
+                   sub, planes.reshape(bh, bw * CHANNELS), acc)  # fmt: skip
+    return out, (box[0].start, box[0].stop, box[1].start, box[1].stop)
+
+
+def _coverage_numpy(color: np.ndarray, mask: np.ndarray, box: tuple[slice, slice]) -> np.ndarray:
+    """The NumPy reference: OpenCV's morphology and two whole-box colour blurs."""
+    m8 = mask[box].astype(np.uint8)
+    out = mask.astype(np.float32)
     img = color[box] if color.dtype == np.uint8 else color[box].astype(np.float32)
 
-    if backend == "numba":  # the four masks from one bit-packed copy of the box
-        band, sure_fg, sure_bg = _band_masks(m8)
-    else:
+    def grow(px: int) -> np.ndarray:
+        return cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2))
 
-        def grow(px: int) -> np.ndarray:
-            return cv2.dilate(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2))
+    def shrink(px: int) -> np.ndarray:
+        return cv2.erode(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2))
 
-        def shrink(px: int) -> np.ndarray:
-            return cv2.erode(m8, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2))
-
-        band = (grow(BAND_PX) > 0) & ~(shrink(BAND_PX) > 0)
-        sure_fg = shrink(BAND_PX + SURE_PX) > 0
-        sure_bg = ~(grow(BAND_PX + SURE_PX) > 0)
+    band = (grow(BAND_PX) > 0) & ~(shrink(BAND_PX) > 0)
+    sure_fg = shrink(BAND_PX + SURE_PX) > 0
+    sure_bg = ~(grow(BAND_PX + SURE_PX) > 0)
     k = int(2 * round(3 * COLOUR_SIGMA_PX) + 1)
-    if backend == "numba":
-        from kerchief.segmentation.soft_edge_kernel import band_fractions
-
-        taps = cv2.getGaussianKernel(k, COLOUR_SIGMA_PX, cv2.CV_64F).ravel().copy()
-        acc = np.empty((8, m8.shape[1]))
-        planes = np.ascontiguousarray(np.moveaxis(img, -1, 0))  # unit-stride channels
-        band_fractions(img, planes, band, sure_fg, sure_bg, taps, MIN_CONTRAST, out[box], acc)
-        return out
     img = img.astype(np.float32)
     fg, bg = _local_mean(img, sure_fg, k), _local_mean(img, sure_bg, k)
     # the fraction is read in the band only: gather the band's pixels first

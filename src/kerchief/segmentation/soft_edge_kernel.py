@@ -3,10 +3,18 @@
 The reference blurs the whole box twice (cloth and background colour sums, four channels
 each) to read the local means at the band's pixels only. Here they are computed at those
 pixels alone, separably: per box row, the vertical pass runs over the runs of columns
-within the kernel's reach of a band pixel of that row (contiguous, so it packs), the
-horizontal pass at the band pixels themselves; OpenCV's kernel and reflect-101 border,
-float64 like the reference. The masks (band, sure cloth, sure background) come from
-bit-packed morphology (:mod:`kerchief.segmentation.bitmorph`), OpenCV's bit for bit.
+within the kernel's reach of a band pixel of that row, the horizontal pass at the band
+pixels themselves; OpenCV's kernel and reflect-101 border, float64 like the reference.
+
+The eight summed channels (cloth r, g, b, weight; background r, g, b, weight) are first
+written once per box pixel, interleaved, as the colour times the 0/1 mask (exact in the
+colour's own type): the vertical pass is then one contiguous multiply-add stream over
+8 x the run's columns (packed, one conversion an element), and the horizontal pass reads a
+tap's eight sums as one 64-byte vector. Each sum is formed in the same order with the same
+products as the reference's separable filter ``(g_t w) x == g_t (w x)`` for w in {0, 1}),
+so the fractions are those of the per-channel version before it, bit for bit.
+The masks (band, sure cloth, sure background) come from bit-packed morphology
+(:mod:`kerchief.segmentation.bitmorph`), OpenCV's bit for bit.
 tests/segmentation/test_soft_edge.py holds the two equal.
 """
 
@@ -15,44 +23,90 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+CHANNELS = 8  # cloth r, g, b, weight; background r, g, b, weight
+
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _vertical(planes, fg, bg, r, a, b, g, acc):
-    """acc[:, c] for c in [a, b): the 8 channel sums (cloth r, g, b, weight; background r,
-    g, b, weight) of column c blurred vertically at row r; planes (3, h, w) the colour."""
-    h = fg.shape[0]
+def masked_planes(img, fg, bg, planes):
+    """planes[r, c * 8 + q]: the colour times the cloth mask (q 0..2), the mask (3), the
+    colour times the background mask (4..6), the mask (7); img (h, w, 3), fg, bg 0/1."""
+    h, w = fg.shape
+    for r in range(h):
+        row = planes[r]
+        for c in range(w):
+            f, b = fg[r, c], bg[r, c]
+            o = c * CHANNELS
+            for q in range(3):
+                x = img[r, c, q]
+                row[o + q] = x * f
+                row[o + 4 + q] = x * b
+            row[o + 3] = f
+            row[o + 7] = b
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _vertical(planes, r, a, b, g, acc):
+    """acc[c * 8 + q] for c in [a, b): the eight channel sums of column c blurred
+    vertically at row r (reflect-101); planes (h, w * 8) from :func:`masked_planes`."""
+    h = planes.shape[0]
     k = g.size // 2
-    for q in range(8):
-        row = acc[q]
-        for c in range(a, b):
-            row[c] = 0.0
+    lo, hi = a * CHANNELS, b * CHANNELS
+    out = acc[lo:hi]
+    for j in range(hi - lo):
+        out[j] = 0.0
     for t in range(g.size):
         p = r + t - k
         while p < 0 or p >= h:
             p = -p if p < 0 else 2 * h - 2 - p
         gt = g[t]
-        # one small loop per channel (three unit-stride streams each): LLVM packs it; one
-        # loop for all eight streams would need more overlap checks than it will emit
-        for q in range(2):
-            w = fg[p, a:b] if q == 0 else bg[p, a:b]
-            for ch in range(3):
-                x, out = planes[ch, p, a:b], acc[4 * q + ch, a:b]
-                for c in range(b - a):
-                    out[c] += (gt * w[c]) * np.float64(x[c])
-            out = acc[4 * q + 3, a:b]
-            for c in range(b - a):
-                out[c] += gt * w[c]
+        src = planes[p, lo:hi]
+        for j in range(hi - lo):
+            out[j] += gt * np.float64(src[j])
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def band_fractions(img, planes, band, fg, bg, g, min_contrast, out, acc):
+def _horizontal(acc, a, b, w, g, out):
+    """out[c * 8 + q] for the band pixels c in [a, b): the vertical sums around c blurred
+    horizontally, tap after tap as the reference (reflect-101). Where every tap falls
+    inside the row, one contiguous multiply-add stream over 8 x the run a tap (packed);
+    within the kernel's reach of the box's two ends, pixel by pixel, reflected."""
+    k = g.size // 2
+    i0, i1 = max(a, k), min(b, w - k)
+    if i0 < i1:
+        lo, hi = i0 * CHANNELS, i1 * CHANNELS
+        dst = out[lo:hi]
+        for j in range(hi - lo):
+            dst[j] = 0.0
+        for t in range(g.size):
+            gt, off = g[t], (t - k) * CHANNELS
+            src = acc[lo + off : hi + off]
+            for j in range(hi - lo):
+                dst[j] += gt * src[j]
+    for c in range(a, b):
+        if i0 <= c < i1:
+            continue
+        dst = out[c * CHANNELS : (c + 1) * CHANNELS]
+        for q in range(CHANNELS):
+            dst[q] = 0.0
+        for t in range(g.size):
+            p = c + t - k
+            while p < 0 or p >= w:
+                p = -p if p < 0 else 2 * w - 2 - p
+            gt = g[t]
+            for q in range(CHANNELS):
+                dst[q] += gt * acc[p * CHANNELS + q]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def band_fractions(img, band, fg, bg, g, min_contrast, out, planes, acc):
     """out[r, c] = the cloth's colour fraction at each band pixel where it can be read
     (both means defined, contrast above ``min_contrast``), clipped to [0, 1] (float32);
-    other pixels are left as they are. img (h, w, 3) the box's colour, planes (3, h, w) the
-    same channel by channel; band, fg, bg (h, w) 0/1; acc (8, w) scratch."""
+    other pixels are left as they are. img (h, w, 3) the box's colour; band, fg, bg (h, w)
+    0/1; planes (h, w * 8) of img's type and acc (2 w * 8) float64 scratch."""
     h, w = band.shape
     k = g.size // 2
-    sums = np.empty(8)
+    masked_planes(img, fg, bg, planes)
+    vert, sums = acc[: w * CHANNELS], acc[w * CHANNELS : 2 * w * CHANNELS]
     for r in range(h):
         br = band[r]
         # runs of columns within reach of a band pixel of this row
@@ -65,36 +119,29 @@ def band_fractions(img, planes, band, fg, bg, g, min_contrast, out, acc):
                 elif lo <= b:
                     b = hi
                 else:
-                    _vertical(planes, fg, bg, r, a, b, g, acc)
+                    _vertical(planes, r, a, b, g, vert)
                     a, b = lo, hi
             elif c == w and a >= 0:
-                _vertical(planes, fg, bg, r, a, b, g, acc)
+                _vertical(planes, r, a, b, g, vert)
         if a < 0:
             continue
+        start = -1  # the band's runs in this row, blurred horizontally
+        for c in range(w + 1):
+            on = c < w and br[c]
+            if on and start < 0:
+                start = c
+            elif not on and start >= 0:
+                _horizontal(vert, start, c, w, g, sums)
+                start = -1
         for c in range(w):
             if not br[c]:
                 continue
-            h0 = h1 = h2 = h3 = h4 = h5 = h6 = h7 = 0.0  # registers, not memory
-            for t in range(g.size):
-                p = c + t - k
-                while p < 0 or p >= w:
-                    p = -p if p < 0 else 2 * w - 2 - p
-                gt = g[t]
-                h0 += gt * acc[0, p]
-                h1 += gt * acc[1, p]
-                h2 += gt * acc[2, p]
-                h3 += gt * acc[3, p]
-                h4 += gt * acc[4, p]
-                h5 += gt * acc[5, p]
-                h6 += gt * acc[6, p]
-                h7 += gt * acc[7, p]
-            sums[0], sums[1], sums[2], sums[3] = h0, h1, h2, h3
-            sums[4], sums[5], sums[6], sums[7] = h4, h5, h6, h7
-            f_w, b_w = sums[3], sums[7]
+            o = c * CHANNELS
+            f_w, b_w = sums[o + 3], sums[o + 7]
             fs, bs = max(f_w, 1e-6), max(b_w, 1e-6)
             d2, num = 0.0, 0.0
             for q in range(3):
-                f, bb = sums[q] / fs, sums[4 + q] / bs
+                f, bb = sums[o + q] / fs, sums[o + 4 + q] / bs
                 d = f - bb
                 d2 += d * d
                 num += (np.float64(np.float32(img[r, c, q])) - bb) * d

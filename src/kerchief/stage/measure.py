@@ -26,9 +26,10 @@ import numpy as np
 from kerchief.capture.problems import Problems
 from kerchief.concurrency import ordered_map
 from kerchief.metrics.area import pinhole_area, unfolding_ratio
+from kerchief.metrics.kernel_common import bbox
 from kerchief.metrics.registration import needs_registration, register_depth_to_color
 from kerchief.segmentation import Segmentation, Segmenter
-from kerchief.segmentation.soft_edge import edge_coverage
+from kerchief.segmentation.soft_edge import edge_coverage_boxed
 from kerchief.stage.options import ProcessOptions, make_segmenter
 from kerchief.types import METRICS_COLUMNS, Frame, FrameRecord, Intrinsics
 
@@ -131,8 +132,11 @@ def frame_values(
 ) -> dict[str, Any]:
     """The measurement of one frame whose depth is registered: mask, area, unfolding."""
     k = calibration.measuring
+    mask = np.asarray(mask, bool)
+    box = bbox(mask.view(np.uint8))  # one scan for the soft edge and the area
+    coverage, coverage_box = edge_coverage_boxed(frame.color, mask, box)
     area = pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale, cx=k.cx, cy=k.cy,
-                        coverage=edge_coverage(frame.color, mask))  # fmt: skip
+                        coverage=coverage, mask_box=box, coverage_box=coverage_box)  # fmt: skip
     chosen = area.area_m2_median if area_form == "median" else area.area_m2_per_pixel
     return {
         "frame_index": int(frame.index),
