@@ -153,6 +153,11 @@ def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, wor
                 need_hi[r] = max(need_hi[r], min(gw, hi[q] + 1))
     blur_rows(g2, t2, 2, g, lo, hi)
     blur_cols(t2, g2, 2, g, need_lo, need_hi)
+    # the normalised value once per grid pixel read below, a row's run at a time (packed
+    # divisions), into tmp (free now): ~5 scalar divisions a valid pixel before
+    smooth = tmp[: gh * gw]
+    for r in range(gh):
+        _smooth_run(grid, smooth, r * gw + need_lo[r], r * gw + need_hi[r])
     for i in range(n):
         at = (int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0
         sup = grid[2 * at + 1] > 0.05
@@ -161,12 +166,12 @@ def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, wor
             ok = ok and grid[2 * q + 1] > 0.05
         radial = 0.0
         if ok:
-            gu = (_smooth(grid, at + 1) - _smooth(grid, at - 1)) / 2.0
-            gv = (_smooth(grid, at + gw) - _smooth(grid, at - gw)) / 2.0
+            gu = (smooth[at + 1] - smooth[at - 1]) / 2.0
+            gv = (smooth[at + gw] - smooth[at - gw]) / 2.0
             radial = (pts[1, i] - cx) * gu + (pts[0, i] - cy) * gv
         z = pts[2, i]
         if not keep[i]:  # a flying pixel: the cloth's depth around it
-            local = _smooth(grid, at) if sup else patch[i]
+            local = smooth[at] if sup else patch[i]
             z = 1.0 / max(local, 1e-6)
         patch[i] = z * z * (1.0 - z * radial)
     return 1
@@ -180,9 +185,13 @@ def _plain(pts, n, patch):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _smooth(grid, at):
-    sw = grid[2 * at + 1]
-    return grid[2 * at] / max(sw, 1e-6) if sw > 1e-6 else 0.0
+def _smooth_run(grid, smooth, a, b):
+    """smooth[j] = value / weight of the blurred (value, weight) grid for j in [a, b), 0
+    where the weight is ~0 (a select, so the loop packs)."""
+    for j in range(a, b):
+        sw = grid[2 * j + 1]
+        v = grid[2 * j] / max(sw, 1e-6)
+        smooth[j] = v if sw > 1e-6 else 0.0
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -55,8 +55,8 @@ def select(a, n, k):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def middle(a, n):
-    """The two middle values (lower, upper) of a[:n] (equal when n is odd); reorders a."""
+def _middle_select(a, n):
+    """The two middle values (lower, upper) of a[:n] by quickselect; reorders a."""
     k = n // 2
     hi = select(a, n, k)
     if n % 2 == 1:
@@ -65,6 +65,49 @@ def middle(a, n):
     for i in range(1, k):
         lo = max(lo, a[i])
     return lo, hi
+
+
+_SAMPLE = 1024  # the bracket's sample: its middle +- ~4 binomial sigmas holds the median
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def middle(a, n):
+    """The two middle values (lower, upper) of a[:n] (equal when n is odd); reorders a.
+
+    Exact order statistics, found without a quickselect over all n: a bracket [lo, hi]
+    from a sorted strided sample, one pass counting what lies below it and moving what
+    lies inside it to the front of ``a``, then a quickselect of those few. Where the
+    bracket misses the middle (it cannot for n > ~10 k unless the data are adversarial),
+    the quickselect of all n."""
+    if n < 4 * _SAMPLE:
+        return _middle_select(a, n)
+    step = n // _SAMPLE
+    sample = np.empty(_SAMPLE)
+    for i in range(_SAMPLE):
+        sample[i] = a[i * step]
+    sample.sort()
+    half = _SAMPLE // 2
+    reach = 4 * int(np.sqrt(_SAMPLE)) // 2  # ~4 sigmas of the sample's middle rank
+    lo, hi = sample[half - reach], sample[half + reach]
+    k = n // 2
+    below, inside = 0, 0
+    for i in range(n):  # branch-free: a swap always (a permutation), counts by comparison
+        v = a[i]
+        below += v < lo
+        a[i] = a[inside]
+        a[inside] = v
+        inside += (v >= lo) & (v <= hi)
+    # the middle ranks k - 1 (n even) and k must both fall inside the bracket
+    first = k - 1 if n % 2 == 0 else k
+    if not (below <= first and k < below + inside):
+        return _middle_select(a, n)
+    upper = select(a, inside, k - below)
+    if n % 2 == 1:
+        return upper, upper
+    lower = a[0]
+    for i in range(1, k - below):
+        lower = max(lower, a[i])
+    return lower, upper
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
