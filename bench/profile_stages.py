@@ -5,7 +5,9 @@ registration, classical segmentation, per-frame measurement with soft edges, the
 signals from the replayed CAN log, the incremental simulator's ensemble) and reports each
 one's median thread CPU time per frame: the stages' own cost, whatever else the box runs. (Not a bench
 of its own: run_all only runs bench_*.py; docs/performance.md quotes it.)
-Usage: python bench/profile_stages.py [--duration-s 3]
+``--split`` also times the measuring pass's two calls on each frame again, one by one (the
+soft edge's coverage, the pinhole area with it), and names them beside ``measure``.
+Usage: python bench/profile_stages.py [--duration-s 3] [--split]
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from pathlib import Path
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--duration-s", type=float, default=3.0, help="twin session length (3)")
+    ap.add_argument("--split", action="store_true",
+                    help="also time the measuring pass's coverage and area calls (off)")  # fmt: skip
     args = ap.parse_args()
     from kerchief.segmentation.classical import ClassicalConfig, ClassicalTracker
     from kerchief.stage.measure import frame_values
@@ -39,6 +43,7 @@ def main() -> None:
         stages: dict[str, list[float]] = {"decode": [], "register": [], "segment": [],
                                           "measure": [], "signals": [], "simulate": []}  # fmt: skip
         frames = iter(prepared.reader.frames())
+        split: dict[str, list[float]] = {}
         load = os.getloadavg()[0]
         while True:
             c0 = time.thread_time()
@@ -61,16 +66,41 @@ def main() -> None:
             ticks = (c0, c1, c2, c3, c4, c5, c6)
             for name, a, b in zip(stages, ticks, ticks[1:], strict=False):
                 stages[name].append((b - a) * 1e3)
+            if args.split:
+                for name, ms in _measure_split(frame, mask, cal).items():
+                    split.setdefault(name, []).append(ms)
         n = len(stages["decode"])
         print(f"{n} frames 640x480 (D435 twin, registration on), median CPU ms per frame:")
         for name, ms in stages.items():
             print(f"  {name:9s} {statistics.median(ms):6.2f}")
         total = sum(statistics.median(ms) for ms in stages.values())
         print(f"  {'sum':9s} {total:6.2f}   load average {max(load, os.getloadavg()[0]):.1f}")
+        for name, ms in split.items():
+            print(f"    measure: {name:9s} {statistics.median(ms):6.2f}")
         # the CAN log is decoded a chunk at a time, on the frames that need the next chunk:
         # the mean carries that cost, the median does not
         mean = statistics.mean(stages["signals"][1:])
         print(f"  signals mean {mean:.2f} ms a frame (frames 2..{n}; chunks of the log included)")
+
+
+def _measure_split(frame, mask, cal) -> dict[str, float]:
+    """Thread CPU ms of frame_values' two calls, one after the other, as it makes them."""
+    import numpy as np
+
+    from kerchief.metrics.area import pinhole_area
+    from kerchief.metrics.kernel_common import bbox
+    from kerchief.segmentation.soft_edge import edge_coverage_boxed
+
+    k = cal.measuring
+    mask = np.asarray(mask, bool)
+    c0 = time.thread_time()
+    box = bbox(mask.view(np.uint8))
+    coverage, coverage_box = edge_coverage_boxed(frame.color, mask, box)
+    c1 = time.thread_time()
+    pinhole_area(mask, frame.depth, k.fx, k.fy, k.depth_scale, cx=k.cx, cy=k.cy,
+                 coverage=coverage, mask_box=box, coverage_box=coverage_box)  # fmt: skip
+    c2 = time.thread_time()
+    return {"coverage": (c1 - c0) * 1e3, "area": (c2 - c1) * 1e3}
 
 
 if __name__ == "__main__":

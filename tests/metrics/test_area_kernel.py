@@ -62,6 +62,21 @@ def test_twin_frames_equal_the_reference(twin_frames):
         assert (cov != mask).sum() > 100  # the band's fractions were read
         for coverage in (None, cov):
             _same(mask, depth, k.fx, k.fy, k.depth_scale, k.cx, k.cy, coverage)
+        _boxes_change_nothing(color, mask, depth, k.fx, k.fy, k.depth_scale, k.cx, k.cy)
+
+
+def _boxes_change_nothing(color, mask, depth, fx, fy, scale, cx, cy):
+    """The boxes frame_values hands over (the mask's, the coverage's) give the figures
+    the compiled path finds without them, bit for bit."""
+    from kerchief.metrics.kernel_common import bbox
+    from kerchief.segmentation.soft_edge import edge_coverage_boxed
+
+    box = bbox(mask.view(np.uint8))
+    cov, cov_box = edge_coverage_boxed(color, mask, box)
+    plain = pinhole_area(mask, depth, fx, fy, scale, cx=cx, cy=cy, coverage=cov)
+    boxed = pinhole_area(mask, depth, fx, fy, scale, cx=cx, cy=cy, coverage=cov,
+                         mask_box=box, coverage_box=cov_box)  # fmt: skip
+    assert boxed == plain
 
 
 def test_real_d435_frame_equals_the_reference():
@@ -83,6 +98,7 @@ def test_real_d435_frame_equals_the_reference():
         np.testing.assert_array_equal(cov, edge_coverage(color, mask, backend="numpy"))
         for coverage in (None, cov):
             _same(mask, depth, 613.2, 613.4, 0.001, 319.9, 239.2, coverage)
+        _boxes_change_nothing(color, mask, depth, 613.2, 613.4, 0.001, 319.9, 239.2)
     edge = np.zeros_like(mask)
     edge[300:, :200] = depth[300:, :200] > 0  # touches the bottom and left edges
     _same(edge, depth, 613.2, 613.4, 0.001, 319.9, 239.2, edge_coverage(color, edge))

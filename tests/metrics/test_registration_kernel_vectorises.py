@@ -60,23 +60,26 @@ def test_the_splat_mins_four_lanes_at_once():
 
 @needs_avx
 def test_the_measuring_passes_blur_in_packed_vector_code():
-    """The area's grid Gaussian (both passes) and the soft edge's column sums: a slice or
-    index change that made their row loops scalar would cost the measuring pass ~2x."""
+    """The area's grid Gaussian (both passes), its normalised values, and the soft edge's
+    vertical and horizontal sums: a slice or index change that made their row loops scalar
+    would cost the measuring pass ~2x."""
+    from kerchief.metrics import area_kernel as ar
     from kerchief.metrics import gauss_kernel as ak
     from kerchief.segmentation import soft_edge_kernel as sk
 
-    def packed_ops(py_func, *args) -> int:
+    def packed_ops(py_func, *args, ops: str = "fmadd\\w*|mul|add") -> int:
         fn = numba.njit(nogil=True, error_model="numpy")(py_func)  # uncached: asm
         fn(*args)
         asm = next(iter(fn.inspect_asm().values()))
-        return len(re.findall(r"^\s*v(fmadd\w*|mul|add)pd\s.*%[yz]mm", asm, re.M))
+        return len(re.findall(rf"^\s*v({ops})pd\s.*%[yz]mm", asm, re.M))
 
     g, grid = ak.gaussian_taps(2.0), np.zeros((20, 40))
     lo, hi = np.zeros(20, np.int64), np.full(20, 20, np.int64)
     assert packed_ops(ak.blur_rows.py_func, grid, grid.copy(), 2, g, lo, hi) >= 8
     assert packed_ops(ak.blur_cols.py_func, grid, grid.copy(), 2, g, lo, hi) >= 8
-    planes, w = np.zeros((3, 30, 30), np.uint8), np.zeros((30, 30), np.uint8)
-    acc = np.zeros((8, 30))
-    assert (
-        packed_ops(sk._vertical.py_func, planes, w, w, 10, 2, 20, ak.gaussian_taps(4.0), acc) >= 8
-    )
+    flat = grid.ravel()
+    assert packed_ops(ar._smooth_run.py_func, flat, flat.copy(), 0, 200, ops="div") >= 1
+    w, g4 = 30, ak.gaussian_taps(4.0)
+    planes, acc = np.zeros((30, w * sk.CHANNELS), np.uint8), np.zeros(w * sk.CHANNELS)
+    assert packed_ops(sk._vertical.py_func, planes, 10, 2, 20, g4, acc) >= 2
+    assert packed_ops(sk._horizontal.py_func, acc, 12, 18, w, g4, acc.copy()) >= 2

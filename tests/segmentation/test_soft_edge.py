@@ -69,3 +69,34 @@ def test_compiled_path_equals_the_reference(radius_px):
         ref = edge_coverage(img, mask, backend="numpy")
         np.testing.assert_array_equal(edge_coverage(img, mask), ref)
         assert ((ref > 0) & (ref < 1)).sum() > 10
+
+
+def test_float_colour_takes_the_same_path():
+    """A float colour image (not 8-bit): the compiled planes hold it in float32, as the
+    reference reads it, and the two still agree."""
+    disc, cover = _disc(30.0, seed=3)
+    img = disc.astype(np.float32) + np.float32(0.25)
+    mask = cover > 0.5
+    ref = edge_coverage(img, mask, backend="numpy")
+    np.testing.assert_array_equal(edge_coverage(img, mask), ref)
+    assert ((ref > 0) & (ref < 1)).sum() > 10
+
+
+def test_the_box_holds_every_covered_pixel():
+    """edge_coverage_boxed: the same image as edge_coverage, zero outside its box, with
+    or without the mask's box handed in; an empty mask gives an empty box."""
+    from kerchief.metrics.kernel_common import bbox
+    from kerchief.segmentation.soft_edge import edge_coverage_boxed
+
+    disc, cover = _disc(30.0)
+    for mask in (cover > 0.5, np.roll(cover > 0.5, (70, -70), axis=(0, 1))):
+        want = edge_coverage(disc, mask, backend="numpy")
+        for given in (None, bbox(mask.view(np.uint8))):
+            got, (r0, r1, c0, c1) = edge_coverage_boxed(disc, mask, given)
+            np.testing.assert_array_equal(got, want)
+            inside = np.zeros(mask.shape, bool)
+            inside[r0:r1, c0:c1] = True
+            assert not got[~inside].any() and got[inside].any()
+    empty = np.zeros((40, 40), bool)
+    got, box = edge_coverage_boxed(disc[:40, :40], empty)
+    assert box == (0, 0, 0, 0) and not got.any()

@@ -188,10 +188,12 @@ def _plain(pts, n, patch):
 def _smooth_run(grid, smooth, a, b):
     """smooth[j] = value / weight of the blurred (value, weight) grid for j in [a, b), 0
     where the weight is ~0 (a select, so the loop packs)."""
-    for j in range(a, b):
-        sw = grid[2 * j + 1]
-        v = grid[2 * j] / max(sw, 1e-6)
-        smooth[j] = v if sw > 1e-6 else 0.0
+    src, dst = grid[2 * a : 2 * b], smooth[a:b]
+    for j in range(b - a):
+        sw = src[2 * j + 1]
+        has = sw > 1e-6  # then max(sw, 1e-6) is sw itself
+        v = src[2 * j] / (sw if has else 1.0)
+        dst[j] = v if has else 0.0
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
