@@ -24,7 +24,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from kerchief.metrics.gauss_kernel import blur_cols, blur_rows, gaussian_taps, reflect
+from kerchief.metrics.gauss_kernel import blur_cols, blur_rows, gaussian_taps
 from kerchief.metrics.kernel_common import bbox, middle, thread_buffer
 
 # monomials 1, u, v, u^2, uv, v^2: where fit_sums keeps the sum of the product of two
@@ -97,9 +97,8 @@ def fit_sums(pts, n, cx, cy, s, inv, normal, rhs):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def patches(
-    pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp, zlo, zhi
-):
+def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp,
+            zlo, zhi):
     """Each valid pixel's projected patch (``_projected_z2``) into patch[:n]; 1 if the fit
     ran, 0 for the plain Z^2. ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px;
     zlo, zhi the two middle depths (the median's, found once by the caller).
@@ -198,12 +197,12 @@ def _smooth_run(grid, smooth, a, b):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def covered(coverage, search, pts, n, patch, mean_patch, g, grid, sums):
+def covered(coverage, search, pts, n, patch, mean_patch, g, grid):
     """sum(coverage x patch) as ``_covered_patches``: the coverage's box (> 0) with the
     valid pixels', 8 px more, cut to the image; a pixel with coverage but no patch takes
     the normalised Gaussian of the patches around it (else ``mean_patch``). ``search``
     (r0, r1, c0, c1): where coverage may be > 0 (0 outside it; the whole image will do).
-    ``grid`` (>= 2 h w) must be all zeros, and is left so; ``sums`` (>= 2 h w) scratch."""
+    ``grid`` (>= 2 h w) must be all zeros, and is left so."""
     h, w = coverage.shape
     s0, s1, t0, t1 = search
     r0, r1, c0, c1 = bbox(coverage[s0:s1, t0:t1])
@@ -225,8 +224,6 @@ def covered(coverage, search, pts, n, patch, mean_patch, g, grid, sums):
         grid[at] = patch[i]
         grid[at + 1] = 1.0
     k = g.size // 2
-    hsum = sums[: 2 * bh * bw]
-    _row_sums(coverage, r0, c0, bh, bw, grid, g, hsum)
     total = 0.0
     for r in range(bh):
         crow = coverage[r0 + r, c0:c1]
@@ -237,11 +234,10 @@ def covered(coverage, search, pts, n, patch, mean_patch, g, grid, sums):
             at = (r * bw + c) * 2
             own = grid[at]
             if grid[at + 1] == 0:
-                sv, sw = 0.0, 0.0
-                for a in range(g.size):
-                    q = (reflect(r + a - k, bh) * bw + c) * 2
-                    sv += g[a] * hsum[q]
-                    sw += g[a] * hsum[q + 1]
+                if k <= r < bh - k and k <= c < bw - k:  # every tap inside: no reflection
+                    sv, sw = _around_inside(grid, bw, r, c, g)
+                else:
+                    sv, sw = _around_reflected(grid, bh, bw, r, c, g)
                 own = sv / max(sw, 1e-3) if sw > 1e-3 else mean_patch
             total += cov * own
     for i in range(n):
@@ -251,39 +247,42 @@ def covered(coverage, search, pts, n, patch, mean_patch, g, grid, sums):
     return total
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _row_sums(coverage, r0, c0, bh, bw, grid, g, hsum):
-    """hsum[(p, c)]: the (value, weight) grid's horizontal Gaussian sums at row p, column
-    c, for every (p, c) within the kernel's rows of a pixel with coverage but no patch:
-    the pixels of one column share them (13 a pixel before, from scratch). Each sum is
-    the same expression in the same order as at a single pixel, reflect-101 at the
-    grid's edges (the image's), so the Gaussians are those of the pixel-by-pixel sums."""
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _around_inside(grid, bw, r, c, g):
+    """The separable Gaussian's (value, weight) sums at (r, c), every tap inside the grid:
+    each row's 13 taps read as one contiguous run of (value, weight) pairs."""
     k = g.size // 2
-    need = np.zeros((bh, bw), np.uint8)
-    for r in range(bh):
-        crow = coverage[r0 + r, c0 : c0 + bw]
-        for c in range(bw):
-            cov = min(max(np.float64(crow[c]), 0.0), 1.0)
-            if cov > 0 and grid[(r * bw + c) * 2 + 1] == 0:
-                for a in range(g.size):
-                    need[reflect(r + a - k, bh), c] = 1
-    for p in range(bh):
-        for c in range(bw):
-            if not need[p, c]:
-                continue
-            hv, hw_ = 0.0, 0.0
-            if k <= c < bw - k:  # every tap inside the row: one contiguous run of pairs
-                row = grid[(p * bw + c - k) * 2 : (p * bw + c + k + 1) * 2]
-                for b in range(g.size):
-                    hv += g[b] * row[2 * b]
-                    hw_ += g[b] * row[2 * b + 1]
-            else:
-                for b in range(g.size):
-                    q = (p * bw + reflect(c + b - k, bw)) * 2
-                    hv += g[b] * grid[q]
-                    hw_ += g[b] * grid[q + 1]
-            hsum[(p * bw + c) * 2] = hv
-            hsum[(p * bw + c) * 2 + 1] = hw_
+    sv, sw = 0.0, 0.0
+    for a in range(g.size):
+        row = grid[((r + a - k) * bw + c - k) * 2 : ((r + a - k) * bw + c + k + 1) * 2]
+        hv, hw_ = 0.0, 0.0
+        for b in range(g.size):
+            hv += g[b] * row[2 * b]
+            hw_ += g[b] * row[2 * b + 1]
+        sv += g[a] * hv
+        sw += g[a] * hw_
+    return sv, sw
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _around_reflected(grid, bh, bw, r, c, g):
+    """As :func:`_around_inside`, reflect-101 at the grid's edges (the image's)."""
+    k = g.size // 2
+    sv, sw = 0.0, 0.0
+    for a in range(g.size):
+        p = r + a - k
+        while p < 0 or p >= bh:
+            p = -p if p < 0 else 2 * bh - 2 - p
+        hv, hw_ = 0.0, 0.0
+        for b in range(g.size):
+            q = c + b - k
+            while q < 0 or q >= bw:
+                q = -q if q < 0 else 2 * bw - 2 - q
+            hv += g[b] * grid[(p * bw + q) * 2]
+            hw_ += g[b] * grid[(p * bw + q) * 2 + 1]
+        sv += g[a] * hv
+        sw += g[a] * hw_
+    return sv, sw
 
 
 def per_pixel(
@@ -320,8 +319,8 @@ def per_pixel(
         grid = thread_buffer("grid", 2 * gh * gw, np.float64)
         tmp = thread_buffer("tmp", 2 * gh * gw, np.float64)
         keep = thread_buffer("keep", n, np.bool_)
-        scratch = (work, keep, grid, tmp)
-        patches(pts, n, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, *scratch, zlo, zhi)
+        patches(pts, n, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp,
+                zlo, zhi)
     else:
         np.multiply(pts[2, :n], pts[2, :n], out=patch[:n])
     mean_patch = float(np.mean(patch[:n]))
@@ -330,6 +329,5 @@ def per_pixel(
     h, w = mask.shape
     grid = thread_buffer("cgrid", 2 * h * w, np.float64, zero=True)  # covered keeps it zero
     search = (0, h, 0, w) if coverage_box is None else tuple(int(v) for v in coverage_box)
-    sums = thread_buffer("csums", 2 * h * w, np.float64)
-    weighted = covered(coverage, search, pts, n, patch, mean_patch, g, grid, sums)
+    weighted = covered(coverage, search, pts, n, patch, mean_patch, g, grid)
     return mask_px, n, median_m, mean_patch, float(weighted)
