@@ -97,8 +97,9 @@ def fit_sums(pts, n, cx, cy, s, inv, normal, rhs):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def patches(pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp,
-            zlo, zhi):
+def patches(
+    pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp, zlo, zhi
+):
     """Each valid pixel's projected patch (``_projected_z2``) into patch[:n]; 1 if the fit
     ran, 0 for the plain Z^2. ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px;
     zlo, zhi the two middle depths (the median's, found once by the caller).
@@ -319,8 +320,8 @@ def per_pixel(
         grid = thread_buffer("grid", 2 * gh * gw, np.float64)
         tmp = thread_buffer("tmp", 2 * gh * gw, np.float64)
         keep = thread_buffer("keep", n, np.bool_)
-        patches(pts, n, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp,
-                zlo, zhi)
+        scratch = (work, keep, grid, tmp)
+        patches(pts, n, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, *scratch, zlo, zhi)
     else:
         np.multiply(pts[2, :n], pts[2, :n], out=patch[:n])
     mean_patch = float(np.mean(patch[:n]))
