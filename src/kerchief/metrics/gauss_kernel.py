@@ -59,9 +59,12 @@ def blur_rows(src, dst, ch, g, lo_px, hi_px):
             for j in range(hi - lo):
                 dv[j] += gt * sv[j]
             t += 1
+        # an end's pixels reach (reflected) no further than 2k into the row: a row whose
+        # pixels all lie farther in is 0 there, as the pass above left it
+        left, right = lo_px[r] < 2 * k, hi_px[r] > w - 2 * k
         for e in range(2 * k):
             c = e if e < k else w - 2 * k + e
-            if c < 0 or c >= w or (e >= k and c < k):
+            if c < 0 or c >= w or (e >= k and c < k) or not (left if e < k else right):
                 continue
             for q in range(ch):
                 acc = 0.0
