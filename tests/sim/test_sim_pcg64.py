@@ -8,7 +8,14 @@ import pytest
 
 from kerchief.errors import ConfigError
 from kerchief.sim.drive import damping_rng
-from kerchief.sim.pcg64 import fill_normals, normals_rows, pcg64_state, seed_states, ziggurat_nor_r
+from kerchief.sim.pcg64 import (
+    fill_normals,
+    fill_normals_lanes,
+    normals_rows,
+    pcg64_state,
+    seed_states,
+    ziggurat_nor_r,
+)
 
 
 @nb.njit
@@ -31,6 +38,23 @@ def test_the_inline_normals_are_numpys_stream_and_leave_its_state():
         np.testing.assert_array_equal(st[w], pcg64_state(g))
     # the tail branch (|x| beyond the ziggurat's base strip) really ran
     assert (np.abs(got) > ziggurat_nor_r).sum() > 10
+
+
+@pytest.mark.parametrize("n_lanes", [5, 4])
+def test_the_interleaved_lanes_draw_each_lanes_own_stream(n_lanes):
+    """fill_normals_lanes (two lanes a step, an odd last lane alone) gives column w what
+    Generator.standard_normal gives lane w's generator, in pieces, its state left as NumPy's."""
+    gens = [np.random.default_rng(s) for s in (0, 7, 7919, 2**40 + 3)] + [damping_rng(5)]
+    gens = gens[:n_lanes]
+    st = np.stack([pcg64_state(g) for g in gens])
+    n = 40_000
+    got = np.empty((n, n_lanes))
+    fill_normals_lanes(st, got[:3])
+    fill_normals_lanes(st, got[3:])
+    for w, g in enumerate(gens):
+        np.testing.assert_array_equal(got[:, w], g.standard_normal(n))
+        np.testing.assert_array_equal(st[w], pcg64_state(g))
+    assert (np.abs(got) > ziggurat_nor_r).sum() > 5  # the tail branch ran
 
 
 def test_only_a_pcg64_state_is_taken():

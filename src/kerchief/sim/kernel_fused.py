@@ -100,7 +100,7 @@ def fused_filled(x, v, planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_k
         contact = np.empty((BLOCK + 1, 3, w_n), x.dtype)
         e = np.empty((BLOCK + 1, w_n), x.dtype)
         sj = np.empty((BLOCK, 3, w_n))
-        buf = np.empty(3 * BLOCK)
+        buf = np.empty((3 * BLOCK, w_n))
         sc = s[ci].copy()
         args = (planes, rests, drive_of[ci], basis, noisy, jit_st[ci], ou_a[ci], ou_kick[ci], sc)
         fill_rows(*args, 0, contact[:1], e[:1], sj, buf)

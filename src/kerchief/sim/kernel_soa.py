@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from kerchief.sim.pcg64 import fill_normals
+from kerchief.sim.pcg64 import fill_normals, fill_normals_lanes
 
 # rows of the per-lane parameter matrix (NL, W)
 L_MASS, L_KS, L_KC, L_C, L_XI = range(5)
@@ -42,7 +42,7 @@ def chunk_contact(planes, rests, drive_of, basis, noisy, jit_st, damp_st, sigma_
     n1, w_n = contact.shape[0], contact.shape[2]
     s = np.zeros((3, w_n))
     sj = np.zeros((BLOCK, 3, w_n))
-    buf = np.empty(3 * BLOCK)
+    buf = np.empty((3 * BLOCK, w_n))
     if noisy:
         jitter_start(jit_st, sigma_m, s)
         damping_logs(damp_st, damp_sigma, log_xi)
@@ -66,14 +66,13 @@ def jitter_start(jit_st, sigma_m, s):
 def damping_logs(damp_st, damp_sigma, log_xi):
     """The logarithms of every lane's damping factors, sigma N, into ``log_xi`` (n, W)."""
     n, w_n = log_xi.shape
-    buf = np.empty(BLOCK)
-    for w in range(w_n):
-        sigma = damp_sigma[w]
-        for k0 in range(0, n, BLOCK):
-            m = min(BLOCK, n - k0)
-            fill_normals(damp_st, w, buf[:m])
-            for k in range(m):
-                log_xi[k0 + k, w] = buf[k] * sigma
+    buf = np.empty((BLOCK, w_n))
+    for k0 in range(0, n, BLOCK):
+        m = min(BLOCK, n - k0)
+        fill_normals_lanes(damp_st, buf[:m])
+        for k in range(m):
+            for w in range(w_n):
+                log_xi[k0 + k, w] = buf[k, w] * damp_sigma[w]
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -81,10 +80,10 @@ def fill_rows(planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_kick, s, k
               e, sj, buf):  # fmt: skip
     """Contact rows ``contact`` (m, 3, W) and rest radii ``e`` (m, W) of sub-steps k_lo ..
     k_lo + m - 1 (m <= :data:`BLOCK`), the jitter ``s`` (3, W) carried from k_lo to
-    k_lo + m. Each lane draws its block of normals (its own stream, in order) into ``buf``
-    and runs its OU recursion straight from it, its jitter kept per sub-step in ``sj``; the
-    basis product then runs with the lane index innermost, the layout of ``contact``, the
-    drive's row read once when every lane rides one drive."""
+    k_lo + m. Each lane draws its block of normals (its own stream, in order) into its
+    column of ``buf`` (3 m, W), two lanes interleaved; the OU recursion, the jitter kept per
+    sub-step in ``sj``, and the basis product run with the lane index innermost, the layout
+    of ``contact``, the drive's row read once when every lane rides one drive."""
     m, w_n = contact.shape[0], contact.shape[2]
     b00, b01, b02 = basis[0, 0], basis[0, 1], basis[0, 2]
     b10, b11, b12 = basis[1, 0], basis[1, 1], basis[1, 2]
@@ -94,16 +93,12 @@ def fill_rows(planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_kick, s, k
     for w in range(w_n):
         one_drive &= drive_of[w] == g0
     if noisy:
-        for w in range(w_n):
-            fill_normals(jit_st, w, buf[: 3 * m])
-            a, kick = ou_a[w], ou_kick[w]
-            s0, s1, s2 = s[0, w], s[1, w], s[2, w]
-            for k in range(m):
-                sj[k, 0, w], sj[k, 1, w], sj[k, 2, w] = s0, s1, s2
-                s0 = a * s0 + kick * buf[3 * k]
-                s1 = a * s1 + kick * buf[3 * k + 1]
-                s2 = a * s2 + kick * buf[3 * k + 2]
-            s[0, w], s[1, w], s[2, w] = s0, s1, s2
+        fill_normals_lanes(jit_st, buf[: 3 * m])
+        for k in range(m):
+            for j in range(3):
+                for w in range(w_n):
+                    sj[k, j, w] = s[j, w]
+                    s[j, w] = ou_a[w] * s[j, w] + ou_kick[w] * buf[3 * k + j, w]
     else:
         sj[:] = 0.0
     for i in range(m):

@@ -56,6 +56,42 @@ def _step(typingctx, hi, lo, inc_hi, inc_lo):
     return sig, codegen
 
 
+@nb.njit(inline="always", error_model="numpy")
+def _draw(hi, lo, ihi, ilo):
+    """One ziggurat try: (hi, lo, x, idx, rabs); x is the normal when rabs < ki[idx]."""
+    hi, lo, r = _step(hi, lo, ihi, ilo)
+    idx = r & np.uint64(0xFF)
+    r >>= np.uint64(8)
+    rabs = (r >> np.uint64(1)) & np.uint64(0x000FFFFFFFFFFFFF)
+    x = rabs * wi_double[idx]
+    if r & np.uint64(1):
+        x = -x
+    return hi, lo, x, idx, rabs
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _rejected(hi, lo, ihi, ilo, idx, rabs, x):
+    """(hi, lo, normal) after a try that missed its box (~1 %): the tail beyond r or the
+    wedge test, then new tries until one is accepted, as NumPy's ziggurat does."""
+    while True:
+        if idx == 0:  # the tail beyond r
+            while True:
+                hi, lo, u1 = _step(hi, lo, ihi, ilo)
+                hi, lo, u2 = _step(hi, lo, ihi, ilo)
+                xx = -ziggurat_nor_inv_r * np.log1p(-((u1 >> np.uint64(11)) * _TO_UNIT))
+                yy = -np.log1p(-((u2 >> np.uint64(11)) * _TO_UNIT))
+                if yy + yy > xx * xx:
+                    tail = ziggurat_nor_r + xx
+                    return hi, lo, (-tail if (rabs >> np.uint64(8)) & np.uint64(1) else tail)
+        hi, lo, u = _step(hi, lo, ihi, ilo)  # the wedge
+        f0, f1 = fi_double[idx - 1], fi_double[idx]
+        if (f0 - f1) * ((u >> np.uint64(11)) * _TO_UNIT) + f1 < np.exp(-0.5 * x * x):
+            return hi, lo, x
+        hi, lo, x, idx, rabs = _draw(hi, lo, ihi, ilo)
+        if rabs < ki_double[idx]:
+            return hi, lo, x
+
+
 @nb.njit(cache=True, error_model="numpy")
 def fill_normals(st, w, out):
     """Fill ``out`` with standard normals from state row ``w`` of ``st`` (W, 4), advanced in
@@ -63,33 +99,33 @@ def fill_normals(st, w, out):
     state stays in registers for the whole fill."""
     hi, lo, ihi, ilo = st[w, 0], st[w, 1], st[w, 2], st[w, 3]
     for i in range(out.shape[0]):
-        while True:
-            hi, lo, r = _step(hi, lo, ihi, ilo)
-            idx = r & np.uint64(0xFF)
-            r >>= np.uint64(8)
-            rabs = (r >> np.uint64(1)) & np.uint64(0x000FFFFFFFFFFFFF)
-            x = rabs * wi_double[idx]
-            if r & np.uint64(1):
-                x = -x
-            if rabs < ki_double[idx]:
-                break  # ~99 % of draws
-            if idx == 0:  # the tail beyond r
-                while True:
-                    hi, lo, u1 = _step(hi, lo, ihi, ilo)
-                    hi, lo, u2 = _step(hi, lo, ihi, ilo)
-                    xx = -ziggurat_nor_inv_r * np.log1p(-((u1 >> np.uint64(11)) * _TO_UNIT))
-                    yy = -np.log1p(-((u2 >> np.uint64(11)) * _TO_UNIT))
-                    if yy + yy > xx * xx:
-                        tail = ziggurat_nor_r + xx
-                        x = -tail if (rabs >> np.uint64(8)) & np.uint64(1) else tail
-                        break
-                break
-            hi, lo, u = _step(hi, lo, ihi, ilo)  # the wedge
-            f0, f1 = fi_double[idx - 1], fi_double[idx]
-            if (f0 - f1) * ((u >> np.uint64(11)) * _TO_UNIT) + f1 < np.exp(-0.5 * x * x):
-                break
+        hi, lo, x, idx, rabs = _draw(hi, lo, ihi, ilo)
+        if not rabs < ki_double[idx]:
+            hi, lo, x = _rejected(hi, lo, ihi, ilo, idx, rabs, x)
         out[i] = x
     st[w, 0], st[w, 1] = hi, lo
+
+
+@nb.njit(cache=True, error_model="numpy")
+def fill_normals_lanes(st, out):
+    """Column w of ``out`` (m, W) filled from state row w of ``st`` (W, 4), as
+    :func:`fill_normals` fills it, two lanes interleaved: their 128-bit steps are independent
+    chains, so each hides the other's multiply latency (~30 % less time a normal here)."""
+    m, w_n = out.shape
+    for w in range(0, w_n - 1, 2):
+        ha, la, ia, ja = st[w, 0], st[w, 1], st[w, 2], st[w, 3]
+        hb, lb, ib, jb = st[w + 1, 0], st[w + 1, 1], st[w + 1, 2], st[w + 1, 3]
+        for i in range(m):
+            ha, la, xa, ka, ra = _draw(ha, la, ia, ja)
+            hb, lb, xb, kb, rb = _draw(hb, lb, ib, jb)
+            if not ra < ki_double[ka]:
+                ha, la, xa = _rejected(ha, la, ia, ja, ka, ra, xa)
+            if not rb < ki_double[kb]:
+                hb, lb, xb = _rejected(hb, lb, ib, jb, kb, rb, xb)
+            out[i, w], out[i, w + 1] = xa, xb
+        st[w, 0], st[w, 1], st[w + 1, 0], st[w + 1, 1] = ha, la, hb, lb
+    if w_n % 2:
+        fill_normals(st, w_n - 1, out[:, w_n - 1])
 
 
 # NumPy's SeedSequence hash (numpy/random/bit_generator.pyx), 32-bit words, pool of 4
