@@ -93,7 +93,7 @@ def test_the_kernel_filling_by_blocks_equals_the_whole_fill_bit_for_bit(dtype):
             contact, e = np.empty((n + 1, 3, w), dtype), np.empty((n + 1, w), dtype)
             chunk_contact(planes, rests, drive_of, p.basis, True, jit, jit.copy(), sig, *ak,
                           sig, contact, e, np.empty((n, w)))  # fmt: skip
-            many(xc, vc, contact[None], e[None], xi, False, *args, out[0], out[1])
+            many(xc, vc, contact[None], e[None], xi, False, *args, out[0], out[1], n)
         else:
             s0 = np.zeros((1, 3, w))
             jitter_start(jit, sig, s0[0])

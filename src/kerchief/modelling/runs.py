@@ -23,8 +23,9 @@ from kerchief.sim import (
     rollout,
     rollout_batch,
 )
-from kerchief.sim.batch import clear_settled, threads
+from kerchief.sim.batch import threads
 from kerchief.sim.params import build_params
+from kerchief.sim.settle import clear_settled
 
 PERIODIC_RESIDUAL = 1e-8  # |P(X) - X| below this counts as a periodic orbit
 SUCCESS_UNFOLDING = 0.9

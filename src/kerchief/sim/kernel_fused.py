@@ -9,7 +9,7 @@ compression choice is a select). The physics and the order of every operation ar
 :func:`kerchief.sim.kernel_numba.integrate_one` without collisions (gravity + springs +
 tethers -> v += h f / m -> v *= xi xi_rand -> x += h v; a spring's division taken once as a
 reciprocal, h / m once per lane), equal to the NumPy reference to a few ulp per step.
-``held`` keeps the contact at row 0 (the drape settling); float32 arrays and ``h`` run the
+``held`` keeps the contact, e and the damping factor at row 0 (the drape settling); float32 arrays and ``h`` run the
 same source in float32. ``shared_rest``: every lane rides the same drive with the same
 material, so tether i's rest length sqrt((e - m_x)^2 + m_y^2) at sub-step k is one number,
 read from ``rl_tab`` (n+1 or 1 rows, 8) instead of 8 square roots a lane-sub-step (32 -> 24;
@@ -73,7 +73,7 @@ def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, 
         k0 = 0 if held else k - kb
         k1 = 0 if held else k - kb + 1
         o0, o1 = k0 * {C3}, k1 * {C3}
-        oe, ox, orl = k0 * {L}, k * {L}, (0 if held else k) * {NP}
+        oe, ox, orl = k0 * {L}, (0 if held else k) * {L}, (0 if held else k) * {NP}
         for w in range({L}):
 '''
 
@@ -83,11 +83,11 @@ _MANY = """
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def fused_many(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, h, rec_idx,
-               out_x, out_v):
+               out_x, out_v, n):
+    # n sub-steps; held: row 0 of contact, e and xi_rand throughout (one row each suffices)
     for ci in nb.prange(x.shape[0]):
         fused_steps(x[ci], v[ci], contact[ci], e[ci], xi_rand[ci], held, lane[ci], grav,
-                    rest[ci], mat[ci], rl_tab, h, rec_idx, out_x[ci], out_v[ci], 0, 0,
-                    xi_rand.shape[1], 0)
+                    rest[ci], mat[ci], rl_tab, h, rec_idx, out_x[ci], out_v[ci], 0, 0, n, 0)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -193,7 +193,8 @@ def kernel_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "kerchief" / "sim-kernels"
 
 
-_LOADED: dict[str, object] = {}
+_LOADED: dict[str, object] = {}  # generated modules by source digest
+_BY_KEY: dict[tuple, object] = {}  # and by (topology, width, variant): no source per call
 KEEP_KERNELS = 16  # generated kernels kept in the cache folder, the most recently used
 
 
@@ -229,8 +230,16 @@ def fused_kernels(
     si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int, shared_rest: bool = False
 ):
     """(fused_steps, fused_many, fused_filled) for this topology and chunk width, generated and imported
-    once per process."""
-    src = fused_source(si, sj, n_particles, lanes, shared_rest)
+    once per process (a batch asks for them per call: the source is not written out again)."""
+    key = (np.asarray(si).tobytes(), np.asarray(sj).tobytes(), n_particles, lanes, shared_rest)
+    if key not in _BY_KEY:
+        _BY_KEY[key] = _loaded(fused_source(si, sj, n_particles, lanes, shared_rest))
+    mod = _BY_KEY[key]
+    return mod.fused_steps, mod.fused_many, mod.fused_filled
+
+
+def _loaded(src: str):
+    """The module of generated source ``src``, written to the cache folder and imported once."""
     tag = hashlib.sha256(src.encode()).hexdigest()[:16]
     if tag not in _LOADED:
         name = f"kerchief_fused_{tag}"
@@ -244,5 +253,4 @@ def fused_kernels(
         sys.modules[name] = mod
         spec.loader.exec_module(mod)
         _LOADED[tag] = mod
-    mod = _LOADED[tag]
-    return mod.fused_steps, mod.fused_many, mod.fused_filled
+    return _LOADED[tag]

@@ -157,16 +157,18 @@ def _fan_areas(ring, apex, union, overlap):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _projected_unions(pos, b, contact, union):
-    """The union area of every fan k of world positions ``pos`` (N, n, 3) projected with
-    ``b`` (3, 2), about the projected ``contact`` (N, 3), or the ring's centroid when
-    ``contact`` has no rows: plane_fan and fan_union_area in one pass, no arrays between."""
+def _projected_unions(pos, rows, b, contact, union):
+    """The union area of fan ``rows[q]`` of world positions ``pos`` (N, n, 3) projected with
+    ``b`` (3, 2) into ``union[q]``, about the projected ``contact`` (N, 3), or the ring's
+    centroid when ``contact`` has no rows: plane_fan and fan_union_area in one pass, no
+    arrays between (nor a copy of the frames measured)."""
     n = pos.shape[1]
     ring = np.empty((n, 2))
     p = np.empty((n, 2))
     ang = np.empty(n + n * (n - 1) // 2)
     area = np.empty(1)
-    for k in range(pos.shape[0]):
+    for q in range(rows.shape[0]):
+        k = rows[q]
         cx = cy = 0.0
         for i in range(n):
             for j in range(2):
@@ -183,7 +185,7 @@ def _projected_unions(pos, b, contact, union):
         for i in range(n):
             p[i, 0] = ring[i, 0] - cx
             p[i, 1] = ring[i, 1] - cy
-        union[k] = _fan_area(p, ang, area)[0]
+        union[q] = _fan_area(p, ang, area)[0]
 
 
 def fan_union_area(ring_xy: np.ndarray, apex_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -273,7 +275,26 @@ def particle_unfolding(
     else:
         contact = np.broadcast_to(np.asarray(contact_m, dtype=float), (*shape, 3))
         contact = np.ascontiguousarray(contact.reshape(-1, 3))
-    union = np.empty(flat.shape[0])
-    _projected_unions(flat, np.ascontiguousarray(np.asarray(basis, dtype=float)[:2].T), contact,
-                      union)  # fmt: skip
-    return union.reshape(shape) / unfolded_area_m2
+    rows = np.arange(flat.shape[0])
+    return _unions(flat, rows, basis, contact).reshape(shape) / unfolded_area_m2
+
+
+def unfolding_at(
+    positions_m: np.ndarray, frames: np.ndarray, basis: np.ndarray, unfolded_area_m2: float
+) -> np.ndarray:
+    """:func:`particle_unfolding` (apex at the centroid) of frames ``frames`` of every
+    rollout's positions (B, F, 8, 3), shape (B, len(frames)), read in place: no copy of the
+    selected frames (a batch records its Poincaré samples between them)."""
+    pos = np.ascontiguousarray(positions_m, dtype=float)
+    b_n, f_n = pos.shape[:2]
+    frames = np.asarray(frames, np.int64)
+    rows = (np.arange(b_n)[:, None] * f_n + frames[None, :]).ravel()
+    union = _unions(pos.reshape(-1, *pos.shape[-2:]), rows, basis, np.zeros((0, 3)))
+    return union.reshape(b_n, frames.size) / unfolded_area_m2
+
+
+def _unions(flat: np.ndarray, rows: np.ndarray, basis: np.ndarray, contact: np.ndarray):
+    union = np.empty(rows.size)
+    b = np.ascontiguousarray(np.asarray(basis, dtype=float)[:2].T)
+    _projected_unions(flat, rows, b, contact, union)
+    return union
