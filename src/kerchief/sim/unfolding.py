@@ -68,32 +68,38 @@ def _tiled(p, area):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _breakpoint_union(p, ang):
+def _breakpoint_union(p, sc):
     """The union area of any fan p (n, 2) about the origin: the NumPy reference's
     construction, with the breakpoints of the edges that cross each other (the reference
-    takes every two edges' lines: a superset, the same area; ``ang``: scratch of
-    n + n (n - 1) / 2 angles)."""
+    takes every two edges' lines: a superset, the same area; ``sc``: :func:`_scratch`)."""
     n = p.shape[0]
+    ang, cs, sn = sc[0], sc[1], sc[2]
+    # each edge's ends, direction and cross products, once for all breakpoints
+    px, py, qx, qy, ex, ey, t2, num = sc[3], sc[4], sc[5], sc[6], sc[7], sc[8], sc[9], sc[10]
+    for i in range(n):
+        ip = i + 1 if i + 1 < n else 0
+        px[i], py[i], qx[i], qy[i] = p[i, 0], p[i, 1], p[ip, 0], p[ip, 1]
+        ex[i], ey[i] = qx[i] - px[i], qy[i] - py[i]
+        t2[i] = px[i] * qy[i] - py[i] * qx[i]
+        num[i] = px[i] * ey[i] - py[i] * ex[i]
     m = 0
     for i in range(n):
         ang[m] = math.atan2(p[i, 1], p[i, 0])
         m += 1
     for i in range(n):
-        ip = i + 1 if i + 1 < n else 0
-        ex_i, ey_i = p[ip, 0] - p[i, 0], p[ip, 1] - p[i, 1]
         for j in range(i + 1, n):
-            jp = j + 1 if j + 1 < n else 0
-            ex_j, ey_j = p[jp, 0] - p[j, 0], p[jp, 1] - p[j, 1]
-            den = ex_i * ey_j - ey_i * ex_j
-            s = ((p[j, 0] - p[i, 0]) * ey_j - (p[j, 1] - p[i, 1]) * ex_j) / den
-            t = ((p[j, 0] - p[i, 0]) * ey_i - (p[j, 1] - p[i, 1]) * ex_i) / den
+            den = ex[i] * ey[j] - ey[i] * ex[j]
+            s = ((px[j] - px[i]) * ey[j] - (py[j] - py[i]) * ex[j]) / den
+            t = ((px[j] - px[i]) * ey[i] - (py[j] - py[i]) * ex[i]) / den
             # only where the two edges themselves cross can the farthest edge change
             # (elsewhere a line crossing only splits an interval): a NaN fails both tests
             if -CROSS_SLACK <= s <= 1.0 + CROSS_SLACK and -CROSS_SLACK <= t <= 1.0 + CROSS_SLACK:
-                ang[m] = math.atan2(p[i, 1] + s * ey_i, p[i, 0] + s * ex_i)
+                ang[m] = math.atan2(py[i] + s * ey[i], px[i] + s * ex[i])
                 m += 1
-    srt = np.sort(ang[:m])
-    cs, sn = np.cos(srt), np.sin(srt)  # each breakpoint's direction, once
+    srt = ang[:m]
+    srt.sort()
+    for k in range(m):  # each breakpoint's direction, once
+        cs[k], sn[k] = math.cos(srt[k]), math.sin(srt[k])
     union = 0.0
     for k in range(m):
         k1 = k + 1 if k + 1 < m else 0
@@ -106,31 +112,32 @@ def _breakpoint_union(p, ang):
             dx, dy = math.cos(mid), math.sin(mid)
         best, r_best = -1, 0.0
         for i in range(n):
-            ip = i + 1 if i + 1 < n else 0
-            px, py, qx, qy = p[i, 0], p[i, 1], p[ip, 0], p[ip, 1]
-            ex, ey = qx - px, qy - py
-            t2 = px * qy - py * qx
-            inside = ((px * dy - py * dx) * t2 > 0) & ((dx * qy - dy * qx) * t2 > 0)
-            r = (px * ey - py * ex) / (dx * ey - dy * ex) if inside else 0.0
+            inside = ((px[i] * dy - py[i] * dx) * t2[i] > 0) & (
+                (dx * qy[i] - dy * qx[i]) * t2[i] > 0
+            )
+            r = num[i] / (dx * ey[i] - dy * ex[i]) if inside else 0.0
             if best < 0 or r > r_best or (math.isnan(r) and not math.isnan(r_best)):
                 best, r_best = i, r  # np.argmax: the first maximum, a NaN counting as one
         if not r_best > 0:
             continue
-        bp = best + 1 if best + 1 < n else 0
-        px, py = p[best, 0], p[best, 1]
-        ex, ey = p[bp, 0] - px, p[bp, 1] - py
-        num = px * ey - py * ex
-        r0 = num / (c0 * ey - s0 * ex)
-        r1 = num / (c1 * ey - s1 * ex)
+        r0 = num[best] / (c0 * ey[best] - s0 * ex[best])
+        r1 = num[best] / (c1 * ey[best] - s1 * ex[best])
         piece = 0.5 * r0 * r1 * math.sin(a1 - a0)
         if math.isfinite(piece):
             union += piece
     return union
 
 
+@nb.njit(cache=True)
+def _scratch(n):
+    """The breakpoint construction's scratch for fans of n particles: n + n (n - 1) / 2
+    angles and their directions, and 8 rows of per-edge values."""
+    return np.empty((11, max(n + n * (n - 1) // 2, n)))
+
+
 @nb.njit(cache=True, error_model="numpy")
-def _fan_area(p, ang, area):
-    """(union, overlap) of the fan p (n, 2) about the origin (``ang``, ``area``: scratch)."""
+def _fan_area(p, sc, area):
+    """(union, overlap) of the fan p (n, 2) about the origin (``sc``, ``area``: scratch)."""
     if _tiled(p, area):
         return area[0], 0.0
     n = p.shape[0]
@@ -138,7 +145,7 @@ def _fan_area(p, ang, area):
     for i in range(n):
         ip = i + 1 if i + 1 < n else 0
         tri += abs(p[i, 0] * p[ip, 1] - p[i, 1] * p[ip, 0])
-    union = _breakpoint_union(p, ang)
+    union = _breakpoint_union(p, sc)
     return union, max(0.5 * tri - union, 0.0)
 
 
@@ -147,13 +154,13 @@ def _fan_areas(ring, apex, union, overlap):
     """(union, overlap) of every fan k of ``ring`` (N, n, 2) about ``apex`` (N, 2)."""
     n = ring.shape[1]
     p = np.empty((n, 2))
-    ang = np.empty(n + n * (n - 1) // 2)
+    sc = _scratch(n)
     area = np.empty(1)
     for k in range(ring.shape[0]):
         for i in range(n):
             p[i, 0] = ring[k, i, 0] - apex[k, 0]
             p[i, 1] = ring[k, i, 1] - apex[k, 1]
-        union[k], overlap[k] = _fan_area(p, ang, area)
+        union[k], overlap[k] = _fan_area(p, sc, area)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -165,7 +172,7 @@ def _projected_unions(pos, rows, b, contact, union):
     n = pos.shape[1]
     ring = np.empty((n, 2))
     p = np.empty((n, 2))
-    ang = np.empty(n + n * (n - 1) // 2)
+    sc = _scratch(n)
     area = np.empty(1)
     for q in range(rows.shape[0]):
         k = rows[q]
@@ -185,7 +192,7 @@ def _projected_unions(pos, rows, b, contact, union):
         for i in range(n):
             p[i, 0] = ring[i, 0] - cx
             p[i, 1] = ring[i, 1] - cy
-        union[q] = _fan_area(p, ang, area)[0]
+        union[q] = _fan_area(p, sc, area)[0]
 
 
 def fan_union_area(ring_xy: np.ndarray, apex_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
