@@ -125,3 +125,20 @@ def test_flat_starts_are_the_seeded_generators_jitter_bit_for_bit(rest_follow):
         plane[:, 2] = p0[2]
         plane += jitter[b] * np.random.default_rng(s).standard_normal((8, 3))
         np.testing.assert_array_equal(got[b], plane @ p.basis)
+
+
+def test_velocities_only_at_the_records_asked_for_are_the_full_records_rows():
+    p = SimParams(noise=True, settle_s=0.1)
+    drive = make_strategy("accel")
+    rec = np.array([0, 40, 64, 65, 200])
+    lanes = ([p] * 3, [drive] * 3, [1, 2, 3], 200, rec)
+    x, v = rollout_lanes(*lanes)
+    for precision in ("float64", "float32"):
+        full = rollout_lanes(*lanes, precision=precision)
+        xs, vs = rollout_lanes(*lanes, precision=precision, v_at=[3, 1])
+        np.testing.assert_array_equal(xs, full[0])
+        np.testing.assert_array_equal(vs, full[1][:, [3, 1]])
+    assert np.abs(v[:, 3] - v[:, 1]).max() > 1e-3  # the records differ
+    for bad in ([5], [-1], [1, 1]):
+        with pytest.raises(ConfigError, match="v_at"):
+            rollout_lanes(*lanes, v_at=bad)

@@ -83,7 +83,8 @@ def test_the_kernel_filling_by_blocks_equals_the_whole_fill_bit_for_bit(dtype):
     xi = np.ones((1, n, w), dtype)
     rec = np.array([0, 5, BLOCK, BLOCK + 1, 2 * BLOCK, n], np.int64)
     args = (lane[None], p.gravity_vec_m_s2.astype(dtype), np.repeat(rest[None, :, None], w, 2)
-            .astype(dtype), np.zeros((1, 8, 2, w), dtype), np.zeros((0, 8), dtype), dtype(h), rec)  # fmt: skip
+            .astype(dtype), np.zeros((1, 8, 2, w), dtype), np.zeros((0, 8), dtype), dtype(h), rec,
+            np.arange(rec.size))  # fmt: skip
     outs = []
     for kernel in ("many", "filled"):
         xc, vc = x[None].astype(dtype), np.zeros((1, 8, 3, w), dtype)

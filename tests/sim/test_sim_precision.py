@@ -54,7 +54,7 @@ def test_the_generated_kernel_is_packed_vector_code(dtype, suffix, shared_rest):
     x = np.random.default_rng(0).normal(size=(8, 3, w)).astype(dtype)
     steps(x, z(8, 3), z(n + 1, 3), z(n + 1), np.ones((n, w), dtype), False, lane,
           np.array([0, 0, -9.8], dtype), np.ones((si.size, w), dtype), z(8, 2),
-          np.ones((n + 1, 8), dtype), dtype(1e-3), np.array([n], np.int64),
+          np.ones((n + 1, 8), dtype), dtype(1e-3), np.array([n], np.int64), np.zeros(1, np.int64),
           np.zeros((w, 1, 8, 3)), np.zeros((w, 1, 8, 3)), 0, 0, n, 0)  # fmt: skip
     asm = next(iter(steps.inspect_asm().values()))
     packed = re.findall(rf"^\s*v(sqrt|div|mul|add|sub|fmadd\w*)({suffix})\s.*%[yz]mm", asm, re.M)

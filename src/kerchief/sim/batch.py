@@ -95,8 +95,9 @@ def _check_lanes(params: Sequence[SimParams]) -> None:
                 )
 
 
-def _run_group(params, drives, seeds, n, rec_idx, noisy, dt, out_x, out_v, xi_c):
-    """One SoA call over len(params) lanes: x, v at rec_idx into ``out_x``, ``out_v``
+def _run_group(params, drives, seeds, n, rec, noisy, dt, out_x, out_v, xi_c):
+    """One SoA call over len(params) lanes: x, v at ``rec`` = (rec_idx, v_row) into
+    ``out_x``, ``out_v`` (v of record r into row v_row[r], none where < 0)
     (B padded to whole chunks, n_rec, 8, 3; the padding lanes' rows are scratch);
     ``dt``: the kernel's float dtype (the drive, noise and results stay float64); ``xi_c``
     (C, n, W): scratch for the damping factors, shared by the groups of one batch."""
@@ -165,8 +166,7 @@ def _run_group(params, drives, seeds, n, rec_idx, noisy, dt, out_x, out_v, xi_c)
     filled(to_chunks(x, w, dt), to_chunks(v, w, dt), plane_stack, rest_stack,
            by_chunk(drive_of), p0.basis, noisy, by_chunk(jit_st), by_chunk(coef[1]),
            by_chunk(coef[2]), s0, xi_c, to_chunks(lane_matrix(params, False).T, w, dt), grav,
-           to_chunks(rest, w, dt), to_chunks(mat, w, dt), table, h, rec_idx, out_x,
-           out_v)  # fmt: skip
+           to_chunks(rest, w, dt), to_chunks(mat, w, dt), table, h, *rec, out_x, out_v)  # fmt: skip
 
 
 def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -197,7 +197,7 @@ def advance_lanes(params: SimParams, arrays, x: np.ndarray, v: np.ndarray) -> np
              xc, vc, one(arrays.contact_m), one(arrays.rest_radius_m), one(arrays.xi_rand),
              False, lane, params.gravity_vec_m_s2, one(rest),
              one(params.material_xy_m), table, arrays.substep_s, np.array([n], np.int64),
-             out_x, out_v, n)  # fmt: skip
+             np.zeros(1, np.int64), out_x, out_v, n)  # fmt: skip
 
     return np.concatenate([out_x.reshape(lanes, -1)[:b_n], out_v.reshape(lanes, -1)[:b_n]], axis=1)
 
@@ -211,9 +211,11 @@ def rollout_lanes(
     *,
     noise: bool | None = None,
     precision: str = "float64",
+    v_at: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Lane b: ``params[b]`` on ``drives[b]`` from the seeded start of ``seeds[b]`` over
-    ``n_substeps``; positions and velocities at sub-steps ``rec_idx``, (B, n_rec, 8, 3) each.
+    ``n_substeps``; positions and velocities at sub-steps ``rec_idx``, (B, n_rec, 8, 3) each
+    (``v_at``: only the velocities of records ``rec_idx[v_at]``, (B, len(v_at), 8, 3)).
 
     Drives shorter than ``n_substeps`` hold their last sample (records beyond their end are
     the cloth spinning on at that contact). ``noise`` None: the parameters' own switch.
@@ -226,21 +228,35 @@ def rollout_lanes(
     _check_lanes(params)
     noisy = params[0].noise if noise is None else bool(noise)
     rec_idx = np.ascontiguousarray(rec_idx, dtype=np.int64)
+    v_row = _velocity_rows(rec_idx.size, v_at)
     if params[0].collisions:
         if dt != np.float64:
             raise ConfigError("collisions run in float64 only; use precision='float64'")
-        return _collision_lanes(params, drives, seeds, n_substeps, rec_idx, noisy)
+        x, v = _collision_lanes(params, drives, seeds, n_substeps, rec_idx, noisy)
+        return x, (v if v_at is None else v[:, np.asarray(v_at, np.int64)])
     # every group's kernel records straight into one array (no concatenation afterwards)
     b_n, w = len(params), FUSED_LANES[dt]
     out_x = np.empty((-(-b_n // w) * w, rec_idx.size, N_PARTICLES, 3))
-    out_v = np.empty_like(out_x)
+    out_v = np.empty((out_x.shape[0], int((v_row >= 0).sum()), N_PARTICLES, 3))
     xi_c = np.empty((chunking(min(b_n, GROUP_LANES), dt)[1], n_substeps, w), dt)
     for lo in range(0, b_n, GROUP_LANES):  # GROUP_LANES: whole chunks of either width
         sl = slice(lo, lo + GROUP_LANES)
         hi = lo + -(-len(params[sl]) // w) * w
-        _run_group(params[sl], drives[sl], seeds[sl], n_substeps, rec_idx, noisy, dt,
-                   out_x[lo:hi], out_v[lo:hi], xi_c)  # fmt: skip
+        _run_group(params[sl], drives[sl], seeds[sl], n_substeps, (rec_idx, v_row), noisy,
+                   dt, out_x[lo:hi], out_v[lo:hi], xi_c)  # fmt: skip
     return out_x[:b_n], out_v[:b_n]
+
+
+def _velocity_rows(n_rec: int, v_at: np.ndarray | None) -> np.ndarray:
+    """Each record's row in the velocities returned (-1: not returned)."""
+    if v_at is None:
+        return np.arange(n_rec, dtype=np.int64)
+    v_at = np.asarray(v_at, np.int64).ravel()
+    if v_at.size and (v_at.min() < 0 or v_at.max() >= n_rec or np.unique(v_at).size < v_at.size):
+        raise ConfigError(f"v_at must be distinct record positions in [0, {n_rec}), got {v_at}")
+    rows = np.full(n_rec, -1, np.int64)
+    rows[v_at] = np.arange(v_at.size)
+    return rows
 
 
 def _collision_lanes(params, drives, seeds, n, rec_idx, noisy):
@@ -277,14 +293,15 @@ def rollout_batch(
     pidx, period = poincare_indices(drive, params, n)
     all_idx = np.union1d(rec, pidx)
     b = seeds.size
-    out_x, out_v = rollout_lanes([params] * b, [drive] * b, seeds, n, all_idx, noise=noise,
-                                 precision=precision)  # fmt: skip
     where_rec = np.searchsorted(all_idx, rec)
     where_p = np.searchsorted(all_idx, pidx)
+    # velocities only where the Poincaré states need them (not 15 MB of them per 256 lanes)
+    out_x, out_v = rollout_lanes([params] * b, [drive] * b, seeds, n, all_idx, noise=noise,
+                                 precision=precision, v_at=where_p)  # fmt: skip
     states = np.concatenate(
         [
             out_x[:, where_p].reshape(b, pidx.size, 3 * N_PARTICLES),
-            out_v[:, where_p].reshape(b, pidx.size, 3 * N_PARTICLES),
+            out_v.reshape(b, pidx.size, 3 * N_PARTICLES),
         ],
         axis=2,
     )

@@ -46,9 +46,10 @@ from kerchief.sim.kernel_soa import BLOCK, fill_rows
 
 @nb.njit(cache=True, fastmath=False, boundscheck=False, error_model="numpy")
 def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, h, rec_idx,
-                out_x, out_v, kb, k_lo, k_hi, r):
+                v_row, out_x, out_v, kb, k_lo, k_hi, r):
     # sub-steps k_lo .. k_hi - 1 (records up to k_hi), contact and e rows from row kb;
-    # returns the next record's index
+    # record r's velocities go to row v_row[r] of out_v (none where < 0); returns the next
+    # record's index
     w_n = x.shape[2]
     xf, vf, cf, ef, rf = x.reshape(-1), v.reshape(-1), contact.reshape(-1), e.reshape(-1), xi_rand.reshape(-1)
     restf, matf, lanef, rlf = rest.reshape(-1), mat.reshape(-1), lane.reshape(-1), rl_tab.reshape(-1)
@@ -62,11 +63,14 @@ def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, 
     nrec = rec_idx.shape[0]
     for k in range(k_lo, k_hi + 1):
         while r < nrec and rec_idx[r] == k:  # out_x, out_v: (W, n_rec, 8, 3), lanes first
+            rv = v_row[r]
             for i in range(x.shape[0]):
                 for j in range(3):
                     for w in range(w_n):
                         out_x[w, r, i, j] = x[i, j, w]
-                        out_v[w, r, i, j] = v[i, j, w]
+                    if rv >= 0:
+                        for w in range(w_n):
+                            out_v[w, rv, i, j] = v[i, j, w]
             r += 1
         if k == k_hi:
             break
@@ -83,16 +87,17 @@ _MANY = """
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def fused_many(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, h, rec_idx,
-               out_x, out_v, n):
+               v_row, out_x, out_v, n):
     # n sub-steps; held: row 0 of contact, e and xi_rand throughout (one row each suffices)
     for ci in nb.prange(x.shape[0]):
         fused_steps(x[ci], v[ci], contact[ci], e[ci], xi_rand[ci], held, lane[ci], grav,
-                    rest[ci], mat[ci], rl_tab, h, rec_idx, out_x[ci], out_v[ci], 0, 0, n, 0)
+                    rest[ci], mat[ci], rl_tab, h, rec_idx, v_row, out_x[ci], out_v[ci], 0, 0,
+                    n, 0)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def fused_filled(x, v, planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_kick, s,
-                 xi_rand, lane, grav, rest, mat, rl_tab, h, rec_idx, out_x, out_v):
+                 xi_rand, lane, grav, rest, mat, rl_tab, h, rec_idx, v_row, out_x, out_v):
     # the contact filled block by block beside the steps (kernel_soa.fill_rows): its rows
     # stay in the cache; s (C, 3, W): each lane's jitter at sub-step 0
     n, w_n = xi_rand.shape[1], x.shape[-1]
@@ -109,8 +114,8 @@ def fused_filled(x, v, planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_k
             m = min(BLOCK, n - k_lo)
             fill_rows(*args, k_lo + 1, contact[1 : m + 1], e[1 : m + 1], sj, buf)
             r = fused_steps(x[ci], v[ci], contact, e, xi_rand[ci], False, lane[ci], grav,
-                            rest[ci], mat[ci], rl_tab, h, rec_idx, out_x[ci], out_v[ci],
-                            k_lo, k_lo, k_lo + m, r)
+                            rest[ci], mat[ci], rl_tab, h, rec_idx, v_row, out_x[ci],
+                            out_v[ci], k_lo, k_lo, k_lo + m, r)
             contact[0] = contact[m]
             e[0] = e[m]
             k_lo += m

@@ -81,7 +81,7 @@ def settled_states(params, seeds, x, rest, mat, plane0, e0, n_settle, grav, h):
         # held: the kernel reads row 0 of the contact, e and the damping factor (1: no noise)
         many(xc, vc, held, chunked(e0[:, None]), np.ones((n_chunks, 1, w), dt), True,
              chunked(lane_matrix(params, True).T), grav, chunked(rest), chunked(mat), table,
-             h, np.zeros(0, np.int64), out, out, n_settle)  # fmt: skip
+             h, np.zeros(0, np.int64), np.zeros(0, np.int64), out, out, n_settle)  # fmt: skip
         xs = np.moveaxis(xc, -1, 1).reshape(-1, N_PARTICLES, 3)
         vs = np.moveaxis(vc, -1, 1).reshape(-1, N_PARTICLES, 3)
         for i, k in enumerate(first):
