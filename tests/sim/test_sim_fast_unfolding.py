@@ -9,7 +9,14 @@ import numpy as np
 
 from kerchief.control.strategies import make_strategy
 from kerchief.sim import SimParams, rollout
-from kerchief.sim.unfolding import _tiled, fan_union_area, fan_union_area_numpy, plane_fan
+from kerchief.sim.unfolding import (
+    _tiled,
+    fan_union_area,
+    fan_union_area_numpy,
+    particle_unfolding,
+    plane_fan,
+    unfolding_at,
+)
 
 
 def _octagons(rng: np.random.Generator, m: int, wobble: float) -> np.ndarray:
@@ -46,3 +53,19 @@ def test_the_shortcut_equals_the_reference_along_a_simulated_spin():
     ref_union, ref_overlap = fan_union_area_numpy(ring, apex)
     np.testing.assert_allclose(union, ref_union, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(overlap, ref_overlap, rtol=0, atol=1e-15)
+
+
+def test_the_unfolding_at_chosen_frames_is_the_reference_of_those_frames():
+    """unfolding_at (frames read in place, as the batch records them) against the NumPy
+    reference's union of the same frames, folded ones among them."""
+    p = SimParams()
+    pos = np.random.default_rng(4).normal(scale=0.2, size=(3, 30, 8, 3))  # many fold over
+    frames = np.array([0, 7, 8, 29, 13])
+    got = unfolding_at(pos, frames, p.basis, p.unfolded_area_m2)
+    ring, apex = plane_fan(pos[:, frames], p.basis)
+    ref = fan_union_area_numpy(ring, apex)[0] / p.unfolded_area_m2
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(
+        got, particle_unfolding(pos[:, frames], p.basis, p.unfolded_area_m2)
+    )
+    assert got.shape == (3, 5)
