@@ -76,18 +76,18 @@ def test_a_second_topology_gets_its_own_generated_kernel():
 
 
 def test_a_settled_lane_is_settled_once_and_reused_bit_for_bit():
-    from kerchief.sim import batch
+    from kerchief.sim import settle
 
     p = SimParams(noise=True, settle_s=0.3)
     drive = make_strategy("accel")
     n, rec = 300, np.arange(0, 301, 50)
-    batch.clear_settled()
+    settle.clear_settled()
     alone = rollout_lanes([p], [drive], [4], n, rec)[0]
     # gamma and the noise levels are not read while hanging still: one settling for both
-    batch.clear_settled()
+    settle.clear_settled()
     lanes = [p.with_(gamma_per_s=3.0), p, p.with_(k_compression_n_m=30.0)]
     both = rollout_lanes(lanes, [drive] * 3, [4, 4, 4], n, rec)[0]
-    assert len(batch._SETTLED) == 2  # k_c hangs differently
+    assert len(settle._SETTLED) == 2  # k_c hangs differently
     np.testing.assert_array_equal(both[1], alone[0])
     again = rollout_lanes(lanes, [drive] * 3, [4, 4, 4], n, rec)[0]  # all from the cache
     np.testing.assert_array_equal(again, both)
@@ -95,14 +95,14 @@ def test_a_settled_lane_is_settled_once_and_reused_bit_for_bit():
 
 
 def test_the_shared_tether_table_gives_the_per_lane_square_roots_bit_for_bit():
-    from kerchief.sim import batch
+    from kerchief.sim import settle
 
     p = SimParams(noise=True, settle_s=0.2)
     drive = make_strategy("accel")
     n, rec = 400, np.arange(0, 401, 40)
     shared = rollout_lanes([p, p], [drive] * 2, [1, 2], n, rec)[0]  # one table for all lanes
     # another tip radius in the batch: every lane takes its own square roots (settling too)
-    batch.clear_settled()
+    settle.clear_settled()
     own = rollout_lanes([p, p.with_(tip_radius_m=0.25), p], [drive] * 3, [1, 1, 2], n, rec)[0]
     np.testing.assert_array_equal(own[[0, 2]], shared)
 
@@ -125,3 +125,20 @@ def test_flat_starts_are_the_seeded_generators_jitter_bit_for_bit(rest_follow):
         plane[:, 2] = p0[2]
         plane += jitter[b] * np.random.default_rng(s).standard_normal((8, 3))
         np.testing.assert_array_equal(got[b], plane @ p.basis)
+
+
+def test_velocities_only_at_the_records_asked_for_are_the_full_records_rows():
+    p = SimParams(noise=True, settle_s=0.1)
+    drive = make_strategy("accel")
+    rec = np.array([0, 40, 64, 65, 200])
+    lanes = ([p] * 3, [drive] * 3, [1, 2, 3], 200, rec)
+    x, v = rollout_lanes(*lanes)
+    for precision in ("float64", "float32"):
+        full = rollout_lanes(*lanes, precision=precision)
+        xs, vs = rollout_lanes(*lanes, precision=precision, v_at=[3, 1])
+        np.testing.assert_array_equal(xs, full[0])
+        np.testing.assert_array_equal(vs, full[1][:, [3, 1]])
+    assert np.abs(v[:, 3] - v[:, 1]).max() > 1e-3  # the records differ
+    for bad in ([5], [-1], [1, 1]):
+        with pytest.raises(ConfigError, match="v_at"):
+            rollout_lanes(*lanes, v_at=bad)
