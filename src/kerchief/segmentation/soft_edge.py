@@ -39,16 +39,16 @@ def _local_mean(img: np.ndarray, where: np.ndarray, k: int) -> np.ndarray:
     return cv2.GaussianBlur(stack, (k, k), COLOUR_SIGMA_PX)
 
 
-def _band_masks(m8: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(band, sure cloth, sure background) as 0/1 uint8, what the reference's OpenCV
-    dilations and erosions give, on bit-packed rows (:mod:`.bitmorph`)."""
+def _band_words(m8: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(band, sure cloth, sure background) as bit-packed rows (:mod:`.bitmorph`; bits past
+    a row's end undefined), what the reference's OpenCV dilations and erosions give."""
     w = m8.shape[1]
     words = bitmorph.pack(m8)
     near, far = bitmorph.ellipse(2 * BAND_PX + 1), bitmorph.ellipse(2 * (BAND_PX + SURE_PX) + 1)
     band = bitmorph.morph(words, w, near, False) & ~bitmorph.morph(words, w, near, True)
     sure_fg = bitmorph.morph(words, w, far, True)
     sure_bg = ~bitmorph.morph(words, w, far, False)
-    return bitmorph.unpack(band, w), bitmorph.unpack(sure_fg, w), bitmorph.unpack(sure_bg, w)
+    return band, sure_fg, sure_bg
 
 
 Box = tuple[int, int, int, int]  # rows r0:r1, columns c0:c1 (half-open)
@@ -98,7 +98,7 @@ def edge_coverage_boxed(
     sub = out[box]
     sub[...] = m8
     img = color[box] if color.dtype == np.uint8 else color[box].astype(np.float32)
-    band, sure_fg, sure_bg = _band_masks(m8)  # the four masks from one bit-packed copy
+    band, sure_fg, sure_bg = _band_words(m8)  # read as bit words by the kernel
     from kerchief.metrics.gauss_kernel import gaussian_taps
     from kerchief.metrics.kernel_common import thread_buffer
     from kerchief.segmentation.soft_edge_kernel import CHANNELS, band_fractions

@@ -14,7 +14,8 @@ tap's eight sums as one 64-byte vector. Each sum is formed in the same order wit
 products as the reference's separable filter ``(g_t w) x == g_t (w x)`` for w in {0, 1}),
 so the fractions are those of the per-channel version before it, bit for bit.
 The masks (band, sure cloth, sure background) come from bit-packed morphology
-(:mod:`kerchief.segmentation.bitmorph`), OpenCV's bit for bit.
+(:mod:`kerchief.segmentation.bitmorph`), OpenCV's bit for bit, and are read here as those
+64-pixel words (no unpacked copies; a band row's empty words are skipped whole).
 tests/segmentation/test_soft_edge.py holds the two equal.
 """
 
@@ -26,22 +27,48 @@ import numpy as np
 CHANNELS = 8  # cloth r, g, b, weight; background r, g, b, weight
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _bit(row, c):
+    """Pixel c of a bit-packed row (:func:`kerchief.segmentation.bitmorph.pack`), 0/1 uint8."""
+    return np.uint8((row[c >> 6] >> np.uint64(c & 63)) & np.uint64(1))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _set_bits(row, w, cols):
+    """The columns < w whose bit is set in a bit-packed row, ascending, into cols; their
+    count. Empty words are skipped whole."""
+    n = 0
+    for i in range(row.size):
+        if row[i] == 0:
+            continue
+        for c in range(i * 64, min(i * 64 + 64, w)):
+            if _bit(row, c):
+                cols[n] = c
+                n += 1
+    return n
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def masked_planes(img, fg, bg, planes):
     """planes[r, c * 8 + q]: the colour times the cloth mask (q 0..2), the mask (3), the
-    colour times the background mask (4..6), the mask (7); img (h, w, 3), fg, bg 0/1."""
-    h, w = fg.shape
+    colour times the background mask (4..6), the mask (7); img (h, w, 3); fg, bg the
+    masks as bit-packed rows (h, ceil(w / 64)) uint64."""
+    h, w = img.shape[0], img.shape[1]
     for r in range(h):
-        row = planes[r]
-        for c in range(w):
-            f, b = fg[r, c], bg[r, c]
-            o = c * CHANNELS
-            for q in range(3):
-                x = img[r, c, q]
-                row[o + q] = x * f
-                row[o + 4 + q] = x * b
-            row[o + 3] = f
-            row[o + 7] = b
+        row, fr, bgr = planes[r], fg[r], bg[r]
+        for i in range(fr.size):
+            fw, bw = fr[i], bgr[i]  # a word's 64 pixels from two registers
+            for j in range(min(64, w - i * 64)):
+                c, sh = i * 64 + j, np.uint64(j)
+                f = np.uint8((fw >> sh) & np.uint64(1))
+                b = np.uint8((bw >> sh) & np.uint64(1))
+                o = c * CHANNELS
+                for q in range(3):
+                    x = img[r, c, q]
+                    row[o + q] = x * f
+                    row[o + 4 + q] = x * b
+                row[o + 3] = f
+                row[o + 7] = b
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -101,41 +128,36 @@ def _horizontal(acc, a, b, w, g, out):
 def band_fractions(img, band, fg, bg, g, min_contrast, out, planes, acc):
     """out[r, c] = the cloth's colour fraction at each band pixel where it can be read
     (both means defined, contrast above ``min_contrast``), clipped to [0, 1] (float32);
-    other pixels are left as they are. img (h, w, 3) the box's colour; band, fg, bg (h, w)
-    0/1; planes (h, w * 8) of img's type and acc (2 w * 8) float64 scratch."""
-    h, w = band.shape
+    other pixels are left as they are. img (h, w, 3) the box's colour; band, fg, bg the
+    masks as bit-packed rows (h, ceil(w / 64)) uint64; planes (h, w * 8) of img's type and
+    acc (2 w * 8) float64 scratch."""
+    h, w = img.shape[0], img.shape[1]
     k = g.size // 2
     masked_planes(img, fg, bg, planes)
     vert, sums = acc[: w * CHANNELS], acc[w * CHANNELS : 2 * w * CHANNELS]
+    cols = np.empty(w, np.int64)
     for r in range(h):
-        br = band[r]
-        # runs of columns within reach of a band pixel of this row
-        a, b = -1, -1
-        for c in range(w + 1):
-            if c < w and br[c]:
-                lo, hi = max(c - k, 0), min(c + k + 1, w)
-                if a < 0:
-                    a, b = lo, hi
-                elif lo <= b:
-                    b = hi
-                else:
-                    _vertical(planes, r, a, b, g, vert)
-                    a, b = lo, hi
-            elif c == w and a >= 0:
-                _vertical(planes, r, a, b, g, vert)
-        if a < 0:
+        n = _set_bits(band[r], w, cols)  # the band's pixels in this row, in order
+        if n == 0:
             continue
-        start = -1  # the band's runs in this row, blurred horizontally
-        for c in range(w + 1):
-            on = c < w and br[c]
-            if on and start < 0:
-                start = c
-            elif not on and start >= 0:
-                _horizontal(vert, start, c, w, g, sums)
-                start = -1
-        for c in range(w):
-            if not br[c]:
-                continue
+        # runs of columns within reach of a band pixel of this row
+        a, b = max(cols[0] - k, 0), min(cols[0] + k + 1, w)
+        for i in range(1, n):
+            lo, hi = max(cols[i] - k, 0), min(cols[i] + k + 1, w)
+            if lo <= b:
+                b = hi
+            else:
+                _vertical(planes, r, a, b, g, vert)
+                a, b = lo, hi
+        _vertical(planes, r, a, b, g, vert)
+        start = cols[0]  # the band's runs in this row, blurred horizontally
+        for i in range(1, n + 1):
+            if i == n or cols[i] != cols[i - 1] + 1:
+                _horizontal(vert, start, cols[i - 1] + 1, w, g, sums)
+                if i < n:
+                    start = cols[i]
+        for i in range(n):
+            c = cols[i]
             o = c * CHANNELS
             f_w, b_w = sums[o + 3], sums[o + 7]
             fs, bs = max(f_w, 1e-6), max(b_w, 1e-6)
