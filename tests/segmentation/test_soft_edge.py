@@ -100,3 +100,39 @@ def test_the_box_holds_every_covered_pixel():
     empty = np.zeros((40, 40), bool)
     got, box = edge_coverage_boxed(disc[:40, :40], empty)
     assert box == (0, 0, 0, 0) and not got.any()
+
+
+@pytest.mark.parametrize("width", [64, 100, 129])  # a whole word, a part word, one bit over
+def test_the_kernel_reads_mask_words_up_to_the_row_end(width):
+    """band_fractions takes the masks as bit-packed rows: bits past a row's end (the sure
+    background's are 1, being a complement) change nothing, and the fractions are the
+    NumPy reference's on a box of any width."""
+    from kerchief.metrics.gauss_kernel import gaussian_taps
+    from kerchief.segmentation import soft_edge as se
+    from kerchief.segmentation.soft_edge_kernel import CHANNELS, band_fractions
+
+    disc, cover = _disc(30.0, size=160)
+    img, mask = (
+        np.ascontiguousarray(disc[20:120, 10 : 10 + width]),
+        cover[20:120, 10 : 10 + width] > 0.5,
+    )
+    band, fg, bg = se._band_words(mask.astype(np.uint8))
+    if width % 64:  # the complement's tail bits are set
+        assert (bg[:, -1] >> np.uint64(63)).all()
+    outs = []
+    for tail in (False, True):  # the tails as they come, then every bit past the end flipped
+        words = [x.copy() for x in (band, fg, bg)]
+        if tail and width % 64:
+            past = ~((np.uint64(1) << np.uint64(width % 64)) - np.uint64(1))
+            for x in words:
+                x[:, -1] ^= past
+        out = mask.astype(np.float32)
+        h, w = mask.shape
+        planes, acc = np.empty((h, w * CHANNELS), np.uint8), np.empty(2 * w * CHANNELS)
+        band_fractions(img, *words, gaussian_taps(se.COLOUR_SIGMA_PX), se.MIN_CONTRAST, out,
+                       planes, acc)  # fmt: skip
+        outs.append(out)
+    ref = se._coverage_numpy(img, mask, (slice(0, mask.shape[0]), slice(0, mask.shape[1])))
+    np.testing.assert_array_equal(outs[0], ref)
+    np.testing.assert_array_equal(outs[1], ref)
+    assert ((ref > 0) & (ref < 1)).sum() > 10
