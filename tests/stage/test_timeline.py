@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from kerchief.capture.clock import RunningClock, fit_clock
+from kerchief.control.bulk_decode import decode_columns
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.wrist_log import decode_wrist_log, reference_at
 from kerchief.errors import ConfigError
@@ -95,7 +96,7 @@ def test_replaying_a_log_gives_what_pushing_it_live_gives(twin_messages):
     live.sim = IncrementalSimulator(live, SimParams(), seed=2, ensemble=2)
     replay = SessionTimeline()
     replay.sim = IncrementalSimulator(replay, SimParams(), seed=2, ensemble=2)
-    pull = replay_can(replay, iter(twin_messages))
+    pull = replay_can(replay, decode_columns(replay.protocol, twin_messages))
     t_first = round(twin_messages[0].timestamp * 1e9)
     frames = [t_first + k * 33_333_333 for k in range(1, 25)]
     sent = 0
@@ -111,7 +112,7 @@ def test_replaying_a_log_gives_what_pushing_it_live_gives(twin_messages):
         sa, sb = live.simulated_at(t), replay.simulated_at(t)
         assert sa[0] == sb[0] and np.array_equal(sa[1], sb[1])
     # the replay read only as far as the frames needed
-    assert replay.stats.frames < len(twin_messages)
+    assert replay._newest_msg_ns < round(twin_messages[-1].timestamp * 1e9)
 
 
 def test_live_waits_for_the_later_sample_and_gives_up_when_time_moves_on():

@@ -14,7 +14,7 @@ from kerchief.control.bulk_decode import decode_columns
 from kerchief.control.protocol import DecodeStats, WristProtocol
 from kerchief.sim import SimParams
 from kerchief.stage.simulate import IncrementalSimulator
-from kerchief.stage.timeline import SessionTimeline
+from kerchief.stage.timeline import SessionTimeline, replay_can
 from kerchief.twin.config import TwinConfig
 from kerchief.twin.run import TwinRun
 
@@ -116,3 +116,68 @@ def test_any_cut_into_batches_gives_the_same_timeline(twin_messages, motor_only)
     assert bulk.drive_t0_ns is not None and bulk.flag_counts["wrist_late"] > 0
     rows = bulk._motor if motor_only else bulk._encoder
     assert len(rows.t_ns) > 40 and rows.dropped == (0 if motor_only else 1)
+
+
+def _same_columns(a, b) -> bool:
+    """Two decodings equal: frames, times, ids, damaged-time counts and every role's value
+    and carried flag (a role no frame carries counts as absent)."""
+    if not (np.array_equal(a.t_ns, b.t_ns) and np.array_equal(a.frame_id, b.frame_id)):
+        return False
+    if a.bad_timestamps != b.bad_timestamps or a.messages != b.messages:
+        return False
+    roles = {r for c in (a, b) for r, has in c.carried.items() if has.any()}
+    for role in roles:
+        ca, cb = (c.carried.get(role, np.zeros(len(c), bool)) for c in (a, b))
+        if not np.array_equal(ca, cb):
+            return False
+        va, vb = a.values[role][ca], b.values[role][cb]
+        if not all(map(_same, va.tolist(), vb.tolist())):
+            return False
+    return True
+
+
+def test_a_window_of_the_decoded_log_is_what_decoding_its_messages_alone_gives(twin_messages):
+    """The recorded replay decodes the log once and pushes windows of it: each window must
+    be what decoding just those messages gives (the damaged ones skipped and counted in
+    the window they sit in), so the timeline sees what pushing the messages gave."""
+    protocol = WristProtocol()
+    messages = _damaged(twin_messages)
+    whole = decode_columns(protocol, messages)
+    assert whole.messages == len(messages) and whole.bad_timestamps == 1
+    rng = np.random.default_rng(1)
+    cuts = [0, *sorted(rng.choice(len(messages), 40, replace=False).tolist()), len(messages)]
+    cuts += [len(messages) + 50]  # a window past the end is empty
+    for lo, hi in zip(cuts, cuts[1:], strict=False):
+        alone = decode_columns(protocol, messages[lo:hi])
+        assert _same_columns(whole.window(lo, hi), alone), (lo, hi)
+    damaged_at = next(i for i, m in enumerate(messages) if math.isnan(m.timestamp))
+    assert whole.window(damaged_at, damaged_at + 1).bad_timestamps == 1
+    assert whole.window(0, damaged_at).bad_timestamps == 0
+
+
+def test_replaying_the_decoded_log_in_windows_gives_the_pushed_timeline(twin_messages):
+    """replay_can (windows of one decoding) against pushing the same messages in the same
+    chunks through push_batch: the same rows, counts, signals and simulator states."""
+    messages = _damaged(twin_messages)
+    chunk = 37
+    pushed = _fed(messages, list(range(chunk, len(messages), chunk)))
+    replayed = SessionTimeline()
+    replayed.sim = IncrementalSimulator(replayed, SimParams(), seed=3, ensemble=2)
+    pull = replay_can(replayed, decode_columns(replayed.protocol, messages), chunk=chunk)
+    pull(2**62)  # the whole log: no frame is ready before its end
+    assert replayed._ended
+    for attr in ("encoder_rows", "bad_timestamps", "drive_t0_ns", "_newest_msg_ns"):
+        assert getattr(replayed, attr) == getattr(pushed, attr), attr
+    for series in ("_encoder", "_motor", "_reference"):
+        a, b = getattr(pushed, series), getattr(replayed, series)
+        assert a.t_ns == b.t_ns and a.dropped == b.dropped
+        assert all(map(_same, np.ravel(a.values), np.ravel(b.values)))
+    t0 = round(twin_messages[0].timestamp * 1e9)
+    for t in [t0 + k * 33_333_333 for k in range(-1, 46)]:
+        (va, fa), (vb, fb) = pushed.signals_at(t), replayed.signals_at(t)
+        assert fa == fb and all(_same(va[c], vb[c]) for c in va), t
+        sa, sb = pushed.simulated_at(t), replayed.simulated_at(t)
+        assert (sa is None) == (sb is None)
+        if sa is not None:
+            assert sa[0] == sb[0] and np.array_equal(sa[1], sb[1])
+    assert replayed.problems() == pushed.problems()

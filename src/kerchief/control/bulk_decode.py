@@ -34,6 +34,11 @@ class CanColumns:
     values: dict[str, np.ndarray] = field(default_factory=dict)  # role -> float64, NaN absent
     carried: dict[str, np.ndarray] = field(default_factory=dict)  # role -> bool
     bad_timestamps: int = 0  # decoded frames dropped for a non-finite or out-of-range time
+    # where each frame, and each frame dropped for its time, stood among the messages decoded
+    # (so a decoded log can be replayed a few messages at a time: :meth:`window`)
+    at: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    bad_at: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    messages: int = 0  # how many messages were decoded
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -43,7 +48,21 @@ class CanColumns:
         return CanColumns(self.t_ns[rows], self.frame_id[rows],
                           {r: v[rows] for r, v in self.values.items()},
                           {r: c[rows] for r, c in self.carried.items()},
-                          self.bad_timestamps)  # fmt: skip
+                          self.bad_timestamps, self.at[rows], self.bad_at,
+                          self.messages)  # fmt: skip
+
+    def window(self, lo: int, hi: int) -> CanColumns:
+        """What decoding only messages ``lo:hi`` gives (the frames in file order): the same
+        frames, numbers and damaged-timestamp count, without decoding them again."""
+        a, b = np.searchsorted(self.at, [lo, hi])
+        bad = np.searchsorted(self.bad_at, [lo, hi])
+        rows = slice(int(a), int(b))
+        return CanColumns(self.t_ns[rows], self.frame_id[rows],
+                          {r: v[rows] for r, v in self.values.items()},
+                          {r: c[rows] for r, c in self.carried.items()},
+                          int(bad[1] - bad[0]), self.at[rows] - lo,
+                          self.bad_at[bad[0] : bad[1]] - lo,
+                          max(0, min(hi, self.messages) - lo))  # fmt: skip
 
 
 def _raw_frames(messages: Iterable[can.Message]):
@@ -125,7 +144,9 @@ def decode_columns(
     t_ns = np.rint(t_s[good] * 1e9).astype(np.int64)
     where = np.full(len(ts), -1, dtype=np.int64)
     where[kept[good]] = np.arange(int(good.sum()))
-    out = CanColumns(t_ns, ids[kept[good]], bad_timestamps=int((~good).sum()))
+    out = CanColumns(t_ns, ids[kept[good]], bad_timestamps=int((~good).sum()),
+                     at=kept[good].astype(np.int64), bad_at=kept[~good].astype(np.int64),
+                     messages=len(ts))  # fmt: skip
     for rows, values in by_row:
         dest = where[rows]
         take = dest >= 0

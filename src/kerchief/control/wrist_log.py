@@ -29,7 +29,7 @@ import can
 import numpy as np
 
 from kerchief.control import can_rows
-from kerchief.control.bulk_decode import decode_columns
+from kerchief.control.bulk_decode import CanColumns, decode_columns
 from kerchief.control.kinematics import (
     fingertip_position_m,
     joint_angles_from_tendons,
@@ -95,12 +95,23 @@ def decode_wrist_log(
     rows: str = "encoder",
 ) -> WristLog:
     """Columns of the wrist log from a message sequence; unknown ids and bad lengths counted."""
+    stats = DecodeStats()
+    cols = decode_columns(protocol or WristProtocol(), messages, stats)
+    return wrist_log_from_columns(cols, stats, geometry, motor_zero_rev, rows)
+
+
+def wrist_log_from_columns(
+    cols: CanColumns,
+    stats: DecodeStats,
+    geometry: WristGeometry | None = None,
+    motor_zero_rev: tuple[float, float] = (0.0, 0.0),
+    rows: str = "encoder",
+) -> WristLog:
+    """:func:`decode_wrist_log` of frames decoded already (:func:`decode_columns`, in file
+    order; ``stats`` its counts): a session decodes its log once, for this and the replay."""
     if rows not in ("encoder", "all"):
         raise DataError(f"rows must be 'encoder' or 'all', got {rows!r}")
-    proto = protocol or WristProtocol()
     g = geometry or WristGeometry()
-    stats = DecodeStats()
-    cols = decode_columns(proto, messages, stats)  # the frames kept, in file order
     backwards = int(np.count_nonzero(np.diff(cols.t_ns) < 0))
     if backwards:  # "latest value before a frame" means by time, not by file position
         cols = cols.take(np.argsort(cols.t_ns, kind="stable"))

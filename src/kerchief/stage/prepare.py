@@ -20,8 +20,10 @@ import numpy as np
 from kerchief.capture.clock import ClockFit, fit_clock, frame_timing
 from kerchief.capture.rig import session_protocol
 from kerchief.capture.session_reader import SessionReader
+from kerchief.control.bulk_decode import CanColumns, decode_columns
 from kerchief.control.kinematics import fingertip_position_m
-from kerchief.control.wrist_log import WristLog, decode_wrist_log
+from kerchief.control.protocol import DecodeStats, WristProtocol
+from kerchief.control.wrist_log import WristLog, wrist_log_from_columns
 from kerchief.errors import DataError
 from kerchief.segmentation import Segmenter
 from kerchief.stage.measure import Calibration, measure_frames, prefetch
@@ -58,6 +60,7 @@ class PreparedSession:
     wrist_problems: list[str] = field(default_factory=list)
     sim_model: dict | None = None
     timeline: SessionTimeline | None = None  # the one a RecordedContext replayed into
+    can_columns: CanColumns | None = None  # can.blf decoded, file order: what the replay feeds
 
     @property
     def drive_t0_ns(self) -> int | None:
@@ -80,7 +83,10 @@ def _decode_wrist(p: PreparedSession) -> tuple[WristLog | None, list]:
     per-frame values come from the timeline)."""
     if not p.reader.can_path.exists():
         return None, ["no can.blf in the session: no commands, encoders or simulator comparison"]
-    log = decode_wrist_log(p.reader.can_messages(), protocol=p.protocol, geometry=p.geometry)
+    # the one pass over the file: the replay pushes windows of these columns
+    stats = DecodeStats()
+    p.can_columns = decode_columns(p.protocol or WristProtocol(), p.reader.can_messages(), stats)
+    log = wrist_log_from_columns(p.can_columns, stats, geometry=p.geometry)
     problems = []
     stats = log.stats.as_dict()
     if log.stats.unknown_frames:
@@ -181,8 +187,7 @@ class RecordedContext:
             timeline.end_can()
             self._pull = lambda t_ns: None
         else:
-            messages = iter(prepared.reader.can_messages())
-            self._pull = replay_can(timeline, messages, chunk=chunk)
+            self._pull = replay_can(timeline, prepared.can_columns, chunk=chunk)
 
     def time_ns(self, frame: Frame) -> int | None:
         return self.times.get(frame.index)

@@ -24,11 +24,10 @@ from the same object with the same rules, so the same frame gives the same numbe
 from __future__ import annotations
 
 import bisect
-import itertools
 import math
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from typing import Any
 
 import can
@@ -123,7 +122,11 @@ class SessionTimeline:
     def push_batch(self, messages: Iterable[can.Message]) -> None:
         """Feed frames in arrival order: one from a bus reader, the frames of a control
         step, or a whole recorded log at once; the same rows whichever way it is cut."""
-        cols = decode_columns(self.protocol, messages, self.stats)
+        self.push_decoded(decode_columns(self.protocol, messages, self.stats))
+
+    def push_decoded(self, cols: CanColumns) -> None:
+        """Feed frames decoded already (:func:`decode_columns` with this timeline's protocol,
+        in arrival order): a recorded log decoded once, replayed a window at a time."""
         with self._cond:
             self._push_columns(cols)
             self._cond.notify_all()
@@ -339,19 +342,22 @@ class SessionTimeline:
         return out
 
 
-def replay_can(timeline: SessionTimeline, messages: Iterator[can.Message], chunk: int = 1):
-    """A puller for a recorded log: ``pull(t_ns)`` feeds messages (in file order, ``chunk``
-    at a time) until the timeline is ready for a frame at ``t_ns`` or the log ends: only as
-    far as the frame needs, as live would have it (a chunk reads ahead at most ``chunk``
-    messages; every cut of the log gives the same rows)."""
+def replay_can(timeline: SessionTimeline, log: CanColumns, chunk: int = 1):
+    """A puller for a recorded log decoded once (:func:`decode_columns`, file order):
+    ``pull(t_ns)`` feeds its frames (``chunk`` messages of the file at a time, each window
+    what decoding those messages alone gives) until the timeline is ready for a frame at
+    ``t_ns`` or the log ends: only as far as the frame needs, as live would have it (a
+    chunk reads ahead at most ``chunk`` messages; every cut of the log gives the same rows)."""
+    sent = 0
 
     def pull(t_ns: int) -> None:
+        nonlocal sent
         while not timeline.ready_for(t_ns):
-            batch = list(itertools.islice(messages, chunk))
-            if not batch:
+            if sent >= log.messages:
                 timeline.end_can()
                 return
-            timeline.push_batch(batch)
+            timeline.push_decoded(log.window(sent, sent + chunk))
+            sent += chunk
 
     return pull
 
