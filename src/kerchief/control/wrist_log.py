@@ -285,8 +285,10 @@ def row_angles(
 def fingertip_columns(signals: dict[str, float], geometry: WristGeometry) -> dict[str, float]:
     """The metrics table's fingertip columns (base frame, m) and their distance (mm), from
     the commanded and measured joint angles at a frame."""
-    cmd = fingertip_position_m(signals["cmd_alpha_rad"], signals["cmd_beta_rad"], geometry)
-    meas = fingertip_position_m(signals["meas_alpha_rad"], signals["meas_beta_rad"], geometry)
+    # both in one call (per frame, the call's overhead is what costs): the same numbers
+    alpha = np.array([signals["cmd_alpha_rad"], signals["meas_alpha_rad"]], dtype=float)
+    beta = np.array([signals["cmd_beta_rad"], signals["meas_beta_rad"]], dtype=float)
+    cmd, meas = fingertip_position_m(alpha, beta, geometry)
     out = {}
     for k, axis in enumerate("xyz"):
         out[f"cmd_tip_{axis}_m"] = float(cmd[k])

@@ -32,11 +32,11 @@ from kerchief.stage.sim_model import session_sim_params as _sim_params
 from kerchief.stage.timeline import SessionTimeline, replay_can, session_timeline
 from kerchief.types import Frame, FrameRecord, Intrinsics, SessionContext, WristGeometry
 
-# CAN messages a recorded session's replay decodes at once: with read-ahead (process) ~0.25 s
-# of the twin's log, the bulk decoder's fixed cost spread thin (~6 ms a push, in the context's
-# thread); a paced replay (live --replay) about one frame's worth, so no frame's latency
-# carries a large push
-REPLAY_CHUNK = 512
+# CAN messages a recorded session's replay pushes at once (the log is decoded once, in
+# prepare_session): with read-ahead (process) ~1 s of the twin's log, a push's fixed cost
+# (~1.7 ms, in the context's thread) spread thin; a paced replay (live --replay) about one
+# frame's worth, so no frame's latency carries a large push
+REPLAY_CHUNK = 2048
 PACED_REPLAY_CHUNK = 96
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numba as nb
 import numpy as np
 
 from kerchief.errors import ConfigError
@@ -16,7 +17,7 @@ from kerchief.sim import (
 )
 from kerchief.sim.batch import rollout_lanes
 from kerchief.sim.drive import sample_drive
-from kerchief.sim.kernel_numba import collision_pairs
+from kerchief.sim.kernel_numba import collision_pairs, integrate_one
 from kerchief.sim.rollout import n_substeps_for, record_indices
 from kerchief.sim.unfolding import particle_unfolding
 
@@ -155,35 +156,35 @@ class IncrementalSimulator:
         self.backend = backend
         g = timeline.geometry
         self._z0_m = g.d_m + g.fingertip_offset_m
-        self._xs: list[np.ndarray] = []
-        self._vs: list[np.ndarray] = []
+        self._xs: np.ndarray | None = None  # (members, 8, 3) positions, one row a member
+        self._vs: np.ndarray | None = None
         self.t_ns: int | None = None  # time of the current state
         self.t0_ns: int | None = None
         self.contact_m: np.ndarray | None = None
         self.history_t_ns: list[int] = []  # per advanced frame: time and member unfolding
         self.history_members: list[np.ndarray] = []
-        self._unfolding_cache: np.ndarray | None = None  # of the current state
+        self._unfolding_cache: tuple[np.ndarray, float] | None = None  # of the current state
         self._pairs = collision_pairs(self.params)  # once, not per member and frame
 
-    def _member_unfolding(self) -> np.ndarray:
-        # once per state, all members in one call: a frame asks for it three times
+    def _member_unfolding(self) -> tuple[np.ndarray, float]:
+        # once per state, all members in one call, with their median: a frame asks thrice
         if self._unfolding_cache is None:
             p = self.params
-            u = particle_unfolding(np.stack(self._xs), p.basis, p.unfolded_area_m2)
-            self._unfolding_cache = np.asarray(u, dtype=float)
+            u = np.asarray(particle_unfolding(self._xs, p.basis, p.unfolded_area_m2), float)
+            self._unfolding_cache = u, float(np.median(u))
         return self._unfolding_cache
 
     @property
     def positions_m(self) -> np.ndarray | None:
-        if not self._xs:
+        if self._xs is None:
             return None
-        u = self._member_unfolding()
-        return self._xs[int(np.argmin(np.abs(u - np.median(u))))].copy()
+        u, median = self._member_unfolding()
+        return self._xs[int(np.argmin(np.abs(u - median)))].copy()
 
     def unfolding(self) -> float:
-        if not self._xs:
+        if self._xs is None:
             return float("nan")
-        return float(np.median(self._member_unfolding()))
+        return self._member_unfolding()[1]
 
     def final_unfolding(self) -> list[float]:
         """Every member's mean unfolding over the last second of advanced frames."""
@@ -198,10 +199,9 @@ class IncrementalSimulator:
 
         self.t0_ns = self.t_ns = int(t0_ns)
         start = SampledDrive.from_arrays([0.0, 1.0], np.repeat(plane0[None], 2, axis=0))
-        for seed in self.seeds:
-            x, v = initial_state(self.params, start, seed, self.backend)
-            self._xs.append(np.array(x))
-            self._vs.append(np.array(v))
+        states = [initial_state(self.params, start, seed, self.backend) for seed in self.seeds]
+        self._xs = np.array([x for x, _ in states])
+        self._vs = np.array([v for _, v in states])
         self._unfolding_cache = None
         self.contact_m = plane0 @ self.params.basis
 
@@ -209,7 +209,6 @@ class IncrementalSimulator:
         """Integrate up to ``t_ns``; False while no command has come yet."""
         from kerchief.sim.drive import sample_drive
         from kerchief.sim.kernel_numba import pack_params
-        from kerchief.sim.rollout import run_kernel
 
         since = self.t_ns if self.t_ns is not None else -(2**62)
         t, tips = self.timeline.commanded_path(since, int(t_ns))
@@ -220,7 +219,7 @@ class IncrementalSimulator:
         if t.size == 1:  # one sample: hold it
             t = np.array([t[0], t[0] + 1], dtype=np.int64)
             plane = np.repeat(plane, 2, axis=0)
-        if not self._xs:
+        if self._xs is None:
             self._start(plane[0], int(t[0]))
         dt_s = (int(t_ns) - self.t_ns) * 1e-9
         if dt_s > 0:
@@ -230,13 +229,38 @@ class IncrementalSimulator:
             drive = SampledDrive.from_arrays((t - self.t0_ns) * 1e-9, plane)
             t_prev_s = (self.t_ns - self.t0_ns) * 1e-9
             arrays = sample_drive(p, drive, t_prev_s, n_sub, noise=False, substep_s=h)
-            prm = pack_params(p, h)
-            rec = np.array([n_sub])
-            for x, v in zip(self._xs, self._vs, strict=True):
-                run_kernel(p, x, v, arrays, rec, backend=self.backend, prm=prm, pairs=self._pairs)
+            self._integrate(arrays, pack_params(p, h), np.array([n_sub]))
             self._unfolding_cache = None
             self.t_ns = int(t_ns)
             self.contact_m = np.asarray(arrays.contact_m[-1], float).copy()
         self.history_t_ns.append(int(t_ns))
-        self.history_members.append(self._member_unfolding())
+        self.history_members.append(self._member_unfolding()[0])
         return True
+
+    def _integrate(self, arrays: Any, prm: np.ndarray, rec: np.ndarray) -> None:
+        """Every member through ``arrays`` in place: one compiled call for all of them
+        (the same per-member kernel, so the same numbers as calling it member by member)."""
+        from kerchief.sim.rollout import run_kernel
+
+        if self.backend != "numba":
+            for x, v in zip(self._xs, self._vs, strict=True):
+                run_kernel(self.params, x, v, arrays, rec, backend=self.backend, prm=prm,
+                           pairs=self._pairs)  # fmt: skip
+            return
+        p = self.params
+        si, sj, rest = p.springs
+        out = np.empty((len(self._xs), rec.size, *self._xs.shape[1:]))
+        integrate_members(self._xs, self._vs, arrays.contact_m, arrays.rest_radius_m,
+                          arrays.xi_rand, prm, si, sj, rest, p.material_xy_m, *self._pairs,
+                          rec, out, np.empty_like(out))  # fmt: skip
+
+
+@nb.njit(cache=True)
+def integrate_members(xs, vs, d, e, xi_rand, prm, si, sj, rest, mat, pp, pa, pb, rec_idx,
+                      out_x, out_v):  # fmt: skip
+    """``integrate_one`` for each member b of (xs[b], vs[b]) on one drive, serially: one
+    call for the ensemble instead of one each (``integrate_many`` fans lanes out over
+    threads, for a few dozen sub-steps a frame not worth the threads' wake-up)."""
+    for b in range(xs.shape[0]):
+        integrate_one(xs[b], vs[b], d, e, xi_rand, prm, si, sj, rest, mat, pp, pa, pb,
+                      rec_idx, out_x[b], out_v[b])  # fmt: skip
