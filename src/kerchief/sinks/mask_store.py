@@ -13,6 +13,8 @@ into place only at :meth:`MaskWriter.close`: until then the old masks stay whole
 killed run leaves the old folder plus a staging folder the next writer removes.
 :meth:`MaskWriter.abort` discards the new masks. Within the staging folder every file is
 written to a temp name and renamed, and ``masks.json`` is rewritten after each chunk.
+Chunks are packed, compressed and written by one writer thread, in order, while the
+caller adds the next masks.
 This module does file I/O on a folder it is given; it knows nothing about sessions.
 """
 
@@ -22,6 +24,7 @@ import json
 import os
 import shutil
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +60,8 @@ class MaskWriter:
         self._index: list[int] = []
         self._t_ns: list[int] = []
         self._masks: list[np.ndarray] = []
+        self._pool: ThreadPoolExecutor | None = None  # the chunk writer, from the first chunk
+        self._pending: Future | None = None
         if self.target.exists() and not self.target.is_dir():
             raise DataError(f"{self.target}: exists and is not a folder")
         self.target.parent.mkdir(parents=True, exist_ok=True)
@@ -80,23 +85,42 @@ class MaskWriter:
         if len(self._masks) >= self.chunk_frames:
             self._flush()
 
+    def flush(self) -> None:
+        """Start writing the masks added so far as a chunk (:meth:`close` waits for it):
+        after the last frame, so the caller's remaining work overlaps the compression."""
+        self._flush()
+
     def _flush(self) -> None:
+        """Hand the chunk to the writer thread (packing and compressing ~100 masks is ~0.1 s
+        of zlib, which releases the GIL: the caller goes on with the next frames). One
+        chunk at a time: the previous one is waited for first (its error raised here)."""
+        self._wait()
         if not self._masks:
             return
-        stack = np.stack(self._masks)
-        name = f"chunk-{len(self.chunks):06d}.npz"
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kerchief-masks")
+        chunk = (self._index, self._t_ns, self._masks)
+        self._index, self._t_ns, self._masks = [], [], []
+        self._pending = self._pool.submit(self._write_chunk, *chunk)
 
+    def _wait(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def _write_chunk(self, index: list[int], t_ns: list[int], masks: list[np.ndarray]) -> None:
+        stack = np.stack(masks)
+        name = f"chunk-{len(self.chunks):06d}.npz"
         with atomic_path(self.folder / name) as path, open(path, "wb") as f:
             np.savez_compressed(
                 f,
-                index=np.asarray(self._index, np.int64),
-                t_ns=np.asarray(self._t_ns, np.int64),
+                index=np.asarray(index, np.int64),
+                t_ns=np.asarray(t_ns, np.int64),
                 bits=np.packbits(stack, axis=None),
                 shape=np.asarray(stack.shape, np.int64),
             )
         self.chunks.append(name)
-        self.frames += len(self._masks)
-        self._index, self._t_ns, self._masks = [], [], []
+        self.frames += len(masks)
         self._write_manifest(complete=False)
 
     def _write_manifest(self, complete: bool) -> None:
@@ -117,7 +141,11 @@ class MaskWriter:
         """Write the last chunk and swap the new folder in place of the old one."""
         if self._done:
             return
-        self._flush()
+        try:
+            self._flush()
+            self._wait()
+        finally:
+            self._stop_writer()
         self._write_manifest(complete=True)
         swap_dir(self.folder, self.target)
         self._done = True
@@ -126,7 +154,14 @@ class MaskWriter:
         """Discard the masks written so far; the old folder stays as it was."""
         if not self._done:
             self._done = True
+            self._stop_writer()  # a chunk still being written finishes first
             shutil.rmtree(self.folder, ignore_errors=True)
+
+    def _stop_writer(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        self._pending = None
 
 
 def read_mask_manifest(folder: str | os.PathLike) -> dict:
