@@ -233,11 +233,13 @@ def open_log_reader(path: str | os.PathLike):
         raise DataError(f"{path.name}: unreadable CAN log ({type(err).__name__}: {err})") from None
 
 
-def iter_log(path: str | os.PathLike, result: CanReadResult):
+def iter_log(path: str | os.PathLike, result: CanReadResult, *, arrays: bool = False):
     """Yield messages of a log; damaged parts are skipped and counted in ``result.problems``.
 
     A file that cannot be a log at all (missing, empty, not the format its name says)
-    raises DataError before anything is yielded.
+    raises DataError before anything is yielded. ``arrays`` (BLF only): the same messages
+    as :class:`~kerchief.control.bulk_decode.RawFrames`, a container at a time (no
+    python-can Message objects: what decoding a whole log wants).
     """
     path = Path(path)
     if not path.exists():
@@ -245,16 +247,27 @@ def iter_log(path: str | os.PathLike, result: CanReadResult):
     if not path.is_file():
         raise DataError(f"{path}: not a regular file")
     suffix = path.suffix.lower()
+    if arrays and suffix != ".blf":
+        raise ConfigError(f"{path}: only a BLF log is read as arrays")
     if suffix == ".blf":
         check_blf_header(path)
         _check_blf_size(path, result)
-        messages = _iter_reader(BoundedBLFReader(path), path, result)
+        reader = BoundedBLFReader(path)
+        messages = _iter_reader(reader, path, result, reader.frames() if arrays else None)
     elif suffix in TEXT_READERS:
         kwargs = {"relative_timestamp": False} if suffix == ".asc" else {}
         messages = iter_text_log(path, result.problems.add, **kwargs)
     else:
         messages = _iter_reader(open_log_reader(path), path, result)
     for msg in messages:
+        if arrays:  # a batch of frames
+            if len(msg):
+                result.count += len(msg)
+                if result.first_t_s is None:
+                    result.first_t_s = float(msg.t_s[0])
+                result.last_t_s = float(msg.t_s[-1])
+            yield msg
+            continue
         result.count += 1
         if result.first_t_s is None:
             result.first_t_s = msg.timestamp
@@ -262,10 +275,11 @@ def iter_log(path: str | os.PathLike, result: CanReadResult):
         yield msg
 
 
-def _iter_reader(reader, path: Path, result: CanReadResult):
-    """A python-can reader's messages; an error ends them with a counted problem."""
+def _iter_reader(reader, path: Path, result: CanReadResult, items=None):
+    """A python-can reader's messages (or ``items``, what it yields otherwise); an error
+    ends them with a counted problem."""
     try:
-        it = iter(reader)
+        it = iter(reader if items is None else items)
         while True:
             try:
                 msg = next(it)
@@ -376,15 +390,15 @@ def _has_messages(blf_path: Path) -> bool:
     return next(read_blf(blf_path, result), None) is not None
 
 
-def read_blf(path: str | os.PathLike, result: CanReadResult | None = None):
+def read_blf(path: str | os.PathLike, result: CanReadResult | None = None, *, arrays: bool = False):
     """Stream messages of a session's BLF file (absent file -> nothing). A file that is no
     readable BLF at all (empty after a crash, random) is a counted problem, not an error:
-    the session still opens, without CAN messages."""
+    the session still opens, without CAN messages. ``arrays``: as :func:`iter_log`."""
     result = result if result is not None else CanReadResult()
     if not Path(path).exists():
         return
     try:
-        messages = iter_log(path, result)
+        messages = iter_log(path, result, arrays=arrays)
         first = next(messages, None)
     except (DataError, OSError) as err:  # OSError: no read permission, an I/O error
         why = err if isinstance(err, DataError) else f"{Path(path).name}: {err.strerror or err}"

@@ -20,8 +20,10 @@ from pathlib import Path
 from typing import BinaryIO
 
 import can
+import numpy as np
 from can.io import blf
 
+from kerchief.control.bulk_decode import RawFrames
 from kerchief.errors import DataError
 
 MAX_LINE_BYTES = 64 * 1024
@@ -194,9 +196,39 @@ def check_blf_header(path: Path) -> None:
 
 
 class BoundedBLFReader(can.BLFReader):
-    """python-can's BLF reader with object, container and inflated sizes capped."""
+    """python-can's BLF reader with object, container and inflated sizes capped;
+    :meth:`frames` reads the same messages as arrays, a container at a time."""
 
     def __iter__(self) -> Iterator[can.Message]:
+        for inflated in self._containers():
+            yield from self._parse_container(inflated)
+        self.stop()
+
+    def frames(self) -> Iterator[RawFrames]:
+        """What iterating gives, as :class:`RawFrames` per container (the frames the
+        messages before an error held come out before it is raised). A container of
+        classic CAN messages is read straight into arrays; any other python-can reads."""
+        for inflated in self._containers():
+            data = self._joined(inflated, check=False)
+            fast = _classic_frames(data, self.start_timestamp)  # sizes checked there
+            if fast is not None:
+                frames, self._pos = fast
+                self._tail = data[self._pos :]
+                yield frames
+                continue
+            got: list[can.Message] = []
+            try:
+                with contextlib.suppress(struct.error):
+                    got.extend(self._parse_data(data))
+            except Exception:
+                yield RawFrames.of(got)
+                raise
+            self._tail = data[self._pos :]
+            yield RawFrames.of(got)
+        self.stop()
+
+    def _containers(self) -> Iterator[bytes]:
+        """The inflated data of each log container, in file order."""
         base = blf.OBJ_HEADER_BASE_STRUCT
         while True:
             offset = self.file.tell()
@@ -219,7 +251,7 @@ class BoundedBLFReader(can.BLFReader):
             method, _ = blf.LOG_CONTAINER_STRUCT.unpack_from(obj_data)
             payload = obj_data[blf.LOG_CONTAINER_STRUCT.size :]
             if method == blf.NO_COMPRESSION:
-                inflated = payload
+                yield payload
             elif method == blf.ZLIB_DEFLATE:
                 z = zlib.decompressobj()
                 inflated = z.decompress(payload, MAX_BLF_CONTAINER_BYTES)
@@ -228,27 +260,112 @@ class BoundedBLFReader(can.BLFReader):
                         f"container at byte {offset} inflates beyond "
                         f"{MAX_BLF_CONTAINER_BYTES >> 20} MiB"
                     )
-            else:
-                continue  # unknown compression: python-can skips it too
-            yield from self._parse_container(inflated)
-        self.stop()
+                yield inflated
+            # else: unknown compression: python-can skips it too
 
-    def _parse_container(self, data: bytes) -> Iterator[can.Message]:
+    def _joined(self, data: bytes, check: bool = True) -> bytes:
+        """A container's data after what the last one left (an object spanning both);
+        ``check``: its objects' sizes checked (:func:`_classic_frames` checks them itself)."""
         if self._tail:
             data = b"".join((self._tail, data))
         if len(data) > 2 * MAX_BLF_CONTAINER_BYTES:
             raise blf.BLFParseError("an object spans more than two containers")
-        _check_objects(data)
+        if check:
+            _check_objects(data)
+        return data
+
+    def _parse_container(self, data: bytes) -> Iterator[can.Message]:
+        data = self._joined(data)
         with contextlib.suppress(struct.error):  # the rest continues in the next container
             yield from self._parse_data(data)
         self._tail = data[self._pos :]
 
 
-def _check_objects(data: bytes) -> None:
-    """Walk the objects of an inflated container: every size must move the reader on
-    (python-can's loop spins forever on an object of size 0)."""
+# a classic CAN message object with a version 1 header, as python-can reads it: the object
+# header (16 bytes), the v1 header (flags, client, version, timestamp) and CAN_MSG_STRUCT
+_CLASSIC = np.dtype([("lobj", "S4"), ("header_size", "<u2"), ("header_version", "<u2"),
+                     ("size", "<u4"), ("type", "<u4"), ("time_flags", "<u4"),
+                     ("client", "<u2"), ("object_version", "<u2"), ("time", "<u8"),
+                     ("channel", "<u2"), ("flags", "u1"), ("dlc", "u1"), ("id", "<u4"),
+                     ("data", "V8")])  # fmt: skip
+_CLASSIC_TYPES = (blf.CAN_MESSAGE, blf.CAN_MESSAGE2)
+_HEADER = np.dtype(_CLASSIC.descr[:5])  # the object header alone (16 bytes)
+
+
+def _regular_run(data: bytes, buf: np.ndarray) -> np.ndarray:
+    """Starts of the leading objects of a container that sit back to back with the first
+    one's size, each a classic CAN message with a v1 header (checked in one pass): where
+    python-can's walk would find them, since each begins with "LOBJ" where the last ends."""
+    head = _CLASSIC.itemsize
+    if len(data) < head or data[:4] != b"LOBJ":
+        return np.zeros(0, np.int64)
+    size = int(blf.OBJ_HEADER_BASE_STRUCT.unpack_from(data, 0)[3])
+    if not head <= size <= MAX_BLF_OBJECT_BYTES:
+        return np.zeros(0, np.int64)
+    at = np.arange(len(data) // size, dtype=np.int64) * size
+    obj = np.ascontiguousarray(buf[at[:, None] + np.arange(_HEADER.itemsize)])
+    obj = obj.view(_HEADER).ravel()
+    ok = (obj["lobj"] == b"LOBJ") & (obj["header_version"] == 1) & (obj["size"] == size)
+    ok &= np.isin(obj["type"], _CLASSIC_TYPES)
+    return at if ok.all() else at[: int(np.argmin(ok))]
+
+
+def _classic_frames(data: bytes, start_timestamp: float) -> tuple[RawFrames, int] | None:
+    """The frames of an inflated container holding only classic CAN messages with v1
+    headers, as python-can's ``_parse_data`` reads them, and where the objects it reads
+    end (the rest waits for the next container); None for anything else (python-can
+    reads that container)."""
+    header = blf.OBJ_HEADER_BASE_STRUCT
+    buf = np.frombuffer(data, np.uint8)
+    pos, end = 0, len(data)
+    run = _regular_run(data, buf)  # the usual container: equal objects back to back
+    starts: list[int] = run.tolist()
+    if starts:
+        pos = starts[-1] + int(header.unpack_from(data, starts[-1])[3])
+    _check_objects(data, pos)  # the run's sizes are checked; python-can may read the rest
+    while True:  # python-can's walk: the next "LOBJ" within 8 bytes, whole objects only
+        at = data.find(b"LOBJ", pos, pos + 8)
+        if at < 0:
+            if pos + 8 > end:
+                break
+            return None  # python-can raises "could not find next object"
+        if at + header.size > end:
+            break
+        _, _, version, size, kind = header.unpack_from(data, at)
+        if at + size > end:
+            break
+        if kind not in _CLASSIC_TYPES or version != 1 or size < _CLASSIC.itemsize:
+            return None
+        starts.append(at)
+        pos = at + size
+    at = np.array(starts, dtype=np.int64)
+    rows = (
+        buf[at[:, None] + np.arange(_CLASSIC.itemsize)]
+        if starts
+        else np.zeros((0, _CLASSIC.itemsize), np.uint8)
+    )
+    obj = np.ascontiguousarray(rows).view(_CLASSIC).ravel()
+    ticks = obj["time"]
+    if np.any(ticks >= 1 << 53):  # beyond float64's integers: python-can's Decimal path
+        return None
+    # python-can: float(Decimal(ticks) * 1e-5 or 1e-9) + start: the exact product rounded,
+    # which is IEEE's division of the (exact) float ticks by 1e5 or 1e9
+    per_s = np.where(obj["time_flags"] == 1, 1e5, 1e9)
+    t_s = ticks.astype(float) / per_s + start_timestamp
+    dlc = obj["dlc"].astype(np.int64)
+    n = np.minimum(dlc, 8)
+    # data[:dlc] zero-padded: the bytes past the DLC cleared
+    keep = np.where(n >= 8, ~np.uint64(0), (np.uint64(1) << (8 * n).astype(np.uint64)) - 1)
+    word = obj["data"].copy().view("<u8").ravel() & keep
+    ids = (obj["id"] & 0x1FFFFFFF).astype(np.int64)
+    remote = (obj["flags"] & blf.REMOTE_FLAG) != 0
+    return RawFrames(t_s, ids, dlc, n, remote, word), pos
+
+
+def _check_objects(data: bytes, pos: int = 0) -> None:
+    """Walk the objects of an inflated container (from ``pos``, where one starts): every
+    size must move the reader on (python-can's loop spins forever on an object of size 0)."""
     base = blf.OBJ_HEADER_BASE_STRUCT
-    pos = 0
     while pos + base.size <= len(data):
         at = data.find(b"LOBJ", pos, pos + 8)
         if at < 0:

@@ -20,6 +20,7 @@ from kerchief.capture.can_io import CAN_LOG_NAME, CanReadResult, read_blf
 from kerchief.capture.manifest import MANIFEST_NAME, SessionManifest, read_manifest
 from kerchief.capture.problems import Problems
 from kerchief.capture.session_writer import DERIVED_DIR, INDEX_COLUMNS, INDEX_NAME
+from kerchief.control.bulk_decode import RawFrames
 from kerchief.errors import SessionError
 from kerchief.fileio.safe_io import (
     MAX_IMAGE_PIXELS,
@@ -220,6 +221,31 @@ class SessionReader:
                 )
             last = msg.timestamp
             yield msg
+
+    def can_frames(self) -> RawFrames:
+        """What :meth:`can_messages` yields, as arrays: the whole log, read a container at
+        a time without python-can Message objects, the same counts and problems."""
+        self.can_result.count = 0
+        outside = self.guard.problem(CAN_LOG_NAME)
+        if outside:
+            self.problems.add("path_outside_session", f"{outside}; no CAN messages read")
+            return RawFrames.joined([])
+        parts, seen = [], 0
+        for part in read_blf(self.can_path, self.can_result, arrays=True):
+            # each message before the one ahead of it, counted as the batch streams past (so
+            # among the other problems where can_messages puts it), in its words
+            t = np.concatenate([parts[-1].t_s[-1:], part.t_s]) if parts else part.t_s
+            first = seen - (len(t) - len(part))
+            for k in np.flatnonzero(t[1:] < t[:-1]).tolist():
+                self.problems.add(
+                    "can_time_backwards",
+                    f"{CAN_LOG_NAME} message {first + k + 1}: timestamp {float(t[k + 1]):.6f} "
+                    f"s is before {float(t[k]):.6f} s; decoded in time order",
+                )
+            seen += len(part)
+            if len(part):
+                parts.append(part)
+        return RawFrames.joined(parts)
 
     def timestamps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(index, device_t_ns, host_t_ns) int64 arrays of the valid index rows."""

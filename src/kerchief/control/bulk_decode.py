@@ -65,25 +65,56 @@ class CanColumns:
                           max(0, min(hi, self.messages) - lo))  # fmt: skip
 
 
-def _raw_frames(messages: Iterable[can.Message]):
-    """The frames as arrays (one pass over python-can's messages)."""
-    ts, ids, dlc, n, bad, data = [], [], [], [], [], []
-    for m in messages:
-        ts.append(m.timestamp)
-        ids.append(m.arbitration_id)
-        dlc.append(m.dlc)
-        n.append(len(m.data))
-        bad.append(m.is_error_frame or m.is_remote_frame)
-        data.append(bytes(m.data))
-    return (np.array(ts, dtype=float), np.array(ids, dtype=np.int64),
-            np.array(dlc, dtype=np.int64), np.array(n, dtype=np.int64),
-            np.array(bad, dtype=bool), data)  # fmt: skip
+@dataclass
+class RawFrames:
+    """CAN frames as arrays, the fields decoding reads: time (s), bus id, DLC, data length,
+    whether it is a remote or error frame, and the data: the first 8 bytes zero-padded as
+    one little-endian word a frame, the whole of a longer (CAN FD) frame's beside."""
 
+    t_s: np.ndarray  # float64
+    ids: np.ndarray  # int64
+    dlc: np.ndarray  # int64
+    n: np.ndarray  # int64, len(data)
+    bad: np.ndarray  # bool: remote or error frame
+    word: np.ndarray  # uint64: data[:8] zero-padded, little-endian
+    long: dict[int, bytes] = field(default_factory=dict)  # frame -> data, over 8 bytes
 
-def _payload_u64(data: list[bytes], rows: np.ndarray) -> np.ndarray:
-    """The selected payloads (each <= 8 bytes, zero-padded) as little-endian uint64."""
-    buf = b"".join(data[i].ljust(8, b"\0") for i in rows)
-    return np.frombuffer(buf, dtype="<u8").copy() if buf else np.zeros(0, np.uint64)
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def data(self, i: int) -> bytes:
+        """Frame ``i``'s data bytes."""
+        got = self.long.get(i)
+        return got if got is not None else self.word[i : i + 1].tobytes()[: int(self.n[i])]
+
+    @classmethod
+    def of(cls, messages: Iterable[can.Message]) -> RawFrames:
+        """python-can's messages as arrays (one pass)."""
+        ts, ids, dlc, n, bad, data = [], [], [], [], [], []
+        for m in messages:
+            ts.append(m.timestamp)
+            ids.append(m.arbitration_id)
+            dlc.append(m.dlc)
+            n.append(len(m.data))
+            bad.append(m.is_error_frame or m.is_remote_frame)
+            data.append(bytes(m.data))
+        long = {i: d for i, d in enumerate(data) if len(d) > 8}
+        word = b"".join(d[:8].ljust(8, b"\0") for d in data)
+        return cls(np.array(ts, dtype=float), np.array(ids, dtype=np.int64),
+                   np.array(dlc, dtype=np.int64), np.array(n, dtype=np.int64),
+                   np.array(bad, dtype=bool), np.frombuffer(word, "<u8").copy(),
+                   long)  # fmt: skip
+
+    @classmethod
+    def joined(cls, parts: list[RawFrames]) -> RawFrames:
+        if not parts:
+            return cls.of(())
+        long, at = {}, 0
+        for p in parts:
+            long.update({at + i: d for i, d in p.long.items()})
+            at += len(p)
+        return cls(*(np.concatenate([getattr(p, f) for p in parts])
+                     for f in ("t_s", "ids", "dlc", "n", "bad", "word")), long)  # fmt: skip
 
 
 def _signal_values(word: np.ndarray, sig) -> np.ndarray:
@@ -109,12 +140,15 @@ def _signal_values(word: np.ndarray, sig) -> np.ndarray:
 
 
 def decode_columns(
-    protocol: WristProtocol, messages: Iterable[can.Message], stats: DecodeStats | None = None
+    protocol: WristProtocol,
+    messages: Iterable[can.Message] | RawFrames,
+    stats: DecodeStats | None = None,
 ) -> CanColumns:
-    """Every frame of ``messages`` that ``protocol.decode`` would decode, as columns, the
+    """Every frame of ``messages`` (python-can's, or :class:`RawFrames`) that ``protocol.decode`` would decode, as columns, the
     same numbers; the skipped ones counted in ``stats`` as ``decode`` counts them."""
     stats = stats if stats is not None else DecodeStats()
-    ts, ids, dlc, n, bad, data = _raw_frames(messages)
+    raw = messages if isinstance(messages, RawFrames) else RawFrames.of(messages)
+    ts, ids, dlc, n, bad = raw.t_s, raw.ids, raw.dlc, raw.n, raw.bad
     stats.frames += len(ts)
     stats.remote_or_error += int(bad.sum())
     keep = np.zeros(len(ts), dtype=bool)
@@ -136,7 +170,7 @@ def decode_columns(
             continue
         stats.decoded += len(rows)
         keep[rows] = True
-        by_row.append((rows, _spec_values(spec, data, rows)))
+        by_row.append((rows, _spec_values(spec, raw, rows)))
     kept = np.flatnonzero(keep)
     t_s = ts[kept]
     good = np.isfinite(t_s) & (np.abs(t_s) <= MAX_TIMESTAMP_S)
@@ -159,18 +193,18 @@ def decode_columns(
     return out
 
 
-def _spec_values(spec, data: list[bytes], rows: np.ndarray) -> dict[str, np.ndarray]:
+def _spec_values(spec, raw: RawFrames, rows: np.ndarray) -> dict[str, np.ndarray]:
     """Role values of the frames ``rows`` of one bus id."""
     signals = {s.name: s for s in spec.message.signals}
     fast = spec.message.length <= 8 and all(
         signals[name].byte_order == "little_endian" for _, name, _ in spec.roles
     )
-    if fast:
-        word = _payload_u64(data, rows)
+    if fast:  # the frames' lengths are checked: at most 8 bytes, zero-padded as cantools pads
+        word = raw.word[rows]
         return {role: _signal_values(word, signals[name]) * scale
                 for role, name, scale in spec.roles}  # fmt: skip
     length = spec.message.length
-    decoded = [spec.message.decode(data[i].ljust(length, b"\0"), decode_choices=False,
-                                   scaling=True) for i in rows]  # fmt: skip
+    decoded = [spec.message.decode(raw.data(i).ljust(length, b"\0"), decode_choices=False,
+                                   scaling=True) for i in rows.tolist()]  # fmt: skip
     return {role: np.array([float(d[name]) for d in decoded], dtype=float) * scale
             for role, name, scale in spec.roles}  # fmt: skip

@@ -85,7 +85,7 @@ def _decode_wrist(p: PreparedSession) -> tuple[WristLog | None, list]:
         return None, ["no can.blf in the session: no commands, encoders or simulator comparison"]
     # the one pass over the file: the replay pushes windows of these columns
     stats = DecodeStats()
-    p.can_columns = decode_columns(p.protocol or WristProtocol(), p.reader.can_messages(), stats)
+    p.can_columns = decode_columns(p.protocol or WristProtocol(), p.reader.can_frames(), stats)
     log = wrist_log_from_columns(p.can_columns, stats, geometry=p.geometry)
     problems = []
     stats = log.stats.as_dict()
