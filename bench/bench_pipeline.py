@@ -37,8 +37,9 @@ def decode_only_fps(session: Path) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def pipeline_fps(session: Path) -> tuple[float, float]:
-    """Frames/s of the frame stage alone and of the whole process_session (prep included)."""
+def pipeline_fps(session: Path) -> tuple[float, float, float]:
+    """Frames/s of the frame stage alone and of the whole process_session (prep included),
+    and the seconds the whole spends beyond the stage (preparation, writing the outputs)."""
     from kerchief.processing.process import process_session
     from kerchief.stage.options import ProcessOptions
     from kerchief.stage.prepare import iter_frame_records, prepare_session
@@ -47,11 +48,11 @@ def pipeline_fps(session: Path) -> tuple[float, float]:
     prepared = prepare_session(session, options)
     t0 = time.perf_counter()
     n = sum(1 for _ in iter_frame_records(prepared, options))
-    stage_fps = n / (time.perf_counter() - t0)
+    stage_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     summary = process_session(session, write_report=False)
-    whole_fps = summary["frames"] / (time.perf_counter() - t0)
-    return stage_fps, whole_fps
+    whole_s = time.perf_counter() - t0
+    return n / stage_s, summary["frames"] / whole_s, whole_s - stage_s
 
 
 def peak_rss_mb(session: Path) -> float:
@@ -109,15 +110,15 @@ def main() -> None:
         rounds = []  # decode-only and the pipeline alternate, so load drifts hit both alike
         for _ in range(args.rounds):
             decode = decode_only_fps(short)
-            stage, whole = pipeline_fps(short)
-            rounds.append((decode, stage, whole, stage / decode, whole / decode))
+            stage, whole, fixed = pipeline_fps(short)
+            rounds.append((decode, stage, whole, stage / decode, whole / decode, fixed))
         load = max(load, os.getloadavg()[0])
-        decode, stage, whole, stage_ratio, whole_ratio = (
+        decode, stage, whole, stage_ratio, whole_ratio, fixed = (
             statistics.median(col) for col in zip(*rounds, strict=True)
         )
         figures.record(decode_fps=decode, segment_measure_fps=stage, whole_fps=whole,
                        segment_measure_ratio=stage_ratio, whole_ratio=whole_ratio,
-                       pipeline_load_avg=load)  # fmt: skip
+                       pipeline_fixed_s=fixed, pipeline_load_avg=load)  # fmt: skip
         each = ", ".join(f"{r[3]:.2f}/{r[4]:.2f}" for r in rounds)
         print(f"medians of {args.rounds} alternating rounds (stage/whole ratio per round: {each})")
         print(f"decode only           : {decode:7.1f} frames/s (640x480 JPEG + 16-bit PNG)")
@@ -127,6 +128,7 @@ def main() -> None:
         print(
             f"whole process_session : {whole:7.1f} frames/s  ratio {whole_ratio:.2f} (target >= 0.75)"
         )
+        print(f"beyond the frame stage: {fixed:7.2f} s (prepare, writing; whole minus stage time)")
         print(f"load average          : {load:.1f}")
         reg = registration_ms()
         print(

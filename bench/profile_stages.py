@@ -71,6 +71,9 @@ def main() -> None:
         # the mean carries that cost, the median does not
         mean = statistics.mean(stages["signals"][1:])
         print(f"  signals mean {mean:.2f} ms a frame (frames 2..{n}; chunks of the log included)")
+        pairs = zip(stages["signals"][1:], stages["simulate"][1:], strict=True)
+        both = statistics.mean(a + b for a, b in pairs)
+        print(f"  signals + simulate mean {both:.2f} ms a frame (issue 23: <= 0.6)")
 
 
 if __name__ == "__main__":
