@@ -9,6 +9,7 @@ import shutil
 import numpy as np
 import pytest
 
+from kerchief.errors import DataError
 from kerchief.sinks.mask_store import MaskWriter, iter_masks, read_mask_manifest
 
 
@@ -22,7 +23,9 @@ def test_chunks_written_by_the_writer_thread_read_back_in_order(tmp_path):
     w = MaskWriter(tmp_path / "masks", chunk_frames=3)
     for k, m in enumerate(masks):
         w.add(10 + k, 1000 * k, m)
-    w.flush()  # the last, short chunk handed over early; close waits for it
+    w.finish()  # the last, short chunk and the manifest handed over; close waits for them
+    with pytest.raises(DataError, match="after the writer was finished"):
+        w.add(99, 0, masks[0])
     w.close()
     doc = read_mask_manifest(tmp_path / "masks")
     assert doc["complete"] and doc["frames"] == 11 and len(doc["chunks"]) == 4

@@ -194,7 +194,7 @@ def _process_locked(
                 on_frame(n, total)
         if not table_sink.rows:
             raise DataError(f"{session_dir}: no frame could be read (see the session's problems)")
-        masks.flush()  # the last chunk compresses while the table and summary are built
+        masks.finish()  # the last chunk and masks.json written while the summary is built
     except BaseException:
         masks.abort()  # the old masks stay whole
         if rerun_sink is not None:

@@ -62,6 +62,7 @@ class MaskWriter:
         self._masks: list[np.ndarray] = []
         self._pool: ThreadPoolExecutor | None = None  # the chunk writer, from the first chunk
         self._pending: Future | None = None
+        self._finished = False
         if self.target.exists() and not self.target.is_dir():
             raise DataError(f"{self.target}: exists and is not a folder")
         self.target.parent.mkdir(parents=True, exist_ok=True)
@@ -74,6 +75,8 @@ class MaskWriter:
         self._write_manifest(complete=False)
 
     def add(self, index: int, t_ns: int, mask: np.ndarray) -> None:
+        if self._finished:
+            raise DataError("masks added after the writer was finished")
         mask = np.asarray(mask, bool)
         if self.shape is None:
             self.shape = (int(mask.shape[0]), int(mask.shape[1]))
@@ -85,10 +88,23 @@ class MaskWriter:
         if len(self._masks) >= self.chunk_frames:
             self._flush()
 
-    def flush(self) -> None:
-        """Start writing the masks added so far as a chunk (:meth:`close` waits for it):
-        after the last frame, so the caller's remaining work overlaps the compression."""
+    def finish(self) -> None:
+        """No more masks: the last chunk and the complete ``masks.json`` are handed to the
+        writer thread (:meth:`close` waits for them and swaps the folder in), so the
+        caller's remaining work overlaps their compression and fsync."""
+        if self._finished:
+            return
         self._flush()
+        self._finished = True
+        if self._pool is None:  # no chunk was ever written: the manifest on this thread
+            self._write_manifest(complete=True)
+            return
+        self._pending = self._pool.submit(self._after, self._pending)
+
+    def _after(self, chunk: Future | None) -> None:
+        if chunk is not None:
+            chunk.result()  # the same thread ran it: done, or its error raised here
+        self._write_manifest(complete=True)
 
     def _flush(self) -> None:
         """Hand the chunk to the writer thread (packing and compressing ~100 masks is ~0.1 s
@@ -142,11 +158,10 @@ class MaskWriter:
         if self._done:
             return
         try:
-            self._flush()
+            self.finish()
             self._wait()
         finally:
             self._stop_writer()
-        self._write_manifest(complete=True)
         swap_dir(self.folder, self.target)
         self._done = True
 
