@@ -9,7 +9,7 @@ from kerchief.sim import SampledDrive, SimParams
 from kerchief.sim.drive import sample_drive
 from kerchief.sim.kernel_numba import collision_pairs, pack_params
 from kerchief.sim.rollout import initial_state, run_kernel
-from kerchief.stage.simulate import integrate_members
+from kerchief.stage.simulate import _median, integrate_members
 
 
 def test_one_call_for_the_ensemble_equals_each_member_on_its_own():
@@ -40,3 +40,16 @@ def test_one_call_for_the_ensemble_equals_each_member_on_its_own():
             assert np.array_equal(out_x[b], want[b][0]) and np.array_equal(out_v[b], want[b][1])
         t_s += dt_s
     assert not np.array_equal(xs[0], xs[1])  # the members do differ (seeded starts)
+
+
+def test_the_ensemble_median_is_numpys():
+    """The cached median the simulator predicts: float(np.median) exactly, NaN and inf
+    included, for odd and even ensembles."""
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 7, 8):
+        for _ in range(2000):
+            u = rng.random(n) * rng.choice([1e-3, 1.0, 1e3])
+            if rng.random() < 0.1:
+                u[rng.integers(n)] = rng.choice([np.nan, np.inf, -np.inf])
+            want, got = float(np.median(u)), _median(u)
+            assert want == got or (np.isnan(want) and np.isnan(got)), (u, want, got)
