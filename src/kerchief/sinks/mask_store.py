@@ -126,17 +126,21 @@ class MaskWriter:
 
     def _write_chunk(self, index: list[int], t_ns: list[int], masks: list[np.ndarray]) -> None:
         stack = np.stack(masks)
+        count = len(masks)
+        masks.clear()  # the frames' masks freed at once (the pool holds the list till done)
+        bits, shape = np.packbits(stack, axis=None), stack.shape
+        del stack  # while the caller fills the next chunk: at most one unpacked stack
         name = f"chunk-{len(self.chunks):06d}.npz"
         with atomic_path(self.folder / name) as path, open(path, "wb") as f:
             np.savez_compressed(
                 f,
                 index=np.asarray(index, np.int64),
                 t_ns=np.asarray(t_ns, np.int64),
-                bits=np.packbits(stack, axis=None),
-                shape=np.asarray(stack.shape, np.int64),
+                bits=bits,
+                shape=np.asarray(shape, np.int64),
             )
         self.chunks.append(name)
-        self.frames += len(masks)
+        self.frames += count
         self._write_manifest(complete=False)
 
     def _write_manifest(self, complete: bool) -> None:
