@@ -9,7 +9,7 @@ compression choice is a select). The physics and the order of every operation ar
 :func:`kerchief.sim.kernel_numba.integrate_one` without collisions (gravity + springs +
 tethers -> v += h f / m -> v *= xi xi_rand -> x += h v; a spring's division taken once as a
 reciprocal, h / m once per lane), equal to the NumPy reference to a few ulp per step.
-``held`` keeps the contact at row 0 (the drape settling); float32 arrays and ``h`` run the
+``held`` keeps the contact, e and the damping factor at row 0 (the drape settling); float32 arrays and ``h`` run the
 same source in float32. ``shared_rest``: every lane rides the same drive with the same
 material, so tether i's rest length sqrt((e - m_x)^2 + m_y^2) at sub-step k is one number,
 read from ``rl_tab`` (n+1 or 1 rows, 8) instead of 8 square roots a lane-sub-step (32 -> 24;
@@ -46,9 +46,10 @@ from kerchief.sim.kernel_soa import BLOCK, fill_rows
 
 @nb.njit(cache=True, fastmath=False, boundscheck=False, error_model="numpy")
 def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, h, rec_idx,
-                out_x, out_v, kb, k_lo, k_hi, r):
+                v_row, out_x, out_v, kb, k_lo, k_hi, r):
     # sub-steps k_lo .. k_hi - 1 (records up to k_hi), contact and e rows from row kb;
-    # returns the next record's index
+    # record r's velocities go to row v_row[r] of out_v (none where < 0); returns the next
+    # record's index
     w_n = x.shape[2]
     xf, vf, cf, ef, rf = x.reshape(-1), v.reshape(-1), contact.reshape(-1), e.reshape(-1), xi_rand.reshape(-1)
     restf, matf, lanef, rlf = rest.reshape(-1), mat.reshape(-1), lane.reshape(-1), rl_tab.reshape(-1)
@@ -62,18 +63,21 @@ def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, 
     nrec = rec_idx.shape[0]
     for k in range(k_lo, k_hi + 1):
         while r < nrec and rec_idx[r] == k:  # out_x, out_v: (W, n_rec, 8, 3), lanes first
+            rv = v_row[r]
             for i in range(x.shape[0]):
                 for j in range(3):
                     for w in range(w_n):
                         out_x[w, r, i, j] = x[i, j, w]
-                        out_v[w, r, i, j] = v[i, j, w]
+                    if rv >= 0:
+                        for w in range(w_n):
+                            out_v[w, rv, i, j] = v[i, j, w]
             r += 1
         if k == k_hi:
             break
         k0 = 0 if held else k - kb
         k1 = 0 if held else k - kb + 1
         o0, o1 = k0 * {C3}, k1 * {C3}
-        oe, ox, orl = k0 * {L}, k * {L}, (0 if held else k) * {NP}
+        oe, ox, orl = k0 * {L}, (0 if held else k) * {L}, (0 if held else k) * {NP}
         for w in range({L}):
 '''
 
@@ -83,16 +87,17 @@ _MANY = """
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def fused_many(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, h, rec_idx,
-               out_x, out_v):
+               v_row, out_x, out_v, n):
+    # n sub-steps; held: row 0 of contact, e and xi_rand throughout (one row each suffices)
     for ci in nb.prange(x.shape[0]):
         fused_steps(x[ci], v[ci], contact[ci], e[ci], xi_rand[ci], held, lane[ci], grav,
-                    rest[ci], mat[ci], rl_tab, h, rec_idx, out_x[ci], out_v[ci], 0, 0,
-                    xi_rand.shape[1], 0)
+                    rest[ci], mat[ci], rl_tab, h, rec_idx, v_row, out_x[ci], out_v[ci], 0, 0,
+                    n, 0)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def fused_filled(x, v, planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_kick, s,
-                 xi_rand, lane, grav, rest, mat, rl_tab, h, rec_idx, out_x, out_v):
+                 xi_rand, lane, grav, rest, mat, rl_tab, h, rec_idx, v_row, out_x, out_v):
     # the contact filled block by block beside the steps (kernel_soa.fill_rows): its rows
     # stay in the cache; s (C, 3, W): each lane's jitter at sub-step 0
     n, w_n = xi_rand.shape[1], x.shape[-1]
@@ -100,7 +105,7 @@ def fused_filled(x, v, planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_k
         contact = np.empty((BLOCK + 1, 3, w_n), x.dtype)
         e = np.empty((BLOCK + 1, w_n), x.dtype)
         sj = np.empty((BLOCK, 3, w_n))
-        buf = np.empty(3 * BLOCK)
+        buf = np.empty((3 * BLOCK, w_n))
         sc = s[ci].copy()
         args = (planes, rests, drive_of[ci], basis, noisy, jit_st[ci], ou_a[ci], ou_kick[ci], sc)
         fill_rows(*args, 0, contact[:1], e[:1], sj, buf)
@@ -109,8 +114,8 @@ def fused_filled(x, v, planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_k
             m = min(BLOCK, n - k_lo)
             fill_rows(*args, k_lo + 1, contact[1 : m + 1], e[1 : m + 1], sj, buf)
             r = fused_steps(x[ci], v[ci], contact, e, xi_rand[ci], False, lane[ci], grav,
-                            rest[ci], mat[ci], rl_tab, h, rec_idx, out_x[ci], out_v[ci],
-                            k_lo, k_lo, k_lo + m, r)
+                            rest[ci], mat[ci], rl_tab, h, rec_idx, v_row, out_x[ci],
+                            out_v[ci], k_lo, k_lo, k_lo + m, r)
             contact[0] = contact[m]
             e[0] = e[m]
             k_lo += m
@@ -193,7 +198,8 @@ def kernel_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "kerchief" / "sim-kernels"
 
 
-_LOADED: dict[str, object] = {}
+_LOADED: dict[str, object] = {}  # generated modules by source digest
+_BY_KEY: dict[tuple, object] = {}  # and by (topology, width, variant): no source per call
 KEEP_KERNELS = 16  # generated kernels kept in the cache folder, the most recently used
 
 
@@ -229,8 +235,16 @@ def fused_kernels(
     si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int, shared_rest: bool = False
 ):
     """(fused_steps, fused_many, fused_filled) for this topology and chunk width, generated and imported
-    once per process."""
-    src = fused_source(si, sj, n_particles, lanes, shared_rest)
+    once per process (a batch asks for them per call: the source is not written out again)."""
+    key = (np.asarray(si).tobytes(), np.asarray(sj).tobytes(), n_particles, lanes, shared_rest)
+    if key not in _BY_KEY:
+        _BY_KEY[key] = _loaded(fused_source(si, sj, n_particles, lanes, shared_rest))
+    mod = _BY_KEY[key]
+    return mod.fused_steps, mod.fused_many, mod.fused_filled
+
+
+def _loaded(src: str):
+    """The module of generated source ``src``, written to the cache folder and imported once."""
     tag = hashlib.sha256(src.encode()).hexdigest()[:16]
     if tag not in _LOADED:
         name = f"kerchief_fused_{tag}"
@@ -244,5 +258,4 @@ def fused_kernels(
         sys.modules[name] = mod
         spec.loader.exec_module(mod)
         _LOADED[tag] = mod
-    mod = _LOADED[tag]
-    return mod.fused_steps, mod.fused_many, mod.fused_filled
+    return _LOADED[tag]
