@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from can.io import blf
 
-from kerchief.capture.can_io import CAN_LOG_NAME, CanLogWriter, CanReadResult, read_blf
+from kerchief.capture.can_io import CAN_LOG_NAME, CanLogWriter
+from kerchief.capture.can_log_read import CanReadResult, read_blf
 from kerchief.capture.session_reader import SessionReader
 from kerchief.control.bulk_decode import RawFrames
 

@@ -5,16 +5,8 @@ from pathlib import Path
 import can
 import pytest
 
-from kerchief.capture.can_io import (
-    BusReader,
-    CanLogWriter,
-    CanReadResult,
-    import_can_log,
-    iter_log,
-    open_bus,
-    parse_interface,
-    read_blf,
-)
+from kerchief.capture.can_io import BusReader, CanLogWriter, open_bus, parse_interface
+from kerchief.capture.can_log_read import CanReadResult, import_can_log, iter_log, read_blf
 from kerchief.errors import ConfigError, DataError
 
 DATA = Path(__file__).parents[1] / "data" / "can"

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from can.io import blf
 
-from kerchief.capture.can_io import CanLogWriter, CanReadResult, import_can_log, read_blf
+from kerchief.capture.can_io import CanLogWriter
+from kerchief.capture.can_log_read import CanReadResult, import_can_log, read_blf
 from kerchief.capture.can_readers import MAX_BLF_CONTAINER_BYTES
 from kerchief.errors import DataError
 

@@ -61,7 +61,8 @@ def test_an_empty_or_random_can_log_is_a_named_problem_not_a_crash(twin, tmp_pat
 def test_can_timestamps_going_backwards_are_sorted_and_reported_by_process(twin, tmp_path, capsys):
     import can
 
-    from kerchief.capture.can_io import CanLogWriter, read_blf
+    from kerchief.capture.can_io import CanLogWriter
+    from kerchief.capture.can_log_read import read_blf
 
     s = tmp_path / "s"
     shutil.copytree(twin, s)

@@ -24,7 +24,7 @@ import psutil
 import pyarrow.parquet as pq
 import pytest
 
-from kerchief.capture.can_io import CanReadResult, read_blf
+from kerchief.capture.can_log_read import CanReadResult, read_blf
 from kerchief.capture.session_reader import SessionReader
 from kerchief.datasets.demo_session import write_demo_session
 from kerchief.sinks.mask_store import iter_masks, read_mask_manifest

@@ -30,7 +30,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hostile_kit import run
-from kerchief.capture.can_io import CanLogWriter, read_blf
+from kerchief.capture.can_io import CanLogWriter
+from kerchief.capture.can_log_read import read_blf
 from kerchief.cli import main
 from session_copies import copy_session
 

@@ -151,7 +151,7 @@ def test_import_can_refuses_a_session_that_has_a_log(processed, tmp_path):
 
 
 def test_import_can_append_merges_by_time_and_counts_duplicates(processed, tmp_path):
-    from kerchief.capture.can_io import read_blf
+    from kerchief.capture.can_log_read import read_blf
 
     s = copy_session(processed, tmp_path / "s")
     own = list(read_blf(s / "can.blf"))
@@ -172,7 +172,7 @@ def test_import_can_append_merges_by_time_and_counts_duplicates(processed, tmp_p
 
 
 def test_an_asc_cut_mid_line_is_counted_as_damage(tmp_path):
-    from kerchief.capture.can_io import CanReadResult, iter_log
+    from kerchief.capture.can_log_read import CanReadResult, iter_log
 
     text = (CAN_DATA / "logfile.asc").read_text()
     lines = text.splitlines(keepends=True)

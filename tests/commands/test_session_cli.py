@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kerchief.capture.can_io import read_blf
+from kerchief.capture.can_log_read import read_blf
 from kerchief.capture.manifest import SessionManifest, default_camera
 from kerchief.capture.session_writer import SessionWriter
 from kerchief.cli import main

@@ -16,7 +16,8 @@ import can
 import cv2
 import numpy as np
 
-from kerchief.capture.can_io import CAN_LOG_NAME, CanReadResult, read_blf
+from kerchief.capture.can_io import CAN_LOG_NAME
+from kerchief.capture.can_log_read import CanReadResult, read_blf
 from kerchief.capture.manifest import MANIFEST_NAME, SessionManifest, read_manifest
 from kerchief.capture.problems import Problems
 from kerchief.capture.session_writer import DERIVED_DIR, INDEX_COLUMNS, INDEX_NAME

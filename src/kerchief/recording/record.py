@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kerchief.capture.can_io import CAN_LOG_NAME, BusReader, import_can_log, open_bus
+from kerchief.capture.can_io import CAN_LOG_NAME, BusReader, open_bus
+from kerchief.capture.can_log_read import import_can_log
 from kerchief.capture.clock import fit_clock, frame_timing
 from kerchief.capture.manifest import SessionManifest, StrategyModel, write_manifest
 from kerchief.capture.rig import Rig, session_protocol
@@ -304,7 +305,7 @@ def import_can(
 ) -> dict:
     """Attach a CAN log of any python-can format to a session as ``can.blf``; a session that
     has a log already keeps it unless ``replace`` or ``append`` (merge by time), see
-    :func:`~kerchief.capture.can_io.import_can_log`."""
+    :func:`~kerchief.capture.can_log_read.import_can_log`."""
     reader = SessionReader(session_dir)  # validates that this is a session
     outside = reader.guard.problem(CAN_LOG_NAME)
     if outside:
