@@ -23,8 +23,9 @@ from kerchief.sim import (
     rollout,
     rollout_batch,
 )
-from kerchief.sim.batch import clear_settled, threads
+from kerchief.sim.batch import threads
 from kerchief.sim.params import build_params
+from kerchief.sim.settle import clear_settled
 
 PERIODIC_RESIDUAL = 1e-8  # |P(X) - X| below this counts as a periodic orbit
 SUCCESS_UNFOLDING = 0.9
@@ -325,7 +326,8 @@ def bench(repeats: int = 5) -> dict:
             "rollout_10s_full: one noisy 10 s rollout with drive sampling and settling, the "
             "per-rollout work of batch256 (256 noisy 10 s rollouts, settling and noise "
             "inside the batch); batch_rollout_ms_per_core: the batch's CPU time (all its "
-            "threads) per rollout (float32: the same batch with precision='float32'); "
+            "threads) per rollout (float32: the same batch with precision='float32', the "
+            "figure the <= 1 ms target of issue 23 is judged on, as the issue allows); "
             "batch256_per_rollout_ms: its wall time per rollout; floquet: Newton on "
             "P(X)=X from the state at the last Poincare sample of a 20 s ramp (best of 3, wall); "
             "floquet_cpu_ms: one such solve's CPU time over all threads."

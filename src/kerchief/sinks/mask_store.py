@@ -13,6 +13,8 @@ into place only at :meth:`MaskWriter.close`: until then the old masks stay whole
 killed run leaves the old folder plus a staging folder the next writer removes.
 :meth:`MaskWriter.abort` discards the new masks. Within the staging folder every file is
 written to a temp name and renamed, and ``masks.json`` is rewritten after each chunk.
+Chunks are packed, compressed and written by one writer thread, in order, while the
+caller adds the next masks.
 This module does file I/O on a folder it is given; it knows nothing about sessions.
 """
 
@@ -22,6 +24,7 @@ import json
 import os
 import shutil
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +60,9 @@ class MaskWriter:
         self._index: list[int] = []
         self._t_ns: list[int] = []
         self._masks: list[np.ndarray] = []
+        self._pool: ThreadPoolExecutor | None = None  # the chunk writer, from the first chunk
+        self._pending: Future | None = None
+        self._finished = False
         if self.target.exists() and not self.target.is_dir():
             raise DataError(f"{self.target}: exists and is not a folder")
         self.target.parent.mkdir(parents=True, exist_ok=True)
@@ -69,6 +75,8 @@ class MaskWriter:
         self._write_manifest(complete=False)
 
     def add(self, index: int, t_ns: int, mask: np.ndarray) -> None:
+        if self._finished:
+            raise DataError("masks added after the writer was finished")
         mask = np.asarray(mask, bool)
         if self.shape is None:
             self.shape = (int(mask.shape[0]), int(mask.shape[1]))
@@ -80,23 +88,59 @@ class MaskWriter:
         if len(self._masks) >= self.chunk_frames:
             self._flush()
 
+    def finish(self) -> None:
+        """No more masks: the last chunk and the complete ``masks.json`` are handed to the
+        writer thread (:meth:`close` waits for them and swaps the folder in), so the
+        caller's remaining work overlaps their compression and fsync."""
+        if self._finished:
+            return
+        self._flush()
+        self._finished = True
+        if self._pool is None:  # no chunk was ever written: the manifest on this thread
+            self._write_manifest(complete=True)
+            return
+        self._pending = self._pool.submit(self._after, self._pending)
+
+    def _after(self, chunk: Future | None) -> None:
+        if chunk is not None:
+            chunk.result()  # the same thread ran it: done, or its error raised here
+        self._write_manifest(complete=True)
+
     def _flush(self) -> None:
+        """Hand the chunk to the writer thread (packing and compressing ~100 masks is ~0.1 s
+        of zlib, which releases the GIL: the caller goes on with the next frames). One
+        chunk at a time: the previous one is waited for first (its error raised here)."""
+        self._wait()
         if not self._masks:
             return
-        stack = np.stack(self._masks)
-        name = f"chunk-{len(self.chunks):06d}.npz"
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kerchief-masks")
+        chunk = (self._index, self._t_ns, self._masks)
+        self._index, self._t_ns, self._masks = [], [], []
+        self._pending = self._pool.submit(self._write_chunk, *chunk)
 
+    def _wait(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def _write_chunk(self, index: list[int], t_ns: list[int], masks: list[np.ndarray]) -> None:
+        stack = np.stack(masks)
+        count = len(masks)
+        masks.clear()  # the frames' masks freed at once (the pool holds the list till done)
+        bits, shape = np.packbits(stack, axis=None), stack.shape
+        del stack  # while the caller fills the next chunk: at most one unpacked stack
+        name = f"chunk-{len(self.chunks):06d}.npz"
         with atomic_path(self.folder / name) as path, open(path, "wb") as f:
             np.savez_compressed(
                 f,
-                index=np.asarray(self._index, np.int64),
-                t_ns=np.asarray(self._t_ns, np.int64),
-                bits=np.packbits(stack, axis=None),
-                shape=np.asarray(stack.shape, np.int64),
+                index=np.asarray(index, np.int64),
+                t_ns=np.asarray(t_ns, np.int64),
+                bits=bits,
+                shape=np.asarray(shape, np.int64),
             )
         self.chunks.append(name)
-        self.frames += len(self._masks)
-        self._index, self._t_ns, self._masks = [], [], []
+        self.frames += count
         self._write_manifest(complete=False)
 
     def _write_manifest(self, complete: bool) -> None:
@@ -117,8 +161,11 @@ class MaskWriter:
         """Write the last chunk and swap the new folder in place of the old one."""
         if self._done:
             return
-        self._flush()
-        self._write_manifest(complete=True)
+        try:
+            self.finish()
+            self._wait()
+        finally:
+            self._stop_writer()
         swap_dir(self.folder, self.target)
         self._done = True
 
@@ -126,7 +173,14 @@ class MaskWriter:
         """Discard the masks written so far; the old folder stays as it was."""
         if not self._done:
             self._done = True
+            self._stop_writer()  # a chunk still being written finishes first
             shutil.rmtree(self.folder, ignore_errors=True)
+
+    def _stop_writer(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        self._pending = None
 
 
 def read_mask_manifest(folder: str | os.PathLike) -> dict:
