@@ -7,9 +7,9 @@ import numpy as np
 
 from kerchief.sim import SampledDrive, SimParams
 from kerchief.sim.drive import sample_drive
-from kerchief.sim.kernel_numba import collision_pairs, pack_params
+from kerchief.sim.kernel_numba import collision_pairs, integrate_members, pack_params
 from kerchief.sim.rollout import initial_state, run_kernel
-from kerchief.stage.simulate import _median, integrate_members
+from kerchief.stage.simulate import _median
 
 
 def test_one_call_for_the_ensemble_equals_each_member_on_its_own():

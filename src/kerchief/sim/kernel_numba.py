@@ -1,6 +1,7 @@
-"""Numba kernels: one rollout (``integrate_one``) and many in parallel (``integrate_many``).
+"""Numba kernels: one rollout (``integrate_one``), many in parallel (``integrate_many``), an
+ensemble on one drive serially (``integrate_members``).
 
-Both run the very same compiled sub-step as :mod:`kerchief.sim.kernel_numpy` (the
+All run the very same compiled sub-step as :mod:`kerchief.sim.kernel_numpy` (the
 reference): forces (gravity, springs, tethers) -> v += h a -> impulse collisions (Jacobi:
 every impulse from the same pre-collision velocities) -> v *= xi xi_rand -> x += h v.
 Only arrays and scalars cross this boundary; ``prm`` is packed by :func:`pack_params`.
@@ -181,6 +182,17 @@ def integrate_many(
             x[b], v[b], d[g], e[g], xi_rand[g], prm, si, sj, rest, mat, pp, pa, pb, rec_idx,
             out_x[b], out_v[b],
         )  # fmt: skip
+
+
+@nb.njit(cache=True)
+def integrate_members(xs, vs, d, e, xi_rand, prm, si, sj, rest, mat, pp, pa, pb, rec_idx,
+                      out_x, out_v):  # fmt: skip
+    """``integrate_one`` for each member b of (xs[b], vs[b]) on one drive, serially: one
+    call for the ensemble instead of one each (``integrate_many`` fans lanes out over
+    threads, for a few dozen sub-steps a frame not worth the threads' wake-up)."""
+    for b in range(xs.shape[0]):
+        integrate_one(xs[b], vs[b], d, e, xi_rand, prm, si, sj, rest, mat, pp, pa, pb,
+                      rec_idx, out_x[b], out_v[b])  # fmt: skip
 
 
 def pack_params(params, substep_s: float | None = None, *, tethers: bool = True) -> np.ndarray:

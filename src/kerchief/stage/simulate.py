@@ -7,7 +7,6 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-import numba as nb
 import numpy as np
 
 from kerchief.errors import ConfigError
@@ -18,7 +17,7 @@ from kerchief.sim import (
 )
 from kerchief.sim.batch import rollout_lanes
 from kerchief.sim.drive import sample_drive
-from kerchief.sim.kernel_numba import collision_pairs, integrate_one
+from kerchief.sim.kernel_numba import collision_pairs, integrate_members
 from kerchief.sim.rollout import n_substeps_for, record_indices
 from kerchief.sim.unfolding import particle_unfolding
 
@@ -264,14 +263,3 @@ def _median(u: np.ndarray) -> float:
         return math.nan
     k = len(s) // 2
     return float(s[k]) if len(s) % 2 else float((s[k - 1] + s[k]) / 2)
-
-
-@nb.njit(cache=True)
-def integrate_members(xs, vs, d, e, xi_rand, prm, si, sj, rest, mat, pp, pa, pb, rec_idx,
-                      out_x, out_v):  # fmt: skip
-    """``integrate_one`` for each member b of (xs[b], vs[b]) on one drive, serially: one
-    call for the ensemble instead of one each (``integrate_many`` fans lanes out over
-    threads, for a few dozen sub-steps a frame not worth the threads' wake-up)."""
-    for b in range(xs.shape[0]):
-        integrate_one(xs[b], vs[b], d, e, xi_rand, prm, si, sj, rest, mat, pp, pa, pb,
-                      rec_idx, out_x[b], out_v[b])  # fmt: skip
