@@ -218,12 +218,10 @@ class BoundedBLFReader(can.BLFReader):
                 continue
             got: list[can.Message] = []
             try:
-                with contextlib.suppress(struct.error):
-                    got.extend(self._parse_data(data))
+                got.extend(self._parse_joined(data))
             except Exception:
                 yield RawFrames.of(got)
                 raise
-            self._tail = data[self._pos :]
             yield RawFrames.of(got)
         self.stop()
 
@@ -275,7 +273,11 @@ class BoundedBLFReader(can.BLFReader):
         return data
 
     def _parse_container(self, data: bytes) -> Iterator[can.Message]:
-        data = self._joined(data)
+        yield from self._parse_joined(self._joined(data))
+
+    def _parse_joined(self, data: bytes) -> Iterator[can.Message]:
+        """python-can's messages of joined, checked container data; what is left of the
+        last object waits for the next container."""
         with contextlib.suppress(struct.error):  # the rest continues in the next container
             yield from self._parse_data(data)
         self._tail = data[self._pos :]

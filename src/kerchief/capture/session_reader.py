@@ -215,11 +215,7 @@ class SessionReader:
         last = None
         for i, msg in enumerate(read_blf(self.can_path, self.can_result)):
             if last is not None and msg.timestamp < last:
-                self.problems.add(
-                    "can_time_backwards",
-                    f"{CAN_LOG_NAME} message {i}: timestamp {msg.timestamp:.6f} s is before "
-                    f"{last:.6f} s; decoded in time order",
-                )
+                self._time_backwards(i, msg.timestamp, last)
             last = msg.timestamp
             yield msg
 
@@ -238,15 +234,18 @@ class SessionReader:
             t = np.concatenate([parts[-1].t_s[-1:], part.t_s]) if parts else part.t_s
             first = seen - (len(t) - len(part))
             for k in np.flatnonzero(t[1:] < t[:-1]).tolist():
-                self.problems.add(
-                    "can_time_backwards",
-                    f"{CAN_LOG_NAME} message {first + k + 1}: timestamp {float(t[k + 1]):.6f} "
-                    f"s is before {float(t[k]):.6f} s; decoded in time order",
-                )
+                self._time_backwards(first + k + 1, float(t[k + 1]), float(t[k]))
             seen += len(part)
             if len(part):
                 parts.append(part)
         return RawFrames.joined(parts)
+
+    def _time_backwards(self, i: int, t_s: float, before_s: float) -> None:
+        self.problems.add(
+            "can_time_backwards",
+            f"{CAN_LOG_NAME} message {i}: timestamp {t_s:.6f} s is before {before_s:.6f} s; "
+            "decoded in time order",
+        )
 
     def timestamps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(index, device_t_ns, host_t_ns) int64 arrays of the valid index rows."""

@@ -84,17 +84,16 @@ def _decode_wrist(p: PreparedSession) -> tuple[WristLog | None, list]:
     if not p.reader.can_path.exists():
         return None, ["no can.blf in the session: no commands, encoders or simulator comparison"]
     # the one pass over the file: the replay pushes windows of these columns
-    stats = DecodeStats()
-    p.can_columns = decode_columns(p.protocol or WristProtocol(), p.reader.can_frames(), stats)
-    log = wrist_log_from_columns(p.can_columns, stats, geometry=p.geometry)
+    decoded = DecodeStats()
+    p.can_columns = decode_columns(p.protocol or WristProtocol(), p.reader.can_frames(), decoded)
+    log = wrist_log_from_columns(p.can_columns, decoded, geometry=p.geometry)
     problems = []
-    stats = log.stats.as_dict()
     if log.stats.unknown_frames:
         problems.append(f"{log.stats.unknown_frames} CAN frames with unknown ids skipped")
     if log.stats.wrong_length_frames:
         problems.append(f"{log.stats.wrong_length_frames} CAN frames with a wrong length skipped")
     if len(log) == 0:
-        problems.append(f"no joint-encoder frames decoded from can.blf ({stats})")
+        problems.append(f"no joint-encoder frames decoded from can.blf ({log.stats.as_dict()})")
         return None, problems
     t = log.columns["t_ns"]
     order = np.argsort(t, kind="stable")
