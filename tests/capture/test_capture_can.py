@@ -91,19 +91,25 @@ def test_writer_flushes_so_an_unclosed_file_is_readable(tmp_path):
     w.close()
 
 
+def _stop_when_logged(cap: BusReader, n: int, timeout_s: float, *buses: can.BusABC) -> None:
+    """Wait until ``cap`` has read ``n`` messages (at most ``timeout_s``), then stop it,
+    close its log and shut the buses down."""
+    deadline = time.monotonic() + timeout_s
+    while cap.count < n and time.monotonic() < deadline:
+        time.sleep(0.01)
+    cap.stop()
+    cap.writer.close()
+    for bus in buses:
+        bus.shutdown()
+
+
 def test_capture_from_a_virtual_bus(tmp_path):
     rx = open_bus("virtual:kerchief_test_capture")
     tx = can.Bus(interface="virtual", channel="kerchief_test_capture")
     cap = BusReader(rx, CanLogWriter(tmp_path / "cap.blf")).start()
     for i in range(20):
         tx.send(can.Message(arbitration_id=0x100 + i, data=[i]))
-    deadline = time.monotonic() + 2.0
-    while cap.count < 20 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    cap.stop()
-    cap.writer.close()
-    tx.shutdown()
-    rx.shutdown()
+    _stop_when_logged(cap, 20, 2.0, tx, rx)
     assert [m.arbitration_id for m in read_blf(tmp_path / "cap.blf")] == [
         0x100 + i for i in range(20)
     ]
@@ -120,13 +126,7 @@ def test_a_batching_reader_hands_over_every_message_in_order_in_few_calls(tmp_pa
     cap.start()
     for i in range(200):
         tx.send(can.Message(arbitration_id=0x100 + i, data=[i % 256]))
-    deadline = time.monotonic() + 5.0
-    while cap.count < 200 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    cap.stop()
-    cap.writer.close()
-    tx.shutdown()
-    rx.shutdown()
+    _stop_when_logged(cap, 200, 5.0, tx, rx)
     sent = [0x100 + i for i in range(200)]
     assert [i for b in batches for i in b] == sent
     assert [m.arbitration_id for m in read_blf(tmp_path / "cap.blf")] == sent
