@@ -9,6 +9,7 @@ import pytest
 
 from kerchief.errors import DataError
 from kerchief.metrics import detect_steady_state, mean_and_cv, stay_above, time_to_stay_above
+from kerchief.metrics.series import median_of_few
 
 FPS = 30
 NS = 1_000_000_000
@@ -108,3 +109,12 @@ def test_t90_that_has_not_held_the_minimum_hold_is_censored():
 def test_bad_series_raise(t, v, needle):
     with pytest.raises(DataError, match=needle):
         detect_steady_state(t, v)
+
+
+def test_median_of_few_integer_areas_is_numpys():
+    """A track's recent mask areas (Python ints, odd and even counts): float(np.median)."""
+    rng = np.random.default_rng(3)
+    for n in range(1, 8):
+        for _ in range(500):
+            areas = [int(a) for a in rng.integers(0, 640 * 480, n)]
+            assert median_of_few(areas) == float(np.median(areas))

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from kerchief.metrics.series import median_of_few
 from kerchief.sim import SampledDrive, SimParams
 from kerchief.sim.drive import sample_drive
 from kerchief.sim.kernel_numba import collision_pairs, integrate_members, pack_params
 from kerchief.sim.rollout import initial_state, run_kernel
-from kerchief.stage.simulate import _median
 
 
 def test_one_call_for_the_ensemble_equals_each_member_on_its_own():
@@ -51,5 +51,5 @@ def test_the_ensemble_median_is_numpys():
             u = rng.random(n) * rng.choice([1e-3, 1.0, 1e3])
             if rng.random() < 0.1:
                 u[rng.integers(n)] = rng.choice([np.nan, np.inf, -np.inf])
-            want, got = float(np.median(u)), _median(u)
+            want, got = float(np.median(u)), median_of_few(u)
             assert want == got or (np.isnan(want) and np.isnan(got)), (u, want, got)

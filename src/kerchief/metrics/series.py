@@ -16,6 +16,17 @@ from kerchief.errors import DataError
 NS_PER_S = 1_000_000_000
 
 
+def median_of_few(values) -> float:
+    """``float(np.median(values))`` of a few values (an ensemble's members, a track's
+    recent areas), the same number (NaN if any is; an even count's middle two as NumPy
+    takes them, (a + b) / 2) without NumPy's per-call overhead."""
+    s = sorted(values)
+    if any(v != v for v in s):
+        return math.nan
+    k = len(s) // 2
+    return float(s[k]) if len(s) % 2 else float((s[k - 1] + s[k]) / 2)
+
+
 @dataclass(frozen=True)
 class SteadyState:
     """The steady part of a series: indices ``[start_index, end_index]`` inclusive.

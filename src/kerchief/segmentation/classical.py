@@ -29,6 +29,7 @@ from collections.abc import Iterable, Iterator
 import cv2
 import numpy as np
 
+from kerchief.metrics.series import median_of_few
 from kerchief.segmentation.base import Prompt, Segmentation, Segmenter, check_frame
 from kerchief.segmentation.classical_config import ClassicalConfig
 from kerchief.segmentation.colour import ColourModel, MixtureColourModel
@@ -40,7 +41,6 @@ from kerchief.segmentation.track import (
     check_track,
     edge_touch,
     hold_drift,
-    median_area,
 )
 from kerchief.types import Frame
 
@@ -304,7 +304,7 @@ class ClassicalTracker:
         if self.depth_ref is not None or self._good is None or not len(self._areas):
             return mask, False
         cfg = self.config
-        reference = median_area(self._areas)
+        reference = median_of_few(self._areas)
         return hold_drift(mask, self._good.mask, reference, cfg.drift_growth, cfg.drift_px)
 
     def _reinitialise(

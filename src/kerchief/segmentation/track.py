@@ -19,6 +19,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from kerchief.metrics.series import median_of_few
 from kerchief.segmentation.colour import ColourModel
 
 LOST = frozenset({"empty", "area_jump", "border"})
@@ -53,13 +54,6 @@ def edge_touch(mask: np.ndarray) -> float:
     return n / (2 * (h + w) - 4)
 
 
-def median_area(areas: Sequence[int]) -> float:
-    """``float(np.median(areas))`` of a few integer areas, without NumPy's overhead."""
-    s = sorted(areas)
-    m = len(s) // 2
-    return float(s[m]) if len(s) % 2 else (s[m - 1] + s[m]) / 2.0
-
-
 def check_track(
     mask: np.ndarray,
     good_areas: Sequence[int],
@@ -76,7 +70,7 @@ def check_track(
     flags: list[str] = []
     confidence = 1.0
     if len(good_areas):
-        spread = abs(math.log(area / median_area(good_areas))) / math.log(limits.area_jump)
+        spread = abs(math.log(area / median_of_few(good_areas))) / math.log(limits.area_jump)
         confidence *= max(0.0, 1.0 - spread)
         if spread > 1.0:
             flags.append("area_jump")

@@ -3,13 +3,13 @@ median is the prediction that process, batch, live and sim fit compare with."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from kerchief.errors import ConfigError
+from kerchief.metrics.series import median_of_few
 from kerchief.sim import (
     SampledDrive,
     SimParams,
@@ -171,7 +171,7 @@ class IncrementalSimulator:
         if self._unfolding_cache is None:
             p = self.params
             u = np.asarray(particle_unfolding(self._xs, p.basis, p.unfolded_area_m2), float)
-            self._unfolding_cache = u, _median(u)
+            self._unfolding_cache = u, median_of_few(u)
         return self._unfolding_cache
 
     @property
@@ -253,13 +253,3 @@ class IncrementalSimulator:
         integrate_members(self._xs, self._vs, arrays.contact_m, arrays.rest_radius_m,
                           arrays.xi_rand, prm, si, sj, rest, p.material_xy_m, *self._pairs,
                           rec, out, np.empty_like(out))  # fmt: skip
-
-
-def _median(u: np.ndarray) -> float:
-    """``float(np.median(u))`` of a few members, the same number (NaN if any is; the mean
-    of the middle two as NumPy takes it, (a + b) / 2) at a sixth of its overhead."""
-    s = np.sort(u)
-    if np.isnan(s[-1]):
-        return math.nan
-    k = len(s) // 2
-    return float(s[k]) if len(s) % 2 else float((s[k - 1] + s[k]) / 2)
