@@ -127,3 +127,23 @@ def test_analytic_cases_equal_the_reference():
     _same(tiny, np.full((480, 640), 0.8, np.float32), FX, FY, 0.001, 320.0, 240.0, None)
     _same(tiny, np.zeros((480, 640), np.uint16), FX, FY, 0.001, 320.0, 240.0, None)
     _same(np.zeros((480, 640), bool), np.ones((480, 640)), FX, FY, 0.001, 320.0, 240.0, None)
+
+
+def test_depth_types_and_scales_equal_the_reference():
+    """The median counted from 8- and 16-bit depth units (and found by selection for wider
+    integers and floats) equals NumPy's median of the converted depth, holes included; a
+    scale so small that every depth underflows to 0 leaves no valid depth."""
+    from test_metrics_area import FX, FY, render_tilted_disc
+
+    mask, depth = render_tilted_disc(0.2, 0.6, 0.7)
+    rng = np.random.default_rng(4)
+    units = np.nan_to_num(depth / 0.001).clip(0, 65535).astype(np.uint16)
+    units[rng.random(units.shape) < 0.1] = 0
+    for dt in (np.uint16, np.int32, np.int64, np.float32):
+        _same(mask, units.astype(dt), FX, FY, 0.001, 320.0, 240.0, None)
+    small = (units // 300).astype(np.uint8)  # few distinct values: ties at the middle
+    for d in (small, small > 1):
+        _same(mask, d, FX, FY, 0.25, 320.0, 240.0, None)
+    got = _same(mask, units, FX, FY, 1e-50, 320.0, 240.0, None)
+    assert got.valid_px == 0
+

@@ -33,3 +33,19 @@ def test_middle_when_the_sample_misses_the_middle():
     x = np.full(n, 1e6) + np.arange(n)
     x[:: n // 1024] = -np.arange(x[:: n // 1024].size, dtype=float)
     assert middle(x.copy(), n) == _want(x)
+
+
+def test_counted_middle_is_the_sorted_middle():
+    """The middle of counted integers (the area's and the tracker's depth medians) against
+    NumPy's sort, and the counts left zero for the next call."""
+    from kerchief.metrics.kernel_common import counted_middle
+
+    rng = np.random.default_rng(3)
+    counts = np.zeros(65536, np.int64)
+    for n in (1, 2, 3, 10, 1001, 40_000):
+        for x in (rng.integers(1, 65536, n), rng.integers(700, 705, n), np.full(n, 9)):
+            np.add.at(counts, x, 1)
+            got = counted_middle(counts, n, int(x.min()), int(x.max()))
+            assert got == (n, *_want(x.astype(float)))
+            assert not counts.any()
+    assert counted_middle(counts, 0, 65536, 0) == (0, 0.0, 0.0)

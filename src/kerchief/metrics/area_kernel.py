@@ -25,7 +25,7 @@ import numba
 import numpy as np
 
 from kerchief.metrics.gauss_kernel import blur_cols, blur_rows, gaussian_taps
-from kerchief.metrics.kernel_common import bbox, middle, thread_buffer
+from kerchief.metrics.kernel_common import bbox, counted_middle, middle, thread_buffer
 
 # monomials 1, u, v, u^2, uv, v^2: where fit_sums keeps the sum of the product of two
 # (20: the count)
@@ -34,23 +34,50 @@ _NORMAL_AT = np.array([[20, 0, 1, 2, 3, 4], [0, 2, 3, 5, 6, 7], [1, 3, 4, 6, 7, 
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts):
+def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, counted, counts):
     """Mask pixels of the box [r0, r1) x [c0, c1) with valid depth -> pts[0..2, :n] (row,
-    col, z in m, float64 of the float32 ``depth_to_m`` gives). Returns (mask_px, n)."""
-    mask_px, n = 0, 0
+    col, z in m, float64 of the float32 ``depth_to_m`` gives). Returns (mask_px, n, zlo,
+    zhi): with ``counted`` (depth of at most 16 bits) the two middle values of those z,
+    from the depth units counted in ``counts`` (4, 65536) int64, zero and left zero (four
+    histograms in turn: equal neighbours do not wait on each other's increment); the
+    conversion is monotone, so they are the middle z; else NaN (found by the caller).
+    Branch-free: each pixel is stored at n (never past its own place in the box), and n
+    advances when it is valid."""
+    mask_px, n, lo_d, hi_d = 0, 0, 65536, 0
     for r in range(r0, r1):
+        m_row, d_row = mask[r], depth[r]
         for c in range(c0, c1):
-            if mask[r, c]:
-                mask_px += 1
-                v = np.float32(depth[r, c])
-                if scaled:
-                    v = v * scale32
-                if np.isfinite(v) and v > 0:
-                    pts[0, n] = r
-                    pts[1, n] = c
-                    pts[2, n] = np.float64(v)
-                    n += 1
-    return mask_px, n
+            m = m_row[c]
+            raw = d_row[c]
+            v = np.float32(raw)
+            if scaled:
+                v = v * scale32
+            ok = m & np.isfinite(v) & (v > 0)
+            pts[0, n] = r
+            pts[1, n] = c
+            pts[2, n] = np.float64(v)
+            if counted:
+                d = np.int64(raw) if ok else 0
+                counts[c & 3, d] += 1
+                lo_d = min(lo_d, d) if ok else lo_d
+                hi_d = max(hi_d, d)
+            mask_px += m
+            n += ok
+    if not counted:
+        return mask_px, n, np.nan, np.nan
+    for q in range(4):
+        counts[q, 0] = 0  # the invalid pixels' increments
+    if n == 0:
+        return mask_px, n, np.nan, np.nan
+    for q in range(1, 4):
+        for v in range(lo_d, hi_d + 1):
+            counts[0, v] += counts[q, v]
+            counts[q, v] = 0
+    _, lo, hi = counted_middle(counts[0], n, lo_d, hi_d)
+    zlo, zhi = np.float32(lo), np.float32(hi)
+    if scaled:
+        zlo, zhi = zlo * scale32, zhi * scale32
+    return mask_px, n, np.float64(zlo), np.float64(zhi)
 
 
 # reassoc: the 20 sums may be reordered (packed lanes); they agree with the reference to 1e-13
@@ -159,23 +186,28 @@ def patches(
     smooth = tmp[: gh * gw]
     for r in range(gh):
         _smooth_run(grid, smooth, r * gw + need_lo[r], r * gw + need_hi[r])
-    for i in range(n):
-        at = (int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0
-        sup = grid[2 * at + 1] > 0.05
-        ok = sup
-        for q in (at - 1, at + 1, at - gw, at + gw):
-            ok = ok and grid[2 * q + 1] > 0.05
-        radial = 0.0
-        if ok:
-            gu = (smooth[at + 1] - smooth[at - 1]) / 2.0
-            gv = (smooth[at + gw] - smooth[at - gw]) / 2.0
-            radial = (pts[1, i] - cx) * gu + (pts[0, i] - cy) * gv
-        z = pts[2, i]
-        if not keep[i]:  # a flying pixel: the cloth's depth around it
-            local = smooth[at] if sup else patch[i]
-            z = 1.0 / max(local, 1e-6)
-        patch[i] = z * z * (1.0 - z * radial)
+    _final_patches(pts, n, keep, grid, smooth, gr0, gc0, gw, cx, cy, patch)
     return 1
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _final_patches(pts, n, keep, grid, smooth, gr0, gc0, gw, cx, cy, patch):
+    """patch[i] = z (z (1 - z radial)) for each valid pixel (patch holds the fit until then):
+    selects only, no branches (the gradient and the flying pixel's depth are computed
+    for every pixel and kept where they apply: the same numbers as the branches gave;
+    every read lies inside the grid, at most one pixel from a valid one)."""
+    for i in range(n):
+        at = (np.int64(pts[0, i]) - gr0) * gw + np.int64(pts[1, i]) - gc0
+        sup = grid[2 * at + 1] > 0.05
+        ok = sup & (grid[2 * at - 1] > 0.05) & (grid[2 * at + 3] > 0.05)
+        ok = ok & (grid[2 * (at - gw) + 1] > 0.05) & (grid[2 * (at + gw) + 1] > 0.05)
+        gu = (smooth[at + 1] - smooth[at - 1]) / 2.0
+        gv = (smooth[at + gw] - smooth[at - gw]) / 2.0
+        radial = (pts[1, i] - cx) * gu + (pts[0, i] - cy) * gv
+        radial = radial if ok else 0.0
+        local = smooth[at] if sup else patch[i]
+        z = pts[2, i] if keep[i] else 1.0 / max(local, 1e-6)  # a flying pixel: the cloth's
+        patch[i] = z * z * (1.0 - z * radial)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -299,12 +331,17 @@ def per_pixel(
     r0, r1, c0, c1 = bbox(mask.view(np.uint8)) if mask_box is None else mask_box
     box_px = (r1 - r0) * (c1 - c0)
     pts = thread_buffer("pts", 3 * box_px, np.float64)[: 3 * box_px].reshape(3, box_px)
-    mask_px, n = gather(mask, depth, scaled, np.float32(depth_scale), r0, r1, c0, c1, pts)
+    counted = depth.dtype in (np.uint8, np.uint16)
+    counts = thread_buffer("counts", 4 * 65536 if counted else 4, np.int64, zero=True)
+    counts = counts[: counts.size // 4 * 4].reshape(4, -1)
+    mask_px, n, zlo, zhi = gather(mask, depth, scaled, np.float32(depth_scale), r0, r1, c0, c1,
+                                  pts, counted, counts)  # fmt: skip
     if n == 0:
         return mask_px, 0, float("nan"), float("nan"), None
     inv, work = thread_buffer("inv", n, np.float64), thread_buffer("work", n, np.float64)
-    work[:n] = pts[2, :n]
-    zlo, zhi = middle(work, n)
+    if not counted:
+        work[:n] = pts[2, :n]
+        zlo, zhi = middle(work, n)
     median_m = float(zhi if n % 2 == 1 else (zlo + zhi) / 2.0)
     patch = thread_buffer("patch", n, np.float64)
     g = gaussian_taps(sigma_px)

@@ -1,5 +1,6 @@
 """Small compiled helpers the measuring and segmenting kernels share: a thread's grow-only
-scratch arrays, the box of a mask, and an in-place quickselect for medians."""
+scratch arrays, the box of a mask, an in-place quickselect for medians and the middle of
+counted integers."""
 
 from __future__ import annotations
 
@@ -75,10 +76,12 @@ def middle(a, n):
     """The two middle values (lower, upper) of a[:n] (equal when n is odd); reorders a.
 
     Exact order statistics, found without a quickselect over all n: a bracket [lo, hi]
-    from a sorted strided sample, one pass counting what lies below it and moving what
-    lies inside it to the front of ``a``, then a quickselect of those few. Where the
-    bracket misses the middle (it cannot for n > ~10 k unless the data are adversarial),
-    the quickselect of all n."""
+    from a sorted strided sample, one pass counting what lies below and inside it (pure
+    reductions, packed), then, when the middle ranks fall inside, a second moving what lies
+    inside to the front of ``a`` (a store per value, none read back) and a quickselect of
+    those few. Where the bracket misses the middle (it cannot for n > ~10 k unless the
+    data are adversarial), the quickselect of all n. Order statistics are values: any
+    exact method gives these same two numbers."""
     if n < 4 * _SAMPLE:
         return _middle_select(a, n)
     step = n // _SAMPLE
@@ -91,16 +94,19 @@ def middle(a, n):
     lo, hi = sample[half - reach], sample[half + reach]
     k = n // 2
     below, inside = 0, 0
-    for i in range(n):  # branch-free: a swap always (a permutation), counts by comparison
+    for i in range(n):
         v = a[i]
         below += v < lo
-        a[i] = a[inside]
-        a[inside] = v
         inside += (v >= lo) & (v <= hi)
     # the middle ranks k - 1 (n even) and k must both fall inside the bracket
     first = k - 1 if n % 2 == 0 else k
     if not (below <= first and k < below + inside):
         return _middle_select(a, n)
+    j = 0
+    for i in range(n):  # compact in place: j <= i, so a[j] has been read already
+        v = a[i]
+        a[j] = v
+        j += (v >= lo) & (v <= hi)
     upper = select(a, inside, k - below)
     if n % 2 == 1:
         return upper, upper
@@ -108,6 +114,27 @@ def middle(a, n):
     for i in range(1, k - below):
         lower = max(lower, a[i])
     return lower, upper
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def counted_middle(counts, n, lo_d, hi_d):
+    """(n, lower and upper middle value) of n integers counted in counts[lo_d..hi_d]
+    (counts[0] holds nothing); the counts are zeroed again."""
+    counts[0] = 0
+    if n == 0:
+        return 0, 0.0, 0.0
+    lo_k, hi_k = (n - 1) // 2, n // 2  # 0-based ranks of the two middle values
+    lo = hi = -1
+    seen = 0
+    for v in range(lo_d, hi_d + 1):
+        seen += counts[v]
+        if lo < 0 and seen > lo_k:
+            lo = v
+        if seen > hi_k:
+            hi = v
+            break
+    counts[lo_d : hi_d + 1] = 0
+    return n, np.float64(lo), np.float64(hi)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

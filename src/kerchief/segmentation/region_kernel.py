@@ -18,6 +18,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from kerchief.metrics.kernel_common import counted_middle
 from kerchief.segmentation.track_kernel import ALL_ONES
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
@@ -267,7 +268,7 @@ def paint_depth(runs, nr, keep, out, depth, r0, c0, counts):
         n += counts[0, v]
     if n == 0:
         lo_d = hi_d = 1
-    return _middle(counts[0], n, lo_d, hi_d)
+    return counted_middle(counts[0], n, lo_d, hi_d)
 
 
 @numba.njit(**_JIT)
@@ -291,25 +292,4 @@ def median_depth(depth, mask, r0, r1, c0, c1, counts):
                     k += 1
                     n += 1
     counts[cur] += k
-    return _middle(counts, n, lo_d, hi_d)
-
-
-@numba.njit(**_JIT)
-def _middle(counts, n, lo_d, hi_d):
-    """(n, lower and upper middle value) of n depths counted in counts[lo_d..hi_d]
-    (counts[0] holds nothing); the counts are zeroed again."""
-    counts[0] = 0
-    if n == 0:
-        return 0, 0.0, 0.0
-    lo_k, hi_k = (n - 1) // 2, n // 2  # 0-based ranks of the two middle values
-    lo = hi = -1
-    seen = 0
-    for v in range(lo_d, hi_d + 1):
-        seen += counts[v]
-        if lo < 0 and seen > lo_k:
-            lo = v
-        if seen > hi_k:
-            hi = v
-            break
-    counts[lo_d : hi_d + 1] = 0
-    return n, np.float64(lo), np.float64(hi)
+    return counted_middle(counts, n, lo_d, hi_d)
