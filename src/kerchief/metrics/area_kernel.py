@@ -41,32 +41,28 @@ def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, counted, counts):
     from the depth units counted in ``counts`` (4, 65536) int64, zero and left zero (four
     histograms in turn: equal neighbours do not wait on each other's increment); the
     conversion is monotone, so they are the middle z; else NaN (found by the caller).
-    Branch-free: each pixel is stored at n (never past its own place in the box), and n
-    advances when it is valid."""
+    """
     mask_px, n, lo_d, hi_d = 0, 0, 65536, 0
     for r in range(r0, r1):
         m_row, d_row = mask[r], depth[r]
         for c in range(c0, c1):
-            m = m_row[c]
-            raw = d_row[c]
-            v = np.float32(raw)
-            if scaled:
-                v = v * scale32
-            ok = m & np.isfinite(v) & (v > 0)
-            pts[0, n] = r
-            pts[1, n] = c
-            pts[2, n] = np.float64(v)
-            if counted:
-                d = np.int64(raw) if ok else 0
-                counts[c & 3, d] += 1
-                lo_d = min(lo_d, d) if ok else lo_d
-                hi_d = max(hi_d, d)
-            mask_px += m
-            n += ok
+            if m_row[c]:
+                mask_px += 1
+                raw = d_row[c]
+                v = np.float32(raw)
+                if scaled:
+                    v = v * scale32
+                if np.isfinite(v) and v > 0:
+                    pts[0, n] = r
+                    pts[1, n] = c
+                    pts[2, n] = np.float64(v)
+                    n += 1
+                    if counted:
+                        d = np.int64(raw)
+                        counts[c & 3, d] += 1
+                        lo_d, hi_d = min(lo_d, d), max(hi_d, d)
     if not counted:
         return mask_px, n, np.nan, np.nan
-    for q in range(4):
-        counts[q, 0] = 0  # the invalid pixels' increments
     if n == 0:
         return mask_px, n, np.nan, np.nan
     for q in range(1, 4):
@@ -192,10 +188,10 @@ def patches(
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _final_patches(pts, n, keep, grid, smooth, gr0, gc0, gw, cx, cy, patch):
-    """patch[i] = z (z (1 - z radial)) for each valid pixel (patch holds the fit until then):
-    selects only, no branches (the gradient and the flying pixel's depth are computed
-    for every pixel and kept where they apply: the same numbers as the branches gave;
-    every read lies inside the grid, at most one pixel from a valid one)."""
+    """patch[i] = z z (1 - z radial) for each valid pixel (patch holds the fit until then):
+    the support tests and the gradient by selects (computed for every pixel, kept where
+    they apply: the same numbers as branches give; every read lies inside the grid, at
+    most one pixel from a valid one)."""
     for i in range(n):
         at = (np.int64(pts[0, i]) - gr0) * gw + np.int64(pts[1, i]) - gc0
         sup = grid[2 * at + 1] > 0.05
@@ -205,8 +201,9 @@ def _final_patches(pts, n, keep, grid, smooth, gr0, gc0, gw, cx, cy, patch):
         gv = (smooth[at + gw] - smooth[at - gw]) / 2.0
         radial = (pts[1, i] - cx) * gu + (pts[0, i] - cy) * gv
         radial = radial if ok else 0.0
-        local = smooth[at] if sup else patch[i]
-        z = pts[2, i] if keep[i] else 1.0 / max(local, 1e-6)  # a flying pixel: the cloth's
+        z = pts[2, i]
+        if not keep[i]:  # a flying pixel: the cloth's depth around it (rare: a branch)
+            z = 1.0 / max(smooth[at] if sup else patch[i], 1e-6)
         patch[i] = z * z * (1.0 - z * radial)
 
 
