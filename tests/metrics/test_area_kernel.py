@@ -146,4 +146,3 @@ def test_depth_types_and_scales_equal_the_reference():
         _same(mask, d, FX, FY, 0.25, 320.0, 240.0, None)
     got = _same(mask, units, FX, FY, 1e-50, 320.0, 240.0, None)
     assert got.valid_px == 0
-

@@ -338,3 +338,51 @@ def test_compiled_path_equals_the_numpy_reference_on_random_cameras(seed):
             ref = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame, backend="numpy")
             fast = register_depth_to_color(depth, dk, ck, r, t, fill, z_frame)
             np.testing.assert_array_equal(fast, ref, err_msg=f"{fill=} {z_frame=}")
+
+
+def _kept_outside_window(depth, dk, ck, r, t) -> tuple[int, int, int]:
+    """(pixels the footprint pass keeps outside its row's window, pixels inside windows,
+    all pixels): the first must be 0 for the window to change nothing."""
+    from kerchief.metrics import registration_kernel as rk
+    from kerchief.metrics.registration import ray_tables
+
+    col, row, t32, k = ray_tables(dk, ck, r, t)
+    wd = depth.shape[1]
+    bases, qs = np.empty(wd, np.int32), np.empty(wd, np.uint16)
+    sxs, sys_ = np.empty(wd, np.int8), np.empty(wd, np.int8)
+    missed, inside = 0, 0
+    for v in range(depth.shape[0]):
+        a, b = rk._window(depth[v], col, row[v], row[v + 1], t32, k, ck.width, ck.height)
+        rk._boxes(depth[v], col, row[v], row[v + 1], t32, k, ck.width, ck.height, True, 16,
+                  bases, sxs, sys_, qs, 0, wd)  # fmt: skip
+        kept = np.flatnonzero(sxs >= 0)
+        missed += int(np.count_nonzero((kept < a) | (kept >= b)))
+        inside += max(b - a, 0)
+    return missed, inside, depth.size
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_row_window_leaves_out_only_dropped_pixels(seed):
+    """Each depth row's window (the pixels whose footprint can reach the colour image,
+    from its depth range) holds every pixel the full footprint pass keeps: on random
+    cameras (rotations of ~17 deg, baselines of ~0.2 m, points behind the colour camera,
+    the whole uint16 range), and it leaves most of a D435's wider depth view out."""
+    rng = np.random.default_rng(100 + seed)
+    wd, hd, wc, hc = (int(n) for n in rng.integers(30, 200, 4))
+    scale = float(rng.choice([0.001, 0.00025, 0.0001]))
+    dk = Intrinsics(wd, hd, *rng.uniform(30, 400, 2), *rng.uniform(0, 1, 2) * [wd, hd], scale)
+    ck = Intrinsics(wc, hc, *rng.uniform(30, 900, 2), *rng.uniform(0, 1, 2) * [wc, hc], scale)
+    r, t = _rotation(rng.normal(0, 0.3, 3)), rng.normal(0, 0.2, 3)
+    depth = rng.integers(0, 65536, (hd, wd)).astype(np.uint16)
+    if seed % 2:
+        depth = (rng.uniform(0.2, 5.0, (hd, wd)) / scale).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.1] = 0
+    depth[rng.integers(0, hd)] = 0  # a row without depth
+    assert _kept_outside_window(depth, dk, ck, r, t)[0] == 0
+    dk = Intrinsics(640, 480, 390.4, 390.4, 320.5, 238.7, 0.001)
+    ck = Intrinsics(640, 480, 613.2, 613.0, 323.1, 240.9, 0.001)
+    depth = (rng.uniform(0.3, 3.0, (480, 640)) / 0.001).astype(np.uint16)
+    missed, inside, total = _kept_outside_window(
+        depth, dk, ck, _rot_y(0.74), [0.0143, 0.0001, 0.0003]
+    )
+    assert missed == 0 and inside < 0.5 * total

@@ -36,7 +36,7 @@ def test_the_footprint_pass_is_packed_float32_vector_code():
     k = Intrinsics(64, 48, 390.0, 390.0, 32.0, 24.0, 0.001)
     col, row, t, offsets = ray_tables(k, k, np.eye(3), [0.015, 0.0, 0.0])
     asm = _asm(rk._boxes.py_func, np.full(64, 1000, np.uint16), col, row[0], row[1], t,
-               offsets, 64, 48, True, 16, *_row(64))  # fmt: skip
+               offsets, 64, 48, True, 16, *_row(64), 0, 64)  # fmt: skip
     packed = re.findall(r"^\s*v(div|mul|add|sub|min|max|rndscale|round)ps\s.*%[yz]mm", asm, re.M)
     # the two reciprocals and the floor/ceil of the footprint corners, 8 or 16 lanes at once
     assert any(op == "div" for op in packed), "the reciprocals are not packed"

@@ -1,6 +1,8 @@
 """The compiled path of :func:`kerchief.metrics.registration.register_depth_to_color`.
 
-Per depth row, two loops:
+Per depth row, two loops, over the row's window only: the pixels whose footprints can
+reach the colour image at the row's depth range (:func:`_window`, a bound in closed form;
+a D435's wider depth view puts ~60 % of its pixels outside, which the cut would drop):
 
 1. a branch-free float32 loop over the row (selects only, so LLVM packs it 16 lanes to an
    AVX-512 register: see ``tests/metrics/test_registration_kernel_vectorises.py``) that
@@ -66,7 +68,7 @@ def _store(u, x0, y0, x1, y1, ok, value, w, h, max_footprint, bases, sxs, sys_, 
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _boxes(raw_row, col, lo, hi, t, k, w, h, z_colour, max_footprint, bases, sxs, sys_, qs):
+def _boxes(raw_row, col, lo, hi, t, k, w, h, z_colour, max_footprint, bases, sxs, sys_, qs, a, b):
     """Each pixel of a depth row -> the colour pixels its footprint overlaps, and its z.
 
     raw_row (W_d,) depth units; col (3, W_d + 1) float32 corner-column table; lo, hi (3,)
@@ -75,17 +77,20 @@ def _boxes(raw_row, col, lo, hi, t, k, w, h, z_colour, max_footprint, bases, sxs
     reaches (cx + 1/2 + eps, cx - 1/2 - eps, the same for y). Out, per pixel: index of the
     footprint's first colour pixel (int32), columns - 1 (int8, -1: nothing to splat), rows
     - 1 (int8, + _WIDE when the splat's fixed 4x3 block does not hold it), z in units - 1
-    (uint16).
+    (uint16). Only pixels [a, b) (the rest are known to land outside the colour image).
     """
-    for u in range(raw_row.shape[0]):
+    # unsigned: the indices are known >= 0 (no negative-index wrap-around code, which
+    # would keep the loop from packing)
+    for u in range(np.uint64(a), np.uint64(b)):
+        u1 = u + np.uint64(1)
         raw = raw_row[u]
         z = np.float32(raw)
         a0 = (col[0, u] + lo[0]) * z + t[0]
         a1 = (col[1, u] + lo[1]) * z + t[1]
         a2 = (col[2, u] + lo[2]) * z + t[2]
-        b0 = (col[0, u + 1] + hi[0]) * z + t[0]
-        b1 = (col[1, u + 1] + hi[1]) * z + t[1]
-        b2 = (col[2, u + 1] + hi[2]) * z + t[2]
+        b0 = (col[0, u1] + hi[0]) * z + t[0]
+        b1 = (col[1, u1] + hi[1]) * z + t[1]
+        b2 = (col[2, u1] + hi[2]) * z + t[2]
         ok = (raw > 0) & (a2 > _F0) & (b2 > _F0)
         inv_a = _F1 / (a2 if ok else _F1)  # a harmless divisor where the pixel is dropped
         inv_b = _F1 / (b2 if ok else _F1)
@@ -115,6 +120,76 @@ def _centres(raw_row, col, c, t, k, w, h, z_colour, max_footprint, bases, sxs, s
         y0 = np.floor(c1 * inv + k[1])
         value = c2 if z_colour else z
         _store(u, x0, y0, x0, y0, ok, value, w, h, max_footprint, bases, sxs, sys_, qs)
+
+
+_MARGIN_PX = 4.0  # the window's slack for the float32 pass's rounding (~1e-4 px)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _window(raw_row, col, lo, hi, t, k, w, h):
+    """The pixels [a, b) of a depth row whose footprints can reach the colour image; the
+    others would be dropped by :func:`_store` (their footprint lies wholly left, right,
+    above or below it), so leaving them out changes nothing. (0, 0) for a row without
+    depth, the whole row when the bound below does not apply.
+
+    A corner's colour x (and y) is a ratio of two functions affine in its column u (the
+    tables are affine in u) and affine in the depth z: monotone in u for each z and in z
+    for each u, so over the row's corners and its depth range [zmin, zmax] the extremes
+    lie at u = 0, W and z = zmin, zmax, and where x crosses a line is monotone in z too.
+    In float64 from the tables, with ``_MARGIN_PX`` of slack."""
+    wd = raw_row.shape[0]
+    lo_raw, hi_raw = np.int64(65535), np.int64(0)
+    for u in range(wd):  # the row's depth range, integer (a packed min/max); lower bound
+        r = np.int64(raw_row[u])  # 65535 (or less) will do: the range must hold, not be tight
+        lo_raw = min(lo_raw, r if r > 0 else np.int64(65535))
+        hi_raw = max(hi_raw, r)
+    if hi_raw <= 0:
+        return 0, 0
+    zmin, zmax = np.float64(min(lo_raw, hi_raw)), np.float64(hi_raw)
+    m = _MARGIN_PX
+    # x (as ua, from cx) at or below lx: the pixel's columns end before column 0; at or
+    # above rx: they start past column w - 1 (what _store's cut then drops); y likewise
+    lx, rx = -1.0 - np.float64(k[1]) - m, np.float64(w) - np.float64(k[0]) + m
+    ly, ry = -1.0 - np.float64(k[3]) - m, np.float64(h) - np.float64(k[2]) + m
+    c0, c2, c1 = np.float64(col[0, 0]), np.float64(col[2, 0]), np.float64(col[1, 0])
+    d0 = (np.float64(col[0, wd]) - c0) / wd  # the tables' slopes per column
+    d1 = (np.float64(col[1, wd]) - c1) / wd
+    d2 = (np.float64(col[2, wd]) - c2) / wd
+    t0, t1, t2 = np.float64(t[0]), np.float64(t[1]), np.float64(t[2])
+    a, b = 0, wd
+    y_below, y_above = True, True
+    for corner in range(2):
+        term = lo if corner == 0 else hi  # the pixel's upper-left corner, its lower-right
+        p0, p1, p2 = c0 + np.float64(term[0]), c1 + np.float64(term[1]), c2 + np.float64(term[2])
+        for zi in range(2):
+            z = zmin if zi == 0 else zmax
+            den0, den1 = p2 * z + t2, (p2 + d2 * wd) * z + t2  # the colour z at u = 0, W
+            if not (den0 > 0 and den1 > 0):
+                return 0, wd  # a corner behind the colour camera: no bound
+            num0 = p0 * z + t0
+            if not (d0 * den0 - d2 * num0 > 0):
+                return 0, wd  # x not increasing in u
+            sx_l, sx_r = z * (d0 - lx * d2), z * (d0 - rx * d2)
+            if not (sx_l > 0 and sx_r > 0):
+                return 0, wd
+            # the corner column where x crosses lx, rx (x increasing: left of it, below);
+            # the left corner is column u, the right one u + 1; one pixel of slack more
+            ux_l, ux_r = (lx * den0 - num0) / sx_l, (rx * den0 - num0) / sx_r
+            if not (abs(ux_l) < 1e6 and abs(ux_r) < 1e6):
+                return 0, wd  # (NaN included)
+            left = int(np.floor(ux_l)) - corner - 1  # pixels before it: wholly left
+            right = int(np.ceil(ux_r)) - corner + 1  # pixels from it on: wholly right
+            if corner == 0 and zi == 0:
+                a, b = left, right
+            else:
+                a, b = min(a, left), max(b, right)
+            ny0, ny1 = p1 * z + t1, (p1 + d1 * wd) * z + t1
+            for y in (ny0 / den0, ny1 / den1):
+                y_below = y_below and y <= ly
+                y_above = y_above and y >= ry
+    if y_below or y_above:
+        return 0, 0
+    return min(max(a, 0), wd), min(max(b, 0), wd)
 
 
 @intrinsic
@@ -189,13 +264,15 @@ def register(
     bases, qs = np.empty(wd, np.int32), np.empty(wd, np.uint16)
     sxs, sys_ = np.empty(wd, np.int8), np.empty(wd, np.int8)
     for v in range(hd):
+        a, b = 0, wd
         if fill:
+            a, b = _window(depth[v], col, row[v], row[v + 1], t, k, w, h)
             _boxes(depth[v], col, row[v], row[v + 1], t, k, w, h, z_colour, max_footprint,
-                   bases, sxs, sys_, qs)  # fmt: skip
+                   bases, sxs, sys_, qs, a, b)  # fmt: skip
         else:
             _centres(depth[v], col, row[v], t, k, w, h, z_colour, max_footprint, bases,
                      sxs, sys_, qs)  # fmt: skip
-        _splat(zbuf, w, stride, bases, sxs, sys_, qs)
+        _splat(zbuf, w, stride, bases[a:b], sxs[a:b], sys_[a:b], qs[a:b])
     for i in range(h * w):
         zbuf[i] += np.uint16(1)  # 65535 (nothing) wraps to 0
     return zbuf.reshape(h, w)
