@@ -43,9 +43,12 @@ def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, counted, counts):
     conversion is monotone, so they are the middle z; else NaN (found by the caller).
     """
     mask_px, n, lo_d, hi_d = 0, 0, 65536, 0
-    for r in range(r0, r1):
+    # unsigned indices: no negative-index wrap-around code in the loop
+    one, three = np.uint64(1), np.uint64(3)
+    un = np.uint64(0)
+    for r in range(np.uint64(r0), np.uint64(r1)):
         m_row, d_row = mask[r], depth[r]
-        for c in range(c0, c1):
+        for c in range(np.uint64(c0), np.uint64(c1)):
             if m_row[c]:
                 mask_px += 1
                 raw = d_row[c]
@@ -53,14 +56,15 @@ def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, counted, counts):
                 if scaled:
                     v = v * scale32
                 if np.isfinite(v) and v > 0:
-                    pts[0, n] = r
-                    pts[1, n] = c
-                    pts[2, n] = np.float64(v)
-                    n += 1
+                    pts[0, un] = np.float64(r)
+                    pts[1, un] = np.float64(c)
+                    pts[2, un] = np.float64(v)
+                    un += one
                     if counted:
                         d = np.int64(raw)
-                        counts[c & 3, d] += 1
+                        counts[c & three, d] += 1
                         lo_d, hi_d = min(lo_d, d), max(hi_d, d)
+    n = np.int64(un)
     if not counted:
         return mask_px, n, np.nan, np.nan
     if n == 0:
@@ -155,9 +159,9 @@ def patches(
     for i in range(n):
         keep[i] = abs(inv[i] - patch[i]) <= limit
         if keep[i]:
-            at = ((int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0) * 2
+            at = np.uint64(((int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0) * 2)
             grid[at] = inv[i]
-            grid[at + 1] = 1.0
+            grid[at + np.uint64(1)] = 1.0
             kept += 1
     if kept < min_fit:
         _plain(pts, n, patch)
@@ -167,7 +171,7 @@ def patches(
     # (its input is 0 elsewhere); read below at valid pixels and their 4 neighbours only
     lo, hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
     for i in range(n):
-        gr, gc = int(pts[0, i]) - gr0, int(pts[1, i]) - gc0
+        gr, gc = np.uint64(int(pts[0, i]) - gr0), int(pts[1, i]) - gc0
         lo[gr], hi[gr] = min(lo[gr], gc), max(hi[gr], gc + 1)
     need_lo, need_hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
     for r in range(gh):
@@ -192,13 +196,15 @@ def _final_patches(pts, n, keep, grid, smooth, gr0, gc0, gw, cx, cy, patch):
     the support tests and the gradient by selects (computed for every pixel, kept where
     they apply: the same numbers as branches give; every read lies inside the grid, at
     most one pixel from a valid one)."""
+    one, two, three, ugw = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(gw)
     for i in range(n):
-        at = (np.int64(pts[0, i]) - gr0) * gw + np.int64(pts[1, i]) - gc0
-        sup = grid[2 * at + 1] > 0.05
-        ok = sup & (grid[2 * at - 1] > 0.05) & (grid[2 * at + 3] > 0.05)
-        ok = ok & (grid[2 * (at - gw) + 1] > 0.05) & (grid[2 * (at + gw) + 1] > 0.05)
-        gu = (smooth[at + 1] - smooth[at - 1]) / 2.0
-        gv = (smooth[at + gw] - smooth[at - gw]) / 2.0
+        # unsigned indices (no negative-index wrap-around code): every one is >= 0
+        at = np.uint64((np.int64(pts[0, i]) - gr0) * gw + np.int64(pts[1, i]) - gc0)
+        sup = grid[two * at + one] > 0.05
+        ok = sup & (grid[two * at - one] > 0.05) & (grid[two * at + three] > 0.05)
+        ok = ok & (grid[two * (at - ugw) + one] > 0.05) & (grid[two * (at + ugw) + one] > 0.05)
+        gu = (smooth[at + one] - smooth[at - one]) / 2.0
+        gv = (smooth[at + ugw] - smooth[at - ugw]) / 2.0
         radial = (pts[1, i] - cx) * gu + (pts[0, i] - cy) * gv
         radial = radial if ok else 0.0
         z = pts[2, i]
@@ -249,21 +255,23 @@ def covered(coverage, search, pts, n, patch, mean_patch, g, grid):
     bh, bw = r1 - r0, c1 - c0
     # grid is all zeros on entry (allocated so, and cleared below): writing the patches
     # and clearing them after costs 2n stores, not the box's 2 bh bw (a 1.2 MB fill)
+    one = np.uint64(1)  # unsigned indices: no negative-index wrap-around code
     for i in range(n):
-        at = ((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2
+        at = np.uint64(((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2)
         grid[at] = patch[i]
-        grid[at + 1] = 1.0
+        grid[at + one] = 1.0
     k = g.size // 2
     total = 0.0
     for r in range(bh):
         crow = coverage[r0 + r, c0:c1]
+        base = np.uint64(r * bw * 2)
         for c in range(bw):
             cov = min(max(np.float64(crow[c]), 0.0), 1.0)
             if not cov > 0:
                 continue
-            at = (r * bw + c) * 2
+            at = base + np.uint64(2 * c)
             own = grid[at]
-            if grid[at + 1] == 0:
+            if grid[at + one] == 0:
                 if k <= r < bh - k and k <= c < bw - k:  # every tap inside: no reflection
                     sv, sw = _around_inside(grid, bw, r, c, g)
                 else:
@@ -271,9 +279,9 @@ def covered(coverage, search, pts, n, patch, mean_patch, g, grid):
                 own = sv / max(sw, 1e-3) if sw > 1e-3 else mean_patch
             total += cov * own
     for i in range(n):
-        at = ((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2
+        at = np.uint64(((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2)
         grid[at] = 0.0
-        grid[at + 1] = 0.0
+        grid[at + one] = 0.0
     return total
 
 
