@@ -156,23 +156,26 @@ def patches(
     for j in range(gh * gw * 2):
         grid[j] = 0.0
     kept, limit = 0, 3.0 * sigma
-    for i in range(n):
-        keep[i] = abs(inv[i] - patch[i]) <= limit
-        if keep[i]:
-            at = np.uint64(((int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0) * 2)
-            grid[at] = inv[i]
-            grid[at + np.uint64(1)] = 1.0
-            kept += 1
+    for i in range(n):  # branch-free: each pixel's place is written once (the grid is 0)
+        k_i = abs(inv[i] - patch[i]) <= limit
+        keep[i] = k_i
+        at = np.uint64(((int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0) * 2)
+        grid[at] = inv[i] if k_i else 0.0
+        grid[at + np.uint64(1)] = 1.0 if k_i else 0.0
+        kept += k_i
     if kept < min_fit:
         _plain(pts, n, patch)
         return 0
     g2, t2 = grid[: gh * gw * 2].reshape(gh, gw * 2), tmp[: gh * gw * 2].reshape(gh, gw * 2)
     # the Gaussian only where the cloth is: each grid row's valid pixels span [lo, hi)
     # (its input is 0 elsewhere); read below at valid pixels and their 4 neighbours only
+    # the pixels are in raster order: a row's last one ends it, its first one starts it
+    # (stores only: no load waits on the store before it)
     lo, hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
     for i in range(n):
-        gr, gc = np.uint64(int(pts[0, i]) - gr0), int(pts[1, i]) - gc0
-        lo[gr], hi[gr] = min(lo[gr], gc), max(hi[gr], gc + 1)
+        hi[np.uint64(int(pts[0, i]) - gr0)] = int(pts[1, i]) - gc0 + 1
+    for i in range(n - 1, -1, -1):
+        lo[np.uint64(int(pts[0, i]) - gr0)] = int(pts[1, i]) - gc0
     need_lo, need_hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
     for r in range(gh):
         for q in range(max(0, r - 1), min(gh, r + 2)):
