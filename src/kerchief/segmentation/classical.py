@@ -69,6 +69,7 @@ class ClassicalTracker:
         self._mask_box: tuple[int, int, int, int] | None = None  # the last mask lies in it
         self._mask_area: int | None = None  # the last classified mask's pixel count
         self._last_init = -(10**9)  # frame count of the last (re-)initialisation attempt
+        self._kernels_pending = True  # see _load_kernels
         self.last_confidence = math.nan
         self.last_flags = ""
         self.init_method = ""  # "depth" or "colour": how the last initialisation found the cloth
@@ -275,7 +276,10 @@ class ClassicalTracker:
                 return self._finish(np.zeros(frame.color.shape[:2], bool), 0.0, ["empty"])
             mask, confidence = self._initialise(frame, prompt)
             flags = ["init"] if mask.any() else ["empty"]
-            return self._finish(mask, confidence, flags)
+            mask = self._finish(mask, confidence, flags)
+            if self._kernels_pending and mask.any() and self._pass.backend == "numba":
+                self._load_kernels(frame)
+            return mask
         mask = self._classify(frame, self.prev)
         mask, drift = self._hold_drift(mask)
         area = None if drift else self._mask_area  # the pass counted what it kept
@@ -352,6 +356,15 @@ class ClassicalTracker:
         self.last_confidence = float(min(1.0, max(0.0, confidence)))
         self.last_flags = ";".join(flags)
         return mask
+
+    def _load_kernels(self, frame: Frame) -> None:
+        """Classify the first frame once more, for nothing: the per-frame pass's compiled
+        kernels load from numba's cache (~60 ms) here, at the start, instead of on the next
+        frame, which live cannot hold up. The tracker's state is as it was."""
+        self._kernels_pending = False
+        kept = self._mask_box, self._mask_area, self._next_shape
+        self._classify(frame, self.prev)
+        self._mask_box, self._mask_area, self._next_shape = kept
 
     def _accept_shape(self) -> None:
         if self._next_shape is not None:

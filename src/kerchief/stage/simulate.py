@@ -165,6 +165,23 @@ class IncrementalSimulator:
         self.history_members: list[np.ndarray] = []
         self._unfolding_cache: tuple[np.ndarray, float] | None = None  # of the current state
         self._pairs = collision_pairs(self.params)  # once, not per member and frame
+        if backend == "numba":
+            self._load_kernels()
+
+    def _load_kernels(self) -> None:
+        """Settle, integrate and measure one scratch member once, so the compiled kernels'
+        machine code is loaded from numba's cache (~0.2 s) before a frame waits on it: the
+        first command would otherwise stall that frame, and live drops the frames behind it."""
+        from kerchief.sim.kernel_numba import pack_params
+        from kerchief.sim.rollout import initial_state
+
+        p = self.params
+        drive = SampledDrive.from_arrays([0.0, 1.0], np.zeros((2, 3)))
+        x, v = initial_state(p, drive, self.seeds[0], self.backend)
+        arrays = sample_drive(p, drive, 0.0, 1, noise=False, substep_s=p.substep_s)
+        xs, vs = x[None].copy(), v[None].copy()
+        self._integrate(arrays, pack_params(p, p.substep_s), np.array([1]), xs, vs)
+        particle_unfolding(xs, p.basis, p.unfolded_area_m2)
 
     def _member_unfolding(self) -> tuple[np.ndarray, float]:
         # once per state, all members in one call, with their median: a frame asks thrice
@@ -229,7 +246,7 @@ class IncrementalSimulator:
             drive = SampledDrive.from_arrays((t - self.t0_ns) * 1e-9, plane)
             t_prev_s = (self.t_ns - self.t0_ns) * 1e-9
             arrays = sample_drive(p, drive, t_prev_s, n_sub, noise=False, substep_s=h)
-            self._integrate(arrays, pack_params(p, h), np.array([n_sub]))
+            self._integrate(arrays, pack_params(p, h), np.array([n_sub]), self._xs, self._vs)
             self._unfolding_cache = None
             self.t_ns = int(t_ns)
             self.contact_m = np.asarray(arrays.contact_m[-1], float).copy()
@@ -237,19 +254,21 @@ class IncrementalSimulator:
         self.history_members.append(self._member_unfolding()[0])
         return True
 
-    def _integrate(self, arrays: Any, prm: np.ndarray, rec: np.ndarray) -> None:
-        """Every member through ``arrays`` in place: one compiled call for all of them
-        (the same per-member kernel, so the same numbers as calling it member by member)."""
+    def _integrate(
+        self, arrays: Any, prm: np.ndarray, rec: np.ndarray, xs: np.ndarray, vs: np.ndarray
+    ) -> None:
+        """Every member (``xs``, ``vs``) through ``arrays`` in place: one compiled call for
+        all of them (the same per-member kernel, so the same numbers as member by member)."""
         from kerchief.sim.rollout import run_kernel
 
         if self.backend != "numba":
-            for x, v in zip(self._xs, self._vs, strict=True):
+            for x, v in zip(xs, vs, strict=True):
                 run_kernel(self.params, x, v, arrays, rec, backend=self.backend, prm=prm,
                            pairs=self._pairs)  # fmt: skip
             return
         p = self.params
         si, sj, rest = p.springs
-        out = np.empty((len(self._xs), rec.size, *self._xs.shape[1:]))
-        integrate_members(self._xs, self._vs, arrays.contact_m, arrays.rest_radius_m,
+        out = np.empty((len(xs), rec.size, *xs.shape[1:]))
+        integrate_members(xs, vs, arrays.contact_m, arrays.rest_radius_m,
                           arrays.xi_rand, prm, si, sj, rest, p.material_xy_m, *self._pairs,
                           rec, out, np.empty_like(out))  # fmt: skip
