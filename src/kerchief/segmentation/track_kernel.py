@@ -41,28 +41,31 @@ def candidate_words(color, cy0, cx0, lut, depth, dy0, dx0, has_depth, float_dept
     ``lead`` px of one inside. Bits past ``w`` are 0. Scratch: ``lag`` (h w) int64. Returns
     the number of pixels set."""
     h, nw = words.shape
-    n_sure, n_lag = 0, 0
+    n_sure, n_lag = 0, np.uint64(0)
+    # unsigned indices from the runtime offsets: no negative-index wrap-around code
+    ux0, udx0, uw, u64 = np.uint64(cx0), np.uint64(dx0), np.uint64(w), np.uint64(64)
     for r in range(h):
-        crow = color[cy0 + r]
-        drow = depth[dy0 + r] if has_depth else depth[0]
+        crow = color[np.uint64(cy0 + r)]
+        drow = depth[np.uint64(dy0 + r)] if has_depth else depth[0]
+        urw = np.uint64(r * w)
         for i in range(nw):
             word = np.uint64(0)
-            c0 = 64 * i
-            for c in range(c0, min(w, c0 + 64)):
-                px = cx0 + c
+            c0 = np.uint64(64 * i)
+            for c in range(c0, min(uw, c0 + u64)):
+                px = ux0 + c
                 cell = ((np.int32(crow[px, 0]) >> 3) << 10) | ((np.int32(crow[px, 1]) >> 3) << 5)
                 v = 0
-                if lut[cell | (np.int32(crow[px, 2]) >> 3)]:
+                if lut[np.uint32(cell | (np.int32(crow[px, 2]) >> 3))]:
                     if has_depth:
-                        d = drow[dx0 + c]  # integer depth against integer limits
+                        d = drow[udx0 + c]  # integer depth against integer limits
                         if (not d > 0 if float_depth else d == 0) or (lo <= d <= hi):
                             v = 1
                         elif d > behind:
-                            lag[n_lag] = r * w + c  # behind the band: kept only near it
-                            n_lag += 1
+                            lag[n_lag] = urw + c  # behind the band: kept only near it
+                            n_lag += np.uint64(1)
                     else:
                         v = 1
-                word |= np.uint64(v) << np.uint64(c - c0)
+                word |= np.uint64(v) << (c - c0)
                 n_sure += v
             words[r, i] = word
     if n_lag == 0 or lead < 1 or n_sure == 0:
