@@ -249,14 +249,16 @@ def paint_depth(runs, nr, keep, out, depth, r0, c0, counts):
     ``counts`` (4, 65536) int64 zero, left zero: four histograms in turn, so neighbours
     of equal depth do not wait on each other's increment."""
     n, lo_d, hi_d = 0, 65535, 1
+    uc0, three = np.uint64(c0), np.uint64(3)  # unsigned: no wrap-around code per pixel
     for i in range(nr):
         if keep[runs[i, 3]]:
             r = runs[i, 0]
             o_row, d_row = out[r], depth[r0 + r]
-            for c in range(runs[i, 1], runs[i, 2]):
+            for c in range(np.uint64(runs[i, 1]), np.uint64(runs[i, 2])):
                 o_row[c] = True
-                d = np.int64(d_row[c0 + c])
-                counts[c & 3, d] += 1
+                du = np.uint64(d_row[uc0 + c])
+                counts[c & three, du] += 1
+                d = np.int64(du)
                 if d > 0:
                     lo_d, hi_d = min(lo_d, d), max(hi_d, d)
     for q in range(1, 4):
