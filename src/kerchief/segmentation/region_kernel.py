@@ -236,9 +236,9 @@ def paint(runs, nr, keep, out):
     """out[row, start:end] = True for each run whose label ``keep`` holds (out zeroed)."""
     for i in range(nr):
         if keep[runs[i, 3]]:
-            r = runs[i, 0]
-            for c in range(runs[i, 1], runs[i, 2]):
-                out[r, c] = True
+            o_row = out[runs[i, 0]]
+            for c in range(np.uint64(runs[i, 1]), np.uint64(runs[i, 2])):  # no wrap-around
+                o_row[c] = True
 
 
 @numba.njit(**_JIT)
@@ -283,7 +283,7 @@ def median_depth(depth, mask, r0, r1, c0, c1, counts):
     cur, k = 0, 0  # a run of equal depths is counted at once: neighbours share a depth
     for r in range(r0, r1):
         m_row, d_row = mask[r], depth[r]
-        for c in range(c0, c1):
+        for c in range(np.uint64(c0), np.uint64(c1)):  # unsigned: no wrap-around code
             if m_row[c]:
                 d = np.int64(d_row[c])
                 if d > 0:
