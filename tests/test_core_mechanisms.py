@@ -61,6 +61,43 @@ def test_ordered_map_raises_the_items_error_and_refuses_bad_sizes():
         list(ordered_map(fail_on_5, [], workers=0))
 
 
+def test_a_fed_map_reads_ahead_while_the_consumer_is_busy_and_holds_at_most_ahead():
+    pulled: list[int] = []
+
+    def items():
+        for k in range(20):
+            pulled.append(k)
+            yield k
+
+    out = []
+    for k in ordered_map(lambda k: k * k, items(), workers=2, ahead=4, feeder=True):
+        if k == 0:  # the consumer busy elsewhere: the feeder fills the window meanwhile
+            deadline = time.monotonic() + 5.0
+            while len(pulled) < 5 and time.monotonic() < deadline:
+                time.sleep(0.005)
+            time.sleep(0.05)
+            assert len(pulled) == 5  # the head handed over, `ahead` more read: a slot each
+        out.append(k)
+        assert len(pulled) - len(out) <= 4
+    assert out == [k * k for k in range(20)]
+
+
+def test_a_fed_map_hands_over_the_results_before_an_items_error_and_stops_its_feeder():
+    def items():
+        yield from range(6)
+        raise ValueError("index cut")
+
+    got = []
+    with pytest.raises(ValueError, match="index cut"):
+        for k in ordered_map(lambda k: k, items(), workers=2, ahead=3, feeder=True):
+            got.append(k)
+    assert got == list(range(6))
+    fed = ordered_map(lambda k: k, range(1000), workers=2, ahead=3, name="kerchief-t", feeder=True)
+    assert next(fed) == 0
+    fed.close()  # leaving early: the feeder and the workers are joined
+    assert not [t for t in threading.enumerate() if t.name.startswith("kerchief-t")]
+
+
 def test_the_pacer_releases_items_at_their_times_divided_by_speed():
     pacer = Pacer(speed=2.0)
     t0 = time.monotonic()

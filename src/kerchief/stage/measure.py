@@ -34,6 +34,9 @@ from kerchief.stage.options import ProcessOptions, make_segmenter
 from kerchief.types import METRICS_COLUMNS, Frame, FrameRecord, Intrinsics
 
 REGISTERED = "depth_registered"  # Frame.flags mark: depth already in the colour grid
+# With read-ahead, frames measured side by side behind the segmenter: one thread's ~5 ms a
+# frame would be a serial stage of its own, slowed by every other thread sharing its core
+MEASURE_WORKERS = 2
 
 
 @dataclass(frozen=True)
@@ -215,8 +218,8 @@ def measure_frames(
     """Check, register, segment and measure ``frames``, yielding one record per frame in
     order: :func:`checked_frames` (size checked once) -> :func:`registered_in_order`
     (registration once per frame, ``register_workers`` threads ahead) -> the segmenter
-    (each result carries its frame) -> area and unfolding (in a thread: one frame behind
-    the segmenter, or with ``register_workers`` 0 (live, no read-ahead) beside the
+    (each result carries its frame) -> area and unfolding (in threads, behind the
+    segmenter, or with ``register_workers`` 0 (live, no read-ahead) in one beside the
     context's columns) -> the context's columns.
 
     ``segmenter``: a pre-built one (a Ray actor keeps a loaded model across sessions);
@@ -289,61 +292,18 @@ def _measured(
     read_ahead: int,
 ) -> Iterator[tuple[Segmentation, Callable[[], dict[str, Any]]]]:  # fmt: skip
     """Each result with a call giving its area values, computed in a thread (NumPy and
-    OpenCV release the GIL): with ``read_ahead``, frame n's while frame n + 1 is segmented
-    (throughput); without (live), the frame's own while the caller reads its wrist signals
-    and simulator prediction (latency)."""
+    OpenCV release the GIL): with ``read_ahead``, by ``MEASURE_WORKERS`` threads while the
+    next frames are segmented (throughput); without (live), the frame's own while the
+    caller reads its wrist signals and simulator prediction (latency)."""
     if read_ahead:
 
         def pair(result: Segmentation) -> tuple[Segmentation, dict[str, Any]]:
             return result, area_of(result)
 
-        for result, values in ordered_map(pair, segmented, 1, ahead=2, name="kerchief-measure"):
+        measured = ordered_map(pair, segmented, MEASURE_WORKERS, name="kerchief-measure")
+        for result, values in measured:
             yield result, (lambda v=values: v)
         return
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kerchief-measure") as pool:
         for result in segmented:
             yield result, pool.submit(area_of, result).result
-
-
-def prefetch(items: Iterable[Frame], depth: int = 8) -> Iterator[Frame]:
-    """Decode ahead in a thread (OpenCV releases the GIL), at most ``depth`` frames ahead.
-
-    The bounded queue keeps memory flat; an error in the reader is re-raised here.
-    """
-    import queue
-    import threading
-
-    q: queue.Queue = queue.Queue(maxsize=depth)
-    done = object()
-    stop = threading.Event()
-
-    def work() -> None:
-        try:
-            for item in items:
-                while not stop.is_set():
-                    try:
-                        q.put(item, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-            q.put(done)
-        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
-            q.put(exc)
-
-    thread = threading.Thread(target=work, name="kerchief-prefetch", daemon=True)
-    thread.start()
-    try:
-        while True:
-            item = q.get()
-            if item is done:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-    finally:
-        stop.set()
-        # joined, not left running: a daemon thread still inside a compiled library when the
-        # interpreter exits (an error on the first frame) aborts the process (exit 134)
-        thread.join(timeout=10.0)

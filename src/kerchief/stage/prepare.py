@@ -10,6 +10,7 @@ needs) and hands its per-frame values to :func:`kerchief.stage.measure.measure_f
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,15 +19,17 @@ from typing import Any
 import numpy as np
 
 from kerchief.capture.clock import ClockFit, fit_clock, frame_timing
+from kerchief.capture.problems import Problems
 from kerchief.capture.rig import session_protocol
-from kerchief.capture.session_reader import SessionReader
+from kerchief.capture.session_reader import IndexRow, SessionReader
+from kerchief.concurrency import ordered_map
 from kerchief.control.bulk_decode import CanColumns, decode_columns
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.protocol import DecodeStats, WristProtocol
 from kerchief.control.wrist_log import WristLog, wrist_log_from_columns
 from kerchief.errors import DataError
 from kerchief.segmentation import Segmenter
-from kerchief.stage.measure import Calibration, measure_frames, prefetch
+from kerchief.stage.measure import Calibration, measure_frames
 from kerchief.stage.options import ProcessOptions
 from kerchief.stage.sim_model import session_sim_params as _sim_params
 from kerchief.stage.timeline import SessionTimeline, replay_can, session_timeline
@@ -38,6 +41,11 @@ from kerchief.types import Frame, FrameRecord, Intrinsics, SessionContext, Wrist
 # frame's worth, so no frame's latency carries a large push
 REPLAY_CHUNK = 2048
 PACED_REPLAY_CHUNK = 96
+# Decoding is the stage's largest cost (~8 ms a 640x480 frame, one core's worth at 120
+# frames/s): two threads decode frames side by side, so it is no one thread's serial work
+# and fills whichever core the other stages leave idle; 8 frames (~12 MB) ahead at most
+DECODE_WORKERS = 2
+DECODE_AHEAD = 8
 
 
 @dataclass
@@ -212,8 +220,8 @@ def iter_frame_records(
     the measuring stage, one record per frame. ``register_workers`` 0: no read-ahead (a
     paced replay: reading ahead from its queue would hold each frame back until the next
     ones arrive)."""
-    if frames is None:  # decode ahead in a thread (the stage registers ahead in two more)
-        frames = prefetch(prepared.reader.frames())
+    if frames is None:  # decoded ahead in threads (the stage registers ahead in two more)
+        frames = decoded_frames(prepared.reader)
     return measure_frames(
         frames,
         RecordedContext(
@@ -227,3 +235,43 @@ def iter_frame_records(
         on_frame=on_frame,
         register_workers=register_workers,
     )
+
+
+class _Recorded(Problems):
+    """Problems a decoding thread found, kept as (kind, message) to be added in frame order."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.added: list[tuple[str, str]] = []
+
+    def add(self, kind: str, message: str) -> None:
+        self.added.append((kind, message))
+
+
+def decoded_frames(reader: SessionReader, workers: int = DECODE_WORKERS) -> Iterator[Frame]:
+    """``reader.frames()``, decoded by ``workers`` threads ahead of the consumer (OpenCV's
+    decoders release the GIL); every frame, problem and count as ``reader.frames()`` gives
+    them, in the same order: a thread's problems (the index's, a damaged frame's) are
+    recorded beside its frame and added to the reader's when the frame's turn comes."""
+
+    def rows() -> Iterator[tuple[IndexRow | None, list[tuple[str, str]]]]:
+        found = _Recorded()  # the index's problems, handed on with the next row read
+        for row in reader.index_rows(found):
+            yield row, found.added
+            found.added = []
+        yield None, found.added  # those after the last row
+
+    def load(item: tuple[IndexRow | None, list]) -> tuple[Frame | None, list]:
+        row, added = item
+        if row is None:
+            return None, added
+        view = copy.copy(reader)  # the reader's load_frame, with its problems recorded apart
+        view.problems = found = _Recorded()
+        return view.load_frame(row), added + found.added
+
+    loads = ordered_map(load, rows(), workers, DECODE_AHEAD, "kerchief-decode", feeder=True)
+    for frame, added in loads:
+        for kind, message in added:
+            reader.problems.add(kind, message)
+        if frame is not None:
+            yield frame
