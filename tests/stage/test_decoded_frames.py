@@ -9,6 +9,7 @@ import pytest
 from tests.session_copies import copy_session
 
 from kerchief.capture.session_reader import SessionReader
+from kerchief.stage.measure import REGISTERED, Calibration
 from kerchief.stage.prepare import decoded_frames
 
 
@@ -42,14 +43,20 @@ def _read(session, decode):
     return frames, reader.problems
 
 
-@pytest.mark.parametrize("workers", [1, 2, 3])
-def test_threads_decode_what_reading_in_order_gives(damaged, workers):
+@pytest.mark.parametrize(("workers", "register"), [(1, False), (2, False), (3, False), (2, True)])
+def test_threads_decode_what_reading_in_order_gives(damaged, workers, register):
+    calibration = Calibration.from_manifest(SessionReader(damaged).manifest)
+    assert calibration.needs_registration
+    cal = calibration if register else None
     want, want_problems = _read(damaged, lambda r: r.frames())
-    got, got_problems = _read(damaged, lambda r: decoded_frames(r, workers))
+    if register:  # each frame registered after reading, one by one
+        want = [calibration.registered(f) for f in want]
+    got, got_problems = _read(damaged, lambda r: decoded_frames(r, workers, register=cal))
     assert [f.index for f in got] == [f.index for f in want]
     for a, b in zip(got, want, strict=True):
         assert (a.t_ns, a.device_t_ns, a.flags) == (b.t_ns, b.device_t_ns, b.flags)
         assert np.array_equal(a.color, b.color) and np.array_equal(a.depth, b.depth)
+    assert all((REGISTERED in f.flags) == register for f in got)
     assert got_problems.messages == want_problems.messages
     assert got_problems.counts == want_problems.counts
     kinds = set(want_problems.counts)

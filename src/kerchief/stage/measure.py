@@ -15,6 +15,7 @@ the unfolding ratio; the context adds the wrist signals and the simulator's pred
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -96,6 +97,13 @@ class Calibration:
         )
         return replace(frame, depth=depth, flags=(*frame.flags, REGISTERED))
 
+    def registered_if_sized(self, frame: Frame) -> Frame:
+        """:meth:`registered` for a frame of the calibration's sizes; any other frame as it
+        is (for registering as frames are read: :func:`checked_frames` names it)."""
+        if not self.needs_registration or _size_problem(frame, self.color, self.depth):
+            return frame
+        return self.registered(frame)
+
 
 def registered_in_order(
     frames: Iterable[Frame], calibration: Calibration, enabled: bool, workers: int = 2
@@ -103,11 +111,18 @@ def registered_in_order(
     """``frames`` registered as they are read, in order, by ``workers`` threads (the compiled
     registration releases the GIL, so it runs beside decoding and segmenting on the other
     cores); ``workers`` 0 registers each frame as it is asked for (live: no read-ahead).
-    At most ``2 * workers`` frames are in flight."""
+    At most ``2 * workers`` frames are in flight. Frames that come registered (the first
+    one says: a recorded session's decoding threads register as they decode) pass on the
+    caller, any that do not registered there."""
     if not (enabled and calibration.needs_registration):
         yield from frames
         return
-    if workers == 0:
+    frames = iter(frames)
+    first = next(frames, None)
+    if first is None:
+        return
+    frames = itertools.chain([first], frames)
+    if workers == 0 or REGISTERED in first.flags:
         for frame in frames:
             yield calibration.registered(frame)
         return

@@ -220,8 +220,9 @@ def iter_frame_records(
     the measuring stage, one record per frame. ``register_workers`` 0: no read-ahead (a
     paced replay: reading ahead from its queue would hold each frame back until the next
     ones arrive)."""
-    if frames is None:  # decoded ahead in threads (the stage registers ahead in two more)
-        frames = decoded_frames(prepared.reader)
+    if frames is None:  # decoded and registered ahead in threads
+        register = prepared.calibration if options.register_depth else None
+        frames = decoded_frames(prepared.reader, register=register)
     return measure_frames(
         frames,
         RecordedContext(
@@ -248,11 +249,15 @@ class _Recorded(Problems):
         self.added.append((kind, message))
 
 
-def decoded_frames(reader: SessionReader, workers: int = DECODE_WORKERS) -> Iterator[Frame]:
+def decoded_frames(
+    reader: SessionReader, workers: int = DECODE_WORKERS, register: Calibration | None = None
+) -> Iterator[Frame]:
     """``reader.frames()``, decoded by ``workers`` threads ahead of the consumer (OpenCV's
     decoders release the GIL); every frame, problem and count as ``reader.frames()`` gives
     them, in the same order: a thread's problems (the index's, a damaged frame's) are
-    recorded beside its frame and added to the reader's when the frame's turn comes."""
+    recorded beside its frame and added to the reader's when the frame's turn comes.
+    ``register``: each frame's depth also registered by the thread that decoded it, while
+    it is in that core's cache (:meth:`Calibration.registered_if_sized`)."""
 
     def rows() -> Iterator[tuple[IndexRow | None, list[tuple[str, str]]]]:
         found = _Recorded()  # the index's problems, handed on with the next row read
@@ -267,7 +272,10 @@ def decoded_frames(reader: SessionReader, workers: int = DECODE_WORKERS) -> Iter
             return None, added
         view = copy.copy(reader)  # the reader's load_frame, with its problems recorded apart
         view.problems = found = _Recorded()
-        return view.load_frame(row), added + found.added
+        frame = view.load_frame(row)
+        if frame is not None and register is not None:
+            frame = register.registered_if_sized(frame)
+        return frame, added + found.added
 
     loads = ordered_map(load, rows(), workers, DECODE_AHEAD, "kerchief-decode", feeder=True)
     for frame, added in loads:
