@@ -2,8 +2,12 @@
 one run, and peak memory of a 3000-frame session over a 300-frame one.
 
 Targets (issue 23): segment+measure >= 0.85 and whole process_session >= 0.75 of decode-only
-at 640x480 (registration on); memory ratio <= 1.2. The ratios are medians of alternating
-rounds. Usage: python bench/bench_pipeline.py [--long-s 100] [--short-s 10] [--rounds 3]
+at 640x480 (registration on); memory ratio <= 1.2. Each round times decode-only, the stage
+and the whole process_session one after the other, so a load drift hits all three alike;
+the ratios are the rounds' medians, printed beside their min and max. Peak memory is each
+probe process's own high-water mark (VmHWM: ru_maxrss would carry the parent's across
+fork), over the short session and one ten times as long made of it (``repeated_session``).
+Usage: python bench/bench_pipeline.py [--long-s 100] [--short-s 10] [--rounds 7]
 """
 
 from __future__ import annotations
@@ -21,11 +25,50 @@ from pathlib import Path
 import figures
 
 MEMORY_PROBE = """
-import json, resource, sys
+import json, sys
 from kerchief.processing.process import process_session
 process_session(sys.argv[1], write_report=False)
-print(json.dumps({"max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+hwm = [line for line in open("/proc/self/status") if line.startswith("VmHWM:")][0]
+print(json.dumps({"max_rss_mb": int(hwm.split()[1]) / 1024}))
 """
+
+
+def repeated_session(short: Path, target: Path, times: int) -> Path:
+    """A session ``times`` as long as ``short``: its frames (the same image files) and its CAN
+    log played ``times`` times in a row, each pass's index rows and messages shifted by the
+    session's length on their clocks (the twin's truth left out). Memory over it grows with
+    what the stage keeps per frame and per message, as over a recording that long, without
+    the twin's ~1.4 s of recording a session second."""
+    import shutil
+
+    import can
+
+    shutil.copytree(short, target, ignore=shutil.ignore_patterns("derived", "truth", "can.blf"))
+    lines = (short / "frames.csv").read_text().splitlines()
+    rows = [line.split(",") for line in lines[1:]]
+    device, host = ([int(r[k]) for r in rows] for k in (1, 2))
+    with can.BLFReader(str(short / "can.blf")) as reader:
+        messages = list(reader)
+    # one pass later by a frame interval more than the pass: frames and messages stay in order
+    host_step = (host[-1] - host[0]) * len(rows) // (len(rows) - 1)
+    can_span_ns = int((messages[-1].timestamp - messages[0].timestamp) * 1e9) if messages else 0
+    host_step = max(host_step, can_span_ns + 1_000_000)
+    device_step = host_step * (device[-1] - device[0]) // (host[-1] - host[0])  # clock rate kept
+    out = [lines[0]]
+    for k in range(times):
+        for n, r in enumerate(rows):
+            out.append(",".join([str(k * len(rows) + n), str(device[n] + k * device_step),
+                                 str(host[n] + k * host_step), r[3], r[4]]))  # fmt: skip
+    (target / "frames.csv").write_text("\n".join(out) + "\n")
+    writer = can.BLFWriter(str(target / "can.blf"))
+    for k in range(times):
+        for m in messages:
+            writer.on_message_received(
+                can.Message(timestamp=m.timestamp + k * host_step * 1e-9, arbitration_id=m.arbitration_id,
+                            is_extended_id=m.is_extended_id, dlc=m.dlc, data=m.data, channel=m.channel)
+            )  # fmt: skip
+    writer.stop()
+    return target
 
 
 def decode_only_fps(session: Path) -> float:
@@ -93,12 +136,24 @@ def registration_ms() -> dict[str, float]:
     return out
 
 
+def spread(values: list[float]) -> str:
+    """min / median / max of the rounds."""
+    return f"{min(values):.2f} / {statistics.median(values):.2f} / {max(values):.2f}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--short-s", type=float, default=10.0, help="short session length (300 frames)")
-    ap.add_argument("--long-s", type=float, default=100.0, help="long session length (3000 frames)")
-    ap.add_argument("--rounds", type=int, default=3, help="alternating timing rounds (3)")
-    args, _ = ap.parse_known_args()
+    ap.add_argument(
+        "--short-s", type=float, default=10.0, help="short session length (10 s, 300 frames)"
+    )
+    ap.add_argument(
+        "--long-s",
+        type=float,
+        default=100.0,
+        help="long session length for the memory ratio (100 s, 3000 frames): the short one repeated",
+    )
+    ap.add_argument("--rounds", type=int, default=7, help="alternating timing rounds (7)")
+    args, _ = ap.parse_known_args()  # fmt: skip
     from kerchief.twin.run import record_twin_session
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -107,43 +162,53 @@ def main() -> None:
         record_twin_session(short, "accel", duration_s=args.short_s, seed=0)
         print(f"recorded {args.short_s:.0f} s twin session in {time.perf_counter() - t0:.1f} s")
         load = os.getloadavg()[0]
-        rounds = []  # decode-only and the pipeline alternate, so load drifts hit both alike
+        pipeline_fps(short)  # warm-up: compiled kernels loaded, caches filled, not timed
+        rounds = []  # decode-only, the stage and the whole alternate, so drifts hit all alike
         for _ in range(args.rounds):
             decode = decode_only_fps(short)
             stage, whole, fixed = pipeline_fps(short)
             rounds.append((decode, stage, whole, stage / decode, whole / decode, fixed))
         load = max(load, os.getloadavg()[0])
-        decode, stage, whole, stage_ratio, whole_ratio, fixed = (
-            statistics.median(col) for col in zip(*rounds, strict=True)
-        )
+        cols = list(zip(*rounds, strict=True))
+        decode, stage, whole, stage_ratio, whole_ratio, fixed = map(statistics.median, cols)
         figures.record(decode_fps=decode, segment_measure_fps=stage, whole_fps=whole,
                        segment_measure_ratio=stage_ratio, whole_ratio=whole_ratio,
-                       pipeline_fixed_s=fixed, pipeline_load_avg=load)  # fmt: skip
+                       segment_measure_ratio_min=min(cols[3]), segment_measure_ratio_max=max(cols[3]),
+                       whole_ratio_min=min(cols[4]), whole_ratio_max=max(cols[4]),
+                       pipeline_rounds=args.rounds, pipeline_fixed_s=fixed,
+                       pipeline_load_avg=load)  # fmt: skip
         each = ", ".join(f"{r[3]:.2f}/{r[4]:.2f}" for r in rounds)
-        print(f"medians of {args.rounds} alternating rounds (stage/whole ratio per round: {each})")
-        print(f"decode only           : {decode:7.1f} frames/s (640x480 JPEG + 16-bit PNG)")
+        print(f"{args.rounds} alternating rounds, stage/whole ratio per round: {each}")
+        print("                        median        ratio (min / median / max)")
         print(
-            f"segment + measure     : {stage:7.1f} frames/s  ratio {stage_ratio:.2f} (target >= 0.85)"
+            f"decode only           : {decode:7.1f} frames/s  (640x480 JPEG + 16-bit PNG; "
+            f"{spread(list(cols[0]))})"
         )
         print(
-            f"whole process_session : {whole:7.1f} frames/s  ratio {whole_ratio:.2f} (target >= 0.75)"
+            f"segment + measure     : {stage:7.1f} frames/s  {spread(list(cols[3]))} (target >= 0.85)"
+        )
+        print(
+            f"whole process_session : {whole:7.1f} frames/s  {spread(list(cols[4]))} (target >= 0.75)"
         )
         print(f"beyond the frame stage: {fixed:7.2f} s (prepare, writing; whole minus stage time)")
-        print(f"load average          : {load:.1f}")
+        print(f"load average          : {load:.1f}")  # fmt: skip
         reg = registration_ms()
         print(
             f"depth registration    : {reg['numba']:7.1f} ms/frame compiled, {reg['numpy']:.1f} ms "
             f"NumPy reference (ratio {reg['numpy'] / reg['numba']:.1f}x; D435 640x480)"
         )
+        times = max(1, round(args.long_s / args.short_s))
         t0 = time.perf_counter()
-        record_twin_session(long, "accel", duration_s=args.long_s, seed=0)
-        print(f"recorded {args.long_s:.0f} s twin session in {time.perf_counter() - t0:.1f} s")
+        repeated_session(short, long, times)
+        print(
+            f"long session: the short one {times} times in a row ({time.perf_counter() - t0:.1f} s)"
+        )
         rss_short, rss_long = peak_rss_mb(short), peak_rss_mb(long)
         figures.record(rss_short_mb=rss_short, rss_long_mb=rss_long, rss_ratio=rss_long / rss_short)
         print(
             f"peak RSS: {rss_short:.0f} MB ({args.short_s * 30:.0f} frames), "
-            f"{rss_long:.0f} MB ({args.long_s * 30:.0f} frames), ratio {rss_long / rss_short:.2f} "
-            "(target <= 1.2)"
+            f"{rss_long:.0f} MB ({times * args.short_s * 30:.0f} frames), ratio "
+            f"{rss_long / rss_short:.2f} (target <= 1.2)"
         )
 
 

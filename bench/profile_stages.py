@@ -7,7 +7,11 @@ one's median thread CPU time per frame: the stages' own cost, whatever else the 
 of its own: run_all only runs bench_*.py; docs/performance.md quotes it.)
 ``--split`` also times the measuring pass's two calls on each frame again, one by one (the
 soft edge's coverage, the pinhole area with it), and names them beside ``measure``.
-Usage: python bench/profile_stages.py [--duration-s 3] [--split]
+``--threads`` then runs the real stage (``iter_frame_records``, its threads as laid out)
+over the session after a decode-only pass, and reports per thread name its CPU and its
+run-queue wait a frame (``/proc/self/task/*/schedstat``, sampled every 20 ms while it
+runs), how busy it kept a core, and the stage's wall time a frame beside decode-only's.
+Usage: python bench/profile_stages.py [--duration-s 3] [--split] [--threads]
 """
 
 from __future__ import annotations
@@ -23,8 +27,13 @@ from pathlib import Path
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--duration-s", type=float, default=3.0, help="twin session length (3)")
-    ap.add_argument("--split", action="store_true",
-                    help="also time the measuring pass's coverage and area calls (off)")  # fmt: skip
+    ap.add_argument(
+        "--split",
+        action="store_true",
+        help="also time the measuring pass's coverage and area calls (off)",
+    )
+    ap.add_argument("--threads", action="store_true",
+                    help="also the real stage's per-thread CPU and wall a frame (off)")  # fmt: skip
     args = ap.parse_args()
     from kerchief.segmentation.classical import ClassicalConfig, ClassicalTracker
     from kerchief.stage.measure import frame_values
@@ -84,6 +93,70 @@ def main() -> None:
         pairs = zip(stages["signals"][1:], stages["simulate"][1:], strict=True)
         both = statistics.mean(a + b for a, b in pairs)
         print(f"  signals + simulate mean {both:.2f} ms a frame (issue 23: <= 0.6)")
+        if args.threads:
+            _thread_profile(session, options)
+
+
+def _thread_profile(session: Path, options) -> None:
+    """The stage's threads as laid out: CPU and run-queue wait a frame per thread name."""
+    import collections
+    import threading
+
+    from kerchief.capture.session_reader import SessionReader
+    from kerchief.stage.prepare import iter_frame_records, prepare_session
+
+    t0 = time.perf_counter()
+    n = sum(1 for _ in SessionReader(session).frames())
+    decode_s = time.perf_counter() - t0
+    prepared = prepare_session(session, options)
+    first: dict[int, tuple[int, int]] = {}
+    last: dict[int, tuple[int, int]] = {}
+    names: dict[int, str] = {}
+    done = threading.Event()
+
+    def sample() -> None:
+        for t in threading.enumerate():
+            names.setdefault(t.native_id, t.name)
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                with open(f"/proc/self/task/{tid}/schedstat") as f:
+                    cpu, wait = map(int, f.read().split()[:2])
+            except OSError:
+                continue  # a thread that ended between the listing and the read
+            first.setdefault(int(tid), (cpu, wait))
+            last[int(tid)] = (cpu, wait)
+
+    def sampler() -> None:
+        while not done.wait(0.02):
+            sample()
+
+    watcher = threading.Thread(target=sampler, name="profile-sampler", daemon=True)
+    sample()
+    watcher.start()
+    t0 = time.perf_counter()
+    frames = sum(1 for _ in iter_frame_records(prepared, options))
+    wall = time.perf_counter() - t0
+    done.set()
+    watcher.join()
+    sample()
+    groups: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0.0, 0])
+    for tid, (cpu, wait) in last.items():
+        name = names.get(tid, "native (OpenCV, OpenBLAS, numba)")
+        if name == "profile-sampler":
+            continue
+        g = groups[name.rstrip("_0123456789")]
+        g[0] += (cpu - first[tid][0]) / 1e6 / frames
+        g[1] += (wait - first[tid][1]) / 1e6 / frames
+        g[2] += 1
+    busy = sum(g[0] for g in groups.values()) * frames / 1e3 / wall
+    print(
+        f"stage threads ({frames} frames): wall {1e3 * wall / frames:.2f} ms a frame, "
+        f"decode-only {1e3 * decode_s / n:.2f} (ratio {decode_s / n / (wall / frames):.2f}); "
+        f"{busy:.2f} cores busy; load average {os.getloadavg()[0]:.1f}"
+    )
+    for name, (cpu, wait, count) in sorted(groups.items(), key=lambda kv: -kv[1][0]):
+        print(f"  {name:34s} x{count}  CPU {cpu:5.2f} ms a frame, run-queue wait {wait:5.2f},"
+              f" busy {100 * cpu * frames / 1e3 / wall:4.0f} %")  # fmt: skip
 
 
 def _measure_split(frame, mask, cal) -> dict[str, float]:
