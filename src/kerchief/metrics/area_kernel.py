@@ -25,7 +25,7 @@ import numba
 import numpy as np
 
 from kerchief.metrics.gauss_kernel import blur_cols, blur_rows, gaussian_taps
-from kerchief.metrics.kernel_common import bbox, middle, thread_buffer
+from kerchief.metrics.kernel_common import bbox, counted_middle, middle, thread_buffer
 
 # monomials 1, u, v, u^2, uv, v^2: where fit_sums keeps the sum of the product of two
 # (20: the count)
@@ -34,23 +34,50 @@ _NORMAL_AT = np.array([[20, 0, 1, 2, 3, 4], [0, 2, 3, 5, 6, 7], [1, 3, 4, 6, 7, 
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts):
+def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, counted, counts):
     """Mask pixels of the box [r0, r1) x [c0, c1) with valid depth -> pts[0..2, :n] (row,
-    col, z in m, float64 of the float32 ``depth_to_m`` gives). Returns (mask_px, n)."""
-    mask_px, n = 0, 0
-    for r in range(r0, r1):
-        for c in range(c0, c1):
-            if mask[r, c]:
+    col, z in m, float64 of the float32 ``depth_to_m`` gives). Returns (mask_px, n, zlo,
+    zhi): with ``counted`` (depth of at most 16 bits) the two middle values of those z,
+    from the depth units counted in ``counts`` (4, 65536) int64, zero and left zero (four
+    histograms in turn: equal neighbours do not wait on each other's increment); the
+    conversion is monotone, so they are the middle z; else NaN (found by the caller).
+    """
+    mask_px, n, lo_d, hi_d = 0, 0, 65536, 0
+    # unsigned indices: no negative-index wrap-around code in the loop
+    one, three = np.uint64(1), np.uint64(3)
+    un = np.uint64(0)
+    for r in range(np.uint64(r0), np.uint64(r1)):
+        m_row, d_row = mask[r], depth[r]
+        for c in range(np.uint64(c0), np.uint64(c1)):
+            if m_row[c]:
                 mask_px += 1
-                v = np.float32(depth[r, c])
+                raw = d_row[c]
+                v = np.float32(raw)
                 if scaled:
                     v = v * scale32
                 if np.isfinite(v) and v > 0:
-                    pts[0, n] = r
-                    pts[1, n] = c
-                    pts[2, n] = np.float64(v)
-                    n += 1
-    return mask_px, n
+                    pts[0, un] = np.float64(r)
+                    pts[1, un] = np.float64(c)
+                    pts[2, un] = np.float64(v)
+                    un += one
+                    if counted:
+                        d = np.int64(raw)
+                        counts[c & three, d] += 1
+                        lo_d, hi_d = min(lo_d, d), max(hi_d, d)
+    n = np.int64(un)
+    if not counted:
+        return mask_px, n, np.nan, np.nan
+    if n == 0:
+        return mask_px, n, np.nan, np.nan
+    for q in range(1, 4):
+        for v in range(lo_d, hi_d + 1):
+            counts[0, v] += counts[q, v]
+            counts[q, v] = 0
+    _, lo, hi = counted_middle(counts[0], n, lo_d, hi_d)
+    zlo, zhi = np.float32(lo), np.float32(hi)
+    if scaled:
+        zlo, zhi = zlo * scale32, zhi * scale32
+    return mask_px, n, np.float64(zlo), np.float64(zhi)
 
 
 # reassoc: the 20 sums may be reordered (packed lanes); they agree with the reference to 1e-13
@@ -129,23 +156,26 @@ def patches(
     for j in range(gh * gw * 2):
         grid[j] = 0.0
     kept, limit = 0, 3.0 * sigma
-    for i in range(n):
-        keep[i] = abs(inv[i] - patch[i]) <= limit
-        if keep[i]:
-            at = ((int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0) * 2
-            grid[at] = inv[i]
-            grid[at + 1] = 1.0
-            kept += 1
+    for i in range(n):  # branch-free: each pixel's place is written once (the grid is 0)
+        k_i = abs(inv[i] - patch[i]) <= limit
+        keep[i] = k_i
+        at = np.uint64(((int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0) * 2)
+        grid[at] = inv[i] if k_i else 0.0
+        grid[at + np.uint64(1)] = 1.0 if k_i else 0.0
+        kept += k_i
     if kept < min_fit:
         _plain(pts, n, patch)
         return 0
     g2, t2 = grid[: gh * gw * 2].reshape(gh, gw * 2), tmp[: gh * gw * 2].reshape(gh, gw * 2)
     # the Gaussian only where the cloth is: each grid row's valid pixels span [lo, hi)
     # (its input is 0 elsewhere); read below at valid pixels and their 4 neighbours only
+    # the pixels are in raster order: a row's last one ends it, its first one starts it
+    # (stores only: no load waits on the store before it)
     lo, hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
     for i in range(n):
-        gr, gc = int(pts[0, i]) - gr0, int(pts[1, i]) - gc0
-        lo[gr], hi[gr] = min(lo[gr], gc), max(hi[gr], gc + 1)
+        hi[np.uint64(int(pts[0, i]) - gr0)] = int(pts[1, i]) - gc0 + 1
+    for i in range(n - 1, -1, -1):
+        lo[np.uint64(int(pts[0, i]) - gr0)] = int(pts[1, i]) - gc0
     need_lo, need_hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
     for r in range(gh):
         for q in range(max(0, r - 1), min(gh, r + 2)):
@@ -159,23 +189,31 @@ def patches(
     smooth = tmp[: gh * gw]
     for r in range(gh):
         _smooth_run(grid, smooth, r * gw + need_lo[r], r * gw + need_hi[r])
-    for i in range(n):
-        at = (int(pts[0, i]) - gr0) * gw + int(pts[1, i]) - gc0
-        sup = grid[2 * at + 1] > 0.05
-        ok = sup
-        for q in (at - 1, at + 1, at - gw, at + gw):
-            ok = ok and grid[2 * q + 1] > 0.05
-        radial = 0.0
-        if ok:
-            gu = (smooth[at + 1] - smooth[at - 1]) / 2.0
-            gv = (smooth[at + gw] - smooth[at - gw]) / 2.0
-            radial = (pts[1, i] - cx) * gu + (pts[0, i] - cy) * gv
-        z = pts[2, i]
-        if not keep[i]:  # a flying pixel: the cloth's depth around it
-            local = smooth[at] if sup else patch[i]
-            z = 1.0 / max(local, 1e-6)
-        patch[i] = z * z * (1.0 - z * radial)
+    _final_patches(pts, n, keep, grid, smooth, gr0, gc0, gw, cx, cy, patch)
     return 1
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _final_patches(pts, n, keep, grid, smooth, gr0, gc0, gw, cx, cy, patch):
+    """patch[i] = z z (1 - z radial) for each valid pixel (patch holds the fit until then):
+    the support tests and the gradient by selects (computed for every pixel, kept where
+    they apply: the same numbers as branches give; every read lies inside the grid, at
+    most one pixel from a valid one)."""
+    one, two, three, ugw = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(gw)
+    for i in range(n):
+        # unsigned indices (no negative-index wrap-around code): every one is >= 0
+        at = np.uint64((np.int64(pts[0, i]) - gr0) * gw + np.int64(pts[1, i]) - gc0)
+        sup = grid[two * at + one] > 0.05
+        ok = sup & (grid[two * at - one] > 0.05) & (grid[two * at + three] > 0.05)
+        ok = ok & (grid[two * (at - ugw) + one] > 0.05) & (grid[two * (at + ugw) + one] > 0.05)
+        gu = (smooth[at + one] - smooth[at - one]) / 2.0
+        gv = (smooth[at + ugw] - smooth[at - ugw]) / 2.0
+        radial = (pts[1, i] - cx) * gu + (pts[0, i] - cy) * gv
+        radial = radial if ok else 0.0
+        z = pts[2, i]
+        if not keep[i]:  # a flying pixel: the cloth's depth around it (rare: a branch)
+            z = 1.0 / max(smooth[at] if sup else patch[i], 1e-6)
+        patch[i] = z * z * (1.0 - z * radial)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -220,21 +258,23 @@ def covered(coverage, search, pts, n, patch, mean_patch, g, grid):
     bh, bw = r1 - r0, c1 - c0
     # grid is all zeros on entry (allocated so, and cleared below): writing the patches
     # and clearing them after costs 2n stores, not the box's 2 bh bw (a 1.2 MB fill)
+    one = np.uint64(1)  # unsigned indices: no negative-index wrap-around code
     for i in range(n):
-        at = ((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2
+        at = np.uint64(((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2)
         grid[at] = patch[i]
-        grid[at + 1] = 1.0
+        grid[at + one] = 1.0
     k = g.size // 2
     total = 0.0
     for r in range(bh):
         crow = coverage[r0 + r, c0:c1]
+        base = np.uint64(r * bw * 2)
         for c in range(bw):
             cov = min(max(np.float64(crow[c]), 0.0), 1.0)
             if not cov > 0:
                 continue
-            at = (r * bw + c) * 2
+            at = base + np.uint64(2 * c)
             own = grid[at]
-            if grid[at + 1] == 0:
+            if grid[at + one] == 0:
                 if k <= r < bh - k and k <= c < bw - k:  # every tap inside: no reflection
                     sv, sw = _around_inside(grid, bw, r, c, g)
                 else:
@@ -242,9 +282,9 @@ def covered(coverage, search, pts, n, patch, mean_patch, g, grid):
                 own = sv / max(sw, 1e-3) if sw > 1e-3 else mean_patch
             total += cov * own
     for i in range(n):
-        at = ((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2
+        at = np.uint64(((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2)
         grid[at] = 0.0
-        grid[at + 1] = 0.0
+        grid[at + one] = 0.0
     return total
 
 
@@ -299,12 +339,17 @@ def per_pixel(
     r0, r1, c0, c1 = bbox(mask.view(np.uint8)) if mask_box is None else mask_box
     box_px = (r1 - r0) * (c1 - c0)
     pts = thread_buffer("pts", 3 * box_px, np.float64)[: 3 * box_px].reshape(3, box_px)
-    mask_px, n = gather(mask, depth, scaled, np.float32(depth_scale), r0, r1, c0, c1, pts)
+    counted = depth.dtype in (np.uint8, np.uint16)
+    counts = thread_buffer("counts", 4 * 65536 if counted else 4, np.int64, zero=True)
+    counts = counts[: counts.size // 4 * 4].reshape(4, -1)
+    mask_px, n, zlo, zhi = gather(mask, depth, scaled, np.float32(depth_scale), r0, r1, c0, c1,
+                                  pts, counted, counts)  # fmt: skip
     if n == 0:
         return mask_px, 0, float("nan"), float("nan"), None
     inv, work = thread_buffer("inv", n, np.float64), thread_buffer("work", n, np.float64)
-    work[:n] = pts[2, :n]
-    zlo, zhi = middle(work, n)
+    if not counted:
+        work[:n] = pts[2, :n]
+        zlo, zhi = middle(work, n)
     median_m = float(zhi if n % 2 == 1 else (zlo + zhi) / 2.0)
     patch = thread_buffer("patch", n, np.float64)
     g = gaussian_taps(sigma_px)
