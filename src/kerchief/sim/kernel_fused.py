@@ -78,6 +78,10 @@ def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, 
         k1 = 0 if held else k - kb + 1
         o0, o1 = k0 * {C3}, k1 * {C3}
         oe, ox, orl = k0 * {L}, (0 if held else k) * {L}, (0 if held else k) * {NP}
+        # this sub-step's rows as views: their indices in the lane loop are then provably
+        # non-negative (a runtime offset there makes Numba's wraparound a per-lane gather)
+        ca, cb = cf[o0 : o0 + {C3}], cf[o1 : o1 + {C3}]
+        er, rr, rlr = ef[oe : oe + {L}], rf[ox : ox + {L}], rlf[orl : orl + {NP}]
         for w in range({L}):
 '''
 
@@ -159,14 +163,14 @@ def fused_source(
         body += _axial(f"x{a}_", f"x{b}_", f"v{a}_", f"v{b}_", "rs")
         for j in range(3):
             body += [f"f{a}_{j} += fs * u{j}", f"f{b}_{j} -= fs * u{j}"]
-    body += [f"c{j} = cf[o0 + {j * L} + w]" for j in range(3)]
-    body += [f"cv{j} = (cf[o1 + {j * L} + w] - cf[o0 + {j * L} + w]) * inv_h" for j in range(3)]
-    body.append(f"damp = lanef[{L_XI * L} + w] * rf[ox + w]")
+    body += [f"c{j} = ca[{j * L} + w]" for j in range(3)]
+    body += [f"cv{j} = (cb[{j * L} + w] - ca[{j * L} + w]) * inv_h" for j in range(3)]
+    body.append(f"damp = lanef[{L_XI * L} + w] * rr[w]")
     if not shared_rest:
-        body.append("ek = ef[oe + w]")
+        body.append("ek = er[w]")
     for i in range(n_particles):
         if shared_rest:  # every lane's rest length of tether i at this sub-step: one load
-            body.append(f"rl = rlf[orl + {i}]")
+            body.append(f"rl = rlr[{i}]")
         else:
             m0, m1 = f"matf[{(2 * i) * L} + w]", f"matf[{(2 * i + 1) * L} + w]"
             body += [f"ex = ek - {m0}", f"rl = math.sqrt(ex * ex + {m1} * {m1})"]
