@@ -148,6 +148,38 @@ def _axial(a: str, b: str, va: str, vb: str, rl: str) -> list[str]:
     ]
 
 
+def _schedule(si: np.ndarray, sj: np.ndarray, n_particles: int) -> list[tuple[str, int]]:
+    """The sub-step's order of ("spring", s) and ("particle", i): particle i's tether and
+    update, once every spring on it is in its force. Each force still sums gravity, its
+    springs in list order and its tether, so every value is bit for bit the plain order's;
+    the springs go greedily in the order that keeps the fewest particles open, so particles
+    finish early and their 9 values a lane leave the registers (fewer spills)."""
+    ends = list(zip(si.tolist(), sj.tolist(), strict=True))
+    on = [{s for s, e in enumerate(ends) if i in e} for i in range(n_particles)]
+    done: set[int] = set()
+    open_: set[int] = set()
+    order: list[tuple[str, int]] = []
+
+    def ready(s: int) -> bool:  # every earlier spring on both its particles is in
+        return all(t in done for i in ends[s] for t in on[i] if t < s)
+
+    def left_open(s: int) -> int:
+        d = done | {s}
+        return sum(1 for i in open_ | set(ends[s]) if not on[i] <= d)
+
+    while len(done) < len(ends):
+        todo = [t for t in range(len(ends)) if t not in done and ready(t)]
+        s = min(todo, key=lambda t: (left_open(t), t))
+        done.add(s)
+        open_ |= set(ends[s])
+        order.append(("spring", s))
+        for i in sorted(i for i in open_ if on[i] <= done):
+            open_.discard(i)
+            order.append(("particle", i))
+    finished = {i for kind, i in order if kind == "particle"}
+    return order + [("particle", i) for i in range(n_particles) if i not in finished]
+
+
 def fused_source(
     si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int, shared_rest: bool = False
 ) -> str:
@@ -161,25 +193,33 @@ def fused_source(
     p_rest = N_LANE * L  # par: lane rows, then spring rests, material, h / m
     p_mat = p_rest + len(si) * L
     p_hm = p_mat + 2 * n_particles * L
-    body: list[str] = []
-    for i in range(n_particles):
-        for j in range(3):
-            q = (i * 3 + j) * L
-            body += [f"x{i}_{j} = st[{q} + w]", f"v{i}_{j} = st[{nv + q} + w]"]
-            body.append(f"f{i}_{j} = par[{L_MASS * L} + w] * g{j}")
-    body += [f"ks = par[{L_KS * L} + w]", f"kc = par[{L_KC * L} + w]"]
-    body += [f"cw = par[{L_C * L} + w]"]
-    for s, (a, b) in enumerate(zip(si.tolist(), sj.tolist(), strict=True)):
-        body.append(f"rs = par[{p_rest + s * L} + w]")
-        body += _axial(f"x{a}_", f"x{b}_", f"v{a}_", f"v{b}_", "rs")
-        for j in range(3):
-            body += [f"f{a}_{j} += fs * u{j}", f"f{b}_{j} -= fs * u{j}"]
-    body += [f"c{j} = ca[{j * L} + w]" for j in range(3)]
-    body += [f"cv{j} = (cb[{j * L} + w] - ca[{j * L} + w]) * inv_h" for j in range(3)]
-    body.append(f"damp = par[{L_XI * L} + w] * rr[w]")
-    if not shared_rest:
-        body.append("ek = er[w]")
-    for i in range(n_particles):
+    body = [f"ks = par[{L_KS * L} + w]", f"kc = par[{L_KC * L} + w]", f"cw = par[{L_C * L} + w]"]
+    touched: set[int] = set()
+    contact_read = False
+    for kind, k in _schedule(si, sj, n_particles):
+        ends = (int(si[k]), int(sj[k])) if kind == "spring" else (k,)
+        for i in ends:  # a particle's x, v and gravity at its first use
+            if i not in touched:
+                touched.add(i)
+                for j in range(3):
+                    q = (i * 3 + j) * L
+                    body += [f"x{i}_{j} = st[{q} + w]", f"v{i}_{j} = st[{nv + q} + w]"]
+                    body.append(f"f{i}_{j} = par[{L_MASS * L} + w] * g{j}")
+        if kind == "spring":
+            a, b = ends
+            body.append(f"rs = par[{p_rest + k * L} + w]")
+            body += _axial(f"x{a}_", f"x{b}_", f"v{a}_", f"v{b}_", "rs")
+            for j in range(3):
+                body += [f"f{a}_{j} += fs * u{j}", f"f{b}_{j} -= fs * u{j}"]
+            continue
+        if not contact_read:  # this sub-step's contact, once, before the first tether
+            contact_read = True
+            body += [f"c{j} = ca[{j * L} + w]" for j in range(3)]
+            body += [f"cv{j} = (cb[{j * L} + w] - ca[{j * L} + w]) * inv_h" for j in range(3)]
+            body.append(f"damp = par[{L_XI * L} + w] * rr[w]")
+            if not shared_rest:
+                body.append("ek = er[w]")
+        i = k  # every spring of particle i is in its force: its tether, then v and x
         if shared_rest:  # every lane's rest length of tether i at this sub-step: one load
             body.append(f"rl = rlr[{i}]")
         else:
@@ -187,7 +227,6 @@ def fused_source(
             body += [f"ex = ek - {m0}", f"rl = math.sqrt(ex * ex + {m1} * {m1})"]
         body += _axial(f"x{i}_", "c", f"v{i}_", "cv", "rl")
         body += [f"f{i}_{j} += fs * u{j}" for j in range(3)]
-    for i in range(n_particles):
         for j in range(3):
             q = (i * 3 + j) * L
             body.append(f"vv = (v{i}_{j} + par[{p_hm} + w] * f{i}_{j}) * damp")
