@@ -10,6 +10,7 @@ import pytest
 from kerchief.control.strategies import make_strategy
 from kerchief.sim import SimParams
 from kerchief.sim.batch import FUSED_LANES
+from kerchief.sim.chunks import CONTRACT
 from kerchief.sim.drive import (
     DAMPING_SEED_TAG,
     JITTER_SEED_OFFSET,
@@ -68,7 +69,7 @@ def test_the_kernel_filling_by_blocks_equals_the_whole_fill_bit_for_bit(dtype):
     p = SimParams(noise=True)
     si, sj, rest = p.springs
     w = FUSED_LANES[np.dtype(dtype)]
-    _, many, filled = fused_kernels(si, sj, 8, w, False)
+    _, many, filled = fused_kernels(si, sj, 8, w, False, CONTRACT[np.dtype(dtype)])
     n, h = 2 * BLOCK + 7, p.substep_s
     drives = [make_strategy("accel"), make_strategy("throw")]
     planes = np.stack([plane_positions(d, h * np.arange(n + 1)) for d in drives])

@@ -20,6 +20,9 @@ from kerchief.sim.rollout import SETTLE_GAMMA_PER_S, SETTLE_MIN_DAMPING
 # rollouts side by side in one chunk, a literal of the generated kernel: 16 float64 lanes ran
 # 55-60 ns per lane-sub-step (64 the same); 8 is under LLVM's smallest vectorised trip count
 FUSED_LANES = {np.dtype(np.float64): 16, np.dtype(np.float32): 32}
+# multiply-adds fused into FMAs: float32 only (float64 stays equal to the NumPy reference bit
+# for bit per operation); 16.0 -> 14.1 ns a float32 lane-sub-step
+CONTRACT = {np.dtype(np.float64): False, np.dtype(np.float32): True}
 
 
 def chunking(b_n: int, dt: np.dtype) -> tuple[int, int]:
@@ -54,7 +57,8 @@ def chunk_kernel(params: SimParams, dt: np.dtype, shared_rest: bool, filled: boo
     (``shared_rest``: the tethers' rest lengths from one table, see :func:`tether_rest`;
     ``filled``: the one that fills the contact itself, block by block)."""
     si, sj, _ = params.springs
-    kernels = fused_kernels(si, sj, N_PARTICLES, FUSED_LANES[np.dtype(dt)], shared_rest)
+    dt = np.dtype(dt)
+    kernels = fused_kernels(si, sj, N_PARTICLES, FUSED_LANES[dt], shared_rest, CONTRACT[dt])
     return kernels[2 if filled else 1]
 
 

@@ -44,7 +44,7 @@ from kerchief.sim.kernel_soa import BLOCK, fill_rows
 
 # the fill's source (Numba's cache does not see a called module change): {fill}
 
-@nb.njit(cache=True, fastmath=False, boundscheck=False, error_model="numpy")
+@nb.njit(cache=True, fastmath={fastmath}, boundscheck=False, error_model="numpy")
 def fused_steps(x, v, contact, e, xi_rand, held, lane, grav, rest, mat, rl_tab, h, rec_idx,
                 v_row, out_x, out_v, kb, k_lo, k_hi, r):
     # sub-steps k_lo .. k_hi - 1 (records up to k_hi), contact and e rows from row kb;
@@ -181,12 +181,19 @@ def _schedule(si: np.ndarray, sj: np.ndarray, n_particles: int) -> list[tuple[st
 
 
 def fused_source(
-    si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int, shared_rest: bool = False
+    si: np.ndarray,
+    sj: np.ndarray,
+    n_particles: int,
+    lanes: int,
+    shared_rest: bool = False,
+    contract: bool = False,
 ) -> str:
     """The module source of ``fused_steps`` / ``fused_many`` for springs (si[s], sj[s]) and
     chunks of exactly ``lanes`` lanes: every array is read through a flat view with literal
     offsets, so LLVM sees the lanes' addresses as one base plus constants (no alias checks);
-    ``shared_rest``: the tethers' rest lengths come from ``rl_tab`` (see the module)."""
+    ``shared_rest``: the tethers' rest lengths come from ``rl_tab`` (see the module);
+    ``contract``: LLVM may fuse a multiply and an add into one FMA (the float32 kernel: a
+    different rounding, inside float32's bound, tests/sim/test_sim_precision.py)."""
     ind = " " * 12
     L = lanes
     nv = 3 * n_particles * L  # v after x in st
@@ -232,7 +239,8 @@ def fused_source(
             body.append(f"vv = (v{i}_{j} + par[{p_hm} + w] * f{i}_{j}) * damp")
             body += [f"st[{nv + q} + w] = vv", f"st[{q} + w] = x{i}_{j} + h * vv"]
     head = _HEAD.format(mass=L_MASS, C3=3 * L, L=L, NP=n_particles, fill=_fill_hash(), NV=nv,
-                        P_REST=p_rest, P_MAT=p_mat, P_HM=p_hm, NPAR=p_hm + L)  # fmt: skip
+                        P_REST=p_rest, P_MAT=p_mat, P_HM=p_hm, NPAR=p_hm + L,
+                        fastmath='{"contract"}' if contract else "False")  # fmt: skip
     return head + "".join(f"{ind}{line}\n" for line in body) + _MANY
 
 
@@ -287,13 +295,19 @@ def _written(path: Path, src: str) -> Path:
 
 
 def fused_kernels(
-    si: np.ndarray, sj: np.ndarray, n_particles: int, lanes: int, shared_rest: bool = False
+    si: np.ndarray,
+    sj: np.ndarray,
+    n_particles: int,
+    lanes: int,
+    shared_rest: bool = False,
+    contract: bool = False,
 ):
     """(fused_steps, fused_many, fused_filled) for this topology and chunk width, generated and imported
     once per process (a batch asks for them per call: the source is not written out again)."""
-    key = (np.asarray(si).tobytes(), np.asarray(sj).tobytes(), n_particles, lanes, shared_rest)
+    key = (np.asarray(si).tobytes(), np.asarray(sj).tobytes(), n_particles, lanes, shared_rest,
+           contract)  # fmt: skip
     if key not in _BY_KEY:
-        _BY_KEY[key] = _loaded(fused_source(si, sj, n_particles, lanes, shared_rest))
+        _BY_KEY[key] = _loaded(fused_source(si, sj, n_particles, lanes, shared_rest, contract))
     mod = _BY_KEY[key]
     return mod.fused_steps, mod.fused_many, mod.fused_filled
 
