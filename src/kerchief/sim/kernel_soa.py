@@ -95,29 +95,31 @@ def fill_rows(planes, rests, drive_of, basis, noisy, jit_st, ou_a, ou_kick, s, k
     if noisy:
         fill_normals_lanes(jit_st, buf[: 3 * m])
         for k in range(m):
-            for j in range(3):
+            for j in range(3):  # rows as 1-d views: few enough pointers for LLVM to vectorise
+                sr, sk, nk = s[j], sj[k, j], buf[3 * k + j]
                 for w in range(w_n):
-                    sj[k, j, w] = s[j, w]
-                    s[j, w] = ou_a[w] * s[j, w] + ou_kick[w] * buf[3 * k + j, w]
+                    sk[w] = sr[w]
+                    sr[w] = ou_a[w] * sr[w] + ou_kick[w] * nk[w]
     else:
         sj[:] = 0.0
     for i in range(m):
         k = k_lo + i
-        if one_drive:  # the drive's row once for all lanes: the lane loop vectorises
-            r, q0, q1, q2 = rests[g0, k], planes[g0, k, 0], planes[g0, k, 1], planes[g0, k, 2]
-            for w in range(w_n):
-                e[i, w] = r
-                p0, p1, p2 = q0 + sj[i, 0, w], q1 + sj[i, 1, w], q2 + sj[i, 2, w]
-                contact[i, 0, w] = p0 * b00 + p1 * b10 + p2 * b20
-                contact[i, 1, w] = p0 * b01 + p1 * b11 + p2 * b21
-                contact[i, 2, w] = p0 * b02 + p1 * b12 + p2 * b22
+        s0, s1, s2, er = sj[i, 0], sj[i, 1], sj[i, 2], e[i]
+        if one_drive:  # the drive's row once for all lanes; one output row per lane loop,
+            # so LLVM vectorises it (few enough pointers for its run-time alias checks)
+            er[:] = rests[g0, k]
+            q0, q1, q2 = planes[g0, k, 0], planes[g0, k, 1], planes[g0, k, 2]
+            for j in range(3):
+                cj, ba, bb, bc = contact[i, j], basis[0, j], basis[1, j], basis[2, j]
+                for w in range(w_n):
+                    cj[w] = (q0 + s0[w]) * ba + (q1 + s1[w]) * bb + (q2 + s2[w]) * bc
         else:
             for w in range(w_n):
                 g = drive_of[w]
-                e[i, w] = rests[g, k]
-                p0 = planes[g, k, 0] + sj[i, 0, w]
-                p1 = planes[g, k, 1] + sj[i, 1, w]
-                p2 = planes[g, k, 2] + sj[i, 2, w]
+                er[w] = rests[g, k]
+                p0 = planes[g, k, 0] + s0[w]
+                p1 = planes[g, k, 1] + s1[w]
+                p2 = planes[g, k, 2] + s2[w]
                 contact[i, 0, w] = p0 * b00 + p1 * b10 + p2 * b20
                 contact[i, 1, w] = p0 * b01 + p1 * b11 + p2 * b21
                 contact[i, 2, w] = p0 * b02 + p1 * b12 + p2 * b22
