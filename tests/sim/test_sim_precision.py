@@ -39,15 +39,16 @@ def test_an_unknown_precision_is_refused():
 
 
 @needs_avx
-@pytest.mark.parametrize("dtype, suffix, shared_rest",
-                         [(np.float64, "pd", False), (np.float32, "ps", False),
-                          (np.float64, "pd", True)])  # fmt: skip
-def test_the_generated_kernel_is_packed_vector_code(dtype, suffix, shared_rest):
+@pytest.mark.parametrize("dtype, suffix, shared_rest, contract",
+                         [(np.float64, "pd", False, False), (np.float32, "ps", False, False),
+                          (np.float64, "pd", True, False), (np.float32, "ps", True, True)])  # fmt: skip
+def test_the_generated_kernel_is_packed_vector_code(dtype, suffix, shared_rest, contract):
     p = SimParams()
     si, sj, rest = p.springs
     w = FUSED_LANES[np.dtype(dtype)]
-    fused = fused_kernels(si, sj, 8, w, shared_rest)[0]
-    steps = numba.njit(error_model="numpy", boundscheck=False)(fused.py_func)  # uncached: asm
+    fused = fused_kernels(si, sj, 8, w, shared_rest, contract)[0]
+    fm = {"contract"} if contract else False  # uncached, to read its machine code
+    steps = numba.njit(error_model="numpy", boundscheck=False, fastmath=fm)(fused.py_func)
     n = 4
     z = lambda *s: np.zeros((*s, w), dtype)  # noqa: E731
     lane = np.ones((ks.N_LANE, w), dtype)
@@ -67,3 +68,15 @@ def test_the_generated_kernel_is_packed_vector_code(dtype, suffix, shared_rest):
     # tethers' 8 rest lengths unless every lane shares them (read from the table)
     n_sqrt = 24 if shared_rest else 32
     assert ops.count("sqrt") % n_sqrt == 0 and ops.count("sqrt") > 0, ops.count("sqrt")
+    # every load of the lane loop is contiguous: a runtime row offset inside its index made
+    # Numba's negative-index wraparound a per-lane gather (7 of them a vector)
+    assert "gather" not in asm, "the lane loop gathers"
+    if contract and _cpu_has("fma"):  # the float32 kernel's multiply-adds fused
+        assert any(op.startswith("fmadd") for op in ops), "no packed FMA in the float32 kernel"
+    elif not contract:
+        assert not any(op.startswith("fmadd") for op in ops), "float64 must not fuse"
+
+
+def _cpu_has(flag: str) -> bool:
+    with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+        return f" {flag}" in f.read()
