@@ -3,14 +3,18 @@
 :mod:`kerchief.sim.kernel_soa` runs ~59 short lane loops per sub-step, each reloading and
 storing forces and paying runtime alias checks. Here the topology (``si``, ``sj``) is written
 into the source, so one loop over the lanes loads a lane's 8 positions and velocities into
-locals, adds gravity, every spring in order and every tether, updates v and x and stores them:
-forces never leave registers, and the loop body has no inner loop or branch (the tension /
-compression choice is a select). The physics and the order of every operation are those of
-:func:`kerchief.sim.kernel_numba.integrate_one` without collisions (gravity + springs +
-tethers -> v += h f / m -> v *= xi xi_rand -> x += h v; a spring's division taken once as a
-reciprocal, h / m once per lane), equal to the NumPy reference to a few ulp per step.
-``held`` keeps the contact, e and the damping factor at row 0 (the drape settling); float32 arrays and ``h`` run the
-same source in float32. ``shared_rest``: every lane rides the same drive with the same
+locals, adds gravity, every spring and every tether, updates v and x and stores them; the
+loop body has no inner loop or branch (the tension / compression choice is a select). The
+springs run in an order that finishes particles early (:func:`_schedule`: fewer values live,
+fewer spills), each force still summing its terms in the spring list's order, so the physics
+and the order of every operation are those of :func:`kerchief.sim.kernel_numba.integrate_one`
+without collisions (gravity + springs + tethers -> v += h f / m -> v *= xi xi_rand -> x += h
+v; a spring's division taken once as a reciprocal, h / m once per lane), equal to the NumPy
+reference to a few ulp per step. The lane loop reads through two local arrays (x and v; the
+lanes' parameters) and per-sub-step row views, all at literal offsets plus the lane: LLVM
+checks few pointer pairs and no index needs a gather. ``held`` keeps the contact, e and the
+damping factor at row 0 (the drape settling); float32 arrays and ``h`` run the same source in
+float32 (with ``contract``: multiply-adds fused, the float32 kernel). ``shared_rest``: every lane rides the same drive with the same
 material, so tether i's rest length sqrt((e - m_x)^2 + m_y^2) at sub-step k is one number,
 read from ``rl_tab`` (n+1 or 1 rows, 8) instead of 8 square roots a lane-sub-step (32 -> 24;
 the other variant ignores ``rl_tab``). The source is written once per topology to a cache folder
@@ -190,7 +194,7 @@ def fused_source(
 ) -> str:
     """The module source of ``fused_steps`` / ``fused_many`` for springs (si[s], sj[s]) and
     chunks of exactly ``lanes`` lanes: every array is read through a flat view with literal
-    offsets, so LLVM sees the lanes' addresses as one base plus constants (no alias checks);
+    offsets, so LLVM sees the lanes' addresses as a base plus constants (few alias checks);
     ``shared_rest``: the tethers' rest lengths come from ``rl_tab`` (see the module);
     ``contract``: LLVM may fuse a multiply and an add into one FMA (the float32 kernel: a
     different rounding, inside float32's bound, tests/sim/test_sim_precision.py)."""
