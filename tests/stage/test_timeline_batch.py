@@ -66,9 +66,9 @@ def test_bulk_decoding_gives_cantools_numbers_frame_for_frame(twin_messages):
     assert bulk.as_dict() == one.as_dict() and one.unknown_frames and one.wrong_length_frames
     assert cols.bad_timestamps == 1 and cols.t_ns.tolist() == [t for t, _ in want]
     for k, (_, values) in enumerate(want):
-        assert {r for r, c in cols.carried.items() if c[k]} == set(values)
+        assert {r for r in cols.rows if cols.carries(r)[k]} == set(values)
         for role, value in values.items():
-            assert _same(cols.values[role][k], value), (k, role)
+            assert _same(cols.values_at(role, np.array([k]))[0], value), (k, role)
     assert any(math.isnan(v["motor_pos_1"]) for _, v in want if "motor_pos_1" in v)
 
 
@@ -125,12 +125,12 @@ def _same_columns(a, b) -> bool:
         return False
     if a.bad_timestamps != b.bad_timestamps or a.messages != b.messages:
         return False
-    roles = {r for c in (a, b) for r, has in c.carried.items() if has.any()}
+    roles = {r for c in (a, b) for r, rows in c.rows.items() if rows.size}
     for role in roles:
-        ca, cb = (c.carried.get(role, np.zeros(len(c), bool)) for c in (a, b))
+        ca, cb = (c.carries(role) for c in (a, b))
         if not np.array_equal(ca, cb):
             return False
-        va, vb = a.values[role][ca], b.values[role][cb]
+        va, vb = (c.values_at(role, np.flatnonzero(ca)) for c in (a, b))
         if not all(map(_same, va.tolist(), vb.tolist())):
             return False
     return True

@@ -3,15 +3,15 @@ signal layout as cantools reads it (start bit, width, sign, IEEE float, scale an
 
 :meth:`kerchief.control.protocol.WristProtocol.decode` decodes one frame through cantools;
 :func:`decode_columns` gives the same numbers for a whole batch (a recorded log, or the
-frames that arrived since the last push) as columns: one row per kept frame, one column per
-role (NaN where the frame does not carry it). It skips and counts what ``decode`` skips and
+frames that arrived since the last push) as columns: one row per kept frame, and per role
+the rows that carry it with their values (a frame carries a few of the roles: a dense
+column per role would hold mostly NaN, ~10x the memory of a long log). It skips and counts what ``decode`` skips and
 counts (remote and error frames, unknown ids, wrong lengths, damaged timestamps). A message
 with a big-endian signal or more than 8 bytes is decoded frame by frame through cantools.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -26,13 +26,13 @@ MAX_TIMESTAMP_S = 9.2e9
 
 @dataclass
 class CanColumns:
-    """Decoded frames in arrival order: host ns, bus id, and per role its value and whether
-    the frame carries it."""
+    """Decoded frames in arrival order: host ns and bus id a row, and per role the rows that
+    carry it (increasing) and its values there."""
 
     t_ns: np.ndarray  # int64
     frame_id: np.ndarray  # int64
-    values: dict[str, np.ndarray] = field(default_factory=dict)  # role -> float64, NaN absent
-    carried: dict[str, np.ndarray] = field(default_factory=dict)  # role -> bool
+    rows: dict[str, np.ndarray] = field(default_factory=dict)  # role -> int64 rows carrying it
+    values: dict[str, np.ndarray] = field(default_factory=dict)  # role -> float64 at ``rows``
     bad_timestamps: int = 0  # decoded frames dropped for a non-finite or out-of-range time
     # where each frame, and each frame dropped for its time, stood among the messages decoded
     # (so a decoded log can be replayed a few messages at a time: :meth:`window`)
@@ -43,24 +43,40 @@ class CanColumns:
     def __len__(self) -> int:
         return len(self.t_ns)
 
-    def take(self, rows: np.ndarray) -> CanColumns:
-        """The frames ``rows`` (e.g. a time order), the same columns."""
-        return CanColumns(self.t_ns[rows], self.frame_id[rows],
-                          {r: v[rows] for r, v in self.values.items()},
-                          {r: c[rows] for r, c in self.carried.items()},
-                          self.bad_timestamps, self.at[rows], self.bad_at,
+    def carries(self, role: str) -> np.ndarray:
+        """Which rows carry ``role`` (bool, one a row)."""
+        out = np.zeros(len(self), dtype=bool)
+        rows = self.rows.get(role)
+        if rows is not None:
+            out[rows] = True
+        return out
+
+    def values_at(self, role: str, rows: np.ndarray) -> np.ndarray:
+        """``role``'s values at ``rows`` (increasing row numbers, each carrying it)."""
+        return self.values[role][np.searchsorted(self.rows[role], rows)]
+
+    def take(self, order: np.ndarray) -> CanColumns:
+        """The frames in ``order`` (e.g. a time order, a permutation), the same columns."""
+        rows, values = {}, {}
+        for role, have in self.rows.items():
+            new = np.flatnonzero(self.carries(role)[order])
+            rows[role] = new
+            values[role] = self.values[role][np.searchsorted(have, order[new])]
+        return CanColumns(self.t_ns[order], self.frame_id[order], rows, values,
+                          self.bad_timestamps, self.at[order], self.bad_at,
                           self.messages)  # fmt: skip
 
     def window(self, lo: int, hi: int) -> CanColumns:
         """What decoding only messages ``lo:hi`` gives (the frames in file order): the same
         frames, numbers and damaged-timestamp count, without decoding them again."""
-        a, b = np.searchsorted(self.at, [lo, hi])
+        a, b = (int(i) for i in np.searchsorted(self.at, [lo, hi]))
         bad = np.searchsorted(self.bad_at, [lo, hi])
-        rows = slice(int(a), int(b))
-        return CanColumns(self.t_ns[rows], self.frame_id[rows],
-                          {r: v[rows] for r, v in self.values.items()},
-                          {r: c[rows] for r, c in self.carried.items()},
-                          int(bad[1] - bad[0]), self.at[rows] - lo,
+        rows, values = {}, {}
+        for role, have in self.rows.items():
+            i, j = np.searchsorted(have, [a, b])
+            rows[role], values[role] = have[i:j] - a, self.values[role][i:j]
+        return CanColumns(self.t_ns[a:b], self.frame_id[a:b], rows, values,
+                          int(bad[1] - bad[0]), self.at[a:b] - lo,
                           self.bad_at[bad[0] : bad[1]] - lo,
                           max(0, min(hi, self.messages) - lo))  # fmt: skip
 
@@ -181,15 +197,17 @@ def decode_columns(
     out = CanColumns(t_ns, ids[kept[good]], bad_timestamps=int((~good).sum()),
                      at=kept[good].astype(np.int64), bad_at=kept[~good].astype(np.int64),
                      messages=len(ts))  # fmt: skip
+    parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for rows, values in by_row:
         dest = where[rows]
         take = dest >= 0
         for role, v in values.items():
-            if role not in out.values:
-                out.values[role] = np.full(len(t_ns), math.nan)
-                out.carried[role] = np.zeros(len(t_ns), dtype=bool)
-            out.values[role][dest[take]] = v[take]
-            out.carried[role][dest[take]] = True
+            parts.setdefault(role, []).append((dest[take], v[take]))
+    for role, got in parts.items():  # a role may come in frames of several ids
+        dest = np.concatenate([d for d, _ in got])
+        order = np.argsort(dest, kind="stable")
+        out.rows[role] = dest[order]
+        out.values[role] = np.concatenate([v for _, v in got]).astype(float)[order]
     return out
 
 

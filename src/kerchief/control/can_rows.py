@@ -21,8 +21,7 @@ from kerchief.control.bulk_decode import CanColumns
 
 def carried(cols: CanColumns, role: str) -> np.ndarray:
     """Which frames of the batch carry ``role``."""
-    got = cols.carried.get(role)
-    return got if got is not None else np.zeros(len(cols), dtype=bool)
+    return cols.carries(role)
 
 
 def forward_filled(
@@ -33,14 +32,13 @@ def forward_filled(
     holding the values after the batch."""
     n = len(cols)
     out = {}
-    at = np.arange(n)
     for name in names:
-        has = carried(cols, name)
-        if not has.any():
+        rows = cols.rows.get(name)
+        if rows is None or not rows.size:
             out[name] = np.full(n, current[name], dtype=float)
             continue
-        last = np.maximum.accumulate(np.where(has, at, -1))
-        values = np.where(last >= 0, cols.values[name][np.maximum(last, 0)], current[name])
+        seen = np.cumsum(cols.carries(name))  # how many frames up to each carried it
+        values = np.where(seen > 0, cols.values[name][np.maximum(seen - 1, 0)], current[name])
         out[name] = values
         current[name] = float(values[-1])
     return out

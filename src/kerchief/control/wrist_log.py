@@ -137,7 +137,9 @@ def wrist_log_from_columns(
     value_rows = np.column_stack([bus[c][at] for c in BUS_COLUMNS]) if len(cols) else []
     ref_t = cols.t_ns[is_ref]
     ref_ab = (
-        np.column_stack([cols.values[r][is_ref] for r in ("cmd_alpha", "cmd_beta")])
+        np.column_stack(
+            [cols.values_at(r, np.flatnonzero(is_ref)) for r in ("cmd_alpha", "cmd_beta")]
+        )
         if is_ref.any()
         else np.zeros((0, 2))
     )

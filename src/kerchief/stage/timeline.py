@@ -154,7 +154,9 @@ class SessionTimeline:
         had_reference = ref.first_ns is not None
         keep = can_rows.increasing(t[is_ref], ref.newest_ns)
         ab = (
-            np.column_stack([cols.values["cmd_alpha"][is_ref], cols.values["cmd_beta"][is_ref]])
+            np.column_stack(
+                [cols.values_at("cmd_alpha", is_ref), cols.values_at("cmd_beta", is_ref)]
+            )
             if is_ref.size
             else np.zeros((0, 2))
         )
