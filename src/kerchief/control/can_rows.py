@@ -104,12 +104,21 @@ def first_commanded(t, enc_at, enc_keep, motor_at, motor_keep, enc_first_ns) -> 
 
 @dataclass
 class Series:
-    """Strictly increasing sample times and one value tuple per sample (bounded history)."""
+    """Strictly increasing sample times and one value row per sample (bounded history), the
+    rows in one float64 array that doubles as it fills (a Python tuple a sample took ~5x the
+    memory over a 30 s history)."""
 
     t_ns: list[int] = field(default_factory=list)
-    values: list[tuple[float, ...]] = field(default_factory=list)
     first_ns: int | None = None
     dropped: int = 0  # samples whose time did not increase
+    _rows: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def values(self) -> np.ndarray:
+        """(samples, signals) float64, one row a sample of ``t_ns``."""
+        if self._rows is None:
+            return np.zeros((0, 0))
+        return self._rows[: len(self.t_ns)]
 
     def extend(self, t_ns: np.ndarray, values: np.ndarray, keep: np.ndarray) -> int:
         """Append the samples ``keep`` marks (``keep``: :func:`increasing`), count
@@ -117,8 +126,15 @@ class Series:
         kept = int(keep.sum())
         self.dropped += len(keep) - kept
         if kept:
+            n = len(self.t_ns)
+            rows = np.asarray(values, dtype=np.float64)[keep]
+            if self._rows is None or self._rows.shape[0] < n + kept:
+                grown = np.empty((max(1024, 2 * (n + kept)), rows.shape[1]))
+                if self._rows is not None:
+                    grown[:n] = self._rows[:n]
+                self._rows = grown
+            self._rows[n : n + kept] = rows
             self.t_ns.extend(t_ns[keep].tolist())
-            self.values.extend(map(tuple, values[keep].tolist()))
             self.first_ns = self.t_ns[0] if self.first_ns is None else self.first_ns
         return kept
 
@@ -127,7 +143,10 @@ class Series:
             return
         k = bisect.bisect_left(self.t_ns, self.t_ns[-1] - retention_ns)
         if k > len(self.t_ns) // 2:  # in chunks: amortised O(1) per sample
-            del self.t_ns[:k], self.values[:k]
+            n = len(self.t_ns)
+            assert self._rows is not None
+            self._rows[: n - k] = self._rows[k:n]
+            del self.t_ns[:k]
 
     @property
     def newest_ns(self) -> int | None:

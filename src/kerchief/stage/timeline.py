@@ -276,8 +276,9 @@ class SessionTimeline:
             flags.add(WRIST_GAP)
             return nan
         out = {}
+        rows = series.values
         for k, name in enumerate(names):
-            v0, v1 = series.values[i][k], series.values[j][k]
+            v0, v1 = float(rows[i, k]), float(rows[j, k])
             out[name] = interpolate_pair(t0, v0, t1, v1, t_ns, angle=name in _ANGLES)
         return out
 
@@ -318,7 +319,7 @@ class SessionTimeline:
             if hi < len(series.t_ns) and series.t_ns[hi] <= until_ns + self.wait_ns:
                 hi += 1
             t = np.array(series.t_ns[lo:hi], dtype=np.int64)
-            ab = np.array([[series.values[k][c] for c in cols] for k in range(lo, hi)], float)
+            ab = series.values[lo:hi][:, list(cols)] if hi > lo else np.zeros((0, 2))
         ab = ab.reshape(len(t), 2)
         ok = np.isfinite(ab).all(axis=1)
         return t[ok], fingertip_position_m(ab[ok, 0], ab[ok, 1], self.geometry).reshape(-1, 3)
