@@ -5,8 +5,9 @@ signal layout as cantools reads it (start bit, width, sign, IEEE float, scale an
 :func:`decode_columns` gives the same numbers for a whole batch (a recorded log, or the
 frames that arrived since the last push) as columns: one row per kept frame, and per role
 the rows that carry it with their values (a frame carries a few of the roles: a dense
-column per role would hold mostly NaN, ~10x the memory of a long log). It skips and counts what ``decode`` skips and
-counts (remote and error frames, unknown ids, wrong lengths, damaged timestamps). A message
+column per role would hold mostly NaN, ~10x the memory of a long log). It skips and
+counts what ``decode`` skips and counts (remote and error frames, unknown ids, wrong
+lengths, damaged timestamps). A message
 with a big-endian signal or more than 8 bytes is decoded frame by frame through cantools.
 """
 

@@ -19,11 +19,6 @@ import numpy as np
 from kerchief.control.bulk_decode import CanColumns
 
 
-def carried(cols: CanColumns, role: str) -> np.ndarray:
-    """Which frames of the batch carry ``role``."""
-    return cols.carries(role)
-
-
 def forward_filled(
     cols: CanColumns, current: dict[str, float], names: tuple[str, ...]
 ) -> dict[str, np.ndarray]:
@@ -62,7 +57,7 @@ def motor_pair_rows(cols: CanColumns, fresh: set[str], encoder: np.ndarray) -> n
     """Frames at which a motor-estimate row is due: once both motors have reported anew
     since the last one (``fresh`` carries who has, from batch to batch), on frames that are
     not joint-encoder frames."""
-    m1, m2 = carried(cols, "motor_pos_1"), carried(cols, "motor_pos_2")
+    m1, m2 = cols.carries("motor_pos_1"), cols.carries("motor_pos_2")
     rows = []
     for i in np.flatnonzero((m1 | m2) & ~encoder).tolist():
         if m1[i]:

@@ -117,8 +117,8 @@ def wrist_log_from_columns(
         cols = cols.take(np.argsort(cols.t_ns, kind="stable"))
     current = dict.fromkeys(BUS_COLUMNS, np.nan)
     bus = can_rows.forward_filled(cols, current, BUS_COLUMNS)
-    is_ref = can_rows.carried(cols, "cmd_alpha") & can_rows.carried(cols, "cmd_beta")
-    encoder = can_rows.carried(cols, "joint_1")
+    is_ref = cols.carries("cmd_alpha") & cols.carries("cmd_beta")
+    encoder = cols.carries("joint_1")
     saw = np.logical_or.accumulate(encoder) if len(cols) else encoder
     at = np.arange(len(cols)) if rows == "all" else np.flatnonzero(encoder)
     # rows at motor-estimate frames, used when no encoder frame came

@@ -148,9 +148,7 @@ class SessionTimeline:
         )
         bus = can_rows.forward_filled(cols, self._current, BUS_COLUMNS)
         ref = self._reference
-        is_ref = np.flatnonzero(
-            can_rows.carried(cols, "cmd_alpha") & can_rows.carried(cols, "cmd_beta")
-        )
+        is_ref = np.flatnonzero(cols.carries("cmd_alpha") & cols.carries("cmd_beta"))
         had_reference = ref.first_ns is not None
         keep = can_rows.increasing(t[is_ref], ref.newest_ns)
         ab = (
@@ -167,7 +165,7 @@ class SessionTimeline:
         seen = np.full(len(t), had_reference)
         if first_ref is not None:
             seen[int(is_ref[first_ref]) :] = True
-        encoder = can_rows.carried(cols, "joint_1")
+        encoder = cols.carries("joint_1")
         enc_at = np.flatnonzero(encoder)
         enc_before = self._encoder.first_ns
         enc_keep = self._add_rows(self._encoder, bus, seen, t, enc_at, SOURCE_JOINT_ENCODERS)
