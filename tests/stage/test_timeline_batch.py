@@ -85,6 +85,16 @@ def _fed(messages, cuts, motor_only=False) -> SessionTimeline:
     return timeline
 
 
+def _assert_same_rows(a: SessionTimeline, b: SessionTimeline) -> None:
+    """The two timelines hold the same counts and the same rows in each of their series."""
+    for attr in ("encoder_rows", "bad_timestamps", "drive_t0_ns", "_newest_msg_ns"):
+        assert getattr(a, attr) == getattr(b, attr), attr
+    for series in ("_encoder", "_motor", "_reference"):
+        sa, sb = getattr(a, series), getattr(b, series)
+        assert sa.t_ns == sb.t_ns and sa.dropped == sb.dropped
+        assert all(map(_same, np.ravel(sa.values), np.ravel(sb.values)))
+
+
 @pytest.mark.parametrize("motor_only", [False, True], ids=["joint_encoders", "motor_only"])
 def test_any_cut_into_batches_gives_the_same_timeline(twin_messages, motor_only):
     messages = _damaged(twin_messages)
@@ -97,12 +107,7 @@ def test_any_cut_into_batches_gives_the_same_timeline(twin_messages, motor_only)
     for other in (one_by_one, steps):
         bulk = _fed(messages, [], motor_only)  # read once per comparison: reading advances
         assert other.problems() == bulk.problems()  # before any frame is read (that counts)
-        for attr in ("encoder_rows", "bad_timestamps", "drive_t0_ns", "_newest_msg_ns"):
-            assert getattr(other, attr) == getattr(bulk, attr), attr
-        for series in ("_encoder", "_motor", "_reference"):
-            a, b = getattr(bulk, series), getattr(other, series)
-            assert a.t_ns == b.t_ns and a.dropped == b.dropped
-            assert all(map(_same, np.ravel(a.values), np.ravel(b.values)))
+        _assert_same_rows(bulk, other)
         assert other.stats.as_dict() == bulk.stats.as_dict()
         for t in frames:  # every signal column at every frame, and the simulator's state
             (va, fa), (vb, fb) = bulk.signals_at(t), other.signals_at(t)
@@ -166,12 +171,7 @@ def test_replaying_the_decoded_log_in_windows_gives_the_pushed_timeline(twin_mes
     pull = replay_can(replayed, decode_columns(replayed.protocol, messages), chunk=chunk)
     pull(2**62)  # the whole log: no frame is ready before its end
     assert replayed._ended
-    for attr in ("encoder_rows", "bad_timestamps", "drive_t0_ns", "_newest_msg_ns"):
-        assert getattr(replayed, attr) == getattr(pushed, attr), attr
-    for series in ("_encoder", "_motor", "_reference"):
-        a, b = getattr(pushed, series), getattr(replayed, series)
-        assert a.t_ns == b.t_ns and a.dropped == b.dropped
-        assert all(map(_same, np.ravel(a.values), np.ravel(b.values)))
+    _assert_same_rows(pushed, replayed)
     t0 = round(twin_messages[0].timestamp * 1e9)
     for t in [t0 + k * 33_333_333 for k in range(-1, 46)]:
         (va, fa), (vb, fb) = pushed.signals_at(t), replayed.signals_at(t)
