@@ -44,6 +44,8 @@ from kerchief.segmentation.track import (
 )
 from kerchief.types import Frame
 
+_NOT_GOOD = frozenset({"empty", "area_jump", "border", "reinit_failed"})
+
 
 class ClassicalTracker:
     """Frame-by-frame state of the classical segmenter (also used by SAM-2 for prompts)."""
@@ -55,6 +57,8 @@ class ClassicalTracker:
         self.seed = seed
         # the per-frame pass: compiled, or the NumPy/OpenCV reference (the same masks)
         self._pass = FramePass(self.config.morph_px, self.config.min_region_px, backend)
+        cfg = self.config
+        self._band = (cfg.depth_band_m, cfg.depth_scale, cfg.depth_lead_fraction)
         self.colour: ColourModel | MixtureColourModel = ColourModel()
         self.prev: np.ndarray | None = None
         self.depth_ref: float | None = None  # in the frame's depth units
@@ -66,6 +70,9 @@ class ClassicalTracker:
         self._next_shape: tuple[float, float, float] | None = None
         self._areas: deque[int] = deque(maxlen=self.config.area_history)
         self._good: GoodState | None = None
+        # a snapshot of the colour model as it is now (None: take one), shared by the good
+        # states until the model learns or is replaced (they only ever copy it)
+        self._snapshot: ColourModel | MixtureColourModel | None = None
         self._mask_box: tuple[int, int, int, int] | None = None  # the last mask lies in it
         self._mask_area: int | None = None  # the last classified mask's pixel count
         self._last_init = -(10**9)  # frame count of the last (re-)initialisation attempt
@@ -96,6 +103,7 @@ class ClassicalTracker:
         # a colour-only start tracks with GrabCut's mixtures (many-coloured cloth and scenes);
         # a depth start with the two Gaussians (the depth band does the rest)
         self.colour = ColourModel() if mixtures is None else MixtureColourModel(*mixtures)
+        self._snapshot = None
         if mixtures is not None:
             self.colour.add_background(frame.color, self._surroundings(rough), self.seed,
                                        self._pass.backend)  # fmt: skip
@@ -171,10 +179,8 @@ class ClassicalTracker:
     def _candidates(self, color: np.ndarray, depth: np.ndarray | None) -> np.ndarray:
         """Cloth-coloured pixels the depth band allows, the leading edge included
         (:mod:`kerchief.segmentation.depth_band`)."""
-        cfg = self.config
         assert self.colour.lut is not None
-        band = (cfg.depth_band_m, cfg.depth_scale, cfg.depth_lead_fraction)
-        return self._pass.candidates(color, depth, self.colour.lut, self.depth_ref, band,
+        return self._pass.candidates(color, depth, self.colour.lut, self.depth_ref, self._band,
                                      self._prev_reach)  # fmt: skip
 
     def _update_depth_ref(self, mask: np.ndarray, depth: np.ndarray | None, box=None) -> None:
@@ -184,7 +190,8 @@ class ClassicalTracker:
         if ref is not None:
             self.depth_ref = ref
 
-    def _learn(self, frame: Frame, mask: np.ndarray) -> None:
+    def _learn(self, frame: Frame, mask: np.ndarray, box=None) -> None:
+        """Add ``mask``'s colours (``box``: where its pixels lie, if known) to the model."""
         cfg = self.config
         self.frames_seen += 1
         if self.frames_learnt < cfg.learn_frames:
@@ -195,9 +202,14 @@ class ClassicalTracker:
             return
         if np.count_nonzero(mask) < 4 * cfg.min_region_px:
             return  # too little cloth to learn from
-        cloth, background = self._pass.learning_split(mask)
-        self.colour.learn(frame.color, cloth, background, self.seed + self.frames_seen, keep,
-                          self._pass.backend)  # fmt: skip
+        if type(self.colour) is ColourModel and self._pass.backend == "numba":
+            # the Gaussians need only the classes' sums (a mixture samples their pixels)
+            self.colour.learn_sums(self._pass.learning_sums(frame.color, mask, box), keep)
+        else:
+            cloth, background = self._pass.learning_split(mask)
+            self.colour.learn(frame.color, cloth, background, self.seed + self.frames_seen,
+                              keep, self._pass.backend)  # fmt: skip
+        self._snapshot = None
         self.frames_learnt += 1
 
     def _reach_window(
@@ -224,22 +236,20 @@ class ClassicalTracker:
     def _classify(self, frame: Frame, prev: np.ndarray | None) -> np.ndarray:
         h, w = frame.color.shape[:2]
         win = self._window(h, w) if prev is not None else None
-        self._mask_box = None
         mask = np.zeros((h, w), bool)
-        self._mask_area = None
         if win is not None:
             y0, y1, x0, x1 = win
             part = mask[y0:y1, x0:x1]  # the kept regions are written into the frame's mask
             self._pass_window(frame, win, prev, part)
-            inner_edges = (
-                (y0 > 0 and part[0].any())
-                or (y1 < h and part[-1].any())
-                or (x0 > 0 and part[:, 0].any())
-                or (x1 < w and part[:, -1].any())
+            box = self._pass.kept_box  # tight around the kept pixels: touches an inner edge
+            inner_edges = box is not None and (  # of the window where it lies on it
+                (y0 > 0 and box[0] == y0)
+                or (y1 < h and box[1] == y1)
+                or (x0 > 0 and box[2] == x0)
+                or (x1 < w and box[3] == x1)
             )
             if not inner_edges:
-                self._mask_box = self._pass.kept_box  # where the mask's pixels lie
-                self._mask_area = self._pass.kept_area
+                self._mask_box, self._mask_area = box, self._pass.kept_area
                 return mask
             self._next_shape = None  # the window cut the cloth: the whole frame decides
             part[...] = False
@@ -253,15 +263,13 @@ class ClassicalTracker:
         """The per-frame pass over ``win`` of the frame (:meth:`FramePass.window`), its
         regions written into ``out``; the kept regions' shape becomes the next frame's on
         :meth:`_accept_shape`."""
-        cfg = self.config
         assert self.colour.lut is not None
         prev_shape = None
         if prev is not None and self._prev_reach is not None:
             prev_shape = (*self._prev_centroid, self._prev_reach)
-        band = (cfg.depth_band_m, cfg.depth_scale, cfg.depth_lead_fraction)
         _, shape = self._pass.window(frame.color, frame.depth, win, self.colour.lut,
-                                     self.depth_ref, band, self._prev_reach, prev, prev_shape,
-                                     self._seed_points, out)  # fmt: skip
+                                     self.depth_ref, self._band, self._prev_reach, prev,
+                                     prev_shape, self._seed_points, out)  # fmt: skip
         if shape is not None:
             self._next_shape = shape
 
@@ -281,13 +289,18 @@ class ClassicalTracker:
                 self._load_kernels(frame)
             return mask
         mask = self._classify(frame, self.prev)
-        mask, drift = self._hold_drift(mask)
+        drift = self.depth_ref is None and self._good is not None and len(self._areas) > 0
+        if drift:  # colour alone: a mask running into the background is held
+            mask, drift = self._hold_drift(mask)
         area = None if drift else self._mask_area  # the pass counted what it kept
-        flags, confidence = self._check(mask, area)
+        edge = None if drift else self._pass.kept_edge  # and what of it is on the edge
+        touch = None if edge is None else edge / (2 * (mask.shape[0] + mask.shape[1]) - 4)
+        flags, confidence = self._check(mask, area, touch)
         if drift:
             flags, confidence = [*flags, "drift"], confidence * 0.5
-        if not LOST & set(flags) and not drift:  # learn only from what is trusted
-            self._learn(frame, mask)
+        lost = not LOST.isdisjoint(flags)
+        if not lost and not drift:  # learn only from what is trusted
+            self._learn(frame, mask, self._mask_box)
         else:
             self.frames_seen += 1
         if not drift and self._pass.depth_counted:  # the pass's median of what it kept
@@ -295,18 +308,17 @@ class ClassicalTracker:
                 self.depth_ref = self._pass.kept_depth
         else:
             self._update_depth_ref(mask, frame.depth, self._mask_box)  # held masks lie inside
-        lost = bool(LOST & set(flags))
         good = self._good
         if lost and good is not None and self.frames_seen - self._last_init > cfg.reinit_gap_frames:
             mask, confidence, flags = self._reinitialise(frame, good, mask, flags)
-            area = None
-        return self._finish(mask, confidence, flags, area)
+            area = touch = None
+        return self._finish(mask, confidence, flags, area, touch)
 
     def _hold_drift(self, mask: np.ndarray) -> tuple[np.ndarray, bool]:
         """:func:`~kerchief.segmentation.track.hold_drift` on colour alone (with depth the
         depth band stops a mask running into the background)."""
         if self.depth_ref is not None or self._good is None or not len(self._areas):
-            return mask, False
+            return mask, False  # (step asks only when it is not so)
         cfg = self.config
         reference = median_of_few(self._areas)
         return hold_drift(mask, self._good.mask, reference, cfg.drift_growth, cfg.drift_px)
@@ -327,6 +339,7 @@ class ClassicalTracker:
             return mask, min(confidence, agreement), ["reinit", *flags]
         # no better start: keep the last good model and report what was seen
         self.colour = good.colour.snapshot()
+        self._snapshot = None
         self.depth_ref = good.depth_ref
         self.frames_learnt = self.config.learn_frames
         self.prev = good.mask
@@ -334,25 +347,34 @@ class ClassicalTracker:
         self._next_shape = None
         return lost_mask, 0.0, [*lost_flags, "reinit_failed"]
 
-    def _check(self, mask: np.ndarray, area: int | None = None) -> tuple[list[str], float]:
+    def _check(
+        self, mask: np.ndarray, area: int | None = None, touch: float | None = None
+    ) -> tuple[list[str], float]:
         before = self._good.touch if self._good is not None else 0.0
-        return check_track(mask, self._areas, before, self.config, area)
+        return check_track(mask, self._areas, before, self.config, area, touch)
 
     def _finish(
-        self, mask: np.ndarray, confidence: float, flags: list[str], area: int | None = None
+        self,
+        mask: np.ndarray,
+        confidence: float,
+        flags: list[str],
+        area: int | None = None,
+        touch: float | None = None,
     ) -> np.ndarray:
-        """Accept ``mask`` (``area``: its pixel count, if known) as the frame's."""
+        """Accept ``mask`` (``area``: its pixel count, ``touch``: its :func:`edge_touch`, if
+        known) as the frame's."""
         area = int(np.count_nonzero(mask)) if area is None else area
         if area:
             self.prev = mask
             self._accept_shape()
-        if area and not {"empty", "area_jump", "border", "reinit_failed"} & set(flags):
+        if area and _NOT_GOOD.isdisjoint(flags):
             self._areas.append(area)
             if self._prev_reach is not None:
                 shape = (*self._prev_centroid, self._prev_reach)
-                self._good = GoodState(
-                    self.colour.snapshot(), self.depth_ref, mask, shape, edge_touch(mask)
-                )
+                if self._snapshot is None:
+                    self._snapshot = self.colour.snapshot()
+                touch = edge_touch(mask) if touch is None else touch
+                self._good = GoodState(self._snapshot, self.depth_ref, mask, shape, touch)
         self.last_confidence = float(min(1.0, max(0.0, confidence)))
         self.last_flags = ";".join(flags)
         return mask

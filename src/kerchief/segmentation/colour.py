@@ -137,7 +137,10 @@ class ColourModel:
         """Add the pixels of ``cloth``/``background`` to the statistics (after scaling the
         old ones by ``keep``: < 1 forgets slowly) and rebuild the LUT; ``seed`` is unused
         (the statistics are sums, not a draw)."""
-        sums = class_sums(color, cloth, background, backend)
+        self.learn_sums(class_sums(color, cloth, background, backend), keep)
+
+    def learn_sums(self, sums: np.ndarray, keep: float = 1.0) -> None:
+        """:meth:`learn` from the classes' :func:`class_sums` (cloth, background)."""
         if sums[0, 0] < 16 or sums[1, 0] < 16:
             return
         self.cloth.decay(keep)

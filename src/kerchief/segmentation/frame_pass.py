@@ -10,13 +10,14 @@ is tested against (tests/segmentation/test_track_kernel.py).
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Literal
 
 import cv2
 import numpy as np
 
-from kerchief.metrics.kernel_common import thread_buffer
+from kerchief.metrics.kernel_common import bbox, thread_buffer
 from kerchief.segmentation import bitmorph
 from kerchief.segmentation import region_kernel as rk
 from kerchief.segmentation import track_kernel as tk
@@ -24,6 +25,8 @@ from kerchief.segmentation.depth_band import depth_band, gate
 
 Backend = Literal["numba", "numpy"]
 _NO_DEPTH = np.zeros((1, 1), np.uint16)
+_NO_PREV = np.zeros((1, 1), bool)
+_NO_SEEDS = np.zeros((0, 2), np.int64)
 _LEARN_PX = 9  # colours are learnt this far inside / outside a mask: its boundary mixes both
 Shape = tuple[float, float, float]  # centroid x, y and reach (pixels)
 
@@ -104,6 +107,11 @@ class FramePass:
         # their median depth, where the pass counted it (depth_counted)
         self.kept_depth: float | None = None
         self.depth_counted = False
+        # with the compiled window pass, the kept pixels on the frame's edge (as
+        # track.edge_touch counts them), None where the pass did not count them
+        self.kept_edge: int | None = None
+        self._scratch_key: tuple[int, int, int] | None = None
+        self._scratch_arrays: tuple = ()
         self.min_region_px = min_region_px
         self.kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (morph_px, morph_px))
         self._element = bitmorph.ellipse(morph_px)
@@ -122,6 +130,35 @@ class FramePass:
         cloth = bitmorph.unpack(bitmorph.morph(words, w, el, True), w).view(bool)
         near = bitmorph.unpack(bitmorph.morph(words, w, el, False), w).view(bool)
         return cloth, ~near
+
+    def learning_sums(
+        self, color: np.ndarray, mask: np.ndarray, box: tuple[int, int, int, int] | None = None
+    ) -> np.ndarray:
+        """(2, 10) int64: :func:`~kerchief.segmentation.colour.class_sums` of
+        :meth:`learning_split`'s (cloth, background), compiled, without either mask made:
+        the erosion and dilation of the mask's box (``box`` (y0, y1, x0, x1), tight around
+        its pixels, or None) and a margin of the element's reach (so OpenCV's borders still
+        apply only at the frame's), and the background as the whole frame less the dilated
+        mask (integer sums: the same numbers)."""
+        h, w = mask.shape
+        y0, y1, x0, x1 = box if box is not None else bbox(mask.view(np.uint8))
+        reach = _LEARN_PX // 2
+        y0, y1, x0, x1 = (
+            max(0, y0 - reach),
+            min(h, y1 + reach),
+            max(0, x0 - reach),
+            min(w, x1 + reach),
+        )
+        words = bitmorph.pack(mask[y0:y1, x0:x1])
+        el = bitmorph.ellipse(_LEARN_PX)
+        cloth, near = (
+            bitmorph.morph(words, x1 - x0, el, True),
+            bitmorph.morph(words, x1 - x0, el, False),
+        )
+        out = np.zeros((3, 10), np.int64)
+        tk.learning_sums(np.ascontiguousarray(color), y0, x0, cloth, near, x1 - x0, out)
+        out[1] = out[2] - out[1]
+        return out[:2]
 
     # -- candidates: colour and depth band ----------------------------------------------
     def candidates(
@@ -151,27 +188,15 @@ class FramePass:
         """:meth:`candidates` of the window (y0, y1, x0, x1) of the frame's ``color`` and
         ``depth``, packed (:mod:`~kerchief.segmentation.bitmorph`'s layout): the frame is
         read in place, no copy of the window."""
-        band_m, depth_scale, lead_fraction = band
         y0, y1, x0, x1 = win
         h, w = y1 - y0, x1 - x0
         nw = (w + 63) // 64
         words = thread_buffer("candidate_words", h * nw, np.uint64)[: h * nw].reshape(h, nw)
-        has_depth = depth is not None and depth_ref is not None
-        lo = hi = behind = 0
-        float_depth = False
-        if has_depth:
-            lo, hi, behind, float_depth = _band_limits(depth.dtype, depth_ref, band_m, depth_scale)
-        lead_px = 0.0 if reach_px is None else lead_fraction * reach_px
-        lead = math.ceil(lead_px) if lead_px >= 1.0 else 0
         lag = thread_buffer("lag", h * w, np.int64)
-        depth_arr, dy0, dx0 = (depth, y0, x0) if has_depth else (np.zeros((1, 1), np.uint16), 0, 0)
-        if not float_depth:  # one compiled version: integer limits for integer depth
-            lo, hi, behind = int(lo), int(hi), int(behind)
-        elif depth_arr.dtype != np.float32:  # the reference compares float32
-            depth_arr, dy0, dx0 = depth_arr[y0:y1, x0:x1].astype(np.float32), 0, 0
-        color, depth_arr = np.ascontiguousarray(color), np.ascontiguousarray(depth_arr)
-        tk.candidate_words(color, y0, x0, lut, depth_arr, dy0, dx0, has_depth, float_depth,
-                           lo, hi, behind, lead, w, words, lag)  # fmt: skip
+        cells = thread_buffer("cells", w, np.uint16)
+        row = thread_buffer("candidate_row", 192 * nw, np.bool_)
+        args = _candidate_args(color, depth, win, lut, depth_ref, band, reach_px)
+        tk.candidate_words(*args, words, lag, cells, row)
         return words
 
     def window(
@@ -199,13 +224,54 @@ class FramePass:
             cleaned = self.clean(self.candidates(c, d, lut, depth_ref, band, reach_px))
             p = None if prev is None else prev[y0:y1, x0:x1]
             return self.pick(cleaned, p, prev_shape, seeds, (x0, y0), out)
-        words = self._candidate_words(color, depth, win, lut, depth_ref, band, reach_px)
-        words = bitmorph.close_open(words, x1 - x0, self._element)
-        self.kept_box, self.kept_area, self.depth_counted = None, 0, False
+        self.kept_box, self.kept_area, self.depth_counted, self.kept_edge = None, 0, False, None
+        h, w = y1 - y0, x1 - x0
+        has_prev = prev is not None and prev_shape is not None
+        cx, cy, reach = prev_shape if has_prev else (0.0, 0.0, 0.0)
+        seeds_arr = _NO_SEEDS if not seeds else np.array(seeds, np.int64).reshape(-1, 2) - (x0, y0)
+        counted = depth is not None and depth.dtype == np.uint16
+        scratch = self._scratch(color.shape[0], color.shape[1])
+        status, area, ky0, ky1, kx0, kx1, kcx, kcy, kreach, k, lo, hi, edge = rk.window_pass(
+            *_candidate_args(color, depth, win, lut, depth_ref, band, reach_px), h,
+            *scratch[:4], *self._element, *scratch[4:7], prev if has_prev else _NO_PREV,
+            has_prev, cx, cy, reach, seeds_arr, self.min_region_px, out,
+            depth if counted else _NO_DEPTH, counted, *scratch[7:])  # fmt: skip
+        if status == 0:
+            return out, None
+        if status == 1:
+            self.kept_box, self.kept_area, self.kept_edge = (ky0, ky1, kx0, kx1), area, edge
+            if counted:
+                self.kept_depth, self.depth_counted = _middle_value(k, lo, hi), True
+            return out, (kcx, kcy, kreach)
+        nw = (w + 63) // 64  # many regions kept: chosen in NumPy's order from the pass's words
+        words = scratch[6][: h * nw].reshape(h, nw)
         seeds = [(x - x0, y - y0) for x, y in seeds]
-        counted = depth if depth is not None and depth.dtype == np.uint16 else None
-        return self._pick_words(words, x1 - x0, prev, (y0, x0), (x0, y0), prev_shape, seeds,
-                                out, counted)  # fmt: skip
+        return self._pick_words(words, w, prev, (y0, x0), (x0, y0), prev_shape, seeds, out,
+                                depth if counted else None)  # fmt: skip
+
+    def _scratch(self, frame_h: int, frame_w: int) -> tuple:
+        """The compiled pass's flat scratch arrays for windows of a frame_h x frame_w frame
+        (the thread's, :func:`~kerchief.metrics.kernel_common.thread_buffer`, looked up
+        once per thread and frame size): candidate words, lag, cells, row; the morphology's
+        rows and its two results; runs, parent and depth counts."""
+        key = (threading.get_ident(), frame_h, frame_w)
+        if self._scratch_key != key:
+            nw = (frame_w + 63) // 64
+            words, most = frame_h * nw, frame_h * (frame_w // 2 + 1)
+            self._scratch_arrays = (
+                thread_buffer("candidate_words", words, np.uint64),
+                thread_buffer("lag", frame_h * frame_w, np.int64),
+                thread_buffer("cells", frame_w, np.uint16),
+                thread_buffer("candidate_row", 192 * nw, np.bool_),
+                thread_buffer("morph_rows", self._element[2].size * words, np.uint64),
+                thread_buffer("morph_a", words, np.uint64),
+                thread_buffer("morph_b", words, np.uint64),
+                thread_buffer("runs", 4 * most, np.int32),
+                thread_buffer("parent", most + 1, np.int32),
+                thread_buffer("paint_counts", 4 * 65536, np.int64, zero=True),
+            )
+            self._scratch_key = key
+        return self._scratch_arrays
 
     # -- cleaning -----------------------------------------------------------------------
     def clean(self, mask: np.ndarray) -> np.ndarray:
@@ -232,7 +298,7 @@ class FramePass:
         (:func:`choose`); ``offset`` (x, y) of the window in the frame; ``out``: the
         (zeroed) bool array to write the mask into, e.g. the window of a frame's mask."""
         out = np.zeros(mask_u8.shape, bool) if out is None else out
-        self.kept_box, self.kept_area, self.depth_counted = None, 0, False
+        self.kept_box, self.kept_area, self.depth_counted, self.kept_edge = None, 0, False, None
         # seeds are frame pixels; the labels are the window's
         seeds = [(x - offset[0], y - offset[1]) for x, y in seeds]
         if self.backend == "numpy":
@@ -262,10 +328,10 @@ class FramePass:
         counts = counts[: 4 * 65536].reshape(4, 65536)
         shape_arr = np.array(prev_shape if has_prev else (0.0, 0.0, 0.0))
         seeds_arr = np.array(seeds, np.int64).reshape(-1, 2)
-        status, area, y0, y1, x0, x1, cx, cy, reach, k, lo, hi = rk.choose_paint(
+        status, area, y0, y1, x0, x1, cx, cy, reach, k, lo, hi, _ = rk.choose_paint(
             runs, nr, stats, first, overlap, has_prev, shape_arr, seeds_arr, offset[0],
             offset[1], self.min_region_px, out, depth if has_depth else _NO_DEPTH, has_depth,
-            counts)  # fmt: skip
+            counts, -1, -1)  # fmt: skip
         if status == 0:
             return out, None
         if status == 1:
@@ -376,14 +442,38 @@ def _kept(regions: Regions, keep: np.ndarray) -> tuple[tuple[int, int, int, int]
     return box, int(regions.areas[k].sum())
 
 
+def _candidate_args(color, depth, win, lut, depth_ref, band, reach_px) -> tuple:
+    """:func:`~kerchief.segmentation.track_kernel.candidate_words`' arguments up to ``w``
+    (its scratch follows) for the window (y0, y1, x0, x1) of the frame."""
+    band_m, depth_scale, lead_fraction = band
+    y0, y1, x0, x1 = win
+    has_depth = depth is not None and depth_ref is not None
+    lead_px = 0.0 if reach_px is None else lead_fraction * reach_px
+    lead = math.ceil(lead_px) if lead_px >= 1.0 else 0
+    if not has_depth:
+        zero = np.uint16(0)  # the no-depth version is the uint16 one
+        depth_arr, dy0, dx0, lo, hi, behind, float_depth = _NO_DEPTH, 0, 0, zero, zero, zero, False
+    else:
+        lo, hi, behind, float_depth = _band_limits(depth.dtype, depth_ref, band_m, depth_scale)
+        depth_arr, dy0, dx0 = depth, y0, x0
+        if float_depth and depth.dtype != np.float32:  # the reference compares float32
+            depth_arr, dy0, dx0 = depth[y0:y1, x0:x1].astype(np.float32), 0, 0
+    color, depth_arr = np.ascontiguousarray(color), np.ascontiguousarray(depth_arr)
+    return (color, y0, x0, lut, depth_arr, dy0, dx0, has_depth, float_depth, lo, hi,
+            behind, lead, x1 - x0)  # fmt: skip
+
+
 def _band_limits(dtype, ref: float, band_m: float, depth_scale: float):
     """(lo, hi, behind, float depth) such that lo <= d <= hi is what ``cv2.inRange`` keeps
-    and d > behind what the reference's comparison calls behind: integers for integer
-    depth (inRange rounds its bounds half to even; d > x is d > floor(x)), float32 values
-    (as float) for float depth."""
+    and d > behind what the reference's comparison calls behind, as values of the depth's
+    own type (the compiled test then runs in its narrow lanes): integers for integer depth
+    (inRange rounds its bounds half to even; d > x is d > floor(x); bounds past the type's
+    largest value clipped to it, which keeps the same depths), float32 for float depth."""
     if np.issubdtype(dtype, np.integer):
         band = band_m / depth_scale
-        return round(max(1.0, ref - band)), round(ref + band), math.floor(ref + band), False
+        top, kind = np.iinfo(dtype).max, np.dtype(dtype).type
+        lo = min(round(max(1.0, ref - band)), top)  # ref <= top: lo > top cannot happen
+        hi, behind = min(round(ref + band), top), min(math.floor(ref + band), top)
+        return kind(lo), kind(hi), kind(behind), False
     f32 = np.float32  # float32 depth: the bounds and the comparison in float32
-    lo, hi, behind = f32(ref - band_m), f32(ref + band_m), f32(ref + band_m)
-    return float(lo), float(hi), float(behind), True
+    return f32(ref - band_m), f32(ref + band_m), f32(ref + band_m), True

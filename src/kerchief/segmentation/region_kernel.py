@@ -19,20 +19,12 @@ import numba
 import numpy as np
 
 from kerchief.metrics.kernel_common import counted_middle
+from kerchief.segmentation import bitmorph
+from kerchief.segmentation import track_kernel as tk
 from kerchief.segmentation.track_kernel import ALL_ONES
+from kerchief.segmentation.track_kernel import trailing_zeros as _trailing_zeros
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
-
-
-@numba.njit(**_JIT, inline="always")
-def _trailing_zeros(v):
-    """Trailing zero bits of a nonzero uint64 (the popcount of the bits below its lowest
-    set bit, SWAR)."""
-    x = (v & (~v + np.uint64(1))) - np.uint64(1)
-    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
-    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
-    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
-    return np.int64((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
 
 
 @numba.njit(**_JIT, inline="always")
@@ -143,14 +135,16 @@ MANY_KEPT = 3  # NumPy sums 3 or more rows in another order: the caller sums the
 
 @numba.njit(**_JIT)
 def choose_paint(runs, nr, stats, first, overlap, has_prev, shape, seeds, ox, oy,
-                 min_region_px, out, depth, has_depth, counts):  # fmt: skip
+                 min_region_px, out, depth, has_depth, counts, frame_h, frame_w):  # fmt: skip
     """:func:`~kerchief.segmentation.frame_pass.choose` and :func:`paint` (or
     :func:`paint_depth`) of :func:`label`'s regions in one call, the same numbers: the
     regions ordered by their first 2x2 block (OpenCV's numbering), ``shape`` (cx, cy,
     reach) the previous mask's (used with ``has_prev``), ``seeds`` (k, 2) window x, y,
     (ox, oy) the window's place in the frame. Returns (status, kept area, y0, y1, x0, x1,
-    cx, cy, reach, depth count, lower and upper middle depth): status 0 nothing kept, 1
-    painted, 2 at least MANY_KEPT regions kept: nothing painted, the caller decides."""
+    cx, cy, reach, depth count, lower and upper middle depth, the painted pixels on the
+    edge of a frame_h x frame_w frame (:func:`edge_pixels`; 0 for frame_h < 0)): status 0
+    nothing kept, 1 painted, 2 at least MANY_KEPT regions kept: nothing painted, the
+    caller decides."""
     n = stats.shape[0]
     order = np.argsort(first, kind="mergesort")  # stable
     rank = np.zeros(n + 1, np.int64)
@@ -193,9 +187,9 @@ def choose_paint(runs, nr, stats, first, overlap, has_prev, shape, seeds, ox, oy
     for i in range(1, n + 1):
         m += keep[i]
     if m == 0:
-        return 0, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0.0, 0.0
+        return 0, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0
     if m >= MANY_KEPT:
-        return 2, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0.0, 0.0
+        return 2, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0
     area, wsum, sx, sy = 0, 0.0, 0.0, 0.0
     y0, x0, y1, x1 = 1 << 62, 1 << 62, -(1 << 62), -(1 << 62)
     for i in range(n):  # in label order, as NumPy sums a few rows
@@ -228,7 +222,8 @@ def choose_paint(runs, nr, stats, first, overlap, has_prev, shape, seeds, ox, oy
         k, lo, hi = paint_depth(runs, nr, byrun, out, depth, oy, ox, counts)
     else:
         paint(runs, nr, byrun, out)
-    return 1, area, y0, y1, x0, x1, c0, c1, reach_out, k, lo, hi
+    edge = edge_pixels(runs, nr, byrun, oy, ox, frame_h, frame_w) if frame_h >= 0 else 0
+    return 1, area, y0, y1, x0, x1, c0, c1, reach_out, k, lo, hi, edge
 
 
 @numba.njit(**_JIT)
@@ -295,3 +290,52 @@ def median_depth(depth, mask, r0, r1, c0, c1, counts):
                     n += 1
     counts[cur] += k
     return counted_middle(counts, n, lo_d, hi_d)
+
+
+@numba.njit(**_JIT)
+def edge_pixels(runs, nr, keep, oy, ox, frame_h, frame_w):
+    """Pixels of the runs whose label ``keep`` holds (window at row oy, column ox of a
+    frame_h x frame_w frame) on the frame's edge, counted as
+    :func:`~kerchief.segmentation.track.edge_touch` counts them (its first and last row,
+    then its first and last column between them)."""
+    n = 0
+    for i in range(nr):
+        if keep[runs[i, 3]]:
+            r, s, e = runs[i, 0] + oy, runs[i, 1] + ox, runs[i, 2] + ox
+            n += (e - s) * ((r == 0) + (r == frame_h - 1))
+            if 0 < r < frame_h - 1:
+                n += (s == 0) + (e == frame_w)
+    return n
+
+
+@numba.njit(**_JIT)
+def window_pass(color, y0, x0, lut, depth, dy0, dx0, has_depth, float_depth, lo, hi, behind,
+                lead, w, h, words, lag, cells, row, dys, span_at, span_lo, span_hi, rows, a, b,
+                prev, has_prev, cx, cy, reach, seeds, min_region_px, out, counted, has_counted,
+                runs, parent, counts):  # fmt: skip
+    """The classical tracker's whole pass over the window (rows y0 .. y0 + h, columns x0 ..
+    x0 + w) of a frame in one call: :func:`~kerchief.segmentation.track_kernel.
+    candidate_words`, the closing and opening (:mod:`~kerchief.segmentation.bitmorph`'s,
+    result in ``b``), :func:`label` and :func:`choose_paint` into ``out`` (the window of
+    the frame's mask), the kept pixels' depths counted from ``counted`` (uint16, with
+    ``has_counted``). Scratch arrays are flat, of at least the window's sizes. Returns
+    :func:`choose_paint`'s tuple and the kept pixels on the frame's edge
+    (:func:`edge_pixels`; 0 unless painted)."""
+    nw = (w + 63) // 64
+    words2 = words[: h * nw].reshape(h, nw)
+    tk.candidate_words(color, y0, x0, lut, depth, dy0, dx0, has_depth, float_depth, lo, hi,
+                       behind, lead, w, words2, lag, cells, row)  # fmt: skip
+    n_rows = span_lo.size * h * nw
+    rows3 = rows[:n_rows].reshape(span_lo.size, h, nw)
+    a2, b2 = a[: h * nw].reshape(h, nw), b[: h * nw].reshape(h, nw)
+    bitmorph._close_open_bits(words2, w, dys, span_at, span_lo, span_hi, rows3, a2, b2)
+    most = h * (w // 2 + 1)
+    runs2 = runs[: 4 * most].reshape(most, 4)
+    nr, n, stats, first, overlap = label(b2, w, prev, y0, x0, has_prev, runs2, parent)
+    if n == 0:
+        return 0, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0
+    shape = np.empty(3)
+    shape[0], shape[1], shape[2] = cx, cy, reach
+    return choose_paint(runs2, nr, stats, first, overlap, has_prev, shape, seeds, x0, y0,
+                        min_region_px, out, counted, has_counted, counts.reshape(4, 65536),
+                        color.shape[0], color.shape[1])  # fmt: skip

@@ -60,10 +60,11 @@ def check_track(
     good_touch: float,
     limits: TrackLimits,
     area: int | None = None,
+    touch: float | None = None,
 ) -> tuple[list[str], float]:
     """(flags, confidence in 0..1) of ``mask`` given the recent good areas and how much of
     the frame's edge the last good mask touched (module docstring); ``area``: the mask's
-    pixel count, if known."""
+    pixel count and ``touch`` its :func:`edge_touch`, if known."""
     area = int(np.count_nonzero(mask)) if area is None else area
     if area < limits.min_region_px:
         return ["empty"], 0.0
@@ -74,7 +75,7 @@ def check_track(
         confidence *= max(0.0, 1.0 - spread)
         if spread > 1.0:
             flags.append("area_jump")
-    touch = edge_touch(mask)
+    touch = edge_touch(mask) if touch is None else touch
     excess = touch - max(good_touch, limits.border_touch / 2)
     if excess > 0:
         confidence *= max(0.0, 1.0 - excess / limits.border_touch)

@@ -31,43 +31,72 @@ _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 ALL_ONES = np.uint64(0xFFFFFFFFFFFFFFFF)  # a word of 64 set pixels
 
 
+_PACK_BYTES = np.uint64(0x0102040810204080)  # 8 bytes of 0/1 -> their 8 bits (byte j, bit j)
+
+
 @numba.njit(**_JIT)
 def candidate_words(color, cy0, cx0, lut, depth, dy0, dx0, has_depth, float_depth, lo, hi,
-                    behind, lead, w, words, lag):  # fmt: skip
+                    behind, lead, w, words, lag, cells, row):  # fmt: skip
     """words (h, ceil(w / 64)) uint64, bit b of word i = window pixel (r, 64 i + b): the
     window of ``color`` at (row cy0, column cx0) (``depth``'s at (dy0, dx0)) cloth-coloured
     (``lut`` at cell r>>3, g>>3, b>>3) and inside the band [lo, hi] or without depth; with
     ``lead`` >= 1 also the cloth-coloured pixels behind the band (depth > ``behind``) within
-    ``lead`` px of one inside. Bits past ``w`` are 0. Scratch: ``lag`` (h w) int64. Returns
-    the number of pixels set."""
+    ``lead`` px of one inside. Bits past ``w`` are 0. ``lo``, ``hi`` and ``behind`` are of
+    the depth's type (narrow lanes). Scratch: ``lag`` (h w) int64, ``cells`` (>= w) uint16,
+    ``row`` (>= 192 ceil(w / 64)) bool. Returns the number of pixels set.
+
+    A row at a time: the table cells from the colour and the band test are vector code,
+    the table read the one scalar loop (a byte a pixel), and the row's bytes are packed
+    into words 8 at a time (one multiply each)."""
     h, nw = words.shape
-    n_sure, n_lag = 0, np.uint64(0)
-    # unsigned indices from the runtime offsets: no negative-index wrap-around code
-    ux0, udx0, uw, u64 = np.uint64(cx0), np.uint64(dx0), np.uint64(w), np.uint64(64)
+    nb = np.uint64(64 * nw)
+    uw, u1, u2, u3 = np.uint64(w), np.uint64(1), np.uint64(2), np.uint64(3)
+    inside, lagging, near = row[:nb], row[nb : 2 * nb], row[2 * nb : 3 * nb]
+    for c in range(uw, nb):  # bits past the row's end stay 0
+        inside[c] = lagging[c] = near[c] = False
+    inside64, lagging64, near64 = (
+        inside.view(np.uint64),
+        lagging.view(np.uint64),
+        near.view(np.uint64),
+    )
+    cf, df = color.reshape(-1), depth.reshape(-1)
+    c_pitch, d_pitch = np.uint64(color.shape[1] * 3), np.uint64(depth.shape[1])
+    looked_up = (near if has_depth else inside).view(np.uint8)
+    table = lut.view(np.uint8)  # bytes: a load and a store a pixel, no compare
+    n_sure, n_lag = 0, 0
     for r in range(h):
-        crow = color[np.uint64(cy0 + r)]
-        drow = depth[np.uint64(dy0 + r)] if has_depth else depth[0]
-        urw = np.uint64(r * w)
+        # unsigned indices from the runtime offsets: no negative-index wrap-around code
+        cb = np.uint64(cy0 + r) * c_pitch + np.uint64(3 * cx0)
+        for c in range(uw):
+            k = cb + u3 * c
+            cells[c] = (((np.uint16(cf[k]) >> 3) << 10) | ((np.uint16(cf[k + u1]) >> 3) << 5)
+                        | (np.uint16(cf[k + u2]) >> 3))  # fmt: skip
+        for c in range(uw):
+            looked_up[c] = table[cells[c]]
+        if has_depth:
+            db = np.uint64(dy0 + r) * d_pitch + np.uint64(dx0)
+            for i in range(nw):  # a cloth-coloured pixel in 64 or the depth is not read
+                if not _any_octet(near64, 8 * i):
+                    for j in range(8 * i, 8 * i + 8):
+                        inside64[j] = lagging64[j] = np.uint64(0)
+                    continue
+                for c in range(np.uint64(64 * i), min(uw, np.uint64(64 * i + 64))):
+                    d, cloth = df[db + c], near[c]
+                    ok = (not d > 0 if float_depth else d == 0) | ((lo <= d) & (d <= hi))
+                    inside[c] = cloth & ok
+                    lagging[c] = cloth & (~ok) & (d > behind)
+        out = words[r]
+        _pack(inside64, nw, out)
         for i in range(nw):
-            word = np.uint64(0)
-            c0 = np.uint64(64 * i)
-            for c in range(c0, min(uw, c0 + u64)):
-                px = ux0 + c
-                cell = ((np.int32(crow[px, 0]) >> 3) << 10) | ((np.int32(crow[px, 1]) >> 3) << 5)
-                v = 0
-                if lut[np.uint32(cell | (np.int32(crow[px, 2]) >> 3))]:
-                    if has_depth:
-                        d = drow[udx0 + c]  # integer depth against integer limits
-                        if (not d > 0 if float_depth else d == 0) or (lo <= d <= hi):
-                            v = 1
-                        elif d > behind:
-                            lag[n_lag] = urw + c  # behind the band: kept only near it
-                            n_lag += np.uint64(1)
-                    else:
-                        v = 1
-                word |= np.uint64(v) << (c - c0)
-                n_sure += v
-            words[r, i] = word
+            n_sure += _popcount(out[i])
+        if has_depth and lead >= 1:  # behind the band: kept only near it, found after
+            for i in range(nw):
+                if _any_octet(lagging64, 8 * i):
+                    late = _word(lagging64, i)
+                    while late:
+                        lag[n_lag] = r * w + 64 * i + trailing_zeros(late)
+                        n_lag += 1
+                        late &= late - np.uint64(1)
     if n_lag == 0 or lead < 1 or n_sure == 0:
         return n_sure
     spans = np.empty(lead + 1, np.int64)
@@ -107,6 +136,45 @@ def _any_bit(row, a, b):
         if row[i]:
             return True
     return False
+
+
+@numba.njit(**_JIT, inline="always")
+def _word(octets, i):
+    """The 64 bytes 0/1 ``octets[8 i : 8 i + 8]`` (uint64 each) as the bits of a word."""
+    word = np.uint64(0)
+    for j in range(8):
+        word |= ((octets[8 * i + j] * _PACK_BYTES) >> np.uint64(56)) << np.uint64(8 * j)
+    return word
+
+
+@numba.njit(**_JIT, inline="always")
+def _pack(octets, nw, out):
+    """out[i] = :func:`_word` (octets, i) for each of the row's ``nw`` words."""
+    for i in range(nw):
+        out[i] = _word(octets, i)
+
+
+@numba.njit(**_JIT, inline="always")
+def trailing_zeros(v):
+    """Trailing zero bits of a nonzero uint64 (the popcount of the bits below its lowest
+    set bit)."""
+    return _popcount((v & (~v + np.uint64(1))) - np.uint64(1))
+
+
+@numba.njit(**_JIT, inline="always")
+def _any_octet(octets, k):
+    """Whether any of the 64 bytes ``octets[k : k + 8]`` (uint64 each) is nonzero."""
+    return (octets[k] | octets[k + 1] | octets[k + 2] | octets[k + 3] | octets[k + 4]
+            | octets[k + 5] | octets[k + 6] | octets[k + 7]) != 0  # fmt: skip
+
+
+@numba.njit(**_JIT, inline="always")
+def _popcount(v):
+    """Set bits of a uint64 (SWAR)."""
+    v = v - ((v >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    v = (v & np.uint64(0x3333333333333333)) + ((v >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    v = (v + (v >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return np.int64((v * np.uint64(0x0101010101010101)) >> np.uint64(56))
 
 
 @numba.njit(**_JIT)
@@ -154,6 +222,70 @@ def class_sums(red, green, blue, where, out):
         out[7] += yy
         out[8] += yz
         out[9] += zz
+
+
+@numba.njit(**_JIT, inline="always")
+def _add_row(out, k, n, x1, y1, z1, xx, xy, xz, yy, yz, zz):
+    out[k, 0] += n
+    out[k, 1] += x1
+    out[k, 2] += y1
+    out[k, 3] += z1
+    out[k, 4] += xx
+    out[k, 5] += xy
+    out[k, 6] += xz
+    out[k, 7] += yy
+    out[k, 8] += yz
+    out[k, 9] += zz
+
+
+@numba.njit(**_JIT)
+def learning_sums(color, y0, x0, cloth, near, w, out):
+    """out (3, 10) int64 += :func:`class_sums`' count and sums of the pixels of the packed
+    ``cloth`` (row 0) and ``near`` (row 1) masks (h, ceil(w / 64)) uint64, a window at
+    (y0, x0) of the frame ``color`` (H, W, 3), W <= CLASS_SUMS_MAX_WIDTH, and of all the
+    frame's pixels (row 2): the background outside ``near`` is row 2 less row 1, exactly.
+    A row's sums in uint32 (they cannot reach 2^32 at that width; NumPy's int64 lanes
+    would be 8 a vector, 11x slower); words without a bit of ``near`` are skipped
+    (``cloth`` lies inside it)."""
+    hf, wf = color.shape[0], color.shape[1]
+    cf = color.reshape(-1)
+    u1, u2, u3 = np.uint64(1), np.uint64(2), np.uint64(3)
+    for r in range(hf):  # the whole frame: no mask
+        b = np.uint64(r * wf * 3)
+        x1 = y1 = z1 = xx = xy = xz = yy = yz = zz = np.uint32(0)
+        for c in range(np.uint64(wf)):
+            k = b + u3 * c
+            x, y, z = np.uint32(cf[k]), np.uint32(cf[k + u1]), np.uint32(cf[k + u2])
+            x1, y1, z1 = np.uint32(x1 + x), np.uint32(y1 + y), np.uint32(z1 + z)
+            xx, xy, xz = np.uint32(xx + x * x), np.uint32(xy + x * y), np.uint32(xz + x * z)
+            yy, yz, zz = np.uint32(yy + y * y), np.uint32(yz + y * z), np.uint32(zz + z * z)
+        _add_row(out, 2, wf, x1, y1, z1, xx, xy, xz, yy, yz, zz)
+    h, nw = near.shape
+    for r in range(h):
+        b = np.uint64((y0 + r) * wf * 3)
+        for i in range(nw):
+            if near[r, i]:
+                c0 = b + u3 * np.uint64(x0 + 64 * i)
+                n_px = min(64, w - 64 * i)
+                _masked_sums(cf, c0, n_px, near[r, i], out, 1)
+                if cloth[r, i]:
+                    _masked_sums(cf, c0, n_px, cloth[r, i], out, 0)
+
+
+@numba.njit(**_JIT, inline="always")
+def _masked_sums(cf, c0, n_px, bits, out, k):
+    """out[k] += the count and sums of the pixels j < n_px from byte c0 of the flat
+    colour ``cf`` whose bit j of ``bits`` is set (uint32, as :func:`learning_sums`)."""
+    u1, u2, u3 = np.uint64(1), np.uint64(2), np.uint64(3)
+    n = x1 = y1 = z1 = xx = xy = xz = yy = yz = zz = np.uint32(0)
+    for j in range(np.uint64(n_px)):
+        m = np.uint32((bits >> j) & u1)
+        q = c0 + u3 * j
+        x, y, z = np.uint32(cf[q]) * m, np.uint32(cf[q + u1]) * m, np.uint32(cf[q + u2]) * m
+        n, x1, y1, z1 = np.uint32(n + m), np.uint32(x1 + x), np.uint32(y1 + y), np.uint32(z1 + z)
+        xx, xy, xz = np.uint32(xx + x * x), np.uint32(xy + x * y), np.uint32(xz + x * z)
+        yy, yz, zz = np.uint32(yy + y * y), np.uint32(yz + y * z), np.uint32(zz + z * z)
+    _add_row(out, k, n, x1, y1, z1, xx, xy, xz, yy, yz, zz)
 
 
 @numba.njit(**_JIT)
