@@ -206,3 +206,27 @@ def test_prompt_from_mask_is_its_box_and_deepest_points():
     assert all(mask[int(y), int(x)] for x, y in prompt.points_xy)
     assert prompt.point_labels == (1,) * len(prompt.points_xy)
     assert Prompt.from_mask(np.zeros((5, 5), bool)) is None
+
+
+def test_good_states_hold_the_colour_model_as_it_was_at_their_frame():
+    """The last good state's colour model is a copy of the tracker's model as it stood at
+    that frame (one copy shared while the model does not learn), never the live model,
+    and never changed by the learning that follows (a restore goes back to it)."""
+    from kerchief.segmentation import ClassicalTracker
+
+    tracker = ClassicalTracker(ClassicalConfig(learn_frames=3, adapt_every=4))
+    seen = []
+    for frame, _ in SCENE.frames(30):
+        tracker.step(frame)
+        good = tracker._good
+        if good is None or (seen and seen[-1][0] is good):
+            continue
+        model = tracker.colour
+        assert good.colour is not model and good.colour.lut is model.lut
+        stats = [(g.n, g.s.copy(), g.ss.copy()) for g in (model.cloth, model.background)]
+        seen.append((good, stats))
+    assert len({id(g.colour) for g, _ in seen}) > 2  # the model learnt in between
+    for good, stats in seen:  # as they were when taken
+        colour = good.colour
+        for g, (n, s, ss) in zip((colour.cloth, colour.background), stats, strict=True):
+            assert g.n == n and np.array_equal(g.s, s) and np.array_equal(g.ss, ss)

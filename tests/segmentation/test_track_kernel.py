@@ -276,3 +276,130 @@ def test_the_window_pass_reads_the_frame_in_place_as_the_reference_crops_it(seed
         (a, sa, ba, na, da), (b, sb, bb, nb, db) = got
         assert np.array_equal(a, b) and (sa, ba, na, da) == (sb, bb, nb, db)
         assert na == np.count_nonzero(a)
+
+
+def _frame_mask(rng, h, w, where):
+    """A blob mask of an h x w frame, cut to touch the frame's edges as ``where`` says."""
+    mask = _blobs(rng, h, w, 0.45).astype(bool)
+    if where == "inside":
+        mask[: h // 4], mask[-h // 4 :], mask[:, : w // 4], mask[:, -w // 4 :] = (False,) * 4
+    elif where == "corner":
+        mask[h // 2 :], mask[:, w // 2 :] = False, False
+    return mask
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_colour_learning_sums_equal_the_learning_masks_sums(seed):
+    """The compiled learning sums (the mask's box eroded and dilated, the background as the
+    frame less the dilated mask) against the class sums of the whole-frame masks the
+    reference makes with OpenCV's erosion and dilation: masks inside, in a corner,
+    touching every edge, one pixel, frames 1 to 130 pixels wide, box given or found."""
+    from kerchief.metrics.kernel_common import bbox
+    from kerchief.segmentation.colour import class_sums
+
+    rng = np.random.default_rng(seed)
+    for h, w in [(1, 1), (7, 63), (40, 64), (61, 65), (90, 130)]:
+        color = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
+        for where in ("inside", "corner", "edges", "pixel"):
+            mask = _frame_mask(rng, h, w, where)
+            if where == "pixel" or not mask.any():
+                mask = np.zeros((h, w), bool)
+                mask[rng.integers(0, h), rng.integers(0, w)] = True
+            ref = class_sums(color, *REF.learning_split(mask), "numpy")
+            assert np.array_equal(FAST.learning_sums(color, mask), ref), (h, w, where)
+            box = bbox(mask.view(np.uint8))
+            assert np.array_equal(FAST.learning_sums(color, mask, box), ref), (h, w, where)
+    bright = np.full((5, 32768, 3), 255, np.uint8)  # the widest row uint32 sums hold
+    mask = np.zeros(bright.shape[:2], bool)
+    mask[1:4, 100:30000] = True
+    ref = class_sums(bright, *REF.learning_split(mask), "numpy")
+    assert np.array_equal(FAST.learning_sums(bright, mask), ref)
+
+
+@pytest.mark.parametrize("shape", [(1, 70), (2, 5), (30, 1), (57, 130), (120, 200)])
+def test_the_pass_counts_the_mask_pixels_on_the_frame_edge_as_edge_touch(shape):
+    """The edge pixels the compiled pass counts as it paints (the track's border test),
+    against edge_touch of the painted mask: windows on and off each edge of the frame,
+    frames of one row or column (whose edges count twice)."""
+    from kerchief.segmentation.track import edge_touch
+
+    rng = np.random.default_rng(shape[0] * shape[1])
+    h, w = shape
+    color = np.repeat(np.where(_blobs(rng, h, w, 0.6)[..., None] > 0, 200, 10), 3, axis=2)
+    lut = np.zeros(32768, bool)
+    lut[(25 << 10) | (25 << 5) | 25] = True
+    fp = FramePass(3, 1, "numba")
+    windows = [(0, h, 0, w), (0, max(1, h // 2), 0, max(1, w // 2)), (h // 3, h, w // 3, w)]
+    counted = 0
+    for win in windows:
+        mask = np.zeros((h, w), bool)
+        fp.window(color.astype(np.uint8), None, win, lut, None, (0.3, 0.001, 0.06), None,
+                  None, None, [], mask[win[0] : win[1], win[2] : win[3]])  # fmt: skip
+        if fp.kept_edge is not None:  # painted by the compiled pass itself
+            assert fp.kept_edge / (2 * (h + w) - 4) == edge_touch(mask), win
+            counted += 1
+    assert counted
+
+
+def test_the_window_pass_that_keeps_many_regions_equals_the_reference():
+    """Many separate regions near the previous mask's centre: the compiled pass hands them
+    to NumPy's order of summing (at least MANY_KEPT kept), the same mask and statistics."""
+    h, w = 120, 160
+    color = np.full((h, w, 3), 10, np.uint8)
+    for y, x in [(20, 20), (20, 90), (70, 30), (70, 110), (95, 70)]:
+        color[y : y + 18, x : x + 22] = 200
+    lut = np.zeros(32768, bool)
+    lut[(25 << 10) | (25 << 5) | 25] = True
+    prev = np.zeros((h, w), bool)
+    prev[25:30, 25:30] = True
+    got, many = [], []
+    fast = FramePass(3, 16, "numba")
+    pick_many = fast._pick_many
+    fast._pick_many = lambda *a: many.append(1) or pick_many(*a)  # type: ignore[method-assign]
+    for fp in (fast, FramePass(3, 16, "numpy")):
+        out = np.zeros((h - 10, w - 4), bool)
+        _, s = fp.window(color, None, (5, h - 5, 2, w - 2), lut, None, (0.3, 0.001, 0.06),
+                         None, prev, (80.0, 60.0, 70.0), [], out)  # fmt: skip
+        got.append((out, s, fp.kept_box, fp.kept_area))
+    (a, sa, ba, na), (b, sb, bb, nb) = got
+    assert np.array_equal(a, b) and (sa, ba, na) == (sb, bb, nb)
+    assert many  # the compiled pass handed the choice over
+    assert na == 5 * (18 * 22 - 4)  # each rectangle, less 4 corners the opening's cross cuts
+
+
+@pytest.mark.parametrize("dtype", [np.uint16, np.int32])
+def test_integer_depth_bands_in_the_depths_own_type_equal_the_reference(dtype):
+    """The band's limits in the depth's own type (clipped at its largest value) keep what
+    inRange keeps, near the top of uint16 and for a wider integer depth."""
+    depth = np.concatenate([np.arange(64000, 65536), np.arange(0, 3000)]).astype(dtype)
+    depth = depth.reshape(-1, 100)
+    color = np.full((*depth.shape, 3), 200, np.uint8)
+    lut = np.ones(32768, bool)
+    for ref_units, band_m in [(65535.0, 0.3), (65300.5, 0.5), (1500.0, 0.3), (1.0, 0.2)]:
+        band = (band_m, 0.001, 0.0)
+        a = FAST.candidates(color, depth, lut, ref_units, band, None)
+        b = REF.candidates(color, depth, lut, ref_units, band, None)
+        assert np.array_equal(a > 0, b > 0), (ref_units, band_m)
+
+
+@needs_avx
+def test_the_candidate_pass_is_packed_vector_code():
+    """The table cells and the band test of the candidate pass run in vector registers
+    (the table read between them is the one scalar loop)."""
+    import re
+
+    import numba
+
+    from kerchief.segmentation import frame_pass, track_kernel
+
+    fn = numba.njit(nogil=True, error_model="numpy")(track_kernel.candidate_words.py_func)
+    color = np.zeros((8, 200, 3), np.uint8)
+    depth = np.zeros((8, 200), np.uint16)
+    args = frame_pass._candidate_args(color, depth, (0, 8, 0, 200), np.ones(32768, bool),
+                                      1000.0, (0.3, 0.001, 0.06), 50.0)  # fmt: skip
+    fn(*args, np.zeros((8, 4), np.uint64), np.zeros(1600, np.int64),
+       np.zeros(200, np.uint16), np.zeros(192 * 4, np.bool_))  # fmt: skip
+    asm = next(iter(fn.inspect_asm().values()))
+    shifts = re.findall(r"^\s*vps(rl|ll)v?w\s.*%[yz]mm", asm, re.M)  # 16-bit cells
+    compares = re.findall(r"^\s*vpcmp\w*w\s.*%[xyz]mm", asm, re.M)  # 16-bit depth
+    assert len(shifts) >= 2 and len(compares) >= 2, (len(shifts), len(compares))

@@ -166,7 +166,7 @@ class ClassicalTracker:
         offset: tuple[int, int] = (0, 0),
         out: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Keep the regions of the cloth (:func:`~kerchief.segmentation.frame_pass.choose`);
+        """Keep the regions of the cloth (:func:`~kerchief.segmentation.region_choice.choose`);
         their centroid and reach become the next frame's on :meth:`_accept_shape`."""
         prev_shape = None
         if prev is not None and self._prev_reach is not None:

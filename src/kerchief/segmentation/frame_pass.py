@@ -1,17 +1,16 @@
 """The classical tracker's per-frame pass over its window: cloth-coloured pixels the depth
 band allows, closing and opening, and the regions that continue the last mask.
 
-Two backends give the same masks bit for bit: ``"numba"`` (the default,
-:mod:`kerchief.segmentation.track_kernel`, :mod:`~kerchief.segmentation.region_kernel`)
-and ``"numpy"``, the NumPy/OpenCV reference it
-is tested against (tests/segmentation/test_track_kernel.py).
+Two backends give the same masks bit for bit: ``"numba"`` (the default: the whole window
+pass in one compiled call, :func:`kerchief.segmentation.region_kernel.window_pass`) and
+``"numpy"``, the NumPy/OpenCV reference it is tested against
+(tests/segmentation/test_track_kernel.py).
 """
 
 from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass
 from typing import Literal
 
 import cv2
@@ -22,75 +21,13 @@ from kerchief.segmentation import bitmorph
 from kerchief.segmentation import region_kernel as rk
 from kerchief.segmentation import track_kernel as tk
 from kerchief.segmentation.depth_band import depth_band, gate
+from kerchief.segmentation.region_choice import Regions, Shape, choose, kept_extent
 
 Backend = Literal["numba", "numpy"]
 _NO_DEPTH = np.zeros((1, 1), np.uint16)
 _NO_PREV = np.zeros((1, 1), bool)
 _NO_SEEDS = np.zeros((0, 2), np.int64)
 _LEARN_PX = 9  # colours are learnt this far inside / outside a mask: its boundary mixes both
-Shape = tuple[float, float, float]  # centroid x, y and reach (pixels)
-
-
-@dataclass(frozen=True)
-class Regions:
-    """8-connected regions of a cleaned mask in OpenCV's label order (label i + 1 is row
-    i), in frame coordinates; ``overlap``: pixels on even rows and columns of the window
-    that the previous mask also holds (None without one)."""
-
-    areas: np.ndarray  # int64
-    left: np.ndarray
-    top: np.ndarray
-    width: np.ndarray
-    height: np.ndarray
-    centroids: np.ndarray  # (n, 2) float64, x and y
-    overlap: np.ndarray | None
-
-
-def choose(
-    regions: Regions,
-    prev_shape: Shape | None,
-    label_at,
-    seeds: list[tuple[int, int]],
-    min_region_px: int,
-) -> tuple[np.ndarray, Shape | None]:
-    """(keep per label, background first; the kept regions' centroid and reach or None):
-    those overlapping the previous mask or lying within its reach (a spinning cloth turns
-    tens of degrees per frame, so a thin fold may not overlap its last position, but it
-    stays around the spin axis); without one the region holding a seed point, else the
-    largest. ``label_at(y, x)`` is the label at a window pixel (None outside)."""
-    areas = regions.areas
-    n = areas.size + 1
-    big = areas >= min_region_px
-    keep = np.zeros(n, bool)
-    if regions.overlap is not None and prev_shape is not None:
-        overlap = regions.overlap
-        cx, cy, reach = prev_shape
-        dist = np.hypot(regions.centroids[:, 0] - cx, regions.centroids[:, 1] - cy)
-        keep[1:] = big & ((overlap > 0) | (dist <= 1.25 * reach + 10.0))
-        if overlap.max() > 0:
-            keep[1 + int(np.argmax(overlap))] = True
-    if not keep.any():
-        for x, y in seeds:
-            lab = label_at(y, x)
-            if lab:
-                keep[lab] = True
-    if not keep.any():
-        best = int(np.argmax(areas))
-        if big[best]:
-            keep[1 + best] = True
-    if not keep.any():
-        return keep, None
-    # centroid and reach (farthest bounding-box corner) of what is kept, for the next
-    # frame, from the region statistics instead of the pixels
-    k = np.flatnonzero(keep[1:])
-    w = areas[k].astype(np.float64)
-    c = (regions.centroids[k] * w[:, None]).sum(axis=0) / w.sum()
-    x0, y0 = regions.left[k], regions.top[k]
-    x1, y1 = x0 + regions.width[k], y0 + regions.height[k]
-    corners_x = np.concatenate([x0, x1]) - c[0]
-    corners_y = np.concatenate([y0, y1]) - c[1]
-    reach = np.sqrt(np.max(corners_x**2) + np.max(corners_y**2))
-    return keep, (float(c[0]), float(c[1]), float(reach))
 
 
 class FramePass:
@@ -131,30 +68,23 @@ class FramePass:
         near = bitmorph.unpack(bitmorph.morph(words, w, el, False), w).view(bool)
         return cloth, ~near
 
-    def learning_sums(
-        self, color: np.ndarray, mask: np.ndarray, box: tuple[int, int, int, int] | None = None
-    ) -> np.ndarray:
+    def learning_sums(self, color: np.ndarray, mask: np.ndarray, box=None) -> np.ndarray:
         """(2, 10) int64: :func:`~kerchief.segmentation.colour.class_sums` of
-        :meth:`learning_split`'s (cloth, background), compiled, without either mask made:
-        the erosion and dilation of the mask's box (``box`` (y0, y1, x0, x1), tight around
-        its pixels, or None) and a margin of the element's reach (so OpenCV's borders still
-        apply only at the frame's), and the background as the whole frame less the dilated
-        mask (integer sums: the same numbers)."""
+        :meth:`learning_split`'s (cloth, background) without either mask made: the mask's
+        box (``box`` (y0, y1, x0, x1), tight around its pixels, or None) eroded and dilated
+        with a margin of the element's reach (OpenCV's borders then apply only at the
+        frame's), the background the whole frame less the dilated mask (integer sums)."""
+        from kerchief.segmentation.colour import class_sums
+
         h, w = mask.shape
+        if w > tk.CLASS_SUMS_MAX_WIDTH:
+            return class_sums(color, *self.learning_split(mask), self.backend)
         y0, y1, x0, x1 = box if box is not None else bbox(mask.view(np.uint8))
-        reach = _LEARN_PX // 2
-        y0, y1, x0, x1 = (
-            max(0, y0 - reach),
-            min(h, y1 + reach),
-            max(0, x0 - reach),
-            min(w, x1 + reach),
-        )
-        words = bitmorph.pack(mask[y0:y1, x0:x1])
-        el = bitmorph.ellipse(_LEARN_PX)
-        cloth, near = (
-            bitmorph.morph(words, x1 - x0, el, True),
-            bitmorph.morph(words, x1 - x0, el, False),
-        )
+        r = _LEARN_PX // 2
+        y0, y1, x0, x1 = max(0, y0 - r), min(h, y1 + r), max(0, x0 - r), min(w, x1 + r)
+        words, el = bitmorph.pack(mask[y0:y1, x0:x1]), bitmorph.ellipse(_LEARN_PX)
+        cloth = bitmorph.morph(words, x1 - x0, el, True)
+        near = bitmorph.morph(words, x1 - x0, el, False)
         out = np.zeros((3, 10), np.int64)
         tk.learning_sums(np.ascontiguousarray(color), y0, x0, cloth, near, x1 - x0, out)
         out[1] = out[2] - out[1]
@@ -250,10 +180,10 @@ class FramePass:
                                 depth if counted else None)  # fmt: skip
 
     def _scratch(self, frame_h: int, frame_w: int) -> tuple:
-        """The compiled pass's flat scratch arrays for windows of a frame_h x frame_w frame
-        (the thread's, :func:`~kerchief.metrics.kernel_common.thread_buffer`, looked up
-        once per thread and frame size): candidate words, lag, cells, row; the morphology's
-        rows and its two results; runs, parent and depth counts."""
+        """The compiled pass's flat scratch for windows of a frame_h x frame_w frame, the
+        thread's (:func:`~kerchief.metrics.kernel_common.thread_buffer`) looked up once per
+        thread and frame size: candidate words, lag, cells, row; the morphology's rows and
+        two results; runs, parent and depth counts."""
         key = (threading.get_ident(), frame_h, frame_w)
         if self._scratch_key != key:
             nw = (frame_w + 63) // 64
@@ -295,8 +225,9 @@ class FramePass:
         out: np.ndarray | None = None,
     ) -> tuple[np.ndarray, Shape | None]:
         """(the kept regions as a bool mask of ``mask_u8``'s size, their shape or None)
-        (:func:`choose`); ``offset`` (x, y) of the window in the frame; ``out``: the
-        (zeroed) bool array to write the mask into, e.g. the window of a frame's mask."""
+        (:func:`~kerchief.segmentation.region_choice.choose`); ``offset`` (x, y) of the
+        window in the frame; ``out``: the (zeroed) bool array to write the mask into, e.g.
+        the window of a frame's mask."""
         out = np.zeros(mask_u8.shape, bool) if out is None else out
         self.kept_box, self.kept_area, self.depth_counted, self.kept_edge = None, 0, False, None
         # seeds are frame pixels; the labels are the window's
@@ -344,7 +275,8 @@ class FramePass:
 
     def _pick_many(self, runs, nr, stats, first, overlap, has_prev, prev_shape, seeds, offset,
                    out, depth):  # fmt: skip
-        """:meth:`_pick_words`' regions chosen by :func:`choose` (several regions kept: their
+        """:meth:`_pick_words`' regions chosen by
+        :func:`~kerchief.segmentation.region_choice.choose` (several regions kept: their
         centroid summed in NumPy's order)."""
         n = stats.shape[0]
         order = np.argsort(first, kind="stable")  # OpenCV's numbering: first 2x2 block
@@ -374,7 +306,7 @@ class FramePass:
             k, lo, hi = rk.paint_depth(runs, nr, keep[rank], out, depth, offset[1], offset[0],
                                        counts)  # fmt: skip
             self.kept_depth, self.depth_counted = _middle_value(k, lo, hi), True
-        self.kept_box, self.kept_area = _kept(regions, keep)
+        self.kept_box, self.kept_area = kept_extent(regions, keep)
         return out, shape
 
     def _pick_numpy(self, mask_u8, prev, prev_shape, seeds, offset, out):
@@ -407,7 +339,7 @@ class FramePass:
 
         keep, shape = choose(regions, prev_shape, label_at, seeds, self.min_region_px)
         out[...] = keep[labels]
-        self.kept_box, self.kept_area = _kept(regions, keep)
+        self.kept_box, self.kept_area = kept_extent(regions, keep)
         return out, shape
 
     # -- the cloth's depth --------------------------------------------------------------
@@ -429,17 +361,6 @@ def _middle_value(n: int, lo: float, hi: float) -> float | None:
     if n == 0:
         return None
     return float(hi if n % 2 else (lo + hi) / 2.0)
-
-
-def _kept(regions: Regions, keep: np.ndarray) -> tuple[tuple[int, int, int, int] | None, int]:
-    """(y0, y1, x0, x1) around the kept regions or None, and their pixel count."""
-    k = np.flatnonzero(keep[1:])
-    if not k.size:
-        return None, 0
-    y0, x0 = int(regions.top[k].min()), int(regions.left[k].min())
-    y1 = int((regions.top[k] + regions.height[k]).max())
-    box = y0, y1, x0, int((regions.left[k] + regions.width[k]).max())
-    return box, int(regions.areas[k].sum())
 
 
 def _candidate_args(color, depth, win, lut, depth_ref, band, reach_px) -> tuple:

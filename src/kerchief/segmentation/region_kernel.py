@@ -1,13 +1,16 @@
 """The compiled regions of the classical tracker's per-frame pass (:mod:`.frame_pass`).
 
 The reference is ``cv2.connectedComponentsWithStats``, :func:`kerchief.segmentation.
-frame_pass.choose` and ``np.median``. Here: :func:`label`, each row's runs read from the
+region_choice.choose` and ``np.median``. Here: :func:`label`, each row's runs read from the
 bit-packed mask's words (:mod:`kerchief.segmentation.bitmorph`'s layout), joined
 (union-find) with the runs of the row above they touch, then each region's statistics
 from its runs and its first 2x2 block, the order OpenCV's block-based labelling numbers
 regions in; :func:`choose_paint` the regions kept and their centroid and reach, the same
 numbers, the kept runs painted into the frame's mask and their depths counted for the
-cloth's median depth as they are painted (:func:`paint_depth`).
+cloth's median depth as they are painted (:func:`paint_depth`) and the pixels on the
+frame's edge counted (:func:`edge_pixels`, for the track's border test).
+:func:`window_pass` runs the tracker's whole pass over its window in one call (the
+candidates, the closing and opening, the regions), no Python between the steps.
 
 tests/segmentation/test_track_kernel.py holds each equal to its reference, and the
 tracker's masks equal bit for bit (twin frames, real cloth frames and photographs).
@@ -136,7 +139,7 @@ MANY_KEPT = 3  # NumPy sums 3 or more rows in another order: the caller sums the
 @numba.njit(**_JIT)
 def choose_paint(runs, nr, stats, first, overlap, has_prev, shape, seeds, ox, oy,
                  min_region_px, out, depth, has_depth, counts, frame_h, frame_w):  # fmt: skip
-    """:func:`~kerchief.segmentation.frame_pass.choose` and :func:`paint` (or
+    """:func:`~kerchief.segmentation.region_choice.choose` and :func:`paint` (or
     :func:`paint_depth`) of :func:`label`'s regions in one call, the same numbers: the
     regions ordered by their first 2x2 block (OpenCV's numbering), ``shape`` (cx, cy,
     reach) the previous mask's (used with ``has_prev``), ``seeds`` (k, 2) window x, y,

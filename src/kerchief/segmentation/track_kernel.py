@@ -5,16 +5,18 @@ image, the depth band by ``cv2.inRange``, the leading edge by a whole-window Euc
 distance transform, closing and opening by ``cv2.morphologyEx``, the regions by
 ``cv2.connectedComponentsWithStats``. Here, over the tracking window:
 
-* :func:`candidate_words`: one pass for colour and band over the window of the frame, read
-  in place (table cell, band test, both in registers), written as bit-packed words
-  (:mod:`kerchief.segmentation.bitmorph`'s layout: the closing, opening and labelling
-  work on them, no byte image in between); the leading edge only at the pixels behind
+* :func:`candidate_words`: colour and band over the window of the frame, read in place,
+  a row at a time in short loops that are vector code but the table read (table cells,
+  band test in the depth's own lanes, skipped for 64 pixels without a cloth colour),
+  written as bit-packed words (:mod:`kerchief.segmentation.bitmorph`'s layout: the
+  closing, opening and labelling work on them); the leading edge only at the pixels behind
   the band: a pixel is within L of a band pixel iff some row r + dy, |dy| <= L, has one
   within isqrt(L^2 - dy^2) columns (the exact Euclidean test the precise distance
   transform makes), read from the band's words;
 * closing and opening on bit-packed rows (:mod:`kerchief.segmentation.bitmorph`);
 * the regions, from the words' runs: :mod:`kerchief.segmentation.region_kernel`;
-* the colour learning's class sums and sample, and the mixtures' grid distances.
+* the colour learning's class sums (:func:`learning_sums`: of packed masks and the whole
+  frame, uint32 lanes) and sample, and the mixtures' grid distances.
 
 tests/segmentation/test_track_kernel.py holds each equal to its reference, and the
 tracker's masks equal bit for bit (twin frames, real cloth frames and photographs).
