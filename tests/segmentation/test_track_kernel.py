@@ -210,6 +210,21 @@ def test_the_colour_grid_distances_equal_einsum():
         assert np.array_equal(mahalanobis(_GRID, mean, inv), np.einsum("ij,jk,ik->i", d, inv, d))
 
 
+def test_the_compiled_linear_colour_table_equals_numpys_broadcast_sum():
+    """The Gaussians' table: the same sums in the same order, so the same cells on either
+    side of the threshold, ties and near-ties included."""
+    from kerchief.segmentation.track_kernel import linear_table
+
+    rng = np.random.default_rng(3)
+    for scale in (1e-3, 1.0, 1e3):
+        r, g, b = (rng.normal(size=32) * scale for _ in range(3))
+        b[:4] = -(r[0] + g[0]), -(r[1] + g[2]), np.nextafter(-(r[3] + g[3]), 0), 0.0
+        out = np.empty(32**3, bool)
+        linear_table(r, g, b, 0.0, out)
+        ref = (r[:, None, None] + g[None, :, None] + b[None, None, :]).ravel() > 0.0
+        assert np.array_equal(out, ref), scale
+
+
 @needs_avx
 def test_the_bit_packed_morphology_is_packed_vector_code():
     """The word-wise OR / AND and shifts of the bit-packed rows: 64 pixels a word, and
@@ -371,7 +386,7 @@ def test_the_window_pass_that_keeps_many_regions_equals_the_reference():
 def test_integer_depth_bands_in_the_depths_own_type_equal_the_reference(dtype):
     """The band's limits in the depth's own type (clipped at its largest value) keep what
     inRange keeps, near the top of uint16 and for a wider integer depth."""
-    depth = np.concatenate([np.arange(64000, 65536), np.arange(0, 3000)]).astype(dtype)
+    depth = np.concatenate([np.arange(64000, 65536), np.arange(0, 3064)]).astype(dtype)
     depth = depth.reshape(-1, 100)
     color = np.full((*depth.shape, 3), 200, np.uint8)
     lut = np.ones(32768, bool)

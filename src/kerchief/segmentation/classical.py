@@ -190,8 +190,9 @@ class ClassicalTracker:
         if ref is not None:
             self.depth_ref = ref
 
-    def _learn(self, frame: Frame, mask: np.ndarray, box=None) -> None:
-        """Add ``mask``'s colours (``box``: where its pixels lie, if known) to the model."""
+    def _learn(self, frame: Frame, mask: np.ndarray, box=None, area: int | None = None) -> None:
+        """Add ``mask``'s colours to the model (``box``: where its pixels lie, ``area``:
+        their count, if known)."""
         cfg = self.config
         self.frames_seen += 1
         if self.frames_learnt < cfg.learn_frames:
@@ -200,7 +201,7 @@ class ClassicalTracker:
             keep = cfg.adapt_keep
         else:
             return
-        if np.count_nonzero(mask) < 4 * cfg.min_region_px:
+        if (np.count_nonzero(mask) if area is None else area) < 4 * cfg.min_region_px:
             return  # too little cloth to learn from
         if type(self.colour) is ColourModel and self._pass.backend == "numba":
             # the Gaussians need only the classes' sums (a mixture samples their pixels)
@@ -300,7 +301,7 @@ class ClassicalTracker:
             flags, confidence = [*flags, "drift"], confidence * 0.5
         lost = not LOST.isdisjoint(flags)
         if not lost and not drift:  # learn only from what is trusted
-            self._learn(frame, mask, self._mask_box)
+            self._learn(frame, mask, self._mask_box, area)
         else:
             self.frames_seen += 1
         if not drift and self._pass.depth_counted:  # the pass's median of what it kept

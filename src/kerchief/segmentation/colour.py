@@ -69,8 +69,10 @@ def _linear_table(mean_f: np.ndarray, mean_b: np.ndarray, cov: np.ndarray) -> np
     v = inv @ (mean_f - mean_b)
     offset = 0.5 * (mean_f @ inv @ mean_f - mean_b @ inv @ mean_b)
     r, g, b = (_CENTRES * v[i] for i in range(3))
-    llr = r[:, None, None] + g[None, :, None] + (b - offset)[None, None, :]
-    return llr.ravel() > _LLR_THRESHOLD
+    out = np.empty(_BINS**3, np.bool_)
+    # (r + g) + (b - offset) > threshold per cell: NumPy's broadcast sum, compiled
+    tk.linear_table(r, g, b - offset, _LLR_THRESHOLD, out)
+    return out
 
 
 # the (3, 3) second moments of a class from its six sums rr rg rb gg gb bb

@@ -9,6 +9,7 @@ pass in one compiled call, :func:`kerchief.segmentation.region_kernel.window_pas
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 from typing import Literal
@@ -384,15 +385,20 @@ def _candidate_args(color, depth, win, lut, depth_ref, band, reach_px) -> tuple:
             behind, lead, x1 - x0)  # fmt: skip
 
 
-def _band_limits(dtype, ref: float, band_m: float, depth_scale: float):
+@functools.cache
+def _integer_top(dtype: np.dtype) -> int:
+    return int(np.iinfo(dtype).max)
+
+
+def _band_limits(dtype: np.dtype, ref: float, band_m: float, depth_scale: float):
     """(lo, hi, behind, float depth) such that lo <= d <= hi is what ``cv2.inRange`` keeps
     and d > behind what the reference's comparison calls behind, as values of the depth's
     own type (the compiled test then runs in its narrow lanes): integers for integer depth
     (inRange rounds its bounds half to even; d > x is d > floor(x); bounds past the type's
     largest value clipped to it, which keeps the same depths), float32 for float depth."""
-    if np.issubdtype(dtype, np.integer):
+    if dtype.kind in "iu":
         band = band_m / depth_scale
-        top, kind = np.iinfo(dtype).max, np.dtype(dtype).type
+        top, kind = _integer_top(dtype), dtype.type
         lo = min(round(max(1.0, ref - band)), top)  # ref <= top: lo > top cannot happen
         hi, behind = min(round(ref + band), top), min(math.floor(ref + band), top)
         return kind(lo), kind(hi), kind(behind), False

@@ -195,6 +195,19 @@ def mahalanobis(x, mean, inv):
     return out
 
 
+@numba.njit(**_JIT)
+def linear_table(r, g, b, threshold, out):
+    """out[(i n + j) n + k] = (r[i] + g[j]) + b[k] > threshold (n = r.size): the sum in the
+    order NumPy's ``r[:, None, None] + g[None, :, None] + b[None, None, :]`` makes it, so
+    the same table (test), without its two 32^3 float temporaries."""
+    n = r.size
+    for i in range(n):
+        for j in range(n):
+            rg, base = r[i] + g[j], (i * n + j) * n
+            for k in range(n):
+                out[base + k] = rg + b[k] > threshold
+
+
 CLASS_SUMS_MAX_WIDTH = 32768  # int32 sums of a row this wide cannot overflow (255^2 a pixel)
 
 
