@@ -316,10 +316,10 @@ class ClassicalTracker:
         return self._finish(mask, confidence, flags, area, touch)
 
     def _hold_drift(self, mask: np.ndarray) -> tuple[np.ndarray, bool]:
-        """:func:`~kerchief.segmentation.track.hold_drift` on colour alone (with depth the
-        depth band stops a mask running into the background)."""
-        if self.depth_ref is not None or self._good is None or not len(self._areas):
-            return mask, False  # (step asks only when it is not so)
+        """:func:`~kerchief.segmentation.track.hold_drift`, on colour alone (with depth the
+        depth band stops a mask running into the background) once a good state and recent
+        good areas exist (what :meth:`step` checks before it asks)."""
+        assert self._good is not None
         cfg = self.config
         reference = median_of_few(self._areas)
         return hold_drift(mask, self._good.mask, reference, cfg.drift_growth, cfg.drift_px)
