@@ -5,6 +5,8 @@ All run the very same compiled sub-step as :mod:`kerchief.sim.kernel_numpy` (the
 reference): forces (gravity, springs, tethers) -> v += h a -> impulse collisions (Jacobi:
 every impulse from the same pre-collision velocities) -> v *= xi xi_rand -> x += h v.
 Only arrays and scalars cross this boundary; ``prm`` is packed by :func:`pack_params`.
+Every kernel releases the GIL (``nogil``): the measuring stage steps the ensemble in a thread
+of its own, beside the threads decoding and measuring frames.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ P_MASS, P_KS, P_KC, P_C, P_GX, P_GY, P_GZ, P_XI, P_COLL, P_EPS, P_ETA, P_TETHER 
 N_PRM = 12
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, nogil=True, fastmath=False)
 def _collide(x, v, dv, dk, dk1, h, m, eps, eta, pp, pa, pb, wcontact_vel):
     """Add collision velocity corrections of every (particle, triangle) pair to ``dv``."""
     dv[:, :] = 0.0
@@ -95,7 +97,7 @@ def _collide(x, v, dv, dk, dk1, h, m, eps, eta, pp, pa, pb, wcontact_vel):
         dv[b, 2] -= wc * jz / m
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, nogil=True, fastmath=False)
 def integrate_one(x, v, d, e, xi_rand, prm, si, sj, rest, mat, pp, pa, pb, rec_idx, out_x, out_v):
     """Integrate one rollout in place over ``xi_rand.shape[0]`` sub-steps, recording states.
 
@@ -171,7 +173,7 @@ def integrate_one(x, v, d, e, xi_rand, prm, si, sj, rest, mat, pp, pa, pb, rec_i
                 x[i, j] += h * v[i, j]
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def integrate_many(
     x, v, d, e, xi_rand, drive_of, prm, si, sj, rest, mat, pp, pa, pb, rec_idx, out_x, out_v
 ):
@@ -184,7 +186,7 @@ def integrate_many(
         )  # fmt: skip
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def integrate_members(xs, vs, d, e, xi_rand, prm, si, sj, rest, mat, pp, pa, pb, rec_idx,
                       out_x, out_v):  # fmt: skip
     """``integrate_one`` for each member b of (xs[b], vs[b]) on one drive, serially: one
@@ -227,7 +229,7 @@ def collision_pairs(params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return (np.array(pp, np.int64), np.array(pa, np.int64), np.array(pb, np.int64))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def ou_recursion(state0, noise, a, kick):
     """out[k] = state_k with state_{k+1} = a state_k + kick noise[k] (an OU process sampled)."""
     out = np.empty_like(noise)

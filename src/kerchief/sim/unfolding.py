@@ -14,6 +14,8 @@ sum of exact triangles under those edges. ``overlap`` is the area covered twice 
 every triangle turns the same way about the apex and the ring winds round it exactly once,
 the triangles tile their union, which is then the sum of their areas (overlap 0); other
 frames take the breakpoint construction. :func:`fan_union_area_numpy` is its reference.
+The kernels release the GIL: the measuring stage reads the simulator's unfolding in a thread
+beside those decoding and measuring frames.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _tiled(p, area):
     """Whether the fan p (n, 2) about the origin tiles its union (all triangles of one
     orientation, winding number 1); then its union area goes to area[0]."""
@@ -67,7 +69,7 @@ def _tiled(p, area):
     return False
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _breakpoint_union(p, sc):
     """The union area of any fan p (n, 2) about the origin: the NumPy reference's
     construction, with the breakpoints of the edges that cross each other (the reference
@@ -128,14 +130,14 @@ def _breakpoint_union(p, sc):
     return union
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _scratch(n):
     """The breakpoint construction's scratch for fans of n particles: n + n (n - 1) / 2
     angles and their directions, and 8 rows of per-edge values."""
     return np.empty((11, max(n + n * (n - 1) // 2, n)))
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _fan_area(p, sc, area):
     """(union, overlap) of the fan p (n, 2) about the origin (``sc``, ``area``: scratch)."""
     if _tiled(p, area):
@@ -149,7 +151,7 @@ def _fan_area(p, sc, area):
     return union, max(0.5 * tri - union, 0.0)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _fan_areas(ring, apex, union, overlap):
     """(union, overlap) of every fan k of ``ring`` (N, n, 2) about ``apex`` (N, 2)."""
     n = ring.shape[1]
@@ -163,7 +165,7 @@ def _fan_areas(ring, apex, union, overlap):
         union[k], overlap[k] = _fan_area(p, sc, area)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _projected_unions(pos, rows, b, contact, union):
     """The union area of fan ``rows[q]`` of world positions ``pos`` (N, n, 3) projected with
     ``b`` (3, 2) into ``union[q]``, about the projected ``contact`` (N, 3), or the ring's
