@@ -418,3 +418,20 @@ def test_the_candidate_pass_is_packed_vector_code():
     shifts = re.findall(r"^\s*vps(rl|ll)v?w\s.*%[yz]mm", asm, re.M)  # 16-bit cells
     compares = re.findall(r"^\s*vpcmp\w*w\s.*%[xyz]mm", asm, re.M)  # 16-bit depth
     assert len(shifts) >= 2 and len(compares) >= 2, (len(shifts), len(compares))
+
+
+@needs_avx
+def test_the_learning_sums_of_the_whole_frame_are_packed_32_bit_vector_code():
+    """The whole frame's colour sums in uint32 lanes (8 or 16 a vector, not 64-bit ones)."""
+    import re
+
+    import numba
+
+    from kerchief.segmentation.track_kernel import learning_sums
+
+    fn = numba.njit(nogil=True, error_model="numpy")(learning_sums.py_func)  # uncached
+    words = np.zeros((4, 1), np.uint64)
+    fn(np.zeros((4, 64, 3), np.uint8), 0, 0, words, words, 64, np.zeros((3, 10), np.int64))
+    asm = next(iter(fn.inspect_asm().values()))
+    sums = re.findall(r"^\s*vpaddd\s.*%[yz]mm", asm, re.M)  # the ten row sums' lanes
+    assert len(sums) >= 9, f"only {len(sums)} packed 32-bit additions"
