@@ -34,13 +34,14 @@ _NORMAL_AT = np.array([[20, 0, 1, 2, 3, 4], [0, 2, 3, 5, 6, 7], [1, 3, 4, 6, 7, 
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, counted, counts):
+def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, row_end, counted, counts):
     """Mask pixels of the box [r0, r1) x [c0, c1) with valid depth -> pts[0..2, :n] (row,
-    col, z in m, float64 of the float32 ``depth_to_m`` gives). Returns (mask_px, n, zlo,
-    zhi): with ``counted`` (depth of at most 16 bits) the two middle values of those z,
-    from the depth units counted in ``counts`` (4, 65536) int64, zero and left zero (four
-    histograms in turn: equal neighbours do not wait on each other's increment); the
-    conversion is monotone, so they are the middle z; else NaN (found by the caller).
+    col, z in m, float64 of the float32 ``depth_to_m`` gives), row_end[q] the count of them
+    through box row r0 + q. Returns (mask_px, n, zlo, zhi): with ``counted`` (depth of at
+    most 16 bits) the two middle values of those z, from the depth units counted in
+    ``counts`` (4, 65536) int64, zero and left zero (four histograms in turn: equal
+    neighbours do not wait on each other's increment); the conversion is monotone, so they
+    are the middle z; else NaN (found by the caller).
     """
     mask_px, n, lo_d, hi_d = 0, 0, 65536, 0
     # unsigned indices: no negative-index wrap-around code in the loop
@@ -64,6 +65,7 @@ def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, counted, counts):
                         d = np.int64(raw)
                         counts[c & three, d] += 1
                         lo_d, hi_d = min(lo_d, d), max(hi_d, d)
+        row_end[r - np.uint64(r0)] = un
     n = np.int64(un)
     if not counted:
         return mask_px, n, np.nan, np.nan
@@ -78,6 +80,19 @@ def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, counted, counts):
     if scaled:
         zlo, zhi = zlo * scale32, zhi * scale32
     return mask_px, n, np.float64(zlo), np.float64(zhi)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def col_extent(pts, row_end, rows):
+    """(first, last) column of the valid pixels: each box row's first and last one (raster
+    order), not a pass over all of them."""
+    cmin, cmax, start = 1 << 30, -1, 0
+    for q in range(rows):
+        end = row_end[q]
+        if end > start:
+            cmin, cmax = min(cmin, int(pts[1, start])), max(cmax, int(pts[1, end - 1]))
+        start = end
+    return cmin, cmax
 
 
 # reassoc: the 20 sums may be reordered (packed lanes); they agree with the reference to 1e-13
@@ -124,11 +139,11 @@ def fit_sums(pts, n, cx, cy, s, inv, normal, rhs):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def patches(
-    pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp, zlo, zhi
-):
+def patches(pts, n, row_end, extent, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch,
+            work, keep, grid, tmp, zlo, zhi):  # fmt: skip
     """Each valid pixel's projected patch (``_projected_z2``) into patch[:n]; 1 if the fit
-    ran, 0 for the plain Z^2. ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px;
+    ran, 0 for the plain Z^2. ``row_end``: :func:`gather`'s, ``extent`` (box rows, first
+    and last valid column); ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px;
     zlo, zhi the two middle depths (the median's, found once by the caller).
     Until the patches are written, patch[i] holds the fit at pixel i."""
     if n < min_fit:
@@ -147,12 +162,9 @@ def patches(
     # 1/z reverses the order: the depth's middle values are 1/z's
     med_inv = 1.0 / zhi if n % 2 == 1 else (1.0 / zhi + 1.0 / zlo) / 2.0
     sigma = max(1.4826 * med_res, flying_rel / 3 * med_inv)
-    rmin, rmax, cmin, cmax = pts[0, 0], pts[0, n - 1], pts[1, 0], pts[1, 0]
-    for i in range(n):
-        cmin = min(cmin, pts[1, i])
-        cmax = max(cmax, pts[1, i])
-    gr0, gc0 = int(rmin) - 3, int(cmin) - 3
-    gh, gw = int(rmax) - gr0 + 4, int(cmax) - gc0 + 4
+    rows, cmin, cmax = extent
+    gr0, gc0 = int(pts[0, 0]) - 3, cmin - 3
+    gh, gw = int(pts[0, n - 1]) - gr0 + 4, cmax - gc0 + 4
     for j in range(gh * gw * 2):
         grid[j] = 0.0
     kept, limit = 0, 3.0 * sigma
@@ -168,14 +180,16 @@ def patches(
         return 0
     g2, t2 = grid[: gh * gw * 2].reshape(gh, gw * 2), tmp[: gh * gw * 2].reshape(gh, gw * 2)
     # the Gaussian only where the cloth is: each grid row's valid pixels span [lo, hi)
-    # (its input is 0 elsewhere); read below at valid pixels and their 4 neighbours only
-    # the pixels are in raster order: a row's last one ends it, its first one starts it
-    # (stores only: no load waits on the store before it)
+    # (its input is 0 elsewhere); read below at valid pixels and their 4 neighbours only;
+    # a box row's first and last valid pixel (raster order) give them
     lo, hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
-    for i in range(n):
-        hi[np.uint64(int(pts[0, i]) - gr0)] = int(pts[1, i]) - gc0 + 1
-    for i in range(n - 1, -1, -1):
-        lo[np.uint64(int(pts[0, i]) - gr0)] = int(pts[1, i]) - gc0
+    start = 0
+    for q in range(rows):
+        end = row_end[q]
+        if end > start:
+            at = np.uint64(int(pts[0, start]) - gr0)
+            lo[at], hi[at] = int(pts[1, start]) - gc0, int(pts[1, end - 1]) - gc0 + 1
+        start = end
     need_lo, need_hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
     for r in range(gh):
         for q in range(max(0, r - 1), min(gh, r + 2)):
@@ -236,23 +250,30 @@ def _smooth_run(grid, smooth, a, b):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def covered(coverage, search, pts, n, patch, mean_patch, g, grid):
-    """sum(coverage x patch) as ``_covered_patches``: the coverage's box (> 0) with the
-    valid pixels', 8 px more, cut to the image; a pixel with coverage but no patch takes
+def covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, grid, sums, done, order):
+    """sum(coverage x patch) as ``_covered_patches``, over the raster order of the box that
+    holds the coverage (> 0) and the valid pixels; a pixel with coverage but no patch takes
     the normalised Gaussian of the patches around it (else ``mean_patch``). ``search``
-    (r0, r1, c0, c1): where coverage may be > 0 (0 outside it; the whole image will do).
-    ``grid`` (>= 2 h w) must be all zeros, and is left so."""
+    (r0, r1, c0, c1): where coverage may be > 0 (0 outside it), its tight box found first
+    when ``tight``. ``extent``: :func:`patches`'. ``grid`` (>= 2 h w) and ``done`` (>= h w)
+    must be all zeros, and are left so; ``sums`` (>= 2 h w), ``order`` (>= h w) scratch.
+
+    The sum visits the same pixels in the same order whatever box holds them, and a
+    Gaussian's taps reflect only at the image's edges (the box is cut there, else it
+    lies 8 px beyond every pixel read), so a loose box gives the same sum bit for bit.
+    A pixel's Gaussian is the column sum of 13 row sums (taps in order); the row sums at
+    a (row, column) are kept for the pixels that share them (~2.5 per sum on a cloth's
+    rim) instead of being summed again for each."""
     h, w = coverage.shape
     s0, s1, t0, t1 = search
-    r0, r1, c0, c1 = bbox(coverage[s0:s1, t0:t1])
-    if r1 == 0:  # no coverage: the valid pixels' box alone
+    r0, r1, c0, c1 = bbox(coverage[s0:s1, t0:t1]) if tight else (s0 - s0, s1 - s0, t0 - t0, t1 - t0)
+    if r1 <= r0 or c1 <= c0:  # no coverage: the valid pixels' box alone
         r0, r1, c0, c1 = h, 0, w, 0
     else:
         r0, r1, c0, c1 = r0 + s0, r1 + s0, c0 + t0, c1 + t0
     r1, c1 = r1 - 1, c1 - 1
     r0, r1 = min(r0, int(pts[0, 0])), max(r1, int(pts[0, n - 1]))
-    for i in range(n):
-        c0, c1 = min(c0, int(pts[1, i])), max(c1, int(pts[1, i]))
+    c0, c1 = min(c0, extent[1]), max(c1, extent[2])
     r0, c0 = max(r0 - 8, 0), max(c0 - 8, 0)
     r1, c1 = min(r1 + 9, h), min(c1 + 9, w)
     bh, bw = r1 - r0, c1 - c0
@@ -264,19 +285,24 @@ def covered(coverage, search, pts, n, patch, mean_patch, g, grid):
         grid[at] = patch[i]
         grid[at + one] = 1.0
     k = g.size // 2
-    total = 0.0
+    total, kept = 0.0, 0
     for r in range(bh):
         crow = coverage[r0 + r, c0:c1]
+        a, b = 0, bw  # the row's first and last pixel with coverage
+        while a < b and not _clip01(crow[a]) > 0:
+            a += 1
+        while b > a and not _clip01(crow[b - 1]) > 0:
+            b -= 1
         base = np.uint64(r * bw * 2)
-        for c in range(bw):
-            cov = min(max(np.float64(crow[c]), 0.0), 1.0)
+        for c in range(a, b):
+            cov = _clip01(crow[c])
             if not cov > 0:
                 continue
             at = base + np.uint64(2 * c)
             own = grid[at]
             if grid[at + one] == 0:
                 if k <= r < bh - k and k <= c < bw - k:  # every tap inside: no reflection
-                    sv, sw = _around_inside(grid, bw, r, c, g)
+                    sv, sw, kept = _around_kept(grid, bw, r, c, g, sums, done, order, kept)
                 else:
                     sv, sw = _around_reflected(grid, bh, bw, r, c, g)
                 own = sv / max(sw, 1e-3) if sw > 1e-3 else mean_patch
@@ -285,29 +311,45 @@ def covered(coverage, search, pts, n, patch, mean_patch, g, grid):
         at = np.uint64(((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2)
         grid[at] = 0.0
         grid[at + one] = 0.0
+    for i in range(kept):
+        done[order[i]] = 0
     return total
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _around_inside(grid, bw, r, c, g):
+def _clip01(x):
+    return min(max(np.float64(x), 0.0), 1.0)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _around_kept(grid, bw, r, c, g, sums, done, order, kept):
     """The separable Gaussian's (value, weight) sums at (r, c), every tap inside the grid:
-    each row's 13 taps read as one contiguous run of (value, weight) pairs."""
+    each row's 13 taps read as one contiguous run of (value, weight) pairs, its two sums
+    kept in ``sums`` (``done``, listed in ``order[:kept]``) for the next pixel that needs
+    them. Returns (value, weight, kept)."""
     k = g.size // 2
     sv, sw = 0.0, 0.0
     for a in range(g.size):
-        row = grid[((r + a - k) * bw + c - k) * 2 : ((r + a - k) * bw + c + k + 1) * 2]
-        hv, hw_ = 0.0, 0.0
-        for b in range(g.size):
-            hv += g[b] * row[2 * b]
-            hw_ += g[b] * row[2 * b + 1]
-        sv += g[a] * hv
-        sw += g[a] * hw_
-    return sv, sw
+        at = (r + a - k) * bw + c
+        if not done[at]:
+            row = grid[(at - k) * 2 : (at + k + 1) * 2]
+            hv, hw_ = 0.0, 0.0
+            for b in range(g.size):
+                hv += g[b] * row[2 * b]
+                hw_ += g[b] * row[2 * b + 1]
+            sums[2 * at], sums[2 * at + 1] = hv, hw_
+            done[at] = 1
+            order[kept] = at
+            kept += 1
+        sv += g[a] * sums[2 * at]
+        sw += g[a] * sums[2 * at + 1]
+    return sv, sw, kept
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _around_reflected(grid, bh, bw, r, c, g):
-    """As :func:`_around_inside`, reflect-101 at the grid's edges (the image's)."""
+    """As :func:`_around_kept` (nothing kept), reflect-101 at the grid's edges (the
+    image's)."""
     k = g.size // 2
     sv, sw = 0.0, 0.0
     for a in range(g.size):
@@ -326,54 +368,149 @@ def _around_reflected(grid, bh, bw, r, c, g):
     return sv, sw
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _pairwise_sum(a, n):
+    """sum(a[:n]) as NumPy's float64 add.reduce sums it (halves split at a multiple of 8
+    down to blocks of at most 128, each in eight interleaved sums): the number ``np.mean``
+    gives, bit for bit. The halving runs on an explicit stack (a cached recursive Numba
+    function crashes when it is loaded back)."""
+    lo_at, n_at = np.empty(64, np.int64), np.empty(64, np.int64)
+    left, has_left = np.empty(64), np.zeros(64, np.bool_)
+    lo_at[0], n_at[0], top = 0, n, 0
+    while True:
+        lo, m = lo_at[top], n_at[top]
+        if m > 128:  # descend into the left half
+            half = m // 2
+            half -= half % 8
+            top += 1
+            lo_at[top], n_at[top], has_left[top] = lo, half, False
+            continue
+        v = _block_sum(a, lo, m)
+        while True:  # hand the value up: a left half waits for its right one
+            if top == 0:
+                return v
+            top -= 1
+            if not has_left[top]:
+                left[top], has_left[top] = v, True
+                half = n_at[top] // 2
+                half -= half % 8
+                top += 1
+                lo_at[top], n_at[top], has_left[top] = lo_at[top - 1] + half, n_at[top - 1] - half, False
+                break
+            v = left[top] + v
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _block_sum(a, lo, n):
+    """NumPy's pairwise sum of one block (n <= 128)."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = lo + 8
+    end = lo + n - n % 8
+    while i < end:
+        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
+        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < lo + n:
+        res += a[i]
+        i += 1
+    return res
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _prepare(mask, depth, scaled, scale32, box, pts, row_end, counted, counts, work, cx, cy,
+             min_fit, inv, normal, rhs):  # fmt: skip
+    """:func:`gather`, the median depth's middle values, the valid pixels' columns and, with
+    enough of them, the fit's normal equations: (mask_px, n, zlo, zhi, s, extent)."""
+    r0, r1, c0, c1 = box
+    mask_px, n, zlo, zhi = gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, row_end,
+                                  counted, counts)  # fmt: skip
+    extent = (r1 - r0, 0, 0)
+    if n == 0:
+        return mask_px, n, zlo, zhi, 1.0, extent
+    if not counted:
+        for i in range(n):
+            work[i] = pts[2, i]
+        zlo, zhi = middle(work, n)
+    cmin, cmax = col_extent(pts, row_end, r1 - r0)
+    extent = (r1 - r0, cmin, cmax)
+    # the valid pixels' extremes scale (u, v) to about [-1, 1], as the reference
+    du = max(abs(np.float64(cmin) - cx), abs(np.float64(cmax) - cx))
+    dv = max(abs(pts[0, 0] - cy), abs(pts[0, n - 1] - cy))
+    s = max(max(du, dv), 1.0)
+    if n >= min_fit:
+        fit_sums(pts, n, cx, cy, s, inv, normal, rhs)
+    return mask_px, n, zlo, zhi, s, extent
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _finish(pts, n, row_end, extent, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, work,
+            keep, grid, tmp, zlo, zhi, coverage, search, tight, cgrid, sums, done, order):  # fmt: skip
+    """The patches, their mean and, with ``coverage``, sum(coverage x patch) (else NaN)."""
+    if n >= min_fit:
+        patches(pts, n, row_end, extent, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch,
+                work, keep, grid, tmp, zlo, zhi)  # fmt: skip
+    else:
+        _plain(pts, n, patch)
+    mean_patch = (0.0 + _pairwise_sum(patch, n)) / n
+    if coverage is None:
+        return mean_patch, np.nan
+    weighted = covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, cgrid,
+                       sums, done, order)  # fmt: skip
+    return mean_patch, weighted
+
+
 def per_pixel(
     mask, depth, depth_scale, cx, cy, coverage, *, min_fit, flying_rel, sigma_px,
     mask_box=None, coverage_box=None,
 ):  # fmt: skip
     """(mask_px, valid_px, median z in m, mean patch, sum(coverage x patch) or None), the
     patches in m^2 times fx fy; the reference's figures (``pinhole_area``'s numpy path).
-    ``mask_box``: the mask's bbox when known; ``coverage_box``: where coverage may be > 0."""
+    ``mask_box``: the mask's bbox when known; ``coverage_box``: where coverage may be > 0.
+    Two compiled calls (NumPy's ``lstsq`` of the fit's 6x6 between them) and the thread's
+    scratch buffers."""
     if depth.dtype == np.bool_:
         depth = depth.view(np.uint8)
     scaled = bool(np.issubdtype(depth.dtype, np.integer))
-    r0, r1, c0, c1 = bbox(mask.view(np.uint8)) if mask_box is None else mask_box
-    box_px = (r1 - r0) * (c1 - c0)
+    box = bbox(mask.view(np.uint8)) if mask_box is None else tuple(int(v) for v in mask_box)
+    r0, r1, c0, c1 = box
+    box_px = max((r1 - r0) * (c1 - c0), 1)  # at most this many valid pixels
     pts = thread_buffer("pts", 3 * box_px, np.float64)[: 3 * box_px].reshape(3, box_px)
+    row_end = thread_buffer("row_end", r1 - r0, np.int64)
     counted = depth.dtype in (np.uint8, np.uint16)
     counts = thread_buffer("counts", 4 * 65536 if counted else 4, np.int64, zero=True)
     counts = counts[: counts.size // 4 * 4].reshape(4, -1)
-    mask_px, n, zlo, zhi = gather(mask, depth, scaled, np.float32(depth_scale), r0, r1, c0, c1,
-                                  pts, counted, counts)  # fmt: skip
+    inv, work = thread_buffer("inv", box_px, np.float64), thread_buffer("work", box_px, np.float64)
+    normal, rhs = np.empty((6, 6)), np.empty(6)
+    mask_px, n, zlo, zhi, s, extent = _prepare(
+        mask, depth, scaled, np.float32(depth_scale), box, pts, row_end, counted, counts, work,
+        cx, cy, min_fit, inv, normal, rhs,
+    )  # fmt: skip
     if n == 0:
         return mask_px, 0, float("nan"), float("nan"), None
-    inv, work = thread_buffer("inv", n, np.float64), thread_buffer("work", n, np.float64)
-    if not counted:
-        work[:n] = pts[2, :n]
-        zlo, zhi = middle(work, n)
     median_m = float(zhi if n % 2 == 1 else (zlo + zhi) / 2.0)
-    patch = thread_buffer("patch", n, np.float64)
-    g = gaussian_taps(sigma_px)
-    if n >= min_fit:
-        rows, cols = pts[0, :n], pts[1, :n]  # the valid pixels' extremes, as the reference
-        du = max(abs(float(cols.min()) - cx), abs(float(cols.max()) - cx))
-        dv = max(abs(float(rows[0]) - cy), abs(float(rows[-1]) - cy))
-        s = max(du, dv, 1.0)
-        normal, rhs = np.empty((6, 6)), np.empty(6)
-        fit_sums(pts, n, cx, cy, s, inv, normal, rhs)
-        coef = np.linalg.lstsq(normal, rhs, rcond=None)[0]
-        gh, gw = int(rows[-1] - rows[0]) + 7, int(cols.max() - cols.min()) + 7
-        grid = thread_buffer("grid", 2 * gh * gw, np.float64)
-        tmp = thread_buffer("tmp", 2 * gh * gw, np.float64)
-        keep = thread_buffer("keep", n, np.bool_)
-        scratch = (work, keep, grid, tmp)
-        patches(pts, n, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, *scratch, zlo, zhi)
-    else:
-        np.multiply(pts[2, :n], pts[2, :n], out=patch[:n])
-    mean_patch = float(np.mean(patch[:n]))
-    if coverage is None:
-        return mask_px, n, median_m, mean_patch, None
+    coef = np.linalg.lstsq(normal, rhs, rcond=None)[0] if n >= min_fit else rhs
+    gh, gw = int(pts[0, n - 1] - pts[0, 0]) + 7, extent[2] - extent[1] + 7
+    grid = thread_buffer("grid", 2 * gh * gw, np.float64)
+    tmp = thread_buffer("tmp", 2 * gh * gw, np.float64)
+    keep, patch = thread_buffer("keep", n, np.bool_), thread_buffer("patch", n, np.float64)
     h, w = mask.shape
-    grid = thread_buffer("cgrid", 2 * h * w, np.float64, zero=True)  # covered keeps it zero
-    search = (0, h, 0, w) if coverage_box is None else tuple(int(v) for v in coverage_box)
-    weighted = covered(coverage, search, pts, n, patch, mean_patch, g, grid)
-    return mask_px, n, median_m, mean_patch, float(weighted)
+    cover = (None, (0, h, 0, w), True)
+    if coverage is not None:
+        search = (0, h, 0, w) if coverage_box is None else tuple(int(v) for v in coverage_box)
+        cover = (coverage, search, coverage_box is None)
+    mean_patch, weighted = _finish(
+        pts, n, row_end, extent, inv, coef, cx, cy, s, flying_rel, min_fit,
+        gaussian_taps(sigma_px), patch, work, keep, grid, tmp, zlo, zhi, *cover,
+        thread_buffer("cgrid", 2 * h * w, np.float64, zero=True),  # covered keeps it zero
+        thread_buffer("sums", 2 * h * w, np.float64),
+        thread_buffer("done", h * w, np.uint8, zero=True),  # covered keeps it zero
+        thread_buffer("order", h * w, np.int64),
+    )  # fmt: skip
+    return mask_px, n, median_m, mean_patch, None if coverage is None else float(weighted)
