@@ -22,7 +22,7 @@ def test_middle_is_the_sorted_middle(n):
     cases = (rng.random(n), rng.integers(0, 5, n).astype(float), np.ones(n),
              np.arange(n, dtype=float), np.arange(n, 0, -1, dtype=float))  # fmt: skip
     for x in cases:
-        got = middle(x.copy(), n)
+        got = middle(x.copy(), n, np.empty(n))
         assert got == _want(x)
 
 
@@ -32,7 +32,7 @@ def test_middle_when_the_sample_misses_the_middle():
     n = 20_000
     x = np.full(n, 1e6) + np.arange(n)
     x[:: n // 1024] = -np.arange(x[:: n // 1024].size, dtype=float)
-    assert middle(x.copy(), n) == _want(x)
+    assert middle(x.copy(), n, np.empty(n)) == _want(x)
 
 
 def test_counted_middle_is_the_sorted_middle():

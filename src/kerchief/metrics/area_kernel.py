@@ -157,7 +157,7 @@ def patches(pts, n, row_end, extent, inv, fit_coef, cx, cy, s, flying_rel, min_f
         fit = a0 + a1 * u + a2 * v + a3 * (u * u) + a4 * (u * v) + a5 * (v * v)
         patch[i] = fit
         work[i] = abs(inv[i] - fit)
-    lo, hi = middle(work, n)
+    lo, hi = middle(work, n, tmp)  # tmp: free until the blur
     med_res = hi if lo == hi else (lo + hi) / 2.0
     # 1/z reverses the order: the depth's middle values are 1/z's
     med_inv = 1.0 / zhi if n % 2 == 1 else (1.0 / zhi + 1.0 / zlo) / 2.0
@@ -165,8 +165,14 @@ def patches(pts, n, row_end, extent, inv, fit_coef, cx, cy, s, flying_rel, min_f
     rows, cmin, cmax = extent
     gr0, gc0 = int(pts[0, 0]) - 3, cmin - 3
     gh, gw = int(pts[0, n - 1]) - gr0 + 4, cmax - gc0 + 4
-    for j in range(gh * gw * 2):
-        grid[j] = 0.0
+    lo, hi = _row_spans(pts, row_end, rows, gr0, gc0, gh, gw)
+    # the row pass reads a row within 2k px of its valid pixels only: 0 there, the rest
+    # of the grid as the last frame left it
+    reach = g.size - 1
+    for r in range(gh):
+        if lo[r] < hi[r]:
+            a, b = max(0, lo[r] - reach) * 2, min(gw, hi[r] + reach) * 2
+            grid[r * gw * 2 + a : r * gw * 2 + b] = 0.0
     kept, limit = 0, 3.0 * sigma
     for i in range(n):  # branch-free: each pixel's place is written once (the grid is 0)
         k_i = abs(inv[i] - patch[i]) <= limit
@@ -180,16 +186,7 @@ def patches(pts, n, row_end, extent, inv, fit_coef, cx, cy, s, flying_rel, min_f
         return 0
     g2, t2 = grid[: gh * gw * 2].reshape(gh, gw * 2), tmp[: gh * gw * 2].reshape(gh, gw * 2)
     # the Gaussian only where the cloth is: each grid row's valid pixels span [lo, hi)
-    # (its input is 0 elsewhere); read below at valid pixels and their 4 neighbours only;
-    # a box row's first and last valid pixel (raster order) give them
-    lo, hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
-    start = 0
-    for q in range(rows):
-        end = row_end[q]
-        if end > start:
-            at = np.uint64(int(pts[0, start]) - gr0)
-            lo[at], hi[at] = int(pts[1, start]) - gc0, int(pts[1, end - 1]) - gc0 + 1
-        start = end
+    # (its input is 0 elsewhere); read below at valid pixels and their 4 neighbours only
     need_lo, need_hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
     for r in range(gh):
         for q in range(max(0, r - 1), min(gh, r + 2)):
@@ -205,6 +202,21 @@ def patches(pts, n, row_end, extent, inv, fit_coef, cx, cy, s, flying_rel, min_f
         _smooth_run(grid, smooth, r * gw + need_lo[r], r * gw + need_hi[r])
     _final_patches(pts, n, keep, grid, smooth, gr0, gc0, gw, cx, cy, patch)
     return 1
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _row_spans(pts, row_end, rows, gr0, gc0, gh, gw):
+    """(lo, hi): each grid row's valid pixels span grid columns [lo, hi) (lo >= hi: none),
+    from each box row's first and last valid pixel (raster order)."""
+    lo, hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
+    start = 0
+    for q in range(rows):
+        end = row_end[q]
+        if end > start:
+            at = np.uint64(int(pts[0, start]) - gr0)
+            lo[at], hi[at] = int(pts[1, start]) - gc0, int(pts[1, end - 1]) - gc0 + 1
+        start = end
+    return lo, hi
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -437,7 +449,7 @@ def _prepare(mask, depth, scaled, scale32, box, pts, row_end, counted, counts, w
     if not counted:
         for i in range(n):
             work[i] = pts[2, i]
-        zlo, zhi = middle(work, n)
+        zlo, zhi = middle(work, n, inv)  # inv: free until fit_sums
     cmin, cmax = col_extent(pts, row_end, r1 - r0)
     extent = (r1 - r0, cmin, cmax)
     # the valid pixels' extremes scale (u, v) to about [-1, 1], as the reference

@@ -80,17 +80,16 @@ def blur_rows(src, dst, ch, g, lo_px, hi_px):
 def blur_cols(src, dst, ch, g, lo_px, hi_px):
     """dst = src (h, w * ch) filtered along each column by g, reflect-101: whole rows at a
     time (contiguous, so the inner loop packs), in row r only at pixels [lo_px[r],
-    hi_px[r]) (the rest 0: where the caller reads nothing)."""
+    hi_px[r]); the rest of dst is left as it was (where the caller reads nothing)."""
     h, wc = src.shape
     k = g.size // 2
     for r in range(h):
-        d = dst[r]
-        for j in range(wc):
-            d[j] = 0.0
         a, b = lo_px[r] * ch, hi_px[r] * ch
         if a >= b:
             continue
-        dv = d[a:b]
+        dv = dst[r, a:b]
+        for j in range(b - a):
+            dv[j] = 0.0
         t = 0
         while t < g.size:  # four taps (rows) a pass, as in blur_rows
             m = min(4, g.size - t)

@@ -72,47 +72,44 @@ _SAMPLE = 1024  # the bracket's sample: its middle +- ~4 binomial sigmas holds t
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def middle(a, n):
-    """The two middle values (lower, upper) of a[:n] (equal when n is odd); reorders a.
+def middle(a, n, spare):
+    """The two middle values (lower, upper) of a[:n] (equal when n is odd); reorders a
+    (below 4 096 values, or where the bracket misses), ``spare`` (>= n values) scratch.
 
     Exact order statistics, found without a quickselect over all n: a bracket [lo, hi]
-    from a sorted strided sample, one pass counting what lies below and inside it (pure
-    reductions, packed), then, when the middle ranks fall inside, a second moving what lies
-    inside to the front of ``a`` (a store per value, none read back) and a quickselect of
-    those few. Where the bracket misses the middle (it cannot for n > ~10 k unless the
-    data are adversarial), the quickselect of all n. Order statistics are values: any
-    exact method gives these same two numbers."""
+    from a strided sample (its two ranks selected, not the sample sorted), one pass
+    counting what lies below it while it copies what lies inside to the front of
+    ``spare`` (a store per value, none read back; packed), then a quickselect of those
+    few. Where the bracket misses the middle (it cannot for n > ~10 k unless the data are
+    adversarial), the quickselect of all n. Order statistics are values: any exact method
+    gives these same two numbers."""
     if n < 4 * _SAMPLE:
         return _middle_select(a, n)
     step = n // _SAMPLE
     sample = np.empty(_SAMPLE)
     for i in range(_SAMPLE):
         sample[i] = a[i * step]
-    sample.sort()
     half = _SAMPLE // 2
     reach = 4 * int(np.sqrt(_SAMPLE)) // 2  # ~4 sigmas of the sample's middle rank
-    lo, hi = sample[half - reach], sample[half + reach]
+    hi = select(sample, _SAMPLE, half + reach)  # then sample[:half + reach] <= hi
+    lo = select(sample, half + reach, half - reach)
     k = n // 2
     below, inside = 0, 0
     for i in range(n):
         v = a[i]
         below += v < lo
+        spare[inside] = v  # kept (counted) only when inside: j <= i, within spare
         inside += (v >= lo) & (v <= hi)
     # the middle ranks k - 1 (n even) and k must both fall inside the bracket
     first = k - 1 if n % 2 == 0 else k
     if not (below <= first and k < below + inside):
         return _middle_select(a, n)
-    j = 0
-    for i in range(n):  # compact in place: j <= i, so a[j] has been read already
-        v = a[i]
-        a[j] = v
-        j += (v >= lo) & (v <= hi)
-    upper = select(a, inside, k - below)
+    upper = select(spare, inside, k - below)
     if n % 2 == 1:
         return upper, upper
-    lower = a[0]
+    lower = spare[0]
     for i in range(1, k - below):
-        lower = max(lower, a[i])
+        lower = max(lower, spare[i])
     return lower, upper
 
 
