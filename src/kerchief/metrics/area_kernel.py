@@ -306,19 +306,20 @@ def covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, grid,
         while b > a and not _clip01(crow[b - 1]) > 0:
             b -= 1
         base = np.uint64(r * bw * 2)
+        # a pixel without coverage adds exactly 0, as skipping it does (the sum is never
+        # -0: no patch is)
         for c in range(a, b):
             cov = _clip01(crow[c])
-            if not cov > 0:
-                continue
+            on = cov > 0
             at = base + np.uint64(2 * c)
             own = grid[at]
-            if grid[at + one] == 0:
+            if on and grid[at + one] == 0:
                 if k <= r < bh - k and k <= c < bw - k:  # every tap inside: no reflection
                     sv, sw, kept = _around_kept(grid, bw, r, c, g, sums, done, order, kept)
                 else:
                     sv, sw = _around_reflected(grid, bh, bw, r, c, g)
                 own = sv / max(sw, 1e-3) if sw > 1e-3 else mean_patch
-            total += cov * own
+            total += cov * own if on else 0.0
     for i in range(n):
         at = np.uint64(((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2)
         grid[at] = 0.0
