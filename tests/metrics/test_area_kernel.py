@@ -1,6 +1,7 @@
 """The compiled area and soft-edge paths against their NumPy references: twin frames at
 640x480 (registered, segmented as process does), the real D435 recording, and analytic
-discs with holes, flying pixels and tiny masks."""
+discs with holes, flying pixels and tiny masks; the compiled path's own shortcuts (loose
+boxes, scratch a larger frame left, NumPy's mean) change nothing, bit for bit."""
 
 from __future__ import annotations
 
@@ -146,3 +147,79 @@ def test_depth_types_and_scales_equal_the_reference():
         _same(mask, d, FX, FY, 0.25, 320.0, 240.0, None)
     got = _same(mask, units, FX, FY, 1e-50, 320.0, 240.0, None)
     assert got.valid_px == 0
+
+
+def _disc_case(rng, radius, z0, tilt, shift=(0, 0)):
+    """A tilted disc (moved by ``shift`` px, so it may leave the image) with holes and
+    flying pixels, and a coverage that spills 1-2 px past its edge."""
+    from test_metrics_area import FX, FY, render_tilted_disc
+
+    mask, depth = render_tilted_disc(radius, z0, tilt)
+    mask, depth = np.roll(mask, shift, (0, 1)), np.roll(depth, shift, (0, 1))
+    ys, xs = np.nonzero(mask)
+    pick = rng.permutation(ys.size)[: ys.size // 20]
+    depth[ys[pick[::2]], xs[pick[::2]]] = np.nan
+    depth[ys[pick[1::2]], xs[pick[1::2]]] *= 1.3
+    grown = cv2_dilate(mask, 2)
+    cov = np.where(mask, 1.0, np.where(grown, rng.uniform(0.0, 0.8, mask.shape), 0.0))
+    return mask, depth, cov.astype(np.float32), FX, FY
+
+
+def cv2_dilate(mask, px):
+    import cv2
+
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2)
+    return cv2.dilate(mask.astype(np.uint8), kernel) > 0
+
+
+def test_a_loose_coverage_box_changes_nothing():
+    """Any box that holds the coverage gives the sum the tight box gives, bit for bit: the
+    whole image, the mask's box grown by 19 px (as the soft edge hands over), cut at the
+    image's edges, for a cloth in the middle and one cut by the top-left corner (where
+    the Gaussian of a pixel without a patch reflects)."""
+    from kerchief.metrics.kernel_common import bbox
+
+    rng = np.random.default_rng(21)
+    for shift in ((0, 0), (-200, -260), (190, 250)):
+        mask, depth, cov, fx, fy = _disc_case(rng, 0.2, 0.7, 0.4, shift)
+        h, w = mask.shape
+        r0, r1, c0, c1 = bbox(mask.view(np.uint8))
+        tight = bbox((cov > 0).view(np.uint8))
+        grown = (max(r0 - 19, 0), min(r1 + 19, h), max(c0 - 19, 0), min(c1 + 19, w))
+        ref = _same(mask, depth, fx, fy, 0.001, 320.0, 240.0, cov)
+        for box in (None, tight, grown, (0, h, 0, w)):
+            got = pinhole_area(mask, depth, fx, fy, cx=320.0, cy=240.0, coverage=cov,
+                               coverage_box=box)  # fmt: skip
+            first = pinhole_area(mask, depth, fx, fy, cx=320.0, cy=240.0, coverage=cov)
+            assert got == first, (shift, box)
+        assert ref.mask_px == mask.sum()
+
+
+def test_scratch_a_larger_frame_left_changes_nothing():
+    """The thread's scratch arrays keep what the last frame wrote (only the parts a frame
+    reads are cleared): poisoned with NaN after a large cloth, a smaller one, one at the
+    image's edge and a tiny one still equal the reference."""
+    from kerchief.metrics import kernel_common
+
+    rng = np.random.default_rng(5)
+    big = _disc_case(rng, 0.25, 0.5, 0.2)
+    _same(big[0], big[1], big[3], big[4], 0.001, 320.0, 240.0, big[2])
+    for name in ("pts", "inv", "work", "grid", "tmp", "patch", "sums", "order", "row_end"):
+        buf = getattr(kernel_common._LOCAL, name)
+        buf[...] = np.nan if buf.dtype.kind == "f" else -(2**40) if buf.dtype.kind == "i" else 1
+    for radius, shift in ((0.08, (0, 0)), (0.2, (-215, 0)), (0.012, (0, 0))):
+        mask, depth, cov, fx, fy = _disc_case(rng, radius, 0.8, 0.5, shift)
+        for coverage in (None, cov):
+            _same(mask, depth, fx, fy, 0.001, 320.0, 240.0, coverage)
+
+
+def test_the_mean_patch_is_numpys_mean_bit_for_bit():
+    """The compiled mean sums as NumPy's pairwise add.reduce does (the per-pixel area
+    without coverage is mask_px times it: the same number as ``np.mean`` gives)."""
+    from kerchief.metrics.kernel_common import pairwise_sum
+
+    rng = np.random.default_rng(8)
+    sizes = [*range(1, 300), 1023, 1024, 1025, 4096, 8191, 8192, 8193, 40_000, 307_200]
+    for n in sizes:
+        x = rng.random(n) * 10.0 ** rng.uniform(-3, 3, n)
+        assert (0.0 + pairwise_sum(x, n)) / n == np.mean(x), n

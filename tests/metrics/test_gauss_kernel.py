@@ -36,3 +36,25 @@ def test_row_pass_equals_opencv_where_the_rows_are_partly_empty():
             assert not got[: lo[r] - k].any()
         if hi[r] <= w - 2 * k:
             assert not got[hi[r] + k :].any()
+
+
+def test_column_pass_equals_opencv_within_its_ranges_and_leaves_the_rest():
+    """blur_cols computes row r at pixels [lo, hi) only, with the top and bottom rows'
+    taps reflected, and writes nothing else of its output (the area reads nothing there:
+    the last frame's values may stay)."""
+    from kerchief.metrics.gauss_kernel import blur_cols
+
+    rng = np.random.default_rng(7)
+    g = gaussian_taps(2.0)
+    h, w, ch = 30, 50, 2
+    src = rng.random((h, w, ch))
+    want = cv2.sepFilter2D(src, cv2.CV_64F, np.array([1.0]), g, borderType=cv2.BORDER_REFLECT_101)
+    lo = rng.integers(0, w - 1, h)
+    hi = np.minimum(w, lo + rng.integers(1, 30, h))
+    lo[:3], hi[:3] = (0, 20, 25), (w, 21, 25)  # a whole row, one pixel, none
+    out = np.full((h, w * ch), -7.0)
+    blur_cols(src.reshape(h, w * ch), out, ch, g, lo.astype(np.int64), hi.astype(np.int64))
+    got = out.reshape(h, w, ch)
+    for r in range(h):
+        np.testing.assert_allclose(got[r, lo[r] : hi[r]], want[r, lo[r] : hi[r]], rtol=1e-12)
+        assert (got[r, : lo[r]] == -7.0).all() and (got[r, max(lo[r], hi[r]) :] == -7.0).all()

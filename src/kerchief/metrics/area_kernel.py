@@ -1,22 +1,22 @@
 """The compiled path of :func:`kerchief.metrics.area.pinhole_area` (per-pixel form).
 
 The NumPy reference (``backend="numpy"``) makes ~40 passes over the mask's pixels and
-blurs two grids with OpenCV; here the same arithmetic runs in a few compiled loops over
-the mask's bounding box only, into buffers a thread keeps between frames:
+blurs two grids with OpenCV; here the same arithmetic runs in two compiled calls (NumPy's
+``lstsq`` of the fit's 6x6 between them, as in the reference) over the mask's bounding box
+only, into buffers a thread keeps between frames:
 
-1. one pass over the mask's box: each mask pixel's depth converted as ``depth_to_m``
-   converts it, the valid ones' (row, col, z) stored in raster order (the order of
-   ``np.nonzero``), the 27 sums of the quadratic fit's normal equations in a second,
-   contiguous pass (the 6x6 solve stays NumPy's ``lstsq``, as in the reference);
-2. the fit's residuals, their median and the inverse depth's (from the depth's two middle
-   values: 1/z is monotone), the kept pixels scattered into the (value, weight) grid, its
-   separable Gaussian (OpenCV's kernel and its reflect-101 border), the gradient and each
-   pixel's patch;
-3. the covered patches: only pixels whose coverage is > 0 are visited; one without a patch
-   of its own takes the normalised Gaussian of the patches around it, computed at that
-   pixel alone (13 x 13, the reference's separable order) instead of over the whole box.
+1. :func:`_prepare`: one pass over the mask's box: each mask pixel's depth converted as
+   ``depth_to_m`` converts it, the valid ones' (row, col, z) stored in raster order (the
+   order of ``np.nonzero``) with each box row's end, the 27 sums of the quadratic fit's
+   normal equations in a second, contiguous pass;
+2. :func:`_finish`: the fit's residuals, their median and the inverse depth's (from the
+   depth's two middle values: 1/z is monotone), the kept pixels scattered into the
+   (value, weight) grid, its separable Gaussian (OpenCV's kernel and its reflect-101
+   border) where the cloth is, the gradient and each pixel's patch; their mean (NumPy's
+   pairwise sum); the covered patches (:mod:`kerchief.metrics.covered_kernel`).
 
-tests/metrics/test_area_kernel.py holds it equal to the reference (1e-9 relative).
+tests/metrics/test_area_kernel.py holds it equal to the reference (1e-9 relative); the
+figures are the same bit for bit as the previous version's (the sums in the same order).
 """
 
 from __future__ import annotations
@@ -24,8 +24,15 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from kerchief.metrics.covered_kernel import covered
 from kerchief.metrics.gauss_kernel import blur_cols, blur_rows, gaussian_taps
-from kerchief.metrics.kernel_common import bbox, counted_middle, middle, thread_buffer
+from kerchief.metrics.kernel_common import (
+    bbox,
+    counted_middle,
+    middle,
+    pairwise_sum,
+    thread_buffer,
+)
 
 # monomials 1, u, v, u^2, uv, v^2: where fit_sums keeps the sum of the product of two
 # (20: the count)
@@ -262,181 +269,6 @@ def _smooth_run(grid, smooth, a, b):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, grid, sums, done, order):
-    """sum(coverage x patch) as ``_covered_patches``, over the raster order of the box that
-    holds the coverage (> 0) and the valid pixels; a pixel with coverage but no patch takes
-    the normalised Gaussian of the patches around it (else ``mean_patch``). ``search``
-    (r0, r1, c0, c1): where coverage may be > 0 (0 outside it), its tight box found first
-    when ``tight``. ``extent``: :func:`patches`'. ``grid`` (>= 2 h w) and ``done`` (>= h w)
-    must be all zeros, and are left so; ``sums`` (>= 2 h w), ``order`` (>= h w) scratch.
-
-    The sum visits the same pixels in the same order whatever box holds them, and a
-    Gaussian's taps reflect only at the image's edges (the box is cut there, else it
-    lies 8 px beyond every pixel read), so a loose box gives the same sum bit for bit.
-    A pixel's Gaussian is the column sum of 13 row sums (taps in order); the row sums at
-    a (row, column) are kept for the pixels that share them (~2.5 per sum on a cloth's
-    rim) instead of being summed again for each."""
-    h, w = coverage.shape
-    s0, s1, t0, t1 = search
-    r0, r1, c0, c1 = bbox(coverage[s0:s1, t0:t1]) if tight else (s0 - s0, s1 - s0, t0 - t0, t1 - t0)
-    if r1 <= r0 or c1 <= c0:  # no coverage: the valid pixels' box alone
-        r0, r1, c0, c1 = h, 0, w, 0
-    else:
-        r0, r1, c0, c1 = r0 + s0, r1 + s0, c0 + t0, c1 + t0
-    r1, c1 = r1 - 1, c1 - 1
-    r0, r1 = min(r0, int(pts[0, 0])), max(r1, int(pts[0, n - 1]))
-    c0, c1 = min(c0, extent[1]), max(c1, extent[2])
-    r0, c0 = max(r0 - 8, 0), max(c0 - 8, 0)
-    r1, c1 = min(r1 + 9, h), min(c1 + 9, w)
-    bh, bw = r1 - r0, c1 - c0
-    # grid is all zeros on entry (allocated so, and cleared below): writing the patches
-    # and clearing them after costs 2n stores, not the box's 2 bh bw (a 1.2 MB fill)
-    one = np.uint64(1)  # unsigned indices: no negative-index wrap-around code
-    for i in range(n):
-        at = np.uint64(((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2)
-        grid[at] = patch[i]
-        grid[at + one] = 1.0
-    k = g.size // 2
-    total, kept = 0.0, 0
-    for r in range(bh):
-        crow = coverage[r0 + r, c0:c1]
-        a, b = 0, bw  # the row's first and last pixel with coverage
-        while a < b and not _clip01(crow[a]) > 0:
-            a += 1
-        while b > a and not _clip01(crow[b - 1]) > 0:
-            b -= 1
-        base = np.uint64(r * bw * 2)
-        # a pixel without coverage adds exactly 0, as skipping it does (the sum is never
-        # -0: no patch is)
-        for c in range(a, b):
-            cov = _clip01(crow[c])
-            on = cov > 0
-            at = base + np.uint64(2 * c)
-            own = grid[at]
-            if on and grid[at + one] == 0:
-                if k <= r < bh - k and k <= c < bw - k:  # every tap inside: no reflection
-                    sv, sw, kept = _around_kept(grid, bw, r, c, g, sums, done, order, kept)
-                else:
-                    sv, sw = _around_reflected(grid, bh, bw, r, c, g)
-                own = sv / max(sw, 1e-3) if sw > 1e-3 else mean_patch
-            total += cov * own if on else 0.0
-    for i in range(n):
-        at = np.uint64(((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2)
-        grid[at] = 0.0
-        grid[at + one] = 0.0
-    for i in range(kept):
-        done[order[i]] = 0
-    return total
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _clip01(x):
-    return min(max(np.float64(x), 0.0), 1.0)
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _around_kept(grid, bw, r, c, g, sums, done, order, kept):
-    """The separable Gaussian's (value, weight) sums at (r, c), every tap inside the grid:
-    each row's 13 taps read as one contiguous run of (value, weight) pairs, its two sums
-    kept in ``sums`` (``done``, listed in ``order[:kept]``) for the next pixel that needs
-    them. Returns (value, weight, kept)."""
-    k = g.size // 2
-    sv, sw = 0.0, 0.0
-    for a in range(g.size):
-        at = (r + a - k) * bw + c
-        if not done[at]:
-            row = grid[(at - k) * 2 : (at + k + 1) * 2]
-            hv, hw_ = 0.0, 0.0
-            for b in range(g.size):
-                hv += g[b] * row[2 * b]
-                hw_ += g[b] * row[2 * b + 1]
-            sums[2 * at], sums[2 * at + 1] = hv, hw_
-            done[at] = 1
-            order[kept] = at
-            kept += 1
-        sv += g[a] * sums[2 * at]
-        sw += g[a] * sums[2 * at + 1]
-    return sv, sw, kept
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _around_reflected(grid, bh, bw, r, c, g):
-    """As :func:`_around_kept` (nothing kept), reflect-101 at the grid's edges (the
-    image's)."""
-    k = g.size // 2
-    sv, sw = 0.0, 0.0
-    for a in range(g.size):
-        p = r + a - k
-        while p < 0 or p >= bh:
-            p = -p if p < 0 else 2 * bh - 2 - p
-        hv, hw_ = 0.0, 0.0
-        for b in range(g.size):
-            q = c + b - k
-            while q < 0 or q >= bw:
-                q = -q if q < 0 else 2 * bw - 2 - q
-            hv += g[b] * grid[(p * bw + q) * 2]
-            hw_ += g[b] * grid[(p * bw + q) * 2 + 1]
-        sv += g[a] * hv
-        sw += g[a] * hw_
-    return sv, sw
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _pairwise_sum(a, n):
-    """sum(a[:n]) as NumPy's float64 add.reduce sums it (halves split at a multiple of 8
-    down to blocks of at most 128, each in eight interleaved sums): the number ``np.mean``
-    gives, bit for bit. The halving runs on an explicit stack (a cached recursive Numba
-    function crashes when it is loaded back)."""
-    lo_at, n_at = np.empty(64, np.int64), np.empty(64, np.int64)
-    left, has_left = np.empty(64), np.zeros(64, np.bool_)
-    lo_at[0], n_at[0], top = 0, n, 0
-    while True:
-        lo, m = lo_at[top], n_at[top]
-        if m > 128:  # descend into the left half
-            half = m // 2
-            half -= half % 8
-            top += 1
-            lo_at[top], n_at[top], has_left[top] = lo, half, False
-            continue
-        v = _block_sum(a, lo, m)
-        while True:  # hand the value up: a left half waits for its right one
-            if top == 0:
-                return v
-            top -= 1
-            if not has_left[top]:
-                left[top], has_left[top] = v, True
-                half = n_at[top] // 2
-                half -= half % 8
-                top += 1
-                lo_at[top], n_at[top], has_left[top] = lo_at[top - 1] + half, n_at[top - 1] - half, False
-                break
-            v = left[top] + v
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _block_sum(a, lo, n):
-    """NumPy's pairwise sum of one block (n <= 128)."""
-    if n < 8:
-        res = 0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = lo + 8
-    end = lo + n - n % 8
-    while i < end:
-        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
-        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < lo + n:
-        res += a[i]
-        i += 1
-    return res
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _prepare(mask, depth, scaled, scale32, box, pts, row_end, counted, counts, work, cx, cy,
              min_fit, inv, normal, rhs):  # fmt: skip
     """:func:`gather`, the median depth's middle values, the valid pixels' columns and, with
@@ -471,7 +303,7 @@ def _finish(pts, n, row_end, extent, inv, coef, cx, cy, s, flying_rel, min_fit, 
                 work, keep, grid, tmp, zlo, zhi)  # fmt: skip
     else:
         _plain(pts, n, patch)
-    mean_patch = (0.0 + _pairwise_sum(patch, n)) / n
+    mean_patch = (0.0 + pairwise_sum(patch, n)) / n
     if coverage is None:
         return mean_patch, np.nan
     weighted = covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, cgrid,

@@ -1,6 +1,6 @@
 """Small compiled helpers the measuring and segmenting kernels share: a thread's grow-only
-scratch arrays, the box of a mask, an in-place quickselect for medians and the middle of
-counted integers."""
+scratch arrays, the box of a mask, an in-place quickselect for medians, the middle of
+counted integers and NumPy's own float64 sum."""
 
 from __future__ import annotations
 
@@ -155,3 +155,59 @@ def bbox(image):
             hi -= 1
         r0, r1, c0, c1 = min(r0, r), r + 1, min(c0, lo), max(c1, hi + 1)
     return (r0, r1, c0, c1) if r1 > 0 else (0, 0, 0, 0)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def pairwise_sum(a, n):
+    """sum(a[:n]) as NumPy's float64 add.reduce sums it (halves split at a multiple of 8
+    down to blocks of at most 128, each in eight interleaved sums): the number ``np.mean``
+    gives, bit for bit. The halving runs on an explicit stack (a cached recursive Numba
+    function crashes when it is loaded back)."""
+    lo_at, n_at = np.empty(64, np.int64), np.empty(64, np.int64)
+    left, has_left = np.empty(64), np.zeros(64, np.bool_)
+    lo_at[0], n_at[0], top = 0, n, 0
+    while True:
+        lo, m = lo_at[top], n_at[top]
+        if m > 128:  # descend into the left half
+            half = m // 2
+            half -= half % 8
+            top += 1
+            lo_at[top], n_at[top], has_left[top] = lo, half, False
+            continue
+        v = _block_sum(a, lo, m)
+        while True:  # hand the value up: a left half waits for its right one
+            if top == 0:
+                return v
+            top -= 1
+            if not has_left[top]:
+                left[top], has_left[top] = v, True
+                half = n_at[top] // 2
+                half -= half % 8
+                lo, m = lo_at[top] + half, n_at[top] - half
+                top += 1
+                lo_at[top], n_at[top], has_left[top] = lo, m, False
+                break
+            v = left[top] + v
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _block_sum(a, lo, n):
+    """NumPy's pairwise sum of one block (n <= 128)."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = lo + 8
+    end = lo + n - n % 8
+    while i < end:
+        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
+        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < lo + n:
+        res += a[i]
+        i += 1
+    return res
