@@ -296,7 +296,7 @@ def _prepare(mask, depth, scaled, scale32, box, pts, row_end, counted, counts, w
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _finish(pts, n, row_end, extent, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, work,
-            keep, grid, tmp, zlo, zhi, coverage, search, tight, cgrid, sums, done, order):  # fmt: skip
+            keep, grid, tmp, zlo, zhi, coverage, search, tight, cgrid):  # fmt: skip
     """The patches, their mean and, with ``coverage``, sum(coverage x patch) (else NaN)."""
     if n >= min_fit:
         patches(pts, n, row_end, extent, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch,
@@ -306,8 +306,7 @@ def _finish(pts, n, row_end, extent, inv, coef, cx, cy, s, flying_rel, min_fit, 
     mean_patch = (0.0 + pairwise_sum(patch, n)) / n
     if coverage is None:
         return mean_patch, np.nan
-    weighted = covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, cgrid,
-                       sums, done, order)  # fmt: skip
+    weighted = covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, cgrid)
     return mean_patch, weighted
 
 
@@ -354,8 +353,5 @@ def per_pixel(
         pts, n, row_end, extent, inv, coef, cx, cy, s, flying_rel, min_fit,
         gaussian_taps(sigma_px), patch, work, keep, grid, tmp, zlo, zhi, *cover,
         thread_buffer("cgrid", 2 * h * w, np.float64, zero=True),  # covered keeps it zero
-        thread_buffer("sums", 2 * h * w, np.float64),
-        thread_buffer("done", h * w, np.uint8, zero=True),  # covered keeps it zero
-        thread_buffer("order", h * w, np.int64),
     )  # fmt: skip
     return mask_px, n, median_m, mean_patch, None if coverage is None else float(weighted)

@@ -13,20 +13,22 @@ from kerchief.metrics.kernel_common import bbox
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, grid, sums, done, order):
+def covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, grid):
     """sum(coverage x patch) as ``_covered_patches``, over the raster order of the box that
     holds the coverage (> 0) and the valid pixels; a pixel with coverage but no patch takes
     the normalised Gaussian of the patches around it (else ``mean_patch``). ``search``
     (r0, r1, c0, c1): where coverage may be > 0 (0 outside it), its tight box found first
-    when ``tight``. ``extent``: :func:`patches`'. ``grid`` (>= 2 h w) and ``done`` (>= h w)
-    must be all zeros, and are left so; ``sums`` (>= 2 h w), ``order`` (>= h w) scratch.
+    when ``tight``. ``extent``: :func:`patches`'. ``grid`` (>= 2 h w) must be all zeros,
+    and is left so.
 
     The sum visits the same pixels in the same order whatever box holds them, and a
     Gaussian's taps reflect only at the image's edges (the box is cut there, else it
     lies 8 px beyond every pixel read), so a loose box gives the same sum bit for bit.
     A pixel's Gaussian is the column sum of 13 row sums (taps in order); the row sums at
     a (row, column) are kept for the pixels that share them (~2.5 per sum on a cloth's
-    rim) instead of being summed again for each."""
+    rim) instead of being summed again for each, in a ring of the 13 rows the current
+    row's pixels read (a few tens of kB: an array over the whole box, touched here and
+    there, missed the cache on most reads)."""
     h, w = coverage.shape
     s0, s1, t0, t1 = search
     r0, r1, c0, c1 = bbox(coverage[s0:s1, t0:t1]) if tight else (s0 - s0, s1 - s0, t0 - t0, t1 - t0)
@@ -48,8 +50,10 @@ def covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, grid,
         grid[at] = patch[i]
         grid[at + one] = 1.0
     k = g.size // 2
-    total, kept = 0.0, 0
+    total = 0.0
+    sums, done = np.empty((g.size, 2 * bw)), np.zeros((g.size, bw), np.bool_)
     for r in range(bh):
+        done[(r + k) % g.size] = False  # the ring's slot for row r + k held row r - k - 1
         crow = coverage[r0 + r, c0:c1]
         a, b = 0, bw  # the row's first and last pixel with coverage
         while a < b and not _clip01(crow[a]) > 0:
@@ -66,7 +70,7 @@ def covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, grid,
             own = grid[at]
             if on and grid[at + one] == 0:
                 if k <= r < bh - k and k <= c < bw - k:  # every tap inside: no reflection
-                    sv, sw, kept = _around_kept(grid, bw, r, c, g, sums, done, order, kept)
+                    sv, sw = _around_kept(grid, bw, r, c, g, sums, done)
                 else:
                     sv, sw = _around_reflected(grid, bh, bw, r, c, g)
                 own = sv / max(sw, 1e-3) if sw > 1e-3 else mean_patch
@@ -75,8 +79,6 @@ def covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, grid,
         at = np.uint64(((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2)
         grid[at] = 0.0
         grid[at + one] = 0.0
-    for i in range(kept):
-        done[order[i]] = 0
     return total
 
 
@@ -86,28 +88,27 @@ def _clip01(x):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _around_kept(grid, bw, r, c, g, sums, done, order, kept):
+def _around_kept(grid, bw, r, c, g, sums, done):
     """The separable Gaussian's (value, weight) sums at (r, c), every tap inside the grid:
     each row's 13 taps read as one contiguous run of (value, weight) pairs, its two sums
-    kept in ``sums`` (``done``, listed in ``order[:kept]``) for the next pixel that needs
-    them. Returns (value, weight, kept)."""
+    kept in the ring ``sums`` (slot: the row modulo 13; ``done``) for the next pixel that
+    needs them."""
     k = g.size // 2
     sv, sw = 0.0, 0.0
     for a in range(g.size):
-        at = (r + a - k) * bw + c
-        if not done[at]:
-            row = grid[(at - k) * 2 : (at + k + 1) * 2]
+        p = r + a - k
+        slot = p % g.size
+        if not done[slot, c]:
+            row = grid[(p * bw + c - k) * 2 : (p * bw + c + k + 1) * 2]
             hv, hw_ = 0.0, 0.0
             for b in range(g.size):
                 hv += g[b] * row[2 * b]
                 hw_ += g[b] * row[2 * b + 1]
-            sums[2 * at], sums[2 * at + 1] = hv, hw_
-            done[at] = 1
-            order[kept] = at
-            kept += 1
-        sv += g[a] * sums[2 * at]
-        sw += g[a] * sums[2 * at + 1]
-    return sv, sw, kept
+            sums[slot, 2 * c], sums[slot, 2 * c + 1] = hv, hw_
+            done[slot, c] = True
+        sv += g[a] * sums[slot, 2 * c]
+        sw += g[a] * sums[slot, 2 * c + 1]
+    return sv, sw
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
