@@ -204,7 +204,7 @@ def test_scratch_a_larger_frame_left_changes_nothing():
     rng = np.random.default_rng(5)
     big = _disc_case(rng, 0.25, 0.5, 0.2)
     _same(big[0], big[1], big[3], big[4], 0.001, 320.0, 240.0, big[2])
-    for name in ("pts", "inv", "work", "grid", "tmp", "patch", "sums", "order", "row_end"):
+    for name in ("pts", "inv", "work", "grid", "tmp", "patch", "row_end"):
         buf = getattr(kernel_common._LOCAL, name)
         buf[...] = np.nan if buf.dtype.kind == "f" else -(2**40) if buf.dtype.kind == "i" else 1
     for radius, shift in ((0.08, (0, 0)), (0.2, (-215, 0)), (0.012, (0, 0))):
