@@ -1,22 +1,22 @@
 """The compiled path of :func:`kerchief.metrics.area.pinhole_area` (per-pixel form).
 
 The NumPy reference (``backend="numpy"``) makes ~40 passes over the mask's pixels and
-blurs two grids with OpenCV; here the same arithmetic runs in a few compiled loops over
-the mask's bounding box only, into buffers a thread keeps between frames:
+blurs two grids with OpenCV; here the same arithmetic runs in two compiled calls (NumPy's
+``lstsq`` of the fit's 6x6 between them, as in the reference) over the mask's bounding box
+only, into buffers a thread keeps between frames:
 
-1. one pass over the mask's box: each mask pixel's depth converted as ``depth_to_m``
-   converts it, the valid ones' (row, col, z) stored in raster order (the order of
-   ``np.nonzero``), the 27 sums of the quadratic fit's normal equations in a second,
-   contiguous pass (the 6x6 solve stays NumPy's ``lstsq``, as in the reference);
-2. the fit's residuals, their median and the inverse depth's (from the depth's two middle
-   values: 1/z is monotone), the kept pixels scattered into the (value, weight) grid, its
-   separable Gaussian (OpenCV's kernel and its reflect-101 border), the gradient and each
-   pixel's patch;
-3. the covered patches: only pixels whose coverage is > 0 are visited; one without a patch
-   of its own takes the normalised Gaussian of the patches around it, computed at that
-   pixel alone (13 x 13, the reference's separable order) instead of over the whole box.
+1. :func:`_prepare`: one pass over the mask's box: each mask pixel's depth converted as
+   ``depth_to_m`` converts it, the valid ones' (row, col, z) stored in raster order (the
+   order of ``np.nonzero``) with each box row's end, the 27 sums of the quadratic fit's
+   normal equations in a second, contiguous pass;
+2. :func:`_finish`: the fit's residuals, their median and the inverse depth's (from the
+   depth's two middle values: 1/z is monotone), the kept pixels scattered into the
+   (value, weight) grid, its separable Gaussian (OpenCV's kernel and its reflect-101
+   border) where the cloth is, the gradient and each pixel's patch; their mean (NumPy's
+   pairwise sum); the covered patches (:mod:`kerchief.metrics.covered_kernel`).
 
-tests/metrics/test_area_kernel.py holds it equal to the reference (1e-9 relative).
+tests/metrics/test_area_kernel.py holds it equal to the reference (1e-9 relative); the
+figures are the same bit for bit as the previous version's (the sums in the same order).
 """
 
 from __future__ import annotations
@@ -24,8 +24,15 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from kerchief.metrics.covered_kernel import covered
 from kerchief.metrics.gauss_kernel import blur_cols, blur_rows, gaussian_taps
-from kerchief.metrics.kernel_common import bbox, counted_middle, middle, thread_buffer
+from kerchief.metrics.kernel_common import (
+    bbox,
+    counted_middle,
+    middle,
+    pairwise_sum,
+    thread_buffer,
+)
 
 # monomials 1, u, v, u^2, uv, v^2: where fit_sums keeps the sum of the product of two
 # (20: the count)
@@ -34,13 +41,14 @@ _NORMAL_AT = np.array([[20, 0, 1, 2, 3, 4], [0, 2, 3, 5, 6, 7], [1, 3, 4, 6, 7, 
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, counted, counts):
+def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, row_end, counted, counts):
     """Mask pixels of the box [r0, r1) x [c0, c1) with valid depth -> pts[0..2, :n] (row,
-    col, z in m, float64 of the float32 ``depth_to_m`` gives). Returns (mask_px, n, zlo,
-    zhi): with ``counted`` (depth of at most 16 bits) the two middle values of those z,
-    from the depth units counted in ``counts`` (4, 65536) int64, zero and left zero (four
-    histograms in turn: equal neighbours do not wait on each other's increment); the
-    conversion is monotone, so they are the middle z; else NaN (found by the caller).
+    col, z in m, float64 of the float32 ``depth_to_m`` gives), row_end[q] the count of them
+    through box row r0 + q. Returns (mask_px, n, zlo, zhi): with ``counted`` (depth of at
+    most 16 bits) the two middle values of those z, from the depth units counted in
+    ``counts`` (4, 65536) int64, zero and left zero (four histograms in turn: equal
+    neighbours do not wait on each other's increment); the conversion is monotone, so they
+    are the middle z; else NaN (found by the caller).
     """
     mask_px, n, lo_d, hi_d = 0, 0, 65536, 0
     # unsigned indices: no negative-index wrap-around code in the loop
@@ -64,6 +72,7 @@ def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, counted, counts):
                         d = np.int64(raw)
                         counts[c & three, d] += 1
                         lo_d, hi_d = min(lo_d, d), max(hi_d, d)
+        row_end[r - np.uint64(r0)] = un
     n = np.int64(un)
     if not counted:
         return mask_px, n, np.nan, np.nan
@@ -78,6 +87,19 @@ def gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, counted, counts):
     if scaled:
         zlo, zhi = zlo * scale32, zhi * scale32
     return mask_px, n, np.float64(zlo), np.float64(zhi)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def col_extent(pts, row_end, rows):
+    """(first, last) column of the valid pixels: each box row's first and last one (raster
+    order), not a pass over all of them."""
+    cmin, cmax, start = 1 << 30, -1, 0
+    for q in range(rows):
+        end = row_end[q]
+        if end > start:
+            cmin, cmax = min(cmin, int(pts[1, start])), max(cmax, int(pts[1, end - 1]))
+        start = end
+    return cmin, cmax
 
 
 # reassoc: the 20 sums may be reordered (packed lanes); they agree with the reference to 1e-13
@@ -124,11 +146,11 @@ def fit_sums(pts, n, cx, cy, s, inv, normal, rhs):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def patches(
-    pts, n, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch, work, keep, grid, tmp, zlo, zhi
-):
+def patches(pts, n, row_end, extent, inv, fit_coef, cx, cy, s, flying_rel, min_fit, g, patch,
+            work, keep, grid, tmp, zlo, zhi):  # fmt: skip
     """Each valid pixel's projected patch (``_projected_z2``) into patch[:n]; 1 if the fit
-    ran, 0 for the plain Z^2. ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px;
+    ran, 0 for the plain Z^2. ``row_end``: :func:`gather`'s, ``extent`` (box rows, first
+    and last valid column); ``work``, ``keep`` (>= n) scratch; grid, tmp >= 2 x grid px;
     zlo, zhi the two middle depths (the median's, found once by the caller).
     Until the patches are written, patch[i] holds the fit at pixel i."""
     if n < min_fit:
@@ -142,19 +164,22 @@ def patches(
         fit = a0 + a1 * u + a2 * v + a3 * (u * u) + a4 * (u * v) + a5 * (v * v)
         patch[i] = fit
         work[i] = abs(inv[i] - fit)
-    lo, hi = middle(work, n)
+    lo, hi = middle(work, n, tmp)  # tmp: free until the blur
     med_res = hi if lo == hi else (lo + hi) / 2.0
     # 1/z reverses the order: the depth's middle values are 1/z's
     med_inv = 1.0 / zhi if n % 2 == 1 else (1.0 / zhi + 1.0 / zlo) / 2.0
     sigma = max(1.4826 * med_res, flying_rel / 3 * med_inv)
-    rmin, rmax, cmin, cmax = pts[0, 0], pts[0, n - 1], pts[1, 0], pts[1, 0]
-    for i in range(n):
-        cmin = min(cmin, pts[1, i])
-        cmax = max(cmax, pts[1, i])
-    gr0, gc0 = int(rmin) - 3, int(cmin) - 3
-    gh, gw = int(rmax) - gr0 + 4, int(cmax) - gc0 + 4
-    for j in range(gh * gw * 2):
-        grid[j] = 0.0
+    rows, cmin, cmax = extent
+    gr0, gc0 = int(pts[0, 0]) - 3, cmin - 3
+    gh, gw = int(pts[0, n - 1]) - gr0 + 4, cmax - gc0 + 4
+    lo, hi = _row_spans(pts, row_end, rows, gr0, gc0, gh, gw)
+    # the row pass reads a row within 2k px of its valid pixels only: 0 there, the rest
+    # of the grid as the last frame left it
+    reach = g.size - 1
+    for r in range(gh):
+        if lo[r] < hi[r]:
+            a, b = max(0, lo[r] - reach) * 2, min(gw, hi[r] + reach) * 2
+            grid[r * gw * 2 + a : r * gw * 2 + b] = 0.0
     kept, limit = 0, 3.0 * sigma
     for i in range(n):  # branch-free: each pixel's place is written once (the grid is 0)
         k_i = abs(inv[i] - patch[i]) <= limit
@@ -169,13 +194,6 @@ def patches(
     g2, t2 = grid[: gh * gw * 2].reshape(gh, gw * 2), tmp[: gh * gw * 2].reshape(gh, gw * 2)
     # the Gaussian only where the cloth is: each grid row's valid pixels span [lo, hi)
     # (its input is 0 elsewhere); read below at valid pixels and their 4 neighbours only
-    # the pixels are in raster order: a row's last one ends it, its first one starts it
-    # (stores only: no load waits on the store before it)
-    lo, hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
-    for i in range(n):
-        hi[np.uint64(int(pts[0, i]) - gr0)] = int(pts[1, i]) - gc0 + 1
-    for i in range(n - 1, -1, -1):
-        lo[np.uint64(int(pts[0, i]) - gr0)] = int(pts[1, i]) - gc0
     need_lo, need_hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
     for r in range(gh):
         for q in range(max(0, r - 1), min(gh, r + 2)):
@@ -191,6 +209,21 @@ def patches(
         _smooth_run(grid, smooth, r * gw + need_lo[r], r * gw + need_hi[r])
     _final_patches(pts, n, keep, grid, smooth, gr0, gc0, gw, cx, cy, patch)
     return 1
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _row_spans(pts, row_end, rows, gr0, gc0, gh, gw):
+    """(lo, hi): each grid row's valid pixels span grid columns [lo, hi) (lo >= hi: none),
+    from each box row's first and last valid pixel (raster order)."""
+    lo, hi = np.full(gh, gw, np.int64), np.zeros(gh, np.int64)
+    start = 0
+    for q in range(rows):
+        end = row_end[q]
+        if end > start:
+            at = np.uint64(int(pts[0, start]) - gr0)
+            lo[at], hi[at] = int(pts[1, start]) - gc0, int(pts[1, end - 1]) - gc0 + 1
+        start = end
+    return lo, hi
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -236,94 +269,45 @@ def _smooth_run(grid, smooth, a, b):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def covered(coverage, search, pts, n, patch, mean_patch, g, grid):
-    """sum(coverage x patch) as ``_covered_patches``: the coverage's box (> 0) with the
-    valid pixels', 8 px more, cut to the image; a pixel with coverage but no patch takes
-    the normalised Gaussian of the patches around it (else ``mean_patch``). ``search``
-    (r0, r1, c0, c1): where coverage may be > 0 (0 outside it; the whole image will do).
-    ``grid`` (>= 2 h w) must be all zeros, and is left so."""
-    h, w = coverage.shape
-    s0, s1, t0, t1 = search
-    r0, r1, c0, c1 = bbox(coverage[s0:s1, t0:t1])
-    if r1 == 0:  # no coverage: the valid pixels' box alone
-        r0, r1, c0, c1 = h, 0, w, 0
-    else:
-        r0, r1, c0, c1 = r0 + s0, r1 + s0, c0 + t0, c1 + t0
-    r1, c1 = r1 - 1, c1 - 1
-    r0, r1 = min(r0, int(pts[0, 0])), max(r1, int(pts[0, n - 1]))
-    for i in range(n):
-        c0, c1 = min(c0, int(pts[1, i])), max(c1, int(pts[1, i]))
-    r0, c0 = max(r0 - 8, 0), max(c0 - 8, 0)
-    r1, c1 = min(r1 + 9, h), min(c1 + 9, w)
-    bh, bw = r1 - r0, c1 - c0
-    # grid is all zeros on entry (allocated so, and cleared below): writing the patches
-    # and clearing them after costs 2n stores, not the box's 2 bh bw (a 1.2 MB fill)
-    one = np.uint64(1)  # unsigned indices: no negative-index wrap-around code
-    for i in range(n):
-        at = np.uint64(((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2)
-        grid[at] = patch[i]
-        grid[at + one] = 1.0
-    k = g.size // 2
-    total = 0.0
-    for r in range(bh):
-        crow = coverage[r0 + r, c0:c1]
-        base = np.uint64(r * bw * 2)
-        for c in range(bw):
-            cov = min(max(np.float64(crow[c]), 0.0), 1.0)
-            if not cov > 0:
-                continue
-            at = base + np.uint64(2 * c)
-            own = grid[at]
-            if grid[at + one] == 0:
-                if k <= r < bh - k and k <= c < bw - k:  # every tap inside: no reflection
-                    sv, sw = _around_inside(grid, bw, r, c, g)
-                else:
-                    sv, sw = _around_reflected(grid, bh, bw, r, c, g)
-                own = sv / max(sw, 1e-3) if sw > 1e-3 else mean_patch
-            total += cov * own
-    for i in range(n):
-        at = np.uint64(((int(pts[0, i]) - r0) * bw + int(pts[1, i]) - c0) * 2)
-        grid[at] = 0.0
-        grid[at + one] = 0.0
-    return total
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _around_inside(grid, bw, r, c, g):
-    """The separable Gaussian's (value, weight) sums at (r, c), every tap inside the grid:
-    each row's 13 taps read as one contiguous run of (value, weight) pairs."""
-    k = g.size // 2
-    sv, sw = 0.0, 0.0
-    for a in range(g.size):
-        row = grid[((r + a - k) * bw + c - k) * 2 : ((r + a - k) * bw + c + k + 1) * 2]
-        hv, hw_ = 0.0, 0.0
-        for b in range(g.size):
-            hv += g[b] * row[2 * b]
-            hw_ += g[b] * row[2 * b + 1]
-        sv += g[a] * hv
-        sw += g[a] * hw_
-    return sv, sw
+def _prepare(mask, depth, scaled, scale32, box, pts, row_end, counted, counts, work, cx, cy,
+             min_fit, inv, normal, rhs):  # fmt: skip
+    """:func:`gather`, the median depth's middle values, the valid pixels' columns and, with
+    enough of them, the fit's normal equations: (mask_px, n, zlo, zhi, s, extent)."""
+    r0, r1, c0, c1 = box
+    mask_px, n, zlo, zhi = gather(mask, depth, scaled, scale32, r0, r1, c0, c1, pts, row_end,
+                                  counted, counts)  # fmt: skip
+    extent = (r1 - r0, 0, 0)
+    if n == 0:
+        return mask_px, n, zlo, zhi, 1.0, extent
+    if not counted:
+        for i in range(n):
+            work[i] = pts[2, i]
+        zlo, zhi = middle(work, n, inv)  # inv: free until fit_sums
+    cmin, cmax = col_extent(pts, row_end, r1 - r0)
+    extent = (r1 - r0, cmin, cmax)
+    # the valid pixels' extremes scale (u, v) to about [-1, 1], as the reference
+    du = max(abs(np.float64(cmin) - cx), abs(np.float64(cmax) - cx))
+    dv = max(abs(pts[0, 0] - cy), abs(pts[0, n - 1] - cy))
+    s = max(max(du, dv), 1.0)
+    if n >= min_fit:
+        fit_sums(pts, n, cx, cy, s, inv, normal, rhs)
+    return mask_px, n, zlo, zhi, s, extent
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _around_reflected(grid, bh, bw, r, c, g):
-    """As :func:`_around_inside`, reflect-101 at the grid's edges (the image's)."""
-    k = g.size // 2
-    sv, sw = 0.0, 0.0
-    for a in range(g.size):
-        p = r + a - k
-        while p < 0 or p >= bh:
-            p = -p if p < 0 else 2 * bh - 2 - p
-        hv, hw_ = 0.0, 0.0
-        for b in range(g.size):
-            q = c + b - k
-            while q < 0 or q >= bw:
-                q = -q if q < 0 else 2 * bw - 2 - q
-            hv += g[b] * grid[(p * bw + q) * 2]
-            hw_ += g[b] * grid[(p * bw + q) * 2 + 1]
-        sv += g[a] * hv
-        sw += g[a] * hw_
-    return sv, sw
+def _finish(pts, n, row_end, extent, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, work,
+            keep, grid, tmp, zlo, zhi, coverage, search, tight, cgrid):  # fmt: skip
+    """The patches, their mean and, with ``coverage``, sum(coverage x patch) (else NaN)."""
+    if n >= min_fit:
+        patches(pts, n, row_end, extent, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch,
+                work, keep, grid, tmp, zlo, zhi)  # fmt: skip
+    else:
+        _plain(pts, n, patch)
+    mean_patch = (0.0 + pairwise_sum(patch, n)) / n
+    if coverage is None:
+        return mean_patch, np.nan
+    weighted = covered(coverage, search, tight, pts, n, extent, patch, mean_patch, g, cgrid)
+    return mean_patch, weighted
 
 
 def per_pixel(
@@ -332,48 +316,42 @@ def per_pixel(
 ):  # fmt: skip
     """(mask_px, valid_px, median z in m, mean patch, sum(coverage x patch) or None), the
     patches in m^2 times fx fy; the reference's figures (``pinhole_area``'s numpy path).
-    ``mask_box``: the mask's bbox when known; ``coverage_box``: where coverage may be > 0."""
+    ``mask_box``: the mask's bbox when known; ``coverage_box``: where coverage may be > 0.
+    Two compiled calls (NumPy's ``lstsq`` of the fit's 6x6 between them) and the thread's
+    scratch buffers."""
     if depth.dtype == np.bool_:
         depth = depth.view(np.uint8)
     scaled = bool(np.issubdtype(depth.dtype, np.integer))
-    r0, r1, c0, c1 = bbox(mask.view(np.uint8)) if mask_box is None else mask_box
-    box_px = (r1 - r0) * (c1 - c0)
+    box = bbox(mask.view(np.uint8)) if mask_box is None else tuple(int(v) for v in mask_box)
+    r0, r1, c0, c1 = box
+    box_px = max((r1 - r0) * (c1 - c0), 1)  # at most this many valid pixels
     pts = thread_buffer("pts", 3 * box_px, np.float64)[: 3 * box_px].reshape(3, box_px)
+    row_end = thread_buffer("row_end", r1 - r0, np.int64)
     counted = depth.dtype in (np.uint8, np.uint16)
     counts = thread_buffer("counts", 4 * 65536 if counted else 4, np.int64, zero=True)
     counts = counts[: counts.size // 4 * 4].reshape(4, -1)
-    mask_px, n, zlo, zhi = gather(mask, depth, scaled, np.float32(depth_scale), r0, r1, c0, c1,
-                                  pts, counted, counts)  # fmt: skip
+    inv, work = thread_buffer("inv", box_px, np.float64), thread_buffer("work", box_px, np.float64)
+    normal, rhs = np.empty((6, 6)), np.empty(6)
+    mask_px, n, zlo, zhi, s, extent = _prepare(
+        mask, depth, scaled, np.float32(depth_scale), box, pts, row_end, counted, counts, work,
+        cx, cy, min_fit, inv, normal, rhs,
+    )  # fmt: skip
     if n == 0:
         return mask_px, 0, float("nan"), float("nan"), None
-    inv, work = thread_buffer("inv", n, np.float64), thread_buffer("work", n, np.float64)
-    if not counted:
-        work[:n] = pts[2, :n]
-        zlo, zhi = middle(work, n)
     median_m = float(zhi if n % 2 == 1 else (zlo + zhi) / 2.0)
-    patch = thread_buffer("patch", n, np.float64)
-    g = gaussian_taps(sigma_px)
-    if n >= min_fit:
-        rows, cols = pts[0, :n], pts[1, :n]  # the valid pixels' extremes, as the reference
-        du = max(abs(float(cols.min()) - cx), abs(float(cols.max()) - cx))
-        dv = max(abs(float(rows[0]) - cy), abs(float(rows[-1]) - cy))
-        s = max(du, dv, 1.0)
-        normal, rhs = np.empty((6, 6)), np.empty(6)
-        fit_sums(pts, n, cx, cy, s, inv, normal, rhs)
-        coef = np.linalg.lstsq(normal, rhs, rcond=None)[0]
-        gh, gw = int(rows[-1] - rows[0]) + 7, int(cols.max() - cols.min()) + 7
-        grid = thread_buffer("grid", 2 * gh * gw, np.float64)
-        tmp = thread_buffer("tmp", 2 * gh * gw, np.float64)
-        keep = thread_buffer("keep", n, np.bool_)
-        scratch = (work, keep, grid, tmp)
-        patches(pts, n, inv, coef, cx, cy, s, flying_rel, min_fit, g, patch, *scratch, zlo, zhi)
-    else:
-        np.multiply(pts[2, :n], pts[2, :n], out=patch[:n])
-    mean_patch = float(np.mean(patch[:n]))
-    if coverage is None:
-        return mask_px, n, median_m, mean_patch, None
+    coef = np.linalg.lstsq(normal, rhs, rcond=None)[0] if n >= min_fit else rhs
+    gh, gw = int(pts[0, n - 1] - pts[0, 0]) + 7, extent[2] - extent[1] + 7
+    grid = thread_buffer("grid", 2 * gh * gw, np.float64)
+    tmp = thread_buffer("tmp", 2 * gh * gw, np.float64)
+    keep, patch = thread_buffer("keep", n, np.bool_), thread_buffer("patch", n, np.float64)
     h, w = mask.shape
-    grid = thread_buffer("cgrid", 2 * h * w, np.float64, zero=True)  # covered keeps it zero
-    search = (0, h, 0, w) if coverage_box is None else tuple(int(v) for v in coverage_box)
-    weighted = covered(coverage, search, pts, n, patch, mean_patch, g, grid)
-    return mask_px, n, median_m, mean_patch, float(weighted)
+    cover = (None, (0, h, 0, w), True)
+    if coverage is not None:
+        search = (0, h, 0, w) if coverage_box is None else tuple(int(v) for v in coverage_box)
+        cover = (coverage, search, coverage_box is None)
+    mean_patch, weighted = _finish(
+        pts, n, row_end, extent, inv, coef, cx, cy, s, flying_rel, min_fit,
+        gaussian_taps(sigma_px), patch, work, keep, grid, tmp, zlo, zhi, *cover,
+        thread_buffer("cgrid", 2 * h * w, np.float64, zero=True),  # covered keeps it zero
+    )  # fmt: skip
+    return mask_px, n, median_m, mean_patch, None if coverage is None else float(weighted)
