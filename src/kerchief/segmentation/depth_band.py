@@ -11,11 +11,13 @@ soft edge's reach (soft_edge.BAND_PX), and rejecting it made the area read low b
 848x480 and 1280x720 (docs/area-accuracy.md). A pixel whose depth is *behind* the band is
 therefore kept where it lies within ``lead_fraction`` of the cloth's reach (its radius in
 pixels, so the same share of the cloth at every resolution) of a pixel the band confirms;
-a pixel in front of the band is never the cloth.
+a pixel in front of the band is never the cloth. :func:`band_limits` is the same band as
+bounds of the depth's own type, for the compiled pass (track_kernel.candidate_words).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -58,3 +60,24 @@ def gate(
         return sure
     away = cv2.distanceTransform((~sure).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     return sure | (lagging & (away <= math.ceil(lead_px)))
+
+
+@functools.cache
+def _integer_top(dtype: np.dtype) -> int:
+    return int(np.iinfo(dtype).max)
+
+
+def band_limits(dtype: np.dtype, ref: float, band_m: float, depth_scale: float):
+    """(lo, hi, behind, float depth) such that lo <= d <= hi is what ``cv2.inRange`` keeps
+    and d > behind what the reference's comparison calls behind, as values of the depth's
+    own type (the compiled test then runs in its narrow lanes): integers for integer depth
+    (inRange rounds its bounds half to even; d > x is d > floor(x); bounds past the type's
+    largest value clipped to it, which keeps the same depths), float32 for float depth."""
+    if dtype.kind in "iu":
+        band = band_m / depth_scale
+        top, kind = _integer_top(dtype), dtype.type
+        lo = min(round(max(1.0, ref - band)), top)  # ref <= top: lo > top cannot happen
+        hi, behind = min(round(ref + band), top), min(math.floor(ref + band), top)
+        return kind(lo), kind(hi), kind(behind), False
+    f32 = np.float32  # float32 depth: the bounds and the comparison in float32
+    return f32(ref - band_m), f32(ref + band_m), f32(ref + band_m), True

@@ -9,7 +9,6 @@ pass in one compiled call, :func:`kerchief.segmentation.region_kernel.window_pas
 
 from __future__ import annotations
 
-import functools
 import math
 import threading
 from typing import Literal
@@ -21,7 +20,7 @@ from kerchief.metrics.kernel_common import bbox, thread_buffer
 from kerchief.segmentation import bitmorph
 from kerchief.segmentation import region_kernel as rk
 from kerchief.segmentation import track_kernel as tk
-from kerchief.segmentation.depth_band import depth_band, gate
+from kerchief.segmentation.depth_band import band_limits, depth_band, gate
 from kerchief.segmentation.region_choice import Regions, Shape, choose, kept_extent
 
 Backend = Literal["numba", "numpy"]
@@ -376,31 +375,10 @@ def _candidate_args(color, depth, win, lut, depth_ref, band, reach_px) -> tuple:
         zero = np.uint16(0)  # the no-depth version is the uint16 one
         depth_arr, dy0, dx0, lo, hi, behind, float_depth = _NO_DEPTH, 0, 0, zero, zero, zero, False
     else:
-        lo, hi, behind, float_depth = _band_limits(depth.dtype, depth_ref, band_m, depth_scale)
+        lo, hi, behind, float_depth = band_limits(depth.dtype, depth_ref, band_m, depth_scale)
         depth_arr, dy0, dx0 = depth, y0, x0
         if float_depth and depth.dtype != np.float32:  # the reference compares float32
             depth_arr, dy0, dx0 = depth[y0:y1, x0:x1].astype(np.float32), 0, 0
     color, depth_arr = np.ascontiguousarray(color), np.ascontiguousarray(depth_arr)
     return (color, y0, x0, lut, depth_arr, dy0, dx0, has_depth, float_depth, lo, hi,
             behind, lead, x1 - x0)  # fmt: skip
-
-
-@functools.cache
-def _integer_top(dtype: np.dtype) -> int:
-    return int(np.iinfo(dtype).max)
-
-
-def _band_limits(dtype: np.dtype, ref: float, band_m: float, depth_scale: float):
-    """(lo, hi, behind, float depth) such that lo <= d <= hi is what ``cv2.inRange`` keeps
-    and d > behind what the reference's comparison calls behind, as values of the depth's
-    own type (the compiled test then runs in its narrow lanes): integers for integer depth
-    (inRange rounds its bounds half to even; d > x is d > floor(x); bounds past the type's
-    largest value clipped to it, which keeps the same depths), float32 for float depth."""
-    if dtype.kind in "iu":
-        band = band_m / depth_scale
-        top, kind = _integer_top(dtype), dtype.type
-        lo = min(round(max(1.0, ref - band)), top)  # ref <= top: lo > top cannot happen
-        hi, behind = min(round(ref + band), top), min(math.floor(ref + band), top)
-        return kind(lo), kind(hi), kind(behind), False
-    f32 = np.float32  # float32 depth: the bounds and the comparison in float32
-    return f32(ref - band_m), f32(ref + band_m), f32(ref + band_m), True
