@@ -102,6 +102,24 @@ def test_the_box_holds_every_covered_pixel():
     assert box == (0, 0, 0, 0) and not got.any()
 
 
+def _band_words(mask):
+    """(band, sure cloth, sure background) as bit-packed rows, by OpenCV's morphology."""
+    from kerchief.segmentation import bitmorph
+    from kerchief.segmentation import soft_edge as se
+
+    m8 = mask.astype(np.uint8)
+
+    def el(px):
+        return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2)
+
+    near, far = el(se.BAND_PX), el(se.BAND_PX + se.SURE_PX)
+    band = (cv2.dilate(m8, near) > 0) & ~(cv2.erode(m8, near) > 0)
+    bg = bitmorph.pack(~(cv2.dilate(m8, far) > 0))
+    if mask.shape[1] % 64:  # the complement's bits past the row's end, as the kernel's
+        bg[:, -1] |= ~((np.uint64(1) << np.uint64(mask.shape[1] % 64)) - np.uint64(1))
+    return bitmorph.pack(band), bitmorph.pack(cv2.erode(m8, far) > 0), bg
+
+
 @pytest.mark.parametrize("width", [64, 100, 129])  # a whole word, a part word, one bit over
 def test_the_kernel_reads_mask_words_up_to_the_row_end(width):
     """band_fractions takes the masks as bit-packed rows: bits past a row's end (the sure
@@ -116,7 +134,7 @@ def test_the_kernel_reads_mask_words_up_to_the_row_end(width):
         np.ascontiguousarray(disc[20:120, 10 : 10 + width]),
         cover[20:120, 10 : 10 + width] > 0.5,
     )
-    band, fg, bg = se._band_words(mask.astype(np.uint8))
+    band, fg, bg = _band_words(mask)
     if width % 64:  # the complement's tail bits are set
         assert (bg[:, -1] >> np.uint64(63)).all()
     outs = []
@@ -129,8 +147,8 @@ def test_the_kernel_reads_mask_words_up_to_the_row_end(width):
         out = mask.astype(np.float32)
         h, w = mask.shape
         planes, acc = np.empty((h, w * CHANNELS), np.uint8), np.empty(2 * w * CHANNELS)
-        band_fractions(img, *words, gaussian_taps(se.COLOUR_SIGMA_PX), se.MIN_CONTRAST, out,
-                       planes, acc)  # fmt: skip
+        band_fractions(img, se._NO_RGBA, *words, gaussian_taps(se.COLOUR_SIGMA_PX),
+                       se.MIN_CONTRAST, out, planes, acc)  # fmt: skip
         outs.append(out)
     ref = se._coverage_numpy(img, mask, (slice(0, mask.shape[0]), slice(0, mask.shape[1])))
     np.testing.assert_array_equal(outs[0], ref)

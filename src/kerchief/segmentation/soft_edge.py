@@ -14,12 +14,14 @@ background look alike (no contrast to read a fraction from).
 
 from __future__ import annotations
 
+import threading
 from typing import Literal
 
 import cv2
 import numpy as np
 
-from kerchief.metrics.kernel_common import bbox
+from kerchief.metrics.gauss_kernel import gaussian_taps
+from kerchief.metrics.kernel_common import bbox, thread_buffer
 from kerchief.segmentation import bitmorph
 
 BAND_PX = 2  # soft band either side of the binary edge
@@ -39,19 +41,8 @@ def _local_mean(img: np.ndarray, where: np.ndarray, k: int) -> np.ndarray:
     return cv2.GaussianBlur(stack, (k, k), COLOUR_SIGMA_PX)
 
 
-def _band_words(m8: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(band, sure cloth, sure background) as bit-packed rows (:mod:`.bitmorph`; bits past
-    a row's end undefined), what the reference's OpenCV dilations and erosions give."""
-    w = m8.shape[1]
-    words = bitmorph.pack(m8)
-    near, far = bitmorph.ellipse(2 * BAND_PX + 1), bitmorph.ellipse(2 * (BAND_PX + SURE_PX) + 1)
-    band = bitmorph.morph(words, w, near, False) & ~bitmorph.morph(words, w, near, True)
-    sure_fg = bitmorph.morph(words, w, far, True)
-    sure_bg = ~bitmorph.morph(words, w, far, False)
-    return band, sure_fg, sure_bg
-
-
 Box = tuple[int, int, int, int]  # rows r0:r1, columns c0:c1 (half-open)
+_LAST_BOX = threading.local()  # each thread's last coverage box, cleared at its next call
 
 
 def edge_coverage(
@@ -64,7 +55,7 @@ def edge_coverage(
     if backend not in ("numba", "numpy"):
         raise ValueError(f"backend must be 'numba' or 'numpy', got {backend!r}")
     if backend == "numba":
-        return edge_coverage_boxed(color, mask)[0]
+        return edge_coverage_boxed(color, mask)[0].copy()
     mask = np.asarray(mask, bool)
     if color is None or color.ndim != 3 or not mask.any():
         return mask.astype(np.float32)
@@ -86,30 +77,52 @@ def edge_coverage_boxed(
 ) -> tuple[np.ndarray, Box]:
     """:func:`edge_coverage` by the compiled path, with the box (r0, r1, c0, c1) outside
     which it is 0: the area reads the coverage there only. ``mask_box``: the mask's own
-    box (:func:`kerchief.metrics.kernel_common.bbox` of it) when the caller has it."""
+    box (:func:`kerchief.metrics.kernel_common.bbox` of it) when the caller has it.
+
+    The image is the calling thread's own, valid until its next call here (a frame's
+    1.2 MB zeroed afresh every call cost more than its coverage's box): copy it to keep
+    it; :func:`edge_coverage` returns a fresh one."""
     mask = np.asarray(mask, bool)
     if mask_box is None:
         mask_box = bbox(mask.view(np.uint8))
     if color is None or color.ndim != 3 or mask_box[1] == mask_box[0]:
         return mask.astype(np.float32), tuple(int(v) for v in mask_box)  # type: ignore[return-value]
-    box = _reach(mask.shape, mask_box)
-    m8 = mask[box].astype(np.uint8)
-    out = np.zeros(mask.shape, np.float32)  # zero outside the box: only the box is written
-    sub = out[box]
-    sub[...] = m8
-    img = color[box] if color.dtype == np.uint8 else color[box].astype(np.float32)
-    band, sure_fg, sure_bg = _band_words(m8)  # read as bit words by the kernel
-    from kerchief.metrics.gauss_kernel import gaussian_taps
-    from kerchief.metrics.kernel_common import thread_buffer
-    from kerchief.segmentation.soft_edge_kernel import CHANNELS, band_fractions
+    from kerchief.segmentation.soft_edge_kernel import CHANNELS, coverage
 
-    bh, bw = m8.shape
+    rows, cols = box = _reach(mask.shape, mask_box)
+    out = _zeroed_output(mask.shape, box)
+    img = color[box] if color.dtype == np.uint8 else color[box].astype(np.float32)
+    bh, bw = rows.stop - rows.start, cols.stop - cols.start
     size = bh * bw * CHANNELS
     planes = thread_buffer(f"soft_edge_{img.dtype}", size, img.dtype)[:size]
     acc = thread_buffer("soft_edge_acc", 2 * bw * CHANNELS, np.float64)
-    band_fractions(img, band, sure_fg, sure_bg, gaussian_taps(COLOUR_SIGMA_PX), MIN_CONTRAST,
-                   sub, planes.reshape(bh, bw * CHANNELS), acc)  # fmt: skip
-    return out, (box[0].start, box[0].stop, box[1].start, box[1].stop)
+    out[box] = mask[box]
+    rgba = _NO_RGBA
+    if img.dtype == np.uint8:  # the planes by whole 32-bit pixels
+        rgba = cv2.cvtColor(img, cv2.COLOR_RGB2RGBA).reshape(bh, bw * 4).view(np.uint32)
+    coverage(bitmorph.pack(mask[box]), bw, _NEAR, _FAR, img, rgba, _TAPS, MIN_CONTRAST,
+             out[box], planes.reshape(bh, bw * CHANNELS), acc)  # fmt: skip
+    return out, (rows.start, rows.stop, cols.start, cols.stop)
+
+
+_NEAR = bitmorph.ellipse(2 * BAND_PX + 1)  # the band: dilation less erosion by it
+_FAR = bitmorph.ellipse(2 * (BAND_PX + SURE_PX) + 1)  # the sure masks: erosion, dilation
+_TAPS = gaussian_taps(COLOUR_SIGMA_PX)
+_NO_RGBA = np.empty((0, 0), np.uint32)  # a colour not 8-bit: the planes pixel by pixel
+
+
+def _zeroed_output(shape: tuple[int, ...], box: tuple[slice, slice]) -> np.ndarray:
+    """The thread's float32 coverage image of ``shape``, zero outside ``box``: only the
+    last call's box is cleared (the box itself is written whole by the caller)."""
+    out = thread_buffer("soft_edge_out", shape[0] * shape[1], np.float32, zero=True)
+    out = out[: shape[0] * shape[1]].reshape(shape)
+    last = getattr(_LAST_BOX, "box", None)
+    if last is not None and last[0] == shape:
+        out[last[1]] = 0.0
+    elif last is not None:  # another frame size: the buffer's other layout, all cleared
+        out[...] = 0.0
+    _LAST_BOX.box = (shape, box)
+    return out
 
 
 def _coverage_numpy(color: np.ndarray, mask: np.ndarray, box: tuple[slice, slice]) -> np.ndarray:
