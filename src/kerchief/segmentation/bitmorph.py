@@ -107,17 +107,10 @@ def morph_bits(src, w, dys, span_at, span_lo, span_hi, erosion, rows, out):
         keep = (np.uint64(1) << tail) - np.uint64(1)
         for r in range(h):
             src[r, nw - 1] = (src[r, nw - 1] | ~keep) if erosion else (src[r, nw - 1] & keep)
-    for q in range(span_lo.size):
-        for r in range(h):
-            row, acc = src[r], rows[q, r]
-            for i in range(nw):
-                acc[i] = row[i]
-            for dx in range(span_lo[q], span_hi[q] + 1):
-                if dx == 0:
-                    continue
-                for i in range(nw):
-                    v = _shifted(row, i, dx, nw, fill)
-                    acc[i] = (acc[i] & v) if erosion else (acc[i] | v)
+    if span_lo.max() <= 0 <= span_hi.min():  # every span holds the anchor's column (an
+        _span_rows_chained(src, span_lo, span_hi, erosion, fill, rows)  # ellipse's do)
+    else:
+        _span_rows(src, span_lo, span_hi, erosion, fill, rows)
     for r in range(h):
         o = out[r]
         for i in range(nw):
@@ -133,6 +126,58 @@ def morph_bits(src, w, dys, span_at, span_lo, span_hi, erosion, rows, out):
             else:
                 for i in range(nw):
                     o[i] |= a[i]
+
+
+@numba.njit(**_JIT)
+def _span_rows(src, span_lo, span_hi, erosion, fill, rows):
+    """rows[q, r]: the OR (AND) of row r of src shifted across span q, shift by shift."""
+    h, nw = src.shape
+    for q in range(span_lo.size):
+        for r in range(h):
+            row, acc = src[r], rows[q, r]
+            for i in range(nw):
+                acc[i] = row[i]
+            for dx in range(span_lo[q], span_hi[q] + 1):
+                if dx == 0:
+                    continue
+                for i in range(nw):
+                    v = _shifted(row, i, dx, nw, fill)
+                    acc[i] = (acc[i] & v) if erosion else (acc[i] | v)
+
+
+@numba.njit(**_JIT)
+def _span_rows_chained(src, span_lo, span_hi, erosion, fill, rows):
+    """:func:`_span_rows` for spans lo <= 0 <= hi: per row, the OR (AND) of the shifts
+    0..d grown one shift at a time to each span's hi, and of -d..0 to its -lo, the span
+    being the two combined (as exact as shift by shift: OR and AND are associative)."""
+    h, nw = src.shape
+    by_hi, by_lo = np.argsort(span_hi), np.argsort(-span_lo)
+    cur = np.empty(nw, np.uint64)
+    for r in range(h):
+        row = src[r]
+        for half in range(2):
+            for i in range(nw):
+                cur[i] = row[i]
+            d = 0
+            for n in range(span_lo.size):
+                q = by_hi[n] if half == 0 else by_lo[n]
+                reach = span_hi[q] if half == 0 else -span_lo[q]
+                while d < reach:
+                    d += 1
+                    dx = d if half == 0 else -d
+                    for i in range(nw):
+                        v = _shifted(row, i, dx, nw, fill)
+                        cur[i] = (cur[i] & v) if erosion else (cur[i] | v)
+                acc = rows[q, r]
+                if half == 0:
+                    for i in range(nw):
+                        acc[i] = cur[i]
+                elif erosion:
+                    for i in range(nw):
+                        acc[i] &= cur[i]
+                else:
+                    for i in range(nw):
+                        acc[i] |= cur[i]
 
 
 @numba.njit(**_JIT, inline="always")
