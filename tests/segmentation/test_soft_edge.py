@@ -154,3 +154,59 @@ def test_the_kernel_reads_mask_words_up_to_the_row_end(width):
     np.testing.assert_array_equal(outs[0], ref)
     np.testing.assert_array_equal(outs[1], ref)
     assert ((ref > 0) & (ref < 1)).sum() > 10
+
+
+def _masks(size: int = 160):
+    """Masks the band's reach handles differently: a ring (a hole), a disc cut by each image
+    edge and corner, a whole-image mask, single pixels and a 3 x 3 square, a thin line."""
+    yy, xx = np.mgrid[:size, :size]
+    r = np.hypot(yy - 80.3, xx - 79.6)
+    out = {"ring": (r < 50) & (r > 22), "full": np.ones((size, size), bool)}
+    for name, (cy, cx) in {"top": (5, 80), "left": (80, 3), "corner": (2, size - 3),
+                           "bottom_right": (size - 4, size - 6)}.items():  # fmt: skip
+        out[name] = np.hypot(yy - cy, xx - cx) < 30
+    out["pixel"] = np.zeros((size, size), bool)
+    out["pixel"][0, 0] = out["pixel"][90, 40] = True
+    out["square3"] = np.zeros((size, size), bool)
+    out["square3"][70:73, 100:103] = True
+    out["line"] = np.zeros((size, size), bool)
+    out["line"][40:120, 60] = True
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(_masks()))
+def test_edge_cases_equal_the_reference(name):
+    """Holes, masks at the image's edges and corners (reflected taps), the whole image,
+    masks smaller than the band: the compiled path gives the reference's image, for 8-bit
+    and float colour alike, and it is 0 outside its box."""
+    from kerchief.segmentation.soft_edge import edge_coverage_boxed
+
+    disc, _ = _disc(40.0, seed=7)
+    mask = _masks()[name]
+    for img in (disc, disc.astype(np.float32) + np.float32(0.5)):
+        ref = edge_coverage(img, mask, backend="numpy")
+        np.testing.assert_array_equal(edge_coverage(img, mask), ref)
+        got, (r0, r1, c0, c1) = edge_coverage_boxed(img, mask)
+        np.testing.assert_array_equal(got, ref)
+        outside = np.ones(mask.shape, bool)
+        outside[r0:r1, c0:c1] = False
+        assert not got[outside].any()
+
+
+def test_the_threads_image_is_cleared_between_calls():
+    """edge_coverage_boxed reuses one image per thread: each call's result is the
+    reference's, whatever the last call's box or image size, and edge_coverage's is a
+    copy the next call leaves alone."""
+    from kerchief.segmentation.soft_edge import edge_coverage_boxed
+
+    disc, cover = _disc(60.0)
+    masks = _masks()
+    small = np.ascontiguousarray(disc[:100, :120])
+    kept = edge_coverage(disc, cover > 0.5)
+    want = kept.copy()
+    for img, mask in ((disc, cover > 0.5), (disc, masks["square3"]), (disc, masks["ring"]),
+                      (small, masks["top"][:100, :120]), (disc, masks["corner"]),
+                      (disc, np.zeros(cover.shape, bool)), (disc, masks["pixel"])):  # fmt: skip
+        got, _ = edge_coverage_boxed(img, mask)
+        np.testing.assert_array_equal(got, edge_coverage(img, mask, backend="numpy"))
+    np.testing.assert_array_equal(kept, want)
