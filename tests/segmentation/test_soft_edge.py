@@ -178,12 +178,13 @@ def _masks(size: int = 160):
 def test_edge_cases_equal_the_reference(name):
     """Holes, masks at the image's edges and corners (reflected taps), the whole image,
     masks smaller than the band: the compiled path gives the reference's image, for 8-bit
-    and float colour alike, and it is 0 outside its box."""
+    and float colour and strided views alike, and it is 0 outside its box."""
     from kerchief.segmentation.soft_edge import edge_coverage_boxed
 
     disc, _ = _disc(40.0, seed=7)
     mask = _masks()[name]
-    for img in (disc, disc.astype(np.float32) + np.float32(0.5)):
+    strided = np.repeat(disc, 2, axis=1)[:, ::2]  # a view, not contiguous
+    for img in (disc, disc.astype(np.float32) + np.float32(0.5), disc[:, :, ::-1], strided):
         ref = edge_coverage(img, mask, backend="numpy")
         np.testing.assert_array_equal(edge_coverage(img, mask), ref)
         got, (r0, r1, c0, c1) = edge_coverage_boxed(img, mask)

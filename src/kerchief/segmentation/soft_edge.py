@@ -98,8 +98,9 @@ def edge_coverage_boxed(
     acc = thread_buffer("soft_edge_acc", 2 * bw * CHANNELS, np.float64)
     out[box] = mask[box]
     rgba = _NO_RGBA
-    if img.dtype == np.uint8:  # the planes by whole 32-bit pixels
-        rgba = cv2.cvtColor(img, cv2.COLOR_RGB2RGBA).reshape(bh, bw * 4).view(np.uint32)
+    if img.dtype == np.uint8 and img.shape[2] == 3:  # the planes by whole 32-bit pixels
+        rgba = cv2.cvtColor(np.ascontiguousarray(img) if img.strides[1:] != (3, 1) else img,
+                            cv2.COLOR_RGB2RGBA).reshape(bh, bw * 4).view(np.uint32)  # fmt: skip
     coverage(bitmorph.pack(mask[box]), bw, _NEAR, _FAR, img, rgba, _TAPS, MIN_CONTRAST,
              out[box], planes.reshape(bh, bw * CHANNELS), acc)  # fmt: skip
     return out, (rows.start, rows.stop, cols.start, cols.stop)
