@@ -107,8 +107,11 @@ def morph_bits(src, w, dys, span_at, span_lo, span_hi, erosion, rows, out):
         keep = (np.uint64(1) << tail) - np.uint64(1)
         for r in range(h):
             src[r, nw - 1] = (src[r, nw - 1] | ~keep) if erosion else (src[r, nw - 1] & keep)
-    if span_lo.max() <= 0 <= span_hi.min():  # every span holds the anchor's column (an
-        _span_rows_chained(src, span_lo, span_hi, erosion, fill, rows)  # ellipse's do)
+    # spans that all hold the anchor's column (an ellipse's) grown outward and shared,
+    # where that takes fewer shifts a word than span by span (the 11 px ellipse: 10, 24)
+    outward = span_hi.max() - span_lo.min()
+    if span_lo.max() <= 0 <= span_hi.min() and outward < (span_hi - span_lo).sum():
+        _span_rows_chained(src, span_lo, span_hi, erosion, fill, rows)
     else:
         _span_rows(src, span_lo, span_hi, erosion, fill, rows)
     for r in range(h):
