@@ -154,6 +154,9 @@ def masked_planes_rgba(rgba, fg, bg, need, planes):
 
 @numba.njit(**_JIT)
 def _vertical(planes, r, a, b, g, acc):
+    """acc[c * 8 + q] for c in [a, b): the eight channel sums of column c blurred
+    vertically at row r (reflect-101); planes (h, w * 8) from :func:`masked_planes`. Five
+    taps a stream, their terms added to the sum in tap order (as five passes would)."""
     h = planes.shape[0]
     k = g.size // 2
     lo, hi = a * CHANNELS, b * CHANNELS
@@ -188,6 +191,10 @@ def _vertical(planes, r, a, b, g, acc):
 
 @numba.njit(**_JIT)
 def _horizontal(acc, a, b, w, g, out):
+    """out[c * 8 + q] for the band pixels c in [a, b): the vertical sums around c blurred
+    horizontally, tap after tap as the reference (reflect-101). Where every tap falls
+    inside the row, contiguous multiply-add streams over 8 x the run, five taps a stream
+    (packed); within the kernel's reach of the box's two ends, pixel by pixel, reflected."""
     k = g.size // 2
     i0, i1 = max(a, k), min(b, w - k)
     if i0 < i1:
