@@ -102,6 +102,24 @@ def test_the_box_holds_every_covered_pixel():
     assert box == (0, 0, 0, 0) and not got.any()
 
 
+def _band_words(mask):
+    """(band, sure cloth, sure background) as bit-packed rows, by OpenCV's morphology."""
+    from kerchief.segmentation import bitmorph
+    from kerchief.segmentation import soft_edge as se
+
+    m8 = mask.astype(np.uint8)
+
+    def el(px):
+        return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2)
+
+    near, far = el(se.BAND_PX), el(se.BAND_PX + se.SURE_PX)
+    band = (cv2.dilate(m8, near) > 0) & ~(cv2.erode(m8, near) > 0)
+    bg = bitmorph.pack(~(cv2.dilate(m8, far) > 0))
+    if mask.shape[1] % 64:  # the complement's bits past the row's end, as the kernel's
+        bg[:, -1] |= ~((np.uint64(1) << np.uint64(mask.shape[1] % 64)) - np.uint64(1))
+    return bitmorph.pack(band), bitmorph.pack(cv2.erode(m8, far) > 0), bg
+
+
 @pytest.mark.parametrize("width", [64, 100, 129])  # a whole word, a part word, one bit over
 def test_the_kernel_reads_mask_words_up_to_the_row_end(width):
     """band_fractions takes the masks as bit-packed rows: bits past a row's end (the sure
@@ -116,7 +134,7 @@ def test_the_kernel_reads_mask_words_up_to_the_row_end(width):
         np.ascontiguousarray(disc[20:120, 10 : 10 + width]),
         cover[20:120, 10 : 10 + width] > 0.5,
     )
-    band, fg, bg = se._band_words(mask.astype(np.uint8))
+    band, fg, bg = _band_words(mask)
     if width % 64:  # the complement's tail bits are set
         assert (bg[:, -1] >> np.uint64(63)).all()
     outs = []
@@ -129,10 +147,67 @@ def test_the_kernel_reads_mask_words_up_to_the_row_end(width):
         out = mask.astype(np.float32)
         h, w = mask.shape
         planes, acc = np.empty((h, w * CHANNELS), np.uint8), np.empty(2 * w * CHANNELS)
-        band_fractions(img, *words, gaussian_taps(se.COLOUR_SIGMA_PX), se.MIN_CONTRAST, out,
-                       planes, acc)  # fmt: skip
+        band_fractions(img, se._NO_RGBA, *words, gaussian_taps(se.COLOUR_SIGMA_PX),
+                       se.MIN_CONTRAST, out, planes, acc)  # fmt: skip
         outs.append(out)
     ref = se._coverage_numpy(img, mask, (slice(0, mask.shape[0]), slice(0, mask.shape[1])))
     np.testing.assert_array_equal(outs[0], ref)
     np.testing.assert_array_equal(outs[1], ref)
     assert ((ref > 0) & (ref < 1)).sum() > 10
+
+
+def _masks(size: int = 160):
+    """Masks the band's reach handles differently: a ring (a hole), a disc cut by each image
+    edge and corner, a whole-image mask, single pixels and a 3 x 3 square, a thin line."""
+    yy, xx = np.mgrid[:size, :size]
+    r = np.hypot(yy - 80.3, xx - 79.6)
+    out = {"ring": (r < 50) & (r > 22), "full": np.ones((size, size), bool)}
+    for name, (cy, cx) in {"top": (5, 80), "left": (80, 3), "corner": (2, size - 3),
+                           "bottom_right": (size - 4, size - 6)}.items():  # fmt: skip
+        out[name] = np.hypot(yy - cy, xx - cx) < 30
+    out["pixel"] = np.zeros((size, size), bool)
+    out["pixel"][0, 0] = out["pixel"][90, 40] = True
+    out["square3"] = np.zeros((size, size), bool)
+    out["square3"][70:73, 100:103] = True
+    out["line"] = np.zeros((size, size), bool)
+    out["line"][40:120, 60] = True
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(_masks()))
+def test_edge_cases_equal_the_reference(name):
+    """Holes, masks at the image's edges and corners (reflected taps), the whole image,
+    masks smaller than the band: the compiled path gives the reference's image, for 8-bit
+    and float colour and strided views alike, and it is 0 outside its box."""
+    from kerchief.segmentation.soft_edge import edge_coverage_boxed
+
+    disc, _ = _disc(40.0, seed=7)
+    mask = _masks()[name]
+    strided = np.repeat(disc, 2, axis=1)[:, ::2]  # a view, not contiguous
+    for img in (disc, disc.astype(np.float32) + np.float32(0.5), disc[:, :, ::-1], strided):
+        ref = edge_coverage(img, mask, backend="numpy")
+        np.testing.assert_array_equal(edge_coverage(img, mask), ref)
+        got, (r0, r1, c0, c1) = edge_coverage_boxed(img, mask)
+        np.testing.assert_array_equal(got, ref)
+        outside = np.ones(mask.shape, bool)
+        outside[r0:r1, c0:c1] = False
+        assert not got[outside].any()
+
+
+def test_the_threads_image_is_cleared_between_calls():
+    """edge_coverage_boxed reuses one image per thread: each call's result is the
+    reference's, whatever the last call's box or image size, and edge_coverage's is a
+    copy the next call leaves alone."""
+    from kerchief.segmentation.soft_edge import edge_coverage_boxed
+
+    disc, cover = _disc(60.0)
+    masks = _masks()
+    small = np.ascontiguousarray(disc[:100, :120])
+    kept = edge_coverage(disc, cover > 0.5)
+    want = kept.copy()
+    for img, mask in ((disc, cover > 0.5), (disc, masks["square3"]), (disc, masks["ring"]),
+                      (small, masks["top"][:100, :120]), (disc, masks["corner"]),
+                      (disc, np.zeros(cover.shape, bool)), (disc, masks["pixel"])):  # fmt: skip
+        got, _ = edge_coverage_boxed(img, mask)
+        np.testing.assert_array_equal(got, edge_coverage(img, mask, backend="numpy"))
+    np.testing.assert_array_equal(kept, want)
