@@ -288,7 +288,9 @@ def read_rgbd(
     depth_buf = _read_image(root, depth_file, depth_hw or color_buf[1], guard)
     if isinstance(depth_buf, FrameFault):
         return depth_buf
-    color = cv2.imdecode(color_buf[0], cv2.IMREAD_COLOR)
+    # RGB straight from the decoder: no BGR image and conversion pass (OpenCV would run that
+    # pass on its thread pool, whose spinning workers take CPU from the stage's own threads)
+    color = cv2.imdecode(color_buf[0], cv2.IMREAD_COLOR_RGB)
     depth = cv2.imdecode(depth_buf[0], cv2.IMREAD_UNCHANGED)
     if color is None:
         return FrameFault(f"color file {color_file} missing or corrupt")
@@ -300,7 +302,7 @@ def read_rgbd(
         )
     if depth.shape != depth_buf[1] or color.shape[:2] != color_buf[1]:  # header lied
         return FrameFault(f"{color_file} / {depth_file} decode to another size than declared")
-    return cv2.cvtColor(color, cv2.COLOR_BGR2RGB), depth
+    return color, depth
 
 
 def _read_image(
