@@ -178,8 +178,7 @@ def test_record_stops_cleanly_on_ctrl_c(tmp_path):
     cmd = [sys.executable, "-m", "kerchief.cli", "record", "--duration-s", "60", "--out",
            str(out), "--json"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    # a fresh clone compiles the twin's kernels on this first record: under load that has
-    # taken most of a minute before the first frame
+    # a fresh clone compiles the twin's kernels on this first record, slowly under load
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and proc.poll() is None:
         if (out / "frames.csv").exists() and (out / "frames.csv").read_text().count("\n") > 15:
