@@ -1,12 +1,14 @@
 """The one in-order parallel map: ``fn`` over a stream in worker threads, results in order.
 
 For work that releases the GIL (compiled registration, image decoding, encoding and
-writing): the stage decodes and registers frames ahead with it, the twin writes frames with
-it.
+writing): the stage takes each frame through decoding, registration, segmentation and
+measuring with it, the twin writes frames with it. :class:`Turns` gives its workers a
+section that runs in the items' order (the stage's segmenter and wrist replay).
 """
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 from collections import deque
@@ -100,3 +102,46 @@ def _fed(
         # joined, not left running: a daemon thread still inside a compiled library when the
         # interpreter exits (an error on the first frame) aborts the process (exit 134)
         thread.join(timeout=10.0)
+
+
+class TurnsEnded(RuntimeError):
+    """A turn was not run: an earlier one raised, or the turns were ended."""
+
+
+class Turns:
+    """Sections numbered 0, 1, 2, ... that run one at a time in that order, whichever thread
+    reaches each first: the in-order part of work :func:`ordered_map`'s workers do side by
+    side (each worker takes its item's turn between the work before and after it).
+
+    Every number must be taken, once (a worker whose work before failed still takes its
+    turn, and raises inside it), or the later turns wait for ever. A section that raises
+    ends the turns: the later ones raise :class:`TurnsEnded` instead of running, as they do
+    after :meth:`end` (the consumer left: what is still in flight is not worked on).
+    """
+
+    def __init__(self) -> None:
+        self._next = 0
+        self._cond = threading.Condition()
+        self._ended: str | None = None
+
+    @contextlib.contextmanager
+    def turn(self, k: int) -> Iterator[None]:
+        with self._cond:
+            self._cond.wait_for(lambda: self._next == k)
+        try:
+            if self._ended is not None:
+                raise TurnsEnded(f"turn {k} not run: {self._ended}")
+            yield
+        except BaseException as exc:
+            if self._ended is None:
+                self._ended = f"turn {k} raised {type(exc).__name__}"
+            raise
+        finally:
+            with self._cond:
+                self._next = k + 1
+                self._cond.notify_all()
+
+    def end(self, why: str = "the turns were ended") -> None:
+        """The turns not yet begun raise :class:`TurnsEnded` instead of running."""
+        if self._ended is None:
+            self._ended = why

@@ -33,7 +33,7 @@ def overloads():
 options = ProcessOptions()
 prepared = prepare_session(sys.argv[1], options)
 loaded, before = {}, overloads()
-for record in iter_frame_records(prepared, options, register_workers=0):
+for record in iter_frame_records(prepared, options, workers=0):
     now = overloads()
     grew = sorted(k for k, n in now.items() if n != before.get(k, 0))
     if grew:
@@ -56,7 +56,7 @@ def test_no_frame_after_the_first_loads_compiled_code(small_twin_session):
 def _records(session) -> list:
     options = ProcessOptions()
     prepared = prepare_session(session, options)
-    return list(iter_frame_records(prepared, options, register_workers=0))
+    return list(iter_frame_records(prepared, options, workers=0))
 
 
 def test_loading_the_kernels_early_changes_no_value(small_twin_session, monkeypatch):

@@ -143,7 +143,7 @@ class SpinEnv(gym.Env):
         context = LiveContext(self._wrist, wait=False)  # the next CAN comes after the action
         self._records = measure_frames(self._inbox, context, calibration,
                                        ProcessOptions(simulate=False),
-                                       register_workers=0)  # fmt: skip  # no read-ahead
+                                       workers=0)  # fmt: skip  # no read-ahead
         self._color_format = self.manifest.camera.color_format
         self._image = np.zeros(self.observation_space[COLOR_KEY].shape, np.uint8)
         self._t_ns = None

@@ -87,6 +87,7 @@ def replay_session(
     would live, and the drops are counted.
     """
     from kerchief.capture.problems import Problems
+    from kerchief.stage.measure import FRAME_WORKERS
     from kerchief.stage.options import ProcessOptions, with_rig_defaults
     from kerchief.stage.prepare import iter_frame_records, prepare_session
 
@@ -113,10 +114,8 @@ def replay_session(
 
     def process(frames):
         # paced: each frame as it comes (a read-ahead would wait for the next frames)
-        workers = 0 if speed > 0 else 2
-        records = iter_frame_records(
-            prepared, options, frames=taken(frames), register_workers=workers
-        )
+        workers = 0 if speed > 0 else FRAME_WORKERS
+        records = iter_frame_records(prepared, options, frames=taken(frames), workers=workers)
         for record in records:
             if record.frame.index in colour_files:
                 record.extras["color_file"] = colour_files[record.frame.index]

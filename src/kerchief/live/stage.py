@@ -49,8 +49,6 @@ def live_stage(
 
     def stage(frames: Iterator[Frame]) -> Iterator[FrameRecord]:
         # registered frame by frame: reading ahead would take frames from the live queue
-        return measure_frames(
-            frames, LiveContext(timeline), calibration, options, register_workers=0
-        )
+        return measure_frames(frames, LiveContext(timeline), calibration, options, workers=0)
 
     return stage

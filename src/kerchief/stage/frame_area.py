@@ -66,7 +66,7 @@ def _measure(session_dir, index: int, options: ProcessOptions, segmenter=None) -
             segmenter=segmenter,
             num_frames=1,
             problems=problems,
-            register_workers=0,
+            workers=0,
         )  # fmt: skip
     )
     if not records:

@@ -15,7 +15,6 @@ the unfolding ratio; the context adds the wrist signals and the simulator's pred
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -25,7 +24,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from kerchief.capture.problems import Problems
-from kerchief.concurrency import ordered_map
+from kerchief.concurrency import Turns, ordered_map
+from kerchief.errors import ConfigError
 from kerchief.metrics.area import pinhole_area, unfolding_ratio
 from kerchief.metrics.kernel_common import bbox
 from kerchief.metrics.registration import needs_registration, register_depth_to_color
@@ -35,9 +35,6 @@ from kerchief.stage.options import ProcessOptions, make_segmenter
 from kerchief.types import METRICS_COLUMNS, Frame, FrameRecord, Intrinsics
 
 REGISTERED = "depth_registered"  # Frame.flags mark: depth already in the colour grid
-# With read-ahead, frames measured side by side behind the segmenter: one thread's ~5 ms a
-# frame would be a serial stage of its own, slowed by every other thread sharing its core
-MEASURE_WORKERS = 2
 
 
 @dataclass(frozen=True)
@@ -103,30 +100,6 @@ class Calibration:
         if not self.needs_registration or _size_problem(frame, self.color, self.depth):
             return frame
         return self.registered(frame)
-
-
-def registered_in_order(
-    frames: Iterable[Frame], calibration: Calibration, enabled: bool, workers: int = 2
-) -> Iterator[Frame]:
-    """``frames`` registered as they are read, in order, by ``workers`` threads (the compiled
-    registration releases the GIL, so it runs beside decoding and segmenting on the other
-    cores); ``workers`` 0 registers each frame as it is asked for (live: no read-ahead).
-    At most ``2 * workers`` frames are in flight. Frames that come registered (the first
-    one says: a recorded session's decoding threads register as they decode) pass on the
-    caller, any that do not registered there."""
-    if not (enabled and calibration.needs_registration):
-        yield from frames
-        return
-    frames = iter(frames)
-    first = next(frames, None)
-    if first is None:
-        return
-    frames = itertools.chain([first], frames)
-    if workers == 0 or REGISTERED in first.flags:
-        for frame in frames:
-            yield calibration.registered(frame)
-        return
-    yield from ordered_map(calibration.registered, frames, workers, name="kerchief-register")
 
 
 class FrameContext(Protocol):
@@ -218,8 +191,20 @@ def frame_row(
     return values
 
 
+FrameLoad = Callable[[], tuple[Frame | None, list[tuple[str, str]]]]
+"""A frame still to decode (:func:`kerchief.stage.prepare.frame_loads`): the frame (None:
+unusable) and the problems found reading it, (kind, message), added to the stage's
+``problems`` in frame order."""
+
+# Each frame's whole way through the stage on one worker (decode, registration, then in
+# frame order the segmenter and the wrist replay, then the area): its ~2 MB of images stay
+# in that core's cache instead of crossing to threads of each stage, and no stage is one
+# thread's serial work. Two workers on two cores, four frames in flight.
+FRAME_WORKERS = 2
+
+
 def measure_frames(
-    frames: Iterable[Frame],
+    frames: Iterable[Frame | FrameLoad],
     context: FrameContext,
     calibration: Calibration,
     options: ProcessOptions,
@@ -228,44 +213,45 @@ def measure_frames(
     num_frames: int | None = None,
     problems: Problems | None = None,
     on_frame: Callable[[int], None] | None = None,
-    register_workers: int = 2,
+    workers: int = FRAME_WORKERS,
 ) -> Iterator[FrameRecord]:
     """Check, register, segment and measure ``frames``, yielding one record per frame in
-    order: :func:`checked_frames` (size checked once) -> :func:`registered_in_order`
-    (registration once per frame, ``register_workers`` threads ahead) -> the segmenter
-    (each result carries its frame) -> area and unfolding (in threads, behind the
-    segmenter, or with ``register_workers`` 0 (live, no read-ahead) in one beside the
-    context's columns) -> the context's columns.
+    order: the size checked once (a wrong one named in ``problems``, the frame skipped),
+    depth registered once per frame, the segmenter (each result carries its frame), area
+    and unfolding (:func:`frame_values`), the context's columns.
+
+    ``workers`` > 0 (a recorded session: reading ahead): each frame goes the whole way on
+    one of ``workers`` threads, the segmenter and the context taking the frames in order
+    (:class:`~kerchief.concurrency.Turns`); ``frames`` may be :data:`FrameLoad` calls,
+    decoded by those threads. 0 (live, no read-ahead): each frame as it is asked for, its
+    area in a thread beside the context's columns (the context may wait there for the
+    frame's CAN samples).
 
     ``segmenter``: a pre-built one (a Ray actor keeps a loaded model across sessions);
-    default: one from ``options``.
+    default: one from ``options``. It is stepped a frame at a time: it must yield each
+    frame's result before it reads the next frame (every kerchief segmenter does).
     """
     if segmenter is None:
         segmenter = make_segmenter(options, num_frames, depth_scale_m=calibration.depth.depth_scale)
-    checked = checked_frames(frames, context, calibration, problems)
-    checked, context_of = _with_context(checked, context, options.simulate, register_workers)
-    registered = registered_in_order(checked, calibration, options.register_depth, register_workers)
+    if workers:
+        yield from _side_by_side(frames, context, calibration, options, segmenter, problems,
+                                 on_frame, workers)  # fmt: skip
+        return
+    checked = checked_frames(frames, context, calibration, problems)  # type: ignore[arg-type]
+    registered = (calibration.registered(f, options.register_depth) for f in checked)
     origin = context.origin_ns
     segmented = segmenter.segment(registered, options.prompt())
-
-    def area_of(result: Segmentation) -> dict[str, Any]:
-        return frame_values(result.frame, result.mask, calibration, options.area_form)
-
-    for n, (result, area_values) in enumerate(_measured(segmented, area_of, register_workers), 1):
-        frame = result.frame
-        # the context's columns while the area may still be computed in its thread
-        t_ns, signals, flags, sim = context_of(frame)
-        origin = t_ns if origin is None else origin
-        values = frame_row(result, area_values(), t_ns, origin)
-        values.update(signals)
-        if flags:
-            values["flags"] = ";".join([f for f in values["flags"].split(";") if f] + flags)
-        record = FrameRecord(frame, values, mask=result.mask)
-        if sim is not None:
-            values["sim_unfolding"], record.sim_positions_m, record.contact_m = sim
-        if on_frame is not None:
-            on_frame(n)
-        yield record
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kerchief-measure") as pool:
+        for n, result in enumerate(segmented, 1):
+            area = pool.submit(frame_values, result.frame, result.mask, calibration,
+                               options.area_form)  # fmt: skip
+            # the context's columns while the area is computed in its thread
+            values = _context_values(context, result.frame, options.simulate)
+            origin = values[0] if origin is None else origin
+            record = _record(result, area.result(), values, origin)
+            if on_frame is not None:
+                on_frame(n)
+            yield record
 
 
 ContextValues = tuple[int, dict[str, float], list[str], Any]  # t_ns, signals, flags, sim
@@ -277,48 +263,112 @@ def _context_values(context: FrameContext, frame: Frame, simulate: bool) -> Cont
     return t_ns, signals, flags, context.simulated(frame, t_ns) if simulate else None
 
 
-def _with_context(
-    frames: Iterator[Frame], context: FrameContext, simulate: bool, read_ahead: int
-) -> tuple[Iterator[Frame], Callable[[Frame], ContextValues]]:
-    """``frames`` and a call giving a frame's context values (time, wrist signals and flags,
-    simulator prediction). With ``read_ahead`` (a recorded session: the context needs only
-    the frame's time) they are computed in a thread of their own as frames pass, in frame
-    order, so the wrist replay and the simulator run beside registration and segmentation
-    instead of after them on the calling thread; without (live), on the caller when asked,
-    after the segmenter (the context may wait there for the frame's CAN samples)."""
-    if not read_ahead:
-        return frames, lambda frame: _context_values(context, frame, simulate)
-    ready: dict[int, ContextValues] = {}
-
-    def with_values(frame: Frame) -> tuple[Frame, ContextValues]:
-        return frame, _context_values(context, frame, simulate)
-
-    def passed() -> Iterator[Frame]:
-        # one worker: the context sees the frames one by one, in order, as before
-        for frame, values in ordered_map(with_values, frames, 1, ahead=4, name="kerchief-context"):
-            ready[frame.index] = values
-            yield frame
-
-    return passed(), lambda frame: ready.pop(frame.index)
+def _record(
+    result: Segmentation, area_values: dict[str, Any], context_values: ContextValues,
+    origin_ns: int,
+) -> FrameRecord:  # fmt: skip
+    """One frame's record: its :func:`frame_row` and the context's columns."""
+    t_ns, signals, flags, sim = context_values
+    values = frame_row(result, area_values, t_ns, origin_ns)
+    values.update(signals)
+    if flags:
+        values["flags"] = ";".join([f for f in values["flags"].split(";") if f] + flags)
+    record = FrameRecord(result.frame, values, mask=result.mask)
+    if sim is not None:
+        values["sim_unfolding"], record.sim_positions_m, record.contact_m = sim
+    return record
 
 
-def _measured(
-    segmented: Iterable[Segmentation], area_of: Callable[[Segmentation], dict[str, Any]],
-    read_ahead: int,
-) -> Iterator[tuple[Segmentation, Callable[[], dict[str, Any]]]]:  # fmt: skip
-    """Each result with a call giving its area values, computed in a thread (NumPy and
-    OpenCV release the GIL): with ``read_ahead``, by ``MEASURE_WORKERS`` threads while the
-    next frames are segmented (throughput); without (live), the frame's own while the
-    caller reads its wrist signals and simulator prediction (latency)."""
-    if read_ahead:
+class _Stepped:
+    """``segmenter.segment`` stepped one frame at a time, from whichever thread holds the
+    turn: its stream is a one-frame slot, filled before each step."""
 
-        def pair(result: Segmentation) -> tuple[Segmentation, dict[str, Any]]:
-            return result, area_of(result)
+    def __init__(self, segmenter: Segmenter, prompt: Any) -> None:
+        self._slot: list[Frame] = []
+        self._ended = False
+        self._name = type(segmenter).__name__
+        self._results = segmenter.segment(self._stream(), prompt)
 
-        measured = ordered_map(pair, segmented, MEASURE_WORKERS, name="kerchief-measure")
-        for result, values in measured:
-            yield result, (lambda v=values: v)
-        return
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kerchief-measure") as pool:
-        for result in segmented:
-            yield result, pool.submit(area_of, result).result
+    def _stream(self) -> Iterator[Frame]:
+        while not self._ended:
+            if not self._slot:
+                raise ConfigError(
+                    f"{self._name} read a frame before yielding the last one's result: the "
+                    "stage steps segmenters a frame at a time"
+                )
+            yield self._slot.pop()
+
+    def __call__(self, frame: Frame) -> Segmentation:
+        self._slot.append(frame)
+        return next(self._results)
+
+    def finish(self) -> None:
+        """The stream's end: the segmenter finishes as after its last frame."""
+        self._ended = True
+        for _ in self._results:
+            raise ConfigError(f"{self._name} yielded a result for no frame")
+
+    def close(self) -> None:
+        self._results.close()
+
+
+def _side_by_side(
+    frames: Iterable[Frame | FrameLoad], context: FrameContext, calibration: Calibration,
+    options: ProcessOptions, segmenter: Segmenter, problems: Problems | None,
+    on_frame: Callable[[int], None] | None, workers: int,
+) -> Iterator[FrameRecord]:  # fmt: skip
+    """:func:`measure_frames` with ``workers`` threads, each taking a frame the whole way."""
+    register = options.register_depth and calibration.needs_registration
+    depth_k = calibration.depth if calibration.needs_registration else calibration.color
+    stepped = _Stepped(segmenter, options.prompt())
+    turns = Turns()
+
+    def one_frame(item: tuple[int, Frame | FrameLoad]) -> tuple | None:
+        k, given = item
+        failed: BaseException | None = None
+        frame, found = None, []
+        try:
+            frame, found = (given, []) if isinstance(given, Frame) else given()
+            if frame is not None and register:
+                frame = calibration.registered_if_sized(frame)
+        except BaseException as exc:  # noqa: BLE001 - raised in the frame's turn, in order
+            failed = exc
+        with turns.turn(k):  # in frame order: problems, size, segmenter, context
+            if failed is not None:
+                raise failed
+            if problems is not None:
+                for kind, message in found:
+                    problems.add(kind, message)
+            if frame is None or context.time_ns(frame) is None:
+                return None
+            registered = REGISTERED in frame.flags
+            problem = _size_problem(frame, calibration.color,
+                                    calibration.color if registered else depth_k)  # fmt: skip
+            if problem is not None:
+                if problems is not None:
+                    problems.add("frame_size", problem)
+                return None
+            result = stepped(frame)
+            values = _context_values(context, frame, options.simulate)
+        area = frame_values(result.frame, result.mask, calibration, options.area_form)
+        return result, area, values
+
+    done = ordered_map(one_frame, enumerate(frames), workers, name="kerchief-frame", feeder=True)
+    origin = context.origin_ns
+    n = 0
+    try:
+        for got in done:
+            if got is None:
+                continue
+            result, area, values = got
+            origin = values[0] if origin is None else origin
+            record = _record(result, area, values, origin)
+            n += 1
+            if on_frame is not None:
+                on_frame(n)
+            yield record
+        stepped.finish()
+    finally:
+        turns.end("the stage stopped")
+        done.close()  # waits for the frames in flight (their turns raise TurnsEnded)
+        stepped.close()

@@ -11,6 +11,7 @@ needs) and hands its per-frame values to :func:`kerchief.stage.measure.measure_f
 from __future__ import annotations
 
 import copy
+import functools
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,14 +23,13 @@ from kerchief.capture.clock import ClockFit, fit_clock, frame_timing
 from kerchief.capture.problems import Problems
 from kerchief.capture.rig import session_protocol
 from kerchief.capture.session_reader import IndexRow, SessionReader
-from kerchief.concurrency import ordered_map
 from kerchief.control.bulk_decode import CanColumns, decode_columns
 from kerchief.control.kinematics import fingertip_position_m
 from kerchief.control.protocol import DecodeStats, WristProtocol
 from kerchief.control.wrist_log import WristLog, wrist_log_from_columns
 from kerchief.errors import DataError
 from kerchief.segmentation import Segmenter
-from kerchief.stage.measure import Calibration, measure_frames
+from kerchief.stage.measure import FRAME_WORKERS, Calibration, FrameLoad, measure_frames
 from kerchief.stage.options import ProcessOptions
 from kerchief.stage.sim_model import session_sim_params as _sim_params
 from kerchief.stage.timeline import SessionTimeline, replay_can, session_timeline
@@ -41,11 +41,6 @@ from kerchief.types import Frame, FrameRecord, Intrinsics, SessionContext, Wrist
 # frame's worth, so no frame's latency carries a large push
 REPLAY_CHUNK = 2048
 PACED_REPLAY_CHUNK = 96
-# Decoding is the stage's largest cost (~8 ms a 640x480 frame, one core's worth at 120
-# frames/s): two threads decode frames side by side, so it is no one thread's serial work
-# and fills whichever core the other stages leave idle; 8 frames (~12 MB) ahead at most
-DECODE_WORKERS = 2
-DECODE_AHEAD = 8
 
 
 @dataclass
@@ -214,32 +209,30 @@ def iter_frame_records(
     frames: Iterable[Frame] | None = None,
     on_frame: Callable[[int], None] | None = None,
     segmenter: Segmenter | None = None,
-    register_workers: int = 2,
+    workers: int = FRAME_WORKERS,
 ) -> Iterator[FrameRecord]:
-    """A prepared session's frames (default: all of them, decoded ahead in a thread) through
-    the measuring stage, one record per frame. ``register_workers`` 0: no read-ahead (a
-    paced replay: reading ahead from its queue would hold each frame back until the next
-    ones arrive)."""
-    if frames is None:  # decoded and registered ahead in threads
-        register = prepared.calibration if options.register_depth else None
-        frames = decoded_frames(prepared.reader, register=register)
+    """A prepared session's frames (default: all of them, decoded by the stage's workers,
+    :func:`frame_loads`) through the measuring stage, one record per frame. ``workers`` 0:
+    no read-ahead (a paced replay: reading ahead from its queue would hold each frame back
+    until the next ones arrive), the frames decoded in turn."""
+    if frames is None:
+        frames = frame_loads(prepared.reader) if workers else prepared.reader.frames()
     return measure_frames(
         frames,
-        RecordedContext(
-            prepared, options, REPLAY_CHUNK if register_workers else PACED_REPLAY_CHUNK
-        ),
+        RecordedContext(prepared, options, REPLAY_CHUNK if workers else PACED_REPLAY_CHUNK),
         prepared.calibration,
         options,
         segmenter=segmenter,
         num_frames=len(prepared.frame_index),
         problems=prepared.reader.problems,
         on_frame=on_frame,
-        register_workers=register_workers,
+        workers=workers,
     )
 
 
 class _Recorded(Problems):
-    """Problems a decoding thread found, kept as (kind, message) to be added in frame order."""
+    """Problems found reading a frame or the index, kept as (kind, message) to be added in
+    frame order."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -249,37 +242,22 @@ class _Recorded(Problems):
         self.added.append((kind, message))
 
 
-def decoded_frames(
-    reader: SessionReader, workers: int = DECODE_WORKERS, register: Calibration | None = None
-) -> Iterator[Frame]:
-    """``reader.frames()``, decoded by ``workers`` threads ahead of the consumer (OpenCV's
-    decoders release the GIL); every frame, problem and count as ``reader.frames()`` gives
-    them, in the same order: a thread's problems (the index's, a damaged frame's) are
-    recorded beside its frame and added to the reader's when the frame's turn comes.
-    ``register``: each frame's depth also registered by the thread that decoded it, while
-    it is in that core's cache (:meth:`Calibration.registered_if_sized`)."""
+def _load(reader: SessionReader, row: IndexRow, before: list[tuple[str, str]]) -> tuple:
+    view = copy.copy(reader)  # the reader's load_frame, with its problems recorded apart
+    view.problems = found = _Recorded()
+    return view.load_frame(row), before + found.added
 
-    def rows() -> Iterator[tuple[IndexRow | None, list[tuple[str, str]]]]:
-        found = _Recorded()  # the index's problems, handed on with the next row read
-        for row in reader.index_rows(found):
-            yield row, found.added
-            found.added = []
-        yield None, found.added  # those after the last row
 
-    def load(item: tuple[IndexRow | None, list]) -> tuple[Frame | None, list]:
-        row, added = item
-        if row is None:
-            return None, added
-        view = copy.copy(reader)  # the reader's load_frame, with its problems recorded apart
-        view.problems = found = _Recorded()
-        frame = view.load_frame(row)
-        if frame is not None and register is not None:
-            frame = register.registered_if_sized(frame)
-        return frame, added + found.added
-
-    loads = ordered_map(load, rows(), workers, DECODE_AHEAD, "kerchief-decode", feeder=True)
-    for frame, added in loads:
-        for kind, message in added:
-            reader.problems.add(kind, message)
-        if frame is not None:
-            yield frame
+def frame_loads(reader: SessionReader) -> Iterator[FrameLoad]:
+    """``reader.frames()`` still to decode: one call a valid index row, decoding its frame
+    (in whichever thread calls it: OpenCV's decoders release the GIL) and giving it with the
+    problems found reading the index up to its row and decoding it, for the stage to add in
+    frame order; a last call gives no frame, only the index's problems after its last row.
+    Through :func:`~kerchief.stage.measure.measure_frames` they give every frame, problem
+    and count ``reader.frames()`` gives, in the same order."""
+    found = _Recorded()
+    for row in reader.index_rows(found):
+        before, found.added = found.added, []
+        yield functools.partial(_load, reader, row, before)
+    after = found.added
+    yield lambda: (None, after)
