@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
 from kerchief.checks import check_duration_s
-from kerchief.concurrency import ordered_map
+from kerchief.concurrency import Turns, TurnsEnded, ordered_map
 from kerchief.errors import ConfigError
 from kerchief.pacing import Pacer
 
@@ -96,6 +97,48 @@ def test_a_fed_map_hands_over_the_results_before_an_items_error_and_stops_its_fe
     assert next(fed) == 0
     fed.close()  # leaving early: the feeder and the workers are joined
     assert not [t for t in threading.enumerate() if t.name.startswith("kerchief-t")]
+
+
+def test_turns_run_in_their_order_whichever_worker_comes_first():
+    turns, order, inside = Turns(), [], []
+
+    def work(k):
+        time.sleep(0.002 * ((7 * k) % 5))  # workers reach their turns out of order
+        with turns.turn(k):
+            inside.append(k)
+            assert len(inside) == 1  # one section at a time
+            order.append(k)
+            time.sleep(0.0005)
+            inside.pop()
+        return k
+
+    assert list(ordered_map(work, range(60), workers=4)) == list(range(60))
+    assert order == list(range(60))
+
+
+def test_a_turn_that_raises_ends_the_later_ones():
+    turns, ran = Turns(), []
+
+    def work(k):
+        with turns.turn(k):
+            if k == 3:
+                raise RuntimeError("turn 3")
+            ran.append(k)
+        return k
+
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        futures = [pool.submit(work, k) for k in range(8)]
+    assert [f.result() for f in futures[:3]] == [0, 1, 2]
+    with pytest.raises(RuntimeError, match="turn 3"):
+        futures[3].result()
+    for f in futures[4:]:
+        with pytest.raises(TurnsEnded, match="turn 3 raised RuntimeError"):
+            f.result()
+    assert ran == [0, 1, 2]
+    ended = Turns()
+    ended.end("the consumer left")
+    with pytest.raises(TurnsEnded, match="the consumer left"), ended.turn(0):
+        pass
 
 
 def test_the_pacer_releases_items_at_their_times_divided_by_speed():
