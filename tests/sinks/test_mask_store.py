@@ -32,6 +32,13 @@ def test_chunks_written_by_the_writer_thread_read_back_in_order(tmp_path):
     back = list(iter_masks(tmp_path / "masks"))
     assert [(i, t) for i, t, _ in back] == [(10 + k, 1000 * k) for k in range(11)]
     assert all(np.array_equal(m, b) for m, (_, _, b) in zip(masks, back, strict=True))
+    # each chunk is the npz NumPy's own loader reads: its members, packed bits and shape
+    with np.load(tmp_path / "masks" / doc["chunks"][0]) as z:
+        assert sorted(z.files) == ["bits", "index", "shape", "t_ns"]
+        assert list(z["index"]) == [10, 11, 12] and list(z["shape"]) == [3, 7, 13]
+        assert np.array_equal(
+            np.unpackbits(z["bits"])[: 3 * 91].reshape(3, 7, 13), np.stack(masks[:3])
+        )
 
 
 def test_a_chunk_that_cannot_be_written_fails_the_writer_and_keeps_the_old_masks(tmp_path):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import zipfile
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -41,6 +42,21 @@ from kerchief.fileio.atomic import (
 MANIFEST = "masks.json"
 FORMAT = "kerchief-masks"
 VERSION = 1
+
+
+# Deflate level 1: packed mask bits are long runs, which it compresses to ~1.5x level 6's
+# size (~1.3 kB a 640x480 frame) in ~0.4x its time; the chunks are compressed beside the
+# stage's workers, so that CPU is the stage's
+CHUNK_DEFLATE_LEVEL = 1
+
+
+def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """``np.savez_compressed``'s file (a zip of ``NAME.npy`` members, deflated, what
+    ``np.load`` reads) at :data:`CHUNK_DEFLATE_LEVEL`."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=CHUNK_DEFLATE_LEVEL) as z:
+        for key, value in arrays.items():
+            with z.open(f"{key}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
 
 
 class MaskWriter:
@@ -131,14 +147,10 @@ class MaskWriter:
         bits, shape = np.packbits(stack, axis=None), stack.shape
         del stack  # while the caller fills the next chunk: at most one unpacked stack
         name = f"chunk-{len(self.chunks):06d}.npz"
-        with atomic_path(self.folder / name) as path, open(path, "wb") as f:
-            np.savez_compressed(
-                f,
-                index=np.asarray(index, np.int64),
-                t_ns=np.asarray(t_ns, np.int64),
-                bits=bits,
-                shape=np.asarray(shape, np.int64),
-            )
+        arrays = {"index": np.asarray(index, np.int64), "t_ns": np.asarray(t_ns, np.int64),
+                  "bits": bits, "shape": np.asarray(shape, np.int64)}  # fmt: skip
+        with atomic_path(self.folder / name) as path:
+            _write_npz(path, arrays)
         self.chunks.append(name)
         self.frames += count
         self._write_manifest(complete=False)
