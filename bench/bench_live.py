@@ -32,12 +32,15 @@ def main() -> None:
             (f"+{args.slow_ms:.0f} ms/frame", args.slow_ms / 1e3),
         ):
             targets = ViewerTargets(save=str(Path(tmp) / "live.rrd"))
+            steal = figures.Steal()
             r = replay_session(session, targets, speed=1.0, extra_delay_s=delay)
             rows.append((label, r))
             if delay == 0.0:  # `kerchief live --replay` at --speed 1, registration on
                 figures.record(live_p95_ms=r["latency_ms_p95"], live_p50_ms=r["latency_ms_p50"],
                                live_dropped=r["dropped_frames"], live_frames=r["frames_in"],
-                               live_load_avg=max(load, os.getloadavg()[0]))  # fmt: skip
+                               live_load_avg=max(load, os.getloadavg()[0]),
+                               live_steal_fraction=steal.fraction())  # fmt: skip
+                stolen = steal.fraction()
         print(
             f"replay of a {args.duration_s:.0f} s twin session (640x480, 30 fps), classical segmenter, --save"
         )
@@ -53,6 +56,11 @@ def main() -> None:
         print(
             "target: p95 exposure-to-logged latency <= 40 ms and 0 dropped at real time "
             f"(idle two-core machine), second half not above the first; load average {load:.1f}"
+            + (
+                ""
+                if stolen is None
+                else f"; CPU time stolen by the host at real time {100 * stolen:.0f} %"
+            )
         )
 
 

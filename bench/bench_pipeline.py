@@ -163,6 +163,7 @@ def main() -> None:
         print(f"recorded {args.short_s:.0f} s twin session in {time.perf_counter() - t0:.1f} s")
         load = os.getloadavg()[0]
         pipeline_fps(short)  # warm-up: compiled kernels loaded, caches filled, not timed
+        steal = figures.Steal()
         rounds = []  # decode-only, the stage and the whole alternate, so drifts hit all alike
         for _ in range(args.rounds):
             decode = decode_only_fps(short)
@@ -176,7 +177,8 @@ def main() -> None:
                        segment_measure_ratio_min=min(cols[3]), segment_measure_ratio_max=max(cols[3]),
                        whole_ratio_min=min(cols[4]), whole_ratio_max=max(cols[4]),
                        pipeline_rounds=args.rounds, pipeline_fixed_s=fixed,
-                       pipeline_load_avg=load)  # fmt: skip
+                       pipeline_load_avg=load,
+                       pipeline_steal_fraction=steal.fraction())  # fmt: skip
         each = ", ".join(f"{r[3]:.2f}/{r[4]:.2f}" for r in rounds)
         print(f"{args.rounds} alternating rounds, stage/whole ratio per round: {each}")
         print("                        median        ratio (min / median / max)")
@@ -191,7 +193,9 @@ def main() -> None:
             f"whole process_session : {whole:7.1f} frames/s  {spread(list(cols[4]))} (target >= 0.75)"
         )
         print(f"beyond the frame stage: {fixed:7.2f} s (prepare, writing; whole minus stage time)")
-        print(f"load average          : {load:.1f}")  # fmt: skip
+        stolen = steal.fraction()
+        print(f"load average          : {load:.1f}; CPU time stolen by the host: "
+              + ("unknown" if stolen is None else f"{100 * stolen:.0f} %"))  # fmt: skip
         reg = registration_ms()
         print(
             f"depth registration    : {reg['numba']:7.1f} ms/frame compiled, {reg['numpy']:.1f} ms "

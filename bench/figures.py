@@ -42,6 +42,31 @@ def load_avg() -> float:
     return float(os.getloadavg()[0])
 
 
+class Steal:
+    """The share of this VM's CPU time the hypervisor gave to others (``steal`` in
+    /proc/stat) from creation to :meth:`fraction`: on a shared host a two-thread stage loses
+    more to it than a one-thread baseline, so ratios are read beside it. None where
+    /proc/stat is not there."""
+
+    def __init__(self) -> None:
+        self._start = self._ticks()
+
+    @staticmethod
+    def _ticks() -> tuple[int, int] | None:
+        try:
+            fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+        except OSError:
+            return None
+        values = [int(v) for v in fields[:8]]  # user nice system idle iowait irq softirq steal
+        return (values[7], sum(values)) if len(values) == 8 else None
+
+    def fraction(self) -> float | None:
+        now = self._ticks()
+        if now is None or self._start is None or now[1] <= self._start[1]:
+            return None
+        return (now[0] - self._start[0]) / (now[1] - self._start[1])
+
+
 def write(path: Path, merge: bool = False) -> Path:
     """results.json: every key in :data:`KEYS` (None if no bench recorded it), then the rest;
     ``merge`` (a partial run) keeps what the file held for figures not measured now."""
