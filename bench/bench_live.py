@@ -27,6 +27,7 @@ def main() -> None:
         record_twin_session(session, "accel", duration_s=args.duration_s, seed=0)
         rows = []
         load = os.getloadavg()[0]
+        stolen = None  # the real-time run's, set below
         for label, delay in (
             ("real time", 0.0),
             (f"+{args.slow_ms:.0f} ms/frame", args.slow_ms / 1e3),
@@ -36,11 +37,11 @@ def main() -> None:
             r = replay_session(session, targets, speed=1.0, extra_delay_s=delay)
             rows.append((label, r))
             if delay == 0.0:  # `kerchief live --replay` at --speed 1, registration on
+                stolen = steal.fraction()
                 figures.record(live_p95_ms=r["latency_ms_p95"], live_p50_ms=r["latency_ms_p50"],
                                live_dropped=r["dropped_frames"], live_frames=r["frames_in"],
                                live_load_avg=max(load, os.getloadavg()[0]),
-                               live_steal_fraction=steal.fraction())  # fmt: skip
-                stolen = steal.fraction()
+                               live_steal_fraction=stolen)  # fmt: skip
         print(
             f"replay of a {args.duration_s:.0f} s twin session (640x480, 30 fps), classical segmenter, --save"
         )

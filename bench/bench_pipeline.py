@@ -169,7 +169,7 @@ def main() -> None:
             decode = decode_only_fps(short)
             stage, whole, fixed = pipeline_fps(short)
             rounds.append((decode, stage, whole, stage / decode, whole / decode, fixed))
-        load = max(load, os.getloadavg()[0])
+        load, stolen = max(load, os.getloadavg()[0]), steal.fraction()
         cols = list(zip(*rounds, strict=True))
         decode, stage, whole, stage_ratio, whole_ratio, fixed = map(statistics.median, cols)
         figures.record(decode_fps=decode, segment_measure_fps=stage, whole_fps=whole,
@@ -178,7 +178,7 @@ def main() -> None:
                        whole_ratio_min=min(cols[4]), whole_ratio_max=max(cols[4]),
                        pipeline_rounds=args.rounds, pipeline_fixed_s=fixed,
                        pipeline_load_avg=load,
-                       pipeline_steal_fraction=steal.fraction())  # fmt: skip
+                       pipeline_steal_fraction=stolen)  # fmt: skip
         each = ", ".join(f"{r[3]:.2f}/{r[4]:.2f}" for r in rounds)
         print(f"{args.rounds} alternating rounds, stage/whole ratio per round: {each}")
         print("                        median        ratio (min / median / max)")
@@ -193,7 +193,6 @@ def main() -> None:
             f"whole process_session : {whole:7.1f} frames/s  {spread(list(cols[4]))} (target >= 0.75)"
         )
         print(f"beyond the frame stage: {fixed:7.2f} s (prepare, writing; whole minus stage time)")
-        stolen = steal.fraction()
         print(f"load average          : {load:.1f}; CPU time stolen by the host: "
               + ("unknown" if stolen is None else f"{100 * stolen:.0f} %"))  # fmt: skip
         reg = registration_ms()

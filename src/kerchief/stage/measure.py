@@ -158,25 +158,35 @@ def _size_problem(frame: Frame, k: Intrinsics, depth_k: Intrinsics) -> str | Non
     return None
 
 
+def _belongs(
+    frame: Frame, context: FrameContext, calibration: Calibration, depth_k: Intrinsics,
+    problems: Problems | None,
+) -> bool:  # fmt: skip
+    """True for a frame of the context with the calibration's size (``depth_k``: the
+    intrinsics its depth has unless it comes registered); a wrong size named in
+    ``problems``."""
+    if context.time_ns(frame) is None:
+        return False
+    registered = REGISTERED in frame.flags
+    problem = _size_problem(frame, calibration.color, calibration.color if registered else depth_k)
+    if problem is not None and problems is not None:
+        problems.add("frame_size", problem)
+    return problem is None
+
+
+def _depth_intrinsics(calibration: Calibration) -> Intrinsics:
+    """The intrinsics of a frame's depth as it arrives unregistered."""
+    return calibration.depth if calibration.needs_registration else calibration.color
+
+
 def checked_frames(
     frames: Iterable[Frame], context: FrameContext, calibration: Calibration,
     problems: Problems | None,
 ) -> Iterator[Frame]:  # fmt: skip
     """The frames that belong to the context and have the calibration's size (checked
     once, here); the others are skipped, a wrong size named in ``problems``."""
-    depth_k = calibration.depth if calibration.needs_registration else calibration.color
-    for frame in frames:
-        if context.time_ns(frame) is None:
-            continue
-        registered = REGISTERED in frame.flags
-        problem = _size_problem(
-            frame, calibration.color, calibration.color if registered else depth_k
-        )
-        if problem is not None:
-            if problems is not None:
-                problems.add("frame_size", problem)
-            continue
-        yield frame
+    depth_k = _depth_intrinsics(calibration)
+    return (f for f in frames if _belongs(f, context, calibration, depth_k, problems))
 
 
 def frame_row(
@@ -319,7 +329,7 @@ def _side_by_side(
 ) -> Iterator[FrameRecord]:  # fmt: skip
     """:func:`measure_frames` with ``workers`` threads, each taking a frame the whole way."""
     register = options.register_depth and calibration.needs_registration
-    depth_k = calibration.depth if calibration.needs_registration else calibration.color
+    depth_k = _depth_intrinsics(calibration)
     stepped = _Stepped(segmenter, options.prompt())
     turns = Turns()
 
@@ -339,14 +349,7 @@ def _side_by_side(
             if problems is not None:
                 for kind, message in found:
                     problems.add(kind, message)
-            if frame is None or context.time_ns(frame) is None:
-                return None
-            registered = REGISTERED in frame.flags
-            problem = _size_problem(frame, calibration.color,
-                                    calibration.color if registered else depth_k)  # fmt: skip
-            if problem is not None:
-                if problems is not None:
-                    problems.add("frame_size", problem)
+            if frame is None or not _belongs(frame, context, calibration, depth_k, problems):
                 return None
             result = stepped(frame)
             values = _context_values(context, frame, options.simulate)
